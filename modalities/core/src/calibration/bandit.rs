@@ -1,0 +1,327 @@
+//! The contextual bandit: per-context arm statistics, three selectable strategies, learn/infer modes,
+//! consolidation into a [`LookupTable`], and a propensity for every choice (for off-policy scoring).
+
+use serde::{Deserialize, Serialize};
+
+use super::table::{LookupTable, TableEntry};
+use crate::clock::Timestamp;
+use crate::rng::Rng;
+
+/// How L2 explores.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Strategy {
+    /// Explore uniformly with probability ε(n) = max(min_epsilon, epsilon / (1 + n / decay)), n = the
+    /// context's pulls (no decay when `decay` is 0); otherwise take the greedy arm.
+    EpsilonGreedy { epsilon: f64, decay: f64, min_epsilon: f64 },
+    /// UCB1: untried arms first, then mean + c·√(2 ln N / n).
+    Ucb1 { c: f64 },
+    /// Gaussian Thompson sampling: θ_a ~ N(mean_a, s²/(n_a + 1)) with a N(prior_mean, prior_sd²)
+    /// prior for untried arms. Its propensity is estimated from `propensity_draws` replays.
+    Thompson { prior_mean: f64, prior_sd: f64, propensity_draws: u16 },
+}
+
+impl Default for Strategy {
+    fn default() -> Self {
+        Strategy::EpsilonGreedy { epsilon: 0.3, decay: 100.0, min_epsilon: 0.02 }
+    }
+}
+
+/// Learn: explore and update. Infer: the consolidated table only (no exploration).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    #[default]
+    Learn,
+    Infer,
+}
+
+/// When a context's best arm becomes a table entry. A context `c` consolidates to
+/// `a* = argmax mean` when every arm has been tried, `a*` has at least `min_pulls` pulls, and its
+/// lower confidence bound `mean − z·sd/√n` is at least every other arm's upper bound
+/// `mean + z·sd/√n` (sd = the sample sd floored at `sd_floor`; 0.5, the largest possible for
+/// rewards in [0, 1], while an arm has fewer than 2 pulls). The rule is re-run on every call, so a
+/// table entry follows new evidence.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Consolidation {
+    pub min_pulls: u32,
+    pub z: f64,
+    pub sd_floor: f64,
+}
+
+impl Default for Consolidation {
+    fn default() -> Self {
+        Self { min_pulls: 8, z: 1.0, sd_floor: 0.01 }
+    }
+}
+
+/// Running reward statistics of one arm in one context.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ArmStats {
+    pub pulls: u32,
+    pub sum: f64,
+    pub sum_sq: f64,
+}
+
+impl ArmStats {
+    #[inline]
+    pub fn mean(&self) -> f64 {
+        if self.pulls == 0 { 0.0 } else { self.sum / f64::from(self.pulls) }
+    }
+    pub fn sd(&self) -> f64 {
+        if self.pulls < 2 {
+            return f64::INFINITY;
+        }
+        let n = f64::from(self.pulls);
+        ((self.sum_sq - self.sum * self.sum / n) / (n - 1.0)).max(0.0).sqrt()
+    }
+}
+
+/// One choice of L2.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Choice {
+    pub context: u16,
+    pub arm: u16,
+    /// Probability that the policy in force picks `arm` in `context` (1 for deterministic choices).
+    pub propensity: f64,
+    /// True when the arm came from the consolidated table.
+    pub from_table: bool,
+}
+
+/// A reward that cannot be learned from.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum UpdateError {
+    #[error("context {0} out of range")]
+    Context(u16),
+    #[error("arm {0} out of range")]
+    Arm(u16),
+    #[error("reward {0} is not finite")]
+    Reward(f64),
+}
+
+#[derive(Debug, Clone)]
+pub struct Bandit {
+    contexts: u16,
+    arms: u16,
+    zero_arm: u16,
+    strategy: Strategy,
+    mode: Mode,
+    stats: Vec<ArmStats>,
+    table: LookupTable,
+    rng: Rng,
+}
+
+impl Bandit {
+    pub fn new(contexts: u16, arms: u16, zero_arm: u16, strategy: Strategy, seed: u64) -> Self {
+        let contexts = contexts.max(1);
+        let arms = arms.max(1);
+        Self {
+            contexts,
+            arms,
+            zero_arm: zero_arm.min(arms - 1),
+            strategy,
+            mode: Mode::Learn,
+            stats: vec![ArmStats::default(); usize::from(contexts) * usize::from(arms)],
+            table: LookupTable::empty(contexts, arms),
+            rng: Rng::seed(seed),
+        }
+    }
+
+    pub fn contexts(&self) -> u16 {
+        self.contexts
+    }
+    pub fn arms(&self) -> u16 {
+        self.arms
+    }
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+    pub fn set_mode(&mut self, m: Mode) {
+        self.mode = m;
+    }
+    pub fn strategy(&self) -> Strategy {
+        self.strategy
+    }
+    pub fn table(&self) -> &LookupTable {
+        &self.table
+    }
+    /// Replaces the table (after validating its shape).
+    pub fn set_table(&mut self, t: LookupTable) -> Result<(), super::table::TableError> {
+        t.validate(self.contexts, self.arms)?;
+        self.table = t;
+        Ok(())
+    }
+    pub fn reset(&mut self) {
+        self.stats.iter_mut().for_each(|s| *s = ArmStats::default());
+        self.table = LookupTable::empty(self.contexts, self.arms);
+    }
+    /// The statistics of context `c`, one per arm.
+    pub fn stats(&self, c: u16) -> &[ArmStats] {
+        let a = usize::from(self.arms);
+        let c = usize::from(c.min(self.contexts - 1));
+        &self.stats[c * a..(c + 1) * a]
+    }
+    /// Restores statistics (from the store).
+    pub fn set_stats(&mut self, c: u16, arm: u16, s: ArmStats) -> Result<(), UpdateError> {
+        let i = self.index(c, arm)?;
+        self.stats[i] = s;
+        Ok(())
+    }
+
+    fn index(&self, c: u16, arm: u16) -> Result<usize, UpdateError> {
+        if c >= self.contexts {
+            return Err(UpdateError::Context(c));
+        }
+        if arm >= self.arms {
+            return Err(UpdateError::Arm(arm));
+        }
+        Ok(usize::from(c) * usize::from(self.arms) + usize::from(arm))
+    }
+
+    /// The arm with the highest mean among tried arms (lowest index on ties; the zero arm if none).
+    #[inline]
+    pub fn greedy(&self, c: u16) -> u16 {
+        let st = self.stats(c);
+        let mut best = self.zero_arm;
+        let mut best_v = f64::NEG_INFINITY;
+        for (a, s) in st.iter().enumerate() {
+            if s.pulls > 0 && s.mean() > best_v {
+                best_v = s.mean();
+                best = a as u16;
+            }
+        }
+        best
+    }
+
+    /// Chooses an arm for context `c` (clipped into range).
+    #[inline]
+    pub fn select(&mut self, c: u16) -> Choice {
+        let c = c.min(self.contexts - 1);
+        if self.mode == Mode::Infer {
+            return match self.table.get(c) {
+                Some(e) => Choice { context: c, arm: e.arm, propensity: 1.0, from_table: true },
+                None => Choice { context: c, arm: self.zero_arm, propensity: 1.0, from_table: false },
+            };
+        }
+        let k = u32::from(self.arms);
+        match self.strategy {
+            Strategy::EpsilonGreedy { epsilon, decay, min_epsilon } => {
+                let n: u32 = self.stats(c).iter().map(|s| s.pulls).sum();
+                let eps = if decay > 0.0 { epsilon / (1.0 + f64::from(n) / decay) } else { epsilon };
+                let eps = eps.max(min_epsilon).clamp(0.0, 1.0);
+                let greedy = self.greedy(c);
+                let arm = if self.rng.f64() < eps { self.rng.below(k) as u16 } else { greedy };
+                let uniform = eps / f64::from(k);
+                let propensity = if arm == greedy { 1.0 - eps + uniform } else { uniform };
+                Choice { context: c, arm, propensity, from_table: false }
+            }
+            Strategy::Ucb1 { c: coef } => {
+                let st = self.stats(c);
+                let arm = match st.iter().position(|s| s.pulls == 0) {
+                    Some(a) => a as u16,
+                    None => {
+                        let total: f64 = st.iter().map(|s| f64::from(s.pulls)).sum();
+                        let ln = total.ln();
+                        let mut best = 0u16;
+                        let mut best_v = f64::NEG_INFINITY;
+                        for (a, s) in st.iter().enumerate() {
+                            let v = s.mean() + coef * (2.0 * ln / f64::from(s.pulls)).sqrt();
+                            if v > best_v {
+                                best_v = v;
+                                best = a as u16;
+                            }
+                        }
+                        best
+                    }
+                };
+                Choice { context: c, arm, propensity: 1.0, from_table: false }
+            }
+            Strategy::Thompson { prior_mean, prior_sd, propensity_draws } => {
+                let arm = self.thompson_draw(c, prior_mean, prior_sd);
+                let draws = propensity_draws.max(1);
+                let mut hits = 1u32; // the draw that chose it counts
+                for _ in 0..draws {
+                    if self.thompson_draw(c, prior_mean, prior_sd) == arm {
+                        hits += 1;
+                    }
+                }
+                let propensity = f64::from(hits) / f64::from(u32::from(draws) + 1);
+                Choice { context: c, arm, propensity, from_table: false }
+            }
+        }
+    }
+
+    fn thompson_draw(&mut self, c: u16, prior_mean: f64, prior_sd: f64) -> u16 {
+        let a = usize::from(self.arms);
+        let base = usize::from(c) * a;
+        let mut best = 0u16;
+        let mut best_v = f64::NEG_INFINITY;
+        for i in 0..a {
+            let s = self.stats[base + i];
+            let (m, sd) = if s.pulls == 0 {
+                (prior_mean, prior_sd)
+            } else {
+                let sd = if s.pulls < 2 { prior_sd } else { s.sd().max(0.01) };
+                (s.mean(), sd / f64::from(s.pulls + 1).sqrt())
+            };
+            let v = m + sd * self.rng.normal();
+            if v > best_v {
+                best_v = v;
+                best = i as u16;
+            }
+        }
+        best
+    }
+
+    /// Learns from one reward. In infer mode statistics still accumulate (they cost nothing and
+    /// keep the table auditable) but the table only changes on [`Bandit::consolidate`].
+    pub fn update(&mut self, c: u16, arm: u16, reward: f64) -> Result<(), UpdateError> {
+        if !reward.is_finite() {
+            return Err(UpdateError::Reward(reward));
+        }
+        let i = self.index(c, arm)?;
+        let s = &mut self.stats[i];
+        s.pulls += 1;
+        s.sum += reward;
+        s.sum_sq += reward * reward;
+        Ok(())
+    }
+
+    /// Applies the consolidation rule to every context; returns how many entries it holds after.
+    pub fn consolidate(&mut self, rule: &Consolidation, now: Timestamp) -> usize {
+        for c in 0..self.contexts {
+            if let Some(e) = self.consolidation_candidate(c, rule) {
+                let keep_time = self.table.get(c).filter(|old| old.arm == e.arm).map(|old| old.consolidated_at);
+                self.table.entries[usize::from(c)] = Some(TableEntry { consolidated_at: keep_time.unwrap_or(now), ..e });
+            }
+        }
+        self.table.consolidated()
+    }
+
+    /// The entry context `c` would consolidate to now, if the evidence is strong enough.
+    pub fn consolidation_candidate(&self, c: u16, rule: &Consolidation) -> Option<TableEntry> {
+        let st = self.stats(c);
+        if st.iter().any(|s| s.pulls == 0) {
+            return None;
+        }
+        let best = self.greedy(c);
+        let b = st[usize::from(best)];
+        if b.pulls < rule.min_pulls {
+            return None;
+        }
+        let radius = |s: &ArmStats| {
+            let sd = if s.pulls < 2 { 0.5 } else { s.sd().max(rule.sd_floor) };
+            rule.z * sd / f64::from(s.pulls).sqrt()
+        };
+        let lcb = b.mean() - radius(&b);
+        let beats_all =
+            st.iter().enumerate().all(|(a, s)| a == usize::from(best) || lcb >= s.mean() + radius(s));
+        beats_all.then(|| TableEntry {
+            arm: best,
+            value: b.mean(),
+            visits: st.iter().map(|s| s.pulls).sum(),
+            consolidated_at: Timestamp::ZERO,
+        })
+    }
+}

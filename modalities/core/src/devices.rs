@@ -1,0 +1,9 @@
+//! Device specs shipped with ATI, embedded so the daemon runs with no file.
+
+/// The simulated phone camera (the daemon's default modality).
+pub const SIM_CAMERA: &str = include_str!("../devices/sim-camera.toml");
+/// The Galaxy S25 main camera with all Table 3 knobs (shutter, gain, HDR, ROI, gimbal).
+pub const S25_CAMERA: &str = include_str!("../devices/s25-camera.toml");
+
+/// `(name, spec)` of every embedded device.
+pub const ALL: &[(&str, &str)] = &[("sim-camera", SIM_CAMERA), ("s25-camera", S25_CAMERA)];

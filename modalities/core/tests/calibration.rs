@@ -1,0 +1,191 @@
+//! L2: every strategy learns a synthetic 25-context × 9-arm problem with shrinking regret;
+//! consolidation; infer mode; IPS/SNIPS recover a known policy's value from logged propensities.
+
+use ati_core::calibration::ope::{DecisionRecord, TablePolicy, evaluate};
+use ati_core::calibration::table::LookupTable;
+use ati_core::calibration::{Bandit, Calibration, Consolidation, Mode, Strategy};
+use ati_core::devices::SIM_CAMERA;
+use ati_core::rng::Rng;
+use ati_core::{Reflex, Timestamp};
+
+const CONTEXTS: u16 = 25;
+const ARMS: u16 = 9;
+
+/// Mean reward of each arm in each context: the best arm differs by context, gaps ≥ 0.1.
+fn means() -> Vec<[f64; 9]> {
+    let mut rng = Rng::seed(42);
+    (0..CONTEXTS)
+        .map(|_| {
+            let best = rng.below(9) as usize;
+            let mut m = [0.0; 9];
+            for (a, v) in m.iter_mut().enumerate() {
+                *v = if a == best { 0.8 } else { 0.2 + 0.5 * rng.f64() };
+            }
+            m
+        })
+        .collect()
+}
+
+fn pull(rng: &mut Rng, mean: f64) -> f64 {
+    (mean + 0.15 * rng.normal()).clamp(0.0, 1.0)
+}
+
+fn run(strategy: Strategy) -> (Vec<f64>, Bandit) {
+    let m = means();
+    let mut env = Rng::seed(7);
+    let mut b = Bandit::new(CONTEXTS, ARMS, 4, strategy, 11);
+    let rounds = 25 * 400;
+    let window = rounds / 5;
+    let mut regret = vec![0.0; 5];
+    for t in 0..rounds {
+        let c = env.below(u32::from(CONTEXTS)) as u16;
+        let ch = b.select(c);
+        assert!(ch.propensity > 0.0 && ch.propensity <= 1.0);
+        let mu = m[usize::from(c)];
+        let best = mu.iter().copied().fold(0.0, f64::max);
+        regret[t / window] += best - mu[usize::from(ch.arm)];
+        b.update(c, ch.arm, pull(&mut env, mu[usize::from(ch.arm)])).unwrap();
+    }
+    (regret.into_iter().map(|r| r / window as f64).collect(), b)
+}
+
+fn check(name: &str, strategy: Strategy) {
+    let (regret, b) = run(strategy);
+    let m = means();
+    let found = (0..CONTEXTS)
+        .filter(|c| {
+            let mu = m[usize::from(*c)];
+            let best = (0..9).max_by(|x, y| mu[*x].total_cmp(&mu[*y])).unwrap();
+            usize::from(b.greedy(*c)) == best
+        })
+        .count();
+    eprintln!("{name}: per-round regret by fifth {regret:.3?}, best arm found in {found}/25 contexts");
+    assert!(found >= 24, "{name} found the best arm in only {found}/25 contexts");
+    assert!(regret[4] < regret[0] * 0.5, "{name}: regret did not shrink: {regret:?}");
+    assert!(regret[4] <= regret[2] + 0.01, "{name}: regret grew late: {regret:?}");
+}
+
+#[test]
+fn epsilon_greedy_finds_the_best_arms() {
+    check("epsilon-greedy", Strategy::default());
+}
+
+#[test]
+fn ucb1_finds_the_best_arms() {
+    check("ucb1", Strategy::Ucb1 { c: 0.5 });
+}
+
+#[test]
+fn thompson_finds_the_best_arms() {
+    check("thompson", Strategy::Thompson { prior_mean: 0.5, prior_sd: 0.5, propensity_draws: 16 });
+}
+
+#[test]
+fn consolidation_then_infer_mode_plays_only_the_table() {
+    let (_, mut b) = run(Strategy::default());
+    let n = b.consolidate(&Consolidation::default(), Timestamp(99));
+    // The rule is conservative (LCB of the winner over every UCB): it may hold back, never mislead.
+    assert!(n >= 12, "only {n} contexts consolidated");
+    let m = means();
+    for c in 0..CONTEXTS {
+        if let Some(e) = b.table().get(c) {
+            let mu = m[usize::from(c)];
+            assert_eq!(mu[usize::from(e.arm)], 0.8, "context {c} consolidated to a worse arm");
+            assert_eq!(e.consolidated_at, Timestamp(99));
+        }
+    }
+    b.set_mode(Mode::Infer);
+    for c in 0..CONTEXTS {
+        let ch = b.select(c);
+        match b.table().get(c) {
+            Some(e) => assert!(ch.arm == e.arm && ch.from_table && ch.propensity == 1.0),
+            None => assert!(ch.arm == 4 && !ch.from_table),
+        }
+    }
+    // A second consolidation with unchanged winners keeps the original timestamps.
+    b.consolidate(&Consolidation::default(), Timestamp(500));
+    assert!(b.table().entries.iter().flatten().all(|e| e.consolidated_at == Timestamp(99)));
+}
+
+#[test]
+fn no_consolidation_without_evidence() {
+    let mut b = Bandit::new(1, 3, 1, Strategy::default(), 1);
+    for a in 0..3 {
+        b.update(0, a, 0.5).unwrap();
+    }
+    assert_eq!(b.consolidate(&Consolidation::default(), Timestamp(1)), 0);
+    // Two arms indistinguishable: the LCB never clears the runner-up.
+    let mut rng = Rng::seed(3);
+    for _ in 0..200 {
+        for a in 0..3 {
+            let mu = if a == 2 { 0.2 } else { 0.6 };
+            b.update(0, a, pull(&mut rng, mu)).unwrap();
+        }
+    }
+    assert_eq!(b.consolidate(&Consolidation::default(), Timestamp(2)), 0);
+    assert!(b.update(0, 9, 0.1).is_err());
+    assert!(b.update(0, 0, f64::NAN).is_err());
+}
+
+#[test]
+fn tables_of_the_wrong_shape_are_refused() {
+    let mut b = Bandit::new(CONTEXTS, ARMS, 4, Strategy::default(), 1);
+    assert!(b.set_table(LookupTable::empty(24, ARMS)).is_err());
+    let mut t = LookupTable::empty(CONTEXTS, ARMS);
+    t.entries[3] = Some(ati_core::calibration::table::TableEntry { arm: 9, value: 0.5, visits: 1, consolidated_at: Timestamp(0) });
+    assert!(b.set_table(t).unwrap_err().to_string().contains("context 3"));
+}
+
+#[test]
+fn ips_recovers_the_value_of_a_known_table_from_adaptive_logs() {
+    // Log with the learning ε-greedy bandit itself (adaptive, non-uniform propensities), then score
+    // a fixed candidate table. Its true value is the mean over uniform contexts of its arms' means.
+    let m = means();
+    let mut env = Rng::seed(9);
+    let mut b = Bandit::new(CONTEXTS, ARMS, 4, Strategy::EpsilonGreedy { epsilon: 0.6, decay: 0.0, min_epsilon: 0.6 }, 5);
+    let mut logs = Vec::new();
+    for t in 0..60_000u64 {
+        let c = env.below(u32::from(CONTEXTS)) as u16;
+        let ch = b.select(c);
+        let r = pull(&mut env, m[usize::from(c)][usize::from(ch.arm)]);
+        b.update(c, ch.arm, r).unwrap();
+        logs.push(DecisionRecord { at: Timestamp(t), context: c, arm: ch.arm, propensity: ch.propensity, reward: Some(r) });
+    }
+    logs.push(DecisionRecord { at: Timestamp(0), context: 0, arm: 0, propensity: 0.0, reward: Some(1.0) });
+    logs.push(DecisionRecord { at: Timestamp(0), context: 0, arm: 0, propensity: 0.5, reward: None });
+    let mut table = LookupTable::empty(CONTEXTS, ARMS);
+    let mut truth = 0.0;
+    for c in 0..CONTEXTS {
+        let arm = (c % ARMS) as u16; // a mediocre, arbitrary table
+        table.entries[usize::from(c)] = Some(ati_core::calibration::table::TableEntry { arm, value: 0.0, visits: 0, consolidated_at: Timestamp(0) });
+        truth += m[usize::from(c)][usize::from(arm)] / f64::from(CONTEXTS);
+    }
+    let est = evaluate(&logs, &TablePolicy { table: &table, fallback: 4 });
+    eprintln!("truth {truth:.4}, IPS {:.4} ± {:.4}, SNIPS {:.4}, ESS {:.0}", est.ips, est.ips_stderr, est.snips, est.ess);
+    assert_eq!(est.skipped, 2);
+    assert!((est.ips - truth).abs() < 3.0 * est.ips_stderr.max(0.005), "IPS {} vs truth {truth}", est.ips);
+    assert!((est.snips - truth).abs() < 0.02, "SNIPS {} vs truth {truth}", est.snips);
+    // Wrong propensities (claiming the logger was deterministic) bias the estimate: the test has teeth.
+    let lied: Vec<_> = logs.iter().map(|d| DecisionRecord { propensity: 1.0, ..*d }).collect();
+    let bad = evaluate(&lied, &TablePolicy { table: &table, fallback: 4 });
+    assert!((bad.ips - truth).abs() > 0.05, "uncorrected estimate {} is too close to {truth}", bad.ips);
+}
+
+#[test]
+fn camera_l2_has_25_contexts_and_9_arms() {
+    let r = Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).unwrap();
+    let l2 = Calibration::from_reflex("sim-camera.toml", &r, Strategy::default(), 0).unwrap();
+    assert_eq!(l2.contexts.len(), 25);
+    assert_eq!(l2.arms.len(), 9);
+    assert_eq!(l2.arms.offsets(l2.arms.zero()), &[0, 0]);
+    assert_eq!(l2.arms.offsets(0), &[-1, -1]);
+    let env = r.envelope();
+    // Still, dark: motion 0, light 0. Strong gyro, bright: motion 4 (the stricter signal), light 4.
+    let still_dark = env.readings_named(&[("lux", 2.0), ("acc", 0.0), ("gyro", 0.0)]).unwrap();
+    let shaky_bright = env.readings_named(&[("lux", 500.0), ("acc", 0.5), ("gyro", 3.0)]).unwrap();
+    assert_eq!(l2.contexts.decompose(l2.contexts.context(&still_dark)), vec![0, 0]);
+    assert_eq!(l2.contexts.decompose(l2.contexts.context(&shaky_bright)), vec![4, 4]);
+    // Edge values fall in the upper bin.
+    let edge = env.readings_named(&[("lux", 15.0), ("acc", 0.3), ("gyro", 0.0)]).unwrap();
+    assert_eq!(l2.contexts.decompose(l2.contexts.context(&edge)), vec![1, 2]);
+}

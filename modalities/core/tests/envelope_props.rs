@@ -1,0 +1,66 @@
+//! Property: no proposal — from L2 or from any caller — ever leaves S_safe.
+
+use ati_core::calibration::{Calibration, Strategy as L2Strategy};
+use ati_core::devices::{S25_CAMERA, SIM_CAMERA};
+use ati_core::{Proposal, Reflex, Setting};
+use proptest::prelude::*;
+use std::sync::LazyLock;
+
+static SIM: LazyLock<Reflex> = LazyLock::new(|| Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).unwrap());
+static S25: LazyLock<Reflex> = LazyLock::new(|| Reflex::from_toml_str("s25-camera.toml", S25_CAMERA).unwrap());
+
+fn reading_strategy() -> impl Strategy<Value = (f64, f64, f64)> {
+    let lux = prop_oneof![0.0..200000.0f64, 0.0..200.0f64, Just(0.0), Just(15.0), Just(25.0), Just(150.0), Just(200000.0)];
+    let acc = prop_oneof![0.0..160.0f64, 0.0..12.0f64, Just(0.0), Just(160.0)];
+    let gyro = prop_oneof![0.0..35.0f64, 0.0..5.0f64, Just(0.0), Just(35.0)];
+    (lux, acc, gyro)
+}
+
+fn index_strategy() -> impl Strategy<Value = i32> {
+    prop_oneof![-3..40i32, any::<i32>(), Just(i32::MIN), Just(i32::MAX)]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 100_000, failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn any_proposal_is_enforced_into_s_safe(
+        (lux, acc, gyro) in reading_strategy(),
+        idx in proptest::collection::vec(index_strategy(), 0..=6),
+        prev in proptest::option::of(proptest::collection::vec(0u16..60, 6)),
+        s25 in any::<bool>(),
+    ) {
+        let r: &Reflex = if s25 { &S25 } else { &SIM };
+        let env = r.envelope();
+        let rd = env.readings_named(&[("lux", lux), ("acc", acc), ("gyro", gyro)]).unwrap();
+        let n = env.knobs().len();
+        let idx: Vec<i32> = idx.into_iter().take(n).collect();
+        let prev = prev.map(|p| Setting::from_indices(&p[..n]).unwrap());
+        let e = env.enforce(&Proposal::new(&idx).unwrap(), &rd, prev.as_ref());
+        prop_assert!(env.is_safe(&e.setting(), &rd), "unsafe {:?} for lux={lux} acc={acc} gyro={gyro}", e.setting());
+        let exp = env.values(&e.setting())[0];
+        let floor = env.min_bound(0).unwrap().map.eval(lux);
+        prop_assert!(exp >= floor);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 20_000, failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn l2_decisions_stay_in_s_safe_while_learning(
+        seed in any::<u64>(),
+        steps in proptest::collection::vec(((0.0..2000.0f64, 0.0..20.0f64, 0.0..5.0f64), 0.0..1.0f64), 1..12),
+    ) {
+        let r: &Reflex = &SIM;
+        let mut l2 = Calibration::from_reflex("sim-camera.toml", r, L2Strategy::default(), seed).unwrap();
+        let mut prev = None;
+        for ((lux, acc, gyro), reward) in steps {
+            let rd = r.envelope().readings_named(&[("lux", lux), ("acc", acc), ("gyro", gyro)]).unwrap();
+            let d = l2.decide(r, &rd, prev.as_ref());
+            prop_assert!(r.envelope().is_safe(&d.enforcement.setting(), &rd));
+            l2.bandit.update(d.choice.context, d.choice.arm, reward).unwrap();
+            prev = Some(d.enforcement.setting());
+        }
+    }
+}

@@ -1,0 +1,183 @@
+//! L1: the §4.2 formulas on hand-computed cases, spec validation, and the envelope's guarantee.
+
+use ati_core::devices::{S25_CAMERA, SIM_CAMERA};
+use ati_core::envelope::clamp;
+use ati_core::reflex::Rule;
+use ati_core::sensor::{CameraCommand, camera_commands};
+use ati_core::{Proposal, ReadingError, Reflex, Setting};
+
+fn camera() -> Reflex {
+    Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).expect("embedded spec is valid")
+}
+
+fn targets(r: &Reflex, lux: f64, acc: f64, gyro: f64) -> (f64, f64) {
+    let Rule::CameraExposure(c) = r.rule() else { panic!("camera rule expected") };
+    let rd = r.envelope().readings_named(&[("lux", lux), ("acc", acc), ("gyro", gyro)]).unwrap();
+    let t = c.targets(&rd);
+    (t.exposure_s, t.iso)
+}
+
+fn close(a: f64, b: f64, rel: f64) -> bool {
+    (a - b).abs() <= rel * b.abs()
+}
+
+#[test]
+fn section_4_2_dark_the_lux_floor_wins() {
+    // T_safe(acc=1.0) = 0.0138, T_safe(gyro=0.75) = 0.006, T_safe(lux=10) = 0.0333 − 0.0166·9/14
+    // Exp = max(min(0.0138, 0.006), 0.022629) = 0.022629 s
+    // ISO = min(ISO_def(10)=3200 · (1/60)/0.022629, ISO_cap(10)=3200) = 2356.9
+    let (exp, iso) = targets(&camera(), 10.0, 1.0, 0.75);
+    assert!(close(exp, 0.0333 - 0.0166 * 9.0 / 14.0, 1e-9), "exp {exp}");
+    assert!(close(iso, 3200.0 * 0.0166667 / exp, 1e-9), "iso {iso}");
+    assert!(close(iso, 2356.9, 1e-4), "iso {iso}");
+}
+
+#[test]
+fn section_4_2_bright_motion_sets_exposure_and_iso_compensates() {
+    // T_safe(acc=3) = 0.008 − 0.004/3 = 0.0066667, T_safe(gyro=0.1) = 0.025, T_safe(lux=300) = 0.00167
+    // Exp = 0.0066667; ISO = 162 · 0.0166667 / 0.0066667 = 405.0 (< ISO_cap(300) = 1458.8)
+    let (exp, iso) = targets(&camera(), 300.0, 3.0, 0.1);
+    assert!(close(exp, 0.008 - 0.004 / 3.0, 1e-9), "exp {exp}");
+    assert!(close(iso, 405.0, 1e-4), "iso {iso}");
+}
+
+#[test]
+fn section_4_2_iso_is_capped() {
+    // lux=150: T_safe(lux) = 0.002, acc=10 → 0.002: Exp = 0.002; ISO_def = 324 → 324·8.333 = 2700 > cap 1600
+    let (exp, iso) = targets(&camera(), 150.0, 10.0, 0.0);
+    assert!(close(exp, 0.002, 1e-9));
+    assert_eq!(iso, 1600.0);
+}
+
+#[test]
+fn baseline_snaps_to_grid_and_enforcement_keeps_it_safe() {
+    let r = camera();
+    let rd = r.envelope().readings_named(&[("lux", 10.0), ("acc", 1.0), ("gyro", 0.75)]).unwrap();
+    let e = r.decide(&[], &[], &rd, None);
+    let v = r.envelope().values(&e.setting());
+    // Nearest third-stop to 0.022629 s is 1/45 s = 0.02210 (1/8000·2^(22/3)); it is below the
+    // floor 0.022629, so L1 raises it to the next step, 1/36 s = 0.02784.
+    assert!(v[0] >= 0.022629, "exposure {}", v[0]);
+    assert!(close(v[0], 0.000125 * 2f64.powf(23.0 / 3.0), 1e-9), "exposure {}", v[0]);
+    assert_eq!(e.clamped[0], clamp::MIN);
+    assert!(r.envelope().is_safe(&e.setting(), &rd));
+}
+
+#[test]
+fn any_caller_is_clamped_and_the_reason_reported() {
+    let r = camera();
+    let env = r.envelope();
+    let rd = env.readings_named(&[("lux", 5.0), ("acc", 0.0), ("gyro", 0.0)]).unwrap();
+    // Shortest exposure, highest ISO index +100: exposure raised to T_safe(5 lux), ISO clipped to grid.
+    let p = Proposal::new(&[0, 118]).unwrap();
+    let e = env.enforce(&p, &rd, None);
+    assert_eq!(e.clamped[0], clamp::MIN);
+    assert_eq!(e.clamped[1], clamp::HARDWARE);
+    assert!(env.is_safe(&e.setting(), &rd));
+    // Proposals with too few indices are completed and flagged.
+    let e = env.enforce(&Proposal::new(&[40]).unwrap(), &rd, None);
+    assert_ne!(e.clamped[1] & clamp::HARDWARE, 0);
+}
+
+#[test]
+fn readings_reject_nan_and_out_of_range_values() {
+    let env = camera().envelope().clone();
+    let e = env.readings_named(&[("lux", f64::NAN), ("acc", 0.0), ("gyro", 0.0)]).unwrap_err();
+    assert!(matches!(e, ReadingError::NotFinite { ref signal, .. } if signal == "lux"), "{e}");
+    let e = env.readings_named(&[("lux", -3.0), ("acc", 0.0), ("gyro", 0.0)]).unwrap_err();
+    assert!(e.to_string().contains("outside its plausible range"), "{e}");
+    let e = env.readings_named(&[("lux", 3.0), ("acc", 0.0)]).unwrap_err();
+    assert_eq!(e, ReadingError::Missing("gyro".into()));
+    let e = env.readings_named(&[("lux", 3.0), ("acc", 0.0), ("gyro", 0.0), ("temp", 1.0)]).unwrap_err();
+    assert_eq!(e, ReadingError::UnknownSignal("temp".into()));
+}
+
+#[test]
+fn table_3_commands_and_slew_limits_on_the_s25_spec() {
+    let r = Reflex::from_toml_str("s25-camera.toml", S25_CAMERA).unwrap();
+    let env = r.envelope();
+    let rd = env.readings_named(&[("lux", 150.0), ("acc", 0.2), ("gyro", 0.0)]).unwrap();
+    let pan = env.knob_index("gimbal_pan").unwrap();
+    let prev = Setting::from_indices(&env.defaults().indices().to_vec()).unwrap();
+    // Ask the gimbal for full speed in one step: the slew limit allows 2 grid steps (20 deg/s).
+    let mut want: Vec<i32> = prev.indices().iter().map(|i| i32::from(*i)).collect();
+    want[pan] = 12;
+    let e = env.enforce(&Proposal::new(&want).unwrap(), &rd, Some(&prev));
+    assert_eq!(e.clamped[pan], clamp::SLEW);
+    assert_eq!(e.setting().get(pan), prev.get(pan) + 2);
+    let cmds = camera_commands(env, &e.enforced);
+    assert!(matches!(cmds[0], CameraCommand::SetShutter { .. }));
+    assert!(cmds.iter().any(|c| matches!(c, CameraCommand::SetGain { db, .. } if *db >= 0.0)));
+    assert!(cmds.iter().any(|c| matches!(c, CameraCommand::SetHdr { mode: 0 })));
+    assert!(cmds.iter().any(|c| matches!(c, CameraCommand::SetRoi { roi } if roi.w == 1.0)));
+    let slew = cmds.iter().find_map(|c| match c {
+        CameraCommand::SlewGimbal { pan, .. } => Some(*pan),
+        _ => None,
+    });
+    assert!(close(slew.unwrap(), 20f64.to_radians(), 1e-9));
+    // Mount shock over the kinematic limit is a violation (e-stop), reported per signal.
+    let shock = env.readings_named(&[("lux", 150.0), ("acc", 130.0), ("gyro", 0.0)]).unwrap();
+    let e = env.enforce(&Proposal::from_setting(&prev), &shock, Some(&prev));
+    assert_eq!(e.violations, 1 << env.signal_index("acc").unwrap());
+}
+
+/// A spec edited by replacing one line, and the key its rejection must name.
+fn rejected(from: &str, to: &str) -> ati_core::SpecError {
+    assert!(SIM_CAMERA.contains(from), "fixture line not found: {from}");
+    let src = SIM_CAMERA.replacen(from, to, 1);
+    Reflex::from_toml_str("bad.toml", &src).expect_err("spec must be rejected")
+}
+
+#[test]
+fn bad_specs_are_rejected_with_file_and_key() {
+    let cases = [
+        // T_safe(lux) that rises with light: not monotonic as declared.
+        (
+            "points = [[1.0, 0.0333], [15.0, 0.0167], [25.0, 0.008], [150.0, 0.002], [1000.0, 0.000125]]",
+            "points = [[1.0, 0.0333], [15.0, 0.0167], [25.0, 0.02], [150.0, 0.002], [1000.0, 0.000125]]",
+            "bounds.exposure.min.points[2]",
+        ),
+        ("unit = \"iso\"\ngrid", "unit = \"asa\"\ngrid", "knobs.iso.unit"),
+        (
+            "points = [[15.0, 3200.0], [150.0, 1600.0], [1000.0, 800.0]]",
+            "points = [[15.0, 6400.0], [150.0, 1600.0], [1000.0, 800.0]]",
+            "bounds.iso.max.points",
+        ),
+        ("signal = \"lux\"\nunit = \"s\"", "signal = \"luks\"\nunit = \"s\"", "bounds.exposure.min.signal"),
+        ("signal = \"lux\"\nunit = \"s\"", "signal = \"lux\"\nunit = \"lux\"", "bounds.exposure.min.unit"),
+        (
+            "signal = \"acc\"\nunit = \"s\"\ntrend = \"non_increasing\"",
+            "signal = \"acc\"\nunit = \"s\"\ntrend = \"non_decreasing\"",
+            "reflex.t_safe_acc.trend",
+        ),
+        ("range = [0.0, 200000.0]", "range = [0.0, -1.0]", "signals.lux.range"),
+        ("exp_def_s = 0.0166667", "exp_def_s = -1.0", "reflex.exp_def_s"),
+        ("steps_per_stop = 3 } }   # 1/8000", "steps_per_stop = 0 } }   # 1/8000", "knobs.exposure.grid"),
+        ("knob_order = [\"exposure\", \"iso\"]", "knob_order = [\"exposure\", \"iso\", \"zoom\"]", "knob_order[2]"),
+        ("exp_def_s = 0.0166667", "exp_def_s = \"fast\"", "exp_def_s"),
+    ];
+    for (from, to, key) in cases {
+        let e = rejected(from, to);
+        assert_eq!(e.file, "bad.toml");
+        assert!(e.key.contains(key), "expected key `{key}`, got `{}`: {}", e.key, e.reason);
+        assert!(e.to_string().starts_with("bad.toml: key `"), "{e}");
+    }
+}
+
+#[test]
+fn units_are_converted_on_load() {
+    // The same floor written in milliseconds gives the same envelope decisions.
+    let ms = SIM_CAMERA.replacen(
+        "unit = \"s\"\ntrend = \"non_increasing\"\npoints = [[1.0, 0.0333], [15.0, 0.0167], [25.0, 0.008], [150.0, 0.002], [1000.0, 0.000125]]",
+        "unit = \"ms\"\ntrend = \"non_increasing\"\npoints = [[1.0, 33.3], [15.0, 16.7], [25.0, 8.0], [150.0, 2.0], [1000.0, 0.125]]",
+        1,
+    );
+    assert_ne!(ms, SIM_CAMERA);
+    let a = camera();
+    let b = Reflex::from_toml_str("ms.toml", &ms).unwrap();
+    for lux in [0.5, 7.0, 20.0, 99.0, 400.0, 5000.0] {
+        let rd = a.envelope().readings_named(&[("lux", lux), ("acc", 0.0), ("gyro", 0.0)]).unwrap();
+        let p = Proposal::new(&[0, 0]).unwrap();
+        assert_eq!(a.enforce(&p, &rd, None).setting(), b.enforce(&p, &rd, None).setting(), "lux {lux}");
+    }
+}
