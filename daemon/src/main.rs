@@ -1,1 +1,295 @@
-fn main(){}
+//! `atid`, the ATI daemon's command line.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use ati_core::calibration::ope::{TablePolicy, evaluate};
+use ati_core::calibration::table::LookupTable;
+use ati_core::{Proposal, Setting};
+use atid::config::{self, Config};
+use atid::runtime::ModalityRuntime;
+use atid::serve::{ServeOptions, serve};
+use atid::store::Store;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "atid", version, about = "ATI daemon: sensor-first L1 reflex, L2 calibration, L3/L4 routing")]
+struct Cli {
+    /// Configuration file (default: the embedded atid.toml; see `atid config`).
+    #[arg(long, global = true, env = "ATI_CONFIG")]
+    config: Option<PathBuf>,
+    /// SQLite store (overrides `[store] path`).
+    #[arg(long, global = true, env = "ATI_DB")]
+    db: Option<PathBuf>,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run every modality's closed loop (the main job).
+    Serve {
+        /// Stop after this many seconds of loop time.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Run on a simulated clock as fast as possible (deterministic replay).
+        #[arg(long)]
+        sim_time: bool,
+    },
+    /// Validate the configuration and device specs, and describe them.
+    Check {
+        /// Extra device spec files to validate.
+        devices: Vec<PathBuf>,
+    },
+    /// Print the embedded default configuration.
+    Config,
+    /// One L1/L2 decision for given readings: the baseline, the enforced setting and what L1 clamped.
+    Enforce {
+        /// Modality from the config.
+        #[arg(long, default_value = "camera")]
+        modality: String,
+        /// A reading, `signal=value` in canonical units (repeat for each signal).
+        #[arg(long = "reading", value_parser = parse_kv)]
+        readings: Vec<(String, f64)>,
+        /// Propose raw grid indices (comma-separated), instead of the L1 baseline.
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        propose: Option<Vec<i32>>,
+    },
+    /// Show, export or import a modality's lookup table.
+    Table {
+        #[command(subcommand)]
+        op: TableOp,
+    },
+    /// Score the stored lookup table (or a JSON table) on logged decisions with IPS and SNIPS.
+    Ope {
+        #[arg(long, default_value = "camera")]
+        modality: String,
+        /// Only decisions of this run.
+        #[arg(long)]
+        run: Option<i64>,
+        /// A table exported as JSON, instead of the stored one.
+        #[arg(long)]
+        table: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum TableOp {
+    Show {
+        #[arg(long, default_value = "camera")]
+        modality: String,
+    },
+    Export {
+        #[arg(long, default_value = "camera")]
+        modality: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    Import {
+        #[arg(long, default_value = "camera")]
+        modality: String,
+        #[arg(long)]
+        file: PathBuf,
+    },
+}
+
+fn parse_kv(s: &str) -> Result<(String, f64), String> {
+    let (k, v) = s.split_once('=').ok_or_else(|| format!("expected signal=value, got `{s}`"))?;
+    let v: f64 = v.trim().parse().map_err(|e| format!("`{v}` is not a number: {e}"))?;
+    Ok((k.trim().to_string(), v))
+}
+
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("atid: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<()> {
+    let cli = Cli::parse();
+    let cfg = match &cli.config {
+        Some(p) => Config::load(p)?,
+        None => Config::embedded()?,
+    };
+    let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| cfg.log.filter.clone());
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    let db = cli.db.clone().unwrap_or_else(|| cfg.store.path.clone());
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    rt.block_on(async move {
+        match cli.cmd {
+            Cmd::Config => {
+                print!("{}", config::DEFAULT);
+                Ok(())
+            }
+            Cmd::Check { devices } => check(&cfg, &devices),
+            Cmd::Serve { duration, sim_time } => {
+                let duration = duration.map(|d| {
+                    if d.is_finite() && d >= 0.0 { Ok(Duration::from_secs_f64(d)) } else { bail!("--duration must be >= 0") }
+                });
+                let opts = ServeOptions { duration: duration.transpose()?, sim_time };
+                let store = Store::open(&db).await?;
+                let s = serve(&cfg, &store, &opts).await?;
+                println!(
+                    "run {}: {} frames, {} L2 decisions ({} frames clamped by L1, {} bad readings held) in {}",
+                    s.run,
+                    s.frames,
+                    s.decisions,
+                    s.clamped,
+                    s.reading_faults,
+                    db.display()
+                );
+                Ok(())
+            }
+            Cmd::Enforce { modality, readings, propose } => enforce(&cfg, &modality, &readings, propose.as_deref()),
+            Cmd::Table { op } => table(&cfg, &db, op).await,
+            Cmd::Ope { modality, run, table } => ope(&cfg, &db, &modality, run, table).await,
+        }
+    })
+}
+
+fn runtime_for(cfg: &Config, modality: &str) -> Result<ModalityRuntime> {
+    let m = cfg.modalities.iter().find(|m| m.name == modality).with_context(|| {
+        let known: Vec<&str> = cfg.modalities.iter().map(|m| m.name.as_str()).collect();
+        format!("unknown modality `{modality}` (configured: {})", known.join(", "))
+    })?;
+    Ok(ModalityRuntime::new(m)?)
+}
+
+fn check(cfg: &Config, extra: &[PathBuf]) -> Result<()> {
+    for m in &cfg.modalities {
+        let rt = ModalityRuntime::new(m)?;
+        let env = rt.reflex.envelope();
+        println!("modality `{}`: device `{}` ({}), envelope {:016x}", m.name, env.device(), rt.device_file, env.id());
+        for s in env.signals() {
+            println!("  signal {:<10} [{}, {}] {}", s.name, s.min, s.max, s.unit);
+        }
+        for k in env.knobs() {
+            println!("  knob   {:<10} {} steps, {} … {} {}", k.name, k.grid.len(), k.grid.min(), k.grid.max(), k.unit);
+        }
+        println!(
+            "  L2: {} contexts × {} arms on {:?}, strategy {:?}, mode {:?}",
+            rt.l2.contexts.len(),
+            rt.l2.arms.len(),
+            rt.l2.arms.knob_names(),
+            m.strategy,
+            m.mode
+        );
+    }
+    for p in extra {
+        let r = ati_core::Reflex::load(p)?;
+        println!("{}: ok (device `{}`, {} knobs)", p.display(), r.envelope().device(), r.envelope().knobs().len());
+    }
+    Ok(())
+}
+
+fn enforce(cfg: &Config, modality: &str, readings: &[(String, f64)], propose: Option<&[i32]>) -> Result<()> {
+    let rt = runtime_for(cfg, modality)?;
+    let env = rt.reflex.envelope();
+    let named: Vec<(&str, f64)> = readings.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+    let r = env.readings_named(&named)?;
+    let baseline = rt.reflex.baseline(&r, None);
+    let proposal = match propose {
+        Some(idx) => Proposal::new(idx).with_context(|| format!("at most {} indices", ati_core::knob::MAX_KNOBS))?,
+        None => baseline,
+    };
+    let e = rt.reflex.enforce(&proposal, &r, None);
+    let s: Setting = e.setting();
+    let values = env.values(&s);
+    let knobs: Vec<_> = env
+        .knobs()
+        .iter()
+        .enumerate()
+        .map(|(k, knob)| {
+            serde_json::json!({
+                "knob": knob.name, "unit": knob.unit.symbol,
+                "proposed": proposal.indices().get(k), "index": s.get(k), "value": values[k],
+                "clamped": clamp_names(e.clamped[k]),
+            })
+        })
+        .collect();
+    let out = serde_json::json!({
+        "modality": modality,
+        "context": rt.l2.contexts.decompose(rt.l2.contexts.context(&r)),
+        "safe": env.is_safe(&s, &r),
+        "knobs": knobs,
+        "violations": e.violations,
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}
+
+fn clamp_names(bits: u8) -> Vec<&'static str> {
+    use ati_core::envelope::clamp;
+    [(clamp::HARDWARE, "hardware"), (clamp::SLEW, "slew"), (clamp::MIN, "min"), (clamp::MAX, "max"), (clamp::CONFLICT, "conflict")]
+        .into_iter()
+        .filter(|(b, _)| bits & b != 0)
+        .map(|(_, n)| n)
+        .collect()
+}
+
+async fn table(cfg: &Config, db: &std::path::Path, op: TableOp) -> Result<()> {
+    let store = Store::open(db).await?;
+    match op {
+        TableOp::Show { modality } => {
+            let rt = runtime_for(cfg, &modality)?;
+            let b = &rt.l2.bandit;
+            let t = store.load_table(&modality, b.contexts(), b.arms()).await?;
+            println!("{modality}: {} of {} contexts consolidated", t.consolidated(), t.contexts);
+            for (c, e) in t.entries.iter().enumerate() {
+                if let Some(e) = e {
+                    let bins = rt.l2.contexts.decompose(c as u16);
+                    println!(
+                        "  context {c:>3} {bins:?}: arm {} {:?}, value {:.3}, visits {}",
+                        e.arm,
+                        rt.l2.arms.offsets(e.arm),
+                        e.value,
+                        e.visits
+                    );
+                }
+            }
+        }
+        TableOp::Export { modality, out } => {
+            let rt = runtime_for(cfg, &modality)?;
+            let b = &rt.l2.bandit;
+            let t = store.load_table(&modality, b.contexts(), b.arms()).await?;
+            std::fs::write(&out, serde_json::to_string_pretty(&t)?).with_context(|| format!("writing {}", out.display()))?;
+            println!("wrote {}", out.display());
+        }
+        TableOp::Import { modality, file } => {
+            let rt = runtime_for(cfg, &modality)?;
+            let t = read_table(&file)?;
+            let b = &rt.l2.bandit;
+            t.validate(b.contexts(), b.arms()).with_context(|| format!("{}", file.display()))?;
+            store.register_policy(&modality, rt.reflex.envelope().device(), b.contexts(), b.arms()).await?;
+            let arms = rt.l2.arms.clone();
+            store.save_table(&modality, &t, &|a| arms.offsets(a).to_vec()).await?;
+            println!("imported {} entries into `{modality}`", t.consolidated());
+        }
+    }
+    Ok(())
+}
+
+fn read_table(p: &std::path::Path) -> Result<LookupTable> {
+    let s = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+    serde_json::from_str(&s).with_context(|| format!("{} is not a lookup table", p.display()))
+}
+
+async fn ope(cfg: &Config, db: &std::path::Path, modality: &str, run: Option<i64>, file: Option<PathBuf>) -> Result<()> {
+    let rt = runtime_for(cfg, modality)?;
+    let store = Store::open(db).await?;
+    let b = &rt.l2.bandit;
+    let t = match file {
+        Some(p) => read_table(&p)?,
+        None => store.load_table(modality, b.contexts(), b.arms()).await?,
+    };
+    t.validate(b.contexts(), b.arms())?;
+    let logs = store.decisions(modality, run).await?;
+    let est = evaluate(&logs, &TablePolicy { table: &t, fallback: rt.l2.arms.zero() });
+    println!("{}", serde_json::to_string_pretty(&est)?);
+    Ok(())
+}

@@ -41,7 +41,14 @@ pub enum ReadingError {
     WrongCount { expected: usize, got: usize },
 }
 
-/// Converts a TOML parse error into a [`SpecError`] that names the key when the parser knows it.
+impl SpecError {
+    /// Converts a TOML parse error of `src` into a [`SpecError`] naming the line and, when the
+    /// error points into a `key = value` line or a table header, the key.
+    pub fn from_toml(file: &str, src: &str, e: &toml::de::Error) -> SpecError {
+        from_toml(file, src, e)
+    }
+}
+
 pub(crate) fn from_toml(file: &str, src: &str, e: &toml::de::Error) -> SpecError {
     let mut msg = e.message().to_string();
     let mut key = String::new();

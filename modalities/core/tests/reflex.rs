@@ -52,15 +52,19 @@ fn section_4_2_iso_is_capped() {
 #[test]
 fn baseline_snaps_to_grid_and_enforcement_keeps_it_safe() {
     let r = camera();
-    let rd = r.envelope().readings_named(&[("lux", 10.0), ("acc", 1.0), ("gyro", 0.75)]).unwrap();
+    // lux = 11.8: T_safe(lux) = 0.0333 − 0.0166·10.8/14 = 0.020494 s, the lux floor wins. The nearest
+    // nominal shutter speed is 1/50 s = 0.02, below the floor, so L1 raises it to 1/40 s.
+    let rd = r.envelope().readings_named(&[("lux", 11.8), ("acc", 1.0), ("gyro", 0.75)]).unwrap();
+    let p = r.baseline(&rd, None);
+    assert_eq!(r.envelope().knobs()[0].grid.value(p.indices()[0] as u16), 0.02);
     let e = r.decide(&[], &[], &rd, None);
     let v = r.envelope().values(&e.setting());
-    // Nearest third-stop to 0.022629 s is 1/45 s = 0.02210 (1/8000·2^(22/3)); it is below the
-    // floor 0.022629, so L1 raises it to the next step, 1/36 s = 0.02784.
-    assert!(v[0] >= 0.022629, "exposure {}", v[0]);
-    assert!(close(v[0], 0.000125 * 2f64.powf(23.0 / 3.0), 1e-9), "exposure {}", v[0]);
+    assert_eq!(v[0], 0.025);
     assert_eq!(e.clamped[0], clamp::MIN);
     assert!(r.envelope().is_safe(&e.setting(), &rd));
+    // ISO_t = 3200·(1/60)/0.020494 = 2602 → nearest nominal 2500, under the cap: not clamped.
+    assert_eq!(v[1], 2500.0);
+    assert_eq!(e.clamped[1], 0);
 }
 
 #[test]
@@ -137,7 +141,7 @@ fn bad_specs_are_rejected_with_file_and_key() {
             "points = [[1.0, 0.0333], [15.0, 0.0167], [25.0, 0.02], [150.0, 0.002], [1000.0, 0.000125]]",
             "bounds.exposure.min.points[2]",
         ),
-        ("unit = \"iso\"\ngrid", "unit = \"asa\"\ngrid", "knobs.iso.unit"),
+        ("[knobs.iso]\nunit = \"iso\"", "[knobs.iso]\nunit = \"asa\"", "knobs.iso.unit"),
         (
             "points = [[15.0, 3200.0], [150.0, 1600.0], [1000.0, 800.0]]",
             "points = [[15.0, 6400.0], [150.0, 1600.0], [1000.0, 800.0]]",
@@ -152,7 +156,7 @@ fn bad_specs_are_rejected_with_file_and_key() {
         ),
         ("range = [0.0, 200000.0]", "range = [0.0, -1.0]", "signals.lux.range"),
         ("exp_def_s = 0.0166667", "exp_def_s = -1.0", "reflex.exp_def_s"),
-        ("steps_per_stop = 3 } }   # 1/8000", "steps_per_stop = 0 } }   # 1/8000", "knobs.exposure.grid"),
+        ("0.0166667, 0.02, 0.025", "0.0166667, 0.025, 0.02", "knobs.exposure.grid"),
         ("knob_order = [\"exposure\", \"iso\"]", "knob_order = [\"exposure\", \"iso\", \"zoom\"]", "knob_order[2]"),
         ("exp_def_s = 0.0166667", "exp_def_s = \"fast\"", "exp_def_s"),
     ];

@@ -1,0 +1,310 @@
+//! The SQLite store (sqlx, WAL): runs, lookup tables, bandit statistics and the decision log.
+//! Schema in `migrations/`, applied on open.
+
+use std::path::Path;
+use std::str::FromStr;
+use std::time::Duration;
+
+use ati_core::Timestamp;
+use ati_core::calibration::table::{LookupTable, TableEntry, TableError};
+use ati_core::calibration::{ArmStats, Bandit, Mode, ope::DecisionRecord};
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::{Row, SqlitePool};
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("cannot open store {path}: {source}")]
+    Open { path: String, source: sqlx::Error },
+    #[error("cannot migrate store: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    #[error("store query failed: {0}")]
+    Query(#[from] sqlx::Error),
+    #[error("stored table for `{modality}` does not fit: {source}")]
+    Shape { modality: String, source: TableError },
+    #[error("stored policy for `{modality}` is {stored}, but the device now has {now}")]
+    PolicyChanged { modality: String, stored: String, now: String },
+    #[error("corrupt row in {table}: {reason}")]
+    Corrupt { table: &'static str, reason: String },
+}
+
+pub type RunId = i64;
+
+/// One decision as logged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoggedDecision {
+    pub at: Timestamp,
+    pub context: u16,
+    pub arm: u16,
+    pub propensity: f64,
+    pub reward: Option<f64>,
+    pub setting: Vec<u16>,
+    pub clamped: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct Store {
+    pool: SqlitePool,
+}
+
+/// Rows per multi-row INSERT (SQLite allows 32766 bound parameters; 8 per row).
+const ROWS_PER_INSERT: usize = 500;
+
+impl Store {
+    /// Opens (creating if needed) the store at `path` and applies migrations.
+    pub async fn open(path: &Path) -> Result<Self, StoreError> {
+        let opts = SqliteConnectOptions::from_str(&format!("sqlite://{}", path.display()))
+            .map_err(|source| StoreError::Open { path: path.display().to_string(), source })?
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Normal)
+            .foreign_keys(true)
+            .busy_timeout(Duration::from_secs(5));
+        let pool = SqlitePoolOptions::new()
+            .max_connections(4)
+            .connect_with(opts)
+            .await
+            .map_err(|source| StoreError::Open { path: path.display().to_string(), source })?;
+        sqlx::migrate!("../migrations").run(&pool).await?;
+        Ok(Self { pool })
+    }
+
+    pub fn pool(&self) -> &SqlitePool {
+        &self.pool
+    }
+
+    /// Flushes the WAL into the main file (on shutdown).
+    pub async fn checkpoint(&self) -> Result<(), StoreError> {
+        sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)").execute(&self.pool).await?;
+        Ok(())
+    }
+
+    pub async fn journal_mode(&self) -> Result<String, StoreError> {
+        Ok(sqlx::query_scalar::<_, String>("PRAGMA journal_mode").fetch_one(&self.pool).await?)
+    }
+
+    pub async fn begin_run(&self, kind: &str, seed: Option<u64>, config_json: &str) -> Result<RunId, StoreError> {
+        let id = sqlx::query("INSERT INTO runs (kind, seed, config) VALUES (?, ?, ?)")
+            .bind(kind)
+            .bind(seed.map(|s| s as i64))
+            .bind(config_json)
+            .execute(&self.pool)
+            .await?
+            .last_insert_rowid();
+        Ok(id)
+    }
+
+    pub async fn finish_run(&self, run: RunId, status: &str) -> Result<(), StoreError> {
+        sqlx::query("UPDATE runs SET finished_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now'), status = ? WHERE id = ?")
+            .bind(status)
+            .bind(run)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    /// Records (or checks) a modality's table shape. A device whose contexts or arms changed since
+    /// the table was stored is refused rather than silently mis-read.
+    pub async fn register_policy(&self, modality: &str, device: &str, contexts: u16, arms: u16) -> Result<(), StoreError> {
+        let row = sqlx::query("SELECT device, contexts, arms FROM policies WHERE modality = ?")
+            .bind(modality)
+            .fetch_optional(&self.pool)
+            .await?;
+        if let Some(r) = row {
+            let (d, c, a): (String, i64, i64) = (r.get(0), r.get(1), r.get(2));
+            if c != i64::from(contexts) || a != i64::from(arms) {
+                return Err(StoreError::PolicyChanged {
+                    modality: modality.into(),
+                    stored: format!("{d}: {c} contexts × {a} arms"),
+                    now: format!("{device}: {contexts} contexts × {arms} arms"),
+                });
+            }
+            return Ok(());
+        }
+        sqlx::query("INSERT INTO policies (modality, device, contexts, arms) VALUES (?, ?, ?, ?)")
+            .bind(modality)
+            .bind(device)
+            .bind(i64::from(contexts))
+            .bind(i64::from(arms))
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    pub async fn set_mode(&self, modality: &str, mode: Mode) -> Result<(), StoreError> {
+        let m = match mode {
+            Mode::Learn => "learn",
+            Mode::Infer => "infer",
+        };
+        sqlx::query("UPDATE policies SET mode = ? WHERE modality = ?").bind(m).bind(modality).execute(&self.pool).await?;
+        Ok(())
+    }
+
+    /// Replaces a modality's lookup table. `offsets(arm)` gives each arm's offsets for the record.
+    pub async fn save_table(
+        &self,
+        modality: &str,
+        table: &LookupTable,
+        offsets: &dyn Fn(u16) -> Vec<i8>,
+    ) -> Result<(), StoreError> {
+        let mut tx = self.pool.begin().await?;
+        sqlx::query("DELETE FROM lookup_tables WHERE modality = ?").bind(modality).execute(&mut *tx).await?;
+        for (c, e) in table.entries.iter().enumerate() {
+            let Some(e) = e else { continue };
+            let off = serde_json::to_string(&offsets(e.arm)).unwrap_or_else(|_| "[]".into());
+            sqlx::query(
+                "INSERT INTO lookup_tables (modality, context, arm, offsets, value, visits, consolidated_at) VALUES (?, ?, ?, ?, ?, ?, ?)",
+            )
+            .bind(modality)
+            .bind(c as i64)
+            .bind(i64::from(e.arm))
+            .bind(off)
+            .bind(e.value)
+            .bind(i64::from(e.visits))
+            .bind(e.consolidated_at.0 as i64)
+            .execute(&mut *tx)
+            .await?;
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Reads a modality's table, checking it against the bandit's shape.
+    pub async fn load_table(&self, modality: &str, contexts: u16, arms: u16) -> Result<LookupTable, StoreError> {
+        let rows = sqlx::query("SELECT context, arm, value, visits, consolidated_at FROM lookup_tables WHERE modality = ?")
+            .bind(modality)
+            .fetch_all(&self.pool)
+            .await?;
+        let mut t = LookupTable::empty(contexts, arms);
+        for r in rows {
+            let c: i64 = r.get(0);
+            let arm: i64 = r.get(1);
+            let idx = usize::try_from(c).ok().filter(|c| *c < usize::from(contexts)).ok_or_else(|| StoreError::Shape {
+                modality: modality.into(),
+                source: TableError::Contexts { expected: contexts, got: c.max(0) as usize + 1 },
+            })?;
+            let arm = u16::try_from(arm)
+                .map_err(|_| StoreError::Corrupt { table: "lookup_tables", reason: format!("arm {arm}") })?;
+            t.entries[idx] = Some(TableEntry {
+                arm,
+                value: r.get(2),
+                visits: u32::try_from(r.get::<i64, _>(3)).unwrap_or(0),
+                consolidated_at: Timestamp(r.get::<i64, _>(4).max(0) as u64),
+            });
+        }
+        t.validate(contexts, arms).map_err(|source| StoreError::Shape { modality: modality.into(), source })?;
+        Ok(t)
+    }
+
+    /// Saves every arm's statistics of a bandit.
+    pub async fn save_stats(&self, modality: &str, b: &Bandit) -> Result<(), StoreError> {
+        let mut tx = self.pool.begin().await?;
+        sqlx::query("DELETE FROM bandit_stats WHERE modality = ?").bind(modality).execute(&mut *tx).await?;
+        for c in 0..b.contexts() {
+            for (a, s) in b.stats(c).iter().enumerate() {
+                if s.pulls == 0 {
+                    continue;
+                }
+                sqlx::query("INSERT INTO bandit_stats (modality, context, arm, pulls, reward_sum, reward_sq_sum) VALUES (?, ?, ?, ?, ?, ?)")
+                    .bind(modality)
+                    .bind(i64::from(c))
+                    .bind(a as i64)
+                    .bind(i64::from(s.pulls))
+                    .bind(s.sum)
+                    .bind(s.sum_sq)
+                    .execute(&mut *tx)
+                    .await?;
+            }
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Restores statistics into `b`; rows outside its shape are an error.
+    pub async fn load_stats(&self, modality: &str, b: &mut Bandit) -> Result<(), StoreError> {
+        let rows = sqlx::query("SELECT context, arm, pulls, reward_sum, reward_sq_sum FROM bandit_stats WHERE modality = ?")
+            .bind(modality)
+            .fetch_all(&self.pool)
+            .await?;
+        for r in rows {
+            let (c, a, n): (i64, i64, i64) = (r.get(0), r.get(1), r.get(2));
+            let corrupt = || StoreError::Corrupt { table: "bandit_stats", reason: format!("context {c}, arm {a}, pulls {n}") };
+            let s = ArmStats { pulls: u32::try_from(n).map_err(|_| corrupt())?, sum: r.get(3), sum_sq: r.get(4) };
+            let c = u16::try_from(c).map_err(|_| corrupt())?;
+            let a = u16::try_from(a).map_err(|_| corrupt())?;
+            b.set_stats(c, a, s).map_err(|_| corrupt())?;
+        }
+        Ok(())
+    }
+
+    /// Appends decisions in one transaction; returns the id of the first.
+    pub async fn log_decisions(&self, run: RunId, modality: &str, ds: &[LoggedDecision]) -> Result<Option<i64>, StoreError> {
+        if ds.is_empty() {
+            return Ok(None);
+        }
+        let mut tx = self.pool.begin().await?;
+        let mut first = None;
+        for chunk in ds.chunks(ROWS_PER_INSERT) {
+            let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+                "INSERT INTO decisions (run_id, t_ns, modality, context, arm, propensity, reward, setting, clamped) ",
+            );
+            qb.push_values(chunk, |mut row, d| {
+                row.push_bind(run)
+                    .push_bind(d.at.0 as i64)
+                    .push_bind(modality)
+                    .push_bind(i64::from(d.context))
+                    .push_bind(i64::from(d.arm))
+                    .push_bind(d.propensity)
+                    .push_bind(d.reward)
+                    .push_bind(setting_json(&d.setting))
+                    .push_bind(d.clamped);
+            });
+            let last = qb.build().execute(&mut *tx).await?.last_insert_rowid();
+            first.get_or_insert(last - chunk.len() as i64 + 1);
+        }
+        tx.commit().await?;
+        Ok(first)
+    }
+
+    /// Sets the reward of a logged decision (rewards arrive after the decision, e.g. at lap end).
+    pub async fn set_reward(&self, decision: i64, reward: f64) -> Result<(), StoreError> {
+        sqlx::query("UPDATE decisions SET reward = ? WHERE id = ?").bind(reward).bind(decision).execute(&self.pool).await?;
+        Ok(())
+    }
+
+    /// The logged decisions of a modality (of one run, or all), oldest first, for off-policy scoring.
+    pub async fn decisions(&self, modality: &str, run: Option<RunId>) -> Result<Vec<DecisionRecord>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT t_ns, context, arm, propensity, reward FROM decisions WHERE modality = ? AND (? IS NULL OR run_id = ?) ORDER BY id",
+        )
+        .bind(modality)
+        .bind(run)
+        .bind(run)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.into_iter()
+            .map(|r| {
+                let (t, c, a): (i64, i64, i64) = (r.get(0), r.get(1), r.get(2));
+                Ok(DecisionRecord {
+                    at: Timestamp(t.max(0) as u64),
+                    context: u16::try_from(c).map_err(|_| StoreError::Corrupt { table: "decisions", reason: format!("context {c}") })?,
+                    arm: u16::try_from(a).map_err(|_| StoreError::Corrupt { table: "decisions", reason: format!("arm {a}") })?,
+                    propensity: r.get(3),
+                    reward: r.get(4),
+                })
+            })
+            .collect()
+    }
+}
+
+fn setting_json(s: &[u16]) -> String {
+    let mut out = String::with_capacity(2 + s.len() * 4);
+    out.push('[');
+    for (i, v) in s.iter().enumerate() {
+        if i > 0 {
+            out.push(',');
+        }
+        out.push_str(&v.to_string());
+    }
+    out.push(']');
+    out
+}

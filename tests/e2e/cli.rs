@@ -1,0 +1,121 @@
+//! The real `atid` binary: its subcommands, the main job on the embedded default, clear errors for
+//! bad config and bad readings, table export/import, and a clean stop on SIGTERM.
+
+use std::time::{Duration, Instant};
+
+use ati_e2e::{atid, text};
+
+#[test]
+fn help_lists_the_subcommands() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = atid(dir.path()).arg("--help").output().unwrap();
+    let (out, _) = text(&o);
+    assert!(o.status.success());
+    for cmd in ["serve", "check", "config", "enforce", "table", "ope"] {
+        assert!(out.contains(cmd), "`{cmd}` missing from --help:\n{out}");
+    }
+}
+
+#[test]
+fn serve_runs_on_the_embedded_default_and_logs_to_sqlite() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = atid(dir.path()).args(["serve", "--sim-time", "--duration", "30"]).output().unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    // 30 s at 30 fps; one L2 decision per 3 s lap.
+    assert!(out.contains("900 frames"), "{out}");
+    assert!(out.contains("10 L2 decisions"), "{out}");
+    assert!(dir.path().join("atid.db").exists(), "the embedded default stores to ./atid.db");
+    // The decisions are in the store and OPE reads them (no L3 yet, so no rewards to score).
+    let o = atid(dir.path()).arg("ope").output().unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["skipped"], 10);
+    // A second run with the same store is a replay: same counts, same settings.
+    let o2 = atid(dir.path()).args(["serve", "--sim-time", "--duration", "30"]).output().unwrap();
+    assert!(text(&o2).0.contains("900 frames"));
+}
+
+#[test]
+fn a_bad_config_names_file_and_key_and_exits_nonzero() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = atid(dir.path()).arg("config").output().unwrap();
+    let good = text(&o).0;
+    let bad = good.replace("tau_conf = 0.5", "tau_conf = 7");
+    std::fs::write(dir.path().join("bad.toml"), bad).unwrap();
+    let o = atid(dir.path()).args(["--config", "bad.toml", "check"]).output().unwrap();
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("bad.toml") && err.contains("router.tau_conf"), "{err}");
+    // A device spec that breaks monotonicity, named by file and key.
+    let spec = good.replace("embedded:sim-camera", "cam.toml");
+    std::fs::write(dir.path().join("c.toml"), spec).unwrap();
+    std::fs::write(dir.path().join("cam.toml"), "[device]\nname = \"x\"\nmodality = \"camera\"\n[knobs.iso]\nunit = \"iso\"\ngrid = { values = [100.0, 50.0] }\n").unwrap();
+    let o = atid(dir.path()).args(["--config", "c.toml", "check"]).output().unwrap();
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("cam.toml") && err.contains("knobs.iso.grid") && err.contains("strictly increasing"), "{err}");
+}
+
+#[test]
+fn enforce_reports_clamps_and_rejects_nan() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = atid(dir.path())
+        .args(["enforce", "--reading", "lux=5", "--reading", "acc=0", "--reading", "gyro=0", "--propose", "0,99"])
+        .output()
+        .unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["safe"], true);
+    assert_eq!(v["knobs"][0]["clamped"][0], "min");
+    assert_eq!(v["knobs"][1]["clamped"][0], "hardware");
+    let o = atid(dir.path()).args(["enforce", "--reading", "lux=NaN", "--reading", "acc=0", "--reading", "gyro=0"]).output().unwrap();
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("signal `lux` is not finite"), "{err}");
+}
+
+#[test]
+fn table_export_import_round_trip_and_shape_check() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut entries = vec![serde_json::Value::Null; 25];
+    entries[7] = serde_json::json!({"arm": 2, "value": 0.9, "visits": 30, "consolidated_at": 5});
+    let t = serde_json::json!({"contexts": 25, "arms": 9, "entries": entries});
+    std::fs::write(dir.path().join("t.json"), t.to_string()).unwrap();
+    let o = atid(dir.path()).args(["table", "import", "--file", "t.json"]).output().unwrap();
+    assert!(o.status.success(), "{}", text(&o).1);
+    let o = atid(dir.path()).args(["table", "show"]).output().unwrap();
+    assert!(text(&o).0.contains("context   7 [1, 2]: arm 2 [-1, 1], value 0.900"), "{}", text(&o).0);
+    let o = atid(dir.path()).args(["table", "export", "--out", "back.json"]).output().unwrap();
+    assert!(o.status.success());
+    let back: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("back.json")).unwrap()).unwrap();
+    assert_eq!(back, t);
+    // Wrong shape: refused with the reason, store unchanged.
+    std::fs::write(dir.path().join("bad.json"), t.to_string().replace("\"arm\":2", "\"arm\":12")).unwrap();
+    let o = atid(dir.path()).args(["table", "import", "--file", "bad.json"]).output().unwrap();
+    assert!(!o.status.success());
+    assert!(text(&o).1.contains("arm 12 is out of range"), "{}", text(&o).1);
+    let o = atid(dir.path()).args(["table", "show"]).output().unwrap();
+    assert!(text(&o).0.contains("1 of 25 contexts consolidated"));
+}
+
+#[test]
+fn sigterm_stops_serve_cleanly_and_flushes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = atid(dir.path()).arg("serve").spawn().unwrap();
+    // Wait until the store exists (the daemon is up), bounded.
+    let start = Instant::now();
+    while !dir.path().join("atid.db").exists() && start.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(400));
+    let pid = child.id().to_string();
+    assert!(std::process::Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    let status = child.wait().unwrap();
+    assert!(status.success(), "exit status {status:?}");
+    let o = atid(dir.path()).arg("ope").output().unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text(&o).0).unwrap();
+    assert!(v["skipped"].as_u64().unwrap() >= 1, "the open episode was flushed on stop: {v}");
+}
