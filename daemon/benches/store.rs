@@ -8,7 +8,6 @@ fn store(c: &mut Criterion) {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let store = rt.block_on(Store::open(&dir.path().join("bench.db"))).unwrap();
-    let run = rt.block_on(store.begin_run("bench", None, "{}")).unwrap();
     let rows: Vec<LoggedDecision> = (0..10_000u64)
         .map(|i| LoggedDecision {
             at: Timestamp(i * 33_333_333),
@@ -22,8 +21,20 @@ fn store(c: &mut Criterion) {
         .collect();
     let mut g = c.benchmark_group("store");
     g.sample_size(20);
+    // Each iteration is a new run appending 10k decisions, as a daemon does (the log grows).
     g.bench_function("log_10k_decisions", |b| {
-        b.to_async(&rt).iter(|| async { store.log_decisions(run, "camera", &rows).await.unwrap() })
+        b.iter_custom(|iters| {
+            rt.block_on(async {
+                let mut total = std::time::Duration::ZERO;
+                for _ in 0..iters {
+                    let run = store.begin_run("bench", None, "{}").await.unwrap();
+                    let t = std::time::Instant::now();
+                    store.log_decisions(run, "camera", &rows).await.unwrap();
+                    total += t.elapsed();
+                }
+                total
+            })
+        })
     });
     g.finish();
 }

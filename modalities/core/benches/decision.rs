@@ -52,6 +52,19 @@ fn decision(c: &mut Criterion) {
             })
         });
     }
+    // The goal's unit: L2 select (context + arm) and L1 enforce of baseline + offsets, with the
+    // rule's baseline already computed for the frame (it is shared by every proposal of a frame).
+    let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::default(), 1).unwrap();
+    let baselines: Vec<_> = readings.iter().map(|r| reflex.baseline(r, None)).collect();
+    g.bench_function("l2_select_plus_l1_enforce", |b| {
+        b.iter(|| {
+            i = (i + 1) & 63;
+            let r = &readings[i];
+            let ch = l2.bandit.select(l2.contexts.context(r));
+            let p = baselines[i].offset(l2.arms.knobs(), l2.arms.offsets(ch.arm));
+            black_box(env.enforce(&p, r, None))
+        })
+    });
     let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::Thompson { prior_mean: 0.5, prior_sd: 0.5, propensity_draws: 64 }, 1).unwrap();
     g.bench_function("l1_l2_thompson_64_propensity_draws", |b| {
         b.iter(|| {

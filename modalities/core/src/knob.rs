@@ -82,6 +82,7 @@ impl Grid {
         Ok(Self { values })
     }
 
+    #[inline]
     pub fn len(&self) -> usize {
         self.values.len()
     }
@@ -91,29 +92,36 @@ impl Grid {
     pub fn values(&self) -> &[f64] {
         &self.values
     }
+    #[inline]
     pub fn min(&self) -> f64 {
         self.values[0]
     }
+    #[inline]
     pub fn max(&self) -> f64 {
         self.values[self.values.len() - 1]
     }
+    #[inline]
     pub fn last_index(&self) -> u16 {
         (self.values.len() - 1) as u16
     }
     /// The value at `idx`, clipped to the grid.
+    #[inline]
     pub fn value(&self, idx: u16) -> f64 {
         self.values[usize::from(idx).min(self.values.len() - 1)]
     }
     /// Clips any signed index into the grid.
+    #[inline]
     pub fn clip(&self, idx: i32) -> u16 {
         idx.clamp(0, i32::from(self.last_index())) as u16
     }
     /// `idx + delta`, clipped to the hardware range.
+    #[inline]
     pub fn offset(&self, idx: u16, delta: i32) -> u16 {
         self.clip(i32::from(idx).saturating_add(delta))
     }
     /// The grid index nearest to `v` (ties go to the lower index; comparison in log space for
     /// geometric-looking positive grids would differ only at exact midpoints).
+    #[inline]
     pub fn nearest(&self, v: f64) -> u16 {
         let i = self.ceil_index(v);
         if i == 0 {
@@ -124,14 +132,27 @@ impl Grid {
         if v - lo <= hi - v { i - 1 } else { i }
     }
     /// Smallest index whose value is `>= v` (the last index if none is).
+    #[inline]
     pub fn ceil_index(&self, v: f64) -> u16 {
-        let i = self.values.partition_point(|x| *x < v);
+        let i = count_where(&self.values, |x| x < v);
         i.min(self.values.len() - 1) as u16
     }
     /// Largest index whose value is `<= v` (index 0 if none is).
+    #[inline]
     pub fn floor_index(&self, v: f64) -> u16 {
-        let i = self.values.partition_point(|x| *x <= v);
+        let i = count_where(&self.values, |x| x <= v);
         i.saturating_sub(1) as u16
+    }
+}
+
+/// How many of the sorted `xs` satisfy a prefix predicate. Grids are short: a branch-free count
+/// (which vectorises) beats a binary search whose branches the predictor cannot learn.
+#[inline]
+fn count_where(xs: &[f64], pred: impl Fn(f64) -> bool) -> usize {
+    if xs.len() <= 64 {
+        xs.iter().map(|x| usize::from(pred(*x))).sum()
+    } else {
+        xs.partition_point(|x| pred(*x))
     }
 }
 
@@ -164,21 +185,26 @@ impl Setting {
         idx[..indices.len()].copy_from_slice(indices);
         Some(Self { len: indices.len() as u8, idx })
     }
+    #[inline]
     pub fn zeros(len: usize) -> Self {
         Self { len: len.min(MAX_KNOBS) as u8, idx: [0; MAX_KNOBS] }
     }
+    #[inline]
     pub fn len(&self) -> usize {
         usize::from(self.len)
     }
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
+    #[inline]
     pub fn indices(&self) -> &[u16] {
         &self.idx[..usize::from(self.len)]
     }
+    #[inline]
     pub fn get(&self, knob: usize) -> u16 {
         self.idx[knob]
     }
+    #[inline]
     pub(crate) fn set(&mut self, knob: usize, v: u16) {
         self.idx[knob] = v;
     }

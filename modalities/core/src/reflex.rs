@@ -66,6 +66,7 @@ pub struct CameraTargets {
 }
 
 impl CameraExposure {
+    #[inline]
     pub fn targets(&self, r: &Readings) -> CameraTargets {
         let motion = self.t_safe_acc.map.eval(r.get(self.t_safe_acc.signal)).min(self.t_safe_gyro.map.eval(r.get(self.t_safe_gyro.signal)));
         let lux = r.get(self.lux);

@@ -67,6 +67,7 @@ impl Arms {
         self.len == 0
     }
     /// The knobs the offsets apply to (indices into the envelope's knobs).
+    #[inline]
     pub fn knobs(&self) -> &[usize] {
         &self.knobs
     }

@@ -108,8 +108,24 @@ pub struct Bandit {
     strategy: Strategy,
     mode: Mode,
     stats: Vec<ArmStats>,
+    /// Per context, kept current by `update`: total pulls and the greedy arm.
+    totals: Vec<u32>,
+    greedy: Vec<u16>,
+    /// ε-greedy's current exploration rate per context (unused by other strategies).
+    epsilon: Vec<f64>,
     table: LookupTable,
     rng: Rng,
+}
+
+/// ε-greedy's exploration rate after `n` pulls of a context.
+fn epsilon_after(s: &Strategy, n: u32) -> f64 {
+    match *s {
+        Strategy::EpsilonGreedy { epsilon, decay, min_epsilon } => {
+            let eps = if decay > 0.0 { epsilon / (1.0 + f64::from(n) / decay) } else { epsilon };
+            eps.max(min_epsilon).clamp(0.0, 1.0)
+        }
+        _ => 0.0,
+    }
 }
 
 impl Bandit {
@@ -123,6 +139,9 @@ impl Bandit {
             strategy,
             mode: Mode::Learn,
             stats: vec![ArmStats::default(); usize::from(contexts) * usize::from(arms)],
+            totals: vec![0; usize::from(contexts)],
+            greedy: vec![zero_arm.min(arms - 1); usize::from(contexts)],
+            epsilon: vec![epsilon_after(&strategy, 0); usize::from(contexts)],
             table: LookupTable::empty(contexts, arms),
             rng: Rng::seed(seed),
         }
@@ -154,6 +173,11 @@ impl Bandit {
     }
     pub fn reset(&mut self) {
         self.stats.iter_mut().for_each(|s| *s = ArmStats::default());
+        self.totals.iter_mut().for_each(|t| *t = 0);
+        let z = self.zero_arm;
+        self.greedy.iter_mut().for_each(|g| *g = z);
+        let e0 = epsilon_after(&self.strategy, 0);
+        self.epsilon.iter_mut().for_each(|e| *e = e0);
         self.table = LookupTable::empty(self.contexts, self.arms);
     }
     /// The statistics of context `c`, one per arm.
@@ -166,7 +190,25 @@ impl Bandit {
     pub fn set_stats(&mut self, c: u16, arm: u16, s: ArmStats) -> Result<(), UpdateError> {
         let i = self.index(c, arm)?;
         self.stats[i] = s;
+        self.refresh(c);
         Ok(())
+    }
+
+    /// Recomputes the cached total and greedy arm of context `c`.
+    fn refresh(&mut self, c: u16) {
+        let st = self.stats(c);
+        let total = st.iter().map(|s| s.pulls).sum();
+        let mut best = self.zero_arm;
+        let mut best_v = f64::NEG_INFINITY;
+        for (a, s) in st.iter().enumerate() {
+            if s.pulls > 0 && s.mean() > best_v {
+                best_v = s.mean();
+                best = a as u16;
+            }
+        }
+        self.totals[usize::from(c)] = total;
+        self.greedy[usize::from(c)] = best;
+        self.epsilon[usize::from(c)] = epsilon_after(&self.strategy, total);
     }
 
     fn index(&self, c: u16, arm: u16) -> Result<usize, UpdateError> {
@@ -182,16 +224,7 @@ impl Bandit {
     /// The arm with the highest mean among tried arms (lowest index on ties; the zero arm if none).
     #[inline]
     pub fn greedy(&self, c: u16) -> u16 {
-        let st = self.stats(c);
-        let mut best = self.zero_arm;
-        let mut best_v = f64::NEG_INFINITY;
-        for (a, s) in st.iter().enumerate() {
-            if s.pulls > 0 && s.mean() > best_v {
-                best_v = s.mean();
-                best = a as u16;
-            }
-        }
-        best
+        self.greedy[usize::from(c.min(self.contexts - 1))]
     }
 
     /// Chooses an arm for context `c` (clipped into range).
@@ -206,10 +239,8 @@ impl Bandit {
         }
         let k = u32::from(self.arms);
         match self.strategy {
-            Strategy::EpsilonGreedy { epsilon, decay, min_epsilon } => {
-                let n: u32 = self.stats(c).iter().map(|s| s.pulls).sum();
-                let eps = if decay > 0.0 { epsilon / (1.0 + f64::from(n) / decay) } else { epsilon };
-                let eps = eps.max(min_epsilon).clamp(0.0, 1.0);
+            Strategy::EpsilonGreedy { .. } => {
+                let eps = self.epsilon[usize::from(c)];
                 let greedy = self.greedy(c);
                 let arm = if self.rng.f64() < eps { self.rng.below(k) as u16 } else { greedy };
                 let uniform = eps / f64::from(k);
@@ -285,6 +316,7 @@ impl Bandit {
         s.pulls += 1;
         s.sum += reward;
         s.sum_sq += reward * reward;
+        self.refresh(c);
         Ok(())
     }
 

@@ -33,7 +33,7 @@ impl Dim {
         let mut best = 0u16;
         for (s, e) in self.signals.iter().zip(&self.edges) {
             let x = r.get(*s);
-            let b = e.partition_point(|edge| *edge <= x) as u16;
+            let b = e.iter().map(|edge| u16::from(*edge <= x)).sum::<u16>();
             best = best.max(b);
         }
         best

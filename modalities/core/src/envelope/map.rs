@@ -17,6 +17,8 @@ pub enum Trend {
 pub struct PiecewiseLinear {
     xs: Vec<f64>,
     ys: Vec<f64>,
+    /// `slopes[i]` is the slope of the segment ending at breakpoint `i` (`slopes[0]` unused).
+    slopes: Vec<f64>,
     trend: Trend,
 }
 
@@ -57,7 +59,20 @@ impl PiecewiseLinear {
                 ));
             }
         }
-        Ok(Self { xs: points.iter().map(|p| p[0]).collect(), ys: points.iter().map(|p| p[1]).collect(), trend })
+        let mut m = Self {
+            xs: points.iter().map(|p| p[0]).collect(),
+            ys: points.iter().map(|p| p[1]).collect(),
+            slopes: Vec::new(),
+            trend,
+        };
+        m.update_slopes();
+        Ok(m)
+    }
+
+    fn update_slopes(&mut self) {
+        self.slopes = (0..self.xs.len())
+            .map(|i| if i == 0 { 0.0 } else { (self.ys[i] - self.ys[i - 1]) / (self.xs[i] - self.xs[i - 1]) })
+            .collect();
     }
 
     pub fn trend(&self) -> Trend {
@@ -72,9 +87,11 @@ impl PiecewiseLinear {
     /// Scales every y (unit conversion).
     pub(crate) fn scale_y(&mut self, k: f64) {
         self.ys.iter_mut().for_each(|y| *y *= k);
+        self.update_slopes();
     }
     pub(crate) fn scale_x(&mut self, k: f64) {
         self.xs.iter_mut().for_each(|x| *x *= k);
+        self.update_slopes();
     }
     pub fn y_min(&self) -> f64 {
         self.ys.iter().copied().fold(f64::INFINITY, f64::min)
@@ -98,8 +115,7 @@ impl PiecewiseLinear {
         while self.xs[i] < x {
             i += 1;
         }
-        let (x0, x1, y0, y1) = (self.xs[i - 1], self.xs[i], self.ys[i - 1], self.ys[i]);
-        y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+        self.ys[i - 1] + self.slopes[i] * (x - self.xs[i - 1])
     }
 }
 

@@ -81,9 +81,11 @@ pub struct Readings {
 }
 
 impl Readings {
+    #[inline]
     pub fn get(&self, signal: usize) -> f64 {
         self.v[signal]
     }
+    #[inline]
     pub fn values(&self) -> &[f64] {
         &self.v[..usize::from(self.len)]
     }
@@ -98,6 +100,7 @@ pub struct Proposal {
 }
 
 impl Proposal {
+    #[inline]
     pub fn new(indices: &[i32]) -> Option<Self> {
         if indices.len() > MAX_KNOBS {
             return None;
@@ -106,6 +109,7 @@ impl Proposal {
         idx[..indices.len()].copy_from_slice(indices);
         Some(Self { len: indices.len() as u8, idx })
     }
+    #[inline]
     pub fn from_setting(s: &Setting) -> Self {
         let mut idx = [0; MAX_KNOBS];
         for (d, i) in idx.iter_mut().zip(s.indices()) {
@@ -113,10 +117,12 @@ impl Proposal {
         }
         Self { len: s.len() as u8, idx }
     }
+    #[inline]
     pub fn indices(&self) -> &[i32] {
         &self.idx[..usize::from(self.len)]
     }
     /// Adds `delta[k]` to knob `knob_ids[k]` (L2's local offsets).
+    #[inline]
     pub fn offset(mut self, knob_ids: &[usize], delta: &[i8]) -> Self {
         for (k, d) in knob_ids.iter().zip(delta) {
             if let Some(v) = self.idx.get_mut(*k) {
@@ -145,6 +151,7 @@ pub struct Enforced {
 }
 
 impl Enforced {
+    #[inline]
     pub fn setting(&self) -> &Setting {
         &self.setting
     }
@@ -165,9 +172,11 @@ pub struct Enforcement {
 }
 
 impl Enforcement {
+    #[inline]
     pub fn setting(&self) -> Setting {
         self.enforced.setting
     }
+    #[inline]
     pub fn was_clamped(&self) -> bool {
         self.clamped.iter().any(|c| *c != 0)
     }
@@ -441,6 +450,7 @@ impl Envelope {
     }
 
     /// Every knob at its default index.
+    #[inline]
     pub fn defaults(&self) -> Setting {
         let mut s = Setting::zeros(self.knobs.len());
         for (k, knob) in self.knobs.iter().enumerate() {
@@ -527,7 +537,7 @@ impl Envelope {
         }
         let mut violations = 0u8;
         for (si, l) in self.limits.iter().enumerate() {
-            if let Some(l) = l {
+            if let Some(l) = l.as_ref() {
                 let x = r.get(si);
                 if x > l.max || x < l.min {
                     violations |= 1 << si;
