@@ -186,6 +186,6 @@ fn camera_l2_has_25_contexts_and_9_arms() {
     assert_eq!(l2.contexts.decompose(l2.contexts.context(&still_dark)), vec![0, 0]);
     assert_eq!(l2.contexts.decompose(l2.contexts.context(&shaky_bright)), vec![4, 4]);
     // Edge values fall in the upper bin.
-    let edge = env.readings_named(&[("lux", 15.0), ("acc", 0.3), ("gyro", 0.0)]).unwrap();
+    let edge = env.readings_named(&[("lux", 20.0), ("acc", 0.3), ("gyro", 0.0)]).unwrap();
     assert_eq!(l2.contexts.decompose(l2.contexts.context(&edge)), vec![1, 2]);
 }

@@ -377,6 +377,16 @@ impl Envelope {
         })
     }
 
+    /// The same device with only its hardware limits: grids, no context bounds, slew or limits.
+    /// What a vendor's own auto mode is held to (the baselines), still through `enforce`.
+    pub fn hardware_only(&self) -> Envelope {
+        let mut e = self.clone();
+        e.rules = vec![KnobRules::default(); e.knobs.len()];
+        e.limits = vec![None; e.signals.len()];
+        e.id = fingerprint(&format!("hardware-only:{:016x}", self.id));
+        e
+    }
+
     pub fn device(&self) -> &str {
         &self.device
     }

@@ -1,0 +1,333 @@
+//! L3 (and the in-process L4): ImageNet classification with EfficientNet-Lite0 through ONNX Runtime
+//! (`ort`, load-dynamic). Preprocessing as the model was trained: resize the short side to 256,
+//! centre-crop 224, value = (pixel − 127) / 128, NCHW RGB.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use ort::session::Session;
+use ort::value::TensorRef;
+
+use crate::photo::Frame;
+
+pub const INPUT: usize = 224;
+const RESIZE: f32 = 256.0;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error(
+        "ONNX Runtime not found: set ORT_DYLIB_PATH to libonnxruntime.so (1.32), or run `./dev setup`, which installs it into .venv from PyPI (looked in: {0})"
+    )]
+    RuntimeMissing(String),
+    #[error("cannot load ONNX Runtime from {path}: {reason}")]
+    Runtime { path: String, reason: String },
+    #[error("model file {0} not found")]
+    ModelMissing(String),
+    #[error("cannot load model {path}: {reason}")]
+    Model { path: String, reason: String },
+    #[error("model {path} is not an ImageNet classifier of the expected shape: {reason}")]
+    WrongModel { path: String, reason: String },
+    #[error("label file {path}: {reason}")]
+    Labels { path: String, reason: String },
+    #[error("inference failed: {0}")]
+    Inference(String),
+}
+
+/// Where `libonnxruntime.so` is: `ORT_DYLIB_PATH`, else the project's `.venv` (found from the
+/// working directory, the executable's ancestors, or the source tree).
+pub fn find_onnxruntime() -> Result<PathBuf, ModelError> {
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        return Ok(PathBuf::from(p));
+    }
+    let mut roots: Vec<PathBuf> = Vec::new();
+    if let Ok(cwd) = std::env::current_dir() {
+        roots.extend(cwd.ancestors().map(Path::to_path_buf));
+    }
+    if let Ok(exe) = std::env::current_exe() {
+        roots.extend(exe.ancestors().map(Path::to_path_buf));
+    }
+    roots.push(PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../..")));
+    let mut looked = Vec::new();
+    for r in &roots {
+        let lib = r.join(".venv/lib");
+        looked.push(lib.display().to_string());
+        let Ok(pys) = std::fs::read_dir(&lib) else { continue };
+        for py in pys.flatten() {
+            let capi = py.path().join("site-packages/onnxruntime/capi");
+            let Ok(files) = std::fs::read_dir(&capi) else { continue };
+            for f in files.flatten() {
+                let name = f.file_name().to_string_lossy().into_owned();
+                if name.starts_with("libonnxruntime.so") {
+                    return Ok(f.path());
+                }
+            }
+        }
+    }
+    looked.dedup();
+    Err(ModelError::RuntimeMissing(looked.into_iter().take(4).collect::<Vec<_>>().join(", ")))
+}
+
+static ENV: OnceLock<ort::environment::Environment> = OnceLock::new();
+
+/// The process-wide ONNX Runtime environment (loaded once).
+pub fn environment() -> Result<&'static ort::environment::Environment, ModelError> {
+    if let Some(e) = ENV.get() {
+        return Ok(e);
+    }
+    let path = find_onnxruntime()?;
+    let p = path.display().to_string();
+    let env = ort::init_from(&path)
+        .map_err(|e| ModelError::Runtime { path: p.clone(), reason: e.to_string() })?
+        .with_name("ati")
+        .build()
+        .map_err(|e| ModelError::Runtime { path: p, reason: e.to_string() })?;
+    Ok(ENV.get_or_init(|| env))
+}
+
+/// One prediction: the top class and its softmax probability.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Prediction {
+    pub class: usize,
+    pub confidence: f32,
+}
+
+/// An ImageNet classifier session.
+pub struct Classifier {
+    session: Session,
+    labels: Vec<String>,
+    input: String,
+    output: String,
+}
+
+impl Classifier {
+    /// Loads `model` (ONNX, input [N,3,224,224], output [N,C]) and `labels` (C lines).
+    pub fn load(model: &Path, labels: &Path, threads: usize) -> Result<Self, ModelError> {
+        let mp = model.display().to_string();
+        if !model.exists() {
+            return Err(ModelError::ModelMissing(mp));
+        }
+        let labels_text = std::fs::read_to_string(labels)
+            .map_err(|e| ModelError::Labels { path: labels.display().to_string(), reason: e.to_string() })?;
+        let labels: Vec<String> = labels_text.lines().map(str::to_string).filter(|l| !l.is_empty()).collect();
+        let env = environment()?;
+        let err = |e: String| ModelError::Model { path: mp.clone(), reason: e };
+        let session = Session::builder(env)
+            .map_err(|e| err(e.to_string()))?
+            .with_intra_threads(threads.max(1))
+            .map_err(|e| err(e.to_string()))?
+            .with_inter_threads(1)
+            .map_err(|e| err(e.to_string()))?
+            .commit_from_file(model)
+            .map_err(|e| err(e.to_string()))?;
+        let wrong = |reason: String| ModelError::WrongModel { path: mp.clone(), reason };
+        let (Some(inp), Some(out)) = (session.inputs().first(), session.outputs().first()) else {
+            return Err(wrong("no inputs or outputs".into()));
+        };
+        let in_shape = inp.dtype().tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
+        if in_shape.len() != 4 || in_shape[1..] != [3, INPUT as i64, INPUT as i64] {
+            return Err(wrong(format!("input `{}` has shape {in_shape:?}, expected [N, 3, 224, 224]", inp.name())));
+        }
+        let out_shape = out.dtype().tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
+        if out_shape.len() != 2 || out_shape[1] != labels.len() as i64 {
+            return Err(wrong(format!("output `{}` has shape {out_shape:?}, expected [N, {}] (one per label)", out.name(), labels.len())));
+        }
+        let (input, output) = (inp.name().to_string(), out.name().to_string());
+        Ok(Self { session, labels, input, output })
+    }
+
+    pub fn labels(&self) -> &[String] {
+        &self.labels
+    }
+    pub fn classes(&self) -> usize {
+        self.labels.len()
+    }
+
+    /// Softmax probabilities for `n` preprocessed images in `batch` (n × 3 × 224 × 224).
+    pub fn probabilities(&mut self, batch: &[f32], n: usize) -> Result<Vec<f32>, ModelError> {
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        if batch.len() != n * 3 * INPUT * INPUT {
+            return Err(ModelError::Inference(format!("batch of {} values is not {n} images", batch.len())));
+        }
+        let t = TensorRef::from_array_view(([n, 3, INPUT, INPUT], batch)).map_err(|e| ModelError::Inference(e.to_string()))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![self.input.as_str() => t])
+            .map_err(|e| ModelError::Inference(e.to_string()))?;
+        let (_, logits) = outputs[self.output.as_str()]
+            .try_extract_tensor::<f32>()
+            .map_err(|e| ModelError::Inference(e.to_string()))?;
+        let c = self.labels.len();
+        if logits.len() != n * c {
+            return Err(ModelError::Inference(format!("got {} logits for {n} images of {c} classes", logits.len())));
+        }
+        let mut probs = logits.to_vec();
+        for row in probs.chunks_exact_mut(c) {
+            softmax(row);
+        }
+        Ok(probs)
+    }
+
+    /// Top-1 of each of `n` images.
+    pub fn classify(&mut self, batch: &[f32], n: usize) -> Result<Vec<Prediction>, ModelError> {
+        let c = self.labels.len();
+        Ok(self.probabilities(batch, n)?.chunks_exact(c).map(top1).collect())
+    }
+}
+
+pub fn softmax(row: &mut [f32]) {
+    let m = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut s = 0.0;
+    for v in row.iter_mut() {
+        *v = (*v - m).exp();
+        s += *v;
+    }
+    row.iter_mut().for_each(|v| *v /= s);
+}
+
+pub fn top1(p: &[f32]) -> Prediction {
+    let (class, confidence) = p.iter().copied().enumerate().fold((0, f32::NEG_INFINITY), |b, (i, v)| if v > b.1 { (i, v) } else { b });
+    Prediction { class, confidence }
+}
+
+/// A region of a frame to classify: `side`×`side` source pixels at (x, y), optionally mirrored.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct View {
+    pub x: f32,
+    pub y: f32,
+    pub side: f32,
+    pub flip: bool,
+}
+
+impl View {
+    /// The model's own preprocessing: short side → 256, centre crop 224.
+    pub fn centre(width: usize, height: usize) -> View {
+        let short = width.min(height) as f32;
+        let side = short * INPUT as f32 / RESIZE;
+        View { x: (width as f32 - side) / 2.0, y: (height as f32 - side) / 2.0, side, flip: false }
+    }
+}
+
+/// Resampling weights of a triangle filter (PIL's antialiased bilinear): for each of `n_out`
+/// outputs starting at source coordinate `start` with `scale` source pixels per output, the first
+/// source index and the normalised weights. The support widens with the scale when downscaling.
+fn tent_weights(start: f32, scale: f32, n_out: usize, n_src: usize) -> Vec<(usize, Vec<f32>)> {
+    let support = scale.max(1.0);
+    (0..n_out)
+        .map(|o| {
+            let c = start + (o as f32 + 0.5) * scale;
+            let lo = (c - support).floor() as i64;
+            let hi = (c + support).ceil() as i64;
+            let mut first = None;
+            let mut ws = Vec::with_capacity((hi - lo) as usize);
+            let mut total = 0.0;
+            for i in lo..hi {
+                let d = ((i as f32 + 0.5 - c) / support).abs();
+                let w = (1.0 - d).max(0.0);
+                if w <= 0.0 && first.is_none() {
+                    continue;
+                }
+                first.get_or_insert(i);
+                ws.push(w);
+                total += w;
+            }
+            while ws.last() == Some(&0.0) {
+                ws.pop();
+            }
+            ws.iter_mut().for_each(|w| *w /= total.max(f32::MIN_POSITIVE));
+            let first = first.unwrap_or(lo);
+            // Edge extension: fold out-of-range taps onto the border pixels.
+            let mut folded = vec![0.0f32; 0];
+            let base = first.clamp(0, n_src as i64 - 1) as usize;
+            for (k, w) in ws.iter().enumerate() {
+                let idx = (first + k as i64).clamp(0, n_src as i64 - 1) as usize;
+                let off = idx - base.min(idx);
+                if folded.len() <= off {
+                    folded.resize(off + 1, 0.0);
+                }
+                folded[off] += w;
+            }
+            (base, folded)
+        })
+        .collect()
+}
+
+/// Writes view `v` of `frame` as one CHW input (3 × 224 × 224) into `out`, resampled with a
+/// triangle filter (antialiased when downscaling, like PIL's bilinear resize).
+pub fn preprocess(frame: &Frame, v: View, out: &mut [f32]) {
+    let (w, h) = (frame.width, frame.height);
+    let plane = INPUT * INPUT;
+    let scale = v.side / INPUT as f32;
+    let wx = tent_weights(v.x, scale, INPUT, w);
+    let wy = tent_weights(v.y, scale, INPUT, h);
+    let y_lo = wy.iter().map(|(b, _)| *b).min().unwrap_or(0);
+    let y_hi = wy.iter().map(|(b, ws)| b + ws.len()).max().unwrap_or(0).min(h);
+    // Horizontal pass over the rows the view needs.
+    let rows = y_hi - y_lo;
+    let mut tmp = vec![0.0f32; rows * INPUT * 3];
+    for (r, y) in (y_lo..y_hi).enumerate() {
+        let src = &frame.rgb[y * w * 3..(y + 1) * w * 3];
+        for (ox, (b, ws)) in wx.iter().enumerate() {
+            let mut acc = [0.0f32; 3];
+            for (k, wt) in ws.iter().enumerate() {
+                let i = (b + k).min(w - 1) * 3;
+                acc[0] += wt * f32::from(src[i]);
+                acc[1] += wt * f32::from(src[i + 1]);
+                acc[2] += wt * f32::from(src[i + 2]);
+            }
+            let oxx = if v.flip { INPUT - 1 - ox } else { ox };
+            tmp[(r * INPUT + oxx) * 3..(r * INPUT + oxx) * 3 + 3].copy_from_slice(&acc);
+        }
+    }
+    // Vertical pass, normalising into CHW.
+    for (oy, (b, ws)) in wy.iter().enumerate() {
+        for ox in 0..INPUT {
+            let mut acc = [0.0f32; 3];
+            for (k, wt) in ws.iter().enumerate() {
+                let r = (b + k).min(y_hi - 1) - y_lo;
+                let t = &tmp[(r * INPUT + ox) * 3..(r * INPUT + ox) * 3 + 3];
+                acc[0] += wt * t[0];
+                acc[1] += wt * t[1];
+                acc[2] += wt * t[2];
+            }
+            for c in 0..3 {
+                out[c * plane + oy * INPUT + ox] = (acc[c] - 127.0) / 128.0;
+            }
+        }
+    }
+}
+
+/// Test-time augmentation views: the centre view, four offset crops at 7/8 of its size, and the
+/// mirror of each (10 views).
+pub fn tta_views(width: usize, height: usize) -> Vec<View> {
+    let c = View::centre(width, height);
+    let small = c.side * 0.875;
+    let d = c.side - small;
+    let mut v = vec![c];
+    for (dx, dy) in [(0.0, 0.0), (d, 0.0), (0.0, d), (d, d)] {
+        v.push(View { x: c.x + dx, y: c.y + dy, side: small, flip: false });
+    }
+    let mirrored: Vec<View> = v.iter().map(|x| View { flip: true, ..*x }).collect();
+    v.extend(mirrored);
+    v
+}
+
+/// The in-process L4: the same network on a full-resolution capture, averaged over TTA views.
+pub fn classify_tta(model: &mut Classifier, frame: &Frame, scratch: &mut Vec<f32>) -> Result<Prediction, ModelError> {
+    let views = tta_views(frame.width, frame.height);
+    let one = 3 * INPUT * INPUT;
+    scratch.resize(views.len() * one, 0.0);
+    for (i, v) in views.iter().enumerate() {
+        preprocess(frame, *v, &mut scratch[i * one..(i + 1) * one]);
+    }
+    let probs = model.probabilities(scratch, views.len())?;
+    let c = model.classes();
+    let mut mean = vec![0.0f32; c];
+    for row in probs.chunks_exact(c) {
+        for (m, p) in mean.iter_mut().zip(row) {
+            *m += p / views.len() as f32;
+        }
+    }
+    Ok(top1(&mean))
+}

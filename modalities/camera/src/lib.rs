@@ -1,0 +1,23 @@
+//! # ati-camera — the camera modality
+//!
+//! - [`sensor`]: a physics-grounded phone-camera simulator (photo-electrons, shot and read noise,
+//!   gain, full well, ADC, sRGB; motion blur from rotation and parallax).
+//! - [`photo`]: photos as linear radiance; frames as 8-bit sRGB.
+//! - [`scene`]: scene sets (`scenes.toml`).
+//! - [`track`]: the closed-track lap scenario of §4.1 (IMU, light sensor, object in view).
+//! - [`ae`]: the phone baselines, auto exposure and EIS.
+//! - [`quality`]: the camera's quality vector.
+//! - [`classifier`]: L3 (EfficientNet-Lite0 through ONNX Runtime) and the in-process L4 (TTA on the
+//!   full-resolution capture).
+//! - [`device`]: the simulated camera as a [`ati_core::SensorControl`] backend.
+//! - [`experiment`]: laps under each sensing strategy, for `atid bench laps`.
+
+pub mod ae;
+pub mod classifier;
+pub mod device;
+pub mod experiment;
+pub mod photo;
+pub mod quality;
+pub mod scene;
+pub mod sensor;
+pub mod track;

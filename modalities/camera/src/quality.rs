@@ -1,0 +1,74 @@
+//! The camera's quality vector: variance of the Laplacian of the 2×-downsampled grayscale frame
+//! (raw, on the 8-bit scale, and normalised to [0, 1]), saturation and dark ratios, mean luminance,
+//! and the illuminance estimated from the frame and its exposure.
+
+use ati_core::{Metric, QualityVector};
+
+use crate::photo::{Frame, srgb_to_linear};
+use crate::sensor::{Capture, SensorModel};
+
+/// Laplacian variance at which the normalised sharpness reaches 1 (log scale in between).
+pub const SHARPNESS_FULL_SCALE: f64 = 1000.0;
+
+/// Computes the QV of `frame`, taken with `capture`, reusing `scratch` for the grayscale buffer.
+pub fn quality(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut Vec<f32>) -> QualityVector {
+    let (w, h) = (frame.width, frame.height);
+    let (dw, dh) = (w / 2, h / 2);
+    scratch.clear();
+    scratch.resize(dw * dh, 0.0);
+    let rgb = &frame.rgb;
+    let (mut sat, mut dark, mut lin_sum) = (0u32, 0u32, 0.0f64);
+    // Luma on the 8-bit scale (BT.601 weights ×1024), 2×2 box-downsampled.
+    for y in 0..dh {
+        let r0 = (2 * y) * w * 3;
+        let r1 = (2 * y + 1) * w * 3;
+        for x in 0..dw {
+            let mut acc = 0u32;
+            for o in [r0 + 6 * x, r0 + 6 * x + 3, r1 + 6 * x, r1 + 6 * x + 3] {
+                let (r, g, b) = (u32::from(rgb[o]), u32::from(rgb[o + 1]), u32::from(rgb[o + 2]));
+                acc += 306 * r + 601 * g + 117 * b;
+                sat += u32::from(r >= 250 || g >= 250 || b >= 250);
+                dark += u32::from(r.max(g).max(b) <= 5);
+            }
+            let luma = acc as f32 / 4096.0;
+            scratch[y * dw + x] = luma;
+            lin_sum += f64::from(srgb_to_linear(luma as u8));
+        }
+    }
+    let n_full = (4 * dw * dh).max(1) as f64;
+    // 4-neighbour Laplacian over the interior.
+    let (mut s, mut s2, mut n) = (0.0f64, 0.0f64, 0u32);
+    for y in 1..dh.saturating_sub(1) {
+        let row = &scratch[y * dw..(y + 1) * dw];
+        let up = &scratch[(y - 1) * dw..y * dw];
+        let dn = &scratch[(y + 1) * dw..(y + 2) * dw];
+        let (mut rs, mut rs2) = (0.0f32, 0.0f32);
+        for x in 1..dw - 1 {
+            let l = up[x] + dn[x] + row[x - 1] + row[x + 1] - 4.0 * row[x];
+            rs += l;
+            rs2 += l * l;
+        }
+        s += f64::from(rs);
+        s2 += f64::from(rs2);
+        n += (dw - 2) as u32;
+    }
+    let var = if n > 1 {
+        let m = s / f64::from(n);
+        (s2 / f64::from(n) - m * m).max(0.0)
+    } else {
+        0.0
+    };
+    let mean_lin = lin_sum / (dw * dh).max(1) as f64;
+    QualityVector::new()
+        .with(Metric::LaplacianVar, var)
+        .with(Metric::Sharpness, normalised_sharpness(var))
+        .with(Metric::SaturationRatio, f64::from(sat) / n_full)
+        .with(Metric::DarkRatio, f64::from(dark) / n_full)
+        .with(Metric::MeanLuminance, mean_lin)
+        .with(Metric::EstimatedLux, model.estimate_lux(mean_lin, capture.exposure_s, capture.iso))
+}
+
+/// `ln(1 + var) / ln(1 + SHARPNESS_FULL_SCALE)`, clamped to [0, 1].
+pub fn normalised_sharpness(var: f64) -> f64 {
+    ((1.0 + var.max(0.0)).ln() / (1.0 + SHARPNESS_FULL_SCALE).ln()).clamp(0.0, 1.0)
+}
