@@ -10,7 +10,9 @@
 //! - [`store`]: the SQLite store (sqlx, WAL, `migrations/`).
 //! - [`track`]: the scripted reading source used until a modality backend supplies readings.
 //! - [`serve`]: the main job (`atid serve`).
+//! - [`bench`]: the paper's experiments (`atid bench laps`).
 
+pub mod bench;
 pub mod config;
 pub mod runtime;
 pub mod serve;

@@ -61,6 +61,13 @@ enum Cmd {
         #[command(subcommand)]
         op: TableOp,
     },
+    /// List the runs in the store (JSON lines).
+    Runs,
+    /// The paper's experiments.
+    Bench {
+        #[command(subcommand)]
+        which: BenchCmd,
+    },
     /// Score the stored lookup table (or a JSON table) on logged decisions with IPS and SNIPS.
     Ope {
         #[arg(long, default_value = "camera")]
@@ -72,6 +79,48 @@ enum Cmd {
         #[arg(long)]
         table: Option<PathBuf>,
     },
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// The camera lap benchmark (§5): 4 sensing × 3 inference configurations over every scene.
+    Laps(LapsArgs),
+}
+
+#[derive(clap::Args)]
+struct LapsArgs {
+    /// Output directory for table.md, table.csv, results.json and the charts.
+    #[arg(long, default_value = "out/laps")]
+    out: PathBuf,
+    /// Laps per scene and configuration.
+    #[arg(long, default_value_t = 50)]
+    laps: u64,
+    /// L2 training laps (§5.2).
+    #[arg(long, default_value_t = 270)]
+    train_laps: u64,
+    /// Scene L2 trains on (default: the first of the set).
+    #[arg(long)]
+    train_scene: Option<String>,
+    /// Scene folder with a scenes.toml (default: the shipped photos).
+    #[arg(long)]
+    scenes: Option<PathBuf>,
+    /// Folder with efficientnet_lite0.onnx and imagenet_labels.txt.
+    #[arg(long)]
+    models: Option<PathBuf>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// both (half the laps bright, half dark), bright, dark, or alternating (§5.5: AE vs ATI).
+    #[arg(long, default_value = "both", value_parser = ["both", "bright", "dark", "alternating"])]
+    light: String,
+    /// `tau`: also sweep τ_conf from 0.3 to 0.9 (§5.4).
+    #[arg(long, value_parser = ["tau"])]
+    ablation: Option<String>,
+    /// Parallel workers (each with its own ONNX Runtime session).
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// A smoke run: 2 scenes, 4 laps each, 12 training laps.
+    #[arg(long)]
+    quick: bool,
 }
 
 #[derive(Subcommand)]
@@ -148,6 +197,14 @@ fn run() -> Result<()> {
             Cmd::Enforce { modality, readings, propose } => enforce(&cfg, &modality, &readings, propose.as_deref()),
             Cmd::Table { op } => table(&cfg, &db, op).await,
             Cmd::Ope { modality, run, table } => ope(&cfg, &db, &modality, run, table).await,
+            Cmd::Bench { which: BenchCmd::Laps(args) } => bench_laps(&cfg, &db, args).await,
+            Cmd::Runs => {
+                let store = Store::open(&db).await?;
+                for r in store.runs().await? {
+                    println!("{}", serde_json::to_string(&r)?);
+                }
+                Ok(())
+            }
         }
     })
 }
@@ -271,6 +328,58 @@ async fn table(cfg: &Config, db: &std::path::Path, op: TableOp) -> Result<()> {
             println!("imported {} entries into `{modality}`", t.consolidated());
         }
     }
+    Ok(())
+}
+
+/// `rel` under the working directory if it exists there, else under the source tree.
+fn asset_dir(rel: &str) -> PathBuf {
+    let here = PathBuf::from(rel);
+    if here.exists() {
+        return here;
+    }
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join(rel)
+}
+
+async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<()> {
+    use atid::bench::{laps, report};
+    let camera = cfg.modalities.iter().find(|m| m.name == "camera");
+    let light = match a.light.as_str() {
+        "bright" => laps::LightMode::Bright,
+        "dark" => laps::LightMode::Dark,
+        "alternating" => laps::LightMode::Alternating,
+        _ => laps::LightMode::Both,
+    };
+    let opts = laps::LapsOptions {
+        out: a.out.clone(),
+        scenes: a.scenes.unwrap_or_else(|| asset_dir("data/scenes")),
+        models: a.models.unwrap_or_else(|| asset_dir("models/efficientnet-lite0")),
+        db: db.to_path_buf(),
+        laps: if a.quick { 4 } else { a.laps },
+        train_laps: if a.quick { 12 } else { a.train_laps },
+        train_scene: a.train_scene,
+        seed: a.seed,
+        light,
+        ablation_tau: a.ablation.is_some(),
+        workers: a.workers,
+        max_scenes: a.quick.then_some(2),
+        strategy: camera.map(|m| m.strategy).unwrap_or_default(),
+        consolidation: camera.map(|m| m.consolidation).unwrap_or_default(),
+        rule: cfg.router,
+        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    };
+    let run = laps::run(&opts).await?;
+    let md = if light == laps::LightMode::Alternating {
+        report::write_alternating(&a.out, &run, &opts.rule)?
+    } else {
+        let mut md = report::write_matrix(&a.out, &run, &opts.rule)?;
+        if opts.ablation_tau {
+            md.push_str("\nτ_conf ablation:\n\n");
+            md.push_str(&report::write_ablation(&a.out, &run, &opts.rule)?);
+        }
+        md
+    };
+    println!("{md}");
+    println!("wall time {:.1} s; run {} recorded in {}; files in {}", run.wall_s, run.run_id, db.display(), a.out.display());
     Ok(())
 }
 

@@ -41,6 +41,19 @@ pub struct LoggedDecision {
     pub clamped: bool,
 }
 
+/// One row of `atid runs`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RunSummary {
+    pub id: i64,
+    pub kind: String,
+    pub started_at: String,
+    pub finished_at: Option<String>,
+    pub status: String,
+    pub seed: Option<i64>,
+    pub laps: i64,
+    pub decisions: i64,
+}
+
 #[derive(Debug, Clone)]
 pub struct Store {
     pool: SqlitePool,
@@ -265,6 +278,28 @@ impl Store {
         }
         tx.commit().await?;
         Ok(first)
+    }
+
+    /// Every run, newest first, with how many laps and decisions it recorded.
+    pub async fn runs(&self) -> Result<Vec<RunSummary>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT r.id, r.kind, r.started_at, r.finished_at, r.status, r.seed,              (SELECT COUNT(*) FROM laps l WHERE l.run_id = r.id), (SELECT COUNT(*) FROM decisions d WHERE d.run_id = r.id)              FROM runs r ORDER BY r.id DESC",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        Ok(rows
+            .into_iter()
+            .map(|r| RunSummary {
+                id: r.get(0),
+                kind: r.get(1),
+                started_at: r.get(2),
+                finished_at: r.get(3),
+                status: r.get(4),
+                seed: r.get(5),
+                laps: r.get(6),
+                decisions: r.get(7),
+            })
+            .collect())
     }
 
     /// Sets the reward of a logged decision (rewards arrive after the decision, e.g. at lap end).

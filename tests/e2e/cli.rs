@@ -119,3 +119,49 @@ fn sigterm_stops_serve_cleanly_and_flushes() {
     let v: serde_json::Value = serde_json::from_str(&text(&o).0).unwrap();
     assert!(v["skipped"].as_u64().unwrap() >= 1, "the open episode was flushed on stop: {v}");
 }
+
+#[test]
+fn bench_laps_quick_writes_the_tables_and_records_every_lap() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = atid(dir.path()).args(["bench", "laps", "--quick", "--out", "out", "--ablation", "tau"]).output().unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    let d = dir.path().join("out");
+    let csv = std::fs::read_to_string(d.join("table.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], "sensing,inference,orange,apple,total,l4_call_rate");
+    assert_eq!(lines.len(), 13, "12 configurations:\n{csv}");
+    for (i, row) in lines[1..].iter().enumerate() {
+        let cells: Vec<&str> = row.split(',').collect();
+        assert_eq!(cells.len(), 6, "{row}");
+        for v in &cells[2..] {
+            let v: f64 = v.parse().unwrap();
+            assert!((0.0..=100.0).contains(&v), "{row}");
+        }
+        // L4-only calls L4 on every lap; L3-only never.
+        match cells[1] {
+            "L4" => assert_eq!(cells[5], "100.0", "{row}"),
+            "L3" => assert_eq!(cells[5], "0.0", "{row}"),
+            _ => {}
+        }
+        let _ = i;
+    }
+    let md = std::fs::read_to_string(d.join("table.md")).unwrap();
+    assert!(md.contains("| ATI | L1/L2-L3-L4 |") && md.contains("Escalation utility"), "{md}");
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("results.json")).unwrap()).unwrap();
+    assert_eq!(json["configs"].as_array().unwrap().len(), 12);
+    assert_eq!(json["training"].as_array().unwrap().len(), 12);
+    for png in ["learning_curve.png", "ablation_tau.png"] {
+        let bytes = std::fs::read(d.join(png)).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{png} is a PNG");
+    }
+    assert!(std::fs::read_to_string(d.join("ablation_tau.csv")).unwrap().lines().count() == 15);
+    // Every lap is in the store: 12 training + 4 strategies × 2 scenes × 4 laps.
+    let o = atid(dir.path()).arg("runs").output().unwrap();
+    let run: serde_json::Value = serde_json::from_str(text(&o).0.lines().next().unwrap()).unwrap();
+    assert_eq!(run["kind"], "bench-laps");
+    assert_eq!(run["laps"], 12 + 4 * 2 * 4);
+    assert_eq!(run["status"], "finished");
+    // L2's lap decisions (training + L1/L2 evaluation) are logged with propensities for OPE.
+    assert_eq!(run["decisions"], 12 + 2 * 4);
+}

@@ -212,6 +212,8 @@ pub struct LapOptions {
     pub l4_only: bool,
     /// L1/L2: learn from this lap's reward.
     pub learn: bool,
+    /// Run L3 (and L4) at all; a warm-up lap only drives the sensing loop.
+    pub infer: bool,
 }
 
 fn readings_for(reflex: &Reflex, f: &FrameState) -> Option<ati_core::Readings> {
@@ -310,7 +312,11 @@ impl Rig {
             }
         }
         let one = 3 * INPUT * INPUT;
-        let l3_frames: Vec<usize> = (0..lap.frames.len()).filter(|i| *i as u32 % self.cfg.l3_every.max(1) == 0).collect();
+        let l3_frames: Vec<usize> = if opts.infer {
+            (0..lap.frames.len()).filter(|i| *i as u32 % self.cfg.l3_every.max(1) == 0).collect()
+        } else {
+            Vec::new()
+        };
         scratch.batch.resize(l3_frames.len() * one, 0.0);
         let mut records = Vec::with_capacity(lap.frames.len());
         let mut sum = [0.0f64; 3];
@@ -409,7 +415,7 @@ impl Rig {
                 l4_best = Some(l4_on(bi as usize, scratch, clf)?);
             }
         }
-        if opts.l4_only {
+        if opts.l4_only && opts.infer {
             let sharpest = l3_frames.iter().copied().fold(None::<usize>, |b, i| match b {
                 Some(j) if lapvar(j) >= lapvar(i) => Some(j),
                 _ => Some(i),

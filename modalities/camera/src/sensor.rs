@@ -139,6 +139,14 @@ impl SensorModel {
 
     /// Photo-electrons, noise, gain, ADC and sRGB for a linear scene image.
     pub fn expose(&self, scene: &[f32], w: usize, h: usize, lux: f64, capture: Capture, noise_seed: u64) -> Frame {
+        let dn_max = ((1u32 << self.adc_bits) - 1) as f32;
+        let raw = self.expose_raw(scene, lux, capture, noise_seed);
+        let rgb = raw.iter().map(|dn| linear_to_srgb(f32::from(*dn) / dn_max)).collect();
+        Frame { width: w, height: h, rgb }
+    }
+
+    /// The ADC codes (0 ..= 2^bits − 1) of a linear scene image, before the sRGB curve.
+    pub fn expose_raw(&self, scene: &[f32], lux: f64, capture: Capture, noise_seed: u64) -> Vec<u16> {
         let k = (lux * self.focal_plane_factor() * capture.exposure_s * self.electrons_per_lux_s()) as f32;
         let fw = self.full_well_e as f32;
         let gain = (capture.iso / self.base_iso) as f32;
@@ -159,15 +167,15 @@ impl SensorModel {
             bits >>= 16;
             normals[i]
         };
-        let mut rgb = vec![0u8; w * h * 3];
-        for (o, rho) in rgb.iter_mut().zip(scene) {
-            let mean = rho.max(0.0) * k;
-            let shot = (mean + mean.sqrt() * normal()).max(0.0);
-            let e = shot.min(fw) + read * normal();
-            let dn = (e * to_out * dn_max).round().clamp(0.0, dn_max);
-            *o = linear_to_srgb(dn / dn_max);
-        }
-        Frame { width: w, height: h, rgb }
+        scene
+            .iter()
+            .map(|rho| {
+                let mean = rho.max(0.0) * k;
+                let shot = (mean + mean.sqrt() * normal()).max(0.0);
+                let e = shot.min(fw) + read * normal();
+                (e * to_out * dn_max).round().clamp(0.0, dn_max) as u16
+            })
+            .collect()
     }
 }
 

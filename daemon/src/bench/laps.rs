@@ -1,0 +1,350 @@
+//! `atid bench laps`: trains L2 on one scene in low light (§5.2), then runs every sensing strategy
+//! over every scene and derives the three inference paths from the same laps (§5.3), with the τ
+//! ablation (§5.4) and the alternating-light run (§5.5) as options.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use ati_camera::classifier::{Classifier, ModelError};
+use ati_camera::experiment::{Inference, LapOptions, LapRecord, Outcome, Rig, RigConfig, Scratch, Sensing, SensingState};
+use ati_camera::scene::{Scene, SceneError, load_scenes, short_labels};
+use ati_camera::track::Light;
+use ati_core::calibration::{Calibration, Consolidation, Mode, Strategy};
+use ati_core::devices::SIM_CAMERA;
+use ati_core::router::lap::LapRule;
+use ati_core::{Reflex, SpecError, Timestamp};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+
+use crate::store::{Store, StoreError};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LightMode {
+    /// Each scene: half its laps bright, half dark.
+    Both,
+    Bright,
+    Dark,
+    /// §5.5: AE vs ATI on the training scene, light alternating every lap.
+    Alternating,
+}
+
+#[derive(Debug, Clone)]
+pub struct LapsOptions {
+    pub out: PathBuf,
+    pub scenes: PathBuf,
+    pub models: PathBuf,
+    pub db: PathBuf,
+    pub laps: u64,
+    pub train_laps: u64,
+    pub train_scene: Option<String>,
+    pub seed: u64,
+    pub light: LightMode,
+    pub ablation_tau: bool,
+    pub workers: usize,
+    /// Only the first `max_scenes` scenes (quick runs).
+    pub max_scenes: Option<usize>,
+    pub strategy: Strategy,
+    pub consolidation: Consolidation,
+    pub rule: LapRule,
+    pub progress: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("{0}")]
+    Io(String),
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// One training lap, for the learning curve.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainPoint {
+    pub lap: u64,
+    pub arm: u16,
+    pub mean_exposure_s: f64,
+    pub mean_iso: f64,
+    pub max_confidence: f64,
+    pub reward: Option<f64>,
+    pub correct: bool,
+}
+
+/// Everything a run produced.
+pub struct LapsRun {
+    pub scenes: Vec<Scene>,
+    pub class_names: Vec<String>,
+    pub rig: Rig,
+    pub train_scene: usize,
+    pub training: Vec<TrainPoint>,
+    pub consolidated: usize,
+    pub table: ati_core::calibration::table::LookupTable,
+    /// (phase, lap) in a stable order.
+    pub laps: Vec<(String, LapRecord)>,
+    pub run_id: i64,
+    pub wall_s: f64,
+}
+
+fn progress(n: u64, msg: &str, show: bool) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new(n);
+    pb.set_style(
+        ProgressStyle::with_template("{msg:>12} [{elapsed_precise}] {bar:40} {pos}/{len} laps (eta {eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb.set_message(msg.to_string());
+    pb
+}
+
+struct Worker {
+    clf: Classifier,
+    scratch: Scratch,
+}
+
+/// A batch of consecutive laps of one (sensing, scene, light) with its own sensing state.
+#[derive(Debug, Clone, Copy)]
+struct Job {
+    sensing: Sensing,
+    scene: usize,
+    light: Light,
+    first_lap: u64,
+    laps: u64,
+}
+
+pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
+    let started = Instant::now();
+    if opts.laps == 0 {
+        return Err(BenchError::Invalid("--laps must be at least 1".into()));
+    }
+    let model = opts.models.join("efficientnet_lite0.onnx");
+    let labels = opts.models.join("imagenet_labels.txt");
+    let workers = opts.workers.clamp(1, 8);
+    let threads = if workers == 1 { 2 } else { 1 };
+    let mut pool: Vec<Worker> = Vec::new();
+    for _ in 0..workers {
+        pool.push(Worker { clf: Classifier::load(&model, &labels, threads)?, scratch: Scratch::default() });
+    }
+    let class_names = short_labels(pool[0].clf.labels());
+    let mut scenes = load_scenes(&opts.scenes, &class_names, 480)?;
+    if let Some(n) = opts.max_scenes {
+        scenes.truncate(n.max(1));
+    }
+    let train_scene = match &opts.train_scene {
+        None => 0,
+        Some(name) => scenes.iter().position(|s| &s.name == name).ok_or_else(|| {
+            BenchError::Invalid(format!("--train-scene `{name}` is not in {}", opts.scenes.display()))
+        })?,
+    };
+    let reflex = Reflex::from_toml_str("<embedded sim-camera.toml>", SIM_CAMERA)?;
+    let rig_cfg = RigConfig { seed: opts.seed, ..RigConfig::default() };
+    let rig = Rig::new(rig_cfg, reflex);
+
+    let store = Store::open(&opts.db).await?;
+    let config = serde_json::json!({
+        "laps": opts.laps, "train_laps": opts.train_laps, "train_scene": scenes[train_scene].name,
+        "light": opts.light, "seed": opts.seed, "tau_conf": opts.rule.tau_conf, "tau_valid": opts.rule.tau_valid,
+        "scenes": scenes.iter().map(|s| &s.name).collect::<Vec<_>>(), "strategy": format!("{:?}", opts.strategy),
+    });
+    let run_id = store.begin_run("bench-laps", Some(opts.seed), &config.to_string()).await?;
+
+    // §5.2: L2 learns on one scene in sustained low light.
+    let mut l2 = Calibration::from_reflex("<embedded sim-camera.toml>", &rig.reflex, opts.strategy, opts.seed)?;
+    l2.bandit.set_mode(Mode::Learn);
+    let max_tau = if opts.ablation_tau { 0.9f64.max(opts.rule.tau_conf) } else { opts.rule.tau_conf };
+    let base_opts = LapOptions { l4_if_conf_at_most: max_tau, tau_valid: opts.rule.tau_valid, l4_only: true, learn: false, infer: true };
+    let mut laps: Vec<(String, LapRecord)> = Vec::new();
+    let mut training = Vec::new();
+    {
+        let pb = progress(opts.train_laps, "L2 training", opts.progress);
+        let w = &mut pool[0];
+        let mut state = SensingState::new(Sensing::L1L2);
+        let train_opts = LapOptions { learn: true, l4_only: false, l4_if_conf_at_most: -1.0, ..base_opts };
+        for lap in 0..opts.train_laps {
+            let rec = rig.run_lap(&scenes, train_scene, lap, Light::Dark, Sensing::L1L2, &mut state, Some(&mut l2), &mut w.clf, &mut w.scratch, train_opts)?;
+            let (exp, iso) = rec.mean_setting();
+            let best = rec.best.map(|(_, p, _)| p);
+            training.push(TrainPoint {
+                lap,
+                arm: rec.l2.map_or(0, |r| r.arm),
+                mean_exposure_s: exp,
+                mean_iso: iso,
+                max_confidence: best.map_or(0.0, |p| f64::from(p.confidence)),
+                reward: rec.l2.and_then(|r| r.reward),
+                correct: best.is_some_and(|p| scenes[train_scene].accepts(p.class)),
+            });
+            laps.push(("train".into(), rec));
+            pb.inc(1);
+        }
+        pb.finish_and_clear();
+    }
+    let now = Timestamp::from_secs_f64(opts.train_laps as f64 * rig.cfg.track.lap_s);
+    let consolidated = l2.bandit.consolidate(&opts.consolidation, now);
+    let table = l2.bandit.table().clone();
+    l2.bandit.set_mode(Mode::Infer);
+
+    // The jobs: every sensing strategy on every scene (or, for §5.5, AE vs ATI on the training scene).
+    let mut jobs = Vec::new();
+    let phase = if opts.light == LightMode::Alternating { "alternating" } else { "eval" };
+    match opts.light {
+        LightMode::Alternating => {
+            for sensing in [Sensing::Ae, Sensing::L1L2] {
+                jobs.push(Job { sensing, scene: train_scene, light: Light::Alternating, first_lap: 10_000, laps: opts.laps });
+            }
+        }
+        mode => {
+            for sensing in Sensing::ALL {
+                for scene in 0..scenes.len() {
+                    let blocks: Vec<(Light, u64, u64)> = match mode {
+                        LightMode::Bright => vec![(Light::Bright, 0, opts.laps)],
+                        LightMode::Dark => vec![(Light::Dark, 0, opts.laps)],
+                        _ => {
+                            let bright = opts.laps / 2;
+                            vec![(Light::Bright, 0, bright), (Light::Dark, bright, opts.laps - bright)]
+                        }
+                    };
+                    for (light, first, n) in blocks {
+                        if n > 0 {
+                            jobs.push(Job { sensing, scene, light, first_lap: 1_000 + first, laps: n });
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let total: u64 = jobs.iter().map(|j| j.laps + 1).sum();
+    let pb = progress(total, if phase == "eval" { "evaluation" } else { "alternating" }, opts.progress);
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<(usize, Vec<LapRecord>)>> = Mutex::new(Vec::new());
+    let failure: Mutex<Option<BenchError>> = Mutex::new(None);
+    std::thread::scope(|s| {
+        for w in pool.iter_mut() {
+            let (rig, scenes, jobs, l2, pb) = (&rig, &scenes, &jobs, &l2, &pb);
+            let (next, results, failure) = (&next, &results, &failure);
+            s.spawn(move || {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(job) = jobs.get(i).copied() else { break };
+                    match run_job(rig, scenes, job, l2, w, base_opts, pb) {
+                        Ok(recs) => results.lock().unwrap_or_else(|p| p.into_inner()).push((i, recs)),
+                        Err(e) => {
+                            failure.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
+                            next.store(jobs.len(), Ordering::Relaxed);
+                            break;
+                        }
+                    }
+                }
+            });
+        }
+    });
+    pb.finish_and_clear();
+    if let Some(e) = failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        return Err(e);
+    }
+    let mut results = results.into_inner().unwrap_or_else(|p| p.into_inner());
+    results.sort_by_key(|(i, _)| *i);
+    for (_, recs) in results {
+        laps.extend(recs.into_iter().map(|r| (phase.to_string(), r)));
+    }
+    let run = LapsRun {
+        scenes,
+        class_names,
+        rig,
+        train_scene,
+        training,
+        consolidated,
+        table,
+        laps,
+        run_id,
+        wall_s: started.elapsed().as_secs_f64(),
+    };
+    super::record::record(&store, &run, &opts.rule).await?;
+    store.finish_run(run_id, "finished").await?;
+    store.checkpoint().await?;
+    Ok(run)
+}
+
+fn run_job(rig: &Rig, scenes: &[Scene], job: Job, trained: &Calibration, w: &mut Worker, opts: LapOptions, pb: &ProgressBar) -> Result<Vec<LapRecord>, BenchError> {
+    let mut state = SensingState::new(job.sensing);
+    let mut l2 = (job.sensing == Sensing::L1L2).then(|| trained.clone());
+    // One warm-up lap (no inference) so AE has converged and L1/L2 has a previous lap.
+    let warm = LapOptions { infer: false, ..opts };
+    rig.run_lap(scenes, job.scene, job.first_lap.wrapping_sub(1), job.light, job.sensing, &mut state, l2.as_mut(), &mut w.clf, &mut w.scratch, warm)?;
+    pb.inc(1);
+    let mut out = Vec::with_capacity(job.laps as usize);
+    for k in 0..job.laps {
+        let rec = rig.run_lap(scenes, job.scene, job.first_lap + k, job.light, job.sensing, &mut state, l2.as_mut(), &mut w.clf, &mut w.scratch, opts)?;
+        out.push(rec);
+        pb.inc(1);
+    }
+    Ok(out)
+}
+
+/// Accuracy and L4 use of one configuration, from its laps.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConfigResult {
+    pub sensing: &'static str,
+    pub inference: &'static str,
+    /// Per scene: accuracy in percent.
+    pub per_scene: Vec<f64>,
+    /// Mean of the per-scene accuracies (the paper's "Total").
+    pub total: f64,
+    pub l4_call_rate: f64,
+    pub mean_decision_s: f64,
+    pub deadline_miss_rate: f64,
+    pub laps: usize,
+}
+
+/// Derives the matrix from the evaluation laps.
+pub fn matrix(run: &LapsRun, rule: &LapRule) -> Vec<ConfigResult> {
+    let rig = &run.rig;
+    let mut out = Vec::new();
+    for sensing in Sensing::ALL {
+        for inference in Inference::ALL {
+            let mut per_scene = Vec::new();
+            let (mut calls, mut n, mut time, mut missed) = (0usize, 0usize, 0.0, 0usize);
+            for (si, scene) in run.scenes.iter().enumerate() {
+                let outcomes: Vec<Outcome> = run
+                    .laps
+                    .iter()
+                    .filter(|(ph, l)| ph == "eval" && l.sensing == sensing && l.scene == si)
+                    .map(|(_, l)| rig.outcome(scene, l, inference, rule))
+                    .collect();
+                if outcomes.is_empty() {
+                    continue;
+                }
+                let correct = outcomes.iter().filter(|o| o.correct).count();
+                per_scene.push(100.0 * correct as f64 / outcomes.len() as f64);
+                calls += outcomes.iter().filter(|o| o.l4_called).count();
+                time += outcomes.iter().map(|o| o.decision_s).sum::<f64>();
+                missed += outcomes.iter().filter(|o| o.deadline_missed).count();
+                n += outcomes.len();
+            }
+            if n == 0 {
+                continue;
+            }
+            out.push(ConfigResult {
+                sensing: sensing.name(),
+                inference: inference.name(),
+                total: per_scene.iter().sum::<f64>() / per_scene.len() as f64,
+                per_scene,
+                l4_call_rate: 100.0 * calls as f64 / n as f64,
+                mean_decision_s: time / n as f64,
+                deadline_miss_rate: 100.0 * missed as f64 / n as f64,
+                laps: n,
+            });
+        }
+    }
+    out
+}

@@ -1,0 +1,10 @@
+//! `atid bench …`: the paper's experiments, reproducible with one command.
+//!
+//! - [`laps`]: the camera lap benchmark (§5: the 4 sensing × 3 inference matrix, the τ ablation,
+//!   alternating light).
+//! - [`report`]: tables (Markdown, CSV, JSON) and charts (PNG).
+//! - [`record`]: every lap into the SQLite store.
+
+pub mod laps;
+pub mod record;
+pub mod report;

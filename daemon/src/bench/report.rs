@@ -1,0 +1,300 @@
+//! Reports of a lap run: `table.md` (shaped like the paper's Table 4), `table.csv`,
+//! `results.json`, `learning_curve.png` (Fig. 5), and the τ-ablation and alternating-light outputs.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use ati_camera::experiment::{Inference, Sensing};
+use ati_core::Metric;
+use ati_core::router::lap::LapRule;
+use plotters::prelude::*;
+use serde::Serialize;
+
+use super::laps::{BenchError, ConfigResult, LapsRun, matrix};
+
+static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
+
+fn io(e: impl std::fmt::Display) -> BenchError {
+    BenchError::Io(e.to_string())
+}
+
+fn write(path: &Path, text: &str) -> Result<(), BenchError> {
+    std::fs::write(path, text).map_err(|e| BenchError::Io(format!("writing {}: {e}", path.display())))
+}
+
+/// Registers the embedded font with plotters (once).
+fn fonts() -> Result<(), BenchError> {
+    static ONCE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    if *ONCE.get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_ok()) {
+        Ok(())
+    } else {
+        Err(BenchError::Io("the embedded font failed to load".into()))
+    }
+}
+
+/// Net accuracy gained per L4 call: (laps right with L3-L4 − laps right with L3) / L4 calls.
+fn escalation_utility(run: &LapsRun, rule: &LapRule, sensing: Sensing) -> Option<f64> {
+    let rig = &run.rig;
+    let (mut gained, mut calls) = (0i64, 0i64);
+    for (ph, l) in &run.laps {
+        if ph != "eval" || l.sensing != sensing {
+            continue;
+        }
+        let scene = &run.scenes[l.scene];
+        let a = rig.outcome(scene, l, Inference::L3, rule);
+        let b = rig.outcome(scene, l, Inference::L3L4, rule);
+        gained += i64::from(b.correct) - i64::from(a.correct);
+        calls += i64::from(b.l4_called);
+    }
+    (calls > 0).then(|| gained as f64 / calls as f64)
+}
+
+#[derive(Serialize)]
+struct Results<'a> {
+    seed: u64,
+    laps_per_scene: usize,
+    train_scene: &'a str,
+    training_laps: usize,
+    consolidated_contexts: usize,
+    wall_s: f64,
+    scenes: Vec<&'a str>,
+    configs: &'a [ConfigResult],
+    escalation_utility: Vec<(&'static str, Option<f64>)>,
+    training: &'a [super::laps::TrainPoint],
+    table: &'a ati_core::calibration::table::LookupTable,
+}
+
+/// Writes the main run's files into `out`; returns the Markdown table.
+pub fn write_matrix(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String, BenchError> {
+    std::fs::create_dir_all(out).map_err(io)?;
+    let rig = &run.rig;
+    let configs = matrix(run, rule);
+    let names: Vec<&str> = run.scenes.iter().map(|s| s.name.as_str()).collect();
+    let mut md = String::new();
+    let per_scene_laps = configs.first().map_or(0, |c| c.laps / names.len().max(1));
+    let _ = writeln!(
+        md,
+        "Accuracy (%) per scene, total (mean over scenes) and L4 call rate (% of laps); {} laps per scene, seed {}.\n",
+        per_scene_laps, rig.cfg.seed
+    );
+    let _ = writeln!(md, "| Method | Config | {} | Total | L4 call rate |", names.join(" | "));
+    let _ = writeln!(md, "|---|---|{}---:|---:|", "---:|".repeat(names.len()));
+    for c in &configs {
+        let method = if matches!(c.sensing, "AE" | "EIS") { "Baseline" } else { "ATI" };
+        let cells: Vec<String> = c.per_scene.iter().map(|a| format!("{a:.1}")).collect();
+        let rate = if c.inference == "L3" { "-".to_string() } else { format!("{:.1}", c.l4_call_rate) };
+        let _ = writeln!(md, "| {method} | {}-{} | {} | {:.1} | {rate} |", c.sensing, c.inference, cells.join(" | "), c.total);
+    }
+    let _ = writeln!(md, "\nBeyond accuracy (simulated time; L3 {} ms, L4 round trip {} ms; deadline = end of the next lap):\n", rig.cfg.l3_latency_s * 1e3, rig.cfg.l4_latency_s * 1e3);
+    let _ = writeln!(md, "| Config | mean time to decision (s) | deadline misses (%) |");
+    let _ = writeln!(md, "|---|---:|---:|");
+    for c in &configs {
+        let _ = writeln!(md, "| {}-{} | {:.2} | {:.1} |", c.sensing, c.inference, c.mean_decision_s, c.deadline_miss_rate);
+    }
+    let utility: Vec<(&'static str, Option<f64>)> =
+        Sensing::ALL.iter().map(|s| (s.name(), escalation_utility(run, rule, *s))).collect();
+    let _ = writeln!(md, "\nEscalation utility (L3-L4 vs L3: net laps gained per L4 call):\n");
+    for (s, u) in &utility {
+        let _ = writeln!(md, "- {s}: {}", u.map_or("no L4 calls".to_string(), |u| format!("{u:+.3}")));
+    }
+    let _ = writeln!(
+        md,
+        "\nL2: trained {} laps on `{}` in the dark; {} of {} contexts consolidated.",
+        run.training.len(),
+        names[run.train_scene],
+        run.consolidated,
+        run.table.contexts
+    );
+    write(&out.join("table.md"), &md)?;
+
+    let mut csv = format!("sensing,inference,{},total,l4_call_rate\n", names.join(","));
+    for c in &configs {
+        let cells: Vec<String> = c.per_scene.iter().map(|a| format!("{a:.1}")).collect();
+        let _ = writeln!(csv, "{},{},{},{:.1},{:.1}", c.sensing, c.inference, cells.join(","), c.total, c.l4_call_rate);
+    }
+    write(&out.join("table.csv"), &csv)?;
+
+    let results = Results {
+        seed: rig.cfg.seed,
+        laps_per_scene: per_scene_laps,
+        train_scene: names[run.train_scene],
+        training_laps: run.training.len(),
+        consolidated_contexts: run.consolidated,
+        wall_s: run.wall_s,
+        scenes: names.clone(),
+        configs: &configs,
+        escalation_utility: utility,
+        training: &run.training,
+        table: &run.table,
+    };
+    write(&out.join("results.json"), &serde_json::to_string_pretty(&results).map_err(io)?)?;
+    write(&out.join("l2_table.json"), &serde_json::to_string_pretty(&run.table).map_err(io)?)?;
+    learning_curve(&out.join("learning_curve.png"), run)?;
+    Ok(md)
+}
+
+/// Fig. 5: exposure, ISO and confidence (per lap and rolling mean) over the training laps.
+pub fn learning_curve(path: &Path, run: &LapsRun) -> Result<(), BenchError> {
+    fonts()?;
+    let pts = &run.training;
+    let n = pts.len().max(2) as f64;
+    let root = BitMapBackend::new(path, (1000, 720)).into_drawing_area();
+    root.fill(&WHITE).map_err(io)?;
+    let panels = root.split_evenly((3, 1));
+    let window = 20usize;
+    let rolling: Vec<(f64, f64)> = (0..pts.len())
+        .map(|i| {
+            let lo = i.saturating_sub(window - 1);
+            let s: f64 = pts[lo..=i].iter().map(|p| p.max_confidence).sum();
+            (i as f64, s / (i - lo + 1) as f64)
+        })
+        .collect();
+    let series: [(&str, Vec<(f64, f64)>, RGBColor); 3] = [
+        ("exposure (ms)", pts.iter().map(|p| (p.lap as f64, p.mean_exposure_s * 1e3)).collect(), BLUE),
+        ("ISO", pts.iter().map(|p| (p.lap as f64, p.mean_iso)).collect(), GREEN),
+        ("max L3 confidence", pts.iter().map(|p| (p.lap as f64, p.max_confidence)).collect(), BLACK),
+    ];
+    for (panel, (name, data, color)) in panels.iter().zip(series.iter()) {
+        let ymax = data.iter().map(|p| p.1).fold(0.0f64, f64::max).max(if *name == "max L3 confidence" { 1.0 } else { 1e-6 }) * 1.1;
+        let mut chart = ChartBuilder::on(panel)
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(60)
+            .caption(format!("L2 training on `{}` (dark): {name}", run.scenes[run.train_scene].name), ("sans-serif", 16))
+            .build_cartesian_2d(0f64..n, 0f64..ymax)
+            .map_err(io)?;
+        chart.configure_mesh().x_desc("lap").label_style(("sans-serif", 12)).draw().map_err(io)?;
+        chart.draw_series(data.iter().map(|(x, y)| Circle::new((*x, *y), 2, color.filled()))).map_err(io)?;
+        if *name == "max L3 confidence" {
+            chart
+                .draw_series(LineSeries::new(rolling.iter().copied(), RED.stroke_width(2)))
+                .map_err(io)?
+                .label(format!("rolling mean ({window} laps)"))
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], RED));
+            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(io)?;
+        }
+    }
+    root.present().map_err(io)
+}
+
+/// §5.4: L1/L2-L3-L4 and AE-L3-L4 accuracy and escalation rate for τ_conf from 0.3 to 0.9.
+pub fn write_ablation(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String, BenchError> {
+    fonts()?;
+    let taus: Vec<f64> = (3..=9).map(|t| f64::from(t) / 10.0).collect();
+    let mut rows = Vec::new();
+    for sensing in [Sensing::Ae, Sensing::L1L2] {
+        for &tau in &taus {
+            let r = LapRule { tau_conf: tau, ..*rule };
+            let m = matrix(run, &r);
+            if let Some(c) = m.iter().find(|c| c.sensing == sensing.name() && c.inference == "L3-L4") {
+                rows.push((sensing.name(), tau, c.total, c.l4_call_rate));
+            }
+        }
+    }
+    let mut md = String::from("| Config | τ_conf | accuracy (%) | escalation rate (%) |\n|---|---:|---:|---:|\n");
+    let mut csv = String::from("sensing,tau_conf,accuracy,escalation_rate\n");
+    for (s, t, a, e) in &rows {
+        let _ = writeln!(md, "| {s}-L3-L4 | {t:.1} | {a:.1} | {e:.1} |");
+        let _ = writeln!(csv, "{s},{t:.1},{a:.1},{e:.1}");
+    }
+    write(&out.join("ablation_tau.md"), &md)?;
+    write(&out.join("ablation_tau.csv"), &csv)?;
+    let png = out.join("ablation_tau.png");
+    let root = BitMapBackend::new(&png, (1000, 400)).into_drawing_area();
+    root.fill(&WHITE).map_err(io)?;
+    let (l, r) = root.split_horizontally(500);
+    for (panel, idx, name) in [(l, 0usize, "accuracy (%)"), (r, 1, "escalation rate (%)")] {
+        let mut chart = ChartBuilder::on(&panel)
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(45)
+            .caption(format!("L3-L4 {name} vs τ_conf"), ("sans-serif", 16))
+            .build_cartesian_2d(0.25f64..0.95, 0f64..100.0)
+            .map_err(io)?;
+        chart.configure_mesh().x_desc("τ_conf").label_style(("sans-serif", 12)).draw().map_err(io)?;
+        for (s, color) in [("AE", BLUE), ("L1/L2", RED)] {
+            let pts: Vec<(f64, f64)> = rows.iter().filter(|x| x.0 == s).map(|x| (x.1, if idx == 0 { x.2 } else { x.3 })).collect();
+            chart
+                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
+                .map_err(io)?
+                .label(format!("{s}-L3-L4"))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+            chart.draw_series(pts.iter().map(|p| Circle::new(*p, 3, color.filled()))).map_err(io)?;
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(io)?;
+    }
+    root.present().map_err(io)?;
+    Ok(md)
+}
+
+/// §5.5: AE vs ATI under alternating light — L3 accuracy, L4 call rate, final accuracy, and traces.
+pub fn write_alternating(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String, BenchError> {
+    std::fs::create_dir_all(out).map_err(io)?;
+    fonts()?;
+    let rig = &run.rig;
+    let scene = &run.scenes[run.train_scene];
+    let mut md = format!(
+        "Alternating light (dark < {} lux / bright {} lux, switching at every lap) on `{}`:\n\n| Sensing | L3 accuracy (%) | L4 call rate (%) | L3-L4 accuracy (%) |\n|---|---:|---:|---:|\n",
+        rig.cfg.track.dark_lux, rig.cfg.track.bright_lux, scene.name
+    );
+    let mut csv = String::from("sensing,l3_accuracy,l4_call_rate,l3_l4_accuracy\n");
+    for (sensing, label) in [(Sensing::Ae, "AE"), (Sensing::L1L2, "ATI (L1/L2)")] {
+        let laps: Vec<_> = run.laps.iter().filter(|(ph, l)| ph == "alternating" && l.sensing == sensing).map(|(_, l)| l).collect();
+        let n = laps.len().max(1) as f64;
+        let l3 = laps.iter().filter(|l| rig.outcome(scene, l, Inference::L3, rule).correct).count() as f64 / n * 100.0;
+        let hy: Vec<_> = laps.iter().map(|l| rig.outcome(scene, l, Inference::L3L4, rule)).collect();
+        let calls = hy.iter().filter(|o| o.l4_called).count() as f64 / n * 100.0;
+        let fin = hy.iter().filter(|o| o.correct).count() as f64 / n * 100.0;
+        let _ = writeln!(md, "| {label} | {l3:.1} | {calls:.1} | {fin:.1} |");
+        let _ = writeln!(csv, "{},{l3:.1},{calls:.1},{fin:.1}", sensing.name());
+    }
+    write(&out.join("alternating.md"), &md)?;
+    write(&out.join("alternating.csv"), &csv)?;
+    // Fig. 9a: per-frame traces of the first laps.
+    let png = out.join("alternating.png");
+    let root = BitMapBackend::new(&png, (1000, 800)).into_drawing_area();
+    root.fill(&WHITE).map_err(io)?;
+    let panels = root.split_evenly((4, 1));
+    type Pick = fn(&ati_camera::experiment::FrameRecord) -> Option<f64>;
+    let picks: [(&str, Pick); 4] = [
+        ("lux", |f| Some(f.lux_reading)),
+        ("exposure (ms)", |f| Some(f.exposure_s * 1e3)),
+        ("ISO", |f| Some(f.iso)),
+        ("sharpness", |f| f.qv.and_then(|q| q.get(Metric::Sharpness))),
+    ];
+    let laps_shown = 8u64;
+    for (panel, (name, pick)) in panels.iter().zip(picks) {
+        let mut all = Vec::new();
+        for (sensing, color) in [(Sensing::Ae, BLUE), (Sensing::L1L2, BLACK)] {
+            let pts: Vec<(f64, f64)> = run
+                .laps
+                .iter()
+                .filter(|(ph, l)| ph == "alternating" && l.sensing == sensing && l.lap < 10_000 + laps_shown)
+                .flat_map(|(_, l)| {
+                    let t0 = (l.lap - 10_000) as f64 * rig.cfg.track.lap_s;
+                    l.frames.iter().filter_map(move |f| pick(f).map(|v| (t0 + f64::from(f.index) / rig.cfg.track.fps, v)))
+                })
+                .collect();
+            all.push((sensing, color, pts));
+        }
+        let ymax = all.iter().flat_map(|a| a.2.iter().map(|p| p.1)).fold(1e-6f64, f64::max) * 1.1;
+        let mut chart = ChartBuilder::on(panel)
+            .margin(6)
+            .x_label_area_size(24)
+            .y_label_area_size(55)
+            .caption(name, ("sans-serif", 14))
+            .build_cartesian_2d(0f64..laps_shown as f64 * rig.cfg.track.lap_s, 0f64..ymax)
+            .map_err(io)?;
+        chart.configure_mesh().x_desc("s").label_style(("sans-serif", 11)).draw().map_err(io)?;
+        for (sensing, color, pts) in all {
+            chart
+                .draw_series(LineSeries::new(pts, color.stroke_width(1)))
+                .map_err(io)?
+                .label(if sensing == Sensing::Ae { "AE" } else { "ATI" })
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(io)?;
+    }
+    root.present().map_err(io)?;
+    Ok(md)
+}
