@@ -168,7 +168,9 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
     let mut training = Vec::new();
     {
         let pb = progress(opts.train_laps, "L2 training", opts.progress);
-        let w = &mut pool[0];
+        // Training is sequential: give its session every core.
+        let mut w = Worker { clf: Classifier::load(&model, &labels, workers.max(2))?, scratch: Scratch::default() };
+        let w = &mut w;
         let mut state = SensingState::new(Sensing::L1L2);
         let train_opts = LapOptions { learn: true, l4_only: false, l4_if_conf_at_most: -1.0, ..base_opts };
         for lap in 0..opts.train_laps {

@@ -119,8 +119,11 @@ mod tests {
         assert!((s - 0.005).abs() < 1e-12 && iso == 50.0);
         let (s, iso) = p.split(0.015);
         assert!((s - 0.010).abs() < 1e-12 && (iso - 75.0).abs() < 1e-9);
+        // Gain 2 reached at 10 ms, then the shutter grows again.
         let (s, iso) = p.split(0.05);
-        assert!((s - 1.0 / 30.0).abs() < 1e-12 && (iso - 75.0).abs() < 1e-9, "{s} {iso}");
+        assert!((s - 0.025).abs() < 1e-12 && (iso - 100.0).abs() < 1e-9, "{s} {iso}");
+        let (s, iso) = p.split(0.2);
+        assert!((s - 1.0 / 30.0).abs() < 1e-12 && (iso - 300.0).abs() < 1e-9, "{s} {iso}");
         let (s, iso) = p.split(10.0);
         assert!((s - 1.0 / 30.0).abs() < 1e-12 && iso == 3200.0);
         let (s, _) = AeProfile::EIS.split(1.0);
@@ -128,18 +131,16 @@ mod tests {
     }
 
     #[test]
-    fn converges_in_about_six_frames() {
+    fn converges_geometrically_at_its_speed() {
         let mut ae = AutoExposure::new(AeProfile::PHONE);
-        // A scene whose luma is proportional to total exposure: luma = 4 · total.
-        let mut frames = 0;
-        for i in 0..30 {
-            let luma = 4.0 * ae.total;
-            if (luma - 0.16).abs() / 0.16 < 0.3 {
-                frames = i;
-                break;
-            }
-            ae.update(luma);
+        // A scene whose luma is proportional to total exposure: luma = 4 · total, target 0.04.
+        let goal = 0.16 / 4.0;
+        let e0 = (ae.total - goal).abs();
+        for _ in 0..6 {
+            ae.update(4.0 * ae.total);
         }
-        assert!((4..=10).contains(&frames), "converged after {frames} frames");
+        // Each frame removes 20 % of the error: 0.8⁶ ≈ 26 % remains after 6 frames.
+        let ratio = (ae.total - goal).abs() / e0;
+        assert!((ratio - 0.8f64.powi(6)).abs() < 0.01, "{ratio}");
     }
 }

@@ -298,14 +298,14 @@ pub fn preprocess(frame: &Frame, v: View, out: &mut [f32]) {
     }
 }
 
-/// Test-time augmentation views: the centre view, four offset crops at 7/8 of its size, and the
-/// mirror of each (10 views).
+/// Test-time augmentation views: the centre view and two opposite 7/8 crops (top-left,
+/// bottom-right), each also mirrored (6 views).
 pub fn tta_views(width: usize, height: usize) -> Vec<View> {
     let c = View::centre(width, height);
     let small = c.side * 0.875;
     let d = c.side - small;
     let mut v = vec![c];
-    for (dx, dy) in [(0.0, 0.0), (d, 0.0), (0.0, d), (d, d)] {
+    for (dx, dy) in [(0.0, 0.0), (d, d)] {
         v.push(View { x: c.x + dx, y: c.y + dy, side: small, flip: false });
     }
     let mirrored: Vec<View> = v.iter().map(|x| View { flip: true, ..*x }).collect();

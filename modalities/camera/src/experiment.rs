@@ -249,7 +249,7 @@ impl Rig {
                 l.motion_px_s.1 *= 1.0 - comp;
             }
         }
-        (self.model.render(&layers, f.lux, capture, seed), visible)
+        (self.model.render(layers, f.lux, capture, seed), visible)
     }
 
     /// Mean linear luma of the noiseless frame, on a 40×30 thumbnail (what AE meters).

@@ -24,6 +24,11 @@ static LINEAR_TO_SRGB: LazyLock<Vec<u8>> = LazyLock::new(|| {
         .collect()
 });
 
+/// The whole sRGB → linear table (hoist it out of hot loops).
+pub fn srgb_to_linear_table() -> &'static [f32; 256] {
+    &SRGB_TO_LINEAR
+}
+
 #[inline]
 pub fn srgb_to_linear(c: u8) -> f32 {
     SRGB_TO_LINEAR[usize::from(c)]

@@ -4,7 +4,7 @@
 
 use ati_core::{Metric, QualityVector};
 
-use crate::photo::{Frame, srgb_to_linear};
+use crate::photo::{Frame, srgb_to_linear_table};
 use crate::sensor::{Capture, SensorModel};
 
 /// Laplacian variance at which the normalised sharpness reaches 1 (log scale in between).
@@ -16,24 +16,29 @@ pub fn quality(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &m
     let (dw, dh) = (w / 2, h / 2);
     scratch.clear();
     scratch.resize(dw * dh, 0.0);
-    let rgb = &frame.rgb;
+    let lut = srgb_to_linear_table();
     let (mut sat, mut dark, mut lin_sum) = (0u32, 0u32, 0.0f64);
-    // Luma on the 8-bit scale (BT.601 weights ×1024), 2×2 box-downsampled.
-    for y in 0..dh {
-        let r0 = (2 * y) * w * 3;
-        let r1 = (2 * y + 1) * w * 3;
-        for x in 0..dw {
+    // Luma on the 8-bit scale (BT.601 weights ×1024), 2×2 box-downsampled; branch-free counts.
+    for (y, out) in scratch.chunks_exact_mut(dw.max(1)).enumerate().take(dh) {
+        let r0 = &frame.rgb[(2 * y) * w * 3..][..dw * 6];
+        let r1 = &frame.rgb[(2 * y + 1) * w * 3..][..dw * 6];
+        let (mut row_sat, mut row_dark, mut row_lin) = (0u32, 0u32, 0.0f32);
+        for ((o, p), q) in out.iter_mut().zip(r0.chunks_exact(6)).zip(r1.chunks_exact(6)) {
             let mut acc = 0u32;
-            for o in [r0 + 6 * x, r0 + 6 * x + 3, r1 + 6 * x, r1 + 6 * x + 3] {
-                let (r, g, b) = (u32::from(rgb[o]), u32::from(rgb[o + 1]), u32::from(rgb[o + 2]));
+            for px in [&p[..3], &p[3..], &q[..3], &q[3..]] {
+                let (r, g, b) = (u32::from(px[0]), u32::from(px[1]), u32::from(px[2]));
                 acc += 306 * r + 601 * g + 117 * b;
-                sat += u32::from(r >= 250 || g >= 250 || b >= 250);
-                dark += u32::from(r.max(g).max(b) <= 5);
+                let m = r.max(g).max(b);
+                row_sat += u32::from(m >= 250);
+                row_dark += u32::from(m <= 5);
             }
-            let luma = acc as f32 / 4096.0;
-            scratch[y * dw + x] = luma;
-            lin_sum += f64::from(srgb_to_linear(luma as u8));
+            let luma = acc as f32 * (1.0 / 4096.0);
+            *o = luma;
+            row_lin += lut[(acc >> 12) as usize];
         }
+        sat += row_sat;
+        dark += row_dark;
+        lin_sum += f64::from(row_lin);
     }
     let n_full = (4 * dw * dh).max(1) as f64;
     // 4-neighbour Laplacian over the interior.

@@ -104,29 +104,40 @@ static NORMALS: LazyLock<Vec<f32>> = LazyLock::new(|| {
 });
 
 impl SensorModel {
-    /// Renders one frame of `layers` (bottom first) under `lux` with `capture`; `noise_seed` fixes
-    /// the noise.
-    pub fn render(&self, layers: &[Layer], lux: f64, capture: Capture, noise_seed: u64) -> Frame {
+    /// Renders one frame of `layers` (bottom first, the bottom one opaque) under `lux` with
+    /// `capture`; `noise_seed` fixes the noise. The layers are consumed (blurred in place).
+    pub fn render(&self, layers: Vec<Layer>, lux: f64, capture: Capture, noise_seed: u64) -> Frame {
         let (w, h) = layers.first().map_or((0, 0), |l| (l.image.width, l.image.height));
-        let mut scene = vec![0.0f32; w * h * 3];
+        let mut scene: Vec<f32> = Vec::new();
         for layer in layers {
             let bx = (layer.motion_px_s.0 * capture.exposure_s).abs() as f32;
             let by = (layer.motion_px_s.1 * capture.exposure_s).abs() as f32;
-            let mut img = layer.image.data.clone();
-            match &layer.alpha {
+            let mut img = layer.image.data;
+            match layer.alpha {
                 None => {
                     box_blur(&mut img, w, h, 3, bx, by);
-                    scene.copy_from_slice(&img);
+                    scene = img;
                 }
-                Some(a) => {
+                Some(mut a) => {
+                    if scene.is_empty() {
+                        scene = vec![0.0; w * h * 3];
+                    }
                     // Premultiplied: blur colour·α and α together, then composite over.
-                    let mut a = a.clone();
                     for (px, al) in img.chunks_exact_mut(3).zip(&a) {
                         px.iter_mut().for_each(|c| *c *= al);
                     }
-                    box_blur(&mut img, w, h, 3, bx, by);
-                    box_blur(&mut a, w, h, 1, bx, by);
-                    for ((s, c), al) in scene.chunks_exact_mut(3).zip(img.chunks_exact(3)).zip(&a) {
+                    // Only the rows the object covers, plus the vertical blur, need blurring.
+                    let margin = by.ceil() as usize + 2;
+                    let first = a.chunks_exact(w.max(1)).position(|r| r.iter().any(|v| *v > 0.0)).unwrap_or(h);
+                    let last = a.chunks_exact(w.max(1)).rposition(|r| r.iter().any(|v| *v > 0.0)).map_or(0, |l| l + 1);
+                    if first >= last {
+                        continue;
+                    }
+                    let rows = first.saturating_sub(margin)..(last + margin).min(h);
+                    box_blur_rows(&mut img, w, h, 3, bx, by, rows.clone());
+                    box_blur_rows(&mut a, w, h, 1, bx, by, rows.clone());
+                    let (lo, hi) = (rows.start * w, rows.end * w);
+                    for ((s, c), al) in scene[lo * 3..hi * 3].chunks_exact_mut(3).zip(img[lo * 3..hi * 3].chunks_exact(3)).zip(&a[lo..hi]) {
                         for k in 0..3 {
                             s[k] = s[k] * (1.0 - al) + c[k];
                         }
@@ -140,8 +151,9 @@ impl SensorModel {
     /// Photo-electrons, noise, gain, ADC and sRGB for a linear scene image.
     pub fn expose(&self, scene: &[f32], w: usize, h: usize, lux: f64, capture: Capture, noise_seed: u64) -> Frame {
         let dn_max = ((1u32 << self.adc_bits) - 1) as f32;
+        let lut: Vec<u8> = (0..=dn_max as u32).map(|dn| linear_to_srgb(dn as f32 / dn_max)).collect();
         let raw = self.expose_raw(scene, lux, capture, noise_seed);
-        let rgb = raw.iter().map(|dn| linear_to_srgb(f32::from(*dn) / dn_max)).collect();
+        let rgb = raw.iter().map(|dn| lut[usize::from(*dn)]).collect();
         Frame { width: w, height: h, rgb }
     }
 
@@ -173,61 +185,118 @@ impl SensorModel {
                 let mean = rho.max(0.0) * k;
                 let shot = (mean + mean.sqrt() * normal()).max(0.0);
                 let e = shot.min(fw) + read * normal();
-                (e * to_out * dn_max).round().clamp(0.0, dn_max) as u16
+                // Non-negative after the clamp, so +0.5 and truncation round to nearest.
+                ((e * to_out * dn_max).clamp(0.0, dn_max) + 0.5) as u16
             })
             .collect()
     }
 }
 
 /// In-place box blur of an interleaved image with `ch` channels: horizontal length `lx`, vertical
-/// `ly` pixels (fractional lengths are exact: the box integrates the piecewise-constant image).
+/// `ly` pixels (fractional lengths are exact: the box integrates the piecewise-constant image, with
+/// the edges extended).
 pub fn box_blur(img: &mut [f32], w: usize, h: usize, ch: usize, lx: f32, ly: f32) {
-    let mut line = Vec::new();
+    box_blur_rows(img, w, h, ch, lx, ly, 0..h);
+}
+
+/// [`box_blur`] restricted to the rows `rows` — exact when the image is zero outside them, apart
+/// from a margin of the vertical blur length, which the caller includes.
+pub fn box_blur_rows(img: &mut [f32], w: usize, h: usize, ch: usize, lx: f32, ly: f32, rows: std::ops::Range<usize>) {
+    let rows = rows.start.min(h)..rows.end.min(h);
+    if rows.is_empty() || w == 0 {
+        return;
+    }
+    let stride = w * ch;
     let mut prefix = Vec::new();
     if lx > 1e-3 && w > 1 {
-        for y in 0..h {
-            for c in 0..ch {
-                line.clear();
-                line.extend((0..w).map(|x| img[(y * w + x) * ch + c]));
-                blur_line(&line, lx, &mut prefix, |x, v| img[(y * w + x) * ch + c] = v);
-            }
+        for y in rows.clone() {
+            blur_row(&mut img[y * stride..(y + 1) * stride], w, ch, lx, &mut prefix);
         }
     }
-    if ly > 1e-3 && h > 1 {
-        for x in 0..w {
-            for c in 0..ch {
-                line.clear();
-                line.extend((0..h).map(|y| img[(y * w + x) * ch + c]));
-                blur_line(&line, ly, &mut prefix, |y, v| img[(y * w + x) * ch + c] = v);
-            }
+    if ly > 1e-3 && rows.len() > 1 {
+        blur_columns(&mut img[rows.start * stride..rows.end * stride], stride, rows.len(), ly, &mut prefix);
+    }
+}
+
+/// A box of length `len` centred on each pixel, as weights on the prefix sums of a signal padded by
+/// `pad` samples at each end: `out[i] = wb0·P[i+ib] + wb1·P[i+ib+1] − wa0·P[i+ia] − wa1·P[i+ia+1]`.
+/// The fractional parts are the same for every pixel, so the filter is branch-free.
+struct BoxTaps {
+    pad: usize,
+    ia: usize,
+    ib: usize,
+    wa: (f32, f32),
+    wb: (f32, f32),
+}
+
+impl BoxTaps {
+    fn new(len: f32) -> Self {
+        let half = len / 2.0;
+        let pad = half.ceil() as usize + 2;
+        // Integral up to position p (in padded coordinates) = P[⌊p⌋] + frac(p)·(P[⌊p⌋+1] − P[⌊p⌋]).
+        let a = pad as f32 + 0.5 - half;
+        let b = pad as f32 + 0.5 + half;
+        let (ia, ta) = (a.floor(), a - a.floor());
+        let (ib, tb) = (b.floor(), b - b.floor());
+        let inv = 1.0 / len;
+        BoxTaps {
+            pad,
+            ia: ia as usize,
+            ib: ib as usize,
+            wa: ((1.0 - ta) * inv, ta * inv),
+            wb: ((1.0 - tb) * inv, tb * inv),
         }
     }
 }
 
-fn blur_line(f: &[f32], len: f32, prefix: &mut Vec<f32>, mut put: impl FnMut(usize, f32)) {
-    let n = f.len();
-    prefix.clear();
-    prefix.push(0.0);
-    let mut acc = 0.0f32;
-    for v in f {
-        acc += v;
-        prefix.push(acc);
-    }
-    // Integral of the edge-extended signal from 0 to p.
-    let integral = |p: f32| -> f32 {
-        if p <= 0.0 {
-            p * f[0]
-        } else if p >= n as f32 {
-            prefix[n] + (p - n as f32) * f[n - 1]
-        } else {
-            let i = p as usize;
-            prefix[i] + (p - i as f32) * f[i]
+fn blur_row(row: &mut [f32], w: usize, ch: usize, len: f32, pre: &mut Vec<f32>) {
+    let t = BoxTaps::new(len);
+    let n = w + 2 * t.pad;
+    pre.clear();
+    pre.resize(ch, 0.0);
+    let mut acc = vec![0.0f32; ch];
+    let first = &row[..ch];
+    let last = &row[(w - 1) * ch..];
+    let padded = std::iter::repeat_n(first, t.pad).chain(row.chunks_exact(ch)).chain(std::iter::repeat_n(last, t.pad));
+    for px in padded.take(n) {
+        for (a, v) in acc.iter_mut().zip(px) {
+            *a += v;
         }
-    };
-    let half = len / 2.0;
-    for i in 0..n {
-        let c = i as f32 + 0.5;
-        put(i, (integral(c + half) - integral(c - half)) / len);
+        pre.extend_from_slice(&acc);
+    }
+    apply_taps(row, pre, &t, ch);
+}
+
+/// `out[k] = wb0·P[k+ib] + wb1·P[k+ib+step] − wa0·P[k+ia] − wa1·P[k+ia+step]` over all of `out`.
+fn apply_taps(out: &mut [f32], pre: &[f32], t: &BoxTaps, step: usize) {
+    let len = out.len();
+    let (ia, ib) = (t.ia * step, t.ib * step);
+    let a0 = &pre[ia..ia + len];
+    let a1 = &pre[ia + step..ia + step + len];
+    let b0 = &pre[ib..ib + len];
+    let b1 = &pre[ib + step..ib + step + len];
+    for ((((o, a0), a1), b0), b1) in out.iter_mut().zip(a0).zip(a1).zip(b0).zip(b1) {
+        *o = t.wb.0 * b0 + t.wb.1 * b1 - t.wa.0 * a0 - t.wa.1 * a1;
+    }
+}
+
+/// Vertical pass: prefix sums down the columns, a whole row at a time (cache- and SIMD-friendly).
+fn blur_columns(img: &mut [f32], stride: usize, n: usize, len: f32, pre: &mut Vec<f32>) {
+    let t = BoxTaps::new(len);
+    let m = n + 2 * t.pad;
+    pre.clear();
+    pre.resize((m + 1) * stride, 0.0);
+    for y in 0..m {
+        let src = y.saturating_sub(t.pad).min(n - 1);
+        let (done, rest) = pre.split_at_mut((y + 1) * stride);
+        let prev = &done[y * stride..];
+        let cur = &mut rest[..stride];
+        for ((o, p), v) in cur.iter_mut().zip(prev).zip(&img[src * stride..(src + 1) * stride]) {
+            *o = p + v;
+        }
+    }
+    for (y, row) in img[..n * stride].chunks_exact_mut(stride).enumerate() {
+        apply_taps(row, &pre[y * stride..], &t, stride);
     }
 }
 

@@ -35,7 +35,7 @@ fn rise_width(m: &SensorModel, rate_px_s: f64, exposure_s: f64) -> f64 {
     // Light so that the bright side (ρ = 0.8) sits at half of full scale at ISO 50.
     let lux = 0.5 * m.full_well_e / (0.8 * m.focal_plane_factor() * exposure_s * m.electrons_per_lux_s());
     // Measure on the rendered (sRGB) frame linearised back, averaged over rows.
-    let f = m.render(&[layer], lux, Capture { exposure_s, iso: 50.0 }, 7);
+    let f = m.render(vec![layer], lux, Capture { exposure_s, iso: 50.0 }, 7);
     let prof: Vec<f64> = (0..W)
         .map(|x| (0..H).map(|y| f64::from(srgb_to_linear(f.rgb[(y * W + x) * 3 + 1]))).sum::<f64>() / H as f64)
         .collect();
@@ -106,16 +106,16 @@ fn shorter_exposures_are_darker_and_long_bright_ones_saturate() {
     let m = SensorModel::PHONE;
     let scene = [Layer { image: flat(0.18), alpha: None, motion_px_s: (0.0, 0.0) }];
     let mean = |lux: f64, t: f64| {
-        let f = m.render(&scene, lux, Capture { exposure_s: t, iso: 400.0 }, 3);
+        let f = m.render(scene.to_vec(), lux, Capture { exposure_s: t, iso: 400.0 }, 3);
         f.rgb.iter().map(|c| f64::from(*c)).sum::<f64>() / f.rgb.len() as f64
     };
     let (a, b, c) = (mean(150.0, 1.0 / 30.0), mean(150.0, 1.0 / 120.0), mean(150.0, 1.0 / 1000.0));
     assert!(a > b && b > c, "{a} > {b} > {c}");
-    let sat_frame = m.render(&scene, 20_000.0, Capture { exposure_s: 0.25, iso: 400.0 }, 3);
+    let sat_frame = m.render(scene.to_vec(), 20_000.0, Capture { exposure_s: 0.25, iso: 400.0 }, 3);
     let mut scratch = Vec::new();
     let qv = quality(&sat_frame, Capture { exposure_s: 0.25, iso: 400.0 }, &m, &mut scratch);
     assert!(qv.get(Metric::SaturationRatio).unwrap() > 0.99, "{qv:?}");
-    let ok = m.render(&scene, 150.0, Capture { exposure_s: 1.0 / 60.0, iso: 324.0 }, 3);
+    let ok = m.render(scene.to_vec(), 150.0, Capture { exposure_s: 1.0 / 60.0, iso: 324.0 }, 3);
     let qv = quality(&ok, Capture { exposure_s: 1.0 / 60.0, iso: 324.0 }, &m, &mut scratch);
     assert!(qv.get(Metric::SaturationRatio).unwrap() < 0.01);
     // The QV's lux estimate inverts the model on a mid-grey scene.
@@ -128,8 +128,8 @@ fn rendering_is_deterministic_for_a_seed() {
     let m = SensorModel::PHONE;
     let scene = [Layer { image: edge(), alpha: None, motion_px_s: (300.0, 20.0) }];
     let cap = Capture { exposure_s: 1.0 / 50.0, iso: 1600.0 };
-    assert_eq!(m.render(&scene, 10.0, cap, 5), m.render(&scene, 10.0, cap, 5));
-    assert_ne!(m.render(&scene, 10.0, cap, 5), m.render(&scene, 10.0, cap, 6));
+    assert_eq!(m.render(scene.to_vec(), 10.0, cap, 5), m.render(scene.to_vec(), 10.0, cap, 5));
+    assert_ne!(m.render(scene.to_vec(), 10.0, cap, 5), m.render(scene.to_vec(), 10.0, cap, 6));
 }
 
 #[test]
@@ -142,7 +142,7 @@ fn laplacian_variance_drops_with_blur() {
     let mut scratch = Vec::new();
     let mut var = |rate: f64| {
         let cap = Capture { exposure_s: 1.0 / 60.0, iso: 100.0 };
-        let f = m.render(&[Layer { image: img.clone(), alpha: None, motion_px_s: (rate, 0.0) }], 400.0, cap, 1);
+        let f = m.render(vec![Layer { image: img.clone(), alpha: None, motion_px_s: (rate, 0.0) }], 400.0, cap, 1);
         quality(&f, cap, &m, &mut scratch).get(Metric::LaplacianVar).unwrap()
     };
     let (sharp, blurred) = (var(0.0), var(600.0));
