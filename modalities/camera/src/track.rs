@@ -163,17 +163,32 @@ impl Track {
     pub fn layers(&self, lap: &Lap, f: &FrameState, photo: &LinearImage, width: usize, height: usize, zoom: f64) -> (Vec<Layer>, f64) {
         let fpx = self.model.focal_px(width) * zoom;
         let bg_scale = self.background.height as f64 / height as f64 / zoom;
-        let pano_w = self.background.width as f64;
         let base_f = self.model.focal_px(width);
         let mut bg = LinearImage::new(width, height);
         let cx = f.heading * base_f * (self.background.height as f64 / height as f64);
-        for y in 0..height {
-            for x in 0..width {
-                let sx = (cx + (x as f64 - width as f64 / 2.0) * bg_scale).rem_euclid(pano_w);
-                let sy = (self.background.height as f64 / 2.0) + (y as f64 - height as f64 / 2.0) * bg_scale;
-                let v = self.background.sample(sx as f32, sy as f32);
-                let o = (y * width + x) * 3;
-                bg.data[o..o + 3].copy_from_slice(&v);
+        // Bilinear taps per column (wrapping around the panorama) and per row, computed once.
+        let (bw, bh) = (self.background.width, self.background.height);
+        let cols: Vec<(usize, usize, f32)> = (0..width)
+            .map(|x| {
+                let sx = cx + (x as f64 + 0.5 - width as f64 / 2.0) * bg_scale - 0.5;
+                let x0 = sx.floor();
+                let i0 = (x0 as i64).rem_euclid(bw as i64) as usize;
+                (i0 * 3, ((i0 + 1) % bw) * 3, (sx - x0) as f32)
+            })
+            .collect();
+        let data = &self.background.data;
+        for (y, out) in bg.data.chunks_exact_mut(width * 3).enumerate() {
+            let sy = (bh as f64 / 2.0 + (y as f64 + 0.5 - height as f64 / 2.0) * bg_scale - 0.5).clamp(0.0, (bh - 1) as f64);
+            let y0 = sy as usize;
+            let y1 = (y0 + 1).min(bh - 1);
+            let ay = (sy - y0 as f64) as f32;
+            let (r0, r1) = (&data[y0 * bw * 3..(y0 + 1) * bw * 3], &data[y1 * bw * 3..(y1 + 1) * bw * 3]);
+            for (px, &(i0, i1, ax)) in out.chunks_exact_mut(3).zip(&cols) {
+                for k in 0..3 {
+                    let top = r0[i0 + k] + (r0[i1 + k] - r0[i0 + k]) * ax;
+                    let bot = r1[i0 + k] + (r1[i1 + k] - r1[i0 + k]) * ax;
+                    px[k] = top + (bot - top) * ay;
+                }
             }
         }
         let v_speed = self.yaw_rate() * self.cfg.radius_m;
@@ -193,19 +208,38 @@ impl Track {
         let sy = photo.height as f64 / oh;
         let (xa, xb) = (x0.floor().max(0.0) as usize, (x0 + ow).ceil().clamp(0.0, width as f64) as usize);
         let (ya, yb) = (y0.floor().max(0.0) as usize, (y0 + oh).ceil().clamp(0.0, height as f64) as usize);
-        for y in ya..yb {
-            for x in xa..xb {
-                let (px, py) = (x as f64 + 0.5, y as f64 + 0.5);
-                // Coverage of this pixel by the photo's rectangle (anti-aliased edges).
-                let cov_x = ((px + 0.5).min(x0 + ow) - (px - 0.5).max(x0)).clamp(0.0, 1.0);
-                let cov_y = ((py + 0.5).min(y0 + oh) - (py - 0.5).max(y0)).clamp(0.0, 1.0);
-                let a = (cov_x * cov_y) as f32;
+        // Per column and per row: coverage of the pixel by the photo's rectangle (anti-aliased
+        // edges) and the bilinear taps into the photo.
+        let taps = |a: usize, b: usize, o: f64, len: f64, scale: f64, n: usize| -> Vec<(f32, usize, usize, f32)> {
+            (a..b)
+                .map(|i| {
+                    let p = i as f64 + 0.5;
+                    let cov = ((p + 0.5).min(o + len) - (p - 0.5).max(o)).clamp(0.0, 1.0) as f32;
+                    let s = ((p - o) * scale - 0.5).clamp(0.0, (n - 1) as f64);
+                    let i0 = s as usize;
+                    (cov, i0, (i0 + 1).min(n - 1), (s - i0 as f64) as f32)
+                })
+                .collect()
+        };
+        let cols = taps(xa, xb, x0, ow, sx, photo.width);
+        let rows = taps(ya, yb, y0, oh, sy, photo.height);
+        let pw = photo.width;
+        for (y, &(cy, r0, r1, ay)) in (ya..yb).zip(&rows) {
+            if cy <= 0.0 {
+                continue;
+            }
+            let (row0, row1) = (&photo.data[r0 * pw * 3..(r0 + 1) * pw * 3], &photo.data[r1 * pw * 3..(r1 + 1) * pw * 3]);
+            for (x, &(cx_, c0, c1, ax)) in (xa..xb).zip(&cols) {
+                let a = cx_ * cy;
                 if a <= 0.0 {
                     continue;
                 }
-                let v = photo.sample(((px - x0) * sx) as f32, ((py - y0) * sy) as f32);
                 let o = (y * width + x) * 3;
-                img.data[o..o + 3].copy_from_slice(&v);
+                for k in 0..3 {
+                    let top = row0[c0 * 3 + k] + (row0[c1 * 3 + k] - row0[c0 * 3 + k]) * ax;
+                    let bot = row1[c0 * 3 + k] + (row1[c1 * 3 + k] - row1[c0 * 3 + k]) * ax;
+                    img.data[o + k] = top + (bot - top) * ay;
+                }
                 alpha[y * width + x] = a;
                 covered += 1;
             }
