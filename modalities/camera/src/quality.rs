@@ -18,26 +18,27 @@ pub fn quality(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &m
     scratch.resize(dw * dh, 0.0);
     let lut = srgb_to_linear_table();
     let (mut sat, mut dark, mut lin_sum) = (0u32, 0u32, 0.0f64);
-    // Luma on the 8-bit scale (BT.601 weights ×1024), 2×2 box-downsampled; branch-free counts.
+    // Per full-resolution row: luma (BT.601 weights ×1024) and the brightest channel of each pixel,
+    // in straight loops the compiler vectorises; then 2×2 box sums.
+    let mut luma = [vec![0u32; w], vec![0u32; w]];
+    let mut peak = vec![0u8; w];
     for (y, out) in scratch.chunks_exact_mut(dw.max(1)).enumerate().take(dh) {
-        let r0 = &frame.rgb[(2 * y) * w * 3..][..dw * 6];
-        let r1 = &frame.rgb[(2 * y + 1) * w * 3..][..dw * 6];
-        let (mut row_sat, mut row_dark, mut row_lin) = (0u32, 0u32, 0.0f32);
-        for ((o, p), q) in out.iter_mut().zip(r0.chunks_exact(6)).zip(r1.chunks_exact(6)) {
-            let mut acc = 0u32;
-            for px in [&p[..3], &p[3..], &q[..3], &q[3..]] {
+        for (half, l) in luma.iter_mut().enumerate() {
+            let row = &frame.rgb[(2 * y + half) * w * 3..][..w * 3];
+            for ((o, m), px) in l.iter_mut().zip(peak.iter_mut()).zip(row.chunks_exact(3)) {
                 let (r, g, b) = (u32::from(px[0]), u32::from(px[1]), u32::from(px[2]));
-                acc += 306 * r + 601 * g + 117 * b;
-                let m = r.max(g).max(b);
-                row_sat += u32::from(m >= 250);
-                row_dark += u32::from(m <= 5);
+                *o = 306 * r + 601 * g + 117 * b;
+                *m = px[0].max(px[1]).max(px[2]);
             }
-            let luma = acc as f32 * (1.0 / 4096.0);
-            *o = luma;
+            sat += peak[..2 * dw].iter().map(|m| u32::from(*m >= 250)).sum::<u32>();
+            dark += peak[..2 * dw].iter().map(|m| u32::from(*m <= 5)).sum::<u32>();
+        }
+        let mut row_lin = 0.0f32;
+        for ((o, a), b) in out.iter_mut().zip(luma[0].chunks_exact(2)).zip(luma[1].chunks_exact(2)) {
+            let acc = a[0] + a[1] + b[0] + b[1];
+            *o = acc as f32 * (1.0 / 4096.0);
             row_lin += lut[(acc >> 12) as usize];
         }
-        sat += row_sat;
-        dark += row_dark;
         lin_sum += f64::from(row_lin);
     }
     let n_full = (4 * dw * dh).max(1) as f64;
