@@ -209,48 +209,44 @@ impl View {
     }
 }
 
-/// Resampling weights of a triangle filter (PIL's antialiased bilinear): for each of `n_out`
-/// outputs starting at source coordinate `start` with `scale` source pixels per output, the first
-/// source index and the normalised weights. The support widens with the scale when downscaling.
-fn tent_weights(start: f32, scale: f32, n_out: usize, n_src: usize) -> Vec<(usize, Vec<f32>)> {
-    let support = scale.max(1.0);
-    (0..n_out)
-        .map(|o| {
+/// Resampling taps of a triangle filter (PIL's antialiased bilinear): for each of `n_out` outputs
+/// starting at source coordinate `start` with `scale` source pixels per output, `k` consecutive
+/// source indices from `first[o]` with weights `w[o·k..][..k]` (normalised, zero-padded; taps past
+/// the edges fold onto the border pixel). The support widens with the scale when downscaling.
+struct Taps {
+    k: usize,
+    first: Vec<usize>,
+    w: Vec<f32>,
+}
+
+impl Taps {
+    fn new(start: f32, scale: f32, n_out: usize, n_src: usize) -> Taps {
+        let support = scale.max(1.0);
+        let k = (2.0 * support).ceil() as usize + 1;
+        let mut first = Vec::with_capacity(n_out);
+        let mut w = vec![0.0f32; n_out * k];
+        for o in 0..n_out {
             let c = start + (o as f32 + 0.5) * scale;
             let lo = (c - support).floor() as i64;
-            let hi = (c + support).ceil() as i64;
-            let mut first = None;
-            let mut ws = Vec::with_capacity((hi - lo) as usize);
+            // Clamp the window into the source; weights of clamped taps land on the border.
+            let base = lo.clamp(0, n_src.saturating_sub(k) as i64) as usize;
+            first.push(base);
+            let ws = &mut w[o * k..(o + 1) * k];
             let mut total = 0.0;
-            for i in lo..hi {
+            for i in lo..lo + k as i64 + 1 {
                 let d = ((i as f32 + 0.5 - c) / support).abs();
-                let w = (1.0 - d).max(0.0);
-                if w <= 0.0 && first.is_none() {
+                let wt = (1.0 - d).max(0.0);
+                if wt <= 0.0 {
                     continue;
                 }
-                first.get_or_insert(i);
-                ws.push(w);
-                total += w;
+                let idx = (i.clamp(0, n_src as i64 - 1) as usize).clamp(base, base + k - 1);
+                ws[idx - base] += wt;
+                total += wt;
             }
-            while ws.last() == Some(&0.0) {
-                ws.pop();
-            }
-            ws.iter_mut().for_each(|w| *w /= total.max(f32::MIN_POSITIVE));
-            let first = first.unwrap_or(lo);
-            // Edge extension: fold out-of-range taps onto the border pixels.
-            let mut folded = vec![0.0f32; 0];
-            let base = first.clamp(0, n_src as i64 - 1) as usize;
-            for (k, w) in ws.iter().enumerate() {
-                let idx = (first + k as i64).clamp(0, n_src as i64 - 1) as usize;
-                let off = idx - base.min(idx);
-                if folded.len() <= off {
-                    folded.resize(off + 1, 0.0);
-                }
-                folded[off] += w;
-            }
-            (base, folded)
-        })
-        .collect()
+            ws.iter_mut().for_each(|x| *x /= total.max(f32::MIN_POSITIVE));
+        }
+        Taps { k, first, w }
+    }
 }
 
 /// Writes view `v` of `frame` as one CHW input (3 × 224 × 224) into `out`, resampled with a
@@ -259,41 +255,48 @@ pub fn preprocess(frame: &Frame, v: View, out: &mut [f32]) {
     let (w, h) = (frame.width, frame.height);
     let plane = INPUT * INPUT;
     let scale = v.side / INPUT as f32;
-    let wx = tent_weights(v.x, scale, INPUT, w);
-    let wy = tent_weights(v.y, scale, INPUT, h);
-    let y_lo = wy.iter().map(|(b, _)| *b).min().unwrap_or(0);
-    let y_hi = wy.iter().map(|(b, ws)| b + ws.len()).max().unwrap_or(0).min(h);
-    // Horizontal pass over the rows the view needs.
+    let tx = Taps::new(v.x, scale, INPUT, w);
+    let ty = Taps::new(v.y, scale, INPUT, h);
+    let y_lo = ty.first.iter().copied().min().unwrap_or(0);
+    let y_hi = (ty.first.iter().copied().max().unwrap_or(0) + ty.k).min(h);
+    // Horizontal pass over the rows the view needs, into planar rows.
     let rows = y_hi - y_lo;
-    let mut tmp = vec![0.0f32; rows * INPUT * 3];
+    let mut tmp = vec![0.0f32; 3 * rows * INPUT];
     for (r, y) in (y_lo..y_hi).enumerate() {
         let src = &frame.rgb[y * w * 3..(y + 1) * w * 3];
-        for (ox, (b, ws)) in wx.iter().enumerate() {
-            let mut acc = [0.0f32; 3];
-            for (k, wt) in ws.iter().enumerate() {
-                let i = (b + k).min(w - 1) * 3;
-                acc[0] += wt * f32::from(src[i]);
-                acc[1] += wt * f32::from(src[i + 1]);
-                acc[2] += wt * f32::from(src[i + 2]);
+        for ox in 0..INPUT {
+            let (b, ws) = (tx.first[ox], &tx.w[ox * tx.k..(ox + 1) * tx.k]);
+            let (mut r0, mut g0, mut b0) = (0.0f32, 0.0f32, 0.0f32);
+            // `Taps` keeps every window inside the row (for rows of at least k pixels).
+            for (px, wt) in src[b * 3..].chunks_exact(3).zip(ws) {
+                r0 += wt * f32::from(px[0]);
+                g0 += wt * f32::from(px[1]);
+                b0 += wt * f32::from(px[2]);
             }
             let oxx = if v.flip { INPUT - 1 - ox } else { ox };
-            tmp[(r * INPUT + oxx) * 3..(r * INPUT + oxx) * 3 + 3].copy_from_slice(&acc);
+            let o = r * INPUT + oxx;
+            tmp[o] = r0;
+            tmp[rows * INPUT + o] = g0;
+            tmp[2 * rows * INPUT + o] = b0;
         }
     }
-    // Vertical pass, normalising into CHW.
-    for (oy, (b, ws)) in wy.iter().enumerate() {
-        for ox in 0..INPUT {
-            let mut acc = [0.0f32; 3];
-            for (k, wt) in ws.iter().enumerate() {
-                let r = (b + k).min(y_hi - 1) - y_lo;
-                let t = &tmp[(r * INPUT + ox) * 3..(r * INPUT + ox) * 3 + 3];
-                acc[0] += wt * t[0];
-                acc[1] += wt * t[1];
-                acc[2] += wt * t[2];
+    // Vertical pass, whole output rows at a time, normalising into CHW.
+    for c in 0..3 {
+        let t = &tmp[c * rows * INPUT..(c + 1) * rows * INPUT];
+        let dst = &mut out[c * plane..(c + 1) * plane];
+        for (oy, row) in dst.chunks_exact_mut(INPUT).enumerate() {
+            row.iter_mut().for_each(|x| *x = 0.0);
+            let (b, ws) = (ty.first[oy], &ty.w[oy * ty.k..(oy + 1) * ty.k]);
+            for (j, wt) in ws.iter().enumerate() {
+                if *wt == 0.0 {
+                    continue;
+                }
+                let r = (b + j).min(y_hi - 1) - y_lo;
+                for (o, s) in row.iter_mut().zip(&t[r * INPUT..(r + 1) * INPUT]) {
+                    *o += wt * s;
+                }
             }
-            for c in 0..3 {
-                out[c * plane + oy * INPUT + ox] = (acc[c] - 127.0) / 128.0;
-            }
+            row.iter_mut().for_each(|x| *x = (*x - 127.0) / 128.0);
         }
     }
 }
