@@ -159,6 +159,35 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
     });
     let run_id = store.begin_run("bench-laps", Some(opts.seed), &config.to_string()).await?;
 
+    match simulate(opts, &store, run_id, started, rig, scenes, class_names, train_scene, pool, (&model, &labels), workers).await {
+        Ok(run) => {
+            store.finish_run(run_id, "finished").await?;
+            store.checkpoint().await?;
+            Ok(run)
+        }
+        Err(e) => {
+            // Keep the run's record honest; the original error is what the caller sees.
+            let _ = store.finish_run(run_id, "failed").await;
+            Err(e)
+        }
+    }
+}
+
+/// Training, evaluation and recording of one run (the part that can fail after the run began).
+#[allow(clippy::too_many_arguments)]
+async fn simulate(
+    opts: &LapsOptions,
+    store: &Store,
+    run_id: i64,
+    started: Instant,
+    rig: Rig,
+    scenes: Vec<Scene>,
+    class_names: Vec<String>,
+    train_scene: usize,
+    mut pool: Vec<Worker>,
+    (model, labels): (&std::path::Path, &std::path::Path),
+    workers: usize,
+) -> Result<LapsRun, BenchError> {
     // §5.2: L2 learns on one scene in sustained low light.
     let mut l2 = Calibration::from_reflex("<embedded sim-camera.toml>", &rig.reflex, opts.strategy, opts.seed)?;
     l2.bandit.set_mode(Mode::Learn);
@@ -169,7 +198,7 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
     {
         let pb = progress(opts.train_laps, "L2 training", opts.progress);
         // Training is sequential: give its session every core.
-        let mut w = Worker { clf: Classifier::load(&model, &labels, workers.max(2))?, scratch: Scratch::default() };
+        let mut w = Worker { clf: Classifier::load(model, labels, workers.max(2))?, scratch: Scratch::default() };
         let w = &mut w;
         let mut state = SensingState::new(Sensing::L1L2);
         let train_opts = LapOptions { learn: true, l4_only: false, l4_if_conf_at_most: -1.0, ..base_opts };
@@ -271,9 +300,7 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
         run_id,
         wall_s: started.elapsed().as_secs_f64(),
     };
-    super::record::record(&store, &run, &opts.rule).await?;
-    store.finish_run(run_id, "finished").await?;
-    store.checkpoint().await?;
+    super::record::record(store, &run, &opts.rule).await?;
     Ok(run)
 }
 
