@@ -13,7 +13,7 @@ use std::path::Path;
 
 pub use map::{PiecewiseLinear, Trend};
 
-use crate::error::{ReadingError, SpecError, from_toml};
+use crate::error::{ReadingError, SpecError};
 use crate::knob::{Grid, Knob, MAX_KNOBS, Setting};
 use crate::units::Unit;
 
@@ -192,7 +192,7 @@ impl Envelope {
 
     /// Parses and validates a spec; `file` names it in errors.
     pub fn from_toml_str(file: &str, src: &str) -> Result<Self, SpecError> {
-        let spec: spec::DeviceSpec = toml::from_str(src).map_err(|e| from_toml(file, src, &e))?;
+        let spec: spec::DeviceSpec = toml::from_str(src).map_err(|e| SpecError::from_toml(file, src, &e))?;
         let mut env = Self::from_spec(file, spec)?;
         env.source = src.to_string();
         Ok(env)
@@ -221,7 +221,7 @@ impl Envelope {
                 toml::from_str::<Calibration<T>>(&self.source).map(|d| d.calibration)
             };
             return parsed.map_err(|e| {
-                let mut err = from_toml(file, &self.source, &e);
+                let mut err = SpecError::from_toml(file, &self.source, &e);
                 err.key = if err.key.is_empty() { name.to_string() } else { format!("{name}.{}", err.key) };
                 err
             });
