@@ -21,6 +21,86 @@ pub struct Config {
     pub modalities: Vec<ModalityConfig>,
     #[serde(default)]
     pub router: LapRule,
+    #[serde(default)]
+    pub server: ServerConfig,
+    #[serde(default)]
+    pub escalation: EscalationConfig,
+}
+
+/// `[server]`: where the control plane listens, and its limits.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerConfig {
+    /// gRPC (Decision, Policy, Telemetry, health, reflection); "" disables it.
+    pub grpc: String,
+    /// REST + dashboard + /metrics; "" disables it.
+    pub http: String,
+    /// Bearer token for mutating calls; `ATI_TOKEN` overrides. Empty: a random one per start.
+    pub token: String,
+    pub max_request_bytes: usize,
+    pub request_timeout_ms: u64,
+    /// Rerun sink: `save=FILE.rrd` or `connect=rerun+http://HOST:PORT/proxy`; "" for none.
+    pub rerun: String,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            grpc: "127.0.0.1:50051".into(),
+            http: "127.0.0.1:8080".into(),
+            token: String::new(),
+            max_request_bytes: 4 << 20,
+            request_timeout_ms: 5_000,
+            rerun: String::new(),
+        }
+    }
+}
+
+/// `[escalation]`: the frame router's inputs that the daemon supplies (§3.4).
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EscalationConfig {
+    /// Expected round trip to L4 and L4's inference time, ms.
+    pub rtt_ms: f64,
+    pub l4_inference_ms: f64,
+    /// Deadline after the frame when a request gives none, ms.
+    pub deadline_ms: f64,
+    /// Cost of one escalation on the uncertainty scale: escalate only if uncertainty > cost.
+    pub cost: f64,
+}
+
+impl Default for EscalationConfig {
+    fn default() -> Self {
+        Self { rtt_ms: 2_000.0, l4_inference_ms: 220.0, deadline_ms: 3_000.0, cost: 0.1 }
+    }
+}
+
+/// Where a modality's readings (and frames) come from in `atid serve`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum SourceConfig {
+    /// The physics-grounded camera simulator circling its track (ati-camera).
+    SimCamera {
+        /// Folder with a scenes.toml.
+        scenes: PathBuf,
+        /// Folder with efficientnet_lite0.onnx and imagenet_labels.txt; omit to run without L3.
+        #[serde(default)]
+        model: Option<PathBuf>,
+        #[serde(default = "alternating")]
+        light: String,
+        /// Render, measure and classify every n-th frame.
+        #[serde(default = "three")]
+        l3_every: u32,
+    },
+    /// Scripted readings only (no frames), for devices without a simulator.
+    Scripted,
+}
+
+fn alternating() -> String {
+    "alternating".into()
+}
+fn three() -> u32 {
+    3
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -56,6 +136,12 @@ pub struct ModalityConfig {
     pub consolidation: Consolidation,
     #[serde(default = "alpha")]
     pub reward_alpha: f64,
+    #[serde(default = "scripted")]
+    pub source: SourceConfig,
+}
+
+fn scripted() -> SourceConfig {
+    SourceConfig::Scripted
 }
 
 fn alpha() -> f64 {
@@ -96,6 +182,18 @@ impl Config {
                 let p = base.join(&m.device);
                 m.device = p.display().to_string();
             }
+            if let SourceConfig::SimCamera { scenes, model, light, l3_every } = &mut m.source {
+                if !["bright", "dark", "alternating"].contains(&light.as_str()) {
+                    return Err(SpecError::new(file, key("source.light"), format!("`{light}`: expected bright, dark or alternating")));
+                }
+                if *l3_every == 0 {
+                    return Err(SpecError::new(file, key("source.l3_every"), "must be at least 1"));
+                }
+                *scenes = resolve_asset(base, scenes);
+                if let Some(m) = model {
+                    *m = resolve_asset(base, m);
+                }
+            }
         }
         for (i, m) in c.modalities.iter().enumerate() {
             if c.modalities[..i].iter().any(|o| o.name == m.name) {
@@ -109,8 +207,37 @@ impl Config {
         if !(r.tau_valid.is_finite() && r.tau_valid >= 0.0) {
             return Err(SpecError::new(file, "router.tau_valid", format!("must be >= 0, got {}", r.tau_valid)));
         }
+        let sv = &c.server;
+        for (k, a) in [("server.grpc", &sv.grpc), ("server.http", &sv.http)] {
+            if !a.is_empty() && a.parse::<std::net::SocketAddr>().is_err() {
+                return Err(SpecError::new(file, k, format!("`{a}` is not an address like 127.0.0.1:50051")));
+            }
+        }
+        if sv.max_request_bytes < 1024 {
+            return Err(SpecError::new(file, "server.max_request_bytes", "must be at least 1024"));
+        }
+        if sv.request_timeout_ms == 0 {
+            return Err(SpecError::new(file, "server.request_timeout_ms", "must be at least 1"));
+        }
+        let e = &c.escalation;
+        for (k, v) in [("rtt_ms", e.rtt_ms), ("l4_inference_ms", e.l4_inference_ms), ("deadline_ms", e.deadline_ms), ("cost", e.cost)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(SpecError::new(file, format!("escalation.{k}"), format!("must be finite and >= 0, got {v}")));
+            }
+        }
         Ok(c)
     }
+}
+
+/// A relative asset path: against the config's folder if it exists there, else the working
+/// directory, else the source tree this binary was built from (so `cargo run` and the embedded
+/// default work from anywhere in the checkout).
+pub fn resolve_asset(base: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        return p.to_path_buf();
+    }
+    let candidates = [base.join(p), p.to_path_buf(), Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join(p)];
+    candidates.iter().find(|c| c.exists()).cloned().unwrap_or_else(|| base.join(p))
 }
 
 fn check_strategy(s: &Strategy) -> Result<(), String> {

@@ -9,12 +9,22 @@
 //! - [`runtime`]: one modality's loop state.
 //! - [`store`]: the SQLite store (sqlx, WAL, `migrations/`).
 //! - [`track`]: the scripted reading source used until a modality backend supplies readings.
-//! - [`serve`]: the main job (`atid serve`).
+//! - [`source`]: where readings and frames come from (the camera simulator, scripted readings).
+//! - [`hub`]: the state the loop thread and the control plane share.
+//! - [`control`]: the control plane's operations (tables, modes, decisions), shared by
+//!   [`api::grpc`] and [`api::rest`].
+//! - [`rerun_sink`]: telemetry to Rerun in batched columns.
+//! - [`serve`]: the main job (`atid serve`): the loop thread, the servers, shutdown.
 //! - [`bench`]: the paper's experiments (`atid bench laps`).
 
+pub mod api;
 pub mod bench;
 pub mod config;
+pub mod control;
+pub mod hub;
+pub mod rerun_sink;
 pub mod runtime;
 pub mod serve;
+pub mod source;
 pub mod store;
 pub mod track;

@@ -8,6 +8,7 @@ use ati_core::calibration::ope::{TablePolicy, evaluate};
 use ati_core::calibration::table::LookupTable;
 use ati_core::{Proposal, Setting};
 use atid::config::{self, Config};
+use atid::control::clamp_names;
 use atid::runtime::ModalityRuntime;
 use atid::serve::{ServeOptions, serve};
 use atid::store::Store;
@@ -36,6 +37,18 @@ enum Cmd {
         /// Run on a simulated clock as fast as possible (deterministic replay).
         #[arg(long)]
         sim_time: bool,
+        /// gRPC listen address (overrides `[server] grpc`; "" disables; port 0 picks a free one).
+        #[arg(long)]
+        grpc: Option<String>,
+        /// HTTP listen address for the dashboard, REST API and /metrics (overrides `[server] http`).
+        #[arg(long)]
+        http: Option<String>,
+        /// Rerun sink: `save=FILE.rrd` or `connect=rerun+http://HOST:PORT/proxy`.
+        #[arg(long)]
+        rerun: Option<String>,
+        /// Bearer token for mutating calls (overrides `[server] token`).
+        #[arg(long, env = "ATI_TOKEN", hide_env_values = true)]
+        token: Option<String>,
     },
     /// Validate the configuration and device specs, and describe them.
     Check {
@@ -176,17 +189,18 @@ fn run() -> Result<()> {
                 Ok(())
             }
             Cmd::Check { devices } => check(&cfg, &devices),
-            Cmd::Serve { duration, sim_time } => {
+            Cmd::Serve { duration, sim_time, grpc, http, rerun, token } => {
                 let duration = duration.map(|d| {
                     if d.is_finite() && d >= 0.0 { Ok(Duration::from_secs_f64(d)) } else { bail!("--duration must be >= 0") }
                 });
-                let opts = ServeOptions { duration: duration.transpose()?, sim_time };
+                let opts = ServeOptions { duration: duration.transpose()?, sim_time, grpc, http, rerun, token };
                 let store = Store::open(&db).await?;
                 let s = serve(&cfg, &store, &opts).await?;
                 println!(
-                    "run {}: {} frames, {} L2 decisions ({} frames clamped by L1, {} bad readings held) in {}",
+                    "run {}: {} frames, {} L3 inferences, {} decisions logged ({} frames clamped by L1, {} bad readings held) in {}",
                     s.run,
                     s.frames,
+                    s.l3_runs,
                     s.decisions,
                     s.clamped,
                     s.reading_faults,
@@ -280,15 +294,6 @@ fn enforce(cfg: &Config, modality: &str, readings: &[(String, f64)], propose: Op
     Ok(())
 }
 
-fn clamp_names(bits: u8) -> Vec<&'static str> {
-    use ati_core::envelope::clamp;
-    [(clamp::HARDWARE, "hardware"), (clamp::SLEW, "slew"), (clamp::MIN, "min"), (clamp::MAX, "max"), (clamp::CONFLICT, "conflict")]
-        .into_iter()
-        .filter(|(b, _)| bits & b != 0)
-        .map(|(_, n)| n)
-        .collect()
-}
-
 async fn table(cfg: &Config, db: &std::path::Path, op: TableOp) -> Result<()> {
     let store = Store::open(db).await?;
     match op {
@@ -331,13 +336,8 @@ async fn table(cfg: &Config, db: &std::path::Path, op: TableOp) -> Result<()> {
     Ok(())
 }
 
-/// `rel` under the working directory if it exists there, else under the source tree.
 fn asset_dir(rel: &str) -> PathBuf {
-    let here = PathBuf::from(rel);
-    if here.exists() {
-        return here;
-    }
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join(rel)
+    config::resolve_asset(std::path::Path::new("."), std::path::Path::new(rel))
 }
 
 async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<()> {

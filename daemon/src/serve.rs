@@ -1,34 +1,52 @@
-//! `atid serve`: runs every configured modality's L1/L2 loop at 30 Hz on the injected clock (wall
-//! time, or simulated time with `--sim-time` for a deterministic replay), logs decisions to the
-//! store in batches, and on SIGINT/SIGTERM (or after `--duration`) flushes and exits 0.
+//! `atid serve`, the main job: every configured modality's closed loop on a dedicated thread at
+//! 30 Hz on the injected clock (wall time, or simulated time with `--sim-time` for a
+//! deterministic replay), and the control plane beside it on the async runtime — gRPC, REST and
+//! the dashboard, Rerun. Decisions reach the store through a writer task, so neither the loop nor
+//! an RPC waits on SQLite. On SIGINT/SIGTERM (or after `--duration`) the loop stops, the servers
+//! drain, the store and the Rerun stream are flushed, and the process exits 0.
 
+use std::net::SocketAddr;
 use std::sync::Arc;
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
+use ati_core::calibration::Mode;
+use ati_core::router::frame::Route;
 use ati_core::{Clock, SimClock, SystemClock, Timestamp};
+use tokio::net::TcpListener;
+use tokio::sync::{mpsc, watch};
 use tracing::{info, warn};
 
+use crate::api::auth::{Auth, OpenBind};
 use crate::config::Config;
+use crate::hub::{Event, Hub, LogRow, Modality};
 use crate::runtime::ModalityRuntime;
-use crate::store::{LoggedDecision, Store, StoreError};
-use crate::track::ScriptedTrack;
+use crate::source::{Source, SourceError};
+use crate::store::{Store, StoreError};
 
 pub const FRAME: Duration = Duration::from_nanos(33_333_333);
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct ServeOptions {
     pub duration: Option<Duration>,
     pub sim_time: bool,
+    /// Override `[server] grpc` / `http` / `rerun` ("" disables a listener).
+    pub grpc: Option<String>,
+    pub http: Option<String>,
+    pub rerun: Option<String>,
+    /// The token from `ATI_TOKEN`, overriding `[server] token`.
+    pub token: Option<String>,
 }
 
 #[derive(Debug, Default, Clone, PartialEq)]
 pub struct Summary {
     /// Frames enforced by L1.
     pub frames: u64,
-    /// L2 decisions logged (one per episode).
+    /// Decisions logged (one per episode, plus one per API decision).
     pub decisions: u64,
     pub clamped: u64,
     pub reading_faults: u64,
+    pub l3_runs: u64,
     pub run: i64,
 }
 
@@ -38,20 +56,54 @@ pub enum ServeError {
     Store(#[from] StoreError),
     #[error(transparent)]
     Spec(#[from] ati_core::SpecError),
+    #[error("modality `{modality}`: {source}")]
+    Source { modality: String, source: SourceError },
+    #[error(transparent)]
+    OpenBind(#[from] OpenBind),
+    #[error("{what} address `{addr}`: {reason}")]
+    Listen { what: &'static str, addr: String, reason: String },
+    #[error(transparent)]
+    Rerun(#[from] crate::rerun_sink::RerunError),
+    #[error("gRPC server: {0}")]
+    Grpc(String),
+}
+
+fn parse_addr(what: &'static str, a: &str) -> Result<Option<SocketAddr>, ServeError> {
+    if a.is_empty() {
+        return Ok(None);
+    }
+    a.parse().map(Some).map_err(|e: std::net::AddrParseError| ServeError::Listen { what, addr: a.into(), reason: e.to_string() })
+}
+
+async fn bind(what: &'static str, a: SocketAddr) -> Result<TcpListener, ServeError> {
+    TcpListener::bind(a).await.map_err(|e| ServeError::Listen { what, addr: a.to_string(), reason: e.to_string() })
 }
 
 /// Runs until `opts.duration` elapses on the loop's clock or a shutdown signal arrives.
 pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<Summary, ServeError> {
-    let mut loops = Vec::new();
+    let shutdown = shutdown_signal();
+    let sv = &cfg.server;
+    let grpc_addr = parse_addr("gRPC", opts.grpc.as_deref().unwrap_or(&sv.grpc))?;
+    let http_addr = parse_addr("HTTP", opts.http.as_deref().unwrap_or(&sv.http))?;
+    let token = opts.token.clone().filter(|t| !t.is_empty()).unwrap_or_else(|| sv.token.clone());
+    let addrs: Vec<SocketAddr> = grpc_addr.iter().chain(http_addr.iter()).copied().collect();
+    let auth = Arc::new(Auth::new(&token, &addrs)?);
+    let rerun_spec = opts.rerun.clone().unwrap_or_else(|| sv.rerun.clone());
+    let recording = if rerun_spec.is_empty() { None } else { Some(crate::rerun_sink::open(&rerun_spec)?) };
+
+    let mut modalities = Vec::new();
     for m in &cfg.modalities {
         let mut rt = ModalityRuntime::new(m)?;
         let b = &mut rt.l2.bandit;
         store.register_policy(&rt.name, rt.reflex.envelope().device(), b.contexts(), b.arms()).await?;
         let table = store.load_table(&rt.name, b.contexts(), b.arms()).await?;
-        info!(modality = %rt.name, device = %rt.device_file, consolidated = table.consolidated(), mode = ?b.mode(), "modality ready");
         b.set_table(table).map_err(|source| StoreError::Shape { modality: rt.name.clone(), source })?;
         store.load_stats(&rt.name, b).await?;
-        loops.push((rt, ScriptedTrack::new(m.seed), Vec::<LoggedDecision>::new()));
+        let source = Source::new(&m.source, &rt.reflex, m.seed, m.reward_alpha)
+            .map_err(|source| ServeError::Source { modality: m.name.clone(), source })?;
+        let has_l3 = matches!(&source, Source::Camera(c) if c.classifier.is_some());
+        info!(modality = %rt.name, device = %rt.device_file, consolidated = rt.l2.bandit.table().consolidated(), mode = ?rt.l2.bandit.mode(), l3 = has_l3, "modality ready");
+        modalities.push(Arc::new(Modality::new(m.name.clone(), rt, source)));
     }
     let config_json = serde_json::json!({ "modalities": cfg.modalities.iter().map(|m| &m.name).collect::<Vec<_>>() }).to_string();
     let run = store.begin_run("serve", None, &config_json).await?;
@@ -60,100 +112,312 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
         Some(s) => Arc::new(s.clone()),
         None => Arc::new(SystemClock::new()),
     };
-    // Frame times are rounded to the nanosecond: stop within half a frame of the end.
+    let (log_tx, log_rx) = mpsc::channel::<LogRow>(65_536);
+    let hub = Arc::new(Hub {
+        modalities,
+        store: store.clone(),
+        clock,
+        run,
+        log: log_tx,
+        escalation: cfg.escalation,
+        tau_conf: cfg.router.tau_conf,
+        quality_gate: Default::default(),
+        telemetry_dropped: AtomicU64::new(0),
+        decisions_logged: AtomicU64::new(0),
+        decisions_dropped: AtomicU64::new(0),
+        rerun_rows: AtomicU64::new(0),
+        started: Instant::now(),
+    });
+    let (finish_tx, finish_rx) = tokio::sync::oneshot::channel();
+    let writer = tokio::spawn(write_decisions(hub.clone(), log_rx, finish_rx));
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let rerun_task = recording.map(|rec| tokio::spawn(crate::rerun_sink::run(hub.clone(), rec, stop_rx.clone())));
+
+    // Listeners are bound before anything is announced, so a taken port fails the start.
+    let timeout = Duration::from_millis(sv.request_timeout_ms);
+    let mut servers = Vec::new();
+    let mut announce = Vec::new();
+    if let Some(a) = grpc_addr {
+        let l = bind("gRPC", a).await?;
+        let local = l.local_addr().map_err(|e| ServeError::Listen { what: "gRPC", addr: a.to_string(), reason: e.to_string() })?;
+        announce.push(format!("grpc={local}"));
+        let routes = crate::api::grpc::router(crate::api::grpc::Services::new(hub.clone(), auth.clone()), sv.max_request_bytes)
+            .map_err(|e| ServeError::Grpc(e.to_string()))?;
+        let mut stop = stop_rx.clone();
+        servers.push(tokio::spawn(async move {
+            let incoming = tokio_stream::wrappers::TcpListenerStream::new(l);
+            let r = tonic::transport::Server::builder()
+                .timeout(timeout)
+                .concurrency_limit_per_connection(256)
+                .tcp_nodelay(true)
+                .add_routes(routes)
+                .serve_with_incoming_shutdown(incoming, async move {
+                    let _ = stop.wait_for(|s| *s).await;
+                })
+                .await;
+            if let Err(e) = r {
+                warn!(error = %e, "gRPC server stopped");
+            }
+        }));
+    }
+    if let Some(a) = http_addr {
+        let l = bind("HTTP", a).await?;
+        let local = l.local_addr().map_err(|e| ServeError::Listen { what: "HTTP", addr: a.to_string(), reason: e.to_string() })?;
+        announce.push(format!("http={local}"));
+        let app = crate::api::rest::router(hub.clone(), auth.clone(), sv.max_request_bytes, timeout);
+        let mut stop = stop_rx.clone();
+        servers.push(tokio::spawn(async move {
+            let r = axum::serve(l, app)
+                .with_graceful_shutdown(async move {
+                    let _ = stop.wait_for(|s| *s).await;
+                })
+                .await;
+            if let Err(e) = r {
+                warn!(error = %e, "HTTP server stopped");
+            }
+        }));
+    }
+    if auth.generated {
+        info!(token = %auth.token(), "no token configured: mutations need `authorization: Bearer <token>` with this one (set ATI_TOKEN to choose)");
+    }
+    if let Some(h) = announce.iter().find_map(|a| a.strip_prefix("http=")) {
+        info!("dashboard: http://{h}/?token={}", auth.token());
+    }
+    // One line on stdout that scripts can parse (ports may have been chosen by the OS).
+    println!("atid listening {}", if announce.is_empty() { "nowhere".to_string() } else { announce.join(" ") });
+
+    let stop_loop = Arc::new(AtomicBool::new(false));
     let end = opts.duration.map(|d| Timestamp::ZERO.after(d.saturating_sub(FRAME / 2)));
-    let mut summary = Summary { run, ..Summary::default() };
-    let mut ticker = tokio::time::interval(FRAME);
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let shutdown = shutdown_signal();
-    tokio::pin!(shutdown);
-    let mut frame: u64 = 0;
+    let loop_hub = hub.clone();
+    let loop_stop = stop_loop.clone();
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+    let loop_thread = std::thread::Builder::new()
+        .name("atid-loop".into())
+        .spawn(move || {
+            run_loop(&loop_hub, &loop_stop, sim.as_ref(), end);
+            let _ = done_tx.send(());
+        })
+        .map_err(|e| ServeError::Grpc(format!("cannot start the loop thread: {e}")))?;
     info!(run, sim_time = opts.sim_time, "serving; Ctrl-C to stop");
-    loop {
-        if sim.is_none() {
-            tokio::select! {
-                _ = ticker.tick() => {}
-                _ = &mut shutdown => { info!("shutdown signal"); break; }
-            }
-        } else if frame % 300 == 0 {
-            // Simulated time runs flat out; still yield so a signal can stop it.
-            tokio::task::yield_now().await;
-            if futures_ready(&mut shutdown).await {
-                break;
-            }
-        }
-        let now = clock.now();
-        if end.is_some_and(|e| now > e) {
-            break;
-        }
-        for (rt, track, pending) in &mut loops {
-            let t = now.as_secs_f64();
-            let values = track.readings(rt.reflex.envelope(), t);
-            if frame > 0 && track.lap(t) != track.lap(t - FRAME.as_secs_f64()) {
-                // No L3 yet in this loop: episodes end without a reward.
-                if let Some(row) = rt.end_episode(None) {
-                    pending.push(row);
-                }
-            }
-            let Some(f) = rt.frame(now, &values) else { continue };
-            if let Some(e) = &f.fault {
-                warn!(modality = %rt.name, error = %e, "bad reading; holding the last good one");
-            }
-            summary.frames += 1;
-            summary.clamped += u64::from(f.enforcement.was_clamped());
-            if pending.len() >= 64 {
-                summary.decisions += pending.len() as u64;
-                store.log_decisions(run, &rt.name, pending).await?;
-                pending.clear();
-            }
-        }
-        frame += 1;
-        if let Some(s) = &sim {
-            s.advance(FRAME);
+    tokio::select! {
+        _ = shutdown => info!("shutdown signal"),
+        _ = done_rx => info!("loop finished"),
+    }
+    stop_loop.store(true, Ordering::Relaxed);
+    let _ = tokio::task::spawn_blocking(move || loop_thread.join()).await;
+    let _ = stop_tx.send(true);
+    for s in servers {
+        let _ = s.await;
+    }
+    if let Some(t) = rerun_task {
+        let _ = t.await;
+    }
+    // Episodes in progress end without a reward; then the writer drains and stops.
+    let mut summary = Summary { run, ..Summary::default() };
+    for (i, m) in hub.modalities.iter().enumerate() {
+        let row = m.rt().end_episode(None);
+        if let Some(row) = row {
+            let _ = hub.log.send(LogRow { modality: i, row }).await;
         }
     }
-    for (rt, _, pending) in &mut loops {
-        pending.extend(rt.end_episode(None));
-        summary.decisions += pending.len() as u64;
-        store.log_decisions(run, &rt.name, pending).await?;
-        pending.clear();
-        store.save_stats(&rt.name, &rt.l2.bandit).await?;
-        let arms = rt.l2.arms.clone();
-        store.save_table(&rt.name, rt.l2.bandit.table(), &|a| arms.offsets(a).to_vec()).await?;
-        summary.reading_faults += rt.reading_faults;
+    let _ = finish_tx.send(());
+    let logged = match writer.await {
+        Ok(r) => r?,
+        Err(e) => return Err(ServeError::Grpc(format!("decision writer panicked: {e}"))),
+    };
+    for m in &hub.modalities {
+        let (bandit, offsets) = {
+            let rt = m.rt();
+            let l2 = &rt.l2;
+            (l2.bandit.clone(), (0..l2.bandit.arms()).map(|a| l2.arms.offsets(a).to_vec()).collect::<Vec<_>>())
+        };
+        store.save_stats(&m.name, &bandit).await?;
+        store.save_table(&m.name, bandit.table(), &|a| offsets.get(usize::from(a)).cloned().unwrap_or_default()).await?;
+        summary.frames += m.counters.frames.load(Ordering::Relaxed);
+        summary.clamped += m.counters.clamped.load(Ordering::Relaxed);
+        summary.reading_faults += m.counters.reading_faults.load(Ordering::Relaxed);
+        summary.l3_runs += m.counters.l3_runs.load(Ordering::Relaxed);
     }
+    summary.decisions = logged;
     store.finish_run(run, "finished").await?;
     store.checkpoint().await?;
     info!(?summary, "stopped");
     Ok(summary)
 }
 
-async fn futures_ready<F: std::future::Future<Output = ()> + Unpin>(f: &mut F) -> bool {
-    tokio::select! {
-        biased;
-        _ = f => true,
-        _ = std::future::ready(()) => false,
+/// The writer task: batches decision rows per modality into the store. When `finish` fires (the
+/// loop and the servers have stopped), it drains the queue, writes the rest and returns.
+async fn write_decisions(
+    hub: Arc<Hub>,
+    mut rx: mpsc::Receiver<LogRow>,
+    mut finish: tokio::sync::oneshot::Receiver<()>,
+) -> Result<u64, StoreError> {
+    let mut pending: Vec<Vec<crate::store::LoggedDecision>> = hub.modalities.iter().map(|_| Vec::new()).collect();
+    let mut total = 0u64;
+    let mut tick = tokio::time::interval(Duration::from_millis(500));
+    loop {
+        let done = tokio::select! {
+            row = rx.recv() => match row {
+                Some(r) => { pending[r.modality].push(r.row); false }
+                None => true,
+            },
+            _ = tick.tick() => false,
+            _ = &mut finish => true,
+        };
+        if done {
+            while let Ok(r) = rx.try_recv() {
+                pending[r.modality].push(r.row);
+            }
+        }
+        if done || rx.is_empty() || pending.iter().any(|p| p.len() >= 256) {
+            for (i, p) in pending.iter_mut().enumerate() {
+                if p.is_empty() {
+                    continue;
+                }
+                hub.store.log_decisions(hub.run, &hub.modalities[i].name, p).await?;
+                total += p.len() as u64;
+                hub.decisions_logged.fetch_add(p.len() as u64, Ordering::Relaxed);
+                p.clear();
+            }
+        }
+        if done {
+            return Ok(total);
+        }
     }
 }
 
-async fn shutdown_signal() {
+/// The closed loop over every modality, one frame per tick.
+fn run_loop(hub: &Hub, stop: &AtomicBool, sim: Option<&SimClock>, end: Option<Timestamp>) {
+    let started = Instant::now();
+    let mut frame: u64 = 0;
+    let mut warned = vec![0u64; hub.modalities.len()];
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let now = hub.clock.now();
+        if end.is_some_and(|e| now > e) {
+            break;
+        }
+        for (i, m) in hub.modalities.iter().enumerate() {
+            step(hub, i, m, frame, now, &mut warned[i]);
+        }
+        frame += 1;
+        match sim {
+            Some(s) => {
+                s.advance(FRAME);
+            }
+            None => {
+                let next = started + FRAME * u32::try_from(frame).unwrap_or(u32::MAX);
+                if let Some(d) = next.checked_duration_since(Instant::now()) {
+                    std::thread::sleep(d);
+                }
+            }
+        }
+    }
+}
+
+/// One frame of one modality: readings → L1/L2 → the sensor → QV, L3, router → telemetry.
+fn step(hub: &Hub, index: usize, m: &Modality, frame: u64, now: Timestamp, warned: &mut u64) {
+    let mut source = m.source();
+    let fpe = source.frames_per_episode().max(1);
+    if frame > 0 && frame % fpe == 0 {
+        let reward = source.finish_episode();
+        let mut rt = m.rt();
+        let row = rt.end_episode(reward);
+        if rt.l2.bandit.mode() == Mode::Learn {
+            let rule = rt.consolidation;
+            rt.l2.bandit.consolidate(&rule, now);
+        }
+        drop(rt);
+        m.counters.episodes.fetch_add(1, Ordering::Relaxed);
+        if let Some(row) = row {
+            // Back-pressure rather than loss: one row per lap never fills the queue in practice.
+            let _ = hub.log.blocking_send(LogRow { modality: index, row });
+        }
+    }
+    let (f, values, setting) = {
+        let mut rt = m.rt();
+        let values = source.sample(frame, &rt.reflex);
+        let Some(f) = rt.frame(now, &values) else { return };
+        let s = f.enforcement.setting();
+        let vals = rt.reflex.envelope().values(&s);
+        let setting: Vec<(u16, f64)> = s.indices().iter().zip(vals).map(|(&i, v)| (i, v)).collect();
+        (f, values, setting)
+    };
+    let c = &m.counters;
+    c.frames.fetch_add(1, Ordering::Relaxed);
+    c.clamped.fetch_add(u64::from(f.enforcement.was_clamped()), Ordering::Relaxed);
+    c.violations.fetch_add(u64::from(f.enforcement.violations != 0), Ordering::Relaxed);
+    if let Some(e) = &f.fault {
+        c.reading_faults.fetch_add(1, Ordering::Relaxed);
+        // Rate-limited: one warning per 300 faults.
+        if *warned % 300 == 0 {
+            warn!(modality = %m.name, error = %e, "bad reading; holding the last good one");
+        }
+        *warned += 1;
+    }
+    let clamped = f.enforcement.was_clamped();
+    let (context, arm) = (f.choice.context, f.choice.arm);
+    let obs = match source.actuate(frame, f.enforcement.enforced) {
+        Ok(o) => o,
+        Err(e) => {
+            warn!(modality = %m.name, error = %e, "sensor refused the setting");
+            return;
+        }
+    };
+    drop(source);
+    if let Some(e) = &obs.l3_error {
+        c.l3_errors.fetch_add(1, Ordering::Relaxed);
+        warn!(modality = %m.name, error = %e, "L3 failed on a frame");
+    }
+    let route = match (&obs.qv, &obs.l3) {
+        (Some(qv), Some(a)) => {
+            c.l3_runs.fetch_add(1, Ordering::Relaxed);
+            c.l3_micros.fetch_add(a.latency.as_micros() as u64, Ordering::Relaxed);
+            let r = hub.route_frame(now, qv, f64::from(a.confidence), 0.0, 0.0);
+            match r.0 {
+                Route::Local => &c.route_local,
+                Route::Escalate => &c.route_escalate,
+                Route::Resample => &c.route_resample,
+            }
+            .fetch_add(1, Ordering::Relaxed);
+            Some(r)
+        }
+        _ => None,
+    };
+    let e = Event { at: now, frame, readings: values, setting, clamped, context, arm, qv: obs.qv, l3: obs.l3, route };
+    m.record(&e);
+    // No subscriber is not an error.
+    let _ = m.events.send(Arc::new(e));
+}
+
+/// SIGINT or SIGTERM. The handlers are installed when this is called (at start), not when the
+/// future is first polled, so a signal during start-up is not lost.
+fn shutdown_signal() -> impl std::future::Future<Output = ()> {
     #[cfg(unix)]
     {
         use tokio::signal::unix::{SignalKind, signal};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = term.recv() => {}
+        let term = signal(SignalKind::terminate());
+        let int = signal(SignalKind::interrupt());
+        async move {
+            match (term, int) {
+                (Ok(mut t), Ok(mut i)) => {
+                    tokio::select! {
+                        _ = t.recv() => {}
+                        _ = i.recv() => {}
+                    }
                 }
-            }
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
+                _ => {
+                    let _ = tokio::signal::ctrl_c().await;
+                }
             }
         }
     }
     #[cfg(not(unix))]
     {
-        let _ = tokio::signal::ctrl_c().await;
+        async {
+            let _ = tokio::signal::ctrl_c().await;
+        }
     }
 }

@@ -159,7 +159,7 @@ impl Store {
         &self,
         modality: &str,
         table: &LookupTable,
-        offsets: &dyn Fn(u16) -> Vec<i8>,
+        offsets: &(dyn Fn(u16) -> Vec<i8> + Sync),
     ) -> Result<(), StoreError> {
         let mut tx = self.pool.begin().await?;
         sqlx::query("DELETE FROM lookup_tables WHERE modality = ?").bind(modality).execute(&mut *tx).await?;

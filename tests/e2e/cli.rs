@@ -1,9 +1,12 @@
 //! The real `atid` binary: its subcommands, the main job on the embedded default, clear errors for
 //! bad config and bad readings, table export/import, and a clean stop on SIGTERM.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use ati_e2e::{atid, text};
+
+/// 30 s of simulated time, on ports the OS picks (tests run in parallel).
+const SERVE_30S: &[&str] = &["serve", "--sim-time", "--duration", "30", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"];
 
 #[test]
 fn help_lists_the_subcommands() {
@@ -19,21 +22,20 @@ fn help_lists_the_subcommands() {
 #[test]
 fn serve_runs_on_the_embedded_default_and_logs_to_sqlite() {
     let dir = tempfile::tempdir().unwrap();
-    let o = atid(dir.path()).args(["serve", "--sim-time", "--duration", "30"]).output().unwrap();
+    let o = atid(dir.path()).args(SERVE_30S).output().unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
-    // 30 s at 30 fps; one L2 decision per 3 s lap.
-    assert!(out.contains("900 frames"), "{out}");
-    assert!(out.contains("10 L2 decisions"), "{out}");
+    // 30 s at 30 fps on the simulated camera; L3 on every 3rd frame; one L2 decision per 3 s lap.
+    assert!(out.contains("900 frames, 300 L3 inferences, 10 decisions logged"), "{out}");
     assert!(dir.path().join("atid.db").exists(), "the embedded default stores to ./atid.db");
-    // The decisions are in the store and OPE reads them (no L3 yet, so no rewards to score).
+    // The decisions are in the store with L3's lap rewards; the last lap ends unrewarded at stop.
     let o = atid(dir.path()).arg("ope").output().unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
-    assert_eq!(v["skipped"], 10);
-    // A second run with the same store is a replay: same counts, same settings.
-    let o2 = atid(dir.path()).args(["serve", "--sim-time", "--duration", "30"]).output().unwrap();
+    assert_eq!((v["n"].as_u64(), v["skipped"].as_u64()), (Some(9), Some(1)), "{v}");
+    // A second run with the same store goes on from the stored statistics.
+    let o2 = atid(dir.path()).args(SERVE_30S).output().unwrap();
     assert!(text(&o2).0.contains("900 frames"));
 }
 
@@ -104,12 +106,14 @@ fn table_export_import_round_trip_and_shape_check() {
 #[test]
 fn sigterm_stops_serve_cleanly_and_flushes() {
     let dir = tempfile::tempdir().unwrap();
-    let mut child = atid(dir.path()).arg("serve").spawn().unwrap();
-    // Wait until the store exists (the daemon is up), bounded.
-    let start = Instant::now();
-    while !dir.path().join("atid.db").exists() && start.elapsed() < Duration::from_secs(30) {
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let mut child = atid(dir.path())
+        .args(["serve", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for the "atid listening" line (the loop starts right after), bounded by the pipe closing.
+    let mut lines = std::io::BufRead::lines(std::io::BufReader::new(child.stdout.take().unwrap()));
+    assert!(lines.any(|l| l.is_ok_and(|l| l.starts_with("atid listening"))), "no listening line");
     std::thread::sleep(Duration::from_millis(400));
     let pid = child.id().to_string();
     assert!(std::process::Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());

@@ -221,7 +221,7 @@ fn readings_for(reflex: &Reflex, f: &FrameState) -> Option<ati_core::Readings> {
 }
 
 /// A 64-bit mix of the ids of a frame, so noise depends on (seed, scene, lap, frame) only.
-fn frame_seed(seed: u64, scene: usize, lap: u64, frame: u32) -> u64 {
+pub fn frame_seed(seed: u64, scene: usize, lap: u64, frame: u32) -> u64 {
     let mut h = seed ^ 0x243f_6a88_85a3_08d3;
     for v in [scene as u64, lap, u64::from(frame)] {
         h = (h ^ v).wrapping_mul(0x1000_0000_01b3).rotate_left(29);
@@ -231,13 +231,16 @@ fn frame_seed(seed: u64, scene: usize, lap: u64, frame: u32) -> u64 {
 
 impl Rig {
     /// The lap seed of `scene` (each scene gets its own sequence of laps).
-    fn lap_of(&self, scene: usize, light: Light, lap: u64) -> Lap {
+    pub fn lap_of(&self, scene: usize, light: Light, lap: u64) -> Lap {
         let mut l = self.track.lap(light, lap.wrapping_add((scene as u64) << 32));
         l.lap = lap;
         l
     }
 
-    fn render(&self, lap: &Lap, f: &FrameState, scene: &Scene, sensing: Sensing, capture: Capture, scale: usize, seed: u64) -> (Frame, f64) {
+    /// Renders frame `f` of `lap` at `scale` × the rig's resolution; returns the frame and the
+    /// object's visible fraction.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render(&self, lap: &Lap, f: &FrameState, scene: &Scene, sensing: Sensing, capture: Capture, scale: usize, seed: u64) -> (Frame, f64) {
         let (w, h) = (self.cfg.width * scale, self.cfg.height * scale);
         let (zoom, comp) = if sensing == Sensing::Eis { (self.eis.zoom, self.eis.rotation_compensation) } else { (1.0, 0.0) };
         let (mut layers, visible) = self.track.layers(lap, f, &scene.photo, w, h, zoom);

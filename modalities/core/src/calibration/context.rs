@@ -28,6 +28,14 @@ impl Dim {
     pub fn bins(&self) -> u16 {
         self.bins
     }
+    /// The envelope's signal indices this dim bins on.
+    pub fn signals(&self) -> &[usize] {
+        &self.signals
+    }
+    /// One increasing edge list per signal, in canonical units.
+    pub fn edges(&self) -> &[Vec<f64>] {
+        &self.edges
+    }
     #[inline]
     fn bin(&self, r: &Readings) -> u16 {
         let mut best = 0u16;

@@ -1,0 +1,395 @@
+//! The gRPC adapters (tonic): ati.v1 Decision, Policy and Telemetry over [`Hub`]'s operations,
+//! plus `grpc.health.v1` and server reflection. Errors map to status codes here, once.
+
+use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+
+use ati_core::Setting;
+use ati_core::calibration::Mode as CoreMode;
+use ati_core::router::frame::{Conditions, Route as CoreRoute};
+use ati_proto::v1 as pb;
+use ati_proto::v1::decision_server::{Decision, DecisionServer};
+use ati_proto::v1::policy_server::{Policy, PolicyServer};
+use ati_proto::v1::telemetry_server::{Telemetry, TelemetryServer};
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tokio_stream::{Stream, StreamExt};
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::control::{self, ApiError, CellEdit, DecideInput, DecideOutput, KnobValue, ModalityInfo, TableView};
+use crate::hub::{Event, Hub};
+use crate::source::L3Answer;
+
+impl From<ApiError> for Status {
+    fn from(e: ApiError) -> Status {
+        match e {
+            ApiError::Invalid { .. } => Status::invalid_argument(e.to_string()),
+            ApiError::Unauthenticated(m) => Status::unauthenticated(m),
+            ApiError::PermissionDenied(m) => Status::permission_denied(m),
+            ApiError::Store(_) | ApiError::Internal(_) => Status::internal(e.to_string()),
+        }
+    }
+}
+
+fn bearer<T>(r: &Request<T>) -> Option<&str> {
+    r.metadata().get("authorization").and_then(|v| v.to_str().ok())
+}
+
+#[derive(Clone)]
+pub struct Services {
+    hub: Arc<Hub>,
+    auth: Arc<super::auth::Auth>,
+}
+
+impl Services {
+    pub fn new(hub: Arc<Hub>, auth: Arc<super::auth::Auth>) -> Self {
+        Self { hub, auth }
+    }
+
+    fn read<T>(&self, r: &Request<T>) -> Result<(), Status> {
+        Ok(self.auth.read(bearer(r))?)
+    }
+
+    fn mutation<T>(&self, r: &Request<T>) -> Result<(), Status> {
+        Ok(self.auth.mutation(bearer(r))?)
+    }
+}
+
+/// The tonic router with every service, size limits applied.
+pub fn router(s: Services, max_bytes: usize) -> Result<tonic::service::Routes, Box<dyn std::error::Error + Send + Sync>> {
+    let (health, health_svc) = tonic_health::server::health_reporter();
+    // Reported SERVING from the start: the loops are running before the listener opens.
+    tokio::spawn(async move {
+        health.set_serving::<DecisionServer<Services>>().await;
+        health.set_serving::<PolicyServer<Services>>().await;
+        health.set_serving::<TelemetryServer<Services>>().await;
+    });
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let mut routes = tonic::service::Routes::new(health_svc);
+    routes = routes
+        .add_service(reflection)
+        .add_service(DecisionServer::new(s.clone()).max_decoding_message_size(max_bytes))
+        .add_service(PolicyServer::new(s.clone()).max_decoding_message_size(max_bytes))
+        .add_service(TelemetryServer::new(s).max_decoding_message_size(max_bytes));
+    Ok(routes)
+}
+
+fn knobs(v: &[KnobValue]) -> Option<pb::Setting> {
+    Some(pb::Setting { knobs: v.iter().map(|k| pb::Knob { name: k.name.clone(), value: k.value, index: u32::from(k.index), unit: k.unit.clone() }).collect() })
+}
+
+fn qv(q: &ati_core::qv::QualityVector) -> pb::QualityVector {
+    pb::QualityVector { metrics: q.iter().map(|(m, v)| (m.name().to_string(), v)).collect() }
+}
+
+fn l3(a: &L3Answer) -> pb::Inference {
+    pb::Inference {
+        label: a.label.clone(),
+        class_id: a.class as u32,
+        confidence: a.confidence,
+        uncertainty: 1.0 - a.confidence,
+        latency_ms: a.latency.as_secs_f64() * 1e3,
+    }
+}
+
+fn route(r: &(CoreRoute, Conditions)) -> pb::RouteDecision {
+    let (route, c) = r;
+    pb::RouteDecision {
+        route: match route {
+            CoreRoute::Local => pb::Route::Local,
+            CoreRoute::Escalate => pb::Route::Escalate,
+            CoreRoute::Resample => pb::Route::Resample,
+        } as i32,
+        uncertain: c.uncertain,
+        quality_ok: c.quality_ok,
+        deadline_ok: c.deadline_ok,
+        benefit_ok: c.benefit_ok,
+    }
+}
+
+fn mode(m: CoreMode) -> i32 {
+    match m {
+        CoreMode::Learn => pb::Mode::Learn as i32,
+        CoreMode::Infer => pb::Mode::Infer as i32,
+    }
+}
+
+fn decide_input(r: &pb::DecideRequest) -> DecideInput {
+    let mut readings: Vec<(String, f64)> = r.readings.iter().map(|(k, v)| (k.clone(), *v)).collect();
+    readings.sort_by(|a, b| a.0.cmp(&b.0));
+    DecideInput {
+        readings,
+        previous: r.previous.as_ref().map(|s| s.knobs.iter().map(|k| (k.name.clone(), k.value)).collect()).unwrap_or_default(),
+        frame: r.frame.as_ref().map(|f| (f.width, f.height, f.rgb8.clone())),
+        deadline_ms: r.deadline_ms,
+        rtt_ms: r.rtt_ms,
+    }
+}
+
+fn decide_response(modality: &str, o: &DecideOutput) -> pb::DecideResponse {
+    pb::DecideResponse {
+        modality: modality.to_string(),
+        at_ns: o.at.0 as i64,
+        context: u32::from(o.context),
+        arm: u32::from(o.arm),
+        propensity: o.propensity,
+        from_table: o.from_table,
+        baseline: knobs(&o.baseline),
+        setting: knobs(&o.setting),
+        clamped: o.clamped,
+        clamp_reasons: o.clamp_reasons.clone(),
+        violations: o.violations.clone(),
+        qv: o.qv.as_ref().map(qv),
+        l3: o.l3.as_ref().map(l3),
+        route: o.route.as_ref().map(route),
+    }
+}
+
+fn info(i: &ModalityInfo) -> pb::ModalityInfo {
+    pb::ModalityInfo {
+        name: i.name.clone(),
+        device: i.device.clone(),
+        mode: mode(i.mode),
+        contexts: u32::from(i.contexts),
+        arms: u32::from(i.arms),
+        consolidated: i.consolidated as u32,
+        signals: i.signals.iter().map(|s| s.name.clone()).collect(),
+        knobs: i.l2_knobs.clone(),
+        dims: i.dims.iter().map(|d| pb::ContextDim { name: d.name.clone(), signals: d.signals.clone(), edges: d.edges.iter().flatten().copied().collect() }).collect(),
+        arm_list: i.arm_offsets.iter().enumerate().map(|(a, o)| pb::Arm { id: a as u32, offsets: o.iter().map(|&x| i32::from(x)).collect() }).collect(),
+        strategy: i.strategy.clone(),
+        l3: i.l3,
+        frames: i.frames,
+    }
+}
+
+fn table(t: &TableView) -> pb::Table {
+    pb::Table {
+        modality: t.modality.clone(),
+        contexts: u32::from(t.contexts),
+        arms: u32::from(t.arms),
+        mode: mode(t.mode),
+        cells: t
+            .cells
+            .iter()
+            .map(|c| pb::Cell {
+                context: u32::from(c.context),
+                bins: c.bins.iter().map(|&b| u32::from(b)).collect(),
+                consolidated: c.consolidated,
+                arm: u32::from(c.arm),
+                offsets: c.offsets.iter().map(|&o| i32::from(o)).collect(),
+                value: c.value,
+                visits: c.visits,
+                consolidated_at_ns: c.consolidated_at_ns as i64,
+                stats: c.stats.iter().map(|s| pb::ArmStat { arm: u32::from(s.arm), pulls: s.pulls, mean: s.mean, sd: s.sd.unwrap_or(f64::NAN) }).collect(),
+            })
+            .collect(),
+    }
+}
+
+pub fn event(modality: &str, names: &[String], signals: &[String], e: &Event) -> pb::TelemetryEvent {
+    pb::TelemetryEvent {
+        modality: modality.to_string(),
+        at_ns: e.at.0 as i64,
+        frame: e.frame,
+        setting: Some(pb::Setting {
+            knobs: e
+                .setting
+                .iter()
+                .zip(names)
+                .map(|((i, v), n)| pb::Knob { name: n.clone(), value: *v, index: u32::from(*i), unit: String::new() })
+                .collect(),
+        }),
+        clamped: e.clamped,
+        context: u32::from(e.context),
+        arm: u32::from(e.arm),
+        qv: e.qv.as_ref().map(qv),
+        l3: e.l3.as_ref().map(l3),
+        route: e.route.as_ref().map(route),
+        readings: signals.iter().cloned().zip(e.readings.iter().copied()).collect(),
+    }
+}
+
+type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+
+#[tonic::async_trait]
+impl Decision for Services {
+    async fn decide(&self, request: Request<pb::DecideRequest>) -> Result<Response<pb::DecideResponse>, Status> {
+        self.read(&request)?;
+        let r = request.into_inner();
+        let (i, m) = self.hub.modality(&r.modality)?;
+        let out = self.hub.decide(i, m, &decide_input(&r), None)?;
+        Ok(Response::new(decide_response(&m.name, &out)))
+    }
+
+    type DecideStreamStream = BoxStream<pb::DecideResponse>;
+
+    async fn decide_stream(&self, request: Request<Streaming<pb::DecideRequest>>) -> Result<Response<Self::DecideStreamStream>, Status> {
+        self.read(&request)?;
+        let mut inbound = request.into_inner();
+        let hub = self.hub.clone();
+        let (tx, rx) = mpsc::channel(64);
+        tokio::spawn(async move {
+            // Per stream and modality: the last enforced setting, for slew limits.
+            let mut previous: Vec<(String, Setting)> = Vec::new();
+            while let Some(msg) = inbound.next().await {
+                let reply = match msg {
+                    Err(e) => Err(e),
+                    Ok(r) => (|| {
+                        let (i, m) = hub.modality(&r.modality)?;
+                        let prev = previous.iter().find(|(n, _)| *n == m.name).map(|(_, s)| s.clone());
+                        let out = hub.decide(i, m, &decide_input(&r), prev.as_ref())?;
+                        match previous.iter_mut().find(|(n, _)| *n == m.name) {
+                            Some(p) => p.1 = out.enforced.clone(),
+                            None => previous.push((m.name.clone(), out.enforced.clone())),
+                        }
+                        Ok::<_, ApiError>(decide_response(&m.name, &out))
+                    })()
+                    .map_err(Status::from),
+                };
+                if tx.send(reply).await.is_err() {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn feedback(&self, request: Request<pb::FeedbackRequest>) -> Result<Response<pb::FeedbackResponse>, Status> {
+        self.mutation(&request)?;
+        let r = request.into_inner();
+        let (_, m) = self.hub.modality(&r.modality)?;
+        let (pulls, mean) = self.hub.feedback(m, i64::from(r.context), i64::from(r.arm), r.reward)?;
+        Ok(Response::new(pb::FeedbackResponse { pulls, mean }))
+    }
+}
+
+#[tonic::async_trait]
+impl Policy for Services {
+    async fn list_modalities(&self, request: Request<pb::ListModalitiesRequest>) -> Result<Response<pb::ListModalitiesResponse>, Status> {
+        self.read(&request)?;
+        let modalities = self.hub.modalities.iter().map(|m| info(&self.hub.info(m))).collect();
+        Ok(Response::new(pb::ListModalitiesResponse { modalities }))
+    }
+
+    async fn get_table(&self, request: Request<pb::TableRequest>) -> Result<Response<pb::Table>, Status> {
+        self.read(&request)?;
+        let (_, m) = self.hub.modality(&request.get_ref().modality)?;
+        Ok(Response::new(table(&self.hub.table(m))))
+    }
+
+    async fn put_table(&self, request: Request<pb::PutTableRequest>) -> Result<Response<pb::Table>, Status> {
+        self.mutation(&request)?;
+        let r = request.into_inner();
+        let (_, m) = self.hub.modality(&r.modality)?;
+        let edits: Vec<CellEdit> = r
+            .cells
+            .iter()
+            .map(|c| CellEdit { context: i64::from(c.context), arm: (!c.clear).then_some(i64::from(c.arm)), clear: c.clear, value: c.value })
+            .collect();
+        Ok(Response::new(table(&self.hub.edit_cells(m, &edits).await?)))
+    }
+
+    async fn reset_table(&self, request: Request<pb::TableRequest>) -> Result<Response<pb::Table>, Status> {
+        self.mutation(&request)?;
+        let (_, m) = self.hub.modality(&request.get_ref().modality)?;
+        Ok(Response::new(table(&self.hub.reset(m).await?)))
+    }
+
+    async fn set_mode(&self, request: Request<pb::SetModeRequest>) -> Result<Response<pb::ModalityInfo>, Status> {
+        self.mutation(&request)?;
+        let r = request.into_inner();
+        let (_, m) = self.hub.modality(&r.modality)?;
+        let mode = match pb::Mode::try_from(r.mode) {
+            Ok(pb::Mode::Learn) => CoreMode::Learn,
+            Ok(pb::Mode::Infer) => CoreMode::Infer,
+            _ => return Err(control::invalid("mode", format!("{}: expected MODE_LEARN or MODE_INFER", r.mode)).into()),
+        };
+        Ok(Response::new(info(&self.hub.set_mode(m, mode).await?)))
+    }
+
+    async fn consolidate(&self, request: Request<pb::TableRequest>) -> Result<Response<pb::ConsolidateResponse>, Status> {
+        self.mutation(&request)?;
+        let (_, m) = self.hub.modality(&request.get_ref().modality)?;
+        let (added, t) = self.hub.consolidate(m).await?;
+        Ok(Response::new(pb::ConsolidateResponse { newly_consolidated: added as u32, table: Some(table(&t)) }))
+    }
+
+    async fn export_table(&self, request: Request<pb::TableRequest>) -> Result<Response<pb::TableJson>, Status> {
+        self.read(&request)?;
+        let (_, m) = self.hub.modality(&request.get_ref().modality)?;
+        Ok(Response::new(pb::TableJson { json: self.hub.export(m)? }))
+    }
+
+    async fn import_table(&self, request: Request<pb::ImportTableRequest>) -> Result<Response<pb::Table>, Status> {
+        self.mutation(&request)?;
+        let r = request.into_inner();
+        let (_, m) = self.hub.modality(&r.modality)?;
+        Ok(Response::new(table(&self.hub.import(m, &r.json).await?)))
+    }
+}
+
+#[tonic::async_trait]
+impl Telemetry for Services {
+    type SubscribeStream = BoxStream<pb::TelemetryEvent>;
+
+    async fn subscribe(&self, request: Request<pb::SubscribeRequest>) -> Result<Response<Self::SubscribeStream>, Status> {
+        self.read(&request)?;
+        let r = request.into_inner();
+        if !(r.max_hz.is_finite() && r.max_hz >= 0.0) {
+            return Err(control::invalid("max_hz", format!("{} must be finite and >= 0", r.max_hz)).into());
+        }
+        let mut chosen = Vec::new();
+        for name in &r.modalities {
+            chosen.push(self.hub.modality(name)?.1.clone());
+        }
+        if chosen.is_empty() {
+            chosen = self.hub.modalities.clone();
+        }
+        let (tx, rx) = mpsc::channel(256);
+        let min_gap_ns = if r.max_hz > 0.0 { (1e9 / r.max_hz) as u64 } else { 0 };
+        for m in chosen {
+            let mut sub = m.events.subscribe();
+            let tx = tx.clone();
+            let hub = self.hub.clone();
+            let (names, signals) = {
+                let rt = m.rt();
+                let env = rt.reflex.envelope();
+                (env.knobs().iter().map(|k| k.name.clone()).collect::<Vec<_>>(), env.signals().iter().map(|s| s.name.clone()).collect::<Vec<_>>())
+            };
+            let only_qv = r.only_with_qv;
+            tokio::spawn(async move {
+                let mut last: Option<u64> = None;
+                loop {
+                    let e = match sub.recv().await {
+                        Ok(e) => e,
+                        Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                            hub.telemetry_dropped.fetch_add(n, Ordering::Relaxed);
+                            continue;
+                        }
+                        Err(tokio::sync::broadcast::error::RecvError::Closed) => break,
+                    };
+                    if only_qv && e.qv.is_none() {
+                        continue;
+                    }
+                    if last.is_some_and(|t| e.at.0.saturating_sub(t) < min_gap_ns) {
+                        continue;
+                    }
+                    last = Some(e.at.0);
+                    match tx.try_send(Ok(event(&m.name, &names, &signals, &e))) {
+                        Ok(()) => {}
+                        Err(mpsc::error::TrySendError::Full(_)) => {
+                            hub.telemetry_dropped.fetch_add(1, Ordering::Relaxed);
+                        }
+                        Err(mpsc::error::TrySendError::Closed(_)) => break,
+                    }
+                }
+            });
+        }
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+}

@@ -1,0 +1,50 @@
+//! Prometheus text exposition of the daemon's counters (`GET /metrics`).
+
+use std::fmt::Write;
+use std::sync::atomic::Ordering;
+
+use crate::hub::Hub;
+
+pub fn render(hub: &Hub) -> String {
+    let mut out = String::with_capacity(4096);
+    let mut family = |name: &str, kind: &str, help: &str, rows: Vec<(String, f64)>| {
+        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
+        for (labels, v) in rows {
+            let _ = writeln!(out, "{name}{labels} {v}");
+        }
+    };
+    let per = |f: &dyn Fn(&crate::hub::Modality) -> f64| -> Vec<(String, f64)> {
+        hub.modalities.iter().map(|m| (format!("{{modality=\"{}\"}}", m.name), f(m))).collect()
+    };
+    let c = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed) as f64;
+    family("atid_frames_total", "counter", "Frames enforced by L1 in the loop.", per(&|m| c(&m.counters.frames)));
+    family("atid_clamped_frames_total", "counter", "Frames whose proposal L1 clamped.", per(&|m| c(&m.counters.clamped)));
+    family("atid_violations_total", "counter", "Frames with a kinematic limit exceeded (e-stop).", per(&|m| c(&m.counters.violations)));
+    family("atid_reading_faults_total", "counter", "Readings rejected (NaN, out of range); the loop held the last good one.", per(&|m| c(&m.counters.reading_faults)));
+    family("atid_episodes_total", "counter", "Episodes (laps) ended, each one L2 decision.", per(&|m| c(&m.counters.episodes)));
+    family("atid_l3_inferences_total", "counter", "L3 inferences in the loop.", per(&|m| c(&m.counters.l3_runs)));
+    family("atid_l3_errors_total", "counter", "L3 inferences that failed.", per(&|m| c(&m.counters.l3_errors)));
+    family("atid_l3_seconds_sum", "counter", "Total L3 inference time in the loop.", per(&|m| c(&m.counters.l3_micros) / 1e6));
+    let routes: Vec<(String, f64)> = hub
+        .modalities
+        .iter()
+        .flat_map(|m| {
+            [("local", &m.counters.route_local), ("escalate", &m.counters.route_escalate), ("resample", &m.counters.route_resample)]
+                .map(|(r, a)| (format!("{{modality=\"{}\",route=\"{r}\"}}", m.name), c(a)))
+        })
+        .collect();
+    family("atid_route_total", "counter", "Router decisions on L3 frames (§3.4).", routes);
+    family("atid_rpc_decisions_total", "counter", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
+    family(
+        "atid_consolidated_contexts",
+        "gauge",
+        "Contexts with a lookup-table entry.",
+        per(&|m| m.rt().l2.bandit.table().consolidated() as f64),
+    );
+    family("atid_decisions_logged_total", "counter", "Decisions written to the store.", vec![(String::new(), c(&hub.decisions_logged))]);
+    family("atid_decisions_dropped_total", "counter", "API decisions not logged because the writer queue was full.", vec![(String::new(), c(&hub.decisions_dropped))]);
+    family("atid_telemetry_dropped_total", "counter", "Telemetry events a slow subscriber missed.", vec![(String::new(), c(&hub.telemetry_dropped))]);
+    family("atid_rerun_rows_total", "counter", "Rows sent to the Rerun sink.", vec![(String::new(), c(&hub.rerun_rows))]);
+    family("atid_uptime_seconds", "gauge", "Seconds since start.", vec![(String::new(), hub.started.elapsed().as_secs_f64())]);
+    out
+}

@@ -1,0 +1,225 @@
+//! The REST API (axum) behind the dashboard in `web/`: JSON over [`Hub`]'s operations, the
+//! OpenAPI document, Prometheus `/metrics`, and the dashboard's static files (embedded).
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::rejection::JsonRejection;
+use axum::extract::{DefaultBodyLimit, Path, Query, Request, State};
+use axum::http::{HeaderMap, Method, StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post, put};
+use axum::{Json, Router};
+use serde::Deserialize;
+use serde_json::json;
+
+use super::auth::Auth;
+use crate::control::{ApiError, CellEdit, invalid, parse_mode};
+use crate::hub::{Hub, Modality};
+
+#[derive(Clone)]
+struct Ctx {
+    hub: Arc<Hub>,
+    auth: Arc<Auth>,
+    timeout: Duration,
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let (code, field) = match &self {
+            ApiError::Invalid { field, .. } => (StatusCode::BAD_REQUEST, Some(field.clone())),
+            ApiError::Unauthenticated(_) => (StatusCode::UNAUTHORIZED, None),
+            ApiError::PermissionDenied(_) => (StatusCode::FORBIDDEN, None),
+            ApiError::Store(_) | ApiError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, None),
+        };
+        (code, Json(json!({ "error": self.to_string(), "field": field }))).into_response()
+    }
+}
+
+type ApiResult<T> = Result<Json<T>, ApiError>;
+
+fn body<T>(b: Result<Json<T>, JsonRejection>) -> Result<T, ApiError> {
+    b.map(|Json(v)| v).map_err(|e| invalid("body", e.body_text()))
+}
+
+pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, max_bytes: usize, timeout: Duration) -> Router {
+    let ctx = Ctx { hub, auth, timeout };
+    let api = Router::new()
+        .route("/api/v1/modalities", get(list))
+        .route("/api/v1/modalities/{m}", get(one))
+        .route("/api/v1/modalities/{m}/table", get(table).patch(patch_table))
+        .route("/api/v1/modalities/{m}/table/cells/{context}", put(put_cell).delete(clear_cell))
+        .route("/api/v1/modalities/{m}/table/export", get(export))
+        .route("/api/v1/modalities/{m}/table/import", post(import))
+        .route("/api/v1/modalities/{m}/reset", post(reset))
+        .route("/api/v1/modalities/{m}/mode", put(set_mode))
+        .route("/api/v1/modalities/{m}/consolidate", post(consolidate))
+        .route("/api/v1/modalities/{m}/qv", get(qv_history))
+        .route("/metrics", get(metrics))
+        .layer(middleware::from_fn_with_state(ctx.clone(), authorize));
+    Router::new()
+        .merge(api)
+        .route("/", get(|| async { static_file("index.html") }))
+        .route("/app.js", get(|| async { static_file("app.js") }))
+        .route("/style.css", get(|| async { static_file("style.css") }))
+        .route("/openapi.json", get(|| async { ([(header::CONTENT_TYPE, "application/json")], OPENAPI) }))
+        .route("/healthz", get(|| async { "ok\n" }))
+        .fallback(|| async { ApiError::Invalid { field: "path".into(), reason: "no such endpoint (see /openapi.json)".into() }.into_response_with(StatusCode::NOT_FOUND) })
+        .layer(middleware::from_fn_with_state(ctx.clone(), deadline))
+        .layer(DefaultBodyLimit::max(max_bytes))
+        .with_state(ctx)
+}
+
+trait WithStatus {
+    fn into_response_with(self, code: StatusCode) -> Response;
+}
+
+impl WithStatus for ApiError {
+    fn into_response_with(self, code: StatusCode) -> Response {
+        let mut r = self.into_response();
+        *r.status_mut() = code;
+        r
+    }
+}
+
+async fn authorize(State(ctx): State<Ctx>, req: Request, next: Next) -> Response {
+    let h = req.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok());
+    let ok = if matches!(*req.method(), Method::GET | Method::HEAD) { ctx.auth.read(h) } else { ctx.auth.mutation(h) };
+    match ok {
+        Ok(()) => next.run(req).await,
+        Err(e) => e.into_response(),
+    }
+}
+
+async fn deadline(State(ctx): State<Ctx>, req: Request, next: Next) -> Response {
+    match tokio::time::timeout(ctx.timeout, next.run(req)).await {
+        Ok(r) => r,
+        Err(_) => ApiError::Internal(format!("request took longer than {} ms", ctx.timeout.as_millis())).into_response_with(StatusCode::SERVICE_UNAVAILABLE),
+    }
+}
+
+const WEB_INDEX: &str = include_str!("../../../web/index.html");
+const WEB_JS: &str = include_str!("../../../web/app.js");
+const WEB_CSS: &str = include_str!("../../../web/style.css");
+const OPENAPI: &str = include_str!("../../../web/openapi.json");
+
+fn static_file(name: &str) -> Response {
+    let (ct, body) = match name {
+        "index.html" => ("text/html; charset=utf-8", WEB_INDEX),
+        "app.js" => ("text/javascript; charset=utf-8", WEB_JS),
+        _ => ("text/css; charset=utf-8", WEB_CSS),
+    };
+    ([(header::CONTENT_TYPE, ct), (header::CACHE_CONTROL, "no-cache")], body).into_response()
+}
+
+fn find<'a>(ctx: &'a Ctx, name: &str) -> Result<&'a Arc<Modality>, ApiError> {
+    Ok(ctx.hub.modality(name)?.1)
+}
+
+async fn list(State(ctx): State<Ctx>) -> ApiResult<serde_json::Value> {
+    let v: Vec<_> = ctx.hub.modalities.iter().map(|m| ctx.hub.info(m)).collect();
+    Ok(Json(json!({ "modalities": v })))
+}
+
+async fn one(State(ctx): State<Ctx>, Path(m): Path<String>) -> ApiResult<crate::control::ModalityInfo> {
+    Ok(Json(ctx.hub.info(find(&ctx, &m)?)))
+}
+
+async fn table(State(ctx): State<Ctx>, Path(m): Path<String>) -> ApiResult<crate::control::TableView> {
+    Ok(Json(ctx.hub.table(find(&ctx, &m)?)))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Patch {
+    cells: Vec<CellEdit>,
+}
+
+async fn patch_table(State(ctx): State<Ctx>, Path(m): Path<String>, b: Result<Json<Patch>, JsonRejection>) -> ApiResult<crate::control::TableView> {
+    let p = body(b)?;
+    Ok(Json(ctx.hub.edit_cells(find(&ctx, &m)?, &p.cells).await?))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CellBody {
+    arm: i64,
+    #[serde(default)]
+    value: Option<f64>,
+}
+
+fn context_param(s: &str) -> Result<i64, ApiError> {
+    s.parse().map_err(|_| invalid("context", format!("`{s}` is not an integer")))
+}
+
+async fn put_cell(
+    State(ctx): State<Ctx>,
+    Path((m, c)): Path<(String, String)>,
+    b: Result<Json<CellBody>, JsonRejection>,
+) -> ApiResult<crate::control::TableView> {
+    let context = context_param(&c)?;
+    let cb = body(b)?;
+    let edit = CellEdit { context, arm: Some(cb.arm), clear: false, value: cb.value };
+    Ok(Json(ctx.hub.edit_cells(find(&ctx, &m)?, &[edit]).await.map_err(unprefix)?))
+}
+
+async fn clear_cell(State(ctx): State<Ctx>, Path((m, c)): Path<(String, String)>) -> ApiResult<crate::control::TableView> {
+    let edit = CellEdit { context: context_param(&c)?, arm: None, clear: true, value: None };
+    Ok(Json(ctx.hub.edit_cells(find(&ctx, &m)?, &[edit]).await.map_err(unprefix)?))
+}
+
+/// A single-cell route has no `cells[0]`: name the field as the route spells it.
+fn unprefix(e: ApiError) -> ApiError {
+    match e {
+        ApiError::Invalid { field, reason } => ApiError::Invalid { field: field.trim_start_matches("cells[0].").to_string(), reason },
+        e => e,
+    }
+}
+
+async fn export(State(ctx): State<Ctx>, Path(m): Path<String>) -> Result<Response, ApiError> {
+    let j = ctx.hub.export(find(&ctx, &m)?)?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], j).into_response())
+}
+
+async fn import(State(ctx): State<Ctx>, Path(m): Path<String>, b: String) -> ApiResult<crate::control::TableView> {
+    Ok(Json(ctx.hub.import(find(&ctx, &m)?, &b).await?))
+}
+
+async fn reset(State(ctx): State<Ctx>, Path(m): Path<String>) -> ApiResult<crate::control::TableView> {
+    Ok(Json(ctx.hub.reset(find(&ctx, &m)?).await?))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ModeBody {
+    mode: String,
+}
+
+async fn set_mode(State(ctx): State<Ctx>, Path(m): Path<String>, b: Result<Json<ModeBody>, JsonRejection>) -> ApiResult<crate::control::ModalityInfo> {
+    let mode = parse_mode(&body(b)?.mode)?;
+    Ok(Json(ctx.hub.set_mode(find(&ctx, &m)?, mode).await?))
+}
+
+async fn consolidate(State(ctx): State<Ctx>, Path(m): Path<String>) -> ApiResult<serde_json::Value> {
+    let (added, t) = ctx.hub.consolidate(find(&ctx, &m)?).await?;
+    Ok(Json(json!({ "newly_consolidated": added, "table": t })))
+}
+
+#[derive(Deserialize)]
+struct Since {
+    #[serde(default)]
+    since_frame: Option<u64>,
+}
+
+async fn qv_history(State(ctx): State<Ctx>, Path(m): Path<String>, q: Result<Query<Since>, axum::extract::rejection::QueryRejection>) -> ApiResult<serde_json::Value> {
+    let Query(q) = q.map_err(|e| invalid("since_frame", e.body_text()))?;
+    let m = find(&ctx, &m)?;
+    let h = m.history.lock().unwrap_or_else(|p| p.into_inner());
+    let points: Vec<_> = h.iter().filter(|p| q.since_frame.is_none_or(|s| p.frame > s)).cloned().collect();
+    Ok(Json(json!({ "modality": m.name, "points": points })))
+}
+
+async fn metrics(State(ctx): State<Ctx>, _h: HeaderMap) -> Response {
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], super::metrics::render(&ctx.hub)).into_response()
+}

@@ -1,0 +1,548 @@
+//! The control plane's operations, shared by the gRPC services and the REST API: describe
+//! modalities, read and edit lookup tables, switch mode, consolidate, and one-off decisions.
+//! Every check that names a bad field lives here, once; the adapters only translate.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+
+use ati_camera::photo::Frame;
+use ati_camera::quality::quality;
+use ati_camera::sensor::Capture;
+use ati_core::calibration::Mode;
+use ati_core::calibration::table::{LookupTable, TableEntry};
+use ati_core::envelope::clamp;
+use ati_core::qv::QualityVector;
+use ati_core::router::frame::{Conditions, FrameInputs, Route, route};
+use ati_core::{Proposal, Setting, Timestamp};
+use serde::{Deserialize, Serialize};
+
+use crate::hub::{Hub, Modality};
+use crate::runtime::ModalityRuntime;
+use crate::source::{L3Answer, Source, classify};
+use crate::store::{LoggedDecision, StoreError};
+
+/// A request the control plane refuses, or a failure behind it.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    /// A bad argument; `field` names it as the request spells it.
+    #[error("{field}: {reason}")]
+    Invalid { field: String, reason: String },
+    #[error("{0}")]
+    Unauthenticated(String),
+    #[error("{0}")]
+    PermissionDenied(String),
+    #[error("store: {0}")]
+    Store(#[from] StoreError),
+    #[error("{0}")]
+    Internal(String),
+}
+
+pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> ApiError {
+    ApiError::Invalid { field: field.into(), reason: reason.into() }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SignalInfo {
+    pub name: String,
+    pub unit: String,
+    pub min: f64,
+    pub max: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct KnobInfo {
+    pub name: String,
+    pub unit: String,
+    pub values: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct DimInfo {
+    pub name: String,
+    pub signals: Vec<String>,
+    pub edges: Vec<Vec<f64>>,
+    pub bins: u16,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ModalityInfo {
+    pub name: String,
+    pub device: String,
+    pub mode: Mode,
+    pub contexts: u16,
+    pub arms: u16,
+    pub consolidated: usize,
+    pub signals: Vec<SignalInfo>,
+    pub knobs: Vec<KnobInfo>,
+    /// The knobs L2 moves.
+    pub l2_knobs: Vec<String>,
+    pub dims: Vec<DimInfo>,
+    /// Each arm's offsets, in grid steps per L2 knob.
+    pub arm_offsets: Vec<Vec<i8>>,
+    pub strategy: String,
+    pub l3: bool,
+    pub frames: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ArmStatView {
+    pub arm: u16,
+    pub pulls: u32,
+    pub mean: f64,
+    /// `null` below two pulls.
+    pub sd: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct CellView {
+    pub context: u16,
+    pub bins: Vec<u16>,
+    pub consolidated: bool,
+    /// The table's arm, else the greedy arm so far.
+    pub arm: u16,
+    pub offsets: Vec<i8>,
+    pub value: f64,
+    pub visits: u32,
+    pub consolidated_at_ns: u64,
+    pub stats: Vec<ArmStatView>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TableView {
+    pub modality: String,
+    pub contexts: u16,
+    pub arms: u16,
+    pub mode: Mode,
+    pub dims: Vec<String>,
+    pub cells: Vec<CellView>,
+}
+
+/// One cell edit: set `arm` (with `value`, default the arm's mean), or `clear` the cell.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CellEdit {
+    pub context: i64,
+    #[serde(default)]
+    pub arm: Option<i64>,
+    #[serde(default)]
+    pub clear: bool,
+    #[serde(default)]
+    pub value: Option<f64>,
+}
+
+/// A one-off decision request.
+#[derive(Debug, Clone, Default)]
+pub struct DecideInput {
+    pub readings: Vec<(String, f64)>,
+    /// Knob name → physical value of the setting in force (and of the frame's capture).
+    pub previous: Vec<(String, f64)>,
+    pub frame: Option<(u32, u32, Vec<u8>)>,
+    pub deadline_ms: f64,
+    pub rtt_ms: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct KnobValue {
+    pub name: String,
+    pub value: f64,
+    pub index: u16,
+    pub unit: String,
+}
+
+#[derive(Debug, Clone)]
+pub struct DecideOutput {
+    pub at: Timestamp,
+    pub context: u16,
+    pub arm: u16,
+    pub propensity: f64,
+    pub from_table: bool,
+    pub baseline: Vec<KnobValue>,
+    pub setting: Vec<KnobValue>,
+    /// The enforced setting, to carry as `previous` on a stream.
+    pub enforced: Setting,
+    pub clamped: bool,
+    pub clamp_reasons: Vec<String>,
+    pub violations: Vec<String>,
+    pub qv: Option<QualityVector>,
+    pub l3: Option<L3Answer>,
+    pub route: Option<(Route, Conditions)>,
+}
+
+pub fn clamp_names(bits: u8) -> Vec<&'static str> {
+    [(clamp::HARDWARE, "hardware"), (clamp::SLEW, "slew"), (clamp::MIN, "min"), (clamp::MAX, "max"), (clamp::CONFLICT, "conflict")]
+        .into_iter()
+        .filter(|(b, _)| bits & b != 0)
+        .map(|(_, n)| n)
+        .collect()
+}
+
+fn mode_name(m: Mode) -> &'static str {
+    match m {
+        Mode::Learn => "learn",
+        Mode::Infer => "infer",
+    }
+}
+
+pub fn parse_mode(s: &str) -> Result<Mode, ApiError> {
+    match s {
+        "learn" => Ok(Mode::Learn),
+        "infer" => Ok(Mode::Infer),
+        _ => Err(invalid("mode", format!("`{s}`: expected learn or infer"))),
+    }
+}
+
+impl Hub {
+    /// The modality called `name`, or INVALID_ARGUMENT naming `modality`.
+    pub fn modality(&self, name: &str) -> Result<(usize, &Arc<Modality>), ApiError> {
+        self.find(name).ok_or_else(|| {
+            let known: Vec<&str> = self.modalities.iter().map(|m| m.name.as_str()).collect();
+            invalid("modality", format!("no modality `{name}` (have: {})", known.join(", ")))
+        })
+    }
+
+    pub fn info(&self, m: &Modality) -> ModalityInfo {
+        let rt = m.rt();
+        let env = rt.reflex.envelope();
+        let l2 = &rt.l2;
+        let signal_name = |i: usize| env.signals().get(i).map(|s| s.name.clone()).unwrap_or_default();
+        ModalityInfo {
+            name: m.name.clone(),
+            device: env.device().to_string(),
+            mode: l2.bandit.mode(),
+            contexts: l2.bandit.contexts(),
+            arms: l2.bandit.arms(),
+            consolidated: l2.bandit.table().consolidated(),
+            signals: env.signals().iter().map(|s| SignalInfo { name: s.name.clone(), unit: s.unit.to_string(), min: s.min, max: s.max }).collect(),
+            knobs: env.knobs().iter().map(|k| KnobInfo { name: k.name.clone(), unit: k.unit.to_string(), values: k.grid.values().to_vec() }).collect(),
+            l2_knobs: l2.arms.knob_names().to_vec(),
+            dims: l2
+                .contexts
+                .dims()
+                .iter()
+                .map(|d| DimInfo { name: d.name.clone(), signals: d.signals().iter().map(|&i| signal_name(i)).collect(), edges: d.edges().to_vec(), bins: d.bins() })
+                .collect(),
+            arm_offsets: (0..l2.bandit.arms()).map(|a| l2.arms.offsets(a).to_vec()).collect(),
+            strategy: format!("{:?}", l2.bandit.strategy()),
+            l3: m.has_l3,
+            frames: m.counters.frames.load(Ordering::Relaxed),
+        }
+    }
+
+    pub fn table(&self, m: &Modality) -> TableView {
+        table_view(&m.name, &m.rt())
+    }
+
+    /// Applies cell edits (all or none), persists the table, returns it.
+    pub async fn edit_cells(&self, m: &Modality, edits: &[CellEdit]) -> Result<TableView, ApiError> {
+        if edits.is_empty() {
+            return Err(invalid("cells", "no cell edits given"));
+        }
+        let now = self.clock.now();
+        {
+            let mut rt = m.rt();
+            let b = &rt.l2.bandit;
+            let (contexts, arms) = (b.contexts(), b.arms());
+            let mut t = b.table().clone();
+            for (i, e) in edits.iter().enumerate() {
+                let c = u16::try_from(e.context)
+                    .ok()
+                    .filter(|c| *c < contexts)
+                    .ok_or_else(|| invalid(format!("cells[{i}].context"), format!("{} is out of range 0..{contexts}", e.context)))?;
+                if e.clear {
+                    t.entries[usize::from(c)] = None;
+                    continue;
+                }
+                let arm = e.arm.ok_or_else(|| invalid(format!("cells[{i}].arm"), "needed unless `clear` is set"))?;
+                let arm = u16::try_from(arm)
+                    .ok()
+                    .filter(|a| *a < arms)
+                    .ok_or_else(|| invalid(format!("cells[{i}].arm"), format!("{arm} is out of range 0..{arms}")))?;
+                let st = b.stats(c)[usize::from(arm)];
+                let value = e.value.unwrap_or(st.mean());
+                if !value.is_finite() {
+                    return Err(invalid(format!("cells[{i}].value"), format!("{value} is not finite")));
+                }
+                let visits = b.stats(c).iter().map(|s| s.pulls).sum();
+                t.entries[usize::from(c)] = Some(TableEntry { arm, value, visits, consolidated_at: now });
+            }
+            rt.l2.bandit.set_table(t).map_err(|e| invalid("cells", e.to_string()))?;
+        }
+        self.persist_table(m).await?;
+        Ok(self.table(m))
+    }
+
+    /// Clears the table and the statistics.
+    pub async fn reset(&self, m: &Modality) -> Result<TableView, ApiError> {
+        m.rt().l2.bandit.reset();
+        self.persist_table(m).await?;
+        self.persist_stats(m).await?;
+        Ok(self.table(m))
+    }
+
+    pub async fn set_mode(&self, m: &Modality, mode: Mode) -> Result<ModalityInfo, ApiError> {
+        m.rt().l2.bandit.set_mode(mode);
+        self.store.set_mode(&m.name, mode).await?;
+        Ok(self.info(m))
+    }
+
+    /// Runs the consolidation rule now; returns how many contexts it added.
+    pub async fn consolidate(&self, m: &Modality) -> Result<(usize, TableView), ApiError> {
+        let now = self.clock.now();
+        let added = {
+            let mut rt = m.rt();
+            let rule = rt.consolidation;
+            let before = rt.l2.bandit.table().consolidated();
+            rt.l2.bandit.consolidate(&rule, now).saturating_sub(before)
+        };
+        self.persist_table(m).await?;
+        Ok((added, self.table(m)))
+    }
+
+    /// The table in `atid table export`'s JSON format.
+    pub fn export(&self, m: &Modality) -> Result<String, ApiError> {
+        serde_json::to_string_pretty(m.rt().l2.bandit.table()).map_err(|e| ApiError::Internal(e.to_string()))
+    }
+
+    pub async fn import(&self, m: &Modality, json: &str) -> Result<TableView, ApiError> {
+        let t: LookupTable = serde_json::from_str(json).map_err(|e| invalid("json", format!("not a lookup table: {e}")))?;
+        m.rt().l2.bandit.set_table(t).map_err(|e| invalid("json", e.to_string()))?;
+        self.persist_table(m).await?;
+        Ok(self.table(m))
+    }
+
+    pub fn feedback(&self, m: &Modality, context: i64, arm: i64, reward: f64) -> Result<(u32, f64), ApiError> {
+        let mut rt = m.rt();
+        let b = &mut rt.l2.bandit;
+        let c = u16::try_from(context)
+            .ok()
+            .filter(|c| *c < b.contexts())
+            .ok_or_else(|| invalid("context", format!("{context} is out of range 0..{}", b.contexts())))?;
+        let a = u16::try_from(arm)
+            .ok()
+            .filter(|a| *a < b.arms())
+            .ok_or_else(|| invalid("arm", format!("{arm} is out of range 0..{}", b.arms())))?;
+        if !reward.is_finite() {
+            return Err(invalid("reward", format!("{reward} is not finite")));
+        }
+        b.update(c, a, reward).map_err(|e| invalid("reward", e.to_string()))?;
+        let s = b.stats(c)[usize::from(a)];
+        Ok((s.pulls, s.mean()))
+    }
+
+    async fn persist_table(&self, m: &Modality) -> Result<(), ApiError> {
+        let (table, offsets) = {
+            let rt = m.rt();
+            let l2 = &rt.l2;
+            (l2.bandit.table().clone(), (0..l2.bandit.arms()).map(|a| l2.arms.offsets(a).to_vec()).collect::<Vec<_>>())
+        };
+        self.store.save_table(&m.name, &table, &|a| offsets.get(usize::from(a)).cloned().unwrap_or_default()).await?;
+        Ok(())
+    }
+
+    async fn persist_stats(&self, m: &Modality) -> Result<(), ApiError> {
+        let bandit = m.rt().l2.bandit.clone();
+        self.store.save_stats(&m.name, &bandit).await?;
+        Ok(())
+    }
+
+    /// One decision for a client: readings → context → L2 arm → L1 baseline + offsets → L1
+    /// enforcement; with a frame, also its QV, L3 on it and the router's decision. The decision
+    /// is logged with its propensity.
+    pub fn decide(&self, index: usize, m: &Modality, input: &DecideInput, previous: Option<&Setting>) -> Result<DecideOutput, ApiError> {
+        let at = self.clock.now();
+        if let Some((w, h, rgb)) = &input.frame {
+            let (w, h) = (*w as usize, *h as usize);
+            if w == 0 || h == 0 || w > 8192 || h > 8192 {
+                return Err(invalid("frame", format!("{w}×{h}: width and height must be 1..=8192")));
+            }
+            if rgb.len() != w * h * 3 {
+                return Err(invalid("frame.rgb8", format!("{} bytes, expected {w}×{h}×3 = {}", rgb.len(), w * h * 3)));
+            }
+            if !m.takes_frames {
+                return Err(invalid("frame", format!("modality `{}` takes no frames", m.name)));
+            }
+        }
+        let mut guard = m.rt();
+        let rt = &mut *guard;
+        let env = rt.reflex.envelope();
+        let mut values = vec![0.0; env.signals().len()];
+        let mut given = vec![false; values.len()];
+        for (name, v) in &input.readings {
+            let i = env.signal_index(name).ok_or_else(|| {
+                let known: Vec<&str> = env.signals().iter().map(|s| s.name.as_str()).collect();
+                invalid(format!("readings.{name}"), format!("no such signal (have: {})", known.join(", ")))
+            })?;
+            values[i] = *v;
+            given[i] = true;
+        }
+        if let Some(i) = given.iter().position(|g| !g) {
+            return Err(invalid(format!("readings.{}", env.signals()[i].name), "missing"));
+        }
+        let readings = env.readings(&values).map_err(|e| invalid(format!("readings.{}", reading_field(&e)), e.to_string()))?;
+        // `previous` by physical value, snapped to each knob's grid.
+        let previous_setting = if input.previous.is_empty() {
+            previous.cloned()
+        } else {
+            let mut idx: Vec<i32> = env.defaults().indices().iter().map(|&i| i32::from(i)).collect();
+            for (name, v) in &input.previous {
+                let k = env.knob_index(name).ok_or_else(|| invalid(format!("previous.{name}"), "no such knob"))?;
+                if !v.is_finite() {
+                    return Err(invalid(format!("previous.{name}"), format!("{v} is not finite")));
+                }
+                idx[k] = i32::from(env.knobs()[k].grid.nearest(*v));
+            }
+            Proposal::new(&idx).map(|p| {
+                let u: Vec<u16> = p.indices().iter().map(|&i| i.max(0) as u16).collect();
+                Setting::from_indices(&u).unwrap_or_else(|| env.defaults())
+            })
+        };
+        let l2 = &mut rt.l2;
+        let context = l2.contexts.context(&readings);
+        let choice = l2.bandit.select(context);
+        let baseline = rt.reflex.baseline(&readings, previous_setting.as_ref());
+        let enforcement = rt.reflex.decide(l2.arms.knobs(), l2.arms.offsets(choice.arm), &readings, previous_setting.as_ref());
+        let setting = enforcement.setting();
+        let knob_values = |indices: &[i32]| -> Vec<KnobValue> {
+            env.knobs()
+                .iter()
+                .zip(indices)
+                .map(|(k, &i)| {
+                    let i = i.clamp(0, k.grid.len() as i32 - 1) as u16;
+                    KnobValue { name: k.name.clone(), value: k.grid.value(i), index: i, unit: k.unit.to_string() }
+                })
+                .collect()
+        };
+        let setting_idx: Vec<i32> = setting.indices().iter().map(|&i| i32::from(i)).collect();
+        let mut clamp_bits = 0u8;
+        for b in &enforcement.clamped[..setting.len()] {
+            clamp_bits |= b;
+        }
+        let violations: Vec<String> = env
+            .signals()
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| enforcement.violations & (1 << i) != 0)
+            .map(|(_, s)| s.name.clone())
+            .collect();
+        let mut out = DecideOutput {
+            at,
+            context,
+            arm: choice.arm,
+            propensity: choice.propensity,
+            from_table: choice.from_table,
+            baseline: knob_values(baseline.indices()),
+            setting: knob_values(&setting_idx),
+            enforced: setting.clone(),
+            clamped: enforcement.was_clamped(),
+            clamp_reasons: clamp_names(clamp_bits).into_iter().map(String::from).collect(),
+            violations,
+            qv: None,
+            l3: None,
+            route: None,
+        };
+        let row = LoggedDecision {
+            at,
+            context,
+            arm: choice.arm,
+            propensity: choice.propensity,
+            reward: None,
+            setting: setting.indices().to_vec(),
+            clamped: out.clamped,
+        };
+        let taken_values = env.values(previous_setting.as_ref().unwrap_or(&setting));
+        let knobs = (env.knob_index("exposure"), env.knob_index("iso"));
+        drop(guard);
+        m.counters.rpc_decisions.fetch_add(1, Ordering::Relaxed);
+        self.log_decision(index, row);
+        if let Some((w, h, rgb)) = &input.frame {
+            let (w, h) = (*w as usize, *h as usize);
+            // The frame was taken with the setting in force (`previous`), else the new one.
+            let capture = match knobs {
+                (Some(e), Some(i)) => Capture { exposure_s: taken_values[e], iso: taken_values[i] },
+                _ => return Err(invalid("frame", "the device has no exposure/iso knobs")),
+            };
+            let mut source = m.source();
+            let Source::Camera(cam) = &mut *source else {
+                return Err(invalid("frame", format!("modality `{}` takes no frames", m.name)));
+            };
+            let frame = Frame { width: w, height: h, rgb: rgb.clone() };
+            let qv = quality(&frame, capture, &cam.rig.model, &mut Vec::new());
+            out.qv = Some(qv);
+            if let Some(clf) = cam.classifier.as_mut() {
+                let a = classify(clf, &frame, &mut Vec::new()).map_err(|e| ApiError::Internal(format!("L3: {e}")))?;
+                out.route = Some(self.route_frame(at, &qv, f64::from(a.confidence), input.deadline_ms, input.rtt_ms));
+                out.l3 = Some(a);
+            }
+        }
+        Ok(out)
+    }
+
+    /// §3.4's router on one frame with the daemon's escalation settings (request values override).
+    pub fn route_frame(&self, now: Timestamp, qv: &QualityVector, confidence: f64, deadline_ms: f64, rtt_ms: f64) -> (Route, Conditions) {
+        let e = &self.escalation;
+        let ms = |v: f64| (v.max(0.0) * 1e6) as u64;
+        let deadline_ms = if deadline_ms > 0.0 { deadline_ms } else { e.deadline_ms };
+        let rtt_ms = if rtt_ms > 0.0 { rtt_ms } else { e.rtt_ms };
+        let uncertainty = 1.0 - confidence.clamp(0.0, 1.0);
+        route(&FrameInputs {
+            uncertainty,
+            tau: 1.0 - self.tau_conf,
+            blinded: self.quality_gate.blinded(qv),
+            now,
+            rtt_ns: ms(rtt_ms),
+            l4_inference_ns: ms(e.l4_inference_ms),
+            deadline: Timestamp(now.0.saturating_add(ms(deadline_ms))),
+            expected_benefit: uncertainty,
+            cost: e.cost,
+        })
+    }
+}
+
+fn reading_field(e: &ati_core::ReadingError) -> &str {
+    use ati_core::ReadingError as E;
+    match e {
+        E::UnknownSignal(s) | E::NotFinite { signal: s, .. } | E::OutOfRange { signal: s, .. } | E::Missing(s) => s,
+        E::WrongCount { .. } => "",
+    }
+}
+
+fn table_view(name: &str, rt: &ModalityRuntime) -> TableView {
+    let l2 = &rt.l2;
+    let b = &l2.bandit;
+    let cells = (0..b.contexts())
+        .map(|c| {
+            let st = b.stats(c);
+            let entry = b.table().get(c);
+            let greedy = b.greedy(c);
+            let arm = entry.map_or(greedy, |e| e.arm);
+            CellView {
+                context: c,
+                bins: l2.contexts.decompose(c),
+                consolidated: entry.is_some(),
+                arm,
+                offsets: l2.arms.offsets(arm).to_vec(),
+                value: entry.map_or(st[usize::from(arm)].mean(), |e| e.value),
+                visits: entry.map_or_else(|| st.iter().map(|s| s.pulls).sum(), |e| e.visits),
+                consolidated_at_ns: entry.map_or(0, |e| e.consolidated_at.0),
+                stats: st
+                    .iter()
+                    .enumerate()
+                    .map(|(a, s)| ArmStatView { arm: a as u16, pulls: s.pulls, mean: s.mean(), sd: Some(s.sd()).filter(|v| v.is_finite()) })
+                    .collect(),
+            }
+        })
+        .collect();
+    TableView {
+        modality: name.to_string(),
+        contexts: b.contexts(),
+        arms: b.arms(),
+        mode: b.mode(),
+        dims: l2.contexts.dims().iter().map(|d| d.name.clone()).collect(),
+        cells,
+    }
+}
+
+/// The mode's wire name.
+pub fn mode_str(m: Mode) -> &'static str {
+    mode_name(m)
+}

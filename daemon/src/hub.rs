@@ -1,0 +1,143 @@
+//! The daemon's shared state: one [`Modality`] per configured sensor, each holding its loop state
+//! behind a mutex that the loop thread and the control plane take for microseconds at a time, a
+//! broadcast channel of telemetry [`Event`]s, and a short QV history for the dashboard.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use ati_core::Timestamp;
+use ati_core::qv::QualityVector;
+use ati_core::router::frame::{Conditions, Route};
+use tokio::sync::{broadcast, mpsc};
+
+use crate::config::EscalationConfig;
+use crate::runtime::ModalityRuntime;
+use crate::source::{L3Answer, Source};
+use crate::store::{LoggedDecision, RunId, Store};
+
+/// QV points kept per modality for the dashboard's sparklines.
+pub const HISTORY: usize = 300;
+
+/// One frame as the loop saw it.
+#[derive(Debug, Clone)]
+pub struct Event {
+    pub at: Timestamp,
+    pub frame: u64,
+    pub readings: Vec<f64>,
+    /// Knob values of the enforced setting, in the envelope's knob order.
+    pub setting: Vec<(u16, f64)>,
+    pub clamped: bool,
+    pub context: u16,
+    pub arm: u16,
+    pub qv: Option<QualityVector>,
+    pub l3: Option<L3Answer>,
+    pub route: Option<(Route, Conditions)>,
+}
+
+/// A point of the QV history.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct HistoryPoint {
+    pub at_ns: u64,
+    pub frame: u64,
+    pub qv: QualityVector,
+    pub confidence: Option<f32>,
+}
+
+
+#[derive(Default)]
+pub struct Counters {
+    pub frames: AtomicU64,
+    pub clamped: AtomicU64,
+    pub reading_faults: AtomicU64,
+    pub l3_runs: AtomicU64,
+    pub l3_errors: AtomicU64,
+    pub l3_micros: AtomicU64,
+    pub route_local: AtomicU64,
+    pub route_escalate: AtomicU64,
+    pub route_resample: AtomicU64,
+    pub episodes: AtomicU64,
+    pub rpc_decisions: AtomicU64,
+    pub violations: AtomicU64,
+}
+
+pub struct Modality {
+    pub name: String,
+    /// L1/L2 state. Held for microseconds (one decision); never while waiting on `source`.
+    rt: Mutex<ModalityRuntime>,
+    /// The sensor backend (renders, L3). Held for a frame's work; lock order: source, then rt.
+    source: Mutex<Source>,
+    pub events: broadcast::Sender<Arc<Event>>,
+    pub history: Mutex<VecDeque<HistoryPoint>>,
+    pub counters: Counters,
+    pub has_l3: bool,
+    pub takes_frames: bool,
+}
+
+impl Modality {
+    pub fn new(name: String, rt: ModalityRuntime, source: Source) -> Self {
+        let has_l3 = matches!(&source, Source::Camera(c) if c.classifier.is_some());
+        let takes_frames = matches!(&source, Source::Camera(_));
+        let (events, _) = broadcast::channel(1024);
+        Self { name, rt: Mutex::new(rt), source: Mutex::new(source), events, history: Mutex::new(VecDeque::with_capacity(HISTORY)), counters: Counters::default(), has_l3, takes_frames }
+    }
+
+    /// L1/L2 state. Every update under this lock is a whole step (no partial writes that a
+    /// panic elsewhere could expose), so a poisoned lock is taken over rather than propagated.
+    pub fn rt(&self) -> MutexGuard<'_, ModalityRuntime> {
+        self.rt.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The sensor backend.
+    pub fn source(&self) -> MutexGuard<'_, Source> {
+        self.source.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn record(&self, e: &Event) {
+        if let Some(qv) = e.qv {
+            let mut h = self.history.lock().unwrap_or_else(|p| p.into_inner());
+            if h.len() == HISTORY {
+                h.pop_front();
+            }
+            h.push_back(HistoryPoint { at_ns: e.at.0, frame: e.frame, qv, confidence: e.l3.as_ref().map(|a| a.confidence) });
+        }
+    }
+}
+
+/// A decision to log, from the loop or from an RPC.
+#[derive(Debug, Clone)]
+pub struct LogRow {
+    pub modality: usize,
+    pub row: LoggedDecision,
+}
+
+/// Everything the control plane serves.
+pub struct Hub {
+    pub modalities: Vec<Arc<Modality>>,
+    pub store: Store,
+    pub clock: Arc<dyn ati_core::Clock>,
+    pub run: RunId,
+    pub log: mpsc::Sender<LogRow>,
+    pub escalation: EscalationConfig,
+    pub tau_conf: f64,
+    pub quality_gate: ati_core::router::frame::QualityGate,
+    pub telemetry_dropped: AtomicU64,
+    pub decisions_logged: AtomicU64,
+    pub decisions_dropped: AtomicU64,
+    pub rerun_rows: AtomicU64,
+    pub started: std::time::Instant,
+}
+
+impl Hub {
+    pub fn find(&self, name: &str) -> Option<(usize, &Arc<Modality>)> {
+        self.modalities.iter().enumerate().find(|(_, m)| m.name == name)
+    }
+
+    /// Queues an RPC's decision for the store without blocking the caller; if the writer has
+    /// fallen a whole queue behind, the row is dropped and counted (`atid_decisions_dropped_total`).
+    pub fn log_decision(&self, modality: usize, row: LoggedDecision) {
+        if self.log.try_send(LogRow { modality, row }).is_err() {
+            self.decisions_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}

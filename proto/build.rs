@@ -1,0 +1,18 @@
+//! Generates ati.v1 (server and client) and the descriptor set that server reflection serves.
+//! protoc comes from the vendored crate unless PROTOC is set.
+
+use std::path::PathBuf;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    println!("cargo:rerun-if-changed=ati/v1/ati.proto");
+    println!("cargo:rerun-if-env-changed=PROTOC");
+    if std::env::var_os("PROTOC").is_none() {
+        // SAFETY: build scripts are single-threaded at this point.
+        unsafe { std::env::set_var("PROTOC", protoc_bin_vendored::protoc_bin_path()?) };
+    }
+    let out = PathBuf::from(std::env::var("OUT_DIR")?);
+    tonic_prost_build::configure()
+        .file_descriptor_set_path(out.join("ati_v1_descriptor.bin"))
+        .compile_protos(&["ati/v1/ati.proto"], &["."])?;
+    Ok(())
+}
