@@ -12,8 +12,8 @@ use std::time::Duration;
 
 use ati_core::router::frame::Route;
 use rerun::{RecordingStream, RecordingStreamBuilder, TimeColumn};
-use tokio::sync::broadcast::error::RecvError;
-use tokio::sync::{mpsc, watch};
+use tokio::sync::broadcast::error::TryRecvError;
+use tokio::sync::watch;
 
 use crate::hub::{Event, Hub};
 
@@ -56,60 +56,44 @@ impl Columns {
 const FLUSH_EVERY: Duration = Duration::from_millis(250);
 const MAX_ROWS: usize = 512;
 
-/// Runs until `stop` turns true, then flushes and closes the recording.
+const POLL: Duration = Duration::from_millis(50);
+
+/// Runs until `stop` turns true, then drains what the loop published, flushes and closes.
 pub async fn run(hub: Arc<Hub>, rec: RecordingStream, mut stop: watch::Receiver<bool>) {
-    let (tx, mut rx) = mpsc::channel::<(usize, Arc<Event>)>(4096);
-    let mut names = Vec::new();
-    for (i, m) in hub.modalities.iter().enumerate() {
-        let rt = m.rt();
-        names.push(rt.reflex.envelope().knobs().iter().map(|k| k.name.clone()).collect::<Vec<_>>());
-        drop(rt);
-        let mut sub = m.events.subscribe();
-        let tx = tx.clone();
-        let hub = hub.clone();
-        tokio::spawn(async move {
+    let mut subs: Vec<_> = hub.modalities.iter().map(|m| m.events.subscribe()).collect();
+    let names: Vec<Vec<String>> =
+        hub.modalities.iter().map(|m| m.rt().reflex.envelope().knobs().iter().map(|k| k.name.clone()).collect()).collect();
+    let mut cols: Vec<Columns> = hub.modalities.iter().map(|_| Columns::default()).collect();
+    let mut poll = tokio::time::interval(POLL);
+    let mut last_flush = tokio::time::Instant::now();
+    loop {
+        let stopping = tokio::select! {
+            _ = poll.tick() => false,
+            _ = stop.changed() => true,
+        };
+        for (i, sub) in subs.iter_mut().enumerate() {
             loop {
-                match sub.recv().await {
-                    Ok(e) => {
-                        if tx.send((i, e)).await.is_err() {
-                            break;
-                        }
-                    }
-                    Err(RecvError::Lagged(n)) => {
+                match sub.try_recv() {
+                    Ok(e) => add(&mut cols[i], &names[i], &e),
+                    Err(TryRecvError::Lagged(n)) => {
                         hub.telemetry_dropped.fetch_add(n, Ordering::Relaxed);
                     }
-                    Err(RecvError::Closed) => break,
+                    Err(TryRecvError::Empty | TryRecvError::Closed) => break,
+                }
+                if cols[i].times.len() >= MAX_ROWS {
+                    flush(&hub, &rec, i, &mut cols[i]);
                 }
             }
-        });
-    }
-    drop(tx);
-    let mut cols: Vec<Columns> = hub.modalities.iter().map(|_| Columns::default()).collect();
-    let mut tick = tokio::time::interval(FLUSH_EVERY);
-    loop {
-        tokio::select! {
-            ev = rx.recv() => {
-                let Some((i, e)) = ev else { break };
-                let c = &mut cols[i];
-                add(c, &names[i], &e);
-                if c.times.len() >= MAX_ROWS {
-                    flush(&hub, &rec, i, c);
-                }
-            }
-            _ = tick.tick() => {
-                for (i, c) in cols.iter_mut().enumerate() {
-                    flush(&hub, &rec, i, c);
-                }
-            }
-            _ = stop.changed() => break,
         }
-    }
-    // Drain what the loop already sent, then flush to the sink.
-    while let Ok((i, e)) = rx.try_recv() {
-        add(&mut cols[i], &names[i], &e);
-    }
-    for (i, c) in cols.iter_mut().enumerate() {
-        flush(&hub, &rec, i, c);
+        if stopping || last_flush.elapsed() >= FLUSH_EVERY {
+            for (i, c) in cols.iter_mut().enumerate() {
+                flush(&hub, &rec, i, c);
+            }
+            last_flush = tokio::time::Instant::now();
+        }
+        if stopping {
+            break;
+        }
     }
     let _ = tokio::task::spawn_blocking(move || rec.flush_blocking()).await;
 }

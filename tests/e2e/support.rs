@@ -25,3 +25,70 @@ pub fn atid(dir: &std::path::Path) -> Command {
 pub fn text(o: &Output) -> (String, String) {
     (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
 }
+
+/// The project's Python (`$ATI_PYTHON`, or `.venv/bin/python`, which `./dev setup` installs).
+pub fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("ATI_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let p = repo().join(".venv/bin/python");
+    assert!(p.exists(), "{} not found: run `./dev setup` (it installs grpcio, rerun-sdk and selenium)", p.display());
+    p
+}
+
+/// The repository root.
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A running `atid serve` on OS-chosen loopback ports; stopped with SIGTERM on drop.
+pub struct Daemon {
+    pub child: std::process::Child,
+    pub grpc: String,
+    pub http: String,
+}
+
+impl Daemon {
+    /// Starts `atid serve` in `dir` with `ATI_TOKEN=token` and extra arguments.
+    pub fn start(dir: &std::path::Path, token: &str, extra: &[&str]) -> Daemon {
+        use std::io::BufRead;
+        let mut child = atid(dir)
+            .args(["serve", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
+            .args(extra)
+            .env("ATI_TOKEN", token)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawn atid");
+        let out = child.stdout.take().expect("stdout");
+        let mut lines = std::io::BufReader::new(out).lines();
+        let line = lines.find_map(|l| l.ok().filter(|l| l.starts_with("atid listening"))).expect("atid exited before listening");
+        let field = |k: &str| line.split_whitespace().find_map(|w| w.strip_prefix(k)).map(str::to_string).unwrap_or_default();
+        let (grpc, http) = (field("grpc="), field("http="));
+        // Keep draining stdout so the daemon never blocks on a full pipe.
+        std::thread::spawn(move || for _ in lines {});
+        Daemon { child, grpc, http }
+    }
+
+    /// SIGTERM and wait; returns whether it exited 0.
+    pub fn stop(&mut self) -> bool {
+        let pid = self.child.id().to_string();
+        let _ = Command::new("kill").args(["-TERM", &pid]).status();
+        self.child.wait().map(|s| s.success()).unwrap_or(false)
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.stop();
+        }
+    }
+}
+
+/// Runs a script of `tests/python` with the project's Python; panics with its output on failure.
+pub fn run_python(script: &str, args: &[&str]) -> String {
+    let o = Command::new(python()).arg(repo().join("tests/python").join(script)).args(args).output().expect("run python");
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{script} failed ({}):\n{out}\n{err}", o.status);
+    out
+}

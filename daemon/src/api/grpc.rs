@@ -65,13 +65,17 @@ pub fn router(s: Services, max_bytes: usize) -> Result<tonic::service::Routes, B
         health.set_serving::<PolicyServer<Services>>().await;
         health.set_serving::<TelemetryServer<Services>>().await;
     });
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
+    // Both reflection versions: grpcurl speaks v1, grpcio-reflection's client v1alpha.
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let (reflection_v1, reflection_v1alpha) = (reflection().build_v1()?, reflection().build_v1alpha()?);
     let mut routes = tonic::service::Routes::new(health_svc);
     routes = routes
-        .add_service(reflection)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
         .add_service(DecisionServer::new(s.clone()).max_decoding_message_size(max_bytes))
         .add_service(PolicyServer::new(s.clone()).max_decoding_message_size(max_bytes))
         .add_service(TelemetryServer::new(s).max_decoding_message_size(max_bytes));

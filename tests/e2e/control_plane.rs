@@ -1,0 +1,127 @@
+//! The control plane from outside, through stock tools: every gRPC call from a Python client
+//! generated from `proto/` by grpcio-tools, the dashboard in headless Chromium, and a Rerun
+//! recording checked by the Rerun CLI.
+
+use ati_e2e::{Daemon, atid, python, repo, run_python, text};
+
+const TOKEN: &str = "e2e-token";
+
+#[test]
+fn every_rpc_from_a_generated_python_client() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut d = Daemon::start(dir.path(), TOKEN, &[]);
+    let out = run_python("grpc_client.py", &["--grpc", &d.grpc, "--token", TOKEN]);
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert_eq!(v["health"], "SERVING");
+    assert!(v["telemetry_events"].as_u64().unwrap() >= 3);
+    assert!(d.stop(), "SIGTERM exits 0");
+    // The edits made over gRPC were persisted: the imported table (cell 7 → arm 5) is in the store.
+    let o = atid(dir.path()).args(["table", "show"]).output().unwrap();
+    let (shown, _) = text(&o);
+    assert!(shown.contains("context   7 [1, 2]: arm 5"), "{shown}");
+}
+
+#[test]
+fn dashboard_in_headless_chromium_edits_a_cell_seen_over_grpc() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = Daemon::start(dir.path(), TOKEN, &[]);
+    let shot = repo().join("target/test-artifacts/dashboard.png");
+    let _ = std::fs::remove_file(&shot);
+    let out = run_python("dashboard.py", &["--http", &d.http, "--grpc", &d.grpc, "--token", TOKEN, "--screenshot", &shot.display().to_string()]);
+    assert!(out.contains("cell 12: arm"), "{out}");
+    let png = std::fs::read(&shot).unwrap();
+    assert!(png.len() > 10_000 && png.starts_with(b"\x89PNG"), "screenshot saved");
+}
+
+#[test]
+fn rest_errors_name_the_field_and_mutations_need_the_token() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = Daemon::start(dir.path(), TOKEN, &[]);
+    let script = r#"
+import json, sys, urllib.request, urllib.error
+base, token = sys.argv[1], sys.argv[2]
+def call(method, path, body=None, auth=True):
+    req = urllib.request.Request(base + path, method=method, data=None if body is None else body.encode())
+    req.add_header("content-type", "application/json")
+    if auth: req.add_header("authorization", "Bearer " + token)
+    try:
+        with urllib.request.urlopen(req, timeout=10) as r: return r.status, r.read().decode()
+    except urllib.error.HTTPError as e: return e.code, e.read().decode()
+out = {}
+out["unauth"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 1}', auth=False)
+out["bad_ctx"] = call("PUT", "/api/v1/modalities/camera/table/cells/77", '{"arm": 1}')
+out["bad_json"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": ')
+out["bad_mod"] = call("GET", "/api/v1/modalities/sonar/table")
+out["bad_mode"] = call("PUT", "/api/v1/modalities/camera/mode", '{"mode": "dream"}')
+out["ok"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 1, "value": 0.5}')
+out["metrics"] = call("GET", "/metrics")
+out["openapi"] = call("GET", "/openapi.json")
+print(json.dumps(out))
+"#;
+    let o = std::process::Command::new(python()).args(["-c", script, &format!("http://{}", d.http), TOKEN]).output().unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let status = |k: &str| v[k][0].as_u64().unwrap();
+    let body = |k: &str| v[k][1].as_str().unwrap().to_string();
+    assert_eq!(status("unauth"), 401);
+    assert_eq!(status("bad_ctx"), 400);
+    assert!(body("bad_ctx").contains(r#""field":"context""#), "{}", body("bad_ctx"));
+    assert_eq!(status("bad_json"), 400);
+    assert_eq!(status("bad_mod"), 400);
+    assert!(body("bad_mod").contains(r#""field":"modality""#));
+    assert_eq!(status("bad_mode"), 400);
+    assert_eq!(status("ok"), 200);
+    let t: serde_json::Value = serde_json::from_str(&body("ok")).unwrap();
+    assert_eq!(t["cells"][3]["arm"], 1);
+    assert!(body("metrics").contains("atid_frames_total{modality=\"camera\"}"));
+    let api: serde_json::Value = serde_json::from_str(&body("openapi")).unwrap();
+    assert!(api["paths"]["/api/v1/modalities/{m}/table/cells/{context}"]["put"].is_object());
+}
+
+#[test]
+fn non_loopback_without_a_token_is_refused_at_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = atid(dir.path()).args(["serve", "--grpc", "0.0.0.0:0", "--http", ""]).env_remove("ATI_TOKEN").output().unwrap();
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("refusing to listen on non-loopback address 0.0.0.0:0 without a token"), "{err}");
+}
+
+#[test]
+fn a_rerun_recording_passes_the_rerun_cli_and_holds_every_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let rrd = dir.path().join("ati.rrd");
+    let o = atid(dir.path())
+        .args(["serve", "--sim-time", "--duration", "10", "--grpc", "", "--http", ""])
+        .arg("--rerun")
+        .arg(format!("save={}", rrd.display()))
+        .output()
+        .unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    assert!(out.contains("300 frames, 100 L3 inferences"), "{out}");
+    let rerun = python().with_file_name("rerun");
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(&rerun).args(args).env("RERUN_ANALYTICS", "0").output().expect("rerun CLI (./dev setup installs rerun-sdk)");
+        let (out, err) = text(&o);
+        assert!(o.status.success(), "rerun {args:?}: {out}\n{err}");
+        out + &err
+    };
+    run(&["rrd", "verify", &rrd.display().to_string()]);
+    let printed = run(&["rrd", "print", &rrd.display().to_string()]);
+    // Rows per entity, summed over its chunks: every frame's decision, every third frame's QV.
+    let rows = |entity: &str| -> u64 {
+        printed
+            .lines()
+            .filter(|l| l.contains(&format!(" - {entity} - ")))
+            .filter_map(|l| l.split(" with ").nth(1)?.split(' ').next()?.parse::<u64>().ok())
+            .sum()
+    };
+    for m in ["sharpness", "laplacian_var", "saturation_ratio", "mean_luminance", "estimated_lux"] {
+        assert_eq!(rows(&format!("/camera/qv/{m}")), 100, "/camera/qv/{m} in:\n{printed}");
+    }
+    assert_eq!(rows("/camera/l2/arm"), 300);
+    assert_eq!(rows("/camera/setting/exposure"), 300);
+    assert_eq!(rows("/camera/l3/confidence"), 100);
+}
