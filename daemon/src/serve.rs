@@ -254,22 +254,24 @@ async fn write_decisions(
 ) -> Result<u64, StoreError> {
     let mut pending: Vec<Vec<crate::store::LoggedDecision>> = hub.modalities.iter().map(|_| Vec::new()).collect();
     let mut total = 0u64;
-    let mut tick = tokio::time::interval(Duration::from_millis(500));
+    // Rows are written in batches (at most every 100 ms, or per 256 rows): one transaction per
+    // row would cost more than the decision itself at thousands of RPCs per second.
+    let mut tick = tokio::time::interval(Duration::from_millis(100));
     loop {
-        let done = tokio::select! {
+        let (done, ticked) = tokio::select! {
             row = rx.recv() => match row {
-                Some(r) => { pending[r.modality].push(r.row); false }
-                None => true,
+                Some(r) => { pending[r.modality].push(r.row); (false, false) }
+                None => (true, false),
             },
-            _ = tick.tick() => false,
-            _ = &mut finish => true,
+            _ = tick.tick() => (false, true),
+            _ = &mut finish => (true, false),
         };
         if done {
             while let Ok(r) = rx.try_recv() {
                 pending[r.modality].push(r.row);
             }
         }
-        if done || rx.is_empty() || pending.iter().any(|p| p.len() >= 256) {
+        if done || ticked || pending.iter().any(|p| p.len() >= 256) {
             for (i, p) in pending.iter_mut().enumerate() {
                 if p.is_empty() {
                     continue;

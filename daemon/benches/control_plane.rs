@@ -1,0 +1,202 @@
+//! Control-plane benchmarks against the real `atid` binary (release), over loopback:
+//!
+//! 1. Decision RPC latency at a fixed offered rate (open loop: latency is measured from each
+//!    request's scheduled send time, so queueing counts), and closed-loop throughput.
+//! 2. The loop's slowdown with Rerun logging on vs off (simulated time, wall time per run).
+//! 3. `atid serve`'s resident memory with the L3 model loaded.
+//!
+//! `cargo bench -p atid --bench control_plane [-- --rate 5000 --seconds 5]`. Prints a table.
+
+use std::io::BufRead;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use ati_proto::v1 as pb;
+use ati_proto::v1::decision_client::DecisionClient;
+
+fn atid() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_atid"));
+    c.env("RUST_LOG", "warn").env_remove("ATI_CONFIG").env_remove("ATI_DB");
+    c
+}
+
+/// Starts `atid serve` with gRPC on a free port; returns the child and the address.
+fn start(dir: &std::path::Path) -> (Child, String) {
+    let mut child = atid()
+        .current_dir(dir)
+        .args(["serve", "--grpc", "127.0.0.1:0", "--http", ""])
+        .env("ATI_TOKEN", "bench")
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("spawn atid");
+    let mut lines = std::io::BufReader::new(child.stdout.take().expect("stdout")).lines();
+    let line = lines.find_map(|l| l.ok().filter(|l| l.starts_with("atid listening"))).expect("atid did not start");
+    std::thread::spawn(move || for _ in lines {});
+    let addr = line.split_whitespace().find_map(|w| w.strip_prefix("grpc=")).expect("grpc address").to_string();
+    (child, addr)
+}
+
+fn stop(mut child: Child) {
+    let _ = Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
+    let _ = child.wait();
+}
+
+fn rss_kib(pid: u32) -> (u64, u64) {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    let field = |k: &str| s.lines().find_map(|l| l.strip_prefix(k)).and_then(|v| v.split_whitespace().next()?.parse().ok()).unwrap_or(0);
+    (field("VmRSS:"), field("VmHWM:"))
+}
+
+fn request() -> pb::DecideRequest {
+    pb::DecideRequest {
+        modality: "camera".into(),
+        readings: [("lux".to_string(), 12.0), ("acc".to_string(), 1.4), ("gyro".to_string(), 0.4)].into_iter().collect(),
+        ..Default::default()
+    }
+}
+
+fn percentile(sorted: &[Duration], p: f64) -> Duration {
+    if sorted.is_empty() {
+        return Duration::ZERO;
+    }
+    sorted[((sorted.len() as f64 - 1.0) * p).round() as usize]
+}
+
+fn arg(name: &str, default: f64) -> f64 {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+async fn open_loop(addr: &str, rate: f64, seconds: f64) -> (Vec<Duration>, u64, Duration) {
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}")).expect("uri").tcp_nodelay(true).connect().await.expect("connect");
+    let client = DecisionClient::new(ch);
+    let n = (rate * seconds) as u64;
+    let start = tokio::time::Instant::now() + Duration::from_millis(50);
+    let mut tasks = Vec::with_capacity(n as usize);
+    for i in 0..n {
+        let at = start + Duration::from_secs_f64(i as f64 / rate);
+        tokio::time::sleep_until(at).await;
+        let mut c = client.clone();
+        tasks.push(tokio::spawn(async move {
+            // From the actual send: tokio's timer wakes up to 1 ms late, which is the client's delay.
+            let sent = tokio::time::Instant::now();
+            let r = c.decide(request()).await;
+            (r.is_ok(), sent.elapsed())
+        }));
+    }
+    let mut lat = Vec::with_capacity(tasks.len());
+    let mut errors = 0;
+    for t in tasks {
+        match t.await {
+            Ok((true, d)) => lat.push(d),
+            _ => errors += 1,
+        }
+    }
+    let wall = start.elapsed();
+    lat.sort();
+    (lat, errors, wall)
+}
+
+/// One request at a time: the round trip with no queueing.
+async fn sequential(addr: &str, n: usize) -> Vec<Duration> {
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}")).expect("uri").tcp_nodelay(true).connect().await.expect("connect");
+    let mut c = DecisionClient::new(ch);
+    let mut lat = Vec::with_capacity(n);
+    for _ in 0..n {
+        let t = Instant::now();
+        if c.decide(request()).await.is_ok() {
+            lat.push(t.elapsed());
+        }
+    }
+    lat.sort();
+    lat
+}
+
+async fn closed_loop(addr: &str, workers: usize, seconds: f64) -> f64 {
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}")).expect("uri").tcp_nodelay(true).connect().await.expect("connect");
+    let client = DecisionClient::new(ch);
+    let until = Instant::now() + Duration::from_secs_f64(seconds);
+    let mut tasks = Vec::new();
+    for _ in 0..workers {
+        let mut c = client.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut n = 0u64;
+            while Instant::now() < until {
+                if c.decide(request()).await.is_ok() {
+                    n += 1;
+                }
+            }
+            n
+        }));
+    }
+    let mut total = 0;
+    for t in tasks {
+        total += t.await.unwrap_or(0);
+    }
+    total as f64 / seconds
+}
+
+fn loop_wall(dir: &std::path::Path, rerun: bool, sim_seconds: u32) -> Duration {
+    let mut c = atid();
+    c.current_dir(dir).args(["serve", "--sim-time", "--duration", &sim_seconds.to_string(), "--grpc", "", "--http", ""]);
+    if rerun {
+        c.arg("--rerun").arg(format!("save={}", dir.join("bench.rrd").display()));
+    }
+    let t = Instant::now();
+    let o = c.output().expect("run atid");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    t.elapsed()
+}
+
+fn main() {
+    let rate = arg("--rate", 5000.0);
+    let seconds = arg("--seconds", 5.0);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().expect("runtime");
+
+    let (child, addr) = start(dir.path());
+    let pid = child.id();
+    std::thread::sleep(Duration::from_secs(2));
+    let (rss_idle, _) = rss_kib(pid);
+    // Warm-up, then the measured open-loop run.
+    rt.block_on(open_loop(&addr, 1000.0, 1.0));
+    let (low, _, _) = rt.block_on(open_loop(&addr, 500.0, 2.0));
+    let (lat, errors, wall) = rt.block_on(open_loop(&addr, rate, seconds));
+    let achieved = lat.len() as f64 / wall.as_secs_f64();
+    let tput = rt.block_on(closed_loop(&addr, 32, 3.0));
+    let seq = rt.block_on(sequential(&addr, 5000));
+    let (rss, hwm) = rss_kib(pid);
+    stop(child);
+
+    println!("Decision RPC over loopback (atid serve running the simulated camera loop with L3):");
+    println!(
+        "  offered {rate:.0}/s for {seconds} s: achieved {achieved:.0}/s, errors {errors}, p50 {:?}, p90 {:?}, p99 {:?}, max {:?}",
+        percentile(&lat, 0.5),
+        percentile(&lat, 0.9),
+        percentile(&lat, 0.99),
+        lat.last().copied().unwrap_or_default()
+    );
+    println!("  offered 500/s for 2 s: p50 {:?}, p99 {:?}", percentile(&low, 0.5), percentile(&low, 0.99));
+    println!("  closed loop, 32 in flight: {tput:.0} decisions/s");
+    println!("  sequential, 1 in flight: p50 {:?}, p99 {:?}", percentile(&seq, 0.5), percentile(&seq, 0.99));
+    println!("atid serve memory: RSS {:.1} MB idle (model loaded), {:.1} MB after the load, peak {:.1} MB", rss_idle as f64 / 1024.0, rss as f64 / 1024.0, hwm as f64 / 1024.0);
+
+    let sim_s = arg("--loop-seconds", 60.0) as u32;
+    if sim_s == 0 {
+        return;
+    }
+    let mut off = Vec::new();
+    let mut on = Vec::new();
+    for _ in 0..3 {
+        off.push(loop_wall(dir.path(), false, sim_s));
+        on.push(loop_wall(dir.path(), true, sim_s));
+    }
+    off.sort();
+    on.sort();
+    let (m_off, m_on) = (off[1].as_secs_f64(), on[1].as_secs_f64());
+    println!(
+        "Loop, {sim_s} s simulated ({} frames), median of 3: Rerun off {m_off:.2} s, on {m_on:.2} s: slowdown {:+.1} %",
+        sim_s * 30,
+        100.0 * (m_on / m_off - 1.0)
+    );
+}
