@@ -129,6 +129,32 @@ pub struct Hub {
 }
 
 impl Hub {
+    /// A hub over `modalities`, with the router and escalation settings of `cfg`.
+    pub fn new(
+        modalities: Vec<Arc<Modality>>,
+        store: Store,
+        clock: Arc<dyn ati_core::Clock>,
+        run: RunId,
+        log: mpsc::Sender<LogRow>,
+        cfg: &crate::config::Config,
+    ) -> Self {
+        Self {
+            modalities,
+            store,
+            clock,
+            run,
+            log,
+            escalation: cfg.escalation,
+            tau_conf: cfg.router.tau_conf,
+            quality_gate: Default::default(),
+            telemetry_dropped: AtomicU64::new(0),
+            decisions_logged: AtomicU64::new(0),
+            decisions_dropped: AtomicU64::new(0),
+            rerun_rows: AtomicU64::new(0),
+            started: std::time::Instant::now(),
+        }
+    }
+
     pub fn find(&self, name: &str) -> Option<(usize, &Arc<Modality>)> {
         self.modalities.iter().enumerate().find(|(_, m)| m.name == name)
     }

@@ -7,7 +7,7 @@
 
 use std::net::SocketAddr;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ati_core::calibration::Mode;
@@ -113,21 +113,7 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
         None => Arc::new(SystemClock::new()),
     };
     let (log_tx, log_rx) = mpsc::channel::<LogRow>(65_536);
-    let hub = Arc::new(Hub {
-        modalities,
-        store: store.clone(),
-        clock,
-        run,
-        log: log_tx,
-        escalation: cfg.escalation,
-        tau_conf: cfg.router.tau_conf,
-        quality_gate: Default::default(),
-        telemetry_dropped: AtomicU64::new(0),
-        decisions_logged: AtomicU64::new(0),
-        decisions_dropped: AtomicU64::new(0),
-        rerun_rows: AtomicU64::new(0),
-        started: Instant::now(),
-    });
+    let hub = Arc::new(Hub::new(modalities, store.clone(), clock, run, log_tx, cfg));
     let (finish_tx, finish_rx) = tokio::sync::oneshot::channel();
     let writer = tokio::spawn(write_decisions(hub.clone(), log_rx, finish_rx));
     let (stop_tx, stop_rx) = watch::channel(false);

@@ -3,7 +3,6 @@
 //! decisions logged with their propensities.
 
 use std::sync::Arc;
-use std::sync::atomic::AtomicU64;
 
 use ati_core::{Clock, SimClock, Timestamp};
 use atid::config::{Config, SourceConfig};
@@ -26,21 +25,7 @@ async fn hub(dir: &std::path::Path) -> (Arc<Hub>, mpsc::Receiver<LogRow>) {
     let run = store.begin_run("test", None, "{}").await.unwrap();
     let (tx, rx) = mpsc::channel(16);
     let clock: Arc<dyn Clock> = Arc::new(SimClock::new(Timestamp(5)));
-    let hub = Hub {
-        modalities: vec![Arc::new(Modality::new("camera".into(), rt, source))],
-        store,
-        clock,
-        run,
-        log: tx,
-        escalation: cfg.escalation,
-        tau_conf: cfg.router.tau_conf,
-        quality_gate: Default::default(),
-        telemetry_dropped: AtomicU64::new(0),
-        decisions_logged: AtomicU64::new(0),
-        decisions_dropped: AtomicU64::new(0),
-        rerun_rows: AtomicU64::new(0),
-        started: std::time::Instant::now(),
-    };
+    let hub = Hub::new(vec![Arc::new(Modality::new("camera".into(), rt, source))], store, clock, run, tx, &cfg);
     (Arc::new(hub), rx)
 }
 
