@@ -1,0 +1,234 @@
+//! The IMU's closed loop. Per sample: readings (|linear acceleration|, |angular rate|) → L1's
+//! kinematic limits (an [`EStop`] on the first sample over a bound) and the motion context; the
+//! gyro is bias-corrected and the filter updated. Per episode (`episode_s`): L2 picks a gain arm
+//! for the context of the previous episode's mean readings, L1 enforces baseline + offset, and only
+//! that [`Enforced`] setting reaches the filter. The episode's reward needs no ground truth: the
+//! filter's mean one-step tilt innovation on samples where the accelerometer measures gravity alone,
+//! r = 1 / (1 + innovation in degrees).
+
+use ati_core::calibration::{Calibration, Choice, Mode, Strategy};
+use ati_core::envelope::Readings;
+use ati_core::{Enforced, Proposal, ReadingError, Reflex, SensorControl, Setting, SpecError};
+use nalgebra::UnitQuaternion;
+
+use crate::bias::{GyroBias, RestConfig};
+use crate::filter::{Filter, FilterKind, Sample};
+use crate::G;
+
+/// The filter as the thing L1 controls: it takes its gain only from an enforced setting.
+pub struct FilterGain {
+    pub filter: Filter,
+    envelope: u64,
+    knob: usize,
+    grid: Vec<f64>,
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("setting enforced by another envelope ({0:016x})")]
+pub struct ForeignSetting(u64);
+
+impl SensorControl for FilterGain {
+    type Error = ForeignSetting;
+
+    fn apply(&mut self, setting: Enforced) -> Result<(), ForeignSetting> {
+        if setting.envelope_id() != self.envelope {
+            return Err(ForeignSetting(setting.envelope_id()));
+        }
+        let i = usize::from(setting.setting().get(self.knob));
+        if let Some(g) = self.grid.get(i) {
+            self.filter.set_gain(*g);
+        }
+        Ok(())
+    }
+}
+
+/// L1's emergency stop: a sample beyond a kinematic limit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EStop {
+    pub t_s: f64,
+    pub sample: u64,
+    /// Signals over their limit, with their values.
+    pub over: Vec<(String, f64)>,
+}
+
+/// One finished episode: L2's choice and its reward.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeRecord {
+    pub start_s: f64,
+    pub choice: Choice,
+    pub gain: f64,
+    pub reward: Option<f64>,
+}
+
+/// What one sample did.
+#[derive(Debug, Clone)]
+pub struct Step {
+    pub q: UnitQuaternion<f64>,
+    /// The motion context (0 = still … 4 = violent), what the camera's L1/L2 consume.
+    pub motion: u16,
+    pub estop: Option<EStop>,
+    pub fault: Option<ReadingError>,
+    pub episode: Option<EpisodeRecord>,
+}
+
+struct Episode {
+    choice: Choice,
+    start_s: f64,
+    sum: [f64; 2],
+    n: u32,
+    innovation_sum: f64,
+    innovation_n: u32,
+}
+
+pub struct ImuLoop {
+    pub reflex: Reflex,
+    pub l2: Calibration,
+    pub device: FilterGain,
+    pub bias: GyroBias,
+    pub episode_s: f64,
+    /// Accelerometer samples within this of 1 g feed the innovation reward, m/s².
+    pub trusted_acc: f64,
+    episode: Option<Episode>,
+    last_mean: Option<Readings>,
+    setting: Setting,
+    last_t: Option<f64>,
+    samples: u64,
+    in_estop: bool,
+    pub reading_faults: u64,
+    pub estops: u64,
+}
+
+impl ImuLoop {
+    pub fn new(file: &str, reflex: Reflex, kind: FilterKind, strategy: Strategy, seed: u64) -> Result<Self, SpecError> {
+        let env = reflex.envelope();
+        let knob = env.knob_index("gain").ok_or_else(|| SpecError::new(file, "knobs", "the IMU envelope needs a `gain` knob"))?;
+        for s in ["acc", "gyro"] {
+            env.signal_index(s).ok_or_else(|| SpecError::new(file, "signals", format!("the IMU envelope needs a `{s}` signal")))?;
+        }
+        let l2 = Calibration::from_reflex(file, &reflex, strategy, seed)?;
+        let setting = env.defaults();
+        let grid = env.knobs()[knob].grid.values().to_vec();
+        let filter = Filter::new(kind, grid[usize::from(setting.get(knob))]);
+        let device = FilterGain { filter, envelope: env.id(), knob, grid };
+        Ok(Self {
+            reflex,
+            l2,
+            device,
+            bias: GyroBias::new(RestConfig::default()),
+            episode_s: 1.0,
+            trusted_acc: 0.5,
+            episode: None,
+            last_mean: None,
+            setting,
+            last_t: None,
+            samples: 0,
+            in_estop: false,
+            reading_faults: 0,
+            estops: 0,
+        })
+    }
+
+    pub fn set_mode(&mut self, m: Mode) {
+        self.l2.bandit.set_mode(m);
+    }
+
+    pub fn gain(&self) -> f64 {
+        self.device.filter.gain()
+    }
+
+    fn readings(&self, s: &Sample) -> Result<Readings, ReadingError> {
+        let lin = (s.acc.norm() - G).abs();
+        self.reflex.envelope().readings_named(&[("acc", lin), ("gyro", s.gyro.norm())])
+    }
+
+    /// Starts an episode: L2's arm for the context, L1's enforcement, the gain applied.
+    fn begin(&mut self, t_s: f64, r: &Readings) {
+        let ctx_r = self.last_mean.unwrap_or(*r);
+        let context = self.l2.contexts.context(&ctx_r);
+        let choice = self.l2.bandit.select(context);
+        let e = self.reflex.decide(self.l2.arms.knobs(), self.l2.arms.offsets(choice.arm), r, Some(&self.setting));
+        self.setting = e.setting();
+        // The filter's own envelope enforced this setting: apply cannot refuse it.
+        let _ = self.device.apply(e.enforced);
+        self.episode = Some(Episode { choice, start_s: t_s, sum: [0.0; 2], n: 0, innovation_sum: 0.0, innovation_n: 0 });
+    }
+
+    fn finish(&mut self) -> Option<EpisodeRecord> {
+        let ep = self.episode.take()?;
+        if ep.n > 0 {
+            let n = f64::from(ep.n);
+            self.last_mean = self.reflex.envelope().readings_named(&[("acc", ep.sum[0] / n), ("gyro", ep.sum[1] / n)]).ok();
+        }
+        let reward = (ep.innovation_n > 0).then(|| 1.0 / (1.0 + (ep.innovation_sum / f64::from(ep.innovation_n)).to_degrees()));
+        if let Some(r) = reward {
+            // Refused only for non-finite rewards, which `reward` cannot be.
+            let _ = self.l2.bandit.update(ep.choice.context, ep.choice.arm, r);
+        }
+        Some(EpisodeRecord { start_s: ep.start_s, choice: ep.choice, gain: self.gain(), reward })
+    }
+
+    /// Ends the episode in progress (at the end of a recording).
+    pub fn flush(&mut self) -> Option<EpisodeRecord> {
+        self.finish()
+    }
+
+    /// One sample through L1, the bias estimator, L2's episode logic and the filter.
+    pub fn push(&mut self, s: &Sample) -> Step {
+        self.samples += 1;
+        let readings = match self.readings(s) {
+            Ok(r) => r,
+            Err(e) => {
+                self.reading_faults += 1;
+                return Step { q: self.device.filter.quaternion(), motion: 0, estop: None, fault: Some(e), episode: None };
+            }
+        };
+        let motion = self.l2.contexts.context(&readings);
+        // L1: the kinematic limits, checked on every sample; an e-stop on the first one over.
+        let check = self.reflex.envelope().enforce(&Proposal::from_setting(&self.setting), &readings, Some(&self.setting));
+        let estop = if check.violations != 0 {
+            let first = !self.in_estop;
+            self.in_estop = true;
+            first.then(|| {
+                self.estops += 1;
+                let env = self.reflex.envelope();
+                let over = env
+                    .signals()
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| check.violations & (1 << i) != 0)
+                    .map(|(i, sig)| (sig.name.clone(), readings.get(i)))
+                    .collect();
+                EStop { t_s: s.t_s, sample: self.samples - 1, over }
+            })
+        } else {
+            self.in_estop = false;
+            None
+        };
+        let mut episode = None;
+        if self.episode.as_ref().is_none_or(|e| s.t_s - e.start_s >= self.episode_s) {
+            episode = self.finish();
+            self.begin(s.t_s, &readings);
+        }
+        let gyro = self.bias.observe(s.t_s, &s.gyro, &s.acc);
+        let corrected = Sample { gyro, ..*s };
+        let dt = self.last_t.map(|t| s.t_s - t);
+        self.last_t = Some(s.t_s);
+        match dt {
+            Some(dt) if dt > 0.0 && dt < 1.0 => {
+                self.device.filter.update(&corrected, dt);
+            }
+            _ => self.device.filter.initialise(&s.acc, s.mag.as_ref()),
+        }
+        if let Some(ep) = self.episode.as_mut() {
+            ep.sum[0] += readings.get(0);
+            ep.sum[1] += readings.get(1);
+            ep.n += 1;
+            let inn = self.device.filter.innovation;
+            if inn.is_finite() && (s.acc.norm() - G).abs() < self.trusted_acc {
+                ep.innovation_sum += inn;
+                ep.innovation_n += 1;
+            }
+        }
+        Step { q: self.device.filter.quaternion(), motion, estop, fault: None, episode }
+    }
+}
