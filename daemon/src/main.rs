@@ -98,6 +98,23 @@ enum Cmd {
 enum BenchCmd {
     /// The camera lap benchmark (§5): 4 sensing × 3 inference configurations over every scene.
     Laps(LapsArgs),
+    /// IMU filters on real recordings: fixed gains vs the L2-tuned filter, against each device's reference.
+    Imu(ImuArgs),
+}
+
+#[derive(clap::Args)]
+struct ImuArgs {
+    /// Output directory for table.md and table.csv.
+    #[arg(long, default_value = "out/imu")]
+    out: PathBuf,
+    /// Folder with the recordings (default: the shipped data/imu).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// L2 learning passes over each recording before its infer pass.
+    #[arg(long, default_value_t = 5)]
+    passes: u32,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 #[derive(clap::Args)]
@@ -212,6 +229,17 @@ fn run() -> Result<()> {
             Cmd::Table { op } => table(&cfg, &db, op).await,
             Cmd::Ope { modality, run, table } => ope(&cfg, &db, &modality, run, table).await,
             Cmd::Bench { which: BenchCmd::Laps(args) } => bench_laps(&cfg, &db, args).await,
+            Cmd::Bench { which: BenchCmd::Imu(a) } => {
+                let opts = atid::bench::imu::ImuBenchOptions {
+                    data: a.data.unwrap_or_else(|| asset_dir("data/imu")),
+                    out: a.out.clone(),
+                    passes: a.passes,
+                    seed: a.seed,
+                };
+                let run = atid::bench::imu::run(&opts)?;
+                println!("{} configurations on {} recordings; wrote {}/table.md and table.csv", run.rows.len(), run.learned.len(), a.out.display());
+                Ok(())
+            }
             Cmd::Runs => {
                 let store = Store::open(&db).await?;
                 for r in store.runs().await? {

@@ -2,9 +2,11 @@
 //!
 //! - [`laps`]: the camera lap benchmark (§5: the 4 sensing × 3 inference matrix, the τ ablation,
 //!   alternating light).
+//! - [`imu`]: IMU filters vs reference orientation on real recordings, fixed gains vs L2.
 //! - [`report`]: tables (Markdown, CSV, JSON) and charts (PNG).
 //! - [`record`]: every lap into the SQLite store.
 
+pub mod imu;
 pub mod laps;
 pub mod record;
 pub mod report;

@@ -136,6 +136,16 @@ impl ImuLoop {
         self.device.filter.gain()
     }
 
+    /// Restarts the filter's state (a new recording, a reboot) keeping the enforced gain and what
+    /// L2 learned.
+    pub fn reset_filter(&mut self) {
+        let f = &self.device.filter;
+        let mut fresh = Filter::new(f.kind, f.gain());
+        fresh.use_mag = f.use_mag;
+        self.device.filter = fresh;
+        self.last_t = None;
+    }
+
     fn readings(&self, s: &Sample) -> Result<Readings, ReadingError> {
         let lin = (s.acc.norm() - G).abs();
         self.reflex.envelope().readings_named(&[("acc", lin), ("gyro", s.gyro.norm())])
@@ -146,7 +156,10 @@ impl ImuLoop {
         let ctx_r = self.last_mean.unwrap_or(*r);
         let context = self.l2.contexts.context(&ctx_r);
         let choice = self.l2.bandit.select(context);
-        let e = self.reflex.decide(self.l2.arms.knobs(), self.l2.arms.offsets(choice.arm), r, Some(&self.setting));
+        // Arms are offsets from L1's baseline (the configured default gain), not from the last
+        // gain: an arm means the same gain whatever came before. Slew limits apply from the last.
+        let proposal = self.reflex.baseline(r, None).offset(self.l2.arms.knobs(), self.l2.arms.offsets(choice.arm));
+        let e = self.reflex.enforce(&proposal, r, Some(&self.setting));
         self.setting = e.setting();
         // The filter's own envelope enforced this setting: apply cannot refuse it.
         let _ = self.device.apply(e.enforced);

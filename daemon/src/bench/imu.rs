@@ -1,0 +1,271 @@
+//! `atid bench imu`: replays the shipped IMU recordings through fixed-gain filters and through the
+//! L2-tuned filter, and reports orientation error against each device's reference quaternions
+//! (tilt; heading where the reference used a magnetometer and the filter does too), plus the
+//! no-ground-truth score L2 optimises (the mean one-step tilt innovation). Writes `table.md` and
+//! `table.csv`.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use ati_core::calibration::{Mode, Strategy};
+use ati_core::{Reflex, Timestamp};
+use ati_imu::bias::GyroBias;
+use ati_imu::error::{Stats, circular_mean, heading, stats, tilt, wrap};
+use ati_imu::modality::ImuLoop;
+use ati_imu::recording::{self, Recording, RecordingError};
+use ati_imu::{Filter, FilterKind, G};
+use nalgebra::UnitQuaternion;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ImuBenchError {
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
+    #[error(transparent)]
+    Spec(#[from] ati_core::SpecError),
+    #[error("{0}")]
+    Io(String),
+}
+
+#[derive(Debug, Clone)]
+pub struct ImuBenchOptions {
+    pub data: PathBuf,
+    pub out: PathBuf,
+    /// Learning passes over each recording before L2's infer pass.
+    pub passes: u32,
+    pub seed: u64,
+}
+
+/// One row of the table.
+#[derive(Debug, Clone)]
+pub struct Row {
+    pub recording: String,
+    pub filter: &'static str,
+    pub axes: u8,
+    pub gain: String,
+    pub tilt: Option<Stats>,
+    pub heading: Option<Stats>,
+    /// Mean one-step tilt innovation on samples near 1 g, degrees (what L2's reward measures).
+    pub innovation_deg: f64,
+}
+
+/// Warm-up excluded from the errors, s.
+const WARMUP_S: f64 = 2.0;
+
+/// Errors and innovation of a sequence of estimates.
+struct Scorer<'a> {
+    rec: &'a Recording,
+    heading_on: bool,
+    tilts: Vec<f64>,
+    headings: Vec<(f64, f64)>,
+    innovation: (f64, u32),
+}
+
+impl<'a> Scorer<'a> {
+    fn new(rec: &'a Recording, nine_axis: bool) -> Self {
+        Self { rec, heading_on: nine_axis && rec.reference_heading, tilts: Vec::new(), headings: Vec::new(), innovation: (0.0, 0) }
+    }
+
+    fn observe(&mut self, t_s: f64, q: &UnitQuaternion<f64>, innovation: f64, acc_norm: f64) {
+        if innovation.is_finite() && (acc_norm - G).abs() < 0.5 {
+            self.innovation.0 += innovation;
+            self.innovation.1 += 1;
+        }
+        if t_s < WARMUP_S {
+            return;
+        }
+        if let Some(r) = self.rec.reference_at(t_s, 0.02) {
+            self.tilts.push(tilt(q, r));
+            if self.heading_on {
+                self.headings.push((t_s, wrap(heading(q) - heading(r))));
+            }
+        }
+    }
+
+    fn finish(self, filter: &'static str, axes: u8, gain: String) -> Row {
+        // The two earth frames' headings differ by a constant: remove the mean offset of the
+        // first 2 s after warm-up, then score the rest.
+        let heading = (!self.headings.is_empty()).then(|| {
+            let first: Vec<f64> = self.headings.iter().filter(|(t, _)| *t < WARMUP_S + 2.0).map(|(_, d)| *d).collect();
+            let off = circular_mean(&first);
+            let rest: Vec<f64> = self.headings.iter().filter(|(t, _)| *t >= WARMUP_S + 2.0).map(|(_, d)| wrap(d - off)).collect();
+            stats(&rest)
+        });
+        Row {
+            recording: self.rec.name.clone(),
+            filter,
+            axes,
+            gain,
+            tilt: (!self.tilts.is_empty()).then(|| stats(&self.tilts)),
+            heading: heading.filter(|h| h.n > 0),
+            innovation_deg: if self.innovation.1 > 0 { (self.innovation.0 / f64::from(self.innovation.1)).to_degrees() } else { f64::NAN },
+        }
+    }
+}
+
+fn fixed(rec: &Recording, kind: FilterKind, gain: f64, nine: bool) -> Row {
+    let mut f = Filter::new(kind, gain);
+    f.use_mag = nine;
+    let mut bias = GyroBias::new(Default::default());
+    let mut sc = Scorer::new(rec, nine);
+    let mut last: Option<f64> = None;
+    for s in &rec.samples {
+        let gyro = bias.observe(s.t_s, &s.gyro, &s.acc);
+        let s2 = ati_imu::Sample { gyro, ..*s };
+        match last.map(|t| s.t_s - t) {
+            Some(dt) if dt > 0.0 && dt < 1.0 => {
+                f.update(&s2, dt);
+            }
+            _ => f.initialise(&s.acc, if nine { s.mag.as_ref() } else { None }),
+        }
+        last = Some(s.t_s);
+        sc.observe(s.t_s, &f.quaternion(), f.innovation, s.acc.norm());
+    }
+    let label = match kind {
+        FilterKind::Madgwick => format!("β {gain}"),
+        FilterKind::Mahony { ki } => format!("Kp {} Ki {ki}", 10.0 * gain),
+        FilterKind::Complementary => format!("{gain}/s"),
+    };
+    sc.finish(kind.name(), if nine { 9 } else { 6 }, label)
+}
+
+/// L2 on Madgwick: `passes` learning passes, then one pass in infer mode on what it consolidated.
+fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, passes: u32, seed: u64) -> Result<(Row, Row, String), ImuBenchError> {
+    let mut l = ImuLoop::new("<embedded imu.toml>", reflex.clone(), FilterKind::Madgwick, Strategy::default(), seed)?;
+    l.device.filter.use_mag = nine;
+    let mut online = None;
+    for pass in 0..passes.max(1) {
+        // Each pass replays the recording on a fresh filter, keeping what L2 learned.
+        l.reset_filter();
+        let mut sc = Scorer::new(rec, nine);
+        let t0 = f64::from(pass) * (rec.duration_s() + 1.0);
+        for s in &rec.samples {
+            let shifted = ati_imu::Sample { t_s: s.t_s + t0, ..*s };
+            let st = l.push(&shifted);
+            sc.observe(s.t_s, &st.q, l.device.filter.innovation, s.acc.norm());
+        }
+        l.flush();
+        if pass == 0 {
+            online = Some(sc.finish("madgwick", if nine { 9 } else { 6 }, "L2 online (1st pass)".into()));
+        }
+    }
+    let rule = ati_core::calibration::Consolidation::default();
+    let consolidated = l.l2.bandit.consolidate(&rule, Timestamp::ZERO);
+    l.set_mode(Mode::Infer);
+    let mut sc = Scorer::new(rec, nine);
+    l.reset_filter();
+    let t0 = f64::from(passes.max(1)) * (rec.duration_s() + 1.0);
+    for s in &rec.samples {
+        let st = l.push(&ati_imu::Sample { t_s: s.t_s + t0, ..*s });
+        sc.observe(s.t_s, &st.q, l.device.filter.innovation, s.acc.norm());
+    }
+    let arms = &l.l2.arms;
+    let grid = l.reflex.envelope().knobs()[0].grid.values().to_vec();
+    let default = usize::from(l.reflex.envelope().defaults().get(0));
+    let learned: Vec<String> = (0..l.l2.bandit.contexts())
+        .map(|c| {
+            let st = l.l2.bandit.stats(c);
+            let pulls: u32 = st.iter().map(|s| s.pulls).sum();
+            let arm = l.l2.bandit.table().get(c).map_or(l.l2.bandit.greedy(c), |e| e.arm);
+            let idx = (default as i64 + i64::from(arms.offsets(arm)[0])).clamp(0, grid.len() as i64 - 1) as usize;
+            let mark = if l.l2.bandit.table().get(c).is_some() { "*" } else { "" };
+            format!("m{c}: β {}{mark} ({pulls} ep)", grid[idx])
+        })
+        .collect();
+    let infer = sc.finish("madgwick", if nine { 9 } else { 6 }, format!("L2 infer after {passes} passes ({consolidated} consolidated)"));
+    Ok((online.expect("at least one pass"), infer, learned.join(", ")))
+}
+
+pub struct ImuRun {
+    pub rows: Vec<Row>,
+    /// Per recording and axes: what L2 chose per motion context.
+    pub learned: Vec<(String, u8, String)>,
+}
+
+pub fn load_all(data: &Path) -> Result<Vec<Recording>, ImuBenchError> {
+    Ok(vec![
+        recording::xio(&data.join("xio"), "00033", 256.0)?,
+        recording::ngimu(&data.join("ngimu"), false)?,
+        recording::euroc(&data.join("euroc_v1_01_easy_30s.csv"))?,
+    ])
+}
+
+pub fn run(opts: &ImuBenchOptions) -> Result<ImuRun, ImuBenchError> {
+    let reflex = Reflex::from_toml_str("<embedded imu.toml>", ati_core::devices::IMU)?;
+    let mut rows = Vec::new();
+    let mut learned = Vec::new();
+    for rec in load_all(&opts.data)? {
+        let axes: &[bool] = if rec.has_mag { &[false, true] } else { &[false] };
+        for &nine in axes {
+            if !nine {
+                for g in [0.3, 1.0, 3.0] {
+                    rows.push(fixed(&rec, FilterKind::Complementary, g, false));
+                }
+            }
+            for b in [0.01, 0.03, 0.1, 0.3] {
+                rows.push(fixed(&rec, FilterKind::Madgwick, b, nine));
+            }
+            for g in [0.05, 0.2, 0.5] {
+                rows.push(fixed(&rec, FilterKind::Mahony { ki: 0.05 }, g, nine));
+            }
+            let (online, infer, what) = tuned(&rec, &reflex, nine, opts.passes, opts.seed)?;
+            rows.push(online);
+            rows.push(infer);
+            learned.push((rec.name.clone(), if nine { 9 } else { 6 }, what));
+        }
+    }
+    write_reports(&rows, &learned, &opts.out)?;
+    Ok(ImuRun { rows, learned })
+}
+
+fn cell(s: &Option<Stats>, f: impl Fn(&Stats) -> f64) -> String {
+    s.as_ref().map_or("—".into(), |s| format!("{:.2}", f(s)))
+}
+
+pub fn write_reports(rows: &[Row], learned: &[(String, u8, String)], out: &Path) -> Result<(), ImuBenchError> {
+    std::fs::create_dir_all(out).map_err(|e| ImuBenchError::Io(format!("creating {}: {e}", out.display())))?;
+    let mut md = String::from(
+        "# IMU orientation error vs each device's reference (after 2 s warm-up)\n\n\
+         Tilt and heading in degrees (RMS / p95). Heading only where the reference used a magnetometer and the filter is 9-axis. \
+         Innovation: mean one-step tilt innovation on samples near 1 g (deg), the no-ground-truth score L2 maximises as 1/(1+x). \
+         References are the vendors' own fusion, not motion capture. EuRoC has no reference in this file.\n\n\
+         | recording | filter | axes | gain | tilt RMS | tilt p95 | heading RMS | heading p95 | innovation |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut csv = String::from("recording,filter,axes,gain,tilt_rms_deg,tilt_p95_deg,heading_rms_deg,heading_p95_deg,innovation_deg\n");
+    for r in rows {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.3} |",
+            r.recording,
+            r.filter,
+            r.axes,
+            r.gain,
+            cell(&r.tilt, |s| s.rmse_deg),
+            cell(&r.tilt, |s| s.p95_deg),
+            cell(&r.heading, |s| s.rmse_deg),
+            cell(&r.heading, |s| s.p95_deg),
+            r.innovation_deg
+        );
+        let c = |s: &Option<Stats>, f: fn(&Stats) -> f64| s.as_ref().map_or(String::new(), |s| format!("{:.4}", f(s)));
+        let _ = writeln!(
+            csv,
+            "{},{},{},\"{}\",{},{},{},{},{:.4}",
+            r.recording,
+            r.filter,
+            r.axes,
+            r.gain,
+            c(&r.tilt, |s| s.rmse_deg),
+            c(&r.tilt, |s| s.p95_deg),
+            c(&r.heading, |s| s.rmse_deg),
+            c(&r.heading, |s| s.p95_deg),
+            r.innovation_deg
+        );
+    }
+    md.push_str("\nWhat L2 chose per motion context (m0 still … m4 violent; * = consolidated; ep = episodes):\n\n");
+    for (name, axes, what) in learned {
+        let _ = writeln!(md, "- {name} ({axes}-axis): {what}");
+    }
+    let write = |p: PathBuf, s: &str| std::fs::write(&p, s).map_err(|e| ImuBenchError::Io(format!("writing {}: {e}", p.display())));
+    write(out.join("table.md"), &md)?;
+    write(out.join("table.csv"), &csv)?;
+    Ok(())
+}
