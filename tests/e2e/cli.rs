@@ -169,3 +169,22 @@ fn bench_laps_quick_writes_the_tables_and_records_every_lap() {
     // L2's lap decisions (training + L1/L2 evaluation) are logged with propensities for OPE.
     assert_eq!(run["decisions"], 12 + 2 * 4);
 }
+
+#[test]
+fn bench_imu_replays_the_recordings_and_writes_the_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = atid(dir.path()).args(["bench", "imu", "--out", "out", "--passes", "2"]).output().unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    let csv = std::fs::read_to_string(dir.path().join("out/table.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], "recording,filter,axes,gain,tilt_rms_deg,tilt_p95_deg,heading_rms_deg,heading_p95_deg,innovation_deg");
+    // x-IMU and NGIMU at 6 and 9 axes, EuRoC at 6: (3 + 4 + 3 + 2) + 2 × (4 + 3 + 2) per magnetometer recording.
+    assert_eq!(lines.len() - 1, 54, "{csv}");
+    for row in lines.iter().filter(|l| l.starts_with("xio") || l.starts_with("ngimu")) {
+        let tilt: f64 = row.split(',').nth(4).unwrap().parse().unwrap();
+        assert!(tilt.is_finite() && tilt < 30.0, "{row}");
+    }
+    let md = std::fs::read_to_string(dir.path().join("out/table.md")).unwrap();
+    assert!(md.contains("What L2 chose per motion context"));
+}
