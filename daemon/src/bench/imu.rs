@@ -131,7 +131,7 @@ fn fixed(rec: &Recording, kind: FilterKind, gain: f64, nine: bool) -> Row {
 /// L2 on Madgwick: `passes` learning passes, then one pass in infer mode on what it consolidated.
 fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, passes: u32, seed: u64) -> Result<(Row, Row, String), ImuBenchError> {
     let mut l = ImuLoop::new("<embedded imu.toml>", reflex.clone(), FilterKind::Madgwick, Strategy::default(), seed)?;
-    l.device.filter.use_mag = nine;
+    l.front.device.filter.use_mag = nine;
     let mut online = None;
     for pass in 0..passes.max(1) {
         // Each pass replays the recording on a fresh filter, keeping what L2 learned.
@@ -141,7 +141,7 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, passes: u32, seed: u64) -
         for s in &rec.samples {
             let shifted = ati_imu::Sample { t_s: s.t_s + t0, ..*s };
             let st = l.push(&shifted);
-            sc.observe(s.t_s, &st.q, l.device.filter.innovation, s.acc.norm());
+            sc.observe(s.t_s, &st.q, l.front.device.filter.innovation, s.acc.norm());
         }
         l.flush();
         if pass == 0 {
@@ -156,7 +156,7 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, passes: u32, seed: u64) -
     let t0 = f64::from(passes.max(1)) * (rec.duration_s() + 1.0);
     for s in &rec.samples {
         let st = l.push(&ati_imu::Sample { t_s: s.t_s + t0, ..*s });
-        sc.observe(s.t_s, &st.q, l.device.filter.innovation, s.acc.norm());
+        sc.observe(s.t_s, &st.q, l.front.device.filter.innovation, s.acc.norm());
     }
     let arms = &l.l2.arms;
     let grid = l.reflex.envelope().knobs()[0].grid.values().to_vec();

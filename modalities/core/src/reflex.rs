@@ -136,12 +136,13 @@ impl Reflex {
     }
 
     /// The rule's setting for `r`, snapped to the nearest grid points. Knobs the rule does not
-    /// govern keep `previous` (or their defaults).
+    /// govern keep `previous` (or their defaults). `hold` is the configured default setting, not
+    /// the previous one: L2's offsets then mean the same setting every time instead of adding up.
     #[inline]
     pub fn baseline(&self, r: &Readings, previous: Option<&Setting>) -> Proposal {
         let rest = previous.copied().unwrap_or_else(|| self.envelope.defaults());
         match &self.rule {
-            Rule::Hold => Proposal::from_setting(&rest),
+            Rule::Hold => Proposal::from_setting(&self.envelope.defaults()),
             Rule::CameraExposure(c) => {
                 let t = c.targets(r);
                 let knobs = self.envelope.knobs();

@@ -76,22 +76,94 @@ struct Episode {
     start_s: f64,
     sum: [f64; 2],
     n: u32,
+}
+
+/// The sensor side of the IMU loop, without L2: the readings L1 checks, gyro-bias correction, the
+/// filter (which takes its gain only as an [`Enforced`] setting), and the no-ground-truth reward.
+/// [`ImuLoop`] adds L1/L2's episode logic; the daemon drives a front end with its own runtime.
+pub struct ImuFrontEnd {
+    pub device: FilterGain,
+    pub bias: GyroBias,
+    /// Accelerometer samples within this of 1 g feed the innovation reward, m/s².
+    pub trusted_acc: f64,
+    last_t: Option<f64>,
     innovation_sum: f64,
     innovation_n: u32,
+}
+
+impl ImuFrontEnd {
+    /// A front end for `reflex`'s envelope (it needs a `gain` knob and `acc`, `gyro` signals).
+    pub fn new(file: &str, reflex: &Reflex, kind: FilterKind) -> Result<Self, SpecError> {
+        let env = reflex.envelope();
+        let knob = env.knob_index("gain").ok_or_else(|| SpecError::new(file, "knobs", "the IMU envelope needs a `gain` knob"))?;
+        for s in ["acc", "gyro"] {
+            env.signal_index(s).ok_or_else(|| SpecError::new(file, "signals", format!("the IMU envelope needs a `{s}` signal")))?;
+        }
+        let grid = env.knobs()[knob].grid.values().to_vec();
+        let filter = Filter::new(kind, grid[usize::from(env.defaults().get(knob))]);
+        Ok(Self {
+            device: FilterGain { filter, envelope: env.id(), knob, grid },
+            bias: GyroBias::new(RestConfig::default()),
+            trusted_acc: 0.5,
+            last_t: None,
+            innovation_sum: 0.0,
+            innovation_n: 0,
+        })
+    }
+
+    /// |linear acceleration| (the specific force minus gravity at the current attitude estimate)
+    /// and |angular rate|, for L1 and the motion context.
+    pub fn readings(&self, s: &Sample) -> [f64; 2] {
+        let g = crate::filter::gravity_in_body(self.device.filter.quaternion().quaternion()) * G;
+        let lin = if self.last_t.is_some() { (s.acc - g).norm() } else { (s.acc.norm() - G).abs() };
+        [lin, s.gyro.norm()]
+    }
+
+    /// Bias correction and one filter update; accumulates the innovation reward.
+    pub fn step(&mut self, s: &Sample) {
+        let gyro = self.bias.observe(s.t_s, &s.gyro, &s.acc);
+        let corrected = Sample { gyro, ..*s };
+        let dt = self.last_t.map(|t| s.t_s - t);
+        self.last_t = Some(s.t_s);
+        match dt {
+            Some(dt) if dt > 0.0 && dt < 1.0 => {
+                self.device.filter.update(&corrected, dt);
+            }
+            _ => self.device.filter.initialise(&s.acc, s.mag.as_ref()),
+        }
+        let inn = self.device.filter.innovation;
+        if inn.is_finite() && (s.acc.norm() - G).abs() < self.trusted_acc {
+            self.innovation_sum += inn;
+            self.innovation_n += 1;
+        }
+    }
+
+    /// The reward since the last call: 1 / (1 + mean innovation in degrees), if any sample counted.
+    pub fn take_reward(&mut self) -> Option<f64> {
+        let r = (self.innovation_n > 0).then(|| 1.0 / (1.0 + (self.innovation_sum / f64::from(self.innovation_n)).to_degrees()));
+        self.innovation_sum = 0.0;
+        self.innovation_n = 0;
+        r
+    }
+
+    /// Restarts the filter's state keeping its enforced gain.
+    pub fn reset_filter(&mut self) {
+        let f = &self.device.filter;
+        let mut fresh = Filter::new(f.kind, f.gain());
+        fresh.use_mag = f.use_mag;
+        self.device.filter = fresh;
+        self.last_t = None;
+    }
 }
 
 pub struct ImuLoop {
     pub reflex: Reflex,
     pub l2: Calibration,
-    pub device: FilterGain,
-    pub bias: GyroBias,
+    pub front: ImuFrontEnd,
     pub episode_s: f64,
-    /// Accelerometer samples within this of 1 g feed the innovation reward, m/s².
-    pub trusted_acc: f64,
     episode: Option<Episode>,
     last_mean: Option<Readings>,
     setting: Setting,
-    last_t: Option<f64>,
     samples: u64,
     in_estop: bool,
     pub reading_faults: u64,
@@ -100,32 +172,10 @@ pub struct ImuLoop {
 
 impl ImuLoop {
     pub fn new(file: &str, reflex: Reflex, kind: FilterKind, strategy: Strategy, seed: u64) -> Result<Self, SpecError> {
-        let env = reflex.envelope();
-        let knob = env.knob_index("gain").ok_or_else(|| SpecError::new(file, "knobs", "the IMU envelope needs a `gain` knob"))?;
-        for s in ["acc", "gyro"] {
-            env.signal_index(s).ok_or_else(|| SpecError::new(file, "signals", format!("the IMU envelope needs a `{s}` signal")))?;
-        }
+        let front = ImuFrontEnd::new(file, &reflex, kind)?;
         let l2 = Calibration::from_reflex(file, &reflex, strategy, seed)?;
-        let setting = env.defaults();
-        let grid = env.knobs()[knob].grid.values().to_vec();
-        let filter = Filter::new(kind, grid[usize::from(setting.get(knob))]);
-        let device = FilterGain { filter, envelope: env.id(), knob, grid };
-        Ok(Self {
-            reflex,
-            l2,
-            device,
-            bias: GyroBias::new(RestConfig::default()),
-            episode_s: 1.0,
-            trusted_acc: 0.5,
-            episode: None,
-            last_mean: None,
-            setting,
-            last_t: None,
-            samples: 0,
-            in_estop: false,
-            reading_faults: 0,
-            estops: 0,
-        })
+        let setting = reflex.envelope().defaults();
+        Ok(Self { reflex, l2, front, episode_s: 1.0, episode: None, last_mean: None, setting, samples: 0, in_estop: false, reading_faults: 0, estops: 0 })
     }
 
     pub fn set_mode(&mut self, m: Mode) {
@@ -133,22 +183,18 @@ impl ImuLoop {
     }
 
     pub fn gain(&self) -> f64 {
-        self.device.filter.gain()
+        self.front.device.filter.gain()
     }
 
     /// Restarts the filter's state (a new recording, a reboot) keeping the enforced gain and what
     /// L2 learned.
     pub fn reset_filter(&mut self) {
-        let f = &self.device.filter;
-        let mut fresh = Filter::new(f.kind, f.gain());
-        fresh.use_mag = f.use_mag;
-        self.device.filter = fresh;
-        self.last_t = None;
+        self.front.reset_filter();
     }
 
     fn readings(&self, s: &Sample) -> Result<Readings, ReadingError> {
-        let lin = (s.acc.norm() - G).abs();
-        self.reflex.envelope().readings_named(&[("acc", lin), ("gyro", s.gyro.norm())])
+        let [lin, gyro] = self.front.readings(s);
+        self.reflex.envelope().readings_named(&[("acc", lin), ("gyro", gyro)])
     }
 
     /// Starts an episode: L2's arm for the context, L1's enforcement, the gain applied.
@@ -156,14 +202,13 @@ impl ImuLoop {
         let ctx_r = self.last_mean.unwrap_or(*r);
         let context = self.l2.contexts.context(&ctx_r);
         let choice = self.l2.bandit.select(context);
-        // Arms are offsets from L1's baseline (the configured default gain), not from the last
-        // gain: an arm means the same gain whatever came before. Slew limits apply from the last.
-        let proposal = self.reflex.baseline(r, None).offset(self.l2.arms.knobs(), self.l2.arms.offsets(choice.arm));
-        let e = self.reflex.enforce(&proposal, r, Some(&self.setting));
+        // `hold`'s baseline is the configured gain, so an arm means the same gain whatever came
+        // before; slew limits apply from the last setting.
+        let e = self.reflex.decide(self.l2.arms.knobs(), self.l2.arms.offsets(choice.arm), r, Some(&self.setting));
         self.setting = e.setting();
         // The filter's own envelope enforced this setting: apply cannot refuse it.
-        let _ = self.device.apply(e.enforced);
-        self.episode = Some(Episode { choice, start_s: t_s, sum: [0.0; 2], n: 0, innovation_sum: 0.0, innovation_n: 0 });
+        let _ = self.front.device.apply(e.enforced);
+        self.episode = Some(Episode { choice, start_s: t_s, sum: [0.0; 2], n: 0 });
     }
 
     fn finish(&mut self) -> Option<EpisodeRecord> {
@@ -172,7 +217,7 @@ impl ImuLoop {
             let n = f64::from(ep.n);
             self.last_mean = self.reflex.envelope().readings_named(&[("acc", ep.sum[0] / n), ("gyro", ep.sum[1] / n)]).ok();
         }
-        let reward = (ep.innovation_n > 0).then(|| 1.0 / (1.0 + (ep.innovation_sum / f64::from(ep.innovation_n)).to_degrees()));
+        let reward = self.front.take_reward();
         if let Some(r) = reward {
             // Refused only for non-finite rewards, which `reward` cannot be.
             let _ = self.l2.bandit.update(ep.choice.context, ep.choice.arm, r);
@@ -188,11 +233,12 @@ impl ImuLoop {
     /// One sample through L1, the bias estimator, L2's episode logic and the filter.
     pub fn push(&mut self, s: &Sample) -> Step {
         self.samples += 1;
+        let [lin, gyro] = self.front.readings(s);
         let readings = match self.readings(s) {
             Ok(r) => r,
             Err(e) => {
                 self.reading_faults += 1;
-                return Step { q: self.device.filter.quaternion(), motion: 0, estop: None, fault: Some(e), episode: None };
+                return Step { q: self.front.device.filter.quaternion(), motion: 0, estop: None, fault: Some(e), episode: None };
             }
         };
         let motion = self.l2.contexts.context(&readings);
@@ -222,26 +268,12 @@ impl ImuLoop {
             episode = self.finish();
             self.begin(s.t_s, &readings);
         }
-        let gyro = self.bias.observe(s.t_s, &s.gyro, &s.acc);
-        let corrected = Sample { gyro, ..*s };
-        let dt = self.last_t.map(|t| s.t_s - t);
-        self.last_t = Some(s.t_s);
-        match dt {
-            Some(dt) if dt > 0.0 && dt < 1.0 => {
-                self.device.filter.update(&corrected, dt);
-            }
-            _ => self.device.filter.initialise(&s.acc, s.mag.as_ref()),
-        }
+        self.front.step(s);
         if let Some(ep) = self.episode.as_mut() {
-            ep.sum[0] += readings.get(0);
-            ep.sum[1] += readings.get(1);
+            ep.sum[0] += lin;
+            ep.sum[1] += gyro;
             ep.n += 1;
-            let inn = self.device.filter.innovation;
-            if inn.is_finite() && (s.acc.norm() - G).abs() < self.trusted_acc {
-                ep.innovation_sum += inn;
-                ep.innovation_n += 1;
-            }
         }
-        Step { q: self.device.filter.quaternion(), motion, estop, fault: None, episode }
+        Step { q: self.front.device.filter.quaternion(), motion, estop, fault: None, episode }
     }
 }

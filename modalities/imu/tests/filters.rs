@@ -116,11 +116,11 @@ fn bad_samples_are_counted_and_never_reach_the_filter() {
     let mut l = imu_loop();
     let level = Sample { t_s: 0.0, gyro: Vector3::zeros(), acc: Vector3::new(0.0, 0.0, G), mag: None };
     l.push(&level);
-    let q0 = l.device.filter.quaternion();
+    let q0 = l.front.device.filter.quaternion();
     let s = l.push(&Sample { t_s: 0.005, gyro: Vector3::new(f64::NAN, 0.0, 0.0), ..level });
     assert!(s.fault.is_some());
     assert_eq!(l.reading_faults, 1);
-    assert_eq!(l.device.filter.quaternion(), q0);
+    assert_eq!(l.front.device.filter.quaternion(), q0);
 }
 
 #[test]
