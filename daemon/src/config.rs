@@ -91,6 +91,14 @@ pub enum SourceConfig {
         /// Render, measure and classify every n-th frame.
         #[serde(default = "three")]
         l3_every: u32,
+        /// Take the motion readings (acc, gyro) from this IMU modality instead of the track.
+        #[serde(default)]
+        motion: Option<String>,
+    },
+    /// An IMU riding on a simulated camera's track: 3-axis samples of the same motion.
+    SimImu {
+        /// The `sim_camera` modality whose track it rides (listed before this one).
+        of: String,
     },
     /// Scripted readings only (no frames), for devices without a simulator.
     Scripted,
@@ -182,7 +190,7 @@ impl Config {
                 let p = base.join(&m.device);
                 m.device = p.display().to_string();
             }
-            if let SourceConfig::SimCamera { scenes, model, light, l3_every } = &mut m.source {
+            if let SourceConfig::SimCamera { scenes, model, light, l3_every, .. } = &mut m.source {
                 if !["bright", "dark", "alternating"].contains(&light.as_str()) {
                     return Err(SpecError::new(file, key("source.light"), format!("`{light}`: expected bright, dark or alternating")));
                 }
@@ -200,6 +208,7 @@ impl Config {
                 return Err(SpecError::new(file, format!("modality[{i}].name"), format!("`{}` is used twice", m.name)));
             }
         }
+        check_motion_wiring(file, &c.modalities)?;
         let r = &c.router;
         if !(r.tau_conf.is_finite() && (0.0..=1.0).contains(&r.tau_conf)) {
             return Err(SpecError::new(file, "router.tau_conf", format!("must be in [0, 1], got {}", r.tau_conf)));
@@ -227,6 +236,31 @@ impl Config {
         }
         Ok(c)
     }
+}
+
+/// An IMU rides a camera listed before it; a camera takes its motion from an IMU riding it; at
+/// most one IMU (the daemon has one motion bus).
+fn check_motion_wiring(file: &str, ms: &[ModalityConfig]) -> Result<(), SpecError> {
+    let imus: Vec<usize> = ms.iter().enumerate().filter(|(_, m)| matches!(m.source, SourceConfig::SimImu { .. })).map(|(i, _)| i).collect();
+    if imus.len() > 1 {
+        return Err(SpecError::new(file, format!("modality[{}].source", imus[1]), "at most one sim_imu modality"));
+    }
+    // The IMU's own `of` first: a wrong one is the error to report, not the camera's link to it.
+    for (i, m) in ms.iter().enumerate() {
+        if let SourceConfig::SimImu { of } = &m.source {
+            if !ms[..i].iter().any(|o| &o.name == of && matches!(o.source, SourceConfig::SimCamera { .. })) {
+                return Err(SpecError::new(file, format!("modality[{i}].source.of"), format!("`{of}` must be a sim_camera modality listed before this one")));
+            }
+        }
+    }
+    for (i, m) in ms.iter().enumerate() {
+        if let SourceConfig::SimCamera { motion: Some(imu), .. } = &m.source {
+            if !ms.iter().any(|o| &o.name == imu && matches!(&o.source, SourceConfig::SimImu { of } if of == &m.name)) {
+                return Err(SpecError::new(file, format!("modality[{i}].source.motion"), format!("`{imu}` must be a sim_imu modality with of = \"{}\"", m.name)));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// A relative asset path: against the config's folder if it exists there, else the working
@@ -294,6 +328,8 @@ mod tests {
         assert!(e.reason.contains("line"), "{e}");
         let e = bad("[store]", "[stor]");
         assert!(e.to_string().starts_with("bad.toml"), "{e}");
+        assert_eq!(bad(r#"of = "camera""#, r#"of = "nope""#).key, "modality[1].source.of");
+        assert_eq!(bad(r#"motion = "imu""#, r#"motion = "imu2""#).key, "modality[0].source.motion");
         let e = load_device("embedded:nope").unwrap_err();
         assert!(e.reason.contains("sim-camera"), "{e}");
     }

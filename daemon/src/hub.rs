@@ -72,6 +72,8 @@ pub struct Modality {
     pub counters: Counters,
     pub has_l3: bool,
     pub takes_frames: bool,
+    /// In an e-stop (the last frame exceeded a kinematic limit).
+    pub in_estop: std::sync::atomic::AtomicBool,
 }
 
 impl Modality {
@@ -79,7 +81,7 @@ impl Modality {
         let has_l3 = matches!(&source, Source::Camera(c) if c.classifier.is_some());
         let takes_frames = matches!(&source, Source::Camera(_));
         let (events, _) = broadcast::channel(1024);
-        Self { name, rt: Mutex::new(rt), source: Mutex::new(source), events, history: Mutex::new(VecDeque::with_capacity(HISTORY)), counters: Counters::default(), has_l3, takes_frames }
+        Self { name, rt: Mutex::new(rt), source: Mutex::new(source), events, history: Mutex::new(VecDeque::with_capacity(HISTORY)), counters: Counters::default(), has_l3, takes_frames, in_estop: Default::default() }
     }
 
     /// L1/L2 state. Every update under this lock is a whole step (no partial writes that a
@@ -126,6 +128,8 @@ pub struct Hub {
     pub decisions_dropped: AtomicU64,
     pub rerun_rows: AtomicU64,
     pub started: std::time::Instant,
+    /// Motion from the IMU modality to the camera it rides.
+    pub motion: crate::source::MotionBus,
 }
 
 impl Hub {
@@ -152,6 +156,7 @@ impl Hub {
             decisions_dropped: AtomicU64::new(0),
             rerun_rows: AtomicU64::new(0),
             started: std::time::Instant::now(),
+            motion: Default::default(),
         }
     }
 

@@ -326,7 +326,7 @@ fn step(hub: &Hub, index: usize, m: &Modality, frame: u64, now: Timestamp, warne
     }
     let (f, values, setting) = {
         let mut rt = m.rt();
-        let values = source.sample(frame, &rt.reflex);
+        let values = source.sample(frame, &rt.reflex, &hub.motion);
         let Some(f) = rt.frame(now, &values) else { return };
         let s = f.enforcement.setting();
         let vals = rt.reflex.envelope().values(&s);
@@ -336,7 +336,14 @@ fn step(hub: &Hub, index: usize, m: &Modality, frame: u64, now: Timestamp, warne
     let c = &m.counters;
     c.frames.fetch_add(1, Ordering::Relaxed);
     c.clamped.fetch_add(u64::from(f.enforcement.was_clamped()), Ordering::Relaxed);
-    c.violations.fetch_add(u64::from(f.enforcement.violations != 0), Ordering::Relaxed);
+    let over = f.enforcement.violations != 0;
+    c.violations.fetch_add(u64::from(over), Ordering::Relaxed);
+    // L1's e-stop: raised on the first frame over a kinematic limit.
+    if over && !m.in_estop.swap(true, Ordering::Relaxed) {
+        warn!(modality = %m.name, frame, readings = ?values, "e-stop: a kinematic limit was exceeded");
+    } else if !over {
+        m.in_estop.store(false, Ordering::Relaxed);
+    }
     if let Some(e) = &f.fault {
         c.reading_faults.fetch_add(1, Ordering::Relaxed);
         // Rate-limited: one warning per 300 faults.
@@ -347,7 +354,7 @@ fn step(hub: &Hub, index: usize, m: &Modality, frame: u64, now: Timestamp, warne
     }
     let clamped = f.enforcement.was_clamped();
     let (context, arm) = (f.choice.context, f.choice.arm);
-    let obs = match source.actuate(frame, f.enforcement.enforced) {
+    let obs = match source.actuate(frame, f.enforcement.enforced, &hub.motion) {
         Ok(o) => o,
         Err(e) => {
             warn!(modality = %m.name, error = %e, "sensor refused the setting");

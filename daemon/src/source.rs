@@ -17,6 +17,10 @@ use ati_core::calibration::reward::{LapReward, Reward};
 use ati_core::qv::{Metric, QualityVector};
 use ati_core::{Enforced, Reflex, SensorControl};
 
+use ati_imu::modality::ImuFrontEnd;
+use ati_imu::{FilterKind, G};
+use nalgebra::Vector3;
+
 use crate::config::SourceConfig;
 use crate::track::ScriptedTrack;
 
@@ -30,6 +34,35 @@ pub enum SourceError {
     Device(#[from] DeviceError),
     #[error("scene folder {0} has no scenes")]
     NoScenes(PathBuf),
+    #[error(transparent)]
+    Spec(#[from] ati_core::SpecError),
+    #[error("filter: {0}")]
+    Filter(#[from] ati_imu::modality::ForeignSetting),
+}
+
+/// How an IMU modality and the camera it rides exchange motion, one frame apart: the camera's
+/// track publishes each frame's 3-axis IMU sample (`feed`); the IMU modality filters it and
+/// publishes its motion readings (`state`: |linear acceleration|, |angular rate|), which the
+/// camera's L1/L2 read on the next frame.
+#[derive(Debug, Default)]
+pub struct MotionBus {
+    pub feed: std::sync::Mutex<Option<ati_imu::Sample>>,
+    pub state: std::sync::Mutex<Option<[f64; 2]>>,
+}
+
+impl MotionBus {
+    fn put_feed(&self, s: ati_imu::Sample) {
+        *self.feed.lock().unwrap_or_else(|p| p.into_inner()) = Some(s);
+    }
+    fn feed(&self) -> Option<ati_imu::Sample> {
+        *self.feed.lock().unwrap_or_else(|p| p.into_inner())
+    }
+    fn put_state(&self, v: [f64; 2]) {
+        *self.state.lock().unwrap_or_else(|p| p.into_inner()) = Some(v);
+    }
+    pub fn state(&self) -> Option<[f64; 2]> {
+        *self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
 }
 
 /// L3's answer on one frame.
@@ -52,21 +85,37 @@ pub struct Observation {
 
 pub enum Source {
     Camera(Box<CameraSource>),
+    Imu(Box<ImuSource>),
     Scripted(ScriptedTrack),
+}
+
+/// The IMU riding a simulated camera's track: its front end (bias, filter, reward) on the samples
+/// the camera's track publishes.
+pub struct ImuSource {
+    pub front: ImuFrontEnd,
+    current: Option<ati_imu::Sample>,
+    readings: [f64; 2],
 }
 
 impl Source {
     pub fn new(cfg: &SourceConfig, reflex: &Reflex, seed: u64, reward_alpha: f64) -> Result<Self, SourceError> {
         match cfg {
             SourceConfig::Scripted => Ok(Source::Scripted(ScriptedTrack::new(seed))),
-            SourceConfig::SimCamera { scenes, model, light, l3_every } => {
+            SourceConfig::SimImu { .. } => {
+                let front = ImuFrontEnd::new(reflex.envelope().device(), reflex, FilterKind::Madgwick)?;
+                Ok(Source::Imu(Box::new(ImuSource { front, current: None, readings: [0.0; 2] })))
+            }
+            SourceConfig::SimCamera { scenes, model, light, l3_every, motion } => {
                 let light = match light.as_str() {
                     "bright" => Light::Bright,
                     "dark" => Light::Dark,
                     _ => Light::Alternating,
                 };
                 CameraSource::new(scenes, model.as_deref(), light, *l3_every, reflex, seed, reward_alpha)
-                    .map(|c| Source::Camera(Box::new(c)))
+                    .map(|mut c| {
+                        c.motion_from_imu = motion.is_some();
+                        Source::Camera(Box::new(c))
+                    })
             }
         }
     }
@@ -75,22 +124,53 @@ impl Source {
     pub fn frames_per_episode(&self) -> u64 {
         match self {
             Source::Camera(c) => u64::from(c.rig.track.frames_per_lap()),
+            // One-second episodes: the filter's gain is chosen per second of motion.
+            Source::Imu(_) => 30,
             Source::Scripted(t) => (t.lap_s * 30.0).round() as u64,
         }
     }
 
-    /// Readings for frame `n` (30 fps), one per signal of the envelope, in its order.
-    pub fn sample(&mut self, n: u64, reflex: &Reflex) -> Vec<f64> {
+    /// Readings for frame `n` (30 fps), one per signal of the envelope, in its order. An IMU with
+    /// no sample yet gives NaN readings (the loop holds or waits).
+    pub fn sample(&mut self, n: u64, reflex: &Reflex, bus: &MotionBus) -> Vec<f64> {
         match self {
-            Source::Camera(c) => c.sample(n, reflex),
+            Source::Camera(c) => {
+                let mut v = c.sample(n, reflex);
+                bus.put_feed(c.imu_sample(n));
+                if let (true, Some([acc, gyro])) = (c.motion_from_imu, bus.state()) {
+                    for (s, x) in reflex.envelope().signals().iter().zip(v.iter_mut()) {
+                        match s.name.as_str() {
+                            "acc" => *x = acc,
+                            "gyro" => *x = gyro,
+                            _ => {}
+                        }
+                    }
+                }
+                v
+            }
+            Source::Imu(i) => {
+                i.current = bus.feed();
+                let Some(s) = i.current else { return vec![f64::NAN; reflex.envelope().signals().len()] };
+                i.readings = i.front.readings(&s);
+                let [acc, gyro] = i.readings;
+                reflex.envelope().signals().iter().map(|sig| if sig.name == "gyro" { gyro } else if sig.name == "acc" { acc } else { sig.min }).collect()
+            }
             Source::Scripted(t) => t.readings(reflex.envelope(), n as f64 / 30.0),
         }
     }
 
     /// Applies L1's setting; renders, measures and classifies when the frame is due.
-    pub fn actuate(&mut self, n: u64, setting: Enforced) -> Result<Observation, SourceError> {
+    pub fn actuate(&mut self, n: u64, setting: Enforced, bus: &MotionBus) -> Result<Observation, SourceError> {
         match self {
             Source::Camera(c) => c.actuate(n, setting),
+            Source::Imu(i) => {
+                i.front.device.apply(setting)?;
+                if let Some(s) = i.current.take() {
+                    i.front.step(&s);
+                    bus.put_state(i.readings);
+                }
+                Ok(Observation::default())
+            }
             // No device behind scripted readings: the setting is only reported.
             Source::Scripted(_) => Ok(Observation::default()),
         }
@@ -100,6 +180,7 @@ impl Source {
     pub fn finish_episode(&mut self) -> Option<f64> {
         match self {
             Source::Camera(c) => c.reward.finish(),
+            Source::Imu(i) => i.front.take_reward(),
             Source::Scripted(_) => None,
         }
     }
@@ -107,7 +188,7 @@ impl Source {
     pub fn camera(&mut self) -> Option<&mut CameraSource> {
         match self {
             Source::Camera(c) => Some(c),
-            Source::Scripted(_) => None,
+            _ => None,
         }
     }
 }
@@ -123,6 +204,9 @@ pub struct CameraSource {
     reward: LapReward,
     gray: Vec<f32>,
     input: Vec<f32>,
+    /// Motion readings come from an IMU modality (through the [`MotionBus`]).
+    pub motion_from_imu: bool,
+    rng: ati_core::rng::Rng,
 }
 
 impl CameraSource {
@@ -162,6 +246,8 @@ impl CameraSource {
             reward: LapReward::new(reward_alpha),
             gray: Vec::new(),
             input: vec![0.0; 3 * INPUT * INPUT],
+            motion_from_imu: false,
+            rng: ati_core::rng::Rng::seed(seed ^ 0x1a3),
         })
     }
 
@@ -192,6 +278,23 @@ impl CameraSource {
                 _ => s.min,
             })
             .collect()
+    }
+
+    /// The 3-axis IMU sample of frame `n` on this track, in the vehicle frame (x forward, y left,
+    /// z up; level): yaw and pitch rates plus the track's vibration as roll, so |ω| is the track's
+    /// gyro reading; the linear acceleration along x on top of gravity; small sensor noise.
+    pub fn imu_sample(&mut self, n: u64) -> ati_imu::Sample {
+        let (lap_no, i) = self.position(n);
+        let f = self.lap(lap_no).frames[i].clone();
+        let base = f.yaw_rate * f.yaw_rate + f.pitch_rate * f.pitch_rate;
+        let roll = (f.gyro * f.gyro - base).max(0.0).sqrt();
+        let noise = |r: &mut ati_core::rng::Rng, sd: f64| Vector3::new(sd * r.normal(), sd * r.normal(), sd * r.normal());
+        ati_imu::Sample {
+            t_s: n as f64 / 30.0,
+            gyro: Vector3::new(roll, f.pitch_rate, f.yaw_rate) + noise(&mut self.rng, 0.003),
+            acc: Vector3::new(f.acc, 0.0, G) + noise(&mut self.rng, 0.02),
+            mag: None,
+        }
     }
 
     /// The scene in view on lap `lap_no`.

@@ -25,8 +25,9 @@ fn serve_runs_on_the_embedded_default_and_logs_to_sqlite() {
     let o = atid(dir.path()).args(SERVE_30S).output().unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
-    // 30 s at 30 fps on the simulated camera; L3 on every 3rd frame; one L2 decision per 3 s lap.
-    assert!(out.contains("900 frames, 300 L3 inferences, 10 decisions logged"), "{out}");
+    // 30 s at 30 fps of the simulated camera and the IMU riding it (900 frames each); L3 on every
+    // 3rd camera frame; one camera L2 decision per 3 s lap, one IMU decision per second.
+    assert!(out.contains("1800 frames, 300 L3 inferences, 40 decisions logged"), "{out}");
     assert!(dir.path().join("atid.db").exists(), "the embedded default stores to ./atid.db");
     // The decisions are in the store with L3's lap rewards; the last lap ends unrewarded at stop.
     let o = atid(dir.path()).arg("ope").output().unwrap();
@@ -36,7 +37,11 @@ fn serve_runs_on_the_embedded_default_and_logs_to_sqlite() {
     assert_eq!((v["n"].as_u64(), v["skipped"].as_u64()), (Some(9), Some(1)), "{v}");
     // A second run with the same store goes on from the stored statistics.
     let o2 = atid(dir.path()).args(SERVE_30S).output().unwrap();
-    assert!(text(&o2).0.contains("900 frames"));
+    assert!(text(&o2).0.contains("1800 frames"));
+    // The IMU's decisions carry its innovation reward.
+    let o = atid(dir.path()).args(["ope", "--modality", "imu"]).output().unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text(&o).0).unwrap();
+    assert!(v["n"].as_u64().unwrap() >= 29, "{v}");
 }
 
 #[test]

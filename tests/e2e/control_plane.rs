@@ -100,7 +100,7 @@ fn a_rerun_recording_passes_the_rerun_cli_and_holds_every_frame() {
         .unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
-    assert!(out.contains("300 frames, 100 L3 inferences"), "{out}");
+    assert!(out.contains("600 frames, 100 L3 inferences"), "{out}");
     let rerun = python().with_file_name("rerun");
     let run = |args: &[&str]| {
         let o = std::process::Command::new(&rerun).args(args).env("RERUN_ANALYTICS", "0").output().expect("rerun CLI (./dev setup installs rerun-sdk)");
@@ -124,4 +124,7 @@ fn a_rerun_recording_passes_the_rerun_cli_and_holds_every_frame() {
     assert_eq!(rows("/camera/l2/arm"), 300);
     assert_eq!(rows("/camera/setting/exposure"), 300);
     assert_eq!(rows("/camera/l3/confidence"), 100);
+    // The IMU riding the camera: its filter gain and its L2 context, every frame.
+    assert_eq!(rows("/imu/setting/gain"), 300);
+    assert_eq!(rows("/imu/l2/context"), 300);
 }

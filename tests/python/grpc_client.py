@@ -82,7 +82,9 @@ def main():
 
     # Policy: reads are open on loopback.
     mods = policy.ListModalities(pb.ListModalitiesRequest(), timeout=5).modalities
-    expect([m.name for m in mods] == ["camera"], f"modalities: {[m.name for m in mods]}")
+    expect([m.name for m in mods] == ["camera", "imu"], f"modalities: {[m.name for m in mods]}")
+    imu = mods[1]
+    expect(imu.contexts == 5 and imu.arms == 5 and list(imu.knobs) == ["gain"] and not imu.l3, f"imu info: {imu}")
     cam = mods[0]
     expect(cam.contexts == 25 and cam.arms == 9 and cam.l3, f"camera info: {cam}")
     expect(set(cam.signals) == {"lux", "acc", "gyro"}, f"signals {cam.signals}")
@@ -107,6 +109,14 @@ def main():
     expect(d.l3.label != "" and 0 <= d.l3.confidence <= 1, f"l3 {d.l3}")
     expect(d.route.route != pb.ROUTE_UNSPECIFIED, f"route {d.route}")
     summary["decide_frame"] = {"label": d.l3.label, "confidence": round(d.l3.confidence, 4), "route": pb.Route.Name(d.route.route)}
+
+    # The IMU modality decides its filter gain from motion readings; a crash-level reading is an e-stop.
+    d = decision.Decide(pb.DecideRequest(modality="imu", readings={"acc": 0.1, "gyro": 0.05}), timeout=5)
+    gain = next(k for k in d.setting.knobs if k.name == "gain")
+    expect(0.005 <= gain.value <= 1.0 and not d.violations, f"imu decision {d}")
+    d = decision.Decide(pb.DecideRequest(modality="imu", readings={"acc": 200.0, "gyro": 0.05}), timeout=5)
+    expect(list(d.violations) == ["acc"], f"imu e-stop: {d.violations}")
+    summary["imu_gain"] = gain.value
 
     # Bad requests: INVALID_ARGUMENT naming the field.
     iv = grpc.StatusCode.INVALID_ARGUMENT
