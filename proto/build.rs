@@ -1,10 +1,11 @@
-//! Generates ati.v1 (server and client) and the descriptor set that server reflection serves.
+//! Generates ati.v1 and the Open Inference Protocol's `inference` package (server and client) and the descriptor set that server reflection serves.
 //! protoc comes from the vendored crate unless PROTOC is set.
 
 use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("cargo:rerun-if-changed=ati/v1/ati.proto");
+    println!("cargo:rerun-if-changed=inference/grpc_predict_v2.proto");
     println!("cargo:rerun-if-env-changed=PROTOC");
     if std::env::var_os("PROTOC").is_none() {
         // SAFETY: build scripts are single-threaded at this point.
@@ -13,6 +14,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = PathBuf::from(std::env::var("OUT_DIR")?);
     tonic_prost_build::configure()
         .file_descriptor_set_path(out.join("ati_v1_descriptor.bin"))
-        .compile_protos(&["ati/v1/ati.proto"], &["."])?;
+        .compile_protos(&["ati/v1/ati.proto", "inference/grpc_predict_v2.proto"], &["."])?;
     Ok(())
 }

@@ -81,6 +81,11 @@ enum Cmd {
         #[command(subcommand)]
         which: BenchCmd,
     },
+    /// Talk to an L4 server over the Open Inference Protocol (v2).
+    L4 {
+        #[command(subcommand)]
+        op: L4Op,
+    },
     /// Score the stored lookup table (or a JSON table) on logged decisions with IPS and SNIPS.
     Ope {
         #[arg(long, default_value = "camera")]
@@ -100,6 +105,24 @@ enum BenchCmd {
     Laps(LapsArgs),
     /// IMU filters on real recordings: fixed gains vs the L2-tuned filter, against each device's reference.
     Imu(ImuArgs),
+}
+
+#[derive(Subcommand)]
+enum L4Op {
+    /// ServerLive, ModelReady, ModelMetadata, then ModelInfer on an image; prints JSON.
+    Probe {
+        /// `grpc://HOST:PORT` (or `http://HOST:PORT`).
+        #[arg(long)]
+        url: String,
+        #[arg(long, default_value = "imagenet-l4")]
+        model: String,
+        /// A PNG or JPEG to classify.
+        #[arg(long)]
+        image: PathBuf,
+        /// Deadline per call, ms.
+        #[arg(long, default_value_t = 5000)]
+        deadline_ms: u64,
+    },
 }
 
 #[derive(clap::Args)]
@@ -229,6 +252,25 @@ fn run() -> Result<()> {
             Cmd::Table { op } => table(&cfg, &db, op).await,
             Cmd::Ope { modality, run, table } => ope(&cfg, &db, &modality, run, table).await,
             Cmd::Bench { which: BenchCmd::Laps(args) } => bench_laps(&cfg, &db, args).await,
+            Cmd::L4 { op: L4Op::Probe { url, model, image, deadline_ms } } => {
+                use ati_l4::client::{BreakerConfig, L4Client};
+                let frame = ati_camera::photo::Frame::load(&image)?;
+                let c = L4Client::new(&url, &model, BreakerConfig::default())?;
+                let d = Duration::from_millis(deadline_ms);
+                let live = c.live(d).await?;
+                let ready = c.model_ready(d).await?;
+                let md = c.metadata(d).await?;
+                let a = c.classify(frame.width, frame.height, frame.rgb, d).await?;
+                let inputs: Vec<_> = md.inputs.iter().map(|t| serde_json::json!({"name": t.name, "datatype": t.datatype, "shape": t.shape})).collect();
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "live": live, "ready": ready, "model": md.name, "platform": md.platform, "inputs": inputs,
+                        "label": a.label, "class_id": a.class_id, "confidence": a.confidence, "latency_ms": a.latency.as_secs_f64() * 1e3,
+                    })
+                );
+                Ok(())
+            }
             Cmd::Bench { which: BenchCmd::Imu(a) } => {
                 let opts = atid::bench::imu::ImuBenchOptions {
                     data: a.data.unwrap_or_else(|| asset_dir("data/imu")),

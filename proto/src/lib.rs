@@ -1,8 +1,15 @@
 //! # ati-proto — the daemon's gRPC contract
 //!
-//! Generated from `proto/ati/v1/ati.proto` (package `ati.v1`): the Decision, Policy and Telemetry
+//! Generated from `proto/ati/v1/ati.proto` (package `ati.v1`) and
+//! `proto/inference/grpc_predict_v2.proto` (the Open Inference Protocol, package `inference`).
+//! ati.v1 holds the Decision, Policy and Telemetry
 //! services, their messages, and the encoded descriptor set for server reflection. Clients in other
 //! languages generate their stubs from the same file (e.g. `python -m grpc_tools.protoc`).
+
+/// The Open Inference Protocol (KServe v2) over gRPC: what L4 servers speak.
+pub mod inference {
+    tonic::include_proto!("inference");
+}
 
 pub mod v1 {
     tonic::include_proto!("ati.v1");

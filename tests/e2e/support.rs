@@ -8,10 +8,15 @@ pub fn atid_bin() -> PathBuf {
     if let Some(p) = std::env::var_os("ATID_BIN") {
         return PathBuf::from(p);
     }
+    workspace_bin("atid")
+}
+
+/// A binary of this workspace in `target/debug` (`./dev test` builds them all).
+pub fn workspace_bin(name: &str) -> PathBuf {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let target = std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| root.join("target"));
-    let p = target.join("debug").join("atid");
-    assert!(p.exists(), "{} not found: build it first (`cargo build -p atid`), or set ATID_BIN", p.display());
+    let p = target.join("debug").join(name);
+    assert!(p.exists(), "{} not found: build it first (`cargo build --workspace --bins`)", p.display());
     p
 }
 

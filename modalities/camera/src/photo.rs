@@ -142,6 +142,16 @@ pub struct Frame {
 }
 
 impl Frame {
+    /// Decodes a PNG or JPEG as 8-bit sRGB.
+    pub fn load(path: &Path) -> Result<Self, PhotoError> {
+        let p = path.display().to_string();
+        let img = image::open(path).map_err(|e| PhotoError::Read { path: p.clone(), reason: e.to_string() })?.to_rgb8();
+        if img.width() == 0 || img.height() == 0 {
+            return Err(PhotoError::Empty { path: p });
+        }
+        Ok(Self { width: img.width() as usize, height: img.height() as usize, rgb: img.into_raw() })
+    }
+
     /// Writes the frame as PNG (for inspection).
     pub fn save_png(&self, path: &Path) -> Result<(), PhotoError> {
         image::save_buffer(path, &self.rgb, self.width as u32, self.height as u32, image::ExtendedColorType::Rgb8)

@@ -1,0 +1,176 @@
+//! `ati-l4`'s inference service: models behind OIP v2's `GRPCInferenceService`, with a latency and
+//! loss profile applied to every ModelInfer (for experiments on routing under a varying network).
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use ati_camera::classifier::{Classifier, ModelError, classify_tta};
+use ati_camera::photo::Frame;
+use ati_core::rng::Rng;
+use ati_proto::inference as pb;
+use ati_proto::inference::grpc_inference_service_server::GrpcInferenceService;
+use pb::model_infer_response::InferOutputTensor;
+use pb::model_metadata_response::TensorMetadata;
+use tonic::{Request, Response, Status};
+
+use crate::tensor::{encode_bytes, f32_raw, i64_raw};
+
+/// One hosted model.
+pub trait Model: Send + Sync + 'static {
+    fn name(&self) -> &str;
+    fn metadata(&self) -> pb::ModelMetadataResponse;
+    fn infer(&self, r: &pb::ModelInferRequest) -> Result<pb::ModelInferResponse, Status>;
+}
+
+/// Added latency and loss per ModelInfer.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Profile {
+    pub latency: Duration,
+    /// Uniform jitter added on top, up to this.
+    pub jitter: Duration,
+    /// Probability that a request gets UNAVAILABLE instead of an answer.
+    pub loss: f64,
+}
+
+pub struct Service {
+    models: Vec<Arc<dyn Model>>,
+    profile: Profile,
+    rng: Mutex<Rng>,
+}
+
+impl Service {
+    pub fn new(models: Vec<Arc<dyn Model>>, profile: Profile, seed: u64) -> Self {
+        Self { models, profile, rng: Mutex::new(Rng::seed(seed)) }
+    }
+
+    fn model(&self, name: &str) -> Result<&Arc<dyn Model>, Status> {
+        self.models.iter().find(|m| m.name() == name).ok_or_else(|| {
+            let have: Vec<&str> = self.models.iter().map(|m| m.name()).collect();
+            Status::not_found(format!("no model `{name}` (have: {})", have.join(", ")))
+        })
+    }
+}
+
+#[tonic::async_trait]
+impl GrpcInferenceService for Service {
+    async fn server_live(&self, _: Request<pb::ServerLiveRequest>) -> Result<Response<pb::ServerLiveResponse>, Status> {
+        Ok(Response::new(pb::ServerLiveResponse { live: true }))
+    }
+
+    async fn server_ready(&self, _: Request<pb::ServerReadyRequest>) -> Result<Response<pb::ServerReadyResponse>, Status> {
+        Ok(Response::new(pb::ServerReadyResponse { ready: !self.models.is_empty() }))
+    }
+
+    async fn model_ready(&self, r: Request<pb::ModelReadyRequest>) -> Result<Response<pb::ModelReadyResponse>, Status> {
+        Ok(Response::new(pb::ModelReadyResponse { ready: self.model(&r.get_ref().name).is_ok() }))
+    }
+
+    async fn server_metadata(&self, _: Request<pb::ServerMetadataRequest>) -> Result<Response<pb::ServerMetadataResponse>, Status> {
+        Ok(Response::new(pb::ServerMetadataResponse { name: "ati-l4".into(), version: env!("CARGO_PKG_VERSION").into(), extensions: Vec::new() }))
+    }
+
+    async fn model_metadata(&self, r: Request<pb::ModelMetadataRequest>) -> Result<Response<pb::ModelMetadataResponse>, Status> {
+        Ok(Response::new(self.model(&r.get_ref().name)?.metadata()))
+    }
+
+    async fn model_infer(&self, r: Request<pb::ModelInferRequest>) -> Result<Response<pb::ModelInferResponse>, Status> {
+        let (extra, lost) = {
+            let mut rng = self.rng.lock().unwrap_or_else(|p| p.into_inner());
+            let j = self.profile.jitter.mul_f64(rng.f64());
+            (self.profile.latency + j, rng.f64() < self.profile.loss)
+        };
+        if !extra.is_zero() {
+            tokio::time::sleep(extra).await;
+        }
+        if lost {
+            return Err(Status::unavailable("dropped by the loss profile"));
+        }
+        let req = r.into_inner();
+        let m = self.model(&req.model_name)?.clone();
+        // Inference is CPU-bound: off the async workers.
+        let resp = tokio::task::spawn_blocking(move || m.infer(&req)).await.map_err(|e| Status::internal(e.to_string()))??;
+        Ok(Response::new(resp))
+    }
+}
+
+/// The higher-capacity image classifier (§4.4's L4 stand-in): EfficientNet-Lite0 over 6
+/// test-time-augmented views of the full frame. One ONNX session, shared; requests take turns.
+pub struct ImagenetL4 {
+    clf: Mutex<Classifier>,
+    labels: Vec<String>,
+}
+
+impl ImagenetL4 {
+    pub const NAME: &'static str = "imagenet-l4";
+
+    pub fn load(dir: &std::path::Path, threads: usize) -> Result<Self, ModelError> {
+        let clf = Classifier::load(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), threads)?;
+        let labels = clf.labels().to_vec();
+        Ok(Self { clf: Mutex::new(clf), labels })
+    }
+}
+
+fn tm(name: &str, datatype: &str, shape: &[i64]) -> TensorMetadata {
+    TensorMetadata { name: name.into(), datatype: datatype.into(), shape: shape.to_vec() }
+}
+
+fn out(name: &str, datatype: &str, shape: &[i64]) -> InferOutputTensor {
+    InferOutputTensor { name: name.into(), datatype: datatype.into(), shape: shape.to_vec(), ..Default::default() }
+}
+
+impl Model for ImagenetL4 {
+    fn name(&self) -> &str {
+        Self::NAME
+    }
+
+    fn metadata(&self) -> pb::ModelMetadataResponse {
+        pb::ModelMetadataResponse {
+            name: Self::NAME.into(),
+            versions: vec!["1".into()],
+            platform: "onnxruntime_tta".into(),
+            inputs: vec![tm("image", "UINT8", &[-1, -1, -1, 3])],
+            outputs: vec![tm("label", "BYTES", &[-1]), tm("class_id", "INT64", &[-1]), tm("confidence", "FP32", &[-1])],
+        }
+    }
+
+    fn infer(&self, r: &pb::ModelInferRequest) -> Result<pb::ModelInferResponse, Status> {
+        let (i, input) = r.inputs.iter().enumerate().find(|(_, t)| t.name == "image").ok_or_else(|| Status::invalid_argument("input `image` (UINT8 [N,H,W,3]) is missing"))?;
+        if input.datatype != "UINT8" {
+            return Err(Status::invalid_argument(format!("input `image`: datatype {} (expected UINT8)", input.datatype)));
+        }
+        let [n, h, w, c] = <[i64; 4]>::try_from(input.shape.as_slice()).map_err(|_| Status::invalid_argument(format!("input `image`: shape {:?} (expected [N,H,W,3])", input.shape)))?;
+        if c != 3 || n < 1 || h < 8 || w < 8 || h > 8192 || w > 8192 || n > 64 {
+            return Err(Status::invalid_argument(format!("input `image`: shape {:?} (expected [1..64, 8..8192, 8..8192, 3])", input.shape)));
+        }
+        let (n, h, w) = (n as usize, h as usize, w as usize);
+        let data: Vec<u8> = match (r.raw_input_contents.get(i), &input.contents) {
+            (Some(raw), _) => raw.clone(),
+            (None, Some(c)) => c.uint_contents.iter().map(|v| (*v).min(255) as u8).collect(),
+            _ => return Err(Status::invalid_argument("input `image` has no data")),
+        };
+        let per = h * w * 3;
+        if data.len() != n * per {
+            return Err(Status::invalid_argument(format!("input `image`: {} bytes, shape needs {}", data.len(), n * per)));
+        }
+        let mut clf = self.clf.lock().unwrap_or_else(|p| p.into_inner());
+        let mut scratch = Vec::new();
+        let (mut labels, mut ids, mut confs) = (Vec::new(), Vec::new(), Vec::new());
+        for k in 0..n {
+            let frame = Frame { width: w, height: h, rgb: data[k * per..(k + 1) * per].to_vec() };
+            let p = classify_tta(&mut clf, &frame, &mut scratch).map_err(|e| Status::internal(e.to_string()))?;
+            labels.push(self.labels.get(p.class).cloned().unwrap_or_default());
+            ids.push(p.class as i64);
+            confs.push(p.confidence);
+        }
+        let refs: Vec<&[u8]> = labels.iter().map(|s| s.as_bytes()).collect();
+        let shape = [n as i64];
+        Ok(pb::ModelInferResponse {
+            model_name: Self::NAME.into(),
+            model_version: "1".into(),
+            id: r.id.clone(),
+            outputs: vec![out("label", "BYTES", &shape), out("class_id", "INT64", &shape), out("confidence", "FP32", &shape)],
+            raw_output_contents: vec![encode_bytes(&refs), i64_raw(&ids), f32_raw(&confs)],
+            ..Default::default()
+        })
+    }
+}

@@ -1,0 +1,165 @@
+//! The L4 client and `escalate` against real OIP v2 servers on loopback (the `ati-l4` service
+//! with small test models): TTL, infeasible deadlines, a dead server, malformed answers.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use ati_core::escalation::{Budget, Dropped, EscalationRequest, Payload};
+use ati_core::{Clock, SimClock, SystemClock, Timestamp};
+use ati_l4::client::{BreakerConfig, L4Client, L4Error};
+use ati_l4::escalate::{NoAdvice, escalate};
+use ati_l4::server::{Model, Profile, Service};
+use ati_l4::tensor::{encode_bytes, f32_raw};
+use ati_proto::inference as pb;
+use ati_proto::inference::grpc_inference_service_server::GrpcInferenceServiceServer;
+use pb::model_infer_response::InferOutputTensor;
+
+/// Answers "orange" with `confidence`, after advancing `clock` by `sim_delay` (network time in a
+/// simulated world).
+struct TestModel {
+    confidence: f32,
+    with_label: bool,
+    clock: Option<(SimClock, Duration)>,
+}
+
+impl Model for TestModel {
+    fn name(&self) -> &str {
+        "test"
+    }
+    fn metadata(&self) -> pb::ModelMetadataResponse {
+        pb::ModelMetadataResponse { name: "test".into(), ..Default::default() }
+    }
+    fn infer(&self, r: &pb::ModelInferRequest) -> Result<pb::ModelInferResponse, tonic::Status> {
+        if let Some((c, d)) = &self.clock {
+            c.advance(*d);
+        }
+        let mut outputs = vec![InferOutputTensor { name: "confidence".into(), datatype: "FP32".into(), shape: vec![1], ..Default::default() }];
+        let mut raw = vec![f32_raw(&[self.confidence])];
+        if self.with_label {
+            outputs.push(InferOutputTensor { name: "label".into(), datatype: "BYTES".into(), shape: vec![1], ..Default::default() });
+            raw.push(encode_bytes(&[b"orange"]));
+        }
+        Ok(pb::ModelInferResponse { model_name: "test".into(), id: r.id.clone(), outputs, raw_output_contents: raw, ..Default::default() })
+    }
+}
+
+async fn serve(model: TestModel, profile: Profile) -> String {
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = l.local_addr().unwrap();
+    let svc = Service::new(vec![Arc::new(model)], profile, 1);
+    tokio::spawn(async move {
+        let _ = tonic::transport::Server::builder()
+            .add_service(GrpcInferenceServiceServer::new(svc))
+            .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(l))
+            .await;
+    });
+    format!("grpc://{addr}")
+}
+
+fn request(clock: &dyn Clock, ttl_ms: u64, deadline_ms: u64) -> EscalationRequest {
+    let now = clock.now();
+    EscalationRequest {
+        id: 7,
+        origin: now,
+        scene: 3,
+        payload: Payload::Image { width: 8, height: 8, channels: 3, data: vec![128; 8 * 8 * 3] },
+        budget: Budget { deadline: now.after(Duration::from_millis(deadline_ms)), max_bytes: 0 },
+        ttl: Duration::from_millis(ttl_ms),
+    }
+}
+
+const MS: Duration = Duration::from_millis(1);
+
+#[tokio::test]
+async fn a_fresh_answer_is_merged_and_a_late_one_is_discarded() {
+    // In time: the advice carries the request's origin timestamp.
+    let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile::default()).await;
+    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
+    let clock = SystemClock::new();
+    let req = request(&clock, 5_000, 5_000);
+    let a = escalate(&c, &clock, &req, MS, MS, || 3).await.unwrap();
+    assert_eq!((a.label.as_str(), a.request_id, a.origin), ("orange", 7, req.origin));
+    // The scene moved on while L4 thought: dropped.
+    let e = escalate(&c, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 4).await.unwrap_err();
+    assert!(matches!(e, NoAdvice::Dropped(Dropped::SceneChanged { then: 3, now: 4 })), "{e}");
+
+    // Late in simulated time: L4 takes 500 ms of the world's time against a 100 ms TTL.
+    let sim = SimClock::new(Timestamp(1_000_000_000));
+    let url = serve(TestModel { confidence: 0.8, with_label: true, clock: Some((sim.clone(), Duration::from_millis(500))) }, Profile::default()).await;
+    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
+    let req = request(&sim, 100, 5_000);
+    let e = escalate(&c, &sim, &req, MS, MS, || 3).await.unwrap_err();
+    assert!(matches!(e, NoAdvice::Dropped(Dropped::Late { age_ms: 500, ttl_ms: 100 })), "{e}");
+
+    // Late in wall time: the call is cut at the TTL, so nothing can be merged after it.
+    let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile { latency: Duration::from_millis(400), ..Profile::default() }).await;
+    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
+    let e = escalate(&c, &clock, &request(&clock, 100, 5_000), MS, MS, || 3).await.unwrap_err();
+    assert!(matches!(e, NoAdvice::L4(L4Error::Deadline(_))), "{e}");
+    assert_eq!(c.stats().timeouts, 1);
+}
+
+#[tokio::test]
+async fn an_infeasible_deadline_means_no_escalation() {
+    let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile::default()).await;
+    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
+    let clock = SystemClock::new();
+    // A 2 s round trip cannot meet a 1 s deadline (the paper's L4 at 2.22 s vs a 3 s lap).
+    let e = escalate(&c, &clock, &request(&clock, 5_000, 1_000), Duration::from_secs(2), Duration::from_millis(220), || 3).await.unwrap_err();
+    assert_eq!(e, NoAdvice::Infeasible);
+    assert_eq!(c.stats().calls, 0, "nothing was sent");
+}
+
+#[tokio::test]
+async fn with_the_server_down_the_loop_goes_on_and_the_breaker_fails_fast() {
+    // A port nothing listens on.
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = l.local_addr().unwrap();
+    drop(l);
+    let c = Arc::new(L4Client::new(&format!("grpc://{addr}"), "test", BreakerConfig { failures: 3, backoff: Duration::from_secs(60), max_backoff: Duration::from_secs(60) }).unwrap());
+    for _ in 0..3 {
+        let e = c.classify(8, 8, vec![0; 192], Duration::from_secs(2)).await.unwrap_err();
+        assert!(matches!(e, L4Error::Unavailable(_) | L4Error::Deadline(_)), "{e}");
+    }
+    let e = c.classify(8, 8, vec![0; 192], Duration::from_secs(2)).await.unwrap_err();
+    assert!(matches!(e, L4Error::CircuitOpen { failures: 3, .. }), "{e}");
+    let s = c.stats();
+    assert_eq!((s.calls, s.short_circuited), (3, 1));
+
+    // The loop never waits: 90 frames escalate on tasks against a slow server while the loop
+    // runs on; it finishes all of them before the first answer can exist.
+    let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile { latency: Duration::from_secs(3), ..Profile::default() }).await;
+    let slow = Arc::new(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+    let mut frames = 0;
+    for _ in 0..90 {
+        let (c, tx) = (slow.clone(), tx.clone());
+        tokio::spawn(async move {
+            let _ = tx.send(c.classify(8, 8, vec![0; 192], Duration::from_secs(5)).await);
+        });
+        frames += 1;
+    }
+    assert_eq!(frames, 90);
+    assert!(rx.try_recv().is_err(), "no answer before the loop finished");
+    assert!(rx.recv().await.is_some_and(|r| r.is_ok()), "answers still arrive later");
+}
+
+#[tokio::test]
+async fn malformed_answers_are_counted_and_never_merged() {
+    let clock = SystemClock::new();
+    for model in [TestModel { confidence: 7.5, with_label: true, clock: None }, TestModel { confidence: 0.5, with_label: false, clock: None }, TestModel { confidence: f32::NAN, with_label: true, clock: None }] {
+        let url = serve(model, Profile::default()).await;
+        let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
+        let e = escalate(&c, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap_err();
+        assert!(matches!(e, NoAdvice::L4(L4Error::Malformed(_))), "{e}");
+        assert_eq!(c.stats().malformed, 1);
+        // A malformed answer is not a dead server: the circuit stays closed.
+        let e2 = c.classify(8, 8, vec![0; 192], Duration::from_secs(2)).await.unwrap_err();
+        assert!(matches!(e2, L4Error::Malformed(_)));
+    }
+    // Refusals (unknown model) are reported, not retried blindly.
+    let url = serve(TestModel { confidence: 0.5, with_label: true, clock: None }, Profile::default()).await;
+    let c = L4Client::new(&url, "nope", BreakerConfig::default()).unwrap();
+    let e = c.classify(8, 8, vec![0; 192], Duration::from_secs(2)).await.unwrap_err();
+    assert!(matches!(&e, L4Error::Refused(m) if m.contains("no model `nope`")), "{e}");
+}
