@@ -57,7 +57,7 @@ impl Default for ServerConfig {
 }
 
 /// `[escalation]`: the frame router's inputs that the daemon supplies (§3.4).
-#[derive(Debug, Clone, Copy, Deserialize)]
+#[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EscalationConfig {
     /// Expected round trip to L4 and L4's inference time, ms.
@@ -67,11 +67,18 @@ pub struct EscalationConfig {
     pub deadline_ms: f64,
     /// Cost of one escalation on the uncertainty scale: escalate only if uncertainty > cost.
     pub cost: f64,
+    /// Where `serve` escalates: "local" (the higher-capacity classifier in this process),
+    /// "grpc://HOST:PORT" (an Open Inference Protocol v2 server), or "" (nowhere).
+    pub l4: String,
+    /// The OIP model name.
+    pub model: String,
+    /// Oldest an answer may be, from its frame, ms.
+    pub ttl_ms: f64,
 }
 
 impl Default for EscalationConfig {
     fn default() -> Self {
-        Self { rtt_ms: 2_000.0, l4_inference_ms: 220.0, deadline_ms: 3_000.0, cost: 0.1 }
+        Self { rtt_ms: 2_000.0, l4_inference_ms: 220.0, deadline_ms: 3_000.0, cost: 0.1, l4: "local".into(), model: "imagenet-l4".into(), ttl_ms: 3_000.0 }
     }
 }
 
@@ -229,7 +236,10 @@ impl Config {
             return Err(SpecError::new(file, "server.request_timeout_ms", "must be at least 1"));
         }
         let e = &c.escalation;
-        for (k, v) in [("rtt_ms", e.rtt_ms), ("l4_inference_ms", e.l4_inference_ms), ("deadline_ms", e.deadline_ms), ("cost", e.cost)] {
+        if !(e.l4.is_empty() || e.l4 == "local" || e.l4.starts_with("grpc://") || e.l4.starts_with("http://")) {
+            return Err(SpecError::new(file, "escalation.l4", format!("`{}`: expected \"local\", \"grpc://HOST:PORT\" or \"\"", e.l4)));
+        }
+        for (k, v) in [("rtt_ms", e.rtt_ms), ("l4_inference_ms", e.l4_inference_ms), ("deadline_ms", e.deadline_ms), ("cost", e.cost), ("ttl_ms", e.ttl_ms)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(SpecError::new(file, format!("escalation.{k}"), format!("must be finite and >= 0, got {v}")));
             }

@@ -33,6 +33,8 @@ pub struct Event {
     pub qv: Option<QualityVector>,
     pub l3: Option<L3Answer>,
     pub route: Option<(Route, Conditions)>,
+    /// An L4 answer merged since the last frame (label, confidence, origin frame time).
+    pub l4: Option<ati_core::escalation::Advice>,
 }
 
 /// A point of the QV history.
@@ -59,6 +61,12 @@ pub struct Counters {
     pub episodes: AtomicU64,
     pub rpc_decisions: AtomicU64,
     pub violations: AtomicU64,
+    pub l4_sent: AtomicU64,
+    pub l4_merged: AtomicU64,
+    pub l4_dropped: AtomicU64,
+    pub l4_failed: AtomicU64,
+    pub l4_infeasible: AtomicU64,
+    pub l4_busy: AtomicU64,
 }
 
 pub struct Modality {
@@ -74,6 +82,12 @@ pub struct Modality {
     pub takes_frames: bool,
     /// In an e-stop (the last frame exceeded a kinematic limit).
     pub in_estop: std::sync::atomic::AtomicBool,
+    /// One escalation in flight at a time per modality.
+    pub l4_inflight: std::sync::atomic::AtomicBool,
+    /// The current scene (episode), for dropping answers about an older one.
+    pub scene: AtomicU64,
+    /// L4's last merged answer, taken by the loop into the next telemetry event.
+    pub advice: Mutex<Option<ati_core::escalation::Advice>>,
 }
 
 impl Modality {
@@ -81,7 +95,7 @@ impl Modality {
         let has_l3 = matches!(&source, Source::Camera(c) if c.classifier.is_some());
         let takes_frames = matches!(&source, Source::Camera(_));
         let (events, _) = broadcast::channel(1024);
-        Self { name, rt: Mutex::new(rt), source: Mutex::new(source), events, history: Mutex::new(VecDeque::with_capacity(HISTORY)), counters: Counters::default(), has_l3, takes_frames, in_estop: Default::default() }
+        Self { name, rt: Mutex::new(rt), source: Mutex::new(source), events, history: Mutex::new(VecDeque::with_capacity(HISTORY)), counters: Counters::default(), has_l3, takes_frames, in_estop: Default::default(), l4_inflight: Default::default(), scene: AtomicU64::new(0), advice: Mutex::new(None) }
     }
 
     /// L1/L2 state. Every update under this lock is a whole step (no partial writes that a
@@ -130,6 +144,8 @@ pub struct Hub {
     pub started: std::time::Instant,
     /// Motion from the IMU modality to the camera it rides.
     pub motion: crate::source::MotionBus,
+    /// Where escalations go, if anywhere.
+    pub l4: Option<Arc<ati_l4::client::L4>>,
 }
 
 impl Hub {
@@ -148,7 +164,7 @@ impl Hub {
             clock,
             run,
             log,
-            escalation: cfg.escalation,
+            escalation: cfg.escalation.clone(),
             tau_conf: cfg.router.tau_conf,
             quality_gate: Default::default(),
             telemetry_dropped: AtomicU64::new(0),
@@ -157,6 +173,7 @@ impl Hub {
             rerun_rows: AtomicU64::new(0),
             started: std::time::Instant::now(),
             motion: Default::default(),
+            l4: None,
         }
     }
 

@@ -3,7 +3,7 @@
 //! `send_columns` in batches so logging costs the loop nothing but a channel send.
 //!
 //! Entities: `/{modality}/qv/{metric}`, `/{modality}/setting/{knob}`, `/{modality}/l3/confidence`,
-//! `/{modality}/l2/arm`, `/{modality}/l2/context`, `/{modality}/router/escalate`.
+//! `/{modality}/l2/arm`, `/{modality}/l2/context`, `/{modality}/router/escalate`, `/{modality}/l4/confidence`.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -113,6 +113,9 @@ fn add(c: &mut Columns, knobs: &[String], e: &Event) {
     }
     if let Some(a) = &e.l3 {
         c.push(t, "l3/confidence", f64::from(a.confidence));
+    }
+    if let Some(a) = &e.l4 {
+        c.push(t, "l4/confidence", a.confidence);
     }
     if let Some((r, _)) = &e.route {
         c.push(t, "router/escalate", f64::from(u8::from(*r == Route::Escalate)));

@@ -66,6 +66,37 @@ pub enum ServeError {
     Rerun(#[from] crate::rerun_sink::RerunError),
     #[error("gRPC server: {0}")]
     Grpc(String),
+    #[error("L4 `{target}`: {reason}")]
+    L4 { target: String, reason: String },
+}
+
+/// The L4 that `[escalation] l4` names: the higher-capacity classifier in-process ("local"), an
+/// OIP v2 server, or none.
+fn l4_target(cfg: &Config) -> Result<Option<Arc<ati_l4::client::L4>>, ServeError> {
+    use ati_l4::client::{BreakerConfig, L4, L4Client};
+    let e = &cfg.escalation;
+    let err = |reason: String| ServeError::L4 { target: e.l4.clone(), reason };
+    match e.l4.as_str() {
+        "" => Ok(None),
+        "local" => {
+            let dir = cfg
+                .modalities
+                .iter()
+                .find_map(|m| match &m.source {
+                    crate::config::SourceConfig::SimCamera { model: Some(d), .. } => Some(d.clone()),
+                    _ => None,
+                })
+                .unwrap_or_else(|| crate::config::resolve_asset(std::path::Path::new("."), std::path::Path::new("models/efficientnet-lite0")));
+            let m = ati_l4::server::ImagenetL4::load(&dir, 1).map_err(|x| err(x.to_string()))?;
+            info!(model = %dir.display(), "L4: local imagenet-l4 (test-time augmentation)");
+            Ok(Some(Arc::new(L4::local(Arc::new(m)))))
+        }
+        url => {
+            let c = L4Client::new(url, &e.model, BreakerConfig::default()).map_err(|x| err(x.to_string()))?;
+            info!(url, model = %e.model, "L4: Open Inference Protocol v2");
+            Ok(Some(Arc::new(L4::Remote(c))))
+        }
+    }
 }
 
 fn parse_addr(what: &'static str, a: &str) -> Result<Option<SocketAddr>, ServeError> {
@@ -113,7 +144,9 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
         None => Arc::new(SystemClock::new()),
     };
     let (log_tx, log_rx) = mpsc::channel::<LogRow>(65_536);
-    let hub = Arc::new(Hub::new(modalities, store.clone(), clock, run, log_tx, cfg));
+    let mut hub = Hub::new(modalities, store.clone(), clock, run, log_tx, cfg);
+    hub.l4 = l4_target(cfg)?;
+    let hub = Arc::new(hub);
     let (finish_tx, finish_rx) = tokio::sync::oneshot::channel();
     let writer = tokio::spawn(write_decisions(hub.clone(), log_rx, finish_rx));
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -176,11 +209,12 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
     let end = opts.duration.map(|d| Timestamp::ZERO.after(d.saturating_sub(FRAME / 2)));
     let loop_hub = hub.clone();
     let loop_stop = stop_loop.clone();
+    let rt_handle = tokio::runtime::Handle::current();
     let (done_tx, done_rx) = tokio::sync::oneshot::channel();
     let loop_thread = std::thread::Builder::new()
         .name("atid-loop".into())
         .spawn(move || {
-            run_loop(&loop_hub, &loop_stop, sim.as_ref(), end);
+            run_loop(&loop_hub, &loop_stop, sim.as_ref(), end, &rt_handle);
             let _ = done_tx.send(());
         })
         .map_err(|e| ServeError::Grpc(format!("cannot start the loop thread: {e}")))?;
@@ -275,7 +309,7 @@ async fn write_decisions(
 }
 
 /// The closed loop over every modality, one frame per tick.
-fn run_loop(hub: &Hub, stop: &AtomicBool, sim: Option<&SimClock>, end: Option<Timestamp>) {
+fn run_loop(hub: &Arc<Hub>, stop: &AtomicBool, sim: Option<&SimClock>, end: Option<Timestamp>, rt: &tokio::runtime::Handle) {
     let started = Instant::now();
     let mut frame: u64 = 0;
     let mut warned = vec![0u64; hub.modalities.len()];
@@ -288,7 +322,7 @@ fn run_loop(hub: &Hub, stop: &AtomicBool, sim: Option<&SimClock>, end: Option<Ti
             break;
         }
         for (i, m) in hub.modalities.iter().enumerate() {
-            step(hub, i, m, frame, now, &mut warned[i]);
+            step(hub, i, m, frame, now, &mut warned[i], rt);
         }
         frame += 1;
         match sim {
@@ -306,9 +340,10 @@ fn run_loop(hub: &Hub, stop: &AtomicBool, sim: Option<&SimClock>, end: Option<Ti
 }
 
 /// One frame of one modality: readings → L1/L2 → the sensor → QV, L3, router → telemetry.
-fn step(hub: &Hub, index: usize, m: &Modality, frame: u64, now: Timestamp, warned: &mut u64) {
+fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, frame: u64, now: Timestamp, warned: &mut u64, rt: &tokio::runtime::Handle) {
     let mut source = m.source();
     let fpe = source.frames_per_episode().max(1);
+    m.scene.store(frame / fpe, Ordering::Relaxed);
     if frame > 0 && frame % fpe == 0 {
         let reward = source.finish_episode();
         let mut rt = m.rt();
@@ -381,10 +416,61 @@ fn step(hub: &Hub, index: usize, m: &Modality, frame: u64, now: Timestamp, warne
         }
         _ => None,
     };
-    let e = Event { at: now, frame, readings: values, setting, clamped, context, arm, qv: obs.qv, l3: obs.l3, route };
+    if let (Some((Route::Escalate, _)), Some(l4), Some(f)) = (&route, &hub.l4, obs.frame) {
+        escalate_frame(hub, m, l4, f, now, frame / fpe, rt);
+    }
+    let l4 = m.advice.lock().unwrap_or_else(|p| p.into_inner()).take();
+    let e = Event { at: now, frame, readings: values, setting, clamped, context, arm, qv: obs.qv, l3: obs.l3, route, l4 };
     m.record(&e);
     // No subscriber is not an error.
     let _ = m.events.send(Arc::new(e));
+}
+
+/// Sends one escalation on a task (one in flight per modality); the loop never waits for it. The
+/// answer is merged only if it is within its TTL, before the deadline and about the same scene.
+fn escalate_frame(hub: &Arc<Hub>, m: &Arc<Modality>, l4: &Arc<ati_l4::client::L4>, f: ati_camera::photo::Frame, now: Timestamp, scene: u64, rt: &tokio::runtime::Handle) {
+    use ati_core::escalation::{Budget, EscalationRequest, Payload};
+    use ati_l4::escalate::NoAdvice;
+    let c = &m.counters;
+    if m.l4_inflight.swap(true, Ordering::AcqRel) {
+        c.l4_busy.fetch_add(1, Ordering::Relaxed);
+        return;
+    }
+    let e = &hub.escalation;
+    let ms = |v: f64| Duration::from_secs_f64(v.max(0.0) / 1e3);
+    let req = EscalationRequest {
+        id: now.0,
+        origin: now,
+        scene,
+        payload: Payload::Image { width: f.width as u32, height: f.height as u32, channels: 3, data: f.rgb },
+        budget: Budget { deadline: now.after(ms(e.deadline_ms)), max_bytes: 0 },
+        ttl: ms(e.ttl_ms),
+    };
+    let (rtt, inference) = (ms(e.rtt_ms), ms(e.l4_inference_ms));
+    let (hub, m, l4) = (hub.clone(), m.clone(), l4.clone());
+    c.l4_sent.fetch_add(1, Ordering::Relaxed);
+    rt.spawn(async move {
+        let scene_now = || m.scene.load(Ordering::Relaxed);
+        let r = ati_l4::escalate::escalate(&l4, hub.clock.as_ref(), &req, rtt, inference, scene_now).await;
+        let c = &m.counters;
+        match r {
+            Ok(a) => {
+                c.l4_merged.fetch_add(1, Ordering::Relaxed);
+                *m.advice.lock().unwrap_or_else(|p| p.into_inner()) = Some(a);
+            }
+            Err(NoAdvice::Dropped(_)) => {
+                c.l4_dropped.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(NoAdvice::Infeasible) => {
+                c.l4_infeasible.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => {
+                c.l4_failed.fetch_add(1, Ordering::Relaxed);
+                tracing::debug!(modality = %m.name, error = %e, "L4 gave no advice");
+            }
+        }
+        m.l4_inflight.store(false, Ordering::Release);
+    });
 }
 
 /// SIGINT or SIGTERM. The handlers are installed when this is called (at start), not when the

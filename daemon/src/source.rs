@@ -81,6 +81,8 @@ pub struct Observation {
     pub l3: Option<L3Answer>,
     /// The frame's L3 error, if inference failed (the loop goes on without L3 for this frame).
     pub l3_error: Option<String>,
+    /// The rendered frame (what L4 would get on escalation).
+    pub frame: Option<ati_camera::photo::Frame>,
 }
 
 pub enum Source {
@@ -325,6 +327,7 @@ impl CameraSource {
                 Err(e) => obs.l3_error = Some(e.to_string()),
             }
         }
+        obs.frame = Some(frame);
         Ok(obs)
     }
 }

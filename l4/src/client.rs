@@ -223,3 +223,57 @@ pub fn parse_answer(r: &pb::ModelInferResponse) -> Result<Answer, L4Error> {
     }
     Ok(Answer { label: label.unwrap_or_default(), class_id, confidence, latency: Duration::ZERO })
 }
+
+/// Where escalations go: a remote OIP v2 server, or a model in this process (the same model code
+/// `ati-l4` serves, called with the same protocol messages, so both paths parse answers alike).
+pub enum L4 {
+    Remote(L4Client),
+    Local { model: std::sync::Arc<dyn crate::server::Model>, stats: Mutex<ClientStats> },
+}
+
+impl L4 {
+    pub fn local(model: std::sync::Arc<dyn crate::server::Model>) -> Self {
+        L4::Local { model, stats: Mutex::new(ClientStats::default()) }
+    }
+
+    pub fn stats(&self) -> ClientStats {
+        match self {
+            L4::Remote(c) => c.stats(),
+            L4::Local { stats, .. } => *stats.lock().unwrap_or_else(|p| p.into_inner()),
+        }
+    }
+
+    pub async fn classify(&self, width: usize, height: usize, rgb: Vec<u8>, deadline: Duration) -> Result<Answer, L4Error> {
+        match self {
+            L4::Remote(c) => c.classify(width, height, rgb, deadline).await,
+            L4::Local { model, stats } => {
+                let count = |f: &dyn Fn(&mut ClientStats)| f(&mut stats.lock().unwrap_or_else(|p| p.into_inner()));
+                count(&|s| s.calls += 1);
+                let started = Instant::now();
+                let req = pb::ModelInferRequest {
+                    model_name: model.name().to_string(),
+                    inputs: vec![InferInputTensor { name: "image".into(), datatype: "UINT8".into(), shape: vec![1, height as i64, width as i64, 3], ..Default::default() }],
+                    raw_input_contents: vec![rgb],
+                    ..Default::default()
+                };
+                let m = model.clone();
+                let job = tokio::task::spawn_blocking(move || m.infer(&req));
+                let resp = match tokio::time::timeout(deadline, job).await {
+                    Err(_) => {
+                        count(&|s| s.timeouts += 1);
+                        return Err(L4Error::Deadline(deadline.as_millis() as u64));
+                    }
+                    Ok(Err(e)) => return Err(L4Error::Unavailable(e.to_string())),
+                    Ok(Ok(Err(st))) => {
+                        count(&|s| s.refused += 1);
+                        return Err(L4Error::Refused(st.message().to_string()));
+                    }
+                    Ok(Ok(Ok(r))) => r,
+                };
+                let a = parse_answer(&resp).inspect_err(|_| count(&|s| s.malformed += 1))?;
+                count(&|s| s.answers += 1);
+                Ok(Answer { latency: started.elapsed(), ..a })
+            }
+        }
+    }
+}

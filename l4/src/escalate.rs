@@ -1,4 +1,4 @@
-//! The paper's `escalate(payload, budget)` over an [`L4Client`]: refuse when the deadline cannot
+//! The paper's `escalate(payload, budget)` over an [`L4`] (remote or in-process): refuse when the deadline cannot
 //! be met, call with a deadline derived from the budget, and merge the answer only when it is
 //! still fresh (TTL), before the deadline and about the current scene. The loop never waits on
 //! this: callers run it on a task and read the outcome when it comes.
@@ -8,7 +8,7 @@ use std::time::Duration;
 use ati_core::escalation::{Advice, Dropped, EscalationRequest, Payload};
 use ati_core::{Clock, Timestamp};
 
-use crate::client::{L4Client, L4Error};
+use crate::client::{L4, L4Error};
 
 /// Why there is no advice.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -26,7 +26,7 @@ pub enum NoAdvice {
 /// Sends `req` if it is feasible with the expected `rtt` and `inference` time; the answer is
 /// checked against the request at its arrival time on `clock`, against `scene_now()` then.
 pub async fn escalate(
-    client: &L4Client,
+    l4: &L4,
     clock: &dyn Clock,
     req: &EscalationRequest,
     rtt: Duration,
@@ -43,7 +43,7 @@ pub async fn escalate(
     req.payload.validate().map_err(NoAdvice::Payload)?;
     let until = req.budget.deadline.min(req.origin.after(req.ttl));
     let deadline = Duration::from_nanos(until.0.saturating_sub(now.0)).max(Duration::from_millis(1));
-    let a = client.classify(*width as usize, *height as usize, data.clone(), deadline).await?;
+    let a = l4.classify(*width as usize, *height as usize, data.clone(), deadline).await?;
     let answered_at: Timestamp = clock.now();
     let advice = Advice { request_id: req.id, origin: req.origin, label: a.label, confidence: f64::from(a.confidence), answered_at };
     Ok(req.accept(advice, answered_at, scene_now())?)

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use ati_core::escalation::{Budget, Dropped, EscalationRequest, Payload};
 use ati_core::{Clock, SimClock, SystemClock, Timestamp};
-use ati_l4::client::{BreakerConfig, L4Client, L4Error};
+use ati_l4::client::{BreakerConfig, L4, L4Client, L4Error};
 use ati_l4::escalate::{NoAdvice, escalate};
 use ati_l4::server::{Model, Profile, Service};
 use ati_l4::tensor::{encode_bytes, f32_raw};
@@ -74,7 +74,7 @@ const MS: Duration = Duration::from_millis(1);
 async fn a_fresh_answer_is_merged_and_a_late_one_is_discarded() {
     // In time: the advice carries the request's origin timestamp.
     let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile::default()).await;
-    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
+    let c = L4::Remote(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
     let clock = SystemClock::new();
     let req = request(&clock, 5_000, 5_000);
     let a = escalate(&c, &clock, &req, MS, MS, || 3).await.unwrap();
@@ -86,14 +86,14 @@ async fn a_fresh_answer_is_merged_and_a_late_one_is_discarded() {
     // Late in simulated time: L4 takes 500 ms of the world's time against a 100 ms TTL.
     let sim = SimClock::new(Timestamp(1_000_000_000));
     let url = serve(TestModel { confidence: 0.8, with_label: true, clock: Some((sim.clone(), Duration::from_millis(500))) }, Profile::default()).await;
-    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
+    let c = L4::Remote(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
     let req = request(&sim, 100, 5_000);
     let e = escalate(&c, &sim, &req, MS, MS, || 3).await.unwrap_err();
     assert!(matches!(e, NoAdvice::Dropped(Dropped::Late { age_ms: 500, ttl_ms: 100 })), "{e}");
 
     // Late in wall time: the call is cut at the TTL, so nothing can be merged after it.
     let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile { latency: Duration::from_millis(400), ..Profile::default() }).await;
-    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
+    let c = L4::Remote(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
     let e = escalate(&c, &clock, &request(&clock, 100, 5_000), MS, MS, || 3).await.unwrap_err();
     assert!(matches!(e, NoAdvice::L4(L4Error::Deadline(_))), "{e}");
     assert_eq!(c.stats().timeouts, 1);
@@ -102,7 +102,7 @@ async fn a_fresh_answer_is_merged_and_a_late_one_is_discarded() {
 #[tokio::test]
 async fn an_infeasible_deadline_means_no_escalation() {
     let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile::default()).await;
-    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
+    let c = L4::Remote(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
     let clock = SystemClock::new();
     // A 2 s round trip cannot meet a 1 s deadline (the paper's L4 at 2.22 s vs a 3 s lap).
     let e = escalate(&c, &clock, &request(&clock, 5_000, 1_000), Duration::from_secs(2), Duration::from_millis(220), || 3).await.unwrap_err();
@@ -149,7 +149,7 @@ async fn malformed_answers_are_counted_and_never_merged() {
     let clock = SystemClock::new();
     for model in [TestModel { confidence: 7.5, with_label: true, clock: None }, TestModel { confidence: 0.5, with_label: false, clock: None }, TestModel { confidence: f32::NAN, with_label: true, clock: None }] {
         let url = serve(model, Profile::default()).await;
-        let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
+        let c = L4::Remote(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
         let e = escalate(&c, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap_err();
         assert!(matches!(e, NoAdvice::L4(L4Error::Malformed(_))), "{e}");
         assert_eq!(c.stats().malformed, 1);
@@ -157,6 +157,13 @@ async fn malformed_answers_are_counted_and_never_merged() {
         let e2 = c.classify(8, 8, vec![0; 192], Duration::from_secs(2)).await.unwrap_err();
         assert!(matches!(e2, L4Error::Malformed(_)));
     }
+    // The in-process path parses answers the same way.
+    let local = L4::local(Arc::new(TestModel { confidence: 7.5, with_label: true, clock: None }));
+    let e = escalate(&local, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap_err();
+    assert!(matches!(e, NoAdvice::L4(L4Error::Malformed(_))), "{e}");
+    assert_eq!(local.stats().malformed, 1);
+    let ok = L4::local(Arc::new(TestModel { confidence: 0.9, with_label: true, clock: None }));
+    assert_eq!(escalate(&ok, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap().label, "orange");
     // Refusals (unknown model) are reported, not retried blindly.
     let url = serve(TestModel { confidence: 0.5, with_label: true, clock: None }, Profile::default()).await;
     let c = L4Client::new(&url, "nope", BreakerConfig::default()).unwrap();

@@ -215,6 +215,13 @@ pub fn event(modality: &str, names: &[String], signals: &[String], e: &Event) ->
         l3: e.l3.as_ref().map(l3),
         route: e.route.as_ref().map(route),
         readings: signals.iter().cloned().zip(e.readings.iter().copied()).collect(),
+        l4: e.l4.as_ref().map(|a| pb::Inference {
+            label: a.label.clone(),
+            class_id: 0,
+            confidence: a.confidence as f32,
+            uncertainty: 1.0 - a.confidence as f32,
+            latency_ms: a.answered_at.since(a.origin).as_secs_f64() * 1e3,
+        }),
     }
 }
 

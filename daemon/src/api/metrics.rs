@@ -34,6 +34,16 @@ pub fn render(hub: &Hub) -> String {
         })
         .collect();
     family("atid_route_total", "counter", "Router decisions on L3 frames (§3.4).", routes);
+    let l4: Vec<(String, f64)> = hub
+        .modalities
+        .iter()
+        .flat_map(|m| {
+            let k = &m.counters;
+            [("sent", &k.l4_sent), ("merged", &k.l4_merged), ("dropped_late_or_stale", &k.l4_dropped), ("failed", &k.l4_failed), ("infeasible", &k.l4_infeasible), ("busy", &k.l4_busy)]
+                .map(|(o, a)| (format!("{{modality=\"{}\",outcome=\"{o}\"}}", m.name), c(a)))
+        })
+        .collect();
+    family("atid_l4_escalations_total", "counter", "Escalations to L4 by outcome (busy: one was already in flight).", l4);
     family("atid_rpc_decisions_total", "counter", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
     family(
         "atid_consolidated_contexts",
