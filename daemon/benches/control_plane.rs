@@ -148,6 +148,62 @@ fn loop_wall(dir: &std::path::Path, rerun: bool, sim_seconds: u32) -> Duration {
     t.elapsed()
 }
 
+/// A null OIP model behind a 5 s latency profile: an L4 that answers after 5 s.
+struct NullModel;
+
+impl ati_l4::server::Model for NullModel {
+    fn name(&self) -> &str {
+        "imagenet-l4"
+    }
+    fn metadata(&self) -> ati_proto::inference::ModelMetadataResponse {
+        Default::default()
+    }
+    fn infer(&self, _: &ati_proto::inference::ModelInferRequest) -> Result<ati_proto::inference::ModelInferResponse, tonic::Status> {
+        use ati_proto::inference::model_infer_response::InferOutputTensor;
+        Ok(ati_proto::inference::ModelInferResponse {
+            outputs: vec![
+                InferOutputTensor { name: "label".into(), datatype: "BYTES".into(), shape: vec![1], ..Default::default() },
+                InferOutputTensor { name: "confidence".into(), datatype: "FP32".into(), shape: vec![1], ..Default::default() },
+            ],
+            raw_output_contents: vec![ati_l4::tensor::encode_bytes(&[b"orange"]), ati_l4::tensor::f32_raw(&[0.9])],
+            ..Default::default()
+        })
+    }
+}
+
+/// Runs `atid serve` for `secs` of wall time with `[escalation] l4 = l4`; returns the camera's
+/// step p50/p99 (s) from /metrics and the L4 outcome counters.
+fn loop_with_l4(dir: &std::path::Path, l4: &str, secs: u64) -> (f64, f64, String) {
+    let cfg = String::from_utf8(atid().arg("config").output().expect("atid config").stdout).expect("utf8");
+    let cfg = cfg.replace("l4 = \"local\"", &format!("l4 = \"{l4}\"")).replace("ttl_ms = 3000.0", "ttl_ms = 10000.0").replace("deadline_ms = 3000.0", "deadline_ms = 10000.0");
+    let path = dir.join(format!("l4-{}.toml", l4.len()));
+    std::fs::write(&path, cfg).expect("write config");
+    let mut child = atid()
+        .current_dir(dir)
+        .arg("--config")
+        .arg(&path)
+        .args(["serve", "--grpc", "", "--http", "127.0.0.1:0"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("spawn atid");
+    let mut lines = std::io::BufReader::new(child.stdout.take().expect("stdout")).lines();
+    let line = lines.find_map(|l| l.ok().filter(|l| l.starts_with("atid listening"))).expect("atid did not start");
+    std::thread::spawn(move || for _ in lines {});
+    let http = line.split_whitespace().find_map(|w| w.strip_prefix("http=")).expect("http").to_string();
+    std::thread::sleep(Duration::from_secs(secs));
+    let metrics = Command::new("curl").args(["-s", &format!("http://{http}/metrics")]).output().map(|o| String::from_utf8_lossy(&o.stdout).into_owned()).unwrap_or_default();
+    stop(child);
+    let q = |quantile: &str| {
+        metrics
+            .lines()
+            .find(|l| l.starts_with(&format!("atid_frame_step_seconds{{modality=\"camera\",quantile=\"{quantile}\"}}")))
+            .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
+            .unwrap_or(f64::NAN)
+    };
+    let l4_lines: Vec<&str> = metrics.lines().filter(|l| l.starts_with("atid_l4_escalations_total{modality=\"camera\"")).collect();
+    (q("0.5"), q("0.99"), l4_lines.join("; "))
+}
+
 fn main() {
     let rate = arg("--rate", 5000.0);
     let seconds = arg("--seconds", 5.0);
@@ -181,6 +237,34 @@ fn main() {
     println!("  sequential, 1 in flight: p50 {:?}, p99 {:?}", percentile(&seq, 0.5), percentile(&seq, 0.99));
     println!("atid serve memory: RSS {:.1} MB idle (model loaded), {:.1} MB after the load, peak {:.1} MB", rss_idle as f64 / 1024.0, rss as f64 / 1024.0, hwm as f64 / 1024.0);
 
+    let l4_secs = arg("--l4-seconds", 30.0) as u64;
+    if l4_secs > 0 {
+        // An OIP v2 server that answers after 5 s, in this process.
+        let l4_addr = rt.block_on(async {
+            let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
+            let addr = l.local_addr().expect("addr");
+            let profile = ati_l4::server::Profile { latency: Duration::from_secs(5), ..Default::default() };
+            let svc = ati_l4::server::Service::new(vec![std::sync::Arc::new(NullModel)], profile, 1);
+            rt.spawn(async move {
+                let _ = tonic::transport::Server::builder()
+                    .add_service(ati_proto::inference::grpc_inference_service_server::GrpcInferenceServiceServer::new(svc))
+                    .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(l))
+                    .await;
+            });
+            addr
+        });
+        let (off50, off99, _) = loop_with_l4(dir.path(), "", l4_secs);
+        let (on50, on99, outcomes) = loop_with_l4(dir.path(), &format!("grpc://{l4_addr}"), l4_secs);
+        println!(
+            "Loop step (camera, wall clock, {l4_secs} s each): no L4 p50 {:.2} ms p99 {:.2} ms; L4 answering after 5 s p50 {:.2} ms p99 {:.2} ms: p99 change {:+.1} %",
+            off50 * 1e3,
+            off99 * 1e3,
+            on50 * 1e3,
+            on99 * 1e3,
+            100.0 * (on99 / off99 - 1.0)
+        );
+        println!("  L4 outcomes: {outcomes}");
+    }
     let sim_s = arg("--loop-seconds", 60.0) as u32;
     if sim_s == 0 {
         return;

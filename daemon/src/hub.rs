@@ -88,14 +88,19 @@ pub struct Modality {
     pub scene: AtomicU64,
     /// L4's last merged answer, taken by the loop into the next telemetry event.
     pub advice: Mutex<Option<ati_core::escalation::Advice>>,
+    /// Wall time of the last frames' loop steps, µs (for the step-latency quantiles in /metrics).
+    pub step_us: Mutex<VecDeque<u32>>,
 }
+
+/// Frames whose step time is kept.
+pub const STEP_WINDOW: usize = 4096;
 
 impl Modality {
     pub fn new(name: String, rt: ModalityRuntime, source: Source) -> Self {
         let has_l3 = matches!(&source, Source::Camera(c) if c.classifier.is_some());
         let takes_frames = matches!(&source, Source::Camera(_));
         let (events, _) = broadcast::channel(1024);
-        Self { name, rt: Mutex::new(rt), source: Mutex::new(source), events, history: Mutex::new(VecDeque::with_capacity(HISTORY)), counters: Counters::default(), has_l3, takes_frames, in_estop: Default::default(), l4_inflight: Default::default(), scene: AtomicU64::new(0), advice: Mutex::new(None) }
+        Self { name, rt: Mutex::new(rt), source: Mutex::new(source), events, history: Mutex::new(VecDeque::with_capacity(HISTORY)), counters: Counters::default(), has_l3, takes_frames, in_estop: Default::default(), l4_inflight: Default::default(), scene: AtomicU64::new(0), advice: Mutex::new(None), step_us: Mutex::new(VecDeque::with_capacity(STEP_WINDOW)) }
     }
 
     /// L1/L2 state. Every update under this lock is a whole step (no partial writes that a
@@ -107,6 +112,25 @@ impl Modality {
     /// The sensor backend.
     pub fn source(&self) -> MutexGuard<'_, Source> {
         self.source.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn record_step(&self, d: std::time::Duration) {
+        let mut w = self.step_us.lock().unwrap_or_else(|p| p.into_inner());
+        if w.len() == STEP_WINDOW {
+            w.pop_front();
+        }
+        w.push_back(u32::try_from(d.as_micros()).unwrap_or(u32::MAX));
+    }
+
+    /// (p50, p99, max) of the kept step times, seconds.
+    pub fn step_quantiles(&self) -> Option<(f64, f64, f64)> {
+        let mut v: Vec<u32> = self.step_us.lock().unwrap_or_else(|p| p.into_inner()).iter().copied().collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_unstable();
+        let q = |p: f64| f64::from(v[((v.len() - 1) as f64 * p).round() as usize]) / 1e6;
+        Some((q(0.5), q(0.99), f64::from(v[v.len() - 1]) / 1e6))
     }
 
     pub fn record(&self, e: &Event) {

@@ -322,7 +322,9 @@ fn run_loop(hub: &Arc<Hub>, stop: &AtomicBool, sim: Option<&SimClock>, end: Opti
             break;
         }
         for (i, m) in hub.modalities.iter().enumerate() {
+            let t = Instant::now();
             step(hub, i, m, frame, now, &mut warned[i], rt);
+            m.record_step(t.elapsed());
         }
         frame += 1;
         match sim {

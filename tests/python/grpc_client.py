@@ -63,7 +63,7 @@ def main():
     from grpc_health.v1 import health_pb2, health_pb2_grpc
 
     health = health_pb2_grpc.HealthStub(ch)
-    for svc in ["", "ati.v1.Decision", "ati.v1.Policy", "ati.v1.Telemetry"]:
+    for svc in ["", "ati.v1.Decision", "ati.v1.Policy", "ati.v1.Telemetry", "ati.v1.Escalation"]:
         r = health.Check(health_pb2.HealthCheckRequest(service=svc), timeout=5)
         expect(r.status == health_pb2.HealthCheckResponse.SERVING, f"health `{svc}` is {r.status}")
     summary["health"] = "SERVING"
@@ -72,7 +72,7 @@ def main():
     from grpc_reflection.v1alpha.proto_reflection_descriptor_database import ProtoReflectionDescriptorDatabase
 
     services = set(ProtoReflectionDescriptorDatabase(ch).get_services())
-    for s in ["ati.v1.Decision", "ati.v1.Policy", "ati.v1.Telemetry", "grpc.health.v1.Health"]:
+    for s in ["ati.v1.Decision", "ati.v1.Policy", "ati.v1.Telemetry", "ati.v1.Escalation", "grpc.health.v1.Health"]:
         expect(s in services, f"reflection lacks {s}: {sorted(services)}")
     summary["reflection"] = sorted(services)
 
@@ -174,6 +174,29 @@ def main():
     c = policy.Consolidate(pb.TableRequest(modality="camera"), timeout=5, metadata=md)
     expect(len(c.table.cells) == 25, "consolidate returns the table")
     summary["consolidated_after"] = sum(1 for x in c.table.cells if x.consolidated)
+
+    # Escalation: the paper's escalate(payload, budget) against the daemon's L4 (local by default).
+    from PIL import Image
+
+    esc = rpc.EscalationStub(ch)
+    photo = Image.open(Path(a.proto_root).parent / "data/scenes/orange.jpg").convert("RGB")
+    img = pb.Image(width=photo.width, height=photo.height, rgb8=photo.tobytes())
+    r = esc.Escalate(pb.EscalateRequest(image=img, scene=1, deadline_ms=10_000, ttl_ms=10_000, rtt_ms=1), timeout=30)
+    expect(r.advised and r.label.startswith("orange") and 0 < r.confidence <= 1 and r.answered_ns >= r.origin_ns > 0, f"escalate: {r}")
+    summary["escalate"] = {"label": r.label, "confidence": round(r.confidence, 3)}
+    r = esc.Escalate(pb.EscalateRequest(image=img, scene=1, deadline_ms=1_000, ttl_ms=10_000, rtt_ms=2_000), timeout=30)
+    expect(not r.advised and r.no_advice == pb.NO_ADVICE_INFEASIBLE, f"infeasible escalate: {r}")
+    expect_code(lambda: esc.Escalate(pb.EscalateRequest(image=pb.Image(width=4, height=4, rgb8=b"x")), timeout=5), iv, "bad image", "image")
+    sharp = pb.QualityVector(metrics={"laplacian_var": 500.0, "mean_luminance": 0.4})
+    expect(esc.Route(pb.RouteRequest(uncertainty=0.9, qv=sharp), timeout=5).route == pb.ROUTE_ESCALATE, "route escalate")
+    expect(esc.Route(pb.RouteRequest(uncertainty=0.1, qv=sharp), timeout=5).route == pb.ROUTE_LOCAL, "route local")
+    blurred = pb.QualityVector(metrics={"laplacian_var": 5.0})
+    d = esc.Route(pb.RouteRequest(uncertainty=0.9, qv=blurred), timeout=5)
+    expect(d.route == pb.ROUTE_RESAMPLE and not d.quality_ok, f"route resample {d}")
+    d = esc.Route(pb.RouteRequest(uncertainty=0.9, qv=sharp, deadline_ms=500), timeout=5)
+    expect(d.route == pb.ROUTE_LOCAL and not d.deadline_ok, f"route with an infeasible deadline {d}")
+    expect_code(lambda: esc.Route(pb.RouteRequest(uncertainty=2.0), timeout=5), iv, "uncertainty out of range", "uncertainty")
+    expect_code(lambda: esc.Route(pb.RouteRequest(uncertainty=0.5, qv=pb.QualityVector(metrics={"nope": 1.0})), timeout=5), iv, "unknown metric", "qv.nope")
 
     # Telemetry: a few live events with settings, some with a QV.
     n, with_qv = 0, 0

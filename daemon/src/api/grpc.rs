@@ -4,6 +4,7 @@
 use std::pin::Pin;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
+use std::time::Duration;
 
 use ati_core::Setting;
 use ati_core::calibration::Mode as CoreMode;
@@ -64,6 +65,7 @@ pub fn router(s: Services, max_bytes: usize) -> Result<tonic::service::Routes, B
         health.set_serving::<DecisionServer<Services>>().await;
         health.set_serving::<PolicyServer<Services>>().await;
         health.set_serving::<TelemetryServer<Services>>().await;
+        health.set_serving::<ati_proto::v1::escalation_server::EscalationServer<Services>>().await;
     });
     // Both reflection versions: grpcurl speaks v1, grpcio-reflection's client v1alpha.
     let reflection = || {
@@ -78,7 +80,8 @@ pub fn router(s: Services, max_bytes: usize) -> Result<tonic::service::Routes, B
         .add_service(reflection_v1alpha)
         .add_service(DecisionServer::new(s.clone()).max_decoding_message_size(max_bytes))
         .add_service(PolicyServer::new(s.clone()).max_decoding_message_size(max_bytes))
-        .add_service(TelemetryServer::new(s).max_decoding_message_size(max_bytes));
+        .add_service(TelemetryServer::new(s.clone()).max_decoding_message_size(max_bytes))
+        .add_service(ati_proto::v1::escalation_server::EscalationServer::new(s).max_decoding_message_size(max_bytes));
     Ok(routes)
 }
 
@@ -402,5 +405,77 @@ impl Telemetry for Services {
             });
         }
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+}
+
+#[tonic::async_trait]
+impl ati_proto::v1::escalation_server::Escalation for Services {
+    async fn escalate(&self, request: Request<pb::EscalateRequest>) -> Result<Response<pb::EscalateResponse>, Status> {
+        use ati_core::escalation::{Budget, Dropped, EscalationRequest, Payload};
+        use ati_l4::client::L4Error;
+        use ati_l4::escalate::{NoAdvice, escalate};
+        self.read(&request)?;
+        let r = request.into_inner();
+        let img = r.image.ok_or_else(|| Status::from(control::invalid("image", "required")))?;
+        let (w, h) = (img.width as usize, img.height as usize);
+        if w == 0 || h == 0 || w > 8192 || h > 8192 || img.rgb8.len() != w * h * 3 {
+            return Err(control::invalid("image", format!("{w}×{h} with {} bytes: expected 1..=8192 per side and w×h×3 bytes", img.rgb8.len())).into());
+        }
+        for (k, v) in [("deadline_ms", r.deadline_ms), ("ttl_ms", r.ttl_ms), ("rtt_ms", r.rtt_ms)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(control::invalid(k, format!("{v} must be finite and >= 0")).into());
+            }
+        }
+        let reply = |no: pb::NoAdvice, reason: String| pb::EscalateResponse { no_advice: no as i32, reason, origin_ns: r.origin_ns, ..Default::default() };
+        let Some(l4) = self.hub.l4.clone() else {
+            return Ok(Response::new(reply(pb::NoAdvice::NoL4, "the daemon has no L4 ([escalation] l4)".into())));
+        };
+        let e = &self.hub.escalation;
+        let now = self.hub.clock.now();
+        let origin = if r.origin_ns > 0 { ati_core::Timestamp(r.origin_ns as u64) } else { now };
+        let ms = |v: f64, default: f64| Duration::from_secs_f64(if v > 0.0 { v } else { default } / 1e3);
+        let req = EscalationRequest {
+            id: origin.0,
+            origin,
+            scene: r.scene,
+            payload: Payload::Image { width: img.width, height: img.height, channels: 3, data: img.rgb8 },
+            budget: Budget { deadline: origin.after(ms(r.deadline_ms, e.deadline_ms)), max_bytes: 0 },
+            ttl: ms(r.ttl_ms, e.ttl_ms),
+        };
+        let scene = r.scene;
+        let out = escalate(&l4, self.hub.clock.as_ref(), &req, ms(r.rtt_ms, e.rtt_ms), ms(0.0, e.l4_inference_ms), || scene).await;
+        Ok(Response::new(match out {
+            Ok(a) => pb::EscalateResponse {
+                advised: true,
+                label: a.label,
+                confidence: a.confidence as f32,
+                origin_ns: a.origin.0 as i64,
+                answered_ns: a.answered_at.0 as i64,
+                no_advice: pb::NoAdvice::Unspecified as i32,
+                reason: String::new(),
+            },
+            Err(NoAdvice::Infeasible) => reply(pb::NoAdvice::Infeasible, NoAdvice::Infeasible.to_string()),
+            Err(NoAdvice::Dropped(d @ (Dropped::Late { .. } | Dropped::PastDeadline))) => reply(pb::NoAdvice::Late, d.to_string()),
+            Err(NoAdvice::L4(x @ (L4Error::Unavailable(_) | L4Error::Deadline(_) | L4Error::CircuitOpen { .. }))) => reply(pb::NoAdvice::L4Down, x.to_string()),
+            Err(x) => reply(pb::NoAdvice::L4Error, x.to_string()),
+        }))
+    }
+
+    async fn route(&self, request: Request<pb::RouteRequest>) -> Result<Response<pb::RouteDecision>, Status> {
+        self.read(&request)?;
+        let r = request.into_inner();
+        if !(r.uncertainty.is_finite() && (0.0..=1.0).contains(&r.uncertainty)) {
+            return Err(control::invalid("uncertainty", format!("{} must be in [0, 1]", r.uncertainty)).into());
+        }
+        let mut qv = ati_core::qv::QualityVector::new();
+        for (k, v) in r.qv.map(|q| q.metrics).unwrap_or_default() {
+            let m = ati_core::Metric::from_name(&k).ok_or_else(|| Status::from(control::invalid(format!("qv.{k}"), "unknown metric")))?;
+            if !v.is_finite() {
+                return Err(control::invalid(format!("qv.{k}"), format!("{v} is not finite")).into());
+            }
+            qv.set(m, v);
+        }
+        let now = self.hub.clock.now();
+        Ok(Response::new(route(&self.hub.route_frame(now, &qv, 1.0 - r.uncertainty, r.deadline_ms, r.rtt_ms))))
     }
 }

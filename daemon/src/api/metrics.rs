@@ -44,6 +44,15 @@ pub fn render(hub: &Hub) -> String {
         })
         .collect();
     family("atid_l4_escalations_total", "counter", "Escalations to L4 by outcome (busy: one was already in flight).", l4);
+    let steps: Vec<(String, f64)> = hub
+        .modalities
+        .iter()
+        .filter_map(|m| m.step_quantiles().map(|q| (m, q)))
+        .flat_map(|(m, (p50, p99, max))| {
+            [("0.5", p50), ("0.99", p99), ("1", max)].map(|(q, v)| (format!("{{modality=\"{}\",quantile=\"{q}\"}}", m.name), v))
+        })
+        .collect();
+    family("atid_frame_step_seconds", "summary", "Wall time of one loop step (readings to telemetry), over the last 4096 frames.", steps);
     family("atid_rpc_decisions_total", "counter", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
     family(
         "atid_consolidated_contexts",
