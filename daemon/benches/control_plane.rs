@@ -240,19 +240,9 @@ fn main() {
     let l4_secs = arg("--l4-seconds", 30.0) as u64;
     if l4_secs > 0 {
         // An OIP v2 server that answers after 5 s, in this process.
-        let l4_addr = rt.block_on(async {
-            let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
-            let addr = l.local_addr().expect("addr");
-            let profile = ati_l4::server::Profile { latency: Duration::from_secs(5), ..Default::default() };
-            let svc = ati_l4::server::Service::new(vec![std::sync::Arc::new(NullModel)], profile, 1);
-            rt.spawn(async move {
-                let _ = tonic::transport::Server::builder()
-                    .add_service(ati_proto::inference::grpc_inference_service_server::GrpcInferenceServiceServer::new(svc))
-                    .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(l))
-                    .await;
-            });
-            addr
-        });
+        let profile = ati_l4::server::Profile { latency: Duration::from_secs(5), ..Default::default() };
+        let svc = ati_l4::server::Service::new(vec![std::sync::Arc::new(NullModel)], profile, 1);
+        let l4_addr = rt.block_on(ati_l4::server::serve_on_loopback(svc)).expect("serve L4");
         let (off50, off99, _) = loop_with_l4(dir.path(), "", l4_secs);
         let (on50, on99, outcomes) = loop_with_l4(dir.path(), &format!("grpc://{l4_addr}"), l4_secs);
         println!(

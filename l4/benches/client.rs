@@ -9,7 +9,6 @@ use ati_l4::client::{BreakerConfig, L4Client, parse_answer};
 use ati_l4::server::{Model, Profile, Service};
 use ati_l4::tensor::{encode_bytes, f32_raw};
 use ati_proto::inference as pb;
-use ati_proto::inference::grpc_inference_service_server::GrpcInferenceServiceServer;
 use criterion::{Criterion, criterion_group, criterion_main};
 
 struct Null;
@@ -40,18 +39,8 @@ fn answer() -> pb::ModelInferResponse {
 
 fn bench(c: &mut Criterion) {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
-    let url = rt.block_on(async {
-        let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
-        let addr = l.local_addr().expect("addr");
-        let svc = Service::new(vec![Arc::new(Null)], Profile::default(), 1);
-        tokio::spawn(async move {
-            let _ = tonic::transport::Server::builder()
-                .add_service(GrpcInferenceServiceServer::new(svc))
-                .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(l))
-                .await;
-        });
-        format!("grpc://{addr}")
-    });
+    let addr = rt.block_on(ati_l4::server::serve_on_loopback(Service::new(vec![Arc::new(Null)], Profile::default(), 1))).expect("serve");
+    let url = format!("grpc://{addr}");
     let client = L4Client::new(&url, "null", BreakerConfig::default()).expect("client");
     let rgb = vec![100u8; 320 * 240 * 3];
     c.bench_function("classify_roundtrip_320x240_null_model", |b| {

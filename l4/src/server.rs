@@ -93,6 +93,24 @@ impl GrpcInferenceService for Service {
     }
 }
 
+/// Serves `svc` on an OS-chosen loopback port in a task of the current runtime; returns the
+/// address (tests, benches, and in-process experiments).
+pub async fn serve_on_loopback(svc: Service) -> std::io::Result<std::net::SocketAddr> {
+    use ati_proto::inference::grpc_inference_service_server::GrpcInferenceServiceServer;
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let addr = l.local_addr()?;
+    tokio::spawn(async move {
+        let r = tonic::transport::Server::builder()
+            .add_service(GrpcInferenceServiceServer::new(svc))
+            .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(l))
+            .await;
+        if let Err(e) = r {
+            tracing::warn!(error = %e, "L4 server stopped");
+        }
+    });
+    Ok(addr)
+}
+
 /// The higher-capacity image classifier (§4.4's L4 stand-in): EfficientNet-Lite0 over 6
 /// test-time-augmented views of the full frame. One ONNX session, shared; requests take turns.
 pub struct ImagenetL4 {

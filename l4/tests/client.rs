@@ -11,7 +11,6 @@ use ati_l4::escalate::{NoAdvice, escalate};
 use ati_l4::server::{Model, Profile, Service};
 use ati_l4::tensor::{encode_bytes, f32_raw};
 use ati_proto::inference as pb;
-use ati_proto::inference::grpc_inference_service_server::GrpcInferenceServiceServer;
 use pb::model_infer_response::InferOutputTensor;
 
 /// Answers "orange" with `confidence`, after advancing `clock` by `sim_delay` (network time in a
@@ -44,15 +43,7 @@ impl Model for TestModel {
 }
 
 async fn serve(model: TestModel, profile: Profile) -> String {
-    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = l.local_addr().unwrap();
-    let svc = Service::new(vec![Arc::new(model)], profile, 1);
-    tokio::spawn(async move {
-        let _ = tonic::transport::Server::builder()
-            .add_service(GrpcInferenceServiceServer::new(svc))
-            .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(l))
-            .await;
-    });
+    let addr = ati_l4::server::serve_on_loopback(Service::new(vec![Arc::new(model)], profile, 1)).await.unwrap();
     format!("grpc://{addr}")
 }
 
