@@ -164,7 +164,7 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
             .map_err(|e| ServeError::Grpc(e.to_string()))?;
         let mut stop = stop_rx.clone();
         servers.push(tokio::spawn(async move {
-            let incoming = tokio_stream::wrappers::TcpListenerStream::new(l);
+            let incoming = tonic::transport::server::TcpIncoming::from(l).with_nodelay(Some(true));
             let r = tonic::transport::Server::builder()
                 .timeout(timeout)
                 .concurrency_limit_per_connection(256)

@@ -41,6 +41,7 @@ fn bench(c: &mut Criterion) {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
     let addr = rt.block_on(ati_l4::server::serve_on_loopback(Service::new(vec![Arc::new(Null)], Profile::default(), 1))).expect("serve");
     let url = format!("grpc://{addr}");
+    let _guard = rt.enter();
     let client = L4Client::new(&url, "null", BreakerConfig::default()).expect("client");
     let rgb = vec![100u8; 320 * 240 * 3];
     c.bench_function("classify_roundtrip_320x240_null_model", |b| {

@@ -102,12 +102,16 @@ pub struct L4Client {
 
 impl L4Client {
     /// A lazily connecting client for `url` (`http://HOST:PORT` or `grpc://HOST:PORT`) and `model`.
+    /// Call it inside a Tokio runtime (the channel's connection task is spawned on it).
     pub fn new(url: &str, model: &str, breaker: BreakerConfig) -> Result<Self, L4Error> {
         let http = url.strip_prefix("grpc://").map(|r| format!("http://{r}")).unwrap_or_else(|| url.to_string());
         let ep = Endpoint::from_shared(http.clone())
             .map_err(|e| L4Error::Endpoint(url.into(), e.to_string()))?
             .connect_timeout(Duration::from_secs(2))
-            .tcp_nodelay(true);
+            .tcp_nodelay(true)
+            // Room for a whole frame per stream without waiting for window updates.
+            .initial_stream_window_size(4 << 20)
+            .initial_connection_window_size(8 << 20);
         let client = GrpcInferenceServiceClient::new(ep.connect_lazy()).max_decoding_message_size(16 << 20).max_encoding_message_size(64 << 20);
         Ok(Self {
             client,

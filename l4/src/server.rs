@@ -101,8 +101,10 @@ pub async fn serve_on_loopback(svc: Service) -> std::io::Result<std::net::Socket
     let addr = l.local_addr()?;
     tokio::spawn(async move {
         let r = tonic::transport::Server::builder()
+            .initial_stream_window_size(4 << 20)
+            .initial_connection_window_size(8 << 20)
             .add_service(GrpcInferenceServiceServer::new(svc))
-            .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(l))
+            .serve_with_incoming(tonic::transport::server::TcpIncoming::from(l).with_nodelay(Some(true)))
             .await;
         if let Err(e) = r {
             tracing::warn!(error = %e, "L4 server stopped");
