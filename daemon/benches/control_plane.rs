@@ -20,20 +20,22 @@ fn atid() -> Command {
     c
 }
 
-/// Starts `atid serve` with gRPC on a free port; returns the child and the address.
-fn start(dir: &std::path::Path) -> (Child, String) {
-    let mut child = atid()
-        .current_dir(dir)
-        .args(["serve", "--grpc", "127.0.0.1:0", "--http", ""])
-        .env("ATI_TOKEN", "bench")
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("spawn atid");
+/// Spawns `c` (an `atid … serve`), waits for its `atid listening` line and returns the child and
+/// the address announced for `key` (`grpc=` or `http=`).
+fn spawn_serve(mut c: Command, key: &str) -> (Child, String) {
+    let mut child = c.stdout(Stdio::piped()).spawn().expect("spawn atid");
     let mut lines = std::io::BufReader::new(child.stdout.take().expect("stdout")).lines();
     let line = lines.find_map(|l| l.ok().filter(|l| l.starts_with("atid listening"))).expect("atid did not start");
     std::thread::spawn(move || for _ in lines {});
-    let addr = line.split_whitespace().find_map(|w| w.strip_prefix("grpc=")).expect("grpc address").to_string();
+    let addr = line.split_whitespace().find_map(|w| w.strip_prefix(key)).expect("listen address").to_string();
     (child, addr)
+}
+
+/// Starts `atid serve` with gRPC on a free port; returns the child and the address.
+fn start(dir: &std::path::Path) -> (Child, String) {
+    let mut c = atid();
+    c.current_dir(dir).args(["serve", "--grpc", "127.0.0.1:0", "--http", ""]).env("ATI_TOKEN", "bench");
+    spawn_serve(c, "grpc=")
 }
 
 fn stop(mut child: Child) {
@@ -178,18 +180,9 @@ fn loop_with_l4(dir: &std::path::Path, l4: &str, secs: u64) -> (f64, f64, String
     let cfg = cfg.replace("l4 = \"local\"", &format!("l4 = \"{l4}\"")).replace("ttl_ms = 3000.0", "ttl_ms = 10000.0").replace("deadline_ms = 3000.0", "deadline_ms = 10000.0");
     let path = dir.join(format!("l4-{}.toml", l4.len()));
     std::fs::write(&path, cfg).expect("write config");
-    let mut child = atid()
-        .current_dir(dir)
-        .arg("--config")
-        .arg(&path)
-        .args(["serve", "--grpc", "", "--http", "127.0.0.1:0"])
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("spawn atid");
-    let mut lines = std::io::BufReader::new(child.stdout.take().expect("stdout")).lines();
-    let line = lines.find_map(|l| l.ok().filter(|l| l.starts_with("atid listening"))).expect("atid did not start");
-    std::thread::spawn(move || for _ in lines {});
-    let http = line.split_whitespace().find_map(|w| w.strip_prefix("http=")).expect("http").to_string();
+    let mut c = atid();
+    c.current_dir(dir).arg("--config").arg(&path).args(["serve", "--grpc", "", "--http", "127.0.0.1:0"]);
+    let (child, http) = spawn_serve(c, "http=");
     std::thread::sleep(Duration::from_secs(secs));
     let metrics = Command::new("curl").args(["-s", &format!("http://{http}/metrics")]).output().map(|o| String::from_utf8_lossy(&o.stdout).into_owned()).unwrap_or_default();
     stop(child);
