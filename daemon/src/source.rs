@@ -186,13 +186,6 @@ impl Source {
             Source::Scripted(_) => None,
         }
     }
-
-    pub fn camera(&mut self) -> Option<&mut CameraSource> {
-        match self {
-            Source::Camera(c) => Some(c),
-            _ => None,
-        }
-    }
 }
 
 pub struct CameraSource {

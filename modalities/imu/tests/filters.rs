@@ -1,6 +1,6 @@
 //! Filters, bias estimation and L1 on synthetic inputs with known answers.
 
-use ati_core::calibration::{Mode, Strategy};
+use ati_core::calibration::Strategy;
 use ati_core::devices::IMU;
 use ati_core::rng::Rng;
 use ati_core::Reflex;
@@ -148,5 +148,4 @@ fn l2_reports_the_motion_context_and_keeps_the_gain_in_the_envelope() {
     }
     assert!(episodes >= 55, "{episodes} one-second episodes");
     assert!(motions.contains(&0) && motions.iter().any(|m| *m >= 3), "{motions:?}");
-    l.set_mode(Mode::Infer);
 }
