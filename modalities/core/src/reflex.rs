@@ -11,7 +11,7 @@ use crate::error::SpecError;
 use crate::knob::{MAX_KNOBS, Setting};
 
 /// Rule names accepted in `[reflex] rule = …`.
-pub const RULES: &[&str] = &["camera_exposure", "hold"];
+pub const RULES: &[&str] = &["camera_exposure", "knob_maps", "hold"];
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -82,9 +82,33 @@ impl CameraExposure {
     }
 }
 
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct KnobMapsSpec {
+    #[allow(dead_code)]
+    rule: String,
+    maps: std::collections::BTreeMap<String, MapSpec>,
+}
+
+/// `knob = f(signal)` for some knobs (each a configured piecewise-linear map, snapped to the
+/// knob's grid); the other knobs keep their defaults. The microphone's rule: gain from the speech
+/// level, so a quiet talker is brought up and a loud one down before the envelope's clipping bound.
+#[derive(Debug, Clone)]
+pub struct KnobMaps {
+    maps: Vec<(usize, Bound)>,
+}
+
+impl KnobMaps {
+    /// `(knob, value)` targets for `r`, before snapping.
+    pub fn targets<'a>(&'a self, r: &'a Readings) -> impl Iterator<Item = (usize, f64)> + 'a {
+        self.maps.iter().map(|(k, b)| (*k, b.map.eval(r.get(b.signal))))
+    }
+}
+
 #[derive(Debug, Clone)]
 pub enum Rule {
     CameraExposure(CameraExposure),
+    KnobMaps(KnobMaps),
     Hold,
 }
 
@@ -116,6 +140,10 @@ impl Reflex {
                     let c: CameraExposureSpec = envelope.section(file, "reflex")?;
                     Rule::CameraExposure(camera_rule(file, &envelope, &c)?)
                 }
+                Some("knob_maps") => {
+                    let c: KnobMapsSpec = envelope.section(file, "reflex")?;
+                    Rule::KnobMaps(knob_maps_rule(file, &envelope, &c)?)
+                }
                 other => {
                     return Err(SpecError::new(
                         file,
@@ -143,6 +171,18 @@ impl Reflex {
         let rest = previous.copied().unwrap_or_else(|| self.envelope.defaults());
         match &self.rule {
             Rule::Hold => Proposal::from_setting(&self.envelope.defaults()),
+            Rule::KnobMaps(m) => {
+                let defaults = self.envelope.defaults();
+                let knobs = self.envelope.knobs();
+                let mut idx = [0i32; MAX_KNOBS];
+                for (k, v) in idx.iter_mut().enumerate().take(knobs.len()) {
+                    *v = i32::from(defaults.get(k));
+                }
+                for (k, v) in m.targets(r) {
+                    idx[k] = i32::from(knobs[k].grid.nearest(v));
+                }
+                Proposal::new(&idx[..knobs.len()]).unwrap_or_else(|| Proposal::from_setting(&defaults))
+            }
             Rule::CameraExposure(c) => {
                 let t = c.targets(r);
                 let knobs = self.envelope.knobs();
@@ -169,6 +209,19 @@ impl Reflex {
         let p = self.baseline(r, previous).offset(knobs, offsets);
         self.envelope.enforce(&p, r, previous)
     }
+}
+
+fn knob_maps_rule(file: &str, env: &Envelope, c: &KnobMapsSpec) -> Result<KnobMaps, SpecError> {
+    if c.maps.is_empty() {
+        return Err(SpecError::new(file, "reflex.maps", "knob_maps needs at least one map"));
+    }
+    let mut maps = Vec::new();
+    for (name, m) in &c.maps {
+        let key = format!("reflex.maps.{name}");
+        let k = env.knob_index(name).ok_or_else(|| SpecError::new(file, &key, format!("no knob `{name}` in this device")))?;
+        maps.push((k, crate::envelope::load_rule_map(env, file, &key, m, env.knobs()[k].unit)?));
+    }
+    Ok(KnobMaps { maps })
 }
 
 fn camera_rule(file: &str, env: &Envelope, c: &CameraExposureSpec) -> Result<CameraExposure, SpecError> {

@@ -185,3 +185,51 @@ fn units_are_converted_on_load() {
         assert_eq!(a.enforce(&p, &rd, None).setting(), b.enforce(&p, &rd, None).setting(), "lux {lux}");
     }
 }
+
+mod mic {
+    use ati_core::devices::MIC;
+    use ati_core::{Proposal, Reflex};
+
+    fn reflex() -> Reflex {
+        Reflex::from_toml_str("mic.toml", MIC).expect("mic spec loads")
+    }
+
+    fn gain_db(r: &Reflex, s: &ati_core::Setting) -> f64 {
+        r.envelope().values(s)[0]
+    }
+
+    #[test]
+    fn gain_follows_the_speech_level_toward_minus_18_dbfs() {
+        let r = reflex();
+        let env = r.envelope();
+        for (speech, want) in [(-48.0, 30.0), (-18.0, 0.0), (-10.0, -8.0)] {
+            let rd = env.readings_named(&[("peak", -40.0), ("noise", -70.0), ("speech", speech)]).expect("readings");
+            let e = r.decide(&[], &[], &rd, None);
+            assert_eq!(gain_db(&r, &e.setting()), want, "speech {speech} dBFS");
+            assert_eq!(env.values(&e.setting())[1], 2.0, "suppression stays at its default");
+        }
+    }
+
+    #[test]
+    fn the_clipping_reflex_cuts_gain_on_the_frame_of_a_bang_and_releases_slowly() {
+        let r = reflex();
+        let env = r.envelope();
+        let quiet = env.readings_named(&[("peak", -40.0), ("noise", -70.0), ("speech", -46.0)]).expect("readings");
+        let mut s = r.decide(&[], &[], &quiet, None).setting();
+        assert_eq!(gain_db(&r, &s), 28.0);
+        // A bang at -3 dBFS: the very next decision keeps the peak under -1 dBFS (gain ≤ +2 dB),
+        // although the slew limit alone would allow only a 24-step cut.
+        let bang = env.readings_named(&[("peak", -3.0), ("noise", -70.0), ("speech", -46.0)]).expect("readings");
+        let e = r.decide(&[], &[], &bang, Some(&s));
+        assert!(gain_db(&r, &e.setting()) <= 2.0, "gain {}", gain_db(&r, &e.setting()));
+        assert!(e.was_clamped());
+        s = e.setting();
+        // After the bang the gain climbs back one 2 dB step per decision.
+        let e = r.decide(&[], &[], &quiet, Some(&s));
+        assert_eq!(gain_db(&r, &e.setting()), gain_db(&r, &s) + 2.0);
+        // Any proposal, not only the rule's, is held to the bound.
+        let p = Proposal::new(&[24, 0]).expect("indices");
+        let e = r.enforce(&p, &bang, Some(&s));
+        assert!(gain_db(&r, &e.setting()) <= 2.0);
+    }
+}

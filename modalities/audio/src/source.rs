@@ -1,0 +1,227 @@
+//! Where audio comes from: WAV files (any rate, mixed to mono and resampled to 16 kHz), and live
+//! capture through `cpal` from an input device (the default one or one named), delivered as
+//! 16-bit 10 ms frames.
+
+use std::path::Path;
+use std::sync::mpsc;
+use std::time::Duration;
+
+use cpal::traits::{DeviceTrait, HostTrait, StreamTrait};
+use dasp::Sample;
+
+use crate::dsp::{FRAME, SAMPLE_RATE};
+
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    #[error("cannot read WAV file {path}: {reason}")]
+    Wav { path: String, reason: String },
+    #[error("no usable audio input device{}: {reason}", name.as_deref().map(|n| format!(" named `{n}`")).unwrap_or_default())]
+    NoDevice { name: Option<String>, reason: String },
+    #[error("input device `{device}` cannot capture 16 kHz mono 16-bit audio: {reason}")]
+    Config { device: String, reason: String },
+    #[error("capture from `{device}` failed: {reason}")]
+    Stream { device: String, reason: String },
+}
+
+/// Reads a WAV file as mono `f32` at 16 kHz (channels averaged; other rates resampled with a
+/// windowed-sinc low-pass and band-limited interpolation).
+pub fn load_wav(path: &Path) -> Result<Vec<f32>, SourceError> {
+    let p = path.display().to_string();
+    let err = |e: hound::Error| SourceError::Wav { path: p.clone(), reason: e.to_string() };
+    let mut r = hound::WavReader::open(path).map_err(err)?;
+    let spec = r.spec();
+    if spec.channels == 0 || spec.sample_rate == 0 {
+        return Err(SourceError::Wav { path: p, reason: "no channels or a zero sample rate".into() });
+    }
+    let interleaved: Vec<f32> = match (spec.sample_format, spec.bits_per_sample) {
+        (hound::SampleFormat::Float, 32) => r.samples::<f32>().collect::<Result<_, _>>().map_err(err)?,
+        (hound::SampleFormat::Int, 16) => r.samples::<i16>().map(|s| s.map(|v| v.to_sample::<f32>())).collect::<Result<_, _>>().map_err(err)?,
+        (hound::SampleFormat::Int, 8) => r.samples::<i8>().map(|s| s.map(|v| v.to_sample::<f32>())).collect::<Result<_, _>>().map_err(err)?,
+        (hound::SampleFormat::Int, b @ (24 | 32)) => {
+            let scale = 1.0 / (1u64 << (b - 1)) as f32;
+            r.samples::<i32>().map(|s| s.map(|v| v as f32 * scale)).collect::<Result<_, _>>().map_err(err)?
+        }
+        (f, b) => return Err(SourceError::Wav { path: p, reason: format!("unsupported sample format {f:?} with {b} bits") }),
+    };
+    let ch = usize::from(spec.channels);
+    let mono: Vec<f32> = interleaved.chunks(ch).map(|f| f.iter().sum::<f32>() / ch as f32).collect();
+    Ok(resample(&mono, spec.sample_rate, SAMPLE_RATE))
+}
+
+/// Band-limited resampling by windowed-sinc interpolation (cut-off at the lower Nyquist, 32
+/// zero crossings, Blackman window).
+pub fn resample(x: &[f32], from_hz: u32, to_hz: u32) -> Vec<f32> {
+    if from_hz == to_hz || x.is_empty() {
+        return x.to_vec();
+    }
+    let ratio = f64::from(to_hz) / f64::from(from_hz);
+    let cutoff = ratio.min(1.0) * 0.95;
+    let half = (32.0 / cutoff).ceil() as i64;
+    let n_out = (x.len() as f64 * ratio).floor() as usize;
+    (0..n_out)
+        .map(|j| {
+            let t = j as f64 / ratio;
+            let centre = t.floor() as i64;
+            let mut acc = 0.0f64;
+            for i in (centre - half + 1)..=(centre + half) {
+                if i < 0 || i as usize >= x.len() {
+                    continue;
+                }
+                let d = t - i as f64;
+                let w = d / half as f64;
+                if w.abs() >= 1.0 {
+                    continue;
+                }
+                let blackman = 0.42 + 0.5 * (std::f64::consts::PI * w).cos() + 0.08 * (2.0 * std::f64::consts::PI * w).cos();
+                let arg = std::f64::consts::PI * d * cutoff;
+                let sinc = if arg.abs() < 1e-9 { 1.0 } else { arg.sin() / arg };
+                acc += f64::from(x[i as usize]) * cutoff * sinc * blackman;
+            }
+            acc as f32
+        })
+        .collect()
+}
+
+/// An input device the host lists: its id (e.g. ALSA's PCM name) and its description.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InputDevice {
+    pub id: String,
+    pub name: String,
+}
+
+/// The input devices the default host lists.
+pub fn input_devices() -> Result<Vec<InputDevice>, SourceError> {
+    let host = cpal::default_host();
+    let devices = host.input_devices().map_err(|e| SourceError::NoDevice { name: None, reason: e.to_string() })?;
+    Ok(devices.map(|d| InputDevice { id: d.id().map(|i| i.to_string()).unwrap_or_default(), name: d.to_string() }).collect())
+}
+
+/// Live capture through `cpal`: 16 kHz, mono, 16-bit, handed over in 10 ms frames. The stream
+/// lives on its own thread (cpal streams are not `Send` on every host).
+pub struct Capture {
+    device: String,
+    rx: mpsc::Receiver<Result<Vec<i16>, String>>,
+    pending: Vec<i16>,
+    stop: Option<mpsc::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Capture {
+    /// Opens `name` (a device's id or description as [`input_devices`] lists them), or the default
+    /// input device.
+    pub fn open(name: Option<&str>) -> Result<Self, SourceError> {
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<String, SourceError>>();
+        let (tx, rx) = mpsc::channel();
+        let (stop_tx, stop_rx) = mpsc::channel::<()>();
+        let want = name.map(str::to_string);
+        let thread = std::thread::Builder::new()
+            .name("ati-capture".into())
+            .spawn(move || {
+                let stream = match start(want.as_deref(), tx) {
+                    Ok((device, s)) => {
+                        let _ = ready_tx.send(Ok(device));
+                        s
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return;
+                    }
+                };
+                let _ = stop_rx.recv();
+                drop(stream);
+            })
+            .map_err(|e| SourceError::NoDevice { name: name.map(str::to_string), reason: format!("cannot start the capture thread: {e}") })?;
+        let device = ready_rx
+            .recv()
+            .map_err(|_| SourceError::NoDevice { name: name.map(str::to_string), reason: "the capture thread ended".into() })??;
+        Ok(Self { device, rx, pending: Vec::new(), stop: Some(stop_tx), thread: Some(thread) })
+    }
+
+    pub fn device(&self) -> &str {
+        &self.device
+    }
+
+    /// The next 10 ms frame, waiting up to `timeout` for the device; `Ok(None)` on timeout.
+    pub fn next_frame(&mut self, timeout: Duration) -> Result<Option<[i16; FRAME]>, SourceError> {
+        let deadline = std::time::Instant::now() + timeout;
+        while self.pending.len() < FRAME {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            match self.rx.recv_timeout(left) {
+                Ok(Ok(chunk)) => self.pending.extend(chunk),
+                Ok(Err(reason)) => return Err(SourceError::Stream { device: self.device.clone(), reason }),
+                Err(mpsc::RecvTimeoutError::Timeout) => return Ok(None),
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    return Err(SourceError::Stream { device: self.device.clone(), reason: "the stream ended".into() });
+                }
+            }
+        }
+        let mut f = [0i16; FRAME];
+        f.copy_from_slice(&self.pending[..FRAME]);
+        self.pending.drain(..FRAME);
+        Ok(Some(f))
+    }
+}
+
+impl Drop for Capture {
+    fn drop(&mut self) {
+        self.stop.take();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn start(name: Option<&str>, tx: mpsc::Sender<Result<Vec<i16>, String>>) -> Result<(String, cpal::Stream), SourceError> {
+    let host = cpal::default_host();
+    let no = |reason: String| SourceError::NoDevice { name: name.map(str::to_string), reason };
+    let device = match name {
+        None => host.default_input_device().ok_or_else(|| no("the host has no default input device".into()))?,
+        Some(n) => host
+            .input_devices()
+            .map_err(|e| no(e.to_string()))?
+            .find(|d| d.to_string() == n || d.id().is_ok_and(|i| i.to_string() == n))
+            .ok_or_else(|| no("not among the host's input devices".into()))?,
+    };
+    let label = device.to_string();
+    // Probing the device's configurations is what fails on a machine without a sound card.
+    device.supported_input_configs().map_err(|e| no(format!("`{label}`: {e}")))?;
+    let config = cpal::StreamConfig { channels: 1, sample_rate: SAMPLE_RATE, buffer_size: cpal::BufferSize::Default };
+    let err_tx = tx.clone();
+    let stream = device
+        .build_input_stream(
+            config,
+            move |data: &[i16], _: &cpal::InputCallbackInfo| {
+                let _ = tx.send(Ok(data.to_vec()));
+            },
+            move |e: cpal::Error| {
+                let _ = err_tx.send(Err(e.to_string()));
+            },
+            Some(Duration::from_secs(2)),
+        )
+        .map_err(|e| SourceError::Config { device: label.clone(), reason: e.to_string() })?;
+    stream.play().map_err(|e| SourceError::Stream { device: label.clone(), reason: e.to_string() })?;
+    Ok((label, stream))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampling_keeps_a_tone_and_its_level() {
+        let x: Vec<f32> = (0..48_000).map(|i| 0.5 * (2.0 * std::f32::consts::PI * 1000.0 * i as f32 / 48_000.0).sin()).collect();
+        let y = resample(&x, 48_000, 16_000);
+        assert_eq!(y.len(), 16_000);
+        let r = crate::dsp::rms(&y[1000..15_000]);
+        assert!((r - 0.5 / 2f32.sqrt()).abs() < 0.01, "rms {r}");
+        // Above the new Nyquist: removed, not aliased.
+        let hi: Vec<f32> = (0..48_000).map(|i| 0.5 * (2.0 * std::f32::consts::PI * 11_000.0 * i as f32 / 48_000.0).sin()).collect();
+        assert!(crate::dsp::rms(&resample(&hi, 48_000, 16_000)[1000..15_000]) < 0.01);
+    }
+
+    #[test]
+    fn a_missing_wav_names_the_file() {
+        let e = load_wav(Path::new("/nonexistent/x.wav")).unwrap_err().to_string();
+        assert!(e.starts_with("cannot read WAV file /nonexistent/x.wav:"), "{e}");
+    }
+}
