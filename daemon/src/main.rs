@@ -105,6 +105,8 @@ enum BenchCmd {
     Laps(LapsArgs),
     /// IMU filters on real recordings: fixed gains vs the L2-tuned filter, against each device's reference.
     Imu(ImuArgs),
+    /// The smart cochlea (§6.1): keyword spotting through passive AGC, L1 and L1/L2 in noise.
+    Cochlea(CochleaArgs),
 }
 
 #[derive(Subcommand)]
@@ -136,6 +138,27 @@ struct ImuArgs {
     /// L2 learning passes over each recording before its infer pass.
     #[arg(long, default_value_t = 5)]
     passes: u32,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+#[derive(clap::Args)]
+struct CochleaArgs {
+    /// Output directory for table.md, table.csv, results.json and accuracy.png.
+    #[arg(long, default_value = "out/cochlea")]
+    out: PathBuf,
+    /// Keyword models (stems in models/kws), comma-separated.
+    #[arg(long, default_value = "tflite_micro_speech,keyword_spotting_mobilenetv2", value_delimiter = ',')]
+    models: Vec<String>,
+    /// L2 training sessions (4 utterances each).
+    #[arg(long, default_value_t = 750)]
+    train_sessions: usize,
+    /// Test sessions per strategy (4 utterances each).
+    #[arg(long, default_value_t = 60)]
+    test_sessions: usize,
+    /// A smoke run: one speed, 40 training and 10 test sessions.
+    #[arg(long)]
+    quick: bool,
     #[arg(long, default_value_t = 1)]
     seed: u64,
 }
@@ -280,6 +303,26 @@ fn run() -> Result<()> {
                 };
                 let run = atid::bench::imu::run(&opts)?;
                 println!("{} configurations on {} recordings; wrote {}/table.md and table.csv", run.rows.len(), run.learned.len(), a.out.display());
+                Ok(())
+            }
+            Cmd::Bench { which: BenchCmd::Cochlea(a) } => {
+                let opts = atid::bench::cochlea::CochleaOptions {
+                    out: a.out.clone(),
+                    models: asset_dir("models/kws"),
+                    data: asset_dir("data/audio"),
+                    model_stems: a.models,
+                    train_sessions: if a.quick { 40 } else { a.train_sessions },
+                    test_sessions: if a.quick { 10 } else { a.test_sessions },
+                    quick: a.quick,
+                    seed: a.seed,
+                };
+                let run = atid::bench::cochlea::run(&opts)?;
+                for m in &run.runs {
+                    for r in &m.rows {
+                        println!("{}: {:<12} accuracy {:5.1} %  SNR gain {:+.2} dB  clipped {}", m.model, r.strategy, r.accuracy, r.snr_gain_db, r.clipped_samples);
+                    }
+                }
+                println!("wrote {}/table.md, table.csv, results.json, accuracy.png in {:.1} s", a.out.display(), run.wall_s);
                 Ok(())
             }
             Cmd::Runs => {

@@ -193,3 +193,28 @@ fn bench_imu_replays_the_recordings_and_writes_the_tables() {
     let md = std::fs::read_to_string(dir.path().join("out/table.md")).unwrap();
     assert!(md.contains("What L2 chose per motion context"));
 }
+
+#[test]
+fn bench_cochlea_quick_synthesises_mixes_and_writes_the_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = atid(dir.path()).args(["bench", "cochlea", "--quick", "--out", "out"]).output().unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    let csv = std::fs::read_to_string(dir.path().join("out/table.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert!(lines[0].starts_with("model,strategy,episodes,accuracy,acc_level_-55"), "{}", lines[0]);
+    // Two models × three strategies, 10 test sessions of 4 utterances each.
+    assert_eq!(lines.len() - 1, 6, "{csv}");
+    for row in &lines[1..] {
+        let f: Vec<&str> = row.split(',').collect();
+        assert_eq!(f[2], "40", "{row}");
+        let acc: f64 = f[3].parse().unwrap();
+        assert!((0.0..=100.0).contains(&acc), "{row}");
+    }
+    let md = std::fs::read_to_string(dir.path().join("out/table.md")).unwrap();
+    assert!(md.contains("## tflite_micro_speech") && md.contains("## keyword_spotting_mobilenetv2") && md.contains("L2's table"));
+    let png = std::fs::read(dir.path().join("out/accuracy.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/results.json")).unwrap()).unwrap();
+    assert_eq!(json["runs"].as_array().unwrap().len(), 2);
+}

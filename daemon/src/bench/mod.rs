@@ -2,10 +2,12 @@
 //!
 //! - [`laps`]: the camera lap benchmark (§5: the 4 sensing × 3 inference matrix, the τ ablation,
 //!   alternating light).
+//! - [`cochlea`]: keyword spotting through passive AGC, L1 and L1/L2 in noise (§6.1).
 //! - [`imu`]: IMU filters vs reference orientation on real recordings, fixed gains vs L2.
 //! - [`report`]: tables (Markdown, CSV, JSON) and charts (PNG).
 //! - [`record`]: every lap into the SQLite store.
 
+pub mod cochlea;
 pub mod imu;
 pub mod laps;
 pub mod record;

@@ -23,7 +23,7 @@ fn write(path: &Path, text: &str) -> Result<(), BenchError> {
 }
 
 /// Registers the embedded font with plotters (once).
-fn fonts() -> Result<(), BenchError> {
+pub(crate) fn fonts() -> Result<(), BenchError> {
     static ONCE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     if *ONCE.get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_ok()) {
         Ok(())

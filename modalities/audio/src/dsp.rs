@@ -20,6 +20,12 @@ pub fn dbfs(amplitude: f32) -> f32 {
     if amplitude > 0.0 { (20.0 * amplitude.log10()).max(FLOOR_DBFS) } else { FLOOR_DBFS }
 }
 
+/// [`dbfs`] of an input level, which cannot exceed full scale.
+#[inline]
+fn input_dbfs(amplitude: f32) -> f32 {
+    dbfs(amplitude).min(0.0)
+}
+
 #[inline]
 pub fn db_to_gain(db: f32) -> f32 {
     10f32.powf(db / 20.0)
@@ -116,9 +122,9 @@ impl Levels {
     /// Updates with one input frame (before gain) and returns the readings.
     pub fn observe(&mut self, frame: &[f32]) -> LevelReadings {
         let dt = frame.len() as f32 / SAMPLE_RATE as f32;
-        let p = dbfs(peak(frame));
+        let p = input_dbfs(peak(frame));
         self.peak = p.max(self.peak - self.release_db_s * dt);
-        let r = dbfs(rms(frame));
+        let r = input_dbfs(rms(frame));
         let noise = match self.noise {
             None => r,
             Some(n) if r < n => r,
@@ -172,8 +178,8 @@ impl Channel {
 }
 
 impl NoiseSuppressor {
-    /// `shadows`: extra signals that get the mixture's gains.
-    pub fn new(level: usize, shadows: usize) -> Self {
+    /// A suppressor at `level`; shadow tracks are added as [`NoiseSuppressor::process`] meets them.
+    pub fn new(level: usize) -> Self {
         let n = 2 * FRAME;
         let mut planner = RealFftPlanner::<f32>::new();
         let fwd = planner.plan_fft_forward(n);
@@ -191,7 +197,7 @@ impl NoiseSuppressor {
             prev_clean: vec![0.0; bins],
             gains: vec![1.0; bins],
             frames: 0,
-            chans: (0..=shadows).map(|_| Channel::new()).collect(),
+            chans: vec![Channel::new()],
             scratch: vec![0.0; n],
             spec: vec![Complex32::default(); bins],
             fft_scratch,
@@ -209,8 +215,7 @@ impl NoiseSuppressor {
     }
 
     pub fn reset(&mut self) {
-        let shadows = self.chans.len() - 1;
-        *self = Self::new(self.level, shadows);
+        *self = Self::new(self.level);
     }
 
     fn analyse(&mut self, ch: usize, frame: &[f32]) {
@@ -236,8 +241,8 @@ impl NoiseSuppressor {
         let _ = self.inv.process_with_scratch(&mut self.spec, &mut self.scratch, &mut self.fft_scratch);
         let n = self.scratch.len() as f32;
         let c = &mut self.chans[ch];
-        for i in 0..FRAME {
-            out[i] = c.overlap[i] + self.scratch[i] * self.window[i] / n;
+        for (i, o) in out.iter_mut().enumerate().take(FRAME) {
+            *o = c.overlap[i] + self.scratch[i] * self.window[i] / n;
             c.overlap[i] = self.scratch[i + FRAME] * self.window[i + FRAME] / n;
         }
     }
@@ -253,7 +258,7 @@ impl NoiseSuppressor {
             *s = if first { p } else { 0.8 * *s + 0.2 * p };
             let n = &mut self.noise[b];
             // Minimum tracking: down at once, up by ~0.9 dB/s.
-            *n = if first { s.max(1e-12) } else if *s < *n { s.max(1e-12) } else { *n * 1.002 };
+            *n = if first || *s < *n { s.max(1e-12) } else { *n * 1.002 };
             if self.level == 0 {
                 self.gains[b] = 1.0;
                 continue;
@@ -273,7 +278,10 @@ impl NoiseSuppressor {
         self.analyse(0, frame);
         self.update_gains();
         self.synthesise(0, frame);
-        for (i, s) in shadows.iter_mut().enumerate().take(self.chans.len() - 1) {
+        while self.chans.len() < shadows.len() + 1 {
+            self.chans.push(Channel::new());
+        }
+        for (i, s) in shadows.iter_mut().enumerate() {
             self.analyse(i + 1, s);
             self.synthesise(i + 1, s);
         }
@@ -338,7 +346,7 @@ mod tests {
 
     #[test]
     fn level_zero_reconstructs_the_input_one_frame_late() {
-        let mut ns = NoiseSuppressor::new(0, 0);
+        let mut ns = NoiseSuppressor::new(0);
         let x = tone(0.3, 440.0, FRAME * 20, 0);
         let mut y = Vec::new();
         for f in x.chunks(FRAME) {
@@ -358,7 +366,7 @@ mod tests {
         // 200 ms bursts every 500 ms: non-stationary, like syllables.
         let speech: Vec<f32> = tone(0.1, 700.0, n, 0).into_iter().enumerate().map(|(i, v)| if i % 8000 < 3200 { v } else { 0.0 }).collect();
         let noise = lcg_noise(0.05, n, &mut seed);
-        let mut ns = NoiseSuppressor::new(3, 2);
+        let mut ns = NoiseSuppressor::new(3);
         let (mut s_out, mut n_out) = (Vec::new(), Vec::new());
         for k in 0..n / FRAME {
             let r = k * FRAME..(k + 1) * FRAME;

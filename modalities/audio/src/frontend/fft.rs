@@ -63,7 +63,7 @@ impl RealFft {
         let mut factors = Vec::new();
         let mut m = nc;
         while m > 1 {
-            let p = if m % 4 == 0 { 4 } else { 2 };
+            let p = if m.is_multiple_of(4) { 4 } else { 2 };
             m /= p;
             factors.push((p, m));
         }
