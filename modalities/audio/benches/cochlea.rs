@@ -1,1 +1,76 @@
-fn main() {}
+//! The cochlea's costs: one 10 ms frame through levels + L1 + gain + noise suppression (without
+//! and with two shadow tracks), the TFLM front end on 1 s of audio, one keyword inference per
+//! model, and a whole frame with the streaming spotter.
+
+use std::hint::black_box;
+use std::path::Path;
+
+use ati_audio::cochlea::{Cochlea, Strategy};
+use ati_audio::dsp::FRAME;
+use ati_audio::frontend::{Frontend, FrontendConfig};
+use ati_audio::kws::{Recogniser, Spotter};
+use ati_core::Reflex;
+use ati_core::devices::MIC;
+use criterion::{Criterion, criterion_group, criterion_main};
+
+fn wav(name: &str) -> Vec<i16> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/audio").join(name);
+    hound::WavReader::open(p).expect("wav").samples::<i16>().map(|s| s.expect("sample")).collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let yes = wav("tflm_yes_1000ms.wav");
+    let frames: Vec<Vec<f32>> = yes.chunks(FRAME).filter(|f| f.len() == FRAME).map(|f| f.iter().map(|&s| f32::from(s) / 32768.0).collect()).collect();
+    let reflex = Reflex::from_toml_str("mic.toml", MIC).expect("mic spec");
+    let l2 = ati_core::calibration::Strategy::Ucb1 { c: 0.2 };
+    for strategy in [Strategy::L1, Strategy::L1L2] {
+        let mut co = Cochlea::new("mic.toml", reflex.clone(), strategy, l2, 1).expect("cochlea");
+        co.begin_episode();
+        let mut k = 0;
+        let name = format!("frame_levels_{}_gain_ns", if strategy == Strategy::L1 { "l1" } else { "l1l2" });
+        c.bench_function(&name, |b| {
+            b.iter(|| {
+                k = (k + 1) % frames.len();
+                let mut f = frames[k].clone();
+                black_box(co.frame(black_box(&mut f), &mut []).expect("frame").gain_db)
+            })
+        });
+    }
+    let mut co = Cochlea::new("mic.toml", reflex.clone(), Strategy::L1, l2, 1).expect("cochlea");
+    let mut k = 0;
+    c.bench_function("frame_l1_gain_ns_two_shadows", |b| {
+        b.iter(|| {
+            k = (k + 1) % frames.len();
+            let (mut f, mut s, mut n) = (frames[k].clone(), frames[k].clone(), frames[k].clone());
+            black_box(co.frame(&mut f, &mut [&mut s, &mut n]).expect("frame").gain_db)
+        })
+    });
+    let mut fe = Frontend::new(&FrontendConfig::micro_speech()).expect("front end");
+    let mut out = Vec::with_capacity(49 * 40);
+    c.bench_function("frontend_1s_micro_speech", |b| {
+        b.iter(|| {
+            out.clear();
+            black_box(fe.features(black_box(&yes), &mut out))
+        })
+    });
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/kws");
+    for stem in ["tflite_micro_speech", "keyword_spotting_mobilenetv2"] {
+        let mut r = Recogniser::load_named(&models, stem).expect("model");
+        let n = r.frames() * r.summary.frontend.filterbank_n_channels;
+        let feats: Vec<i8> = (0..n).map(|i| ((i * 37) % 256) as i8).collect();
+        c.bench_function(&format!("kws_inference_{stem}"), |b| b.iter(|| black_box(r.classify(black_box(&feats)).expect("inference"))));
+    }
+    let r = Recogniser::load_named(&models, "keyword_spotting_mobilenetv2").expect("model");
+    let mut co = Cochlea::new("mic.toml", reflex, Strategy::L1, l2, 1).expect("cochlea").with_spotter(Spotter::new(r, 2).expect("spotter"));
+    let mut k = 0;
+    c.bench_function("frame_with_spotter_mobilenetv2_stride2", |b| {
+        b.iter(|| {
+            k = (k + 1) % frames.len();
+            let mut f = frames[k].clone();
+            black_box(co.frame(&mut f, &mut []).expect("frame").detections.len())
+        })
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
