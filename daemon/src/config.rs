@@ -68,7 +68,9 @@ pub struct EscalationConfig {
     /// Cost of one escalation on the uncertainty scale: escalate only if uncertainty > cost.
     pub cost: f64,
     /// Where `serve` escalates: "local" (the higher-capacity classifier in this process),
-    /// "grpc://HOST:PORT" (an Open Inference Protocol v2 server), or "" (nowhere).
+    /// "grpc://HOST:PORT" (an Open Inference Protocol v2 server), "openai+http://HOST:PORT/v1" (a
+    /// vision-language model behind an OpenAI-compatible chat-completions API; `model` is its
+    /// model name, `ATI_VLM_API_KEY` its key), or "" (nowhere).
     pub l4: String,
     /// The OIP model name.
     pub model: String,
@@ -236,8 +238,13 @@ impl Config {
             return Err(SpecError::new(file, "server.request_timeout_ms", "must be at least 1"));
         }
         let e = &c.escalation;
-        if !(e.l4.is_empty() || e.l4 == "local" || e.l4.starts_with("grpc://") || e.l4.starts_with("http://")) {
-            return Err(SpecError::new(file, "escalation.l4", format!("`{}`: expected \"local\", \"grpc://HOST:PORT\" or \"\"", e.l4)));
+        let openai = e.l4.strip_prefix("openai+").is_some_and(|b| b.starts_with("http://") || b.starts_with("https://"));
+        if !(e.l4.is_empty() || e.l4 == "local" || e.l4.starts_with("grpc://") || e.l4.starts_with("http://") || openai) {
+            return Err(SpecError::new(
+                file,
+                "escalation.l4",
+                format!("`{}`: expected \"local\", \"grpc://HOST:PORT\", \"openai+http(s)://HOST:PORT/v1\" or \"\"", e.l4),
+            ));
         }
         for (k, v) in [("rtt_ms", e.rtt_ms), ("l4_inference_ms", e.l4_inference_ms), ("deadline_ms", e.deadline_ms), ("cost", e.cost), ("ttl_ms", e.ttl_ms)] {
             if !(v.is_finite() && v >= 0.0) {
@@ -342,5 +349,13 @@ mod tests {
         assert_eq!(bad(r#"motion = "imu""#, r#"motion = "imu2""#).key, "modality[0].source.motion");
         let e = load_device("embedded:nope").unwrap_err();
         assert!(e.reason.contains("sim-camera"), "{e}");
+        assert_eq!(bad(r#"l4 = "local""#, r#"l4 = "openai+ftp://x""#).key, "escalation.l4");
+    }
+
+    #[test]
+    fn l4_may_be_a_vision_language_model() {
+        let src = DEFAULT.replacen(r#"l4 = "local""#, r#"l4 = "openai+http://127.0.0.1:8000/v1""#, 1);
+        let c = Config::parse("vlm.toml", &src, Path::new(".")).unwrap();
+        assert_eq!(c.escalation.l4, "openai+http://127.0.0.1:8000/v1");
     }
 }

@@ -91,6 +91,15 @@ fn l4_target(cfg: &Config) -> Result<Option<Arc<ati_l4::client::L4>>, ServeError
             info!(model = %dir.display(), "L4: local imagenet-l4 (test-time augmentation)");
             Ok(Some(Arc::new(L4::local(Arc::new(m)))))
         }
+        url if url.starts_with("openai+") => {
+            let base = &url["openai+".len()..];
+            let labels_path = crate::config::resolve_asset(std::path::Path::new("."), std::path::Path::new("models/efficientnet-lite0/imagenet_labels.txt"));
+            let labels = ati_l4::vlm::Labels::load(&labels_path).map_err(|x| err(x.to_string()))?;
+            let key = std::env::var("ATI_VLM_API_KEY").ok().filter(|k| !k.is_empty());
+            let c = ati_l4::vlm::VlmClient::new(base, &e.model, key, labels, BreakerConfig::default()).map_err(|x| err(x.to_string()))?;
+            info!(url = base, model = %e.model, "L4: vision-language model (OpenAI-compatible chat completions)");
+            Ok(Some(Arc::new(L4::Vlm(c))))
+        }
         url => {
             let c = L4Client::new(url, &e.model, BreakerConfig::default()).map_err(|x| err(x.to_string()))?;
             info!(url, model = %e.model, "L4: Open Inference Protocol v2");

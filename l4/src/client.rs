@@ -53,7 +53,7 @@ impl Default for BreakerConfig {
 }
 
 #[derive(Debug)]
-struct Breaker {
+pub(crate) struct Breaker {
     cfg: BreakerConfig,
     consecutive: u32,
     open_until: Option<Instant>,
@@ -61,18 +61,21 @@ struct Breaker {
 }
 
 impl Breaker {
-    fn check(&self, now: Instant) -> Result<(), L4Error> {
+    pub(crate) fn new(cfg: BreakerConfig) -> Self {
+        Self { cfg, consecutive: 0, open_until: None, backoff: cfg.backoff }
+    }
+    pub(crate) fn check(&self, now: Instant) -> Result<(), L4Error> {
         match self.open_until {
             Some(t) if now < t => Err(L4Error::CircuitOpen { failures: self.consecutive, remaining_ms: (t - now).as_millis() as u64 }),
             _ => Ok(()),
         }
     }
-    fn success(&mut self) {
+    pub(crate) fn success(&mut self) {
         self.consecutive = 0;
         self.open_until = None;
         self.backoff = self.cfg.backoff;
     }
-    fn failure(&mut self, now: Instant) {
+    pub(crate) fn failure(&mut self, now: Instant) {
         self.consecutive += 1;
         if self.consecutive >= self.cfg.failures {
             self.open_until = Some(now + self.backoff);
@@ -116,7 +119,7 @@ impl L4Client {
         Ok(Self {
             client,
             model: model.into(),
-            breaker: Mutex::new(Breaker { cfg: breaker, consecutive: 0, open_until: None, backoff: breaker.backoff }),
+            breaker: Mutex::new(Breaker::new(breaker)),
             stats: Mutex::new(ClientStats::default()),
         })
     }
@@ -228,10 +231,12 @@ pub fn parse_answer(r: &pb::ModelInferResponse) -> Result<Answer, L4Error> {
     Ok(Answer { label: label.unwrap_or_default(), class_id, confidence, latency: Duration::ZERO })
 }
 
-/// Where escalations go: a remote OIP v2 server, or a model in this process (the same model code
-/// `ati-l4` serves, called with the same protocol messages, so both paths parse answers alike).
+/// Where escalations go: a remote OIP v2 server, a vision-language model behind an
+/// OpenAI-compatible endpoint, or a model in this process (the same model code `ati-l4` serves,
+/// called with the same protocol messages, so both paths parse answers alike).
 pub enum L4 {
     Remote(L4Client),
+    Vlm(crate::vlm::VlmClient),
     Local { model: std::sync::Arc<dyn crate::server::Model>, stats: Mutex<ClientStats> },
 }
 
@@ -243,6 +248,7 @@ impl L4 {
     pub fn stats(&self) -> ClientStats {
         match self {
             L4::Remote(c) => c.stats(),
+            L4::Vlm(c) => c.stats(),
             L4::Local { stats, .. } => *stats.lock().unwrap_or_else(|p| p.into_inner()),
         }
     }
@@ -250,6 +256,7 @@ impl L4 {
     pub async fn classify(&self, width: usize, height: usize, rgb: Vec<u8>, deadline: Duration) -> Result<Answer, L4Error> {
         match self {
             L4::Remote(c) => c.classify(width, height, rgb, deadline).await,
+            L4::Vlm(c) => c.classify(width, height, rgb, deadline).await,
             L4::Local { model, stats } => {
                 let count = |f: &dyn Fn(&mut ClientStats)| f(&mut stats.lock().unwrap_or_else(|p| p.into_inner()));
                 count(&|s| s.calls += 1);

@@ -11,6 +11,8 @@
 //! - [`server`]: `ati-l4`'s service: models behind `GRPCInferenceService`, with a configurable
 //!   latency and loss profile for experiments; [`server::ImagenetL4`] hosts the higher-capacity
 //!   classifier (EfficientNet-Lite0 with test-time augmentation) as `imagenet-l4`.
+//! - [`vlm`]: L4 through a vision-language model behind an OpenAI-compatible chat-completions
+//!   endpoint (llama.cpp, vLLM, Ollama), prompted for `{label, confidence}` JSON.
 //!
 //! Model `imagenet-l4` takes **UINT8 `[N, H, W, 3]` RGB** (`image`) and returns `label` (BYTES
 //! `[N]`), `class_id` (INT64 `[N]`) and `confidence` (FP32 `[N]`).
@@ -19,3 +21,4 @@ pub mod client;
 pub mod escalate;
 pub mod server;
 pub mod tensor;
+pub mod vlm;
