@@ -197,6 +197,11 @@ struct LapsArgs {
     /// A smoke run: 2 scenes, 4 laps each, 12 training laps.
     #[arg(long)]
     quick: bool,
+    /// Network conditions for L4, e.g. `rtt=2000,jitter=500,loss=0.1,bw=10` (ms, probability,
+    /// Mbit/s): each escalation's round trip is drawn from them and lost or late answers are
+    /// dropped (default: the paper's fixed 2.22 s).
+    #[arg(long)]
+    net: Option<ati_core::network::NetworkProfile>,
 }
 
 #[derive(Subcommand)]
@@ -479,6 +484,7 @@ async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<(
         consolidation: camera.map(|m| m.consolidation).unwrap_or_default(),
         rule: cfg.router,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        network: a.net,
     };
     let run = laps::run(&opts).await?;
     let md = if light == laps::LightMode::Alternating {

@@ -218,3 +218,30 @@ fn bench_cochlea_quick_synthesises_mixes_and_writes_the_tables() {
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/results.json")).unwrap()).unwrap();
     assert_eq!(json["runs"].as_array().unwrap().len(), 2);
 }
+
+#[test]
+fn bench_laps_over_a_network_that_loses_everything_falls_back_to_l3() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = atid(dir.path()).args(["bench", "laps", "--quick", "--out", "out", "--net", "rtt=nine"]).output().unwrap();
+    assert!(!o.status.success());
+    assert!(text(&o).1.contains("network profile `rtt=nine`: `nine` is not a number"), "{}", text(&o).1);
+    let o = atid(dir.path()).args(["bench", "laps", "--quick", "--out", "out", "--net", "rtt=150,jitter=50,loss=1"]).output().unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    let csv = std::fs::read_to_string(dir.path().join("out/table.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 12);
+    for r in &rows {
+        let sensing = r[0];
+        let l3 = rows.iter().find(|x| x[0] == sensing && x[1] == "L3").unwrap();
+        match r[1] {
+            // Every answer lost: L4 alone decides nothing, L3-L4 is L3's own answer.
+            "L4" => assert_eq!(&r[2..5], &["0.0", "0.0", "0.0"], "{r:?}"),
+            "L3-L4" => assert_eq!(&r[2..5], &l3[2..5], "{r:?}"),
+            _ => {}
+        }
+    }
+    let md = std::fs::read_to_string(dir.path().join("out/table.md")).unwrap();
+    assert!(md.contains("L4 over a simulated network (rtt=150,jitter=50,loss=1,bw=0"), "{md}");
+    assert!(md.contains("| AE-L4 | 6.00 | 0.0 | 100.0 |"), "{md}");
+}

@@ -50,6 +50,8 @@ pub struct LapsOptions {
     pub consolidation: Consolidation,
     pub rule: LapRule,
     pub progress: bool,
+    /// Network conditions for L4 (none: the paper's fixed 2.22 s round trip).
+    pub network: Option<ati_core::network::NetworkProfile>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -148,7 +150,7 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
         })?,
     };
     let reflex = Reflex::from_toml_str("<embedded sim-camera.toml>", SIM_CAMERA)?;
-    let rig_cfg = RigConfig { seed: opts.seed, ..RigConfig::default() };
+    let rig_cfg = RigConfig { seed: opts.seed, network: opts.network, ..RigConfig::default() };
     let rig = Rig::new(rig_cfg, reflex);
 
     let store = Store::open(&opts.db).await?;
@@ -332,6 +334,8 @@ pub struct ConfigResult {
     pub l4_call_rate: f64,
     pub mean_decision_s: f64,
     pub deadline_miss_rate: f64,
+    /// L4 answers lost or late, % of the laps that called L4.
+    pub l4_drop_rate: f64,
     pub laps: usize,
 }
 
@@ -342,7 +346,7 @@ pub fn matrix(run: &LapsRun, rule: &LapRule) -> Vec<ConfigResult> {
     for sensing in Sensing::ALL {
         for inference in Inference::ALL {
             let mut per_scene = Vec::new();
-            let (mut calls, mut n, mut time, mut missed) = (0usize, 0usize, 0.0, 0usize);
+            let (mut calls, mut n, mut time, mut missed, mut dropped) = (0usize, 0usize, 0.0, 0usize, 0usize);
             for (si, scene) in run.scenes.iter().enumerate() {
                 let outcomes: Vec<Outcome> = run
                     .laps
@@ -358,6 +362,7 @@ pub fn matrix(run: &LapsRun, rule: &LapRule) -> Vec<ConfigResult> {
                 calls += outcomes.iter().filter(|o| o.l4_called).count();
                 time += outcomes.iter().map(|o| o.decision_s).sum::<f64>();
                 missed += outcomes.iter().filter(|o| o.deadline_missed).count();
+                dropped += outcomes.iter().filter(|o| o.l4_dropped).count();
                 n += outcomes.len();
             }
             if n == 0 {
@@ -371,6 +376,7 @@ pub fn matrix(run: &LapsRun, rule: &LapRule) -> Vec<ConfigResult> {
                 l4_call_rate: 100.0 * calls as f64 / n as f64,
                 mean_decision_s: time / n as f64,
                 deadline_miss_rate: 100.0 * missed as f64 / n as f64,
+                l4_drop_rate: if calls == 0 { 0.0 } else { 100.0 * dropped as f64 / calls as f64 },
                 laps: n,
             });
         }

@@ -85,11 +85,20 @@ pub fn write_matrix(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String,
         let rate = if c.inference == "L3" { "-".to_string() } else { format!("{:.1}", c.l4_call_rate) };
         let _ = writeln!(md, "| {method} | {}-{} | {} | {:.1} | {rate} |", c.sensing, c.inference, cells.join(" | "), c.total);
     }
-    let _ = writeln!(md, "\nBeyond accuracy (simulated time; L3 {} ms, L4 round trip {} ms; deadline = end of the next lap):\n", rig.cfg.l3_latency_s * 1e3, rig.cfg.l4_latency_s * 1e3);
-    let _ = writeln!(md, "| Config | mean time to decision (s) | deadline misses (%) |");
-    let _ = writeln!(md, "|---|---:|---:|");
+    let l4 = match &rig.cfg.network {
+        None => format!("L4 round trip {} ms", rig.cfg.l4_latency_s * 1e3),
+        Some(n) => format!(
+            "L4 over a simulated network ({n}: round trip log-normal, loss per request, the {}×{} capture's transfer at the bandwidth) plus {} ms of L4 inference; lost or late answers dropped",
+            rig.cfg.width * rig.cfg.l4_scale,
+            rig.cfg.height * rig.cfg.l4_scale,
+            rig.cfg.l4_inference_s * 1e3
+        ),
+    };
+    let _ = writeln!(md, "\nBeyond accuracy (simulated time; L3 {} ms, {l4}; deadline = end of the next lap):\n", rig.cfg.l3_latency_s * 1e3);
+    let _ = writeln!(md, "| Config | mean time to decision (s) | deadline misses (%) | L4 answers dropped (% of calls) |");
+    let _ = writeln!(md, "|---|---:|---:|---:|");
     for c in &configs {
-        let _ = writeln!(md, "| {}-{} | {:.2} | {:.1} |", c.sensing, c.inference, c.mean_decision_s, c.deadline_miss_rate);
+        let _ = writeln!(md, "| {}-{} | {:.2} | {:.1} | {:.1} |", c.sensing, c.inference, c.mean_decision_s, c.deadline_miss_rate, c.l4_drop_rate);
     }
     let utility: Vec<(&'static str, Option<f64>)> =
         Sensing::ALL.iter().map(|s| (s.name(), escalation_utility(run, rule, *s))).collect();

@@ -8,6 +8,7 @@
 
 use ati_core::calibration::Calibration;
 use ati_core::calibration::reward::{LapReward, Reward};
+use ati_core::rng::Rng;
 use ati_core::router::lap::{LapRoute, LapRule};
 use ati_core::{Envelope, Metric, QualityVector, Reflex, SensorControl, Setting};
 
@@ -77,6 +78,11 @@ pub struct RigConfig {
     /// Latencies accounted in simulated time (§4.4): local L3, and L4's round trip.
     pub l3_latency_s: f64,
     pub l4_latency_s: f64,
+    /// With a network profile, L4's round trip is drawn per lap instead: the network's time for
+    /// the full-resolution capture plus `l4_inference_s`; a lost or late answer is dropped and the
+    /// lap falls back to L3.
+    pub network: Option<ati_core::network::NetworkProfile>,
+    pub l4_inference_s: f64,
     pub reward_alpha: f64,
 }
 
@@ -91,6 +97,8 @@ impl Default for RigConfig {
             track: TrackConfig::default(),
             l3_latency_s: 0.032,
             l4_latency_s: 2.220,
+            network: None,
+            l4_inference_s: 0.220,
             reward_alpha: LapReward::PAPER_ALPHA,
         }
     }
@@ -177,6 +185,8 @@ pub struct Outcome {
     /// From the lap's start to the committed answer, simulated seconds.
     pub decision_s: f64,
     pub deadline_missed: bool,
+    /// L4 was called but its answer was lost or arrived after the deadline.
+    pub l4_dropped: bool,
 }
 
 /// Sensing state carried from lap to lap (AE keeps converging; L1 remembers its last setting).
@@ -434,6 +444,16 @@ impl Rig {
         Ok(LapRecord { scene: scene_idx, lap: lap_no, light: lap_light(&self.track, light, lap_no), sensing, frames: records, best, l4_best, l4_sharpest, l2: l2rec })
     }
 
+    /// L4's round trip for `lap`: the fixed one, or one drawn from the network profile
+    /// (`None`: lost). Deterministic per lap, and the same for every inference path of the lap.
+    pub fn l4_round_trip_s(&self, lap: &LapRecord) -> Option<f64> {
+        let Some(net) = &self.cfg.network else { return Some(self.cfg.l4_latency_s) };
+        let key = self.cfg.seed ^ (lap.scene as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ lap.lap.wrapping_mul(0xBF58_476D_1CE4_E5B9) ^ (lap.sensing as u64) << 56;
+        let mut rng = Rng::seed(key);
+        let bytes = self.cfg.width * self.cfg.l4_scale * self.cfg.height * self.cfg.l4_scale * 3;
+        net.sample(bytes, &mut rng).map(|d| d.as_secs_f64() + self.cfg.l4_inference_s)
+    }
+
     /// The outcome of `lap` for `inference` under `rule`.
     pub fn outcome(&self, scene: &Scene, lap: &LapRecord, inference: Inference, rule: &LapRule) -> Outcome {
         let lap_s = self.cfg.track.lap_s;
@@ -446,23 +466,34 @@ impl Rig {
             .map_or(lap_s, |f| f64::from(f.index) / self.cfg.track.fps)
             .min(lap_s)
             + self.cfg.l3_latency_s;
+        // With a network profile an answer that is lost, or would come after the deadline, is
+        // dropped: the lap is decided at the deadline without it.
+        let rtt = self.l4_round_trip_s(lap);
+        let l4_arrival = rtt.map(|r| lap_s + r).filter(|t| self.cfg.network.is_none() || *t <= deadline);
+        let dropped = l4_arrival.is_none();
         let (prediction, l4_called, decision_s) = match inference {
             Inference::L3 => match lap.best {
                 Some((_, p, _)) => (Some(p), false, l3_time),
                 None => (None, false, lap_s),
             },
-            Inference::L4 => (lap.l4_sharpest.map(|(_, p)| p), true, lap_s + self.cfg.l4_latency_s),
+            Inference::L4 => match l4_arrival {
+                Some(t) => (lap.l4_sharpest.map(|(_, p)| p), true, t),
+                None => (None, true, deadline),
+            },
             Inference::L3L4 => match lap.best {
                 None => (None, false, lap_s),
                 Some((_, p, var)) => match rule.route(f64::from(p.confidence), var) {
                     LapRoute::AcceptConfident | LapRoute::AcceptDegraded => (Some(p), false, l3_time),
-                    LapRoute::Escalate => {
-                        let merged = match lap.l4_best {
-                            Some(q) if q.confidence > p.confidence => q,
-                            _ => p,
-                        };
-                        (Some(merged), true, lap_s + self.cfg.l4_latency_s)
-                    }
+                    LapRoute::Escalate => match l4_arrival {
+                        Some(t) => {
+                            let merged = match lap.l4_best {
+                                Some(q) if q.confidence > p.confidence => q,
+                                _ => p,
+                            };
+                            (Some(merged), true, t)
+                        }
+                        None => (Some(p), true, deadline),
+                    },
                 },
             },
         };
@@ -472,6 +503,7 @@ impl Rig {
             l4_called,
             decision_s,
             deadline_missed: decision_s > deadline,
+            l4_dropped: l4_called && dropped,
         }
     }
 }

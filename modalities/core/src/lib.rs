@@ -22,6 +22,7 @@
 //! - [`router`]: the FPN's per-frame rule (§3.4) and lap rule (§4.4).
 //! - [`escalation`]: `escalate(payload, budget)`, advice with origin timestamps, stale answers dropped.
 //! - [`clock`]: the injected clock every loop reads, so runs replay deterministically.
+//! - [`network`]: network conditions (RTT distribution, loss, bandwidth) for escalation experiments.
 //!
 //! No async runtime, inference engine or database here: every layer is testable alone.
 
@@ -32,6 +33,7 @@ pub mod envelope;
 pub mod error;
 pub mod escalation;
 pub mod knob;
+pub mod network;
 pub mod qv;
 pub mod reflex;
 pub mod rng;
