@@ -4,7 +4,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use ati_camera::classifier::{Classifier, ModelError, classify_tta};
+use ati_camera::classifier::{Classifier, ModelError, classify_tta_batch};
 use ati_camera::photo::Frame;
 use ati_core::rng::Rng;
 use ati_proto::inference as pb;
@@ -20,6 +20,77 @@ pub trait Model: Send + Sync + 'static {
     fn name(&self) -> &str;
     fn metadata(&self) -> pb::ModelMetadataResponse;
     fn infer(&self, r: &pb::ModelInferRequest) -> Result<pb::ModelInferResponse, Status>;
+    /// Several requests at once (the server's batcher calls this); one answer per request, in
+    /// order. The default runs them one by one; a model that batches better overrides it.
+    fn infer_batch(&self, rs: &[pb::ModelInferRequest]) -> Vec<Result<pb::ModelInferResponse, Status>> {
+        rs.iter().map(|r| self.infer(r)).collect()
+    }
+}
+
+/// Cross-request batching: concurrent ModelInfer calls for one model are queued and run
+/// together — up to `max_batch` requests: those queued while the previous batch ran
+/// (`max_delay` zero), or those arriving within `max_delay` of the first.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Batching {
+    pub max_batch: usize,
+    pub max_delay: Duration,
+}
+
+impl Batching {
+    /// No batching: each request runs alone, at once.
+    pub const OFF: Batching = Batching { max_batch: 1, max_delay: Duration::ZERO };
+}
+
+type Job = (pb::ModelInferRequest, tokio::sync::oneshot::Sender<Result<pb::ModelInferResponse, Status>>);
+
+/// The queue in front of one model, drained by a batching task.
+struct Queue {
+    tx: tokio::sync::mpsc::Sender<Job>,
+}
+
+impl Queue {
+    fn start(model: Arc<dyn Model>, b: Batching, stats: Arc<Mutex<BatchStats>>) -> Self {
+        let (tx, mut rx) = tokio::sync::mpsc::channel::<Job>(1024);
+        tokio::spawn(async move {
+            while let Some(first) = rx.recv().await {
+                let mut jobs = vec![first];
+                let until = tokio::time::Instant::now() + b.max_delay;
+                while jobs.len() < b.max_batch {
+                    // With no delay, take what is already queued (requests that arrived while the
+                    // previous batch ran): a lone request never waits.
+                    let next = if b.max_delay.is_zero() { rx.try_recv().ok() } else { tokio::time::timeout_at(until, rx.recv()).await.ok().flatten() };
+                    match next {
+                        Some(j) => jobs.push(j),
+                        None => break,
+                    }
+                }
+                let (reqs, replies): (Vec<_>, Vec<_>) = jobs.into_iter().unzip();
+                {
+                    let mut s = stats.lock().unwrap_or_else(|p| p.into_inner());
+                    s.batches += 1;
+                    s.requests += reqs.len() as u64;
+                    s.largest = s.largest.max(reqs.len());
+                }
+                let m = model.clone();
+                let n = reqs.len();
+                let answers = tokio::task::spawn_blocking(move || m.infer_batch(&reqs))
+                    .await
+                    .unwrap_or_else(|e| (0..n).map(|_| Err(Status::internal(e.to_string()))).collect());
+                for (tx, a) in replies.into_iter().zip(answers) {
+                    let _ = tx.send(a);
+                }
+            }
+        });
+        Self { tx }
+    }
+}
+
+/// What the batchers did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BatchStats {
+    pub batches: u64,
+    pub requests: u64,
+    pub largest: usize,
 }
 
 /// Added latency and loss per ModelInfer.
@@ -36,11 +107,25 @@ pub struct Service {
     models: Vec<Arc<dyn Model>>,
     profile: Profile,
     rng: Mutex<Rng>,
+    queues: Vec<Queue>,
+    batch_stats: Arc<Mutex<BatchStats>>,
 }
 
 impl Service {
     pub fn new(models: Vec<Arc<dyn Model>>, profile: Profile, seed: u64) -> Self {
-        Self { models, profile, rng: Mutex::new(Rng::seed(seed)) }
+        Self { models, profile, rng: Mutex::new(Rng::seed(seed)), queues: Vec::new(), batch_stats: Arc::default() }
+    }
+
+    /// Batches concurrent requests per model (call inside a Tokio runtime: the batchers are tasks).
+    pub fn with_batching(mut self, b: Batching) -> Self {
+        if b.max_batch > 1 {
+            self.queues = self.models.iter().map(|m| Queue::start(m.clone(), b, self.batch_stats.clone())).collect();
+        }
+        self
+    }
+
+    pub fn batch_stats(&self) -> Arc<Mutex<BatchStats>> {
+        self.batch_stats.clone()
     }
 
     fn model(&self, name: &str) -> Result<&Arc<dyn Model>, Status> {
@@ -87,6 +172,11 @@ impl GrpcInferenceService for Service {
         }
         let req = r.into_inner();
         let m = self.model(&req.model_name)?.clone();
+        if let Some(q) = self.models.iter().position(|x| Arc::ptr_eq(x, &m)).and_then(|i| self.queues.get(i)) {
+            let (tx, rx) = tokio::sync::oneshot::channel();
+            q.tx.send((req, tx)).await.map_err(|_| Status::unavailable("the batcher stopped"))?;
+            return rx.await.map_err(|_| Status::internal("the batcher dropped the request"))?.map(Response::new);
+        }
         // Inference is CPU-bound: off the async workers.
         let resp = tokio::task::spawn_blocking(move || m.infer(&req)).await.map_err(|e| Status::internal(e.to_string()))??;
         Ok(Response::new(resp))
@@ -138,6 +228,29 @@ fn out(name: &str, datatype: &str, shape: &[i64]) -> InferOutputTensor {
     InferOutputTensor { name: name.into(), datatype: datatype.into(), shape: shape.to_vec(), ..Default::default() }
 }
 
+/// The frames of one `imagenet-l4` request (UINT8 `[N,H,W,3]` input `image`).
+fn frames_of(r: &pb::ModelInferRequest) -> Result<Vec<Frame>, Status> {
+    let (i, input) = r.inputs.iter().enumerate().find(|(_, t)| t.name == "image").ok_or_else(|| Status::invalid_argument("input `image` (UINT8 [N,H,W,3]) is missing"))?;
+    if input.datatype != "UINT8" {
+        return Err(Status::invalid_argument(format!("input `image`: datatype {} (expected UINT8)", input.datatype)));
+    }
+    let [n, h, w, c] = <[i64; 4]>::try_from(input.shape.as_slice()).map_err(|_| Status::invalid_argument(format!("input `image`: shape {:?} (expected [N,H,W,3])", input.shape)))?;
+    if c != 3 || n < 1 || h < 8 || w < 8 || h > 8192 || w > 8192 || n > 64 {
+        return Err(Status::invalid_argument(format!("input `image`: shape {:?} (expected [1..64, 8..8192, 8..8192, 3])", input.shape)));
+    }
+    let (n, h, w) = (n as usize, h as usize, w as usize);
+    let data: Vec<u8> = match (r.raw_input_contents.get(i), &input.contents) {
+        (Some(raw), _) => raw.clone(),
+        (None, Some(c)) => c.uint_contents.iter().map(|v| (*v).min(255) as u8).collect(),
+        _ => return Err(Status::invalid_argument("input `image` has no data")),
+    };
+    let per = h * w * 3;
+    if data.len() != n * per {
+        return Err(Status::invalid_argument(format!("input `image`: {} bytes, shape needs {}", data.len(), n * per)));
+    }
+    Ok(data.chunks_exact(per).map(|c| Frame { width: w, height: h, rgb: c.to_vec() }).collect())
+}
+
 impl Model for ImagenetL4 {
     fn name(&self) -> &str {
         Self::NAME
@@ -154,43 +267,43 @@ impl Model for ImagenetL4 {
     }
 
     fn infer(&self, r: &pb::ModelInferRequest) -> Result<pb::ModelInferResponse, Status> {
-        let (i, input) = r.inputs.iter().enumerate().find(|(_, t)| t.name == "image").ok_or_else(|| Status::invalid_argument("input `image` (UINT8 [N,H,W,3]) is missing"))?;
-        if input.datatype != "UINT8" {
-            return Err(Status::invalid_argument(format!("input `image`: datatype {} (expected UINT8)", input.datatype)));
-        }
-        let [n, h, w, c] = <[i64; 4]>::try_from(input.shape.as_slice()).map_err(|_| Status::invalid_argument(format!("input `image`: shape {:?} (expected [N,H,W,3])", input.shape)))?;
-        if c != 3 || n < 1 || h < 8 || w < 8 || h > 8192 || w > 8192 || n > 64 {
-            return Err(Status::invalid_argument(format!("input `image`: shape {:?} (expected [1..64, 8..8192, 8..8192, 3])", input.shape)));
-        }
-        let (n, h, w) = (n as usize, h as usize, w as usize);
-        let data: Vec<u8> = match (r.raw_input_contents.get(i), &input.contents) {
-            (Some(raw), _) => raw.clone(),
-            (None, Some(c)) => c.uint_contents.iter().map(|v| (*v).min(255) as u8).collect(),
-            _ => return Err(Status::invalid_argument("input `image` has no data")),
-        };
-        let per = h * w * 3;
-        if data.len() != n * per {
-            return Err(Status::invalid_argument(format!("input `image`: {} bytes, shape needs {}", data.len(), n * per)));
-        }
+        self.infer_batch(std::slice::from_ref(r)).pop().unwrap_or_else(|| Err(Status::internal("no answer")))
+    }
+
+    /// Every valid request's frames go through the network in one call; an invalid request gets
+    /// its own error and does not spoil the others.
+    fn infer_batch(&self, rs: &[pb::ModelInferRequest]) -> Vec<Result<pb::ModelInferResponse, Status>> {
+        let parsed: Vec<Result<Vec<Frame>, Status>> = rs.iter().map(frames_of).collect();
+        let frames: Vec<Frame> = parsed.iter().filter_map(|p| p.as_ref().ok()).flatten().cloned().collect();
         let mut clf = self.clf.lock().unwrap_or_else(|p| p.into_inner());
         let mut scratch = Vec::new();
-        let (mut labels, mut ids, mut confs) = (Vec::new(), Vec::new(), Vec::new());
-        for k in 0..n {
-            let frame = Frame { width: w, height: h, rgb: data[k * per..(k + 1) * per].to_vec() };
-            let p = classify_tta(&mut clf, &frame, &mut scratch).map_err(|e| Status::internal(e.to_string()))?;
-            labels.push(self.labels.get(p.class).cloned().unwrap_or_default());
-            ids.push(p.class as i64);
-            confs.push(p.confidence);
-        }
-        let refs: Vec<&[u8]> = labels.iter().map(|s| s.as_bytes()).collect();
-        let shape = [n as i64];
-        Ok(pb::ModelInferResponse {
-            model_name: Self::NAME.into(),
-            model_version: "1".into(),
-            id: r.id.clone(),
-            outputs: vec![out("label", "BYTES", &shape), out("class_id", "INT64", &shape), out("confidence", "FP32", &shape)],
-            raw_output_contents: vec![encode_bytes(&refs), i64_raw(&ids), f32_raw(&confs)],
-            ..Default::default()
-        })
+        let preds = match classify_tta_batch(&mut clf, &frames, &mut scratch) {
+            Ok(p) => p,
+            Err(e) => return rs.iter().map(|_| Err(Status::internal(e.to_string()))).collect(),
+        };
+        drop(clf);
+        let mut preds = preds.into_iter();
+        rs.iter()
+            .zip(parsed)
+            .map(|(r, p)| {
+                let n = p?.len();
+                let (mut labels, mut ids, mut confs) = (Vec::new(), Vec::new(), Vec::new());
+                for p in preds.by_ref().take(n) {
+                    labels.push(self.labels.get(p.class).cloned().unwrap_or_default());
+                    ids.push(p.class as i64);
+                    confs.push(p.confidence);
+                }
+                let refs: Vec<&[u8]> = labels.iter().map(|s| s.as_bytes()).collect();
+                let shape = [n as i64];
+                Ok(pb::ModelInferResponse {
+                    model_name: Self::NAME.into(),
+                    model_version: "1".into(),
+                    id: r.id.clone(),
+                    outputs: vec![out("label", "BYTES", &shape), out("class_id", "INT64", &shape), out("confidence", "FP32", &shape)],
+                    raw_output_contents: vec![encode_bytes(&refs), i64_raw(&ids), f32_raw(&confs)],
+                    ..Default::default()
+                })
+            })
+            .collect()
     }
 }

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use ati_l4::server::{ImagenetL4, Model, Profile, Service};
+use ati_l4::server::{Batching, ImagenetL4, Model, Profile, Service};
 use ati_proto::inference::grpc_inference_service_server::GrpcInferenceServiceServer;
 use clap::Parser;
 
@@ -34,6 +34,13 @@ struct Args {
     loss: f64,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Most concurrent requests run as one batch (1: no batching).
+    #[arg(long, default_value_t = 8)]
+    batch: usize,
+    /// How long a batch waits for more requests after its first, ms (0: it takes only those
+    /// already queued, so a lone request never waits).
+    #[arg(long, default_value_t = 0.0)]
+    batch_delay_ms: f64,
 }
 
 fn ms(v: f64, what: &str) -> Result<Duration> {
@@ -53,7 +60,8 @@ async fn main() -> Result<()> {
     let model = ImagenetL4::load(&dir, a.threads).with_context(|| format!("loading {}", dir.display()))?;
     let models: Vec<Arc<dyn Model>> = vec![Arc::new(model)];
     let profile = Profile { latency: ms(a.latency_ms, "latency-ms")?, jitter: ms(a.jitter_ms, "jitter-ms")?, loss: a.loss };
-    let svc = Service::new(models, profile, a.seed);
+    anyhow::ensure!(a.batch >= 1, "--batch must be at least 1");
+    let svc = Service::new(models, profile, a.seed).with_batching(Batching { max_batch: a.batch, max_delay: ms(a.batch_delay_ms, "batch-delay-ms")? });
     let listener = tokio::net::TcpListener::bind(a.grpc).await.with_context(|| format!("binding {}", a.grpc))?;
     let local = listener.local_addr()?;
     println!("ati-l4 listening grpc={local} model={}", ImagenetL4::NAME);

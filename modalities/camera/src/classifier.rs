@@ -267,19 +267,35 @@ pub fn tta_views(width: usize, height: usize) -> Vec<View> {
 
 /// The in-process L4: the same network on a full-resolution capture, averaged over TTA views.
 pub fn classify_tta(model: &mut Classifier, frame: &Frame, scratch: &mut Vec<f32>) -> Result<Prediction, ModelError> {
-    let views = tta_views(frame.width, frame.height);
+    let mut p = classify_tta_batch(model, std::slice::from_ref(frame), scratch)?;
+    p.pop().ok_or_else(|| ModelError::Inference("no prediction".into()))
+}
+
+/// [`classify_tta`] for several frames in one inference call (their views stacked in one batch).
+pub fn classify_tta_batch(model: &mut Classifier, frames: &[Frame], scratch: &mut Vec<f32>) -> Result<Vec<Prediction>, ModelError> {
     let one = 3 * INPUT * INPUT;
-    scratch.resize(views.len() * one, 0.0);
-    for (i, v) in views.iter().enumerate() {
-        preprocess(frame, *v, &mut scratch[i * one..(i + 1) * one]);
-    }
-    let probs = model.probabilities(scratch, views.len())?;
-    let c = model.classes();
-    let mut mean = vec![0.0f32; c];
-    for row in probs.chunks_exact(c) {
-        for (m, p) in mean.iter_mut().zip(row) {
-            *m += p / views.len() as f32;
+    let views: Vec<Vec<View>> = frames.iter().map(|f| tta_views(f.width, f.height)).collect();
+    let total: usize = views.iter().map(Vec::len).sum();
+    scratch.resize(total * one, 0.0);
+    let mut k = 0;
+    for (f, vs) in frames.iter().zip(&views) {
+        for v in vs {
+            preprocess(f, *v, &mut scratch[k * one..(k + 1) * one]);
+            k += 1;
         }
     }
-    Ok(top1(&mean))
+    let probs = model.probabilities(scratch, total)?;
+    let c = model.classes();
+    let mut rows = probs.chunks_exact(c);
+    let mut out = Vec::with_capacity(frames.len());
+    for vs in &views {
+        let mut mean = vec![0.0f32; c];
+        for row in rows.by_ref().take(vs.len()) {
+            for (m, p) in mean.iter_mut().zip(row) {
+                *m += p / vs.len() as f32;
+            }
+        }
+        out.push(top1(&mean));
+    }
+    Ok(out)
 }
