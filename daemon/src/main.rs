@@ -202,6 +202,14 @@ struct LapsArgs {
     /// dropped (default: the paper's fixed 2.22 s).
     #[arg(long)]
     net: Option<ati_core::network::NetworkProfile>,
+    /// Escalations go to this Open Inference Protocol v2 server (`grpc://HOST:PORT`, e.g.
+    /// `ati-l4`, Triton) instead of the in-process L4; time is still accounted by `--net` or the
+    /// fixed round trip.
+    #[arg(long)]
+    l4: Option<String>,
+    /// The remote L4's model name.
+    #[arg(long, default_value = "imagenet-l4")]
+    l4_model: String,
 }
 
 #[derive(Subcommand)]
@@ -485,6 +493,7 @@ async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<(
         rule: cfg.router,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
         network: a.net,
+        remote_l4: a.l4.map(|u| (u, a.l4_model)),
     };
     let run = laps::run(&opts).await?;
     let md = if light == laps::LightMode::Alternating {

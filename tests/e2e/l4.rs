@@ -88,3 +88,22 @@ fn the_daemons_client_works_against_mlserver() {
     let (ok, _, err) = probe(dir.path(), &url, "garbage", &orange.display().to_string());
     assert!(!ok && err.contains("L4 answer malformed") && err.contains("7.5 is not in [0, 1]"), "{err}");
 }
+
+#[test]
+fn bench_laps_escalates_to_a_remote_l4_server() {
+    let (_server, addr) = start_ati_l4();
+    let dir = tempfile::tempdir().unwrap();
+    let url = format!("grpc://{addr}");
+    let o = atid(dir.path()).args(["bench", "laps", "--quick", "--out", "out", "--l4", &url, "--net", "rtt=300,jitter=100"]).output().unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    let md = std::fs::read_to_string(dir.path().join("out/table.md")).unwrap();
+    let line = md.lines().find(|l| l.starts_with("L4 answers came from")).unwrap_or_else(|| panic!("{md}"));
+    assert!(line.contains(&format!("`{url}` (model `imagenet-l4`")) && line.contains(" 0 without an answer"), "{line}");
+    let answered: usize = line.split("): ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
+    // L4-only asks about every evaluated lap: 4 sensing strategies × 2 scenes × 4 laps.
+    assert!(answered >= 32, "{line}");
+    // The remote model is the in-process one: its answers earn L4 accuracy.
+    let csv = std::fs::read_to_string(dir.path().join("out/table.csv")).unwrap();
+    assert!(csv.lines().any(|l| l.contains(",L4,") && !l.contains(",L4,0.0,0.0,0.0,")), "{csv}");
+}

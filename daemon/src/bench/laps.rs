@@ -52,6 +52,60 @@ pub struct LapsOptions {
     pub progress: bool,
     /// Network conditions for L4 (none: the paper's fixed 2.22 s round trip).
     pub network: Option<ati_core::network::NetworkProfile>,
+    /// An OIP v2 server (URL, model) that answers escalations instead of the in-process L4.
+    pub remote_l4: Option<(String, String)>,
+}
+
+/// Escalations to an Open Inference Protocol v2 server, from the bench's (blocking) lap code: the
+/// client lives on its own runtime and each call is handed over to it.
+pub struct RemoteOip {
+    rt: Option<tokio::runtime::Runtime>,
+    client: std::sync::Arc<ati_l4::client::L4Client>,
+    deadline: std::time::Duration,
+    /// Wall-clock round trips of the answered calls, and the calls without an answer.
+    pub log: Mutex<(Vec<f64>, u64)>,
+}
+
+impl RemoteOip {
+    pub fn new(url: &str, model: &str, deadline: std::time::Duration) -> Result<Self, BenchError> {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().map_err(|e| BenchError::Io(e.to_string()))?;
+        let client = {
+            let _g = rt.enter();
+            ati_l4::client::L4Client::new(url, model, ati_l4::client::BreakerConfig::default()).map_err(|e| BenchError::Io(e.to_string()))?
+        };
+        Ok(Self { rt: Some(rt), client: std::sync::Arc::new(client), deadline, log: Mutex::new((Vec::new(), 0)) })
+    }
+}
+
+impl Drop for RemoteOip {
+    fn drop(&mut self) {
+        if let Some(rt) = self.rt.take() {
+            rt.shutdown_background();
+        }
+    }
+}
+
+impl ati_camera::experiment::RemoteL4 for RemoteOip {
+    fn classify(&self, frame: &ati_camera::photo::Frame) -> Result<Option<ati_camera::classifier::Prediction>, ModelError> {
+        let Some(rt) = &self.rt else { return Ok(None) };
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (c, d, f) = (self.client.clone(), self.deadline, frame.clone());
+        rt.spawn(async move {
+            let _ = tx.send(c.classify(f.width, f.height, f.rgb, d).await);
+        });
+        let answer = rx.recv().ok().and_then(Result::ok);
+        let mut log = self.log.lock().unwrap_or_else(|p| p.into_inner());
+        match answer.and_then(|a| a.class_id.and_then(|c| usize::try_from(c).ok()).map(|c| (c, a))) {
+            Some((class, a)) => {
+                log.0.push(a.latency.as_secs_f64());
+                Ok(Some(ati_camera::classifier::Prediction { class, confidence: a.confidence }))
+            }
+            None => {
+                log.1 += 1;
+                Ok(None)
+            }
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -95,6 +149,19 @@ pub struct LapsRun {
     pub laps: Vec<(String, LapRecord)>,
     pub run_id: i64,
     pub wall_s: f64,
+    /// With `--l4`: how the remote server answered.
+    pub remote_l4: Option<RemoteSummary>,
+}
+
+/// The remote L4's record over a run: answered calls and their wall-clock round trips.
+#[derive(Debug, Clone, Serialize)]
+pub struct RemoteSummary {
+    pub url: String,
+    pub model: String,
+    pub answered: usize,
+    pub failed: u64,
+    pub mean_ms: f64,
+    pub p95_ms: f64,
 }
 
 fn progress(n: u64, msg: &str, show: bool) -> ProgressBar {
@@ -151,7 +218,12 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
     };
     let reflex = Reflex::from_toml_str("<embedded sim-camera.toml>", SIM_CAMERA)?;
     let rig_cfg = RigConfig { seed: opts.seed, network: opts.network, ..RigConfig::default() };
-    let rig = Rig::new(rig_cfg, reflex);
+    let mut rig = Rig::new(rig_cfg, reflex);
+    let remote = match &opts.remote_l4 {
+        Some((url, model)) => Some(std::sync::Arc::new(RemoteOip::new(url, model, std::time::Duration::from_secs(30))?)),
+        None => None,
+    };
+    rig.remote = remote.clone().map(|r| r as std::sync::Arc<dyn ati_camera::experiment::RemoteL4>);
 
     let store = Store::open(&opts.db).await?;
     let config = serde_json::json!({
@@ -162,7 +234,14 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
     let run_id = store.begin_run("bench-laps", Some(opts.seed), &config.to_string()).await?;
 
     match simulate(opts, &store, run_id, started, rig, scenes, class_names, train_scene, pool, (&model, &labels), workers).await {
-        Ok(run) => {
+        Ok(mut run) => {
+            if let (Some(r), Some((url, model))) = (&remote, &opts.remote_l4) {
+                let (mut ms, failed) = r.log.lock().map(|l| (l.0.iter().map(|s| s * 1e3).collect::<Vec<f64>>(), l.1)).unwrap_or_default();
+                ms.sort_by(f64::total_cmp);
+                let mean_ms = if ms.is_empty() { 0.0 } else { ms.iter().sum::<f64>() / ms.len() as f64 };
+                let p95_ms = ms.get(((ms.len() as f64 * 0.95).ceil() as usize).saturating_sub(1)).copied().unwrap_or(0.0);
+                run.remote_l4 = Some(RemoteSummary { url: url.clone(), model: model.clone(), answered: ms.len(), failed, mean_ms, p95_ms });
+            }
             store.finish_run(run_id, "finished").await?;
             store.checkpoint().await?;
             Ok(run)
@@ -301,6 +380,7 @@ async fn simulate(
         laps,
         run_id,
         wall_s: started.elapsed().as_secs_f64(),
+        remote_l4: None,
     };
     super::record::record(store, &run, &opts.rule).await?;
     Ok(run)

@@ -95,6 +95,13 @@ pub fn write_matrix(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String,
         ),
     };
     let _ = writeln!(md, "\nBeyond accuracy (simulated time; L3 {} ms, {l4}; deadline = end of the next lap):\n", rig.cfg.l3_latency_s * 1e3);
+    if let Some(r) = &run.remote_l4 {
+        let _ = writeln!(
+            md,
+            "L4 answers came from `{}` (model `{}`, Open Inference Protocol v2): {} answered, {} without an answer; wall-clock round trip mean {:.1} ms, p95 {:.1} ms (time above is still the simulated one).\n",
+            r.url, r.model, r.answered, r.failed, r.mean_ms, r.p95_ms
+        );
+    }
     let _ = writeln!(md, "| Config | mean time to decision (s) | deadline misses (%) | L4 answers dropped (% of calls) |");
     let _ = writeln!(md, "|---|---:|---:|---:|");
     for c in &configs {

@@ -113,6 +113,14 @@ pub struct Rig {
     pub reflex: Reflex,
     pub hardware: Envelope,
     pub eis: Eis,
+    /// Where escalated frames are classified instead of the in-process L4 (an L4 server over the
+    /// network). Time is still accounted by the config (fixed round trip or network profile).
+    pub remote: Option<std::sync::Arc<dyn RemoteL4>>,
+}
+
+/// An L4 outside this process. `Ok(None)`: it gave no answer (down, late, malformed).
+pub trait RemoteL4: Send + Sync {
+    fn classify(&self, frame: &Frame) -> Result<Option<Prediction>, ModelError>;
 }
 
 impl Rig {
@@ -120,7 +128,7 @@ impl Rig {
         let model = SensorModel::PHONE;
         let track = Track::new(cfg.track, model, cfg.seed, cfg.width, cfg.height);
         let hardware = reflex.envelope().hardware_only();
-        Self { cfg, model, track, reflex, hardware, eis: Eis::default() }
+        Self { cfg, model, track, reflex, hardware, eis: Eis::default(), remote: None }
     }
 }
 
@@ -416,16 +424,19 @@ impl Rig {
         // L4: on the best frame if the lap rule could escalate it; on the sharpest for L4-only.
         let mut l4_best = None;
         let mut l4_sharpest = None;
-        let l4_on = |i: usize, scratch: &mut Scratch, clf: &mut Classifier| -> Result<Prediction, ModelError> {
+        let l4_on = |i: usize, scratch: &mut Scratch, clf: &mut Classifier| -> Result<Option<Prediction>, ModelError> {
             let f = &lap.frames[i];
             let capture = Capture { exposure_s: records[i].exposure_s, iso: records[i].iso };
             let seed = frame_seed(self.cfg.seed, scene_idx, lap_no, f.index) ^ 0x4c34;
             let (frame, _) = self.render(&lap, f, scene, sensing, capture, self.cfg.l4_scale, seed);
-            classifier::classify_tta(clf, &frame, &mut scratch.tta)
+            match &self.remote {
+                Some(r) => r.classify(&frame),
+                None => classifier::classify_tta(clf, &frame, &mut scratch.tta).map(Some),
+            }
         };
         if let Some((bi, bp, var)) = best {
             if f64::from(bp.confidence) <= opts.l4_if_conf_at_most && var >= opts.tau_valid {
-                l4_best = Some(l4_on(bi as usize, scratch, clf)?);
+                l4_best = l4_on(bi as usize, scratch, clf)?;
             }
         }
         if opts.l4_only && opts.infer {
@@ -435,10 +446,10 @@ impl Rig {
             });
             if let Some(i) = sharpest {
                 let p = match (best, l4_best) {
-                    (Some((bi, _, _)), Some(p)) if bi as usize == i => p,
+                    (Some((bi, _, _)), Some(p)) if bi as usize == i => Some(p),
                     _ => l4_on(i, scratch, clf)?,
                 };
-                l4_sharpest = Some((i as u32, p));
+                l4_sharpest = p.map(|p| (i as u32, p));
             }
         }
         Ok(LapRecord { scene: scene_idx, lap: lap_no, light: lap_light(&self.track, light, lap_no), sensing, frames: records, best, l4_best, l4_sharpest, l2: l2rec })
