@@ -29,7 +29,8 @@ pub fn speak(word: &str, voice: &str, speed: u32) -> Result<Vec<f32>, SynthError
         return Err(SynthError::Failed { tool: "espeak-ng", what, stderr: String::from_utf8_lossy(&espeak.stderr).trim().to_string() });
     }
     let mut sox = Command::new("sox")
-        .args(["-t", "wav", "-", "-t", "raw", "-r", "16000", "-c", "1", "-b", "16", "-e", "signed-integer", "--endian", "little", "-"])
+        // -R: sox dithers the 16-bit output with a fresh random seed unless asked to repeat.
+        .args(["-R", "-t", "wav", "-", "-t", "raw", "-r", "16000", "-c", "1", "-b", "16", "-e", "signed-integer", "--endian", "little", "-"])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

@@ -126,4 +126,5 @@ fn synthesis_names_what_failed() {
     assert_eq!(e, "`espeak-ng` failed for \"yes\" (zz9, 160 wpm): Error: The specified espeak-ng voice does not exist.");
     let yes = ati_audio::synth::speak("yes", "en-us", 160).expect("synthesised");
     assert!(yes.len() > 4000 && yes.len() < 32_000, "{} samples", yes.len());
+    assert_eq!(ati_audio::synth::speak("yes", "en-us", 160).expect("synthesised"), yes, "synthesis is repeatable");
 }
