@@ -37,6 +37,7 @@ fn camera(c: &mut Criterion) {
     let small = Frame { width: 224, height: 224, rgb: frame.rgb[..224 * 224 * 3].to_vec() };
     let mut scratch = Vec::new();
     g.bench_function("qv_224x224", |b| b.iter(|| black_box(quality(black_box(&small), cap, &model, &mut scratch))));
+    g.bench_function("qv_224x224_portable", |b| b.iter(|| black_box(ati_camera::quality::quality_portable(black_box(&small), cap, &model, &mut scratch))));
     g.bench_function("qv_320x240", |b| b.iter(|| black_box(quality(black_box(&frame), cap, &model, &mut scratch))));
     g.bench_function("render_320x240", |b| b.iter(|| black_box(model.render(layers.clone(), f.lux, cap, 9))));
     g.bench_function("scene_layers_320x240", |b| b.iter(|| black_box(track.layers(&lap, &f, &scenes[0].photo, 320, 240, 1.0))));

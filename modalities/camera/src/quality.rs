@@ -11,7 +11,31 @@ use crate::sensor::{Capture, SensorModel};
 pub const SHARPNESS_FULL_SCALE: f64 = 1000.0;
 
 /// Computes the QV of `frame`, taken with `capture`, reusing `scratch` for the grayscale buffer.
+/// On x86-64 CPUs with AVX2 the same code is compiled with AVX2 enabled (identical results: no
+/// float reassociation either way).
 pub fn quality(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut Vec<f32>) -> QualityVector {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { quality_avx2(frame, capture, model, scratch) };
+    }
+    quality_impl(frame, capture, model, scratch)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn quality_avx2(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut Vec<f32>) -> QualityVector {
+    quality_impl(frame, capture, model, scratch)
+}
+
+/// The portable QV (what [`quality`] runs without AVX2); public for the benchmark.
+#[doc(hidden)]
+pub fn quality_portable(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut Vec<f32>) -> QualityVector {
+    quality_impl(frame, capture, model, scratch)
+}
+
+#[inline(always)]
+fn quality_impl(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut Vec<f32>) -> QualityVector {
     let (w, h) = (frame.width, frame.height);
     let (dw, dh) = (w / 2, h / 2);
     scratch.clear();
@@ -77,4 +101,30 @@ pub fn quality(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &m
 /// `ln(1 + var) / ln(1 + SHARPNESS_FULL_SCALE)`, clamped to [0, 1].
 pub fn normalised_sharpness(var: f64) -> f64 {
     ((1.0 + var.max(0.0)).ln() / (1.0 + SHARPNESS_FULL_SCALE).ln()).clamp(0.0, 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_dispatched_and_the_portable_paths_agree_exactly() {
+        let (w, h) = (224, 224);
+        let mut x = 12345u32;
+        let rgb: Vec<u8> = (0..w * h * 3)
+            .map(|_| {
+                x = x.wrapping_mul(1_103_515_245).wrapping_add(12345);
+                (x >> 16) as u8
+            })
+            .collect();
+        let frame = Frame { width: w, height: h, rgb };
+        let cap = Capture { exposure_s: 1.0 / 60.0, iso: 200.0 };
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let fast = quality(&frame, cap, &SensorModel::PHONE, &mut a);
+        let portable = quality_portable(&frame, cap, &SensorModel::PHONE, &mut b);
+        for m in Metric::ALL {
+            assert_eq!(fast.get(*m).map(f64::to_bits), portable.get(*m).map(f64::to_bits), "{m:?}");
+        }
+        assert!(fast.get(Metric::SaturationRatio).is_some_and(|s| s > 0.0));
+    }
 }
