@@ -28,7 +28,8 @@ fn captures_a_recording_through_a_file_backed_alsa_device_and_spots_the_keyword(
     drop(f);
     let rc = format!(
         "pcm.filecap {{ type file slave.pcm \"null\" file \"/dev/null\" infile \"{}\" format \"raw\" }}\n\
-         pcm.testmic {{ type plug slave {{ pcm \"filecap\" format S16_LE rate 16000 channels 1 }} hint {{ show on description \"file-backed test microphone\" }} }}\n",
+         pcm.testmic {{ type plug slave {{ pcm \"filecap\" format S16_LE rate 16000 channels 1 }} hint {{ show on description \"file-backed test microphone\" }} }}\n\
+         pcm.!default {{ type hw card 99 }}\n",
         raw.display()
     );
     std::fs::write(dir.path().join(".asoundrc"), rc).expect("asoundrc");
@@ -39,6 +40,9 @@ fn captures_a_recording_through_a_file_backed_alsa_device_and_spots_the_keyword(
     let mic = devices.iter().find(|d| d.id.ends_with("testmic")).unwrap_or_else(|| panic!("devices: {devices:?}"));
     assert_eq!(mic.name, "file-backed test microphone");
 
+    // The default device is a sound card that does not exist (on any machine): a clear error.
+    let default = Capture::open(None).err().expect("refused");
+    assert!(default.to_string().starts_with("no usable audio input device"), "{default}");
     let missing = Capture::open(Some("no-such-microphone")).err().expect("refused");
     assert_eq!(missing.to_string(), "no usable audio input device named `no-such-microphone`: not among the host's input devices");
 
