@@ -210,9 +210,6 @@ impl NoiseSuppressor {
     pub fn set_level(&mut self, level: usize) {
         self.level = level.min(NS_LEVELS.len() - 1);
     }
-    pub fn levels() -> usize {
-        NS_LEVELS.len()
-    }
 
     pub fn reset(&mut self) {
         *self = Self::new(self.level);

@@ -284,9 +284,8 @@ impl Spotter {
             self.since += 1;
             if self.since >= self.stride && self.frames_seen >= self.recogniser.frames() as u64 / 2 {
                 self.since = 0;
-                let (a, b) = self.ring.as_slices();
-                let feats: Vec<i8> = a.iter().chain(b).copied().collect();
-                self.last = self.recogniser.classify(&feats)?;
+                // Rotates the ring in place (a few kB) rather than allocating a copy per inference.
+                self.last = self.recogniser.classify(self.ring.make_contiguous())?;
                 let t = self.frames_seen * self.step_ms();
                 if let Some(d) = self.detector.push(t, &self.last, &self.keywords) {
                     out.push(d);

@@ -73,13 +73,6 @@ impl RealFft {
         Some(Self { n, factors, twiddles, super_twiddles, packed: vec![Cpx::default(); nc], spectrum: vec![Cpx::default(); nc + 1] })
     }
 
-    pub fn len(&self) -> usize {
-        self.n
-    }
-    pub fn is_empty(&self) -> bool {
-        self.n == 0
-    }
-
     /// The spectrum of `input` (`n` samples): bins 0 … n/2.
     pub fn process(&mut self, input: &[i16]) -> &[Cpx] {
         let nc = self.n / 2;
