@@ -236,13 +236,25 @@ fn main() {
         let profile = ati_l4::server::Profile { latency: Duration::from_secs(5), ..Default::default() };
         let svc = ati_l4::server::Service::new(vec![std::sync::Arc::new(NullModel)], profile, 1);
         let l4_addr = rt.block_on(ati_l4::server::serve_on_loopback(svc)).expect("serve L4");
-        let (off50, off99, _) = loop_with_l4(dir.path(), "", l4_secs);
-        let (on50, on99, outcomes) = loop_with_l4(dir.path(), &format!("grpc://{l4_addr}"), l4_secs);
+        // Off and on alternate, so a drift in the machine's speed hits both alike.
+        let rounds = arg("--l4-rounds", 3.0).max(1.0) as usize;
+        let (mut off, mut on, mut outcomes) = (Vec::new(), Vec::new(), String::new());
+        for r in 0..rounds {
+            let a = loop_with_l4(dir.path(), "", l4_secs);
+            let b = loop_with_l4(dir.path(), &format!("grpc://{l4_addr}"), l4_secs);
+            println!("  round {}: no L4 p50 {:.2} ms p99 {:.2} ms; L4 after 5 s p50 {:.2} ms p99 {:.2} ms", r + 1, a.0 * 1e3, a.1 * 1e3, b.0 * 1e3, b.1 * 1e3);
+            off.push(a.1);
+            on.push(b.1);
+            outcomes = b.2;
+        }
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let (off99, on99) = (median(&mut off), median(&mut on));
         println!(
-            "Loop step (camera, wall clock, {l4_secs} s each): no L4 p50 {:.2} ms p99 {:.2} ms; L4 answering after 5 s p50 {:.2} ms p99 {:.2} ms: p99 change {:+.1} %",
-            off50 * 1e3,
+            "Loop step (camera, wall clock, {rounds} rounds of {l4_secs} s each, median p99): no L4 {:.2} ms; L4 answering after 5 s {:.2} ms: p99 change {:+.1} %",
             off99 * 1e3,
-            on50 * 1e3,
             on99 * 1e3,
             100.0 * (on99 / off99 - 1.0)
         );

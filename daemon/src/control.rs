@@ -466,7 +466,7 @@ impl Hub {
                 return Err(invalid("frame", format!("modality `{}` takes no frames", m.name)));
             };
             let frame = Frame { width: w, height: h, rgb: rgb.clone() };
-            let qv = quality(&frame, capture, &cam.rig.model, &mut Vec::new());
+            let qv = quality(&frame, capture, &cam.rig.model, &mut Default::default());
             out.qv = Some(qv);
             if let Some(clf) = cam.classifier.as_mut() {
                 let a = classify(clf, &frame, &mut Vec::new()).map_err(|e| ApiError::Internal(format!("L3: {e}")))?;

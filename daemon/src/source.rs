@@ -197,7 +197,7 @@ pub struct CameraSource {
     l3_every: u32,
     lap: Option<(usize, Lap)>,
     reward: LapReward,
-    gray: Vec<f32>,
+    gray: ati_camera::quality::QvScratch,
     input: Vec<f32>,
     /// Motion readings come from an IMU modality (through the [`MotionBus`]).
     pub motion_from_imu: bool,
@@ -239,7 +239,7 @@ impl CameraSource {
             l3_every: l3_every.max(1),
             lap: None,
             reward: LapReward::new(reward_alpha),
-            gray: Vec::new(),
+            gray: Default::default(),
             input: vec![0.0; 3 * INPUT * INPUT],
             motion_from_imu: false,
             rng: ati_core::rng::Rng::seed(seed ^ 0x1a3),

@@ -35,7 +35,7 @@ fn camera(c: &mut Criterion) {
 
     // QV on a 224×224 frame (the goal's size) and on the 320×240 frames the loop uses.
     let small = Frame { width: 224, height: 224, rgb: frame.rgb[..224 * 224 * 3].to_vec() };
-    let mut scratch = Vec::new();
+    let mut scratch = ati_camera::quality::QvScratch::default();
     g.bench_function("qv_224x224", |b| b.iter(|| black_box(quality(black_box(&small), cap, &model, &mut scratch))));
     g.bench_function("qv_224x224_portable", |b| b.iter(|| black_box(ati_camera::quality::quality_portable(black_box(&small), cap, &model, &mut scratch))));
     g.bench_function("qv_320x240", |b| b.iter(|| black_box(quality(black_box(&frame), cap, &model, &mut scratch))));

@@ -216,7 +216,7 @@ impl SensingState {
 pub struct Scratch {
     batch: Vec<f32>,
     tta: Vec<f32>,
-    gray: Vec<f32>,
+    gray: crate::quality::QvScratch,
 }
 
 /// Per-lap options.

@@ -112,7 +112,7 @@ fn shorter_exposures_are_darker_and_long_bright_ones_saturate() {
     let (a, b, c) = (mean(150.0, 1.0 / 30.0), mean(150.0, 1.0 / 120.0), mean(150.0, 1.0 / 1000.0));
     assert!(a > b && b > c, "{a} > {b} > {c}");
     let sat_frame = m.render(scene.to_vec(), 20_000.0, Capture { exposure_s: 0.25, iso: 400.0 }, 3);
-    let mut scratch = Vec::new();
+    let mut scratch = ati_camera::quality::QvScratch::default();
     let qv = quality(&sat_frame, Capture { exposure_s: 0.25, iso: 400.0 }, &m, &mut scratch);
     assert!(qv.get(Metric::SaturationRatio).unwrap() > 0.99, "{qv:?}");
     let ok = m.render(scene.to_vec(), 150.0, Capture { exposure_s: 1.0 / 60.0, iso: 324.0 }, 3);
@@ -139,7 +139,7 @@ fn laplacian_variance_drops_with_blur() {
     for (i, v) in img.data.iter_mut().enumerate() {
         *v = if (i / 3 / 4) % 2 == 0 { 0.7 } else { 0.1 };
     }
-    let mut scratch = Vec::new();
+    let mut scratch = ati_camera::quality::QvScratch::default();
     let mut var = |rate: f64| {
         let cap = Capture { exposure_s: 1.0 / 60.0, iso: 100.0 };
         let f = m.render(vec![Layer { image: img.clone(), alpha: None, motion_px_s: (rate, 0.0) }], 400.0, cap, 1);
