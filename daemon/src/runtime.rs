@@ -31,6 +31,8 @@ struct Episode {
     sum: [f64; MAX_SIGNALS],
     frames: u32,
     clamped_frames: u32,
+    /// Which arm each frame realised after L1.
+    realised: ati_core::calibration::RealisedTally,
 }
 
 /// What one frame did.
@@ -66,7 +68,7 @@ impl ModalityRuntime {
         let ctx_readings = self.last_mean.unwrap_or(*first);
         let context = self.l2.contexts.context(&ctx_readings);
         let choice = self.l2.bandit.select(context);
-        self.episode = Some(Episode { choice, started: at, sum: [0.0; MAX_SIGNALS], frames: 0, clamped_frames: 0 });
+        self.episode = Some(Episode { choice, started: at, sum: [0.0; MAX_SIGNALS], frames: 0, clamped_frames: 0, realised: Default::default() });
         choice
     }
 
@@ -89,6 +91,7 @@ impl ModalityRuntime {
         let ep = self.episode.as_mut()?;
         let arms = &self.l2.arms;
         let enforcement = self.reflex.decide(arms.knobs(), arms.offsets(ep.choice.arm), &readings, self.previous.as_ref());
+        ep.realised.add(self.l2.realised_arm(&self.reflex, &readings, self.previous.as_ref(), ep.choice.arm, &enforcement));
         for (s, v) in ep.sum.iter_mut().zip(readings.values()) {
             *s += v;
         }
@@ -108,7 +111,9 @@ impl ModalityRuntime {
         }
         if let Some(r) = reward {
             // A non-finite reward is refused by the bandit and simply not learned from.
-            let _ = self.l2.bandit.update(ep.choice.context, ep.choice.arm, r);
+            // Credited to the arm L1 let through most often in the episode.
+            let realised = ep.realised.mode().unwrap_or(ep.choice.arm);
+            let _ = self.l2.bandit.update_realised(ep.choice.context, ep.choice.arm, realised, r);
         }
         Some(LoggedDecision {
             at: ep.started,

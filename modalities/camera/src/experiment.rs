@@ -158,6 +158,8 @@ pub struct L2Record {
     pub propensity: f64,
     pub from_table: bool,
     pub reward: Option<f64>,
+    /// The arm L1 let through on most frames (`arm` unless the envelope clamped it into another).
+    pub realised: u16,
 }
 
 /// One lap under one sensing strategy.
@@ -329,7 +331,7 @@ impl Rig {
             let [lux, acc, gyro] = state.last_mean.unwrap_or([first.lux_reading, first.acc, first.gyro]);
             if let Ok(r) = env.readings_named(&[("lux", lux), ("acc", acc), ("gyro", gyro)]) {
                 let ch = l2.bandit.select(l2.contexts.context(&r));
-                l2rec = Some(L2Record { context: ch.context, arm: ch.arm, propensity: ch.propensity, from_table: ch.from_table, reward: None });
+                l2rec = Some(L2Record { context: ch.context, arm: ch.arm, propensity: ch.propensity, from_table: ch.from_table, reward: None, realised: ch.arm });
             }
         }
         let one = 3 * INPUT * INPUT;
@@ -340,6 +342,7 @@ impl Rig {
         };
         scratch.batch.resize(l3_frames.len() * one, 0.0);
         let mut records = Vec::with_capacity(lap.frames.len());
+        let mut realised = ati_core::calibration::RealisedTally::default();
         let mut sum = [0.0f64; 3];
         let mut slot = 0;
         for (i, f) in lap.frames.iter().enumerate() {
@@ -360,6 +363,9 @@ impl Rig {
                         _ => (&[], &[]),
                     };
                     let e = self.reflex.decide(knobs, offsets, &r, state.previous.as_ref());
+                    if let (Some(rec), Some(l2)) = (&l2rec, l2.as_deref()) {
+                        realised.add(l2.realised_arm(&self.reflex, &r, state.previous.as_ref(), rec.arm, &e));
+                    }
                     state.previous = Some(e.setting());
                     let c = e.was_clamped();
                     (e.enforced, c)
@@ -417,8 +423,10 @@ impl Rig {
                 }
             }
             rec.reward = r.finish();
+            rec.realised = realised.mode().unwrap_or(rec.arm);
             if let (true, Some(l2), Some(reward)) = (opts.learn, l2.as_deref_mut(), rec.reward) {
-                l2.bandit.update(rec.context, rec.arm, reward).map_err(|e| ModelError::Inference(e.to_string()))?;
+                // Credited to the arm L1 let through most often in the lap.
+                l2.bandit.update_realised(rec.context, rec.arm, rec.realised, reward).map_err(|e| ModelError::Inference(e.to_string()))?;
             }
         }
         // L4: on the best frame if the lap rule could escalate it; on the sharpest for L4-only.

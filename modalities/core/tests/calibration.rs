@@ -189,3 +189,68 @@ fn camera_l2_has_25_contexts_and_9_arms() {
     let edge = env.readings_named(&[("lux", 20.0), ("acc", 0.3), ("gyro", 0.0)]).unwrap();
     assert_eq!(l2.contexts.decompose(l2.contexts.context(&edge)), vec![1, 2]);
 }
+
+/// Arms that L1 turns into another arm's setting are the same action: in the dark the exposure
+/// sits on the T_safe floor, so exposure −1 is realised as exposure 0; with motion as well the
+/// exposure is also at the motion limit, so exposure +1 is too.
+#[test]
+fn arms_clamped_into_another_arm_are_realised_as_that_arm() {
+    let r = Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).unwrap();
+    let l2 = Calibration::from_reflex("sim-camera.toml", &r, Strategy::default(), 0).unwrap();
+    let arm = |iso: i8, exp: i8| l2.arms.arm_of(&[iso, exp]).unwrap();
+    let realised = |readings, a: u16| {
+        let e = r.decide(l2.arms.knobs(), l2.arms.offsets(a), &readings, None);
+        l2.realised_arm(&r, &readings, None, a, &e)
+    };
+    let env = r.envelope();
+    let dark = env.readings_named(&[("lux", 5.0), ("acc", 0.0), ("gyro", 0.0)]).unwrap();
+    assert_eq!(realised(dark, arm(0, -1)), l2.arms.zero());
+    assert_eq!(realised(dark, arm(1, -1)), arm(1, 0));
+    assert_eq!(realised(dark, arm(-1, 1)), arm(-1, 1));
+    let dark_shaky = env.readings_named(&[("lux", 12.0), ("acc", 2.0), ("gyro", 1.0)]).unwrap();
+    assert_eq!(realised(dark_shaky, arm(0, 1)), l2.arms.zero());
+    assert_eq!(realised(dark_shaky, arm(-1, 1)), arm(-1, 0));
+    assert_eq!(realised(dark_shaky, arm(1, 0)), arm(1, 0));
+    // In daylight nothing is at a bound, so every arm is itself.
+    let day = env.readings_named(&[("lux", 300.0), ("acc", 0.0), ("gyro", 0.0)]).unwrap();
+    for a in 0..l2.arms.len() as u16 {
+        assert_eq!(realised(day, a), a, "arm {:?}", l2.arms.offsets(a));
+    }
+}
+
+/// An arm that is always diverted into another is not explored again, and does not keep its
+/// context from consolidating; credited as the chosen arm, it would never separate from its twin.
+#[test]
+fn diverted_arms_are_skipped_and_do_not_block_consolidation() {
+    // 3 arms, zero arm 1; arm 2 is always realised as arm 1; arm 0 is worse.
+    let mu = [0.3, 0.7, 0.7];
+    let mut rng = Rng::seed(5);
+    let run = |realise: bool, rng: &mut Rng| {
+        let mut b = Bandit::new(1, 3, 1, Strategy::Ucb1 { c: 0.2 }, 3);
+        let mut chosen2 = 0;
+        for _ in 0..300 {
+            let ch = b.select(0);
+            let realised = if ch.arm == 2 { 1 } else { ch.arm };
+            chosen2 += u32::from(ch.arm == 2);
+            let reward = pull(rng, mu[usize::from(realised)]);
+            if realise {
+                b.update_realised(0, ch.arm, realised, reward).unwrap();
+            } else {
+                b.update(0, ch.arm, reward).unwrap();
+            }
+        }
+        (b, chosen2)
+    };
+    let (mut b, chosen2) = run(true, &mut rng);
+    assert_eq!(chosen2, 1, "the diverted arm was explored again");
+    assert!(!b.feasible(0, 2) && b.feasible(0, 0) && b.feasible(0, 1));
+    assert_eq!(b.diverted(0), &[0, 0, 1]);
+    assert_eq!(b.consolidate(&Consolidation::default(), Timestamp(1)), 1);
+    assert_eq!(b.table().get(0).map(|e| e.arm), Some(1));
+    // The same evidence credited to the chosen arms: arms 1 and 2 are twins, nothing consolidates.
+    let (mut naive, _) = run(false, &mut rng);
+    assert_eq!(naive.consolidate(&Consolidation::default(), Timestamp(1)), 0);
+    // A NaN reward is refused and counts nothing.
+    assert!(b.update_realised(0, 0, 1, f64::NAN).is_err());
+    assert_eq!(b.diverted(0), &[0, 0, 1]);
+}

@@ -81,6 +81,14 @@ impl Arms {
         let a = usize::from(a.min(self.len - 1));
         &self.deltas[a * n..(a + 1) * n]
     }
+    /// The arm with exactly these offsets (one per knob), if there is one.
+    pub fn arm_of(&self, offsets: &[i8]) -> Option<u16> {
+        let n = self.knobs.len();
+        if offsets.len() != n {
+            return None;
+        }
+        self.deltas.chunks_exact(n).position(|d| d == offsets).map(|a| a as u16)
+    }
     /// The arm that leaves L1's baseline unchanged.
     pub fn zero(&self) -> u16 {
         self.zero

@@ -37,9 +37,9 @@ pub enum Mode {
 }
 
 /// When a context's best arm becomes a table entry. A context `c` consolidates to
-/// `a* = argmax mean` when every arm has been tried, `a*` has at least `min_pulls` pulls, and its
-/// lower confidence bound `mean − z·sd/√n` is at least every other arm's upper bound
-/// `mean + z·sd/√n` (sd = the sample sd floored at `sd_floor`; 0.5, the largest possible for
+/// `a* = argmax mean` when every feasible arm (see [`Bandit::feasible`]) has been tried, `a*` has
+/// at least `min_pulls` pulls, and its lower confidence bound `mean − z·sd/√n` is at least every
+/// other feasible arm's upper bound `mean + z·sd/√n` (sd = the sample sd floored at `sd_floor`; 0.5, the largest possible for
 /// rewards in [0, 1], while an arm has fewer than 2 pulls). The rule is re-run on every call, so a
 /// table entry follows new evidence.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -108,6 +108,10 @@ pub struct Bandit {
     strategy: Strategy,
     mode: Mode,
     stats: Vec<ArmStats>,
+    /// Per context and arm: how often the arm was chosen but L1 made it another arm's setting
+    /// ([`Bandit::update_realised`]). An arm diverted more often than realised is infeasible
+    /// there: it is not explored and does not block consolidation.
+    diverted: Vec<u32>,
     /// Per context, kept current by `update`: total pulls and the greedy arm.
     totals: Vec<u32>,
     greedy: Vec<u16>,
@@ -139,6 +143,7 @@ impl Bandit {
             strategy,
             mode: Mode::Learn,
             stats: vec![ArmStats::default(); usize::from(contexts) * usize::from(arms)],
+            diverted: vec![0; usize::from(contexts) * usize::from(arms)],
             totals: vec![0; usize::from(contexts)],
             greedy: vec![zero_arm.min(arms - 1); usize::from(contexts)],
             epsilon: vec![epsilon_after(&strategy, 0); usize::from(contexts)],
@@ -173,6 +178,7 @@ impl Bandit {
     }
     pub fn reset(&mut self) {
         self.stats.iter_mut().for_each(|s| *s = ArmStats::default());
+        self.diverted.iter_mut().for_each(|d| *d = 0);
         self.totals.iter_mut().for_each(|t| *t = 0);
         let z = self.zero_arm;
         self.greedy.iter_mut().for_each(|g| *g = z);
@@ -185,6 +191,17 @@ impl Bandit {
         let a = usize::from(self.arms);
         let c = usize::from(c.min(self.contexts - 1));
         &self.stats[c * a..(c + 1) * a]
+    }
+    /// Per arm of context `c`: how often it was chosen but realised as another arm.
+    pub fn diverted(&self, c: u16) -> &[u32] {
+        let a = usize::from(self.arms);
+        let c = usize::from(c.min(self.contexts - 1));
+        &self.diverted[c * a..(c + 1) * a]
+    }
+    /// False once arm `arm` of context `c` has been diverted more often than realised.
+    #[inline]
+    pub fn feasible(&self, c: u16, arm: u16) -> bool {
+        self.index(c, arm).is_ok_and(|i| self.diverted[i] <= self.stats[i].pulls)
     }
     /// Restores statistics (from the store).
     pub fn set_stats(&mut self, c: u16, arm: u16, s: ArmStats) -> Result<(), UpdateError> {
@@ -201,7 +218,7 @@ impl Bandit {
         let mut best = self.zero_arm;
         let mut best_v = f64::NEG_INFINITY;
         for (a, s) in st.iter().enumerate() {
-            if s.pulls > 0 && s.mean() > best_v {
+            if s.pulls > 0 && s.mean() > best_v && self.feasible(c, a as u16) {
                 best_v = s.mean();
                 best = a as u16;
             }
@@ -221,7 +238,8 @@ impl Bandit {
         Ok(usize::from(c) * usize::from(self.arms) + usize::from(arm))
     }
 
-    /// The arm with the highest mean among tried arms (lowest index on ties; the zero arm if none).
+    /// The arm with the highest mean among tried feasible arms (lowest index on ties; the zero arm
+    /// if none).
     #[inline]
     pub fn greedy(&self, c: u16) -> u16 {
         self.greedy[usize::from(c.min(self.contexts - 1))]
@@ -237,26 +255,29 @@ impl Bandit {
                 None => Choice { context: c, arm: self.zero_arm, propensity: 1.0, from_table: false },
             };
         }
-        let k = u32::from(self.arms);
         match self.strategy {
             Strategy::EpsilonGreedy { .. } => {
                 let eps = self.epsilon[usize::from(c)];
                 let greedy = self.greedy(c);
-                let arm = if self.rng.f64() < eps { self.rng.below(k) as u16 } else { greedy };
-                let uniform = eps / f64::from(k);
+                // Exploration is uniform over the feasible arms (the zero arm always is).
+                let feasible: Vec<u16> = (0..self.arms).filter(|&a| self.feasible(c, a)).collect();
+                let nf = feasible.len().max(1) as u32;
+                let arm = if self.rng.f64() < eps { feasible.get(self.rng.below(nf) as usize).copied().unwrap_or(greedy) } else { greedy };
+                let uniform = eps / f64::from(nf);
                 let propensity = if arm == greedy { 1.0 - eps + uniform } else { uniform };
                 Choice { context: c, arm, propensity, from_table: false }
             }
             Strategy::Ucb1 { c: coef } => {
                 let st = self.stats(c);
-                let arm = match st.iter().position(|s| s.pulls == 0) {
+                let ok = |a: usize| self.feasible(c, a as u16);
+                let arm = match st.iter().enumerate().position(|(a, s)| s.pulls == 0 && ok(a)) {
                     Some(a) => a as u16,
                     None => {
                         let total: f64 = st.iter().map(|s| f64::from(s.pulls)).sum();
                         let ln = total.ln();
-                        let mut best = 0u16;
+                        let mut best = self.zero_arm;
                         let mut best_v = f64::NEG_INFINITY;
-                        for (a, s) in st.iter().enumerate() {
+                        for (a, s) in st.iter().enumerate().filter(|&(a, s)| s.pulls > 0 && ok(a)) {
                             let v = s.mean() + coef * (2.0 * ln / f64::from(s.pulls)).sqrt();
                             if v > best_v {
                                 best_v = v;
@@ -286,9 +307,12 @@ impl Bandit {
     fn thompson_draw(&mut self, c: u16, prior_mean: f64, prior_sd: f64) -> u16 {
         let a = usize::from(self.arms);
         let base = usize::from(c) * a;
-        let mut best = 0u16;
+        let mut best = self.zero_arm;
         let mut best_v = f64::NEG_INFINITY;
         for i in 0..a {
+            if !self.feasible(c, i as u16) {
+                continue;
+            }
             let s = self.stats[base + i];
             let (m, sd) = if s.pulls == 0 {
                 (prior_mean, prior_sd)
@@ -320,6 +344,20 @@ impl Bandit {
         Ok(())
     }
 
+    /// Learns from one reward for the arm L1 actually `realised` after L2 chose `chosen` (see
+    /// `Calibration::realised_arm`): the reward is `realised`'s, and `chosen` counts as diverted.
+    pub fn update_realised(&mut self, c: u16, chosen: u16, realised: u16, reward: f64) -> Result<(), UpdateError> {
+        if !reward.is_finite() {
+            return Err(UpdateError::Reward(reward));
+        }
+        let i = self.index(c, chosen)?;
+        self.index(c, realised)?;
+        if chosen != realised {
+            self.diverted[i] += 1;
+        }
+        self.update(c, realised, reward)
+    }
+
     /// Applies the consolidation rule to every context; returns how many entries it holds after.
     pub fn consolidate(&mut self, rule: &Consolidation, now: Timestamp) -> usize {
         for c in 0..self.contexts {
@@ -334,11 +372,15 @@ impl Bandit {
     /// The entry context `c` would consolidate to now, if the evidence is strong enough.
     pub fn consolidation_candidate(&self, c: u16, rule: &Consolidation) -> Option<TableEntry> {
         let st = self.stats(c);
-        if st.iter().any(|s| s.pulls == 0) {
+        let ok = |a: usize| self.feasible(c, a as u16);
+        if st.iter().enumerate().any(|(a, s)| s.pulls == 0 && ok(a)) {
             return None;
         }
         let best = self.greedy(c);
         let b = st[usize::from(best)];
+        if b.pulls == 0 {
+            return None;
+        }
         if b.pulls < rule.min_pulls {
             return None;
         }
@@ -348,7 +390,7 @@ impl Bandit {
         };
         let lcb = b.mean() - radius(&b);
         let beats_all =
-            st.iter().enumerate().all(|(a, s)| a == usize::from(best) || lcb >= s.mean() + radius(s));
+            st.iter().enumerate().all(|(a, s)| a == usize::from(best) || !ok(a) || lcb >= s.mean() + radius(s));
         beats_all.then(|| TableEntry {
             arm: best,
             value: b.mean(),

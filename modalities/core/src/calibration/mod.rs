@@ -54,6 +54,25 @@ impl Calibration {
         Ok(Self { contexts, arms, bandit })
     }
 
+    /// The arm that describes what L1 applied (`enforcement`) when L2 chose `chosen`: the offsets,
+    /// on L2's knobs, between that setting and the zero arm's enforced setting for the same
+    /// readings. That is `chosen` unless L1's envelope made it another arm's setting (at the ISO
+    /// cap, ISO +1 is the zero arm), or when no arm has those offsets.
+    pub fn realised_arm(&self, reflex: &Reflex, r: &Readings, previous: Option<&Setting>, chosen: u16, enforcement: &Enforcement) -> u16 {
+        let zero = self.arms.zero();
+        if chosen == zero {
+            return zero;
+        }
+        let z = reflex.decide(self.arms.knobs(), self.arms.offsets(zero), r, previous).setting();
+        let a = enforcement.setting();
+        let mut off = [0i8; crate::knob::MAX_KNOBS];
+        for (o, &k) in off.iter_mut().zip(self.arms.knobs()) {
+            let (ai, zi) = (a.indices().get(k).copied().unwrap_or(0), z.indices().get(k).copied().unwrap_or(0));
+            *o = (i32::from(ai) - i32::from(zi)).clamp(-128, 127) as i8;
+        }
+        self.arms.arm_of(&off[..self.arms.knobs().len()]).unwrap_or(chosen)
+    }
+
     /// Context → L2 choice → L1 baseline + offsets → L1 enforcement.
     #[inline]
     pub fn decide(&mut self, reflex: &Reflex, r: &Readings, previous: Option<&Setting>) -> Decision {
@@ -61,5 +80,35 @@ impl Calibration {
         let choice = self.bandit.select(context);
         let enforcement = reflex.decide(self.arms.knobs(), self.arms.offsets(choice.arm), r, previous);
         Decision { choice, enforcement }
+    }
+}
+
+/// Counts, over one episode, which arm each frame realised ([`Calibration::realised_arm`]); the
+/// episode's reward belongs to the most frequent one.
+#[derive(Debug, Clone, Default)]
+pub struct RealisedTally {
+    counts: Vec<u32>,
+}
+
+impl RealisedTally {
+    pub fn add(&mut self, arm: u16) {
+        let a = usize::from(arm);
+        if self.counts.len() <= a {
+            self.counts.resize(a + 1, 0);
+        }
+        self.counts[a] += 1;
+    }
+    /// The most frequent arm (the lowest on ties); `None` before any frame.
+    pub fn mode(&self) -> Option<u16> {
+        let (mut best, mut n) = (None, 0);
+        for (a, &c) in self.counts.iter().enumerate() {
+            if c > n {
+                (best, n) = (Some(a as u16), c);
+            }
+        }
+        best
+    }
+    pub fn clear(&mut self) {
+        self.counts.clear();
     }
 }
