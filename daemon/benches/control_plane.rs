@@ -4,8 +4,11 @@
 //!    request's scheduled send time, so queueing counts), and closed-loop throughput.
 //! 2. The loop's slowdown with Rerun logging on vs off (simulated time, wall time per run).
 //! 3. `atid serve`'s resident memory with the L3 model loaded.
+//! 4. The camera loop's step p99 without L4 and with an OIP v2 L4 that answers after 5 s, in
+//!    alternating rounds (`--l4-seconds` each, `--l4-rounds`; median and lowest p99 per config).
 //!
-//! `cargo bench -p atid --bench control_plane [-- --rate 5000 --seconds 5]`. Prints a table.
+//! `cargo bench -p atid --bench control_plane [-- --rate 5000 --seconds 5 --l4-seconds 30
+//! --l4-rounds 3 --loop-seconds 60]` (0 skips a part). Prints a table.
 
 use std::io::BufRead;
 use std::process::{Child, Command, Stdio};
@@ -251,6 +254,8 @@ fn main() {
             v.sort_by(f64::total_cmp);
             v[v.len() / 2]
         };
+        let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+        let (off_min, on_min) = (min(&off), min(&on));
         let (off99, on99) = (median(&mut off), median(&mut on));
         println!(
             "Loop step (camera, wall clock, {rounds} rounds of {l4_secs} s each, median p99): no L4 {:.2} ms; L4 answering after 5 s {:.2} ms: p99 change {:+.1} %",
@@ -258,6 +263,8 @@ fn main() {
             on99 * 1e3,
             100.0 * (on99 / off99 - 1.0)
         );
+        // The least-disturbed round of each: host noise only ever adds latency.
+        println!("  lowest p99 of the rounds: no L4 {:.2} ms; L4 {:.2} ms: change {:+.1} %", off_min * 1e3, on_min * 1e3, 100.0 * (on_min / off_min - 1.0));
         println!("  L4 outcomes: {outcomes}");
     }
     let sim_s = arg("--loop-seconds", 60.0) as u32;

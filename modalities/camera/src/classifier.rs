@@ -201,6 +201,15 @@ impl Taps {
 /// Writes view `v` of `frame` as one CHW input (3 × 224 × 224) into `out`, resampled with a
 /// triangle filter (antialiased when downscaling, like PIL's bilinear resize).
 pub fn preprocess(frame: &Frame, v: View, out: &mut [f32]) {
+    // The intermediate rows (≈ 0.6 MB for a 240-row view) are kept per thread: allocating them per
+    // call costs a fresh mapping and its page faults every frame.
+    thread_local! {
+        static ROWS: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    ROWS.with_borrow_mut(|tmp| preprocess_with(frame, v, out, tmp));
+}
+
+fn preprocess_with(frame: &Frame, v: View, out: &mut [f32], tmp: &mut Vec<f32>) {
     let (w, h) = (frame.width, frame.height);
     let plane = INPUT * INPUT;
     let scale = v.side / INPUT as f32;
@@ -210,7 +219,8 @@ pub fn preprocess(frame: &Frame, v: View, out: &mut [f32]) {
     let y_hi = (ty.first.iter().copied().max().unwrap_or(0) + ty.k).min(h);
     // Horizontal pass over the rows the view needs, into planar rows.
     let rows = y_hi - y_lo;
-    let mut tmp = vec![0.0f32; 3 * rows * INPUT];
+    tmp.clear();
+    tmp.resize(3 * rows * INPUT, 0.0);
     for (r, y) in (y_lo..y_hi).enumerate() {
         let src = &frame.rgb[y * w * 3..(y + 1) * w * 3];
         for ox in 0..INPUT {
