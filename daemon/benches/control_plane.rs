@@ -153,6 +153,30 @@ fn loop_wall(dir: &std::path::Path, rerun: bool, sim_seconds: u32) -> Duration {
     t.elapsed()
 }
 
+/// How steady this machine's CPU is: a fixed ~2 ms compute chunk, timed back to back for `secs`
+/// on an otherwise idle process. Returns (median, p99, max, fraction of chunks over 3× the median).
+/// On a shared VM the host's scheduling shows up here, independent of anything ATI does.
+fn host_jitter(secs: f64) -> (Duration, Duration, Duration, f64) {
+    let chunk = || {
+        let mut x = 0u64;
+        for i in 0..2_000_000u64 {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(i));
+        }
+        x
+    };
+    let end = Instant::now() + Duration::from_secs_f64(secs);
+    let mut t = Vec::new();
+    while Instant::now() < end {
+        let s = Instant::now();
+        std::hint::black_box(chunk());
+        t.push(s.elapsed());
+    }
+    t.sort();
+    let med = percentile(&t, 0.5);
+    let over = t.iter().filter(|d| **d > med * 3).count() as f64 / t.len().max(1) as f64;
+    (med, percentile(&t, 0.99), t.last().copied().unwrap_or_default(), over)
+}
+
 /// A null OIP model behind a 5 s latency profile: an L4 that answers after 5 s.
 struct NullModel;
 
@@ -235,6 +259,12 @@ fn main() {
 
     let l4_secs = arg("--l4-seconds", 30.0) as u64;
     if l4_secs > 0 {
+        let (med, p99, max, over) = host_jitter(10.0);
+        println!(
+            "Host jitter (a fixed compute chunk, 10 s, nothing else running): median {med:?}, p99 {p99:?} ({:.2}× the median), max {max:?}; {:.2} % of chunks over 3× the median",
+            p99.as_secs_f64() / med.as_secs_f64().max(1e-12),
+            100.0 * over
+        );
         // An OIP v2 server that answers after 5 s, in this process.
         let profile = ati_l4::server::Profile { latency: Duration::from_secs(5), ..Default::default() };
         let svc = ati_l4::server::Service::new(vec![std::sync::Arc::new(NullModel)], profile, 1);
