@@ -89,7 +89,7 @@ fn l4_target(cfg: &Config) -> Result<Option<Arc<ati_l4::client::L4>>, ServeError
                 .unwrap_or_else(|| crate::config::resolve_asset(std::path::Path::new("."), std::path::Path::new("models/efficientnet-lite0")));
             let m = ati_l4::server::ImagenetL4::load(&dir, 1).map_err(|x| err(x.to_string()))?;
             info!(model = %dir.display(), "L4: local imagenet-l4 (test-time augmentation)");
-            Ok(Some(Arc::new(L4::local(Arc::new(m)))))
+            Ok(Some(Arc::new(L4::local(Arc::new(m)).map_err(|x| err(x.to_string()))?)))
         }
         url if url.starts_with("openai+") => {
             let base = &url["openai+".len()..];

@@ -237,12 +237,54 @@ pub fn parse_answer(r: &pb::ModelInferResponse) -> Result<Answer, L4Error> {
 pub enum L4 {
     Remote(L4Client),
     Vlm(crate::vlm::VlmClient),
-    Local { model: std::sync::Arc<dyn crate::server::Model>, stats: Mutex<ClientStats> },
+    Local { model: std::sync::Arc<dyn crate::server::Model>, stats: Mutex<ClientStats>, worker: LocalWorker },
+}
+
+type LocalJob = (pb::ModelInferRequest, tokio::sync::oneshot::Sender<Result<pb::ModelInferResponse, tonic::Status>>);
+
+/// The thread an in-process L4 runs on: one, at the lowest CPU priority (nice 19 on Linux), so that
+/// on a small machine the local loops (L1–L3) always win the CPU over advisory L4 work. Jobs whose
+/// caller has given up (deadline passed) are skipped, not run.
+pub struct LocalWorker {
+    jobs: std::sync::mpsc::Sender<LocalJob>,
+}
+
+impl LocalWorker {
+    fn spawn(model: std::sync::Arc<dyn crate::server::Model>) -> Result<Self, L4Error> {
+        let (jobs, rx) = std::sync::mpsc::channel::<LocalJob>();
+        std::thread::Builder::new()
+            .name("ati-l4-local".into())
+            .spawn(move || {
+                lower_priority();
+                for (req, reply) in rx {
+                    if reply.is_closed() {
+                        continue;
+                    }
+                    let _ = reply.send(model.infer(&req));
+                }
+            })
+            .map_err(|e| L4Error::Unavailable(format!("cannot start the local L4 thread: {e}")))?;
+        Ok(Self { jobs })
+    }
+}
+
+/// Nice 19 for the calling thread (Linux priorities are per thread); elsewhere a no-op.
+fn lower_priority() {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: setpriority on the calling thread (who = 0) has no memory-safety preconditions.
+        let r = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 19) };
+        if r != 0 {
+            tracing::warn!(error = %std::io::Error::last_os_error(), "local L4 runs at normal priority");
+        }
+    }
 }
 
 impl L4 {
-    pub fn local(model: std::sync::Arc<dyn crate::server::Model>) -> Self {
-        L4::Local { model, stats: Mutex::new(ClientStats::default()) }
+    /// An in-process L4 on its own low-priority thread.
+    pub fn local(model: std::sync::Arc<dyn crate::server::Model>) -> Result<Self, L4Error> {
+        let worker = LocalWorker::spawn(model.clone())?;
+        Ok(L4::Local { model, stats: Mutex::new(ClientStats::default()), worker })
     }
 
     pub fn stats(&self) -> ClientStats {
@@ -257,7 +299,7 @@ impl L4 {
         match self {
             L4::Remote(c) => c.classify(width, height, rgb, deadline).await,
             L4::Vlm(c) => c.classify(width, height, rgb, deadline).await,
-            L4::Local { model, stats } => {
+            L4::Local { model, stats, worker } => {
                 let count = |f: &dyn Fn(&mut ClientStats)| f(&mut stats.lock().unwrap_or_else(|p| p.into_inner()));
                 count(&|s| s.calls += 1);
                 let started = Instant::now();
@@ -267,14 +309,16 @@ impl L4 {
                     raw_input_contents: vec![rgb],
                     ..Default::default()
                 };
-                let m = model.clone();
-                let job = tokio::task::spawn_blocking(move || m.infer(&req));
-                let resp = match tokio::time::timeout(deadline, job).await {
+                let (tx, rx) = tokio::sync::oneshot::channel();
+                if worker.jobs.send((req, tx)).is_err() {
+                    return Err(L4Error::Unavailable("the local L4 thread has stopped".into()));
+                }
+                let resp = match tokio::time::timeout(deadline, rx).await {
                     Err(_) => {
                         count(&|s| s.timeouts += 1);
                         return Err(L4Error::Deadline(deadline.as_millis() as u64));
                     }
-                    Ok(Err(e)) => return Err(L4Error::Unavailable(e.to_string())),
+                    Ok(Err(_)) => return Err(L4Error::Unavailable("the local L4 thread has stopped".into())),
                     Ok(Ok(Err(st))) => {
                         count(&|s| s.refused += 1);
                         return Err(L4Error::Refused(st.message().to_string()));

@@ -149,15 +149,42 @@ async fn malformed_answers_are_counted_and_never_merged() {
         assert!(matches!(e2, L4Error::Malformed(_)));
     }
     // The in-process path parses answers the same way.
-    let local = L4::local(Arc::new(TestModel { confidence: 7.5, with_label: true, clock: None }));
+    let local = L4::local(Arc::new(TestModel { confidence: 7.5, with_label: true, clock: None })).unwrap();
     let e = escalate(&local, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap_err();
     assert!(matches!(e, NoAdvice::L4(L4Error::Malformed(_))), "{e}");
     assert_eq!(local.stats().malformed, 1);
-    let ok = L4::local(Arc::new(TestModel { confidence: 0.9, with_label: true, clock: None }));
+    let ok = L4::local(Arc::new(TestModel { confidence: 0.9, with_label: true, clock: None })).unwrap();
     assert_eq!(escalate(&ok, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap().label, "orange");
     // Refusals (unknown model) are reported, not retried blindly.
     let url = serve(TestModel { confidence: 0.5, with_label: true, clock: None }, Profile::default()).await;
     let c = L4Client::new(&url, "nope", BreakerConfig::default()).unwrap();
     let e = c.classify(8, 8, vec![0; 192], Duration::from_secs(2)).await.unwrap_err();
     assert!(matches!(&e, L4Error::Refused(m) if m.contains("no model `nope`")), "{e}");
+}
+
+/// The in-process L4 runs on its own thread at nice 19, so local loops win the CPU over it.
+#[cfg(target_os = "linux")]
+#[test]
+fn the_local_l4_thread_runs_at_the_lowest_priority() {
+    let _l4 = L4::local(Arc::new(TestModel { confidence: 0.9, with_label: true, clock: None })).unwrap();
+    let nice_of = |name: &str| -> Option<i64> {
+        std::fs::read_dir("/proc/self/task").ok()?.flatten().find_map(|t| {
+            let comm = std::fs::read_to_string(t.path().join("comm")).ok()?;
+            if comm.trim() != name {
+                return None;
+            }
+            let stat = std::fs::read_to_string(t.path().join("stat")).ok()?;
+            // Fields after the parenthesised command: state is field 3, nice is field 19.
+            stat.rsplit_once(')')?.1.split_whitespace().nth(16)?.parse().ok()
+        })
+    };
+    let mut nice = None;
+    for _ in 0..100 {
+        nice = nice_of("ati-l4-local");
+        if nice == Some(19) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert_eq!(nice, Some(19));
 }
