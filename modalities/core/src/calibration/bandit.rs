@@ -39,9 +39,9 @@ pub enum Mode {
 /// When a context's best arm becomes a table entry. A context `c` consolidates to
 /// `a* = argmax mean` when every feasible arm (see [`Bandit::feasible`]) has been tried, `a*` has
 /// at least `min_pulls` pulls, and its lower confidence bound `mean − z·sd/√n` is at least every
-/// other feasible arm's upper bound `mean + z·sd/√n` (sd = the sample sd floored at `sd_floor`; 0.5, the largest possible for
-/// rewards in [0, 1], while an arm has fewer than 2 pulls). The rule is re-run on every call, so a
-/// table entry follows new evidence.
+/// other feasible arm's upper bound `mean + z·sd/√n` (sd = the sample sd floored at `sd_floor`;
+/// 0.5, the largest possible for rewards in [0, 1], while an arm has fewer than 2 pulls). The rule
+/// is re-run on every call, so a table entry follows new evidence.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Consolidation {
