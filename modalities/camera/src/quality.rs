@@ -3,9 +3,9 @@
 //! and the illuminance estimated from the frame and its exposure.
 //!
 //! Everything is computed from exact integer sums: BT.601 luma ×1024 summed over 2×2 blocks, the
-//! Laplacian of that grid, a histogram of its top 8 bits, and counts. So the result does not
-//! depend on summation order, and the SIMD path (x86-64 with AVX2) and the portable path agree bit
-//! for bit.
+//! Laplacian of that grid, a fixed-point sRGB → linear table looked up with the grid's top 8 bits,
+//! and counts. So the result does not depend on summation order, and the SIMD path (x86-64 with
+//! AVX2 and POPCNT) and the portable path agree bit for bit.
 
 use ati_core::{Metric, QualityVector};
 
@@ -52,7 +52,7 @@ pub fn quality(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &m
     finish(&sums, frame, capture, model)
 }
 
-/// The QV without SIMD (what [`quality`] computes where AVX2 is missing); for tests and benches.
+/// The QV without SIMD (what [`quality`] runs where AVX2 is missing); for tests and benches.
 #[doc(hidden)]
 pub fn quality_portable(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut QvScratch) -> QualityVector {
     let sums = sums(frame, scratch, false);
