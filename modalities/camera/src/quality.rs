@@ -22,7 +22,7 @@ pub struct QvScratch {
 }
 
 /// The exact sums a QV is computed from.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Default)]
 struct Sums {
     saturated: u64,
     dark: u64,

@@ -108,7 +108,4 @@ impl RealisedTally {
         }
         best
     }
-    pub fn clear(&mut self) {
-        self.counts.clear();
-    }
 }
