@@ -204,14 +204,21 @@ impl ati_l4::server::Model for NullModel {
 /// step p50/p99 (s) from /metrics and the L4 outcome counters.
 fn loop_with_l4(dir: &std::path::Path, l4: &str, secs: u64) -> (f64, f64, String) {
     let cfg = String::from_utf8(atid().arg("config").output().expect("atid config").stdout).expect("utf8");
-    let cfg = cfg.replace("l4 = \"local\"", &format!("l4 = \"{l4}\"")).replace("ttl_ms = 3000.0", "ttl_ms = 10000.0").replace("deadline_ms = 3000.0", "deadline_ms = 10000.0");
+    let cfg = cfg
+        .replace("l4 = \"local\"", &format!("l4 = \"{l4}\""))
+        .replace("ttl_ms = 3000.0", "ttl_ms = 10000.0")
+        .replace("deadline_ms = 3000.0", "deadline_ms = 10000.0");
     let path = dir.join(format!("l4-{}.toml", l4.len()));
     std::fs::write(&path, cfg).expect("write config");
     let mut c = atid();
     c.current_dir(dir).arg("--config").arg(&path).args(["serve", "--grpc", "", "--http", "127.0.0.1:0"]);
     let (child, http) = spawn_serve(c, "http=");
     std::thread::sleep(Duration::from_secs(secs));
-    let metrics = Command::new("curl").args(["-s", &format!("http://{http}/metrics")]).output().map(|o| String::from_utf8_lossy(&o.stdout).into_owned()).unwrap_or_default();
+    let metrics = Command::new("curl")
+        .args(["-s", &format!("http://{http}/metrics")])
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
+        .unwrap_or_default();
     stop(child);
     let q = |quantile: &str| {
         metrics
@@ -255,7 +262,12 @@ fn main() {
     println!("  offered 500/s for 2 s: p50 {:?}, p99 {:?}", percentile(&low, 0.5), percentile(&low, 0.99));
     println!("  closed loop, 32 in flight: {tput:.0} decisions/s");
     println!("  sequential, 1 in flight: p50 {:?}, p99 {:?}", percentile(&seq, 0.5), percentile(&seq, 0.99));
-    println!("atid serve memory: RSS {:.1} MB idle (model loaded), {:.1} MB after the load, peak {:.1} MB", rss_idle as f64 / 1024.0, rss as f64 / 1024.0, hwm as f64 / 1024.0);
+    println!(
+        "atid serve memory: RSS {:.1} MB idle (model loaded), {:.1} MB after the load, peak {:.1} MB",
+        rss_idle as f64 / 1024.0,
+        rss as f64 / 1024.0,
+        hwm as f64 / 1024.0
+    );
 
     let l4_secs = arg("--l4-seconds", 30.0) as u64;
     if l4_secs > 0 {

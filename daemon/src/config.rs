@@ -25,6 +25,9 @@ pub struct Config {
     pub server: ServerConfig,
     #[serde(default)]
     pub escalation: EscalationConfig,
+    /// The folder the config came from: relative asset paths resolve against it.
+    #[serde(skip)]
+    pub base: PathBuf,
 }
 
 /// `[server]`: where the control plane listens, and its limits.
@@ -76,48 +79,23 @@ pub struct EscalationConfig {
     pub model: String,
     /// Oldest an answer may be, from its frame, ms.
     pub ttl_ms: f64,
+    /// The local L4's model folder (efficientnet_lite0.onnx, imagenet_labels.txt).
+    pub local_model: PathBuf,
 }
 
 impl Default for EscalationConfig {
     fn default() -> Self {
-        Self { rtt_ms: 2_000.0, l4_inference_ms: 220.0, deadline_ms: 3_000.0, cost: 0.1, l4: "local".into(), model: "imagenet-l4".into(), ttl_ms: 3_000.0 }
+        Self {
+            rtt_ms: 2_000.0,
+            l4_inference_ms: 220.0,
+            deadline_ms: 3_000.0,
+            cost: 0.1,
+            l4: "local".into(),
+            model: "imagenet-l4".into(),
+            ttl_ms: 3_000.0,
+            local_model: PathBuf::from("models/efficientnet-lite0"),
+        }
     }
-}
-
-/// Where a modality's readings (and frames) come from in `atid serve`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum SourceConfig {
-    /// The physics-grounded camera simulator circling its track (ati-camera).
-    SimCamera {
-        /// Folder with a scenes.toml.
-        scenes: PathBuf,
-        /// Folder with efficientnet_lite0.onnx and imagenet_labels.txt; omit to run without L3.
-        #[serde(default)]
-        model: Option<PathBuf>,
-        #[serde(default = "alternating")]
-        light: String,
-        /// Render, measure and classify every n-th frame.
-        #[serde(default = "three")]
-        l3_every: u32,
-        /// Take the motion readings (acc, gyro) from this IMU modality instead of the track.
-        #[serde(default)]
-        motion: Option<String>,
-    },
-    /// An IMU riding on a simulated camera's track: 3-axis samples of the same motion.
-    SimImu {
-        /// The `sim_camera` modality whose track it rides (listed before this one).
-        of: String,
-    },
-    /// Scripted readings only (no frames), for devices without a simulator.
-    Scripted,
-}
-
-fn alternating() -> String {
-    "alternating".into()
-}
-fn three() -> u32 {
-    3
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -153,19 +131,62 @@ pub struct ModalityConfig {
     pub consolidation: Consolidation,
     #[serde(default = "alpha")]
     pub reward_alpha: f64,
+    /// Where readings (and frames) come from: `{ kind = "…", … }`, resolved through the backend
+    /// registry (`atid check` lists the kinds).
     #[serde(default = "scripted")]
-    pub source: SourceConfig,
+    pub source: toml::Table,
+    /// Take the readings of the same names from this modality's published readings, one tick
+    /// late (the camera's acc/gyro from the IMU).
+    #[serde(default)]
+    pub signals_from: Option<String>,
 }
 
-fn scripted() -> SourceConfig {
-    SourceConfig::Scripted
+fn scripted() -> toml::Table {
+    let mut t = toml::Table::new();
+    t.insert("kind".into(), toml::Value::String("scripted".into()));
+    t
 }
 
 fn alpha() -> f64 {
     ati_core::calibration::reward::LapReward::PAPER_ALPHA
 }
 
+impl ModalityConfig {
+    /// Its device spec and L1/L2 loop, as configured (no table or statistics loaded).
+    pub fn episode_loop(&self) -> Result<ati_runtime::EpisodeLoop, SpecError> {
+        let (file, reflex) = load_device(&self.device)?;
+        let lc = ati_runtime::LoopConfig { strategy: self.strategy, seed: self.seed, mode: self.mode, consolidation: self.consolidation };
+        ati_runtime::EpisodeLoop::new(file, reflex, &lc)
+    }
+
+    /// The source's backend kind.
+    pub fn kind(&self) -> &str {
+        self.source.get("kind").and_then(|k| k.as_str()).unwrap_or("")
+    }
+}
+
 impl Config {
+    /// Switches every audio modality reading a file or a scenario to live capture through cpal
+    /// (`device` = None: the default input device), keeping its keyword model.
+    pub fn use_live_audio(&mut self, device: Option<&str>) -> usize {
+        let mut n = 0;
+        for m in &mut self.modalities {
+            if matches!(m.kind(), "scenario" | "wav") {
+                let mut t = toml::Table::new();
+                t.insert("kind".into(), "cpal".into());
+                if let Some(d) = device {
+                    t.insert("device".into(), d.into());
+                }
+                if let Some(model) = m.source.get("model") {
+                    t.insert("model".into(), model.clone());
+                }
+                m.source = t;
+                n += 1;
+            }
+        }
+        n
+    }
+
     /// The embedded default.
     pub fn embedded() -> Result<Self, SpecError> {
         Self::parse(DEFAULT_NAME, DEFAULT, Path::new("."))
@@ -199,25 +220,14 @@ impl Config {
                 let p = base.join(&m.device);
                 m.device = p.display().to_string();
             }
-            if let SourceConfig::SimCamera { scenes, model, light, l3_every, .. } = &mut m.source {
-                if !["bright", "dark", "alternating"].contains(&light.as_str()) {
-                    return Err(SpecError::new(file, key("source.light"), format!("`{light}`: expected bright, dark or alternating")));
-                }
-                if *l3_every == 0 {
-                    return Err(SpecError::new(file, key("source.l3_every"), "must be at least 1"));
-                }
-                *scenes = resolve_asset(base, scenes);
-                if let Some(m) = model {
-                    *m = resolve_asset(base, m);
-                }
-            }
         }
         for (i, m) in c.modalities.iter().enumerate() {
             if c.modalities[..i].iter().any(|o| o.name == m.name) {
                 return Err(SpecError::new(file, format!("modality[{i}].name"), format!("`{}` is used twice", m.name)));
             }
         }
-        check_motion_wiring(file, &c.modalities)?;
+        check_sources(file, &c.modalities)?;
+        c.base = base.to_path_buf();
         let r = &c.router;
         if !(r.tau_conf.is_finite() && (0.0..=1.0).contains(&r.tau_conf)) {
             return Err(SpecError::new(file, "router.tau_conf", format!("must be in [0, 1], got {}", r.tau_conf)));
@@ -255,25 +265,33 @@ impl Config {
     }
 }
 
-/// An IMU rides a camera listed before it; a camera takes its motion from an IMU riding it; at
-/// most one IMU (the daemon has one motion bus).
-fn check_motion_wiring(file: &str, ms: &[ModalityConfig]) -> Result<(), SpecError> {
-    let imus: Vec<usize> = ms.iter().enumerate().filter(|(_, m)| matches!(m.source, SourceConfig::SimImu { .. })).map(|(i, _)| i).collect();
-    if imus.len() > 1 {
-        return Err(SpecError::new(file, format!("modality[{}].source", imus[1]), "at most one sim_imu modality"));
-    }
-    // The IMU's own `of` first: a wrong one is the error to report, not the camera's link to it.
+/// Every source against its backend kind; every link (a backend reading another modality's bus
+/// topic, a modality borrowing another's readings) to a modality that exists, and a backend's
+/// link to one listed before it that publishes the topic.
+fn check_sources(file: &str, ms: &[ModalityConfig]) -> Result<(), SpecError> {
+    let reg = crate::backends::registry();
+    let mut checked = Vec::new();
     for (i, m) in ms.iter().enumerate() {
-        if let SourceConfig::SimImu { of } = &m.source {
-            if !ms[..i].iter().any(|o| &o.name == of && matches!(o.source, SourceConfig::SimCamera { .. })) {
-                return Err(SpecError::new(file, format!("modality[{i}].source.of"), format!("`{of}` must be a sim_camera modality listed before this one")));
+        let c = reg.check(&m.source).map_err(|e| match e {
+            ati_runtime::BackendError::Config { key, reason } => SpecError::new(file, format!("modality[{i}].source.{key}"), reason),
+            other => SpecError::new(file, format!("modality[{i}].source"), other.to_string()),
+        })?;
+        checked.push(c);
+    }
+    for (i, (m, c)) in ms.iter().zip(&checked).enumerate() {
+        for (target, topic) in &c.links {
+            let ok = ms[..i].iter().zip(&checked).any(|(o, oc)| &o.name == target && oc.publishes.contains(topic));
+            if !ok {
+                return Err(SpecError::new(
+                    file,
+                    format!("modality[{i}].source"),
+                    format!("`{target}` must be a modality listed before `{}` whose source publishes `{topic}`", m.name),
+                ));
             }
         }
-    }
-    for (i, m) in ms.iter().enumerate() {
-        if let SourceConfig::SimCamera { motion: Some(imu), .. } = &m.source {
-            if !ms.iter().any(|o| &o.name == imu && matches!(&o.source, SourceConfig::SimImu { of } if of == &m.name)) {
-                return Err(SpecError::new(file, format!("modality[{i}].source.motion"), format!("`{imu}` must be a sim_imu modality with of = \"{}\"", m.name)));
+        if let Some(from) = &m.signals_from {
+            if from == &m.name || !ms.iter().any(|o| &o.name == from) {
+                return Err(SpecError::new(file, format!("modality[{i}].signals_from"), format!("`{from}` must be another configured modality")));
             }
         }
     }
@@ -345,8 +363,12 @@ mod tests {
         assert!(e.reason.contains("line"), "{e}");
         let e = bad("[store]", "[stor]");
         assert!(e.to_string().starts_with("bad.toml"), "{e}");
-        assert_eq!(bad(r#"of = "camera""#, r#"of = "nope""#).key, "modality[1].source.of");
-        assert_eq!(bad(r#"motion = "imu""#, r#"motion = "imu2""#).key, "modality[0].source.motion");
+        assert_eq!(bad(r#"of = "camera""#, r#"of = "nope""#).key, "modality[1].source");
+        assert_eq!(bad(r#"signals_from = "imu""#, r#"signals_from = "imu2""#).key, "modality[0].signals_from");
+        assert_eq!(bad(r#"light = "alternating""#, r#"light = "dusk""#).key, "modality[0].source.light");
+        let e = bad(r#"kind = "sim_camera""#, r#"kind = "sim_kamera""#);
+        assert_eq!(e.key, "modality[0].source.kind");
+        assert!(e.reason.contains("sim_camera") && e.reason.contains("scenario"), "{e}");
         let e = load_device("embedded:nope").unwrap_err();
         assert!(e.reason.contains("sim-camera"), "{e}");
         assert_eq!(bad(r#"l4 = "local""#, r#"l4 = "openai+ftp://x""#).key, "escalation.l4");

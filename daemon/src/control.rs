@@ -5,20 +5,18 @@
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 
-use ati_camera::photo::Frame;
-use ati_camera::quality::quality;
-use ati_camera::sensor::Capture;
 use ati_core::calibration::Mode;
 use ati_core::calibration::table::{LookupTable, TableEntry};
 use ati_core::envelope::clamp;
+use ati_core::escalation::Payload;
 use ati_core::qv::QualityVector;
-use ati_core::router::frame::{Conditions, FrameInputs, Route, route};
+use ati_core::router::frame::{Conditions, Route};
 use ati_core::{Proposal, Setting, Timestamp};
+use ati_runtime::episode::EpisodeLoop;
+use ati_runtime::{L3Answer, PayloadKind};
 use serde::{Deserialize, Serialize};
 
 use crate::hub::{Hub, Modality};
-use crate::runtime::ModalityRuntime;
-use crate::source::{L3Answer, Source, classify};
 use crate::store::{LoggedDecision, StoreError};
 
 /// A request the control plane refuses, or a failure behind it.
@@ -81,6 +79,14 @@ pub struct ModalityInfo {
     pub arm_offsets: Vec<Vec<i8>>,
     pub strategy: String,
     pub l3: bool,
+    /// The L3 model, if any.
+    pub l3_model: Option<String>,
+    /// The backend kind (`sim_camera`, `scenario`, `cpal`, …).
+    pub backend: String,
+    /// Its tick rate, Hz.
+    pub rate_hz: f64,
+    /// What `Decide` takes as a payload for it: none, image or audio.
+    pub payload: String,
     pub frames: u64,
 }
 
@@ -136,7 +142,8 @@ pub struct DecideInput {
     pub readings: Vec<(String, f64)>,
     /// Knob name → physical value of the setting in force (and of the frame's capture).
     pub previous: Vec<(String, f64)>,
-    pub frame: Option<(u32, u32, Vec<u8>)>,
+    /// An RGB frame (`Image`) or audio (`Audio`), for the QV, L3 and the router.
+    pub payload: Option<Payload>,
     pub deadline_ms: f64,
     pub rtt_ms: f64,
 }
@@ -165,6 +172,8 @@ pub struct DecideOutput {
     pub violations: Vec<String>,
     pub qv: Option<QualityVector>,
     pub l3: Option<L3Answer>,
+    /// Keywords (or other discrete events) L3 detected in the payload.
+    pub detections: Vec<L3Answer>,
     pub route: Option<(Route, Conditions)>,
 }
 
@@ -219,11 +228,20 @@ impl Hub {
                 .contexts
                 .dims()
                 .iter()
-                .map(|d| DimInfo { name: d.name.clone(), signals: d.signals().iter().map(|&i| signal_name(i)).collect(), edges: d.edges().to_vec(), bins: d.bins() })
+                .map(|d| DimInfo {
+                    name: d.name.clone(),
+                    signals: d.signals().iter().map(|&i| signal_name(i)).collect(),
+                    edges: d.edges().to_vec(),
+                    bins: d.bins(),
+                })
                 .collect(),
             arm_offsets: (0..l2.bandit.arms()).map(|a| l2.arms.offsets(a).to_vec()).collect(),
             strategy: format!("{:?}", l2.bandit.strategy()),
-            l3: m.has_l3,
+            l3: m.has_l3(),
+            l3_model: m.core.caps.l3.clone(),
+            backend: m.core.caps.kind.to_string(),
+            rate_hz: 1.0 / m.core.caps.period.as_secs_f64().max(1e-9),
+            payload: m.payload().name().to_string(),
             frames: m.counters.frames.load(Ordering::Relaxed),
         }
     }
@@ -317,10 +335,7 @@ impl Hub {
             .ok()
             .filter(|c| *c < b.contexts())
             .ok_or_else(|| invalid("context", format!("{context} is out of range 0..{}", b.contexts())))?;
-        let a = u16::try_from(arm)
-            .ok()
-            .filter(|a| *a < b.arms())
-            .ok_or_else(|| invalid("arm", format!("{arm} is out of range 0..{}", b.arms())))?;
+        let a = u16::try_from(arm).ok().filter(|a| *a < b.arms()).ok_or_else(|| invalid("arm", format!("{arm} is out of range 0..{}", b.arms())))?;
         if !reward.is_finite() {
             return Err(invalid("reward", format!("{reward} is not finite")));
         }
@@ -350,17 +365,8 @@ impl Hub {
     /// is logged with its propensity.
     pub fn decide(&self, index: usize, m: &Modality, input: &DecideInput, previous: Option<&Setting>) -> Result<DecideOutput, ApiError> {
         let at = self.clock.now();
-        if let Some((w, h, rgb)) = &input.frame {
-            let (w, h) = (*w as usize, *h as usize);
-            if w == 0 || h == 0 || w > 8192 || h > 8192 {
-                return Err(invalid("frame", format!("{w}×{h}: width and height must be 1..=8192")));
-            }
-            if rgb.len() != w * h * 3 {
-                return Err(invalid("frame.rgb8", format!("{} bytes, expected {w}×{h}×3 = {}", rgb.len(), w * h * 3)));
-            }
-            if !m.takes_frames {
-                return Err(invalid("frame", format!("modality `{}` takes no frames", m.name)));
-            }
+        if let Some(p) = &input.payload {
+            check_payload(m, p)?;
         }
         let mut guard = m.rt();
         let rt = &mut *guard;
@@ -417,13 +423,8 @@ impl Hub {
         for b in &enforcement.clamped[..setting.len()] {
             clamp_bits |= b;
         }
-        let violations: Vec<String> = env
-            .signals()
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| enforcement.violations & (1 << i) != 0)
-            .map(|(_, s)| s.name.clone())
-            .collect();
+        let violations: Vec<String> =
+            env.signals().iter().enumerate().filter(|(i, _)| enforcement.violations & (1 << i) != 0).map(|(_, s)| s.name.clone()).collect();
         let mut out = DecideOutput {
             at,
             context,
@@ -438,6 +439,7 @@ impl Hub {
             violations,
             qv: None,
             l3: None,
+            detections: Vec::new(),
             route: None,
         };
         let row = LoggedDecision {
@@ -449,53 +451,64 @@ impl Hub {
             setting: setting.indices().to_vec(),
             clamped: out.clamped,
         };
+        // The payload was captured with the setting in force (`previous`), else the new one.
         let taken_values = env.values(previous_setting.as_ref().unwrap_or(&setting));
-        let knobs = (env.knob_index("exposure"), env.knob_index("iso"));
         drop(guard);
         m.counters.rpc_decisions.fetch_add(1, Ordering::Relaxed);
         self.log_decision(index, row);
-        if let Some((w, h, rgb)) = &input.frame {
-            let (w, h) = (*w as usize, *h as usize);
-            // The frame was taken with the setting in force (`previous`), else the new one.
-            let capture = match knobs {
-                (Some(e), Some(i)) => Capture { exposure_s: taken_values[e], iso: taken_values[i] },
-                _ => return Err(invalid("frame", "the device has no exposure/iso knobs")),
-            };
-            let mut source = m.source();
-            let Source::Camera(cam) = &mut *source else {
-                return Err(invalid("frame", format!("modality `{}` takes no frames", m.name)));
-            };
-            let frame = Frame { width: w, height: h, rgb: rgb.clone() };
-            let qv = quality(&frame, capture, &cam.rig.model, &mut Default::default());
-            out.qv = Some(qv);
-            if let Some(clf) = cam.classifier.as_mut() {
-                let a = classify(clf, &frame, &mut Vec::new()).map_err(|e| ApiError::Internal(format!("L3: {e}")))?;
-                out.route = Some(self.route_frame(at, &qv, f64::from(a.confidence), input.deadline_ms, input.rtt_ms));
-                out.l3 = Some(a);
+        if let Some(p) = &input.payload {
+            let a = m.core.analyser().ok_or_else(|| invalid("payload", format!("modality `{}` takes no payload", m.name)))?;
+            let obs = a.analyse(p, &taken_values).map_err(|e| match e {
+                ati_runtime::BackendError::Payload(r) => invalid("payload", r),
+                other => ApiError::Internal(other.to_string()),
+            })?;
+            if let (Some(qv), Some(l3)) = (&obs.qv, &obs.l3) {
+                out.route = Some(self.route_frame(at, qv, f64::from(l3.confidence), input.deadline_ms, input.rtt_ms));
             }
+            out.qv = obs.qv;
+            out.l3 = obs.l3;
+            out.detections = obs.detections;
         }
         Ok(out)
     }
 
     /// §3.4's router on one frame with the daemon's escalation settings (request values override).
     pub fn route_frame(&self, now: Timestamp, qv: &QualityVector, confidence: f64, deadline_ms: f64, rtt_ms: f64) -> (Route, Conditions) {
-        let e = &self.escalation;
-        let ms = |v: f64| (v.max(0.0) * 1e6) as u64;
-        let deadline_ms = if deadline_ms > 0.0 { deadline_ms } else { e.deadline_ms };
-        let rtt_ms = if rtt_ms > 0.0 { rtt_ms } else { e.rtt_ms };
-        let uncertainty = 1.0 - confidence.clamp(0.0, 1.0);
-        route(&FrameInputs {
-            uncertainty,
-            tau: 1.0 - self.tau_conf,
-            blinded: self.quality_gate.blinded(qv),
-            now,
-            rtt_ns: ms(rtt_ms),
-            l4_inference_ns: ms(e.l4_inference_ms),
-            deadline: Timestamp(now.0.saturating_add(ms(deadline_ms))),
-            expected_benefit: uncertainty,
-            cost: e.cost,
-        })
+        self.router.route(now, qv, confidence, deadline_ms, rtt_ms)
     }
+}
+
+/// Longest audio a `Decide` may carry, samples (10 s at 16 kHz).
+const MAX_AUDIO_SAMPLES: usize = 160_000;
+
+/// A payload's shape, size and kind against what the modality takes.
+fn check_payload(m: &Modality, p: &Payload) -> Result<(), ApiError> {
+    let want = m.payload();
+    let got = PayloadKind::of(p);
+    if want == PayloadKind::None {
+        return Err(invalid("payload", format!("modality `{}` takes no payload", m.name)));
+    }
+    if got != want {
+        return Err(invalid("payload", format!("modality `{}` takes {} payloads, got {}", m.name, want.name(), got.name())));
+    }
+    match p {
+        Payload::Image { width, height, data, .. } => {
+            let (w, h) = (*width as usize, *height as usize);
+            if w == 0 || h == 0 || w > 8192 || h > 8192 {
+                return Err(invalid("frame", format!("{w}×{h}: width and height must be 1..=8192")));
+            }
+            if data.len() != w * h * 3 {
+                return Err(invalid("frame.rgb8", format!("{} bytes, expected {w}×{h}×3 = {}", data.len(), w * h * 3)));
+            }
+        }
+        Payload::Audio { samples, .. } => {
+            if samples.len() > MAX_AUDIO_SAMPLES {
+                return Err(invalid("audio.samples", format!("{} samples: at most {MAX_AUDIO_SAMPLES} (10 s at 16 kHz)", samples.len())));
+            }
+        }
+        Payload::Tensor { .. } => {}
+    }
+    p.validate().map_err(|r| invalid("payload", r))
 }
 
 fn reading_field(e: &ati_core::ReadingError) -> &str {
@@ -506,7 +519,7 @@ fn reading_field(e: &ati_core::ReadingError) -> &str {
     }
 }
 
-fn table_view(name: &str, rt: &ModalityRuntime) -> TableView {
+fn table_view(name: &str, rt: &EpisodeLoop) -> TableView {
     let l2 = &rt.l2;
     let b = &l2.bandit;
     let cells = (0..b.contexts())

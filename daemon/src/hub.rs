@@ -1,6 +1,7 @@
-//! The daemon's shared state: one [`Modality`] per configured sensor, each holding its loop state
-//! behind a mutex that the loop thread and the control plane take for microseconds at a time, a
-//! broadcast channel of telemetry [`Event`]s, and a short QV history for the dashboard.
+//! The daemon's shared state: one [`Modality`] per configured sensor — the runtime's modality (its
+//! loop state behind a mutex that the loop thread and the control plane take for microseconds at
+//! a time, and its backend), a broadcast channel of telemetry [`Event`]s, counters, and a short QV
+//! history for the dashboard.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -11,9 +12,10 @@ use ati_core::qv::QualityVector;
 use ati_core::router::frame::{Conditions, Route};
 use tokio::sync::{broadcast, mpsc};
 
+use ati_runtime::episode::EpisodeLoop;
+use ati_runtime::{Bus, L3Answer, PayloadKind, RouterConfig};
+
 use crate::config::EscalationConfig;
-use crate::runtime::ModalityRuntime;
-use crate::source::{L3Answer, Source};
 use crate::store::{LoggedDecision, RunId, Store};
 
 /// QV points kept per modality for the dashboard's sparklines.
@@ -32,6 +34,8 @@ pub struct Event {
     pub arm: u16,
     pub qv: Option<QualityVector>,
     pub l3: Option<L3Answer>,
+    /// Discrete detections this tick (a keyword spotted).
+    pub detections: Vec<L3Answer>,
     pub route: Option<(Route, Conditions)>,
     /// An L4 answer merged since the last frame (label, confidence, origin frame time).
     pub l4: Option<ati_core::escalation::Advice>,
@@ -45,7 +49,6 @@ pub struct HistoryPoint {
     pub qv: QualityVector,
     pub confidence: Option<f32>,
 }
-
 
 #[derive(Default)]
 pub struct Counters {
@@ -67,20 +70,20 @@ pub struct Counters {
     pub l4_failed: AtomicU64,
     pub l4_infeasible: AtomicU64,
     pub l4_busy: AtomicU64,
+    pub detections: AtomicU64,
+    /// Ticks skipped because the loop fell behind the modality's period.
+    pub skipped_ticks: AtomicU64,
+    pub backend_errors: AtomicU64,
 }
 
 pub struct Modality {
     pub name: String,
-    /// L1/L2 state. Held for microseconds (one decision); never while waiting on `source`.
-    rt: Mutex<ModalityRuntime>,
-    /// The sensor backend (renders, L3). Held for a frame's work; lock order: source, then rt.
-    source: Mutex<Source>,
+    /// The runtime's modality: L1/L2 state and the backend, each behind its own lock.
+    pub core: ati_runtime::Modality,
     pub events: broadcast::Sender<Arc<Event>>,
     pub history: Mutex<VecDeque<HistoryPoint>>,
     pub counters: Counters,
-    pub has_l3: bool,
-    pub takes_frames: bool,
-    /// In an e-stop (the last frame exceeded a kinematic limit).
+    /// In an e-stop (the last tick exceeded a kinematic limit).
     pub in_estop: std::sync::atomic::AtomicBool,
     /// One escalation in flight at a time per modality.
     pub l4_inflight: std::sync::atomic::AtomicBool,
@@ -88,30 +91,42 @@ pub struct Modality {
     pub scene: AtomicU64,
     /// L4's last merged answer, taken by the loop into the next telemetry event.
     pub advice: Mutex<Option<ati_core::escalation::Advice>>,
-    /// Wall time of the last frames' loop steps, µs (for the step-latency quantiles in /metrics).
+    /// Wall time of the last ticks' loop steps, µs (for the step-latency quantiles in /metrics).
     pub step_us: Mutex<VecDeque<u32>>,
 }
 
-/// Frames whose step time is kept.
+/// Ticks whose step time is kept.
 pub const STEP_WINDOW: usize = 4096;
 
 impl Modality {
-    pub fn new(name: String, rt: ModalityRuntime, source: Source) -> Self {
-        let has_l3 = matches!(&source, Source::Camera(c) if c.classifier.is_some());
-        let takes_frames = matches!(&source, Source::Camera(_));
+    pub fn new(core: ati_runtime::Modality) -> Self {
         let (events, _) = broadcast::channel(1024);
-        Self { name, rt: Mutex::new(rt), source: Mutex::new(source), events, history: Mutex::new(VecDeque::with_capacity(HISTORY)), counters: Counters::default(), has_l3, takes_frames, in_estop: Default::default(), l4_inflight: Default::default(), scene: AtomicU64::new(0), advice: Mutex::new(None), step_us: Mutex::new(VecDeque::with_capacity(STEP_WINDOW)) }
+        Self {
+            name: core.name.clone(),
+            core,
+            events,
+            history: Mutex::new(VecDeque::with_capacity(HISTORY)),
+            counters: Counters::default(),
+            in_estop: Default::default(),
+            l4_inflight: Default::default(),
+            scene: AtomicU64::new(0),
+            advice: Mutex::new(None),
+            step_us: Mutex::new(VecDeque::with_capacity(STEP_WINDOW)),
+        }
     }
 
-    /// L1/L2 state. Every update under this lock is a whole step (no partial writes that a
-    /// panic elsewhere could expose), so a poisoned lock is taken over rather than propagated.
-    pub fn rt(&self) -> MutexGuard<'_, ModalityRuntime> {
-        self.rt.lock().unwrap_or_else(|p| p.into_inner())
+    /// L1/L2 state (held for one decision).
+    pub fn rt(&self) -> MutexGuard<'_, EpisodeLoop> {
+        self.core.control()
     }
 
-    /// The sensor backend.
-    pub fn source(&self) -> MutexGuard<'_, Source> {
-        self.source.lock().unwrap_or_else(|p| p.into_inner())
+    pub fn has_l3(&self) -> bool {
+        self.core.caps.l3.is_some()
+    }
+
+    /// What `Decide` accepts as a payload for this modality.
+    pub fn payload(&self) -> PayloadKind {
+        self.core.caps.payload
     }
 
     pub fn record_step(&self, d: std::time::Duration) {
@@ -159,15 +174,15 @@ pub struct Hub {
     pub run: RunId,
     pub log: mpsc::Sender<LogRow>,
     pub escalation: EscalationConfig,
-    pub tau_conf: f64,
-    pub quality_gate: ati_core::router::frame::QualityGate,
     pub telemetry_dropped: AtomicU64,
     pub decisions_logged: AtomicU64,
     pub decisions_dropped: AtomicU64,
     pub rerun_rows: AtomicU64,
     pub started: std::time::Instant,
-    /// Motion from the IMU modality to the camera it rides.
-    pub motion: crate::source::MotionBus,
+    /// Values modalities publish for each other (readings, raw samples).
+    pub bus: Arc<Bus>,
+    /// The router's configured inputs (§3.4).
+    pub router: RouterConfig,
     /// Where escalations go, if anywhere.
     pub l4: Option<Arc<ati_l4::client::L4>>,
 }
@@ -180,8 +195,18 @@ impl Hub {
         clock: Arc<dyn ati_core::Clock>,
         run: RunId,
         log: mpsc::Sender<LogRow>,
+        bus: Arc<Bus>,
         cfg: &crate::config::Config,
     ) -> Self {
+        let e = &cfg.escalation;
+        let router = RouterConfig {
+            tau_conf: cfg.router.tau_conf,
+            gate: Default::default(),
+            rtt_ms: e.rtt_ms,
+            l4_inference_ms: e.l4_inference_ms,
+            deadline_ms: e.deadline_ms,
+            cost: e.cost,
+        };
         Self {
             modalities,
             store,
@@ -189,14 +214,13 @@ impl Hub {
             run,
             log,
             escalation: cfg.escalation.clone(),
-            tau_conf: cfg.router.tau_conf,
-            quality_gate: Default::default(),
+            router,
             telemetry_dropped: AtomicU64::new(0),
             decisions_logged: AtomicU64::new(0),
             decisions_dropped: AtomicU64::new(0),
             rerun_rows: AtomicU64::new(0),
             started: std::time::Instant::now(),
-            motion: Default::default(),
+            bus,
             l4: None,
         }
     }

@@ -7,9 +7,9 @@ use anyhow::{Context, Result, bail};
 use ati_core::calibration::ope::{TablePolicy, evaluate};
 use ati_core::calibration::table::LookupTable;
 use ati_core::{Proposal, Setting};
+use ati_runtime::EpisodeLoop;
 use atid::config::{self, Config};
 use atid::control::clamp_names;
-use atid::runtime::ModalityRuntime;
 use atid::serve::{ServeOptions, serve};
 use atid::store::Store;
 use clap::{Parser, Subcommand};
@@ -49,6 +49,10 @@ enum Cmd {
         /// Bearer token for mutating calls (overrides `[server] token`).
         #[arg(long, env = "ATI_TOKEN", hide_env_values = true)]
         token: Option<String>,
+        /// The cochlea captures live through cpal instead of its file or scenario source: the
+        /// default input device, or `--mic DEVICE` (an id or description as the host lists it).
+        #[arg(long, num_args = 0..=1, default_missing_value = "")]
+        mic: Option<String>,
     },
     /// Validate the configuration and device specs, and describe them.
     Check {
@@ -255,7 +259,9 @@ fn run() -> Result<()> {
         None => Config::embedded()?,
     };
     let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| cfg.log.filter.clone());
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    // Colours only on a terminal: a log file or a pipe gets plain `key=value` lines.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi).init();
     let db = cli.db.clone().unwrap_or_else(|| cfg.store.path.clone());
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     rt.block_on(async move {
@@ -265,22 +271,30 @@ fn run() -> Result<()> {
                 Ok(())
             }
             Cmd::Check { devices } => check(&cfg, &devices),
-            Cmd::Serve { duration, sim_time, grpc, http, rerun, token } => {
+            Cmd::Serve { duration, sim_time, grpc, http, rerun, token, mic } => {
+                let mut cfg = cfg;
+                if let Some(dev) = &mic {
+                    if cfg.use_live_audio(Some(dev.as_str()).filter(|d| !d.is_empty())) == 0 {
+                        bail!("--mic: no audio modality with a `scenario` or `wav` source in the configuration");
+                    }
+                }
                 let duration = duration.map(|d| {
                     if d.is_finite() && d >= 0.0 { Ok(Duration::from_secs_f64(d)) } else { bail!("--duration must be >= 0") }
                 });
                 let opts = ServeOptions { duration: duration.transpose()?, sim_time, grpc, http, rerun, token };
                 let store = Store::open(&db).await?;
                 let s = serve(&cfg, &store, &opts).await?;
+                let each: Vec<String> = s.per_modality.iter().map(|(m, f, l3)| format!("{m} {f}/{l3}")).collect();
                 println!(
-                    "run {}: {} frames, {} L3 inferences, {} decisions logged ({} frames clamped by L1, {} bad readings held) in {}",
+                    "run {}: {} frames, {} L3 inferences, {} decisions logged ({} frames clamped by L1, {} bad readings held) in {}; frames/L3 per modality: {}",
                     s.run,
                     s.frames,
                     s.l3_runs,
                     s.decisions,
                     s.clamped,
                     s.reading_faults,
-                    db.display()
+                    db.display(),
+                    each.join(", ")
                 );
                 Ok(())
             }
@@ -349,19 +363,19 @@ fn run() -> Result<()> {
     })
 }
 
-fn runtime_for(cfg: &Config, modality: &str) -> Result<ModalityRuntime> {
+fn runtime_for(cfg: &Config, modality: &str) -> Result<EpisodeLoop> {
     let m = cfg.modalities.iter().find(|m| m.name == modality).with_context(|| {
         let known: Vec<&str> = cfg.modalities.iter().map(|m| m.name.as_str()).collect();
         format!("unknown modality `{modality}` (configured: {})", known.join(", "))
     })?;
-    Ok(ModalityRuntime::new(m)?)
+    Ok(m.episode_loop()?)
 }
 
 fn check(cfg: &Config, extra: &[PathBuf]) -> Result<()> {
     for m in &cfg.modalities {
-        let rt = ModalityRuntime::new(m)?;
+        let rt = m.episode_loop()?;
         let env = rt.reflex.envelope();
-        println!("modality `{}`: device `{}` ({}), envelope {:016x}", m.name, env.device(), rt.device_file, env.id());
+        println!("modality `{}`: device `{}` ({}), envelope {:016x}, source `{}`", m.name, env.device(), rt.device_file, env.id(), m.kind());
         for s in env.signals() {
             println!("  signal {:<10} [{}, {}] {}", s.name, s.min, s.max, s.unit);
         }
@@ -376,6 +390,10 @@ fn check(cfg: &Config, extra: &[PathBuf]) -> Result<()> {
             m.strategy,
             m.mode
         );
+    }
+    println!("backends:");
+    for (kind, about) in atid::backends::registry().kinds() {
+        println!("  {kind:<11} {about}");
     }
     for p in extra {
         let r = ati_core::Reflex::load(p)?;
@@ -431,13 +449,7 @@ async fn table(cfg: &Config, db: &std::path::Path, op: TableOp) -> Result<()> {
             for (c, e) in t.entries.iter().enumerate() {
                 if let Some(e) = e {
                     let bins = rt.l2.contexts.decompose(c as u16);
-                    println!(
-                        "  context {c:>3} {bins:?}: arm {} {:?}, value {:.3}, visits {}",
-                        e.arm,
-                        rt.l2.arms.offsets(e.arm),
-                        e.value,
-                        e.visits
-                    );
+                    println!("  context {c:>3} {bins:?}: arm {} {:?}, value {:.3}, visits {}", e.arm, rt.l2.arms.offsets(e.arm), e.value, e.visits);
                 }
             }
         }

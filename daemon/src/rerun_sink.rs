@@ -61,8 +61,7 @@ const POLL: Duration = Duration::from_millis(50);
 /// Runs until `stop` turns true, then drains what the loop published, flushes and closes.
 pub async fn run(hub: Arc<Hub>, rec: RecordingStream, mut stop: watch::Receiver<bool>) {
     let mut subs: Vec<_> = hub.modalities.iter().map(|m| m.events.subscribe()).collect();
-    let names: Vec<Vec<String>> =
-        hub.modalities.iter().map(|m| m.rt().reflex.envelope().knobs().iter().map(|k| k.name.clone()).collect()).collect();
+    let names: Vec<Vec<String>> = hub.modalities.iter().map(|m| m.rt().reflex.envelope().knobs().iter().map(|k| k.name.clone()).collect()).collect();
     let mut cols: Vec<Columns> = hub.modalities.iter().map(|_| Columns::default()).collect();
     let mut poll = tokio::time::interval(POLL);
     let mut last_flush = tokio::time::Instant::now();
@@ -131,9 +130,9 @@ fn flush(hub: &Hub, rec: &RecordingStream, i: usize, c: &mut Columns) {
     for (name, (times, values)) in std::mem::take(&mut c.series) {
         let n = values.len();
         let col = rerun::Scalars::new(values).columns_of_unit_batches();
-        let sent = col.map_err(|e| e.to_string()).and_then(|col| {
-            rec.send_columns(format!("{m}/{name}"), [TimeColumn::new_duration_nanos("clock", times)], col).map_err(|e| e.to_string())
-        });
+        let sent = col
+            .map_err(|e| e.to_string())
+            .and_then(|col| rec.send_columns(format!("{m}/{name}"), [TimeColumn::new_duration_nanos("clock", times)], col).map_err(|e| e.to_string()));
         if let Err(e) = sent {
             tracing::warn!(modality = %m, entity = %name, error = %e, "rerun: dropped {n} rows");
         }

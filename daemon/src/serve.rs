@@ -1,30 +1,31 @@
-//! `atid serve`, the main job: every configured modality's closed loop on a dedicated thread at
-//! 30 Hz on the injected clock (wall time, or simulated time with `--sim-time` for a
-//! deterministic replay), and the control plane beside it on the async runtime — gRPC, REST and
-//! the dashboard, Rerun. Decisions reach the store through a writer task, so neither the loop nor
-//! an RPC waits on SQLite. On SIGINT/SIGTERM (or after `--duration`) the loop stops, the servers
-//! drain, the store and the Rerun stream are flushed, and the process exits 0.
+//! `atid serve`, the main job: every configured modality's closed loop (`ati-runtime`) at its own
+//! rate on the injected clock, and the control plane beside it on the async runtime — gRPC, REST
+//! and the dashboard, Rerun. Modalities linked through the bus (the IMU riding the camera's track)
+//! share a loop thread; the others get one each, so a camera frame's L3 never delays a 10 ms audio
+//! frame. With `--sim-time` every modality runs on one thread in simulated time: a deterministic
+//! replay. Decisions reach the store through a writer task, so neither a loop nor an RPC waits on
+//! SQLite. On SIGINT/SIGTERM (or after `--duration`) the loops stop, the servers drain, the store
+//! and the Rerun stream are flushed, and the process exits 0; a loop thread that panics makes it
+//! exit non-zero with the panic in the log.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use ati_core::calibration::Mode;
 use ati_core::router::frame::Route;
 use ati_core::{Clock, SimClock, SystemClock, Timestamp};
+use ati_runtime::episode::{EpisodeLoop, LoopConfig};
+use ati_runtime::schedule::{self, Slot, Time};
+use ati_runtime::{BackendError, BuildContext, Bus, ModalitySpec};
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, watch};
 use tracing::{info, warn};
 
 use crate::api::auth::{Auth, OpenBind};
-use crate::config::Config;
+use crate::config::{Config, load_device, resolve_asset};
 use crate::hub::{Event, Hub, LogRow, Modality};
-use crate::runtime::ModalityRuntime;
-use crate::source::{Source, SourceError};
 use crate::store::{Store, StoreError};
-
-pub const FRAME: Duration = Duration::from_nanos(33_333_333);
 
 #[derive(Debug, Clone, Default)]
 pub struct ServeOptions {
@@ -48,6 +49,8 @@ pub struct Summary {
     pub reading_faults: u64,
     pub l3_runs: u64,
     pub run: i64,
+    /// (modality, ticks enforced, L3 answers) per modality.
+    pub per_modality: Vec<(String, u64, u64)>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -57,7 +60,9 @@ pub enum ServeError {
     #[error(transparent)]
     Spec(#[from] ati_core::SpecError),
     #[error("modality `{modality}`: {source}")]
-    Source { modality: String, source: SourceError },
+    Source { modality: String, source: BackendError },
+    #[error("loop thread `{thread}` panicked: {message}")]
+    LoopPanic { thread: String, message: String },
     #[error(transparent)]
     OpenBind(#[from] OpenBind),
     #[error("{what} address `{addr}`: {reason}")]
@@ -79,21 +84,14 @@ fn l4_target(cfg: &Config) -> Result<Option<Arc<ati_l4::client::L4>>, ServeError
     match e.l4.as_str() {
         "" => Ok(None),
         "local" => {
-            let dir = cfg
-                .modalities
-                .iter()
-                .find_map(|m| match &m.source {
-                    crate::config::SourceConfig::SimCamera { model: Some(d), .. } => Some(d.clone()),
-                    _ => None,
-                })
-                .unwrap_or_else(|| crate::config::resolve_asset(std::path::Path::new("."), std::path::Path::new("models/efficientnet-lite0")));
+            let dir = resolve_asset(&cfg.base, &e.local_model);
             let m = ati_l4::server::ImagenetL4::load(&dir, 1).map_err(|x| err(x.to_string()))?;
             info!(model = %dir.display(), "L4: local imagenet-l4 (test-time augmentation)");
             Ok(Some(Arc::new(L4::local(Arc::new(m)).map_err(|x| err(x.to_string()))?)))
         }
         url if url.starts_with("openai+") => {
             let base = &url["openai+".len()..];
-            let labels_path = crate::config::resolve_asset(std::path::Path::new("."), std::path::Path::new("models/efficientnet-lite0/imagenet_labels.txt"));
+            let labels_path = resolve_asset(&cfg.base, &e.local_model.join("imagenet_labels.txt"));
             let labels = ati_l4::vlm::Labels::load(&labels_path).map_err(|x| err(x.to_string()))?;
             let key = std::env::var("ATI_VLM_API_KEY").ok().filter(|k| !k.is_empty());
             let c = ati_l4::vlm::VlmClient::new(base, &e.model, key, labels, BreakerConfig::default()).map_err(|x| err(x.to_string()))?;
@@ -131,20 +129,8 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
     let rerun_spec = opts.rerun.clone().unwrap_or_else(|| sv.rerun.clone());
     let recording = if rerun_spec.is_empty() { None } else { Some(crate::rerun_sink::open(&rerun_spec)?) };
 
-    let mut modalities = Vec::new();
-    for m in &cfg.modalities {
-        let mut rt = ModalityRuntime::new(m)?;
-        let b = &mut rt.l2.bandit;
-        store.register_policy(&rt.name, rt.reflex.envelope().device(), b.contexts(), b.arms()).await?;
-        let table = store.load_table(&rt.name, b.contexts(), b.arms()).await?;
-        b.set_table(table).map_err(|source| StoreError::Shape { modality: rt.name.clone(), source })?;
-        store.load_stats(&rt.name, b).await?;
-        let source = Source::new(&m.source, &rt.reflex, m.seed, m.reward_alpha)
-            .map_err(|source| ServeError::Source { modality: m.name.clone(), source })?;
-        let has_l3 = matches!(&source, Source::Camera(c) if c.classifier.is_some());
-        info!(modality = %rt.name, device = %rt.device_file, consolidated = rt.l2.bandit.table().consolidated(), mode = ?rt.l2.bandit.mode(), l3 = has_l3, "modality ready");
-        modalities.push(Arc::new(Modality::new(m.name.clone(), rt, source)));
-    }
+    let bus = Arc::new(Bus::default());
+    let modalities = build_modalities(cfg, store, &bus).await?;
     let config_json = serde_json::json!({ "modalities": cfg.modalities.iter().map(|m| &m.name).collect::<Vec<_>>() }).to_string();
     let run = store.begin_run("serve", None, &config_json).await?;
     let sim = opts.sim_time.then(|| SimClock::new(Timestamp::ZERO));
@@ -153,7 +139,7 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
         None => Arc::new(SystemClock::new()),
     };
     let (log_tx, log_rx) = mpsc::channel::<LogRow>(65_536);
-    let mut hub = Hub::new(modalities, store.clone(), clock, run, log_tx, cfg);
+    let mut hub = Hub::new(modalities, store.clone(), clock, run, log_tx, bus, cfg);
     hub.l4 = l4_target(cfg)?;
     let hub = Arc::new(hub);
     let (finish_tx, finish_rx) = tokio::sync::oneshot::channel();
@@ -215,25 +201,47 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
     println!("atid listening {}", if announce.is_empty() { "nowhere".to_string() } else { announce.join(" ") });
 
     let stop_loop = Arc::new(AtomicBool::new(false));
-    let end = opts.duration.map(|d| Timestamp::ZERO.after(d.saturating_sub(FRAME / 2)));
-    let loop_hub = hub.clone();
-    let loop_stop = stop_loop.clone();
+    let end = opts.duration.map(|d| Timestamp::ZERO.after(d));
     let rt_handle = tokio::runtime::Handle::current();
-    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-    let loop_thread = std::thread::Builder::new()
-        .name("atid-loop".into())
-        .spawn(move || {
-            run_loop(&loop_hub, &loop_stop, sim.as_ref(), end, &rt_handle);
-            let _ = done_tx.send(());
-        })
-        .map_err(|e| ServeError::Grpc(format!("cannot start the loop thread: {e}")))?;
+    let (done_tx, mut done_rx) = mpsc::channel::<()>(8);
+    let mut threads = Vec::new();
+    for (g, group) in loop_groups(&hub, sim.is_some()).into_iter().enumerate() {
+        let name = format!("atid-loop-{g}");
+        let (hub, stop, sim, rt, done) = (hub.clone(), stop_loop.clone(), sim.clone(), rt_handle.clone(), done_tx.clone());
+        let names: Vec<&str> = group.iter().map(|&i| hub.modalities[i].name.as_str()).collect();
+        info!(thread = %name, modalities = %names.join(", "), "loop thread");
+        let t = std::thread::Builder::new()
+            .name(name.clone())
+            .spawn(move || {
+                run_group(&hub, &group, &stop, sim.as_ref(), end, &rt);
+                let _ = done.blocking_send(());
+            })
+            .map_err(|e| ServeError::Grpc(format!("cannot start the loop thread: {e}")))?;
+        threads.push((name, t));
+    }
+    drop(done_tx);
     info!(run, sim_time = opts.sim_time, "serving; Ctrl-C to stop");
+    // Every loop thread sends once when it ends (or drops its sender when it panics).
+    let all_done = async {
+        let mut n = 0;
+        while n < threads.len() && done_rx.recv().await.is_some() {
+            n += 1;
+        }
+    };
     tokio::select! {
         _ = shutdown => info!("shutdown signal"),
-        _ = done_rx => info!("loop finished"),
+        _ = all_done => info!("loops finished"),
     }
     stop_loop.store(true, Ordering::Relaxed);
-    let _ = tokio::task::spawn_blocking(move || loop_thread.join()).await;
+    let mut panicked = None;
+    for (name, t) in threads {
+        if let Ok(Err(p)) = tokio::task::spawn_blocking(move || t.join()).await {
+            let message =
+                p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_else(|| "(no message)".into());
+            tracing::error!(thread = %name, panic = %message, "a loop thread panicked");
+            panicked.get_or_insert(ServeError::LoopPanic { thread: name, message });
+        }
+    }
     let _ = stop_tx.send(true);
     for s in servers {
         let _ = s.await;
@@ -243,8 +251,9 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
     }
     // Episodes in progress end without a reward; then the writer drains and stops.
     let mut summary = Summary { run, ..Summary::default() };
+    let now = hub.clock.now();
     for (i, m) in hub.modalities.iter().enumerate() {
-        let row = m.rt().end_episode(None);
+        let row = m.core.finish(now);
         if let Some(row) = row {
             let _ = hub.log.send(LogRow { modality: i, row }).await;
         }
@@ -266,21 +275,21 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
         summary.clamped += m.counters.clamped.load(Ordering::Relaxed);
         summary.reading_faults += m.counters.reading_faults.load(Ordering::Relaxed);
         summary.l3_runs += m.counters.l3_runs.load(Ordering::Relaxed);
+        summary.per_modality.push((m.name.clone(), m.counters.frames.load(Ordering::Relaxed), m.counters.l3_runs.load(Ordering::Relaxed)));
     }
     summary.decisions = logged;
-    store.finish_run(run, "finished").await?;
+    store.finish_run(run, if panicked.is_some() { "failed" } else { "finished" }).await?;
     store.checkpoint().await?;
+    if let Some(e) = panicked {
+        return Err(e);
+    }
     info!(?summary, "stopped");
     Ok(summary)
 }
 
 /// The writer task: batches decision rows per modality into the store. When `finish` fires (the
 /// loop and the servers have stopped), it drains the queue, writes the rest and returns.
-async fn write_decisions(
-    hub: Arc<Hub>,
-    mut rx: mpsc::Receiver<LogRow>,
-    mut finish: tokio::sync::oneshot::Receiver<()>,
-) -> Result<u64, StoreError> {
+async fn write_decisions(hub: Arc<Hub>, mut rx: mpsc::Receiver<LogRow>, mut finish: tokio::sync::oneshot::Receiver<()>) -> Result<u64, StoreError> {
     let mut pending: Vec<Vec<crate::store::LoggedDecision>> = hub.modalities.iter().map(|_| Vec::new()).collect();
     let mut total = 0u64;
     // Rows are written in batches (at most every 100 ms, or per 256 rows): one transaction per
@@ -317,80 +326,127 @@ async fn write_decisions(
     }
 }
 
-/// The closed loop over every modality, one frame per tick.
-fn run_loop(hub: &Arc<Hub>, stop: &AtomicBool, sim: Option<&SimClock>, end: Option<Timestamp>, rt: &tokio::runtime::Handle) {
-    let started = Instant::now();
-    let mut frame: u64 = 0;
-    let mut warned = vec![0u64; hub.modalities.len()];
-    loop {
-        if stop.load(Ordering::Relaxed) {
-            break;
+/// Builds every configured modality: its device spec and L1/L2 loop (with the table and the
+/// statistics the store holds for it) and its backend, through the registry.
+pub async fn build_modalities(cfg: &Config, store: &Store, bus: &Arc<Bus>) -> Result<Vec<Arc<Modality>>, ServeError> {
+    let registry = crate::backends::registry();
+    let mut out = Vec::new();
+    for m in &cfg.modalities {
+        let (device_file, reflex) = load_device(&m.device)?;
+        let lc = LoopConfig { strategy: m.strategy, seed: m.seed, mode: m.mode, consolidation: m.consolidation };
+        let mut control = EpisodeLoop::new(device_file, reflex, &lc)?;
+        let b = &mut control.l2.bandit;
+        store.register_policy(&m.name, control.reflex.envelope().device(), b.contexts(), b.arms()).await?;
+        let table = store.load_table(&m.name, b.contexts(), b.arms()).await?;
+        b.set_table(table).map_err(|source| StoreError::Shape { modality: m.name.clone(), source })?;
+        store.load_stats(&m.name, b).await?;
+        let base = cfg.base.clone();
+        let resolve = move |p: &std::path::Path| resolve_asset(&base, p);
+        let ctx = BuildContext { name: &m.name, reflex: &control.reflex, seed: m.seed, reward_alpha: m.reward_alpha, bus: bus.clone(), resolve: &resolve };
+        let err = |source| ServeError::Source { modality: m.name.clone(), source };
+        let links = registry.check(&m.source).map_err(err)?.links.into_iter().map(|(name, _)| name).collect();
+        let backend = registry.build(&m.source, &ctx).map_err(err)?;
+        let spec = ModalitySpec { name: m.name.clone(), signals_from: m.signals_from.clone(), links };
+        let core = ati_runtime::Modality::new(&spec, control, backend);
+        {
+            let (c, control) = (&core.caps, core.control());
+            let b = &control.l2.bandit;
+            info!(
+                modality = %m.name, backend = c.kind, device = %control.device_file, rate_hz = format!("{:.1}", 1.0 / c.period.as_secs_f64()),
+                consolidated = b.table().consolidated(), mode = ?b.mode(), l3 = c.l3.as_deref().unwrap_or("none"),
+                "modality ready"
+            );
         }
-        let now = hub.clock.now();
-        if end.is_some_and(|e| now > e) {
-            break;
-        }
-        for (i, m) in hub.modalities.iter().enumerate() {
-            let t = Instant::now();
-            step(hub, i, m, frame, now, &mut warned[i], rt);
-            m.record_step(t.elapsed());
-        }
-        frame += 1;
-        match sim {
-            Some(s) => {
-                s.advance(FRAME);
-            }
-            None => {
-                let next = started + FRAME * u32::try_from(frame).unwrap_or(u32::MAX);
-                if let Some(d) = next.checked_duration_since(Instant::now()) {
-                    std::thread::sleep(d);
-                }
-            }
-        }
+        out.push(Arc::new(Modality::new(core)));
     }
+    Ok(out)
 }
 
-/// One frame of one modality: readings → L1/L2 → the sensor → QV, L3, router → telemetry.
-fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, frame: u64, now: Timestamp, warned: &mut u64, rt: &tokio::runtime::Handle) {
-    let mut source = m.source();
-    let fpe = source.frames_per_episode().max(1);
-    m.scene.store(frame / fpe, Ordering::Relaxed);
-    if frame > 0 && frame % fpe == 0 {
-        let reward = source.finish_episode();
-        let mut rt = m.rt();
-        let row = rt.end_episode(reward);
-        if rt.l2.bandit.mode() == Mode::Learn {
-            let rule = rt.consolidation;
-            rt.l2.bandit.consolidate(&rule, now);
+/// Which modalities share a loop thread: those linked through the bus (a backend reading
+/// another's topic, a modality borrowing another's readings) run together, in config order, so
+/// what one publishes the other reads in the same order every run; all of them in simulated time.
+fn loop_groups(hub: &Hub, sim: bool) -> Vec<Vec<usize>> {
+    let n = hub.modalities.len();
+    if sim {
+        return vec![(0..n).collect()];
+    }
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn root(p: &mut [usize], mut i: usize) -> usize {
+        while p[i] != i {
+            p[i] = p[p[i]];
+            i = p[i];
         }
-        drop(rt);
-        m.counters.episodes.fetch_add(1, Ordering::Relaxed);
-        if let Some(row) = row {
-            // Back-pressure rather than loss: one row per lap never fills the queue in practice.
-            let _ = hub.log.blocking_send(LogRow { modality: index, row });
+        i
+    }
+    for (i, m) in hub.modalities.iter().enumerate() {
+        for other in m.core.links() {
+            if let Some((j, _)) = hub.find(other) {
+                let (a, b) = (root(&mut parent, i), root(&mut parent, j));
+                parent[a.max(b)] = a.min(b);
+            }
         }
     }
-    let (f, values, setting) = {
-        let mut rt = m.rt();
-        let values = source.sample(frame, &rt.reflex, &hub.motion);
-        let Some(f) = rt.frame(now, &values) else { return };
-        let s = f.enforcement.setting();
-        let vals = rt.reflex.envelope().values(&s);
-        let setting: Vec<(u16, f64)> = s.indices().iter().zip(vals).map(|(&i, v)| (i, v)).collect();
-        (f, values, setting)
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for i in 0..n {
+        let r = root(&mut parent, i);
+        match groups.iter_mut().find(|g| g[0] == r) {
+            Some(g) => g.push(i),
+            None => groups.push(vec![i]),
+        }
+    }
+    groups
+}
+
+/// One loop thread: its modalities, each at its own period, until stopped or `end`.
+fn run_group(hub: &Arc<Hub>, group: &[usize], stop: &AtomicBool, sim: Option<&SimClock>, end: Option<Timestamp>, rt: &tokio::runtime::Handle) {
+    let periods: Vec<Duration> = group.iter().map(|&i| hub.modalities[i].core.caps.period).collect();
+    let time = match sim {
+        Some(s) => Time::Sim(s),
+        None => Time::Wall(hub.clock.as_ref()),
     };
+    let mut warned = vec![0u64; group.len()];
+    schedule::run(&periods, time, stop, end, |slot: Slot| {
+        let index = group[slot.index];
+        let m = &hub.modalities[index];
+        if slot.skipped > 0 {
+            m.counters.skipped_ticks.fetch_add(slot.skipped, Ordering::Relaxed);
+        }
+        let now = if sim.is_some() { slot.due } else { hub.clock.now() };
+        let t = Instant::now();
+        step(hub, index, m, slot.tick, now, &mut warned[slot.index], rt);
+        m.record_step(t.elapsed());
+    });
+}
+
+/// One tick of one modality through the runtime, then what the daemon adds: counters, the
+/// e-stop log line, the decision log, escalation, telemetry.
+fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timestamp, warned: &mut u64, rt: &tokio::runtime::Handle) {
+    let t = m.core.tick(tick, now, &hub.bus, &hub.router);
+    m.scene.store(t.scene, Ordering::Relaxed);
     let c = &m.counters;
+    if let Some(row) = t.ended {
+        c.episodes.fetch_add(1, Ordering::Relaxed);
+        // Back-pressure rather than loss: one row per episode never fills the queue in practice.
+        let _ = hub.log.blocking_send(LogRow { modality: index, row });
+    }
+    if let Some(e) = &t.error {
+        c.backend_errors.fetch_add(1, Ordering::Relaxed);
+        if c.backend_errors.load(Ordering::Relaxed) % 300 == 1 {
+            warn!(modality = %m.name, error = %e, "backend failed on a tick");
+        }
+    }
+    let Some(s) = t.step else { return };
     c.frames.fetch_add(1, Ordering::Relaxed);
-    c.clamped.fetch_add(u64::from(f.enforcement.was_clamped()), Ordering::Relaxed);
-    let over = f.enforcement.violations != 0;
+    c.clamped.fetch_add(u64::from(s.clamped), Ordering::Relaxed);
+    let over = s.violations != 0;
     c.violations.fetch_add(u64::from(over), Ordering::Relaxed);
-    // L1's e-stop: raised on the first frame over a kinematic limit.
+    // L1's e-stop: raised on the first tick over a kinematic limit.
     if over && !m.in_estop.swap(true, Ordering::Relaxed) {
-        warn!(modality = %m.name, frame, readings = ?values, "e-stop: a kinematic limit was exceeded");
+        warn!(modality = %m.name, tick, readings = ?s.readings, "e-stop: a kinematic limit was exceeded");
     } else if !over {
         m.in_estop.store(false, Ordering::Relaxed);
     }
-    if let Some(e) = &f.fault {
+    if let Some(e) = &s.fault {
         c.reading_faults.fetch_add(1, Ordering::Relaxed);
         // Rate-limited: one warning per 300 faults.
         if *warned % 300 == 0 {
@@ -398,40 +454,48 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, frame: u64, now: Timest
         }
         *warned += 1;
     }
-    let clamped = f.enforcement.was_clamped();
-    let (context, arm) = (f.choice.context, f.choice.arm);
-    let obs = match source.actuate(frame, f.enforcement.enforced, &hub.motion) {
-        Ok(o) => o,
-        Err(e) => {
-            warn!(modality = %m.name, error = %e, "sensor refused the setting");
-            return;
-        }
-    };
-    drop(source);
+    let obs = t.obs;
     if let Some(e) = &obs.l3_error {
         c.l3_errors.fetch_add(1, Ordering::Relaxed);
-        warn!(modality = %m.name, error = %e, "L3 failed on a frame");
+        warn!(modality = %m.name, error = %e, "L3 failed on a tick");
     }
-    let route = match (&obs.qv, &obs.l3) {
-        (Some(qv), Some(a)) => {
-            c.l3_runs.fetch_add(1, Ordering::Relaxed);
-            c.l3_micros.fetch_add(a.latency.as_micros() as u64, Ordering::Relaxed);
-            let r = hub.route_frame(now, qv, f64::from(a.confidence), 0.0, 0.0);
-            match r.0 {
-                Route::Local => &c.route_local,
-                Route::Escalate => &c.route_escalate,
-                Route::Resample => &c.route_resample,
-            }
-            .fetch_add(1, Ordering::Relaxed);
-            Some(r)
+    if let Some(a) = &obs.l3 {
+        c.l3_runs.fetch_add(1, Ordering::Relaxed);
+        c.l3_micros.fetch_add(a.latency.as_micros() as u64, Ordering::Relaxed);
+    }
+    for d in &obs.detections {
+        c.detections.fetch_add(1, Ordering::Relaxed);
+        info!(modality = %m.name, label = %d.label, score = format!("{:.2}", d.confidence), "detected");
+    }
+    if let Some((r, _)) = &t.route {
+        match r {
+            Route::Local => &c.route_local,
+            Route::Escalate => &c.route_escalate,
+            Route::Resample => &c.route_resample,
         }
-        _ => None,
-    };
-    if let (Some((Route::Escalate, _)), Some(l4), Some(f)) = (&route, &hub.l4, obs.frame) {
-        escalate_frame(hub, m, l4, f, now, frame / fpe, rt);
+        .fetch_add(1, Ordering::Relaxed);
+    }
+    if let (Some((Route::Escalate, _)), Some(l4)) = (&t.route, &hub.l4) {
+        // L4 here answers images; other payloads are not escalated.
+        if let Some(p @ ati_core::escalation::Payload::Image { .. }) = obs.payload {
+            escalate(hub, m, l4, p, now, t.scene, rt);
+        }
     }
     let l4 = m.advice.lock().unwrap_or_else(|p| p.into_inner()).take();
-    let e = Event { at: now, frame, readings: values, setting, clamped, context, arm, qv: obs.qv, l3: obs.l3, route, l4 };
+    let e = Event {
+        at: now,
+        frame: tick,
+        readings: s.readings,
+        setting: s.setting,
+        clamped: s.clamped,
+        context: s.context,
+        arm: s.arm,
+        qv: obs.qv,
+        l3: obs.l3,
+        detections: obs.detections,
+        route: t.route,
+        l4,
+    };
     m.record(&e);
     // No subscriber is not an error.
     let _ = m.events.send(Arc::new(e));
@@ -439,8 +503,16 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, frame: u64, now: Timest
 
 /// Sends one escalation on a task (one in flight per modality); the loop never waits for it. The
 /// answer is merged only if it is within its TTL, before the deadline and about the same scene.
-fn escalate_frame(hub: &Arc<Hub>, m: &Arc<Modality>, l4: &Arc<ati_l4::client::L4>, f: ati_camera::photo::Frame, now: Timestamp, scene: u64, rt: &tokio::runtime::Handle) {
-    use ati_core::escalation::{Budget, EscalationRequest, Payload};
+fn escalate(
+    hub: &Arc<Hub>,
+    m: &Arc<Modality>,
+    l4: &Arc<ati_l4::client::L4>,
+    payload: ati_core::escalation::Payload,
+    now: Timestamp,
+    scene: u64,
+    rt: &tokio::runtime::Handle,
+) {
+    use ati_core::escalation::{Budget, EscalationRequest};
     use ati_l4::escalate::NoAdvice;
     let c = &m.counters;
     if m.l4_inflight.swap(true, Ordering::AcqRel) {
@@ -453,7 +525,7 @@ fn escalate_frame(hub: &Arc<Hub>, m: &Arc<Modality>, l4: &Arc<ati_l4::client::L4
         id: now.0,
         origin: now,
         scene,
-        payload: Payload::Image { width: f.width as u32, height: f.height as u32, channels: 3, data: f.rgb },
+        payload,
         budget: Budget { deadline: now.after(ms(e.deadline_ms)), max_bytes: 0 },
         ttl: ms(e.ttl_ms),
     };

@@ -29,17 +29,8 @@ pub enum StoreError {
 
 pub type RunId = i64;
 
-/// One decision as logged.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LoggedDecision {
-    pub at: Timestamp,
-    pub context: u16,
-    pub arm: u16,
-    pub propensity: f64,
-    pub reward: Option<f64>,
-    pub setting: Vec<u16>,
-    pub clamped: bool,
-}
+/// One decision row (the runtime's episode record, or an API decision).
+pub use ati_runtime::DecisionRow as LoggedDecision;
 
 /// One row of `atid runs`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -120,10 +111,7 @@ impl Store {
     /// Records (or checks) a modality's table shape. A device whose contexts or arms changed since
     /// the table was stored is refused rather than silently mis-read.
     pub async fn register_policy(&self, modality: &str, device: &str, contexts: u16, arms: u16) -> Result<(), StoreError> {
-        let row = sqlx::query("SELECT device, contexts, arms FROM policies WHERE modality = ?")
-            .bind(modality)
-            .fetch_optional(&self.pool)
-            .await?;
+        let row = sqlx::query("SELECT device, contexts, arms FROM policies WHERE modality = ?").bind(modality).fetch_optional(&self.pool).await?;
         if let Some(r) = row {
             let (d, c, a): (String, i64, i64) = (r.get(0), r.get(1), r.get(2));
             if c != i64::from(contexts) || a != i64::from(arms) {
@@ -155,29 +143,22 @@ impl Store {
     }
 
     /// Replaces a modality's lookup table. `offsets(arm)` gives each arm's offsets for the record.
-    pub async fn save_table(
-        &self,
-        modality: &str,
-        table: &LookupTable,
-        offsets: &(dyn Fn(u16) -> Vec<i8> + Sync),
-    ) -> Result<(), StoreError> {
+    pub async fn save_table(&self, modality: &str, table: &LookupTable, offsets: &(dyn Fn(u16) -> Vec<i8> + Sync)) -> Result<(), StoreError> {
         let mut tx = self.pool.begin().await?;
         sqlx::query("DELETE FROM lookup_tables WHERE modality = ?").bind(modality).execute(&mut *tx).await?;
         for (c, e) in table.entries.iter().enumerate() {
             let Some(e) = e else { continue };
             let off = serde_json::to_string(&offsets(e.arm)).unwrap_or_else(|_| "[]".into());
-            sqlx::query(
-                "INSERT INTO lookup_tables (modality, context, arm, offsets, value, visits, consolidated_at) VALUES (?, ?, ?, ?, ?, ?, ?)",
-            )
-            .bind(modality)
-            .bind(c as i64)
-            .bind(i64::from(e.arm))
-            .bind(off)
-            .bind(e.value)
-            .bind(i64::from(e.visits))
-            .bind(e.consolidated_at.0 as i64)
-            .execute(&mut *tx)
-            .await?;
+            sqlx::query("INSERT INTO lookup_tables (modality, context, arm, offsets, value, visits, consolidated_at) VALUES (?, ?, ?, ?, ?, ?, ?)")
+                .bind(modality)
+                .bind(c as i64)
+                .bind(i64::from(e.arm))
+                .bind(off)
+                .bind(e.value)
+                .bind(i64::from(e.visits))
+                .bind(e.consolidated_at.0 as i64)
+                .execute(&mut *tx)
+                .await?;
         }
         tx.commit().await?;
         Ok(())
@@ -197,8 +178,7 @@ impl Store {
                 modality: modality.into(),
                 source: TableError::Contexts { expected: contexts, got: c.max(0) as usize + 1 },
             })?;
-            let arm = u16::try_from(arm)
-                .map_err(|_| StoreError::Corrupt { table: "lookup_tables", reason: format!("arm {arm}") })?;
+            let arm = u16::try_from(arm).map_err(|_| StoreError::Corrupt { table: "lookup_tables", reason: format!("arm {arm}") })?;
             t.entries[idx] = Some(TableEntry {
                 arm,
                 value: r.get(2),
@@ -259,9 +239,8 @@ impl Store {
         let mut tx = self.pool.begin().await?;
         let mut first = None;
         for chunk in ds.chunks(ROWS_PER_INSERT) {
-            let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
-                "INSERT INTO decisions (run_id, t_ns, modality, context, arm, propensity, reward, setting, clamped) ",
-            );
+            let mut qb =
+                sqlx::QueryBuilder::<sqlx::Sqlite>::new("INSERT INTO decisions (run_id, t_ns, modality, context, arm, propensity, reward, setting, clamped) ");
             qb.push_values(chunk, |mut row, d| {
                 row.push_bind(run)
                     .push_bind(d.at.0 as i64)
@@ -310,14 +289,12 @@ impl Store {
 
     /// The logged decisions of a modality (of one run, or all), oldest first, for off-policy scoring.
     pub async fn decisions(&self, modality: &str, run: Option<RunId>) -> Result<Vec<DecisionRecord>, StoreError> {
-        let rows = sqlx::query(
-            "SELECT t_ns, context, arm, propensity, reward FROM decisions WHERE modality = ? AND (? IS NULL OR run_id = ?) ORDER BY id",
-        )
-        .bind(modality)
-        .bind(run)
-        .bind(run)
-        .fetch_all(&self.pool)
-        .await?;
+        let rows = sqlx::query("SELECT t_ns, context, arm, propensity, reward FROM decisions WHERE modality = ? AND (? IS NULL OR run_id = ?) ORDER BY id")
+            .bind(modality)
+            .bind(run)
+            .bind(run)
+            .fetch_all(&self.pool)
+            .await?;
         rows.into_iter()
             .map(|r| {
                 let (t, c, a): (i64, i64, i64) = (r.get(0), r.get(1), r.get(2));

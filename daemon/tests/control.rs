@@ -5,27 +5,24 @@
 use std::sync::Arc;
 
 use ati_core::{Clock, SimClock, Timestamp};
-use atid::config::{Config, SourceConfig};
+use atid::config::Config;
 use atid::control::{ApiError, CellEdit, DecideInput};
-use atid::hub::{Hub, LogRow, Modality};
-use atid::runtime::ModalityRuntime;
-use atid::source::Source;
+use atid::hub::{Hub, LogRow};
 use atid::store::Store;
 use tokio::sync::mpsc;
 
 async fn hub(dir: &std::path::Path) -> (Arc<Hub>, mpsc::Receiver<LogRow>) {
     let mut cfg = Config::embedded().unwrap();
-    cfg.modalities[0].source = SourceConfig::Scripted;
-    let m = &cfg.modalities[0];
-    let rt = ModalityRuntime::new(m).unwrap();
-    let source = Source::new(&m.source, &rt.reflex, 1, 0.9).unwrap();
+    cfg.modalities.truncate(1);
+    cfg.modalities[0].source = toml::from_str(r#"kind = "scripted""#).unwrap();
+    cfg.modalities[0].signals_from = None;
     let store = Store::open(&dir.join("ati.db")).await.unwrap();
-    let b = &rt.l2.bandit;
-    store.register_policy("camera", rt.reflex.envelope().device(), b.contexts(), b.arms()).await.unwrap();
+    let bus = Arc::new(ati_runtime::Bus::default());
+    let modalities = atid::serve::build_modalities(&cfg, &store, &bus).await.unwrap();
     let run = store.begin_run("test", None, "{}").await.unwrap();
     let (tx, rx) = mpsc::channel(16);
     let clock: Arc<dyn Clock> = Arc::new(SimClock::new(Timestamp(5)));
-    let hub = Hub::new(vec![Arc::new(Modality::new("camera".into(), rt, source))], store, clock, run, tx, &cfg);
+    let hub = Hub::new(modalities, store, clock, run, tx, bus, &cfg);
     (Arc::new(hub), rx)
 }
 
@@ -58,8 +55,8 @@ async fn decide_names_the_bad_field_and_logs_good_decisions() {
     bad_prev.previous = vec![("exposure".into(), f64::INFINITY)];
     assert_eq!(field(hub.decide(i, m, &bad_prev, None).unwrap_err()), "previous.exposure");
     let mut frame = readings(10.0);
-    frame.frame = Some((4, 4, vec![0; 5]));
-    assert_eq!(field(hub.decide(i, m, &frame, None).unwrap_err()), "frame.rgb8");
+    frame.payload = Some(ati_core::escalation::Payload::Image { width: 4, height: 4, channels: 3, data: vec![0; 5] });
+    assert_eq!(field(hub.decide(i, m, &frame, None).unwrap_err()), "payload", "a scripted source takes no payload");
     // Refused requests touched nothing: no decision was logged.
     assert!(rx.try_recv().is_err());
 

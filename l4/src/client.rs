@@ -116,12 +116,7 @@ impl L4Client {
             .initial_stream_window_size(4 << 20)
             .initial_connection_window_size(8 << 20);
         let client = GrpcInferenceServiceClient::new(ep.connect_lazy()).max_decoding_message_size(16 << 20).max_encoding_message_size(64 << 20);
-        Ok(Self {
-            client,
-            model: model.into(),
-            breaker: Mutex::new(Breaker::new(breaker)),
-            stats: Mutex::new(ClientStats::default()),
-        })
+        Ok(Self { client, model: model.into(), breaker: Mutex::new(Breaker::new(breaker)), stats: Mutex::new(ClientStats::default()) })
     }
 
     pub fn stats(&self) -> ClientStats {
@@ -200,7 +195,12 @@ impl L4Client {
         let started = Instant::now();
         let req = pb::ModelInferRequest {
             model_name: self.model.clone(),
-            inputs: vec![InferInputTensor { name: "image".into(), datatype: "UINT8".into(), shape: vec![1, height as i64, width as i64, 3], ..Default::default() }],
+            inputs: vec![InferInputTensor {
+                name: "image".into(),
+                datatype: "UINT8".into(),
+                shape: vec![1, height as i64, width as i64, 3],
+                ..Default::default()
+            }],
             raw_input_contents: vec![rgb],
             ..Default::default()
         };
@@ -305,7 +305,12 @@ impl L4 {
                 let started = Instant::now();
                 let req = pb::ModelInferRequest {
                     model_name: model.name().to_string(),
-                    inputs: vec![InferInputTensor { name: "image".into(), datatype: "UINT8".into(), shape: vec![1, height as i64, width as i64, 3], ..Default::default() }],
+                    inputs: vec![InferInputTensor {
+                        name: "image".into(),
+                        datatype: "UINT8".into(),
+                        shape: vec![1, height as i64, width as i64, 3],
+                        ..Default::default()
+                    }],
                     raw_input_contents: vec![rgb],
                     ..Default::default()
                 };

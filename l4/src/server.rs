@@ -230,11 +230,13 @@ fn out(name: &str, datatype: &str, shape: &[i64]) -> InferOutputTensor {
 
 /// The frames of one `imagenet-l4` request (UINT8 `[N,H,W,3]` input `image`).
 fn frames_of(r: &pb::ModelInferRequest) -> Result<Vec<Frame>, Status> {
-    let (i, input) = r.inputs.iter().enumerate().find(|(_, t)| t.name == "image").ok_or_else(|| Status::invalid_argument("input `image` (UINT8 [N,H,W,3]) is missing"))?;
+    let (i, input) =
+        r.inputs.iter().enumerate().find(|(_, t)| t.name == "image").ok_or_else(|| Status::invalid_argument("input `image` (UINT8 [N,H,W,3]) is missing"))?;
     if input.datatype != "UINT8" {
         return Err(Status::invalid_argument(format!("input `image`: datatype {} (expected UINT8)", input.datatype)));
     }
-    let [n, h, w, c] = <[i64; 4]>::try_from(input.shape.as_slice()).map_err(|_| Status::invalid_argument(format!("input `image`: shape {:?} (expected [N,H,W,3])", input.shape)))?;
+    let [n, h, w, c] = <[i64; 4]>::try_from(input.shape.as_slice())
+        .map_err(|_| Status::invalid_argument(format!("input `image`: shape {:?} (expected [N,H,W,3])", input.shape)))?;
     if c != 3 || n < 1 || h < 8 || w < 8 || h > 8192 || w > 8192 || n > 64 {
         return Err(Status::invalid_argument(format!("input `image`: shape {:?} (expected [1..64, 8..8192, 8..8192, 3])", input.shape)));
     }

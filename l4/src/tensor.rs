@@ -74,13 +74,7 @@ pub struct Output<'a> {
 
 pub fn output<'a>(r: &'a ModelInferResponse, name: &str) -> Result<Output<'a>, TensorError> {
     let (i, o) = r.outputs.iter().enumerate().find(|(_, o)| o.name == name).ok_or_else(|| TensorError::Missing(name.into()))?;
-    Ok(Output {
-        name: &o.name,
-        datatype: &o.datatype,
-        shape: &o.shape,
-        raw: r.raw_output_contents.get(i).map(Vec::as_slice),
-        contents: o.contents.as_ref(),
-    })
+    Ok(Output { name: &o.name, datatype: &o.datatype, shape: &o.shape, raw: r.raw_output_contents.get(i).map(Vec::as_slice), contents: o.contents.as_ref() })
 }
 
 impl Output<'_> {

@@ -131,7 +131,15 @@ impl VlmClient {
             .tcp_nodelay(true)
             .build()
             .map_err(|e| L4Error::Endpoint(base.into(), e.to_string()))?;
-        Ok(Self { http, url: format!("{base}/chat/completions"), model: model.into(), api_key, labels, breaker: Mutex::new(Breaker::new(breaker)), stats: Mutex::new(ClientStats::default()) })
+        Ok(Self {
+            http,
+            url: format!("{base}/chat/completions"),
+            model: model.into(),
+            api_key,
+            labels,
+            breaker: Mutex::new(Breaker::new(breaker)),
+            stats: Mutex::new(ClientStats::default()),
+        })
     }
 
     pub fn stats(&self) -> ClientStats {
@@ -177,12 +185,22 @@ impl VlmClient {
             req = req.bearer_auth(k);
         }
         let result = async {
-            let resp = req.send().await.map_err(|e| if e.is_timeout() { L4Error::Deadline(deadline.as_millis() as u64) } else { L4Error::Unavailable(e.to_string()) })?;
+            let resp = req
+                .send()
+                .await
+                .map_err(|e| if e.is_timeout() { L4Error::Deadline(deadline.as_millis() as u64) } else { L4Error::Unavailable(e.to_string()) })?;
             let status = resp.status();
-            let bytes = resp.bytes().await.map_err(|e| if e.is_timeout() { L4Error::Deadline(deadline.as_millis() as u64) } else { L4Error::Unavailable(e.to_string()) })?;
+            let bytes = resp
+                .bytes()
+                .await
+                .map_err(|e| if e.is_timeout() { L4Error::Deadline(deadline.as_millis() as u64) } else { L4Error::Unavailable(e.to_string()) })?;
             if !status.is_success() {
                 let text = String::from_utf8_lossy(&bytes[..bytes.len().min(200)]).to_string();
-                return Err(if status.is_server_error() { L4Error::Unavailable(format!("HTTP {status}: {text}")) } else { L4Error::Refused(format!("HTTP {status}: {text}")) });
+                return Err(if status.is_server_error() {
+                    L4Error::Unavailable(format!("HTTP {status}: {text}"))
+                } else {
+                    L4Error::Refused(format!("HTTP {status}: {text}"))
+                });
             }
             parse_reply(&bytes, &self.labels)
         };

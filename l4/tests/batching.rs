@@ -81,7 +81,12 @@ async fn without_a_delay_a_lone_request_does_not_wait() {
 fn request(f: &Frame) -> pb::ModelInferRequest {
     pb::ModelInferRequest {
         model_name: ImagenetL4::NAME.into(),
-        inputs: vec![InferInputTensor { name: "image".into(), datatype: "UINT8".into(), shape: vec![1, f.height as i64, f.width as i64, 3], ..Default::default() }],
+        inputs: vec![InferInputTensor {
+            name: "image".into(),
+            datatype: "UINT8".into(),
+            shape: vec![1, f.height as i64, f.width as i64, 3],
+            ..Default::default()
+        }],
         raw_input_contents: vec![f.rgb.clone()],
         ..Default::default()
     }

@@ -107,7 +107,10 @@ async fn with_the_server_down_the_loop_goes_on_and_the_breaker_fails_fast() {
     let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = l.local_addr().unwrap();
     drop(l);
-    let c = Arc::new(L4Client::new(&format!("grpc://{addr}"), "test", BreakerConfig { failures: 3, backoff: Duration::from_secs(60), max_backoff: Duration::from_secs(60) }).unwrap());
+    let c = Arc::new(
+        L4Client::new(&format!("grpc://{addr}"), "test", BreakerConfig { failures: 3, backoff: Duration::from_secs(60), max_backoff: Duration::from_secs(60) })
+            .unwrap(),
+    );
     for _ in 0..3 {
         let e = c.classify(8, 8, vec![0; 192], Duration::from_secs(2)).await.unwrap_err();
         assert!(matches!(e, L4Error::Unavailable(_) | L4Error::Deadline(_)), "{e}");
@@ -138,7 +141,11 @@ async fn with_the_server_down_the_loop_goes_on_and_the_breaker_fails_fast() {
 #[tokio::test]
 async fn malformed_answers_are_counted_and_never_merged() {
     let clock = SystemClock::new();
-    for model in [TestModel { confidence: 7.5, with_label: true, clock: None }, TestModel { confidence: 0.5, with_label: false, clock: None }, TestModel { confidence: f32::NAN, with_label: true, clock: None }] {
+    for model in [
+        TestModel { confidence: 7.5, with_label: true, clock: None },
+        TestModel { confidence: 0.5, with_label: false, clock: None },
+        TestModel { confidence: f32::NAN, with_label: true, clock: None },
+    ] {
         let url = serve(model, Profile::default()).await;
         let c = L4::Remote(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
         let e = escalate(&c, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap_err();

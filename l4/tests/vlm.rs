@@ -74,7 +74,14 @@ fn image() -> Vec<u8> {
 }
 
 fn client(base: &str, model: &str) -> VlmClient {
-    VlmClient::new(base, model, Some("test-key".into()), labels(), BreakerConfig { failures: 2, backoff: Duration::from_secs(60), max_backoff: Duration::from_secs(60) }).unwrap()
+    VlmClient::new(
+        base,
+        model,
+        Some("test-key".into()),
+        labels(),
+        BreakerConfig { failures: 2, backoff: Duration::from_secs(60), max_backoff: Duration::from_secs(60) },
+    )
+    .unwrap()
 }
 
 const SECOND: Duration = Duration::from_secs(1);

@@ -25,9 +25,11 @@ fn serve_runs_on_the_embedded_default_and_logs_to_sqlite() {
     let o = atid(dir.path()).args(SERVE_30S).output().unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
-    // 30 s at 30 fps of the simulated camera and the IMU riding it (900 frames each); L3 on every
-    // 3rd camera frame; one camera L2 decision per 3 s lap, one IMU decision per second.
-    assert!(out.contains("1800 frames, 300 L3 inferences, 40 decisions logged"), "{out}");
+    // 30 s: the simulated camera and the IMU riding it at 30 fps (900 ticks each), L3 on every 3rd
+    // camera frame; the cochlea at 100 Hz (3000 ticks). One camera decision per 3 s lap, one IMU
+    // decision per second, one cochlea decision per 1.5 s utterance: 10 + 30 + 20.
+    assert!(out.contains("4800 frames") && out.contains("60 decisions logged"), "{out}");
+    assert!(out.contains("camera 900/300, imu 900/0, cochlea 3000/"), "{out}");
     assert!(dir.path().join("atid.db").exists(), "the embedded default stores to ./atid.db");
     // The decisions are in the store with L3's lap rewards; the last lap ends unrewarded at stop.
     let o = atid(dir.path()).arg("ope").output().unwrap();
@@ -37,11 +39,15 @@ fn serve_runs_on_the_embedded_default_and_logs_to_sqlite() {
     assert_eq!((v["n"].as_u64(), v["skipped"].as_u64()), (Some(9), Some(1)), "{v}");
     // A second run with the same store goes on from the stored statistics.
     let o2 = atid(dir.path()).args(SERVE_30S).output().unwrap();
-    assert!(text(&o2).0.contains("1800 frames"));
+    assert!(text(&o2).0.contains("4800 frames"));
     // The IMU's decisions carry its innovation reward.
     let o = atid(dir.path()).args(["ope", "--modality", "imu"]).output().unwrap();
     let v: serde_json::Value = serde_json::from_str(&text(&o).0).unwrap();
     assert!(v["n"].as_u64().unwrap() >= 29, "{v}");
+    // The cochlea's utterance decisions are in the store with their propensities and rewards.
+    let o = atid(dir.path()).args(["ope", "--modality", "cochlea"]).output().unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text(&o).0).unwrap();
+    assert!(v["n"].as_u64().unwrap() >= 19, "{v}");
 }
 
 #[test]
@@ -58,7 +64,11 @@ fn a_bad_config_names_file_and_key_and_exits_nonzero() {
     // A device spec that breaks monotonicity, named by file and key.
     let spec = good.replace("embedded:sim-camera", "cam.toml");
     std::fs::write(dir.path().join("c.toml"), spec).unwrap();
-    std::fs::write(dir.path().join("cam.toml"), "[device]\nname = \"x\"\nmodality = \"camera\"\n[knobs.iso]\nunit = \"iso\"\ngrid = { values = [100.0, 50.0] }\n").unwrap();
+    std::fs::write(
+        dir.path().join("cam.toml"),
+        "[device]\nname = \"x\"\nmodality = \"camera\"\n[knobs.iso]\nunit = \"iso\"\ngrid = { values = [100.0, 50.0] }\n",
+    )
+    .unwrap();
     let o = atid(dir.path()).args(["--config", "c.toml", "check"]).output().unwrap();
     let (_, err) = text(&o);
     assert!(!o.status.success());
@@ -68,10 +78,7 @@ fn a_bad_config_names_file_and_key_and_exits_nonzero() {
 #[test]
 fn enforce_reports_clamps_and_rejects_nan() {
     let dir = tempfile::tempdir().unwrap();
-    let o = atid(dir.path())
-        .args(["enforce", "--reading", "lux=5", "--reading", "acc=0", "--reading", "gyro=0", "--propose", "0,99"])
-        .output()
-        .unwrap();
+    let o = atid(dir.path()).args(["enforce", "--reading", "lux=5", "--reading", "acc=0", "--reading", "gyro=0", "--propose", "0,99"]).output().unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
@@ -111,11 +118,7 @@ fn table_export_import_round_trip_and_shape_check() {
 #[test]
 fn sigterm_stops_serve_cleanly_and_flushes() {
     let dir = tempfile::tempdir().unwrap();
-    let mut child = atid(dir.path())
-        .args(["serve", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = atid(dir.path()).args(["serve", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"]).stdout(std::process::Stdio::piped()).spawn().unwrap();
     // Wait for the "atid listening" line (the loop starts right after), bounded by the pipe closing.
     let mut lines = std::io::BufRead::lines(std::io::BufReader::new(child.stdout.take().unwrap()));
     assert!(lines.any(|l| l.is_ok_and(|l| l.starts_with("atid listening"))), "no listening line");
@@ -244,4 +247,64 @@ fn bench_laps_over_a_network_that_loses_everything_falls_back_to_l3() {
     let md = std::fs::read_to_string(dir.path().join("out/table.md")).unwrap();
     assert!(md.contains("L4 over a simulated network (rtt=150,jitter=50,loss=1,bw=0"), "{md}");
     assert!(md.contains("| AE-L4 | 6.00 | 0.0 | 100.0 |"), "{md}");
+}
+
+/// The cochlea inside `atid serve`: live capture through cpal from a real ALSA capture device —
+/// a `file` PCM that plays a recording into the capture path (no sound card here) — on the wall
+/// clock, on its own loop thread beside the camera's; it spots the one "yes" it hears.
+#[test]
+fn serve_captures_through_alsa_and_spots_the_keyword() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(ati_e2e::repo().join("data/audio/tflm_yes_1000ms.wav")).unwrap();
+    // After its canonical 44-byte header: 16 kHz mono 16-bit samples, peaking near full scale.
+    let yes: Vec<i16> = bytes[44..].chunks_exact(2).map(|b| i16::from_le_bytes([b[0], b[1]])).collect();
+    // A quiet room (white noise at about -60 dBFS) with the word, 10 dB down, at 2 s.
+    let mut rng = 1u64;
+    let mut noise = || {
+        rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((rng >> 33) as i64 % 61 - 30) as i16
+    };
+    let mut raw = std::fs::File::create(dir.path().join("input.raw")).unwrap();
+    for i in 0..16_000 * 8 {
+        let j = i - 32_000;
+        let v = noise() as i32 + if (0..yes.len() as i64).contains(&j) { i32::from(yes[j as usize]) * 3 / 10 } else { 0 };
+        raw.write_all(&(v.clamp(-32768, 32767) as i16).to_le_bytes()).unwrap();
+    }
+    drop(raw);
+    let rc = format!(
+        "pcm.filecap {{ type file slave.pcm \"null\" file \"/dev/null\" infile \"{}\" format \"raw\" }}\n\
+         pcm.testmic {{ type plug slave {{ pcm \"filecap\" format S16_LE rate 16000 channels 1 }} hint {{ show on description \"file-backed test microphone\" }} }}\n\
+         pcm.!default {{ type hw card 99 }}\n",
+        dir.path().join("input.raw").display()
+    );
+    std::fs::write(dir.path().join(".asoundrc"), rc).unwrap();
+    // The file device is not paced by a clock (it delivers as fast as it is read), so the capture
+    // makes it wait for the loop; a real microphone keeps the default (drop what is 0.5 s late).
+    let cfg = text(&atid(dir.path()).arg("config").output().unwrap()).0;
+    let line = cfg.lines().find(|l| l.starts_with("source = { kind = \"scenario\"")).expect("the cochlea's source line").to_string();
+    let live = r#"source = { kind = "cpal", device = "file-backed test microphone", block_when_behind = true }"#;
+    std::fs::write(dir.path().join("mic.toml"), cfg.replace(&line, live)).unwrap();
+    let o = atid(dir.path())
+        .args(["--config", "mic.toml", "serve", "--duration", "6", "--grpc", "", "--http", ""])
+        .env("HOME", dir.path())
+        .env("RUST_LOG", "info")
+        .output()
+        .unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    assert!(err.contains("backend=\"cpal\""), "the cochlea captures live: {err}");
+    assert!(err.contains("modalities=cochlea"), "the cochlea has a loop thread of its own: {err}");
+    let detected: Vec<&str> = err.lines().filter(|l| l.contains("detected") && l.contains("cochlea")).collect();
+    assert!(detected.len() == 1 && detected[0].contains("label=yes"), "one `yes` heard: {detected:?}\n{err}");
+    // `--mic DEVICE` switches the cochlea to live capture; a microphone that is not there is a
+    // clear error at start, naming the modality.
+    let o = atid(dir.path())
+        .args(["serve", "--duration", "1", "--grpc", "", "--http", "", "--mic", "no-such-microphone"])
+        .env("HOME", dir.path())
+        .output()
+        .unwrap();
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("modality `cochlea`") && err.contains("no usable audio input device named `no-such-microphone`"), "{err}");
 }

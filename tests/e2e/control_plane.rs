@@ -100,7 +100,7 @@ fn a_rerun_recording_passes_the_rerun_cli_and_holds_every_frame() {
         .unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
-    assert!(out.contains("600 frames, 100 L3 inferences"), "{out}");
+    assert!(out.contains("camera 300/100, imu 300/0, cochlea 1000/"), "{out}");
     let rerun = python().with_file_name("rerun");
     let run = |args: &[&str]| {
         let o = std::process::Command::new(&rerun).args(args).env("RERUN_ANALYTICS", "0").output().expect("rerun CLI (./dev setup installs rerun-sdk)");
@@ -127,4 +127,9 @@ fn a_rerun_recording_passes_the_rerun_cli_and_holds_every_frame() {
     // The IMU riding the camera: its filter gain and its L2 context, every frame.
     assert_eq!(rows("/imu/setting/gain"), 300);
     assert_eq!(rows("/imu/l2/context"), 300);
+    // The cochlea at 100 Hz: its gain, suppression and QV every 10 ms frame.
+    assert_eq!(rows("/cochlea/setting/gain"), 1000);
+    assert_eq!(rows("/cochlea/setting/ns"), 1000);
+    assert_eq!(rows("/cochlea/qv/rms"), 1000);
+    assert_eq!(rows("/cochlea/qv/snr"), 1000);
 }

@@ -66,7 +66,16 @@ fn the_daemons_client_works_against_mlserver() {
     )
     .unwrap();
     let mlserver = python().with_file_name("mlserver");
-    let _srv = Kill(Command::new(&mlserver).arg("start").arg(&models).current_dir(&models).stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("mlserver (./dev setup installs it)"));
+    let _srv = Kill(
+        Command::new(&mlserver)
+            .arg("start")
+            .arg(&models)
+            .current_dir(&models)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("mlserver (./dev setup installs it)"),
+    );
     let url = format!("grpc://127.0.0.1:{grpc}");
     let orange = repo().join("data/scenes/orange.jpg");
     // MLServer takes a few seconds to load: probe until it answers (bounded).

@@ -49,6 +49,12 @@ def main():
         cells = d.find_elements(By.CSS_SELECTOR, "#heatmap td.cell")
         expect(len(cells) == 25, f"heat map has {len(cells)} cells")
         expect("contexts consolidated" in d.find_element(By.ID, "table-summary").text, "table summary shown")
+        # Every modality's table is one selection away: the cochlea's is 3 noise × 3 speech-level contexts.
+        names = [o.get_attribute("value") for o in d.find_elements(By.CSS_SELECTOR, "#modality option")]
+        expect(names == ["camera", "imu", "cochlea"], f"modality selector lists {names}")
+        for name, n in [("cochlea", 9), ("imu", 5), ("camera", 25)]:
+            Select(d.find_element(By.ID, "modality")).select_by_value(name)
+            wait.until(lambda drv, n=n: len(drv.find_elements(By.CSS_SELECTOR, "#heatmap td.cell")) == n)
         # Sparklines appear once the loop has measured frames.
         wait.until(lambda drv: len(drv.find_elements(By.CSS_SELECTOR, "#sparklines .spark")) >= 3)
 

@@ -82,11 +82,16 @@ def main():
 
     # Policy: reads are open on loopback.
     mods = policy.ListModalities(pb.ListModalitiesRequest(), timeout=5).modalities
-    expect([m.name for m in mods] == ["camera", "imu"], f"modalities: {[m.name for m in mods]}")
+    expect([m.name for m in mods] == ["camera", "imu", "cochlea"], f"modalities: {[m.name for m in mods]}")
     imu = mods[1]
     expect(imu.contexts == 5 and imu.arms == 5 and list(imu.knobs) == ["gain"] and not imu.l3, f"imu info: {imu}")
+    expect(imu.backend == "sim_imu" and imu.payload == "none", f"imu backend: {imu.backend}/{imu.payload}")
     cam = mods[0]
     expect(cam.contexts == 25 and cam.arms == 9 and cam.l3, f"camera info: {cam}")
+    expect(cam.backend == "sim_camera" and cam.payload == "image" and abs(cam.rate_hz - 30.0) < 0.01, f"camera backend: {cam.backend} {cam.rate_hz} Hz")
+    coch = mods[2]
+    expect(coch.backend == "scenario" and coch.payload == "audio" and abs(coch.rate_hz - 100.0) < 0.01 and coch.l3, f"cochlea info: {coch}")
+    expect(set(coch.signals) == {"peak", "noise", "speech"} and coch.arms == 25, f"cochlea signals/arms: {coch.signals} {coch.arms}")
     expect(set(cam.signals) == {"lux", "acc", "gyro"}, f"signals {cam.signals}")
     t = policy.GetTable(pb.TableRequest(modality="camera"), timeout=5)
     expect(len(t.cells) == 25 and t.arms == 9, f"table shape {len(t.cells)}×{t.arms}")
@@ -117,6 +122,24 @@ def main():
     d = decision.Decide(pb.DecideRequest(modality="imu", readings={"acc": 200.0, "gyro": 0.05}), timeout=5)
     expect(list(d.violations) == ["acc"], f"imu e-stop: {d.violations}")
     summary["imu_gain"] = gain.value
+
+    # The cochlea decides gain and suppression from level readings; with audio it also spots the
+    # keyword (the shipped "yes" recording, as 16-bit little-endian PCM).
+    import wave
+    with wave.open(str(Path(__file__).resolve().parents[2] / "data" / "audio" / "tflm_yes_1000ms.wav")) as wf:
+        expect(wf.getframerate() == 16000 and wf.getsampwidth() == 2 and wf.getnchannels() == 1, "yes.wav is 16 kHz mono 16-bit")
+        pcm = wf.readframes(wf.getnframes())
+    levels = {"peak": -12.0, "noise": -60.0, "speech": -24.0}
+    d = decision.Decide(pb.DecideRequest(modality="cochlea", readings=levels, audio=pb.Audio(sample_rate=16000, pcm_s16le=pcm)), timeout=10)
+    knobs = {k.name: k.value for k in d.setting.knobs}
+    expect(set(knobs) == {"gain", "ns"} and knobs["gain"] <= -1.0 - levels["peak"], f"cochlea setting {knobs} (clipping bound: gain <= -1 dBFS - peak)")
+    expect("rms" in d.qv.metrics and "snr" in d.qv.metrics and "clipping_ratio" in d.qv.metrics, f"cochlea qv {dict(d.qv.metrics)}")
+    expect(d.l3.label == "yes" and d.l3.confidence > 0.5, f"cochlea L3 {d.l3}")
+    expect([x.label for x in d.detections] == ["yes"], f"cochlea detections {list(d.detections)}")
+    summary["cochlea"] = {"gain_db": knobs["gain"], "ns": knobs["ns"], "label": d.l3.label, "confidence": round(d.l3.confidence, 3)}
+    expect_code(lambda: decision.Decide(pb.DecideRequest(modality="cochlea", readings=levels, frame=pb.Image(width=1, height=1, rgb8=b"abc")), timeout=5), grpc.StatusCode.INVALID_ARGUMENT, "a frame for the cochlea", "payload")
+    expect_code(lambda: decision.Decide(pb.DecideRequest(modality="cochlea", readings=levels, audio=pb.Audio(sample_rate=16000, pcm_s16le=b"abc")), timeout=5), grpc.StatusCode.INVALID_ARGUMENT, "odd PCM bytes", "audio.pcm_s16le")
+    expect_code(lambda: decision.Decide(pb.DecideRequest(modality="cochlea", readings=levels, audio=pb.Audio(sample_rate=8000, pcm_s16le=pcm)), timeout=5), grpc.StatusCode.INVALID_ARGUMENT, "8 kHz audio", "payload")
 
     # Bad requests: INVALID_ARGUMENT naming the field.
     iv = grpc.StatusCode.INVALID_ARGUMENT

@@ -16,9 +16,7 @@ pub struct Auth {
 
 /// Why the daemon refuses to start.
 #[derive(Debug, thiserror::Error)]
-#[error(
-    "refusing to listen on non-loopback address {0} without a token: set [server] token or ATI_TOKEN (or bind 127.0.0.1)"
-)]
+#[error("refusing to listen on non-loopback address {0} without a token: set [server] token or ATI_TOKEN (or bind 127.0.0.1)")]
 pub struct OpenBind(pub SocketAddr);
 
 impl Auth {
@@ -55,11 +53,7 @@ impl Auth {
         let Some(t) = h.strip_prefix("Bearer ").or_else(|| h.strip_prefix("bearer ")) else {
             return Err(ApiError::Unauthenticated("`authorization` must be `Bearer <token>`".into()));
         };
-        if constant_time_eq(t.trim().as_bytes(), self.token.as_bytes()) {
-            Ok(())
-        } else {
-            Err(ApiError::PermissionDenied("wrong token".into()))
-        }
+        if constant_time_eq(t.trim().as_bytes(), self.token.as_bytes()) { Ok(()) } else { Err(ApiError::PermissionDenied("wrong token".into())) }
     }
 }
 

@@ -20,7 +20,7 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::control::{self, ApiError, CellEdit, DecideInput, DecideOutput, KnobValue, ModalityInfo, TableView};
 use crate::hub::{Event, Hub};
-use crate::source::L3Answer;
+use ati_runtime::L3Answer;
 
 impl From<ApiError> for Status {
     fn from(e: ApiError) -> Status {
@@ -125,16 +125,29 @@ fn mode(m: CoreMode) -> i32 {
     }
 }
 
-fn decide_input(r: &pb::DecideRequest) -> DecideInput {
+fn decide_input(r: &pb::DecideRequest) -> Result<DecideInput, ApiError> {
+    use ati_core::escalation::Payload;
     let mut readings: Vec<(String, f64)> = r.readings.iter().map(|(k, v)| (k.clone(), *v)).collect();
     readings.sort_by(|a, b| a.0.cmp(&b.0));
-    DecideInput {
+    let payload = match (&r.frame, &r.audio) {
+        (Some(_), Some(_)) => return Err(crate::control::invalid("payload", "give a frame or audio, not both")),
+        (Some(f), None) => Some(Payload::Image { width: f.width, height: f.height, channels: 3, data: f.rgb8.clone() }),
+        (None, Some(a)) => {
+            if a.pcm_s16le.len() % 2 != 0 {
+                return Err(crate::control::invalid("audio.pcm_s16le", format!("{} bytes: 16-bit samples need an even count", a.pcm_s16le.len())));
+            }
+            let samples = a.pcm_s16le.chunks_exact(2).map(|b| i16::from_le_bytes([b[0], b[1]])).collect();
+            Some(Payload::Audio { sample_rate: a.sample_rate, samples })
+        }
+        (None, None) => None,
+    };
+    Ok(DecideInput {
         readings,
         previous: r.previous.as_ref().map(|s| s.knobs.iter().map(|k| (k.name.clone(), k.value)).collect()).unwrap_or_default(),
-        frame: r.frame.as_ref().map(|f| (f.width, f.height, f.rgb8.clone())),
+        payload,
         deadline_ms: r.deadline_ms,
         rtt_ms: r.rtt_ms,
-    }
+    })
 }
 
 fn decide_response(modality: &str, o: &DecideOutput) -> pb::DecideResponse {
@@ -153,6 +166,7 @@ fn decide_response(modality: &str, o: &DecideOutput) -> pb::DecideResponse {
         qv: o.qv.as_ref().map(qv),
         l3: o.l3.as_ref().map(l3),
         route: o.route.as_ref().map(route),
+        detections: o.detections.iter().map(l3).collect(),
     }
 }
 
@@ -166,11 +180,19 @@ fn info(i: &ModalityInfo) -> pb::ModalityInfo {
         consolidated: i.consolidated as u32,
         signals: i.signals.iter().map(|s| s.name.clone()).collect(),
         knobs: i.l2_knobs.clone(),
-        dims: i.dims.iter().map(|d| pb::ContextDim { name: d.name.clone(), signals: d.signals.clone(), edges: d.edges.iter().flatten().copied().collect() }).collect(),
+        dims: i
+            .dims
+            .iter()
+            .map(|d| pb::ContextDim { name: d.name.clone(), signals: d.signals.clone(), edges: d.edges.iter().flatten().copied().collect() })
+            .collect(),
         arm_list: i.arm_offsets.iter().enumerate().map(|(a, o)| pb::Arm { id: a as u32, offsets: o.iter().map(|&x| i32::from(x)).collect() }).collect(),
         strategy: i.strategy.clone(),
         l3: i.l3,
         frames: i.frames,
+        backend: i.backend.clone(),
+        rate_hz: i.rate_hz,
+        payload: i.payload.clone(),
+        l3_model: i.l3_model.clone().unwrap_or_default(),
     }
 }
 
@@ -204,12 +226,7 @@ pub fn event(modality: &str, names: &[String], signals: &[String], e: &Event) ->
         at_ns: e.at.0 as i64,
         frame: e.frame,
         setting: Some(pb::Setting {
-            knobs: e
-                .setting
-                .iter()
-                .zip(names)
-                .map(|((i, v), n)| pb::Knob { name: n.clone(), value: *v, index: u32::from(*i), unit: String::new() })
-                .collect(),
+            knobs: e.setting.iter().zip(names).map(|((i, v), n)| pb::Knob { name: n.clone(), value: *v, index: u32::from(*i), unit: String::new() }).collect(),
         }),
         clamped: e.clamped,
         context: u32::from(e.context),
@@ -217,6 +234,7 @@ pub fn event(modality: &str, names: &[String], signals: &[String], e: &Event) ->
         qv: e.qv.as_ref().map(qv),
         l3: e.l3.as_ref().map(l3),
         route: e.route.as_ref().map(route),
+        detections: e.detections.iter().map(l3).collect(),
         readings: signals.iter().cloned().zip(e.readings.iter().copied()).collect(),
         l4: e.l4.as_ref().map(|a| pb::Inference {
             label: a.label.clone(),
@@ -236,8 +254,15 @@ impl Decision for Services {
         self.read(&request)?;
         let r = request.into_inner();
         let (i, m) = self.hub.modality(&r.modality)?;
-        let out = self.hub.decide(i, m, &decide_input(&r), None)?;
-        Ok(Response::new(decide_response(&m.name, &out)))
+        let input = decide_input(&r)?;
+        let out = if input.payload.is_some() {
+            // QV and L3 on a payload take milliseconds: off the async workers.
+            let (hub, m) = (self.hub.clone(), m.clone());
+            tokio::task::spawn_blocking(move || hub.decide(i, &m, &input, None)).await.map_err(|e| Status::internal(format!("decision task: {e}")))??
+        } else {
+            self.hub.decide(i, m, &input, None)?
+        };
+        Ok(Response::new(decide_response(&r.modality, &out)))
     }
 
     type DecideStreamStream = BoxStream<pb::DecideResponse>;
@@ -256,7 +281,7 @@ impl Decision for Services {
                     Ok(r) => (|| {
                         let (i, m) = hub.modality(&r.modality)?;
                         let prev = previous.iter().find(|(n, _)| *n == m.name).map(|(_, s)| s.clone());
-                        let out = hub.decide(i, m, &decide_input(&r), prev.as_ref())?;
+                        let out = hub.decide(i, m, &decide_input(&r)?, prev.as_ref())?;
                         match previous.iter_mut().find(|(n, _)| *n == m.name) {
                             Some(p) => p.1 = out.enforced.clone(),
                             None => previous.push((m.name.clone(), out.enforced.clone())),

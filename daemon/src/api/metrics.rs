@@ -20,7 +20,12 @@ pub fn render(hub: &Hub) -> String {
     family("atid_frames_total", "counter", "Frames enforced by L1 in the loop.", per(&|m| c(&m.counters.frames)));
     family("atid_clamped_frames_total", "counter", "Frames whose proposal L1 clamped.", per(&|m| c(&m.counters.clamped)));
     family("atid_violations_total", "counter", "Frames with a kinematic limit exceeded (e-stop).", per(&|m| c(&m.counters.violations)));
-    family("atid_reading_faults_total", "counter", "Readings rejected (NaN, out of range); the loop held the last good one.", per(&|m| c(&m.counters.reading_faults)));
+    family(
+        "atid_reading_faults_total",
+        "counter",
+        "Readings rejected (NaN, out of range); the loop held the last good one.",
+        per(&|m| c(&m.counters.reading_faults)),
+    );
     family("atid_episodes_total", "counter", "Episodes (laps) ended, each one L2 decision.", per(&|m| c(&m.counters.episodes)));
     family("atid_l3_inferences_total", "counter", "L3 inferences in the loop.", per(&|m| c(&m.counters.l3_runs)));
     family("atid_l3_errors_total", "counter", "L3 inferences that failed.", per(&|m| c(&m.counters.l3_errors)));
@@ -39,8 +44,15 @@ pub fn render(hub: &Hub) -> String {
         .iter()
         .flat_map(|m| {
             let k = &m.counters;
-            [("sent", &k.l4_sent), ("merged", &k.l4_merged), ("dropped_late_or_stale", &k.l4_dropped), ("failed", &k.l4_failed), ("infeasible", &k.l4_infeasible), ("busy", &k.l4_busy)]
-                .map(|(o, a)| (format!("{{modality=\"{}\",outcome=\"{o}\"}}", m.name), c(a)))
+            [
+                ("sent", &k.l4_sent),
+                ("merged", &k.l4_merged),
+                ("dropped_late_or_stale", &k.l4_dropped),
+                ("failed", &k.l4_failed),
+                ("infeasible", &k.l4_infeasible),
+                ("busy", &k.l4_busy),
+            ]
+            .map(|(o, a)| (format!("{{modality=\"{}\",outcome=\"{o}\"}}", m.name), c(a)))
         })
         .collect();
     family("atid_l4_escalations_total", "counter", "Escalations to L4 by outcome (busy: one was already in flight).", l4);
@@ -48,20 +60,21 @@ pub fn render(hub: &Hub) -> String {
         .modalities
         .iter()
         .filter_map(|m| m.step_quantiles().map(|q| (m, q)))
-        .flat_map(|(m, (p50, p99, max))| {
-            [("0.5", p50), ("0.99", p99), ("1", max)].map(|(q, v)| (format!("{{modality=\"{}\",quantile=\"{q}\"}}", m.name), v))
-        })
+        .flat_map(|(m, (p50, p99, max))| [("0.5", p50), ("0.99", p99), ("1", max)].map(|(q, v)| (format!("{{modality=\"{}\",quantile=\"{q}\"}}", m.name), v)))
         .collect();
     family("atid_frame_step_seconds", "summary", "Wall time of one loop step (readings to telemetry), over the last 4096 frames.", steps);
     family("atid_rpc_decisions_total", "counter", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
-    family(
-        "atid_consolidated_contexts",
-        "gauge",
-        "Contexts with a lookup-table entry.",
-        per(&|m| m.rt().l2.bandit.table().consolidated() as f64),
-    );
+    family("atid_detections_total", "counter", "Discrete L3 detections (keywords spotted).", per(&|m| c(&m.counters.detections)));
+    family("atid_skipped_ticks_total", "counter", "Ticks skipped because the loop fell more than 5 periods behind.", per(&|m| c(&m.counters.skipped_ticks)));
+    family("atid_backend_errors_total", "counter", "Ticks on which the backend failed (logged, the loop goes on).", per(&|m| c(&m.counters.backend_errors)));
+    family("atid_consolidated_contexts", "gauge", "Contexts with a lookup-table entry.", per(&|m| m.rt().l2.bandit.table().consolidated() as f64));
     family("atid_decisions_logged_total", "counter", "Decisions written to the store.", vec![(String::new(), c(&hub.decisions_logged))]);
-    family("atid_decisions_dropped_total", "counter", "API decisions not logged because the writer queue was full.", vec![(String::new(), c(&hub.decisions_dropped))]);
+    family(
+        "atid_decisions_dropped_total",
+        "counter",
+        "API decisions not logged because the writer queue was full.",
+        vec![(String::new(), c(&hub.decisions_dropped))],
+    );
     family("atid_telemetry_dropped_total", "counter", "Telemetry events a slow subscriber missed.", vec![(String::new(), c(&hub.telemetry_dropped))]);
     family("atid_rerun_rows_total", "counter", "Rows sent to the Rerun sink.", vec![(String::new(), c(&hub.rerun_rows))]);
     family("atid_uptime_seconds", "gauge", "Seconds since start.", vec![(String::new(), hub.started.elapsed().as_secs_f64())]);

@@ -65,7 +65,9 @@ pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, max_bytes: usize, timeout: Duratio
         .route("/style.css", get(|| async { static_file("style.css") }))
         .route("/openapi.json", get(|| async { ([(header::CONTENT_TYPE, "application/json")], OPENAPI) }))
         .route("/healthz", get(|| async { "ok\n" }))
-        .fallback(|| async { ApiError::Invalid { field: "path".into(), reason: "no such endpoint (see /openapi.json)".into() }.into_response_with(StatusCode::NOT_FOUND) })
+        .fallback(|| async {
+            ApiError::Invalid { field: "path".into(), reason: "no such endpoint (see /openapi.json)".into() }.into_response_with(StatusCode::NOT_FOUND)
+        })
         .layer(middleware::from_fn_with_state(ctx.clone(), deadline))
         .layer(DefaultBodyLimit::max(max_bytes))
         .with_state(ctx)
@@ -212,7 +214,11 @@ struct Since {
     since_frame: Option<u64>,
 }
 
-async fn qv_history(State(ctx): State<Ctx>, Path(m): Path<String>, q: Result<Query<Since>, axum::extract::rejection::QueryRejection>) -> ApiResult<serde_json::Value> {
+async fn qv_history(
+    State(ctx): State<Ctx>,
+    Path(m): Path<String>,
+    q: Result<Query<Since>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<serde_json::Value> {
     let Query(q) = q.map_err(|e| invalid("since_frame", e.body_text()))?;
     let m = find(&ctx, &m)?;
     let h = m.history.lock().unwrap_or_else(|p| p.into_inner());

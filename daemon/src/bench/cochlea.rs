@@ -167,7 +167,16 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
     let train = experiment::plan(&corpus, &split(TRAIN_VOICES), opts.train_sessions, &conds, opts.seed);
     let test = experiment::plan(&corpus, &split(TEST_VOICES), opts.test_sessions, &conds, opts.seed.wrapping_add(1));
     let mut rows = Vec::new();
-    let mut out = ModelRun { model: summary.name.clone(), keywords: words.clone(), train_episodes: train.len(), train_accuracy: 0.0, consolidated: 0, contexts: 0, table: Vec::new(), rows: Vec::new() };
+    let mut out = ModelRun {
+        model: summary.name.clone(),
+        keywords: words.clone(),
+        train_episodes: train.len(),
+        train_accuracy: 0.0,
+        consolidated: 0,
+        contexts: 0,
+        table: Vec::new(),
+        rows: Vec::new(),
+    };
     for strategy in Strategy::ALL {
         let spotter = Spotter::new(Recogniser::load_named(&opts.models, stem)?, STRIDE)?;
         let mut c = Cochlea::new("<embedded mic.toml>", reflex.clone(), strategy, L2_STRATEGY, opts.seed)?.with_spotter(spotter);
@@ -193,7 +202,13 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
                     let ns_default = env.knobs()[1].grid.value(env.defaults().get(1));
                     (f64::from(o[0]) * step, (ns_default + f64::from(o[1])).clamp(0.0, 4.0))
                 });
-                out.table.push(TableRow { noise_bin: ctx / nb, speech_bin: ctx % nb, episodes: pulls, gain_offset_db: chosen.map(|c| c.0), ns_level: chosen.map(|c| c.1) });
+                out.table.push(TableRow {
+                    noise_bin: ctx / nb,
+                    speech_bin: ctx % nb,
+                    episodes: pulls,
+                    gain_offset_db: chosen.map(|c| c.0),
+                    ns_level: chosen.map(|c| c.1),
+                });
             }
             c.set_mode(Mode::Infer);
         }
@@ -280,7 +295,11 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
                 let _ = write!(md, " {a:.1} |");
                 let _ = write!(csv, ",{a:.1}");
             }
-            let _ = writeln!(md, " {:.1} | {:+.2} | {} ({}) | {:+.1} | {:.2} |", r.with_bang, r.snr_gain_db, r.clipped_samples, r.clipped_episodes, r.mean_gain_db, r.mean_ns);
+            let _ = writeln!(
+                md,
+                " {:.1} | {:+.2} | {} ({}) | {:+.1} | {:.2} |",
+                r.with_bang, r.snr_gain_db, r.clipped_samples, r.clipped_episodes, r.mean_gain_db, r.mean_ns
+            );
             let _ = writeln!(
                 csv,
                 ",{:.1},{:.4},{:.3},{},{},{:.2},{:.3}",

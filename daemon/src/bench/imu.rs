@@ -149,7 +149,7 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, passes: u32, seed: u64) -
         }
     }
     let rule = ati_core::calibration::Consolidation::default();
-    let consolidated = l.l2.bandit.consolidate(&rule, Timestamp::ZERO);
+    let consolidated = l.control.l2.bandit.consolidate(&rule, Timestamp::ZERO);
     l.set_mode(Mode::Infer);
     let mut sc = Scorer::new(rec, nine);
     l.reset_filter();
@@ -158,16 +158,16 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, passes: u32, seed: u64) -
         let st = l.push(&ati_imu::Sample { t_s: s.t_s + t0, ..*s });
         sc.observe(s.t_s, &st.q, l.front.device.filter.innovation, s.acc.norm());
     }
-    let arms = &l.l2.arms;
-    let grid = l.reflex.envelope().knobs()[0].grid.values().to_vec();
-    let default = usize::from(l.reflex.envelope().defaults().get(0));
-    let learned: Vec<String> = (0..l.l2.bandit.contexts())
+    let arms = &l.control.l2.arms;
+    let grid = l.control.reflex.envelope().knobs()[0].grid.values().to_vec();
+    let default = usize::from(l.control.reflex.envelope().defaults().get(0));
+    let learned: Vec<String> = (0..l.control.l2.bandit.contexts())
         .map(|c| {
-            let st = l.l2.bandit.stats(c);
+            let st = l.control.l2.bandit.stats(c);
             let pulls: u32 = st.iter().map(|s| s.pulls).sum();
-            let arm = l.l2.bandit.table().get(c).map_or(l.l2.bandit.greedy(c), |e| e.arm);
+            let arm = l.control.l2.bandit.table().get(c).map_or(l.control.l2.bandit.greedy(c), |e| e.arm);
             let idx = (default as i64 + i64::from(arms.offsets(arm)[0])).clamp(0, grid.len() as i64 - 1) as usize;
-            let mark = if l.l2.bandit.table().get(c).is_some() { "*" } else { "" };
+            let mark = if l.control.l2.bandit.table().get(c).is_some() { "*" } else { "" };
             format!("m{c}: β {}{mark} ({pulls} ep)", grid[idx])
         })
         .collect();

@@ -170,8 +170,7 @@ fn progress(n: u64, msg: &str, show: bool) -> ProgressBar {
     }
     let pb = ProgressBar::new(n);
     pb.set_style(
-        ProgressStyle::with_template("{msg:>12} [{elapsed_precise}] {bar:40} {pos}/{len} laps (eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template("{msg:>12} [{elapsed_precise}] {bar:40} {pos}/{len} laps (eta {eta})").unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     pb.set_message(msg.to_string());
     pb
@@ -212,9 +211,10 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
     }
     let train_scene = match &opts.train_scene {
         None => 0,
-        Some(name) => scenes.iter().position(|s| &s.name == name).ok_or_else(|| {
-            BenchError::Invalid(format!("--train-scene `{name}` is not in {}", opts.scenes.display()))
-        })?,
+        Some(name) => scenes
+            .iter()
+            .position(|s| &s.name == name)
+            .ok_or_else(|| BenchError::Invalid(format!("--train-scene `{name}` is not in {}", opts.scenes.display())))?,
     };
     let reflex = Reflex::from_toml_str("<embedded sim-camera.toml>", SIM_CAMERA)?;
     let rig_cfg = RigConfig { seed: opts.seed, network: opts.network, ..RigConfig::default() };
@@ -386,7 +386,15 @@ async fn simulate(
     Ok(run)
 }
 
-fn run_job(rig: &Rig, scenes: &[Scene], job: Job, trained: &Calibration, w: &mut Worker, opts: LapOptions, pb: &ProgressBar) -> Result<Vec<LapRecord>, BenchError> {
+fn run_job(
+    rig: &Rig,
+    scenes: &[Scene],
+    job: Job,
+    trained: &Calibration,
+    w: &mut Worker,
+    opts: LapOptions,
+    pb: &ProgressBar,
+) -> Result<Vec<LapRecord>, BenchError> {
     let mut state = SensingState::new(job.sensing);
     let mut l2 = (job.sensing == Sensing::L1L2).then(|| trained.clone());
     // One warm-up lap (no inference) so AE has converged and L1/L2 has a previous lap.

@@ -2,8 +2,8 @@
 //! propensities), in one transaction per few hundred laps.
 
 use ati_camera::experiment::{Inference, LapRecord};
-use ati_core::router::lap::LapRule;
 use ati_core::Timestamp;
+use ati_core::router::lap::LapRule;
 use sqlx::Row;
 
 use super::laps::LapsRun;

@@ -107,8 +107,7 @@ pub fn write_matrix(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String,
     for c in &configs {
         let _ = writeln!(md, "| {}-{} | {:.2} | {:.1} | {:.1} |", c.sensing, c.inference, c.mean_decision_s, c.deadline_miss_rate, c.l4_drop_rate);
     }
-    let utility: Vec<(&'static str, Option<f64>)> =
-        Sensing::ALL.iter().map(|s| (s.name(), escalation_utility(run, rule, *s))).collect();
+    let utility: Vec<(&'static str, Option<f64>)> = Sensing::ALL.iter().map(|s| (s.name(), escalation_utility(run, rule, *s))).collect();
     let _ = writeln!(md, "\nEscalation utility (L3-L4 vs L3: net laps gained per L4 call):\n");
     for (s, u) in &utility {
         let _ = writeln!(md, "- {s}: {}", u.map_or("no L4 calls".to_string(), |u| format!("{u:+.3}")));

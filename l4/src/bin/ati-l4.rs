@@ -67,8 +67,8 @@ async fn main() -> Result<()> {
     println!("ati-l4 listening grpc={local} model={}", ImagenetL4::NAME);
     let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
     tonic::transport::Server::builder()
-            .initial_stream_window_size(4 << 20)
-            .initial_connection_window_size(8 << 20)
+        .initial_stream_window_size(4 << 20)
+        .initial_connection_window_size(8 << 20)
         .add_service(GrpcInferenceServiceServer::new(svc).max_decoding_message_size(64 << 20))
         .serve_with_incoming_shutdown(incoming, async {
             let _ = tokio::signal::ctrl_c().await;

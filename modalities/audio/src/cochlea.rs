@@ -95,34 +95,36 @@ pub struct FrameOut {
     pub detections: Vec<Detection>,
 }
 
-pub struct Cochlea {
-    pub strategy: Strategy,
-    pub reflex: Reflex,
-    hardware: Envelope,
-    pub l2: Calibration,
+/// The microphone chain as the thing L1 controls, without L1/L2: input levels (L1's readings),
+/// digital gain and noise suppression (set only by [`Enforced`] settings), 16-bit output with
+/// clipping counted, the keyword spotter and the QV. The bench's [`Cochlea`] and the runtime's
+/// audio backends both hear through it.
+pub struct Ear {
     pub levels: Levels,
-    pub agc: Agc,
     pub dsp: MicDsp,
     pub spotter: Option<Spotter>,
-    setting: Setting,
-    choice: Option<Choice>,
-    readings: Option<Readings>,
     out: Vec<i16>,
 }
 
-impl Cochlea {
-    pub fn new(file: &str, reflex: Reflex, strategy: Strategy, l2_strategy: ati_core::calibration::Strategy, seed: u64) -> Result<Self, SpecError> {
-        let env = reflex.envelope();
+/// What one frame sounded like after the chain.
+#[derive(Debug, Clone)]
+pub struct Heard {
+    pub clipped: usize,
+    pub qv: QualityVector,
+    pub detections: Vec<Detection>,
+}
+
+impl Ear {
+    /// A chain for `env` (it needs `gain` and `ns` knobs and `peak`, `noise`, `speech` signals)
+    /// that accepts settings enforced by the envelopes with ids `accepted`.
+    pub fn new(file: &str, env: &Envelope, accepted: &[u64]) -> Result<Self, SpecError> {
         let knob = |n: &str| env.knob_index(n).ok_or_else(|| SpecError::new(file, "knobs", format!("the microphone envelope needs a `{n}` knob")));
         let (gain_knob, ns_knob) = (knob("gain")?, knob("ns")?);
         for s in ["peak", "noise", "speech"] {
             env.signal_index(s).ok_or_else(|| SpecError::new(file, "signals", format!("the microphone envelope needs a `{s}` signal")))?;
         }
-        let hardware = env.hardware_only();
-        let l2 = Calibration::from_reflex(file, &reflex, l2_strategy, seed)?;
-        let setting = env.defaults();
         let dsp = MicDsp {
-            accepted: vec![env.id(), hardware.id()],
+            accepted: accepted.to_vec(),
             gain_values: env.knobs()[gain_knob].grid.values().to_vec(),
             ns_values: env.knobs()[ns_knob].grid.values().to_vec(),
             gain_knob,
@@ -130,11 +132,93 @@ impl Cochlea {
             gain_db: 0.0,
             ns: NoiseSuppressor::new(2),
         };
-        Ok(Self { strategy, reflex, hardware, l2, levels: Levels::default(), agc: Agc::default(), dsp, spotter: None, setting, choice: None, readings: None, out: Vec::with_capacity(FRAME) })
+        Ok(Self { levels: Levels::default(), dsp, spotter: None, out: Vec::with_capacity(FRAME) })
+    }
+
+    /// Checks a frame and measures its levels (before gain) without changing any state: the
+    /// caller commits them with [`Ear::commit`] once the frame is accepted.
+    pub fn listen(&self, frame: &[f32]) -> Result<(Levels, LevelReadings), FrameError> {
+        if frame.len() != FRAME {
+            return Err(FrameError::Length(frame.len()));
+        }
+        if let Some((index, value)) = frame.iter().copied().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(FrameError::NotFinite { index, value });
+        }
+        let mut probe = self.levels.clone();
+        let lv = probe.observe(frame);
+        Ok((probe, lv))
+    }
+
+    pub fn commit(&mut self, levels: Levels) {
+        self.levels = levels;
+    }
+
+    /// L1's readings from a frame's levels.
+    pub fn readings(env: &Envelope, lv: &LevelReadings) -> Result<Readings, ReadingError> {
+        env.readings_named(&[("peak", f64::from(lv.peak)), ("noise", f64::from(lv.noise)), ("speech", f64::from(lv.speech))])
+    }
+
+    /// The frame through the enforced gain and suppression (in place; `shadows` get the same
+    /// gains), to 16 bits, into the spotter; its QV.
+    pub fn process(&mut self, frame: &mut [f32], shadows: &mut [&mut [f32]], lv: &LevelReadings) -> Result<Heard, KwsError> {
+        let g = self.dsp.gain_db;
+        apply_gain(frame, g);
+        for s in shadows.iter_mut() {
+            apply_gain(s, g);
+        }
+        self.dsp.ns.process(frame, shadows);
+        let clipped = to_i16(frame, &mut self.out);
+        let detections = match self.spotter.as_mut() {
+            Some(s) => s.push(&self.out)?,
+            None => Vec::new(),
+        };
+        let mut qv = QualityVector::new();
+        qv.set(Metric::RmsDbfs, f64::from(crate::dsp::dbfs(crate::dsp::rms(frame))))
+            .set(Metric::ClippingRatio, clipped as f64 / FRAME as f64)
+            .set(Metric::NoiseFloorDbfs, f64::from(lv.noise))
+            .set(Metric::SnrDb, f64::from(lv.snr_db()));
+        Ok(Heard { clipped, qv, detections })
+    }
+
+    /// The last frame's 16-bit output.
+    pub fn output(&self) -> &[i16] {
+        &self.out
+    }
+
+    /// Everything heard is forgotten: levels, suppressor, spotter.
+    pub fn reset(&mut self) {
+        self.levels.reset();
+        self.dsp.ns.reset();
+        if let Some(s) = self.spotter.as_mut() {
+            s.reset();
+        }
+    }
+}
+
+pub struct Cochlea {
+    pub strategy: Strategy,
+    pub reflex: Reflex,
+    hardware: Envelope,
+    pub l2: Calibration,
+    pub agc: Agc,
+    pub ear: Ear,
+    setting: Setting,
+    choice: Option<Choice>,
+    readings: Option<Readings>,
+}
+
+impl Cochlea {
+    pub fn new(file: &str, reflex: Reflex, strategy: Strategy, l2_strategy: ati_core::calibration::Strategy, seed: u64) -> Result<Self, SpecError> {
+        let env = reflex.envelope();
+        let hardware = env.hardware_only();
+        let ear = Ear::new(file, env, &[env.id(), hardware.id()])?;
+        let l2 = Calibration::from_reflex(file, &reflex, l2_strategy, seed)?;
+        let setting = env.defaults();
+        Ok(Self { strategy, reflex, hardware, l2, agc: Agc::default(), ear, setting, choice: None, readings: None })
     }
 
     pub fn with_spotter(mut self, s: Spotter) -> Self {
-        self.spotter = Some(s);
+        self.ear.spotter = Some(s);
         self
     }
 
@@ -145,12 +229,8 @@ impl Cochlea {
     /// Everything heard is forgotten (a new session): levels, AGC, suppressor, spotter. What L2
     /// learned stays.
     pub fn reset(&mut self) {
-        self.levels.reset();
+        self.ear.reset();
         self.agc.reset();
-        self.dsp.ns.reset();
-        if let Some(s) = self.spotter.as_mut() {
-            s.reset();
-        }
         self.setting = self.reflex.envelope().defaults();
         self.readings = None;
         self.choice = None;
@@ -162,7 +242,7 @@ impl Cochlea {
         if self.strategy != Strategy::L1L2 {
             return None;
         }
-        let prior = [("peak", -120.0), ("noise", -120.0), ("speech", f64::from(self.levels.speech_prior_dbfs))];
+        let prior = [("peak", -120.0), ("noise", -120.0), ("speech", f64::from(self.ear.levels.speech_prior_dbfs))];
         let r = self.readings.or_else(|| self.reflex.envelope().readings_named(&prior).ok());
         let context = r.map_or(0, |r| self.l2.contexts.context(&r));
         let c = self.l2.bandit.select(context);
@@ -180,17 +260,9 @@ impl Cochlea {
     /// One 10 ms frame in place (`frame` becomes the processed audio), with `shadows` processed
     /// by the same gains. A refused frame changes no state.
     pub fn frame(&mut self, frame: &mut [f32], shadows: &mut [&mut [f32]]) -> Result<FrameOut, FrameError> {
-        if frame.len() != FRAME {
-            return Err(FrameError::Length(frame.len()));
-        }
-        if let Some((index, value)) = frame.iter().copied().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(FrameError::NotFinite { index, value });
-        }
-        let mut probe = self.levels.clone();
-        let lv = probe.observe(frame);
-        let env = self.reflex.envelope();
-        let r = env.readings_named(&[("peak", f64::from(lv.peak)), ("noise", f64::from(lv.noise)), ("speech", f64::from(lv.speech))])?;
-        self.levels = probe;
+        let (levels, lv) = self.ear.listen(frame)?;
+        let r = Ear::readings(self.reflex.envelope(), &lv)?;
+        self.ear.commit(levels);
         self.readings = Some(r);
         let e = match self.strategy {
             Strategy::PassiveAgc => {
@@ -207,28 +279,22 @@ impl Cochlea {
         let clamped = e.was_clamped();
         self.setting = e.setting();
         // Both envelopes this chain accepts built `e`: apply cannot refuse it.
-        let _ = self.dsp.apply(e.enforced);
-        let g = self.dsp.gain_db;
-        apply_gain(frame, g);
-        for s in shadows.iter_mut() {
-            apply_gain(s, g);
-        }
-        self.dsp.ns.process(frame, shadows);
-        let clipped = to_i16(frame, &mut self.out);
-        let detections = match self.spotter.as_mut() {
-            Some(s) => s.push(&self.out)?,
-            None => Vec::new(),
-        };
-        let mut qv = QualityVector::new();
-        qv.set(Metric::RmsDbfs, f64::from(crate::dsp::dbfs(crate::dsp::rms(frame))))
-            .set(Metric::ClippingRatio, clipped as f64 / FRAME as f64)
-            .set(Metric::NoiseFloorDbfs, f64::from(lv.noise))
-            .set(Metric::SnrDb, f64::from(lv.snr_db()));
-        Ok(FrameOut { levels: lv, setting: self.setting, gain_db: g, ns_level: self.dsp.ns.level(), clamped, clipped, qv, detections })
+        let _ = self.ear.dsp.apply(e.enforced);
+        let h = self.ear.process(frame, shadows, &lv)?;
+        Ok(FrameOut {
+            levels: lv,
+            setting: self.setting,
+            gain_db: self.ear.dsp.gain_db,
+            ns_level: self.ear.dsp.ns.level(),
+            clamped,
+            clipped: h.clipped,
+            qv: h.qv,
+            detections: h.detections,
+        })
     }
 
     /// The last frame's 16-bit output.
     pub fn output(&self) -> &[i16] {
-        &self.out
+        self.ear.output()
     }
 }

@@ -47,7 +47,7 @@ fn snr_db(s: &[f32], n: &[f32]) -> f64 {
 /// keyword `target` (a class index, or `None` for a clip without one). The spotter is reset
 /// first; levels and L2 carry over from earlier episodes.
 pub fn run_episode(c: &mut Cochlea, scene: &Scene, keyword_len: usize, target: Option<usize>) -> Result<EpisodeResult, FrameError> {
-    if let Some(s) = c.spotter.as_mut() {
+    if let Some(s) = c.ear.spotter.as_mut() {
         s.reset();
     }
     // The microphone's ADC: saturation at full scale and 16-bit quantisation.
@@ -70,7 +70,7 @@ pub fn run_episode(c: &mut Cochlea, scene: &Scene, keyword_len: usize, target: O
         if detected.is_none() {
             detected = out.detections.first().map(|d| d.class);
         }
-        if let (Some(t), Some(sp)) = (target, c.spotter.as_ref())
+        if let (Some(t), Some(sp)) = (target, c.ear.spotter.as_ref())
             && let Some(p) = sp.detector.average().get(t)
         {
             confidence = confidence.max(f64::from(*p));
@@ -169,7 +169,13 @@ pub fn scene(corpus: &Corpus, t: &Trial) -> Scene {
 
 /// Runs the trials in order; a new session resets what the cochlea heard. With `learn`, each
 /// episode's reward goes to L2.
-pub fn run(c: &mut Cochlea, corpus: &Corpus, trials: &[Trial], learn: bool, class_of: &dyn Fn(&str) -> Option<usize>) -> Result<Vec<EpisodeResult>, FrameError> {
+pub fn run(
+    c: &mut Cochlea,
+    corpus: &Corpus,
+    trials: &[Trial],
+    learn: bool,
+    class_of: &dyn Fn(&str) -> Option<usize>,
+) -> Result<Vec<EpisodeResult>, FrameError> {
     let mut out = Vec::with_capacity(trials.len());
     let mut session = None;
     for t in trials {

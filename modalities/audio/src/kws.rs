@@ -59,8 +59,8 @@ impl ModelSummary {
             return Err(KwsError::Summary { path: path.into(), reason: "`Classes:` lists fewer than two classes".into() });
         }
         let threshold = num("detection_threshold")?;
-        let detection_threshold = u8::try_from(threshold)
-            .map_err(|_| KwsError::Summary { path: path.into(), reason: format!("detection_threshold {threshold} is over 255") })?;
+        let detection_threshold =
+            u8::try_from(threshold).map_err(|_| KwsError::Summary { path: path.into(), reason: format!("detection_threshold {threshold} is over 255") })?;
         Ok(Self {
             name: field("Name").unwrap_or("keyword model").to_string(),
             classes,
@@ -243,6 +243,8 @@ pub struct Spotter {
     frames_seen: u64,
     /// The last inference's probabilities.
     pub last: Vec<f32>,
+    /// Inferences run since the spotter was made.
+    pub inferences: u64,
 }
 
 impl Spotter {
@@ -252,7 +254,18 @@ impl Spotter {
         let detector = Detector::new(&recogniser.summary);
         let keywords = recogniser.summary.keywords().collect();
         let n = recogniser.frames() * frontend.channels();
-        Ok(Self { recogniser, detector, frontend, ring: VecDeque::from(vec![-128i8; n]), keywords, stride: stride.max(1), since: 0, frames_seen: 0, last: Vec::new() })
+        Ok(Self {
+            recogniser,
+            detector,
+            frontend,
+            ring: VecDeque::from(vec![-128i8; n]),
+            keywords,
+            stride: stride.max(1),
+            since: 0,
+            frames_seen: 0,
+            last: Vec::new(),
+            inferences: 0,
+        })
     }
 
     /// Back to silence: the front end's noise estimate, the feature ring and the detector.
@@ -286,6 +299,7 @@ impl Spotter {
                 self.since = 0;
                 // Rotates the ring in place (a few kB) rather than allocating a copy per inference.
                 self.last = self.recogniser.classify(self.ring.make_contiguous())?;
+                self.inferences += 1;
                 let t = self.frames_seen * self.step_ms();
                 if let Some(d) = self.detector.push(t, &self.last, &self.keywords) {
                     out.push(d);

@@ -23,6 +23,7 @@
 //! - [`cochlea`]: the per-frame loop and its three strategies (passive AGC, L1, L1/L2).
 //! - [`scenario`]: keyword-in-noise scenes for experiments.
 
+pub mod backend;
 pub mod cochlea;
 pub mod dsp;
 pub mod experiment;

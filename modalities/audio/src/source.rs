@@ -101,6 +101,8 @@ pub fn input_devices() -> Result<Vec<InputDevice>, SourceError> {
 pub struct Capture {
     device: String,
     rx: mpsc::Receiver<Result<Vec<i16>, String>>,
+    /// Chunks the device delivered while the queue to the reader was full.
+    dropped: std::sync::Arc<std::sync::atomic::AtomicU64>,
     pending: Vec<i16>,
     stop: Option<mpsc::Sender<()>>,
     thread: Option<std::thread::JoinHandle<()>>,
@@ -108,16 +110,26 @@ pub struct Capture {
 
 impl Capture {
     /// Opens `name` (a device's id or description as [`input_devices`] lists them), or the default
-    /// input device.
+    /// input device. Chunks the reader has not taken queue up to a bound (a few seconds of
+    /// audio); beyond it they are dropped and counted, so a stalled reader never grows memory.
     pub fn open(name: Option<&str>) -> Result<Self, SourceError> {
+        Self::open_with(name, false)
+    }
+
+    /// As [`Capture::open`]; with `block`, a full queue makes the device's thread wait instead of
+    /// dropping: for a source that is not paced by a clock (an ALSA `file` PCM delivers a whole
+    /// file at once), never for a real microphone (it would overrun).
+    pub fn open_with(name: Option<&str>, block: bool) -> Result<Self, SourceError> {
         let (ready_tx, ready_rx) = mpsc::channel::<Result<String, SourceError>>();
-        let (tx, rx) = mpsc::channel();
+        let (tx, rx) = mpsc::sync_channel(if block { 4 } else { 1024 });
+        let dropped = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let counter = dropped.clone();
         let (stop_tx, stop_rx) = mpsc::channel::<()>();
         let want = name.map(str::to_string);
         let thread = std::thread::Builder::new()
             .name("ati-capture".into())
             .spawn(move || {
-                let stream = match start(want.as_deref(), tx) {
+                let stream = match start(want.as_deref(), tx, block, counter) {
                     Ok((device, s)) => {
                         let _ = ready_tx.send(Ok(device));
                         s
@@ -131,10 +143,13 @@ impl Capture {
                 drop(stream);
             })
             .map_err(|e| SourceError::NoDevice { name: name.map(str::to_string), reason: format!("cannot start the capture thread: {e}") })?;
-        let device = ready_rx
-            .recv()
-            .map_err(|_| SourceError::NoDevice { name: name.map(str::to_string), reason: "the capture thread ended".into() })??;
-        Ok(Self { device, rx, pending: Vec::new(), stop: Some(stop_tx), thread: Some(thread) })
+        let device = ready_rx.recv().map_err(|_| SourceError::NoDevice { name: name.map(str::to_string), reason: "the capture thread ended".into() })??;
+        Ok(Self { device, rx, dropped, pending: Vec::new(), stop: Some(stop_tx), thread: Some(thread) })
+    }
+
+    /// Chunks dropped because the reader fell a whole queue behind.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     pub fn device(&self) -> &str {
@@ -164,6 +179,10 @@ impl Capture {
 
 impl Drop for Capture {
     fn drop(&mut self) {
+        // Close the queue first: a device thread blocked on a full queue wakes with an error
+        // instead of holding up the stream's teardown.
+        let (_, closed) = mpsc::sync_channel(0);
+        drop(std::mem::replace(&mut self.rx, closed));
         self.stop.take();
         if let Some(t) = self.thread.take() {
             let _ = t.join();
@@ -171,7 +190,12 @@ impl Drop for Capture {
     }
 }
 
-fn start(name: Option<&str>, tx: mpsc::Sender<Result<Vec<i16>, String>>) -> Result<(String, cpal::Stream), SourceError> {
+fn start(
+    name: Option<&str>,
+    tx: mpsc::SyncSender<Result<Vec<i16>, String>>,
+    block: bool,
+    dropped: std::sync::Arc<std::sync::atomic::AtomicU64>,
+) -> Result<(String, cpal::Stream), SourceError> {
     let host = cpal::default_host();
     let no = |reason: String| SourceError::NoDevice { name: name.map(str::to_string), reason };
     let device = match name {
@@ -191,10 +215,14 @@ fn start(name: Option<&str>, tx: mpsc::Sender<Result<Vec<i16>, String>>) -> Resu
         .build_input_stream(
             config,
             move |data: &[i16], _: &cpal::InputCallbackInfo| {
-                let _ = tx.send(Ok(data.to_vec()));
+                if block {
+                    let _ = tx.send(Ok(data.to_vec()));
+                } else if let Err(mpsc::TrySendError::Full(_)) = tx.try_send(Ok(data.to_vec())) {
+                    dropped.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
             },
             move |e: cpal::Error| {
-                let _ = err_tx.send(Err(e.to_string()));
+                let _ = err_tx.try_send(Err(e.to_string()));
             },
             Some(Duration::from_secs(2)),
         )

@@ -42,9 +42,7 @@ fn camera(c: &mut Criterion) {
     g.bench_function("render_320x240", |b| b.iter(|| black_box(model.render(layers.clone(), f.lux, cap, 9))));
     g.bench_function("scene_layers_320x240", |b| b.iter(|| black_box(track.layers(&lap, &f, &scenes[0].photo, 320, 240, 1.0))));
     let mut input = vec![0.0f32; 3 * INPUT * INPUT];
-    g.bench_function("preprocess_320x240", |b| {
-        b.iter(|| classifier::preprocess(black_box(&frame), View::centre(320, 240), &mut input))
-    });
+    g.bench_function("preprocess_320x240", |b| b.iter(|| classifier::preprocess(black_box(&frame), View::centre(320, 240), &mut input)));
     classifier::preprocess(&frame, View::centre(320, 240), &mut input);
     g.sample_size(30);
     g.bench_function("l3_inference_1_thread", |b| b.iter(|| black_box(clf1.classify(&input, 1).unwrap())));

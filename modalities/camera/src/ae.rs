@@ -22,24 +22,12 @@ pub struct AeProfile {
 impl AeProfile {
     /// libcamera-like "normal" profile at 30 fps: 10 ms at gain 1, gain 2, then the frame time
     /// (1/30 s), then gain up to the sensor's maximum.
-    pub const PHONE: AeProfile = AeProfile {
-        target: 0.16,
-        speed: 0.2,
-        stages: &[(0.010, 2.0), (1.0 / 30.0, 64.0)],
-        base_iso: 50.0,
-        max_iso: 3200.0,
-        min_exposure_s: 1.0 / 8000.0,
-    };
+    pub const PHONE: AeProfile =
+        AeProfile { target: 0.16, speed: 0.2, stages: &[(0.010, 2.0), (1.0 / 30.0, 64.0)], base_iso: 50.0, max_iso: 3200.0, min_exposure_s: 1.0 / 8000.0 };
 
     /// The stabilised mode: exposures capped at 1/120 s, then gain.
-    pub const EIS: AeProfile = AeProfile {
-        target: 0.16,
-        speed: 0.2,
-        stages: &[(1.0 / 120.0, 64.0)],
-        base_iso: 50.0,
-        max_iso: 3200.0,
-        min_exposure_s: 1.0 / 8000.0,
-    };
+    pub const EIS: AeProfile =
+        AeProfile { target: 0.16, speed: 0.2, stages: &[(1.0 / 120.0, 64.0)], base_iso: 50.0, max_iso: 3200.0, min_exposure_s: 1.0 / 8000.0 };
 
     /// Splits a total exposure (s × gain) into (shutter s, ISO) along the stages.
     pub fn split(&self, total: f64) -> (f64, f64) {

@@ -55,8 +55,7 @@ impl Classifier {
         if !model.exists() {
             return Err(ModelError::ModelMissing(mp));
         }
-        let labels_text = std::fs::read_to_string(labels)
-            .map_err(|e| ModelError::Labels { path: labels.display().to_string(), reason: e.to_string() })?;
+        let labels_text = std::fs::read_to_string(labels).map_err(|e| ModelError::Labels { path: labels.display().to_string(), reason: e.to_string() })?;
         let labels: Vec<String> = labels_text.lines().map(str::to_string).filter(|l| !l.is_empty()).collect();
         let env = environment()?;
         let err = |e: String| ModelError::Model { path: mp.clone(), reason: e };
@@ -100,13 +99,8 @@ impl Classifier {
             return Err(ModelError::Inference(format!("batch of {} values is not {n} images", batch.len())));
         }
         let t = TensorRef::from_array_view(([n, 3, INPUT, INPUT], batch)).map_err(|e| ModelError::Inference(e.to_string()))?;
-        let outputs = self
-            .session
-            .run(ort::inputs![self.input.as_str() => t])
-            .map_err(|e| ModelError::Inference(e.to_string()))?;
-        let (_, logits) = outputs[self.output.as_str()]
-            .try_extract_tensor::<f32>()
-            .map_err(|e| ModelError::Inference(e.to_string()))?;
+        let outputs = self.session.run(ort::inputs![self.input.as_str() => t]).map_err(|e| ModelError::Inference(e.to_string()))?;
+        let (_, logits) = outputs[self.output.as_str()].try_extract_tensor::<f32>().map_err(|e| ModelError::Inference(e.to_string()))?;
         let c = self.labels.len();
         if logits.len() != n * c {
             return Err(ModelError::Inference(format!("got {} logits for {n} images of {c} classes", logits.len())));

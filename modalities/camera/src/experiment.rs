@@ -299,7 +299,17 @@ impl Rig {
 
     /// Renders frame `frame` of a lap as L3 would see it (for inspection and tests).
     #[allow(clippy::too_many_arguments)]
-    pub fn render_frame(&self, scenes: &[Scene], scene_idx: usize, lap_no: u64, light: Light, frame: u32, sensing: Sensing, capture: Capture, scale: usize) -> Frame {
+    pub fn render_frame(
+        &self,
+        scenes: &[Scene],
+        scene_idx: usize,
+        lap_no: u64,
+        light: Light,
+        frame: u32,
+        sensing: Sensing,
+        capture: Capture,
+        scale: usize,
+    ) -> Frame {
         let lap = self.lap_of(scene_idx, light, lap_no);
         let f = &lap.frames[(frame as usize).min(lap.frames.len() - 1)];
         self.render(&lap, f, &scenes[scene_idx], sensing, capture, scale, frame_seed(self.cfg.seed, scene_idx, lap_no, f.index)).0
@@ -331,15 +341,12 @@ impl Rig {
             let [lux, acc, gyro] = state.last_mean.unwrap_or([first.lux_reading, first.acc, first.gyro]);
             if let Ok(r) = env.readings_named(&[("lux", lux), ("acc", acc), ("gyro", gyro)]) {
                 let ch = l2.bandit.select(l2.contexts.context(&r));
-                l2rec = Some(L2Record { context: ch.context, arm: ch.arm, propensity: ch.propensity, from_table: ch.from_table, reward: None, realised: ch.arm });
+                l2rec =
+                    Some(L2Record { context: ch.context, arm: ch.arm, propensity: ch.propensity, from_table: ch.from_table, reward: None, realised: ch.arm });
             }
         }
         let one = 3 * INPUT * INPUT;
-        let l3_frames: Vec<usize> = if opts.infer {
-            (0..lap.frames.len()).filter(|i| *i as u32 % self.cfg.l3_every.max(1) == 0).collect()
-        } else {
-            Vec::new()
-        };
+        let l3_frames: Vec<usize> = if opts.infer { (0..lap.frames.len()).filter(|i| *i as u32 % self.cfg.l3_every.max(1) == 0).collect() } else { Vec::new() };
         scratch.batch.resize(l3_frames.len() * one, 0.0);
         let mut records = Vec::with_capacity(lap.frames.len());
         let mut realised = ati_core::calibration::RealisedTally::default();
@@ -460,14 +467,25 @@ impl Rig {
                 l4_sharpest = p.map(|p| (i as u32, p));
             }
         }
-        Ok(LapRecord { scene: scene_idx, lap: lap_no, light: lap_light(&self.track, light, lap_no), sensing, frames: records, best, l4_best, l4_sharpest, l2: l2rec })
+        Ok(LapRecord {
+            scene: scene_idx,
+            lap: lap_no,
+            light: lap_light(&self.track, light, lap_no),
+            sensing,
+            frames: records,
+            best,
+            l4_best,
+            l4_sharpest,
+            l2: l2rec,
+        })
     }
 
     /// L4's round trip for `lap`: the fixed one, or one drawn from the network profile
     /// (`None`: lost). Deterministic per lap, and the same for every inference path of the lap.
     pub fn l4_round_trip_s(&self, lap: &LapRecord) -> Option<f64> {
         let Some(net) = &self.cfg.network else { return Some(self.cfg.l4_latency_s) };
-        let key = self.cfg.seed ^ (lap.scene as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ lap.lap.wrapping_mul(0xBF58_476D_1CE4_E5B9) ^ (lap.sensing as u64) << 56;
+        let key =
+            self.cfg.seed ^ (lap.scene as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ lap.lap.wrapping_mul(0xBF58_476D_1CE4_E5B9) ^ (lap.sensing as u64) << 56;
         let mut rng = Rng::seed(key);
         let bytes = self.cfg.width * self.cfg.l4_scale * self.cfg.height * self.cfg.l4_scale * 3;
         net.sample(bytes, &mut rng).map(|d| d.as_secs_f64() + self.cfg.l4_inference_s)

@@ -13,6 +13,7 @@
 //! - [`experiment`]: laps under each sensing strategy, for `atid bench laps`.
 
 pub mod ae;
+pub mod backend;
 pub mod classifier;
 pub mod device;
 pub mod experiment;

@@ -180,7 +180,9 @@ mod x86 {
     unsafe fn channels(p: *const u8, m: &[__m256i; 9], s: &mut Sums) -> [__m256i; 3] {
         // SAFETY (caller): 96 bytes from `p` are readable.
         let (a, b, c) = unsafe { (load2(p), load2(p.add(16)), load2(p.add(32))) };
-        let ch = |k: usize| _mm256_or_si256(_mm256_or_si256(_mm256_shuffle_epi8(a, m[3 * k]), _mm256_shuffle_epi8(b, m[3 * k + 1])), _mm256_shuffle_epi8(c, m[3 * k + 2]));
+        let ch = |k: usize| {
+            _mm256_or_si256(_mm256_or_si256(_mm256_shuffle_epi8(a, m[3 * k]), _mm256_shuffle_epi8(b, m[3 * k + 1])), _mm256_shuffle_epi8(c, m[3 * k + 2]))
+        };
         let rgb = [ch(0), ch(1), ch(2)];
         let peak = _mm256_max_epu8(rgb[0], _mm256_max_epu8(rgb[1], rgb[2]));
         let sat = _mm256_cmpeq_epi8(_mm256_max_epu8(peak, _mm256_set1_epi8(SATURATED as i8)), peak);
@@ -263,14 +265,20 @@ mod x86 {
                 let mut part = zero;
                 let mut k = 0;
                 while k < 256 && x + 9 <= dw {
-                    let l = _mm256_sub_epi32(_mm256_add_epi32(_mm256_add_epi32(load(up, x), load(dn, x)), _mm256_add_epi32(load(row, x - 1), load(row, x + 1))), _mm256_slli_epi32(load(row, x), 2));
+                    let l = _mm256_sub_epi32(
+                        _mm256_add_epi32(_mm256_add_epi32(load(up, x), load(dn, x)), _mm256_add_epi32(load(row, x - 1), load(row, x + 1))),
+                        _mm256_slli_epi32(load(row, x), 2),
+                    );
                     part = _mm256_add_epi32(part, l);
                     let odd = _mm256_srli_epi64(l, 32);
                     sq = _mm256_add_epi64(sq, _mm256_add_epi64(_mm256_mul_epi32(l, l), _mm256_mul_epi32(odd, odd)));
                     x += 8;
                     k += 1;
                 }
-                sum = _mm256_add_epi64(sum, _mm256_add_epi64(_mm256_cvtepi32_epi64(_mm256_castsi256_si128(part)), _mm256_cvtepi32_epi64(_mm256_extracti128_si256(part, 1))));
+                sum = _mm256_add_epi64(
+                    sum,
+                    _mm256_add_epi64(_mm256_cvtepi32_epi64(_mm256_castsi256_si128(part)), _mm256_cvtepi32_epi64(_mm256_extracti128_si256(part, 1))),
+                );
             }
             s.lap_sum += lanes(sum).iter().map(|&v| v as i64).sum::<i64>();
             s.lap_sq += lanes(sq).iter().map(|&v| u128::from(v)).sum::<u128>();
@@ -311,7 +319,8 @@ mod tests {
         let (dw, dh) = (f.width / 2, f.height / 2);
         let px = |x: usize, y: usize| &f.rgb[(y * f.width + x) * 3..][..3];
         let luma = |p: &[u8]| (306.0 * f64::from(p[0]) + 601.0 * f64::from(p[1]) + 117.0 * f64::from(p[2])) / 1024.0;
-        let gray = |x: usize, y: usize| (luma(px(2 * x, 2 * y)) + luma(px(2 * x + 1, 2 * y)) + luma(px(2 * x, 2 * y + 1)) + luma(px(2 * x + 1, 2 * y + 1))) / 4.0;
+        let gray =
+            |x: usize, y: usize| (luma(px(2 * x, 2 * y)) + luma(px(2 * x + 1, 2 * y)) + luma(px(2 * x, 2 * y + 1)) + luma(px(2 * x + 1, 2 * y + 1))) / 4.0;
         let mut lap = Vec::new();
         for y in 1..dh - 1 {
             for x in 1..dw - 1 {
@@ -331,7 +340,8 @@ mod tests {
         }
         let n = (4 * dw * dh) as f64;
         let lut = srgb_to_linear_table();
-        let lin = (0..dh).flat_map(|y| (0..dw).map(move |x| (x, y))).map(|(x, y)| f64::from(lut[(gray(x, y) * 4096.0) as usize >> 12])).sum::<f64>() / (dw * dh) as f64;
+        let lin = (0..dh).flat_map(|y| (0..dw).map(move |x| (x, y))).map(|(x, y)| f64::from(lut[(gray(x, y) * 4096.0) as usize >> 12])).sum::<f64>()
+            / (dw * dh) as f64;
         (var, sat as f64 / n, dark as f64 / n, lin)
     }
 

@@ -83,8 +83,7 @@ pub fn load_scenes(dir: &Path, class_names: &[String], max_height: usize) -> Res
             match class_names.iter().position(|c| c == l) {
                 Some(c) => classes.push(c),
                 None => {
-                    let near: Vec<&String> =
-                        class_names.iter().filter(|c| c.to_lowercase().contains(&l.to_lowercase())).take(5).collect();
+                    let near: Vec<&String> = class_names.iter().filter(|c| c.to_lowercase().contains(&l.to_lowercase())).take(5).collect();
                     return Err(err(entry, format!("label `{l}` is not an ImageNet class (similar: {near:?})")));
                 }
             }

@@ -36,15 +36,8 @@ pub struct SensorModel {
 
 impl SensorModel {
     /// The phone-class main camera described in the module docs.
-    pub const PHONE: SensorModel = SensorModel {
-        f_number: 1.8,
-        transmission: 0.9,
-        hfov_deg: 74.0,
-        full_well_e: 20_000.0,
-        read_noise_e: 2.0,
-        base_iso: 50.0,
-        adc_bits: 10,
-    };
+    pub const PHONE: SensorModel =
+        SensorModel { f_number: 1.8, transmission: 0.9, hfov_deg: 74.0, full_well_e: 20_000.0, read_noise_e: 2.0, base_iso: 50.0, adc_bits: 10 };
 
     /// Photo-electrons per lux·second of focal-plane exposure (ISO 12232 saturation speed).
     pub fn electrons_per_lux_s(&self) -> f64 {
@@ -239,13 +232,7 @@ impl BoxTaps {
         let (ia, ta) = (a.floor(), a - a.floor());
         let (ib, tb) = (b.floor(), b - b.floor());
         let inv = 1.0 / len;
-        BoxTaps {
-            pad,
-            ia: ia as usize,
-            ib: ib as usize,
-            wa: ((1.0 - ta) * inv, ta * inv),
-            wb: ((1.0 - tb) * inv, tb * inv),
-        }
+        BoxTaps { pad, ia: ia as usize, ib: ib as usize, wa: ((1.0 - ta) * inv, ta * inv), wb: ((1.0 - tb) * inv, tb * inv) }
     }
 }
 

@@ -245,11 +245,7 @@ impl Track {
             }
         }
         let visible = covered as f64 / (ow * oh).max(1.0);
-        let obj_layer = Layer {
-            image: img,
-            alpha: Some(alpha),
-            motion_px_s: (f.yaw_rate * fpx * parallax, f.pitch_rate * fpx),
-        };
+        let obj_layer = Layer { image: img, alpha: Some(alpha), motion_px_s: (f.yaw_rate * fpx * parallax, f.pitch_rate * fpx) };
         (vec![bg_layer, obj_layer], visible)
     }
 }

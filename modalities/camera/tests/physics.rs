@@ -36,9 +36,7 @@ fn rise_width(m: &SensorModel, rate_px_s: f64, exposure_s: f64) -> f64 {
     let lux = 0.5 * m.full_well_e / (0.8 * m.focal_plane_factor() * exposure_s * m.electrons_per_lux_s());
     // Measure on the rendered (sRGB) frame linearised back, averaged over rows.
     let f = m.render(vec![layer], lux, Capture { exposure_s, iso: 50.0 }, 7);
-    let prof: Vec<f64> = (0..W)
-        .map(|x| (0..H).map(|y| f64::from(srgb_to_linear(f.rgb[(y * W + x) * 3 + 1]))).sum::<f64>() / H as f64)
-        .collect();
+    let prof: Vec<f64> = (0..W).map(|x| (0..H).map(|y| f64::from(srgb_to_linear(f.rgb[(y * W + x) * 3 + 1]))).sum::<f64>() / H as f64).collect();
     let (lo, hi) = (prof[5], prof[W - 6]);
     let at = |frac: f64| {
         let t = lo + frac * (hi - lo);

@@ -42,11 +42,8 @@ mod tempfile_dir {
 
 #[test]
 fn bad_scene_files_name_the_entry() {
-    let labels: Vec<String> = std::fs::read_to_string(common::root().join("models/efficientnet-lite0/imagenet_labels.txt"))
-        .unwrap()
-        .lines()
-        .map(str::to_string)
-        .collect();
+    let labels: Vec<String> =
+        std::fs::read_to_string(common::root().join("models/efficientnet-lite0/imagenet_labels.txt")).unwrap().lines().map(str::to_string).collect();
     let names = short_labels(&labels);
     let cases = [
         ("[[scene]]\nname = \"o\"\nimage = \"orange.jpg\"\nlabels = [\"oranj\"]\n", "scene[0] `o`", "not an ImageNet class"),

@@ -12,21 +12,13 @@ pub struct SpecError {
 
 impl SpecError {
     pub fn new(file: impl Into<String>, key: impl Into<String>, reason: impl Into<String>) -> Self {
-        Self {
-            file: file.into(),
-            key: key.into(),
-            reason: reason.into(),
-        }
+        Self { file: file.into(), key: key.into(), reason: reason.into() }
     }
 }
 
 impl fmt::Display for SpecError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.key.is_empty() {
-            write!(f, "{}: {}", self.file, self.reason)
-        } else {
-            write!(f, "{}: key `{}`: {}", self.file, self.key, self.reason)
-        }
+        if self.key.is_empty() { write!(f, "{}: {}", self.file, self.reason) } else { write!(f, "{}: key `{}`: {}", self.file, self.key, self.reason) }
     }
 }
 
@@ -38,13 +30,7 @@ pub enum ReadingError {
     #[error("signal `{signal}` is not finite ({value})")]
     NotFinite { signal: String, value: f64 },
     #[error("signal `{signal}` = {value} is outside its plausible range [{min}, {max}] {unit}")]
-    OutOfRange {
-        signal: String,
-        value: f64,
-        min: f64,
-        max: f64,
-        unit: String,
-    },
+    OutOfRange { signal: String, value: f64, min: f64, max: f64, unit: String },
     #[error("signal `{0}` is missing")]
     Missing(String),
     #[error("expected {expected} values, got {got}")]

@@ -43,8 +43,7 @@ impl Grid {
                 if n >= u16::MAX as usize {
                     return Err("grid has too many steps".into());
                 }
-                let mut v: Vec<f64> =
-                    (0..=n).map(|k| min * 2f64.powf(k as f64 / f64::from(*steps_per_stop))).collect();
+                let mut v: Vec<f64> = (0..=n).map(|k| min * 2f64.powf(k as f64 / f64::from(*steps_per_stop))).collect();
                 // The top of a nominal grid (e.g. ISO 3200) is exact, not 3199.99.
                 if let Some(last) = v.last_mut() {
                     if (*last - max).abs() / max < 1e-6 {
@@ -149,11 +148,7 @@ impl Grid {
 /// (which vectorises) beats a binary search whose branches the predictor cannot learn.
 #[inline]
 fn count_where(xs: &[f64], pred: impl Fn(f64) -> bool) -> usize {
-    if xs.len() <= 64 {
-        xs.iter().map(|x| usize::from(pred(*x))).sum()
-    } else {
-        xs.partition_point(|x| pred(*x))
-    }
+    if xs.len() <= 64 { xs.iter().map(|x| usize::from(pred(*x))).sum() } else { xs.partition_point(|x| pred(*x)) }
 }
 
 /// One knob of a device: a name, a unit and its grid.

@@ -40,7 +40,18 @@ pub struct GyroBias {
 
 impl GyroBias {
     pub fn new(cfg: RestConfig) -> Self {
-        Self { cfg, bias: Vector3::zeros(), n: 0, t0: None, sum_g: Vector3::zeros(), sum_g2: Vector3::zeros(), sum_a: Vector3::zeros(), sum_a2: Vector3::zeros(), at_rest: false, rest_blocks: 0 }
+        Self {
+            cfg,
+            bias: Vector3::zeros(),
+            n: 0,
+            t0: None,
+            sum_g: Vector3::zeros(),
+            sum_g2: Vector3::zeros(),
+            sum_a: Vector3::zeros(),
+            sum_a2: Vector3::zeros(),
+            at_rest: false,
+            rest_blocks: 0,
+        }
     }
 
     pub fn bias(&self) -> Vector3<f64> {
@@ -68,7 +79,8 @@ impl GyroBias {
             let n = f64::from(self.n);
             let sd = |s: &Vector3<f64>, s2: &Vector3<f64>| (s2 / n - (s / n).component_mul(&(s / n))).map(|v| v.max(0.0).sqrt()).max();
             let mean_g = self.sum_g / n;
-            self.at_rest = sd(&self.sum_g, &self.sum_g2) < self.cfg.gyro_sd && sd(&self.sum_a, &self.sum_a2) < self.cfg.acc_sd && mean_g.norm() < self.cfg.max_bias;
+            self.at_rest =
+                sd(&self.sum_g, &self.sum_g2) < self.cfg.gyro_sd && sd(&self.sum_a, &self.sum_a2) < self.cfg.acc_sd && mean_g.norm() < self.cfg.max_bias;
             if self.at_rest {
                 self.bias += self.cfg.rate * (mean_g - self.bias);
                 self.rest_blocks += 1;

@@ -93,7 +93,8 @@ impl Filter {
     pub fn initialise(&mut self, acc: &Vector3<f64>, mag: Option<&Vector3<f64>>) {
         let Some(a) = normalised(acc) else { return };
         // The rotation taking the measured gravity direction (body) to earth z.
-        let mut q = UnitQuaternion::rotation_between(&a, &Vector3::z()).unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+        let mut q =
+            UnitQuaternion::rotation_between(&a, &Vector3::z()).unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
         if let (true, Some(m)) = (self.use_mag && self.kind != FilterKind::Complementary, mag) {
             let h = q * m;
             // Heading so that the horizontal field points along earth x (north).

@@ -15,6 +15,7 @@
 //! Conventions: a quaternion maps body to earth (`v_earth = q · v_body · q⁻¹`), earth z is up, and
 //! the accelerometer reads specific force (+g along earth z at rest), in m/s²; gyro in rad/s.
 
+pub mod backend;
 pub mod bias;
 pub mod error;
 pub mod filter;

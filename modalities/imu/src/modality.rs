@@ -6,14 +6,14 @@
 //! filter's mean one-step tilt innovation on samples where the accelerometer measures gravity alone,
 //! r = 1 / (1 + innovation in degrees).
 
-use ati_core::calibration::{Calibration, Choice, Mode, Strategy};
-use ati_core::envelope::Readings;
-use ati_core::{Enforced, Proposal, ReadingError, Reflex, SensorControl, Setting, SpecError};
+use ati_core::calibration::{Choice, Consolidation, Mode, Strategy};
+use ati_core::{Enforced, ReadingError, Reflex, SensorControl, SpecError};
+use ati_runtime::{EpisodeLoop, LoopConfig};
 use nalgebra::UnitQuaternion;
 
+use crate::G;
 use crate::bias::{GyroBias, RestConfig};
 use crate::filter::{Filter, FilterKind, Sample};
-use crate::G;
 
 /// The filter as the thing L1 controls: it takes its gain only from an enforced setting.
 pub struct FilterGain {
@@ -69,13 +69,6 @@ pub struct Step {
     pub estop: Option<EStop>,
     pub fault: Option<ReadingError>,
     pub episode: Option<EpisodeRecord>,
-}
-
-struct Episode {
-    choice: Choice,
-    start_s: f64,
-    sum: [f64; 2],
-    n: u32,
 }
 
 /// The sensor side of the IMU loop, without L2: the readings L1 checks, gyro-bias correction, the
@@ -156,14 +149,16 @@ impl ImuFrontEnd {
     }
 }
 
+/// The IMU's closed loop over a recording: the front end driven by the runtime's
+/// [`EpisodeLoop`] (the one L1/L2 implementation every modality runs: L1 every sample, L2 per
+/// episode on the previous episode's mean readings, the reward credited to the arm L1 realised),
+/// with episodes of `episode_s` seconds of sample time.
 pub struct ImuLoop {
-    pub reflex: Reflex,
-    pub l2: Calibration,
+    pub control: EpisodeLoop,
     pub front: ImuFrontEnd,
     pub episode_s: f64,
-    episode: Option<Episode>,
-    last_mean: Option<Readings>,
-    setting: Setting,
+    /// The episode in progress: its start and L2's choice.
+    episode: Option<(f64, Choice)>,
     samples: u64,
     in_estop: bool,
     pub reading_faults: u64,
@@ -173,13 +168,13 @@ pub struct ImuLoop {
 impl ImuLoop {
     pub fn new(file: &str, reflex: Reflex, kind: FilterKind, strategy: Strategy, seed: u64) -> Result<Self, SpecError> {
         let front = ImuFrontEnd::new(file, &reflex, kind)?;
-        let l2 = Calibration::from_reflex(file, &reflex, strategy, seed)?;
-        let setting = reflex.envelope().defaults();
-        Ok(Self { reflex, l2, front, episode_s: 1.0, episode: None, last_mean: None, setting, samples: 0, in_estop: false, reading_faults: 0, estops: 0 })
+        let lc = LoopConfig { strategy, seed, mode: Mode::Learn, consolidation: Consolidation::default() };
+        let control = EpisodeLoop::new(file.to_string(), reflex, &lc)?;
+        Ok(Self { control, front, episode_s: 1.0, episode: None, samples: 0, in_estop: false, reading_faults: 0, estops: 0 })
     }
 
     pub fn set_mode(&mut self, m: Mode) {
-        self.l2.bandit.set_mode(m);
+        self.control.l2.bandit.set_mode(m);
     }
 
     pub fn gain(&self) -> f64 {
@@ -192,88 +187,64 @@ impl ImuLoop {
         self.front.reset_filter();
     }
 
-    fn readings(&self, s: &Sample) -> Result<Readings, ReadingError> {
-        let [lin, gyro] = self.front.readings(s);
-        self.reflex.envelope().readings_named(&[("acc", lin), ("gyro", gyro)])
-    }
-
-    /// Starts an episode: L2's arm for the context, L1's enforcement, the gain applied.
-    fn begin(&mut self, t_s: f64, r: &Readings) {
-        let ctx_r = self.last_mean.unwrap_or(*r);
-        let context = self.l2.contexts.context(&ctx_r);
-        let choice = self.l2.bandit.select(context);
-        // `hold`'s baseline is the configured gain, so an arm means the same gain whatever came
-        // before; slew limits apply from the last setting.
-        let e = self.reflex.decide(self.l2.arms.knobs(), self.l2.arms.offsets(choice.arm), r, Some(&self.setting));
-        self.setting = e.setting();
-        // The filter's own envelope enforced this setting: apply cannot refuse it.
-        let _ = self.front.device.apply(e.enforced);
-        self.episode = Some(Episode { choice, start_s: t_s, sum: [0.0; 2], n: 0 });
-    }
-
-    fn finish(&mut self) -> Option<EpisodeRecord> {
-        let ep = self.episode.take()?;
-        if ep.n > 0 {
-            let n = f64::from(ep.n);
-            self.last_mean = self.reflex.envelope().readings_named(&[("acc", ep.sum[0] / n), ("gyro", ep.sum[1] / n)]).ok();
-        }
+    fn finish(&mut self, t_s: f64) -> Option<EpisodeRecord> {
+        let (start_s, choice) = self.episode.take()?;
         let reward = self.front.take_reward();
-        if let Some(r) = reward {
-            // Refused only for non-finite rewards, which `reward` cannot be.
-            let _ = self.l2.bandit.update(ep.choice.context, ep.choice.arm, r);
-        }
-        Some(EpisodeRecord { start_s: ep.start_s, choice: ep.choice, gain: self.gain(), reward })
+        let row = self.control.end_episode(ati_core::Timestamp::from_secs_f64(t_s.max(0.0)), reward)?;
+        Some(EpisodeRecord { start_s, choice, gain: self.gain(), reward: row.reward })
     }
 
     /// Ends the episode in progress (at the end of a recording).
     pub fn flush(&mut self) -> Option<EpisodeRecord> {
-        self.finish()
+        let t = self.episode.map_or(0.0, |(s, _)| s + self.episode_s);
+        self.finish(t)
     }
 
-    /// One sample through L1, the bias estimator, L2's episode logic and the filter.
+    /// One sample through L1 (the kinematic limits, the gain), the bias estimator, L2's episode
+    /// logic and the filter. A bad sample is counted and never reaches the filter.
     pub fn push(&mut self, s: &Sample) -> Step {
         self.samples += 1;
-        let [lin, gyro] = self.front.readings(s);
-        let readings = match self.readings(s) {
+        let values = self.front.readings(s);
+        let env = self.control.reflex.envelope();
+        let named = [("acc", values[0]), ("gyro", values[1])];
+        let readings = match env.readings_named(&named) {
             Ok(r) => r,
             Err(e) => {
                 self.reading_faults += 1;
                 return Step { q: self.front.device.filter.quaternion(), motion: 0, estop: None, fault: Some(e), episode: None };
             }
         };
-        let motion = self.l2.contexts.context(&readings);
+        let motion = self.control.l2.contexts.context(&readings);
+        let mut episode = None;
+        if self.episode.is_some_and(|(start, _)| s.t_s - start >= self.episode_s) {
+            episode = self.finish(s.t_s);
+        }
+        let step = self.control.tick(ati_core::Timestamp::from_secs_f64(s.t_s.max(0.0)), readings.values());
+        let Some(step) = step else {
+            return Step { q: self.front.device.filter.quaternion(), motion, estop: None, fault: None, episode };
+        };
+        if self.episode.is_none() {
+            self.episode = Some((s.t_s, step.choice));
+        }
         // L1: the kinematic limits, checked on every sample; an e-stop on the first one over.
-        let check = self.reflex.envelope().enforce(&Proposal::from_setting(&self.setting), &readings, Some(&self.setting));
-        let estop = if check.violations != 0 {
+        let violations = step.enforcement.violations;
+        let estop = if violations != 0 {
             let first = !self.in_estop;
             self.in_estop = true;
             first.then(|| {
                 self.estops += 1;
-                let env = self.reflex.envelope();
-                let over = env
-                    .signals()
-                    .iter()
-                    .enumerate()
-                    .filter(|(i, _)| check.violations & (1 << i) != 0)
-                    .map(|(i, sig)| (sig.name.clone(), readings.get(i)))
-                    .collect();
+                let env = self.control.reflex.envelope();
+                let over =
+                    env.signals().iter().enumerate().filter(|(i, _)| violations & (1 << i) != 0).map(|(i, sig)| (sig.name.clone(), readings.get(i))).collect();
                 EStop { t_s: s.t_s, sample: self.samples - 1, over }
             })
         } else {
             self.in_estop = false;
             None
         };
-        let mut episode = None;
-        if self.episode.as_ref().is_none_or(|e| s.t_s - e.start_s >= self.episode_s) {
-            episode = self.finish();
-            self.begin(s.t_s, &readings);
-        }
+        // The filter's own envelope enforced this setting: apply cannot refuse it.
+        let _ = self.front.device.apply(step.enforcement.enforced);
         self.front.step(s);
-        if let Some(ep) = self.episode.as_mut() {
-            ep.sum[0] += lin;
-            ep.sum[1] += gyro;
-            ep.n += 1;
-        }
         Step { q: self.front.device.filter.quaternion(), motion, estop, fault: None, episode }
     }
 }

@@ -210,7 +210,11 @@ impl Recording {
     /// The reference orientation nearest in time to `t_s`, if within `tolerance_s`.
     pub fn reference_at(&self, t_s: f64, tolerance_s: f64) -> Option<&UnitQuaternion<f64>> {
         let k = self.reference.partition_point(|(t, _)| *t < t_s);
-        let best = [k.checked_sub(1), Some(k)].into_iter().flatten().filter_map(|i| self.reference.get(i)).min_by(|a, b| (a.0 - t_s).abs().total_cmp(&(b.0 - t_s).abs()))?;
+        let best = [k.checked_sub(1), Some(k)]
+            .into_iter()
+            .flatten()
+            .filter_map(|i| self.reference.get(i))
+            .min_by(|a, b| (a.0 - t_s).abs().total_cmp(&(b.0 - t_s).abs()))?;
         ((best.0 - t_s).abs() <= tolerance_s).then_some(&best.1)
     }
 

@@ -1,9 +1,9 @@
 //! Filters, bias estimation and L1 on synthetic inputs with known answers.
 
+use ati_core::Reflex;
 use ati_core::calibration::Strategy;
 use ati_core::devices::IMU;
 use ati_core::rng::Rng;
-use ati_core::Reflex;
 use ati_imu::error::tilt;
 use ati_imu::modality::ImuLoop;
 use ati_imu::{Filter, FilterKind, G, Sample};
@@ -126,7 +126,7 @@ fn bad_samples_are_counted_and_never_reach_the_filter() {
 #[test]
 fn l2_reports_the_motion_context_and_keeps_the_gain_in_the_envelope() {
     let mut l = imu_loop();
-    let env_grid: Vec<f64> = l.reflex.envelope().knobs()[0].grid.values().to_vec();
+    let env_grid: Vec<f64> = l.control.reflex.envelope().knobs()[0].grid.values().to_vec();
     let mut rng = Rng::seed(4);
     let dt = 0.01;
     let mut episodes = 0;

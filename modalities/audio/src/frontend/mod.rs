@@ -75,15 +75,14 @@ impl FrontendConfig {
     /// Reads `fe.<name>: <value>` lines (other lines are ignored). Every setting must be present;
     /// a line that does not parse is named in the error.
     pub fn from_summary(text: &str) -> Result<Self, FrontendError> {
-        let map: std::collections::HashMap<&str, &str> = text
-            .lines()
-            .filter_map(|l| l.trim().strip_prefix("fe.")?.split_once(':'))
-            .map(|(k, v)| (k.trim(), v.trim()))
-            .collect();
+        let map: std::collections::HashMap<&str, &str> =
+            text.lines().filter_map(|l| l.trim().strip_prefix("fe.")?.split_once(':')).map(|(k, v)| (k.trim(), v.trim())).collect();
         let get = |k: &str| map.get(k).copied().ok_or_else(|| bad(&format!("fe.{k}"), "missing"));
         let int = |k: &str| -> Result<u32, FrontendError> {
             let v = get(k)?;
-            v.parse::<u32>().or_else(|_| v.parse::<f64>().ok().filter(|f| f.fract() == 0.0 && *f >= 0.0).map(|f| f as u32).ok_or(())).map_err(|_| bad(&format!("fe.{k}"), format!("`{v}` is not a non-negative integer")))
+            v.parse::<u32>()
+                .or_else(|_| v.parse::<f64>().ok().filter(|f| f.fract() == 0.0 && *f >= 0.0).map(|f| f as u32).ok_or(()))
+                .map_err(|_| bad(&format!("fe.{k}"), format!("`{v}` is not a non-negative integer")))
         };
         let float = |k: &str| -> Result<f32, FrontendError> {
             let v = get(k)?;

@@ -30,9 +30,7 @@ impl Arms {
         }
         let mut knobs = Vec::new();
         for (i, k) in spec.knobs.iter().enumerate() {
-            let ki = env
-                .knob_index(k)
-                .ok_or_else(|| SpecError::new(file, format!("calibration.arms.knobs[{i}]"), format!("unknown knob `{k}`")))?;
+            let ki = env.knob_index(k).ok_or_else(|| SpecError::new(file, format!("calibration.arms.knobs[{i}]"), format!("unknown knob `{k}`")))?;
             if knobs.contains(&ki) {
                 return Err(SpecError::new(file, format!("calibration.arms.knobs[{i}]"), format!("knob `{k}` listed twice")));
             }

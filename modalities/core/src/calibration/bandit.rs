@@ -389,13 +389,7 @@ impl Bandit {
             rule.z * sd / f64::from(s.pulls).sqrt()
         };
         let lcb = b.mean() - radius(&b);
-        let beats_all =
-            st.iter().enumerate().all(|(a, s)| a == usize::from(best) || !ok(a) || lcb >= s.mean() + radius(s));
-        beats_all.then(|| TableEntry {
-            arm: best,
-            value: b.mean(),
-            visits: st.iter().map(|s| s.pulls).sum(),
-            consolidated_at: Timestamp::ZERO,
-        })
+        let beats_all = st.iter().enumerate().all(|(a, s)| a == usize::from(best) || !ok(a) || lcb >= s.mean() + radius(s));
+        beats_all.then(|| TableEntry { arm: best, value: b.mean(), visits: st.iter().map(|s| s.pulls).sum(), consolidated_at: Timestamp::ZERO })
     }
 }

@@ -74,9 +74,7 @@ impl ContextSpace {
             let mut signals = Vec::new();
             let mut edges = Vec::new();
             for (j, (s, e)) in spec.signals.iter().zip(&spec.edges).enumerate() {
-                let si = env.signal_index(s).ok_or_else(|| {
-                    SpecError::new(file, format!("{key}.signals[{j}]"), format!("unknown signal `{s}`"))
-                })?;
+                let si = env.signal_index(s).ok_or_else(|| SpecError::new(file, format!("{key}.signals[{j}]"), format!("unknown signal `{s}`")))?;
                 if e.iter().any(|x| !x.is_finite()) || e.windows(2).any(|w| w[1] <= w[0]) {
                     return Err(SpecError::new(file, format!("{key}.edges[{j}]"), "edges must be finite and strictly increasing"));
                 }

@@ -39,10 +39,7 @@ impl PiecewiseLinear {
         for (i, w) in points.windows(2).enumerate() {
             let (a, b) = (w[0], w[1]);
             if b[0] <= a[0] {
-                return Err((
-                    format!("points[{}]", i + 1),
-                    format!("x must be strictly increasing, but {} follows {}", b[0], a[0]),
-                ));
+                return Err((format!("points[{}]", i + 1), format!("x must be strictly increasing, but {} follows {}", b[0], a[0])));
             }
             let ok = match trend {
                 Trend::NonIncreasing => b[1] <= a[1],
@@ -53,26 +50,16 @@ impl PiecewiseLinear {
                     Trend::NonIncreasing => "non_increasing",
                     Trend::NonDecreasing => "non_decreasing",
                 };
-                return Err((
-                    format!("points[{}]", i + 1),
-                    format!("map is declared {t} but y goes from {} to {}", a[1], b[1]),
-                ));
+                return Err((format!("points[{}]", i + 1), format!("map is declared {t} but y goes from {} to {}", a[1], b[1])));
             }
         }
-        let mut m = Self {
-            xs: points.iter().map(|p| p[0]).collect(),
-            ys: points.iter().map(|p| p[1]).collect(),
-            slopes: Vec::new(),
-            trend,
-        };
+        let mut m = Self { xs: points.iter().map(|p| p[0]).collect(), ys: points.iter().map(|p| p[1]).collect(), slopes: Vec::new(), trend };
         m.update_slopes();
         Ok(m)
     }
 
     fn update_slopes(&mut self) {
-        self.slopes = (0..self.xs.len())
-            .map(|i| if i == 0 { 0.0 } else { (self.ys[i] - self.ys[i - 1]) / (self.xs[i] - self.xs[i - 1]) })
-            .collect();
+        self.slopes = (0..self.xs.len()).map(|i| if i == 0 { 0.0 } else { (self.ys[i] - self.ys[i - 1]) / (self.xs[i] - self.xs[i - 1]) }).collect();
     }
 
     pub fn trend(&self) -> Trend {

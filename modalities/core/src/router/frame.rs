@@ -22,14 +22,7 @@ pub struct QualityGate {
 
 impl Default for QualityGate {
     fn default() -> Self {
-        Self {
-            min_laplacian_var: 20.0,
-            max_saturation_ratio: 0.5,
-            max_dark_ratio: 0.9,
-            min_mean_luminance: 0.02,
-            max_clipping_ratio: 0.2,
-            min_snr_db: 0.0,
-        }
+        Self { min_laplacian_var: 20.0, max_saturation_ratio: 0.5, max_dark_ratio: 0.9, min_mean_luminance: 0.02, max_clipping_ratio: 0.2, min_snr_db: 0.0 }
     }
 }
 

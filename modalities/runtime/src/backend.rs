@@ -1,0 +1,130 @@
+//! The contract a modality's backend implements: read the sensor, take an L1-enforced setting,
+//! report what it observed, score an episode.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use ati_core::escalation::Payload;
+use ati_core::qv::QualityVector;
+use ati_core::{Enforced, Timestamp};
+
+/// A backend failure. The loop logs it, counts it and goes on with the next tick.
+#[derive(Debug, thiserror::Error)]
+pub enum BackendError {
+    /// A bad backend configuration: `key` names the field.
+    #[error("source.{key}: {reason}")]
+    Config { key: String, reason: String },
+    /// The sensor (or the model behind it) failed.
+    #[error("{0}")]
+    Device(String),
+    /// A payload the backend cannot analyse (wrong kind or shape).
+    #[error("{0}")]
+    Payload(String),
+}
+
+impl BackendError {
+    pub fn config(key: impl Into<String>, reason: impl Into<String>) -> Self {
+        Self::Config { key: key.into(), reason: reason.into() }
+    }
+    pub fn device(e: impl std::fmt::Display) -> Self {
+        Self::Device(e.to_string())
+    }
+}
+
+/// What a backend observes (and what a client may send to `Decide` for it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PayloadKind {
+    /// Readings only.
+    None,
+    /// RGB frames.
+    Image,
+    /// Mono 16-bit PCM.
+    Audio,
+}
+
+impl PayloadKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            PayloadKind::None => "none",
+            PayloadKind::Image => "image",
+            PayloadKind::Audio => "audio",
+        }
+    }
+    pub fn of(p: &Payload) -> Self {
+        match p {
+            Payload::Image { .. } => PayloadKind::Image,
+            Payload::Audio { .. } => PayloadKind::Audio,
+            Payload::Tensor { .. } => PayloadKind::None,
+        }
+    }
+}
+
+/// What a backend is, fixed when it is built.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Capabilities {
+    /// The registry kind it was built from (`sim_camera`, `cpal`, …).
+    pub kind: &'static str,
+    /// Its own tick period (30 fps camera, 10 ms audio frames, …).
+    pub period: Duration,
+    /// Ticks per L2 episode (a lap, an utterance, a second of motion).
+    pub ticks_per_episode: u64,
+    /// What it observes; `Decide` accepts this payload kind for it.
+    pub payload: PayloadKind,
+    /// The L3 model it runs, if any.
+    pub l3: Option<String>,
+    /// Bus topics it publishes, relative to its modality (`imu_sample` → `camera/imu_sample`).
+    pub publishes: Vec<&'static str>,
+}
+
+/// L3's answer on one observation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct L3Answer {
+    pub class: usize,
+    pub label: String,
+    pub confidence: f32,
+    pub latency: Duration,
+}
+
+/// What one actuated tick produced (empty on ticks where nothing was measured).
+#[derive(Debug, Clone, Default)]
+pub struct Observation {
+    pub qv: Option<QualityVector>,
+    /// L3's current answer (what the router judges).
+    pub l3: Option<L3Answer>,
+    /// L3's error, if inference failed (the loop goes on without L3 for this tick).
+    pub l3_error: Option<String>,
+    /// Discrete detections this tick (a keyword spotted).
+    pub detections: Vec<L3Answer>,
+    /// What L4 would get on escalation.
+    pub payload: Option<Payload>,
+}
+
+/// One modality's sensor side. Every setting reaches it as [`Enforced`], which only L1's
+/// envelope can make; it is driven by one thread at a time (the loop, behind a lock).
+pub trait Backend: Send {
+    fn capabilities(&self) -> Capabilities;
+
+    /// The readings for `tick`, one per signal of the envelope, in its order, into `out`
+    /// (pre-filled with NaN: a signal left NaN is a bad reading and the loop holds the last
+    /// good one). `Ok(false)`: nothing to do this tick (no audio frame has arrived yet).
+    fn sample(&mut self, tick: u64, now: Timestamp, out: &mut [f64]) -> Result<bool, BackendError>;
+
+    /// Applies L1's setting and measures what the tick is due to measure.
+    fn actuate(&mut self, tick: u64, setting: Enforced) -> Result<Observation, BackendError>;
+
+    /// The episode's L2 reward, if the backend saw enough to give one; resets its tally.
+    fn end_episode(&mut self) -> Option<f64>;
+
+    /// Analysis of a client's payload for `Decide` (QV and L3), usable without the backend's
+    /// lock so that an RPC never waits for the loop's sensing. `None`: takes no payload.
+    fn analyser(&self) -> Option<Arc<dyn Analyse>> {
+        None
+    }
+}
+
+/// QV and L3 on a payload a client sent, captured with the given knob values (the envelope's
+/// knob order).
+pub trait Analyse: Send + Sync {
+    fn analyse(&self, payload: &Payload, knobs: &[f64]) -> Result<Observation, BackendError>;
+}
