@@ -1,5 +1,7 @@
 //! Logging 10k decisions to a real SQLite file (WAL, one transaction, multi-row inserts).
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use ati_core::Timestamp;
 use atid::store::{LoggedDecision, Store};
 use criterion::{Criterion, criterion_group, criterion_main};

@@ -289,10 +289,10 @@ fn check_sources(file: &str, ms: &[ModalityConfig]) -> Result<(), SpecError> {
                 ));
             }
         }
-        if let Some(from) = &m.signals_from {
-            if from == &m.name || !ms.iter().any(|o| &o.name == from) {
-                return Err(SpecError::new(file, format!("modality[{i}].signals_from"), format!("`{from}` must be another configured modality")));
-            }
+        if let Some(from) = &m.signals_from
+            && (from == &m.name || !ms.iter().any(|o| &o.name == from))
+        {
+            return Err(SpecError::new(file, format!("modality[{i}].signals_from"), format!("`{from}` must be another configured modality")));
         }
     }
     Ok(())

@@ -433,7 +433,7 @@ impl Hub {
             from_table: choice.from_table,
             baseline: knob_values(baseline.indices()),
             setting: knob_values(&setting_idx),
-            enforced: setting.clone(),
+            enforced: setting,
             clamped: enforcement.was_clamped(),
             clamp_reasons: clamp_names(clamp_bits).into_iter().map(String::from).collect(),
             violations,

@@ -273,11 +273,10 @@ fn run() -> Result<()> {
             Cmd::Check { devices } => check(&cfg, &devices),
             Cmd::Serve { duration, sim_time, grpc, http, rerun, token, mic } => {
                 let mut cfg = cfg;
-                if let Some(dev) = &mic {
-                    if cfg.use_live_audio(Some(dev.as_str()).filter(|d| !d.is_empty())) == 0 {
+                if let Some(dev) = &mic
+                    && cfg.use_live_audio(Some(dev.as_str()).filter(|d| !d.is_empty())) == 0 {
                         bail!("--mic: no audio modality with a `scenario` or `wav` source in the configuration");
                     }
-                }
                 let duration = duration.map(|d| {
                     if d.is_finite() && d >= 0.0 { Ok(Duration::from_secs_f64(d)) } else { bail!("--duration must be >= 0") }
                 });

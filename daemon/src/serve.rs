@@ -59,8 +59,8 @@ pub enum ServeError {
     Store(#[from] StoreError),
     #[error(transparent)]
     Spec(#[from] ati_core::SpecError),
-    #[error("modality `{modality}`: {source}")]
-    Source { modality: String, source: BackendError },
+    #[error("modality `{modality}`: {error}")]
+    Source { modality: String, error: BackendError },
     #[error("loop thread `{thread}` panicked: {message}")]
     LoopPanic { thread: String, message: String },
     #[error(transparent)]
@@ -343,7 +343,7 @@ pub async fn build_modalities(cfg: &Config, store: &Store, bus: &Arc<Bus>) -> Re
         let base = cfg.base.clone();
         let resolve = move |p: &std::path::Path| resolve_asset(&base, p);
         let ctx = BuildContext { name: &m.name, reflex: &control.reflex, seed: m.seed, reward_alpha: m.reward_alpha, bus: bus.clone(), resolve: &resolve };
-        let err = |source| ServeError::Source { modality: m.name.clone(), source };
+        let err = |error| ServeError::Source { modality: m.name.clone(), error };
         let links = registry.check(&m.source).map_err(err)?.links.into_iter().map(|(name, _)| name).collect();
         let backend = registry.build(&m.source, &ctx).map_err(err)?;
         let spec = ModalitySpec { name: m.name.clone(), signals_from: m.signals_from.clone(), links };
@@ -449,7 +449,7 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
     if let Some(e) = &s.fault {
         c.reading_faults.fetch_add(1, Ordering::Relaxed);
         // Rate-limited: one warning per 300 faults.
-        if *warned % 300 == 0 {
+        if (*warned).is_multiple_of(300) {
             warn!(modality = %m.name, error = %e, "bad reading; holding the last good one");
         }
         *warned += 1;

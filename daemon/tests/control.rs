@@ -2,6 +2,8 @@
 //! SQLite file: field-naming errors, all-or-nothing cell edits, learning from feedback, and
 //! decisions logged with their propensities.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use std::sync::Arc;
 
 use ati_core::{Clock, SimClock, Timestamp};

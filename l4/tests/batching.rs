@@ -1,6 +1,8 @@
 //! Cross-request batching in `ati-l4`'s service: concurrent ModelInfer calls run as one batch and
 //! each gets its own answer; batched classification equals one-by-one on real photos.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 

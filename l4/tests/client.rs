@@ -1,6 +1,8 @@
 //! The L4 client and `escalate` against real OIP v2 servers on loopback (the `ati-l4` service
 //! with small test models): TTL, infeasible deadlines, a dead server, malformed answers.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use std::sync::Arc;
 use std::time::Duration;
 

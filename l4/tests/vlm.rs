@@ -3,6 +3,8 @@
 //! would read it — a user message with the prompt and a base64 PNG data URL — and answers per
 //! model name: an ImageNet label, a background answer, prose, slowly, or HTTP 503.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;

@@ -307,4 +307,5 @@ fn serve_captures_through_alsa_and_spots_the_keyword() {
     let (_, err) = text(&o);
     assert!(!o.status.success());
     assert!(err.contains("modality `cochlea`") && err.contains("no usable audio input device named `no-such-microphone`"), "{err}");
+    assert_eq!(err.matches("no usable audio input device").count(), 1, "the cause is said once: {err}");
 }

@@ -2,6 +2,8 @@
 //! `ati-l4`; the daemon's L4 client (`atid l4 probe`) calls `ati-l4` and MLServer (PyPI) serving
 //! small custom models.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use std::io::BufRead;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};

@@ -2,6 +2,8 @@
 //! and L2 tunes for comfort. It goes through the registry and the runtime's one loop on a
 //! simulated clock, like every modality of `atid serve`.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -65,10 +67,12 @@ struct Heater {
     reading: f64,
     comfort: Vec<f64>,
     /// Every power the heater was given, with the temperature it was given at.
-    applied: Arc<Mutex<Vec<(f64, f64)>>>,
+    applied: Applied,
 }
 
-static APPLIED: Mutex<Option<Arc<Mutex<Vec<(f64, f64)>>>>> = Mutex::new(None);
+/// (reading, power) per tick.
+type Applied = Arc<Mutex<Vec<(f64, f64)>>>;
+static APPLIED: Mutex<Option<Applied>> = Mutex::new(None);
 
 impl BackendKind for Heater {
     const KIND: &'static str = "heater";

@@ -280,11 +280,11 @@ impl Decision for Services {
                     Err(e) => Err(e),
                     Ok(r) => (|| {
                         let (i, m) = hub.modality(&r.modality)?;
-                        let prev = previous.iter().find(|(n, _)| *n == m.name).map(|(_, s)| s.clone());
+                        let prev = previous.iter().find(|(n, _)| *n == m.name).map(|(_, s)| *s);
                         let out = hub.decide(i, m, &decide_input(&r)?, prev.as_ref())?;
                         match previous.iter_mut().find(|(n, _)| *n == m.name) {
-                            Some(p) => p.1 = out.enforced.clone(),
-                            None => previous.push((m.name.clone(), out.enforced.clone())),
+                            Some(p) => p.1 = out.enforced,
+                            None => previous.push((m.name.clone(), out.enforced)),
                         }
                         Ok::<_, ApiError>(decide_response(&m.name, &out))
                     })()

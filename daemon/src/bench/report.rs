@@ -164,7 +164,8 @@ pub fn learning_curve(path: &Path, run: &LapsRun) -> Result<(), BenchError> {
             (i as f64, s / (i - lo + 1) as f64)
         })
         .collect();
-    let series: [(&str, Vec<(f64, f64)>, RGBColor); 3] = [
+    type Series<'a> = (&'a str, Vec<(f64, f64)>, RGBColor);
+    let series: [Series; 3] = [
         ("exposure (ms)", pts.iter().map(|p| (p.lap as f64, p.mean_exposure_s * 1e3)).collect(), BLUE),
         ("ISO", pts.iter().map(|p| (p.lap as f64, p.mean_iso)).collect(), GREEN),
         ("max L3 confidence", pts.iter().map(|p| (p.lap as f64, p.max_confidence)).collect(), BLACK),

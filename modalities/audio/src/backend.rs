@@ -272,10 +272,10 @@ impl CochleaBackend {
             Input::Live(cap) => {
                 // The device delivers in periods of several frames: queue them, play one per tick,
                 // and if the loop fell behind by more than `max_queue` frames drop the oldest.
-                if self.max_queue == 0 {
-                    if let Some(f) = cap.next_frame(Duration::ZERO).map_err(BackendError::device)? {
-                        self.queue.push_back(f);
-                    }
+                if self.max_queue == 0
+                    && let Some(f) = cap.next_frame(Duration::ZERO).map_err(BackendError::device)?
+                {
+                    self.queue.push_back(f);
                 }
                 while self.max_queue > 0 {
                     let Some(f) = cap.next_frame(Duration::ZERO).map_err(BackendError::device)? else { break };

@@ -1,5 +1,7 @@
 //! Camera hot paths: the QV, one rendered frame, one L3 inference, and the frame loop's own work.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use std::hint::black_box;
 use std::path::PathBuf;
 

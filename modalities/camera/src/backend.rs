@@ -149,7 +149,7 @@ impl SimCameraBackend {
     /// gyro reading; the linear acceleration along x on top of gravity; small sensor noise.
     fn imu_sample(&mut self, n: u64) -> [f64; 7] {
         let (lap_no, i) = self.position(n);
-        let f = self.lap(lap_no).frames[i].clone();
+        let f = self.lap(lap_no).frames[i];
         let base = f.yaw_rate * f.yaw_rate + f.pitch_rate * f.pitch_rate;
         let roll = (f.gyro * f.gyro - base).max(0.0).sqrt();
         let r = &mut self.rng;
@@ -181,7 +181,7 @@ impl Backend for SimCameraBackend {
 
     fn sample(&mut self, tick: u64, _now: Timestamp, out: &mut [f64]) -> Result<bool, BackendError> {
         let (lap_no, i) = self.position(tick);
-        let f = self.lap(lap_no).frames[i].clone();
+        let f = self.lap(lap_no).frames[i];
         for (s, o) in self.rig.reflex.envelope().signals().iter().zip(out.iter_mut()) {
             *o = match s.name.as_str() {
                 "lux" => f.lux_reading,
@@ -198,7 +198,7 @@ impl Backend for SimCameraBackend {
     fn actuate(&mut self, tick: u64, setting: Enforced) -> Result<Observation, BackendError> {
         self.camera.apply(setting).map_err(BackendError::device)?;
         let (lap_no, i) = self.position(tick);
-        if i as u32 % self.l3_every != 0 {
+        if !(i as u32).is_multiple_of(self.l3_every) {
             return Ok(Observation::default());
         }
         let capture = self.camera.capture();
@@ -229,7 +229,7 @@ impl Backend for SimCameraBackend {
     fn analyser(&self) -> Option<Arc<dyn Analyse>> {
         let exposure = self.rig.reflex.envelope().knob_index("exposure")?;
         let iso = self.rig.reflex.envelope().knob_index("iso")?;
-        Some(Arc::new(FrameAnalyser { classifier: self.classifier.clone(), model: self.rig.model.clone(), exposure, iso }))
+        Some(Arc::new(FrameAnalyser { classifier: self.classifier.clone(), model: self.rig.model, exposure, iso }))
     }
 }
 

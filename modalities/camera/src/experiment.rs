@@ -346,7 +346,8 @@ impl Rig {
             }
         }
         let one = 3 * INPUT * INPUT;
-        let l3_frames: Vec<usize> = if opts.infer { (0..lap.frames.len()).filter(|i| *i as u32 % self.cfg.l3_every.max(1) == 0).collect() } else { Vec::new() };
+        let l3_frames: Vec<usize> =
+            if opts.infer { (0..lap.frames.len()).filter(|i| (*i as u32).is_multiple_of(self.cfg.l3_every.max(1))).collect() } else { Vec::new() };
         scratch.batch.resize(l3_frames.len() * one, 0.0);
         let mut records = Vec::with_capacity(lap.frames.len());
         let mut realised = ati_core::calibration::RealisedTally::default();
@@ -431,7 +432,7 @@ impl Rig {
             }
             rec.reward = r.finish();
             rec.realised = realised.mode().unwrap_or(rec.arm);
-            if let (true, Some(l2), Some(reward)) = (opts.learn, l2.as_deref_mut(), rec.reward) {
+            if let (true, Some(l2), Some(reward)) = (opts.learn, l2, rec.reward) {
                 // Credited to the arm L1 let through most often in the lap.
                 l2.bandit.update_realised(rec.context, rec.arm, rec.realised, reward).map_err(|e| ModelError::Inference(e.to_string()))?;
             }
@@ -449,10 +450,11 @@ impl Rig {
                 None => classifier::classify_tta(clf, &frame, &mut scratch.tta).map(Some),
             }
         };
-        if let Some((bi, bp, var)) = best {
-            if f64::from(bp.confidence) <= opts.l4_if_conf_at_most && var >= opts.tau_valid {
-                l4_best = l4_on(bi as usize, scratch, clf)?;
-            }
+        if let Some((bi, bp, var)) = best
+            && f64::from(bp.confidence) <= opts.l4_if_conf_at_most
+            && var >= opts.tau_valid
+        {
+            l4_best = l4_on(bi as usize, scratch, clf)?;
         }
         if opts.l4_only && opts.infer {
             let sharpest = l3_frames.iter().copied().fold(None::<usize>, |b, i| match b {

@@ -169,7 +169,7 @@ mod x86 {
     #[target_feature(enable = "avx2,popcnt")]
     #[inline]
     unsafe fn load2(p: *const u8) -> __m256i {
-        // SAFETY (caller): 16 bytes at `p` and 16 at `p + 48` are readable.
+        // SAFETY: the caller guarantees that 16 bytes at `p` and 16 at `p + 48` are readable.
         unsafe { _mm256_loadu2_m128i(p.add(48).cast(), p.cast()) }
     }
 
@@ -178,7 +178,7 @@ mod x86 {
     #[target_feature(enable = "avx2,popcnt")]
     #[inline]
     unsafe fn channels(p: *const u8, m: &[__m256i; 9], s: &mut Sums) -> [__m256i; 3] {
-        // SAFETY (caller): 96 bytes from `p` are readable.
+        // SAFETY: the caller guarantees that 96 bytes from `p` are readable.
         let (a, b, c) = unsafe { (load2(p), load2(p.add(16)), load2(p.add(32))) };
         let ch = |k: usize| {
             _mm256_or_si256(_mm256_or_si256(_mm256_shuffle_epi8(a, m[3 * k]), _mm256_shuffle_epi8(b, m[3 * k + 1])), _mm256_shuffle_epi8(c, m[3 * k + 2]))

@@ -92,7 +92,7 @@ pub struct Layer {
 
 /// 65 536 standard-normal samples, drawn once from a fixed seed; noise indexes into it.
 static NORMALS: LazyLock<Vec<f32>> = LazyLock::new(|| {
-    let mut rng = Rng::seed(0x5eed_0f_a7_1);
+    let mut rng = Rng::seed(0x0005_eed0_fa71);
     (0..65_536).map(|_| rng.normal() as f32).collect()
 });
 

@@ -113,7 +113,7 @@ impl Track {
             Light::Bright => self.cfg.bright_lux,
             Light::Dark => self.cfg.dark_lux,
             Light::Alternating => {
-                if lap % 2 == 0 {
+                if lap.is_multiple_of(2) {
                     self.cfg.dark_lux
                 } else {
                     self.cfg.bright_lux

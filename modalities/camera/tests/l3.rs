@@ -1,5 +1,7 @@
 //! L3 through ONNX Runtime on the real photos; model-file errors.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 mod common;
 
 use ati_camera::classifier::{self, Classifier, INPUT, ModelError, View};

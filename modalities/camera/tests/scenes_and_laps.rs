@@ -1,6 +1,8 @@
 //! Scene sets are validated with the entry named; short lap runs integrate L1, L1/L2 and the lap
 //! rule correctly.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 mod common;
 
 use ati_camera::experiment::{Inference, LapOptions, Rig, RigConfig, Scratch, Sensing, SensingState};

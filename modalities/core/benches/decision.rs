@@ -1,5 +1,7 @@
 //! One L1/L2 decision: context → L2 select → L1 baseline + offsets → L1 enforce.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use std::hint::black_box;
 
 use ati_core::calibration::{Calibration, Mode, Strategy};

@@ -45,10 +45,10 @@ impl Grid {
                 }
                 let mut v: Vec<f64> = (0..=n).map(|k| min * 2f64.powf(k as f64 / f64::from(*steps_per_stop))).collect();
                 // The top of a nominal grid (e.g. ISO 3200) is exact, not 3199.99.
-                if let Some(last) = v.last_mut() {
-                    if (*last - max).abs() / max < 1e-6 {
-                        *last = *max;
-                    }
+                if let Some(last) = v.last_mut()
+                    && (*last - max).abs() / max < 1e-6
+                {
+                    *last = *max;
                 }
                 v
             }

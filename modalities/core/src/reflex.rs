@@ -105,6 +105,8 @@ impl KnobMaps {
     }
 }
 
+// Built once per device at load and never moved in a loop: the size difference costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Rule {
     CameraExposure(CameraExposure),

@@ -1,6 +1,8 @@
 //! L2: every strategy learns a synthetic 25-context × 9-arm problem with shrinking regret;
 //! consolidation; infer mode; IPS/SNIPS recover a known policy's value from logged propensities.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use ati_core::calibration::ope::{DecisionRecord, TablePolicy, evaluate};
 use ati_core::calibration::table::LookupTable;
 use ati_core::calibration::{Bandit, Calibration, Consolidation, Mode, Strategy};
@@ -156,7 +158,7 @@ fn ips_recovers_the_value_of_a_known_table_from_adaptive_logs() {
     let mut table = LookupTable::empty(CONTEXTS, ARMS);
     let mut truth = 0.0;
     for c in 0..CONTEXTS {
-        let arm = (c % ARMS) as u16; // a mediocre, arbitrary table
+        let arm = c % ARMS; // a mediocre, arbitrary table
         table.entries[usize::from(c)] = Some(ati_core::calibration::table::TableEntry { arm, value: 0.0, visits: 0, consolidated_at: Timestamp(0) });
         truth += m[usize::from(c)][usize::from(arm)] / f64::from(CONTEXTS);
     }

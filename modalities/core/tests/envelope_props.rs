@@ -1,5 +1,7 @@
 //! Property: no proposal — from L2 or from any caller — ever leaves S_safe.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use ati_core::calibration::{Calibration, Strategy as L2Strategy};
 use ati_core::devices::{S25_CAMERA, SIM_CAMERA};
 use ati_core::{Proposal, Reflex, Setting};

@@ -1,5 +1,7 @@
 //! L1: the §4.2 formulas on hand-computed cases, spec validation, and the envelope's guarantee.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use ati_core::devices::{S25_CAMERA, SIM_CAMERA};
 use ati_core::envelope::clamp;
 use ati_core::reflex::Rule;
@@ -102,7 +104,7 @@ fn table_3_commands_and_slew_limits_on_the_s25_spec() {
     let env = r.envelope();
     let rd = env.readings_named(&[("lux", 150.0), ("acc", 0.2), ("gyro", 0.0)]).unwrap();
     let pan = env.knob_index("gimbal_pan").unwrap();
-    let prev = Setting::from_indices(&env.defaults().indices().to_vec()).unwrap();
+    let prev = Setting::from_indices(env.defaults().indices()).unwrap();
     // Ask the gimbal for full speed in one step: the slew limit allows 2 grid steps (20 deg/s).
     let mut want: Vec<i32> = prev.indices().iter().map(|i| i32::from(*i)).collect();
     want[pan] = 12;

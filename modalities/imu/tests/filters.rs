@@ -1,5 +1,7 @@
 //! Filters, bias estimation and L1 on synthetic inputs with known answers.
 
+#![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
+
 use ati_core::Reflex;
 use ati_core::calibration::Strategy;
 use ati_core::devices::IMU;

@@ -38,7 +38,7 @@ fn tick(c: &mut Criterion) {
             b.iter(|| {
                 k += 1;
                 s.readings_at(k as f64 / 30.0, &mut values);
-                if k % 90 == 0 {
+                if k.is_multiple_of(90) {
                     black_box(l.end_episode(Timestamp(k), Some(0.5)));
                 }
                 black_box(l.tick(Timestamp(k), &values).map(|st| st.choice.arm))

@@ -146,7 +146,7 @@ impl Modality {
         let tpe = self.caps.ticks_per_episode.max(1);
         let mut out = Tick { tick, at: now, scene: tick / tpe, ended: None, step: None, obs: Observation::default(), route: None, error: None };
         let mut backend = self.backend();
-        if tick > 0 && tick % tpe == 0 {
+        if tick > 0 && tick.is_multiple_of(tpe) {
             let reward = backend.end_episode();
             out.ended = self.control().end_episode(now, reward);
         }

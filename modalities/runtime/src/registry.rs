@@ -54,11 +54,14 @@ pub struct Checked {
     pub publishes: &'static [&'static str],
 }
 
+type CheckFn = fn(&toml::Table) -> Result<Checked, BackendError>;
+type BuildFn = fn(&toml::Table, &BuildContext) -> Result<Box<dyn Backend>, BackendError>;
+
 struct Entry {
     kind: &'static str,
     about: &'static str,
-    check: fn(&toml::Table) -> Result<Checked, BackendError>,
-    build: fn(&toml::Table, &BuildContext) -> Result<Box<dyn Backend>, BackendError>,
+    check: CheckFn,
+    build: BuildFn,
 }
 
 #[derive(Default)]

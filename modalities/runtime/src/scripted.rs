@@ -70,7 +70,7 @@ impl Scripted {
         for (s, o) in self.envelope.signals().iter().zip(out.iter_mut()) {
             let v = match s.name.as_str() {
                 "lux" => {
-                    let base = if lap % 2 == 0 { self.bright_lux } else { self.dark_lux };
+                    let base = if lap.is_multiple_of(2) { self.bright_lux } else { self.dark_lux };
                     base * (1.0 + 0.05 * self.rng.normal())
                 }
                 "acc" => (1.2 + 0.8 * (2.0 * phase).sin().abs() + 0.3 * self.rng.normal()).abs(),

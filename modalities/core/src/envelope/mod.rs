@@ -469,6 +469,8 @@ impl Envelope {
         let n = self.knobs.len();
         let mut out = Setting::zeros(n);
         let mut clamped = [0u8; MAX_KNOBS];
+        // Knob k's grid, rule, proposal, previous setting and clamp bits are read together.
+        #[allow(clippy::needless_range_loop)]
         for k in 0..n {
             let grid = &self.knobs[k].grid;
             let rule = &self.rules[k];
@@ -488,11 +490,11 @@ impl Envelope {
             }
             let lo = rule.min.as_ref().map(|b| grid.ceil_index(b.map.eval(r.get(b.signal))));
             let hi = rule.max.as_ref().map(|b| grid.floor_index(b.map.eval(r.get(b.signal))));
-            if let Some(hi) = hi {
-                if i > hi {
-                    i = hi;
-                    clamped[k] |= clamp::MAX;
-                }
+            if let Some(hi) = hi
+                && i > hi
+            {
+                i = hi;
+                clamped[k] |= clamp::MAX;
             }
             if let Some(lo) = lo {
                 if i < lo {
