@@ -181,12 +181,9 @@ pub struct ImuRun {
     pub learned: Vec<(String, u8, String)>,
 }
 
+/// Every recording under `data`, recognised by its header (`ati_imu::recording::FORMATS`).
 pub fn load_all(data: &Path) -> Result<Vec<Recording>, ImuBenchError> {
-    Ok(vec![
-        recording::xio(&data.join("xio"), "00033", 256.0)?,
-        recording::ngimu(&data.join("ngimu"), false)?,
-        recording::euroc(&data.join("euroc_v1_01_easy_30s.csv"))?,
-    ])
+    Ok(recording::discover(data)?)
 }
 
 pub fn run(opts: &ImuBenchOptions) -> Result<ImuRun, ImuBenchError> {

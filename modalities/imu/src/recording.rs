@@ -90,6 +90,91 @@ fn quat_wxyz(w: f64, x: f64, y: f64, z: f64) -> Option<UnitQuaternion<f64>> {
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 
+/// The formats [`discover`] recognises, by a CSV file's first line.
+pub const FORMATS: &str = "x-IMU (`<stem>_CalInertialAndMag.csv` starting `Packet number,Gyroscope X (deg/s),…`, with `<stem>_Quaternion.csv` beside it), \
+NGIMU (`sensors.csv` starting `Time (s),Gyroscope X (deg/s),…`, with `quaternion.csv` beside it), \
+EuRoC-derived rows (a CSV whose header has `row_type`, `t_abs`, `gx` and `ax`)";
+
+/// What a CSV file's first line says it is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Xio,
+    Ngimu,
+    Euroc,
+    /// A reference-orientation file, read with its sensor file.
+    Companion,
+}
+
+fn kind_of(header: &str) -> Option<Kind> {
+    let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+    let has = |c: &str| cols.contains(&c);
+    match cols.first().copied() {
+        Some("Packet number") if has("Gyroscope X (deg/s)") => Some(Kind::Xio),
+        Some("Time (s)") if has("Gyroscope X (deg/s)") => Some(Kind::Ngimu),
+        Some("Packet number") if has("Element 1") => Some(Kind::Companion),
+        Some("Time (s)") if has("W") => Some(Kind::Companion),
+        _ if has("row_type") && has("t_abs") && has("gx") && has("ax") => Some(Kind::Euroc),
+        _ => None,
+    }
+}
+
+/// Every recording under `dir` (three levels deep), each format recognised by its header, in
+/// path order. A CSV that no format matches is an error naming it and the supported formats, as
+/// is a folder with no recording at all.
+pub fn discover(dir: &Path) -> Result<Vec<Recording>, RecordingError> {
+    fn walk(d: &Path, depth: u32, out: &mut Vec<std::path::PathBuf>) -> Result<(), RecordingError> {
+        let rd = std::fs::read_dir(d).map_err(|source| RecordingError::Io { file: d.display().to_string(), source })?;
+        let mut entries: Vec<_> = rd.filter_map(Result::ok).map(|e| e.path()).collect();
+        entries.sort();
+        for p in entries {
+            if p.is_dir() && depth < 3 {
+                walk(&p, depth + 1, out)?;
+            } else if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")) {
+                out.push(p);
+            }
+        }
+        Ok(())
+    }
+    let mut files = Vec::new();
+    walk(dir, 0, &mut files)?;
+    let mut out = Vec::new();
+    for p in &files {
+        let file = p.display().to_string();
+        let text = read(p)?;
+        let header = text.lines().next().unwrap_or_default();
+        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+        let parent = p.parent().unwrap_or(dir);
+        match kind_of(header) {
+            Some(Kind::Xio) => {
+                let stem = name.strip_suffix("_CalInertialAndMag.csv").ok_or_else(|| RecordingError::Format {
+                    file: file.clone(),
+                    reason: "an x-IMU sensor file must be named <stem>_CalInertialAndMag.csv (its quaternions in <stem>_Quaternion.csv)".into(),
+                })?;
+                out.push(xio(parent, stem, 256.0)?);
+            }
+            Some(Kind::Ngimu) => {
+                if name != "sensors.csv" {
+                    return Err(RecordingError::Format {
+                        file,
+                        reason: "an NGIMU sensor file must be named sensors.csv (its quaternions in quaternion.csv)".into(),
+                    });
+                }
+                out.push(ngimu(parent, false)?);
+            }
+            Some(Kind::Euroc) => out.push(euroc(p)?),
+            Some(Kind::Companion) => {}
+            None => {
+                let first: String = header.chars().take(60).collect();
+                return Err(RecordingError::Format { file, reason: format!("not a supported IMU recording (first line `{first}`); supported: {FORMATS}") });
+            }
+        }
+    }
+    if out.is_empty() {
+        return Err(RecordingError::Format { file: dir.display().to_string(), reason: format!("no IMU recording found; supported: {FORMATS}") });
+    }
+    Ok(out)
+}
+
 /// An x-IMU recording: `<stem>_CalInertialAndMag.csv` and `<stem>_Quaternion.csv` in `dir`,
 /// sampled at `rate_hz` (the x-IMU's calibrated-data rate; packet numbers carry no time).
 pub fn xio(dir: &Path, stem: &str, rate_hz: f64) -> Result<Recording, RecordingError> {

@@ -95,3 +95,27 @@ fn malformed_rows_are_rejected_with_the_line_number() {
     let (l, reason) = row_error(recording::euroc(&dir.path().join("e.csv")).unwrap_err());
     assert_eq!((l, reason.contains("column 8")), (k + 1, true), "{reason}");
 }
+
+#[test]
+fn recordings_are_recognised_by_their_headers_whatever_the_folder_layout() {
+    let found = recording::discover(&data()).unwrap();
+    let names: Vec<&str> = found.iter().map(|r| r.name.as_str()).collect();
+    assert_eq!(names, ["euroc_v1_01_easy", "ngimu", "xio/00033"], "in path order");
+    // A user's own layout: the x-IMU pair under another stem and folder, the EuRoC rows renamed.
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("a/b")).unwrap();
+    std::fs::copy(data().join("xio/00033_CalInertialAndMag.csv"), dir.path().join("a/b/run7_CalInertialAndMag.csv")).unwrap();
+    std::fs::copy(data().join("xio/00033_Quaternion.csv"), dir.path().join("a/b/run7_Quaternion.csv")).unwrap();
+    std::fs::copy(data().join("euroc_v1_01_easy_30s.csv"), dir.path().join("flight.csv")).unwrap();
+    let found = recording::discover(dir.path()).unwrap();
+    let names: Vec<&str> = found.iter().map(|r| r.name.as_str()).collect();
+    assert_eq!(names, ["xio/run7", "euroc_v1_01_easy"]);
+    assert_eq!(found[0].samples.len(), recording::xio(&data().join("xio"), "00033", 256.0).unwrap().samples.len());
+    // A CSV no format matches names the file and the supported formats.
+    std::fs::write(dir.path().join("notes.csv"), "a,b,c\n1,2,3\n").unwrap();
+    let e = recording::discover(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("notes.csv") && e.contains("not a supported IMU recording") && e.contains("NGIMU"), "{e}");
+    let empty = tempfile::tempdir().unwrap();
+    let e = recording::discover(empty.path()).unwrap_err().to_string();
+    assert!(e.contains("no IMU recording found; supported: x-IMU"), "{e}");
+}
