@@ -309,3 +309,25 @@ fn serve_captures_through_alsa_and_spots_the_keyword() {
     assert!(err.contains("modality `cochlea`") && err.contains("no usable audio input device named `no-such-microphone`"), "{err}");
     assert_eq!(err.matches("no usable audio input device").count(), 1, "the cause is said once: {err}");
 }
+
+/// On the simulated clock the whole run replays: two runs of the embedded default (camera, IMU
+/// and cochlea, each at its own rate on one scheduler) log the same decisions — times, contexts,
+/// arms, propensities, rewards and settings — in fresh stores.
+#[test]
+fn sim_time_runs_replay_decision_for_decision() {
+    let dump = |dir: &std::path::Path| -> String {
+        let o = atid(dir).args(["serve", "--sim-time", "--duration", "12", "--grpc", "", "--http", ""]).output().unwrap();
+        assert!(o.status.success(), "{}", text(&o).1);
+        let script = "import sqlite3,sys\nc=sqlite3.connect(sys.argv[1])\nfor r in c.execute('select modality,t_ns,context,arm,propensity,reward,setting,clamped from decisions order by modality,t_ns'): print(r)";
+        let o = std::process::Command::new(ati_e2e::python()).args(["-c", script]).arg(dir.join("atid.db")).output().unwrap();
+        assert!(o.status.success(), "{}", text(&o).1);
+        text(&o).0
+    };
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (da, db) = (dump(a.path()), dump(b.path()));
+    for m in ["'camera'", "'imu'", "'cochlea'"] {
+        assert!(da.lines().filter(|l| l.contains(m)).count() >= 4, "{m} decisions in:\n{da}");
+    }
+    assert!(da.lines().any(|l| !l.contains("None")), "rewarded decisions are compared too");
+    assert_eq!(da, db, "two simulated runs differ");
+}
