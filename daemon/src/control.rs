@@ -478,6 +478,18 @@ impl Hub {
     }
 }
 
+/// An RGB frame's size (`field` names it as the request does): 1..=8192 pixels a side, w×h×3 bytes.
+pub fn check_image(field: &str, width: u32, height: u32, bytes: usize) -> Result<(), ApiError> {
+    let (w, h) = (width as usize, height as usize);
+    if w == 0 || h == 0 || w > 8192 || h > 8192 {
+        return Err(invalid(field, format!("{w}×{h}: width and height must be 1..=8192")));
+    }
+    if bytes != w * h * 3 {
+        return Err(invalid(format!("{field}.rgb8"), format!("{bytes} bytes, expected {w}×{h}×3 = {}", w * h * 3)));
+    }
+    Ok(())
+}
+
 /// Longest audio a `Decide` may carry, samples (10 s at 16 kHz).
 const MAX_AUDIO_SAMPLES: usize = 160_000;
 
@@ -492,15 +504,7 @@ fn check_payload(m: &Modality, p: &Payload) -> Result<(), ApiError> {
         return Err(invalid("payload", format!("modality `{}` takes {} payloads, got {}", m.name, want.name(), got.name())));
     }
     match p {
-        Payload::Image { width, height, data, .. } => {
-            let (w, h) = (*width as usize, *height as usize);
-            if w == 0 || h == 0 || w > 8192 || h > 8192 {
-                return Err(invalid("frame", format!("{w}×{h}: width and height must be 1..=8192")));
-            }
-            if data.len() != w * h * 3 {
-                return Err(invalid("frame.rgb8", format!("{} bytes, expected {w}×{h}×3 = {}", data.len(), w * h * 3)));
-            }
-        }
+        Payload::Image { width, height, data, .. } => check_image("frame", *width, *height, data.len())?,
         Payload::Audio { samples, .. } => {
             if samples.len() > MAX_AUDIO_SAMPLES {
                 return Err(invalid("audio.samples", format!("{} samples: at most {MAX_AUDIO_SAMPLES} (10 s at 16 kHz)", samples.len())));

@@ -120,6 +120,32 @@ async fn bind(what: &'static str, a: SocketAddr) -> Result<TcpListener, ServeErr
 /// Runs until `opts.duration` elapses on the loop's clock or a shutdown signal arrives.
 pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<Summary, ServeError> {
     let shutdown = shutdown_signal();
+    let mut running = start(cfg, store, opts).await?;
+    tokio::select! {
+        _ = shutdown => info!("shutdown signal"),
+        _ = running.loops_done() => info!("loops finished"),
+    }
+    running.stop().await
+}
+
+/// A started daemon: its loop threads, servers, writer and sinks.
+pub struct Running {
+    pub hub: Arc<Hub>,
+    run: i64,
+    store: Store,
+    stop_loop: Arc<AtomicBool>,
+    threads: Vec<(String, std::thread::JoinHandle<()>)>,
+    done_rx: mpsc::Receiver<()>,
+    stop_tx: watch::Sender<bool>,
+    servers: Vec<tokio::task::JoinHandle<()>>,
+    rerun_task: Option<tokio::task::JoinHandle<()>>,
+    finish_tx: tokio::sync::oneshot::Sender<()>,
+    writer: tokio::task::JoinHandle<Result<u64, StoreError>>,
+}
+
+/// Builds every modality, binds the listeners (a taken port fails the start), starts the decision
+/// writer, the servers, the Rerun sink and the loop threads, and prints the `atid listening` line.
+pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<Running, ServeError> {
     let sv = &cfg.server;
     let grpc_addr = parse_addr("gRPC", opts.grpc.as_deref().unwrap_or(&sv.grpc))?;
     let http_addr = parse_addr("HTTP", opts.http.as_deref().unwrap_or(&sv.http))?;
@@ -203,7 +229,7 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
     let stop_loop = Arc::new(AtomicBool::new(false));
     let end = opts.duration.map(|d| Timestamp::ZERO.after(d));
     let rt_handle = tokio::runtime::Handle::current();
-    let (done_tx, mut done_rx) = mpsc::channel::<()>(8);
+    let (done_tx, done_rx) = mpsc::channel::<()>(8);
     let mut threads = Vec::new();
     for (g, group) in loop_groups(&hub, sim.is_some()).into_iter().enumerate() {
         let name = format!("atid-loop-{g}");
@@ -221,70 +247,78 @@ pub async fn serve(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<S
     }
     drop(done_tx);
     info!(run, sim_time = opts.sim_time, "serving; Ctrl-C to stop");
-    // Every loop thread sends once when it ends (or drops its sender when it panics).
-    let all_done = async {
+    Ok(Running { hub, run, store: store.clone(), stop_loop, threads, done_rx, stop_tx, servers, rerun_task, finish_tx, writer })
+}
+
+impl Running {
+    /// Resolves when every loop thread has ended (`--duration` reached, or a panic).
+    pub async fn loops_done(&mut self) {
+        // Every loop thread sends once when it ends (or drops its sender when it panics).
         let mut n = 0;
-        while n < threads.len() && done_rx.recv().await.is_some() {
+        while n < self.threads.len() && self.done_rx.recv().await.is_some() {
             n += 1;
         }
-    };
-    tokio::select! {
-        _ = shutdown => info!("shutdown signal"),
-        _ = all_done => info!("loops finished"),
     }
-    stop_loop.store(true, Ordering::Relaxed);
-    let mut panicked = None;
-    for (name, t) in threads {
-        if let Ok(Err(p)) = tokio::task::spawn_blocking(move || t.join()).await {
-            let message =
-                p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_else(|| "(no message)".into());
-            tracing::error!(thread = %name, panic = %message, "a loop thread panicked");
-            panicked.get_or_insert(ServeError::LoopPanic { thread: name, message });
+
+    /// Stops the loops, drains the servers and the Rerun sink, ends the episodes in progress
+    /// without a reward, flushes the writer and saves every table and its statistics. A loop
+    /// thread that panicked makes this an error (the run is recorded as failed).
+    pub async fn stop(self) -> Result<Summary, ServeError> {
+        let Running { hub, run, store, stop_loop, threads, stop_tx, servers, rerun_task, finish_tx, writer, .. } = self;
+        stop_loop.store(true, Ordering::Relaxed);
+        let mut panicked = None;
+        for (name, t) in threads {
+            if let Ok(Err(p)) = tokio::task::spawn_blocking(move || t.join()).await {
+                let message =
+                    p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_else(|| "(no message)".into());
+                tracing::error!(thread = %name, panic = %message, "a loop thread panicked");
+                panicked.get_or_insert(ServeError::LoopPanic { thread: name, message });
+            }
         }
-    }
-    let _ = stop_tx.send(true);
-    for s in servers {
-        let _ = s.await;
-    }
-    if let Some(t) = rerun_task {
-        let _ = t.await;
-    }
-    // Episodes in progress end without a reward; then the writer drains and stops.
-    let mut summary = Summary { run, ..Summary::default() };
-    let now = hub.clock.now();
-    for (i, m) in hub.modalities.iter().enumerate() {
-        let row = m.core.finish(now);
-        if let Some(row) = row {
-            let _ = hub.log.send(LogRow { modality: i, row }).await;
+        let _ = stop_tx.send(true);
+        for s in servers {
+            let _ = s.await;
         }
-    }
-    let _ = finish_tx.send(());
-    let logged = match writer.await {
-        Ok(r) => r?,
-        Err(e) => return Err(ServeError::Grpc(format!("decision writer panicked: {e}"))),
-    };
-    for m in &hub.modalities {
-        let (bandit, offsets) = {
-            let rt = m.rt();
-            let l2 = &rt.l2;
-            (l2.bandit.clone(), (0..l2.bandit.arms()).map(|a| l2.arms.offsets(a).to_vec()).collect::<Vec<_>>())
+        if let Some(t) = rerun_task {
+            let _ = t.await;
+        }
+        // Episodes in progress end without a reward; then the writer drains and stops.
+        let mut summary = Summary { run, ..Summary::default() };
+        let now = hub.clock.now();
+        for (i, m) in hub.modalities.iter().enumerate() {
+            let row = m.core.finish(now);
+            if let Some(row) = row {
+                let _ = hub.log.send(LogRow { modality: i, row }).await;
+            }
+        }
+        let _ = finish_tx.send(());
+        let logged = match writer.await {
+            Ok(r) => r?,
+            Err(e) => return Err(ServeError::Grpc(format!("decision writer panicked: {e}"))),
         };
-        store.save_stats(&m.name, &bandit).await?;
-        store.save_table(&m.name, bandit.table(), &|a| offsets.get(usize::from(a)).cloned().unwrap_or_default()).await?;
-        summary.frames += m.counters.frames.load(Ordering::Relaxed);
-        summary.clamped += m.counters.clamped.load(Ordering::Relaxed);
-        summary.reading_faults += m.counters.reading_faults.load(Ordering::Relaxed);
-        summary.l3_runs += m.counters.l3_runs.load(Ordering::Relaxed);
-        summary.per_modality.push((m.name.clone(), m.counters.frames.load(Ordering::Relaxed), m.counters.l3_runs.load(Ordering::Relaxed)));
+        for m in &hub.modalities {
+            let (bandit, offsets) = {
+                let rt = m.rt();
+                let l2 = &rt.l2;
+                (l2.bandit.clone(), (0..l2.bandit.arms()).map(|a| l2.arms.offsets(a).to_vec()).collect::<Vec<_>>())
+            };
+            store.save_stats(&m.name, &bandit).await?;
+            store.save_table(&m.name, bandit.table(), &|a| offsets.get(usize::from(a)).cloned().unwrap_or_default()).await?;
+            summary.frames += m.counters.frames.load(Ordering::Relaxed);
+            summary.clamped += m.counters.clamped.load(Ordering::Relaxed);
+            summary.reading_faults += m.counters.reading_faults.load(Ordering::Relaxed);
+            summary.l3_runs += m.counters.l3_runs.load(Ordering::Relaxed);
+            summary.per_modality.push((m.name.clone(), m.counters.frames.load(Ordering::Relaxed), m.counters.l3_runs.load(Ordering::Relaxed)));
+        }
+        summary.decisions = logged;
+        store.finish_run(run, if panicked.is_some() { "failed" } else { "finished" }).await?;
+        store.checkpoint().await?;
+        if let Some(e) = panicked {
+            return Err(e);
+        }
+        info!(?summary, "stopped");
+        Ok(summary)
     }
-    summary.decisions = logged;
-    store.finish_run(run, if panicked.is_some() { "failed" } else { "finished" }).await?;
-    store.checkpoint().await?;
-    if let Some(e) = panicked {
-        return Err(e);
-    }
-    info!(?summary, "stopped");
-    Ok(summary)
 }
 
 /// The writer task: batches decision rows per modality into the store. When `finish` fires (the

@@ -246,6 +246,22 @@ pub fn event(modality: &str, names: &[String], signals: &[String], e: &Event) ->
     }
 }
 
+/// One decision for an RPC: inline without a payload (microseconds); with one, QV and L3 take
+/// milliseconds, so on a blocking thread rather than an async worker.
+async fn decide(
+    hub: &Arc<Hub>,
+    i: usize,
+    m: &Arc<crate::hub::Modality>,
+    input: DecideInput,
+    prev: Option<Setting>,
+) -> Result<crate::control::DecideOutput, ApiError> {
+    if input.payload.is_none() {
+        return hub.decide(i, m, &input, prev.as_ref());
+    }
+    let (hub, m) = (hub.clone(), m.clone());
+    tokio::task::spawn_blocking(move || hub.decide(i, &m, &input, prev.as_ref())).await.map_err(|e| ApiError::Internal(format!("decision task: {e}")))?
+}
+
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
 
 #[tonic::async_trait]
@@ -254,14 +270,7 @@ impl Decision for Services {
         self.read(&request)?;
         let r = request.into_inner();
         let (i, m) = self.hub.modality(&r.modality)?;
-        let input = decide_input(&r)?;
-        let out = if input.payload.is_some() {
-            // QV and L3 on a payload take milliseconds: off the async workers.
-            let (hub, m) = (self.hub.clone(), m.clone());
-            tokio::task::spawn_blocking(move || hub.decide(i, &m, &input, None)).await.map_err(|e| Status::internal(format!("decision task: {e}")))??
-        } else {
-            self.hub.decide(i, m, &input, None)?
-        };
+        let out = decide(&self.hub, i, m, decide_input(&r)?, None).await?;
         Ok(Response::new(decide_response(&r.modality, &out)))
     }
 
@@ -278,16 +287,17 @@ impl Decision for Services {
             while let Some(msg) = inbound.next().await {
                 let reply = match msg {
                     Err(e) => Err(e),
-                    Ok(r) => (|| {
+                    Ok(r) => async {
                         let (i, m) = hub.modality(&r.modality)?;
                         let prev = previous.iter().find(|(n, _)| *n == m.name).map(|(_, s)| *s);
-                        let out = hub.decide(i, m, &decide_input(&r)?, prev.as_ref())?;
+                        let out = decide(&hub, i, m, decide_input(&r)?, prev).await?;
                         match previous.iter_mut().find(|(n, _)| *n == m.name) {
                             Some(p) => p.1 = out.enforced,
                             None => previous.push((m.name.clone(), out.enforced)),
                         }
                         Ok::<_, ApiError>(decide_response(&m.name, &out))
-                    })()
+                    }
+                    .await
                     .map_err(Status::from),
                 };
                 if tx.send(reply).await.is_err() {
@@ -442,10 +452,7 @@ impl ati_proto::v1::escalation_server::Escalation for Services {
         self.read(&request)?;
         let r = request.into_inner();
         let img = r.image.ok_or_else(|| Status::from(control::invalid("image", "required")))?;
-        let (w, h) = (img.width as usize, img.height as usize);
-        if w == 0 || h == 0 || w > 8192 || h > 8192 || img.rgb8.len() != w * h * 3 {
-            return Err(control::invalid("image", format!("{w}×{h} with {} bytes: expected 1..=8192 per side and w×h×3 bytes", img.rgb8.len())).into());
-        }
+        control::check_image("image", img.width, img.height, img.rgb8.len())?;
         for (k, v) in [("deadline_ms", r.deadline_ms), ("ttl_ms", r.ttl_ms), ("rtt_ms", r.rtt_ms)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(control::invalid(k, format!("{v} must be finite and >= 0")).into());
