@@ -259,10 +259,15 @@ impl Bandit {
             Strategy::EpsilonGreedy { .. } => {
                 let eps = self.epsilon[usize::from(c)];
                 let greedy = self.greedy(c);
-                // Exploration is uniform over the feasible arms (the zero arm always is).
-                let feasible: Vec<u16> = (0..self.arms).filter(|&a| self.feasible(c, a)).collect();
-                let nf = feasible.len().max(1) as u32;
-                let arm = if self.rng.f64() < eps { feasible.get(self.rng.below(nf) as usize).copied().unwrap_or(greedy) } else { greedy };
+                // Exploration is uniform over the feasible arms (the zero arm always is). Counted
+                // and, when exploring, picked by a scan: no allocation on the decision path.
+                let nf = (0..self.arms).filter(|&a| self.feasible(c, a)).count().max(1) as u32;
+                let arm = if self.rng.f64() < eps {
+                    let k = self.rng.below(nf) as usize;
+                    (0..self.arms).filter(|&a| self.feasible(c, a)).nth(k).unwrap_or(greedy)
+                } else {
+                    greedy
+                };
                 let uniform = eps / f64::from(nf);
                 let propensity = if arm == greedy { 1.0 - eps + uniform } else { uniform };
                 Choice { context: c, arm, propensity, from_table: false }

@@ -1,0 +1,45 @@
+//! `l2_select_plus_l1_enforce` of the decision bench as a plain loop, for counting instructions
+//! where wall-clock time drowns in host jitter:
+//!
+//! ```text
+//! cargo build --release -p ati-core --example decision_instructions
+//! valgrind --tool=callgrind --callgrind-out-file=/dev/null target/release/examples/decision_instructions 0
+//! valgrind --tool=callgrind --callgrind-out-file=/dev/null target/release/examples/decision_instructions 100000
+//! ```
+//!
+//! (instructions of the second − the first) / 100000 = instructions per decision.
+
+use std::hint::black_box;
+
+use ati_core::Reflex;
+use ati_core::calibration::{Calibration, Mode, Strategy};
+use ati_core::devices::SIM_CAMERA;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let n: usize = std::env::args().nth(1).map(|a| a.parse()).transpose()?.unwrap_or(100_000);
+    let reflex = Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA)?;
+    let env = reflex.envelope();
+    let mut readings = Vec::new();
+    for i in 0..64 {
+        let f = f64::from(i) / 64.0;
+        readings.push(env.readings_named(&[("lux", 2.0 + 400.0 * f * f), ("acc", 6.0 * f), ("gyro", 2.5 * (1.0 - f))])?);
+    }
+    let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::default(), 1)?;
+    for c in 0..25 {
+        for a in 0..9 {
+            l2.bandit.update(c, a, f64::from(a) / 9.0)?;
+        }
+    }
+    l2.bandit.set_mode(Mode::Learn);
+    let baselines: Vec<_> = readings.iter().map(|r| reflex.baseline(r, None)).collect();
+    let mut arms = 0u64;
+    for k in 0..n {
+        let i = k & 63;
+        let r = &readings[i];
+        let ch = l2.bandit.select(l2.contexts.context(r));
+        let p = baselines[i].offset(l2.arms.knobs(), l2.arms.offsets(ch.arm));
+        arms += u64::from(black_box(env.enforce(&p, r, None)).setting().get(0));
+    }
+    println!("{n} decisions, checksum {arms}");
+    Ok(())
+}
