@@ -8,6 +8,7 @@ pub fn registry() -> Registry {
     r.add::<ati_runtime::scripted::Scripted>()
         .add::<ati_camera::backend::SimCameraBackend>()
         .add::<ati_imu::backend::SimImuBackend>()
+        .add::<ati_imu::backend::RecordedImuBackend>()
         .add::<ati_audio::backend::ScenarioKind>()
         .add::<ati_audio::backend::WavKind>()
         .add::<ati_audio::backend::CpalKind>();

@@ -18,6 +18,7 @@ use std::sync::Arc;
 
 use crate::filter::{FilterKind, Sample};
 use crate::modality::ImuFrontEnd;
+use crate::recording::{Recording, discover};
 
 /// `source = { kind = "sim_imu", of = "camera" }`.
 #[derive(Debug, Clone, Deserialize)]
@@ -46,6 +47,10 @@ fn madgwick() -> String {
     "madgwick".into()
 }
 
+fn check_filter(name: &str) -> Result<FilterKind, (String, String)> {
+    filter_kind(name).ok_or_else(|| ("filter".into(), format!("`{name}`: expected madgwick, mahony or complementary")))
+}
+
 fn filter_kind(name: &str) -> Option<FilterKind> {
     match name {
         "madgwick" => Some(FilterKind::Madgwick),
@@ -55,15 +60,47 @@ fn filter_kind(name: &str) -> Option<FilterKind> {
     }
 }
 
-pub struct SimImuBackend {
+/// The part both IMU backends share: a sample's readings for L1, then — once L1 has enforced the
+/// filter's gain — the bias-corrected filter update; the episode's innovation reward.
+pub struct ImuSide {
     pub front: ImuFrontEnd,
+    current: Option<Sample>,
+    signals: Vec<String>,
+}
+
+impl ImuSide {
+    fn new(front: ImuFrontEnd, env: &ati_core::Envelope) -> Self {
+        Self { front, current: None, signals: env.signals().iter().map(|s| s.name.clone()).collect() }
+    }
+
+    /// Writes the sample's readings (|linear acceleration|, |angular rate|) and keeps the sample.
+    fn read(&mut self, s: Sample, out: &mut [f64]) {
+        let [acc, gyro] = self.front.readings(&s);
+        for (name, o) in self.signals.iter().zip(out.iter_mut()) {
+            match name.as_str() {
+                "acc" => *o = acc,
+                "gyro" => *o = gyro,
+                _ => {}
+            }
+        }
+        self.current = Some(s);
+    }
+
+    fn actuate(&mut self, setting: Enforced) -> Result<Observation, BackendError> {
+        self.front.device.apply(setting).map_err(BackendError::device)?;
+        if let Some(s) = self.current.take() {
+            self.front.step(&s);
+        }
+        Ok(Observation::default())
+    }
+}
+
+pub struct SimImuBackend {
+    pub imu: ImuSide,
     period: Duration,
     episode_ticks: u64,
     bus: Arc<Bus>,
     topic: String,
-    /// The sample read this tick, filtered once L1 has set the gain.
-    current: Option<Sample>,
-    signals: Vec<String>,
 }
 
 impl BackendKind for SimImuBackend {
@@ -72,9 +109,7 @@ impl BackendKind for SimImuBackend {
     type Config = SimImuConfig;
 
     fn check(c: &SimImuConfig) -> Result<(), (String, String)> {
-        if filter_kind(&c.filter).is_none() {
-            return Err(("filter".into(), format!("`{}`: expected madgwick, mahony or complementary", c.filter)));
-        }
+        check_filter(&c.filter)?;
         if !(c.rate_hz.is_finite() && (1.0..=10_000.0).contains(&c.rate_hz)) {
             return Err(("rate_hz".into(), format!("must be in 1..=10000, got {}", c.rate_hz)));
         }
@@ -93,13 +128,11 @@ impl BackendKind for SimImuBackend {
         let env = ctx.reflex.envelope();
         let front = ImuFrontEnd::new(env.device(), ctx.reflex, kind).map_err(|e| BackendError::config("device", e.to_string()))?;
         Ok(Box::new(Self {
-            front,
+            imu: ImuSide::new(front, env),
             period: Duration::from_secs_f64(1.0 / c.rate_hz),
             episode_ticks: c.episode_ticks,
             bus: ctx.bus.clone(),
             topic: Bus::topic(&c.of, IMU_SAMPLE),
-            current: None,
-            signals: env.signals().iter().map(|s| s.name.clone()).collect(),
         }))
     }
 }
@@ -121,28 +154,127 @@ impl Backend for SimImuBackend {
         let [t_s, gx, gy, gz, ax, ay, az] = v[..] else {
             return Err(BackendError::Device(format!("{}: expected 7 values, got {}", self.topic, v.len())));
         };
-        let s = Sample { t_s, gyro: Vector3::new(gx, gy, gz), acc: Vector3::new(ax, ay, az), mag: None };
-        let [acc, gyro] = self.front.readings(&s);
-        for (name, o) in self.signals.iter().zip(out.iter_mut()) {
-            match name.as_str() {
-                "acc" => *o = acc,
-                "gyro" => *o = gyro,
-                _ => {}
-            }
-        }
-        self.current = Some(s);
+        self.imu.read(Sample { t_s, gyro: Vector3::new(gx, gy, gz), acc: Vector3::new(ax, ay, az), mag: None }, out);
         Ok(true)
     }
 
     fn actuate(&mut self, _tick: u64, setting: Enforced) -> Result<Observation, BackendError> {
-        self.front.device.apply(setting).map_err(BackendError::device)?;
-        if let Some(s) = self.current.take() {
-            self.front.step(&s);
-        }
-        Ok(Observation::default())
+        self.imu.actuate(setting)
     }
 
     fn end_episode(&mut self) -> Option<f64> {
-        self.front.take_reward()
+        self.imu.front.take_reward()
+    }
+}
+
+/// `source = { kind = "imu_recording", path = "…", episode_s = 1.0, filter = "madgwick" }`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordingConfig {
+    /// The folder of one recording (`discover` finds its files by their headers).
+    pub path: std::path::PathBuf,
+    #[serde(default = "one_s")]
+    pub episode_s: f64,
+    #[serde(default = "madgwick")]
+    pub filter: String,
+}
+
+fn one_s() -> f64 {
+    1.0
+}
+
+/// A recorded IMU, replayed at its own rate through the front end.
+pub struct RecordedImuBackend {
+    pub imu: ImuSide,
+    recording: Recording,
+    period: Duration,
+    episode_ticks: u64,
+    /// Time added per loop through the recording, so sample time never goes backwards.
+    span_s: f64,
+}
+
+impl BackendKind for RecordedImuBackend {
+    const KIND: &'static str = "imu_recording";
+    const ABOUT: &'static str = "an IMU recording (x-IMU, NGIMU or EuRoC CSV) replayed at its own rate, looped";
+    type Config = RecordingConfig;
+
+    fn check(c: &RecordingConfig) -> Result<(), (String, String)> {
+        check_filter(&c.filter)?;
+        if !(c.episode_s.is_finite() && (0.1..=60.0).contains(&c.episode_s)) {
+            return Err(("episode_s".into(), format!("must be in 0.1..=60 s, got {}", c.episode_s)));
+        }
+        Ok(())
+    }
+
+    fn build(c: RecordingConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
+        let kind = filter_kind(&c.filter).ok_or_else(|| BackendError::config("filter", c.filter.clone()))?;
+        let path = (ctx.resolve)(&c.path);
+        let mut found = discover(&path).map_err(|e| BackendError::config("path", e.to_string()))?;
+        if found.len() > 1 {
+            let names: Vec<&str> = found.iter().map(|r| r.name.as_str()).collect();
+            return Err(BackendError::config(
+                "path",
+                format!("{} holds {} recordings ({}): name the folder of one", path.display(), found.len(), names.join(", ")),
+            ));
+        }
+        let recording = found.pop().ok_or_else(|| BackendError::config("path", format!("{}: no recording", path.display())))?;
+        if recording.samples.len() < 2 {
+            return Err(BackendError::config("path", format!("{}: fewer than 2 samples", recording.name)));
+        }
+        let mut dts: Vec<f64> = recording.samples.windows(2).map(|w| w[1].t_s - w[0].t_s).filter(|d| *d > 0.0).collect();
+        dts.sort_by(f64::total_cmp);
+        let dt = dts
+            .get(dts.len() / 2)
+            .copied()
+            .filter(|d| d.is_finite() && *d > 0.0)
+            .ok_or_else(|| BackendError::config("path", "sample times do not increase"))?;
+        let env = ctx.reflex.envelope();
+        let mut front = ImuFrontEnd::new(env.device(), ctx.reflex, kind).map_err(|e| BackendError::config("device", e.to_string()))?;
+        front.device.filter.use_mag = recording.has_mag;
+        let span_s = recording.samples.last().map_or(0.0, |s| s.t_s) - recording.samples[0].t_s + dt;
+        Ok(Box::new(Self {
+            imu: ImuSide::new(front, env),
+            period: Duration::from_secs_f64(dt),
+            episode_ticks: ((c.episode_s / dt).round() as u64).max(1),
+            span_s,
+            recording,
+        }))
+    }
+}
+
+impl RecordedImuBackend {
+    /// The recording being replayed.
+    pub fn recording(&self) -> &Recording {
+        &self.recording
+    }
+}
+
+impl Backend for RecordedImuBackend {
+    fn capabilities(&self) -> Capabilities {
+        Capabilities {
+            kind: Self::KIND,
+            period: self.period,
+            ticks_per_episode: self.episode_ticks,
+            payload: PayloadKind::None,
+            l3: None,
+            publishes: Vec::new(),
+        }
+    }
+
+    fn sample(&mut self, tick: u64, _now: Timestamp, out: &mut [f64]) -> Result<bool, BackendError> {
+        let n = self.recording.samples.len() as u64;
+        let (pass, i) = (tick / n, (tick % n) as usize);
+        let mut s = self.recording.samples[i];
+        s.t_s += pass as f64 * self.span_s;
+        self.imu.read(s, out);
+        Ok(true)
+    }
+
+    fn actuate(&mut self, _tick: u64, setting: Enforced) -> Result<Observation, BackendError> {
+        self.imu.actuate(setting)
+    }
+
+    fn end_episode(&mut self) -> Option<f64> {
+        self.imu.front.take_reward()
     }
 }

@@ -119,3 +119,30 @@ fn recordings_are_recognised_by_their_headers_whatever_the_folder_layout() {
     let e = recording::discover(empty.path()).unwrap_err().to_string();
     assert!(e.contains("no IMU recording found; supported: x-IMU"), "{e}");
 }
+
+#[test]
+fn a_recording_plays_through_the_runtime_loop_at_its_own_rate() {
+    use ati_runtime::{BackendKind, BuildContext, Bus, EpisodeLoop, LoopConfig, Modality, ModalitySpec, RouterConfig};
+    let reflex = ati_core::Reflex::from_toml_str("imu.toml", ati_core::devices::IMU).unwrap();
+    let bus = std::sync::Arc::new(Bus::default());
+    let resolve = |p: &std::path::Path| p.to_path_buf();
+    let ctx = BuildContext { name: "imu", reflex: &reflex, seed: 1, reward_alpha: 0.9, bus: bus.clone(), resolve: &resolve };
+    let cfg = |path: PathBuf| ati_imu::backend::RecordingConfig { path, episode_s: 1.0, filter: "madgwick".into() };
+    // A folder of several recordings is refused, naming them.
+    let e = ati_imu::backend::RecordedImuBackend::build(cfg(data()), &ctx).err().unwrap().to_string();
+    assert!(e.contains("holds 3 recordings") && e.contains("ngimu"), "{e}");
+    let backend = ati_imu::backend::RecordedImuBackend::build(cfg(data().join("ngimu")), &ctx).unwrap();
+    let caps = backend.capabilities();
+    assert!((caps.period.as_secs_f64() - 0.02).abs() < 1e-3, "NGIMU's sensors.csv is at about 50 Hz: {:?}", caps.period);
+    let lc = LoopConfig { strategy: Default::default(), seed: 1, mode: ati_core::calibration::Mode::Learn, consolidation: Default::default() };
+    let control = EpisodeLoop::new("imu.toml".into(), reflex.clone(), &lc).unwrap();
+    let m = Modality::new(&ModalitySpec { name: "imu".into(), ..ModalitySpec::default() }, control, backend);
+    let router = RouterConfig { tau_conf: 0.5, gate: Default::default(), rtt_ms: 0.0, l4_inference_ms: 0.0, deadline_ms: 0.0, cost: 0.0 };
+    let mut rewarded = 0;
+    for k in 0..1500u64 {
+        let t = m.tick(k, ati_core::Timestamp(k * 20_000_000), &bus, &router);
+        assert!(t.error.is_none(), "{:?}", t.error);
+        rewarded += usize::from(t.ended.is_some_and(|r| r.reward.is_some_and(|x| (0.0..=1.0).contains(&x))));
+    }
+    assert!(rewarded >= 25, "30 one-second episodes, most rewarded: {rewarded}");
+}
