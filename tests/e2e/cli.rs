@@ -331,3 +331,24 @@ fn sim_time_runs_replay_decision_for_decision() {
     assert!(da.lines().any(|l| !l.contains("None")), "rewarded decisions are compared too");
     assert_eq!(da, db, "two simulated runs differ");
 }
+
+/// A loop thread that panics (a scripted fault) stops `atid serve` with a non-zero exit, the panic
+/// in the log, and the run recorded as failed; the decisions logged before it are kept.
+#[test]
+fn a_panicking_loop_exits_nonzero_and_says_why() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = text(&atid(dir.path()).arg("config").output().unwrap()).0;
+    let line = cfg.lines().find(|l| l.starts_with("source = { kind = \"scenario\"")).expect("the cochlea's source line").to_string();
+    std::fs::write(dir.path().join("fault.toml"), cfg.replace(&line, r#"source = { kind = "scripted", rate_hz = 100.0, panic_at_tick = 700 }"#)).unwrap();
+    let o = atid(dir.path()).args(["--config", "fault.toml", "serve", "--sim-time", "--duration", "20", "--grpc", "", "--http", ""]).output().unwrap();
+    let (out, err) = text(&o);
+    assert!(!o.status.success(), "{out}\n{err}");
+    assert!(err.contains("a loop thread panicked") && err.contains("scripted fault: panic_at_tick = 700"), "{err}");
+    assert!(err.contains("loop thread `atid-loop-0` panicked"), "the error names the thread: {err}");
+    let runs = text(&atid(dir.path()).arg("runs").output().unwrap()).0;
+    assert!(runs.contains("\"failed\""), "{runs}");
+    // 7 s of simulated time ran before the fault: the camera's two finished laps were logged.
+    let o = atid(dir.path()).arg("ope").output().unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text(&o).0).unwrap();
+    assert!(v["n"].as_u64().unwrap() >= 2, "{v}");
+}

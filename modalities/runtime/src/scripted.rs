@@ -20,6 +20,9 @@ pub struct ScriptedConfig {
     pub lap_s: f64,
     #[serde(default = "hz")]
     pub rate_hz: f64,
+    /// Fault injection: panic on this tick (to test how the daemon handles a failing loop).
+    #[serde(default)]
+    pub panic_at_tick: Option<u64>,
 }
 
 fn lap_s() -> f64 {
@@ -36,6 +39,7 @@ pub struct Scripted {
     period: Duration,
     envelope: Envelope,
     rng: Rng,
+    panic_at_tick: Option<u64>,
 }
 
 impl BackendKind for Scripted {
@@ -54,13 +58,15 @@ impl BackendKind for Scripted {
     }
 
     fn build(c: ScriptedConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
-        Ok(Box::new(Scripted::new(ctx.reflex.envelope().clone(), c.lap_s, c.rate_hz, ctx.seed)))
+        let mut s = Scripted::new(ctx.reflex.envelope().clone(), c.lap_s, c.rate_hz, ctx.seed);
+        s.panic_at_tick = c.panic_at_tick;
+        Ok(Box::new(s))
     }
 }
 
 impl Scripted {
     pub fn new(envelope: Envelope, lap_s: f64, rate_hz: f64, seed: u64) -> Self {
-        Self { lap_s, bright_lux: 150.0, dark_lux: 10.0, period: Duration::from_secs_f64(1.0 / rate_hz), envelope, rng: Rng::seed(seed) }
+        Self { lap_s, bright_lux: 150.0, dark_lux: 10.0, period: Duration::from_secs_f64(1.0 / rate_hz), envelope, rng: Rng::seed(seed), panic_at_tick: None }
     }
 
     /// One reading per signal of the envelope, in its order and canonical units.
@@ -95,6 +101,10 @@ impl Backend for Scripted {
     }
 
     fn sample(&mut self, tick: u64, _now: Timestamp, out: &mut [f64]) -> Result<bool, BackendError> {
+        #[allow(clippy::panic)] // the configured fault
+        if self.panic_at_tick == Some(tick) {
+            panic!("scripted fault: panic_at_tick = {tick}");
+        }
         self.readings_at(tick as f64 * self.period.as_secs_f64(), out);
         Ok(true)
     }
