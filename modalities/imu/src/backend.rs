@@ -242,13 +242,6 @@ impl BackendKind for RecordedImuBackend {
     }
 }
 
-impl RecordedImuBackend {
-    /// The recording being replayed.
-    pub fn recording(&self) -> &Recording {
-        &self.recording
-    }
-}
-
 impl Backend for RecordedImuBackend {
     fn capabilities(&self) -> Capabilities {
         Capabilities {

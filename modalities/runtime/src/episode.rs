@@ -161,9 +161,4 @@ impl EpisodeLoop {
     pub fn current(&self) -> Option<&Setting> {
         self.previous.as_ref()
     }
-
-    /// The episode in progress started at (if one is).
-    pub fn in_episode(&self) -> bool {
-        self.episode.is_some()
-    }
 }

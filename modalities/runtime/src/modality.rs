@@ -100,6 +100,8 @@ pub struct Modality {
     /// (signal index, topic) this modality's readings are published under.
     published: Vec<(usize, String)>,
     links: Vec<String>,
+    /// Signals in the envelope (fixed at construction).
+    signals: usize,
 }
 
 impl Modality {
@@ -113,7 +115,8 @@ impl Modality {
         let caps = backend.capabilities();
         let analyser = backend.analyser();
         let links = spec.links.iter().chain(&spec.signals_from).cloned().collect();
-        Self { name: spec.name.clone(), caps, control: Mutex::new(control), backend: Mutex::new(backend), analyser, borrowed, published, links }
+        let signals = env.signals().len();
+        Self { name: spec.name.clone(), caps, control: Mutex::new(control), backend: Mutex::new(backend), analyser, borrowed, published, links, signals }
     }
 
     /// L1/L2 state. Every update under this lock is a whole step, so a poisoned lock (a panic
@@ -136,10 +139,6 @@ impl Modality {
         self.analyser.as_ref()
     }
 
-    pub fn scene_of(&self, tick: u64) -> u64 {
-        tick / self.caps.ticks_per_episode.max(1)
-    }
-
     /// One tick: episode boundary (reward → L2, consolidation), readings, L1/L2, the sensor,
     /// the router on what L3 said.
     pub fn tick(&self, tick: u64, now: Timestamp, bus: &Bus, router: &RouterConfig) -> Tick {
@@ -150,8 +149,7 @@ impl Modality {
             let reward = backend.end_episode();
             out.ended = self.control().end_episode(now, reward);
         }
-        let n = self.control().reflex.envelope().signals().len();
-        let mut values = vec![f64::NAN; n];
+        let mut values = vec![f64::NAN; self.signals];
         match backend.sample(tick, now, &mut values) {
             Ok(true) => {}
             Ok(false) => return out,
