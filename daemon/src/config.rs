@@ -213,8 +213,8 @@ impl Config {
                 return Err(SpecError::new(file, key("reward_alpha"), format!("must be in [0, 1], got {}", m.reward_alpha)));
             }
             check_strategy(&m.strategy).map_err(|r| SpecError::new(file, key("strategy"), r))?;
-            if !(m.consolidation.z.is_finite() && m.consolidation.z >= 0.0 && m.consolidation.sd_floor >= 0.0) {
-                return Err(SpecError::new(file, key("consolidation"), "z and sd_floor must be finite and >= 0"));
+            if let Err(e) = m.consolidation.check() {
+                return Err(SpecError::new(file, key("consolidation"), e.to_string()));
             }
             if !m.device.starts_with("embedded:") {
                 let p = base.join(&m.device);
@@ -318,6 +318,7 @@ fn check_strategy(s: &Strategy) -> Result<(), String> {
         Strategy::Thompson { prior_mean, prior_sd, propensity_draws } => {
             prior_mean.is_finite() && prior_sd.is_finite() && prior_sd > 0.0 && propensity_draws > 0
         }
+        Strategy::Lucb => true,
     };
     if ok { Ok(()) } else { Err(format!("parameters out of range: {s:?}")) }
 }

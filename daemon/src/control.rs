@@ -308,9 +308,8 @@ impl Hub {
         let now = self.clock.now();
         let added = {
             let mut rt = m.rt();
-            let rule = rt.consolidation;
             let before = rt.l2.bandit.table().consolidated();
-            rt.l2.bandit.consolidate(&rule, now).saturating_sub(before)
+            rt.l2.bandit.consolidate(now).saturating_sub(before)
         };
         self.persist_table(m).await?;
         Ok((added, self.table(m)))

@@ -3,7 +3,7 @@
 use ati_core::Timestamp;
 use ati_core::calibration::ope::{TablePolicy, evaluate};
 use ati_core::calibration::table::{LookupTable, TableEntry};
-use ati_core::calibration::{Bandit, Consolidation, Strategy};
+use ati_core::calibration::{Bandit, Strategy};
 use ati_core::rng::Rng;
 use atid::store::{LoggedDecision, Store, StoreError};
 
@@ -16,7 +16,7 @@ async fn a_consolidated_table_survives_reopening_the_store() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ati.db");
     // Learn and consolidate a real bandit, then store its table and statistics.
-    let mut b = Bandit::new(25, 9, 4, Strategy::default(), 3);
+    let mut b = Bandit::new(25, 9, 4, Strategy::Lucb, 3);
     let mut rng = Rng::seed(1);
     for _ in 0..20_000 {
         let c = rng.below(25) as u16;
@@ -24,7 +24,7 @@ async fn a_consolidated_table_survives_reopening_the_store() {
         let mu = if ch.arm == c % 9 { 0.8 } else { 0.3 };
         b.update(c, ch.arm, (mu + 0.1 * rng.normal()).clamp(0.0, 1.0)).unwrap();
     }
-    assert!(b.consolidate(&Consolidation::default(), Timestamp(77)) > 10);
+    assert!(b.consolidate(Timestamp(77)) > 10);
     {
         let s = Store::open(&path).await.unwrap();
         assert_eq!(s.journal_mode().await.unwrap(), "wal");

@@ -131,8 +131,7 @@ fn a_toy_backend_runs_through_the_one_loop() {
     assert!(registry.check(&unknown).unwrap_err().to_string().contains("have: heater"));
 
     let reflex = Reflex::from_toml_str("heater.toml", HEATER).unwrap();
-    let lc =
-        LoopConfig { strategy: Strategy::Ucb1 { c: 0.2 }, seed: 1, mode: Mode::Learn, consolidation: Consolidation { min_pulls: 8, z: 1.0, sd_floor: 0.01 } };
+    let lc = LoopConfig { strategy: Strategy::Ucb1 { c: 0.2 }, seed: 1, mode: Mode::Learn, consolidation: Consolidation::default() };
     let control = EpisodeLoop::new("heater.toml".into(), reflex.clone(), &lc).unwrap();
     let bus = Arc::new(Bus::default());
     let resolve = |p: &std::path::Path| p.to_path_buf();

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use ati_audio::cochlea::{Cochlea, Strategy};
 use ati_audio::experiment::{self, Clip, Corpus, EpisodeResult, Trial};
 use ati_audio::kws::{Recogniser, Spotter};
-use ati_core::calibration::{Consolidation, Mode};
+use ati_core::calibration::Mode;
 use ati_core::rng::Rng;
 use ati_core::{Reflex, Timestamp};
 use plotters::prelude::*;
@@ -62,7 +62,6 @@ const BANG_P: f64 = 0.15;
 const STRIDE: usize = 2;
 /// L2's explorer and the rule that turns its statistics into the lookup table.
 const L2_STRATEGY: ati_core::calibration::Strategy = ati_core::calibration::Strategy::Ucb1 { c: 0.2 };
-const CONSOLIDATION: Consolidation = Consolidation { min_pulls: 20, z: 0.0, sd_floor: 0.01 };
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
@@ -190,7 +189,7 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
             }
             bar.finish_and_clear();
             out.train_accuracy = pct((0..res.len()).filter(|&i| res[i].correct(class_of(&corpus.clips[train[i].clip].word))).count(), res.len());
-            out.consolidated = c.l2.bandit.consolidate(&CONSOLIDATION, Timestamp::ZERO);
+            out.consolidated = c.l2.bandit.consolidate(Timestamp::ZERO);
             out.contexts = usize::from(c.l2.bandit.contexts());
             let env = c.reflex.envelope();
             let step = env.knobs()[0].grid.values().get(1).zip(env.knobs()[0].grid.values().first()).map_or(2.0, |(b, a)| b - a);
@@ -265,14 +264,14 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
     for m in &run.runs {
         let _ = writeln!(
             md,
-            "## {} (keywords: {})\n\nL2 trained on {} episodes (accuracy while learning {:.1} %), then {} of {} contexts consolidated (best mean with ≥ {} pulls) and used in infer mode.\n",
+            "## {} (keywords: {})\n\nL2 trained on {} episodes (accuracy while learning {:.1} %), then {} of {} contexts consolidated ((ε, δ)-PAC rule: {}) and used in infer mode.\n",
             m.model,
             m.keywords.join(", "),
             m.train_episodes,
             m.train_accuracy,
             m.consolidated,
             m.contexts,
-            CONSOLIDATION.min_pulls
+            ati_core::calibration::Consolidation::default()
         );
         md.push_str("| strategy | accuracy (%) |");
         for l in LEVELS {

@@ -148,8 +148,7 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, passes: u32, seed: u64) -
             online = Some(sc.finish("madgwick", if nine { 9 } else { 6 }, "L2 online (1st pass)".into()));
         }
     }
-    let rule = ati_core::calibration::Consolidation::default();
-    let consolidated = l.control.l2.bandit.consolidate(&rule, Timestamp::ZERO);
+    let consolidated = l.control.l2.bandit.consolidate(Timestamp::ZERO);
     l.set_mode(Mode::Infer);
     let mut sc = Scorer::new(rec, nine);
     l.reset_filter();

@@ -272,6 +272,7 @@ async fn simulate(
     // §5.2: L2 learns on one scene in sustained low light.
     let mut l2 = Calibration::from_reflex("<embedded sim-camera.toml>", &rig.reflex, opts.strategy, opts.seed)?;
     l2.bandit.set_mode(Mode::Learn);
+    l2.bandit.set_rule(opts.consolidation);
     let max_tau = if opts.ablation_tau { 0.9f64.max(opts.rule.tau_conf) } else { opts.rule.tau_conf };
     let base_opts = LapOptions { l4_if_conf_at_most: max_tau, tau_valid: opts.rule.tau_valid, l4_only: true, learn: false, infer: true };
     let mut laps: Vec<(String, LapRecord)> = Vec::new();
@@ -302,7 +303,7 @@ async fn simulate(
         pb.finish_and_clear();
     }
     let now = Timestamp::from_secs_f64(opts.train_laps as f64 * rig.cfg.track.lap_s);
-    let consolidated = l2.bandit.consolidate(&opts.consolidation, now);
+    let consolidated = l2.bandit.consolidate(now);
     let table = l2.bandit.table().clone();
     l2.bandit.set_mode(Mode::Infer);
 

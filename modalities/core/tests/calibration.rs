@@ -5,7 +5,7 @@
 
 use ati_core::calibration::ope::{DecisionRecord, TablePolicy, evaluate};
 use ati_core::calibration::table::LookupTable;
-use ati_core::calibration::{Bandit, Calibration, Consolidation, Mode, Strategy};
+use ati_core::calibration::{Bandit, Calibration, Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
 use ati_core::rng::Rng;
 use ati_core::{Reflex, Timestamp};
@@ -83,11 +83,20 @@ fn thompson_finds_the_best_arms() {
 }
 
 #[test]
+fn lucb_finds_the_best_arms() {
+    check("lucb", Strategy::Lucb);
+}
+
+#[test]
 fn consolidation_then_infer_mode_plays_only_the_table() {
-    let (_, mut b) = run(Strategy::default());
-    let n = b.consolidate(&Consolidation::default(), Timestamp(99));
-    // The rule is conservative (LCB of the winner over every UCB): it may hold back, never mislead.
-    assert!(n >= 12, "only {n} contexts consolidated");
+    // LUCB samples what the rule needs: after 400 pulls a context every one consolidates.
+    let (_, mut b) = run(Strategy::Lucb);
+    let n = b.consolidate(Timestamp(99));
+    assert_eq!(n, 25, "only {n} contexts consolidated");
+    // ε-greedy leaves the poor arms with a few pulls each: the rule holds back rather than guess.
+    let (_, mut eg) = run(Strategy::default());
+    let n_eg = eg.consolidate(Timestamp(99));
+    assert!(n_eg < n, "ε-greedy consolidated {n_eg}");
     let m = means();
     for c in 0..CONTEXTS {
         if let Some(e) = b.table().get(c) {
@@ -105,7 +114,7 @@ fn consolidation_then_infer_mode_plays_only_the_table() {
         }
     }
     // A second consolidation with unchanged winners keeps the original timestamps.
-    b.consolidate(&Consolidation::default(), Timestamp(500));
+    b.consolidate(Timestamp(500));
     assert!(b.table().entries.iter().flatten().all(|e| e.consolidated_at == Timestamp(99)));
 }
 
@@ -115,18 +124,53 @@ fn no_consolidation_without_evidence() {
     for a in 0..3 {
         b.update(0, a, 0.5).unwrap();
     }
-    assert_eq!(b.consolidate(&Consolidation::default(), Timestamp(1)), 0);
-    // Two arms indistinguishable: the LCB never clears the runner-up.
-    let mut rng = Rng::seed(3);
-    for _ in 0..200 {
-        for a in 0..3 {
-            let mu = if a == 2 { 0.2 } else { 0.6 };
-            b.update(0, a, pull(&mut rng, mu)).unwrap();
-        }
-    }
-    assert_eq!(b.consolidate(&Consolidation::default(), Timestamp(2)), 0);
+    assert_eq!(b.consolidate(Timestamp(1)), 0);
     assert!(b.update(0, 9, 0.1).is_err());
     assert!(b.update(0, 0, f64::NAN).is_err());
+}
+
+#[test]
+fn tied_arms_consolidate_to_the_zero_arm_or_else_the_best_mean() {
+    // Arms 0 and 1 tied at 0.6, arm 2 at 0.2. With the zero arm among the tied ones, it wins;
+    // with the poor arm as the zero arm, the better of the tied pair does.
+    for (zero, expect) in [(1u16, Some(1u16)), (0, Some(0)), (2, None)] {
+        let mut b = Bandit::new(1, 3, zero, Strategy::default(), 1);
+        let mut rng = Rng::seed(3);
+        // Tied arms must each be pinned to well inside ε: about a thousand pulls at sd 0.15.
+        for _ in 0..1000 {
+            for a in 0..3 {
+                let mu = if a == 2 { 0.2 } else { 0.6 };
+                b.update(0, a, pull(&mut rng, mu)).unwrap();
+            }
+        }
+        assert_eq!(b.consolidate(Timestamp(2)), 1, "zero arm {zero}");
+        let got = b.table().get(0).map(|e| e.arm).unwrap();
+        match expect {
+            Some(a) => assert_eq!(got, a, "zero arm {zero}"),
+            None => assert!(got < 2, "zero arm {zero}: consolidated the poor arm"),
+        }
+    }
+}
+
+#[test]
+fn a_clear_runner_up_blocks_consolidation_until_it_is_ruled_out() {
+    let mut b = Bandit::new(1, 2, 0, Strategy::default(), 1);
+    let mut rng = Rng::seed(9);
+    // Arm 1 beats the zero arm by 0.2 (4ε): with a handful of pulls the rule waits, with enough it
+    // takes arm 1, never the zero arm.
+    for n in 1..=100u32 {
+        for a in 0..2 {
+            b.update(0, a, pull(&mut rng, if a == 1 { 0.7 } else { 0.5 })).unwrap();
+        }
+        let c = b.consolidate(Timestamp(u64::from(n)));
+        if n < 4 {
+            assert_eq!(c, 0, "after {n} pulls each");
+        }
+        if c > 0 {
+            assert_eq!(b.table().get(0).map(|e| e.arm), Some(1), "after {n} pulls each");
+        }
+    }
+    assert_eq!(b.table().get(0).map(|e| e.arm), Some(1));
 }
 
 #[test]
@@ -228,7 +272,7 @@ fn diverted_arms_are_skipped_and_do_not_block_consolidation() {
     let mu = [0.3, 0.7, 0.7];
     let mut rng = Rng::seed(5);
     let run = |realise: bool, rng: &mut Rng| {
-        let mut b = Bandit::new(1, 3, 1, Strategy::Ucb1 { c: 0.2 }, 3);
+        let mut b = Bandit::new(1, 3, 1, Strategy::Ucb1 { c: 0.5 }, 3);
         let mut chosen2 = 0;
         for _ in 0..300 {
             let ch = b.select(0);
@@ -247,11 +291,12 @@ fn diverted_arms_are_skipped_and_do_not_block_consolidation() {
     assert_eq!(chosen2, 1, "the diverted arm was explored again");
     assert!(!b.feasible(0, 2) && b.feasible(0, 0) && b.feasible(0, 1));
     assert_eq!(b.diverted(0), &[0, 0, 1]);
-    assert_eq!(b.consolidate(&Consolidation::default(), Timestamp(1)), 1);
+    assert_eq!(b.consolidate(Timestamp(1)), 1);
     assert_eq!(b.table().get(0).map(|e| e.arm), Some(1));
-    // The same evidence credited to the chosen arms: arms 1 and 2 are twins, nothing consolidates.
-    let (mut naive, _) = run(false, &mut rng);
-    assert_eq!(naive.consolidate(&Consolidation::default(), Timestamp(1)), 0);
+    // The same evidence credited to the chosen arms: arm 2 looks like a twin of arm 1 and keeps
+    // being explored.
+    let (_, naive_chosen2) = run(false, &mut rng);
+    assert!(naive_chosen2 > 10, "arm 2 explored {naive_chosen2} times");
     // A NaN reward is refused and counts nothing.
     assert!(b.update_realised(0, 0, 1, f64::NAN).is_err());
     assert_eq!(b.diverted(0), &[0, 0, 1]);

@@ -56,7 +56,6 @@ pub struct EpisodeLoop {
     pub device_file: String,
     pub reflex: Reflex,
     pub l2: Calibration,
-    pub consolidation: Consolidation,
     previous: Option<Setting>,
     last_good: Option<Readings>,
     episode: Option<Episode>,
@@ -69,17 +68,8 @@ impl EpisodeLoop {
     pub fn new(device_file: String, reflex: Reflex, cfg: &LoopConfig) -> Result<Self, SpecError> {
         let mut l2 = Calibration::from_reflex(&device_file, &reflex, cfg.strategy, cfg.seed)?;
         l2.bandit.set_mode(cfg.mode);
-        Ok(Self {
-            device_file,
-            reflex,
-            l2,
-            consolidation: cfg.consolidation,
-            previous: None,
-            last_good: None,
-            episode: None,
-            last_mean: None,
-            reading_faults: 0,
-        })
+        l2.bandit.set_rule(cfg.consolidation);
+        Ok(Self { device_file, reflex, l2, previous: None, last_good: None, episode: None, last_mean: None, reading_faults: 0 })
     }
 
     /// Starts an episode: L2 chooses an arm for the context of the previous episode's mean
@@ -142,8 +132,7 @@ impl EpisodeLoop {
             // Refused only for a non-finite reward, filtered above.
             let _ = self.l2.bandit.update_realised(ep.choice.context, ep.choice.arm, realised, r);
             if self.l2.bandit.mode() == Mode::Learn {
-                let rule = self.consolidation;
-                self.l2.bandit.consolidate(&rule, at);
+                self.l2.bandit.consolidate_context(ep.choice.context, at);
             }
         }
         Some(DecisionRow {

@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::identify::{Consolidation, Evidence};
 use super::table::{LookupTable, TableEntry};
 use crate::clock::Timestamp;
 use crate::rng::Rng;
@@ -19,6 +20,10 @@ pub enum Strategy {
     /// Gaussian Thompson sampling: θ_a ~ N(mean_a, s²/(n_a + 1)) with a N(prior_mean, prior_sd²)
     /// prior for untried arms. Its propensity is estimated from `propensity_draws` replays.
     Thompson { prior_mean: f64, prior_sd: f64, propensity_draws: u16 },
+    /// LUCB (Kalyanakrishnan et al. 2012), one pull at a time: the arms the consolidation rule
+    /// decides between — the leader and its strongest challenger, the more uncertain of the two —
+    /// until the rule holds, then the consolidated arm. Deterministic (propensity 1).
+    Lucb,
 }
 
 impl Default for Strategy {
@@ -34,26 +39,6 @@ pub enum Mode {
     #[default]
     Learn,
     Infer,
-}
-
-/// When a context's best arm becomes a table entry. A context `c` consolidates to
-/// `a* = argmax mean` when every feasible arm (see [`Bandit::feasible`]) has been tried, `a*` has
-/// at least `min_pulls` pulls, and its lower confidence bound `mean − z·sd/√n` is at least every
-/// other feasible arm's upper bound `mean + z·sd/√n` (sd = the sample sd floored at `sd_floor`;
-/// 0.5, the largest possible for rewards in [0, 1], while an arm has fewer than 2 pulls). The rule
-/// is re-run on every call, so a table entry follows new evidence.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Consolidation {
-    pub min_pulls: u32,
-    pub z: f64,
-    pub sd_floor: f64,
-}
-
-impl Default for Consolidation {
-    fn default() -> Self {
-        Self { min_pulls: 8, z: 1.0, sd_floor: 0.01 }
-    }
 }
 
 /// Running reward statistics of one arm in one context.
@@ -107,6 +92,7 @@ pub struct Bandit {
     zero_arm: u16,
     strategy: Strategy,
     mode: Mode,
+    rule: Consolidation,
     stats: Vec<ArmStats>,
     /// Per context and arm: how often the arm was chosen but L1 made it another arm's setting
     /// ([`Bandit::update_realised`]). An arm diverted more often than realised is infeasible
@@ -142,6 +128,7 @@ impl Bandit {
             zero_arm: zero_arm.min(arms - 1),
             strategy,
             mode: Mode::Learn,
+            rule: Consolidation::default(),
             stats: vec![ArmStats::default(); usize::from(contexts) * usize::from(arms)],
             diverted: vec![0; usize::from(contexts) * usize::from(arms)],
             totals: vec![0; usize::from(contexts)],
@@ -166,6 +153,13 @@ impl Bandit {
     }
     pub fn strategy(&self) -> Strategy {
         self.strategy
+    }
+    /// The consolidation rule (which LUCB also explores for).
+    pub fn rule(&self) -> &Consolidation {
+        &self.rule
+    }
+    pub fn set_rule(&mut self, rule: Consolidation) {
+        self.rule = rule;
     }
     pub fn table(&self) -> &LookupTable {
         &self.table
@@ -306,7 +300,15 @@ impl Bandit {
                 let propensity = f64::from(hits) / f64::from(u32::from(draws) + 1);
                 Choice { context: c, arm, propensity, from_table: false }
             }
+            Strategy::Lucb => {
+                let arm = self.evidence(c).lucb(&self.rule).map_or(self.zero_arm, |a| a as u16);
+                Choice { context: c, arm, propensity: 1.0, from_table: false }
+            }
         }
+    }
+
+    fn evidence(&self, c: u16) -> Evidence<'_, impl Fn(usize) -> bool + '_> {
+        Evidence { stats: self.stats(c), feasible: move |a: usize| self.feasible(c, a as u16), zero: usize::from(self.zero_arm) }
     }
 
     fn thompson_draw(&mut self, c: u16, prior_mean: f64, prior_sd: f64) -> u16 {
@@ -363,38 +365,33 @@ impl Bandit {
         self.update(c, realised, reward)
     }
 
-    /// Applies the consolidation rule to every context; returns how many entries it holds after.
-    pub fn consolidate(&mut self, rule: &Consolidation, now: Timestamp) -> usize {
+    /// Applies the consolidation rule to every context; returns how many entries the table holds.
+    pub fn consolidate(&mut self, now: Timestamp) -> usize {
         for c in 0..self.contexts {
-            if let Some(e) = self.consolidation_candidate(c, rule) {
-                let keep_time = self.table.get(c).filter(|old| old.arm == e.arm).map(|old| old.consolidated_at);
-                self.table.entries[usize::from(c)] = Some(TableEntry { consolidated_at: keep_time.unwrap_or(now), ..e });
-            }
+            self.consolidate_context(c, now);
         }
         self.table.consolidated()
     }
 
-    /// The entry context `c` would consolidate to now, if the evidence is strong enough.
-    pub fn consolidation_candidate(&self, c: u16, rule: &Consolidation) -> Option<TableEntry> {
+    /// Applies the consolidation rule to context `c`; true when it holds an entry after. An entry
+    /// whose arm is unchanged keeps its first consolidation time; one the evidence no longer
+    /// supports stays until the rule picks another arm.
+    pub fn consolidate_context(&mut self, c: u16, now: Timestamp) -> bool {
+        let Some(e) = self.consolidation_candidate(c) else { return self.table.get(c).is_some() };
+        let keep_time = self.table.get(c).filter(|old| old.arm == e.arm).map(|old| old.consolidated_at);
+        if let Some(slot) = self.table.entries.get_mut(usize::from(c)) {
+            *slot = Some(TableEntry { consolidated_at: keep_time.unwrap_or(now), ..e });
+        }
+        true
+    }
+
+    /// The entry context `c` would consolidate to now, if the rule holds (see [`Consolidation`]).
+    pub fn consolidation_candidate(&self, c: u16) -> Option<TableEntry> {
+        if c >= self.contexts {
+            return None;
+        }
+        let arm = self.evidence(c).candidate(&self.rule)? as u16;
         let st = self.stats(c);
-        let ok = |a: usize| self.feasible(c, a as u16);
-        if st.iter().enumerate().any(|(a, s)| s.pulls == 0 && ok(a)) {
-            return None;
-        }
-        let best = self.greedy(c);
-        let b = st[usize::from(best)];
-        if b.pulls == 0 {
-            return None;
-        }
-        if b.pulls < rule.min_pulls {
-            return None;
-        }
-        let radius = |s: &ArmStats| {
-            let sd = if s.pulls < 2 { 0.5 } else { s.sd().max(rule.sd_floor) };
-            rule.z * sd / f64::from(s.pulls).sqrt()
-        };
-        let lcb = b.mean() - radius(&b);
-        let beats_all = st.iter().enumerate().all(|(a, s)| a == usize::from(best) || !ok(a) || lcb >= s.mean() + radius(s));
-        beats_all.then(|| TableEntry { arm: best, value: b.mean(), visits: st.iter().map(|s| s.pulls).sum(), consolidated_at: Timestamp::ZERO })
+        Some(TableEntry { arm, value: st[usize::from(arm)].mean(), visits: st.iter().map(|s| s.pulls).sum(), consolidated_at: Timestamp::ZERO })
     }
 }

@@ -6,6 +6,7 @@
 pub mod arms;
 pub mod bandit;
 pub mod context;
+pub mod identify;
 pub mod ope;
 pub mod reward;
 pub mod table;
@@ -13,8 +14,9 @@ pub mod table;
 use serde::Deserialize;
 
 pub use arms::Arms;
-pub use bandit::{ArmStats, Bandit, Choice, Consolidation, Mode, Strategy};
+pub use bandit::{ArmStats, Bandit, Choice, Mode, Strategy};
 pub use context::ContextSpace;
+pub use identify::{Bound, Consolidation};
 
 use crate::envelope::{Enforcement, Readings};
 use crate::error::SpecError;
