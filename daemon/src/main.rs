@@ -341,6 +341,8 @@ fn run() -> Result<()> {
                     test_sessions: if a.quick { 10 } else { a.test_sessions },
                     quick: a.quick,
                     seed: a.seed,
+                    strategy: l2_of(&cfg, "cochlea").0,
+                    consolidation: l2_of(&cfg, "cochlea").1,
                 };
                 let run = atid::bench::cochlea::run(&opts)?;
                 for m in &run.runs {
@@ -477,9 +479,14 @@ fn asset_dir(rel: &str) -> PathBuf {
     config::resolve_asset(std::path::Path::new("."), std::path::Path::new(rel))
 }
 
+/// The explorer and consolidation rule of the config's modality `name` (what `serve` runs), or the
+/// defaults.
+fn l2_of(cfg: &Config, name: &str) -> (ati_core::calibration::Strategy, ati_core::calibration::Consolidation) {
+    cfg.modalities.iter().find(|m| m.name == name).map(|m| (m.strategy, m.consolidation)).unwrap_or_default()
+}
+
 async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<()> {
     use atid::bench::{laps, report};
-    let camera = cfg.modalities.iter().find(|m| m.name == "camera");
     let light = match a.light.as_str() {
         "bright" => laps::LightMode::Bright,
         "dark" => laps::LightMode::Dark,
@@ -499,8 +506,8 @@ async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<(
         ablation_tau: a.ablation.is_some(),
         workers: a.workers,
         max_scenes: a.quick.then_some(2),
-        strategy: camera.map(|m| m.strategy).unwrap_or_default(),
-        consolidation: camera.map(|m| m.consolidation).unwrap_or_default(),
+        strategy: l2_of(cfg, "camera").0,
+        consolidation: l2_of(cfg, "camera").1,
         rule: cfg.router,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
         network: a.net,

@@ -13,6 +13,8 @@ use ati_audio::cochlea::{Cochlea, Strategy};
 use ati_audio::experiment::{self, Clip, Corpus, EpisodeResult, Trial};
 use ati_audio::kws::{Recogniser, Spotter};
 use ati_core::calibration::Mode;
+
+use super::paired::Paired;
 use ati_core::rng::Rng;
 use ati_core::{Reflex, Timestamp};
 use plotters::prelude::*;
@@ -49,6 +51,9 @@ pub struct CochleaOptions {
     pub test_sessions: usize,
     pub quick: bool,
     pub seed: u64,
+    /// L2's explorer and consolidation rule (the config's `cochlea` modality: what `serve` runs).
+    pub strategy: ati_core::calibration::Strategy,
+    pub consolidation: ati_core::calibration::Consolidation,
 }
 
 pub const TRAIN_VOICES: &[&str] = &["en-us", "en-gb", "en-gb-scotland", "en-us+m3"];
@@ -60,8 +65,6 @@ const PER_SESSION: usize = 4;
 const BANG_P: f64 = 0.15;
 /// Frames between keyword inferences.
 const STRIDE: usize = 2;
-/// L2's explorer and the rule that turns its statistics into the lookup table.
-const L2_STRATEGY: ati_core::calibration::Strategy = ati_core::calibration::Strategy::Ucb1 { c: 0.2 };
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
@@ -86,6 +89,9 @@ pub struct TableRow {
     pub noise_bin: u16,
     pub speech_bin: u16,
     pub episodes: u32,
+    /// Training utterances until the rule first held for this context (to the 4-utterance
+    /// session), if it did.
+    pub consolidated_after: Option<usize>,
     pub gain_offset_db: Option<f64>,
     pub ns_level: Option<f64>,
 }
@@ -100,6 +106,9 @@ pub struct ModelRun {
     pub contexts: usize,
     pub table: Vec<TableRow>,
     pub rows: Vec<Summary>,
+    /// L1/L2 minus another strategy on the same test utterances: (against, accuracy in
+    /// percentage points, SNR gain in dB).
+    pub paired: Vec<(&'static str, Option<Paired>, Option<Paired>)>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -175,29 +184,38 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
         contexts: 0,
         table: Vec::new(),
         rows: Vec::new(),
+        paired: Vec::new(),
     };
+    let mut scored: Vec<(Strategy, Vec<f64>, Vec<f64>)> = Vec::new();
     for strategy in Strategy::ALL {
         let spotter = Spotter::new(Recogniser::load_named(&opts.models, stem)?, STRIDE)?;
-        let mut c = Cochlea::new("<embedded mic.toml>", reflex.clone(), strategy, L2_STRATEGY, opts.seed)?.with_spotter(spotter);
+        let lc = ati_runtime::LoopConfig { strategy: opts.strategy, seed: opts.seed, mode: Mode::Learn, consolidation: opts.consolidation };
+        let mut c = Cochlea::new("<embedded mic.toml>", reflex.clone(), strategy, &lc)?.with_spotter(spotter);
         if strategy == Strategy::L1L2 {
             let bar = indicatif::ProgressBar::new(train.len() as u64);
             bar.set_message(format!("{stem}: training L2"));
             let mut res = Vec::with_capacity(train.len());
+            let mut first: Vec<Option<usize>> = vec![None; usize::from(c.control.l2.bandit.contexts())];
             for chunk in train.chunks(PER_SESSION) {
                 res.extend(experiment::run(&mut c, &corpus, chunk, true, &class_of)?);
                 bar.inc(chunk.len() as u64);
+                for (ctx, f) in first.iter_mut().enumerate() {
+                    if f.is_none() && c.control.l2.bandit.table().get(ctx as u16).is_some() {
+                        *f = Some(res.len());
+                    }
+                }
             }
             bar.finish_and_clear();
             out.train_accuracy = pct((0..res.len()).filter(|&i| res[i].correct(class_of(&corpus.clips[train[i].clip].word))).count(), res.len());
-            out.consolidated = c.l2.bandit.consolidate(Timestamp::ZERO);
-            out.contexts = usize::from(c.l2.bandit.contexts());
+            out.consolidated = c.control.l2.bandit.consolidate(Timestamp::ZERO);
+            out.contexts = usize::from(c.control.l2.bandit.contexts());
             let env = c.reflex.envelope();
             let step = env.knobs()[0].grid.values().get(1).zip(env.knobs()[0].grid.values().first()).map_or(2.0, |(b, a)| b - a);
-            let nb = c.l2.contexts.dims().last().map_or(1, |d| d.bins());
-            for ctx in 0..c.l2.bandit.contexts() {
-                let pulls = c.l2.bandit.stats(ctx).iter().map(|s| s.pulls).sum();
-                let chosen = c.l2.bandit.table().get(ctx).map(|e| {
-                    let o = c.l2.arms.offsets(e.arm);
+            let nb = c.control.l2.contexts.dims().last().map_or(1, |d| d.bins());
+            for ctx in 0..c.control.l2.bandit.contexts() {
+                let pulls = c.control.l2.bandit.stats(ctx).iter().map(|s| s.pulls).sum();
+                let chosen = c.control.l2.bandit.table().get(ctx).map(|e| {
+                    let o = c.control.l2.arms.offsets(e.arm);
                     let ns_default = env.knobs()[1].grid.value(env.defaults().get(1));
                     (f64::from(o[0]) * step, (ns_default + f64::from(o[1])).clamp(0.0, 4.0))
                 });
@@ -205,6 +223,7 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
                     noise_bin: ctx / nb,
                     speech_bin: ctx % nb,
                     episodes: pulls,
+                    consolidated_after: first[usize::from(ctx)],
                     gain_offset_db: chosen.map(|c| c.0),
                     ns_level: chosen.map(|c| c.1),
                 });
@@ -213,8 +232,15 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
         }
         let res = experiment::run(&mut c, &corpus, &test, false, &class_of)?;
         rows.push(summarise(&summary.name, strategy, &test, &res, &corpus, &class_of));
+        let correct = (0..res.len()).map(|i| f64::from(u8::from(res[i].correct(class_of(&corpus.clips[test[i].clip].word))))).collect();
+        scored.push((strategy, correct, res.iter().map(|r| r.snr_gain_db()).collect()));
     }
     out.rows = rows;
+    if let Some((_, ours, ours_snr)) = scored.iter().find(|(s, ..)| *s == Strategy::L1L2) {
+        for (s, theirs, theirs_snr) in scored.iter().filter(|(s, ..)| *s != Strategy::L1L2) {
+            out.paired.push((s.name(), Paired::of(ours, theirs).map(|p| p.scaled(100.0)), Paired::of(ours_snr, theirs_snr)));
+        }
+    }
     Ok((out, corpus.clips.len()))
 }
 
@@ -271,7 +297,7 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
             m.train_accuracy,
             m.consolidated,
             m.contexts,
-            ati_core::calibration::Consolidation::default()
+            opts.consolidation
         );
         md.push_str("| strategy | accuracy (%) |");
         for l in LEVELS {
@@ -305,15 +331,21 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
                 r.with_bang, r.mean_confidence, r.snr_gain_db, r.clipped_samples, r.clipped_episodes, r.mean_gain_db, r.mean_ns
             );
         }
-        md.push_str("\nL2's table (noise bin 0 quiet … 2 noisy; speech bin 0 quiet talker … 2 loud):\n\n| noise | speech | episodes | gain offset (dB) | NS level |\n|---:|---:|---:|---:|---:|\n");
+        md.push_str("\nPaired differences, L1/L2 minus each strategy on the same test utterances (95 % CI):\n\n| against | accuracy (pp) | SNR gain (dB) |\n|---|---:|---:|\n");
+        for (against, acc, snr) in &m.paired {
+            let cell = |p: &Option<Paired>, d| p.map_or("-".to_string(), |p| p.text(d));
+            let _ = writeln!(md, "| {against} | {} | {} |", cell(acc, 1), cell(snr, 2));
+        }
+        md.push_str("\nL2's table (noise bin 0 quiet … 2 noisy; speech bin 0 quiet talker … 2 loud):\n\n| noise | speech | episodes | consolidated after (utterances) | gain offset (dB) | NS level |\n|---:|---:|---:|---:|---:|---:|\n");
         for t in &m.table {
             let (n, s, e) = (t.noise_bin, t.speech_bin, t.episodes);
+            let after = t.consolidated_after.map_or("never".to_string(), |a| a.to_string());
             match (t.gain_offset_db, t.ns_level) {
                 (Some(g), Some(l)) => {
-                    let _ = writeln!(md, "| {n} | {s} | {e} | {g:+.0} | {l:.0} |");
+                    let _ = writeln!(md, "| {n} | {s} | {e} | {after} | {g:+.0} | {l:.0} |");
                 }
                 _ => {
-                    let _ = writeln!(md, "| {n} | {s} | {e} | (L1) | (L1) |");
+                    let _ = writeln!(md, "| {n} | {s} | {e} | {after} | (L1) | (L1) |");
                 }
             }
         }

@@ -128,7 +128,12 @@ pub enum BenchError {
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainPoint {
     pub lap: u64,
+    pub context: u16,
     pub arm: u16,
+    /// The arm L1 let through on most frames (the one credited).
+    pub realised: u16,
+    /// Whether the lap's context held a table entry after the lap (the rule runs every lap).
+    pub consolidated: bool,
     pub mean_exposure_s: f64,
     pub mean_iso: f64,
     pub max_confidence: f64,
@@ -286,11 +291,17 @@ async fn simulate(
         let train_opts = LapOptions { learn: true, l4_only: false, l4_if_conf_at_most: -1.0, ..base_opts };
         for lap in 0..opts.train_laps {
             let rec = rig.run_lap(&scenes, train_scene, lap, Light::Dark, Sensing::L1L2, &mut state, Some(&mut l2), &mut w.clf, &mut w.scratch, train_opts)?;
+            // As in `serve`'s episode loop: the rule runs after every learned episode.
+            let at = Timestamp::from_secs_f64((lap + 1) as f64 * rig.cfg.track.lap_s);
+            let consolidated = rec.l2.is_some_and(|r| l2.bandit.consolidate_context(r.context, at));
             let (exp, iso) = rec.mean_setting();
             let best = rec.best.map(|(_, p, _)| p);
             training.push(TrainPoint {
                 lap,
+                context: rec.l2.map_or(0, |r| r.context),
                 arm: rec.l2.map_or(0, |r| r.arm),
+                realised: rec.l2.map_or(0, |r| r.realised),
+                consolidated,
                 mean_exposure_s: exp,
                 mean_iso: iso,
                 max_confidence: best.map_or(0.0, |p| f64::from(p.confidence)),

@@ -4,11 +4,14 @@
 //!   alternating light).
 //! - [`cochlea`]: keyword spotting through passive AGC, L1 and L1/L2 in noise (§6.1).
 //! - [`imu`]: IMU filters vs reference orientation on real recordings, fixed gains vs L2.
+//! - [`paired`]: paired differences with their 95 % interval (one strategy against another on
+//!   the same episodes).
 //! - [`report`]: tables (Markdown, CSV, JSON) and charts (PNG).
 //! - [`record`]: every lap into the SQLite store.
 
 pub mod cochlea;
 pub mod imu;
 pub mod laps;
+pub mod paired;
 pub mod record;
 pub mod report;

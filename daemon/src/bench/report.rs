@@ -120,6 +120,8 @@ pub fn write_matrix(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String,
         run.consolidated,
         run.table.contexts
     );
+    md.push_str(&training_summary(run));
+    md.push_str(&paired_table(run, rule));
     write(&out.join("table.md"), &md)?;
 
     let mut csv = format!("sensing,inference,{},total,l4_call_rate\n", names.join(","));
@@ -148,14 +150,85 @@ pub fn write_matrix(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String,
     Ok(md)
 }
 
-/// Fig. 5: exposure, ISO and confidence (per lap and rolling mean) over the training laps.
+/// Per trained context: its laps, when the rule first held and what it chose.
+fn training_summary(run: &LapsRun) -> String {
+    let mut md = String::from("\n| context | laps | consolidated after lap | table arm | its mean reward (pulls) |\n|---:|---:|---:|---:|---:|\n");
+    let mut contexts: Vec<u16> = run.training.iter().map(|p| p.context).collect();
+    contexts.sort_unstable();
+    contexts.dedup();
+    for c in contexts {
+        let laps = run.training.iter().filter(|p| p.context == c).count();
+        let first = run.training.iter().position(|p| p.context == c && p.consolidated).map_or("never".to_string(), |i| (i + 1).to_string());
+        let (arm, value) = run.table.get(c).map_or(("-".to_string(), "-".to_string()), |e| (e.arm.to_string(), format!("{:.3}", e.value)));
+        let _ = writeln!(md, "| {c} | {laps} | {first} | {arm} | {value} |");
+    }
+    md
+}
+
+/// L1/L2 against L1 and the vendor baselines, lap by lap on the same (scene, light, lap): the
+/// mean difference in accuracy (percentage points) with its 95 % interval.
+fn paired_table(run: &LapsRun, rule: &LapRule) -> String {
+    use super::paired::Paired;
+    let rig = &run.rig;
+    let correct = |sensing: Sensing, inference: Inference| -> std::collections::BTreeMap<(usize, u64), f64> {
+        run.laps
+            .iter()
+            .filter(|(ph, l)| ph == "eval" && l.sensing == sensing)
+            .map(|(_, l)| ((l.scene, l.lap), f64::from(u8::from(rig.outcome(&run.scenes[l.scene], l, inference, rule).correct))))
+            .collect()
+    };
+    let mut md = String::from(
+        "\nPaired differences, L1/L2 minus each strategy on the same laps (percentage points of accuracy, 95 % CI):\n\n| inference | vs L1 | vs AE | vs EIS | laps |\n|---|---:|---:|---:|---:|\n",
+    );
+    for inference in Inference::ALL {
+        let ours = correct(Sensing::L1L2, inference);
+        let mut cells = Vec::new();
+        let mut n = 0;
+        for other in [Sensing::L1, Sensing::Ae, Sensing::Eis] {
+            let theirs = correct(other, inference);
+            let (a, b): (Vec<f64>, Vec<f64>) = ours.iter().filter_map(|(k, v)| theirs.get(k).map(|w| (*v, *w))).unzip();
+            n = n.max(a.len());
+            cells.push(Paired::of(&a, &b).map_or("-".to_string(), |p| p.scaled(100.0).text(1)));
+        }
+        let _ = writeln!(md, "| {} | {} | {n} |", inference.name(), cells.join(" | "));
+    }
+    md
+}
+
+/// Σ over the training laps of (best arm's mean − the credited arm's mean) in the lap's context,
+/// with the means estimated from all the training laps (the pseudo-regret; 0 per lap once L2
+/// plays its best arm).
+pub fn cumulative_regret(pts: &[super::laps::TrainPoint]) -> Vec<(f64, f64)> {
+    let mut sums: std::collections::HashMap<(u16, u16), (f64, u32)> = std::collections::HashMap::new();
+    for p in pts {
+        if let Some(r) = p.reward {
+            let e = sums.entry((p.context, p.realised)).or_default();
+            e.0 += r;
+            e.1 += 1;
+        }
+    }
+    let mean = |c: u16, a: u16| sums.get(&(c, a)).map(|(s, n)| s / f64::from(*n));
+    let best = |c: u16| sums.iter().filter(|((cc, _), _)| *cc == c).map(|(_, (s, n))| s / f64::from(*n)).fold(f64::NEG_INFINITY, f64::max);
+    let mut total = 0.0;
+    pts.iter()
+        .map(|p| {
+            if let (Some(_), Some(m)) = (p.reward, mean(p.context, p.realised)) {
+                total += best(p.context) - m;
+            }
+            (p.lap as f64, total)
+        })
+        .collect()
+}
+
+/// Fig. 5: exposure, ISO and confidence (per lap and rolling mean) over the training laps, and the
+/// cumulative regret.
 pub fn learning_curve(path: &Path, run: &LapsRun) -> Result<(), BenchError> {
     fonts()?;
     let pts = &run.training;
     let n = pts.len().max(2) as f64;
-    let root = BitMapBackend::new(path, (1000, 720)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1000, 960)).into_drawing_area();
     root.fill(&WHITE).map_err(io)?;
-    let panels = root.split_evenly((3, 1));
+    let panels = root.split_evenly((4, 1));
     let window = 20usize;
     let rolling: Vec<(f64, f64)> = (0..pts.len())
         .map(|i| {
@@ -165,10 +238,11 @@ pub fn learning_curve(path: &Path, run: &LapsRun) -> Result<(), BenchError> {
         })
         .collect();
     type Series<'a> = (&'a str, Vec<(f64, f64)>, RGBColor);
-    let series: [Series; 3] = [
+    let series: [Series; 4] = [
         ("exposure (ms)", pts.iter().map(|p| (p.lap as f64, p.mean_exposure_s * 1e3)).collect(), BLUE),
         ("ISO", pts.iter().map(|p| (p.lap as f64, p.mean_iso)).collect(), GREEN),
         ("max L3 confidence", pts.iter().map(|p| (p.lap as f64, p.max_confidence)).collect(), BLACK),
+        ("cumulative regret (est.)", cumulative_regret(pts), RED),
     ];
     for (panel, (name, data, color)) in panels.iter().zip(series.iter()) {
         let ymax = data.iter().map(|p| p.1).fold(0.0f64, f64::max).max(if *name == "max L3 confidence" { 1.0 } else { 1e-6 }) * 1.1;

@@ -22,10 +22,14 @@ fn bench(c: &mut Criterion) {
     let yes = wav("tflm_yes_1000ms.wav");
     let frames: Vec<Vec<f32>> = yes.chunks(FRAME).filter(|f| f.len() == FRAME).map(|f| f.iter().map(|&s| f32::from(s) / 32768.0).collect()).collect();
     let reflex = Reflex::from_toml_str("mic.toml", MIC).expect("mic spec");
-    let l2 = ati_core::calibration::Strategy::Ucb1 { c: 0.2 };
+    let l2 = ati_runtime::LoopConfig {
+        strategy: ati_core::calibration::Strategy::Ucb1 { c: 0.2 },
+        seed: 1,
+        mode: ati_core::calibration::Mode::Learn,
+        consolidation: Default::default(),
+    };
     for strategy in [Strategy::L1, Strategy::L1L2] {
-        let mut co = Cochlea::new("mic.toml", reflex.clone(), strategy, l2, 1).expect("cochlea");
-        co.begin_episode();
+        let mut co = Cochlea::new("mic.toml", reflex.clone(), strategy, &l2).expect("cochlea");
         let mut k = 0;
         let name = format!("frame_levels_{}_gain_ns", if strategy == Strategy::L1 { "l1" } else { "l1l2" });
         c.bench_function(&name, |b| {
@@ -36,7 +40,7 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
-    let mut co = Cochlea::new("mic.toml", reflex.clone(), Strategy::L1, l2, 1).expect("cochlea");
+    let mut co = Cochlea::new("mic.toml", reflex.clone(), Strategy::L1, &l2).expect("cochlea");
     let mut k = 0;
     c.bench_function("frame_l1_gain_ns_two_shadows", |b| {
         b.iter(|| {
@@ -61,7 +65,7 @@ fn bench(c: &mut Criterion) {
         c.bench_function(&format!("kws_inference_{stem}"), |b| b.iter(|| black_box(r.classify(black_box(&feats)).expect("inference"))));
     }
     let r = Recogniser::load_named(&models, "keyword_spotting_mobilenetv2").expect("model");
-    let mut co = Cochlea::new("mic.toml", reflex, Strategy::L1, l2, 1).expect("cochlea").with_spotter(Spotter::new(r, 2).expect("spotter"));
+    let mut co = Cochlea::new("mic.toml", reflex, Strategy::L1, &l2).expect("cochlea").with_spotter(Spotter::new(r, 2).expect("spotter"));
     let mut k = 0;
     c.bench_function("frame_with_spotter_mobilenetv2_stride2", |b| {
         b.iter(|| {

@@ -8,12 +8,15 @@
 //! - [`Strategy::L1`]: L1's rule (gain from the speech level) and envelope (the clipping reflex);
 //! - [`Strategy::L1L2`]: the same plus L2's arm for the episode's context — an offset on gain and
 //!   suppression, chosen per noise × speech-level context and learned from the spotter's
-//!   confidence on the keyword.
+//!   confidence on the keyword. L1/L2 runs on `ati_runtime::EpisodeLoop`, the loop `atid serve`
+//!   runs: the context is the previous utterance's mean levels, the reward is credited to the arm
+//!   L1 realised, and the consolidation rule runs after every learned utterance.
 
-use ati_core::calibration::{Calibration, Choice, Mode};
+use ati_core::calibration::{Choice, Mode};
 use ati_core::envelope::Readings;
 use ati_core::qv::{Metric, QualityVector};
 use ati_core::{Enforced, Envelope, ReadingError, Reflex, SensorControl, Setting, SpecError};
+use ati_runtime::{EpisodeLoop, LoopConfig};
 
 use crate::dsp::{Agc, FRAME, LevelReadings, Levels, NoiseSuppressor, SAMPLE_RATE, apply_gain, to_i16};
 use crate::kws::{Detection, KwsError, Spotter};
@@ -199,22 +202,27 @@ pub struct Cochlea {
     pub strategy: Strategy,
     pub reflex: Reflex,
     hardware: Envelope,
-    pub l2: Calibration,
+    /// L1/L2's loop (its `l2` is the bandit and table).
+    pub control: EpisodeLoop,
     pub agc: Agc,
     pub ear: Ear,
     setting: Setting,
-    choice: Option<Choice>,
-    readings: Option<Readings>,
+    /// Frames heard: the loop's clock (10 ms each).
+    frames: u64,
 }
 
 impl Cochlea {
-    pub fn new(file: &str, reflex: Reflex, strategy: Strategy, l2_strategy: ati_core::calibration::Strategy, seed: u64) -> Result<Self, SpecError> {
+    pub fn new(file: &str, reflex: Reflex, strategy: Strategy, l2: &LoopConfig) -> Result<Self, SpecError> {
         let env = reflex.envelope();
         let hardware = env.hardware_only();
         let ear = Ear::new(file, env, &[env.id(), hardware.id()])?;
-        let l2 = Calibration::from_reflex(file, &reflex, l2_strategy, seed)?;
+        let control = EpisodeLoop::new(file.to_string(), reflex.clone(), l2)?;
         let setting = env.defaults();
-        Ok(Self { strategy, reflex, hardware, l2, agc: Agc::default(), ear, setting, choice: None, readings: None })
+        Ok(Self { strategy, reflex, hardware, control, agc: Agc::default(), ear, setting, frames: 0 })
+    }
+
+    fn now(&self) -> ati_core::Timestamp {
+        ati_core::Timestamp::from_secs_f64(self.frames as f64 * FRAME as f64 / f64::from(SAMPLE_RATE))
     }
 
     pub fn with_spotter(mut self, s: Spotter) -> Self {
@@ -223,7 +231,7 @@ impl Cochlea {
     }
 
     pub fn set_mode(&mut self, m: Mode) {
-        self.l2.bandit.set_mode(m);
+        self.control.l2.bandit.set_mode(m);
     }
 
     /// Everything heard is forgotten (a new session): levels, AGC, suppressor, spotter. What L2
@@ -232,29 +240,19 @@ impl Cochlea {
         self.ear.reset();
         self.agc.reset();
         self.setting = self.reflex.envelope().defaults();
-        self.readings = None;
-        self.choice = None;
+        self.control.restart();
     }
 
-    /// Starts an episode (an utterance): L2 picks an arm for the context of the current levels
-    /// (before anything is heard: silence and the speech-level prior).
-    pub fn begin_episode(&mut self) -> Option<Choice> {
+    /// Ends the episode (an utterance) with its reward, if it is to be learned from: L1/L2's loop
+    /// credits it to the realised arm and runs the consolidation rule (learn mode). Returns L2's
+    /// choice for the episode (L1/L2 only).
+    pub fn end_episode(&mut self, reward: Option<f64>) -> Option<Choice> {
         if self.strategy != Strategy::L1L2 {
             return None;
         }
-        let prior = [("peak", -120.0), ("noise", -120.0), ("speech", f64::from(self.ear.levels.speech_prior_dbfs))];
-        let r = self.readings.or_else(|| self.reflex.envelope().readings_named(&prior).ok());
-        let context = r.map_or(0, |r| self.l2.contexts.context(&r));
-        let c = self.l2.bandit.select(context);
-        self.choice = Some(c);
-        Some(c)
-    }
-
-    /// Ends the episode with its reward (L1/L2 only; refused for non-finite rewards).
-    pub fn end_episode(&mut self, reward: f64) -> Option<Choice> {
-        let c = self.choice.take()?;
-        let _ = self.l2.bandit.update(c.context, c.arm, reward);
-        Some(c)
+        let at = self.now();
+        let row = self.control.end_episode(at, reward)?;
+        Some(Choice { context: row.context, arm: row.arm, propensity: row.propensity, from_table: false })
     }
 
     /// One 10 ms frame in place (`frame` becomes the processed audio), with `shadows` processed
@@ -263,7 +261,8 @@ impl Cochlea {
         let (levels, lv) = self.ear.listen(frame)?;
         let r = Ear::readings(self.reflex.envelope(), &lv)?;
         self.ear.commit(levels);
-        self.readings = Some(r);
+        let at = self.now();
+        self.frames += 1;
         let e = match self.strategy {
             Strategy::PassiveAgc => {
                 let g = self.agc.gain_db(&lv, FRAME as f32 / SAMPLE_RATE as f32);
@@ -271,10 +270,11 @@ impl Cochlea {
                 self.hardware.enforce(&p, &r, Some(&self.setting))
             }
             Strategy::L1 => self.reflex.decide(&[], &[], &r, Some(&self.setting)),
-            Strategy::L1L2 => {
-                let arm = self.choice.map_or(self.l2.arms.zero(), |c| c.arm);
-                self.reflex.decide(self.l2.arms.knobs(), self.l2.arms.offsets(arm), &r, Some(&self.setting))
-            }
+            Strategy::L1L2 => match self.control.tick(at, r.values()) {
+                Some(step) => step.enforcement,
+                // `r` was validated above, so the loop has its readings; L1 alone otherwise.
+                None => self.reflex.decide(&[], &[], &r, Some(&self.setting)),
+            },
         };
         let clamped = e.was_clamped();
         self.setting = e.setting();

@@ -185,11 +185,8 @@ pub fn run(
         }
         let clip = &corpus.clips[t.clip];
         let sc = scene(corpus, t);
-        c.begin_episode();
         let r = run_episode(c, &sc, clip.samples.len(), class_of(&clip.word))?;
-        if learn {
-            c.end_episode(r.reward());
-        }
+        c.end_episode(learn.then(|| r.reward()));
         out.push(r);
     }
     Ok(out)

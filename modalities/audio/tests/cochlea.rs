@@ -13,7 +13,13 @@ fn reflex() -> Reflex {
 }
 
 fn cochlea(strategy: Strategy) -> Cochlea {
-    Cochlea::new("mic.toml", reflex(), strategy, ati_core::calibration::Strategy::Ucb1 { c: 0.2 }, 1).expect("cochlea")
+    Cochlea::new(
+        "mic.toml",
+        reflex(),
+        strategy,
+        &ati_runtime::LoopConfig { strategy: ati_core::calibration::Strategy::Ucb1 { c: 0.2 }, seed: 1, mode: Mode::Learn, consolidation: Default::default() },
+    )
+    .expect("cochlea")
 }
 
 /// 10 ms of a 300 Hz tone at `amp` (continuing the phase of frame `k`).
@@ -105,7 +111,7 @@ fn l2_beats_the_passive_agc_on_keywords_in_noise() {
         let mut c = cochlea(strategy).with_spotter(spotter);
         if strategy == Strategy::L1L2 {
             experiment::run(&mut c, &corpus, &train, true, &class_of).expect("training");
-            let n = c.l2.bandit.consolidate(Timestamp::ZERO);
+            let n = c.control.l2.bandit.consolidate(Timestamp::ZERO);
             println!("{n} contexts consolidated");
             c.set_mode(Mode::Infer);
         }

@@ -146,6 +146,15 @@ impl EpisodeLoop {
         })
     }
 
+    /// The sensor restarted (a new stream): forget its last setting, readings and episode, keep
+    /// what L2 learned. An episode in progress ends unlearned.
+    pub fn restart(&mut self) {
+        self.previous = None;
+        self.last_good = None;
+        self.episode = None;
+        self.last_mean = None;
+    }
+
     /// The setting last sent to the sensor.
     pub fn current(&self) -> Option<&Setting> {
         self.previous.as_ref()

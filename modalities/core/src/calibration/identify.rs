@@ -279,6 +279,26 @@ pub fn student_t_cdf(t: f64, nu: f64) -> f64 {
     if t > 0.0 { 1.0 - tail } else { tail }
 }
 
+/// The p-quantile of the Student-t distribution (bisection on [`student_t_cdf`]), p in (0, 1).
+pub fn student_t_quantile(p: f64, nu: f64) -> f64 {
+    if !(p > 0.0 && p < 1.0) || nu.is_nan() || nu <= 0.0 {
+        return f64::NAN;
+    }
+    let (mut lo, mut hi) = (-1e3, 1e3);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if student_t_cdf(mid, nu) < p {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+        if hi - lo < 1e-10 {
+            break;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
 /// The regularised incomplete beta function I_x(a, b) by its continued fraction (Lentz).
 fn incomplete_beta(x: f64, a: f64, b: f64) -> f64 {
     if x <= 0.0 {
@@ -370,6 +390,8 @@ mod tests {
         let t: f64 = 0.7;
         assert!((student_t_cdf(t, 1.0) - (0.5 + t.atan() / std::f64::consts::PI)).abs() < 1e-10);
         assert!(student_t_cdf(f64::NAN, 3.0).is_nan());
+        assert!((student_t_quantile(0.975, 10.0) - 2.228).abs() < 1e-3);
+        assert!((student_t_quantile(0.5, 4.0)).abs() < 1e-9);
     }
 
     #[test]
