@@ -318,7 +318,7 @@ fn check_strategy(s: &Strategy) -> Result<(), String> {
         Strategy::Thompson { prior_mean, prior_sd, propensity_draws } => {
             prior_mean.is_finite() && prior_sd.is_finite() && prior_sd > 0.0 && propensity_draws > 0
         }
-        Strategy::Lucb => true,
+        Strategy::Lucb { uniform } => (0.0..=1.0).contains(&uniform),
     };
     if ok { Ok(()) } else { Err(format!("parameters out of range: {s:?}")) }
 }
@@ -358,7 +358,14 @@ mod tests {
         };
         assert_eq!(bad("tau_conf = 0.5", "tau_conf = 1.5").key, "router.tau_conf");
         assert_eq!(bad("reward_alpha = 0.9", "reward_alpha = 2.0").key, "modality[0].reward_alpha");
-        assert_eq!(bad("epsilon = 0.3", "epsilon = 3.0").key, "modality[0].strategy");
+        assert_eq!(bad("uniform = 0.05", "uniform = 3.0").key, "modality[0].strategy");
+        let e = bad("delta = 0.05", "delta = 1.5");
+        assert_eq!(e.key, "modality[0].consolidation");
+        assert!(e.reason.contains("delta") && e.reason.contains("(0, 1)"), "{e}");
+        assert_eq!(bad("epsilon = 0.05", "epsilon = -1.0").key, "modality[0].consolidation");
+        // The old rule's `z` is refused by name.
+        let e = bad("epsilon = 0.05", "epsilon = 0.05, z = 1.0");
+        assert!(e.key.ends_with("consolidation") && e.reason.contains("unknown field `z`"), "{e}");
         let e = bad("mode = \"learn\"", "mode = \"dream\"");
         assert_eq!(e.key, "mode");
         assert!(e.reason.contains("line"), "{e}");

@@ -326,6 +326,8 @@ fn run() -> Result<()> {
                     out: a.out.clone(),
                     passes: a.passes,
                     seed: a.seed,
+                    strategy: l2_of(&cfg, "imu").0,
+                    consolidation: l2_of(&cfg, "imu").1,
                 };
                 let run = atid::bench::imu::run(&opts)?;
                 println!("{} configurations on {} recordings; wrote {}/table.md and table.csv", run.rows.len(), run.learned.len(), a.out.display());

@@ -16,7 +16,7 @@ async fn a_consolidated_table_survives_reopening_the_store() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ati.db");
     // Learn and consolidate a real bandit, then store its table and statistics.
-    let mut b = Bandit::new(25, 9, 4, Strategy::Lucb, 3);
+    let mut b = Bandit::new(25, 9, 4, Strategy::Lucb { uniform: 0.0 }, 3);
     let mut rng = Rng::seed(1);
     for _ in 0..20_000 {
         let c = rng.below(25) as u16;

@@ -14,6 +14,8 @@ use ati_imu::error::{Stats, circular_mean, heading, stats, tilt, wrap};
 use ati_imu::modality::ImuLoop;
 use ati_imu::recording::{self, Recording, RecordingError};
 use ati_imu::{Filter, FilterKind, G};
+
+use super::paired::Paired;
 use nalgebra::UnitQuaternion;
 
 #[derive(Debug, thiserror::Error)]
@@ -33,6 +35,9 @@ pub struct ImuBenchOptions {
     /// Learning passes over each recording before L2's infer pass.
     pub passes: u32,
     pub seed: u64,
+    /// L2's explorer and consolidation rule (the config's `imu` modality: what `serve` runs).
+    pub strategy: Strategy,
+    pub consolidation: ati_core::calibration::Consolidation,
 }
 
 /// One row of the table.
@@ -46,6 +51,8 @@ pub struct Row {
     pub heading: Option<Stats>,
     /// Mean one-step tilt innovation on samples near 1 g, degrees (what L2's reward measures).
     pub innovation_deg: f64,
+    /// Mean tilt error per whole second of the recording (for paired comparisons), degrees.
+    pub tilt_by_second: std::collections::BTreeMap<i64, f64>,
 }
 
 /// Warm-up excluded from the errors, s.
@@ -58,11 +65,19 @@ struct Scorer<'a> {
     tilts: Vec<f64>,
     headings: Vec<(f64, f64)>,
     innovation: (f64, u32),
+    by_second: std::collections::BTreeMap<i64, (f64, u32)>,
 }
 
 impl<'a> Scorer<'a> {
     fn new(rec: &'a Recording, nine_axis: bool) -> Self {
-        Self { rec, heading_on: nine_axis && rec.reference_heading, tilts: Vec::new(), headings: Vec::new(), innovation: (0.0, 0) }
+        Self {
+            rec,
+            heading_on: nine_axis && rec.reference_heading,
+            tilts: Vec::new(),
+            headings: Vec::new(),
+            innovation: (0.0, 0),
+            by_second: Default::default(),
+        }
     }
 
     fn observe(&mut self, t_s: f64, q: &UnitQuaternion<f64>, innovation: f64, acc_norm: f64) {
@@ -74,7 +89,11 @@ impl<'a> Scorer<'a> {
             return;
         }
         if let Some(r) = self.rec.reference_at(t_s, 0.02) {
-            self.tilts.push(tilt(q, r));
+            let e = tilt(q, r);
+            self.tilts.push(e);
+            let w = self.by_second.entry(t_s.floor() as i64).or_default();
+            w.0 += e.to_degrees();
+            w.1 += 1;
             if self.heading_on {
                 self.headings.push((t_s, wrap(heading(q) - heading(r))));
             }
@@ -98,6 +117,7 @@ impl<'a> Scorer<'a> {
             tilt: (!self.tilts.is_empty()).then(|| stats(&self.tilts)),
             heading: heading.filter(|h| h.n > 0),
             innovation_deg: if self.innovation.1 > 0 { (self.innovation.0 / f64::from(self.innovation.1)).to_degrees() } else { f64::NAN },
+            tilt_by_second: self.by_second.into_iter().map(|(k, (s, n))| (k, s / f64::from(n))).collect(),
         }
     }
 }
@@ -129,8 +149,10 @@ fn fixed(rec: &Recording, kind: FilterKind, gain: f64, nine: bool) -> Row {
 }
 
 /// L2 on Madgwick: `passes` learning passes, then one pass in infer mode on what it consolidated.
-fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, passes: u32, seed: u64) -> Result<(Row, Row, String), ImuBenchError> {
-    let mut l = ImuLoop::new("<embedded imu.toml>", reflex.clone(), FilterKind::Madgwick, Strategy::default(), seed)?;
+fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -> Result<(Row, Row, String), ImuBenchError> {
+    let (passes, seed) = (opts.passes, opts.seed);
+    let lc = ati_runtime::LoopConfig { strategy: opts.strategy, seed, mode: Mode::Learn, consolidation: opts.consolidation };
+    let mut l = ImuLoop::new("<embedded imu.toml>", reflex.clone(), FilterKind::Madgwick, &lc)?;
     l.front.device.filter.use_mag = nine;
     let mut online = None;
     for pass in 0..passes.max(1) {
@@ -176,8 +198,8 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, passes: u32, seed: u64) -
 
 pub struct ImuRun {
     pub rows: Vec<Row>,
-    /// Per recording and axes: what L2 chose per motion context.
-    pub learned: Vec<(String, u8, String)>,
+    /// Per recording and axes: what L2 chose per motion context, and how it compares.
+    pub learned: Vec<Learned>,
 }
 
 /// Every recording under `data`, recognised by its header (`ati_imu::recording::FORMATS`).
@@ -203,21 +225,82 @@ pub fn run(opts: &ImuBenchOptions) -> Result<ImuRun, ImuBenchError> {
             for g in [0.05, 0.2, 0.5] {
                 rows.push(fixed(&rec, FilterKind::Mahony { ki: 0.05 }, g, nine));
             }
-            let (online, infer, what) = tuned(&rec, &reflex, nine, opts.passes, opts.seed)?;
+            let (online, infer, what) = tuned(&rec, &reflex, nine, opts)?;
+            // Against L1 alone: the same filter at L1's default gain, second by second.
+            let l1_gain = reflex.envelope().knobs()[0].grid.value(reflex.envelope().defaults().get(0));
+            let l1 = fixed(&rec, FilterKind::Madgwick, l1_gain, nine);
+            let (a, b): (Vec<f64>, Vec<f64>) = infer.tilt_by_second.iter().filter_map(|(k, v)| l1.tilt_by_second.get(k).map(|w| (*v, *w))).unzip();
+            let vs_l1 = Paired::of(&a, &b);
+            // Does the reward track the task? Across the gain grid, rank the reward against the
+            // tilt error (ρ = −1: the reward's best gain is the most accurate).
+            let grid: Vec<Row> = reflex.envelope().knobs()[0].grid.values().iter().map(|&g| fixed(&rec, FilterKind::Madgwick, g, nine)).collect();
+            let pairs: Vec<(f64, f64)> = grid.iter().filter_map(|r| r.tilt.as_ref().map(|t| (1.0 / (1.0 + r.innovation_deg), t.rmse_deg))).collect();
+            let rho = spearman(&pairs);
+            let best_reward = grid.iter().max_by(|x, y| x.innovation_deg.total_cmp(&y.innovation_deg).reverse()).map(|r| r.gain.clone());
+            let best_tilt = grid.iter().filter(|r| r.tilt.is_some()).min_by(|x, y| cell_v(x).total_cmp(&cell_v(y))).map(|r| r.gain.clone());
             rows.push(online);
             rows.push(infer);
-            learned.push((rec.name.clone(), if nine { 9 } else { 6 }, what));
+            learned.push(Learned { recording: rec.name.clone(), axes: if nine { 9 } else { 6 }, what, vs_l1, rho, best_reward, best_tilt });
         }
     }
     write_reports(&rows, &learned, &opts.out)?;
     Ok(ImuRun { rows, learned })
 }
 
+/// What L2 did on one recording, and whether its reward tracks the tilt error.
+pub struct Learned {
+    pub recording: String,
+    pub axes: u8,
+    pub what: String,
+    /// L2 infer minus Madgwick at L1's gain: tilt error per second, degrees.
+    pub vs_l1: Option<Paired>,
+    /// Spearman's ρ between the reward and the tilt RMS across the gain grid.
+    pub rho: Option<f64>,
+    pub best_reward: Option<String>,
+    pub best_tilt: Option<String>,
+}
+
+fn cell_v(r: &Row) -> f64 {
+    r.tilt.as_ref().map_or(f64::INFINITY, |t| t.rmse_deg)
+}
+
+/// Spearman's rank correlation of (x, y) pairs (average ranks on ties); `None` under 3 pairs.
+pub fn spearman(pairs: &[(f64, f64)]) -> Option<f64> {
+    if pairs.len() < 3 {
+        return None;
+    }
+    let ranks = |v: Vec<f64>| -> Vec<f64> {
+        let mut idx: Vec<usize> = (0..v.len()).collect();
+        idx.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
+        let mut r = vec![0.0; v.len()];
+        let mut i = 0;
+        while i < idx.len() {
+            let mut j = i;
+            while j + 1 < idx.len() && v[idx[j + 1]] == v[idx[i]] {
+                j += 1;
+            }
+            for k in i..=j {
+                r[idx[k]] = (i + j) as f64 / 2.0;
+            }
+            i = j + 1;
+        }
+        r
+    };
+    let rx = ranks(pairs.iter().map(|p| p.0).collect());
+    let ry = ranks(pairs.iter().map(|p| p.1).collect());
+    let n = rx.len() as f64;
+    let (mx, my) = (rx.iter().sum::<f64>() / n, ry.iter().sum::<f64>() / n);
+    let cov: f64 = rx.iter().zip(&ry).map(|(a, b)| (a - mx) * (b - my)).sum();
+    let vx: f64 = rx.iter().map(|a| (a - mx).powi(2)).sum();
+    let vy: f64 = ry.iter().map(|b| (b - my).powi(2)).sum();
+    (vx > 0.0 && vy > 0.0).then(|| cov / (vx * vy).sqrt())
+}
+
 fn cell(s: &Option<Stats>, f: impl Fn(&Stats) -> f64) -> String {
     s.as_ref().map_or("—".into(), |s| format!("{:.2}", f(s)))
 }
 
-pub fn write_reports(rows: &[Row], learned: &[(String, u8, String)], out: &Path) -> Result<(), ImuBenchError> {
+pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<(), ImuBenchError> {
     std::fs::create_dir_all(out).map_err(|e| ImuBenchError::Io(format!("creating {}: {e}", out.display())))?;
     let mut md = String::from(
         "# IMU orientation error vs each device's reference (after 2 s warm-up)\n\n\
@@ -257,8 +340,27 @@ pub fn write_reports(rows: &[Row], learned: &[(String, u8, String)], out: &Path)
         );
     }
     md.push_str("\nWhat L2 chose per motion context (m0 still … m4 violent; * = consolidated; ep = episodes):\n\n");
-    for (name, axes, what) in learned {
-        let _ = writeln!(md, "- {name} ({axes}-axis): {what}");
+    for l in learned {
+        let _ = writeln!(md, "- {} ({}-axis): {}", l.recording, l.axes, l.what);
+    }
+    md.push_str(
+        "\nL2 (infer) against L1 alone (Madgwick at L1's default gain), paired second by second: mean tilt error difference in degrees \
+         with its 95 % CI (negative = L2 better). And whether the reward tracks the task: Spearman's ρ between the reward 1/(1+innovation) \
+         and the tilt RMS across the gain grid (−1: the gain the reward prefers is the most accurate; +1: the least).\n\n\
+         | recording | axes | L2 − L1 tilt (deg) | seconds | ρ(reward, tilt RMS) | reward's best gain | most accurate gain |\n|---|---|---:|---:|---:|---|---|\n",
+    );
+    for l in learned {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            l.recording,
+            l.axes,
+            l.vs_l1.map_or("—".into(), |p| p.text(3)),
+            l.vs_l1.map_or(0, |p| p.n),
+            l.rho.map_or("—".into(), |r| format!("{r:+.2}")),
+            l.best_reward.as_deref().unwrap_or("—"),
+            l.best_tilt.as_deref().unwrap_or("—")
+        );
     }
     let write = |p: PathBuf, s: &str| std::fs::write(&p, s).map_err(|e| ImuBenchError::Io(format!("writing {}: {e}", p.display())));
     write(out.join("table.md"), &md)?;

@@ -36,9 +36,10 @@ fn decision(c: &mut Criterion) {
         })
     });
     for (name, strategy, mode) in [
-        ("l1_l2_epsilon_greedy_learn", Strategy::default(), Mode::Learn),
+        ("l1_l2_epsilon_greedy_learn", Strategy::EPSILON_GREEDY, Mode::Learn),
         ("l1_l2_ucb1_learn", Strategy::Ucb1 { c: 0.5 }, Mode::Learn),
-        ("l1_l2_infer", Strategy::default(), Mode::Infer),
+        ("l1_l2_lucb_learn", Strategy::Lucb { uniform: 0.05 }, Mode::Learn),
+        ("l1_l2_infer", Strategy::EPSILON_GREEDY, Mode::Infer),
     ] {
         let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, strategy, 1).unwrap();
         for c in 0..25 {
@@ -56,7 +57,7 @@ fn decision(c: &mut Criterion) {
     }
     // The goal's unit: L2 select (context + arm) and L1 enforce of baseline + offsets, with the
     // rule's baseline already computed for the frame (it is shared by every proposal of a frame).
-    let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::default(), 1).unwrap();
+    let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::EPSILON_GREEDY, 1).unwrap();
     let baselines: Vec<_> = readings.iter().map(|r| reflex.baseline(r, None)).collect();
     g.bench_function("l2_select_plus_l1_enforce", |b| {
         b.iter(|| {

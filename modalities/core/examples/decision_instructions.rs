@@ -24,7 +24,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let f = f64::from(i) / 64.0;
         readings.push(env.readings_named(&[("lux", 2.0 + 400.0 * f * f), ("acc", 6.0 * f), ("gyro", 2.5 * (1.0 - f))])?);
     }
-    let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::default(), 1)?;
+    let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::EPSILON_GREEDY, 1)?;
     for c in 0..25 {
         for a in 0..9 {
             l2.bandit.update(c, a, f64::from(a) / 9.0)?;

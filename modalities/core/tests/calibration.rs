@@ -69,7 +69,7 @@ fn check(name: &str, strategy: Strategy) {
 
 #[test]
 fn epsilon_greedy_finds_the_best_arms() {
-    check("epsilon-greedy", Strategy::default());
+    check("epsilon-greedy", Strategy::EPSILON_GREEDY);
 }
 
 #[test]
@@ -84,17 +84,17 @@ fn thompson_finds_the_best_arms() {
 
 #[test]
 fn lucb_finds_the_best_arms() {
-    check("lucb", Strategy::Lucb);
+    check("lucb", Strategy::Lucb { uniform: 0.0 });
 }
 
 #[test]
 fn consolidation_then_infer_mode_plays_only_the_table() {
     // LUCB samples what the rule needs: after 400 pulls a context every one consolidates.
-    let (_, mut b) = run(Strategy::Lucb);
+    let (_, mut b) = run(Strategy::Lucb { uniform: 0.0 });
     let n = b.consolidate(Timestamp(99));
     assert_eq!(n, 25, "only {n} contexts consolidated");
     // ε-greedy leaves the poor arms with a few pulls each: the rule holds back rather than guess.
-    let (_, mut eg) = run(Strategy::default());
+    let (_, mut eg) = run(Strategy::EPSILON_GREEDY);
     let n_eg = eg.consolidate(Timestamp(99));
     assert!(n_eg < n, "ε-greedy consolidated {n_eg}");
     let m = means();

@@ -102,7 +102,7 @@ const RUNS: u64 = 1000;
 fn lucb_with_the_default_rule_is_pac_on_every_problem() {
     let rule = Consolidation::default();
     for p in PROBLEMS {
-        let s = summarise(p, Strategy::Lucb, rule, RUNS);
+        let s = summarise(p, Strategy::Lucb { uniform: 0.0 }, rule, RUNS);
         eprintln!("{}: stopped {}/{RUNS}, errors {}, arms taken {:?}, median pulls {}", p.name, s.stopped, s.errors, s.taken, s.median_pulls);
         // Error: a consolidated arm more than ε below the best, counted over all runs.
         assert!(s.errors as f64 <= rule.delta * RUNS as f64, "{}: {} errors in {RUNS} runs", p.name, s.errors);
@@ -115,7 +115,7 @@ fn lucb_with_the_default_rule_is_pac_on_every_problem() {
 fn tied_arms_prefer_the_zero_arm() {
     // All five arms are equal; L1's own setting is taken more often than any other arm.
     let p = PROBLEMS.iter().find(|p| p.name == "exact ties").unwrap();
-    let s = summarise(p, Strategy::Lucb, Consolidation::default(), RUNS);
+    let s = summarise(p, Strategy::Lucb { uniform: 0.0 }, Consolidation::default(), RUNS);
     let z = s.taken[usize::from(p.zero)];
     assert!(s.taken.iter().enumerate().all(|(a, &n)| a == usize::from(p.zero) || n < z), "arms taken {:?}", s.taken);
 }
@@ -124,8 +124,8 @@ fn tied_arms_prefer_the_zero_arm() {
 fn lucb_stops_sooner_than_epsilon_greedy() {
     let rule = Consolidation::default();
     for p in &PROBLEMS[..4] {
-        let lucb = summarise(p, Strategy::Lucb, rule, 200);
-        let eg = summarise(p, Strategy::default(), rule, 200);
+        let lucb = summarise(p, Strategy::Lucb { uniform: 0.0 }, rule, 200);
+        let eg = summarise(p, Strategy::EPSILON_GREEDY, rule, 200);
         let ucb = summarise(p, Strategy::Ucb1 { c: 0.2 }, rule, 200);
         eprintln!(
             "{}: median pulls to the rule (runs stopped of 200): LUCB {} ({}), ε-greedy {} ({}), UCB1 c = 0.2 {} ({})",
@@ -140,8 +140,8 @@ fn lucb_stops_sooner_than_epsilon_greedy() {
 fn the_distribution_free_bound_never_errs_and_needs_more_pulls() {
     let eb = Consolidation { bound: Bound::EmpiricalBernstein { range: 1.0 }, ..Consolidation::default() };
     let p = &PROBLEMS[1];
-    let s = summarise(p, Strategy::Lucb, eb, 100);
-    let post = summarise(p, Strategy::Lucb, Consolidation::default(), 100);
+    let s = summarise(p, Strategy::Lucb { uniform: 0.0 }, eb, 100);
+    let post = summarise(p, Strategy::Lucb { uniform: 0.0 }, Consolidation::default(), 100);
     eprintln!("{}: EB median {} pulls, posterior {}", p.name, s.median_pulls, post.median_pulls);
     assert_eq!(s.errors, 0);
     assert_eq!(s.stopped, 100);

@@ -26,7 +26,13 @@ fn bench(c: &mut Criterion) {
         }
     }
     let reflex = Reflex::from_toml_str("imu.toml", IMU).expect("embedded spec");
-    let mut l = ImuLoop::new("imu.toml", reflex.clone(), FilterKind::Madgwick, Strategy::default(), 1).expect("loop");
+    let mut l = ImuLoop::new(
+        "imu.toml",
+        reflex.clone(),
+        FilterKind::Madgwick,
+        &ati_runtime::LoopConfig { strategy: Strategy::default(), seed: 1, mode: ati_core::calibration::Mode::Learn, consolidation: Default::default() },
+    )
+    .expect("loop");
     let mut t = 0.0;
     c.bench_function("loop_sample_madgwick_6axis", |b| {
         b.iter(|| {
@@ -41,7 +47,18 @@ fn bench(c: &mut Criterion) {
     g.sample_size(20);
     g.bench_function("xio_loop_madgwick_9axis", |b| {
         b.iter(|| {
-            let mut l = ImuLoop::new("imu.toml", reflex.clone(), FilterKind::Madgwick, Strategy::default(), 1).expect("loop");
+            let mut l = ImuLoop::new(
+                "imu.toml",
+                reflex.clone(),
+                FilterKind::Madgwick,
+                &ati_runtime::LoopConfig {
+                    strategy: Strategy::default(),
+                    seed: 1,
+                    mode: ati_core::calibration::Mode::Learn,
+                    consolidation: Default::default(),
+                },
+            )
+            .expect("loop");
             for s in &rec.samples {
                 black_box(l.push(s));
             }

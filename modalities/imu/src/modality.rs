@@ -6,7 +6,7 @@
 //! filter's mean one-step tilt innovation on samples where the accelerometer measures gravity alone,
 //! r = 1 / (1 + innovation in degrees).
 
-use ati_core::calibration::{Choice, Consolidation, Mode, Strategy};
+use ati_core::calibration::{Choice, Mode};
 use ati_core::{Enforced, ReadingError, Reflex, SensorControl, SpecError};
 use ati_runtime::{EpisodeLoop, LoopConfig};
 use nalgebra::UnitQuaternion;
@@ -166,10 +166,9 @@ pub struct ImuLoop {
 }
 
 impl ImuLoop {
-    pub fn new(file: &str, reflex: Reflex, kind: FilterKind, strategy: Strategy, seed: u64) -> Result<Self, SpecError> {
+    pub fn new(file: &str, reflex: Reflex, kind: FilterKind, l2: &LoopConfig) -> Result<Self, SpecError> {
         let front = ImuFrontEnd::new(file, &reflex, kind)?;
-        let lc = LoopConfig { strategy, seed, mode: Mode::Learn, consolidation: Consolidation::default() };
-        let control = EpisodeLoop::new(file.to_string(), reflex, &lc)?;
+        let control = EpisodeLoop::new(file.to_string(), reflex, l2)?;
         Ok(Self { control, front, episode_s: 1.0, episode: None, samples: 0, in_estop: false, reading_faults: 0, estops: 0 })
     }
 

@@ -83,7 +83,13 @@ fn a_constant_gyro_bias_is_recovered_at_rest() {
 
 fn imu_loop() -> ImuLoop {
     let r = Reflex::from_toml_str("imu.toml", IMU).unwrap();
-    ImuLoop::new("imu.toml", r, FilterKind::Madgwick, Strategy::default(), 1).unwrap()
+    ImuLoop::new(
+        "imu.toml",
+        r,
+        FilterKind::Madgwick,
+        &ati_runtime::LoopConfig { strategy: Strategy::default(), seed: 1, mode: ati_core::calibration::Mode::Learn, consolidation: Default::default() },
+    )
+    .unwrap()
 }
 
 #[test]

@@ -146,10 +146,11 @@ impl EpisodeLoop {
         })
     }
 
-    /// The sensor restarted (a new stream): forget its last setting, readings and episode, keep
-    /// what L2 learned. An episode in progress ends unlearned.
+    /// The sensor restarted (a new stream) at its default setting: forget its readings and the
+    /// episode, keep what L2 learned (slew limits apply from the defaults). An episode in
+    /// progress ends unlearned.
     pub fn restart(&mut self) {
-        self.previous = None;
+        self.previous = Some(self.reflex.envelope().defaults());
         self.last_good = None;
         self.episode = None;
         self.last_mean = None;

@@ -22,13 +22,22 @@ pub enum Strategy {
     Thompson { prior_mean: f64, prior_sd: f64, propensity_draws: u16 },
     /// LUCB (Kalyanakrishnan et al. 2012), one pull at a time: the arms the consolidation rule
     /// decides between — the leader and its strongest challenger, the more uncertain of the two —
-    /// until the rule holds, then the consolidated arm. Deterministic (propensity 1).
-    Lucb,
+    /// until the rule holds, then the consolidated arm. With probability `uniform` a feasible
+    /// arm drawn uniformly instead, so that every arm keeps a propensity above 0 (off-policy
+    /// evaluation needs it); `uniform = 0` is deterministic (propensity 1).
+    Lucb { uniform: f64 },
+}
+
+impl Strategy {
+    /// ε-greedy with ε = 0.3 decaying over 100 pulls to 0.02.
+    pub const EPSILON_GREEDY: Strategy = Strategy::EpsilonGreedy { epsilon: 0.3, decay: 100.0, min_epsilon: 0.02 };
 }
 
 impl Default for Strategy {
+    /// LUCB with a 5 % uniform floor: it explores for the consolidation rule and keeps every
+    /// arm's propensity ≥ 0.05/K.
     fn default() -> Self {
-        Strategy::EpsilonGreedy { epsilon: 0.3, decay: 100.0, min_epsilon: 0.02 }
+        Strategy::Lucb { uniform: 0.05 }
     }
 }
 
@@ -300,9 +309,22 @@ impl Bandit {
                 let propensity = f64::from(hits) / f64::from(u32::from(draws) + 1);
                 Choice { context: c, arm, propensity, from_table: false }
             }
-            Strategy::Lucb => {
-                let arm = self.evidence(c).lucb(&self.rule).map_or(self.zero_arm, |a| a as u16);
-                Choice { context: c, arm, propensity: 1.0, from_table: false }
+            Strategy::Lucb { uniform } => {
+                let target = self.evidence(c).lucb(&self.rule).map_or(self.zero_arm, |a| a as u16);
+                let u = uniform.clamp(0.0, 1.0);
+                if u == 0.0 {
+                    return Choice { context: c, arm: target, propensity: 1.0, from_table: false };
+                }
+                let nf = (0..self.arms).filter(|&a| self.feasible(c, a)).count().max(1) as u32;
+                let arm = if self.rng.f64() < u {
+                    let k = self.rng.below(nf) as usize;
+                    (0..self.arms).filter(|&a| self.feasible(c, a)).nth(k).unwrap_or(target)
+                } else {
+                    target
+                };
+                let share = u / f64::from(nf);
+                let propensity = if arm == target { 1.0 - u + share } else { share };
+                Choice { context: c, arm, propensity, from_table: false }
             }
         }
     }

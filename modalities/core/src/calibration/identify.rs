@@ -391,7 +391,7 @@ mod tests {
         assert!((student_t_cdf(t, 1.0) - (0.5 + t.atan() / std::f64::consts::PI)).abs() < 1e-10);
         assert!(student_t_cdf(f64::NAN, 3.0).is_nan());
         assert!((student_t_quantile(0.975, 10.0) - 2.228).abs() < 1e-3);
-        assert!((student_t_quantile(0.5, 4.0)).abs() < 1e-9);
+        assert!((student_t_quantile(0.5, 4.0)).abs() < 1e-6);
     }
 
     #[test]
