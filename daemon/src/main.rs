@@ -139,8 +139,9 @@ struct ImuArgs {
     /// Folder with the recordings (default: the shipped data/imu).
     #[arg(long)]
     data: Option<PathBuf>,
-    /// L2 learning passes over each recording before its infer pass.
-    #[arg(long, default_value_t = 5)]
+    /// L2 learning passes over each recording before its infer pass (500: every context the
+    /// shipped recordings visit consolidates under the default rule).
+    #[arg(long, default_value_t = 500)]
     passes: u32,
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -154,8 +155,9 @@ struct CochleaArgs {
     /// Keyword models (stems in models/kws), comma-separated.
     #[arg(long, default_value = "tflite_micro_speech,keyword_spotting_mobilenetv2", value_delimiter = ',')]
     models: Vec<String>,
-    /// L2 training sessions (4 utterances each).
-    #[arg(long, default_value_t = 750)]
+    /// L2 training sessions (4 utterances each; 7500 = 30 000 utterances, what the default rule
+    /// needs to consolidate most contexts).
+    #[arg(long, default_value_t = 7500)]
     train_sessions: usize,
     /// Test sessions per strategy (4 utterances each).
     #[arg(long, default_value_t = 60)]
@@ -175,8 +177,9 @@ struct LapsArgs {
     /// Laps per scene and configuration.
     #[arg(long, default_value_t = 50)]
     laps: u64,
-    /// L2 training laps (§5.2).
-    #[arg(long, default_value_t = 270)]
+    /// L2 training laps (§5.2 uses 270; under the default (ε, δ) rule the training context
+    /// consolidates after 430).
+    #[arg(long, default_value_t = 500)]
     train_laps: u64,
     /// Scene L2 trains on (default: the first of the set).
     #[arg(long)]

@@ -160,6 +160,8 @@ fn bench_laps_quick_writes_the_tables_and_records_every_lap() {
     }
     let md = std::fs::read_to_string(d.join("table.md")).unwrap();
     assert!(md.contains("| ATI | L1/L2-L3-L4 |") && md.contains("Escalation utility"), "{md}");
+    // L1/L2 against each strategy, paired lap by lap, and when the trained context consolidated.
+    assert!(md.contains("Paired differences") && md.contains("| L3 | ") && md.contains("consolidated after lap"), "{md}");
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("results.json")).unwrap()).unwrap();
     assert_eq!(json["configs"].as_array().unwrap().len(), 12);
     assert_eq!(json["training"].as_array().unwrap().len(), 12);
@@ -194,7 +196,13 @@ fn bench_imu_replays_the_recordings_and_writes_the_tables() {
         assert!(tilt.is_finite() && tilt < 30.0, "{row}");
     }
     let md = std::fs::read_to_string(dir.path().join("out/table.md")).unwrap();
-    assert!(md.contains("What L2 chose per motion context"));
+    assert!(md.contains("What L2 chose per motion context") && md.contains("ρ(reward, tilt RMS)"), "{md}");
+    // ρ is reported for every recording with a reference (x-IMU and NGIMU, 6 and 9 axes).
+    assert_eq!(
+        md.lines().filter(|l| (l.starts_with("| xio") || l.starts_with("| ngimu")) && l.contains(" β ") && l.matches('|').count() == 8).count(),
+        4,
+        "{md}"
+    );
 }
 
 #[test]
@@ -216,6 +224,8 @@ fn bench_cochlea_quick_synthesises_mixes_and_writes_the_tables() {
     }
     let md = std::fs::read_to_string(dir.path().join("out/table.md")).unwrap();
     assert!(md.contains("## tflite_micro_speech") && md.contains("## keyword_spotting_mobilenetv2") && md.contains("L2's table"));
+    assert_eq!(md.matches("| L1 | ").count(), 4, "L1's row and its paired row per model:\n{md}");
+    assert!(md.contains("Paired differences") && md.contains("consolidated after"), "{md}");
     let png = std::fs::read(dir.path().join("out/accuracy.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/results.json")).unwrap()).unwrap();

@@ -152,7 +152,7 @@ pub fn write_matrix(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String,
 
 /// Per trained context: its laps, when the rule first held and what it chose.
 fn training_summary(run: &LapsRun) -> String {
-    let mut md = String::from("\n| context | laps | consolidated after lap | table arm | its mean reward (pulls) |\n|---:|---:|---:|---:|---:|\n");
+    let mut md = String::from("\n| context | laps | consolidated after lap | table arm | its mean reward |\n|---:|---:|---:|---:|---:|\n");
     let mut contexts: Vec<u16> = run.training.iter().map(|p| p.context).collect();
     contexts.sort_unstable();
     contexts.dedup();
