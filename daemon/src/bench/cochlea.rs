@@ -104,6 +104,8 @@ pub struct ModelRun {
     pub train_accuracy: f64,
     pub consolidated: usize,
     pub contexts: usize,
+    /// How well the training reward separates utterances spotted right from wrong (AUC).
+    pub reward_auc: Option<f64>,
     pub table: Vec<TableRow>,
     pub rows: Vec<Summary>,
     /// L1/L2 minus another strategy on the same test utterances: (against, accuracy in
@@ -182,6 +184,7 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
         train_accuracy: 0.0,
         consolidated: 0,
         contexts: 0,
+        reward_auc: None,
         table: Vec::new(),
         rows: Vec::new(),
         paired: Vec::new(),
@@ -206,6 +209,8 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
                 }
             }
             bar.finish_and_clear();
+            let scored: Vec<(f64, bool)> = (0..res.len()).map(|i| (res[i].reward(), res[i].correct(class_of(&corpus.clips[train[i].clip].word)))).collect();
+            out.reward_auc = super::paired::auc(&scored);
             out.train_accuracy = pct((0..res.len()).filter(|&i| res[i].correct(class_of(&corpus.clips[train[i].clip].word))).count(), res.len());
             out.consolidated = c.control.l2.bandit.consolidate(Timestamp::ZERO);
             out.contexts = usize::from(c.control.l2.bandit.contexts());
@@ -331,6 +336,11 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
                 r.with_bang, r.mean_confidence, r.snr_gain_db, r.clipped_samples, r.clipped_episodes, r.mean_gain_db, r.mean_ns
             );
         }
+        let _ = writeln!(
+            md,
+            "\nThe reward (keyword confidence + 0.02 × SNR gained) separates the training utterances spotted right from those spotted wrong with AUC {}.",
+            m.reward_auc.map_or("-".to_string(), |a| format!("{a:.3}"))
+        );
         md.push_str("\nPaired differences, L1/L2 minus each strategy on the same test utterances (95 % CI):\n\n| against | accuracy (pp) | SNR gain (dB) |\n|---|---:|---:|\n");
         for (against, acc, snr) in &m.paired {
             let cell = |p: &Option<Paired>, d| p.map_or("-".to_string(), |p| p.text(d));

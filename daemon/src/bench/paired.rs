@@ -38,9 +38,43 @@ impl Paired {
     }
 }
 
+/// The probability that a random positive scores above a random negative (ties count half): how
+/// well `score` separates the two classes (0.5 = not at all). `None` without both classes.
+pub fn auc(scored: &[(f64, bool)]) -> Option<f64> {
+    let mut v: Vec<(f64, bool)> = scored.iter().copied().filter(|(s, _)| s.is_finite()).collect();
+    v.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let pos = v.iter().filter(|(_, p)| *p).count() as f64;
+    let neg = v.len() as f64 - pos;
+    if pos == 0.0 || neg == 0.0 {
+        return None;
+    }
+    // Mann–Whitney U from average ranks.
+    let mut rank_sum = 0.0;
+    let mut i = 0;
+    while i < v.len() {
+        let mut j = i;
+        while j + 1 < v.len() && v[j + 1].0 == v[i].0 {
+            j += 1;
+        }
+        let r = (i + j) as f64 / 2.0 + 1.0;
+        rank_sum += r * v[i..=j].iter().filter(|(_, p)| *p).count() as f64;
+        i = j + 1;
+    }
+    Some((rank_sum - pos * (pos + 1.0) / 2.0) / (pos * neg))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn auc_counts_ordered_pairs() {
+        assert_eq!(auc(&[(0.1, false), (0.2, false), (0.8, true), (0.9, true)]), Some(1.0));
+        assert_eq!(auc(&[(0.5, false), (0.5, true)]), Some(0.5));
+        // One of the six (positive, negative) pairs is out of order.
+        assert_eq!(auc(&[(0.1, false), (0.3, true), (0.2, false), (0.9, true), (0.4, false)]).map(|a| (a * 6.0).round()), Some(5.0));
+        assert_eq!(auc(&[(0.1, true)]), None);
+    }
 
     #[test]
     fn the_interval_is_the_t_interval_of_the_differences() {

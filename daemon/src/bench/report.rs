@@ -122,6 +122,7 @@ pub fn write_matrix(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String,
     );
     md.push_str(&training_summary(run));
     md.push_str(&paired_table(run, rule));
+    md.push_str(&reward_terms(run, rule));
     write(&out.join("table.md"), &md)?;
 
     let mut csv = format!("sensing,inference,{},total,l4_call_rate\n", names.join(","));
@@ -218,6 +219,33 @@ pub fn cumulative_regret(pts: &[super::laps::TrainPoint]) -> Vec<(f64, f64)> {
             (p.lap as f64, total)
         })
         .collect()
+}
+
+/// How the lap reward's two terms track what the reward stands for — the lap being right on the
+/// L3 path — over the held-out laps of every strategy: the AUC of L3's peak confidence and of the
+/// raw Laplacian variance of that frame, in the dark and in the bright.
+fn reward_terms(run: &LapsRun, rule: &LapRule) -> String {
+    use super::paired::auc;
+    use ati_camera::track::Light;
+    let mut md = String::from(
+        "\nThe reward's terms against lap correctness (L3 path, held-out laps of all strategies; AUC, 0.5 = no information):\n\n| light | laps | peak L3 confidence | Laplacian variance of that frame | its mean |\n|---|---:|---:|---:|---:|\n",
+    );
+    for light in [Light::Dark, Light::Bright] {
+        let laps: Vec<(f64, f64, bool)> = run
+            .laps
+            .iter()
+            .filter(|(ph, l)| ph == "eval" && l.light == light)
+            .filter_map(|(_, l)| {
+                l.best.map(|(_, p, var)| (f64::from(p.confidence), var, run.rig.outcome(&run.scenes[l.scene], l, Inference::L3, rule).correct))
+            })
+            .collect();
+        let conf = auc(&laps.iter().map(|x| (x.0, x.2)).collect::<Vec<_>>());
+        let var = auc(&laps.iter().map(|x| (x.1, x.2)).collect::<Vec<_>>());
+        let mean_var = laps.iter().map(|x| x.1).sum::<f64>() / laps.len().max(1) as f64;
+        let f = |a: Option<f64>| a.map_or("-".to_string(), |a| format!("{a:.3}"));
+        let _ = writeln!(md, "| {light:?} | {} | {} | {} | {mean_var:.0} |", laps.len(), f(conf), f(var));
+    }
+    md
 }
 
 /// Fig. 5: exposure, ISO and confidence (per lap and rolling mean) over the training laps, and the
