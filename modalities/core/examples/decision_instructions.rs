@@ -7,7 +7,8 @@
 //! valgrind --tool=callgrind --callgrind-out-file=/dev/null target/release/examples/decision_instructions 100000
 //! ```
 //!
-//! (instructions of the second − the first) / 100000 = instructions per decision.
+//! (instructions of the second − the first) / 100000 = instructions per decision. A second argument
+//! `lucb` runs the default strategy (LUCB, 5 % uniform) instead of ε-greedy.
 
 use std::hint::black_box;
 
@@ -24,10 +25,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let f = f64::from(i) / 64.0;
         readings.push(env.readings_named(&[("lux", 2.0 + 400.0 * f * f), ("acc", 6.0 * f), ("gyro", 2.5 * (1.0 - f))])?);
     }
-    let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::EPSILON_GREEDY, 1)?;
+    let strategy = if std::env::args().nth(2).as_deref() == Some("lucb") { Strategy::default() } else { Strategy::EPSILON_GREEDY };
+    let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, strategy, 1)?;
+    // 20 rewards per arm, means a/9 with a small spread: LUCB's tests run on real statistics.
     for c in 0..25 {
         for a in 0..9 {
-            l2.bandit.update(c, a, f64::from(a) / 9.0)?;
+            for k in 0..20u32 {
+                l2.bandit.update(c, a, f64::from(a) / 9.0 + 0.01 * f64::from(k % 5))?;
+            }
         }
     }
     l2.bandit.set_mode(Mode::Learn);

@@ -301,3 +301,27 @@ fn diverted_arms_are_skipped_and_do_not_block_consolidation() {
     assert!(b.update_realised(0, 0, 1, f64::NAN).is_err());
     assert_eq!(b.diverted(0), &[0, 0, 1]);
 }
+
+/// LUCB keeps its next arm between decisions; every update of the context recomputes it.
+#[test]
+fn lucb_follows_every_update() {
+    let mut b = Bandit::new(2, 3, 1, Strategy::Lucb { uniform: 0.0 }, 1);
+    // Every arm short of the rule's pulls: the least pulled (the lowest index on ties) first.
+    assert_eq!(b.select(0).arm, 0);
+    assert_eq!(b.select(0).arm, 0, "no update, same arm");
+    b.update(0, 0, 0.5).unwrap();
+    assert_eq!(b.select(0).arm, 1);
+    b.update(0, 1, 0.5).unwrap();
+    assert_eq!(b.select(0).arm, 2);
+    // The other context is untouched.
+    assert_eq!(b.select(1).arm, 0);
+    let ch = b.select(0);
+    assert_eq!((ch.propensity, ch.from_table), (1.0, false));
+    // With a uniform floor the propensity is that of the mixture.
+    let mut u = Bandit::new(1, 4, 0, Strategy::Lucb { uniform: 0.2 }, 1);
+    for _ in 0..50 {
+        let ch = u.select(0);
+        let p = if ch.arm == 0 { 0.8 + 0.05 } else { 0.05 };
+        assert!((ch.propensity - p).abs() < 1e-12, "{ch:?}");
+    }
+}

@@ -112,6 +112,9 @@ pub struct Bandit {
     greedy: Vec<u16>,
     /// ε-greedy's current exploration rate per context (unused by other strategies).
     epsilon: Vec<f64>,
+    /// LUCB's next arm per context, computed on the first select after the context's statistics
+    /// (or the rule) changed: its tests are not repeated on every decision.
+    lucb_next: Vec<Option<u16>>,
     table: LookupTable,
     rng: Rng,
 }
@@ -143,6 +146,7 @@ impl Bandit {
             totals: vec![0; usize::from(contexts)],
             greedy: vec![zero_arm.min(arms - 1); usize::from(contexts)],
             epsilon: vec![epsilon_after(&strategy, 0); usize::from(contexts)],
+            lucb_next: vec![None; usize::from(contexts)],
             table: LookupTable::empty(contexts, arms),
             rng: Rng::seed(seed),
         }
@@ -169,6 +173,7 @@ impl Bandit {
     }
     pub fn set_rule(&mut self, rule: Consolidation) {
         self.rule = rule;
+        self.lucb_next.iter_mut().for_each(|n| *n = None);
     }
     pub fn table(&self) -> &LookupTable {
         &self.table
@@ -187,6 +192,7 @@ impl Bandit {
         self.greedy.iter_mut().for_each(|g| *g = z);
         let e0 = epsilon_after(&self.strategy, 0);
         self.epsilon.iter_mut().for_each(|e| *e = e0);
+        self.lucb_next.iter_mut().for_each(|n| *n = None);
         self.table = LookupTable::empty(self.contexts, self.arms);
     }
     /// The statistics of context `c`, one per arm.
@@ -229,6 +235,7 @@ impl Bandit {
         self.totals[usize::from(c)] = total;
         self.greedy[usize::from(c)] = best;
         self.epsilon[usize::from(c)] = epsilon_after(&self.strategy, total);
+        self.lucb_next[usize::from(c)] = None;
     }
 
     fn index(&self, c: u16, arm: u16) -> Result<usize, UpdateError> {
@@ -310,7 +317,14 @@ impl Bandit {
                 Choice { context: c, arm, propensity, from_table: false }
             }
             Strategy::Lucb { uniform } => {
-                let target = self.evidence(c).lucb(&self.rule).map_or(self.zero_arm, |a| a as u16);
+                let target = match self.lucb_next[usize::from(c)] {
+                    Some(a) => a,
+                    None => {
+                        let a = self.evidence(c).lucb(&self.rule).map_or(self.zero_arm, |a| a as u16);
+                        self.lucb_next[usize::from(c)] = Some(a);
+                        a
+                    }
+                };
                 let u = uniform.clamp(0.0, 1.0);
                 if u == 0.0 {
                     return Choice { context: c, arm: target, propensity: 1.0, from_table: false };
