@@ -1,6 +1,15 @@
 //! The camera's quality vector: variance of the Laplacian of the 2×-downsampled grayscale frame
-//! (raw, on the 8-bit scale, and normalised to [0, 1]), saturation and dark ratios, mean luminance,
-//! and the illuminance estimated from the frame and its exposure.
+//! (raw, on the 8-bit scale), the sharpness (that variance less the part sensor noise alone
+//! explains, normalised to [0, 1]), saturation and dark ratios, mean luminance, and the
+//! illuminance estimated from the frame and its exposure.
+//!
+//! Noise inflates the Laplacian's variance: for white noise of variance σ² the 4-neighbour
+//! Laplacian's variance is 20σ² (the kernel's squared weights sum to 20). σ is estimated from the
+//! same grid with Immerkær's mask (Immerkær 1996, "Fast noise variance estimation"), which cancels
+//! smooth structure: σ = √(π/2) · Σ|I ∗ N| / (6 (W − 2)(H − 2)), N = [1 −2 1; −2 4 −2; 1 −2 1].
+//! Sharpness uses max(0, var − 20σ²), so a dark, high-gain frame does not look sharp for its
+//! noise. (Edges also answer N, so σ errs high on busy frames and sharpness errs low: the
+//! correction never rewards noise, at the price of under-rating texture.)
 //!
 //! Everything is computed from exact integer sums: BT.601 luma ×1024 summed over 2×2 blocks, the
 //! Laplacian of that grid, a fixed-point sRGB → linear table looked up with the grid's top 8 bits,
@@ -49,14 +58,35 @@ static LINEAR_FIXED: std::sync::LazyLock<[u32; 256]> = std::sync::LazyLock::new(
 /// Computes the QV of `frame`, taken with `capture`, reusing `scratch`.
 pub fn quality(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut QvScratch) -> QualityVector {
     let sums = sums(frame, scratch, simd_available());
-    finish(&sums, frame, capture, model)
+    finish(&sums, noise_sd(scratch, frame), frame, capture, model)
 }
 
 /// The QV without SIMD (what [`quality`] runs where AVX2 is missing); for tests and benches.
 #[doc(hidden)]
 pub fn quality_portable(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut QvScratch) -> QualityVector {
     let sums = sums(frame, scratch, false);
-    finish(&sums, frame, capture, model)
+    finish(&sums, noise_sd(scratch, frame), frame, capture, model)
+}
+
+/// Immerkær's noise estimate on the luma grid, on the 8-bit scale (exact integer sum, so both
+/// paths agree).
+fn noise_sd(scratch: &QvScratch, frame: &Frame) -> f64 {
+    let (dw, dh) = (frame.width / 2, frame.height / 2);
+    let g = &scratch.luma;
+    if dw < 3 || dh < 3 || g.len() < dw * dh {
+        return 0.0;
+    }
+    let mut sum: u64 = 0;
+    for y in 1..dh - 1 {
+        let (u, r, d) = (&g[(y - 1) * dw..y * dw], &g[y * dw..(y + 1) * dw], &g[(y + 1) * dw..(y + 2) * dw]);
+        for x in 1..dw - 1 {
+            let v = |row: &[u32], i: usize| i64::from(row[i]);
+            let n = v(u, x - 1) - 2 * v(u, x) + v(u, x + 1) - 2 * (v(r, x - 1) - 2 * v(r, x) + v(r, x + 1)) + v(d, x - 1) - 2 * v(d, x) + v(d, x + 1);
+            sum += n.unsigned_abs();
+        }
+    }
+    let cells = ((dw - 2) * (dh - 2)) as f64;
+    (std::f64::consts::FRAC_PI_2).sqrt() * sum as f64 / (6.0 * cells) / 4096.0
 }
 
 fn simd_available() -> bool {
@@ -92,7 +122,7 @@ fn sums(frame: &Frame, scratch: &mut QvScratch, simd: bool) -> Sums {
     s
 }
 
-fn finish(s: &Sums, frame: &Frame, capture: Capture, model: &SensorModel) -> QualityVector {
+fn finish(s: &Sums, noise_sd: f64, frame: &Frame, capture: Capture, model: &SensorModel) -> QualityVector {
     let (dw, dh) = (frame.width / 2, frame.height / 2);
     let n_full = (4 * dw * dh).max(1) as f64;
     let mean_lin = s.linear as f64 / LINEAR_ONE / (dw * dh).max(1) as f64;
@@ -106,7 +136,7 @@ fn finish(s: &Sums, frame: &Frame, capture: Capture, model: &SensorModel) -> Qua
     };
     QualityVector::new()
         .with(Metric::LaplacianVar, var)
-        .with(Metric::Sharpness, normalised_sharpness(var))
+        .with(Metric::Sharpness, normalised_sharpness((var - 20.0 * noise_sd * noise_sd).max(0.0)))
         .with(Metric::SaturationRatio, s.saturated as f64 / n_full)
         .with(Metric::DarkRatio, s.dark as f64 / n_full)
         .with(Metric::MeanLuminance, mean_lin)

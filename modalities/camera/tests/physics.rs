@@ -146,3 +146,36 @@ fn laplacian_variance_drops_with_blur() {
     let (sharp, blurred) = (var(0.0), var(600.0));
     assert!(sharp > 10.0 * blurred, "sharp {sharp} vs blurred {blurred}");
 }
+
+/// The QV's sharpness is the Laplacian variance less the part sensor noise explains: a flat wall
+/// shot in dim light at high gain has a large raw variance (noise) and no sharpness, while a
+/// real edge keeps its sharpness.
+#[test]
+fn sensor_noise_does_not_make_a_frame_sharp() {
+    let m = SensorModel::PHONE;
+    let exposure_s = 1.0 / 60.0;
+    let mut scratch = ati_camera::quality::QvScratch::default();
+    let shoot = |image: LinearImage, lux: f64, iso: f64, scratch: &mut ati_camera::quality::QvScratch| {
+        let f = m.render(vec![Layer { image, alpha: None, motion_px_s: (0.0, 0.0) }], lux, Capture { exposure_s, iso }, 3);
+        let qv = quality(&f, Capture { exposure_s, iso }, &m, scratch);
+        (qv.get(Metric::LaplacianVar).unwrap(), qv.get(Metric::Sharpness).unwrap(), qv.get(Metric::MeanLuminance).unwrap())
+    };
+    // The same output level twice: bright light at ISO 100, 1/32 of the light at ISO 3200.
+    let (bright_var, bright_sharp, bright_mean) = shoot(flat(0.3), 400.0, 100.0, &mut scratch);
+    let (dark_var, dark_sharp, dark_mean) = shoot(flat(0.3), 12.5, 3200.0, &mut scratch);
+    eprintln!(
+        "flat: bright var {bright_var:.1} sharp {bright_sharp:.3} mean {bright_mean:.3}; dark var {dark_var:.1} sharp {dark_sharp:.3} mean {dark_mean:.3}"
+    );
+    assert!((dark_mean / bright_mean - 1.0).abs() < 0.1, "same exposure level: {bright_mean} vs {dark_mean}");
+    assert!(
+        dark_var > 4.0 * bright_var && ati_camera::quality::normalised_sharpness(dark_var) > 0.3,
+        "noise raises the raw variance: {bright_var} → {dark_var}"
+    );
+    assert!(dark_sharp < 0.1, "a flat wall is not sharp however noisy: {dark_sharp}");
+    // A step edge keeps most of its sharpness, in either light.
+    let (edge_var, edge_sharp, _) = shoot(edge(), 400.0, 100.0, &mut scratch);
+    let (_, edge_dark_sharp, _) = shoot(edge(), 12.5, 3200.0, &mut scratch);
+    eprintln!("edge: bright var {edge_var:.1} sharp {edge_sharp:.3}; dark sharp {edge_dark_sharp:.3}");
+    assert!(edge_sharp > 0.3, "the edge lost its sharpness: {edge_sharp}");
+    assert!(edge_dark_sharp <= edge_sharp + 0.05, "noise made the edge sharper: {edge_sharp} → {edge_dark_sharp}");
+}

@@ -28,7 +28,7 @@ macro_rules! metrics {
 
 metrics! {
     LaplacianVar = 0, "laplacian_var", "1", "variance of the Laplacian of the downsampled grayscale frame (8-bit scale)";
-    Sharpness = 1, "sharpness", "1", "Laplacian variance normalised to [0, 1]";
+    Sharpness = 1, "sharpness", "1", "Laplacian variance less its sensor-noise part, normalised to [0, 1]";
     SaturationRatio = 2, "saturation_ratio", "ratio", "fraction of pixels at the top code";
     MeanLuminance = 3, "mean_luminance", "ratio", "mean luma in [0, 1]";
     EstimatedLux = 4, "estimated_lux", "lux", "illuminance estimated from the frame and its exposure";

@@ -185,6 +185,8 @@ impl<F: Fn(usize) -> bool> Evidence<'_, F> {
                 }
                 true
             }
+            // Its radii hold at every count already (δ is split over arms and counts inside
+            // `eb_radius`), so `level` does not apply.
             Bound::EmpiricalBernstein { range } => {
                 let k = self.stats.len();
                 let lcb = sa.mean() - eb_radius(&sa, k, rule.delta, range);
