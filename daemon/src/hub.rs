@@ -73,6 +73,8 @@ pub struct Counters {
     pub detections: AtomicU64,
     /// Ticks skipped because the loop fell behind the modality's period.
     pub skipped_ticks: AtomicU64,
+    /// Input the backend dropped (cumulative, as the backend reports it).
+    pub input_dropped: AtomicU64,
     pub backend_errors: AtomicU64,
 }
 
@@ -184,7 +186,7 @@ pub struct Hub {
     /// The router's configured inputs (§3.4).
     pub router: RouterConfig,
     /// Where escalations go, if anywhere.
-    pub l4: Option<Arc<ati_l4::client::L4>>,
+    pub l4: Option<Arc<dyn ati_l4::Escalator>>,
 }
 
 impl Hub {

@@ -75,19 +75,20 @@ pub enum ServeError {
     L4 { target: String, reason: String },
 }
 
-/// The L4 that `[escalation] l4` names: the higher-capacity classifier in-process ("local"), an
-/// OIP v2 server, or none.
-fn l4_target(cfg: &Config) -> Result<Option<Arc<ati_l4::client::L4>>, ServeError> {
-    use ati_l4::client::{BreakerConfig, L4, L4Client};
+/// The L4 that `[escalation] l4` names: the higher-capacity classifier in-process ("local"), a
+/// vision-language model ("openai+URL"), an OIP v2 server (URL), or none. Remote L4s back off on
+/// the loop's clock.
+fn l4_target(cfg: &Config, clock: &Arc<dyn Clock>) -> Result<Option<Arc<dyn ati_l4::Escalator>>, ServeError> {
+    use ati_l4::client::{BreakerConfig, L4Client};
     let e = &cfg.escalation;
     let err = |reason: String| ServeError::L4 { target: e.l4.clone(), reason };
-    match e.l4.as_str() {
-        "" => Ok(None),
+    let l4: Arc<dyn ati_l4::Escalator> = match e.l4.as_str() {
+        "" => return Ok(None),
         "local" => {
             let dir = resolve_asset(&cfg.base, &e.local_model);
-            let m = ati_l4::server::ImagenetL4::load(&dir, 1).map_err(|x| err(x.to_string()))?;
+            let m = ati_l4_models::ImagenetL4::load(&dir, 1).map_err(|x| err(x.to_string()))?;
             info!(model = %dir.display(), "L4: local imagenet-l4 (test-time augmentation)");
-            Ok(Some(Arc::new(L4::local(Arc::new(m)).map_err(|x| err(x.to_string()))?)))
+            Arc::new(ati_l4::local::LocalL4::new(Arc::new(m)).map_err(|x| err(x.to_string()))?)
         }
         url if url.starts_with("openai+") => {
             let base = &url["openai+".len()..];
@@ -96,14 +97,15 @@ fn l4_target(cfg: &Config) -> Result<Option<Arc<ati_l4::client::L4>>, ServeError
             let key = std::env::var("ATI_VLM_API_KEY").ok().filter(|k| !k.is_empty());
             let c = ati_l4::vlm::VlmClient::new(base, &e.model, key, labels, BreakerConfig::default()).map_err(|x| err(x.to_string()))?;
             info!(url = base, model = %e.model, "L4: vision-language model (OpenAI-compatible chat completions)");
-            Ok(Some(Arc::new(L4::Vlm(c))))
+            Arc::new(c.with_clock(clock.clone()))
         }
         url => {
             let c = L4Client::new(url, &e.model, BreakerConfig::default()).map_err(|x| err(x.to_string()))?;
             info!(url, model = %e.model, "L4: Open Inference Protocol v2");
-            Ok(Some(Arc::new(L4::Remote(c))))
+            Arc::new(c.with_clock(clock.clone()))
         }
-    }
+    };
+    Ok(Some(l4))
 }
 
 fn parse_addr(what: &'static str, a: &str) -> Result<Option<SocketAddr>, ServeError> {
@@ -166,7 +168,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     };
     let (log_tx, log_rx) = mpsc::channel::<LogRow>(65_536);
     let mut hub = Hub::new(modalities, store.clone(), clock, run, log_tx, bus, cfg);
-    hub.l4 = l4_target(cfg)?;
+    hub.l4 = l4_target(cfg, &hub.clock)?;
     let hub = Arc::new(hub);
     let (finish_tx, finish_rx) = tokio::sync::oneshot::channel();
     let writer = tokio::spawn(write_decisions(hub.clone(), log_rx, finish_rx));
@@ -463,6 +465,11 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
         // Back-pressure rather than loss: one row per episode never fills the queue in practice.
         let _ = hub.log.blocking_send(LogRow { modality: index, row });
     }
+    let before = c.input_dropped.swap(t.dropped, Ordering::Relaxed);
+    // Said on the first loss, then once per 100 frames lost.
+    if t.dropped > before && (before == 0 || before / 100 != t.dropped / 100) {
+        warn!(modality = %m.name, dropped = t.dropped, "input dropped: the loop fell behind its source (atid_input_dropped_total)");
+    }
     if let Some(e) = &t.error {
         c.backend_errors.fetch_add(1, Ordering::Relaxed);
         if c.backend_errors.load(Ordering::Relaxed) % 300 == 1 {
@@ -540,7 +547,7 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
 fn escalate(
     hub: &Arc<Hub>,
     m: &Arc<Modality>,
-    l4: &Arc<ati_l4::client::L4>,
+    l4: &Arc<dyn ati_l4::Escalator>,
     payload: ati_core::escalation::Payload,
     now: Timestamp,
     scene: u64,
@@ -568,7 +575,7 @@ fn escalate(
     c.l4_sent.fetch_add(1, Ordering::Relaxed);
     rt.spawn(async move {
         let scene_now = || m.scene.load(Ordering::Relaxed);
-        let r = ati_l4::escalate::escalate(&l4, hub.clock.as_ref(), &req, rtt, inference, scene_now).await;
+        let r = ati_l4::escalate::escalate(l4.as_ref(), hub.clock.as_ref(), &req, rtt, inference, scene_now).await;
         let c = &m.counters;
         match r {
             Ok(a) => {

@@ -4,16 +4,12 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use ati_camera::classifier::{Classifier, ModelError, classify_tta_batch};
-use ati_camera::photo::Frame;
 use ati_core::rng::Rng;
 use ati_proto::inference as pb;
 use ati_proto::inference::grpc_inference_service_server::GrpcInferenceService;
 use pb::model_infer_response::InferOutputTensor;
 use pb::model_metadata_response::TensorMetadata;
 use tonic::{Request, Response, Status};
-
-use crate::tensor::{encode_bytes, f32_raw, i64_raw};
 
 /// One hosted model.
 pub trait Model: Send + Sync + 'static {
@@ -203,109 +199,12 @@ pub async fn serve_on_loopback(svc: Service) -> std::io::Result<std::net::Socket
     Ok(addr)
 }
 
-/// The higher-capacity image classifier (§4.4's L4 stand-in): EfficientNet-Lite0 over 6
-/// test-time-augmented views of the full frame. One ONNX session, shared; requests take turns.
-pub struct ImagenetL4 {
-    clf: Mutex<Classifier>,
-    labels: Vec<String>,
-}
-
-impl ImagenetL4 {
-    pub const NAME: &'static str = "imagenet-l4";
-
-    pub fn load(dir: &std::path::Path, threads: usize) -> Result<Self, ModelError> {
-        let clf = Classifier::load(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), threads)?;
-        let labels = clf.labels().to_vec();
-        Ok(Self { clf: Mutex::new(clf), labels })
-    }
-}
-
-fn tm(name: &str, datatype: &str, shape: &[i64]) -> TensorMetadata {
+/// Metadata of one tensor (for a model's `metadata()`).
+pub fn tensor_metadata(name: &str, datatype: &str, shape: &[i64]) -> TensorMetadata {
     TensorMetadata { name: name.into(), datatype: datatype.into(), shape: shape.to_vec() }
 }
 
-fn out(name: &str, datatype: &str, shape: &[i64]) -> InferOutputTensor {
+/// An output tensor's header (its contents go in `raw_output_contents`, in the same order).
+pub fn output(name: &str, datatype: &str, shape: &[i64]) -> InferOutputTensor {
     InferOutputTensor { name: name.into(), datatype: datatype.into(), shape: shape.to_vec(), ..Default::default() }
-}
-
-/// The frames of one `imagenet-l4` request (UINT8 `[N,H,W,3]` input `image`).
-fn frames_of(r: &pb::ModelInferRequest) -> Result<Vec<Frame>, Status> {
-    let (i, input) =
-        r.inputs.iter().enumerate().find(|(_, t)| t.name == "image").ok_or_else(|| Status::invalid_argument("input `image` (UINT8 [N,H,W,3]) is missing"))?;
-    if input.datatype != "UINT8" {
-        return Err(Status::invalid_argument(format!("input `image`: datatype {} (expected UINT8)", input.datatype)));
-    }
-    let [n, h, w, c] = <[i64; 4]>::try_from(input.shape.as_slice())
-        .map_err(|_| Status::invalid_argument(format!("input `image`: shape {:?} (expected [N,H,W,3])", input.shape)))?;
-    if c != 3 || n < 1 || h < 8 || w < 8 || h > 8192 || w > 8192 || n > 64 {
-        return Err(Status::invalid_argument(format!("input `image`: shape {:?} (expected [1..64, 8..8192, 8..8192, 3])", input.shape)));
-    }
-    let (n, h, w) = (n as usize, h as usize, w as usize);
-    let data: Vec<u8> = match (r.raw_input_contents.get(i), &input.contents) {
-        (Some(raw), _) => raw.clone(),
-        (None, Some(c)) => c.uint_contents.iter().map(|v| (*v).min(255) as u8).collect(),
-        _ => return Err(Status::invalid_argument("input `image` has no data")),
-    };
-    let per = h * w * 3;
-    if data.len() != n * per {
-        return Err(Status::invalid_argument(format!("input `image`: {} bytes, shape needs {}", data.len(), n * per)));
-    }
-    Ok(data.chunks_exact(per).map(|c| Frame { width: w, height: h, rgb: c.to_vec() }).collect())
-}
-
-impl Model for ImagenetL4 {
-    fn name(&self) -> &str {
-        Self::NAME
-    }
-
-    fn metadata(&self) -> pb::ModelMetadataResponse {
-        pb::ModelMetadataResponse {
-            name: Self::NAME.into(),
-            versions: vec!["1".into()],
-            platform: "onnxruntime_tta".into(),
-            inputs: vec![tm("image", "UINT8", &[-1, -1, -1, 3])],
-            outputs: vec![tm("label", "BYTES", &[-1]), tm("class_id", "INT64", &[-1]), tm("confidence", "FP32", &[-1])],
-        }
-    }
-
-    fn infer(&self, r: &pb::ModelInferRequest) -> Result<pb::ModelInferResponse, Status> {
-        self.infer_batch(std::slice::from_ref(r)).pop().unwrap_or_else(|| Err(Status::internal("no answer")))
-    }
-
-    /// Every valid request's frames go through the network in one call; an invalid request gets
-    /// its own error and does not spoil the others.
-    fn infer_batch(&self, rs: &[pb::ModelInferRequest]) -> Vec<Result<pb::ModelInferResponse, Status>> {
-        let parsed: Vec<Result<Vec<Frame>, Status>> = rs.iter().map(frames_of).collect();
-        let frames: Vec<Frame> = parsed.iter().filter_map(|p| p.as_ref().ok()).flatten().cloned().collect();
-        let mut clf = self.clf.lock().unwrap_or_else(|p| p.into_inner());
-        let mut scratch = Vec::new();
-        let preds = match classify_tta_batch(&mut clf, &frames, &mut scratch) {
-            Ok(p) => p,
-            Err(e) => return rs.iter().map(|_| Err(Status::internal(e.to_string()))).collect(),
-        };
-        drop(clf);
-        let mut preds = preds.into_iter();
-        rs.iter()
-            .zip(parsed)
-            .map(|(r, p)| {
-                let n = p?.len();
-                let (mut labels, mut ids, mut confs) = (Vec::new(), Vec::new(), Vec::new());
-                for p in preds.by_ref().take(n) {
-                    labels.push(self.labels.get(p.class).cloned().unwrap_or_default());
-                    ids.push(p.class as i64);
-                    confs.push(p.confidence);
-                }
-                let refs: Vec<&[u8]> = labels.iter().map(|s| s.as_bytes()).collect();
-                let shape = [n as i64];
-                Ok(pb::ModelInferResponse {
-                    model_name: Self::NAME.into(),
-                    model_version: "1".into(),
-                    id: r.id.clone(),
-                    outputs: vec![out("label", "BYTES", &shape), out("class_id", "INT64", &shape), out("confidence", "FP32", &shape)],
-                    raw_output_contents: vec![encode_bytes(&refs), i64_raw(&ids), f32_raw(&confs)],
-                    ..Default::default()
-                })
-            })
-            .collect()
-    }
 }

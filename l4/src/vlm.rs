@@ -12,7 +12,9 @@ use std::time::{Duration, Instant};
 use base64::Engine as _;
 use serde::Deserialize;
 
-use crate::client::{Answer, Breaker, BreakerConfig, ClientStats, L4Error};
+use crate::answer::{Answer, ClientStats, L4Error};
+use crate::breaker::{Breaker, BreakerConfig};
+use crate::escalator::{Asked, ImageL4};
 use crate::tensor::TensorError;
 
 /// The instruction sent with every image.
@@ -115,7 +117,7 @@ pub struct VlmClient {
     pub model: String,
     api_key: Option<String>,
     labels: Labels,
-    breaker: Mutex<Breaker>,
+    breaker: Breaker,
     stats: Mutex<ClientStats>,
 }
 
@@ -137,7 +139,7 @@ impl VlmClient {
             model: model.into(),
             api_key,
             labels,
-            breaker: Mutex::new(Breaker::new(breaker)),
+            breaker: Breaker::new(breaker),
             stats: Mutex::new(ClientStats::default()),
         })
     }
@@ -171,11 +173,17 @@ impl VlmClient {
         }))
     }
 
+    /// Puts the breaker on `clock` (the daemon's injected clock) instead of the wall clock.
+    pub fn with_clock(mut self, clock: std::sync::Arc<dyn ati_core::Clock>) -> Self {
+        self.breaker = Breaker::on(self.breaker.config(), clock);
+        self
+    }
+
     /// One classification within `deadline`.
     pub async fn classify(&self, width: usize, height: usize, rgb: Vec<u8>, deadline: Duration) -> Result<Answer, L4Error> {
         self.count(|s| s.calls += 1);
-        let now = Instant::now();
-        if let Err(e) = self.breaker.lock().unwrap_or_else(|p| p.into_inner()).check(now) {
+        let started = Instant::now();
+        if let Err(e) = self.breaker.check() {
             self.count(|s| s.short_circuited += 1);
             return Err(e);
         }
@@ -208,25 +216,23 @@ impl VlmClient {
             Ok(r) => r,
             Err(_) => Err(L4Error::Deadline(deadline.as_millis() as u64)),
         };
-        let mut b = self.breaker.lock().unwrap_or_else(|p| p.into_inner());
-        match &r {
-            Ok(_) => {
-                b.success();
-                self.count(|s| s.answers += 1);
-            }
-            Err(e) => {
-                match e {
-                    L4Error::Deadline(_) => self.count(|s| s.timeouts += 1),
-                    L4Error::Malformed(_) => self.count(|s| s.malformed += 1),
-                    L4Error::Refused(_) => self.count(|s| s.refused += 1),
-                    _ => self.count(|s| s.unavailable += 1),
-                }
-                if !matches!(e, L4Error::Refused(_)) {
-                    b.failure(Instant::now());
-                }
-            }
-        }
-        r.map(|a| Answer { latency: now.elapsed(), ..a })
+        self.breaker.record(&r);
+        self.count(|s| s.count(&r));
+        r.map(|a| Answer { latency: started.elapsed(), ..a })
+    }
+}
+
+impl ImageL4 for VlmClient {
+    fn describe(&self) -> String {
+        format!("vlm {} model {}", self.url, self.model)
+    }
+
+    fn classify_rgb(&self, width: usize, height: usize, rgb: Vec<u8>, deadline: Duration) -> Asked<'_> {
+        Box::pin(self.classify(width, height, rgb, deadline))
+    }
+
+    fn stats(&self) -> ClientStats {
+        VlmClient::stats(self)
     }
 }
 

@@ -1,17 +1,15 @@
 //! Cross-request batching in `ati-l4`'s service: concurrent ModelInfer calls run as one batch and
-//! each gets its own answer; batched classification equals one-by-one on real photos.
+//! each gets its own answer.
 
 #![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use ati_camera::photo::Frame;
 use ati_l4::client::{BreakerConfig, L4Client};
-use ati_l4::server::{Batching, ImagenetL4, Model, Profile, Service, serve_on_loopback};
+use ati_l4::server::{Batching, Model, Profile, Service, serve_on_loopback};
 use ati_l4::tensor::{encode_bytes, f32_raw};
 use ati_proto::inference as pb;
-use pb::model_infer_request::InferInputTensor;
 use pb::model_infer_response::InferOutputTensor;
 
 /// Answers each request with its image's first byte as the label; records batch sizes.
@@ -78,41 +76,4 @@ async fn without_a_delay_a_lone_request_does_not_wait() {
         assert_eq!(client.classify(8, 8, vec![k; 192], Duration::from_secs(10)).await.unwrap().label, format!("v{k}"));
     }
     assert_eq!(*echo.batches.lock().unwrap(), vec![1, 1, 1]);
-}
-
-fn request(f: &Frame) -> pb::ModelInferRequest {
-    pb::ModelInferRequest {
-        model_name: ImagenetL4::NAME.into(),
-        inputs: vec![InferInputTensor {
-            name: "image".into(),
-            datatype: "UINT8".into(),
-            shape: vec![1, f.height as i64, f.width as i64, 3],
-            ..Default::default()
-        }],
-        raw_input_contents: vec![f.rgb.clone()],
-        ..Default::default()
-    }
-}
-
-#[test]
-fn batched_imagenet_answers_equal_one_by_one_answers_on_real_photos() {
-    let root = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
-    let m = ImagenetL4::load(&root.join("models/efficientnet-lite0"), 1).unwrap();
-    let photos: Vec<Frame> = ["orange.jpg", "apple.jpg", "baboon.jpg"].iter().map(|p| Frame::load(&root.join("data/scenes").join(p)).unwrap()).collect();
-    let mut reqs: Vec<pb::ModelInferRequest> = photos.iter().map(request).collect();
-    // An invalid request in the batch gets its own error and spoils nothing.
-    let mut broken = request(&photos[0]);
-    broken.inputs[0].datatype = "FP32".into();
-    reqs.insert(1, broken);
-    let batched = m.infer_batch(&reqs);
-    assert_eq!(batched.len(), 4);
-    assert_eq!(batched[1].as_ref().unwrap_err().code(), tonic::Code::InvalidArgument);
-    for (i, r) in reqs.iter().enumerate().filter(|(i, _)| *i != 1) {
-        let alone = ati_l4::client::parse_answer(&m.infer(r).unwrap()).unwrap();
-        let together = ati_l4::client::parse_answer(batched[i].as_ref().unwrap()).unwrap();
-        assert_eq!(alone.label, together.label, "request {i}");
-        assert!((alone.confidence - together.confidence).abs() < 1e-4, "request {i}: {} vs {}", alone.confidence, together.confidence);
-    }
-    let first = ati_l4::client::parse_answer(batched[0].as_ref().unwrap()).unwrap();
-    assert_eq!(first.label, "orange");
 }

@@ -8,8 +8,10 @@ use std::time::Duration;
 
 use ati_core::escalation::{Budget, Dropped, EscalationRequest, Payload};
 use ati_core::{Clock, SimClock, SystemClock, Timestamp};
-use ati_l4::client::{BreakerConfig, L4, L4Client, L4Error};
+use ati_l4::Escalator;
+use ati_l4::client::{BreakerConfig, L4Client, L4Error};
 use ati_l4::escalate::{NoAdvice, escalate};
+use ati_l4::local::LocalL4;
 use ati_l4::server::{Model, Profile, Service};
 use ati_l4::tensor::{encode_bytes, f32_raw};
 use ati_proto::inference as pb;
@@ -67,7 +69,7 @@ const MS: Duration = Duration::from_millis(1);
 async fn a_fresh_answer_is_merged_and_a_late_one_is_discarded() {
     // In time: the advice carries the request's origin timestamp.
     let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile::default()).await;
-    let c = L4::Remote(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
+    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
     let clock = SystemClock::new();
     let req = request(&clock, 5_000, 5_000);
     let a = escalate(&c, &clock, &req, MS, MS, || 3).await.unwrap();
@@ -79,14 +81,14 @@ async fn a_fresh_answer_is_merged_and_a_late_one_is_discarded() {
     // Late in simulated time: L4 takes 500 ms of the world's time against a 100 ms TTL.
     let sim = SimClock::new(Timestamp(1_000_000_000));
     let url = serve(TestModel { confidence: 0.8, with_label: true, clock: Some((sim.clone(), Duration::from_millis(500))) }, Profile::default()).await;
-    let c = L4::Remote(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
+    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
     let req = request(&sim, 100, 5_000);
     let e = escalate(&c, &sim, &req, MS, MS, || 3).await.unwrap_err();
     assert!(matches!(e, NoAdvice::Dropped(Dropped::Late { age_ms: 500, ttl_ms: 100 })), "{e}");
 
     // Late in wall time: the call is cut at the TTL, so nothing can be merged after it.
     let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile { latency: Duration::from_millis(400), ..Profile::default() }).await;
-    let c = L4::Remote(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
+    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
     let e = escalate(&c, &clock, &request(&clock, 100, 5_000), MS, MS, || 3).await.unwrap_err();
     assert!(matches!(e, NoAdvice::L4(L4Error::Deadline(_))), "{e}");
     assert_eq!(c.stats().timeouts, 1);
@@ -95,7 +97,7 @@ async fn a_fresh_answer_is_merged_and_a_late_one_is_discarded() {
 #[tokio::test]
 async fn an_infeasible_deadline_means_no_escalation() {
     let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile::default()).await;
-    let c = L4::Remote(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
+    let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
     let clock = SystemClock::new();
     // A 2 s round trip cannot meet a 1 s deadline (the paper's L4 at 2.22 s vs a 3 s lap).
     let e = escalate(&c, &clock, &request(&clock, 5_000, 1_000), Duration::from_secs(2), Duration::from_millis(220), || 3).await.unwrap_err();
@@ -149,7 +151,7 @@ async fn malformed_answers_are_counted_and_never_merged() {
         TestModel { confidence: f32::NAN, with_label: true, clock: None },
     ] {
         let url = serve(model, Profile::default()).await;
-        let c = L4::Remote(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
+        let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
         let e = escalate(&c, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap_err();
         assert!(matches!(e, NoAdvice::L4(L4Error::Malformed(_))), "{e}");
         assert_eq!(c.stats().malformed, 1);
@@ -158,11 +160,11 @@ async fn malformed_answers_are_counted_and_never_merged() {
         assert!(matches!(e2, L4Error::Malformed(_)));
     }
     // The in-process path parses answers the same way.
-    let local = L4::local(Arc::new(TestModel { confidence: 7.5, with_label: true, clock: None })).unwrap();
+    let local = LocalL4::new(Arc::new(TestModel { confidence: 7.5, with_label: true, clock: None })).unwrap();
     let e = escalate(&local, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap_err();
     assert!(matches!(e, NoAdvice::L4(L4Error::Malformed(_))), "{e}");
     assert_eq!(local.stats().malformed, 1);
-    let ok = L4::local(Arc::new(TestModel { confidence: 0.9, with_label: true, clock: None })).unwrap();
+    let ok = LocalL4::new(Arc::new(TestModel { confidence: 0.9, with_label: true, clock: None })).unwrap();
     assert_eq!(escalate(&ok, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap().label, "orange");
     // Refusals (unknown model) are reported, not retried blindly.
     let url = serve(TestModel { confidence: 0.5, with_label: true, clock: None }, Profile::default()).await;
@@ -171,11 +173,32 @@ async fn malformed_answers_are_counted_and_never_merged() {
     assert!(matches!(&e, L4Error::Refused(m) if m.contains("no model `nope`")), "{e}");
 }
 
+/// Every kind of L4 sits behind one trait, and each says what it takes: an image-only L4 refuses
+/// audio before anything is sent, naming both.
+#[tokio::test]
+async fn an_image_l4_refuses_audio_before_sending_it() {
+    let clock = SystemClock::new();
+    let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile::default()).await;
+    let remote = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
+    let local = LocalL4::new(Arc::new(TestModel { confidence: 0.8, with_label: true, clock: None })).unwrap();
+    let mut audio = request(&clock, 5_000, 5_000);
+    audio.payload = Payload::Audio { sample_rate: 16_000, samples: vec![0; 1600] };
+    for l4 in [&remote as &dyn Escalator, &local] {
+        let e = escalate(l4, &clock, &audio, MS, MS, || 3).await.unwrap_err();
+        assert!(matches!(&e, NoAdvice::Payload(m) if m.contains("3-channel images") && m.contains("audio")), "{}: {e}", l4.describe());
+        assert_eq!(l4.stats().calls, 0, "{}: nothing was sent", l4.describe());
+        // The same L4 answers an image.
+        assert_eq!(escalate(l4, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap().label, "orange");
+        assert_eq!((l4.stats().calls, l4.stats().answers), (1, 1), "{}", l4.describe());
+    }
+    assert!(remote.describe().starts_with("oip grpc://127.0.0.1:") && local.describe() == "local model test", "{} / {}", remote.describe(), local.describe());
+}
+
 /// The in-process L4 runs on its own thread at nice 19, so local loops win the CPU over it.
 #[cfg(target_os = "linux")]
 #[test]
 fn the_local_l4_thread_runs_at_the_lowest_priority() {
-    let _l4 = L4::local(Arc::new(TestModel { confidence: 0.9, with_label: true, clock: None })).unwrap();
+    let _l4 = LocalL4::new(Arc::new(TestModel { confidence: 0.9, with_label: true, clock: None })).unwrap();
     let nice_of = |name: &str| -> Option<i64> {
         std::fs::read_dir("/proc/self/task").ok()?.flatten().find_map(|t| {
             let comm = std::fs::read_to_string(t.path().join("comm")).ok()?;

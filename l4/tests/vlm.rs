@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use ati_core::escalation::{Budget, EscalationRequest, Payload};
 use ati_core::{Clock, SystemClock};
-use ati_l4::client::{BreakerConfig, L4, L4Error};
+use ati_l4::client::{BreakerConfig, L4Error};
 use ati_l4::escalate::escalate;
 use ati_l4::vlm::{Labels, VlmClient};
 use axum::Json;
@@ -128,7 +128,7 @@ async fn a_slow_model_hits_the_deadline_and_a_down_one_opens_the_breaker() {
 #[tokio::test]
 async fn escalate_merges_a_vlm_answer() {
     let (base, _) = server().await;
-    let l4 = L4::Vlm(client(&base, "good"));
+    let l4 = client(&base, "good");
     let clock = SystemClock::new();
     let now = clock.now();
     let req = EscalationRequest {

@@ -74,7 +74,11 @@ print(json.dumps(out))
     assert_eq!(status("ok"), 200);
     let t: serde_json::Value = serde_json::from_str(&body("ok")).unwrap();
     assert_eq!(t["cells"][3]["arm"], 1);
-    assert!(body("metrics").contains("atid_frames_total{modality=\"camera\"}"));
+    let metrics = body("metrics");
+    assert!(metrics.contains("atid_frames_total{modality=\"camera\"}"));
+    // A scenario source drops nothing, and says so; the local L4's client counts its calls.
+    assert!(metrics.contains("atid_input_dropped_total{modality=\"cochlea\"} 0"), "{metrics}");
+    assert!(metrics.contains("atid_l4_calls_total{outcome=\"short_circuited\"} 0"), "{metrics}");
     let api: serde_json::Value = serde_json::from_str(&body("openapi")).unwrap();
     assert!(api["paths"]["/api/v1/modalities/{m}/table/cells/{context}"]["put"].is_object());
 }

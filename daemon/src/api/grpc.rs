@@ -475,7 +475,7 @@ impl ati_proto::v1::escalation_server::Escalation for Services {
             ttl: ms(r.ttl_ms, e.ttl_ms),
         };
         let scene = r.scene;
-        let out = escalate(&l4, self.hub.clock.as_ref(), &req, ms(r.rtt_ms, e.rtt_ms), ms(0.0, e.l4_inference_ms), || scene).await;
+        let out = escalate(l4.as_ref(), self.hub.clock.as_ref(), &req, ms(r.rtt_ms, e.rtt_ms), ms(0.0, e.l4_inference_ms), || scene).await;
         Ok(Response::new(match out {
             Ok(a) => pb::EscalateResponse {
                 advised: true,

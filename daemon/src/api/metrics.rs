@@ -56,6 +56,21 @@ pub fn render(hub: &Hub) -> String {
         })
         .collect();
     family("atid_l4_escalations_total", "counter", "Escalations to L4 by outcome (busy: one was already in flight).", l4);
+    if let Some(l4) = &hub.l4 {
+        let st = l4.stats();
+        let rows = [
+            ("calls", st.calls),
+            ("answers", st.answers),
+            ("timeouts", st.timeouts),
+            ("unavailable", st.unavailable),
+            ("malformed", st.malformed),
+            ("refused", st.refused),
+            ("short_circuited", st.short_circuited),
+        ]
+        .map(|(o, v)| (format!("{{outcome=\"{o}\"}}"), v as f64))
+        .to_vec();
+        family("atid_l4_calls_total", "counter", "Calls the L4 client made, by outcome (short_circuited: the breaker was open).", rows);
+    }
     let steps: Vec<(String, f64)> = hub
         .modalities
         .iter()
@@ -66,6 +81,12 @@ pub fn render(hub: &Hub) -> String {
     family("atid_rpc_decisions_total", "counter", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
     family("atid_detections_total", "counter", "Discrete L3 detections (keywords spotted).", per(&|m| c(&m.counters.detections)));
     family("atid_skipped_ticks_total", "counter", "Ticks skipped because the loop fell more than 5 periods behind.", per(&|m| c(&m.counters.skipped_ticks)));
+    family(
+        "atid_input_dropped_total",
+        "counter",
+        "Input the backend dropped because the loop fell behind its source (audio frames).",
+        per(&|m| c(&m.counters.input_dropped)),
+    );
     family("atid_backend_errors_total", "counter", "Ticks on which the backend failed (logged, the loop goes on).", per(&|m| c(&m.counters.backend_errors)));
     family("atid_consolidated_contexts", "gauge", "Contexts with a lookup-table entry.", per(&|m| m.rt().l2.bandit.table().consolidated() as f64));
     family("atid_decisions_logged_total", "counter", "Decisions written to the store.", vec![(String::new(), c(&hub.decisions_logged))]);

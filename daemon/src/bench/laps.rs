@@ -274,12 +274,11 @@ async fn simulate(
     (model, labels): (&std::path::Path, &std::path::Path),
     workers: usize,
 ) -> Result<LapsRun, BenchError> {
-    // §5.2: L2 learns on one scene in sustained low light.
-    let mut l2 = Calibration::from_reflex("<embedded sim-camera.toml>", &rig.reflex, opts.strategy, opts.seed)?;
-    l2.bandit.set_mode(Mode::Learn);
-    l2.bandit.set_rule(opts.consolidation);
+    // §5.2: L2 learns on one scene in sustained low light, in the runtime's loop (learn mode).
+    let learning = ati_runtime::LoopConfig { strategy: opts.strategy, seed: opts.seed, mode: Mode::Learn, consolidation: opts.consolidation };
+    let mut state = SensingState::with_loop(rig.episode_loop(&learning)?);
     let max_tau = if opts.ablation_tau { 0.9f64.max(opts.rule.tau_conf) } else { opts.rule.tau_conf };
-    let base_opts = LapOptions { l4_if_conf_at_most: max_tau, tau_valid: opts.rule.tau_valid, l4_only: true, learn: false, infer: true };
+    let base_opts = LapOptions { l4_if_conf_at_most: max_tau, tau_valid: opts.rule.tau_valid, l4_only: true, infer: true };
     let mut laps: Vec<(String, LapRecord)> = Vec::new();
     let mut training = Vec::new();
     {
@@ -287,13 +286,12 @@ async fn simulate(
         // Training is sequential: give its session every core.
         let mut w = Worker { clf: Classifier::load(model, labels, workers.max(2))?, scratch: Scratch::default() };
         let w = &mut w;
-        let mut state = SensingState::new(Sensing::L1L2);
-        let train_opts = LapOptions { learn: true, l4_only: false, l4_if_conf_at_most: -1.0, ..base_opts };
+        let train_opts = LapOptions { l4_only: false, l4_if_conf_at_most: -1.0, ..base_opts };
         for lap in 0..opts.train_laps {
-            let rec = rig.run_lap(&scenes, train_scene, lap, Light::Dark, Sensing::L1L2, &mut state, Some(&mut l2), &mut w.clf, &mut w.scratch, train_opts)?;
-            // As in `serve`'s episode loop: the rule runs after every learned episode.
-            let at = Timestamp::from_secs_f64((lap + 1) as f64 * rig.cfg.track.lap_s);
-            let consolidated = rec.l2.is_some_and(|r| l2.bandit.consolidate_context(r.context, at));
+            let rec = rig.run_lap(&scenes, train_scene, lap, Light::Dark, Sensing::L1L2, &mut state, &mut w.clf, &mut w.scratch, train_opts)?;
+            // The loop ran the consolidation rule after the lap's update.
+            let l2 = state.control.as_ref().map(|c| &c.l2);
+            let consolidated = rec.l2.zip(l2).is_some_and(|(r, l2)| l2.bandit.table().get(r.context).is_some());
             let (exp, iso) = rec.mean_setting();
             let best = rec.best.map(|(_, p, _)| p);
             training.push(TrainPoint {
@@ -314,9 +312,11 @@ async fn simulate(
         pb.finish_and_clear();
     }
     let now = Timestamp::from_secs_f64(opts.train_laps as f64 * rig.cfg.track.lap_s);
-    let consolidated = l2.bandit.consolidate(now);
-    let table = l2.bandit.table().clone();
-    l2.bandit.set_mode(Mode::Infer);
+    let mut trained = state.control.ok_or_else(|| BenchError::Invalid("L1/L2 training lost its loop".into()))?;
+    let consolidated = trained.l2.bandit.consolidate(now);
+    let table = trained.l2.bandit.table().clone();
+    trained.l2.bandit.set_mode(Mode::Infer);
+    let l2 = trained.l2;
 
     // The jobs: every sensing strategy on every scene (or, for §5.5, AE vs ATI on the training scene).
     let mut jobs = Vec::new();
@@ -407,15 +407,18 @@ fn run_job(
     opts: LapOptions,
     pb: &ProgressBar,
 ) -> Result<Vec<LapRecord>, BenchError> {
-    let mut state = SensingState::new(job.sensing);
-    let mut l2 = (job.sensing == Sensing::L1L2).then(|| trained.clone());
-    // One warm-up lap (no inference) so AE has converged and L1/L2 has a previous lap.
+    let mut state = SensingState::new(job.sensing, rig)?;
+    if let (Sensing::L1L2, Some(control)) = (job.sensing, state.control.as_mut()) {
+        // The trained L2, frozen (infer mode: the table decides, the zero arm elsewhere).
+        control.l2 = trained.clone();
+    }
+    // One warm-up lap (no inference) so AE has converged and ATI's loop has a previous lap.
     let warm = LapOptions { infer: false, ..opts };
-    rig.run_lap(scenes, job.scene, job.first_lap.wrapping_sub(1), job.light, job.sensing, &mut state, l2.as_mut(), &mut w.clf, &mut w.scratch, warm)?;
+    rig.run_lap(scenes, job.scene, job.first_lap.wrapping_sub(1), job.light, job.sensing, &mut state, &mut w.clf, &mut w.scratch, warm)?;
     pb.inc(1);
     let mut out = Vec::with_capacity(job.laps as usize);
     for k in 0..job.laps {
-        let rec = rig.run_lap(scenes, job.scene, job.first_lap + k, job.light, job.sensing, &mut state, l2.as_mut(), &mut w.clf, &mut w.scratch, opts)?;
+        let rec = rig.run_lap(scenes, job.scene, job.first_lap + k, job.light, job.sensing, &mut state, &mut w.clf, &mut w.scratch, opts)?;
         out.push(rec);
         pb.inc(1);
     }

@@ -206,12 +206,14 @@ pub struct CochleaBackend {
     /// Audio kept for L4 (the last second).
     recent: VecDeque<i16>,
     model: ModelConfig,
-    resolve_dir: PathBuf,
     /// Captured frames waiting for their tick, at most `max_queue`.
     queue: VecDeque<[i16; FRAME]>,
     max_queue: usize,
-    /// Frames the capture queue dropped because the loop fell behind.
+    /// Frames the tick queue dropped because the loop fell behind.
     pub overruns: u64,
+    /// A second spotter for clients' audio, loaded with the first so that a failure is a build
+    /// error naming the model, not a `Decide` that says the modality takes no payload.
+    clips: Arc<ClipAnalyser>,
 }
 
 impl CochleaBackend {
@@ -219,9 +221,10 @@ impl CochleaBackend {
         let env = ctx.reflex.envelope();
         let mut ear = Ear::new(env.device(), env, &[env.id()]).map_err(|e| BackendError::config("device", e.to_string()))?;
         let spotter = load_spotter(model, ctx.resolve)?;
-        let keywords = spotter.recogniser.summary.keywords().collect();
+        let keywords: Vec<usize> = spotter.recogniser.summary.keywords().collect();
         let labels = spotter.recogniser.summary.classes.clone();
         ear.spotter = Some(spotter);
+        let clips = Arc::new(ClipAnalyser { spotter: Mutex::new(load_spotter(model, ctx.resolve)?), labels: labels.clone(), keywords: keywords.clone() });
         Ok(Self {
             kind,
             ear,
@@ -239,10 +242,10 @@ impl CochleaBackend {
             labels,
             recent: VecDeque::with_capacity(SAMPLE_RATE as usize),
             model: model.clone(),
-            resolve_dir: (ctx.resolve)(&model.dir),
             queue: VecDeque::new(),
             max_queue: MAX_QUEUE,
             overruns: 0,
+            clips,
         })
     }
 
@@ -476,6 +479,15 @@ impl Backend for CochleaBackend {
         Ok(obs)
     }
 
+    fn dropped(&self) -> u64 {
+        // Frames the tick queue overran, plus chunks the device thread could not queue.
+        let device = match &self.input {
+            Input::Live(cap) => cap.dropped(),
+            _ => 0,
+        };
+        self.overruns + device
+    }
+
     fn end_episode(&mut self) -> Option<f64> {
         let conf = f64::from(std::mem::take(&mut self.best));
         let mut reward = Some(conf);
@@ -498,9 +510,7 @@ impl Backend for CochleaBackend {
     }
 
     fn analyser(&self) -> Option<Arc<dyn Analyse>> {
-        let rec = Recogniser::load_named(&self.resolve_dir, &self.model.stem).ok()?;
-        let spotter = Spotter::new(rec, STRIDE).ok()?;
-        Some(Arc::new(ClipAnalyser { spotter: Mutex::new(spotter), labels: self.labels.clone(), keywords: self.keywords.clone() }))
+        Some(self.clips.clone())
     }
 }
 

@@ -25,11 +25,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let rig = Rig::new(RigConfig::default(), Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA)?);
     let mut scratch = Scratch::default();
     for sensing in [Sensing::Ae, Sensing::Eis, Sensing::L1] {
-        let mut st = SensingState::new(sensing);
-        let opts = LapOptions { l4_if_conf_at_most: 0.0, tau_valid: 20.0, l4_only: false, learn: false, infer: true };
+        let mut st = SensingState::new(sensing, &rig)?;
+        let opts = LapOptions { l4_if_conf_at_most: 0.0, tau_valid: 20.0, l4_only: false, infer: true };
         // Two warm-up laps so AE has converged.
         for lap in 0..3 {
-            let rec = rig.run_lap(&scenes, idx, lap, light, sensing, &mut st, None, &mut clf, &mut scratch, opts)?;
+            let rec = rig.run_lap(&scenes, idx, lap, light, sensing, &mut st, &mut clf, &mut scratch, opts)?;
             if lap < 2 {
                 continue;
             }

@@ -3,14 +3,21 @@
 //! time; L3 runs every `l3_every`-th frame (batched at the end of the lap — no control decision
 //! depends on it within a lap), and L4 runs on at most two frames of the lap.
 //!
+//! L1 and L1/L2 run the runtime's [`EpisodeLoop`] — the loop `atid serve` runs — with one lap as
+//! one episode: L1 every frame, L2's arm once per lap from the previous lap's mean readings, the
+//! lap's reward credited to the realised arm, the consolidation rule after every learned lap. L1
+//! alone is that loop with an empty table (L2 plays the zero arm). AE and EIS are the phone's own
+//! auto-exposure inside the hardware-only envelope, outside ATI's loop by design.
+//!
 //! Common random numbers: a lap's IMU, light, object placement and sensor-noise seeds depend only on
 //! (seed, scene, lap), so every strategy faces the same laps.
 
-use ati_core::calibration::Calibration;
 use ati_core::calibration::reward::{LapReward, Reward};
+use ati_core::calibration::{Consolidation, Mode, Strategy};
 use ati_core::rng::Rng;
 use ati_core::router::lap::{LapRoute, LapRule};
-use ati_core::{Envelope, Metric, QualityVector, Reflex, SensorControl, Setting};
+use ati_core::{Envelope, Metric, QualityVector, Reflex, SensorControl, SpecError, Timestamp};
+use ati_runtime::{EpisodeLoop, LoopConfig};
 
 use crate::ae::{AeProfile, AutoExposure, Eis};
 use crate::classifier::{self, Classifier, INPUT, ModelError, Prediction, View};
@@ -199,17 +206,35 @@ pub struct Outcome {
     pub l4_dropped: bool,
 }
 
-/// Sensing state carried from lap to lap (AE keeps converging; L1 remembers its last setting).
+/// Sensing state carried from lap to lap: AE keeps converging; ATI's loop keeps its last setting,
+/// the previous lap's mean readings and what L2 learned.
 pub struct SensingState {
     pub ae: AutoExposure,
-    pub previous: Option<Setting>,
-    pub last_mean: Option<[f64; 3]>,
+    /// L1 and L1/L2: the runtime's episode loop.
+    pub control: Option<EpisodeLoop>,
 }
 
+/// The device file name L1/L2 errors are reported under.
+pub const DEVICE_FILE: &str = "<embedded sim-camera.toml>";
+
 impl SensingState {
-    pub fn new(sensing: Sensing) -> Self {
+    /// AE and EIS: the phone's auto-exposure. L1: ATI's loop with an empty table. L1/L2: ATI's loop
+    /// learning under the default strategy and rule (use [`SensingState::with_loop`] for others).
+    pub fn new(sensing: Sensing, rig: &Rig) -> Result<Self, SpecError> {
         let profile = if sensing == Sensing::Eis { AeProfile::EIS } else { AeProfile::PHONE };
-        Self { ae: AutoExposure::new(profile), previous: None, last_mean: None }
+        let mode = if sensing == Sensing::L1L2 { Mode::Learn } else { Mode::Infer };
+        let control = match sensing {
+            Sensing::Ae | Sensing::Eis => None,
+            Sensing::L1 | Sensing::L1L2 => {
+                Some(rig.episode_loop(&LoopConfig { strategy: Strategy::default(), seed: rig.cfg.seed, mode, consolidation: Consolidation::default() })?)
+            }
+        };
+        Ok(Self { ae: AutoExposure::new(profile), control })
+    }
+
+    /// ATI's loop as given (a trained L2, another strategy or rule).
+    pub fn with_loop(control: EpisodeLoop) -> Self {
+        Self { ae: AutoExposure::new(AeProfile::PHONE), control: Some(control) }
     }
 }
 
@@ -230,14 +255,18 @@ pub struct LapOptions {
     pub tau_valid: f64,
     /// Whether the L4-only path is evaluated (needs L4 on the sharpest frame).
     pub l4_only: bool,
-    /// L1/L2: learn from this lap's reward.
-    pub learn: bool,
     /// Run L3 (and L4) at all; a warm-up lap only drives the sensing loop.
     pub infer: bool,
 }
 
 fn readings_for(reflex: &Reflex, f: &FrameState) -> Option<ati_core::Readings> {
     reflex.envelope().readings_named(&[("lux", f.lux_reading), ("acc", f.acc), ("gyro", f.gyro)]).ok()
+}
+
+/// Where a frame's (lux, acc, gyro) go in the envelope's signal order.
+fn signal_order(env: &Envelope) -> Option<[usize; 3]> {
+    let at = |n: &str| env.signals().iter().position(|s| s.name == n);
+    Some([at("lux")?, at("acc")?, at("gyro")?])
 }
 
 /// A 64-bit mix of the ids of a frame, so noise depends on (seed, scene, lap, frame) only.
@@ -250,6 +279,11 @@ pub fn frame_seed(seed: u64, scene: usize, lap: u64, frame: u32) -> u64 {
 }
 
 impl Rig {
+    /// ATI's loop on this rig's L1.
+    pub fn episode_loop(&self, cfg: &LoopConfig) -> Result<EpisodeLoop, SpecError> {
+        EpisodeLoop::new(DEVICE_FILE.into(), self.reflex.clone(), cfg)
+    }
+
     /// The lap seed of `scene` (each scene gets its own sequence of laps).
     pub fn lap_of(&self, scene: usize, light: Light, lap: u64) -> Lap {
         let mut l = self.track.lap(light, lap.wrapping_add((scene as u64) << 32));
@@ -315,7 +349,7 @@ impl Rig {
         self.render(&lap, f, &scenes[scene_idx], sensing, capture, scale, frame_seed(self.cfg.seed, scene_idx, lap_no, f.index)).0
     }
 
-    /// Simulates one lap of `scene` under `sensing`. `l2` is required for L1/L2.
+    /// Simulates one lap of `scene` under `sensing` (one episode of ATI's loop for L1 and L1/L2).
     #[allow(clippy::too_many_arguments)]
     pub fn run_lap(
         &self,
@@ -325,7 +359,6 @@ impl Rig {
         light: Light,
         sensing: Sensing,
         state: &mut SensingState,
-        mut l2: Option<&mut Calibration>,
         clf: &mut Classifier,
         scratch: &mut Scratch,
         opts: LapOptions,
@@ -333,53 +366,52 @@ impl Rig {
         let scene = &scenes[scene_idx];
         let lap = self.lap_of(scene_idx, light, lap_no);
         let env = self.reflex.envelope();
-        let mut camera = SimCamera::new(&[env, &self.hardware]).map_err(|e| ModelError::Inference(e.to_string()))?;
-        // L2 picks its arm for the lap from the previous lap's mean readings (§4.3).
-        let mut l2rec = None;
-        if let (Sensing::L1L2, Some(l2)) = (sensing, l2.as_deref_mut()) {
-            let first = &lap.frames[0];
-            let [lux, acc, gyro] = state.last_mean.unwrap_or([first.lux_reading, first.acc, first.gyro]);
-            if let Ok(r) = env.readings_named(&[("lux", lux), ("acc", acc), ("gyro", gyro)]) {
-                let ch = l2.bandit.select(l2.contexts.context(&r));
-                l2rec =
-                    Some(L2Record { context: ch.context, arm: ch.arm, propensity: ch.propensity, from_table: ch.from_table, reward: None, realised: ch.arm });
-            }
+        let bad = |what: String| ModelError::Inference(what);
+        let mut camera = SimCamera::new(&[env, &self.hardware]).map_err(|e| bad(e.to_string()))?;
+        let order = signal_order(env).ok_or_else(|| bad("the camera's envelope lacks lux, acc or gyro".into()))?;
+        let lap_s = self.cfg.track.lap_s;
+        let at = |t_s: f64| Timestamp::from_secs_f64(lap_no as f64 * lap_s + t_s);
+        let ati = matches!(sensing, Sensing::L1 | Sensing::L1L2);
+        if ati && state.control.is_none() {
+            return Err(bad(format!("{} needs ATI's loop in its sensing state", sensing.name())));
         }
         let one = 3 * INPUT * INPUT;
         let l3_frames: Vec<usize> =
             if opts.infer { (0..lap.frames.len()).filter(|i| (*i as u32).is_multiple_of(self.cfg.l3_every.max(1))).collect() } else { Vec::new() };
         scratch.batch.resize(l3_frames.len() * one, 0.0);
         let mut records = Vec::with_capacity(lap.frames.len());
-        let mut realised = ati_core::calibration::RealisedTally::default();
-        let mut sum = [0.0f64; 3];
+        let mut l2rec = None;
         let mut slot = 0;
         for (i, f) in lap.frames.iter().enumerate() {
-            sum[0] += f.lux_reading;
-            sum[1] += f.acc;
-            sum[2] += f.gyro;
-            // The hardware-only envelope declares the same signals as L1's.
-            let r = readings_for(&self.reflex, f).ok_or_else(|| ModelError::Inference("track produced an invalid reading".into()))?;
-            let (enforced, clamped) = match sensing {
-                Sensing::Ae | Sensing::Eis => {
-                    let (t, iso) = state.ae.current();
-                    let e = self.hardware.enforce(&self.hardware.nearest(&[t, iso]), &r, None);
-                    (e.enforced, false)
-                }
-                Sensing::L1 | Sensing::L1L2 => {
-                    let (knobs, offsets): (&[usize], &[i8]) = match (&l2rec, l2.as_deref()) {
-                        (Some(rec), Some(l2)) => (l2.arms.knobs(), l2.arms.offsets(rec.arm)),
-                        _ => (&[], &[]),
-                    };
-                    let e = self.reflex.decide(knobs, offsets, &r, state.previous.as_ref());
-                    if let (Some(rec), Some(l2)) = (&l2rec, l2.as_deref()) {
-                        realised.add(l2.realised_arm(&self.reflex, &r, state.previous.as_ref(), rec.arm, &e));
+            let (enforced, clamped) = match (&mut state.control, ati) {
+                (Some(control), true) => {
+                    let mut values = [0.0; 3];
+                    for (k, v) in order.iter().zip([f.lux_reading, f.acc, f.gyro]) {
+                        values[*k] = v;
                     }
-                    state.previous = Some(e.setting());
-                    let c = e.was_clamped();
-                    (e.enforced, c)
+                    let step = control.tick(at(f.t_s), &values).filter(|s| s.fault.is_none()).ok_or_else(|| bad("track produced an invalid reading".into()))?;
+                    if sensing == Sensing::L1L2 && l2rec.is_none() {
+                        let ch = step.choice;
+                        l2rec = Some(L2Record {
+                            context: ch.context,
+                            arm: ch.arm,
+                            propensity: ch.propensity,
+                            from_table: ch.from_table,
+                            reward: None,
+                            realised: ch.arm,
+                        });
+                    }
+                    let c = step.enforcement.was_clamped();
+                    (step.enforcement.enforced, c)
+                }
+                _ => {
+                    // The hardware-only envelope declares the same signals as L1's.
+                    let r = readings_for(&self.reflex, f).ok_or_else(|| bad("track produced an invalid reading".into()))?;
+                    let (t, iso) = state.ae.current();
+                    (self.hardware.enforce(&self.hardware.nearest(&[t, iso]), &r, None).enforced, false)
                 }
             };
-            camera.apply(enforced).map_err(|e| ModelError::Inference(e.to_string()))?;
+            camera.apply(enforced).map_err(|e| bad(e.to_string()))?;
             let capture = camera.capture();
             let mut rec = FrameRecord {
                 index: f.index,
@@ -401,14 +433,12 @@ impl Rig {
                 classifier::preprocess(&frame, View::centre(frame.width, frame.height), &mut scratch.batch[slot * one..(slot + 1) * one]);
                 slot += 1;
             }
-            if matches!(sensing, Sensing::Ae | Sensing::Eis) {
+            if !ati {
                 let luma = self.meter(&lap, f, scene, sensing, capture);
                 state.ae.update(luma);
             }
             records.push(rec);
         }
-        let n = lap.frames.len().max(1) as f64;
-        state.last_mean = Some([sum[0] / n, sum[1] / n, sum[2] / n]);
         let preds = clf.classify(&scratch.batch[..l3_frames.len() * one], l3_frames.len())?;
         for (p, &i) in preds.iter().zip(&l3_frames) {
             records[i].l3 = Some((p.class, p.confidence));
@@ -422,19 +452,22 @@ impl Rig {
                 _ => Some((i, *p)),
             })
             .map(|(i, p)| (i as u32, p, lapvar(i)));
-        // L2's reward: α·max conf + (1−α)·sharpness of that frame.
-        if let Some(rec) = l2rec.as_mut() {
-            let mut r = LapReward::new(self.cfg.reward_alpha);
-            for &i in &l3_frames {
-                if let (Some((_, c)), Some(q)) = (records[i].l3, records[i].qv) {
-                    r.observe(f64::from(c), q.get(Metric::Sharpness).unwrap_or(0.0));
+        // L2's reward: α·max conf + (1−α)·sharpness of the L3 frames; the episode ends with it
+        // (credited to the arm L1 let through most often, learned in learn mode).
+        if let Some(control) = state.control.as_mut().filter(|_| ati) {
+            let reward = l2rec.as_ref().and_then(|_| {
+                let mut r = LapReward::new(self.cfg.reward_alpha);
+                for &i in &l3_frames {
+                    if let (Some((_, c)), Some(q)) = (records[i].l3, records[i].qv) {
+                        r.observe(f64::from(c), q.get(Metric::Sharpness).unwrap_or(0.0));
+                    }
                 }
-            }
-            rec.reward = r.finish();
-            rec.realised = realised.mode().unwrap_or(rec.arm);
-            if let (true, Some(l2), Some(reward)) = (opts.learn, l2, rec.reward) {
-                // Credited to the arm L1 let through most often in the lap.
-                l2.bandit.update_realised(rec.context, rec.arm, rec.realised, reward).map_err(|e| ModelError::Inference(e.to_string()))?;
+                r.finish()
+            });
+            control.end_episode(at(lap_s), reward);
+            if let Some(rec) = l2rec.as_mut() {
+                rec.reward = reward;
+                rec.realised = control.last_realised().unwrap_or(rec.arm);
             }
         }
         // L4: on the best frame if the lap rule could escalate it; on the sharpest for L4-only.

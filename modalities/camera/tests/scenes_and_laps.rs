@@ -8,10 +8,11 @@ mod common;
 use ati_camera::experiment::{Inference, LapOptions, Rig, RigConfig, Scratch, Sensing, SensingState};
 use ati_camera::scene::{load_scenes, short_labels};
 use ati_camera::track::Light;
-use ati_core::calibration::{Calibration, Strategy};
+use ati_core::calibration::{Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
 use ati_core::router::lap::{LapRoute, LapRule};
 use ati_core::{Reflex, Setting};
+use ati_runtime::LoopConfig;
 
 fn scenes_dir(toml: &str) -> tempfile_dir::Dir {
     let d = tempfile_dir::Dir::new();
@@ -83,10 +84,10 @@ fn l1_keeps_every_frame_in_s_safe_and_l2_learns_once_per_lap() {
     let rig = Rig::new(RigConfig::default(), reflex.clone());
     let env = reflex.envelope();
     let mut scratch = Scratch::default();
-    let opts = LapOptions { l4_if_conf_at_most: 0.5, tau_valid: 20.0, l4_only: true, learn: true, infer: true };
+    let opts = LapOptions { l4_if_conf_at_most: 0.5, tau_valid: 20.0, l4_only: true, infer: true };
     // L1 only, in the dark.
-    let mut st = SensingState::new(Sensing::L1);
-    let rec = rig.run_lap(&scenes, 0, 0, Light::Dark, Sensing::L1, &mut st, None, &mut clf, &mut scratch, opts).unwrap();
+    let mut st = SensingState::new(Sensing::L1, &rig).unwrap();
+    let rec = rig.run_lap(&scenes, 0, 0, Light::Dark, Sensing::L1, &mut st, &mut clf, &mut scratch, opts).unwrap();
     assert_eq!(rec.frames.len(), 90);
     assert_eq!(rec.frames.iter().filter(|f| f.l3.is_some()).count(), 30);
     for f in &rec.frames {
@@ -98,14 +99,15 @@ fn l1_keeps_every_frame_in_s_safe_and_l2_learns_once_per_lap() {
     }
     assert!(rec.l4_sharpest.is_some(), "the L4-only path got a frame");
     // L1/L2 for a few laps: one arm per lap, one update per lap.
-    let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::default(), 3).unwrap();
-    let mut st = SensingState::new(Sensing::L1L2);
+    let lc = LoopConfig { strategy: Strategy::default(), seed: 3, mode: Mode::Learn, consolidation: Default::default() };
+    let mut st = SensingState::with_loop(rig.episode_loop(&lc).unwrap());
     for lap in 0..3 {
-        let rec = rig.run_lap(&scenes, 0, lap, Light::Dark, Sensing::L1L2, &mut st, Some(&mut l2), &mut clf, &mut scratch, opts).unwrap();
+        let rec = rig.run_lap(&scenes, 0, lap, Light::Dark, Sensing::L1L2, &mut st, &mut clf, &mut scratch, opts).unwrap();
         let l2rec = rec.l2.expect("L1/L2 laps carry L2's choice");
         assert!(l2rec.reward.is_some_and(|r| (0.0..=1.0).contains(&r)));
         assert!(l2rec.propensity > 0.0 && l2rec.propensity <= 1.0);
     }
+    let l2 = &st.control.as_ref().unwrap().l2;
     let pulls: u32 = (0..25).map(|c| l2.bandit.stats(c).iter().map(|s| s.pulls).sum::<u32>()).sum();
     assert_eq!(pulls, 3);
     // The lap rule, applied to a real lap, agrees with the rule as plain data.
@@ -117,7 +119,7 @@ fn l1_keeps_every_frame_in_s_safe_and_l2_learns_once_per_lap() {
     let l3 = rig.outcome(&scenes[0], &rec, Inference::L3, &rule);
     assert!(!l3.l4_called && l3.decision_s <= 3.0 + 0.032 + 1e-9);
     // Same seed, same lap: the run replays exactly.
-    let mut st2 = SensingState::new(Sensing::L1);
-    let again = rig.run_lap(&scenes, 0, 0, Light::Dark, Sensing::L1, &mut st2, None, &mut clf, &mut scratch, opts).unwrap();
+    let mut st2 = SensingState::new(Sensing::L1, &rig).unwrap();
+    let again = rig.run_lap(&scenes, 0, 0, Light::Dark, Sensing::L1, &mut st2, &mut clf, &mut scratch, opts).unwrap();
     assert_eq!(again.frames, rec.frames);
 }

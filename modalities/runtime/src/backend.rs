@@ -116,6 +116,12 @@ pub trait Backend: Send {
     /// The episode's L2 reward, if the backend saw enough to give one; resets its tally.
     fn end_episode(&mut self) -> Option<f64>;
 
+    /// Input the backend has dropped since it started because the loop fell behind (audio frames
+    /// a capture queue overran), so that a loss is counted, never silent.
+    fn dropped(&self) -> u64 {
+        0
+    }
+
     /// Analysis of a client's payload for `Decide` (QV and L3), usable without the backend's
     /// lock so that an RPC never waits for the loop's sensing. `None`: takes no payload.
     fn analyser(&self) -> Option<Arc<dyn Analyse>> {

@@ -43,6 +43,7 @@ pub struct Step {
 }
 
 /// The episode in progress.
+#[derive(Debug, Clone)]
 struct Episode {
     choice: Choice,
     started: Timestamp,
@@ -52,6 +53,8 @@ struct Episode {
     realised: RealisedTally,
 }
 
+/// Cloning gives an independent loop in the same state (what a benchmark forks per job).
+#[derive(Debug, Clone)]
 pub struct EpisodeLoop {
     pub device_file: String,
     pub reflex: Reflex,
@@ -61,6 +64,8 @@ pub struct EpisodeLoop {
     episode: Option<Episode>,
     /// Mean readings of the last finished episode: the context of the next one.
     last_mean: Option<Readings>,
+    /// The arm credited with the last rewarded episode.
+    last_realised: Option<u16>,
     pub reading_faults: u64,
 }
 
@@ -69,7 +74,7 @@ impl EpisodeLoop {
         let mut l2 = Calibration::from_reflex(&device_file, &reflex, cfg.strategy, cfg.seed)?;
         l2.bandit.set_mode(cfg.mode);
         l2.bandit.set_rule(cfg.consolidation);
-        Ok(Self { device_file, reflex, l2, previous: None, last_good: None, episode: None, last_mean: None, reading_faults: 0 })
+        Ok(Self { device_file, reflex, l2, previous: None, last_good: None, episode: None, last_mean: None, last_realised: None, reading_faults: 0 })
     }
 
     /// Starts an episode: L2 chooses an arm for the context of the previous episode's mean
@@ -127,8 +132,9 @@ impl EpisodeLoop {
             self.last_mean = self.reflex.envelope().readings(&mean).ok();
         }
         let reward = reward.filter(|r| r.is_finite());
+        let realised = ep.realised.mode().unwrap_or(ep.choice.arm);
+        self.last_realised = Some(realised);
         if let Some(r) = reward {
-            let realised = ep.realised.mode().unwrap_or(ep.choice.arm);
             // Refused only for a non-finite reward, filtered above.
             let _ = self.l2.bandit.update_realised(ep.choice.context, ep.choice.arm, realised, r);
             if self.l2.bandit.mode() == Mode::Learn {
@@ -154,6 +160,11 @@ impl EpisodeLoop {
         self.last_good = None;
         self.episode = None;
         self.last_mean = None;
+    }
+
+    /// The arm L1 let through most often in the last ended episode (the one a reward credits).
+    pub fn last_realised(&self) -> Option<u16> {
+        self.last_realised
     }
 
     /// The setting last sent to the sensor.

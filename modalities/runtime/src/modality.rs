@@ -73,6 +73,8 @@ pub struct Tick {
     pub route: Option<(Route, Conditions)>,
     /// The backend failed this tick (sampling or actuation); the loop goes on.
     pub error: Option<String>,
+    /// Input the backend has dropped so far ([`Backend::dropped`]).
+    pub dropped: u64,
 }
 
 /// The decision part of a tick.
@@ -143,14 +145,16 @@ impl Modality {
     /// the router on what L3 said.
     pub fn tick(&self, tick: u64, now: Timestamp, bus: &Bus, router: &RouterConfig) -> Tick {
         let tpe = self.caps.ticks_per_episode.max(1);
-        let mut out = Tick { tick, at: now, scene: tick / tpe, ended: None, step: None, obs: Observation::default(), route: None, error: None };
+        let mut out = Tick { tick, at: now, scene: tick / tpe, ended: None, step: None, obs: Observation::default(), route: None, error: None, dropped: 0 };
         let mut backend = self.backend();
         if tick > 0 && tick.is_multiple_of(tpe) {
             let reward = backend.end_episode();
             out.ended = self.control().end_episode(now, reward);
         }
         let mut values = vec![f64::NAN; self.signals];
-        match backend.sample(tick, now, &mut values) {
+        let sampled = backend.sample(tick, now, &mut values);
+        out.dropped = backend.dropped();
+        match sampled {
             Ok(true) => {}
             Ok(false) => return out,
             Err(e) => {

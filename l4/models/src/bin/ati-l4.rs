@@ -7,7 +7,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use ati_l4::server::{Batching, ImagenetL4, Model, Profile, Service};
+use ati_l4::server::{Batching, Model, Profile, Service};
+use ati_l4_models::ImagenetL4;
 use ati_proto::inference::grpc_inference_service_server::GrpcInferenceServiceServer;
 use clap::Parser;
 
@@ -55,7 +56,7 @@ async fn main() -> Result<()> {
     anyhow::ensure!((0.0..=1.0).contains(&a.loss), "--loss must be in [0, 1], got {}", a.loss);
     let dir = a.models.clone().unwrap_or_else(|| {
         let here = PathBuf::from("models/efficientnet-lite0");
-        if here.exists() { here } else { PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../models/efficientnet-lite0")) }
+        if here.exists() { here } else { PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/efficientnet-lite0")) }
     });
     let model = ImagenetL4::load(&dir, a.threads).with_context(|| format!("loading {}", dir.display()))?;
     let models: Vec<Arc<dyn Model>> = vec![Arc::new(model)];
