@@ -7,20 +7,21 @@
 //!
 //! - [`config`]: TOML configuration with an embedded default.
 //! - [`backends`]: the backend registry (`source.kind` → a modality crate's backend).
-//! - [`store`]: the SQLite store (sqlx, WAL, `migrations/`).
+//! - [`store`]: the SQLite store (`ati-store`: sqlx, WAL, `migrations/`).
 //! - [`hub`]: the state the loop threads and the control plane share.
 //! - [`control`]: the control plane's operations (tables, modes, decisions), shared by
 //!   [`api::grpc`] and [`api::rest`].
 //! - [`rerun_sink`]: telemetry to Rerun in batched columns.
 //! - [`serve`]: the main job (`atid serve`): the loop thread, the servers, shutdown.
-//! - [`bench`]: the paper's experiments (`atid bench laps`).
+//! - [`bench`]: the paper's experiments (`ati-bench`: `atid bench laps|cochlea|imu`).
 
 pub mod api;
 pub mod backends;
-pub mod bench;
 pub mod config;
 pub mod control;
 pub mod hub;
 pub mod rerun_sink;
 pub mod serve;
-pub mod store;
+
+pub use ati_bench as bench;
+pub use ati_store as store;

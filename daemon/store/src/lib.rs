@@ -1,5 +1,8 @@
-//! The SQLite store (sqlx, WAL): runs, lookup tables, bandit statistics and the decision log.
-//! Schema in `migrations/`, applied on open.
+//! # ati-store — the SQLite store (sqlx, WAL)
+//!
+//! Runs, lookup tables, bandit statistics, the decision log and the lap benchmark's laps. The
+//! schema is in the workspace's `migrations/`, embedded at build time and applied on open. The
+//! daemon and the benches both write through this API; neither writes SQL of its own.
 
 use std::path::Path;
 use std::str::FromStr;
@@ -70,7 +73,7 @@ impl Store {
             .connect_with(opts)
             .await
             .map_err(|source| StoreError::Open { path: path.display().to_string(), source })?;
-        sqlx::migrate!("../migrations").run(&pool).await?;
+        sqlx::migrate!("../../migrations").run(&pool).await?;
         Ok(Self { pool })
     }
 
@@ -321,4 +324,117 @@ fn setting_json(s: &[u16]) -> String {
     }
     out.push(']');
     out
+}
+
+/// One benchmark lap as the `laps` table keeps it (the lap bench fills it from its records).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LapRow {
+    pub phase: String,
+    pub sensing: String,
+    pub scene: String,
+    pub lap: i64,
+    /// `"bright"` or `"dark"`.
+    pub light: String,
+    pub best_frame: Option<i64>,
+    pub l3_label: Option<String>,
+    pub l3_conf: Option<f64>,
+    pub best_laplacian_var: Option<f64>,
+    pub l4_best_label: Option<String>,
+    pub l4_best_conf: Option<f64>,
+    pub l4_sharpest_label: Option<String>,
+    pub l4_sharpest_conf: Option<f64>,
+    pub l2_context: Option<i64>,
+    pub l2_arm: Option<i64>,
+    pub l2_propensity: Option<f64>,
+    pub l2_reward: Option<f64>,
+    pub mean_exposure_s: f64,
+    pub mean_iso: f64,
+    /// Per inference path, how the lap ended (JSON object).
+    pub outcomes: String,
+    pub frames: Vec<LapFrameRow>,
+}
+
+/// One frame of a [`LapRow`] (`lap_frames`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LapFrameRow {
+    pub frame: i64,
+    pub t_s: f64,
+    pub lux: f64,
+    pub acc: f64,
+    pub gyro: f64,
+    pub exposure_s: f64,
+    pub iso: f64,
+    pub clamped: bool,
+    pub visible: f64,
+    /// The frame's QV as JSON, when L3 saw it.
+    pub qv: Option<String>,
+    pub l3_label: Option<String>,
+    pub l3_conf: Option<f64>,
+}
+
+/// Laps per transaction when recording a bench run.
+const LAPS_PER_TX: usize = 200;
+
+impl Store {
+    /// Records a bench run's laps and their frames, a few hundred laps per transaction.
+    pub async fn record_laps(&self, run: RunId, laps: &[LapRow]) -> Result<(), StoreError> {
+        for chunk in laps.chunks(LAPS_PER_TX) {
+            let mut tx = self.pool.begin().await?;
+            for lap in chunk {
+                let id: i64 = sqlx::query(
+                    "INSERT INTO laps (run_id, phase, sensing, scene, lap, light, best_frame, l3_label, l3_conf, best_laplacian_var, \
+                     l4_best_label, l4_best_conf, l4_sharpest_label, l4_sharpest_conf, l2_context, l2_arm, l2_propensity, l2_reward, \
+                     mean_exposure_s, mean_iso, outcomes) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) RETURNING id",
+                )
+                .bind(run)
+                .bind(&lap.phase)
+                .bind(&lap.sensing)
+                .bind(&lap.scene)
+                .bind(lap.lap)
+                .bind(&lap.light)
+                .bind(lap.best_frame)
+                .bind(&lap.l3_label)
+                .bind(lap.l3_conf)
+                .bind(lap.best_laplacian_var)
+                .bind(&lap.l4_best_label)
+                .bind(lap.l4_best_conf)
+                .bind(&lap.l4_sharpest_label)
+                .bind(lap.l4_sharpest_conf)
+                .bind(lap.l2_context)
+                .bind(lap.l2_arm)
+                .bind(lap.l2_propensity)
+                .bind(lap.l2_reward)
+                .bind(lap.mean_exposure_s)
+                .bind(lap.mean_iso)
+                .bind(&lap.outcomes)
+                .fetch_one(&mut *tx)
+                .await?
+                .get(0);
+                if lap.frames.is_empty() {
+                    continue;
+                }
+                let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+                    "INSERT INTO lap_frames (lap_id, frame, t_s, lux, acc, gyro, exposure_s, iso, clamped, visible, qv, l3_label, l3_conf) ",
+                );
+                qb.push_values(&lap.frames, |mut b, f| {
+                    b.push_bind(id)
+                        .push_bind(f.frame)
+                        .push_bind(f.t_s)
+                        .push_bind(f.lux)
+                        .push_bind(f.acc)
+                        .push_bind(f.gyro)
+                        .push_bind(f.exposure_s)
+                        .push_bind(f.iso)
+                        .push_bind(f.clamped)
+                        .push_bind(f.visible)
+                        .push_bind(&f.qv)
+                        .push_bind(&f.l3_label)
+                        .push_bind(f.l3_conf);
+                });
+                qb.build().execute(&mut *tx).await?;
+            }
+            tx.commit().await?;
+        }
+        Ok(())
+    }
 }

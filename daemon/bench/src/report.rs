@@ -10,7 +10,7 @@ use ati_core::router::lap::LapRule;
 use plotters::prelude::*;
 use serde::Serialize;
 
-use super::laps::{BenchError, ConfigResult, LapsRun, matrix};
+use crate::laps::{BenchError, ConfigResult, LapsRun, matrix};
 
 static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
 
@@ -60,7 +60,7 @@ struct Results<'a> {
     scenes: Vec<&'a str>,
     configs: &'a [ConfigResult],
     escalation_utility: Vec<(&'static str, Option<f64>)>,
-    training: &'a [super::laps::TrainPoint],
+    training: &'a [crate::laps::TrainPoint],
     table: &'a ati_core::calibration::table::LookupTable,
 }
 
@@ -169,7 +169,7 @@ fn training_summary(run: &LapsRun) -> String {
 /// L1/L2 against L1 and the vendor baselines, lap by lap on the same (scene, light, lap): the
 /// mean difference in accuracy (percentage points) with its 95 % interval.
 fn paired_table(run: &LapsRun, rule: &LapRule) -> String {
-    use super::paired::Paired;
+    use crate::paired::Paired;
     let rig = &run.rig;
     let correct = |sensing: Sensing, inference: Inference| -> std::collections::BTreeMap<(usize, u64), f64> {
         run.laps
@@ -199,7 +199,7 @@ fn paired_table(run: &LapsRun, rule: &LapRule) -> String {
 /// Σ over the training laps of (best arm's mean − the credited arm's mean) in the lap's context,
 /// with the means estimated from all the training laps (the pseudo-regret; 0 per lap once L2
 /// plays its best arm).
-pub fn cumulative_regret(pts: &[super::laps::TrainPoint]) -> Vec<(f64, f64)> {
+pub fn cumulative_regret(pts: &[crate::laps::TrainPoint]) -> Vec<(f64, f64)> {
     let mut sums: std::collections::HashMap<(u16, u16), (f64, u32)> = std::collections::HashMap::new();
     for p in pts {
         if let Some(r) = p.reward {
@@ -225,7 +225,7 @@ pub fn cumulative_regret(pts: &[super::laps::TrainPoint]) -> Vec<(f64, f64)> {
 /// L3 path — over the held-out laps of every strategy: the AUC of L3's peak confidence and of the
 /// raw Laplacian variance of that frame, in the dark and in the bright.
 fn reward_terms(run: &LapsRun, rule: &LapRule) -> String {
-    use super::paired::auc;
+    use crate::paired::auc;
     use ati_camera::track::Light;
     let mut md = String::from(
         "\nThe reward's terms against lap correctness (L3 path, held-out laps of all strategies; AUC, 0.5 = no information):\n\n| light | laps | peak L3 confidence | Laplacian variance of that frame | its mean |\n|---|---:|---:|---:|---:|\n",

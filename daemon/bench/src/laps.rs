@@ -18,7 +18,7 @@ use ati_core::{Reflex, SpecError, Timestamp};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use crate::store::{Store, StoreError};
+use ati_store::{LapFrameRow, LapRow, LoggedDecision, Store, StoreError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -394,7 +394,7 @@ async fn simulate(
         wall_s: started.elapsed().as_secs_f64(),
         remote_l4: None,
     };
-    super::record::record(store, &run, &opts.rule).await?;
+    run.record(store, &opts.rule).await?;
     Ok(run)
 }
 
@@ -485,4 +485,94 @@ pub fn matrix(run: &LapsRun, rule: &LapRule) -> Vec<ConfigResult> {
         }
     }
     out
+}
+
+impl LapsRun {
+    /// The store's rows for `laps` (the run's phase and lap records, outcomes under `rule`).
+    fn rows(&self, laps: &[(String, LapRecord)], rule: &LapRule) -> Vec<LapRow> {
+        let label = |c: usize| self.class_names.get(c).cloned().unwrap_or_default();
+        laps.iter()
+            .map(|(phase, lap)| {
+                let scene = &self.scenes[lap.scene];
+                let outcomes: serde_json::Map<String, serde_json::Value> = Inference::ALL
+                    .iter()
+                    .map(|inf| {
+                        let o = self.rig.outcome(scene, lap, *inf, rule);
+                        let v = serde_json::json!({
+                            "label": o.prediction.map(|p| label(p.class)), "confidence": o.prediction.map(|p| p.confidence),
+                            "correct": o.correct, "l4_called": o.l4_called, "decision_s": o.decision_s,
+                        });
+                        (inf.name().to_string(), v)
+                    })
+                    .collect();
+                let (mean_exposure_s, mean_iso) = lap.mean_setting();
+                LapRow {
+                    phase: phase.clone(),
+                    sensing: lap.sensing.name().into(),
+                    scene: scene.name.clone(),
+                    lap: lap.lap as i64,
+                    light: if lap.light == Light::Bright { "bright" } else { "dark" }.into(),
+                    best_frame: lap.best.map(|b| i64::from(b.0)),
+                    l3_label: lap.best.map(|b| label(b.1.class)),
+                    l3_conf: lap.best.map(|b| f64::from(b.1.confidence)),
+                    best_laplacian_var: lap.best.map(|b| b.2),
+                    l4_best_label: lap.l4_best.map(|p| label(p.class)),
+                    l4_best_conf: lap.l4_best.map(|p| f64::from(p.confidence)),
+                    l4_sharpest_label: lap.l4_sharpest.map(|p| label(p.1.class)),
+                    l4_sharpest_conf: lap.l4_sharpest.map(|p| f64::from(p.1.confidence)),
+                    l2_context: lap.l2.map(|r| i64::from(r.context)),
+                    l2_arm: lap.l2.map(|r| i64::from(r.arm)),
+                    l2_propensity: lap.l2.map(|r| r.propensity),
+                    l2_reward: lap.l2.and_then(|r| r.reward),
+                    mean_exposure_s,
+                    mean_iso,
+                    outcomes: serde_json::Value::Object(outcomes).to_string(),
+                    frames: lap
+                        .frames
+                        .iter()
+                        .map(|f| LapFrameRow {
+                            frame: i64::from(f.index),
+                            t_s: f.t_s,
+                            lux: f.lux_reading,
+                            acc: f.acc,
+                            gyro: f.gyro,
+                            exposure_s: f.exposure_s,
+                            iso: f.iso,
+                            clamped: f.clamped,
+                            visible: f.visible,
+                            qv: f.qv.map(|q| serde_json::to_string(&q).unwrap_or_default()),
+                            l3_label: f.l3.map(|(c, _)| label(c)),
+                            l3_conf: f.l3.map(|(_, p)| f64::from(p)),
+                        })
+                        .collect(),
+                }
+            })
+            .collect()
+    }
+
+    /// Every lap into the store (through its API, a few hundred at a time), and L2's choices with
+    /// their propensities as decisions of the modality `bench:camera`.
+    async fn record(&self, store: &Store, rule: &LapRule) -> Result<(), StoreError> {
+        for chunk in self.laps.chunks(200) {
+            store.record_laps(self.run_id, &self.rows(chunk, rule)).await?;
+        }
+        let decisions: Vec<LoggedDecision> = self
+            .laps
+            .iter()
+            .filter_map(|(_, lap)| {
+                let r = lap.l2?;
+                Some(LoggedDecision {
+                    at: Timestamp::from_secs_f64(lap.frames.first().map_or(0.0, |f| f.t_s)),
+                    context: r.context,
+                    arm: r.arm,
+                    propensity: r.propensity,
+                    reward: r.reward,
+                    setting: Vec::new(),
+                    clamped: lap.frames.iter().any(|f| f.clamped),
+                })
+            })
+            .collect();
+        store.log_decisions(self.run_id, "bench:camera", &decisions).await?;
+        Ok(())
+    }
 }

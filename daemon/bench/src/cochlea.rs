@@ -14,7 +14,7 @@ use ati_audio::experiment::{self, Clip, Corpus, EpisodeResult, Trial};
 use ati_audio::kws::{Recogniser, Spotter};
 use ati_core::calibration::Mode;
 
-use super::paired::Paired;
+use crate::paired::Paired;
 use ati_core::rng::Rng;
 use ati_core::{Reflex, Timestamp};
 use plotters::prelude::*;
@@ -210,7 +210,7 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
             }
             bar.finish_and_clear();
             let scored: Vec<(f64, bool)> = (0..res.len()).map(|i| (res[i].reward(), res[i].correct(class_of(&corpus.clips[train[i].clip].word)))).collect();
-            out.reward_auc = super::paired::auc(&scored);
+            out.reward_auc = crate::paired::auc(&scored);
             out.train_accuracy = pct((0..res.len()).filter(|&i| res[i].correct(class_of(&corpus.clips[train[i].clip].word))).count(), res.len());
             out.consolidated = c.control.l2.bandit.consolidate(Timestamp::ZERO);
             out.contexts = usize::from(c.control.l2.bandit.contexts());
@@ -370,7 +370,7 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
 
 /// Accuracy against SNR, one line per strategy, one panel per model.
 fn chart(path: &Path, run: &CochleaRun) -> Result<(), CochleaBenchError> {
-    super::report::fonts().map_err(io)?;
+    crate::report::fonts().map_err(io)?;
     let root = BitMapBackend::new(path, (1000, 420 * run.runs.len().max(1) as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(io)?;
     let panels = root.split_evenly((run.runs.len().max(1), 1));

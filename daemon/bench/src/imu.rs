@@ -15,7 +15,7 @@ use ati_imu::modality::ImuLoop;
 use ati_imu::recording::{self, Recording, RecordingError};
 use ati_imu::{Filter, FilterKind, G};
 
-use super::paired::Paired;
+use crate::paired::Paired;
 use nalgebra::UnitQuaternion;
 
 #[derive(Debug, thiserror::Error)]

@@ -1,4 +1,7 @@
-//! `atid bench …`: the paper's experiments, reproducible with one command.
+//! # ati-bench — `atid bench …`: the paper's experiments, reproducible with one command
+//!
+//! Every bench runs ATI through the runtime's `EpisodeLoop` (the loop `atid serve` runs) and
+//! writes through `ati-store`'s API; plotting and progress bars live here, not in the daemon.
 //!
 //! - [`laps`]: the camera lap benchmark (§5: the 4 sensing × 3 inference matrix, the τ ablation,
 //!   alternating light).
@@ -7,11 +10,9 @@
 //! - [`paired`]: paired differences with their 95 % interval (one strategy against another on
 //!   the same episodes).
 //! - [`report`]: tables (Markdown, CSV, JSON) and charts (PNG).
-//! - [`record`]: every lap into the SQLite store.
 
 pub mod cochlea;
 pub mod imu;
 pub mod laps;
 pub mod paired;
-pub mod record;
 pub mod report;
