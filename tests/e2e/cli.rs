@@ -199,10 +199,14 @@ fn bench_imu_replays_the_recordings_and_writes_the_tables() {
     assert!(md.contains("What L2 chose per motion context") && md.contains("ρ(reward, tilt RMS)"), "{md}");
     // ρ is reported for every recording with a reference (x-IMU and NGIMU, 6 and 9 axes).
     assert_eq!(
-        md.lines().filter(|l| (l.starts_with("| xio") || l.starts_with("| ngimu")) && l.contains(" β ") && l.matches('|').count() == 8).count(),
+        md.lines().filter(|l| (l.starts_with("| xio") || l.starts_with("| ngimu")) && l.matches("| β ").count() == 2 && l.matches('|').count() == 10).count(),
         4,
         "{md}"
     );
+    // The regret of L2's training, per recording and axes, as a number and a chart.
+    assert!(md.contains("cumulative pseudo-regret"), "{md}");
+    let png = std::fs::read(dir.path().join("out/regret.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
 }
 
 #[test]
@@ -226,8 +230,11 @@ fn bench_cochlea_quick_synthesises_mixes_and_writes_the_tables() {
     assert!(md.contains("## tflite_micro_speech") && md.contains("## keyword_spotting_mobilenetv2") && md.contains("L2's table"));
     assert_eq!(md.matches("| L1 | ").count(), 4, "L1's row and its paired row per model:\n{md}");
     assert!(md.contains("Paired differences") && md.contains("consolidated after"), "{md}");
-    let png = std::fs::read(dir.path().join("out/accuracy.png")).unwrap();
-    assert_eq!(&png[1..4], b"PNG");
+    assert_eq!(md.matches("L2's cumulative pseudo-regret over training:").count(), 2, "{md}");
+    for f in ["accuracy.png", "regret.png"] {
+        let png = std::fs::read(dir.path().join("out").join(f)).unwrap();
+        assert_eq!(&png[1..4], b"PNG", "{f}");
+    }
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/results.json")).unwrap()).unwrap();
     assert_eq!(json["runs"].as_array().unwrap().len(), 2);
 }

@@ -4,7 +4,7 @@
 //! at several speech levels and SNRs, with transient bangs. Passive AGC, L1 alone and L1/L2
 //! (trained on some voices, evaluated in infer mode on held-out voices) are compared on keyword
 //! accuracy, the SNR the chain achieves and clipping, for each keyword model. Writes `table.md`,
-//! `table.csv`, `results.json` and `accuracy.png`.
+//! `table.csv`, `results.json`, `accuracy.png` and `regret.png`.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -15,6 +15,7 @@ use ati_audio::kws::{Recogniser, Spotter};
 use ati_core::calibration::Mode;
 
 use crate::paired::Paired;
+use crate::regret::Credited;
 use ati_core::rng::Rng;
 use ati_core::{Reflex, Timestamp};
 use plotters::prelude::*;
@@ -106,6 +107,9 @@ pub struct ModelRun {
     pub contexts: usize,
     /// How well the training reward separates utterances spotted right from wrong (AUC).
     pub reward_auc: Option<f64>,
+    /// L2's cumulative pseudo-regret after each training utterance (`regret`).
+    #[serde(skip)]
+    pub regret: Vec<f64>,
     pub table: Vec<TableRow>,
     pub rows: Vec<Summary>,
     /// L1/L2 minus another strategy on the same test utterances: (against, accuracy in
@@ -185,6 +189,7 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
         consolidated: 0,
         contexts: 0,
         reward_auc: None,
+        regret: Vec::new(),
         table: Vec::new(),
         rows: Vec::new(),
         paired: Vec::new(),
@@ -211,6 +216,9 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
             bar.finish_and_clear();
             let scored: Vec<(f64, bool)> = (0..res.len()).map(|i| (res[i].reward(), res[i].correct(class_of(&corpus.clips[train[i].clip].word)))).collect();
             out.reward_auc = crate::paired::auc(&scored);
+            let credited: Vec<Credited> =
+                res.iter().filter_map(|r| r.l2.map(|(context, realised)| Credited { context, realised, reward: Some(r.reward()) })).collect();
+            out.regret = crate::regret::cumulative(&credited);
             out.train_accuracy = pct((0..res.len()).filter(|&i| res[i].correct(class_of(&corpus.clips[train[i].clip].word))).count(), res.len());
             out.consolidated = c.control.l2.bandit.consolidate(Timestamp::ZERO);
             out.contexts = usize::from(c.control.l2.bandit.contexts());
@@ -341,6 +349,12 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
             "\nThe reward (keyword confidence + 0.02 × SNR gained) separates the training utterances spotted right from those spotted wrong with AUC {}.",
             m.reward_auc.map_or("-".to_string(), |a| format!("{a:.3}"))
         );
+        let (total, slope) = crate::regret::summary(&m.regret);
+        let _ = writeln!(
+            md,
+            "\nL2's cumulative pseudo-regret over training: {total:.1} reward units after {} utterances, {slope:.4} per utterance over the last tenth (`regret.png`).",
+            m.regret.len()
+        );
         md.push_str("\nPaired differences, L1/L2 minus each strategy on the same test utterances (95 % CI):\n\n| against | accuracy (pp) | SNR gain (dB) |\n|---|---:|---:|\n");
         for (against, acc, snr) in &m.paired {
             let cell = |p: &Option<Paired>, d| p.map_or("-".to_string(), |p| p.text(d));
@@ -365,6 +379,8 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
     write(&out.join("table.csv"), &csv)?;
     write(&out.join("results.json"), &serde_json::to_string_pretty(run).map_err(io)?)?;
     chart(&out.join("accuracy.png"), run)?;
+    let series: Vec<(String, Vec<f64>)> = run.runs.iter().map(|m| (m.model.clone(), m.regret.clone())).collect();
+    crate::regret::plot(&out.join("regret.png"), "L1/L2 training", &series).map_err(io)?;
     Ok(())
 }
 

@@ -16,6 +16,7 @@ use ati_imu::recording::{self, Recording, RecordingError};
 use ati_imu::{Filter, FilterKind, G};
 
 use crate::paired::Paired;
+use crate::regret::Credited;
 use nalgebra::UnitQuaternion;
 
 #[derive(Debug, thiserror::Error)]
@@ -149,12 +150,18 @@ fn fixed(rec: &Recording, kind: FilterKind, gain: f64, nine: bool) -> Row {
 }
 
 /// L2 on Madgwick: `passes` learning passes, then one pass in infer mode on what it consolidated.
-fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -> Result<(Row, Row, String), ImuBenchError> {
+fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -> Result<(Row, Row, String, Vec<f64>), ImuBenchError> {
     let (passes, seed) = (opts.passes, opts.seed);
     let lc = ati_runtime::LoopConfig { strategy: opts.strategy, seed, mode: Mode::Learn, consolidation: opts.consolidation };
     let mut l = ImuLoop::new("<embedded imu.toml>", reflex.clone(), FilterKind::Madgwick, &lc)?;
     l.front.device.filter.use_mag = nine;
     let mut online = None;
+    let mut credited = Vec::new();
+    let mut credit = |e: Option<ati_imu::modality::EpisodeRecord>| {
+        if let Some(e) = e {
+            credited.push(Credited { context: e.choice.context, realised: e.realised, reward: e.reward });
+        }
+    };
     for pass in 0..passes.max(1) {
         // Each pass replays the recording on a fresh filter, keeping what L2 learned.
         l.reset_filter();
@@ -164,8 +171,9 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -
             let shifted = ati_imu::Sample { t_s: s.t_s + t0, ..*s };
             let st = l.push(&shifted);
             sc.observe(s.t_s, &st.q, l.front.device.filter.innovation, s.acc.norm());
+            credit(st.episode);
         }
-        l.flush();
+        credit(l.flush());
         if pass == 0 {
             online = Some(sc.finish("madgwick", if nine { 9 } else { 6 }, "L2 online (1st pass)".into()));
         }
@@ -193,7 +201,8 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -
         })
         .collect();
     let infer = sc.finish("madgwick", if nine { 9 } else { 6 }, format!("L2 infer after {passes} passes ({consolidated} consolidated)"));
-    Ok((online.expect("at least one pass"), infer, learned.join(", ")))
+    let online = online.ok_or_else(|| ImuBenchError::Io("no training pass ran".into()))?;
+    Ok((online, infer, learned.join(", "), crate::regret::cumulative(&credited)))
 }
 
 pub struct ImuRun {
@@ -225,7 +234,7 @@ pub fn run(opts: &ImuBenchOptions) -> Result<ImuRun, ImuBenchError> {
             for g in [0.05, 0.2, 0.5] {
                 rows.push(fixed(&rec, FilterKind::Mahony { ki: 0.05 }, g, nine));
             }
-            let (online, infer, what) = tuned(&rec, &reflex, nine, opts)?;
+            let (online, infer, what, regret) = tuned(&rec, &reflex, nine, opts)?;
             // Against L1 alone: the same filter at L1's default gain, second by second.
             let l1_gain = reflex.envelope().knobs()[0].grid.value(reflex.envelope().defaults().get(0));
             let l1 = fixed(&rec, FilterKind::Madgwick, l1_gain, nine);
@@ -240,7 +249,7 @@ pub fn run(opts: &ImuBenchOptions) -> Result<ImuRun, ImuBenchError> {
             let best_tilt = grid.iter().filter(|r| r.tilt.is_some()).min_by(|x, y| cell_v(x).total_cmp(&cell_v(y))).map(|r| r.gain.clone());
             rows.push(online);
             rows.push(infer);
-            learned.push(Learned { recording: rec.name.clone(), axes: if nine { 9 } else { 6 }, what, vs_l1, rho, best_reward, best_tilt });
+            learned.push(Learned { recording: rec.name.clone(), axes: if nine { 9 } else { 6 }, what, vs_l1, rho, best_reward, best_tilt, regret });
         }
     }
     write_reports(&rows, &learned, &opts.out)?;
@@ -258,6 +267,8 @@ pub struct Learned {
     pub rho: Option<f64>,
     pub best_reward: Option<String>,
     pub best_tilt: Option<String>,
+    /// L2's cumulative pseudo-regret after each training episode.
+    pub regret: Vec<f64>,
 }
 
 fn cell_v(r: &Row) -> f64 {
@@ -347,21 +358,26 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
         "\nL2 (infer) against L1 alone (Madgwick at L1's default gain), paired second by second: mean tilt error difference in degrees \
          with its 95 % CI (negative = L2 better). And whether the reward tracks the task: Spearman's ρ between the reward 1/(1+innovation) \
          and the tilt RMS across the gain grid (−1: the gain the reward prefers is the most accurate; +1: the least).\n\n\
-         | recording | axes | L2 − L1 tilt (deg) | seconds | ρ(reward, tilt RMS) | reward's best gain | most accurate gain |\n|---|---|---:|---:|---:|---|---|\n",
+         L2's cumulative pseudo-regret over the training passes is in reward units, with its mean per episode over the last tenth (`regret.png`).\n\n\
+         | recording | axes | L2 − L1 tilt (deg) | seconds | ρ(reward, tilt RMS) | reward's best gain | most accurate gain | regret (episodes) | regret / episode, last tenth |\n|---|---|---:|---:|---:|---|---|---:|---:|\n",
     );
     for l in learned {
+        let (total, slope) = crate::regret::summary(&l.regret);
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {total:.2} ({}) | {slope:.5} |",
             l.recording,
             l.axes,
             l.vs_l1.map_or("—".into(), |p| p.text(3)),
             l.vs_l1.map_or(0, |p| p.n),
             l.rho.map_or("—".into(), |r| format!("{r:+.2}")),
             l.best_reward.as_deref().unwrap_or("—"),
-            l.best_tilt.as_deref().unwrap_or("—")
+            l.best_tilt.as_deref().unwrap_or("—"),
+            l.regret.len()
         );
     }
+    let series: Vec<(String, Vec<f64>)> = learned.iter().map(|l| (format!("{} ({}-axis)", l.recording, l.axes), l.regret.clone())).collect();
+    crate::regret::plot(&out.join("regret.png"), "L2 on Madgwick, training passes", &series).map_err(ImuBenchError::Io)?;
     let write = |p: PathBuf, s: &str| std::fs::write(&p, s).map_err(|e| ImuBenchError::Io(format!("writing {}: {e}", p.display())));
     write(out.join("table.md"), &md)?;
     write(out.join("table.csv"), &csv)?;

@@ -9,10 +9,12 @@
 //! - [`imu`]: IMU filters vs reference orientation on real recordings, fixed gains vs L2.
 //! - [`paired`]: paired differences with their 95 % interval (one strategy against another on
 //!   the same episodes).
+//! - [`regret`]: L2's cumulative pseudo-regret over training, the same for every bench.
 //! - [`report`]: tables (Markdown, CSV, JSON) and charts (PNG).
 
 pub mod cochlea;
 pub mod imu;
 pub mod laps;
 pub mod paired;
+pub mod regret;
 pub mod report;

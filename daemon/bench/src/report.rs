@@ -196,29 +196,11 @@ fn paired_table(run: &LapsRun, rule: &LapRule) -> String {
     md
 }
 
-/// Σ over the training laps of (best arm's mean − the credited arm's mean) in the lap's context,
-/// with the means estimated from all the training laps (the pseudo-regret; 0 per lap once L2
-/// plays its best arm).
+/// The lap bench's training laps as credited episodes.
 pub fn cumulative_regret(pts: &[crate::laps::TrainPoint]) -> Vec<(f64, f64)> {
-    let mut sums: std::collections::HashMap<(u16, u16), (f64, u32)> = std::collections::HashMap::new();
-    for p in pts {
-        if let Some(r) = p.reward {
-            let e = sums.entry((p.context, p.realised)).or_default();
-            e.0 += r;
-            e.1 += 1;
-        }
-    }
-    let mean = |c: u16, a: u16| sums.get(&(c, a)).map(|(s, n)| s / f64::from(*n));
-    let best = |c: u16| sums.iter().filter(|((cc, _), _)| *cc == c).map(|(_, (s, n))| s / f64::from(*n)).fold(f64::NEG_INFINITY, f64::max);
-    let mut total = 0.0;
-    pts.iter()
-        .map(|p| {
-            if let (Some(_), Some(m)) = (p.reward, mean(p.context, p.realised)) {
-                total += best(p.context) - m;
-            }
-            (p.lap as f64, total)
-        })
-        .collect()
+    let eps: Vec<crate::regret::Credited> =
+        pts.iter().map(|p| crate::regret::Credited { context: p.context, realised: p.realised, reward: p.reward }).collect();
+    pts.iter().zip(crate::regret::cumulative(&eps)).map(|(p, r)| (p.lap as f64, r)).collect()
 }
 
 /// How the lap reward's two terms track what the reward stands for — the lap being right on the

@@ -23,6 +23,8 @@ pub struct EpisodeResult {
     pub clamped: usize,
     pub mean_gain_db: f64,
     pub mean_ns: f64,
+    /// L1/L2: the episode's context and the arm its reward was credited to.
+    pub l2: Option<(u16, u16)>,
 }
 
 impl EpisodeResult {
@@ -85,7 +87,18 @@ pub fn run_episode(c: &mut Cochlea, scene: &Scene, keyword_len: usize, target: O
     let (oa, ob) = ((a + FRAME).min(s_out.len()), (b + FRAME).min(s_out.len()));
     let snr_out = snr_db(&s_out[oa..ob], &n_out[oa..ob]);
     let f = frames.max(1) as f64;
-    Ok(EpisodeResult { detected, confidence, snr_in_db: snr_in, snr_out_db: snr_out, clipped, frames, clamped, mean_gain_db: gain / f, mean_ns: ns / f })
+    Ok(EpisodeResult {
+        detected,
+        confidence,
+        snr_in_db: snr_in,
+        snr_out_db: snr_out,
+        clipped,
+        frames,
+        clamped,
+        mean_gain_db: gain / f,
+        mean_ns: ns / f,
+        l2: None,
+    })
 }
 
 /// A keyword recording.
@@ -185,8 +198,9 @@ pub fn run(
         }
         let clip = &corpus.clips[t.clip];
         let sc = scene(corpus, t);
-        let r = run_episode(c, &sc, clip.samples.len(), class_of(&clip.word))?;
-        c.end_episode(learn.then(|| r.reward()));
+        let mut r = run_episode(c, &sc, clip.samples.len(), class_of(&clip.word))?;
+        let choice = c.end_episode(learn.then(|| r.reward()));
+        r.l2 = choice.map(|ch| (ch.context, c.control.last_realised().unwrap_or(ch.arm)));
         out.push(r);
     }
     Ok(out)

@@ -56,6 +56,8 @@ pub struct EStop {
 pub struct EpisodeRecord {
     pub start_s: f64,
     pub choice: Choice,
+    /// The arm the reward was credited to (the one L1 let through most often).
+    pub realised: u16,
     pub gain: f64,
     pub reward: Option<f64>,
 }
@@ -190,7 +192,8 @@ impl ImuLoop {
         let (start_s, choice) = self.episode.take()?;
         let reward = self.front.take_reward();
         let row = self.control.end_episode(ati_core::Timestamp::from_secs_f64(t_s.max(0.0)), reward)?;
-        Some(EpisodeRecord { start_s, choice, gain: self.gain(), reward: row.reward })
+        let realised = self.control.last_realised().unwrap_or(choice.arm);
+        Some(EpisodeRecord { start_s, choice, realised, gain: self.gain(), reward: row.reward })
     }
 
     /// Ends the episode in progress (at the end of a recording).
