@@ -107,6 +107,8 @@ pub struct Bandit {
     /// ([`Bandit::update_realised`]). An arm diverted more often than realised is infeasible
     /// there: it is not explored and does not block consolidation.
     diverted: Vec<u32>,
+    /// Per context: how many arms are feasible (kept by `refresh`, read by every exploring select).
+    feasible_n: Vec<u32>,
     /// Per context, kept current by `update`: total pulls and the greedy arm.
     totals: Vec<u32>,
     greedy: Vec<u16>,
@@ -143,6 +145,7 @@ impl Bandit {
             rule: Consolidation::default(),
             stats: vec![ArmStats::default(); usize::from(contexts) * usize::from(arms)],
             diverted: vec![0; usize::from(contexts) * usize::from(arms)],
+            feasible_n: vec![u32::from(arms); usize::from(contexts)],
             totals: vec![0; usize::from(contexts)],
             greedy: vec![zero_arm.min(arms - 1); usize::from(contexts)],
             epsilon: vec![epsilon_after(&strategy, 0); usize::from(contexts)],
@@ -187,6 +190,8 @@ impl Bandit {
     pub fn reset(&mut self) {
         self.stats.iter_mut().for_each(|s| *s = ArmStats::default());
         self.diverted.iter_mut().for_each(|d| *d = 0);
+        let arms = u32::from(self.arms);
+        self.feasible_n.iter_mut().for_each(|n| *n = arms);
         self.totals.iter_mut().for_each(|t| *t = 0);
         let z = self.zero_arm;
         self.greedy.iter_mut().for_each(|g| *g = z);
@@ -232,6 +237,7 @@ impl Bandit {
                 best = a as u16;
             }
         }
+        self.feasible_n[usize::from(c)] = (0..self.arms).filter(|&a| self.feasible(c, a)).count() as u32;
         self.totals[usize::from(c)] = total;
         self.greedy[usize::from(c)] = best;
         self.epsilon[usize::from(c)] = epsilon_after(&self.strategy, total);
@@ -269,9 +275,10 @@ impl Bandit {
             Strategy::EpsilonGreedy { .. } => {
                 let eps = self.epsilon[usize::from(c)];
                 let greedy = self.greedy(c);
-                // Exploration is uniform over the feasible arms (the zero arm always is). Counted
-                // and, when exploring, picked by a scan: no allocation on the decision path.
-                let nf = (0..self.arms).filter(|&a| self.feasible(c, a)).count().max(1) as u32;
+                // Exploration is uniform over the feasible arms (the zero arm always is): their
+                // count is kept per context, and an exploring pick scans for the k-th one, so the
+                // decision path allocates nothing.
+                let nf = self.feasible_n[usize::from(c)].max(1);
                 let arm = if self.rng.f64() < eps {
                     let k = self.rng.below(nf) as usize;
                     (0..self.arms).filter(|&a| self.feasible(c, a)).nth(k).unwrap_or(greedy)
@@ -329,7 +336,7 @@ impl Bandit {
                 if u == 0.0 {
                     return Choice { context: c, arm: target, propensity: 1.0, from_table: false };
                 }
-                let nf = (0..self.arms).filter(|&a| self.feasible(c, a)).count().max(1) as u32;
+                let nf = self.feasible_n[usize::from(c)].max(1);
                 let arm = if self.rng.f64() < u {
                     let k = self.rng.below(nf) as usize;
                     (0..self.arms).filter(|&a| self.feasible(c, a)).nth(k).unwrap_or(target)
