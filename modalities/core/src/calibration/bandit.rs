@@ -231,13 +231,18 @@ impl Bandit {
         let total = st.iter().map(|s| s.pulls).sum();
         let mut best = self.zero_arm;
         let mut best_v = f64::NEG_INFINITY;
+        let mut feasible = 0;
         for (a, s) in st.iter().enumerate() {
-            if s.pulls > 0 && s.mean() > best_v && self.feasible(c, a as u16) {
+            if !self.feasible(c, a as u16) {
+                continue;
+            }
+            feasible += 1;
+            if s.pulls > 0 && s.mean() > best_v {
                 best_v = s.mean();
                 best = a as u16;
             }
         }
-        self.feasible_n[usize::from(c)] = (0..self.arms).filter(|&a| self.feasible(c, a)).count() as u32;
+        self.feasible_n[usize::from(c)] = feasible;
         self.totals[usize::from(c)] = total;
         self.greedy[usize::from(c)] = best;
         self.epsilon[usize::from(c)] = epsilon_after(&self.strategy, total);
