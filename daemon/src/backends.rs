@@ -11,6 +11,7 @@ pub fn registry() -> Registry {
         .add::<ati_imu::backend::RecordedImuBackend>()
         .add::<ati_audio::backend::ScenarioKind>()
         .add::<ati_audio::backend::WavKind>()
-        .add::<ati_audio::backend::CpalKind>();
+        .add::<ati_audio::backend::CpalKind>()
+        .add::<ati_phone::backend::AdbCameraBackend>();
     r
 }

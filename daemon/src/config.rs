@@ -187,6 +187,34 @@ impl Config {
         n
     }
 
+    /// Switches every simulated camera to a phone's camera over adb (`serve --camera adb[:SERIAL]`):
+    /// the Galaxy S25 device spec, the phone's own accelerometer, gyroscope and light sensor as
+    /// L1's readings (so no `signals_from`), the same L3 model; `agent` is the jar to push when no
+    /// agent runs on the phone. Returns how many modalities changed.
+    pub fn use_phone_camera(&mut self, serial: &str, agent: Option<&Path>) -> usize {
+        let mut n = 0;
+        for m in &mut self.modalities {
+            if m.kind() == "sim_camera" {
+                let mut t = toml::Table::new();
+                t.insert("kind".into(), "adb".into());
+                if !serial.is_empty() {
+                    t.insert("serial".into(), serial.into());
+                }
+                if let Some(a) = agent {
+                    t.insert("agent".into(), a.display().to_string().into());
+                }
+                if let Some(model) = m.source.get("model") {
+                    t.insert("model".into(), model.clone());
+                }
+                m.source = t;
+                m.device = "embedded:s25-camera".into();
+                m.signals_from = None;
+                n += 1;
+            }
+        }
+        n
+    }
+
     /// The embedded default.
     pub fn embedded() -> Result<Self, SpecError> {
         Self::parse(DEFAULT_NAME, DEFAULT, Path::new("."))
@@ -348,6 +376,22 @@ mod tests {
         for m in &c.modalities {
             load_device(&m.device).unwrap();
         }
+    }
+
+    #[test]
+    fn camera_adb_swaps_the_simulated_camera_for_the_phone() {
+        let mut c = Config::embedded().unwrap();
+        assert_eq!(c.use_phone_camera("R5CX123", Some(Path::new("/opt/ati-agent.jar"))), 1);
+        let cam = &c.modalities[0];
+        assert_eq!((cam.kind(), cam.device.as_str(), cam.signals_from.as_deref()), ("adb", "embedded:s25-camera", None));
+        assert_eq!(cam.source.get("serial").and_then(|v| v.as_str()), Some("R5CX123"));
+        assert_eq!(cam.source.get("model").and_then(|v| v.as_str()), Some("models/efficientnet-lite0"));
+        let checked = crate::backends::registry().check(&cam.source).unwrap();
+        assert_eq!(checked.kind, "adb");
+        load_device(&cam.device).unwrap();
+        // The IMU still rides the camera: the phone publishes its own 3-axis samples.
+        assert!(checked.publishes.contains(&"imu_sample"));
+        assert_eq!(c.use_phone_camera("", None), 0, "no simulated camera left");
     }
 
     #[test]

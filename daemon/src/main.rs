@@ -53,6 +53,13 @@ enum Cmd {
         /// default input device, or `--mic DEVICE` (an id or description as the host lists it).
         #[arg(long, num_args = 0..=1, default_missing_value = "")]
         mic: Option<String>,
+        /// `adb` or `adb:SERIAL`: the camera is a phone's, over adb (the agent must run on it, or
+        /// be given with `--agent`); `sim` (the default) keeps the configured source.
+        #[arg(long, value_name = "sim|adb[:SERIAL]")]
+        camera: Option<String>,
+        /// The agent jar to push and start on the phone when none is running (with `--camera adb`).
+        #[arg(long, value_name = "JAR")]
+        agent: Option<PathBuf>,
     },
     /// Validate the configuration and device specs, and describe them.
     Check {
@@ -274,8 +281,18 @@ fn run() -> Result<()> {
                 Ok(())
             }
             Cmd::Check { devices } => check(&cfg, &devices),
-            Cmd::Serve { duration, sim_time, grpc, http, rerun, token, mic } => {
+            Cmd::Serve { duration, sim_time, grpc, http, rerun, token, mic, camera, agent } => {
                 let mut cfg = cfg;
+                match camera.as_deref() {
+                    None | Some("sim") => {}
+                    Some(c) if c == "adb" || c.starts_with("adb:") => {
+                        let agent = agent.map(|a| std::path::absolute(&a).unwrap_or(a));
+                        if cfg.use_phone_camera(c.strip_prefix("adb:").unwrap_or(""), agent.as_deref()) == 0 {
+                            bail!("--camera adb: no camera modality with a `sim_camera` source in the configuration");
+                        }
+                    }
+                    Some(other) => bail!("--camera `{other}`: expected sim, adb or adb:SERIAL"),
+                }
                 if let Some(dev) = &mic
                     && cfg.use_live_audio(Some(dev.as_str()).filter(|d| !d.is_empty())) == 0 {
                         bail!("--mic: no audio modality with a `scenario` or `wav` source in the configuration");

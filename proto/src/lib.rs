@@ -11,6 +11,14 @@ pub mod inference {
     tonic::include_proto!("inference");
 }
 
+/// The phone bridge (`proto/ati/bridge/v1/bridge.proto`): messages between atid and the camera
+/// agent on a phone, length-delimited over an adb `localabstract:` stream.
+pub mod bridge {
+    pub mod v1 {
+        tonic::include_proto!("ati.bridge.v1");
+    }
+}
+
 pub mod v1 {
     tonic::include_proto!("ati.v1");
 

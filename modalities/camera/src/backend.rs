@@ -56,14 +56,11 @@ pub const FRAME_PERIOD: Duration = Duration::from_nanos(33_333_333);
 pub struct SimCameraBackend {
     rig: Rig,
     scenes: Vec<Scene>,
-    classifier: Option<Arc<Mutex<Classifier>>>,
     camera: Device,
     light: Light,
     l3_every: u32,
     lap: Option<(usize, Lap)>,
-    reward: LapReward,
-    scratch: QvScratch,
-    input: Vec<f32>,
+    meter: FrameMeter,
     bus: Arc<Bus>,
     imu_topic: String,
     rng: Rng,
@@ -108,18 +105,16 @@ impl BackendKind for SimCameraBackend {
         };
         let cfg = RigConfig { seed: ctx.seed, reward_alpha: ctx.reward_alpha, ..RigConfig::default() };
         let rig = Rig::new(cfg, ctx.reflex.clone());
+        let rig_model = rig.model;
         let camera = Device::new(&[ctx.reflex.envelope()]).map_err(|e| BackendError::config("device", e.to_string()))?;
         Ok(Box::new(Self {
             rig,
             scenes,
-            classifier,
             camera,
             light,
             l3_every: c.l3_every.max(1),
             lap: None,
-            reward: LapReward::new(ctx.reward_alpha),
-            scratch: QvScratch::default(),
-            input: vec![0.0; 3 * INPUT * INPUT],
+            meter: FrameMeter::new(classifier, rig_model, ctx.reward_alpha),
             bus: ctx.bus.clone(),
             imu_topic: Bus::topic(ctx.name, IMU_SAMPLE),
             rng: Rng::seed(ctx.seed ^ 0x1a3),
@@ -174,7 +169,7 @@ impl Backend for SimCameraBackend {
             period: FRAME_PERIOD,
             ticks_per_episode: u64::from(self.rig.track.frames_per_lap().max(1)),
             payload: PayloadKind::Image,
-            l3: self.classifier.as_ref().map(|_| "efficientnet-lite0".to_string()),
+            l3: self.meter.l3(),
             publishes: vec![IMU_SAMPLE],
         }
     }
@@ -207,7 +202,43 @@ impl Backend for SimCameraBackend {
         let f = &lap.frames[i];
         let seed = frame_seed(self.rig.cfg.seed, *scene, lap_no, f.index);
         let (frame, _) = self.rig.render(lap, f, &self.scenes[*scene], Sensing::L1L2, capture, 1, seed);
-        let qv = quality(&frame, capture, &self.rig.model, &mut self.scratch);
+        Ok(self.meter.measure(frame, capture))
+    }
+
+    fn end_episode(&mut self) -> Option<f64> {
+        self.meter.finish()
+    }
+
+    fn analyser(&self) -> Option<Arc<dyn Analyse>> {
+        let exposure = self.rig.reflex.envelope().knob_index("exposure")?;
+        let iso = self.rig.reflex.envelope().knob_index("iso")?;
+        Some(self.meter.analyser(exposure, iso))
+    }
+}
+
+/// A camera backend's measurement of one frame: its QV, L3's answer (credited to the episode's
+/// lap reward) and the frame as L4's payload. Every camera backend measures through this.
+pub struct FrameMeter {
+    classifier: Option<Arc<Mutex<Classifier>>>,
+    model: SensorModel,
+    reward: LapReward,
+    scratch: QvScratch,
+    input: Vec<f32>,
+}
+
+impl FrameMeter {
+    pub fn new(classifier: Option<Arc<Mutex<Classifier>>>, model: SensorModel, reward_alpha: f64) -> Self {
+        Self { classifier, model, reward: LapReward::new(reward_alpha), scratch: QvScratch::default(), input: vec![0.0; 3 * INPUT * INPUT] }
+    }
+
+    /// The L3 model's name, if there is one.
+    pub fn l3(&self) -> Option<String> {
+        self.classifier.as_ref().map(|_| "efficientnet-lite0".to_string())
+    }
+
+    /// QV and L3 on `frame`, captured with `capture`.
+    pub fn measure(&mut self, frame: Frame, capture: Capture) -> Observation {
+        let qv = quality(&frame, capture, &self.model, &mut self.scratch);
         let mut obs = Observation { qv: Some(qv), ..Observation::default() };
         if let Some(clf) = &self.classifier {
             match classify(clf, &frame, &mut self.input) {
@@ -219,17 +250,17 @@ impl Backend for SimCameraBackend {
             }
         }
         obs.payload = Some(Payload::Image { width: frame.width as u32, height: frame.height as u32, channels: 3, data: frame.rgb });
-        Ok(obs)
+        obs
     }
 
-    fn end_episode(&mut self) -> Option<f64> {
+    /// The episode's lap reward; resets the tally.
+    pub fn finish(&mut self) -> Option<f64> {
         self.reward.finish()
     }
 
-    fn analyser(&self) -> Option<Arc<dyn Analyse>> {
-        let exposure = self.rig.reflex.envelope().knob_index("exposure")?;
-        let iso = self.rig.reflex.envelope().knob_index("iso")?;
-        Some(Arc::new(FrameAnalyser { classifier: self.classifier.clone(), model: self.rig.model, exposure, iso }))
+    /// QV and L3 on a client's frame (the `exposure` and `iso` knobs at these indices).
+    pub fn analyser(&self, exposure: usize, iso: usize) -> Arc<dyn Analyse> {
+        Arc::new(FrameAnalyser { classifier: self.classifier.clone(), model: self.model, exposure, iso })
     }
 }
 

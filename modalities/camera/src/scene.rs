@@ -79,7 +79,8 @@ pub fn load_scenes(dir: &Path, class_names: &[String], max_height: usize) -> Res
             return Err(err(entry, "labels is empty".into()));
         }
         let mut classes = Vec::new();
-        for l in &s.labels {
+        // Without a classifier (no class names) the labels cannot be checked and mean nothing.
+        for l in s.labels.iter().filter(|_| !class_names.is_empty()) {
             match class_names.iter().position(|c| c == l) {
                 Some(c) => classes.push(c),
                 None => {

@@ -1,0 +1,274 @@
+//! The phone camera end to end: Debian's real `adb` server on a private port, the emulated phone
+//! (`ati-phone-sim device`, which speaks adb's transport protocol), and `atid serve` with the
+//! `adb` backend — the agent pushed and started through adb, the loop on the phone's frames and
+//! sensors, the phone killed and restarted mid-run.
+
+// Helpers outside #[test] functions: a failed step is a failed test.
+#![allow(clippy::unwrap_used)]
+
+use std::io::{BufRead, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use ati_e2e::{python, repo, text, workspace_bin};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// `adb` on PATH (Debian's, which `./dev setup` installs) with its server on `port`.
+fn adb(port: u16) -> Command {
+    let mut c = Command::new("adb");
+    c.args(["-P", &port.to_string()]).env_remove("ANDROID_SERIAL");
+    c
+}
+
+/// An adb server of the test's own; killed on drop.
+struct AdbServer(u16);
+
+impl AdbServer {
+    fn start() -> Self {
+        let port = free_port();
+        let o = adb(port).arg("start-server").output().expect("`adb` not found: run ./dev setup (it installs Debian's adb)");
+        assert!(o.status.success(), "adb start-server: {:?}", text(&o));
+        AdbServer(port)
+    }
+}
+
+impl Drop for AdbServer {
+    fn drop(&mut self) {
+        let _ = adb(self.0).arg("kill-server").output();
+    }
+}
+
+struct Killed(Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The emulated phone on `port`, with the camera's reported ranges narrower than L1's envelope.
+fn phone(port: u16, sandbox: &Path, log: &Path) -> Killed {
+    let log = std::fs::OpenOptions::new().create(true).append(true).open(log).unwrap();
+    let child = Command::new(workspace_bin("ati-phone-sim"))
+        .args(["device", "--listen", &format!("127.0.0.1:{port}"), "--sandbox"])
+        .arg(sandbox)
+        .arg("--scenes")
+        .arg(repo().join("data/scenes"))
+        .args(["--exposure-us", "100,20000", "--iso", "100,800"])
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(t.elapsed() < Duration::from_secs(30), "the emulated phone did not listen");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Killed(child)
+}
+
+/// A stand-in for the agent jar: a zip with a `classes.dex` entry. No d8 exists here, so the real
+/// agent cannot be dexed; the emulated phone's `app_process` checks only that a jar was pushed.
+fn stand_in_jar(path: &Path) {
+    fn crc32(d: &[u8]) -> u32 {
+        let mut c = !0u32;
+        for &b in d {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 != 0 { (c >> 1) ^ 0xedb8_8320 } else { c >> 1 };
+            }
+        }
+        !c
+    }
+    let (name, data) = (b"classes.dex", b"dex\n035\0");
+    let crc = crc32(data);
+    let mut z = Vec::new();
+    let le16 = |v: u16| v.to_le_bytes();
+    let le32 = |v: u32| v.to_le_bytes();
+    z.extend(le32(0x0403_4b50));
+    for v in [20u16, 0, 0, 0, 0] {
+        z.extend(le16(v));
+    }
+    z.extend(le32(crc));
+    z.extend(le32(data.len() as u32));
+    z.extend(le32(data.len() as u32));
+    z.extend(le16(name.len() as u16));
+    z.extend(le16(0));
+    z.extend(name);
+    z.extend(data);
+    let central = z.len() as u32;
+    z.extend(le32(0x0201_4b50));
+    for v in [20u16, 20, 0, 0, 0, 0] {
+        z.extend(le16(v));
+    }
+    z.extend(le32(crc));
+    z.extend(le32(data.len() as u32));
+    z.extend(le32(data.len() as u32));
+    for v in [name.len() as u16, 0, 0, 0, 0] {
+        z.extend(le16(v));
+    }
+    z.extend(le32(0));
+    z.extend(le32(0));
+    z.extend(name);
+    let size = z.len() as u32 - central;
+    z.extend(le32(0x0605_4b50));
+    for v in [0u16, 0, 1, 1] {
+        z.extend(le16(v));
+    }
+    z.extend(le32(size));
+    z.extend(le32(central));
+    z.extend(le16(0));
+    std::fs::write(path, z).unwrap();
+}
+
+fn config(dir: &Path, adb_port: u16, phone_port: u16, jar: &Path) -> PathBuf {
+    let models = repo().join("models/efficientnet-lite0");
+    let cfg = format!(
+        r#"
+[store]
+path = "{db}"
+
+[[modality]]
+name = "camera"
+device = "embedded:s25-camera"
+seed = 1
+mode = "learn"
+strategy = {{ kind = "lucb", uniform = 0.05 }}
+source = {{ kind = "adb", server = "127.0.0.1:{adb_port}", connect = "127.0.0.1:{phone_port}", socket = "ati-camera-{phone_port}", agent = "{jar}", model = "{models}", episode_frames = 15 }}
+
+[[modality]]
+name = "imu"
+device = "embedded:imu"
+seed = 2
+source = {{ kind = "sim_imu", of = "camera" }}
+
+[escalation]
+l4 = ""
+"#,
+        db = dir.join("atid.db").display(),
+        jar = jar.display(),
+        models = models.display(),
+    );
+    let p = dir.join("phone.toml");
+    std::fs::write(&p, cfg).unwrap();
+    p
+}
+
+fn wait_for(file: &Path, needle: &str, limit: Duration) -> String {
+    let t = Instant::now();
+    loop {
+        let s = std::fs::read_to_string(file).unwrap_or_default();
+        if s.contains(needle) {
+            return s;
+        }
+        assert!(t.elapsed() < limit, "no `{needle}` within {limit:?} in:\n{s}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn http_get(addr: &str, path: &str) -> String {
+    let mut s = TcpStream::connect(addr).unwrap();
+    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
+    let mut out = String::new();
+    s.read_to_string(&mut out).unwrap();
+    out
+}
+
+#[test]
+fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = AdbServer::start();
+    let port = free_port();
+    let sandbox = dir.path().join("data-local-tmp");
+    let phone_log = dir.path().join("phone.log");
+    let mut sim = phone(port, &sandbox, &phone_log);
+    let jar = dir.path().join("ati-agent.jar");
+    stand_in_jar(&jar);
+    let cfg = config(dir.path(), server.0, port, &jar);
+
+    let log = dir.path().join("atid.log");
+    let mut atid = Command::new(ati_e2e::atid_bin())
+        .current_dir(dir.path())
+        .env_remove("ATI_CONFIG")
+        .env_remove("ATI_DB")
+        .env("RUST_LOG", "info")
+        .arg("--config")
+        .arg(&cfg)
+        .args(["serve", "--duration", "24", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(atid.stdout.take().unwrap()).lines();
+    let listening = lines.find_map(|l| l.ok().filter(|l| l.starts_with("atid listening"))).expect("atid listens");
+    let http = listening.split_whitespace().find_map(|w| w.strip_prefix("http=")).unwrap().to_string();
+
+    // The agent was pushed into the phone's /data/local/tmp and started through adb's shell.
+    let s = wait_for(&log, "pipeline depth 3", Duration::from_secs(30));
+    assert!(s.contains("pushed") && s.contains("app_process / org.ati.agent.Agent"), "{s}");
+    assert!(s.contains("exposure 0.100–20.0 ms, ISO 100–800"), "the hello's ranges: {s}");
+    assert!(sandbox.join("ati-agent.jar").exists());
+    std::thread::sleep(Duration::from_secs(5));
+    // The dashboard's QV series holds the phone's frames.
+    let qv = http_get(&http, "/api/v1/modalities/camera/qv");
+    assert!(qv.starts_with("HTTP/1.1 200") && qv.contains("sharpness"), "{qv}");
+
+    // Unplug the phone, then bring it back: the loop goes on, the link comes back by itself.
+    let _ = sim.0.kill();
+    let _ = sim.0.wait();
+    std::thread::sleep(Duration::from_secs(2));
+    sim = phone(port, &sandbox, &phone_log);
+    wait_for(&log, "link back (session 2)", Duration::from_secs(30));
+
+    let summary = lines.find_map(|l| l.ok().filter(|l| l.starts_with("run "))).expect("a summary line");
+    drop(sim);
+    assert!(atid.wait().unwrap().success());
+    let s = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(s.matches("lost:").count(), 1, "one line for the loss: {s}");
+    assert!(!s.contains("out of the reported ranges"), "atid sent a setting outside the phone's ranges: {s}");
+    assert!(!s.contains("panicked"), "{s}");
+
+    // The camera ran at 30 fps on its own clock; L3 ran on the phone's frames; every decision
+    // the loop logged is in the store, with L3's rewards on the episodes that had frames.
+    let field = |name: &str| summary.split(&format!("{name} ")).nth(1).and_then(|r| r.split([',', ' ']).next()).unwrap_or("").to_string();
+    let per = field("camera");
+    let (frames, l3) = per.split_once('/').map(|(a, b)| (a.parse::<u64>().unwrap(), b.parse::<u64>().unwrap())).expect(&summary);
+    assert!(frames > 400 && l3 > 30, "{summary}");
+    let decisions: u64 = summary.split(" decisions logged").next().and_then(|h| h.rsplit(' ').next()).and_then(|n| n.parse().ok()).expect(&summary);
+    let q = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); print(*c.execute(\"select count(*), sum(reward is not null), (select count(*) from bandit_stats where modality='camera' and pulls > 0) from decisions\").fetchone())";
+    let o = Command::new(python()).args(["-c", q]).arg(dir.path().join("atid.db")).output().unwrap();
+    let (out, err) = text(&o);
+    let v: Vec<u64> = out.split_whitespace().map(|x| x.parse().unwrap()).collect();
+    assert_eq!(v.first().copied(), Some(decisions), "{out} {err}");
+    assert!(v[1] > 10 && v[2] > 0, "rewarded decisions and camera statistics: {out}");
+}
+
+#[test]
+fn no_phone_is_one_clear_line_and_the_daemon_keeps_serving() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = AdbServer::start();
+    let jar = dir.path().join("ati-agent.jar");
+    stand_in_jar(&jar);
+    // A phone address where nothing listens: adb cannot connect.
+    let cfg = config(dir.path(), server.0, free_port(), &jar);
+    let o = Command::new(ati_e2e::atid_bin())
+        .current_dir(dir.path())
+        .env("RUST_LOG", "info")
+        .arg("--config")
+        .arg(&cfg)
+        .args(["serve", "--duration", "4", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
+        .output()
+        .unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    assert_eq!(err.matches("failed to connect to").count(), 1, "one line per cause, not per retry: {err}");
+    // With no reading ever, L1 has nothing to hold and the camera does not tick; the daemon
+    // served (it listened, ran its loop to the deadline and stopped cleanly).
+    assert!(out.contains("atid listening") && out.contains("camera 0/0"), "{out}");
+}
