@@ -73,58 +73,12 @@ fn phone(port: u16, sandbox: &Path, log: &Path) -> Killed {
     Killed(child)
 }
 
-/// A stand-in for the agent jar: a zip with a `classes.dex` entry. No d8 exists here, so the real
-/// agent cannot be dexed; the emulated phone's `app_process` checks only that a jar was pushed.
-fn stand_in_jar(path: &Path) {
-    fn crc32(d: &[u8]) -> u32 {
-        let mut c = !0u32;
-        for &b in d {
-            c ^= u32::from(b);
-            for _ in 0..8 {
-                c = if c & 1 != 0 { (c >> 1) ^ 0xedb8_8320 } else { c >> 1 };
-            }
-        }
-        !c
-    }
-    let (name, data) = (b"classes.dex", b"dex\n035\0");
-    let crc = crc32(data);
-    let mut z = Vec::new();
-    let le16 = |v: u16| v.to_le_bytes();
-    let le32 = |v: u32| v.to_le_bytes();
-    z.extend(le32(0x0403_4b50));
-    for v in [20u16, 0, 0, 0, 0] {
-        z.extend(le16(v));
-    }
-    z.extend(le32(crc));
-    z.extend(le32(data.len() as u32));
-    z.extend(le32(data.len() as u32));
-    z.extend(le16(name.len() as u16));
-    z.extend(le16(0));
-    z.extend(name);
-    z.extend(data);
-    let central = z.len() as u32;
-    z.extend(le32(0x0201_4b50));
-    for v in [20u16, 20, 0, 0, 0, 0] {
-        z.extend(le16(v));
-    }
-    z.extend(le32(crc));
-    z.extend(le32(data.len() as u32));
-    z.extend(le32(data.len() as u32));
-    for v in [name.len() as u16, 0, 0, 0, 0] {
-        z.extend(le16(v));
-    }
-    z.extend(le32(0));
-    z.extend(le32(0));
-    z.extend(name);
-    let size = z.len() as u32 - central;
-    z.extend(le32(0x0605_4b50));
-    for v in [0u16, 0, 1, 1] {
-        z.extend(le16(v));
-    }
-    z.extend(le32(size));
-    z.extend(le32(central));
-    z.extend(le16(0));
-    std::fs::write(path, z).unwrap();
+/// The agent, built by `phone/build.sh` into `out` (javac against the stubs; no d8 exists here,
+/// so the jar holds JVM classes, which the emulated phone's `app_process` accepts).
+fn build_agent(out: &Path) -> PathBuf {
+    let o = Command::new("bash").arg(repo().join("phone/build.sh")).arg(out).output().unwrap();
+    assert!(o.status.success(), "phone/build.sh: {:?}", text(&o));
+    out.join("ati-agent-classes.jar")
 }
 
 fn config(dir: &Path, adb_port: u16, phone_port: u16, jar: &Path) -> PathBuf {
@@ -188,8 +142,7 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     let sandbox = dir.path().join("data-local-tmp");
     let phone_log = dir.path().join("phone.log");
     let mut sim = phone(port, &sandbox, &phone_log);
-    let jar = dir.path().join("ati-agent.jar");
-    stand_in_jar(&jar);
+    let jar = build_agent(&dir.path().join("agent"));
     let cfg = config(dir.path(), server.0, port, &jar);
 
     let log = dir.path().join("atid.log");
@@ -213,7 +166,7 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     let s = wait_for(&log, "pipeline depth 3", Duration::from_secs(30));
     assert!(s.contains("pushed") && s.contains("app_process / org.ati.agent.Agent"), "{s}");
     assert!(s.contains("exposure 0.100–20.0 ms, ISO 100–800"), "the hello's ranges: {s}");
-    assert!(sandbox.join("ati-agent.jar").exists());
+    assert_eq!(std::fs::read(sandbox.join("ati-agent.jar")).unwrap(), std::fs::read(&jar).unwrap(), "the pushed jar arrived whole");
     std::thread::sleep(Duration::from_secs(5));
     // The dashboard's QV series holds the phone's frames.
     let qv = http_get(&http, "/api/v1/modalities/camera/qv");
@@ -253,8 +206,7 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
 fn no_phone_is_one_clear_line_and_the_daemon_keeps_serving() {
     let dir = tempfile::tempdir().unwrap();
     let server = AdbServer::start();
-    let jar = dir.path().join("ati-agent.jar");
-    stand_in_jar(&jar);
+    let jar = build_agent(&dir.path().join("agent"));
     // A phone address where nothing listens: adb cannot connect.
     let cfg = config(dir.path(), server.0, free_port(), &jar);
     let o = Command::new(ati_e2e::atid_bin())
@@ -271,4 +223,54 @@ fn no_phone_is_one_clear_line_and_the_daemon_keeps_serving() {
     // With no reading ever, L1 has nothing to hold and the camera does not tick; the daemon
     // served (it listened, ran its loop to the deadline and stopped cleanly).
     assert!(out.contains("atid listening") && out.contains("camera 0/0"), "{out}");
+}
+
+/// The agent's hand-written protobuf (Java, `phone/agent/src/org/ati/agent/Wire.java`) against
+/// prost's: what the agent encodes, atid decodes field for field, and the reverse.
+#[test]
+fn the_agents_wire_format_agrees_with_the_bridge_proto() {
+    use ati_phone::bridge::{self, Body, Control, Decoder};
+    let dir = tempfile::tempdir().unwrap();
+    build_agent(dir.path());
+    let cp = format!("{}:{}", dir.path().join("classes").display(), dir.path().join("wire-check").display());
+    let o = Command::new("java").args(["-cp", &cp, "org.ati.agent.WireCheck", "encode"]).output().unwrap();
+    assert!(o.status.success(), "{:?}", text(&o));
+    let mut d = Decoder::new(bridge::MAX_MESSAGE);
+    d.extend(&o.stdout);
+    let mut got = Vec::new();
+    while let Some(b) = d.decode().unwrap() {
+        got.push(b);
+    }
+    d.finish().unwrap();
+    let hello = bridge::expect_hello(Some(got.remove(0))).unwrap();
+    assert_eq!((hello.model.as_str(), hello.android.as_str(), hello.camera_id.as_str(), hello.clock_ns), ("SM-S931B", "15", "0", 123_456_789));
+    let c = &hello.cameras[0];
+    assert_eq!(
+        (c.manual_sensor, c.exposure_min_ns, c.exposure_max_ns, c.iso_min, c.iso_max, c.pipeline_depth, c.width),
+        (true, 13_000, 100_000_000, 50, 3200, 8, 320)
+    );
+    let Body::Sensor(s) = &got[0] else { panic!("{:?}", got[0]) };
+    assert_eq!((s.kind, s.timestamp_ns, s.values.as_slice()), (bridge::SensorKind::Gyroscope as i32, 42, &[0.5f32, -1.25, 3.0][..]));
+    let Body::Frame(f) = &got[1] else { panic!("{:?}", got[1]) };
+    let a = f.applied.unwrap();
+    assert_eq!(
+        (f.frame_number, f.sensor_timestamp_ns, f.format, f.data.as_slice()),
+        (99, 1_000_000_000_000, bridge::Format::I420 as i32, &[1u8, 2, 3, 4, 5, 6][..])
+    );
+    assert_eq!((a.exposure_ns, a.iso, a.frame_duration_ns, a.ae, a.control_id), (8_000_000, 400, 33_333_333, false, 7));
+    let Body::Ack(k) = &got[2] else { panic!("{:?}", got[2]) };
+    assert_eq!((k.control_id, k.ok, k.exposure_ns, k.iso), (7, true, 8_000_000, -1), "a negative int32 survives");
+
+    let mut controls = Vec::new();
+    bridge::encode(
+        Body::Control(Control { id: 3, exposure_ns: Some(4_000_000), iso: Some(800), ae: Some(false), roi: Some(0.5), ..Control::default() }),
+        &mut controls,
+    );
+    bridge::encode(Body::Control(Control { id: 4, ae: Some(true), ..Control::default() }), &mut controls);
+    let mut java = Command::new("java").args(["-cp", &cp, "org.ati.agent.WireCheck", "decode"]).stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().unwrap();
+    java.stdin.take().unwrap().write_all(&controls).unwrap();
+    let o = java.wait_with_output().unwrap();
+    let lines = String::from_utf8_lossy(&o.stdout).into_owned();
+    // Field 7 (ae = false) is sent because it is `optional`: presence is explicit.
+    assert_eq!(lines, "body 4 1=3 2=4000000 3=800 5=0.5 7=0\nbody 4 1=4 7=1\n", "{:?}", text(&o));
 }

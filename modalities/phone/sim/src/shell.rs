@@ -204,13 +204,16 @@ async fn app_process(env: &[(String, String)], args: &[String], out: &Out<'_>, p
     let class = args.iter().skip_while(|a| a.as_str() != "/").nth(1).cloned().unwrap_or_default();
     let not_found =
         |why: &str| format!("java.lang.ClassNotFoundException: Didn't find class \"{class}\" on path: DexPathList[[zip file \"{classpath}\"]] ({why})\n");
-    let jar = phone.map(&classpath);
-    let is_zip = jar.as_ref().and_then(|p| std::fs::read(p).ok()).is_some_and(|b| b.starts_with(b"PK\x03\x04"));
-    if !is_zip {
+    let jar = phone.map(&classpath).and_then(|p| std::fs::read(p).ok());
+    let Some(jar) = jar.filter(|b| b.starts_with(b"PK\x03\x04")) else {
         out.stderr(&not_found("no such jar")).await?;
         return Ok(Run::Done(1));
-    }
-    if class != MAIN_CLASS {
+    };
+    // A phone runs classes.dex; the simulator also takes the JVM classes phone/build.sh makes
+    // where no d8 exists. Entry names are stored in the clear in a zip's headers.
+    let entry = format!("{}.class", MAIN_CLASS.replace('.', "/"));
+    let has = |needle: &[u8]| jar.windows(needle.len()).any(|w| w == needle);
+    if class != MAIN_CLASS || !(has(b"classes.dex") || has(entry.as_bytes())) {
         out.stderr(&not_found("not in the jar")).await?;
         return Ok(Run::Done(1));
     }

@@ -1,0 +1,6 @@
+// Compile-time stub of the Android SDK class of the same name: only the members the agent
+// uses, with the SDK's signatures. Never run, never packaged (android.jar is not available here).
+package android.hardware.camera2;
+public final class TotalCaptureResult extends CaptureResult {
+    TotalCaptureResult() { throw new RuntimeException("Stub!"); }
+}
