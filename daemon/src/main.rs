@@ -97,6 +97,11 @@ enum Cmd {
         #[command(subcommand)]
         op: L4Op,
     },
+    /// A phone over adb.
+    Phone {
+        #[command(subcommand)]
+        op: PhoneOp,
+    },
     /// Score the stored lookup table (or a JSON table) on logged decisions with IPS and SNIPS.
     Ope {
         #[arg(long, default_value = "camera")]
@@ -118,6 +123,35 @@ enum BenchCmd {
     Imu(ImuArgs),
     /// The smart cochlea (§6.1): keyword spotting through passive AGC, L1 and L1/L2 in noise.
     Cochlea(CochleaArgs),
+}
+
+#[derive(Subcommand)]
+enum PhoneOp {
+    /// Reach the camera agent through adb (pushing and starting it if `--agent` is given and none
+    /// runs), print its hello and camera, set one exposure and ISO and time the first frame that
+    /// applied them; prints JSON.
+    Probe {
+        /// The device's serial (`adb devices`); "" takes the only one attached.
+        #[arg(long, default_value = "")]
+        serial: String,
+        /// The adb server (default 127.0.0.1:$ANDROID_ADB_SERVER_PORT, else 5037).
+        #[arg(long)]
+        server: Option<String>,
+        /// `HOST:PORT` to `adb connect` first.
+        #[arg(long, default_value = "")]
+        connect: String,
+        #[arg(long, default_value = "ati-camera")]
+        socket: String,
+        /// The agent jar to push and start if none runs.
+        #[arg(long)]
+        agent: Option<PathBuf>,
+        #[arg(long, default_value_t = 10.0)]
+        exposure_ms: f64,
+        #[arg(long, default_value_t = 400)]
+        iso: i32,
+        #[arg(long, default_value_t = 10_000)]
+        timeout_ms: u64,
+    },
 }
 
 #[derive(Subcommand)]
@@ -321,6 +355,37 @@ fn run() -> Result<()> {
             Cmd::Table { op } => table(&cfg, &db, op).await,
             Cmd::Ope { modality, run, table } => ope(&cfg, &db, &modality, run, table).await,
             Cmd::Bench { which: BenchCmd::Laps(args) } => bench_laps(&cfg, &db, args).await,
+            Cmd::Phone { op: PhoneOp::Probe { serial, server, connect, socket, agent, exposure_ms, iso, timeout_ms } } => {
+                use ati_phone::link::{LinkConfig, Wanted};
+                if !(exposure_ms.is_finite() && exposure_ms > 0.0) || iso <= 0 {
+                    bail!("--exposure-ms and --iso must be positive");
+                }
+                let cfg = LinkConfig { server: server.unwrap_or_else(ati_phone::adb::default_server), serial, connect, socket, agent: agent.map(|a| std::path::absolute(&a).unwrap_or(a)) };
+                let want = Wanted { exposure_ns: (exposure_ms * 1e6).round() as i64, iso };
+                let p = ati_phone::probe::probe(&cfg, want, Duration::from_millis(timeout_ms)).await?;
+                let applied = |f: &ati_phone::bridge::Frame| {
+                    let a = f.applied.unwrap_or_default();
+                    serde_json::json!({"frame": f.frame_number, "width": f.width, "height": f.height, "exposure_ms": a.exposure_ns as f64 * 1e-6, "iso": a.iso, "frame_duration_ms": a.frame_duration_ns as f64 * 1e-6, "ae": a.ae, "control": a.control_id})
+                };
+                let c = &p.camera;
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "serial": p.serial, "model": p.hello.model, "android": p.hello.android, "agent": p.hello.software,
+                        "camera": {"id": c.id, "facing": c.facing, "manual_sensor": c.manual_sensor, "width": c.width, "height": c.height,
+                                   "exposure_ms": [c.exposure_min_ns as f64 * 1e-6, c.exposure_max_ns as f64 * 1e-6], "iso": [c.iso_min, c.iso_max], "pipeline_depth": c.pipeline_depth},
+                        "asked": {"exposure_ms": exposure_ms, "iso": iso},
+                        "first_frame": p.first.as_ref().map(applied),
+                        "applied_frame": p.applied.as_ref().map(|(f, _)| applied(f)),
+                        "settings_to_frame_ms": p.applied.as_ref().map(|(_, d)| d.as_secs_f64() * 1e3),
+                        "frames": p.frames, "sensor_samples": p.sensor_samples,
+                    })
+                );
+                if p.applied.is_none() {
+                    bail!("no frame applied the setting within {timeout_ms} ms ({} frames seen)", p.frames);
+                }
+                Ok(())
+            }
             Cmd::L4 { op: L4Op::Probe { url, model, image, deadline_ms } } => {
                 use ati_l4::client::{BreakerConfig, L4Client};
                 let frame = ati_camera::photo::Frame::load(&image)?;

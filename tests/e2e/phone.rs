@@ -274,3 +274,29 @@ fn the_agents_wire_format_agrees_with_the_bridge_proto() {
     // Field 7 (ae = false) is sent because it is `optional`: presence is explicit.
     assert_eq!(lines, "body 4 1=3 2=4000000 3=800 5=0.5 7=0\nbody 4 1=4 7=1\n", "{:?}", text(&o));
 }
+
+#[test]
+fn phone_probe_reports_the_camera_and_the_frame_that_applied_a_setting() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = AdbServer::start();
+    let port = free_port();
+    let _sim = phone(port, &dir.path().join("sandbox"), &dir.path().join("phone.log"));
+    let jar = build_agent(&dir.path().join("agent"));
+    let o = Command::new(ati_e2e::atid_bin())
+        .args(["phone", "probe", "--server", &format!("127.0.0.1:{}", server.0), "--connect", &format!("127.0.0.1:{port}")])
+        .args(["--socket", &format!("ati-probe-{port}"), "--exposure-ms", "30", "--iso", "1600", "--agent"])
+        .arg(&jar)
+        .output()
+        .unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["camera"]["iso"], serde_json::json!([100, 800]), "{v}");
+    // Asked 30 ms at ISO 1600 of a camera that reports at most 20 ms and ISO 800: the phone clamps,
+    // and the frame says what was applied.
+    let a = &v["applied_frame"];
+    assert_eq!((a["exposure_ms"].as_f64(), a["iso"].as_i64(), a["control"].as_u64()), (Some(20.0), Some(800), Some(1)), "{v}");
+    // Not before the pipeline depth (3 frames) after the frame during which it was sent.
+    assert!(a["frame"].as_u64().unwrap() >= v["first_frame"]["frame"].as_u64().unwrap() + 3, "{v}");
+    assert!(v["settings_to_frame_ms"].as_f64().unwrap() > 0.0 && v["sensor_samples"].as_u64().unwrap() > 0, "{v}");
+}

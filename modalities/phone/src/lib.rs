@@ -12,4 +12,5 @@ pub mod adb;
 pub mod backend;
 pub mod bridge;
 pub mod link;
+pub mod probe;
 pub mod yuv;

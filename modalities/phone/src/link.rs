@@ -161,8 +161,21 @@ impl LinkConfig {
     }
 }
 
-/// The device to use: the configured serial, or the only one attached.
+/// The device to use: the configured serial, or the only one attached. A device that is still
+/// coming up (`offline` or `connecting` just after `adb connect` or a replug) gets 3 s.
 async fn pick_device(adb: &AdbServer, cfg: &LinkConfig) -> Result<String, LinkError> {
+    let deadline = Instant::now() + Duration::from_secs(3);
+    loop {
+        match pick_device_once(adb, cfg).await {
+            Err(LinkError::Device(m)) if (m.ends_with(" is offline") || m.ends_with(" is connecting")) && Instant::now() < deadline => {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+            other => return other,
+        }
+    }
+}
+
+async fn pick_device_once(adb: &AdbServer, cfg: &LinkConfig) -> Result<String, LinkError> {
     let want = if cfg.serial.is_empty() { cfg.connect.as_str() } else { cfg.serial.as_str() };
     let devices = adb.devices().await?;
     let ready: Vec<_> = devices.iter().filter(|d| d.state == "device").collect();
@@ -241,27 +254,26 @@ async fn open_agent(adb: &AdbServer, serial: &str, cfg: &LinkConfig) -> Result<t
     }
 }
 
-async fn session(cfg: &LinkConfig, shared: &Shared, wanted: &mut watch::Receiver<Option<Wanted>>, stop: &AtomicBool) -> Result<(), LinkError> {
+/// Finds the device and opens the agent's socket on it: (serial, stream).
+pub(crate) async fn reach(cfg: &LinkConfig) -> Result<(String, tokio::net::TcpStream), LinkError> {
     let adb = AdbServer::new(cfg.server.clone());
     if !cfg.connect.is_empty() {
         adb.connect_device(&cfg.connect).await?;
     }
     let serial = pick_device(&adb, cfg).await?;
     let stream = open_agent(&adb, &serial, cfg).await?;
+    Ok((serial, stream))
+}
+
+async fn session(cfg: &LinkConfig, shared: &Shared, wanted: &mut watch::Receiver<Option<Wanted>>, stop: &AtomicBool) -> Result<(), LinkError> {
+    let (serial, stream) = reach(cfg).await?;
     let (mut r, mut w) = stream.into_split();
     converse(shared, wanted, stop, &serial, &mut r, &mut w).await
 }
 
-/// One bridge session on an open stream to the agent: hellos, then frames and sensor samples in,
-/// controls out, until either side ends it.
-pub(crate) async fn converse<R, W>(
-    shared: &Shared,
-    wanted: &mut watch::Receiver<Option<Wanted>>,
-    stop: &AtomicBool,
-    serial: &str,
-    r: &mut R,
-    w: &mut W,
-) -> Result<(), LinkError>
+/// Sends this side's hello and checks the agent's: this protocol version, a described camera
+/// with manual exposure.
+pub(crate) async fn handshake<R, W>(r: &mut R, w: &mut W) -> Result<(bridge::Hello, Camera), LinkError>
 where
     R: tokio::io::AsyncRead + Unpin,
     W: tokio::io::AsyncWrite + Unpin,
@@ -280,6 +292,24 @@ where
     if !camera.manual_sensor {
         return Err(LinkError::Device(format!("camera {} has no MANUAL_SENSOR capability: exposure and ISO cannot be set", camera.id)));
     }
+    Ok((hello, camera))
+}
+
+/// One bridge session on an open stream to the agent: hellos, then frames and sensor samples in,
+/// controls out, until either side ends it.
+pub(crate) async fn converse<R, W>(
+    shared: &Shared,
+    wanted: &mut watch::Receiver<Option<Wanted>>,
+    stop: &AtomicBool,
+    serial: &str,
+    r: &mut R,
+    w: &mut W,
+) -> Result<(), LinkError>
+where
+    R: tokio::io::AsyncRead + Unpin,
+    W: tokio::io::AsyncWrite + Unpin,
+{
+    let (hello, camera) = handshake(r, w).await?;
     let limit = hello.max_message.clamp(1024, bridge::MAX_MESSAGE);
     tracing::info!(
         "phone {serial}: {} (Android {}), {}: camera {} {}×{}, exposure {:.3}–{:.1} ms, ISO {}–{}, pipeline depth {}",
