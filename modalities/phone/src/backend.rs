@@ -228,8 +228,7 @@ impl Backend for AdbCameraBackend {
 
     fn actuate(&mut self, tick: u64, setting: Enforced) -> Result<Observation, BackendError> {
         self.camera.apply(setting).map_err(BackendError::device)?;
-        let camera = lock(&self.shared.camera).clone();
-        let want = self.camera.wanted(camera.as_ref());
+        let want = self.camera.wanted();
         self.wanted.send_if_modified(|w| {
             let changed = *w != Some(want);
             *w = Some(want);
@@ -257,9 +256,8 @@ impl Backend for AdbCameraBackend {
     }
 }
 
-/// The phone's camera as L1 sees it: it takes only [`Enforced`] settings of its envelope, and
-/// narrows them further to the ranges the phone reported (a sub-range of the envelope is still
-/// inside it).
+/// The phone's camera as L1 sees it: it takes only [`Enforced`] settings of its envelope. The
+/// link narrows them further to the ranges the phone reported ([`crate::link::narrow`]).
 struct PhoneCamera {
     id: u64,
     exposure: Vec<f64>,
@@ -284,19 +282,9 @@ impl PhoneCamera {
         })
     }
 
-    /// The setting to send: the enforced one, within the camera's reported ranges.
-    fn wanted(&self, camera: Option<&crate::bridge::Camera>) -> Wanted {
-        let mut exposure_ns = (self.current.0 * 1e9).round() as i64;
-        let mut iso = self.current.1.round() as i32;
-        if let Some(c) = camera {
-            if c.exposure_min_ns > 0 && c.exposure_min_ns <= c.exposure_max_ns {
-                exposure_ns = exposure_ns.clamp(c.exposure_min_ns, c.exposure_max_ns);
-            }
-            if c.iso_min > 0 && c.iso_min <= c.iso_max {
-                iso = iso.clamp(c.iso_min, c.iso_max);
-            }
-        }
-        Wanted { exposure_ns, iso }
+    /// The setting to send: the enforced one (the link narrows it to the phone's ranges).
+    fn wanted(&self) -> Wanted {
+        Wanted { exposure_ns: (self.current.0 * 1e9).round() as i64, iso: self.current.1.round() as i32 }
     }
 }
 
@@ -328,19 +316,22 @@ mod tests {
         let reflex = Reflex::from_toml_str("s25", ati_core::devices::S25_CAMERA).expect("spec");
         let e = reflex.envelope();
         let mut cam = PhoneCamera::new(e).expect("camera knobs");
+        let narrow = crate::bridge::Camera { exposure_min_ns: 1_000_000, exposure_max_ns: 20_000_000, iso_min: 100, iso_max: 800, ..Default::default() };
+        let mut outside = 0;
         // Bright and still: L1 wants a short exposure and low ISO; dark: long and high.
-        for (lux, gyro) in [(20_000.0, 0.0), (2.0, 0.0)] {
-            let r = e.readings_named(&[("lux", lux), ("acc", 0.0), ("gyro", gyro)]).expect("readings");
-            let p = reflex.baseline(&r, None);
-            cam.apply(reflex.enforce(&p, &r, None).enforced).expect("own envelope");
-            let narrow = crate::bridge::Camera { exposure_min_ns: 1_000_000, exposure_max_ns: 20_000_000, iso_min: 100, iso_max: 800, ..Default::default() };
-            let w = cam.wanted(Some(&narrow));
+        for lux in [20_000.0, 2.0] {
+            let r = e.readings_named(&[("lux", lux), ("acc", 0.0), ("gyro", 0.0)]).expect("readings");
+            cam.apply(reflex.enforce(&reflex.baseline(&r, None), &r, None).enforced).expect("own envelope");
+            let want = cam.wanted();
+            assert_eq!(want, Wanted { exposure_ns: (cam.current.0 * 1e9).round() as i64, iso: cam.current.1.round() as i32 });
+            let w = crate::link::narrow(want, &narrow);
             assert!((1_000_000..=20_000_000).contains(&w.exposure_ns) && (100..=800).contains(&w.iso), "{lux} lux: {w:?}");
-            let wide = cam.wanted(None);
-            assert_eq!(wide, Wanted { exposure_ns: (cam.current.0 * 1e9).round() as i64, iso: cam.current.1.round() as i32 });
+            outside += usize::from(w != want);
         }
-        // In the dark L1's own setting is outside the narrow range, so narrowing did something.
-        assert!(cam.current.0 > 0.02 || cam.current.1 > 800.0, "{:?}", cam.current);
+        assert!(outside > 0, "L1's own setting in the dark is outside the narrow range, so narrowing did something");
+        // A camera that reports no (or nonsense) ranges leaves the setting as L1 enforced it.
+        let want = cam.wanted();
+        assert_eq!(crate::link::narrow(want, &crate::bridge::Camera::default()), want);
     }
 
     #[test]

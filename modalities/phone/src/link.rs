@@ -45,6 +45,19 @@ pub struct Wanted {
     pub iso: i32,
 }
 
+/// `want` within the ranges the camera reported (a sub-range of L1's envelope stays inside it);
+/// a range the camera left empty or inverted is not applied.
+pub fn narrow(want: Wanted, c: &Camera) -> Wanted {
+    let mut w = want;
+    if c.exposure_min_ns > 0 && c.exposure_min_ns <= c.exposure_max_ns {
+        w.exposure_ns = w.exposure_ns.clamp(c.exposure_min_ns, c.exposure_max_ns);
+    }
+    if c.iso_min > 0 && c.iso_min <= c.iso_max {
+        w.iso = w.iso.clamp(c.iso_min, c.iso_max);
+    }
+    w
+}
+
 /// The phone's latest readings.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Readings {
@@ -325,14 +338,14 @@ where
         camera.iso_max,
         camera.pipeline_depth
     );
-    *lock(&shared.camera) = Some(camera);
+    *lock(&shared.camera) = Some(camera.clone());
     shared.connected.store(true, Ordering::Relaxed);
     let n = shared.sessions.fetch_add(1, Ordering::Relaxed) + 1;
     if n > 1 {
         tracing::info!("phone {serial}: link back (session {n})");
     }
 
-    let outcome = pump(shared, wanted, stop, serial, r, w, limit).await;
+    let outcome = pump(shared, wanted, stop, serial, r, w, limit, &camera).await;
     let l = *lock(&shared.latency);
     if l.count > 0 {
         tracing::info!(
@@ -347,6 +360,7 @@ where
     outcome
 }
 
+#[allow(clippy::too_many_arguments)]
 async fn pump<R, W>(
     shared: &Shared,
     wanted: &mut watch::Receiver<Option<Wanted>>,
@@ -355,6 +369,7 @@ async fn pump<R, W>(
     r: &mut R,
     w: &mut W,
     limit: u32,
+    camera: &Camera,
 ) -> Result<(), LinkError>
 where
     R: tokio::io::AsyncRead + Unpin,
@@ -415,7 +430,7 @@ where
                     return Ok(());
                 }
                 let want = *wanted.borrow_and_update();
-                if let Some(want) = want {
+                if let Some(want) = want.map(|x| narrow(x, camera)) {
                     let c = Control { id: next_id, exposure_ns: Some(want.exposure_ns), iso: Some(want.iso), ae: Some(false), ..Control::default() };
                     out.clear();
                     bridge::encode(Body::Control(c), &mut out);
@@ -563,6 +578,29 @@ mod tests {
         auto.cameras[0].manual_sensor = false;
         let (e, _) = against(framed(vec![Body::Hello(auto)])).await;
         assert_eq!(e.expect_err("no manual sensor").to_string(), "camera 0 has no MANUAL_SENSOR capability: exposure and ISO cannot be set");
+    }
+
+    #[tokio::test]
+    async fn the_link_sends_settings_narrowed_to_the_phones_ranges() {
+        let shared = Shared::default();
+        // L1 enforced 50 ms at ISO 3200; the phone reports 0.1–20 ms and ISO 100–800.
+        let (_tx, mut rx) = watch::channel(Some(Wanted { exposure_ns: 50_000_000, iso: 3200 }));
+        let stop = AtomicBool::new(false);
+        let (host, agent) = tokio::io::duplex(1 << 16);
+        let (mut hr, mut hw) = tokio::io::split(host);
+        let (mut ar, mut aw) = tokio::io::split(agent);
+        let phone = tokio::spawn(async move {
+            bridge::write(&mut aw, Body::Hello(agent_hello())).await.expect("hello");
+            let host_hello = bridge::read(&mut ar, bridge::MAX_MESSAGE).await.expect("read").expect("a hello");
+            assert!(matches!(host_hello, Body::Hello(_)));
+            let control = bridge::read(&mut ar, bridge::MAX_MESSAGE).await.expect("read").expect("a control");
+            drop(aw); // the phone goes away: the session ends
+            control
+        });
+        let out = tokio::time::timeout(Duration::from_secs(10), converse(&shared, &mut rx, &stop, "test", &mut hr, &mut hw)).await.expect("ends");
+        out.expect("a clean end");
+        let Body::Control(c) = phone.await.expect("phone") else { panic!("not a control") };
+        assert_eq!((c.exposure_ns, c.iso, c.ae), (Some(20_000_000), Some(800), Some(false)));
     }
 
     #[tokio::test]
