@@ -300,3 +300,40 @@ fn phone_probe_reports_the_camera_and_the_frame_that_applied_a_setting() {
     assert!(a["frame"].as_u64().unwrap() >= v["first_frame"]["frame"].as_u64().unwrap() + 3, "{v}");
     assert!(v["settings_to_frame_ms"].as_f64().unwrap() > 0.0 && v["sensor_samples"].as_u64().unwrap() > 0, "{v}");
 }
+
+#[test]
+fn an_agent_that_already_runs_is_used_as_it_is_no_push_no_shell() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = AdbServer::start();
+    let port = free_port();
+    let sandbox = dir.path().join("sandbox");
+    let _sim = phone(port, &sandbox, &dir.path().join("phone.log"));
+    // The simulated agent alone on its abstract socket; the emulated phone relays localabstract to it.
+    let socket = format!("ati-running-{port}");
+    let _agent = Killed(
+        Command::new(workspace_bin("ati-phone-sim"))
+            .args(["agent", "--listen", &format!("@{socket}"), "--scenes"])
+            .arg(repo().join("data/scenes"))
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let t = Instant::now();
+    let o = loop {
+        let o = Command::new(ati_e2e::atid_bin())
+            .args(["phone", "probe", "--server", &format!("127.0.0.1:{}", server.0), "--connect", &format!("127.0.0.1:{port}"), "--socket", &socket])
+            .output()
+            .unwrap();
+        // The agent may still be loading its scenes.
+        if o.status.success() || t.elapsed() > Duration::from_secs(30) {
+            break o;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    assert!(!err.contains("pushed"), "{err}");
+    assert!(std::fs::read_dir(&sandbox).unwrap().next().is_none(), "nothing was pushed");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["applied_frame"]["control"].as_u64(), Some(1), "{v}");
+}
