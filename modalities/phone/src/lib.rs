@@ -1,8 +1,8 @@
 //! # ati-phone — the camera of a phone over adb
 //!
 //! Layers, bottom up:
-//! - [`bridge`]: the bridge protocol's framing (`proto/ati/bridge/v1/bridge.proto`), bounded and
-//!   incremental, and [`yuv`] for its frame formats.
+//! - [`bridge`] (the `ati-bridge` crate): the bridge protocol's framing
+//!   (`proto/ati/bridge/v1/bridge.proto`), bounded and incremental, and [`yuv`] for its frame formats.
 //! - [`adb`]: a small async client of the adb server: device discovery, `host:connect`,
 //!   `host:transport`, sync push and STAT, shell v2, and `localabstract:` streams (the agent's socket).
 //! - [`link`]: the thread that keeps a bridge session to the agent alive (push and start it, hello,
@@ -10,7 +10,7 @@
 
 pub mod adb;
 pub mod backend;
-pub mod bridge;
+pub use ati_bridge as bridge;
 pub mod link;
 pub mod probe;
-pub mod yuv;
+pub use ati_bridge::yuv;

@@ -16,14 +16,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use ati_bridge::yuv;
+use ati_bridge::{self as bridge, Applied, Body, BridgeError, Camera, Decoder, Frame, Goodbye, SensorSample};
+use ati_bridge::{Format, SensorKind as Kind};
 use ati_camera::experiment::{Rig, RigConfig, Sensing, frame_seed};
 use ati_camera::scene::{Scene, load_scenes};
 use ati_camera::sensor::Capture;
 use ati_camera::track::{Lap, Light};
 use ati_core::{Reflex, devices};
-use ati_phone::bridge::{self, Applied, Body, BridgeError, Camera, Decoder, Frame, Goodbye, SensorSample};
-use ati_phone::bridge::{Format, SensorKind as Kind};
-use ati_phone::yuv;
 
 /// The agent's class, as `app_process` is asked to start it.
 pub const MAIN_CLASS: &str = "org.ati.agent.Agent";

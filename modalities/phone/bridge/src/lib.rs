@@ -1,4 +1,6 @@
-//! The bridge's framing (`proto/ati/bridge/v1/bridge.proto`): a 4-byte big-endian length, then one
+//! # ati-bridge — the phone bridge's wire format
+//!
+//! The framing of `proto/ati/bridge/v1/bridge.proto`: a 4-byte big-endian length, then one
 //! encoded [`Message`]. The decoder is incremental and bounded: it never allocates more than the
 //! limit, and a length over it, bytes that do not decode, or a stream that ends inside a message
 //! are each an error that names the cause (the stream is then ended).
@@ -6,6 +8,8 @@
 use ati_proto::bridge::v1 as pb;
 use prost::Message as _;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+
+pub mod yuv;
 
 pub use pb::frame::Format;
 pub use pb::message::Body;
