@@ -33,7 +33,9 @@ pub fn encode_bytes(items: &[&[u8]]) -> Vec<u8> {
 }
 
 pub fn decode_bytes(name: &str, raw: &[u8], n: usize) -> Result<Vec<Vec<u8>>, TensorError> {
-    let mut out = Vec::with_capacity(n);
+    // Every element takes at least its 4-byte length: reserve from the bytes there are, never from
+    // the count a peer claims (fuzz/oip_tensor found a shape of 2^40 aborting the allocation).
+    let mut out = Vec::with_capacity(n.min(raw.len() / 4));
     let mut i = 0;
     while i < raw.len() {
         let len_bytes: [u8; 4] = raw.get(i..i + 4).and_then(|b| b.try_into().ok()).ok_or_else(|| bad(name, "truncated BYTES length"))?;
@@ -57,7 +59,7 @@ pub fn i64_raw(v: &[i64]) -> Vec<u8> {
 }
 
 fn chunks<const N: usize>(name: &str, raw: &[u8], n: usize) -> Result<Vec<[u8; N]>, TensorError> {
-    if raw.len() != n * N {
+    if n.checked_mul(N) != Some(raw.len()) {
         return Err(bad(name, format!("{} bytes, expected {n} × {N}", raw.len())));
     }
     Ok(raw.chunks_exact(N).map(|c| c.try_into().unwrap_or([0; N])).collect())
@@ -131,5 +133,16 @@ mod tests {
         assert!(decode_bytes("l", &raw, 2).is_err());
         assert!(elements("x", &[2, -1]).is_err());
         assert_eq!(elements("x", &[2, 3, 4]).unwrap(), 24);
+    }
+
+    /// Found by `fuzz/oip_tensor`: a shape that claims 2^40 BYTES elements made the decoder
+    /// reserve them before reading any, and an element count times the width could overflow.
+    #[test]
+    fn a_claimed_shape_never_sizes_an_allocation() {
+        let raw = encode_bytes(&[b"x"]);
+        let e = decode_bytes("label", &raw, 1 << 40).unwrap_err();
+        assert_eq!(e.to_string(), "tensor `label`: 1 BYTES elements, shape says 1099511627776");
+        let e = chunks::<8>("p", &[0; 16], usize::MAX / 4).unwrap_err();
+        assert!(e.to_string().contains("16 bytes"), "{e}");
     }
 }
