@@ -1,0 +1,96 @@
+//! The properties every fuzz target checks, one function per parser. The cargo-fuzz targets
+//! (`fuzz_targets/`, nightly) call them on generated inputs; `tests/integration/fuzz_corpus.rs`
+//! replays the committed corpora through the same functions on stable, in `./dev test`.
+
+use ati_bridge::Decoder;
+use ati_core::Reflex;
+use ati_imu::recording::numeric_rows;
+use ati_l4::tensor;
+use ati_l4::vlm::{Labels, parse_reply};
+use ati_proto::inference::ModelInferResponse;
+use prost::Message;
+
+/// The bridge decoder on arbitrary bytes, in arbitrary chunks under an arbitrary limit (the first
+/// 3 bytes choose them): no panic, and the same messages and error however the bytes are split.
+pub fn bridge_decoder(data: &[u8]) {
+    if data.len() < 3 {
+        return;
+    }
+    let limit = u32::from(u16::from_le_bytes([data[0], data[1]])) * 64;
+    let chunk = usize::from(data[2]).max(1);
+    let bytes = &data[3..];
+    let whole = decode_in_chunks(bytes, limit, bytes.len().max(1));
+    let split = decode_in_chunks(bytes, limit, chunk);
+    assert_eq!(whole, split, "split at {chunk} decoded differently");
+}
+
+fn decode_in_chunks(bytes: &[u8], limit: u32, chunk: usize) -> (Vec<String>, Option<String>) {
+    let mut d = Decoder::new(limit);
+    let mut got = Vec::new();
+    for c in bytes.chunks(chunk) {
+        d.extend(c);
+        loop {
+            match d.decode() {
+                Ok(Some(b)) => got.push(format!("{b:?}")),
+                Ok(None) => break,
+                Err(e) => return (got, Some(e.to_string())),
+            }
+        }
+    }
+    (got, d.finish().err().map(|e| e.to_string()))
+}
+
+/// Device specs on arbitrary text: no panic, and a spec that parses decides on its signals'
+/// bounds and mid-range with every knob on its grid.
+pub fn device_spec(data: &[u8]) {
+    let Ok(src) = std::str::from_utf8(data) else { return };
+    let Ok(reflex) = Reflex::from_toml_str("fuzz.toml", src) else { return };
+    let e = reflex.envelope();
+    for pick in [0.0, 0.5, 1.0] {
+        let values: Vec<f64> = e.signals().iter().map(|s| s.min + pick * (s.max - s.min)).collect();
+        let Ok(r) = e.readings(&values) else { continue };
+        let out = reflex.enforce(&reflex.baseline(&r, None), &r, None).enforced;
+        for (k, knob) in e.knobs().iter().enumerate() {
+            assert!(usize::from(out.setting().get(k)) < knob.grid.values().len(), "knob {k} off its grid");
+        }
+    }
+}
+
+/// OIP v2 responses on arbitrary bytes: reading every output as f32, i64 and BYTES never panics
+/// and never allocates from a claimed shape alone.
+pub fn oip_tensor(data: &[u8]) {
+    let Ok(r) = ModelInferResponse::decode(data) else { return };
+    for o in &r.outputs {
+        let _ = tensor::elements(&o.name, &o.shape);
+        if let Ok(out) = tensor::output(&r, &o.name) {
+            let _ = (out.len(), out.f32s(), out.i64s(), out.strings());
+        }
+    }
+}
+
+/// Chat-completions replies on arbitrary bytes: no panic, and a confidence in [0, 1].
+pub fn vlm_reply(data: &[u8]) {
+    let labels = Labels::parse("background\ntench, Tinca tinca\ngoldfish, Carassius auratus\norange\nbanana\n");
+    if let Ok(a) = parse_reply(data, &labels) {
+        assert!((0.0..=1.0).contains(&a.confidence), "{}", a.confidence);
+    }
+}
+
+/// IMU recordings' CSV rows on arbitrary text: no panic, and every row has the asked-for number
+/// of finite values.
+pub fn imu_rows(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else { return };
+    let cols = text.len() % 11;
+    if let Ok(rows) = numeric_rows("fuzz.csv", text, "Time", cols) {
+        for (_, v) in rows {
+            assert!(v.len() >= cols && v.iter().take(cols).all(|x| x.is_finite()));
+        }
+    }
+}
+
+/// A property over one input.
+pub type Check = fn(&[u8]);
+
+/// Every target: (name, check).
+pub const TARGETS: &[(&str, Check)] =
+    &[("bridge_decoder", bridge_decoder), ("device_spec", device_spec), ("oip_tensor", oip_tensor), ("vlm_reply", vlm_reply), ("imu_rows", imu_rows)];
