@@ -369,3 +369,16 @@ fn a_panicking_loop_exits_nonzero_and_says_why() {
     let v: serde_json::Value = serde_json::from_str(&text(&o).0).unwrap();
     assert!(v["n"].as_u64().unwrap() >= 2, "{v}");
 }
+
+#[test]
+fn a_corrupt_store_is_one_clear_error_said_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("corrupt.db");
+    std::fs::write(&db, "not a database ".repeat(40)).unwrap();
+    let o = atid(dir.path()).arg("--db").arg(&db).args(["serve", "--duration", "1"]).output().unwrap();
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(err.contains(&format!("cannot open store {}", db.display())), "{err}");
+    assert_eq!(err.matches("file is not a database").count(), 1, "the cause once: {err}");
+    assert_eq!(std::fs::read(&db).unwrap(), "not a database ".repeat(40).into_bytes(), "the file is left as it was");
+}

@@ -16,7 +16,7 @@ use sqlx::{Row, SqlitePool};
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
-    #[error("cannot open store {path}: {source}")]
+    #[error("cannot open store {path}")]
     Open { path: String, source: sqlx::Error },
     #[error("cannot migrate store: {0}")]
     Migrate(#[from] sqlx::migrate::MigrateError),
