@@ -42,6 +42,10 @@ pub struct ServerConfig {
     pub token: String,
     pub max_request_bytes: usize,
     pub request_timeout_ms: u64,
+    /// An HTTP client must finish its request headers within this (slow-loris guard), ms.
+    pub header_timeout_ms: u64,
+    /// Open HTTP connections at most; more wait in the kernel's accept queue.
+    pub max_http_connections: usize,
     /// Rerun sink: `save=FILE.rrd` or `connect=rerun+http://HOST:PORT/proxy`; "" for none.
     pub rerun: String,
 }
@@ -54,6 +58,8 @@ impl Default for ServerConfig {
             token: String::new(),
             max_request_bytes: 4 << 20,
             request_timeout_ms: 5_000,
+            header_timeout_ms: 10_000,
+            max_http_connections: 512,
             rerun: String::new(),
         }
     }

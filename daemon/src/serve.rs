@@ -115,6 +115,59 @@ fn parse_addr(what: &'static str, a: &str) -> Result<Option<SocketAddr>, ServeEr
     a.parse().map(Some).map_err(|e: std::net::AddrParseError| ServeError::Listen { what, addr: a.into(), reason: e.to_string() })
 }
 
+/// What protects the HTTP server from slow or numerous clients.
+#[derive(Debug, Clone, Copy)]
+struct HttpLimits {
+    header_timeout: Duration,
+    max_connections: usize,
+}
+
+/// The HTTP/1.1 + HTTP/2 server: hyper with a header-read timeout (a client that trickles its
+/// headers is cut off) and a cap on open connections; on stop, open connections finish their
+/// requests.
+async fn serve_http(l: TcpListener, app: axum::Router, limits: HttpLimits, mut stop: tokio::sync::watch::Receiver<bool>) {
+    use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
+    use hyper_util::server::conn::auto::Builder;
+    use hyper_util::service::TowerToHyperService;
+    let mut builder = Builder::new(TokioExecutor::new());
+    builder.http1().timer(TokioTimer::new()).header_read_timeout(limits.header_timeout);
+    builder.http2().timer(TokioTimer::new()).keep_alive_interval(Some(Duration::from_secs(20))).keep_alive_timeout(limits.header_timeout);
+    let graceful = hyper_util::server::graceful::GracefulShutdown::new();
+    let slots = Arc::new(tokio::sync::Semaphore::new(limits.max_connections));
+    let mut stopping = std::pin::pin!(async move {
+        let _ = stop.wait_for(|s| *s).await;
+    });
+    loop {
+        let permit = tokio::select! {
+            p = slots.clone().acquire_owned() => match p { Ok(p) => p, Err(_) => break },
+            _ = &mut stopping => break,
+        };
+        let (stream, _) = tokio::select! {
+            a = l.accept() => match a {
+                Ok(a) => a,
+                Err(e) => {
+                    // Out of descriptors and the like: say so, back off, keep serving.
+                    warn!(error = %e, "HTTP accept failed");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                }
+            },
+            _ = &mut stopping => break,
+        };
+        let _ = stream.set_nodelay(true);
+        let conn = builder.serve_connection_with_upgrades(TokioIo::new(stream), TowerToHyperService::new(app.clone())).into_owned();
+        let conn = graceful.watch(conn);
+        tokio::spawn(async move {
+            let _ = conn.await;
+            drop(permit);
+        });
+    }
+    tokio::select! {
+        _ = graceful.shutdown() => {}
+        _ = tokio::time::sleep(Duration::from_secs(5)) => warn!("HTTP connections still open after 5 s at stop; closing them"),
+    }
+}
+
 async fn bind(what: &'static str, a: SocketAddr) -> Result<TcpListener, ServeError> {
     TcpListener::bind(a).await.map_err(|e| ServeError::Listen { what, addr: a.to_string(), reason: e.to_string() })
 }
@@ -207,17 +260,9 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         let local = l.local_addr().map_err(|e| ServeError::Listen { what: "HTTP", addr: a.to_string(), reason: e.to_string() })?;
         announce.push(format!("http={local}"));
         let app = crate::api::rest::router(hub.clone(), auth.clone(), sv.max_request_bytes, timeout);
-        let mut stop = stop_rx.clone();
-        servers.push(tokio::spawn(async move {
-            let r = axum::serve(l, app)
-                .with_graceful_shutdown(async move {
-                    let _ = stop.wait_for(|s| *s).await;
-                })
-                .await;
-            if let Err(e) = r {
-                warn!(error = %e, "HTTP server stopped");
-            }
-        }));
+        let stop = stop_rx.clone();
+        let limits = HttpLimits { header_timeout: Duration::from_millis(sv.header_timeout_ms.max(1)), max_connections: sv.max_http_connections.max(1) };
+        servers.push(tokio::spawn(serve_http(l, app, limits, stop)));
     }
     if auth.generated {
         info!(token = %auth.token(), "no token configured: mutations need `authorization: Bearer <token>` with this one (set ATI_TOKEN to choose)");

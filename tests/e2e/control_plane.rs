@@ -137,3 +137,40 @@ fn a_rerun_recording_passes_the_rerun_cli_and_holds_every_frame() {
     assert_eq!(rows("/cochlea/qv/rms"), 1000);
     assert_eq!(rows("/cochlea/qv/snr"), 1000);
 }
+
+/// A slow-loris client (headers trickled, never finished) is cut off after `header_timeout_ms`,
+/// while a well-behaved request on the side is answered.
+#[test]
+fn clients_that_never_finish_their_headers_are_cut_off() {
+    use std::io::{Read, Write};
+    use std::time::{Duration, Instant};
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = ati_e2e::text(&atid(dir.path()).arg("config").output().unwrap()).0.replace("header_timeout_ms = 10000", "header_timeout_ms = 500");
+    assert!(cfg.contains("header_timeout_ms = 500"));
+    let path = dir.path().join("atid.toml");
+    std::fs::write(&path, cfg).unwrap();
+    let d = Daemon::start(dir.path(), TOKEN, &["--config", path.to_str().unwrap()]);
+    let mut slow: Vec<std::net::TcpStream> = (0..64)
+        .map(|_| {
+            let mut s = std::net::TcpStream::connect(&d.http).unwrap();
+            s.write_all(b"GET /healthz HTTP/1.1\r\nHost: loris\r\nX-Slow: ").unwrap();
+            s
+        })
+        .collect();
+    let mut ok = std::net::TcpStream::connect(&d.http).unwrap();
+    ok.write_all(b"GET /healthz HTTP/1.1\r\nHost: ok\r\nConnection: close\r\n\r\n").unwrap();
+    let mut answer = String::new();
+    ok.read_to_string(&mut answer).unwrap();
+    assert!(answer.starts_with("HTTP/1.1 200") && answer.ends_with("ok\n"), "{answer}");
+    let t = Instant::now();
+    for s in &mut slow {
+        s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+        let mut rest = Vec::new();
+        // The server closes the connection (after a 408, or at once): the read ends, not times out.
+        let r = s.read_to_end(&mut rest);
+        assert!(r.is_ok() || r.as_ref().is_err_and(|e| e.kind() == std::io::ErrorKind::ConnectionReset), "{r:?}");
+        let text = String::from_utf8_lossy(&rest);
+        assert!(rest.is_empty() || text.starts_with("HTTP/1.1 408"), "{text}");
+    }
+    assert!(t.elapsed() < Duration::from_secs(20), "every slow client was cut off");
+}
