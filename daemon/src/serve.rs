@@ -268,7 +268,13 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         info!(token = %auth.token(), "no token configured: mutations need `authorization: Bearer <token>` with this one (set ATI_TOKEN to choose)");
     }
     if let Some(h) = announce.iter().find_map(|a| a.strip_prefix("http=")) {
-        info!("dashboard: http://{h}/?token={}", auth.token());
+        // A configured token is the operator's secret: never in the log. A generated one exists
+        // only for this run and is how the operator learns it.
+        if auth.generated {
+            info!("dashboard: http://{h}/?token={}", auth.token());
+        } else {
+            info!("dashboard: http://{h}/ (enter the configured token in the page)");
+        }
     }
     // One line on stdout that scripts can parse (ports may have been chosen by the OS).
     println!("atid listening {}", if announce.is_empty() { "nowhere".to_string() } else { announce.join(" ") });

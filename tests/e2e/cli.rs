@@ -382,3 +382,18 @@ fn a_corrupt_store_is_one_clear_error_said_once() {
     assert_eq!(err.matches("file is not a database").count(), 1, "the cause once: {err}");
     assert_eq!(std::fs::read(&db).unwrap(), "not a database ".repeat(40).into_bytes(), "the file is left as it was");
 }
+
+#[test]
+fn a_configured_token_never_reaches_the_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let secret = "configured-secret-4c1d";
+    let o = atid(dir.path())
+        .env("RUST_LOG", "debug")
+        .env("ATI_TOKEN", secret)
+        .args(["serve", "--duration", "2", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
+        .output()
+        .unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("dashboard: http://") && !out.contains(secret) && !err.contains(secret), "{err}");
+}
