@@ -397,3 +397,19 @@ fn a_configured_token_never_reaches_the_log() {
     assert!(o.status.success(), "{err}");
     assert!(err.contains("dashboard: http://") && !out.contains(secret) && !err.contains(secret), "{err}");
 }
+
+#[test]
+fn a_store_from_a_newer_atid_is_refused_by_name_and_left_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("atid.db");
+    let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
+    assert!(o.status.success(), "{:?}", text(&o));
+    let script = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); c.execute(\"insert into _sqlx_migrations (version, description, installed_on, success, checksum, execution_time) values (9999, 'future', '2030-01-01', 1, x'00', 1)\"); c.commit()";
+    assert!(std::process::Command::new(ati_e2e::python()).args(["-c", script]).arg(&db).status().unwrap().success());
+    let before = std::fs::read(&db).unwrap();
+    let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("has schema version 9999, written by a newer atid (this one knows up to 2)"), "{err}");
+    assert_eq!(std::fs::read(&db).unwrap(), before, "the newer store is not touched");
+}

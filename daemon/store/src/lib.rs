@@ -18,6 +18,8 @@ use sqlx::{Row, SqlitePool};
 pub enum StoreError {
     #[error("cannot open store {path}")]
     Open { path: String, source: sqlx::Error },
+    #[error("store {path} has schema version {found}, written by a newer atid (this one knows up to {known}): use that atid, or another --db")]
+    Newer { path: String, found: i64, known: i64 },
     #[error("cannot migrate store: {0}")]
     Migrate(#[from] sqlx::migrate::MigrateError),
     #[error("store query failed: {0}")]
@@ -73,7 +75,15 @@ impl Store {
             .connect_with(opts)
             .await
             .map_err(|source| StoreError::Open { path: path.display().to_string(), source })?;
-        sqlx::migrate!("../../migrations").run(&pool).await?;
+        let migrator = sqlx::migrate!("../../migrations");
+        let known = migrator.iter().map(|m| m.version).max().unwrap_or(0);
+        // A store a newer atid migrated: refuse it by name rather than as a "missing migration"
+        // (and never downgrade it). No table yet: a new store.
+        let applied: Option<i64> = sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations WHERE success").fetch_one(&pool).await.unwrap_or(None);
+        if let Some(found) = applied.filter(|v| *v > known) {
+            return Err(StoreError::Newer { path: path.display().to_string(), found, known });
+        }
+        migrator.run(&pool).await?;
         Ok(Self { pool })
     }
 
