@@ -171,6 +171,12 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     // The dashboard's QV series holds the phone's frames.
     let qv = http_get(&http, "/api/v1/modalities/camera/qv");
     assert!(qv.starts_with("HTTP/1.1 200") && qv.contains("sharpness"), "{qv}");
+    // The link's own gauges in /metrics.
+    let metrics = http_get(&http, "/metrics");
+    assert!(metrics.contains("atid_backend_phone_connected{modality=\"camera\"} 1"), "{metrics}");
+    let frames = metrics.lines().find_map(|l| l.strip_prefix("atid_backend_phone_frames_total{modality=\"camera\"} ")).and_then(|v| v.parse::<f64>().ok());
+    assert!(frames.is_some_and(|f| f > 30.0), "{metrics}");
+    assert!(metrics.contains("# TYPE atid_backend_phone_settings_latency_seconds_sum counter"), "{metrics}");
 
     // Unplug the phone, then bring it back: the loop goes on, the link comes back by itself.
     let _ = sim.0.kill();

@@ -55,6 +55,20 @@ pub fn render(hub: &Hub) -> String {
             .map(|(o, a)| (format!("{{modality=\"{}\",outcome=\"{o}\"}}", m.name), c(a)))
         })
         .collect();
+    // Each backend's own gauges, one family per name across the modalities that report it.
+    let mut own: Vec<(&'static str, bool, &'static str, Vec<(String, f64)>)> = Vec::new();
+    for m in &hub.modalities {
+        for g in m.core.gauges().map(|g| g.read()).unwrap_or_default() {
+            let row = (format!("{{modality=\"{}\"}}", m.name), g.value);
+            match own.iter_mut().find(|(n, ..)| *n == g.name) {
+                Some(f) => f.3.push(row),
+                None => own.push((g.name, g.counter, g.help, vec![row])),
+            }
+        }
+    }
+    for (name, counter, help, rows) in own {
+        family(&format!("atid_backend_{name}"), if counter { "counter" } else { "gauge" }, help, rows);
+    }
     family("atid_l4_escalations_total", "counter", "Escalations to L4 by outcome (busy: one was already in flight).", l4);
     if let Some(l4) = &hub.l4 {
         let st = l4.stats();

@@ -254,6 +254,10 @@ impl Backend for AdbCameraBackend {
     fn analyser(&self) -> Option<Arc<dyn Analyse>> {
         self.analyser.clone()
     }
+
+    fn gauges(&self) -> Option<Arc<dyn ati_runtime::Gauges>> {
+        Some(self.shared.clone())
+    }
 }
 
 /// The phone's camera as L1 sees it: it takes only [`Enforced`] settings of its envelope. The

@@ -96,6 +96,22 @@ pub struct Shared {
     pub latency: Mutex<Latency>,
 }
 
+impl ati_runtime::Gauges for Shared {
+    fn read(&self) -> Vec<ati_runtime::Gauge> {
+        use ati_runtime::Gauge;
+        let l = *lock(&self.latency);
+        let g = |name, counter, help, value| Gauge { name, counter, help, value };
+        vec![
+            g("phone_connected", false, "1 while a bridge session to the phone's agent is up.", f64::from(u8::from(self.connected.load(Ordering::Relaxed)))),
+            g("phone_sessions_total", true, "Bridge sessions opened (each reconnect is one more).", self.sessions.load(Ordering::Relaxed) as f64),
+            g("phone_frames_total", true, "Frames received from the phone.", self.frames.load(Ordering::Relaxed) as f64),
+            g("phone_settings_latency_seconds_sum", true, "Settings-to-frame latency: sum over controls applied.", l.total.as_secs_f64()),
+            g("phone_settings_latency_seconds_count", true, "Settings-to-frame latency: controls applied.", l.count as f64),
+            g("phone_settings_latency_seconds_max", false, "Settings-to-frame latency: the largest so far.", l.max.as_secs_f64()),
+        ]
+    }
+}
+
 impl Default for Shared {
     fn default() -> Self {
         Self {

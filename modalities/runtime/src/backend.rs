@@ -127,6 +127,27 @@ pub trait Backend: Send {
     fn analyser(&self) -> Option<Arc<dyn Analyse>> {
         None
     }
+
+    /// The backend's own gauges and counters (a link's state, a device's latency), read without
+    /// its lock for `/metrics`. `None`: it has none beyond the loop's.
+    fn gauges(&self) -> Option<Arc<dyn Gauges>> {
+        None
+    }
+}
+
+/// One value a backend reports; `/metrics` exposes it as `atid_backend_{name}{modality="…"}`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gauge {
+    /// snake_case; counters end in `_total` (or `_sum`/`_count`).
+    pub name: &'static str,
+    pub counter: bool,
+    pub help: &'static str,
+    pub value: f64,
+}
+
+/// A backend's gauges, read from any thread (atomics or a short lock: never the backend's).
+pub trait Gauges: Send + Sync {
+    fn read(&self) -> Vec<Gauge>;
 }
 
 /// QV and L3 on a payload a client sent, captured with the given knob values (the envelope's

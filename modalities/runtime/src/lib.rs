@@ -37,7 +37,7 @@ pub mod registry;
 pub mod schedule;
 pub mod scripted;
 
-pub use backend::{Analyse, Backend, BackendError, Capabilities, L3Answer, Observation, PayloadKind};
+pub use backend::{Analyse, Backend, BackendError, Capabilities, Gauge, Gauges, L3Answer, Observation, PayloadKind};
 pub use bus::Bus;
 pub use episode::{DecisionRow, EpisodeLoop, LoopConfig, Step};
 pub use modality::{Modality, ModalitySpec, RouterConfig, Tick};

@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use ati_core::router::frame::{Conditions, FrameInputs, QualityGate, Route, route};
 use ati_core::{Readings, Timestamp};
 
-use crate::backend::{Analyse, Backend, Capabilities, Observation};
+use crate::backend::{Analyse, Backend, Capabilities, Gauges, Observation};
 use crate::bus::Bus;
 use crate::episode::{DecisionRow, EpisodeLoop};
 
@@ -97,6 +97,7 @@ pub struct Modality {
     control: Mutex<EpisodeLoop>,
     backend: Mutex<Box<dyn Backend>>,
     analyser: Option<Arc<dyn Analyse>>,
+    gauges: Option<Arc<dyn Gauges>>,
     /// (signal index, topic) of readings taken from another modality.
     borrowed: Vec<(usize, String)>,
     /// (signal index, topic) this modality's readings are published under.
@@ -116,9 +117,21 @@ impl Modality {
         };
         let caps = backend.capabilities();
         let analyser = backend.analyser();
+        let gauges = backend.gauges();
         let links = spec.links.iter().chain(&spec.signals_from).cloned().collect();
         let signals = env.signals().len();
-        Self { name: spec.name.clone(), caps, control: Mutex::new(control), backend: Mutex::new(backend), analyser, borrowed, published, links, signals }
+        Self {
+            name: spec.name.clone(),
+            caps,
+            control: Mutex::new(control),
+            backend: Mutex::new(backend),
+            analyser,
+            gauges,
+            borrowed,
+            published,
+            links,
+            signals,
+        }
     }
 
     /// L1/L2 state. Every update under this lock is a whole step, so a poisoned lock (a panic
@@ -139,6 +152,11 @@ impl Modality {
 
     pub fn analyser(&self) -> Option<&Arc<dyn Analyse>> {
         self.analyser.as_ref()
+    }
+
+    /// The backend's gauges (read without its lock).
+    pub fn gauges(&self) -> Option<&Arc<dyn Gauges>> {
+        self.gauges.as_ref()
     }
 
     /// One tick: episode boundary (reward → L2, consolidation), readings, L1/L2, the sensor,
