@@ -56,18 +56,22 @@ pub fn render(hub: &Hub) -> String {
         })
         .collect();
     // Each backend's own gauges, one family per name across the modalities that report it.
-    let mut own: Vec<(&'static str, bool, &'static str, Vec<(String, f64)>)> = Vec::new();
+    struct Family {
+        first: ati_runtime::Gauge,
+        rows: Vec<(String, f64)>,
+    }
+    let mut own: Vec<Family> = Vec::new();
     for m in &hub.modalities {
         for g in m.core.gauges().map(|g| g.read()).unwrap_or_default() {
             let row = (format!("{{modality=\"{}\"}}", m.name), g.value);
-            match own.iter_mut().find(|(n, ..)| *n == g.name) {
-                Some(f) => f.3.push(row),
-                None => own.push((g.name, g.counter, g.help, vec![row])),
+            match own.iter_mut().find(|f| f.first.name == g.name) {
+                Some(f) => f.rows.push(row),
+                None => own.push(Family { first: g, rows: vec![row] }),
             }
         }
     }
-    for (name, counter, help, rows) in own {
-        family(&format!("atid_backend_{name}"), if counter { "counter" } else { "gauge" }, help, rows);
+    for f in own {
+        family(&format!("atid_backend_{}", f.first.name), if f.first.counter { "counter" } else { "gauge" }, f.first.help, f.rows);
     }
     family("atid_l4_escalations_total", "counter", "Escalations to L4 by outcome (busy: one was already in flight).", l4);
     if let Some(l4) = &hub.l4 {
