@@ -4,5 +4,6 @@ package android.net;
 public class LocalSocket implements java.io.Closeable {
     public java.io.InputStream getInputStream() throws java.io.IOException { throw new RuntimeException("Stub!"); }
     public java.io.OutputStream getOutputStream() throws java.io.IOException { throw new RuntimeException("Stub!"); }
+    public Credentials getPeerCredentials() throws java.io.IOException { throw new RuntimeException("Stub!"); }
     public void close() throws java.io.IOException { throw new RuntimeException("Stub!"); }
 }

@@ -24,6 +24,9 @@ import java.io.OutputStream;
  * Log lines go to stdout, which atid keeps open through adb's shell.
  */
 public final class Agent {
+    private static final int SHELL_UID = 2000;
+    private static final int ROOT_UID = 0;
+
     public static void main(String[] args) throws Exception {
         String socket = "ati-camera";
         String cameraId = null;
@@ -48,6 +51,14 @@ public final class Agent {
         log("ati-agent: " + Build.MODEL + " (Android " + Build.VERSION.RELEASE + "), camera " + camera.id() + ", listening on @" + socket);
         while (true) {
             LocalSocket client = server.accept();
+            // An abstract socket has no permissions: any app on the phone could connect. Serve only
+            // adbd's streams, which arrive as the shell user (or root under `adb root`).
+            int uid = client.getPeerCredentials().getUid();
+            if (uid != SHELL_UID && uid != ROOT_UID) {
+                log("refused a connection from uid " + uid + " (only adb's shell, uid 2000, or root)");
+                client.close();
+                continue;
+            }
             try {
                 session(client, camera, sensors);
                 log("session ended");
