@@ -1,5 +1,6 @@
-//! The simulated camera as a sensor backend: it accepts only [`Enforced`] settings, from the
-//! envelopes it was built with, and exposes the capture they set.
+//! The camera as a sensor backend sees it: it accepts only [`Enforced`] settings, from the
+//! envelopes it was built with, and exposes the capture they set. The simulated camera renders
+//! with that capture; the phone backend (`ati-phone`) sends it to the phone.
 
 use ati_core::{Enforced, Envelope, SensorControl};
 

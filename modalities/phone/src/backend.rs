@@ -12,9 +12,10 @@ use std::time::Duration;
 use crate::bridge::Format;
 use ati_camera::backend::{FRAME_PERIOD, FrameMeter};
 use ati_camera::classifier::Classifier;
+use ati_camera::device::SimCamera as Camera;
 use ati_camera::photo::Frame;
 use ati_camera::sensor::{Capture, SensorModel};
-use ati_core::{Enforced, Envelope, SensorControl, Timestamp};
+use ati_core::{Enforced, SensorControl, Timestamp};
 use ati_runtime::bus::IMU_SAMPLE;
 use ati_runtime::{Analyse, Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Observation, PayloadKind};
 use serde::Deserialize;
@@ -73,7 +74,9 @@ pub struct AdbCameraBackend {
     wanted: watch::Sender<Option<Wanted>>,
     stop: Arc<AtomicBool>,
     link: Option<std::thread::JoinHandle<()>>,
-    camera: PhoneCamera,
+    /// The camera as L1 sees it: only `Enforced` settings of its envelope move it (the same
+    /// device type as the simulated camera's).
+    camera: Camera,
     meter: FrameMeter,
     signals: Vec<String>,
     l3_every: u32,
@@ -106,7 +109,7 @@ impl BackendKind for AdbCameraBackend {
 
     fn build(c: AdbCameraConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
         let envelope = ctx.reflex.envelope();
-        let camera = PhoneCamera::new(envelope).map_err(|e| BackendError::config("device", e))?;
+        let camera = Camera::new(&[envelope]).map_err(|e| BackendError::config("device", e.to_string()))?;
         let classifier = match &c.model {
             Some(dir) => {
                 let dir = (ctx.resolve)(dir);
@@ -166,13 +169,6 @@ impl Drop for AdbCameraBackend {
 }
 
 impl AdbCameraBackend {
-    /// The link's counters: (frames received, frames replaced before the loop took them,
-    /// sessions opened, connected now).
-    pub fn link_stats(&self) -> (u64, u64, u64, bool) {
-        let s = &self.shared;
-        (s.frames.load(Ordering::Relaxed), s.dropped.load(Ordering::Relaxed), s.sessions.load(Ordering::Relaxed), s.connected.load(Ordering::Relaxed))
-    }
-
     fn take_frame(&self) -> Option<(Frame, Capture)> {
         let f = lock(&self.shared.frame).take()?;
         let (w, h) = (f.width as usize, f.height as usize);
@@ -228,7 +224,7 @@ impl Backend for AdbCameraBackend {
 
     fn actuate(&mut self, tick: u64, setting: Enforced) -> Result<Observation, BackendError> {
         self.camera.apply(setting).map_err(BackendError::device)?;
-        let want = self.camera.wanted();
+        let want = wanted(self.camera.capture());
         self.wanted.send_if_modified(|w| {
             let changed = *w != Some(want);
             *w = Some(want);
@@ -260,54 +256,10 @@ impl Backend for AdbCameraBackend {
     }
 }
 
-/// The phone's camera as L1 sees it: it takes only [`Enforced`] settings of its envelope. The
-/// link narrows them further to the ranges the phone reported ([`crate::link::narrow`]).
-struct PhoneCamera {
-    id: u64,
-    exposure: Vec<f64>,
-    iso: Vec<f64>,
-    exposure_knob: usize,
-    iso_knob: usize,
-    current: (f64, f64),
-}
-
-impl PhoneCamera {
-    fn new(e: &Envelope) -> Result<Self, String> {
-        let (Some(ek), Some(ik)) = (e.knob_index("exposure"), e.knob_index("iso")) else {
-            return Err(format!("envelope `{}` has no `exposure` or `iso` knob", e.device()));
-        };
-        Ok(Self {
-            id: e.id(),
-            exposure: e.knobs()[ek].grid.values().to_vec(),
-            iso: e.knobs()[ik].grid.values().to_vec(),
-            exposure_knob: ek,
-            iso_knob: ik,
-            current: (1.0 / 60.0, 100.0),
-        })
-    }
-
-    /// The setting to send: the enforced one (the link narrows it to the phone's ranges).
-    fn wanted(&self) -> Wanted {
-        Wanted { exposure_ns: (self.current.0 * 1e9).round() as i64, iso: self.current.1.round() as i32 }
-    }
-}
-
-#[derive(Debug, thiserror::Error)]
-#[error("setting enforced by an unknown envelope {0:016x}")]
-struct UnknownEnvelope(u64);
-
-impl SensorControl for PhoneCamera {
-    type Error = UnknownEnvelope;
-
-    fn apply(&mut self, setting: Enforced) -> Result<(), UnknownEnvelope> {
-        if setting.envelope_id() != self.id {
-            return Err(UnknownEnvelope(setting.envelope_id()));
-        }
-        let s = setting.setting();
-        let pick = |v: &[f64], i: u16| v[usize::from(i).min(v.len() - 1)];
-        self.current = (pick(&self.exposure, s.get(self.exposure_knob)), pick(&self.iso, s.get(self.iso_knob)));
-        Ok(())
-    }
+/// The setting to send for the capture L1 enforced (the link narrows it to the phone's ranges,
+/// [`crate::link::narrow`]).
+fn wanted(c: Capture) -> Wanted {
+    Wanted { exposure_ns: (c.exposure_s * 1e9).round() as i64, iso: c.iso.round() as i32 }
 }
 
 #[cfg(test)]
@@ -319,22 +271,23 @@ mod tests {
     fn settings_are_narrowed_to_the_ranges_the_phone_reports() {
         let reflex = Reflex::from_toml_str("s25", ati_core::devices::S25_CAMERA).expect("spec");
         let e = reflex.envelope();
-        let mut cam = PhoneCamera::new(e).expect("camera knobs");
+        let mut cam = Camera::new(&[e]).expect("camera knobs");
         let narrow = crate::bridge::Camera { exposure_min_ns: 1_000_000, exposure_max_ns: 20_000_000, iso_min: 100, iso_max: 800, ..Default::default() };
         let mut outside = 0;
         // Bright and still: L1 wants a short exposure and low ISO; dark: long and high.
         for lux in [20_000.0, 2.0] {
             let r = e.readings_named(&[("lux", lux), ("acc", 0.0), ("gyro", 0.0)]).expect("readings");
             cam.apply(reflex.enforce(&reflex.baseline(&r, None), &r, None).enforced).expect("own envelope");
-            let want = cam.wanted();
-            assert_eq!(want, Wanted { exposure_ns: (cam.current.0 * 1e9).round() as i64, iso: cam.current.1.round() as i32 });
+            let c = cam.capture();
+            let want = wanted(c);
+            assert_eq!(want, Wanted { exposure_ns: (c.exposure_s * 1e9).round() as i64, iso: c.iso.round() as i32 });
             let w = crate::link::narrow(want, &narrow);
             assert!((1_000_000..=20_000_000).contains(&w.exposure_ns) && (100..=800).contains(&w.iso), "{lux} lux: {w:?}");
             outside += usize::from(w != want);
         }
         assert!(outside > 0, "L1's own setting in the dark is outside the narrow range, so narrowing did something");
         // A camera that reports no (or nonsense) ranges leaves the setting as L1 enforced it.
-        let want = cam.wanted();
+        let want = wanted(cam.capture());
         assert_eq!(crate::link::narrow(want, &crate::bridge::Camera::default()), want);
     }
 
@@ -342,7 +295,7 @@ mod tests {
     fn a_setting_from_another_envelope_is_refused() {
         let s25 = Reflex::from_toml_str("s25", ati_core::devices::S25_CAMERA).expect("spec");
         let sim = Reflex::from_toml_str("sim", ati_core::devices::SIM_CAMERA).expect("spec");
-        let mut cam = PhoneCamera::new(s25.envelope()).expect("camera knobs");
+        let mut cam = Camera::new(&[s25.envelope()]).expect("camera knobs");
         let r = sim.envelope().readings_named(&[("lux", 100.0), ("acc", 0.0), ("gyro", 0.0)]).expect("readings");
         let other = sim.enforce(&sim.baseline(&r, None), &r, None).enforced;
         assert!(cam.apply(other).is_err());

@@ -150,7 +150,6 @@ pub fn spawn(
 async fn run(cfg: LinkConfig, shared: Arc<Shared>, mut wanted: watch::Receiver<Option<Wanted>>, stop: Arc<AtomicBool>) {
     let mut backoff = Duration::from_millis(250);
     let mut last_error = String::new();
-    let mut down_since: Option<Instant> = None;
     let mut sessions = 0;
     while !stop.load(Ordering::Relaxed) {
         let outcome = session(&cfg, &shared, &mut wanted, &stop).await;
@@ -167,9 +166,8 @@ async fn run(cfg: LinkConfig, shared: Arc<Shared>, mut wanted: watch::Receiver<O
             // A session was up: this is a loss (one warning), and the retries start afresh.
             sessions = opened;
             backoff = Duration::from_millis(250);
-            down_since = Some(Instant::now());
             tracing::warn!("phone link ({}) lost: {msg}; the loop goes on with held readings, reconnecting", cfg.serial_label());
-        } else if down_since.is_none() && msg != last_error {
+        } else if sessions == 0 && msg != last_error {
             // Never up yet: say why, once per cause.
             tracing::warn!("phone link ({}): {msg}; retrying", cfg.serial_label());
         } else if msg != last_error {
@@ -361,18 +359,16 @@ where
         tracing::info!("phone {serial}: link back (session {n})");
     }
 
+    // The shared counters run over every session: this session's figures are their increase.
+    let (frames0, lat0) = (shared.frames.load(Ordering::Relaxed), *lock(&shared.latency));
     let outcome = pump(shared, wanted, stop, serial, r, w, limit, &camera).await;
     let l = *lock(&shared.latency);
-    if l.count > 0 {
-        tracing::info!(
-            "phone {serial}: session {} ended after {} frames; settings-to-frame latency over {} controls: mean {:.0} ms, max {:.0} ms",
-            shared.sessions.load(Ordering::Relaxed),
-            shared.frames.load(Ordering::Relaxed),
-            l.count,
-            l.total.as_secs_f64() * 1e3 / l.count as f64,
-            l.max.as_secs_f64() * 1e3
-        );
-    }
+    let (count, total) = (l.count - lat0.count, l.total.saturating_sub(lat0.total));
+    tracing::info!(
+        "phone {serial}: session {n} ended after {} frames; settings-to-frame latency over {count} controls: mean {}",
+        shared.frames.load(Ordering::Relaxed) - frames0,
+        if count > 0 { format!("{:.0} ms", total.as_secs_f64() * 1e3 / count as f64) } else { "none applied".into() }
+    );
     outcome
 }
 

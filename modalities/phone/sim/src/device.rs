@@ -24,6 +24,9 @@ pub const A_AUTH: u32 = 0x4854_5541;
 pub const A_VERSION: u32 = 0x0100_0001;
 /// The largest payload this device takes or sends.
 pub const MAX_PAYLOAD: u32 = 256 * 1024;
+/// The largest payload accepted from a host: newer adb servers send up to 1 MiB before they have
+/// read this device's CNXN.
+const MAX_INBOUND: u32 = 1 << 20;
 /// The folder a shell user may write to on a phone; the sandbox stands for it.
 pub const DEVICE_TMP: &str = "/data/local/tmp";
 
@@ -61,7 +64,7 @@ pub async fn read_packet(r: &mut (impl AsyncReadExt + Unpin)) -> std::io::Result
     if magic != cmd ^ 0xffff_ffff {
         return Err(bad(format!("bad magic {magic:08x} for command {cmd:08x}")));
     }
-    if len > MAX_PAYLOAD.max(1 << 20) {
+    if len > MAX_INBOUND {
         return Err(bad(format!("payload of {len} bytes")));
     }
     let mut data = vec![0u8; len as usize];
