@@ -245,6 +245,13 @@ struct LapsArgs {
     /// A smoke run: 2 scenes, 4 laps each, 12 training laps.
     #[arg(long)]
     quick: bool,
+    /// Instead of the matrix: L3's accuracy over exposure × ISO (full stops, 1/8000–1/30 s, ISO
+    /// 50–3200) at each light, plus L1's setting and its L2 arms (`sweep.{md,csv,png}`).
+    #[arg(long)]
+    sweep: bool,
+    /// With `--sweep`: laps per scene, light and setting.
+    #[arg(long, default_value_t = 1)]
+    sweep_laps: u64,
     /// Network conditions for L4, e.g. `rtt=2000,jitter=500,loss=0.1,bw=10` (ms, probability,
     /// Mbit/s): each escalation's round trip is drawn from them and lost or late answers are
     /// dropped (default: the paper's fixed 2.22 s).
@@ -590,7 +597,24 @@ fn l2_of(cfg: &Config, name: &str) -> (ati_core::calibration::Strategy, ati_core
 }
 
 async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<()> {
-    use atid::bench::{laps, report};
+    use atid::bench::{laps, report, sweep};
+    if a.sweep {
+        let opts = sweep::SweepOptions {
+            out: a.out.clone(),
+            scenes: a.scenes.unwrap_or_else(|| asset_dir("data/scenes")),
+            models: a.models.unwrap_or_else(|| asset_dir("models/efficientnet-lite0")),
+            laps: a.sweep_laps,
+            seed: a.seed,
+            workers: a.workers,
+            max_scenes: a.quick.then_some(2),
+            progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        };
+        let run = tokio::task::block_in_place(|| sweep::run(&opts))?;
+        let track = ati_camera::track::TrackConfig::default();
+        println!("{}", sweep::write(&a.out, &run, (track.bright_lux, track.dark_lux))?);
+        println!("wall time {:.1} s; files in {}", run.wall_s, a.out.display());
+        return Ok(());
+    }
     let light = match a.light.as_str() {
         "bright" => laps::LightMode::Bright,
         "dark" => laps::LightMode::Dark,

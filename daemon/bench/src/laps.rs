@@ -169,7 +169,7 @@ pub struct RemoteSummary {
     pub p95_ms: f64,
 }
 
-fn progress(n: u64, msg: &str, show: bool) -> ProgressBar {
+pub(crate) fn progress(n: u64, msg: &str, show: bool) -> ProgressBar {
     if !show {
         return ProgressBar::hidden();
     }
@@ -181,9 +181,55 @@ fn progress(n: u64, msg: &str, show: bool) -> ProgressBar {
     pb
 }
 
-struct Worker {
-    clf: Classifier,
-    scratch: Scratch,
+/// One lap-running thread's own L3 session and buffers.
+pub(crate) struct Worker {
+    pub clf: Classifier,
+    pub scratch: Scratch,
+}
+
+impl Worker {
+    /// `n` workers, each with a session of `threads` ORT threads on the model in `models`.
+    pub(crate) fn pool(models: &std::path::Path, n: usize, threads: usize) -> Result<Vec<Worker>, BenchError> {
+        let (model, labels) = (models.join("efficientnet_lite0.onnx"), models.join("imagenet_labels.txt"));
+        (0..n).map(|_| Ok(Worker { clf: Classifier::load(&model, &labels, threads)?, scratch: Scratch::default() })).collect()
+    }
+}
+
+/// Runs every job on the pool (one thread per worker, jobs taken in order) and returns the
+/// results in job order; the first error stops the remaining jobs and is returned.
+pub(crate) fn on_workers<J: Sync, R: Send>(
+    pool: &mut [Worker],
+    jobs: &[J],
+    run: impl Fn(&J, &mut Worker) -> Result<R, BenchError> + Sync,
+) -> Result<Vec<R>, BenchError> {
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<(usize, R)>> = Mutex::new(Vec::new());
+    let failure: Mutex<Option<BenchError>> = Mutex::new(None);
+    std::thread::scope(|s| {
+        for w in pool.iter_mut() {
+            let (next, results, failure, run) = (&next, &results, &failure, &run);
+            s.spawn(move || {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(job) = jobs.get(i) else { break };
+                    match run(job, w) {
+                        Ok(r) => results.lock().unwrap_or_else(|p| p.into_inner()).push((i, r)),
+                        Err(e) => {
+                            failure.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
+                            next.store(jobs.len(), Ordering::Relaxed);
+                            break;
+                        }
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        return Err(e);
+    }
+    let mut results = results.into_inner().unwrap_or_else(|p| p.into_inner());
+    results.sort_by_key(|(i, _)| *i);
+    Ok(results.into_iter().map(|(_, r)| r).collect())
 }
 
 /// A batch of consecutive laps of one (sensing, scene, light) with its own sensing state.
@@ -204,11 +250,7 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
     let model = opts.models.join("efficientnet_lite0.onnx");
     let labels = opts.models.join("imagenet_labels.txt");
     let workers = opts.workers.clamp(1, 8);
-    let threads = if workers == 1 { 2 } else { 1 };
-    let mut pool: Vec<Worker> = Vec::new();
-    for _ in 0..workers {
-        pool.push(Worker { clf: Classifier::load(&model, &labels, threads)?, scratch: Scratch::default() });
-    }
+    let pool = Worker::pool(&opts.models, workers, if workers == 1 { 2 } else { 1 })?;
     let class_names = short_labels(pool[0].clf.labels());
     let mut scenes = load_scenes(&opts.scenes, &class_names, 480)?;
     if let Some(n) = opts.max_scenes {
@@ -349,36 +391,9 @@ async fn simulate(
     }
     let total: u64 = jobs.iter().map(|j| j.laps + 1).sum();
     let pb = progress(total, if phase == "eval" { "evaluation" } else { "alternating" }, opts.progress);
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<(usize, Vec<LapRecord>)>> = Mutex::new(Vec::new());
-    let failure: Mutex<Option<BenchError>> = Mutex::new(None);
-    std::thread::scope(|s| {
-        for w in pool.iter_mut() {
-            let (rig, scenes, jobs, l2, pb) = (&rig, &scenes, &jobs, &l2, &pb);
-            let (next, results, failure) = (&next, &results, &failure);
-            s.spawn(move || {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(job) = jobs.get(i).copied() else { break };
-                    match run_job(rig, scenes, job, l2, w, base_opts, pb) {
-                        Ok(recs) => results.lock().unwrap_or_else(|p| p.into_inner()).push((i, recs)),
-                        Err(e) => {
-                            failure.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert(e);
-                            next.store(jobs.len(), Ordering::Relaxed);
-                            break;
-                        }
-                    }
-                }
-            });
-        }
-    });
+    let results = on_workers(&mut pool, &jobs, |job, w| run_job(&rig, &scenes, *job, &l2, w, base_opts, &pb));
     pb.finish_and_clear();
-    if let Some(e) = failure.into_inner().unwrap_or_else(|p| p.into_inner()) {
-        return Err(e);
-    }
-    let mut results = results.into_inner().unwrap_or_else(|p| p.into_inner());
-    results.sort_by_key(|(i, _)| *i);
-    for (_, recs) in results {
+    for recs in results? {
         laps.extend(recs.into_iter().map(|r| (phase.to_string(), r)));
     }
     let run = LapsRun {

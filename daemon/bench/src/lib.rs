@@ -10,6 +10,7 @@
 //! - [`paired`]: paired differences with their 95 % interval (one strategy against another on
 //!   the same episodes).
 //! - [`regret`]: L2's cumulative pseudo-regret over training, the same for every bench.
+//! - [`sweep`]: L3 accuracy over exposure × ISO on the track, with L1's setting and its arms.
 //! - [`report`]: tables (Markdown, CSV, JSON) and charts (PNG).
 
 pub mod cochlea;
@@ -18,3 +19,4 @@ pub mod laps;
 pub mod paired;
 pub mod regret;
 pub mod report;
+pub mod sweep;

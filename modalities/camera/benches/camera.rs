@@ -32,7 +32,7 @@ fn camera(c: &mut Criterion) {
     let f = lap.frames[45];
     let cap = Capture { exposure_s: 1.0 / 40.0, iso: 2500.0 };
     let (layers, _) = track.layers(&lap, &f, &scenes[0].photo, 320, 240, 1.0);
-    let frame = model.render(layers.clone(), f.lux, cap, 9);
+    let frame = model.render(layers.clone(), f.lux, cap, 1.0, 9);
     let mut g = c.benchmark_group("camera");
 
     // QV on a 224×224 frame (the goal's size) and on the 320×240 frames the loop uses.
@@ -41,7 +41,7 @@ fn camera(c: &mut Criterion) {
     g.bench_function("qv_224x224", |b| b.iter(|| black_box(quality(black_box(&small), cap, &model, &mut scratch))));
     g.bench_function("qv_224x224_portable", |b| b.iter(|| black_box(ati_camera::quality::quality_portable(black_box(&small), cap, &model, &mut scratch))));
     g.bench_function("qv_320x240", |b| b.iter(|| black_box(quality(black_box(&frame), cap, &model, &mut scratch))));
-    g.bench_function("render_320x240", |b| b.iter(|| black_box(model.render(layers.clone(), f.lux, cap, 9))));
+    g.bench_function("render_320x240", |b| b.iter(|| black_box(model.render(layers.clone(), f.lux, cap, 1.0, 9))));
     g.bench_function("scene_layers_320x240", |b| b.iter(|| black_box(track.layers(&lap, &f, &scenes[0].photo, 320, 240, 1.0))));
     let mut input = vec![0.0f32; 3 * INPUT * INPUT];
     g.bench_function("preprocess_320x240", |b| b.iter(|| classifier::preprocess(black_box(&frame), View::centre(320, 240), &mut input)));

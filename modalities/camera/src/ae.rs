@@ -1,8 +1,11 @@
 //! The phone baselines. *AE*: auto exposure like libcamera's AGC — meter the frame's mean
 //! luminance, aim the total exposure (time × gain) at a mid-grey target, move a fraction `speed`
 //! (0.2) of the way each frame (≈ 6 frames to converge), and split the total exposure by an
-//! exposure profile: shutter first, then gain. *EIS*: the vendor's stabilised mode — a cropped
-//! field of view, partial compensation of rotation blur, and a profile that keeps exposures short.
+//! exposure profile: shutter first, then gain. *EIS*: the vendor's stabilised mode — electronic
+//! stabilisation warps and crops *finished* frames toward a smoothed camera path, so it removes
+//! the shake between frames but none of the blur integrated during an exposure; what it changes
+//! for a single frame is a narrower field of view (the crop, which costs light per output pixel,
+//! see [`crate::sensor::SensorModel::pixels_per_output`]) and a profile that keeps exposures short.
 //! Neither knows about motion; both send their setting through the hardware envelope only.
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -20,12 +23,25 @@ pub struct AeProfile {
 }
 
 impl AeProfile {
-    /// libcamera-like "normal" profile at 30 fps: 10 ms at gain 1, gain 2, then the frame time
-    /// (1/30 s), then gain up to the sensor's maximum.
-    pub const PHONE: AeProfile =
-        AeProfile { target: 0.16, speed: 0.2, stages: &[(0.010, 2.0), (1.0 / 30.0, 64.0)], base_iso: 50.0, max_iso: 3200.0, min_exposure_s: 1.0 / 8000.0 };
+    /// libcamera's default ("normal") exposure profile — shutter 10 ms at gain 1 → 2, 30 ms → gain
+    /// 4, 60 ms → 6, 66.7 ms → 8 (the Raspberry Pi tuning files' `rpi.agc` `exposure_modes`) — in
+    /// a 30 fps video stream, whose frame duration caps the shutter at 1/30 s (as Android's AE
+    /// stays inside `CONTROL_AE_TARGET_FPS_RANGE` = [30, 30] when recording); past the profile's
+    /// gain the sensor's remaining gain up to its maximum ISO. So: 10 ms at gain 2, 30 ms at gain
+    /// 4, then 1/30 s with gain up to ISO 3200. The simulated light does not flicker, so
+    /// anti-banding (exposures in steps of 1/100 or 1/120 s) is not modelled.
+    pub const PHONE: AeProfile = AeProfile {
+        target: 0.16,
+        speed: 0.2,
+        stages: &[(0.010, 2.0), (0.030, 4.0), (1.0 / 30.0, 64.0)],
+        base_iso: 50.0,
+        max_iso: 3200.0,
+        min_exposure_s: 1.0 / 8000.0,
+    };
 
-    /// The stabilised mode: exposures capped at 1/120 s, then gain.
+    /// The stabilised mode: exposures capped at 1/120 s, then gain. An assumption: Samsung documents
+    /// only that Super Steady narrows the field of view and favours short exposures (the paper saw
+    /// darker frames in low light); 1/120 s is a quarter of the frame time.
     pub const EIS: AeProfile =
         AeProfile { target: 0.16, speed: 0.2, stages: &[(1.0 / 120.0, 64.0)], base_iso: 50.0, max_iso: 3200.0, min_exposure_s: 1.0 / 8000.0 };
 
@@ -83,16 +99,17 @@ impl AutoExposure {
     }
 }
 
-/// EIS geometry: the crop (zoom) and the fraction of rotation blur it cancels.
+/// EIS geometry: the crop factor per axis. An assumption, as Super Steady's crop is not published:
+/// 1.25 leaves a 10 % margin on each side for the warp, the 64 % of the field a strong EIS mode
+/// keeps. No blur within an exposure is removed (module doc).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Eis {
     pub zoom: f64,
-    pub rotation_compensation: f64,
 }
 
 impl Default for Eis {
     fn default() -> Self {
-        Self { zoom: 1.25, rotation_compensation: 0.5 }
+        Self { zoom: 1.25 }
     }
 }
 

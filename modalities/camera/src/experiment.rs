@@ -38,6 +38,10 @@ pub enum Sensing {
     L1,
     #[serde(rename = "L1/L2")]
     L1L2,
+    /// One (exposure, ISO) held for the whole lap through the hardware-only envelope: the
+    /// exposure × ISO sweep (`atid bench laps --sweep`). Not one of the paper's strategies.
+    #[serde(rename = "fixed")]
+    Fixed,
 }
 
 impl Sensing {
@@ -48,6 +52,7 @@ impl Sensing {
             Sensing::Eis => "EIS",
             Sensing::L1 => "L1",
             Sensing::L1L2 => "L1/L2",
+            Sensing::Fixed => "fixed",
         }
     }
 }
@@ -212,6 +217,8 @@ pub struct SensingState {
     pub ae: AutoExposure,
     /// L1 and L1/L2: the runtime's episode loop.
     pub control: Option<EpisodeLoop>,
+    /// `Sensing::Fixed`: the setting asked for on every frame.
+    pub fixed: Option<Capture>,
 }
 
 /// The device file name L1/L2 errors are reported under.
@@ -224,17 +231,22 @@ impl SensingState {
         let profile = if sensing == Sensing::Eis { AeProfile::EIS } else { AeProfile::PHONE };
         let mode = if sensing == Sensing::L1L2 { Mode::Learn } else { Mode::Infer };
         let control = match sensing {
-            Sensing::Ae | Sensing::Eis => None,
+            Sensing::Ae | Sensing::Eis | Sensing::Fixed => None,
             Sensing::L1 | Sensing::L1L2 => {
                 Some(rig.episode_loop(&LoopConfig { strategy: Strategy::default(), seed: rig.cfg.seed, mode, consolidation: Consolidation::default() })?)
             }
         };
-        Ok(Self { ae: AutoExposure::new(profile), control })
+        Ok(Self { ae: AutoExposure::new(profile), control, fixed: None })
     }
 
     /// ATI's loop as given (a trained L2, another strategy or rule).
     pub fn with_loop(control: EpisodeLoop) -> Self {
-        Self { ae: AutoExposure::new(AeProfile::PHONE), control: Some(control) }
+        Self { ae: AutoExposure::new(AeProfile::PHONE), control: Some(control), fixed: None }
+    }
+
+    /// `Sensing::Fixed` at `capture` (snapped to the hardware grid when applied).
+    pub fn fixed(capture: Capture) -> Self {
+        Self { ae: AutoExposure::new(AeProfile::PHONE), control: None, fixed: Some(capture) }
     }
 }
 
@@ -291,28 +303,29 @@ impl Rig {
         l
     }
 
+    /// The scene layers of frame `f` at `w`×`h` under `sensing`, the object's visible fraction,
+    /// and the crop factor. EIS crops (a narrower field, so each output pixel averages fewer
+    /// binned pixels) and leaves the blur of the exposure as it is: it warps finished frames, so
+    /// its layers move exactly `zoom` times as many output pixels per second — the same angle.
+    #[allow(clippy::too_many_arguments)]
+    pub fn layers(&self, lap: &Lap, f: &FrameState, scene: &Scene, sensing: Sensing, w: usize, h: usize) -> (Vec<crate::sensor::Layer>, f64, f64) {
+        let zoom = if sensing == Sensing::Eis { self.eis.zoom } else { 1.0 };
+        let (layers, visible) = self.track.layers(lap, f, &scene.photo, w, h, zoom);
+        (layers, visible, zoom)
+    }
+
     /// Renders frame `f` of `lap` at `scale` × the rig's resolution; returns the frame and the
     /// object's visible fraction.
     #[allow(clippy::too_many_arguments)]
     pub fn render(&self, lap: &Lap, f: &FrameState, scene: &Scene, sensing: Sensing, capture: Capture, scale: usize, seed: u64) -> (Frame, f64) {
         let (w, h) = (self.cfg.width * scale, self.cfg.height * scale);
-        let (zoom, comp) = if sensing == Sensing::Eis { (self.eis.zoom, self.eis.rotation_compensation) } else { (1.0, 0.0) };
-        let (mut layers, visible) = self.track.layers(lap, f, &scene.photo, w, h, zoom);
-        if comp > 0.0 {
-            // EIS cancels part of the rotation's blur (not the parallax of a near object).
-            let rot = f.yaw_rate * self.model.focal_px(w) * zoom;
-            for l in &mut layers {
-                l.motion_px_s.0 -= comp * rot;
-                l.motion_px_s.1 *= 1.0 - comp;
-            }
-        }
-        (self.model.render(layers, f.lux, capture, seed), visible)
+        let (layers, visible, crop) = self.layers(lap, f, scene, sensing, w, h);
+        (self.model.render(layers, f.lux, capture, crop, seed), visible)
     }
 
     /// Mean linear luma of the noiseless frame, on a 40×30 thumbnail (what AE meters).
     fn meter(&self, lap: &Lap, f: &FrameState, scene: &Scene, sensing: Sensing, capture: Capture) -> f64 {
-        let zoom = if sensing == Sensing::Eis { self.eis.zoom } else { 1.0 };
-        let (layers, _) = self.track.layers(lap, f, &scene.photo, 40, 30, zoom);
+        let (layers, _, _) = self.layers(lap, f, scene, sensing, 40, 30);
         let mut rho = layers[0].image.data.clone();
         if let (Some(obj), Some(a)) = (layers.get(1), layers.get(1).and_then(|l| l.alpha.as_ref())) {
             for ((r, o), al) in rho.chunks_exact_mut(3).zip(obj.image.data.chunks_exact(3)).zip(a) {
@@ -407,7 +420,10 @@ impl Rig {
                 _ => {
                     // The hardware-only envelope declares the same signals as L1's.
                     let r = readings_for(&self.reflex, f).ok_or_else(|| bad("track produced an invalid reading".into()))?;
-                    let (t, iso) = state.ae.current();
+                    let (t, iso) = match state.fixed {
+                        Some(c) if sensing == Sensing::Fixed => (c.exposure_s, c.iso),
+                        _ => state.ae.current(),
+                    };
                     (self.hardware.enforce(&self.hardware.nearest(&[t, iso]), &r, None).enforced, false)
                 }
             };
@@ -433,7 +449,7 @@ impl Rig {
                 classifier::preprocess(&frame, View::centre(frame.width, frame.height), &mut scratch.batch[slot * one..(slot + 1) * one]);
                 slot += 1;
             }
-            if !ati {
+            if matches!(sensing, Sensing::Ae | Sensing::Eis) {
                 let luma = self.meter(&lap, f, scene, sensing, capture);
                 state.ae.update(luma);
             }

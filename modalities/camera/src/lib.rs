@@ -7,6 +7,7 @@
 //! - [`track`]: the closed-track lap scenario of §4.1 (IMU, light sensor, object in view).
 //! - [`ae`]: the phone baselines, auto exposure and EIS.
 //! - [`quality`]: the camera's quality vector.
+//! - [`reflex_maps`]: L1's camera maps derived from the sensor model and stated constants.
 //! - [`classifier`]: L3 (EfficientNet-Lite0 through ONNX Runtime) and the in-process L4 (TTA on the
 //!   full-resolution capture).
 //! - [`device`]: the simulated camera as a [`ati_core::SensorControl`] backend.
@@ -19,6 +20,7 @@ pub mod device;
 pub mod experiment;
 pub mod photo;
 pub mod quality;
+pub mod reflex_maps;
 pub mod scene;
 pub mod sensor;
 pub mod track;

@@ -1,21 +1,33 @@
-//! A physics-grounded phone-camera sensor. Constants are those of a phone-class main camera, fixed
-//! here before any benchmark was run (see the README's "Camera simulator"):
+//! A physics-grounded phone-camera sensor. Constants are those of a phone-class main camera (the
+//! Galaxy S25's 50 MP main camera read out 2×2-binned), fixed before any benchmark was run (see the
+//! README's "Camera simulator"):
 //!
 //! - optics: f/1.8, lens transmission 0.9, 74° horizontal field of view (a 24 mm-equivalent main
 //!   camera);
-//! - sensor (2×2-binned output pixels): full well 20 000 e⁻, read noise 2.0 e⁻ RMS, base ISO 50,
-//!   10-bit ADC;
+//! - sensor (2×2-binned pixels): full well 20 000 e⁻, read noise 2.0 e⁻ RMS, base ISO 50, 10-bit
+//!   ADC, a binned readout of 4080 × 3060 pixels (12.5 MP);
 //! - sensitivity from the ISO 12232 saturation-based speed: at ISO S the sensor saturates at a
 //!   focal-plane exposure of 78 / S lux·s, so at base ISO 1 lux·s yields `full_well · 50 / 78` e⁻;
 //! - focal-plane illuminance of a Lambertian scene of reflectance ρ under illuminance E:
 //!   `ρ · E · T / (4 N²)`.
 //!
+//! **Pixel pipeline.** A phone delivers a 320×240 analysis stream by scaling the binned readout
+//! down; each output pixel is the area average of the N = (4080 / (w·z)) · (3060 / (h·z)) binned
+//! pixels it covers (N ≈ 163 at 320×240, 41 at 640×480, and N / z² for a crop of factor z, see
+//! [`SensorModel::pixels_per_output`]). No other ISP denoising is modelled: the scaler's average
+//! is the dominant noise reduction at analysis resolution, and a spatial denoiser would trade
+//! sharpness for noise in a way this model could only guess. Per output pixel: photo-electrons
+//! e = ρ·E·T/(4N_f²)·k per binned pixel, averaged over N pixels, with shot, read and ADC
+//! quantisation noise each averaged: σ² = (e + σ_read² + q²/12) / N, q = full well / (gain ·
+//! 2^bits) electrons (normal approximation, deterministic for a seed); clipped at the full well
+//! and at the ADC's full scale; gain = ISO / base ISO; then the sRGB curve at the ISP's 12-bit
+//! precision.
+//!
 //! Rendering: motion blur on the linear scene (per layer: the background moves with the camera's
-//! rotation, a near object also with parallax), then photo-electrons = ρ·E·T/(4N²)·t·k, shot noise
-//! (Poisson, sampled by its normal approximation with variance = mean), full-well clipping, analog
-//! gain = ISO / base ISO, read noise, ADC clipping and quantisation, and the sRGB curve. The blur
-//! kernel is the product of a horizontal and a vertical box whose lengths are the motion's
-//! components over the exposure (exact for axis-aligned motion). Deterministic for a seed.
+//! rotation, a near object also with parallax), then the pixel pipeline above. The blur kernel is
+//! the product of a horizontal and a vertical box whose lengths are the motion's components over
+//! the exposure (exact for axis-aligned motion). Blur integrated during the exposure stays in the
+//! frame whatever happens to the frame afterwards (stabilisation, cropping).
 
 use std::sync::LazyLock;
 
@@ -32,12 +44,42 @@ pub struct SensorModel {
     pub read_noise_e: f64,
     pub base_iso: f64,
     pub adc_bits: u32,
+    /// The binned readout the output stream is scaled from, pixels.
+    pub readout: (u32, u32),
 }
 
 impl SensorModel {
     /// The phone-class main camera described in the module docs.
-    pub const PHONE: SensorModel =
-        SensorModel { f_number: 1.8, transmission: 0.9, hfov_deg: 74.0, full_well_e: 20_000.0, read_noise_e: 2.0, base_iso: 50.0, adc_bits: 10 };
+    pub const PHONE: SensorModel = SensorModel {
+        f_number: 1.8,
+        transmission: 0.9,
+        hfov_deg: 74.0,
+        full_well_e: 20_000.0,
+        read_noise_e: 2.0,
+        base_iso: 50.0,
+        adc_bits: 10,
+        readout: (4080, 3060),
+    };
+
+    /// Binned pixels averaged into one pixel of a `width`×`height` output that shows 1/`crop` of
+    /// the field of view per axis (`crop` = 1: the whole field); at least 1.
+    pub fn pixels_per_output(&self, width: usize, height: usize, crop: f64) -> f64 {
+        let crop = crop.max(1.0);
+        let along = |readout: u32, out: usize| f64::from(readout) / crop / out.max(1) as f64;
+        (along(self.readout.0, width) * along(self.readout.1, height)).max(1.0)
+    }
+
+    /// The ADC step in electrons at `iso`.
+    pub fn quantum_e(&self, iso: f64) -> f64 {
+        self.full_well_e / ((iso / self.base_iso) * f64::from((1u32 << self.adc_bits) - 1))
+    }
+
+    /// Noise σ of one output pixel in electrons (per binned pixel, after averaging `pixels` of
+    /// them) for a mean of `electrons` per binned pixel at `iso`.
+    pub fn output_noise_e(&self, electrons: f64, iso: f64, pixels: f64) -> f64 {
+        let q = self.quantum_e(iso);
+        ((electrons.max(0.0) + self.read_noise_e * self.read_noise_e + q * q / 12.0) / pixels.max(1.0)).sqrt()
+    }
 
     /// Photo-electrons per lux·second of focal-plane exposure (ISO 12232 saturation speed).
     pub fn electrons_per_lux_s(&self) -> f64 {
@@ -90,6 +132,9 @@ pub struct Layer {
     pub motion_px_s: (f64, f64),
 }
 
+/// The sRGB curve on 4096 linear levels (the ISP's output precision), to 8 bits.
+static SRGB_12BIT: LazyLock<Vec<u8>> = LazyLock::new(|| (0..4096u32).map(|i| linear_to_srgb(i as f32 / 4095.0)).collect());
+
 /// 65 536 standard-normal samples, drawn once from a fixed seed; noise indexes into it.
 static NORMALS: LazyLock<Vec<f32>> = LazyLock::new(|| {
     let mut rng = Rng::seed(0x0005_eed0_fa71);
@@ -98,8 +143,9 @@ static NORMALS: LazyLock<Vec<f32>> = LazyLock::new(|| {
 
 impl SensorModel {
     /// Renders one frame of `layers` (bottom first, the bottom one opaque) under `lux` with
-    /// `capture`; `noise_seed` fixes the noise. The layers are consumed (blurred in place).
-    pub fn render(&self, layers: Vec<Layer>, lux: f64, capture: Capture, noise_seed: u64) -> Frame {
+    /// `capture`, the frame showing 1/`crop` of the field per axis; `noise_seed` fixes the noise.
+    /// The layers are consumed (blurred in place).
+    pub fn render(&self, layers: Vec<Layer>, lux: f64, capture: Capture, crop: f64, noise_seed: u64) -> Frame {
         let (w, h) = layers.first().map_or((0, 0), |l| (l.image.width, l.image.height));
         let mut scene: Vec<f32> = Vec::new();
         for layer in layers {
@@ -138,26 +184,32 @@ impl SensorModel {
                 }
             }
         }
-        self.expose(&scene, w, h, lux, capture, noise_seed)
+        self.expose(&scene, w, h, lux, capture, crop, noise_seed)
     }
 
-    /// Photo-electrons, noise, gain, ADC and sRGB for a linear scene image.
-    pub fn expose(&self, scene: &[f32], w: usize, h: usize, lux: f64, capture: Capture, noise_seed: u64) -> Frame {
-        let dn_max = ((1u32 << self.adc_bits) - 1) as f32;
-        let lut: Vec<u8> = (0..=dn_max as u32).map(|dn| linear_to_srgb(dn as f32 / dn_max)).collect();
-        let raw = self.expose_raw(scene, lux, capture, noise_seed);
-        let rgb = raw.iter().map(|dn| lut[usize::from(*dn)]).collect();
+    /// The pixel pipeline (module doc) and the sRGB curve for a linear scene image.
+    #[allow(clippy::too_many_arguments)]
+    pub fn expose(&self, scene: &[f32], w: usize, h: usize, lux: f64, capture: Capture, crop: f64, noise_seed: u64) -> Frame {
+        let lut = &*SRGB_12BIT;
+        let top = (lut.len() - 1) as f32;
+        let lin = self.expose_linear(scene, w, h, lux, capture, crop, noise_seed);
+        // Non-negative, so +0.5 and truncation round to nearest.
+        let rgb = lin.iter().map(|v| lut[(v * top + 0.5) as usize]).collect();
         Frame { width: w, height: h, rgb }
     }
 
-    /// The ADC codes (0 ..= 2^bits − 1) of a linear scene image, before the sRGB curve.
-    pub fn expose_raw(&self, scene: &[f32], lux: f64, capture: Capture, noise_seed: u64) -> Vec<u16> {
+    /// The linear output (0..1 of the ADC's full scale) of each pixel of a linear scene image
+    /// rendered at `w`×`h`, before the sRGB curve.
+    #[allow(clippy::too_many_arguments)]
+    pub fn expose_linear(&self, scene: &[f32], w: usize, h: usize, lux: f64, capture: Capture, crop: f64, noise_seed: u64) -> Vec<f32> {
         let k = (lux * self.focal_plane_factor() * capture.exposure_s * self.electrons_per_lux_s()) as f32;
         let fw = self.full_well_e as f32;
         let gain = (capture.iso / self.base_iso) as f32;
-        let read = self.read_noise_e as f32;
+        let n = self.pixels_per_output(w, h, crop);
+        let q = self.quantum_e(capture.iso);
+        // σ² = e / N + (σ_read² + q²/12) / N, per output pixel in electrons.
+        let (shot_per_e, floor) = ((1.0 / n) as f32, ((self.read_noise_e.powi(2) + q * q / 12.0) / n) as f32);
         let to_out = gain / fw; // electrons → fraction of ADC full scale
-        let dn_max = ((1u32 << self.adc_bits) - 1) as f32;
         let normals = &*NORMALS;
         let mut rng = Rng::seed(noise_seed);
         let mut bits = 0u64;
@@ -176,10 +228,8 @@ impl SensorModel {
             .iter()
             .map(|rho| {
                 let mean = rho.max(0.0) * k;
-                let shot = (mean + mean.sqrt() * normal()).max(0.0);
-                let e = shot.min(fw) + read * normal();
-                // Non-negative after the clamp, so +0.5 and truncation round to nearest.
-                ((e * to_out * dn_max).clamp(0.0, dn_max) + 0.5) as u16
+                let e = (mean + (mean * shot_per_e + floor).sqrt() * normal()).clamp(0.0, fw);
+                (e * to_out).min(1.0)
             })
             .collect()
     }

@@ -236,9 +236,9 @@ fn camera_l2_has_25_contexts_and_9_arms() {
     assert_eq!(l2.contexts.decompose(l2.contexts.context(&edge)), vec![1, 2]);
 }
 
-/// Arms that L1 turns into another arm's setting are the same action: in the dark the exposure
-/// sits on the T_safe floor, so exposure −1 is realised as exposure 0; with motion as well the
-/// exposure is also at the motion limit, so exposure +1 is too.
+/// Arms that L1 turns into another arm's setting are the same action. Still and dark, L1 sits at
+/// the ISO cap, so ISO +1 is realised as ISO 0; very dark and moving, the exposure also sits on the
+/// T_safe(lux) floor, so exposure −1 is realised as exposure 0 as well.
 #[test]
 fn arms_clamped_into_another_arm_are_realised_as_that_arm() {
     let r = Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).unwrap();
@@ -249,14 +249,16 @@ fn arms_clamped_into_another_arm_are_realised_as_that_arm() {
         l2.realised_arm(&r, &readings, None, a, &e)
     };
     let env = r.envelope();
-    let dark = env.readings_named(&[("lux", 5.0), ("acc", 0.0), ("gyro", 0.0)]).unwrap();
-    assert_eq!(realised(dark, arm(0, -1)), l2.arms.zero());
-    assert_eq!(realised(dark, arm(1, -1)), arm(1, 0));
-    assert_eq!(realised(dark, arm(-1, 1)), arm(-1, 1));
-    let dark_shaky = env.readings_named(&[("lux", 12.0), ("acc", 2.0), ("gyro", 1.0)]).unwrap();
-    assert_eq!(realised(dark_shaky, arm(0, 1)), l2.arms.zero());
-    assert_eq!(realised(dark_shaky, arm(-1, 1)), arm(-1, 0));
-    assert_eq!(realised(dark_shaky, arm(1, 0)), arm(1, 0));
+    let still_dark = env.readings_named(&[("lux", 5.0), ("acc", 0.0), ("gyro", 0.0)]).unwrap();
+    assert_eq!(realised(still_dark, arm(1, 0)), l2.arms.zero());
+    assert_eq!(realised(still_dark, arm(1, -1)), arm(0, -1));
+    assert_eq!(realised(still_dark, arm(-1, 1)), arm(-1, 1));
+    // 1 lux: T_safe(lux) = 11.9 ms is above the motion limit at 1 rad/s (3.0 ms).
+    let floor_shaky = env.readings_named(&[("lux", 1.0), ("acc", 2.0), ("gyro", 1.0)]).unwrap();
+    assert_eq!(realised(floor_shaky, arm(0, -1)), l2.arms.zero());
+    assert_eq!(realised(floor_shaky, arm(1, -1)), l2.arms.zero());
+    assert_eq!(realised(floor_shaky, arm(-1, -1)), arm(-1, 0));
+    assert_eq!(realised(floor_shaky, arm(-1, 1)), arm(-1, 1));
     // In daylight nothing is at a bound, so every arm is itself.
     let day = env.readings_named(&[("lux", 300.0), ("acc", 0.0), ("gyro", 0.0)]).unwrap();
     for a in 0..l2.arms.len() as u16 {

@@ -23,49 +23,54 @@ fn close(a: f64, b: f64, rel: f64) -> bool {
     (a - b).abs() <= rel * b.abs()
 }
 
+// The spec's maps are power laws through their two points (log–log): T_safe(lux) = 0.011903/E,
+// T_safe(gyro) = 0.0030277/ω, T_safe(acc) = 0.092070/√a, each within [1/8000, 1/30] s, and
+// ISO_def = 48600/E; ISO_cap = 3200 (derived in ati-camera's reflex_maps).
+const K_LUX: f64 = 0.0333333 * 0.357097;
+const K_GYRO: f64 = 0.0333333 * 0.09083;
+
 #[test]
 fn section_4_2_dark_the_lux_floor_wins() {
-    // T_safe(acc=1.0) = 0.0138, T_safe(gyro=0.75) = 0.006, T_safe(lux=10) = 0.0333 − 0.0166·9/14
-    // Exp = max(min(0.0138, 0.006), 0.022629) = 0.022629 s
-    // ISO = min(ISO_def(10)=3200 · (1/60)/0.022629, ISO_cap(10)=3200) = 2356.9
-    let (exp, iso) = targets(&camera(), 10.0, 1.0, 0.75);
-    assert!(close(exp, 0.0333 - 0.0166 * 9.0 / 14.0, 1e-9), "exp {exp}");
-    assert!(close(iso, 3200.0 * 0.0166667 / exp, 1e-9), "iso {iso}");
-    assert!(close(iso, 2356.9, 1e-4), "iso {iso}");
+    // 1 lux, 1 rad/s: T_safe(gyro) = 3.03 ms, T_safe(acc = 2) = 65 ms → 1/30 s, T_safe(lux) = 11.9 ms.
+    // Exp = max(min(0.0333, 0.00303), 0.011903) = 0.011903 s; ISO = min(48600 · (1/60) / Exp, 3200).
+    let (exp, iso) = targets(&camera(), 1.0, 2.0, 1.0);
+    assert!(close(exp, K_LUX, 1e-4), "exp {exp}");
+    assert_eq!(iso, 3200.0);
 }
 
 #[test]
 fn section_4_2_bright_motion_sets_exposure_and_iso_compensates() {
-    // T_safe(acc=3) = 0.008 − 0.004/3 = 0.0066667, T_safe(gyro=0.1) = 0.025, T_safe(lux=300) = 0.00167
-    // Exp = 0.0066667; ISO = 162 · 0.0166667 / 0.0066667 = 405.0 (< ISO_cap(300) = 1458.8)
-    let (exp, iso) = targets(&camera(), 300.0, 3.0, 0.1);
-    assert!(close(exp, 0.008 - 0.004 / 3.0, 1e-9), "exp {exp}");
-    assert!(close(iso, 405.0, 1e-4), "iso {iso}");
+    // 300 lux, 1 rad/s: T_safe(gyro) = 3.028 ms; T_safe(lux) = 0.04 ms → the grid's 0.125 ms.
+    // Exp = 3.028 ms; ISO = 162 · 0.0166667 / 0.0030277 = 891.8 (< ISO_cap = 3200).
+    let (exp, iso) = targets(&camera(), 300.0, 0.0, 1.0);
+    assert!(close(exp, K_GYRO, 1e-4), "exp {exp}");
+    assert!(close(iso, 162.0 * 0.0166667 / K_GYRO, 1e-4), "iso {iso}");
+    assert!(close(iso, 891.8, 1e-4), "iso {iso}");
 }
 
 #[test]
 fn section_4_2_iso_is_capped() {
-    // lux=150: T_safe(lux) = 0.002, acc=10 → 0.002: Exp = 0.002; ISO_def = 324 → 324·8.333 = 2700 > cap 1600
-    let (exp, iso) = targets(&camera(), 150.0, 10.0, 0.0);
-    assert!(close(exp, 0.002, 1e-9));
-    assert_eq!(iso, 1600.0);
+    // The track in the light: 150 lux, 2.1 rad/s: Exp = 1.442 ms; ISO_def = 324 → 324 · 11.56 = 3745 > 3200.
+    let (exp, iso) = targets(&camera(), 150.0, 2.4, 2.1);
+    assert!(close(exp, K_GYRO / 2.1, 1e-4));
+    assert_eq!(iso, 3200.0);
 }
 
 #[test]
 fn baseline_snaps_to_grid_and_enforcement_keeps_it_safe() {
     let r = camera();
-    // lux = 11.8: T_safe(lux) = 0.0333 − 0.0166·10.8/14 = 0.020494 s, the lux floor wins. The nearest
-    // nominal shutter speed is 1/50 s = 0.02, below the floor, so L1 raises it to 1/40 s.
-    let rd = r.envelope().readings_named(&[("lux", 11.8), ("acc", 1.0), ("gyro", 0.75)]).unwrap();
+    // 1.1336 lux: T_safe(lux) = 0.011903/1.1336 = 0.0105 s, above the motion limit. The nearest
+    // nominal shutter speed is 1/100 s, below the floor, so L1 raises it to 1/80 s.
+    let rd = r.envelope().readings_named(&[("lux", 1.1336), ("acc", 1.0), ("gyro", 1.0)]).unwrap();
     let p = r.baseline(&rd, None);
-    assert_eq!(r.envelope().knobs()[0].grid.value(p.indices()[0] as u16), 0.02);
+    assert_eq!(r.envelope().knobs()[0].grid.value(p.indices()[0] as u16), 0.01);
     let e = r.decide(&[], &[], &rd, None);
     let v = r.envelope().values(&e.setting());
-    assert_eq!(v[0], 0.025);
+    assert_eq!(v[0], 0.0125);
     assert_eq!(e.clamped[0], clamp::MIN);
     assert!(r.envelope().is_safe(&e.setting(), &rd));
-    // ISO_t = 3200·(1/60)/0.020494 = 2602 → nearest nominal 2500, under the cap: not clamped.
-    assert_eq!(v[1], 2500.0);
+    // ISO_t is capped by the rule itself (48600/1.1336 · (1/60)/0.0105 ≫ 3200): not clamped.
+    assert_eq!(v[1], 3200.0);
     assert_eq!(e.clamped[1], 0);
 }
 
@@ -138,13 +143,12 @@ fn rejected(from: &str, to: &str) -> ati_core::SpecError {
 fn bad_specs_are_rejected_with_file_and_key() {
     let cases = [
         // T_safe(lux) that rises with light: not monotonic as declared.
-        (
-            "points = [[1.0, 0.0333], [15.0, 0.0167], [25.0, 0.008], [150.0, 0.002], [1000.0, 0.000125]]",
-            "points = [[1.0, 0.0333], [15.0, 0.0167], [25.0, 0.02], [150.0, 0.002], [1000.0, 0.000125]]",
-            "bounds.exposure.min.points[2]",
-        ),
+        ("points = [[0.357097, 0.0333333], [95.225742, 0.000125]]", "points = [[0.357097, 0.0333333], [95.225742, 0.04]]", "bounds.exposure.min.points[1]"),
+        // A log–log map through x = 0.
+        ("points = [[0.1, 486000.0], [972.0, 50.0]]", "points = [[0.0, 486000.0], [972.0, 50.0]]", "reflex.iso_def.points[0]"),
+        ("interp = \"log_log\"", "interp = \"cubic\"", "interp"),
         ("[knobs.iso]\nunit = \"iso\"", "[knobs.iso]\nunit = \"asa\"", "knobs.iso.unit"),
-        ("points = [[15.0, 3200.0], [150.0, 1600.0], [1000.0, 800.0]]", "points = [[15.0, 6400.0], [150.0, 1600.0], [1000.0, 800.0]]", "bounds.iso.max.points"),
+        ("points = [[1.0, 3200.0]]", "points = [[1.0, 6400.0]]", "bounds.iso.max.points"),
         ("signal = \"lux\"\nunit = \"s\"", "signal = \"luks\"\nunit = \"s\"", "bounds.exposure.min.signal"),
         ("signal = \"lux\"\nunit = \"s\"", "signal = \"lux\"\nunit = \"lux\"", "bounds.exposure.min.unit"),
         ("signal = \"acc\"\nunit = \"s\"\ntrend = \"non_increasing\"", "signal = \"acc\"\nunit = \"s\"\ntrend = \"non_decreasing\"", "reflex.t_safe_acc.trend"),
@@ -166,8 +170,8 @@ fn bad_specs_are_rejected_with_file_and_key() {
 fn units_are_converted_on_load() {
     // The same floor written in milliseconds gives the same envelope decisions.
     let ms = SIM_CAMERA.replacen(
-        "unit = \"s\"\ntrend = \"non_increasing\"\npoints = [[1.0, 0.0333], [15.0, 0.0167], [25.0, 0.008], [150.0, 0.002], [1000.0, 0.000125]]",
-        "unit = \"ms\"\ntrend = \"non_increasing\"\npoints = [[1.0, 33.3], [15.0, 16.7], [25.0, 8.0], [150.0, 2.0], [1000.0, 0.125]]",
+        "unit = \"s\"\ntrend = \"non_increasing\"\ninterp = \"log_log\"\npoints = [[0.357097, 0.0333333], [95.225742, 0.000125]]",
+        "unit = \"ms\"\ntrend = \"non_increasing\"\ninterp = \"log_log\"\npoints = [[0.357097, 33.3333], [95.225742, 0.125]]",
         1,
     );
     assert_ne!(ms, SIM_CAMERA);

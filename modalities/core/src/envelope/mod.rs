@@ -11,7 +11,7 @@ pub mod spec;
 
 use std::path::Path;
 
-pub use map::{PiecewiseLinear, Trend};
+pub use map::{Interp, PiecewiseLinear, Trend};
 
 use crate::error::{ReadingError, SpecError};
 use crate::knob::{Grid, Knob, MAX_KNOBS, Setting};
@@ -537,7 +537,7 @@ fn load_map(
             format!("unit `{unit}` does not measure the same quantity as the bounded value's unit `{knob_unit}`"),
         ));
     }
-    let (k, reason) = match PiecewiseLinear::new(&m.points, m.trend) {
+    let (k, reason) = match PiecewiseLinear::with_interp(&m.points, m.trend, m.interp) {
         Ok(mut map) => {
             map.scale_y(unit.scale);
             map.scale_x(signals[si].declared.scale);
@@ -556,14 +556,25 @@ pub(crate) fn load_rule_map(env: &Envelope, file: &str, base: &str, m: &spec::Ma
     load_map(file, base, m, &env.signals, unit_of_y, &idx)
 }
 
-/// A knob with both a min and a max bound must keep a grid point between them everywhere. Both maps
-/// are piecewise linear, so checking every breakpoint of either suffices for `min ≤ max`; snapping
-/// to the grid is checked at the same points.
+/// A knob with both a min and a max bound must keep a grid point between them everywhere. When both
+/// maps are straight in the same coordinates, checking every breakpoint of either suffices for
+/// `min ≤ max`; otherwise 32 points between consecutive breakpoints are checked too. Snapping to
+/// the grid is checked at the same points.
 fn check_min_below_max(file: &str, knob: &str, lo: &Bound, hi: &Bound, grid: &Grid) -> Result<(), SpecError> {
     if lo.signal != hi.signal {
         return Ok(());
     }
-    for x in lo.map.xs().iter().chain(hi.map.xs()) {
+    let mut xs: Vec<f64> = lo.map.xs().iter().chain(hi.map.xs()).copied().collect();
+    xs.sort_by(f64::total_cmp);
+    if lo.map.interp() != hi.map.interp() {
+        let mut fine = Vec::with_capacity(xs.len() * 33);
+        for w in xs.windows(2) {
+            fine.extend((0..32).map(|i| w[0] + (w[1] - w[0]) * f64::from(i) / 32.0));
+        }
+        fine.extend(xs.last());
+        xs = fine;
+    }
+    for x in &xs {
         let (a, b) = (lo.map.eval(*x), hi.map.eval(*x));
         if a > b || grid.ceil_index(a) > grid.floor_index(b) {
             return Err(SpecError::new(

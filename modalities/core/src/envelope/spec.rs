@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 
 use serde::Deserialize;
 
-use super::map::Trend;
+use super::map::{Interp, Trend};
 use crate::knob::GridSpec;
 
 #[derive(Debug, Clone, Deserialize)]
@@ -65,13 +65,15 @@ pub struct BoundSpec {
     pub slew: Option<SlewSpec>,
 }
 
-/// `y = f(signal)`, piecewise linear.
+/// `y = f(signal)`, piecewise linear in (x, y), or in (ln x, ln y) with `interp = "log_log"`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MapSpec {
     pub signal: String,
     pub unit: String,
     pub trend: Trend,
+    #[serde(default)]
+    pub interp: Interp,
     pub points: Vec<[f64; 2]>,
 }
 

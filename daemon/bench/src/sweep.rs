@@ -1,0 +1,337 @@
+//! `atid bench laps --sweep`: L3's accuracy over exposure × ISO at each light level of the track —
+//! every full stop from 1/8000 s to 1/30 s and from ISO 50 to 3200, each setting held for whole
+//! laps of every scene — plus L1's own setting and its eight L2 arms, so one can see where the
+//! sweet spot is and whether L1's baseline and L2's arms reach it: the experiment that says
+//! whether L2 has anything to learn. Each cell runs the same laps (common random numbers); the
+//! setting is snapped to the hardware grid like any other.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use ati_camera::experiment::{LapOptions, Rig, RigConfig, Sensing, SensingState};
+use ati_camera::scene::{Scene, load_scenes, short_labels};
+use ati_camera::sensor::Capture;
+use ati_camera::track::Light;
+use ati_core::devices::SIM_CAMERA;
+use ati_core::{Metric, Reflex};
+use plotters::prelude::*;
+use serde::Serialize;
+
+use crate::laps::{BenchError, Worker, on_workers, progress};
+
+/// The full-stop grid the sweep covers.
+pub const EXPOSURES_S: [f64; 9] = [1.0 / 8000.0, 1.0 / 4000.0, 1.0 / 2000.0, 1.0 / 1000.0, 1.0 / 500.0, 1.0 / 250.0, 1.0 / 125.0, 1.0 / 60.0, 1.0 / 30.0];
+pub const ISOS: [f64; 7] = [50.0, 100.0, 200.0, 400.0, 800.0, 1600.0, 3200.0];
+
+#[derive(Debug, Clone)]
+pub struct SweepOptions {
+    pub out: PathBuf,
+    pub scenes: PathBuf,
+    pub models: PathBuf,
+    /// Laps per scene, light and setting.
+    pub laps: u64,
+    pub seed: u64,
+    pub workers: usize,
+    pub max_scenes: Option<usize>,
+    pub progress: bool,
+}
+
+/// Where a cell came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CellKind {
+    /// A point of the full-stop grid.
+    Grid,
+    /// L1's baseline on this light (the setting it applied most often) plus an L2 arm's offsets
+    /// (ISO, exposure), as L1 enforces them.
+    Arm { iso: i8, exposure: i8 },
+}
+
+/// One setting held on every lap of every scene at one light level.
+#[derive(Debug, Clone, Serialize)]
+pub struct Cell {
+    pub light: Light,
+    pub kind: CellKind,
+    pub exposure_s: f64,
+    pub iso: f64,
+    pub laps: usize,
+    /// L3 right on the lap (its most confident frame), % of laps.
+    pub accuracy: f64,
+    pub mean_confidence: f64,
+    /// Mean linear luminance of the frames L3 saw.
+    pub mean_luminance: f64,
+}
+
+pub struct SweepRun {
+    pub cells: Vec<Cell>,
+    /// Per light: the settings AE, EIS and L1 applied (mean over a lap's frames).
+    pub strategies: Vec<(Light, &'static str, f64, f64)>,
+    pub scenes: usize,
+    pub wall_s: f64,
+}
+
+struct Job {
+    light: Light,
+    kind: CellKind,
+    capture: Capture,
+}
+
+/// The laps a cell runs: every scene, `laps` each, from lap 20 000 (apart from the matrix's).
+fn cell(rig: &Rig, scenes: &[Scene], job: &Job, laps: u64, w: &mut Worker, pb: &indicatif::ProgressBar) -> Result<Cell, BenchError> {
+    let opts = LapOptions { l4_if_conf_at_most: -1.0, tau_valid: f64::INFINITY, l4_only: false, infer: true };
+    let (mut right, mut n, mut conf, mut luma, mut frames) = (0usize, 0usize, 0.0, 0.0, 0usize);
+    let (mut exposure_s, mut iso) = (job.capture.exposure_s, job.capture.iso);
+    for scene in 0..scenes.len() {
+        let mut state = SensingState::fixed(job.capture);
+        for k in 0..laps {
+            let rec = rig.run_lap(scenes, scene, 20_000 + k, job.light, Sensing::Fixed, &mut state, &mut w.clf, &mut w.scratch, opts)?;
+            (exposure_s, iso) = rec.mean_setting();
+            n += 1;
+            if let Some((_, p, _)) = rec.best {
+                right += usize::from(scenes[scene].accepts(p.class));
+                conf += f64::from(p.confidence);
+            }
+            for q in rec.frames.iter().filter_map(|f| f.qv) {
+                luma += q.get(Metric::MeanLuminance).unwrap_or(0.0);
+                frames += 1;
+            }
+            pb.inc(1);
+        }
+    }
+    Ok(Cell {
+        light: job.light,
+        kind: job.kind,
+        exposure_s,
+        iso,
+        laps: n,
+        accuracy: 100.0 * right as f64 / n.max(1) as f64,
+        mean_confidence: conf / n.max(1) as f64,
+        mean_luminance: luma / frames.max(1) as f64,
+    })
+}
+
+pub fn run(opts: &SweepOptions) -> Result<SweepRun, BenchError> {
+    let started = Instant::now();
+    if opts.laps == 0 {
+        return Err(BenchError::Invalid("--laps must be at least 1".into()));
+    }
+    let workers = opts.workers.clamp(1, 8);
+    let mut pool = Worker::pool(&opts.models, workers, if workers == 1 { 2 } else { 1 })?;
+    let mut scenes = load_scenes(&opts.scenes, &short_labels(pool[0].clf.labels()), 480)?;
+    if let Some(n) = opts.max_scenes {
+        scenes.truncate(n.max(1));
+    }
+    let reflex = Reflex::from_toml_str("<embedded sim-camera.toml>", SIM_CAMERA)?;
+    let rig = Rig::new(RigConfig { seed: opts.seed, ..RigConfig::default() }, reflex);
+    let env = rig.reflex.envelope();
+    let (exp_knob, iso_knob) = (0usize, 1usize);
+
+    // What AE, EIS and L1 apply on each light (one warm-up lap, then the mean of one lap).
+    let mut strategies = Vec::new();
+    let mut jobs = Vec::new();
+    for light in [Light::Bright, Light::Dark] {
+        for sensing in [Sensing::Ae, Sensing::Eis, Sensing::L1] {
+            let w = &mut pool[0];
+            let mut st = SensingState::new(sensing, &rig)?;
+            let warm = LapOptions { l4_if_conf_at_most: -1.0, tau_valid: f64::INFINITY, l4_only: false, infer: false };
+            rig.run_lap(&scenes, 0, 19_999, light, sensing, &mut st, &mut w.clf, &mut w.scratch, warm)?;
+            let rec = rig.run_lap(&scenes, 0, 20_000, light, sensing, &mut st, &mut w.clf, &mut w.scratch, warm)?;
+            let (e, i) = rec.mean_setting();
+            strategies.push((light, sensing.name(), e, i));
+            if sensing == Sensing::L1 {
+                // L1's most frequent setting on the lap, and its arms as L1 enforces them.
+                let mut counts: std::collections::BTreeMap<(u16, u16), usize> = Default::default();
+                for f in &rec.frames {
+                    let idx = (env.knobs()[exp_knob].grid.nearest(f.exposure_s), env.knobs()[iso_knob].grid.nearest(f.iso));
+                    *counts.entry(idx).or_default() += 1;
+                }
+                let ((ei, ii), _) = counts.into_iter().max_by_key(|(_, c)| *c).ok_or_else(|| BenchError::Invalid("an L1 lap without frames".into()))?;
+                let (ne, ni) = (env.knobs()[exp_knob].grid.len() as i32, env.knobs()[iso_knob].grid.len() as i32);
+                for di in [-1i8, 0, 1] {
+                    for de in [-1i8, 0, 1] {
+                        // Hardware-clamped here; on the lap L1's floor and cap apply as well
+                        // (the matrix's realised arms say which of these L1 would let through).
+                        let e = (i32::from(ei) + i32::from(de)).clamp(0, ne - 1) as u16;
+                        let i = (i32::from(ii) + i32::from(di)).clamp(0, ni - 1) as u16;
+                        let capture = Capture { exposure_s: env.knobs()[exp_knob].grid.value(e), iso: env.knobs()[iso_knob].grid.value(i) };
+                        jobs.push(Job { light, kind: CellKind::Arm { iso: di, exposure: de }, capture });
+                    }
+                }
+            }
+        }
+        for &exposure_s in &EXPOSURES_S {
+            for &iso in &ISOS {
+                jobs.push(Job { light, kind: CellKind::Grid, capture: Capture { exposure_s, iso } });
+            }
+        }
+    }
+    let total = jobs.len() as u64 * opts.laps * scenes.len() as u64;
+    let pb = progress(total, "sweep", opts.progress);
+    let cells = on_workers(&mut pool, &jobs, |job, w| cell(&rig, &scenes, job, opts.laps, w, &pb))?;
+    pb.finish_and_clear();
+    Ok(SweepRun { cells, strategies, scenes: scenes.len(), wall_s: started.elapsed().as_secs_f64() })
+}
+
+fn io(e: impl std::fmt::Display) -> BenchError {
+    BenchError::Io(e.to_string())
+}
+
+fn light_name(l: Light) -> &'static str {
+    match l {
+        Light::Bright => "bright",
+        Light::Dark => "dark",
+        Light::Alternating => "alternating",
+    }
+}
+
+fn exposure_label(t: f64) -> String {
+    if t >= 0.25 { format!("{t:.2} s") } else { format!("1/{:.0}", 1.0 / t) }
+}
+
+/// `sweep.csv`, `sweep.md` and `sweep.png` (one heat map per light); returns the Markdown.
+pub fn write(out: &Path, run: &SweepRun, lux: (f64, f64)) -> Result<String, BenchError> {
+    std::fs::create_dir_all(out).map_err(|e| BenchError::Io(format!("creating {}: {e}", out.display())))?;
+    let mut csv = String::from("light,kind,iso_offset,exposure_offset,exposure_s,iso,laps,accuracy,mean_confidence,mean_luminance\n");
+    for c in &run.cells {
+        let (kind, di, de) = match c.kind {
+            CellKind::Grid => ("grid", 0, 0),
+            CellKind::Arm { iso, exposure } => ("arm", iso, exposure),
+        };
+        let _ = writeln!(
+            csv,
+            "{},{kind},{di},{de},{:.7},{:.0},{},{:.1},{:.4},{:.5}",
+            light_name(c.light),
+            c.exposure_s,
+            c.iso,
+            c.laps,
+            c.accuracy,
+            c.mean_confidence,
+            c.mean_luminance
+        );
+    }
+    let mut md = String::new();
+    let laps_per_cell = run.cells.first().map_or(0, |c| c.laps);
+    let _ =
+        writeln!(md, "L3 accuracy (%) with exposure and ISO held for whole laps: {laps_per_cell} laps per cell ({} scenes), {:.0} s.", run.scenes, run.wall_s);
+    for light in [Light::Bright, Light::Dark] {
+        let lx = if light == Light::Bright { lux.0 } else { lux.1 };
+        let _ = writeln!(md, "\n**{} ({lx} lux)** — rows ISO, columns exposure:\n", light_name(light));
+        let _ = write!(md, "| ISO |");
+        for t in EXPOSURES_S {
+            let _ = write!(md, " {} |", exposure_label(t));
+        }
+        let _ = write!(md, "\n|---:|");
+        for _ in EXPOSURES_S {
+            let _ = write!(md, "---:|");
+        }
+        md.push('\n');
+        let grid: Vec<&Cell> = run.cells.iter().filter(|c| c.light == light && c.kind == CellKind::Grid).collect();
+        for &iso in ISOS.iter().rev() {
+            let _ = write!(md, "| {iso:.0} |");
+            for &t in &EXPOSURES_S {
+                match grid.iter().find(|c| (c.exposure_s / t - 1.0).abs() < 0.02 && (c.iso / iso - 1.0).abs() < 0.02) {
+                    Some(c) => {
+                        let _ = write!(md, " {:.0} |", c.accuracy);
+                    }
+                    None => md.push_str(" – |"),
+                }
+            }
+            md.push('\n');
+        }
+        if let Some(best) = grid.iter().max_by(|a, b| a.accuracy.total_cmp(&b.accuracy)) {
+            let _ = writeln!(
+                md,
+                "\nBest grid cell: {} at ISO {:.0}, {:.1} % (mean luminance {:.3}).",
+                exposure_label(best.exposure_s),
+                best.iso,
+                best.accuracy,
+                best.mean_luminance
+            );
+        }
+        for (_, name, e, i) in run.strategies.iter().filter(|s| s.0 == light) {
+            let _ = writeln!(md, "- {name} applies {:.2} ms at ISO {i:.0} on average.", e * 1e3);
+        }
+        let _ = writeln!(md, "\nL1's setting and its L2 arms (ISO offset, exposure offset), hardware-clamped:\n");
+        let _ = writeln!(md, "| arm (ΔISO, Δexp) | exposure | ISO | accuracy (%) | mean confidence | mean luminance |\n|---|---:|---:|---:|---:|---:|");
+        for c in run.cells.iter().filter(|c| c.light == light) {
+            if let CellKind::Arm { iso, exposure } = c.kind {
+                let _ = writeln!(
+                    md,
+                    "| ({iso:+}, {exposure:+}) | {} | {:.0} | {:.1} | {:.3} | {:.4} |",
+                    exposure_label(c.exposure_s),
+                    c.iso,
+                    c.accuracy,
+                    c.mean_confidence,
+                    c.mean_luminance
+                );
+            }
+        }
+    }
+    std::fs::write(out.join("sweep.csv"), &csv).map_err(io)?;
+    std::fs::write(out.join("sweep.md"), &md).map_err(io)?;
+    heat_maps(&out.join("sweep.png"), run)?;
+    Ok(md)
+}
+
+fn heat_maps(path: &Path, run: &SweepRun) -> Result<(), BenchError> {
+    crate::report::fonts()?;
+    let root = BitMapBackend::new(path, (1200, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(io)?;
+    let panels = root.split_evenly((1, 2));
+    for (panel, light) in panels.iter().zip([Light::Bright, Light::Dark]) {
+        let (nx, ny) = (EXPOSURES_S.len() as i32, ISOS.len() as i32);
+        let mut chart = ChartBuilder::on(panel)
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .caption(format!("L3 accuracy (%), {} laps", light_name(light)), ("sans-serif", 18))
+            .build_cartesian_2d(0..nx, 0..ny)
+            .map_err(io)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_labels(EXPOSURES_S.len())
+            .y_labels(ISOS.len())
+            .x_label_formatter(&|i| EXPOSURES_S.get(*i as usize).map(|t| exposure_label(*t)).unwrap_or_default())
+            .y_label_formatter(&|i| ISOS.get(*i as usize).map(|v| format!("{v:.0}")).unwrap_or_default())
+            .x_desc("exposure (s)")
+            .y_desc("ISO")
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(io)?;
+        let at = |c: &Cell| -> Option<(i32, i32)> {
+            let x = EXPOSURES_S.iter().position(|t| (c.exposure_s / t - 1.0).abs() < 0.02)?;
+            let y = ISOS.iter().position(|v| (c.iso / v - 1.0).abs() < 0.02)?;
+            Some((x as i32, y as i32))
+        };
+        let grid: Vec<(i32, i32, f64)> =
+            run.cells.iter().filter(|c| c.light == light && c.kind == CellKind::Grid).filter_map(|c| at(c).map(|(x, y)| (x, y, c.accuracy))).collect();
+        chart
+            .draw_series(grid.iter().map(|&(x, y, a)| {
+                let v = (a / 100.0).clamp(0.0, 1.0);
+                let color = RGBColor((255.0 * (1.0 - v)) as u8, (90.0 + 140.0 * v) as u8, (255.0 * (1.0 - v) * 0.6 + 60.0 * v) as u8);
+                Rectangle::new([(x, y), (x + 1, y + 1)], color.filled())
+            }))
+            .map_err(io)?;
+        chart.draw_series(grid.iter().map(|&(x, y, a)| Text::new(format!("{a:.0}"), (x, y + 1), ("sans-serif", 14).into_font().color(&BLACK)))).map_err(io)?;
+        // Where the strategies sit, in fractional grid coordinates (log spacing of full stops).
+        let pos = |e: f64, i: f64| -> (f64, f64) { ((e / EXPOSURES_S[0]).log2().clamp(0.0, 8.0) + 0.5, (i / ISOS[0]).log2().clamp(0.0, 6.0) + 0.5) };
+        let mut marks = Vec::new();
+        for (l, name, e, i) in &run.strategies {
+            if *l == light {
+                marks.push((*name, pos(*e, *i)));
+            }
+        }
+        // Each strategy's name in the cell its mean setting falls in.
+        chart
+            .draw_series(marks.iter().enumerate().map(|(k, (name, (fx, fy)))| {
+                let cell = ((fx - 0.5).round().clamp(0.0, 8.0) as i32, (fy - 0.5).round().clamp(0.0, 6.0) as i32 + 1);
+                let style = ("sans-serif", 13).into_font().color(&BLUE);
+                EmptyElement::at(cell) + Text::new(format!("> {name}"), (4, 18 + 14 * k as i32), style)
+            }))
+            .map_err(io)?;
+    }
+    root.present().map_err(io)?;
+    Ok(())
+}
