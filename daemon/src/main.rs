@@ -219,7 +219,7 @@ struct LapsArgs {
     #[arg(long, default_value_t = 50)]
     laps: u64,
     /// L2 training laps (§5.2 uses 270; under the default (ε, δ) rule the training context
-    /// consolidated after 209 laps, or 430 with the former sharpness term).
+    /// consolidated after 213 laps in the README's run).
     #[arg(long, default_value_t = 500)]
     train_laps: u64,
     /// Scene L2 trains on (default: the first of the set).

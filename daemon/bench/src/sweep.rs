@@ -58,6 +58,10 @@ pub struct Cell {
     pub laps: usize,
     /// L3 right on the lap (its most confident frame), % of laps.
     pub accuracy: f64,
+    /// L3 right on a frame, % of the L3 frames with at least half of the object in view: a finer
+    /// measure of how recognisable the frames are than the lap's one answer.
+    pub frame_accuracy: f64,
+    pub frames_in_view: usize,
     pub mean_confidence: f64,
     /// Mean linear luminance of the frames L3 saw.
     pub mean_luminance: f64,
@@ -81,6 +85,7 @@ struct Job {
 fn cell(rig: &Rig, scenes: &[Scene], job: &Job, laps: u64, w: &mut Worker, pb: &indicatif::ProgressBar) -> Result<Cell, BenchError> {
     let opts = LapOptions { l4_if_conf_at_most: -1.0, tau_valid: f64::INFINITY, l4_only: false, infer: true };
     let (mut right, mut n, mut conf, mut luma, mut frames) = (0usize, 0usize, 0.0, 0.0, 0usize);
+    let (mut seen, mut seen_right) = (0usize, 0usize);
     let (mut exposure_s, mut iso) = (job.capture.exposure_s, job.capture.iso);
     for scene in 0..scenes.len() {
         let mut state = SensingState::fixed(job.capture);
@@ -92,9 +97,15 @@ fn cell(rig: &Rig, scenes: &[Scene], job: &Job, laps: u64, w: &mut Worker, pb: &
                 right += usize::from(scenes[scene].accepts(p.class));
                 conf += f64::from(p.confidence);
             }
-            for q in rec.frames.iter().filter_map(|f| f.qv) {
-                luma += q.get(Metric::MeanLuminance).unwrap_or(0.0);
-                frames += 1;
+            for f in &rec.frames {
+                if let Some(q) = f.qv {
+                    luma += q.get(Metric::MeanLuminance).unwrap_or(0.0);
+                    frames += 1;
+                }
+                if let Some((class, _)) = f.l3.filter(|_| f.visible >= 0.5) {
+                    seen += 1;
+                    seen_right += usize::from(scenes[scene].accepts(class));
+                }
             }
             pb.inc(1);
         }
@@ -106,6 +117,8 @@ fn cell(rig: &Rig, scenes: &[Scene], job: &Job, laps: u64, w: &mut Worker, pb: &
         iso,
         laps: n,
         accuracy: 100.0 * right as f64 / n.max(1) as f64,
+        frame_accuracy: 100.0 * seen_right as f64 / seen.max(1) as f64,
+        frames_in_view: seen,
         mean_confidence: conf / n.max(1) as f64,
         mean_luminance: luma / frames.max(1) as f64,
     })
@@ -192,7 +205,8 @@ fn exposure_label(t: f64) -> String {
 /// `sweep.csv`, `sweep.md` and `sweep.png` (one heat map per light); returns the Markdown.
 pub fn write(out: &Path, run: &SweepRun, lux: (f64, f64)) -> Result<String, BenchError> {
     std::fs::create_dir_all(out).map_err(|e| BenchError::Io(format!("creating {}: {e}", out.display())))?;
-    let mut csv = String::from("light,kind,iso_offset,exposure_offset,exposure_s,iso,laps,accuracy,mean_confidence,mean_luminance\n");
+    let mut csv =
+        String::from("light,kind,iso_offset,exposure_offset,exposure_s,iso,laps,accuracy,frames_in_view,frame_accuracy,mean_confidence,mean_luminance\n");
     for c in &run.cells {
         let (kind, di, de) = match c.kind {
             CellKind::Grid => ("grid", 0, 0),
@@ -200,20 +214,25 @@ pub fn write(out: &Path, run: &SweepRun, lux: (f64, f64)) -> Result<String, Benc
         };
         let _ = writeln!(
             csv,
-            "{},{kind},{di},{de},{:.7},{:.0},{},{:.1},{:.4},{:.5}",
+            "{},{kind},{di},{de},{:.7},{:.0},{},{:.1},{},{:.1},{:.4},{:.5}",
             light_name(c.light),
             c.exposure_s,
             c.iso,
             c.laps,
             c.accuracy,
+            c.frames_in_view,
+            c.frame_accuracy,
             c.mean_confidence,
             c.mean_luminance
         );
     }
     let mut md = String::new();
     let laps_per_cell = run.cells.first().map_or(0, |c| c.laps);
-    let _ =
-        writeln!(md, "L3 accuracy (%) with exposure and ISO held for whole laps: {laps_per_cell} laps per cell ({} scenes), {:.0} s.", run.scenes, run.wall_s);
+    let _ = writeln!(
+        md,
+        "Exposure and ISO held for whole laps: {laps_per_cell} laps per cell ({} scenes), {:.0} s. Each cell: L3's accuracy per frame on the frames with at least half of the object in view, % (the lap accuracy, one answer per lap, is in sweep.csv).",
+        run.scenes, run.wall_s
+    );
     for light in [Light::Bright, Light::Dark] {
         let lx = if light == Light::Bright { lux.0 } else { lux.1 };
         let _ = writeln!(md, "\n**{} ({lx} lux)** — rows ISO, columns exposure:\n", light_name(light));
@@ -232,19 +251,20 @@ pub fn write(out: &Path, run: &SweepRun, lux: (f64, f64)) -> Result<String, Benc
             for &t in &EXPOSURES_S {
                 match grid.iter().find(|c| (c.exposure_s / t - 1.0).abs() < 0.02 && (c.iso / iso - 1.0).abs() < 0.02) {
                     Some(c) => {
-                        let _ = write!(md, " {:.0} |", c.accuracy);
+                        let _ = write!(md, " {:.0} |", c.frame_accuracy);
                     }
                     None => md.push_str(" – |"),
                 }
             }
             md.push('\n');
         }
-        if let Some(best) = grid.iter().max_by(|a, b| a.accuracy.total_cmp(&b.accuracy)) {
+        if let Some(best) = grid.iter().max_by(|a, b| a.frame_accuracy.total_cmp(&b.frame_accuracy)) {
             let _ = writeln!(
                 md,
-                "\nBest grid cell: {} at ISO {:.0}, {:.1} % (mean luminance {:.3}).",
+                "\nBest grid cell: {} at ISO {:.0}: {:.1} % of frames, {:.1} % of laps (mean luminance {:.3}).",
                 exposure_label(best.exposure_s),
                 best.iso,
+                best.frame_accuracy,
                 best.accuracy,
                 best.mean_luminance
             );
@@ -253,14 +273,18 @@ pub fn write(out: &Path, run: &SweepRun, lux: (f64, f64)) -> Result<String, Benc
             let _ = writeln!(md, "- {name} applies {:.2} ms at ISO {i:.0} on average.", e * 1e3);
         }
         let _ = writeln!(md, "\nL1's setting and its L2 arms (ISO offset, exposure offset), hardware-clamped:\n");
-        let _ = writeln!(md, "| arm (ΔISO, Δexp) | exposure | ISO | accuracy (%) | mean confidence | mean luminance |\n|---|---:|---:|---:|---:|---:|");
+        let _ = writeln!(
+            md,
+            "| arm (ΔISO, Δexp) | exposure | ISO | frames right (%) | laps right (%) | mean confidence | mean luminance |\n|---|---:|---:|---:|---:|---:|---:|"
+        );
         for c in run.cells.iter().filter(|c| c.light == light) {
             if let CellKind::Arm { iso, exposure } = c.kind {
                 let _ = writeln!(
                     md,
-                    "| ({iso:+}, {exposure:+}) | {} | {:.0} | {:.1} | {:.3} | {:.4} |",
+                    "| ({iso:+}, {exposure:+}) | {} | {:.0} | {:.1} | {:.1} | {:.3} | {:.4} |",
                     exposure_label(c.exposure_s),
                     c.iso,
+                    c.frame_accuracy,
                     c.accuracy,
                     c.mean_confidence,
                     c.mean_luminance
@@ -275,26 +299,31 @@ pub fn write(out: &Path, run: &SweepRun, lux: (f64, f64)) -> Result<String, Benc
 }
 
 fn heat_maps(path: &Path, run: &SweepRun) -> Result<(), BenchError> {
+    use plotters::coord::ranged1d::SegmentValue::{self, CenterOf, Exact};
     crate::report::fonts()?;
     let root = BitMapBackend::new(path, (1200, 520)).into_drawing_area();
     root.fill(&WHITE).map_err(io)?;
     let panels = root.split_evenly((1, 2));
+    let label = |v: &SegmentValue<i32>, names: &dyn Fn(usize) -> Option<String>| match v {
+        CenterOf(i) | Exact(i) => usize::try_from(*i).ok().and_then(names).unwrap_or_default(),
+        SegmentValue::Last => String::new(),
+    };
     for (panel, light) in panels.iter().zip([Light::Bright, Light::Dark]) {
         let (nx, ny) = (EXPOSURES_S.len() as i32, ISOS.len() as i32);
         let mut chart = ChartBuilder::on(panel)
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(50)
-            .caption(format!("L3 accuracy (%), {} laps", light_name(light)), ("sans-serif", 18))
-            .build_cartesian_2d(0..nx, 0..ny)
+            .caption(format!("L3 frames right (%), object in view, {} laps", light_name(light)), ("sans-serif", 18))
+            .build_cartesian_2d((0..nx - 1).into_segmented(), (0..ny - 1).into_segmented())
             .map_err(io)?;
         chart
             .configure_mesh()
             .disable_mesh()
             .x_labels(EXPOSURES_S.len())
             .y_labels(ISOS.len())
-            .x_label_formatter(&|i| EXPOSURES_S.get(*i as usize).map(|t| exposure_label(*t)).unwrap_or_default())
-            .y_label_formatter(&|i| ISOS.get(*i as usize).map(|v| format!("{v:.0}")).unwrap_or_default())
+            .x_label_formatter(&|v| label(v, &|i| EXPOSURES_S.get(i).map(|t| exposure_label(*t))))
+            .y_label_formatter(&|v| label(v, &|i| ISOS.get(i).map(|x| format!("{x:.0}"))))
             .x_desc("exposure (s)")
             .y_desc("ISO")
             .label_style(("sans-serif", 12))
@@ -306,32 +335,84 @@ fn heat_maps(path: &Path, run: &SweepRun) -> Result<(), BenchError> {
             Some((x as i32, y as i32))
         };
         let grid: Vec<(i32, i32, f64)> =
-            run.cells.iter().filter(|c| c.light == light && c.kind == CellKind::Grid).filter_map(|c| at(c).map(|(x, y)| (x, y, c.accuracy))).collect();
+            run.cells.iter().filter(|c| c.light == light && c.kind == CellKind::Grid).filter_map(|c| at(c).map(|(x, y)| (x, y, c.frame_accuracy))).collect();
         chart
             .draw_series(grid.iter().map(|&(x, y, a)| {
                 let v = (a / 100.0).clamp(0.0, 1.0);
                 let color = RGBColor((255.0 * (1.0 - v)) as u8, (90.0 + 140.0 * v) as u8, (255.0 * (1.0 - v) * 0.6 + 60.0 * v) as u8);
-                Rectangle::new([(x, y), (x + 1, y + 1)], color.filled())
+                Rectangle::new([(Exact(x), Exact(y)), (Exact(x + 1), Exact(y + 1))], color.filled())
             }))
             .map_err(io)?;
-        chart.draw_series(grid.iter().map(|&(x, y, a)| Text::new(format!("{a:.0}"), (x, y + 1), ("sans-serif", 14).into_font().color(&BLACK)))).map_err(io)?;
-        // Where the strategies sit, in fractional grid coordinates (log spacing of full stops).
-        let pos = |e: f64, i: f64| -> (f64, f64) { ((e / EXPOSURES_S[0]).log2().clamp(0.0, 8.0) + 0.5, (i / ISOS[0]).log2().clamp(0.0, 6.0) + 0.5) };
-        let mut marks = Vec::new();
-        for (l, name, e, i) in &run.strategies {
-            if *l == light {
-                marks.push((*name, pos(*e, *i)));
-            }
-        }
-        // Each strategy's name in the cell its mean setting falls in.
         chart
-            .draw_series(marks.iter().enumerate().map(|(k, (name, (fx, fy)))| {
-                let cell = ((fx - 0.5).round().clamp(0.0, 8.0) as i32, (fy - 0.5).round().clamp(0.0, 6.0) as i32 + 1);
+            .draw_series(grid.iter().map(|&(x, y, a)| {
+                EmptyElement::at((CenterOf(x), CenterOf(y))) + Text::new(format!("{a:.0}"), (-8, -6), ("sans-serif", 14).into_font().color(&BLACK))
+            }))
+            .map_err(io)?;
+        // Each strategy's name in the full-stop cell nearest its mean setting.
+        let cell_of = |e: f64, i: f64| ((e / EXPOSURES_S[0]).log2().round().clamp(0.0, 8.0) as i32, (i / ISOS[0]).log2().round().clamp(0.0, 6.0) as i32);
+        let marks: Vec<(&str, (i32, i32))> = run.strategies.iter().filter(|s| s.0 == light).map(|(_, n, e, i)| (*n, cell_of(*e, *i))).collect();
+        chart
+            .draw_series(marks.iter().enumerate().map(|(k, (name, (x, y)))| {
                 let style = ("sans-serif", 13).into_font().color(&BLUE);
-                EmptyElement::at(cell) + Text::new(format!("> {name}"), (4, 18 + 14 * k as i32), style)
+                EmptyElement::at((Exact(*x), Exact(*y + 1))) + Text::new(format!("> {name}"), (3, 3 + 14 * k as i32), style)
             }))
             .map_err(io)?;
     }
     root.present().map_err(io)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_report_names_the_best_cell_and_lists_every_cell() {
+        let mut cells = Vec::new();
+        for light in [Light::Bright, Light::Dark] {
+            for &exposure_s in &EXPOSURES_S {
+                for &iso in &ISOS {
+                    // A peak at 1/500 s, ISO 800 in the bright, 1/125 s, ISO 1600 in the dark.
+                    let (pe, pi) = if light == Light::Bright { (1.0 / 500.0, 800.0) } else { (1.0 / 125.0, 1600.0) };
+                    let d = (exposure_s / pe).log2().abs() + (iso / pi).log2().abs();
+                    let frame_accuracy = 60.0 - 5.0 * d;
+                    cells.push(Cell {
+                        light,
+                        kind: CellKind::Grid,
+                        exposure_s,
+                        iso,
+                        laps: 16,
+                        accuracy: frame_accuracy,
+                        frame_accuracy,
+                        frames_in_view: 80,
+                        mean_confidence: 0.5,
+                        mean_luminance: 0.01,
+                    });
+                }
+            }
+            cells.push(Cell {
+                light,
+                kind: CellKind::Arm { iso: 0, exposure: 1 },
+                exposure_s: 0.002,
+                iso: 3200.0,
+                laps: 16,
+                accuracy: 40.0,
+                frame_accuracy: 41.0,
+                frames_in_view: 80,
+                mean_confidence: 0.5,
+                mean_luminance: 0.01,
+            });
+        }
+        let run = SweepRun { cells, strategies: vec![(Light::Bright, "L1", 0.00156, 3200.0), (Light::Dark, "AE", 1.0 / 30.0, 3200.0)], scenes: 8, wall_s: 1.0 };
+        let dir = std::env::temp_dir().join(format!("ati-sweep-{}", std::process::id()));
+        let md = write(&dir, &run, (150.0, 10.0)).unwrap();
+        assert!(md.contains("Best grid cell: 1/500 at ISO 800: 60.0 % of frames"), "{md}");
+        assert!(md.contains("Best grid cell: 1/125 at ISO 1600"), "{md}");
+        assert!(md.contains("| (+0, +1) | 1/500 | 3200 | 41.0 | 40.0 |"), "{md}");
+        assert!(md.contains("- L1 applies 1.56 ms at ISO 3200"), "{md}");
+        let csv = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 1 + run.cells.len());
+        assert!(std::fs::metadata(dir.join("sweep.png")).unwrap().len() > 1000);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
