@@ -98,7 +98,7 @@ impl ati_camera::experiment::RemoteL4 for RemoteOip {
         match answer.and_then(|a| a.class_id.and_then(|c| usize::try_from(c).ok()).map(|c| (c, a))) {
             Some((class, a)) => {
                 log.0.push(a.latency.as_secs_f64());
-                Ok(Some(ati_camera::classifier::Prediction { class, confidence: a.confidence }))
+                Ok(Some(ati_camera::classifier::Prediction { class, confidence: a.confidence, margin: None }))
             }
             None => {
                 log.1 += 1;

@@ -203,29 +203,51 @@ pub fn cumulative_regret(pts: &[crate::laps::TrainPoint]) -> Vec<(f64, f64)> {
     pts.iter().zip(crate::regret::cumulative(&eps)).map(|(p, r)| (p.lap as f64, r)).collect()
 }
 
-/// How the lap reward's two terms track what the reward stands for — the lap being right on the
-/// L3 path — over the held-out laps of every strategy: the AUC of L3's peak confidence and of the
-/// raw Laplacian variance of that frame, in the dark and in the bright.
+/// How the lap reward's terms, and the alternatives to its confidence term, track what the reward
+/// stands for — the lap being right on the L3 path — over the held-out laps of every strategy, in
+/// the dark and in the bright: the AUC of L3's peak confidence, of its margin over the runner-up,
+/// and of the raw Laplacian variance of that frame; and, on the laps where L4 answered on that
+/// frame, the peak confidence against L3's probability of L4's label.
 fn reward_terms(run: &LapsRun, rule: &LapRule) -> String {
     use crate::paired::auc;
     use ati_camera::track::Light;
     let mut md = String::from(
-        "\nThe reward's terms against lap correctness (L3 path, held-out laps of all strategies; AUC, 0.5 = no information):\n\n| light | laps | peak L3 confidence | Laplacian variance of that frame | its mean |\n|---|---:|---:|---:|---:|\n",
+        "\nThe reward's terms, and alternatives to its confidence term, against lap correctness (L3 path, held-out laps of all strategies; AUC, 0.5 = no information):\n\n\
+         | light | laps | peak L3 confidence | its margin | Laplacian variance of that frame | its mean | laps with L4's answer | peak confidence there | L3's probability of L4's label |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
+    let f = |a: Option<f64>| a.map_or("-".to_string(), |a| format!("{a:.3}"));
     for light in [Light::Dark, Light::Bright] {
-        let laps: Vec<(f64, f64, bool)> = run
+        // (confidence, margin, variance, L3's probability of L4's label, right)
+        let laps: Vec<(f64, f64, f64, Option<f64>, bool)> = run
             .laps
             .iter()
             .filter(|(ph, l)| ph == "eval" && l.light == light)
             .filter_map(|(_, l)| {
-                l.best.map(|(_, p, var)| (f64::from(p.confidence), var, run.rig.outcome(&run.scenes[l.scene], l, Inference::L3, rule).correct))
+                l.best.map(|(_, p, var)| {
+                    let right = run.rig.outcome(&run.scenes[l.scene], l, Inference::L3, rule).correct;
+                    (f64::from(p.confidence), f64::from(p.margin.unwrap_or(0.0)), var, l.l3_prob_of_l4.map(f64::from), right)
+                })
             })
             .collect();
-        let conf = auc(&laps.iter().map(|x| (x.0, x.2)).collect::<Vec<_>>());
-        let var = auc(&laps.iter().map(|x| (x.1, x.2)).collect::<Vec<_>>());
-        let mean_var = laps.iter().map(|x| x.1).sum::<f64>() / laps.len().max(1) as f64;
-        let f = |a: Option<f64>| a.map_or("-".to_string(), |a| format!("{a:.3}"));
-        let _ = writeln!(md, "| {light:?} | {} | {} | {} | {mean_var:.0} |", laps.len(), f(conf), f(var));
+        let conf = auc(&laps.iter().map(|x| (x.0, x.4)).collect::<Vec<_>>());
+        let margin = auc(&laps.iter().map(|x| (x.1, x.4)).collect::<Vec<_>>());
+        let var = auc(&laps.iter().map(|x| (x.2, x.4)).collect::<Vec<_>>());
+        let with_l4: Vec<&(f64, f64, f64, Option<f64>, bool)> = laps.iter().filter(|x| x.3.is_some()).collect();
+        let conf_l4 = auc(&with_l4.iter().map(|x| (x.0, x.4)).collect::<Vec<_>>());
+        let agree = auc(&with_l4.iter().map(|x| (x.3.unwrap_or(0.0), x.4)).collect::<Vec<_>>());
+        let mean_var = laps.iter().map(|x| x.2).sum::<f64>() / laps.len().max(1) as f64;
+        let _ = writeln!(
+            md,
+            "| {light:?} | {} | {} | {} | {} | {mean_var:.0} | {} | {} | {} |",
+            laps.len(),
+            f(conf),
+            f(margin),
+            f(var),
+            with_l4.len(),
+            f(conf_l4),
+            f(agree)
+        );
     }
     md
 }

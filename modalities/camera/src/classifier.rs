@@ -38,6 +38,10 @@ pub fn environment() -> Result<&'static ort::environment::Environment, ModelErro
 pub struct Prediction {
     pub class: usize,
     pub confidence: f32,
+    /// The top probability minus the runner-up's; `None` when the source gave only its answer
+    /// (a remote L4).
+    #[serde(default)]
+    pub margin: Option<f32>,
 }
 
 /// An ImageNet classifier session.
@@ -129,9 +133,11 @@ pub fn softmax(row: &mut [f32]) {
     row.iter_mut().for_each(|v| *v /= s);
 }
 
+/// The top class of a probability row, with its margin over the runner-up.
 pub fn top1(p: &[f32]) -> Prediction {
     let (class, confidence) = p.iter().copied().enumerate().fold((0, f32::NEG_INFINITY), |b, (i, v)| if v > b.1 { (i, v) } else { b });
-    Prediction { class, confidence }
+    let second = p.iter().enumerate().filter(|(i, _)| *i != class).map(|(_, v)| *v).fold(f32::NEG_INFINITY, f32::max);
+    Prediction { class, confidence, margin: second.is_finite().then(|| confidence - second) }
 }
 
 /// A region of a frame to classify: `side`×`side` source pixels at (x, y), optionally mirrored.
@@ -302,4 +308,20 @@ pub fn classify_tta_batch(model: &mut Classifier, frames: &[Frame], scratch: &mu
         out.push(top1(&mean));
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn top1_gives_the_margin_over_the_runner_up() {
+        let p = top1(&[0.1, 0.6, 0.3]);
+        assert_eq!(p.class, 1);
+        assert!((p.confidence - 0.6).abs() < 1e-7);
+        assert!((p.margin.unwrap() - 0.3).abs() < 1e-7);
+        // A tie leaves no margin; a single class has no runner-up.
+        assert_eq!(top1(&[0.5, 0.5]).margin, Some(0.0));
+        assert_eq!(top1(&[1.0]).margin, None);
+    }
 }

@@ -186,6 +186,8 @@ pub struct LapRecord {
     pub best: Option<(u32, Prediction, f64)>,
     /// L4 on the best L3 frame (computed when the lap rule could escalate it).
     pub l4_best: Option<Prediction>,
+    /// L3's probability, on its best frame, of the class L4 answered (when L4 ran on it).
+    pub l3_prob_of_l4: Option<f32>,
     /// L4 on the sharpest L3-rate frame (the L4-only path, which has no L3 to pick a frame).
     pub l4_sharpest: Option<(u32, Prediction)>,
     pub l2: Option<L2Record>,
@@ -455,7 +457,9 @@ impl Rig {
             }
             records.push(rec);
         }
-        let preds = clf.classify(&scratch.batch[..l3_frames.len() * one], l3_frames.len())?;
+        let classes = clf.classes();
+        let probs = clf.probabilities(&scratch.batch[..l3_frames.len() * one], l3_frames.len())?;
+        let preds: Vec<Prediction> = probs.chunks_exact(classes).map(classifier::top1).collect();
         for (p, &i) in preds.iter().zip(&l3_frames) {
             records[i].l3 = Some((p.class, p.confidence));
         }
@@ -505,6 +509,10 @@ impl Rig {
         {
             l4_best = l4_on(bi as usize, scratch, clf)?;
         }
+        let l3_prob_of_l4 = best.zip(l4_best).and_then(|((bi, _, _), q)| {
+            let slot = l3_frames.iter().position(|&i| i == bi as usize)?;
+            probs.get(slot * classes + q.class).copied()
+        });
         if opts.l4_only && opts.infer {
             let sharpest = l3_frames.iter().copied().fold(None::<usize>, |b, i| match b {
                 Some(j) if lapvar(j) >= lapvar(i) => Some(j),
@@ -526,6 +534,7 @@ impl Rig {
             frames: records,
             best,
             l4_best,
+            l3_prob_of_l4,
             l4_sharpest,
             l2: l2rec,
         })
