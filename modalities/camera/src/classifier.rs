@@ -137,7 +137,7 @@ pub fn softmax(row: &mut [f32]) {
 pub fn top1(p: &[f32]) -> Prediction {
     let (class, confidence) = p.iter().copied().enumerate().fold((0, f32::NEG_INFINITY), |b, (i, v)| if v > b.1 { (i, v) } else { b });
     let second = p.iter().enumerate().filter(|(i, _)| *i != class).map(|(_, v)| *v).fold(f32::NEG_INFINITY, f32::max);
-    Prediction { class, confidence, margin: second.is_finite().then(|| confidence - second) }
+    Prediction { class, confidence, margin: second.is_finite().then_some(confidence - second) }
 }
 
 /// A region of a frame to classify: `side`×`side` source pixels at (x, y), optionally mirrored.
