@@ -84,3 +84,20 @@ async fn decisions_keep_their_propensities_and_late_rewards() {
     assert_eq!(est.n + est.skipped, rows.len());
     assert!(est.ips.is_finite());
 }
+
+/// `--db new/folder/run.db` works: the folder is made; a name with `?` or `#` is a file name, not
+/// a URL; a folder that cannot be made is named in the error.
+#[tokio::test]
+async fn a_store_gets_its_folder_and_its_exact_file_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("runs/2026-12-17/a?b#c.db");
+    let s = Store::open(&path).await.unwrap();
+    s.register_policy("camera", "sim-camera", 25, 9).await.unwrap();
+    s.pool().close().await;
+    assert!(path.is_file(), "{} was not created", path.display());
+    let blocker = dir.path().join("file");
+    std::fs::write(&blocker, b"not a folder").unwrap();
+    let e = Store::open(&blocker.join("sub/x.db")).await.unwrap_err();
+    assert!(matches!(e, StoreError::Folder { .. }), "{e}");
+    assert!(e.to_string().contains(&blocker.join("sub").display().to_string()), "{e}");
+}

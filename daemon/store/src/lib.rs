@@ -5,7 +5,6 @@
 //! daemon and the benches both write through this API; neither writes SQL of its own.
 
 use std::path::Path;
-use std::str::FromStr;
 use std::time::Duration;
 
 use ati_core::Timestamp;
@@ -18,6 +17,8 @@ use sqlx::{Row, SqlitePool};
 pub enum StoreError {
     #[error("cannot open store {path}")]
     Open { path: String, source: sqlx::Error },
+    #[error("cannot create the store's folder {path}")]
+    Folder { path: String, source: std::io::Error },
     #[error("store {path} has schema version {found}, written by a newer atid (this one knows up to {known}): use that atid, or another --db")]
     Newer { path: String, found: i64, known: i64 },
     #[error("cannot migrate store: {0}")]
@@ -61,8 +62,13 @@ const ROWS_PER_INSERT: usize = 500;
 impl Store {
     /// Opens (creating if needed) the store at `path` and applies migrations.
     pub async fn open(path: &Path) -> Result<Self, StoreError> {
-        let opts = SqliteConnectOptions::from_str(&format!("sqlite://{}", path.display()))
-            .map_err(|source| StoreError::Open { path: path.display().to_string(), source })?
+        // A new store may live in a folder that does not exist yet (`--db out/run.db`).
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty() && !d.is_dir()) {
+            std::fs::create_dir_all(dir).map_err(|source| StoreError::Folder { path: dir.display().to_string(), source })?;
+        }
+        // The file name as given (a URL would misread `?` or `#` in it).
+        let opts = SqliteConnectOptions::new()
+            .filename(path)
             .create_if_missing(true)
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Normal)
