@@ -413,3 +413,34 @@ fn a_store_from_a_newer_atid_is_refused_by_name_and_left_alone() {
     assert!(err.contains("has schema version 9999, written by a newer atid (this one knows up to 2)"), "{err}");
     assert_eq!(std::fs::read(&db).unwrap(), before, "the newer store is not touched");
 }
+
+/// Another connection holding the store's write lock: `atid` waits out the 5 s busy timeout and
+/// then names the file and the likely cause; the store is intact and opens once the lock is gone.
+#[test]
+fn a_store_locked_by_another_connection_is_named_and_left_intact() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("atid.db");
+    let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
+    assert!(o.status.success(), "{:?}", text(&o));
+    // Python holds BEGIN EXCLUSIVE until its stdin closes.
+    let script = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1], isolation_level=None); c.execute('BEGIN EXCLUSIVE'); print('locked', flush=True); sys.stdin.read(); c.execute('COMMIT')";
+    let mut holder = std::process::Command::new(ati_e2e::python())
+        .args(["-c", script])
+        .arg(&db)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(holder.stdout.take().unwrap()), &mut line).unwrap();
+    assert_eq!(line.trim(), "locked");
+    let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    // The default store is `atid.db` in the working directory.
+    assert!(err.contains("store atid.db is locked by another connection") && err.contains("another atid"), "{err}");
+    drop(holder.stdin.take());
+    assert!(holder.wait().unwrap().success());
+    let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
+    assert!(o.status.success(), "the store opens once the lock is released: {:?}", text(&o));
+}

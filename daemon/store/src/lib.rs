@@ -19,6 +19,8 @@ pub enum StoreError {
     Open { path: String, source: sqlx::Error },
     #[error("cannot create the store's folder {path}")]
     Folder { path: String, source: std::io::Error },
+    #[error("store {path} is locked by another connection (still busy after the 5 s busy timeout): is another atid using this --db?")]
+    Locked { path: String },
     #[error("store {path} has schema version {found}, written by a newer atid (this one knows up to {known}): use that atid, or another --db")]
     Newer { path: String, found: i64, known: i64 },
     #[error("cannot migrate store: {0}")]
@@ -54,6 +56,12 @@ pub struct RunSummary {
 #[derive(Debug, Clone)]
 pub struct Store {
     pool: SqlitePool,
+    path: String,
+}
+
+/// SQLite's SQLITE_BUSY or SQLITE_LOCKED: another connection holds the lock past the busy timeout.
+fn is_busy(e: &sqlx::Error) -> bool {
+    matches!(e, sqlx::Error::Database(d) if matches!(d.code().as_deref(), Some("5" | "6")))
 }
 
 /// Rows per multi-row INSERT (SQLite allows 32766 bound parameters; 8 per row).
@@ -89,8 +97,12 @@ impl Store {
         if let Some(found) = applied.filter(|v| *v > known) {
             return Err(StoreError::Newer { path: path.display().to_string(), found, known });
         }
-        migrator.run(&pool).await?;
-        Ok(Self { pool })
+        let path = path.display().to_string();
+        match migrator.run(&pool).await {
+            Err(sqlx::migrate::MigrateError::Execute(e)) if is_busy(&e) => return Err(StoreError::Locked { path }),
+            r => r?,
+        }
+        Ok(Self { pool, path })
     }
 
     pub fn pool(&self) -> &SqlitePool {
@@ -107,13 +119,16 @@ impl Store {
         Ok(sqlx::query_scalar::<_, String>("PRAGMA journal_mode").fetch_one(&self.pool).await?)
     }
 
+    /// Records the start of a run: the first write of every command, so a store another
+    /// connection keeps locked is reported here by name ([`StoreError::Locked`]).
     pub async fn begin_run(&self, kind: &str, seed: Option<u64>, config_json: &str) -> Result<RunId, StoreError> {
         let id = sqlx::query("INSERT INTO runs (kind, seed, config) VALUES (?, ?, ?)")
             .bind(kind)
             .bind(seed.map(|s| s as i64))
             .bind(config_json)
             .execute(&self.pool)
-            .await?
+            .await
+            .map_err(|e| if is_busy(&e) { StoreError::Locked { path: self.path.clone() } } else { StoreError::Query(e) })?
             .last_insert_rowid();
         Ok(id)
     }
