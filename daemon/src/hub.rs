@@ -179,6 +179,11 @@ pub struct Hub {
     pub telemetry_dropped: AtomicU64,
     pub decisions_logged: AtomicU64,
     pub decisions_dropped: AtomicU64,
+    /// The store's write side: false while decision batches fail (they are held and retried).
+    pub store_writable: std::sync::atomic::AtomicBool,
+    pub store_write_errors: AtomicU64,
+    /// Decisions accepted but not yet written.
+    pub decisions_pending: AtomicU64,
     pub rerun_rows: AtomicU64,
     pub started: std::time::Instant,
     /// Values modalities publish for each other (readings, raw samples).
@@ -220,6 +225,9 @@ impl Hub {
             telemetry_dropped: AtomicU64::new(0),
             decisions_logged: AtomicU64::new(0),
             decisions_dropped: AtomicU64::new(0),
+            store_writable: std::sync::atomic::AtomicBool::new(true),
+            store_write_errors: AtomicU64::new(0),
+            decisions_pending: AtomicU64::new(0),
             rerun_rows: AtomicU64::new(0),
             started: std::time::Instant::now(),
             bus,

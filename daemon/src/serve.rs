@@ -374,8 +374,15 @@ impl Running {
     }
 }
 
-/// The writer task: batches decision rows per modality into the store. When `finish` fires (the
-/// loop and the servers have stopped), it drains the queue, writes the rest and returns.
+/// Decisions held per modality while the store cannot be written (≈ 30 min at 100 Hz); past it
+/// the oldest are dropped, counted in `atid_decisions_dropped_total` and logged.
+const MAX_PENDING: usize = 200_000;
+
+/// The writer task: batches decision rows per modality into the store. When a batch fails (the
+/// store is locked by another connection past its busy timeout, the disk is full, …) the rows are
+/// kept and retried on the next tick while the loops go on; `/healthz`, `/metrics` and the log say
+/// so. When `finish` fires (the loop and the servers have stopped), it drains the queue and writes
+/// the rest, or returns the error with the rows still unwritten.
 async fn write_decisions(hub: Arc<Hub>, mut rx: mpsc::Receiver<LogRow>, mut finish: tokio::sync::oneshot::Receiver<()>) -> Result<u64, StoreError> {
     let mut pending: Vec<Vec<crate::store::LoggedDecision>> = hub.modalities.iter().map(|_| Vec::new()).collect();
     let mut total = 0u64;
@@ -396,17 +403,53 @@ async fn write_decisions(hub: Arc<Hub>, mut rx: mpsc::Receiver<LogRow>, mut fini
                 pending[r.modality].push(r.row);
             }
         }
-        if done || ticked || pending.iter().any(|p| p.len() >= 256) {
+        let writable = hub.store_writable.load(Ordering::Relaxed);
+        // While the store fails, retry once per tick rather than per row.
+        if done || ticked || (writable && pending.iter().any(|p| p.len() >= 256)) {
+            let mut failed = None;
             for (i, p) in pending.iter_mut().enumerate() {
                 if p.is_empty() {
                     continue;
                 }
-                hub.store.log_decisions(hub.run, &hub.modalities[i].name, p).await?;
-                total += p.len() as u64;
-                hub.decisions_logged.fetch_add(p.len() as u64, Ordering::Relaxed);
-                p.clear();
+                match hub.store.log_decisions(hub.run, &hub.modalities[i].name, p).await {
+                    Ok(_) => {
+                        total += p.len() as u64;
+                        hub.decisions_logged.fetch_add(p.len() as u64, Ordering::Relaxed);
+                        p.clear();
+                    }
+                    Err(e) => {
+                        failed = Some(e);
+                        break;
+                    }
+                }
+            }
+            match failed {
+                None if !writable => {
+                    hub.store_writable.store(true, Ordering::Relaxed);
+                    info!(written = total, "the store is writable again; held decisions written");
+                }
+                None => {}
+                Some(e) => {
+                    hub.store_write_errors.fetch_add(1, Ordering::Relaxed);
+                    if done {
+                        return Err(e);
+                    }
+                    if writable {
+                        hub.store_writable.store(false, Ordering::Relaxed);
+                        warn!(error = %e, "cannot write decisions to the store; holding them in memory and retrying every 100 ms (the loops go on)");
+                    }
+                }
             }
         }
+        for p in &mut pending {
+            if p.len() > MAX_PENDING {
+                let n = p.len() - MAX_PENDING;
+                p.drain(..n);
+                hub.decisions_dropped.fetch_add(n as u64, Ordering::Relaxed);
+                warn!(dropped = n, "the store has been unwritable too long: the oldest held decisions were dropped");
+            }
+        }
+        hub.decisions_pending.store(pending.iter().map(|p| p.len() as u64).sum(), Ordering::Relaxed);
         if done {
             return Ok(total);
         }

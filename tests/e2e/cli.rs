@@ -422,18 +422,7 @@ fn a_store_locked_by_another_connection_is_named_and_left_intact() {
     let db = dir.path().join("atid.db");
     let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
     assert!(o.status.success(), "{:?}", text(&o));
-    // Python holds BEGIN EXCLUSIVE until its stdin closes.
-    let script = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1], isolation_level=None); c.execute('BEGIN EXCLUSIVE'); print('locked', flush=True); sys.stdin.read(); c.execute('COMMIT')";
-    let mut holder = std::process::Command::new(ati_e2e::python())
-        .args(["-c", script])
-        .arg(&db)
-        .stdin(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut std::io::BufReader::new(holder.stdout.take().unwrap()), &mut line).unwrap();
-    assert_eq!(line.trim(), "locked");
+    let mut holder = hold_write_lock(&db);
     let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
     let (_, err) = text(&o);
     assert!(!o.status.success());
@@ -443,4 +432,77 @@ fn a_store_locked_by_another_connection_is_named_and_left_intact() {
     assert!(holder.wait().unwrap().success());
     let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
     assert!(o.status.success(), "the store opens once the lock is released: {:?}", text(&o));
+}
+
+/// A raw HTTP/1.1 GET on `addr` with the token; the response body.
+fn http_get(addr: &str, path: &str, token: &str) -> String {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).expect("connect to atid's HTTP port");
+    write!(s, "GET {path} HTTP/1.1\r\nHost: e2e\r\nAuthorization: Bearer {token}\r\nConnection: close\r\n\r\n").expect("send the request");
+    let mut out = String::new();
+    s.read_to_string(&mut out).expect("read the response");
+    out.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or(out)
+}
+
+/// A Python process holding SQLite's write lock on `db` (BEGIN EXCLUSIVE) until its stdin closes;
+/// returned once the lock is held.
+fn hold_write_lock(db: &std::path::Path) -> std::process::Child {
+    let script = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1], isolation_level=None); c.execute('BEGIN EXCLUSIVE'); print('locked', flush=True); sys.stdin.read(); c.execute('COMMIT')";
+    let mut holder = std::process::Command::new(ati_e2e::python())
+        .args(["-c", script])
+        .arg(db)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn the lock holder");
+    let mut line = String::new();
+    let out = holder.stdout.take().expect("its stdout");
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(out), &mut line).expect("read its line");
+    assert_eq!(line.trim(), "locked", "the lock holder did not take the lock");
+    holder
+}
+
+/// The store locked by another connection while `atid serve` runs (#17's degraded mode): the loops
+/// go on, `/healthz` and `/metrics` say so, the decisions are held and written once the lock goes,
+/// and every decision the loops made reaches the store.
+#[test]
+fn decisions_are_held_while_the_store_is_locked_and_written_after() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut d = ati_e2e::Daemon::start(dir.path(), "tok", &["--sim-time"]);
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    assert_eq!(http_get(&d.http, "/healthz", "tok"), "ok\n");
+    let mut holder = hold_write_lock(&dir.path().join("atid.db"));
+    // A batch waits out the 5 s busy timeout, then the writer reports the outage.
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    let degraded = loop {
+        let h = http_get(&d.http, "/healthz", "tok");
+        if h.starts_with("degraded:") || std::time::Instant::now() > until {
+            break h;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    };
+    assert!(degraded.starts_with("degraded: the store cannot be written;"), "{degraded}");
+    let m = http_get(&d.http, "/metrics", "tok");
+    assert!(m.contains("atid_store_writable 0") && !m.contains("atid_store_write_errors_total 0"), "{m}");
+    let frames_during = m.lines().find(|l| l.starts_with("atid_frames_total{modality=\"camera\"}")).unwrap().to_string();
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let m2 = http_get(&d.http, "/metrics", "tok");
+    let frames_later = m2.lines().find(|l| l.starts_with("atid_frames_total{modality=\"camera\"}")).unwrap().to_string();
+    assert_ne!(frames_during, frames_later, "the camera loop goes on while the store is locked");
+    drop(holder.stdin.take());
+    assert!(holder.wait().unwrap().success());
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while http_get(&d.http, "/healthz", "tok") != "ok\n" {
+        assert!(std::time::Instant::now() < until, "the store never became writable again");
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let m = http_get(&d.http, "/metrics", "tok");
+    assert!(m.contains("atid_store_writable 1") && m.contains("atid_decisions_dropped_total 0"), "{m}");
+    let logged: u64 = m.lines().find_map(|l| l.strip_prefix("atid_decisions_logged_total ")).unwrap().trim().parse().unwrap();
+    assert!(d.stop(), "SIGTERM exits 0");
+    // Every decision the metrics counted as written is in the store, and the final flush added the rest.
+    let count = "import sqlite3,sys; print(sqlite3.connect(sys.argv[1]).execute('select count(*) from decisions').fetchone()[0])";
+    let o = std::process::Command::new(ati_e2e::python()).args(["-c", count]).arg(dir.path().join("atid.db")).output().unwrap();
+    let rows: u64 = text(&o).0.trim().parse().unwrap();
+    assert!(rows >= logged && logged > 0, "{rows} rows in the store, {logged} counted written before the stop");
 }

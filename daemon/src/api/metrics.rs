@@ -108,6 +108,14 @@ pub fn render(hub: &Hub) -> String {
     family("atid_backend_errors_total", "counter", "Ticks on which the backend failed (logged, the loop goes on).", per(&|m| c(&m.counters.backend_errors)));
     family("atid_consolidated_contexts", "gauge", "Contexts with a lookup-table entry.", per(&|m| m.rt().l2.bandit.table().consolidated() as f64));
     family("atid_decisions_logged_total", "counter", "Decisions written to the store.", vec![(String::new(), c(&hub.decisions_logged))]);
+    family("atid_decisions_pending", "gauge", "Decisions accepted and not yet written to the store.", vec![(String::new(), c(&hub.decisions_pending))]);
+    family(
+        "atid_store_writable",
+        "gauge",
+        "1 while decision batches are written, 0 while they fail (held and retried).",
+        vec![(String::new(), if hub.store_writable.load(Ordering::Relaxed) { 1.0 } else { 0.0 })],
+    );
+    family("atid_store_write_errors_total", "counter", "Decision batches the store refused.", vec![(String::new(), c(&hub.store_write_errors))]);
     family(
         "atid_decisions_dropped_total",
         "counter",

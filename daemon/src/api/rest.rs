@@ -64,7 +64,7 @@ pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, max_bytes: usize, timeout: Duratio
         .route("/app.js", get(|| async { static_file("app.js") }))
         .route("/style.css", get(|| async { static_file("style.css") }))
         .route("/openapi.json", get(|| async { ([(header::CONTENT_TYPE, "application/json")], OPENAPI) }))
-        .route("/healthz", get(|| async { "ok\n" }))
+        .route("/healthz", get(healthz))
         .fallback(|| async {
             ApiError::Invalid { field: "path".into(), reason: "no such endpoint (see /openapi.json)".into() }.into_response_with(StatusCode::NOT_FOUND)
         })
@@ -82,6 +82,18 @@ impl WithStatus for ApiError {
         let mut r = self.into_response();
         *r.status_mut() = code;
         r
+    }
+}
+
+/// `ok`, or `degraded: …` while the store cannot be written (the loops and the APIs go on; the
+/// decisions are held and retried). Always 200: the daemon is up and its loops run.
+async fn healthz(State(ctx): State<Ctx>) -> String {
+    let hub = &ctx.hub;
+    if hub.store_writable.load(std::sync::atomic::Ordering::Relaxed) {
+        "ok\n".into()
+    } else {
+        let pending = hub.decisions_pending.load(std::sync::atomic::Ordering::Relaxed);
+        format!("degraded: the store cannot be written; {pending} decisions held in memory and retried\n")
     }
 }
 
