@@ -2,6 +2,7 @@
 //! (`fuzz_targets/`, nightly) call them on generated inputs; `tests/integration/fuzz_corpus.rs`
 //! replays the committed corpora through the same functions on stable, in `./dev test`.
 
+use ati_audio::source::decode_wav;
 use ati_bridge::Decoder;
 use ati_core::Reflex;
 use ati_imu::recording::numeric_rows;
@@ -92,5 +93,19 @@ pub fn imu_rows(data: &[u8]) {
 pub type Check = fn(&[u8]);
 
 /// Every target: (name, check).
-pub const TARGETS: &[(&str, Check)] =
-    &[("bridge_decoder", bridge_decoder), ("device_spec", device_spec), ("oip_tensor", oip_tensor), ("vlm_reply", vlm_reply), ("imu_rows", imu_rows)];
+pub const TARGETS: &[(&str, Check)] = &[
+    ("bridge_decoder", bridge_decoder),
+    ("device_spec", device_spec),
+    ("oip_tensor", oip_tensor),
+    ("vlm_reply", vlm_reply),
+    ("imu_rows", imu_rows),
+    ("wav", wav),
+];
+
+/// WAV files on arbitrary bytes: no panic; a file that decodes gives finite samples, at most 16
+/// per input byte (the most a 1 kHz 8-bit mono file can resample to at 16 kHz).
+pub fn wav(data: &[u8]) {
+    let Ok(samples) = decode_wav(std::io::Cursor::new(data), "fuzz.wav") else { return };
+    assert!(samples.len() <= 16 * data.len() + 16, "{} samples from {} bytes", samples.len(), data.len());
+    assert!(samples.iter().all(|v| v.is_finite()), "a decoded sample is not finite");
+}

@@ -23,15 +23,32 @@ pub enum SourceError {
     Stream { device: String, reason: String },
 }
 
+/// Sample rates a WAV file may declare. Outside them a header is more likely corrupt than real, and
+/// resampling would cost without bound (1 Hz → 16 kHz multiplies the samples by 16 000; 4 GHz →
+/// 16 kHz needs 8 million taps per output sample).
+pub const WAV_RATES_HZ: std::ops::RangeInclusive<u32> = 1_000..=384_000;
+
 /// Reads a WAV file as mono `f32` at 16 kHz (channels averaged; other rates resampled with a
 /// windowed-sinc low-pass and band-limited interpolation).
 pub fn load_wav(path: &Path) -> Result<Vec<f32>, SourceError> {
     let p = path.display().to_string();
-    let err = |e: hound::Error| SourceError::Wav { path: p.clone(), reason: e.to_string() };
-    let mut r = hound::WavReader::open(path).map_err(err)?;
+    let file = std::fs::File::open(path).map_err(|e| SourceError::Wav { path: p.clone(), reason: e.to_string() })?;
+    decode_wav(std::io::BufReader::new(file), &p)
+}
+
+/// [`load_wav`] on any reader; `name` is what errors call it. A rate outside [`WAV_RATES_HZ`] or a
+/// sample that is not finite (a float WAV may hold NaN) is refused, naming it; float samples past
+/// full scale are clipped to ±1.
+pub fn decode_wav<R: std::io::Read>(reader: R, name: &str) -> Result<Vec<f32>, SourceError> {
+    let bad = |reason: String| SourceError::Wav { path: name.to_string(), reason };
+    let err = |e: hound::Error| bad(e.to_string());
+    let mut r = hound::WavReader::new(reader).map_err(err)?;
     let spec = r.spec();
-    if spec.channels == 0 || spec.sample_rate == 0 {
-        return Err(SourceError::Wav { path: p, reason: "no channels or a zero sample rate".into() });
+    if spec.channels == 0 {
+        return Err(bad("no channels".into()));
+    }
+    if !WAV_RATES_HZ.contains(&spec.sample_rate) {
+        return Err(bad(format!("sample rate {} Hz is outside {}–{} Hz", spec.sample_rate, WAV_RATES_HZ.start(), WAV_RATES_HZ.end())));
     }
     let interleaved: Vec<f32> = match (spec.sample_format, spec.bits_per_sample) {
         (hound::SampleFormat::Float, 32) => r.samples::<f32>().collect::<Result<_, _>>().map_err(err)?,
@@ -41,8 +58,14 @@ pub fn load_wav(path: &Path) -> Result<Vec<f32>, SourceError> {
             let scale = 1.0 / (1u64 << (b - 1)) as f32;
             r.samples::<i32>().map(|s| s.map(|v| v as f32 * scale)).collect::<Result<_, _>>().map_err(err)?
         }
-        (f, b) => return Err(SourceError::Wav { path: p, reason: format!("unsupported sample format {f:?} with {b} bits") }),
+        (f, b) => return Err(bad(format!("unsupported sample format {f:?} with {b} bits"))),
     };
+    if let Some(i) = interleaved.iter().position(|v| !v.is_finite()) {
+        return Err(bad(format!("sample {i} is not finite ({})", interleaved[i])));
+    }
+    // Float samples past full scale are clipped to it, as the 16-bit frames downstream would be
+    // (near f32::MAX, the channel mix or the resampler's sum would overflow to infinity).
+    let interleaved: Vec<f32> = interleaved.into_iter().map(|v| v.clamp(-1.0, 1.0)).collect();
     let ch = usize::from(spec.channels);
     let mono: Vec<f32> = interleaved.chunks(ch).map(|f| f.iter().sum::<f32>() / ch as f32).collect();
     Ok(resample(&mono, spec.sample_rate, SAMPLE_RATE))
@@ -250,6 +273,37 @@ mod tests {
     #[test]
     fn a_missing_wav_names_the_file() {
         let e = load_wav(Path::new("/nonexistent/x.wav")).unwrap_err().to_string();
+        assert!(e.starts_with("cannot read WAV file /nonexistent/x.wav:"), "{e}");
+    }
+}
+
+#[cfg(test)]
+mod wav_tests {
+    use super::*;
+
+    fn wav(rate: u32, samples: &[f32]) -> Vec<u8> {
+        let mut out = Vec::new();
+        let spec = hound::WavSpec { channels: 1, sample_rate: rate, bits_per_sample: 32, sample_format: hound::SampleFormat::Float };
+        let mut w = hound::WavWriter::new(std::io::Cursor::new(&mut out), spec).unwrap();
+        for s in samples {
+            w.write_sample(*s).unwrap();
+        }
+        w.finalize().unwrap();
+        out
+    }
+
+    #[test]
+    fn a_wav_in_memory_decodes_and_bad_ones_are_named() {
+        let ok = decode_wav(std::io::Cursor::new(wav(16_000, &[0.25; 160])), "a.wav").unwrap();
+        assert_eq!(ok.len(), 160);
+        let e = decode_wav(std::io::Cursor::new(wav(1, &[0.25; 16])), "slow.wav").unwrap_err().to_string();
+        assert!(e.contains("slow.wav") && e.contains("sample rate 1 Hz is outside 1000–384000 Hz"), "{e}");
+        let e = decode_wav(std::io::Cursor::new(wav(16_000, &[0.1, f32::NAN])), "nan.wav").unwrap_err().to_string();
+        assert!(e.contains("nan.wav") && e.contains("sample 1 is not finite"), "{e}");
+        // Found by the fuzzer: finite samples near f32::MAX resampled to infinity.
+        let loud = decode_wav(std::io::Cursor::new(wav(44_100, &[f32::MAX; 64])), "loud.wav").unwrap();
+        assert!(loud.iter().all(|v| v.is_finite() && v.abs() <= 1.2), "{:?}", &loud[..4]);
+        let e = load_wav(std::path::Path::new("/nonexistent/x.wav")).unwrap_err().to_string();
         assert!(e.starts_with("cannot read WAV file /nonexistent/x.wav:"), "{e}");
     }
 }
