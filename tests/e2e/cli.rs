@@ -402,12 +402,12 @@ fn a_configured_token_never_reaches_the_log() {
 fn a_store_from_a_newer_atid_is_refused_by_name_and_left_alone() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("atid.db");
-    let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
+    let o = serve_once(dir.path());
     assert!(o.status.success(), "{:?}", text(&o));
     let script = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); c.execute(\"insert into _sqlx_migrations (version, description, installed_on, success, checksum, execution_time) values (9999, 'future', '2030-01-01', 1, x'00', 1)\"); c.commit()";
     assert!(std::process::Command::new(ati_e2e::python()).args(["-c", script]).arg(&db).status().unwrap().success());
     let before = std::fs::read(&db).unwrap();
-    let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
+    let o = serve_once(dir.path());
     let (_, err) = text(&o);
     assert!(!o.status.success());
     assert!(err.contains("has schema version 9999, written by a newer atid (this one knows up to 2)"), "{err}");
@@ -420,18 +420,23 @@ fn a_store_from_a_newer_atid_is_refused_by_name_and_left_alone() {
 fn a_store_locked_by_another_connection_is_named_and_left_intact() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("atid.db");
-    let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
+    let o = serve_once(dir.path());
     assert!(o.status.success(), "{:?}", text(&o));
     let mut holder = hold_write_lock(&db);
-    let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
+    let o = serve_once(dir.path());
     let (_, err) = text(&o);
     assert!(!o.status.success());
     // The default store is `atid.db` in the working directory.
     assert!(err.contains("store atid.db is locked by another connection") && err.contains("another atid"), "{err}");
     drop(holder.stdin.take());
     assert!(holder.wait().unwrap().success());
-    let o = atid(dir.path()).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().unwrap();
+    let o = serve_once(dir.path());
     assert!(o.status.success(), "the store opens once the lock is released: {:?}", text(&o));
+}
+
+/// `atid serve` in `dir` for no time and without listeners: it opens the store, starts and stops.
+fn serve_once(dir: &std::path::Path) -> std::process::Output {
+    atid(dir).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().expect("run atid serve")
 }
 
 /// A raw HTTP/1.1 GET on `addr` with the token; the response body.

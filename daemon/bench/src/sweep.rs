@@ -138,7 +138,8 @@ pub fn run(opts: &SweepOptions) -> Result<SweepRun, BenchError> {
     let reflex = Reflex::from_toml_str("<embedded sim-camera.toml>", SIM_CAMERA)?;
     let rig = Rig::new(RigConfig { seed: opts.seed, ..RigConfig::default() }, reflex);
     let env = rig.reflex.envelope();
-    let (exp_knob, iso_knob) = (0usize, 1usize);
+    let knob = |name: &str| env.knob_index(name).ok_or_else(|| BenchError::Invalid(format!("the camera spec has no `{name}` knob")));
+    let (exp_knob, iso_knob) = (knob("exposure")?, knob("iso")?);
 
     // What AE, EIS and L1 apply on each light (one warm-up lap, then the mean of one lap).
     let mut strategies = Vec::new();
