@@ -5,10 +5,14 @@
 const $ = (id) => document.getElementById(id);
 const state = { modality: null, info: null, table: null, selected: null, lastFrame: 0, history: [] };
 
-// The token: ?token=… (printed by atid at start) is remembered in localStorage.
+// The token: #token=… (printed by atid at start) is remembered in localStorage and taken out of
+// the address bar. A fragment is never sent to a server, so it reaches no access log and no Referer.
 (function initToken() {
-  const q = new URLSearchParams(location.search).get("token");
-  if (q) localStorage.setItem("ati-token", q);
+  const q = new URLSearchParams(location.hash.slice(1)).get("token");
+  if (q) {
+    localStorage.setItem("ati-token", q);
+    history.replaceState(null, "", location.pathname + location.search);
+  }
   $("token").value = localStorage.getItem("ati-token") || "";
   $("token").addEventListener("change", () => localStorage.setItem("ati-token", $("token").value.trim()));
 })();

@@ -46,6 +46,9 @@ pub struct ServerConfig {
     pub header_timeout_ms: u64,
     /// Open HTTP connections at most; more wait in the kernel's accept queue.
     pub max_http_connections: usize,
+    /// Open gRPC connections at most; more wait in the kernel's accept queue. A gRPC client must
+    /// send HTTP/2's preface within `header_timeout_ms` too.
+    pub max_grpc_connections: usize,
     /// Rerun sink: `save=FILE.rrd` or `connect=rerun+http://HOST:PORT/proxy`; "" for none.
     pub rerun: String,
 }
@@ -60,6 +63,7 @@ impl Default for ServerConfig {
             request_timeout_ms: 5_000,
             header_timeout_ms: 10_000,
             max_http_connections: 512,
+            max_grpc_connections: 512,
             rerun: String::new(),
         }
     }

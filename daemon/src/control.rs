@@ -196,7 +196,17 @@ pub fn parse_mode(s: &str) -> Result<Mode, ApiError> {
     match s {
         "learn" => Ok(Mode::Learn),
         "infer" => Ok(Mode::Infer),
-        _ => Err(invalid("mode", format!("`{s}`: expected learn or infer"))),
+        _ => Err(invalid("mode", format!("`{}`: expected learn or infer", quoted(s)))),
+    }
+}
+
+/// A client's string as an error message repeats it: at most 64 characters, so that a huge name
+/// does not make a huge status (gRPC carries it in a header; clients cap headers at 8–16 KiB).
+pub fn quoted(s: &str) -> String {
+    const MAX: usize = 64;
+    match s.char_indices().nth(MAX) {
+        None => s.to_string(),
+        Some((cut, _)) => format!("{}… ({} bytes)", &s[..cut], s.len()),
     }
 }
 
@@ -205,7 +215,7 @@ impl Hub {
     pub fn modality(&self, name: &str) -> Result<(usize, &Arc<Modality>), ApiError> {
         self.find(name).ok_or_else(|| {
             let known: Vec<&str> = self.modalities.iter().map(|m| m.name.as_str()).collect();
-            invalid("modality", format!("no modality `{name}` (have: {})", known.join(", ")))
+            invalid("modality", format!("no modality `{}` (have: {})", quoted(name), known.join(", ")))
         })
     }
 
@@ -375,7 +385,7 @@ impl Hub {
         for (name, v) in &input.readings {
             let i = env.signal_index(name).ok_or_else(|| {
                 let known: Vec<&str> = env.signals().iter().map(|s| s.name.as_str()).collect();
-                invalid(format!("readings.{name}"), format!("no such signal (have: {})", known.join(", ")))
+                invalid(format!("readings.{}", quoted(name)), format!("no such signal (have: {})", known.join(", ")))
             })?;
             values[i] = *v;
             given[i] = true;
@@ -561,4 +571,17 @@ fn table_view(name: &str, rt: &EpisodeLoop) -> TableView {
 /// The mode's wire name.
 pub fn mode_str(m: Mode) -> &'static str {
     mode_name(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::quoted;
+
+    #[test]
+    fn a_long_client_string_is_cut_in_messages() {
+        assert_eq!(quoted("camera"), "camera");
+        let long = "é".repeat(40_000);
+        let q = quoted(&long);
+        assert_eq!(q, format!("{}… (80000 bytes)", "é".repeat(64)));
+    }
 }

@@ -8,12 +8,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use ati_core::Timestamp;
+use ati_core::escalation::Advice;
 use ati_core::qv::QualityVector;
 use ati_core::router::frame::{Conditions, Route};
 use tokio::sync::{broadcast, mpsc};
 
 use ati_runtime::episode::EpisodeLoop;
-use ati_runtime::{Bus, L3Answer, PayloadKind, RouterConfig};
+use ati_runtime::{Bus, L3Answer, PayloadKind, RouterConfig, WaitCounter};
 
 use crate::config::EscalationConfig;
 use crate::store::{LoggedDecision, RunId, Store};
@@ -38,7 +39,7 @@ pub struct Event {
     pub detections: Vec<L3Answer>,
     pub route: Option<(Route, Conditions)>,
     /// An L4 answer merged since the last frame (label, confidence, origin frame time).
-    pub l4: Option<ati_core::escalation::Advice>,
+    pub l4: Option<Advice>,
 }
 
 /// A point of the QV history.
@@ -76,6 +77,20 @@ pub struct Counters {
     /// Input the backend dropped (cumulative, as the backend reports it).
     pub input_dropped: AtomicU64,
     pub backend_errors: AtomicU64,
+    /// Steps that ended after their frame's deadline (the next tick's due time), wall clock only.
+    pub deadline_misses: AtomicU64,
+    /// Frames the loop finished while an escalation of this modality was outstanding.
+    pub frames_l4_outstanding: AtomicU64,
+}
+
+/// The loop's waits outside the runtime's tick (those inside are [`ati_runtime::TickWaits`]):
+/// on the QV history and the step window, which the control plane reads, and on the decision
+/// log's queue when the writer is a whole queue behind.
+#[derive(Debug, Default)]
+pub struct LoopWaits {
+    pub history: WaitCounter,
+    pub steps: WaitCounter,
+    pub log: WaitCounter,
 }
 
 pub struct Modality {
@@ -91,10 +106,22 @@ pub struct Modality {
     pub l4_inflight: std::sync::atomic::AtomicBool,
     /// The current scene (episode), for dropping answers about an older one.
     pub scene: AtomicU64,
-    /// L4's last merged answer, taken by the loop into the next telemetry event.
-    pub advice: Mutex<Option<ati_core::escalation::Advice>>,
-    /// Wall time of the last ticks' loop steps, µs (for the step-latency quantiles in /metrics).
-    pub step_us: Mutex<VecDeque<u32>>,
+    /// L4's merged answers, sent by the escalation task; the loop drains them with `try_recv`
+    /// into the next telemetry event and never waits on them.
+    pub advice_tx: mpsc::UnboundedSender<Advice>,
+    /// The receiving end, taken once by the loop thread that runs this modality.
+    pub advice_rx: Mutex<Option<mpsc::UnboundedReceiver<Advice>>>,
+    /// (wall, thread CPU) time of the last ticks' loop steps, µs (the step quantiles in /metrics).
+    pub step_us: Mutex<VecDeque<(u32, u32)>>,
+    pub waits: LoopWaits,
+}
+
+/// Quantiles of the kept step times, seconds.
+#[derive(Debug, Clone, Copy)]
+pub struct StepQuantiles {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
 }
 
 /// Ticks whose step time is kept.
@@ -103,6 +130,7 @@ pub const STEP_WINDOW: usize = 4096;
 impl Modality {
     pub fn new(core: ati_runtime::Modality) -> Self {
         let (events, _) = broadcast::channel(1024);
+        let (advice_tx, advice_rx) = mpsc::unbounded_channel();
         Self {
             name: core.name.clone(),
             core,
@@ -112,8 +140,10 @@ impl Modality {
             in_estop: Default::default(),
             l4_inflight: Default::default(),
             scene: AtomicU64::new(0),
-            advice: Mutex::new(None),
+            advice_tx,
+            advice_rx: Mutex::new(Some(advice_rx)),
             step_us: Mutex::new(VecDeque::with_capacity(STEP_WINDOW)),
+            waits: LoopWaits::default(),
         }
     }
 
@@ -131,28 +161,34 @@ impl Modality {
         self.core.caps.payload
     }
 
-    pub fn record_step(&self, d: std::time::Duration) {
-        let mut w = self.step_us.lock().unwrap_or_else(|p| p.into_inner());
+    /// Keeps one step's wall and thread CPU time (called by the loop thread).
+    pub fn record_step(&self, wall: std::time::Duration, cpu: std::time::Duration) {
+        let us = |d: std::time::Duration| u32::try_from(d.as_micros()).unwrap_or(u32::MAX);
+        let mut w = self.waits.steps.lock(&self.step_us);
         if w.len() == STEP_WINDOW {
             w.pop_front();
         }
-        w.push_back(u32::try_from(d.as_micros()).unwrap_or(u32::MAX));
+        w.push_back((us(wall), us(cpu)));
     }
 
-    /// (p50, p99, max) of the kept step times, seconds.
-    pub fn step_quantiles(&self) -> Option<(f64, f64, f64)> {
-        let mut v: Vec<u32> = self.step_us.lock().unwrap_or_else(|p| p.into_inner()).iter().copied().collect();
-        if v.is_empty() {
+    /// Quantiles of the kept steps' (wall, thread CPU) times.
+    pub fn step_quantiles(&self) -> Option<(StepQuantiles, StepQuantiles)> {
+        let (mut wall, mut cpu): (Vec<u32>, Vec<u32>) = self.step_us.lock().unwrap_or_else(|p| p.into_inner()).iter().copied().unzip();
+        if wall.is_empty() {
             return None;
         }
-        v.sort_unstable();
-        let q = |p: f64| f64::from(v[((v.len() - 1) as f64 * p).round() as usize]) / 1e6;
-        Some((q(0.5), q(0.99), f64::from(v[v.len() - 1]) / 1e6))
+        let q = |v: &mut Vec<u32>| {
+            v.sort_unstable();
+            let at = |p: f64| f64::from(v[((v.len() - 1) as f64 * p).round() as usize]) / 1e6;
+            StepQuantiles { p50: at(0.5), p99: at(0.99), max: at(1.0) }
+        };
+        Some((q(&mut wall), q(&mut cpu)))
     }
 
+    /// Keeps the frame's QV for the dashboard (called by the loop thread).
     pub fn record(&self, e: &Event) {
         if let Some(qv) = e.qv {
-            let mut h = self.history.lock().unwrap_or_else(|p| p.into_inner());
+            let mut h = self.waits.history.lock(&self.history);
             if h.len() == HISTORY {
                 h.pop_front();
             }
@@ -192,6 +228,10 @@ pub struct Hub {
     pub router: RouterConfig,
     /// Where escalations go, if anywhere.
     pub l4: Option<Arc<dyn ati_l4::Escalator>>,
+    /// gRPC connections closed before they reached the server.
+    pub grpc_refused: Arc<crate::admission::Refused>,
+    /// The escalation dispatcher's queue (lock-free; the loop never waits on it).
+    pub l4_jobs: Option<mpsc::UnboundedSender<crate::escalation::Job>>,
 }
 
 impl Hub {
@@ -232,6 +272,8 @@ impl Hub {
             started: std::time::Instant::now(),
             bus,
             l4: None,
+            l4_jobs: None,
+            grpc_refused: Default::default(),
         }
     }
 

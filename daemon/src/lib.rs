@@ -11,15 +11,21 @@
 //! - [`hub`]: the state the loop threads and the control plane share.
 //! - [`control`]: the control plane's operations (tables, modes, decisions), shared by
 //!   [`api::grpc`] and [`api::rest`].
+//! - [`escalation`]: the loop's hand-off to L4, which never makes the loop wait.
+//! - [`load`]: `atid load`, a bounded load generator against a running daemon (loopback only).
 //! - [`rerun_sink`]: telemetry to Rerun in batched columns.
+//! - [`admission`]: gRPC connections admitted once they send HTTP/2's preface in time.
 //! - [`serve`]: the main job (`atid serve`): the loop thread, the servers, shutdown.
 //! - [`bench`]: the paper's experiments (`ati-bench`: `atid bench laps|cochlea|imu`).
 
+pub mod admission;
 pub mod api;
 pub mod backends;
 pub mod config;
 pub mod control;
+pub mod escalation;
 pub mod hub;
+pub mod load;
 pub mod rerun_sink;
 pub mod serve;
 

@@ -102,6 +102,47 @@ enum Cmd {
         #[command(subcommand)]
         op: PhoneOp,
     },
+    /// Load a running `atid serve` on this machine for a fixed time (Decide callers, streams,
+    /// telemetry subscribers, dashboard pollers) after watching it idle; prints a Markdown report
+    /// (`--json`: JSON).
+    Load {
+        /// The daemon's gRPC address (loopback only).
+        #[arg(long, default_value = "127.0.0.1:50051")]
+        grpc: std::net::SocketAddr,
+        /// The daemon's HTTP address (loopback only).
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        http: std::net::SocketAddr,
+        /// Bearer token, if the daemon's reads need one (`ATI_TOKEN`).
+        #[arg(long, env = "ATI_TOKEN", default_value = "")]
+        token: String,
+        /// The daemon's pid, to sample its memory and descriptors.
+        #[arg(long)]
+        pid: Option<u32>,
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// Idle seconds watched before the load.
+        #[arg(long, default_value_t = 20.0)]
+        baseline_seconds: f64,
+        /// Closed-loop Decide callers.
+        #[arg(long, default_value_t = 32)]
+        callers: usize,
+        /// gRPC connections the callers, streams and subscribers share.
+        #[arg(long, default_value_t = 4)]
+        connections: usize,
+        #[arg(long, default_value_t = 16)]
+        streams: usize,
+        #[arg(long, default_value_t = 100.0)]
+        stream_hz: f64,
+        #[arg(long, default_value_t = 8)]
+        subscribers: usize,
+        /// Dashboard pollers (table, QV since the last frame, /metrics).
+        #[arg(long, default_value_t = 4)]
+        pollers: usize,
+        #[arg(long, default_value_t = 5.0)]
+        poll_hz: f64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Score the stored lookup table (or a JSON table) on logged decisions with IPS and SNIPS.
     Ope {
         #[arg(long, default_value = "camera")]
@@ -378,6 +419,16 @@ fn run() -> Result<()> {
             Cmd::Enforce { modality, readings, propose } => enforce(&cfg, &modality, &readings, propose.as_deref()),
             Cmd::Table { op } => table(&cfg, &db, op).await,
             Cmd::Ope { modality, run, table } => ope(&cfg, &db, &modality, run, table).await,
+            Cmd::Load { grpc, http, token, pid, seconds, baseline_seconds, callers, connections, streams, stream_hz, subscribers, pollers, poll_hz, json } => {
+                let spec = atid::load::LoadSpec { grpc, http, token, pid, seconds, baseline_seconds, callers, connections, streams, stream_hz, subscribers, pollers, poll_hz };
+                let r = atid::load::run(&spec).await?;
+                if json {
+                    println!("{}", serde_json::to_string(&r)?);
+                } else {
+                    print!("{}", r.markdown(&spec));
+                }
+                Ok(())
+            }
             Cmd::Bench { which: BenchCmd::Laps(args) } => bench_laps(&cfg, &db, args).await,
             Cmd::Phone { op: PhoneOp::Probe { serial, server, connect, socket, agent, exposure_ms, iso, timeout_ms } } => {
                 use ati_phone::link::{LinkConfig, Wanted};

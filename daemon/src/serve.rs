@@ -13,6 +13,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use ati_core::escalation::Advice;
 use ati_core::router::frame::Route;
 use ati_core::{Clock, SimClock, SystemClock, Timestamp};
 use ati_runtime::episode::{EpisodeLoop, LoopConfig};
@@ -143,18 +144,9 @@ async fn serve_http(l: TcpListener, app: axum::Router, limits: HttpLimits, mut s
             _ = &mut stopping => break,
         };
         let (stream, _) = tokio::select! {
-            a = l.accept() => match a {
-                Ok(a) => a,
-                Err(e) => {
-                    // Out of descriptors and the like: say so, back off, keep serving.
-                    warn!(error = %e, "HTTP accept failed");
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                    continue;
-                }
-            },
+            a = crate::admission::accept(&l, "HTTP") => a,
             _ = &mut stopping => break,
         };
-        let _ = stream.set_nodelay(true);
         let conn = builder.serve_connection_with_upgrades(TokioIo::new(stream), TowerToHyperService::new(app.clone())).into_owned();
         let conn = graceful.watch(conn);
         tokio::spawn(async move {
@@ -222,6 +214,11 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let (log_tx, log_rx) = mpsc::channel::<LogRow>(65_536);
     let mut hub = Hub::new(modalities, store.clone(), clock, run, log_tx, bus, cfg);
     hub.l4 = l4_target(cfg, &hub.clock)?;
+    if let Some(l4) = &hub.l4 {
+        let (tx, rx) = mpsc::unbounded_channel();
+        hub.l4_jobs = Some(tx);
+        tokio::spawn(crate::escalation::dispatch(l4.clone(), hub.clock.clone(), hub.escalation.clone(), rx));
+    }
     let hub = Arc::new(hub);
     let (finish_tx, finish_rx) = tokio::sync::oneshot::channel();
     let writer = tokio::spawn(write_decisions(hub.clone(), log_rx, finish_rx));
@@ -239,11 +236,16 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         let routes = crate::api::grpc::router(crate::api::grpc::Services::new(hub.clone(), auth.clone()), sv.max_request_bytes)
             .map_err(|e| ServeError::Grpc(e.to_string()))?;
         let mut stop = stop_rx.clone();
+        let header_timeout = Duration::from_millis(sv.header_timeout_ms.max(1));
+        let incoming = crate::admission::incoming(l, header_timeout, sv.max_grpc_connections, hub.grpc_refused.clone());
         servers.push(tokio::spawn(async move {
-            let incoming = tonic::transport::server::TcpIncoming::from(l).with_nodelay(Some(true));
             let r = tonic::transport::Server::builder()
                 .timeout(timeout)
                 .concurrency_limit_per_connection(256)
+                .max_concurrent_streams(Some(256))
+                // A peer that stops answering pings is closed.
+                .http2_keepalive_interval(Some(Duration::from_secs(20)))
+                .http2_keepalive_timeout(Some(header_timeout))
                 .tcp_nodelay(true)
                 .add_routes(routes)
                 .serve_with_incoming_shutdown(incoming, async move {
@@ -271,7 +273,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         // A configured token is the operator's secret: never in the log. A generated one exists
         // only for this run and is how the operator learns it.
         if auth.generated {
-            info!("dashboard: http://{h}/?token={}", auth.token());
+            info!("dashboard: http://{h}/#token={}", auth.token());
         } else {
             info!("dashboard: http://{h}/ (enter the configured token in the page)");
         }
@@ -281,18 +283,17 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
 
     let stop_loop = Arc::new(AtomicBool::new(false));
     let end = opts.duration.map(|d| Timestamp::ZERO.after(d));
-    let rt_handle = tokio::runtime::Handle::current();
     let (done_tx, done_rx) = mpsc::channel::<()>(8);
     let mut threads = Vec::new();
     for (g, group) in loop_groups(&hub, sim.is_some()).into_iter().enumerate() {
         let name = format!("atid-loop-{g}");
-        let (hub, stop, sim, rt, done) = (hub.clone(), stop_loop.clone(), sim.clone(), rt_handle.clone(), done_tx.clone());
+        let (hub, stop, sim, done) = (hub.clone(), stop_loop.clone(), sim.clone(), done_tx.clone());
         let names: Vec<&str> = group.iter().map(|&i| hub.modalities[i].name.as_str()).collect();
         info!(thread = %name, modalities = %names.join(", "), "loop thread");
         let t = std::thread::Builder::new()
             .name(name.clone())
             .spawn(move || {
-                run_group(&hub, &group, &stop, sim.as_ref(), end, &rt);
+                run_group(&hub, &group, &stop, sim.as_ref(), end);
                 let _ = done.blocking_send(());
             })
             .map_err(|e| ServeError::Grpc(format!("cannot start the loop thread: {e}")))?;
@@ -528,13 +529,16 @@ fn loop_groups(hub: &Hub, sim: bool) -> Vec<Vec<usize>> {
 }
 
 /// One loop thread: its modalities, each at its own period, until stopped or `end`.
-fn run_group(hub: &Arc<Hub>, group: &[usize], stop: &AtomicBool, sim: Option<&SimClock>, end: Option<Timestamp>, rt: &tokio::runtime::Handle) {
+fn run_group(hub: &Arc<Hub>, group: &[usize], stop: &AtomicBool, sim: Option<&SimClock>, end: Option<Timestamp>) {
     let periods: Vec<Duration> = group.iter().map(|&i| hub.modalities[i].core.caps.period).collect();
     let time = match sim {
         Some(s) => Time::Sim(s),
         None => Time::Wall(hub.clock.as_ref()),
     };
     let mut warned = vec![0u64; group.len()];
+    // This thread is the only reader of its modalities' L4 answers, for the whole run.
+    let mut advice: Vec<Option<mpsc::UnboundedReceiver<Advice>>> =
+        group.iter().map(|&i| hub.modalities[i].advice_rx.lock().unwrap_or_else(|p| p.into_inner()).take()).collect();
     schedule::run(&periods, time, stop, end, |slot: Slot| {
         let index = group[slot.index];
         let m = &hub.modalities[index];
@@ -542,22 +546,47 @@ fn run_group(hub: &Arc<Hub>, group: &[usize], stop: &AtomicBool, sim: Option<&Si
             m.counters.skipped_ticks.fetch_add(slot.skipped, Ordering::Relaxed);
         }
         let now = if sim.is_some() { slot.due } else { hub.clock.now() };
-        let t = Instant::now();
-        step(hub, index, m, slot.tick, now, &mut warned[slot.index], rt);
-        m.record_step(t.elapsed());
+        let (t, cpu) = (Instant::now(), thread_cpu_time());
+        step(hub, index, m, slot.tick, now, &mut warned[slot.index], advice[slot.index].as_mut());
+        m.record_step(t.elapsed(), thread_cpu_time().saturating_sub(cpu));
+        // The frame's deadline is the next tick's due time; in simulated time nothing is late.
+        if sim.is_none() && hub.clock.now() > slot.due.after(periods[slot.index]) {
+            m.counters.deadline_misses.fetch_add(1, Ordering::Relaxed);
+        }
     });
+}
+
+/// CPU time this thread has used: a step's CPU time excludes the time it was off the CPU
+/// (waiting, or preempted by the host), which its wall time includes.
+fn thread_cpu_time() -> Duration {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec and CLOCK_THREAD_CPUTIME_ID is supported on
+    // every Linux since 2.6.12; on failure the value is left at zero.
+    let r = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if r != 0 {
+        return Duration::ZERO;
+    }
+    Duration::new(ts.tv_sec.max(0) as u64, ts.tv_nsec.clamp(0, 999_999_999) as u32)
 }
 
 /// One tick of one modality through the runtime, then what the daemon adds: counters, the
 /// e-stop log line, the decision log, escalation, telemetry.
-fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timestamp, warned: &mut u64, rt: &tokio::runtime::Handle) {
+fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timestamp, warned: &mut u64, advice: Option<&mut mpsc::UnboundedReceiver<Advice>>) {
     let t = m.core.tick(tick, now, &hub.bus, &hub.router);
     m.scene.store(t.scene, Ordering::Relaxed);
     let c = &m.counters;
     if let Some(row) = t.ended {
         c.episodes.fetch_add(1, Ordering::Relaxed);
-        // Back-pressure rather than loss: one row per episode never fills the queue in practice.
-        let _ = hub.log.blocking_send(LogRow { modality: index, row });
+        // Back-pressure rather than loss: one row per episode never fills the queue in practice;
+        // if it does, the wait is counted.
+        match hub.log.try_send(LogRow { modality: index, row }) {
+            Ok(()) | Err(mpsc::error::TrySendError::Closed(_)) => {}
+            Err(mpsc::error::TrySendError::Full(row)) => {
+                let w = Instant::now();
+                let _ = hub.log.blocking_send(row);
+                m.waits.log.add(w.elapsed().as_nanos() as u64);
+            }
+        }
     }
     let before = c.input_dropped.swap(t.dropped, Ordering::Relaxed);
     // Said on the first loss, then once per 100 frames lost.
@@ -572,6 +601,9 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
     }
     let Some(s) = t.step else { return };
     c.frames.fetch_add(1, Ordering::Relaxed);
+    if m.l4_inflight.load(Ordering::Relaxed) {
+        c.frames_l4_outstanding.fetch_add(1, Ordering::Relaxed);
+    }
     c.clamped.fetch_add(u64::from(s.clamped), Ordering::Relaxed);
     let over = s.violations != 0;
     c.violations.fetch_add(u64::from(over), Ordering::Relaxed);
@@ -610,13 +642,19 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
         }
         .fetch_add(1, Ordering::Relaxed);
     }
-    if let (Some((Route::Escalate, _)), Some(l4)) = (&t.route, &hub.l4) {
+    if let Some((Route::Escalate, _)) = &t.route {
         // L4 here answers images; other payloads are not escalated.
         if let Some(p @ ati_core::escalation::Payload::Image { .. }) = obs.payload {
-            escalate(hub, m, l4, p, now, t.scene, rt);
+            crate::escalation::submit(hub, m, p, now, t.scene);
         }
     }
-    let l4 = m.advice.lock().unwrap_or_else(|p| p.into_inner()).take();
+    // The latest answer merged since the last frame, if any.
+    let mut l4 = None;
+    if let Some(rx) = advice {
+        while let Ok(a) = rx.try_recv() {
+            l4 = Some(a);
+        }
+    }
     let e = Event {
         at: now,
         frame: tick,
@@ -634,61 +672,6 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
     m.record(&e);
     // No subscriber is not an error.
     let _ = m.events.send(Arc::new(e));
-}
-
-/// Sends one escalation on a task (one in flight per modality); the loop never waits for it. The
-/// answer is merged only if it is within its TTL, before the deadline and about the same scene.
-fn escalate(
-    hub: &Arc<Hub>,
-    m: &Arc<Modality>,
-    l4: &Arc<dyn ati_l4::Escalator>,
-    payload: ati_core::escalation::Payload,
-    now: Timestamp,
-    scene: u64,
-    rt: &tokio::runtime::Handle,
-) {
-    use ati_core::escalation::{Budget, EscalationRequest};
-    use ati_l4::escalate::NoAdvice;
-    let c = &m.counters;
-    if m.l4_inflight.swap(true, Ordering::AcqRel) {
-        c.l4_busy.fetch_add(1, Ordering::Relaxed);
-        return;
-    }
-    let e = &hub.escalation;
-    let ms = |v: f64| Duration::from_secs_f64(v.max(0.0) / 1e3);
-    let req = EscalationRequest {
-        id: now.0,
-        origin: now,
-        scene,
-        payload,
-        budget: Budget { deadline: now.after(ms(e.deadline_ms)), max_bytes: 0 },
-        ttl: ms(e.ttl_ms),
-    };
-    let (rtt, inference) = (ms(e.rtt_ms), ms(e.l4_inference_ms));
-    let (hub, m, l4) = (hub.clone(), m.clone(), l4.clone());
-    c.l4_sent.fetch_add(1, Ordering::Relaxed);
-    rt.spawn(async move {
-        let scene_now = || m.scene.load(Ordering::Relaxed);
-        let r = ati_l4::escalate::escalate(l4.as_ref(), hub.clock.as_ref(), &req, rtt, inference, scene_now).await;
-        let c = &m.counters;
-        match r {
-            Ok(a) => {
-                c.l4_merged.fetch_add(1, Ordering::Relaxed);
-                *m.advice.lock().unwrap_or_else(|p| p.into_inner()) = Some(a);
-            }
-            Err(NoAdvice::Dropped(_)) => {
-                c.l4_dropped.fetch_add(1, Ordering::Relaxed);
-            }
-            Err(NoAdvice::Infeasible) => {
-                c.l4_infeasible.fetch_add(1, Ordering::Relaxed);
-            }
-            Err(e) => {
-                c.l4_failed.fetch_add(1, Ordering::Relaxed);
-                tracing::debug!(modality = %m.name, error = %e, "L4 gave no advice");
-            }
-        }
-        m.l4_inflight.store(false, Ordering::Release);
-    });
 }
 
 /// SIGINT or SIGTERM. The handlers are installed when this is called (at start), not when the

@@ -105,16 +105,16 @@ async fn an_infeasible_deadline_means_no_escalation() {
     assert_eq!(c.stats().calls, 0, "nothing was sent");
 }
 
+/// (That the daemon's loop goes on meanwhile is tested on the loop itself, in `tests/e2e/l4.rs`.)
 #[tokio::test]
-async fn with_the_server_down_the_loop_goes_on_and_the_breaker_fails_fast() {
+async fn with_the_server_down_the_breaker_fails_fast() {
     // A port nothing listens on.
     let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = l.local_addr().unwrap();
     drop(l);
-    let c = Arc::new(
+    let c =
         L4Client::new(&format!("grpc://{addr}"), "test", BreakerConfig { failures: 3, backoff: Duration::from_secs(60), max_backoff: Duration::from_secs(60) })
-            .unwrap(),
-    );
+            .unwrap();
     for _ in 0..3 {
         let e = c.classify(8, 8, vec![0; 192], Duration::from_secs(2)).await.unwrap_err();
         assert!(matches!(e, L4Error::Unavailable(_) | L4Error::Deadline(_)), "{e}");
@@ -123,23 +123,6 @@ async fn with_the_server_down_the_loop_goes_on_and_the_breaker_fails_fast() {
     assert!(matches!(e, L4Error::CircuitOpen { failures: 3, .. }), "{e}");
     let s = c.stats();
     assert_eq!((s.calls, s.short_circuited), (3, 1));
-
-    // The loop never waits: 90 frames escalate on tasks against a slow server while the loop
-    // runs on; it finishes all of them before the first answer can exist.
-    let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile { latency: Duration::from_secs(3), ..Profile::default() }).await;
-    let slow = Arc::new(L4Client::new(&url, "test", BreakerConfig::default()).unwrap());
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
-    let mut frames = 0;
-    for _ in 0..90 {
-        let (c, tx) = (slow.clone(), tx.clone());
-        tokio::spawn(async move {
-            let _ = tx.send(c.classify(8, 8, vec![0; 192], Duration::from_secs(5)).await);
-        });
-        frames += 1;
-    }
-    assert_eq!(frames, 90);
-    assert!(rx.try_recv().is_err(), "no answer before the loop finished");
-    assert!(rx.recv().await.is_some_and(|r| r.is_ok()), "answers still arrive later");
 }
 
 #[tokio::test]

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use ati_e2e::{atid, text};
+use ati_e2e::{atid, http_get, metric, text};
 
 /// 30 s of simulated time, on ports the OS picks (tests run in parallel).
 const SERVE_30S: &[&str] = &["serve", "--sim-time", "--duration", "30", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"];
@@ -440,15 +440,6 @@ fn serve_once(dir: &std::path::Path) -> std::process::Output {
 }
 
 /// A raw HTTP/1.1 GET on `addr` with the token; the response body.
-fn http_get(addr: &str, path: &str, token: &str) -> String {
-    use std::io::{Read, Write};
-    let mut s = std::net::TcpStream::connect(addr).expect("connect to atid's HTTP port");
-    write!(s, "GET {path} HTTP/1.1\r\nHost: e2e\r\nAuthorization: Bearer {token}\r\nConnection: close\r\n\r\n").expect("send the request");
-    let mut out = String::new();
-    s.read_to_string(&mut out).expect("read the response");
-    out.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or(out)
-}
-
 /// A Python process holding SQLite's write lock on `db` (BEGIN EXCLUSIVE) until its stdin closes;
 /// returned once the lock is held.
 fn hold_write_lock(db: &std::path::Path) -> std::process::Child {
@@ -489,11 +480,11 @@ fn decisions_are_held_while_the_store_is_locked_and_written_after() {
     assert!(degraded.starts_with("degraded: the store cannot be written;"), "{degraded}");
     let m = http_get(&d.http, "/metrics", "tok");
     assert!(m.contains("atid_store_writable 0") && !m.contains("atid_store_write_errors_total 0"), "{m}");
-    let frames_during = m.lines().find(|l| l.starts_with("atid_frames_total{modality=\"camera\"}")).unwrap().to_string();
+    let frames_during = metric(&m, "atid_frames_total{modality=\"camera\"}").unwrap();
     std::thread::sleep(std::time::Duration::from_millis(500));
     let m2 = http_get(&d.http, "/metrics", "tok");
-    let frames_later = m2.lines().find(|l| l.starts_with("atid_frames_total{modality=\"camera\"}")).unwrap().to_string();
-    assert_ne!(frames_during, frames_later, "the camera loop goes on while the store is locked");
+    let frames_later = metric(&m2, "atid_frames_total{modality=\"camera\"}").unwrap();
+    assert!(frames_later > frames_during, "the camera loop goes on while the store is locked");
     drop(holder.stdin.take());
     assert!(holder.wait().unwrap().success());
     let until = std::time::Instant::now() + std::time::Duration::from_secs(30);
@@ -503,7 +494,7 @@ fn decisions_are_held_while_the_store_is_locked_and_written_after() {
     }
     let m = http_get(&d.http, "/metrics", "tok");
     assert!(m.contains("atid_store_writable 1") && m.contains("atid_decisions_dropped_total 0"), "{m}");
-    let logged: u64 = m.lines().find_map(|l| l.strip_prefix("atid_decisions_logged_total ")).unwrap().trim().parse().unwrap();
+    let logged = metric(&m, "atid_decisions_logged_total").unwrap() as u64;
     assert!(d.stop(), "SIGTERM exits 0");
     // Every decision the metrics counted as written is in the store, and the final flush added the rest.
     let count = "import sqlite3,sys; print(sqlite3.connect(sys.argv[1]).execute('select count(*) from decisions').fetchone()[0])";

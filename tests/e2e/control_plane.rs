@@ -40,20 +40,27 @@ fn rest_errors_name_the_field_and_mutations_need_the_token() {
     let script = r#"
 import json, sys, urllib.request, urllib.error
 base, token = sys.argv[1], sys.argv[2]
-def call(method, path, body=None, auth=True):
+def call(method, path, body=None, auth=True, headers=()):
     req = urllib.request.Request(base + path, method=method, data=None if body is None else body.encode())
     req.add_header("content-type", "application/json")
     if auth: req.add_header("authorization", "Bearer " + token)
+    for k, v in headers: req.add_header(k, v)
     try:
-        with urllib.request.urlopen(req, timeout=10) as r: return r.status, r.read().decode()
-    except urllib.error.HTTPError as e: return e.code, e.read().decode()
+        with urllib.request.urlopen(req, timeout=10) as r: return r.status, r.read().decode(), dict(r.headers)
+    except urllib.error.HTTPError as e: return e.code, e.read().decode(), dict(e.headers)
 out = {}
 out["unauth"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 1}', auth=False)
 out["bad_ctx"] = call("PUT", "/api/v1/modalities/camera/table/cells/77", '{"arm": 1}')
 out["bad_json"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": ')
 out["bad_mod"] = call("GET", "/api/v1/modalities/sonar/table")
 out["bad_mode"] = call("PUT", "/api/v1/modalities/camera/mode", '{"mode": "dream"}')
-out["ok"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 1, "value": 0.5}')
+out["deep"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"x": ' + "[" * 100000 + "]" * 100000 + ', "arm": 1}')
+out["long_name"] = call("GET", "/api/v1/modalities/" + "x" * 100000 + "/table")
+out["bad_utf8_name"] = call("GET", "/api/v1/modalities/%FF%FE/table")
+# A browser page on another site, even one that holds the token, cannot mutate.
+out["cross_site"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 2}', headers=[("origin", "http://evil.example")])
+out["cross_fetch"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 2}', headers=[("sec-fetch-site", "cross-site")])
+out["ok"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 1, "value": 0.5}', headers=[("origin", base)])
 out["metrics"] = call("GET", "/metrics")
 out["openapi"] = call("GET", "/openapi.json")
 print(json.dumps(out))
@@ -71,7 +78,20 @@ print(json.dumps(out))
     assert_eq!(status("bad_mod"), 400);
     assert!(body("bad_mod").contains(r#""field":"modality""#));
     assert_eq!(status("bad_mode"), 400);
+    // Hostile input: nesting past serde_json's limit, a 100 kB name, a name that is not UTF-8.
+    assert_eq!(status("deep"), 400);
+    assert!(body("deep").contains(r#""field":"body""#), "{}", body("deep"));
+    // hyper refuses a request line this long before routing (414 URI Too Long).
+    assert!([400, 414, 431].contains(&status("long_name")), "{:?}", v["long_name"]);
+    assert_eq!(status("bad_utf8_name"), 400, "{:?}", v["bad_utf8_name"]);
+    assert_eq!(status("cross_site"), 403);
+    assert!(body("cross_site").contains("cross-origin request refused: Origin http://evil.example"), "{}", body("cross_site"));
+    assert_eq!(status("cross_fetch"), 403);
     assert_eq!(status("ok"), 200);
+    // No page address leaves the browser in a Referer; no type sniffing; no framing.
+    let headers = &v["ok"][2];
+    assert_eq!(headers["referrer-policy"].as_str().or(headers["Referrer-Policy"].as_str()), Some("no-referrer"), "{headers}");
+    assert_eq!(headers["x-frame-options"].as_str().or(headers["X-Frame-Options"].as_str()), Some("DENY"), "{headers}");
     let t: serde_json::Value = serde_json::from_str(&body("ok")).unwrap();
     assert_eq!(t["cells"][3]["arm"], 1);
     let metrics = body("metrics");
@@ -138,8 +158,9 @@ fn a_rerun_recording_passes_the_rerun_cli_and_holds_every_frame() {
     assert_eq!(rows("/cochlea/qv/snr"), 1000);
 }
 
-/// A slow-loris client (headers trickled, never finished) is cut off after `header_timeout_ms`,
-/// while a well-behaved request on the side is answered.
+/// A slow-loris client (headers trickled, never finished; on gRPC, an HTTP/2 preface never
+/// finished) is cut off after `header_timeout_ms`, while a well-behaved request on the side is
+/// answered.
 #[test]
 fn clients_that_never_finish_their_headers_are_cut_off() {
     use std::io::{Read, Write};
@@ -157,6 +178,16 @@ fn clients_that_never_finish_their_headers_are_cut_off() {
             s
         })
         .collect();
+    let slow_grpc: Vec<std::net::TcpStream> = (0..64)
+        .map(|_| {
+            let mut s = std::net::TcpStream::connect(&d.grpc).unwrap();
+            s.write_all(b"PRI * HTTP/2.0\r\n").unwrap();
+            s
+        })
+        .collect();
+    let health = "import grpc,sys; from grpc_health.v1 import health_pb2 as h, health_pb2_grpc as g; print(g.HealthStub(grpc.insecure_channel(sys.argv[1])).Check(h.HealthCheckRequest(), timeout=10).status)";
+    let o = std::process::Command::new(python()).args(["-c", health, &d.grpc]).output().unwrap();
+    assert_eq!(text(&o).0.trim(), "1", "a gRPC health check beside 64 stalled connections: {}", text(&o).1);
     let mut ok = std::net::TcpStream::connect(&d.http).unwrap();
     ok.write_all(b"GET /healthz HTTP/1.1\r\nHost: ok\r\nConnection: close\r\n\r\n").unwrap();
     let mut answer = String::new();
@@ -172,5 +203,49 @@ fn clients_that_never_finish_their_headers_are_cut_off() {
         let text = String::from_utf8_lossy(&rest);
         assert!(rest.is_empty() || text.starts_with("HTTP/1.1 408"), "{text}");
     }
+    for mut s in slow_grpc {
+        s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+        let mut rest = Vec::new();
+        let r = s.read_to_end(&mut rest);
+        assert!(r.is_ok() || r.as_ref().is_err_and(|e| e.kind() == std::io::ErrorKind::ConnectionReset), "gRPC: {r:?}");
+        assert!(rest.is_empty(), "a stalled gRPC client gets nothing before it is closed: {rest:?}");
+    }
     assert!(t.elapsed() < Duration::from_secs(20), "every slow client was cut off");
+    let m = ati_e2e::http_get(&d.http, "/metrics", TOKEN);
+    assert_eq!(ati_e2e::metric(&m, "atid_connections_refused_total{listener=\"grpc\",reason=\"stalled\"}"), Some(64.0), "{m}");
+}
+
+/// `atid load` against a running daemon: every call answered, the loop still running under the
+/// load, subscribers fed, and no descriptor left open once the clients are gone. The figures
+/// (latency, deadline misses idle vs loaded, RSS slope) are printed; the soak runs longer by hand
+/// (`atid load --seconds 600`, README).
+#[test]
+fn a_bounded_load_is_served_and_leaves_nothing_behind() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = Daemon::start(dir.path(), TOKEN, &[]);
+    let pid = d.child.id().to_string();
+    let o = atid(dir.path())
+        .args(["load", "--grpc", &d.grpc, "--http", &d.http, "--token", TOKEN, "--pid", &pid, "--seconds", "6", "--baseline-seconds", "3"])
+        .args(["--callers", "16", "--streams", "8", "--subscribers", "4", "--pollers", "2", "--json"])
+        .output()
+        .unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let r: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    println!("{}", serde_json::to_string_pretty(&r).unwrap());
+    let n = |p: &str| r.pointer(p).and_then(|v| v.as_f64()).unwrap_or_else(|| panic!("no {p} in {r}"));
+    assert!(n("/decide/count") > 0.0 && n("/decide/errors") == 0.0, "{r}");
+    assert!(n("/stream_replies") > 0.0 && n("/stream_errors") == 0.0, "{r}");
+    assert!(n("/telemetry_events") > 0.0 && n("/telemetry_errors") == 0.0, "{r}");
+    assert!(n("/polls/count") > 0.0 && n("/polls/errors") == 0.0, "{r}");
+    assert!(n("/loaded/frames") > 0.0, "the camera loop ran under the load: {r}");
+    // The clients' connections are closed on both sides once they are gone.
+    let fds = || std::fs::read_dir(format!("/proc/{pid}/fd")).unwrap().count() as f64;
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while fds() > n("/fds_start") && std::time::Instant::now() < until {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    assert!(fds() <= n("/fds_start"), "descriptors: {} before the load, {} after: {r}", n("/fds_start"), fds());
+    let health = ati_e2e::http_get(&d.http, "/healthz", TOKEN);
+    assert_eq!(health, "ok\n");
 }

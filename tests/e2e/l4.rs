@@ -8,7 +8,7 @@ use std::io::BufRead;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use ati_e2e::{atid, python, repo, run_python, text, workspace_bin};
+use ati_e2e::{Daemon, atid, http_get, metric, python, repo, run_python, text, workspace_bin};
 
 struct Kill(Child);
 
@@ -19,8 +19,9 @@ impl Drop for Kill {
     }
 }
 
-fn start_ati_l4() -> (Kill, String) {
-    let mut c = Command::new(workspace_bin("ati-l4")).args(["--grpc", "127.0.0.1:0"]).env("RUST_LOG", "warn").stdout(Stdio::piped()).spawn().unwrap();
+fn start_ati_l4(extra: &[&str]) -> (Kill, String) {
+    let mut c =
+        Command::new(workspace_bin("ati-l4")).args(["--grpc", "127.0.0.1:0"]).args(extra).env("RUST_LOG", "warn").stdout(Stdio::piped()).spawn().unwrap();
     let mut lines = std::io::BufReader::new(c.stdout.take().unwrap()).lines();
     let line = lines.find_map(|l| l.ok().filter(|l| l.starts_with("ati-l4 listening"))).expect("ati-l4 did not start");
     std::thread::spawn(move || for _ in lines {});
@@ -36,7 +37,7 @@ fn probe(dir: &std::path::Path, url: &str, model: &str, image: &str) -> (bool, s
 
 #[test]
 fn tritonclient_and_the_daemons_client_get_the_right_top1_from_ati_l4() {
-    let (_l4, addr) = start_ati_l4();
+    let (_l4, addr) = start_ati_l4(&[]);
     let orange = repo().join("data/scenes/orange.jpg").display().to_string();
     let out = run_python("triton_client.py", &["--url", &addr, "--image", &orange, "--expect", "orange"]);
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
@@ -102,7 +103,7 @@ fn the_daemons_client_works_against_mlserver() {
 
 #[test]
 fn bench_laps_escalates_to_a_remote_l4_server() {
-    let (_server, addr) = start_ati_l4();
+    let (_server, addr) = start_ati_l4(&[]);
     let dir = tempfile::tempdir().unwrap();
     let url = format!("grpc://{addr}");
     let o = atid(dir.path()).args(["bench", "laps", "--quick", "--out", "out", "--l4", &url, "--net", "rtt=300,jitter=100"]).output().unwrap();
@@ -117,4 +118,133 @@ fn bench_laps_escalates_to_a_remote_l4_server() {
     // The remote model is the in-process one: its answers earn L4 accuracy.
     let csv = std::fs::read_to_string(dir.path().join("out/table.csv")).unwrap();
     assert!(csv.lines().any(|l| l.contains(",L4,") && !l.contains(",L4,0.0,0.0,0.0,")), "{csv}");
+}
+
+/// The camera loop of `atid serve` (wall clock) with `[escalation] l4 = url`, TTL and deadline
+/// long enough for a 5 s answer to count as in time.
+fn serve_with_l4(dir: &std::path::Path, url: &str) -> Daemon {
+    let cfg = text(&atid(dir).arg("config").output().unwrap()).0;
+    let cfg = cfg
+        .replace("l4 = \"local\"", &format!("l4 = \"{url}\""))
+        .replace("ttl_ms = 3000.0", "ttl_ms = 10000.0")
+        .replace("deadline_ms = 3000.0", "deadline_ms = 10000.0");
+    assert!(cfg.contains(&format!("l4 = \"{url}\"")) && cfg.contains("ttl_ms = 10000.0"), "the default config changed:\n{cfg}");
+    let path = dir.join("l4.toml");
+    std::fs::write(&path, cfg).unwrap();
+    Daemon::start(dir, "tok", &["--config", path.to_str().unwrap()])
+}
+
+/// The camera's counters from /metrics.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Camera {
+    frames: f64,
+    outstanding_frames: f64,
+    sent: f64,
+    resolved: f64,
+    merged: f64,
+    dropped: f64,
+    failed: f64,
+    misses: f64,
+    step_p99_ms: f64,
+    cpu_p99_ms: f64,
+}
+
+fn camera(m: &str) -> Camera {
+    let v = |s: &str| metric(m, s).unwrap_or_else(|| panic!("no {s} in /metrics:\n{m}"));
+    let l4 = |o: &str| v(&format!("atid_l4_escalations_total{{modality=\"camera\",outcome=\"{o}\"}}"));
+    let (merged, dropped, failed) = (l4("merged"), l4("dropped_late_or_stale"), l4("failed"));
+    Camera {
+        frames: v("atid_frames_total{modality=\"camera\"}"),
+        outstanding_frames: v("atid_frames_l4_outstanding_total{modality=\"camera\"}"),
+        sent: l4("sent"),
+        resolved: merged + dropped + failed + l4("infeasible"),
+        merged,
+        dropped,
+        failed,
+        misses: v("atid_deadline_misses_total{modality=\"camera\"}"),
+        // Absent until the first step.
+        step_p99_ms: 1e3 * metric(m, "atid_frame_step_seconds{modality=\"camera\",quantile=\"0.99\"}").unwrap_or(f64::NAN),
+        cpu_p99_ms: 1e3 * metric(m, "atid_frame_step_cpu_seconds{modality=\"camera\",quantile=\"0.99\"}").unwrap_or(f64::NAN),
+    }
+}
+
+/// Reads the camera's counters every 250 ms until `done` says so (panics after 30 s).
+fn poll(d: &Daemon, what: &str, done: impl Fn(&Camera) -> bool) -> Camera {
+    let t = Instant::now();
+    loop {
+        let c = camera(&http_get(&d.http, "/metrics", "tok"));
+        if done(&c) {
+            return c;
+        }
+        assert!(t.elapsed() < Duration::from_secs(30), "not within 30 s: {what}; last {c:?}");
+        std::thread::sleep(Duration::from_millis(250));
+    }
+}
+
+/// The loop goes on while L4 is slow (answering after 5 s) or down, measured in the daemon's own
+/// loop: while one escalation is outstanding the camera keeps finishing frames (a loop that
+/// waited for L4 would finish none until the answer came), and after L4 fails it goes on. The
+/// deadline misses and step times of the three runs are printed for the notes; on a shared
+/// machine they are the host's, so nothing is asserted on them.
+#[test]
+fn the_daemons_loop_goes_on_while_l4_is_slow_or_down() {
+    let (_l4, addr) = start_ati_l4(&["--latency-ms", "5000"]);
+    let dead = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap();
+    let mut runs = Vec::new();
+    for (case, url) in [("no L4", String::new()), ("L4 after 5 s", format!("grpc://{addr}")), ("L4 down", format!("grpc://{dead}"))] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut d = serve_with_l4(dir.path(), &url);
+        let started = Instant::now();
+        let last = match case {
+            "no L4" => {
+                std::thread::sleep(Duration::from_secs(8));
+                let c = poll(&d, "metrics", |_| true);
+                assert_eq!(c.sent, 0.0, "{case}: {c:?}");
+                c
+            }
+            "L4 after 5 s" => {
+                // Two reads a second apart inside one outstanding escalation.
+                let first = poll(&d, "an escalation outstanding", |c| c.sent > c.resolved);
+                std::thread::sleep(Duration::from_secs(1));
+                let later = poll(&d, "metrics", |_| true);
+                assert!(
+                    (later.sent, later.resolved) == (first.sent, first.resolved),
+                    "{case}: a 5 s escalation resolved within a second: {first:?} then {later:?}"
+                );
+                assert!(
+                    later.frames > first.frames && later.outstanding_frames > first.outstanding_frames,
+                    "{case}: no frame while an escalation was outstanding: {first:?} then {later:?}"
+                );
+                // The answer arrives and is judged: the camera's scene (a 3 s lap) has changed by
+                // then, so it is dropped as stale, never merged into a later scene.
+                let c = poll(&d, "an answer", |c| c.resolved >= first.sent);
+                assert!(c.failed == 0.0 && c.dropped >= 1.0, "{case}: the 5 s answers came and were dropped as stale: {c:?}");
+                c
+            }
+            _ => {
+                let first = poll(&d, "a failed escalation", |c| c.failed >= 1.0);
+                std::thread::sleep(Duration::from_secs(1));
+                let later = poll(&d, "metrics", |_| true);
+                assert!(later.frames > first.frames && later.merged == 0.0, "{case}: the loop after L4 failed: {first:?} then {later:?}");
+                later
+            }
+        };
+        assert!(d.stop(), "{case}: SIGTERM exits 0");
+        runs.push((case, started.elapsed(), last));
+    }
+    for (case, t, c) in &runs {
+        println!(
+            "{case}: {:.1} s, {} frames ({} with an escalation outstanding), escalations sent {} merged {} dropped {} failed {}, deadline misses {}, step p99 {:.2} ms wall / {:.2} ms CPU",
+            t.as_secs_f64(),
+            c.frames,
+            c.outstanding_frames,
+            c.sent,
+            c.merged,
+            c.dropped,
+            c.failed,
+            c.misses,
+            c.step_p99_ms,
+            c.cpu_p99_ms
+        );
+    }
 }

@@ -6,13 +6,13 @@
 // Helpers outside #[test] functions: a failed step is a failed test.
 #![allow(clippy::unwrap_used)]
 
-use std::io::{BufRead, Read, Write};
+use std::io::{BufRead, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use ati_e2e::{python, repo, text, workspace_bin};
+use ati_e2e::{http_get, metric, python, repo, text, workspace_bin};
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
@@ -126,14 +126,6 @@ fn wait_for(file: &Path, needle: &str, limit: Duration) -> String {
     }
 }
 
-fn http_get(addr: &str, path: &str) -> String {
-    let mut s = TcpStream::connect(addr).unwrap();
-    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
-    let mut out = String::new();
-    s.read_to_string(&mut out).unwrap();
-    out
-}
-
 #[test]
 fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     let dir = tempfile::tempdir().unwrap();
@@ -169,12 +161,12 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     assert_eq!(std::fs::read(sandbox.join("ati-agent.jar")).unwrap(), std::fs::read(&jar).unwrap(), "the pushed jar arrived whole");
     std::thread::sleep(Duration::from_secs(5));
     // The dashboard's QV series holds the phone's frames.
-    let qv = http_get(&http, "/api/v1/modalities/camera/qv");
-    assert!(qv.starts_with("HTTP/1.1 200") && qv.contains("sharpness"), "{qv}");
+    let qv = http_get(&http, "/api/v1/modalities/camera/qv", "");
+    assert!(qv.starts_with("{\"modality\"") && qv.contains("sharpness"), "{qv}");
     // The link's own gauges in /metrics.
-    let metrics = http_get(&http, "/metrics");
+    let metrics = http_get(&http, "/metrics", "");
     assert!(metrics.contains("atid_backend_phone_connected{modality=\"camera\"} 1"), "{metrics}");
-    let frames = metrics.lines().find_map(|l| l.strip_prefix("atid_backend_phone_frames_total{modality=\"camera\"} ")).and_then(|v| v.parse::<f64>().ok());
+    let frames = metric(&metrics, "atid_backend_phone_frames_total{modality=\"camera\"}");
     assert!(frames.is_some_and(|f| f > 30.0), "{metrics}");
     assert!(metrics.contains("# TYPE atid_backend_phone_settings_latency_seconds_sum counter"), "{metrics}");
 

@@ -90,6 +90,22 @@ impl Drop for Daemon {
     }
 }
 
+/// `GET path` on an HTTP address with a bearer token (empty: none); returns the body.
+pub fn http_get(addr: &str, path: &str, token: &str) -> String {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).expect("connect to atid's HTTP port");
+    let auth = if token.is_empty() { String::new() } else { format!("Authorization: Bearer {token}\r\n") };
+    write!(s, "GET {path} HTTP/1.1\r\nHost: e2e\r\n{auth}Connection: close\r\n\r\n").expect("send the request");
+    let mut out = String::new();
+    s.read_to_string(&mut out).expect("read the response");
+    out.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or(out)
+}
+
+/// The value of the sample `series` (name and labels, exactly as exposed) in a Prometheus text.
+pub fn metric(text: &str, series: &str) -> Option<f64> {
+    text.lines().find_map(|l| l.strip_prefix(series)?.strip_prefix(' ')?.trim().parse().ok())
+}
+
 /// Runs a script of `tests/python` with the project's Python; panics with its output on failure.
 pub fn run_python(script: &str, args: &[&str]) -> String {
     let o = Command::new(python()).arg(repo().join("tests/python").join(script)).args(args).output().expect("run python");

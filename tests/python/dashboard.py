@@ -43,9 +43,11 @@ def main():
 
     d = chromium()
     try:
-        d.get(f"http://{a.http}/?token={a.token}")
+        d.get(f"http://{a.http}/#token={a.token}")
         wait = WebDriverWait(d, 30)
         wait.until(EC.presence_of_element_located((By.CSS_SELECTOR, "#heatmap td.cell")))
+        # The token is kept in the page and taken out of the address bar (and so out of history).
+        expect("token" not in d.current_url, f"the token is still in the address bar: {d.current_url}")
         cells = d.find_elements(By.CSS_SELECTOR, "#heatmap td.cell")
         expect(len(cells) == 25, f"heat map has {len(cells)} cells")
         expect("contexts consolidated" in d.find_element(By.ID, "table-summary").text, "table summary shown")

@@ -148,6 +148,25 @@ def main():
     expect_code(lambda: decision.Decide(pb.DecideRequest(modality="camera", readings={"lux": 10.0}), timeout=5), iv, "missing reading", "readings.acc")
     expect_code(lambda: decision.Decide(pb.DecideRequest(modality="camera", readings=readings, frame=pb.Image(width=4, height=4, rgb8=b"x")), timeout=5), iv, "short frame", "frame.rgb8")
 
+    # Hostile inputs: each refused with a status naming the cause; the daemon serves on. A request
+    # the server cannot parse is INTERNAL, as gRPC's status-code table says for a request proto
+    # that does not parse.
+    raw = ch.unary_unary("/ati.v1.Decision/Decide", request_serializer=lambda b: b, response_deserializer=lambda b: b)
+    big = pb.DecideRequest(modality="camera", readings=readings, frame=pb.Image(width=2000, height=1000, rgb8=bytes(6_000_000)))
+    # tonic answers OUT_OF_RANGE here (gRPC's table suggests RESOURCE_EXHAUSTED); the message says why.
+    d_big = expect_code(lambda: decision.Decide(big, timeout=10), grpc.StatusCode.OUT_OF_RANGE, "a 6 MB request over the 4 MiB limit")
+    expect("limit is: 4194304" in d_big, f"the message names the limit: {d_big}")
+    internal = grpc.StatusCode.INTERNAL
+    d_utf8 = expect_code(lambda: raw(b"\x0a\x02\xff\xfe", timeout=5), internal, "a modality name that is not UTF-8")
+    expect("UTF-8" in d_utf8 or "utf-8" in d_utf8.lower(), f"the message says why: {d_utf8}")
+    # 200 nested groups under an unknown field number: past prost's recursion limit of 100.
+    d_deep = expect_code(lambda: raw(b"\x7b" * 200, timeout=5), internal, "200 nested groups")
+    expect("recursion" in d_deep, f"the message says why: {d_deep}")
+    expect_code(lambda: raw(b"\x0a\x10ab", timeout=5), internal, "a length past the end")
+    name = "\u00e9" * 40_000
+    expect_code(lambda: decision.Decide(pb.DecideRequest(modality=name, readings=readings), timeout=5), iv, "an 80 kB modality name", "modality")
+    expect(decision.Decide(pb.DecideRequest(modality="camera", readings=readings), timeout=5).propensity > 0, "Decide after the hostile inputs")
+
     # DecideStream: the stream remembers the last setting, so a jump in light is slew-limited.
     def reqs():
         for lux in [150.0, 150.0, 5.0, 5.0]:

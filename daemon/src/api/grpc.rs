@@ -501,7 +501,7 @@ impl ati_proto::v1::escalation_server::Escalation for Services {
         }
         let mut qv = ati_core::qv::QualityVector::new();
         for (k, v) in r.qv.map(|q| q.metrics).unwrap_or_default() {
-            let m = ati_core::Metric::from_name(&k).ok_or_else(|| Status::from(control::invalid(format!("qv.{k}"), "unknown metric")))?;
+            let m = ati_core::Metric::from_name(&k).ok_or_else(|| Status::from(control::invalid(format!("qv.{}", control::quoted(&k)), "unknown metric")))?;
             if !v.is_finite() {
                 return Err(control::invalid(format!("qv.{k}"), format!("{v} is not finite")).into());
             }

@@ -89,13 +89,65 @@ pub fn render(hub: &Hub) -> String {
         .to_vec();
         family("atid_l4_calls_total", "counter", "Calls the L4 client made, by outcome (short_circuited: the breaker was open).", rows);
     }
-    let steps: Vec<(String, f64)> = hub
+    let quantiles = hub.modalities.iter().filter_map(|m| m.step_quantiles().map(|q| (m, q))).collect::<Vec<_>>();
+    let rows = |pick: &dyn Fn(&(crate::hub::StepQuantiles, crate::hub::StepQuantiles)) -> crate::hub::StepQuantiles| -> Vec<(String, f64)> {
+        quantiles
+            .iter()
+            .flat_map(|(m, q)| {
+                let q = pick(q);
+                [("0.5", q.p50), ("0.99", q.p99), ("1", q.max)].map(|(k, v)| (format!("{{modality=\"{}\",quantile=\"{k}\"}}", m.name), v))
+            })
+            .collect()
+    };
+    family("atid_frame_step_seconds", "summary", "Wall time of one loop step (readings to telemetry), over the last 4096 frames.", rows(&|q| q.0));
+    family(
+        "atid_frame_step_cpu_seconds",
+        "summary",
+        "The loop thread's CPU time for one step (excludes time off the CPU: waits, host preemption), over the last 4096 frames.",
+        rows(&|q| q.1),
+    );
+    family(
+        "atid_deadline_misses_total",
+        "counter",
+        "Loop steps that ended after their frame's deadline (the next tick's due time; wall clock only).",
+        per(&|m| c(&m.counters.deadline_misses)),
+    );
+    family(
+        "atid_frames_l4_outstanding_total",
+        "counter",
+        "Frames the loop finished while an escalation of the modality was outstanding.",
+        per(&|m| c(&m.counters.frames_l4_outstanding)),
+    );
+    // Every lock the loop thread shares, by what it is shared with. None is shared with L4
+    // (daemon/src/escalation.rs).
+    let waits: Vec<(&crate::hub::Modality, &str, ati_runtime::Waits)> = hub
         .modalities
         .iter()
-        .filter_map(|m| m.step_quantiles().map(|q| (m, q)))
-        .flat_map(|(m, (p50, p99, max))| [("0.5", p50), ("0.99", p99), ("1", max)].map(|(q, v)| (format!("{{modality=\"{}\",quantile=\"{q}\"}}", m.name), v)))
+        .flat_map(|m| {
+            let (t, d) = (&m.core.waits, &m.waits);
+            [("control", t.control.read()), ("backend", t.backend.read()), ("history", d.history.read()), ("steps", d.steps.read()), ("log", d.log.read())]
+                .map(|(on, w)| (m.as_ref(), on, w))
+        })
         .collect();
-    family("atid_frame_step_seconds", "summary", "Wall time of one loop step (readings to telemetry), over the last 4096 frames.", steps);
+    let label = |m: &crate::hub::Modality, on: &str| format!("{{modality=\"{}\",on=\"{on}\"}}", m.name);
+    family(
+        "atid_loop_waits_total",
+        "counter",
+        "Times the loop thread waited for a lock another thread held (control: the control plane's decisions and table edits; backend; history and steps: dashboard and /metrics readers; log: a full decision queue).",
+        waits.iter().map(|(m, on, w)| (label(m, on), w.count as f64)).collect(),
+    );
+    family(
+        "atid_loop_wait_seconds_total",
+        "counter",
+        "Time the loop thread spent in those waits.",
+        waits.iter().map(|(m, on, w)| (label(m, on), w.nanos as f64 / 1e9)).collect(),
+    );
+    family(
+        "atid_loop_wait_seconds_max",
+        "gauge",
+        "The longest of those waits.",
+        waits.iter().map(|(m, on, w)| (label(m, on), w.max_nanos as f64 / 1e9)).collect(),
+    );
     family("atid_rpc_decisions_total", "counter", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
     family("atid_detections_total", "counter", "Discrete L3 detections (keywords spotted).", per(&|m| c(&m.counters.detections)));
     family("atid_skipped_ticks_total", "counter", "Ticks skipped because the loop fell more than 5 periods behind.", per(&|m| c(&m.counters.skipped_ticks)));
@@ -123,6 +175,13 @@ pub fn render(hub: &Hub) -> String {
         vec![(String::new(), c(&hub.decisions_dropped))],
     );
     family("atid_telemetry_dropped_total", "counter", "Telemetry events a slow subscriber missed.", vec![(String::new(), c(&hub.telemetry_dropped))]);
+    let r = &hub.grpc_refused;
+    family(
+        "atid_connections_refused_total",
+        "counter",
+        "Connections closed before they reached a server (stalled: no HTTP/2 preface within the header timeout; not_http2: another protocol).",
+        vec![("{listener=\"grpc\",reason=\"stalled\"}".into(), c(&r.stalled)), ("{listener=\"grpc\",reason=\"not_http2\"}".into(), c(&r.not_http2))],
+    );
     family("atid_rerun_rows_total", "counter", "Rows sent to the Rerun sink.", vec![(String::new(), c(&hub.rerun_rows))]);
     family("atid_uptime_seconds", "gauge", "Seconds since start.", vec![(String::new(), hub.started.elapsed().as_secs_f64())]);
     out

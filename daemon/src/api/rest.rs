@@ -69,6 +69,7 @@ pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, max_bytes: usize, timeout: Duratio
             ApiError::Invalid { field: "path".into(), reason: "no such endpoint (see /openapi.json)".into() }.into_response_with(StatusCode::NOT_FOUND)
         })
         .layer(middleware::from_fn_with_state(ctx.clone(), deadline))
+        .layer(middleware::from_fn(same_origin))
         .layer(DefaultBodyLimit::max(max_bytes))
         .with_state(ctx)
 }
@@ -104,6 +105,37 @@ async fn authorize(State(ctx): State<Ctx>, req: Request, next: Next) -> Response
         Ok(()) => next.run(req).await,
         Err(e) => e.into_response(),
     }
+}
+
+/// A browser's mutating request from another site is refused before it reaches the token check
+/// (`Sec-Fetch-Site`, or an `Origin` that is not the `Host` it was sent to); clients that are not
+/// browsers send neither header. Every response tells the browser to send no Referer (the page's
+/// address never leaves it), not to sniff types and not to be framed.
+async fn same_origin(req: Request, next: Next) -> Response {
+    if !matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS)
+        && let Some(why) = cross_origin(req.headers())
+    {
+        return ApiError::PermissionDenied(format!("cross-origin request refused: {why}")).into_response();
+    }
+    let mut r = next.run(req).await;
+    let h = r.headers_mut();
+    h.insert(header::REFERRER_POLICY, header::HeaderValue::from_static("no-referrer"));
+    h.insert(header::X_CONTENT_TYPE_OPTIONS, header::HeaderValue::from_static("nosniff"));
+    h.insert(header::X_FRAME_OPTIONS, header::HeaderValue::from_static("DENY"));
+    r
+}
+
+/// Why a request's headers say it came from another site, if they do.
+fn cross_origin(h: &HeaderMap) -> Option<String> {
+    let site = h.get("sec-fetch-site").map(|v| v.to_str().unwrap_or("(not text)"));
+    if let Some(s) = site.filter(|s| !matches!(*s, "same-origin" | "none")) {
+        return Some(format!("Sec-Fetch-Site is {s}"));
+    }
+    let origin = h.get(header::ORIGIN)?;
+    let host = h.get(header::HOST).and_then(|v| v.to_str().ok()).unwrap_or("");
+    let o = origin.to_str().unwrap_or("(not text)");
+    let authority = o.strip_prefix("http://").or_else(|| o.strip_prefix("https://"));
+    if authority.is_some_and(|a| !host.is_empty() && a.eq_ignore_ascii_case(host)) { None } else { Some(format!("Origin {o} is not this server ({host})")) }
 }
 
 async fn deadline(State(ctx): State<Ctx>, req: Request, next: Next) -> Response {
@@ -240,4 +272,33 @@ async fn qv_history(
 
 async fn metrics(State(ctx): State<Ctx>, _h: HeaderMap) -> Response {
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], super::metrics::render(&ctx.hub)).into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn headers(pairs: &[(&'static str, &'static str)]) -> HeaderMap {
+        let mut h = HeaderMap::new();
+        for (k, v) in pairs {
+            h.insert(*k, header::HeaderValue::from_static(v));
+        }
+        h
+    }
+
+    #[test]
+    fn a_request_from_this_dashboard_or_from_no_browser_is_same_origin() {
+        assert_eq!(cross_origin(&headers(&[("host", "127.0.0.1:8080")])), None);
+        assert_eq!(cross_origin(&headers(&[("host", "127.0.0.1:8080"), ("origin", "http://127.0.0.1:8080"), ("sec-fetch-site", "same-origin")])), None);
+    }
+
+    #[test]
+    fn another_site_or_port_is_refused_by_name() {
+        let e = cross_origin(&headers(&[("host", "127.0.0.1:8080"), ("origin", "http://evil.example")])).unwrap();
+        assert_eq!(e, "Origin http://evil.example is not this server (127.0.0.1:8080)");
+        assert!(cross_origin(&headers(&[("host", "127.0.0.1:8080"), ("origin", "http://127.0.0.1:9999")])).is_some());
+        assert!(cross_origin(&headers(&[("host", "127.0.0.1:8080"), ("origin", "null")])).is_some());
+        let e = cross_origin(&headers(&[("host", "127.0.0.1:8080"), ("sec-fetch-site", "cross-site")])).unwrap();
+        assert_eq!(e, "Sec-Fetch-Site is cross-site");
+    }
 }

@@ -25,7 +25,8 @@
 //!   one file and one registration line;
 //! - [`schedule`]: every modality at its own rate on the injected clock (simulated time replays
 //!   deterministically);
-//! - [`scripted`]: the scripted backend (readings only, for devices without a simulator).
+//! - [`scripted`]: the scripted backend (readings only, for devices without a simulator);
+//! - [`waits`]: the loop's waits on locks it shares, counted and timed where they happen.
 //!
 //! No async runtime, inference engine or database here.
 
@@ -36,9 +37,11 @@ pub mod modality;
 pub mod registry;
 pub mod schedule;
 pub mod scripted;
+pub mod waits;
 
 pub use backend::{Analyse, Backend, BackendError, Capabilities, Gauge, Gauges, L3Answer, Observation, PayloadKind};
 pub use bus::Bus;
 pub use episode::{DecisionRow, EpisodeLoop, LoopConfig, Step};
-pub use modality::{Modality, ModalitySpec, RouterConfig, Tick};
+pub use modality::{Modality, ModalitySpec, RouterConfig, Tick, TickWaits};
 pub use registry::{BackendKind, BuildContext, Registry};
+pub use waits::{WaitCounter, Waits};

@@ -13,6 +13,7 @@ use ati_core::{Readings, Timestamp};
 use crate::backend::{Analyse, Backend, Capabilities, Gauges, Observation};
 use crate::bus::Bus;
 use crate::episode::{DecisionRow, EpisodeLoop};
+use crate::waits::WaitCounter;
 
 /// The router's inputs that do not come from the frame (§3.4).
 #[derive(Debug, Clone, Copy)]
@@ -105,6 +106,16 @@ pub struct Modality {
     links: Vec<String>,
     /// Signals in the envelope (fixed at construction).
     signals: usize,
+    /// Waits of [`Modality::tick`] on the control lock (held by the control plane for a decision
+    /// or a table edit) and on the backend lock.
+    pub waits: TickWaits,
+}
+
+/// The loop's waits inside [`Modality::tick`], per lock.
+#[derive(Debug, Default)]
+pub struct TickWaits {
+    pub control: WaitCounter,
+    pub backend: WaitCounter,
 }
 
 impl Modality {
@@ -131,6 +142,7 @@ impl Modality {
             published,
             links,
             signals,
+            waits: TickWaits::default(),
         }
     }
 
@@ -164,10 +176,10 @@ impl Modality {
     pub fn tick(&self, tick: u64, now: Timestamp, bus: &Bus, router: &RouterConfig) -> Tick {
         let tpe = self.caps.ticks_per_episode.max(1);
         let mut out = Tick { tick, at: now, scene: tick / tpe, ended: None, step: None, obs: Observation::default(), route: None, error: None, dropped: 0 };
-        let mut backend = self.backend();
+        let mut backend = self.waits.backend.lock(&self.backend);
         if tick > 0 && tick.is_multiple_of(tpe) {
             let reward = backend.end_episode();
-            out.ended = self.control().end_episode(now, reward);
+            out.ended = self.waits.control.lock(&self.control).end_episode(now, reward);
         }
         let mut values = vec![f64::NAN; self.signals];
         let sampled = backend.sample(tick, now, &mut values);
@@ -186,7 +198,7 @@ impl Modality {
             }
         }
         let (step, report) = {
-            let mut control = self.control();
+            let mut control = self.waits.control.lock(&self.control);
             let Some(step) = control.tick(now, &values) else {
                 return out;
             };
