@@ -200,9 +200,21 @@ impl ati_l4::server::Model for NullModel {
     }
 }
 
+/// The camera loop's figures from one `atid serve` run.
+struct LoopRun {
+    p50: f64,
+    p99: f64,
+    cpu_p99: f64,
+    frames: f64,
+    misses: f64,
+    waits: f64,
+    outcomes: String,
+}
+
 /// Runs `atid serve` for `secs` of wall time with `[escalation] l4 = l4`; returns the camera's
-/// step p50/p99 (s) from /metrics and the L4 outcome counters.
-fn loop_with_l4(dir: &std::path::Path, l4: &str, secs: u64) -> (f64, f64, String) {
+/// step p50/p99 (wall), thread-CPU p99 (s), frames, deadline misses and loop waits from /metrics,
+/// and the L4 outcome counters.
+fn loop_with_l4(dir: &std::path::Path, l4: &str, secs: u64) -> LoopRun {
     let cfg = String::from_utf8(atid().arg("config").output().expect("atid config").stdout).expect("utf8");
     let cfg = cfg
         .replace("l4 = \"local\"", &format!("l4 = \"{l4}\""))
@@ -227,8 +239,23 @@ fn loop_with_l4(dir: &std::path::Path, l4: &str, secs: u64) -> (f64, f64, String
             .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
             .unwrap_or(f64::NAN)
     };
+    let cpu99 = metrics
+        .lines()
+        .find_map(|l| l.strip_prefix("atid_frame_step_cpu_seconds{modality=\"camera\",quantile=\"0.99\"} "))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or(f64::NAN);
+    let sum =
+        |prefix: &str| -> f64 { metrics.lines().filter(|l| l.starts_with(prefix)).filter_map(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok()).sum() };
     let l4_lines: Vec<&str> = metrics.lines().filter(|l| l.starts_with("atid_l4_escalations_total{modality=\"camera\"")).collect();
-    (q("0.5"), q("0.99"), l4_lines.join("; "))
+    LoopRun {
+        p50: q("0.5"),
+        p99: q("0.99"),
+        cpu_p99: cpu99,
+        frames: sum("atid_frames_total{modality=\"camera\"}"),
+        misses: sum("atid_deadline_misses_total{modality=\"camera\"}"),
+        waits: sum("atid_loop_waits_total{modality=\"camera\""),
+        outcomes: l4_lines.join("; "),
+    }
 }
 
 fn main() {
@@ -287,10 +314,21 @@ fn main() {
         for r in 0..rounds {
             let a = loop_with_l4(dir.path(), "", l4_secs);
             let b = loop_with_l4(dir.path(), &format!("grpc://{l4_addr}"), l4_secs);
-            println!("  round {}: no L4 p50 {:.2} ms p99 {:.2} ms; L4 after 5 s p50 {:.2} ms p99 {:.2} ms", r + 1, a.0 * 1e3, a.1 * 1e3, b.0 * 1e3, b.1 * 1e3);
-            off.push(a.1);
-            on.push(b.1);
-            outcomes = b.2;
+            for (what, x) in [("no L4", &a), ("L4 after 5 s", &b)] {
+                println!(
+                    "  round {} {what}: step p50 {:.2} ms, p99 {:.2} ms wall / {:.2} ms thread CPU; {} frames, {} deadline misses, {} loop waits",
+                    r + 1,
+                    x.p50 * 1e3,
+                    x.p99 * 1e3,
+                    x.cpu_p99 * 1e3,
+                    x.frames,
+                    x.misses,
+                    x.waits
+                );
+            }
+            off.push(a.p99);
+            on.push(b.p99);
+            outcomes = b.outcomes;
         }
         let median = |v: &mut Vec<f64>| {
             v.sort_by(f64::total_cmp);

@@ -400,7 +400,7 @@ impl Hub {
         } else {
             let mut idx: Vec<i32> = env.defaults().indices().iter().map(|&i| i32::from(i)).collect();
             for (name, v) in &input.previous {
-                let k = env.knob_index(name).ok_or_else(|| invalid(format!("previous.{name}"), "no such knob"))?;
+                let k = env.knob_index(name).ok_or_else(|| invalid(format!("previous.{}", quoted(name)), "no such knob"))?;
                 if !v.is_finite() {
                     return Err(invalid(format!("previous.{name}"), format!("{v} is not finite")));
                 }

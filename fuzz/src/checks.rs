@@ -100,7 +100,98 @@ pub const TARGETS: &[(&str, Check)] = &[
     ("vlm_reply", vlm_reply),
     ("imu_rows", imu_rows),
     ("wav", wav),
+    ("control_requests", control_requests),
 ];
+
+/// The daemon's control plane, once per process: the embedded config's camera on a scripted
+/// source (no model), over a real SQLite file in a fresh temporary folder.
+struct Control {
+    rt: tokio::runtime::Runtime,
+    hub: std::sync::Arc<atid::hub::Hub>,
+    _log: tokio::sync::mpsc::Receiver<atid::hub::LogRow>,
+}
+
+fn control() -> &'static Control {
+    static CONTROL: std::sync::OnceLock<Control> = std::sync::OnceLock::new();
+    CONTROL.get_or_init(|| {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime");
+        let dir = std::env::temp_dir().join(format!("ati-fuzz-control-{}", std::process::id()));
+        let (hub, log) = rt.block_on(async {
+            let mut cfg = atid::config::Config::embedded().expect("embedded config");
+            cfg.modalities.truncate(1);
+            cfg.modalities[0].source = toml::from_str(r#"kind = "scripted""#).expect("scripted source");
+            cfg.modalities[0].signals_from = None;
+            let store = atid::store::Store::open(&dir.join("ati.db")).await.expect("store");
+            let bus = std::sync::Arc::new(ati_runtime::Bus::default());
+            let modalities = atid::serve::build_modalities(&cfg, &store, &bus).await.expect("modalities");
+            let run = store.begin_run("fuzz", None, "{}").await.expect("run");
+            let (tx, rx) = tokio::sync::mpsc::channel(16);
+            let clock: std::sync::Arc<dyn ati_core::Clock> = std::sync::Arc::new(ati_core::SimClock::new(ati_core::Timestamp(5)));
+            (std::sync::Arc::new(atid::hub::Hub::new(modalities, store, clock, run, tx, bus, &cfg)), rx)
+        });
+        Control { rt, hub, _log: log }
+    })
+}
+
+/// gRPC requests as they arrive, through the same conversion and control-plane checks as the
+/// server: the first byte picks `Decide` (even) or `PutTable` (odd), the rest is the message's
+/// wire form. A message that decodes either succeeds — a decision whose setting is on the
+/// envelope's grid with a propensity in (0, 1]; a table of the same shape with every arm in range
+/// — or is refused as an invalid argument, never as an internal error, and never panics.
+pub fn control_requests(data: &[u8]) {
+    use atid::control::ApiError;
+    let Some((&which, bytes)) = data.split_first() else { return };
+    let c = control();
+    let refused = |e: ApiError| assert!(matches!(e, ApiError::Invalid { .. }), "refused as {e}");
+    if which % 2 == 0 {
+        let Ok(r) = ati_proto::v1::DecideRequest::decode(bytes) else { return };
+        let input = match atid::api::grpc::decide_input(&r) {
+            Ok(i) => i,
+            Err(e) => return refused(e),
+        };
+        let (i, m) = match c.hub.modality(&r.modality) {
+            Ok(x) => x,
+            Err(e) => return refused(e),
+        };
+        match c.hub.decide(i, m, &input, None) {
+            Ok(out) => {
+                assert!(out.propensity > 0.0 && out.propensity <= 1.0, "propensity {}", out.propensity);
+                let rt = m.rt();
+                let env = rt.reflex.envelope();
+                for k in &out.setting {
+                    let knob = env.knobs().iter().find(|x| x.name == k.name).expect("a knob of the envelope");
+                    assert!(
+                        usize::from(k.index) < knob.grid.len() && knob.grid.value(k.index) == k.value,
+                        "{} = {} (index {}) is off its grid",
+                        k.name,
+                        k.value,
+                        k.index
+                    );
+                }
+            }
+            Err(e) => refused(e),
+        }
+    } else {
+        let Ok(r) = ati_proto::v1::PutTableRequest::decode(bytes) else { return };
+        let (_, m) = match c.hub.modality(&r.modality) {
+            Ok(x) => x,
+            Err(e) => return refused(e),
+        };
+        let (contexts, arms) = {
+            let rt = m.rt();
+            (rt.l2.bandit.contexts(), rt.l2.bandit.arms())
+        };
+        match c.rt.block_on(c.hub.edit_cells(m, &atid::api::grpc::cell_edits(&r))) {
+            Ok(t) => {
+                let rt = m.rt();
+                let table = rt.l2.bandit.table();
+                assert_eq!(table.entries.len(), usize::from(contexts));
+                assert!(table.entries.iter().flatten().all(|e| e.arm < arms && e.value.is_finite()), "{t:?}");
+            }
+            Err(e) => refused(e),
+        }
+    }
+}
 
 /// WAV files on arbitrary bytes: no panic; a file that decodes gives finite samples, at most 16
 /// per input byte (the most a 1 kHz 8-bit mono file can resample to at 16 kHz).

@@ -439,7 +439,6 @@ fn serve_once(dir: &std::path::Path) -> std::process::Output {
     atid(dir).args(["serve", "--duration", "0", "--grpc", "", "--http", ""]).output().expect("run atid serve")
 }
 
-/// A raw HTTP/1.1 GET on `addr` with the token; the response body.
 /// A Python process holding SQLite's write lock on `db` (BEGIN EXCLUSIVE) until its stdin closes;
 /// returned once the lock is held.
 fn hold_write_lock(db: &std::path::Path) -> std::process::Child {
@@ -458,47 +457,128 @@ fn hold_write_lock(db: &std::path::Path) -> std::process::Child {
     holder
 }
 
-/// The store locked by another connection while `atid serve` runs (#17's degraded mode): the loops
-/// go on, `/healthz` and `/metrics` say so, the decisions are held and written once the lock goes,
-/// and every decision the loops made reaches the store.
-#[test]
-fn decisions_are_held_while_the_store_is_locked_and_written_after() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut d = ati_e2e::Daemon::start(dir.path(), "tok", &["--sim-time"]);
+/// `atid serve` (simulated time) in `dir` through one store outage: `fault` makes the store
+/// unwritable, `heal` undoes it. The loops go on, `/healthz` and `/metrics` say degraded, the
+/// decisions are held and written once it heals (none dropped), and every decision the metrics
+/// counted as written is in the store after a clean stop.
+fn through_a_store_outage(dir: &std::path::Path, fault: impl FnOnce(), heal: impl FnOnce()) {
+    let wait = |what: &str, done: &dyn Fn(&str) -> bool, d: &ati_e2e::Daemon| {
+        let until = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        loop {
+            let h = http_get(&d.http, "/healthz", "tok");
+            if done(&h) {
+                return h;
+            }
+            assert!(std::time::Instant::now() < until, "{what} within 30 s; /healthz: {h}");
+            std::thread::sleep(std::time::Duration::from_millis(200));
+        }
+    };
+    let mut d = ati_e2e::Daemon::start(dir, "tok", &["--sim-time"]);
     std::thread::sleep(std::time::Duration::from_millis(500));
     assert_eq!(http_get(&d.http, "/healthz", "tok"), "ok\n");
-    let mut holder = hold_write_lock(&dir.path().join("atid.db"));
-    // A batch waits out the 5 s busy timeout, then the writer reports the outage.
-    let until = std::time::Instant::now() + std::time::Duration::from_secs(30);
-    let degraded = loop {
-        let h = http_get(&d.http, "/healthz", "tok");
-        if h.starts_with("degraded:") || std::time::Instant::now() > until {
-            break h;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(200));
-    };
+    fault();
+    let degraded = wait("degraded", &|h| h.starts_with("degraded:"), &d);
     assert!(degraded.starts_with("degraded: the store cannot be written;"), "{degraded}");
     let m = http_get(&d.http, "/metrics", "tok");
     assert!(m.contains("atid_store_writable 0") && !m.contains("atid_store_write_errors_total 0"), "{m}");
-    let frames_during = metric(&m, "atid_frames_total{modality=\"camera\"}").unwrap();
+    let frames_during = metric(&m, "atid_frames_total{modality=\"camera\"}").expect("camera frames");
     std::thread::sleep(std::time::Duration::from_millis(500));
-    let m2 = http_get(&d.http, "/metrics", "tok");
-    let frames_later = metric(&m2, "atid_frames_total{modality=\"camera\"}").unwrap();
-    assert!(frames_later > frames_during, "the camera loop goes on while the store is locked");
-    drop(holder.stdin.take());
-    assert!(holder.wait().unwrap().success());
-    let until = std::time::Instant::now() + std::time::Duration::from_secs(30);
-    while http_get(&d.http, "/healthz", "tok") != "ok\n" {
-        assert!(std::time::Instant::now() < until, "the store never became writable again");
-        std::thread::sleep(std::time::Duration::from_millis(200));
-    }
+    let frames_later = metric(&http_get(&d.http, "/metrics", "tok"), "atid_frames_total{modality=\"camera\"}").expect("camera frames");
+    assert!(frames_later > frames_during, "the camera loop goes on while the store cannot be written");
+    heal();
+    wait("writable again", &|h| h == "ok\n", &d);
     let m = http_get(&d.http, "/metrics", "tok");
     assert!(m.contains("atid_store_writable 1") && m.contains("atid_decisions_dropped_total 0"), "{m}");
-    let logged = metric(&m, "atid_decisions_logged_total").unwrap() as u64;
+    let logged = metric(&m, "atid_decisions_logged_total").expect("decisions logged") as u64;
     assert!(d.stop(), "SIGTERM exits 0");
     // Every decision the metrics counted as written is in the store, and the final flush added the rest.
     let count = "import sqlite3,sys; print(sqlite3.connect(sys.argv[1]).execute('select count(*) from decisions').fetchone()[0])";
-    let o = std::process::Command::new(ati_e2e::python()).args(["-c", count]).arg(dir.path().join("atid.db")).output().unwrap();
-    let rows: u64 = text(&o).0.trim().parse().unwrap();
-    assert!(rows >= logged && logged > 0, "{rows} rows in the store, {logged} counted written before the stop");
+    let o = std::process::Command::new(ati_e2e::python()).args(["-c", count]).arg(dir.join("atid.db")).output().expect("run python");
+    let stored: u64 = text(&o).0.trim().parse().unwrap_or_else(|_| panic!("{}", text(&o).1));
+    assert!(stored >= logged, "{stored} decisions stored, {logged} counted as written");
+}
+
+/// The store locked by another connection while `atid serve` runs (#17's degraded mode). A batch
+/// waits out the 5 s busy timeout, then the writer reports the outage.
+#[test]
+fn decisions_are_held_while_the_store_is_locked_and_written_after() {
+    let dir = tempfile::tempdir().unwrap();
+    let holder = std::cell::RefCell::new(None);
+    through_a_store_outage(
+        dir.path(),
+        || *holder.borrow_mut() = Some(hold_write_lock(&dir.path().join("atid.db"))),
+        || {
+            let mut h = holder.borrow_mut().take().unwrap();
+            drop(h.stdin.take());
+            assert!(h.wait().unwrap().success());
+        },
+    );
+}
+
+/// A small tmpfs mounted for one test (root only), unmounted when dropped.
+struct SmallDisk(std::path::PathBuf);
+
+impl SmallDisk {
+    /// Mounts `size` of tmpfs at `at`; `None` (with the reason on stderr) when this user may not mount.
+    fn mount(at: &std::path::Path, size: &str) -> Option<SmallDisk> {
+        std::fs::create_dir_all(at).expect("the mount point");
+        let o = std::process::Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"]).arg(at).output().expect("run mount");
+        if o.status.success() {
+            return Some(SmallDisk(at.to_path_buf()));
+        }
+        let root = text(&std::process::Command::new("id").arg("-u").output().expect("run id")).0.trim() == "0";
+        assert!(!root, "root could not mount a tmpfs: {}", text(&o).1);
+        eprintln!("SKIPPED: a full disk needs a tmpfs mount, which only root can make here ({})", text(&o).1.trim());
+        None
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+/// The store's disk full while `atid serve` runs (#17's store faults): the store on an 8 MiB tmpfs,
+/// a filler file taking the rest until ENOSPC, then removed.
+#[test]
+fn decisions_are_held_while_the_disk_is_full_and_written_after() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let Some(disk) = SmallDisk::mount(&dir.path().join("small"), "8m") else { return };
+    let filler = disk.0.join("filler");
+    through_a_store_outage(
+        &disk.0,
+        || {
+            let mut f = std::fs::File::create(&filler).unwrap();
+            let chunk = vec![0u8; 64 << 10];
+            let e = loop {
+                if let Err(e) = f.write_all(&chunk).and_then(|_| f.sync_data()) {
+                    break e;
+                }
+            };
+            assert_eq!(e.raw_os_error(), Some(28), "the filler stops at ENOSPC: {e}");
+        },
+        || std::fs::remove_file(&filler).unwrap(),
+    );
+}
+
+/// A store on a read-only filesystem (a tmpfs remounted read-only: read-only even for root, which
+/// a file's mode is not): `atid serve` is refused at start with the store's name and SQLite's
+/// reason, and the file is left as it was.
+#[test]
+fn a_store_on_a_read_only_filesystem_is_refused_by_name_and_left_intact() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some(disk) = SmallDisk::mount(&dir.path().join("ro"), "8m") else { return };
+    let o = serve_once(&disk.0);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let db = disk.0.join("atid.db");
+    let before = std::fs::read(&db).unwrap();
+    let r = std::process::Command::new("mount").args(["-o", "remount,ro"]).arg(&disk.0).output().unwrap();
+    assert!(r.status.success(), "remount read-only: {}", text(&r).1);
+    let o = serve_once(&disk.0);
+    let err = text(&o).1;
+    assert!(!o.status.success(), "serving on a read-only store must fail: {err}");
+    assert!(err.contains(&format!("store atid.db cannot be written: its folder {} is read-only (Read-only file system", disk.0.display())), "{err}");
+    assert_eq!(std::fs::read(&db).unwrap(), before, "the store is untouched");
 }

@@ -125,7 +125,9 @@ fn mode(m: CoreMode) -> i32 {
     }
 }
 
-fn decide_input(r: &pb::DecideRequest) -> Result<DecideInput, ApiError> {
+/// A `DecideRequest` as the control plane takes it (the payload checked for shape here, the rest
+/// in [`Hub::decide`]).
+pub fn decide_input(r: &pb::DecideRequest) -> Result<DecideInput, ApiError> {
     use ati_core::escalation::Payload;
     let mut readings: Vec<(String, f64)> = r.readings.iter().map(|(k, v)| (k.clone(), *v)).collect();
     readings.sort_by(|a, b| a.0.cmp(&b.0));
@@ -148,6 +150,11 @@ fn decide_input(r: &pb::DecideRequest) -> Result<DecideInput, ApiError> {
         deadline_ms: r.deadline_ms,
         rtt_ms: r.rtt_ms,
     })
+}
+
+/// A `PutTableRequest`'s cells as the control plane takes them (checked in [`Hub::edit_cells`]).
+pub fn cell_edits(r: &pb::PutTableRequest) -> Vec<CellEdit> {
+    r.cells.iter().map(|c| CellEdit { context: i64::from(c.context), arm: (!c.clear).then_some(i64::from(c.arm)), clear: c.clear, value: c.value }).collect()
 }
 
 fn decide_response(modality: &str, o: &DecideOutput) -> pb::DecideResponse {
@@ -335,12 +342,7 @@ impl Policy for Services {
         self.mutation(&request)?;
         let r = request.into_inner();
         let (_, m) = self.hub.modality(&r.modality)?;
-        let edits: Vec<CellEdit> = r
-            .cells
-            .iter()
-            .map(|c| CellEdit { context: i64::from(c.context), arm: (!c.clear).then_some(i64::from(c.arm)), clear: c.clear, value: c.value })
-            .collect();
-        Ok(Response::new(table(&self.hub.edit_cells(m, &edits).await?)))
+        Ok(Response::new(table(&self.hub.edit_cells(m, &cell_edits(&r)).await?)))
     }
 
     async fn reset_table(&self, request: Request<pb::TableRequest>) -> Result<Response<pb::Table>, Status> {

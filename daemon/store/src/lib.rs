@@ -17,6 +17,8 @@ use sqlx::{Row, SqlitePool};
 pub enum StoreError {
     #[error("cannot open store {path}")]
     Open { path: String, source: sqlx::Error },
+    #[error("store {path} cannot be written: its folder {folder} is read-only ({reason}); SQLite writes the file and its -wal and -shm files beside it")]
+    ReadOnly { path: String, folder: String, reason: String },
     #[error("cannot create the store's folder {path}")]
     Folder { path: String, source: std::io::Error },
     #[error("store {path} is locked by another connection (still busy after the 5 s busy timeout): is another atid using this --db?")]
@@ -64,6 +66,28 @@ fn is_busy(e: &sqlx::Error) -> bool {
     matches!(e, sqlx::Error::Database(d) if matches!(d.code().as_deref(), Some("5" | "6")))
 }
 
+/// SQLite's SQLITE_CANTOPEN or SQLITE_READONLY on a store whose folder cannot be written to (a
+/// read-only filesystem, or a folder this user may not write): that, by name.
+fn read_only(path: &Path, e: &sqlx::Error) -> Option<StoreError> {
+    let sqlx::Error::Database(d) = e else { return None };
+    if !matches!(d.code().as_deref(), Some("14" | "8")) {
+        return None;
+    }
+    let folder = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let probe = folder.join(format!(".atid-write-probe-{}", std::process::id()));
+    match std::fs::OpenOptions::new().write(true).create_new(true).open(&probe) {
+        Ok(_) => {
+            let _ = std::fs::remove_file(&probe);
+            None
+        }
+        Err(io) if matches!(io.kind(), std::io::ErrorKind::ReadOnlyFilesystem | std::io::ErrorKind::PermissionDenied) => {
+            let shown = std::path::absolute(folder).unwrap_or_else(|_| folder.to_path_buf());
+            Some(StoreError::ReadOnly { path: path.display().to_string(), folder: shown.display().to_string(), reason: io.to_string() })
+        }
+        Err(_) => None,
+    }
+}
+
 /// Rows per multi-row INSERT (SQLite allows 32766 bound parameters; 8 per row).
 const ROWS_PER_INSERT: usize = 500;
 
@@ -88,7 +112,7 @@ impl Store {
             .max_connections(4)
             .connect_with(opts)
             .await
-            .map_err(|source| StoreError::Open { path: path.display().to_string(), source })?;
+            .map_err(|source| read_only(path, &source).unwrap_or_else(|| StoreError::Open { path: path.display().to_string(), source }))?;
         let migrator = sqlx::migrate!("../../migrations");
         let known = migrator.iter().map(|m| m.version).max().unwrap_or(0);
         // A store a newer atid migrated: refuse it by name rather than as a "missing migration"
