@@ -100,17 +100,23 @@ pub const TARGETS: &[(&str, Check)] = &[
     ("vlm_reply", vlm_reply),
     ("imu_rows", imu_rows),
     ("wav", wav),
+    #[cfg(any(not(fuzzing), feature = "control"))]
     ("control_requests", control_requests),
 ];
 
+// The control plane's target links the daemon: in the fuzz crate only with `--features control`
+// (`./dev fuzz` adds it); always where the corpora are replayed (`cfg(fuzzing)` is cargo-fuzz's).
+
 /// The daemon's control plane, once per process: the embedded config's camera on a scripted
 /// source (no model), over a real SQLite file in a fresh temporary folder.
+#[cfg(any(not(fuzzing), feature = "control"))]
 struct Control {
     rt: tokio::runtime::Runtime,
     hub: std::sync::Arc<atid::hub::Hub>,
     _log: tokio::sync::mpsc::Receiver<atid::hub::LogRow>,
 }
 
+#[cfg(any(not(fuzzing), feature = "control"))]
 fn control() -> &'static Control {
     static CONTROL: std::sync::OnceLock<Control> = std::sync::OnceLock::new();
     CONTROL.get_or_init(|| {
@@ -138,6 +144,7 @@ fn control() -> &'static Control {
 /// wire form. A message that decodes either succeeds — a decision whose setting is on the
 /// envelope's grid with a propensity in (0, 1]; a table of the same shape with every arm in range
 /// — or is refused as an invalid argument, never as an internal error, and never panics.
+#[cfg(any(not(fuzzing), feature = "control"))]
 pub fn control_requests(data: &[u8]) {
     use atid::control::ApiError;
     let Some((&which, bytes)) = data.split_first() else { return };

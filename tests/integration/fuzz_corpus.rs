@@ -2,6 +2,10 @@
 //! included) replayed through the fuzz targets' own properties, on stable: a bounded,
 //! deterministic fuzz run in `./dev test`. `./dev fuzz` explores further (nightly).
 
+// checks.rs gates the daemon's target on cargo-fuzz's `cfg(fuzzing)` and the fuzz crate's
+// `control` feature, which this crate does not declare.
+#![allow(unexpected_cfgs)]
+
 #[path = "../../fuzz/src/checks.rs"]
 mod checks;
 
