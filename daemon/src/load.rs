@@ -9,7 +9,7 @@
 
 use std::net::SocketAddr;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ati_proto::v1 as pb;
@@ -124,11 +124,12 @@ fn metric(text: &str, series: &str) -> f64 {
 async fn sample(http: SocketAddr, token: &str) -> Result<LoopSample, LoadError> {
     let m = get(http, "/metrics", token).await.map_err(|reason| LoadError::Unreachable { what: "HTTP port", addr: http, reason })?;
     let cam = |name: &str| metric(&m, &format!("{name}{{modality=\"camera\"}}"));
-    let (mut waits, mut wait_seconds) = (0.0, 0.0);
-    for on in ["control", "backend", "history", "steps", "log"] {
-        waits += metric(&m, &format!("atid_loop_waits_total{{modality=\"camera\",on=\"{on}\"}}"));
-        wait_seconds += metric(&m, &format!("atid_loop_wait_seconds_total{{modality=\"camera\",on=\"{on}\"}}"));
-    }
+    // Every lock the daemon counts, whatever it calls them.
+    let total = |family: &str| -> f64 {
+        let prefix = format!("{family}{{modality=\"camera\",");
+        m.lines().filter(|l| l.starts_with(&prefix)).filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok()).sum()
+    };
+    let (waits, wait_seconds) = (total("atid_loop_waits_total"), total("atid_loop_wait_seconds_total"));
     Ok(LoopSample {
         frames: cam("atid_frames_total"),
         deadline_misses: cam("atid_deadline_misses_total"),
@@ -354,13 +355,13 @@ pub async fn run(spec: &LoadSpec) -> Result<LoadReport, LoadError> {
 
 /// `DecideRequest`s every `period` until `stop`, with the light stepping so the slew limit works.
 fn async_stream_of(period: Duration, stop: Arc<AtomicBool>) -> impl tokio_stream::Stream<Item = pb::DecideRequest> + Send + 'static {
-    let n = Arc::new(AtomicU64::new(0));
     let tick = tokio_stream::wrappers::IntervalStream::new(tokio::time::interval(period));
+    let mut k = 0u64;
     tokio_stream::StreamExt::map_while(tick, move |_| {
         if stop.load(Ordering::Relaxed) {
             return None;
         }
-        let k = n.fetch_add(1, Ordering::Relaxed);
+        k += 1;
         Some(request(if k % 20 < 10 { 150.0 } else { 5.0 }))
     })
 }

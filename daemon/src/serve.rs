@@ -246,7 +246,6 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
                 // A peer that stops answering pings is closed.
                 .http2_keepalive_interval(Some(Duration::from_secs(20)))
                 .http2_keepalive_timeout(Some(header_timeout))
-                .tcp_nodelay(true)
                 .add_routes(routes)
                 .serve_with_incoming_shutdown(incoming, async move {
                     let _ = stop.wait_for(|s| *s).await;
