@@ -12,6 +12,9 @@ pub fn registry() -> Registry {
         .add::<ati_audio::backend::ScenarioKind>()
         .add::<ati_audio::backend::WavKind>()
         .add::<ati_audio::backend::CpalKind>()
-        .add::<ati_phone::backend::AdbCameraBackend>();
+        .add::<ati_phone::backend::AdbCameraBackend>()
+        .add::<ati_camera::backend::CameraReplayBackend>()
+        .add::<ati_imu::backend::ImuReplayBackend>()
+        .add::<ati_audio::backend::ReplayKind>();
     r
 }

@@ -6,12 +6,12 @@ use std::path::{Path, PathBuf};
 use ati_core::calibration::{Consolidation, Mode, Strategy};
 use ati_core::router::lap::LapRule;
 use ati_core::{Reflex, SpecError, devices};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 pub const DEFAULT: &str = include_str!("../config/atid.toml");
 pub const DEFAULT_NAME: &str = "<embedded atid.toml>";
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
     pub store: StoreConfig,
@@ -31,7 +31,7 @@ pub struct Config {
 }
 
 /// `[server]`: where the control plane listens, and its limits.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ServerConfig {
     /// gRPC (Decision, Policy, Telemetry, health, reflection); "" disables it.
@@ -70,7 +70,7 @@ impl Default for ServerConfig {
 }
 
 /// `[escalation]`: the frame router's inputs that the daemon supplies (§3.4).
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EscalationConfig {
     /// Expected round trip to L4 and L4's inference time, ms.
@@ -108,13 +108,13 @@ impl Default for EscalationConfig {
     }
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct StoreConfig {
     pub path: PathBuf,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct LogConfig {
     pub filter: String,
@@ -126,7 +126,7 @@ impl Default for LogConfig {
     }
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModalityConfig {
     pub name: String,

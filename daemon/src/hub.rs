@@ -91,6 +91,8 @@ pub struct LoopWaits {
     pub history: WaitCounter,
     pub steps: WaitCounter,
     pub log: WaitCounter,
+    /// The recording's queue when full (`serve --record`).
+    pub record: WaitCounter,
 }
 
 pub struct Modality {
@@ -114,6 +116,8 @@ pub struct Modality {
     /// (wall, thread CPU) time of the last ticks' loop steps, µs (the step quantiles in /metrics).
     pub step_us: Mutex<VecDeque<(u32, u32)>>,
     pub waits: LoopWaits,
+    /// The recording's feed, when the run is recorded (`serve --record`).
+    pub recorder: std::sync::OnceLock<crate::record::Tap>,
 }
 
 /// Quantiles of the kept step times, seconds.
@@ -144,6 +148,7 @@ impl Modality {
             advice_rx: Mutex::new(Some(advice_rx)),
             step_us: Mutex::new(VecDeque::with_capacity(STEP_WINDOW)),
             waits: LoopWaits::default(),
+            recorder: std::sync::OnceLock::new(),
         }
     }
 

@@ -26,6 +26,8 @@ pub mod control;
 pub mod escalation;
 pub mod hub;
 pub mod load;
+pub mod record;
+pub mod replay;
 pub mod rerun_sink;
 pub mod serve;
 

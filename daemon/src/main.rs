@@ -60,6 +60,22 @@ enum Cmd {
         /// The agent jar to push and start on the phone when none is running (with `--camera adb`).
         #[arg(long, value_name = "JAR")]
         agent: Option<PathBuf>,
+        /// Record every modality's raw inputs and decisions into this folder, for `atid replay`.
+        #[arg(long, value_name = "DIR")]
+        record: Option<PathBuf>,
+    },
+    /// Replay a recording (`serve --record DIR`) through the loop on the simulated clock, with
+    /// its configuration or `--config`, and compare the decisions with the recorded ones.
+    Replay {
+        /// The recording's folder.
+        dir: PathBuf,
+        /// Where the replay's trace, comparison (comparison.md, comparison.json) and, without
+        /// `--db`, its store go (default: DIR/replay).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Rerun sink for the replay: `save=FILE.rrd` or `connect=…`.
+        #[arg(long)]
+        rerun: Option<String>,
     },
     /// Validate the configuration and device specs, and describe them.
     Check {
@@ -372,6 +388,7 @@ fn run() -> Result<()> {
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi).init();
     let db = cli.db.clone().unwrap_or_else(|| cfg.store.path.clone());
+    let (config_path, explicit_db) = (cli.config.clone(), cli.db.clone());
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     rt.block_on(async move {
         match cli.cmd {
@@ -380,7 +397,24 @@ fn run() -> Result<()> {
                 Ok(())
             }
             Cmd::Check { devices } => check(&cfg, &devices),
-            Cmd::Serve { duration, sim_time, grpc, http, rerun, token, mic, camera, agent } => {
+            Cmd::Replay { dir, out, rerun } => {
+                let out = out.unwrap_or_else(|| dir.join("replay"));
+                // Everything is checked before any store is opened or written.
+                let p = atid::replay::prepare(&dir, config_path.as_deref(), &out)?;
+                let db = match &explicit_db {
+                    Some(db) => db.clone(),
+                    None => atid::replay::fresh_store(&p)?,
+                };
+                let store = Store::open(&db).await?;
+                let report = atid::replay::run(&p, &store, rerun).await?;
+                let md = report.markdown(&dir);
+                std::fs::write(out.join("comparison.md"), &md)?;
+                std::fs::write(out.join("comparison.json"), serde_json::to_string_pretty(&report)?)?;
+                print!("{md}");
+                println!("\nreplay: run {} in {}; traces and comparison in {}", report.run, db.display(), out.display());
+                Ok(())
+            }
+            Cmd::Serve { duration, sim_time, grpc, http, rerun, token, mic, camera, agent, record } => {
                 let mut cfg = cfg;
                 match camera.as_deref() {
                     None | Some("sim") => {}
@@ -399,7 +433,7 @@ fn run() -> Result<()> {
                 let duration = duration.map(|d| {
                     if d.is_finite() && d >= 0.0 { Ok(Duration::from_secs_f64(d)) } else { bail!("--duration must be >= 0") }
                 });
-                let opts = ServeOptions { duration: duration.transpose()?, sim_time, grpc, http, rerun, token };
+                let opts = ServeOptions { duration: duration.transpose()?, sim_time, grpc, http, rerun, token, record, ..ServeOptions::default() };
                 let store = Store::open(&db).await?;
                 let s = serve(&cfg, &store, &opts).await?;
                 let each: Vec<String> = s.per_modality.iter().map(|(m, f, l3)| format!("{m} {f}/{l3}")).collect();

@@ -38,6 +38,12 @@ pub struct ServeOptions {
     pub rerun: Option<String>,
     /// The token from `ATI_TOKEN`, overriding `[server] token`.
     pub token: Option<String>,
+    /// Record into this folder (`--record`): raw inputs and decisions ([`crate::record`]).
+    pub record: Option<std::path::PathBuf>,
+    /// Record the decisions only, not the inputs (a replay's output).
+    pub trace_only: bool,
+    /// The run's kind in the store (`serve` unless set).
+    pub run_kind: Option<&'static str>,
 }
 
 #[derive(Debug, Default, Clone, PartialEq)]
@@ -52,6 +58,8 @@ pub struct Summary {
     pub run: i64,
     /// (modality, ticks enforced, L3 answers) per modality.
     pub per_modality: Vec<(String, u64, u64)>,
+    /// What `--record` wrote, per modality.
+    pub recorded: Vec<crate::record::Written>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -74,6 +82,8 @@ pub enum ServeError {
     Grpc(String),
     #[error("L4 `{target}`: {reason}")]
     L4 { target: String, reason: String },
+    #[error(transparent)]
+    Recording(#[from] crate::record::RecordingError),
 }
 
 /// The L4 that `[escalation] l4` names: the higher-capacity classifier in-process ("local"), a
@@ -188,6 +198,7 @@ pub struct Running {
     rerun_task: Option<tokio::task::JoinHandle<()>>,
     finish_tx: tokio::sync::oneshot::Sender<()>,
     writer: tokio::task::JoinHandle<Result<u64, StoreError>>,
+    recorder: Option<crate::record::Recording>,
 }
 
 /// Builds every modality, binds the listeners (a taken port fails the start), starts the decision
@@ -205,7 +216,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let bus = Arc::new(Bus::default());
     let modalities = build_modalities(cfg, store, &bus).await?;
     let config_json = serde_json::json!({ "modalities": cfg.modalities.iter().map(|m| &m.name).collect::<Vec<_>>() }).to_string();
-    let run = store.begin_run("serve", None, &config_json).await?;
+    let run = store.begin_run(opts.run_kind.unwrap_or("serve"), None, &config_json).await?;
     let sim = opts.sim_time.then(|| SimClock::new(Timestamp::ZERO));
     let clock: Arc<dyn Clock> = match &sim {
         Some(s) => Arc::new(s.clone()),
@@ -219,6 +230,10 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         hub.l4_jobs = Some(tx);
         tokio::spawn(crate::escalation::dispatch(l4.clone(), hub.clock.clone(), hub.escalation.clone(), rx));
     }
+    let recorder = match &opts.record {
+        Some(dir) => Some(crate::record::start(dir, cfg, store, &hub, opts.sim_time, !opts.trace_only).await?),
+        None => None,
+    };
     let hub = Arc::new(hub);
     let (finish_tx, finish_rx) = tokio::sync::oneshot::channel();
     let writer = tokio::spawn(write_decisions(hub.clone(), log_rx, finish_rx));
@@ -300,7 +315,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     }
     drop(done_tx);
     info!(run, sim_time = opts.sim_time, "serving; Ctrl-C to stop");
-    Ok(Running { hub, run, store: store.clone(), stop_loop, threads, done_rx, stop_tx, servers, rerun_task, finish_tx, writer })
+    Ok(Running { hub, run, store: store.clone(), stop_loop, threads, done_rx, stop_tx, servers, rerun_task, finish_tx, writer, recorder })
 }
 
 impl Running {
@@ -317,7 +332,7 @@ impl Running {
     /// without a reward, flushes the writer and saves every table and its statistics. A loop
     /// thread that panicked makes this an error (the run is recorded as failed).
     pub async fn stop(self) -> Result<Summary, ServeError> {
-        let Running { hub, run, store, stop_loop, threads, stop_tx, servers, rerun_task, finish_tx, writer, .. } = self;
+        let Running { hub, run, store, stop_loop, threads, stop_tx, servers, rerun_task, finish_tx, writer, recorder, .. } = self;
         stop_loop.store(true, Ordering::Relaxed);
         let mut panicked = None;
         for (name, t) in threads {
@@ -328,6 +343,14 @@ impl Running {
                 panicked.get_or_insert(ServeError::LoopPanic { thread: name, message });
             }
         }
+        // The loops have stopped: the recording's writers drain and close their files.
+        let recorded = match recorder {
+            Some(r) => {
+                let h = hub.clone();
+                Some(tokio::task::spawn_blocking(move || r.finish(&h)).await.unwrap_or_else(|_| Err(crate::record::RecordingError::Panicked("all".into()))))
+            }
+            None => None,
+        };
         let _ = stop_tx.send(true);
         for s in servers {
             let _ = s.await;
@@ -364,11 +387,13 @@ impl Running {
             summary.per_modality.push((m.name.clone(), m.counters.frames.load(Ordering::Relaxed), m.counters.l3_runs.load(Ordering::Relaxed)));
         }
         summary.decisions = logged;
+        let recorded = recorded.transpose()?;
         store.finish_run(run, if panicked.is_some() { "failed" } else { "finished" }).await?;
         store.checkpoint().await?;
         if let Some(e) = panicked {
             return Err(e);
         }
+        summary.recorded = recorded.unwrap_or_default();
         info!(?summary, "stopped");
         Ok(summary)
     }
@@ -571,8 +596,9 @@ fn thread_cpu_time() -> Duration {
 /// One tick of one modality through the runtime, then what the daemon adds: counters, the
 /// e-stop log line, the decision log, escalation, telemetry.
 fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timestamp, warned: &mut u64, advice: Option<&mut mpsc::UnboundedReceiver<Advice>>) {
-    let t = m.core.tick(tick, now, &hub.bus, &hub.router);
+    let mut t = m.core.tick(tick, now, &hub.bus, &hub.router);
     m.scene.store(t.scene, Ordering::Relaxed);
+    crate::record::tap(m, tick, t.ended.as_ref(), t.raw.take(), None);
     let c = &m.counters;
     if let Some(row) = t.ended {
         c.episodes.fetch_add(1, Ordering::Relaxed);
@@ -669,6 +695,7 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
         l4,
     };
     m.record(&e);
+    crate::record::tap(m, tick, None, None, Some(&e));
     // No subscriber is not an error.
     let _ = m.events.send(Arc::new(e));
 }

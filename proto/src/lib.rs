@@ -19,6 +19,14 @@ pub mod bridge {
     }
 }
 
+/// The recording format (`proto/ati/record/v1/record.proto`): what `atid serve --record` writes
+/// and `atid replay` plays.
+pub mod record {
+    pub mod v1 {
+        tonic::include_proto!("ati.record.v1");
+    }
+}
+
 pub mod v1 {
     tonic::include_proto!("ati.v1");
 

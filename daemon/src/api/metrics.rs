@@ -125,8 +125,15 @@ pub fn render(hub: &Hub) -> String {
         .iter()
         .flat_map(|m| {
             let (t, d) = (&m.core.waits, &m.waits);
-            [("control", t.control.read()), ("backend", t.backend.read()), ("history", d.history.read()), ("steps", d.steps.read()), ("log", d.log.read())]
-                .map(|(on, w)| (m.as_ref(), on, w))
+            [
+                ("control", t.control.read()),
+                ("backend", t.backend.read()),
+                ("history", d.history.read()),
+                ("steps", d.steps.read()),
+                ("log", d.log.read()),
+                ("record", d.record.read()),
+            ]
+            .map(|(on, w)| (m.as_ref(), on, w))
         })
         .collect();
     let label = |m: &crate::hub::Modality, on: &str| format!("{{modality=\"{}\",on=\"{on}\"}}", m.name);

@@ -139,6 +139,13 @@ impl Store {
         Ok(())
     }
 
+    /// A consistent copy of the whole store in a new file `to` (SQLite's `VACUUM INTO`): what a
+    /// recording keeps of the tables and statistics in force when it began.
+    pub async fn snapshot(&self, to: &Path) -> Result<(), StoreError> {
+        sqlx::query("VACUUM INTO ?").bind(to.display().to_string()).execute(&self.pool).await?;
+        Ok(())
+    }
+
     pub async fn journal_mode(&self) -> Result<String, StoreError> {
         Ok(sqlx::query_scalar::<_, String>("PRAGMA journal_mode").fetch_one(&self.pool).await?)
     }

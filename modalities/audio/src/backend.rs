@@ -22,7 +22,10 @@ use std::time::{Duration, Instant};
 use ati_core::escalation::Payload;
 use ati_core::rng::Rng;
 use ati_core::{Enforced, SensorControl, Timestamp};
-use ati_runtime::{Analyse, Backend, BackendError, BackendKind, BuildContext, Capabilities, L3Answer, Observation, PayloadKind};
+use ati_record::Player;
+use ati_runtime::{
+    Analyse, AudioTruth, Backend, BackendError, BackendKind, BuildContext, Capabilities, L3Answer, Observation, PayloadKind, RawInput, Replayable,
+};
 use serde::Deserialize;
 
 use crate::cochlea::Ear;
@@ -76,7 +79,24 @@ enum Input {
     Wav { samples: Vec<f32>, at: usize },
     /// Live capture; frames queue on the capture thread.
     Live(Box<Capture>),
+    /// A recording (`cochlea_replay`).
+    Replay(Box<Replayed>),
 }
+
+/// A recording being replayed, and the current utterance's ground truth rebuilt from it.
+struct Replayed {
+    player: Player,
+    /// The recording has a scenario's ground truth: episodes are utterances, as they were.
+    truth: bool,
+    speech: Vec<f32>,
+    noise: Vec<f32>,
+    span: (usize, usize),
+    target: Option<usize>,
+}
+
+/// How every cochlea backend is replayed: its microphone frames through the chain again, with
+/// the recorded source's keyword model.
+pub const COCHLEA_REPLAY: Replayable = Replayable { kind: ReplayKind::KIND, keep: &["model"] };
 
 struct Scenario {
     keywords: Vec<(String, Vec<f32>)>,
@@ -211,6 +231,9 @@ pub struct CochleaBackend {
     max_queue: usize,
     /// Frames the tick queue dropped because the loop fell behind.
     pub overruns: u64,
+    /// While recording: the frame read this tick.
+    record: bool,
+    raw: Option<RawInput>,
     /// A second spotter for clients' audio, loaded with the first so that a failure is a build
     /// error naming the model, not a `Decide` that says the modality takes no payload.
     clips: Arc<ClipAnalyser>,
@@ -245,6 +268,8 @@ impl CochleaBackend {
             queue: VecDeque::new(),
             max_queue: MAX_QUEUE,
             overruns: 0,
+            record: false,
+            raw: None,
             clips,
         })
     }
@@ -253,9 +278,56 @@ impl CochleaBackend {
         move |w: &str| labels.iter().position(|l| l == w)
     }
 
-    /// The next frame into `self.frame` (and the shadows); false if none is there yet.
-    fn read(&mut self) -> Result<bool, BackendError> {
+    /// The next frame into `self.frame` (and the shadows); false if none is there yet. While
+    /// recording, the frame (and a scenario's ground truth) is kept for `take_raw`.
+    fn read(&mut self, tick: u64) -> Result<bool, BackendError> {
+        if !self.read_input(tick)? {
+            return Ok(false);
+        }
+        if self.record {
+            let truth = match &self.input {
+                Input::Scenario(sc) => Some(AudioTruth {
+                    speech: self.shadow_s.clone(),
+                    noise: self.shadow_n.clone(),
+                    target: sc.target.and_then(|t| u32::try_from(t).ok()),
+                    span: (sc.span.0 as u32, sc.span.1 as u32),
+                }),
+                Input::Replay(r) if r.truth => Some(AudioTruth {
+                    speech: self.shadow_s.clone(),
+                    noise: self.shadow_n.clone(),
+                    target: r.target.and_then(|t| u32::try_from(t).ok()),
+                    span: (r.span.0 as u32, r.span.1 as u32),
+                }),
+                _ => None,
+            };
+            self.raw = Some(RawInput::Audio { sample_rate: SAMPLE_RATE, frame: self.frame.clone(), truth });
+        }
+        Ok(true)
+    }
+
+    fn read_input(&mut self, tick: u64) -> Result<bool, BackendError> {
         match &mut self.input {
+            Input::Replay(r) => {
+                let t = r.player.at(tick).map_err(BackendError::device)?;
+                if !Player::sample(t.as_ref(), &mut [])? {
+                    return Ok(false);
+                }
+                let Some(RawInput::Audio { frame, truth, .. }) = t.and_then(|t| t.input) else {
+                    return Err(BackendError::Device(format!("tick {tick}: the recording has readings but no audio frame")));
+                };
+                if frame.len() != FRAME {
+                    return Err(BackendError::Device(format!("tick {tick}: a recorded frame has {} samples, not {FRAME}", frame.len())));
+                }
+                self.frame.copy_from_slice(&frame);
+                if let Some(tr) = truth {
+                    self.shadow_s.copy_from_slice(&tr.speech);
+                    self.shadow_n.copy_from_slice(&tr.noise);
+                    r.speech.extend_from_slice(&tr.speech);
+                    r.noise.extend_from_slice(&tr.noise);
+                    r.span = (tr.span.0 as usize, tr.span.1 as usize);
+                    r.target = tr.target.map(|t| t as usize);
+                }
+            }
             Input::Scenario(sc) => {
                 if sc.at + FRAME > sc.mix.len() {
                     return Ok(false);
@@ -394,6 +466,44 @@ impl BackendKind for CpalKind {
     }
 }
 
+/// `source = { kind = "cochlea_replay", path = "DIR/cochlea.atirec", model = { … } }`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// A cochlea recording (`atid serve --record`).
+    pub path: PathBuf,
+    #[serde(default)]
+    pub model: ModelConfig,
+}
+
+/// The `cochlea_replay` kind: the recorded microphone frames through the same chain (levels,
+/// enforced gain and suppression, the spotter), so another policy's gain and suppression are
+/// applied to the same sound; a scenario's recording keeps its ground truth and its reward.
+pub struct ReplayKind;
+
+impl BackendKind for ReplayKind {
+    const KIND: &'static str = "cochlea_replay";
+    const ABOUT: &'static str = "a cochlea recording (`atid serve --record`) replayed through the chain and the loop";
+    type Config = ReplayConfig;
+
+    fn build(c: ReplayConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
+        let path = (ctx.resolve)(&c.path);
+        let player = Player::open(&path).map_err(ati_record::build_error)?;
+        let h = player.header().clone();
+        let signals: Vec<String> = ctx.reflex.envelope().signals().iter().map(|s| s.name.clone()).collect();
+        if h.signals != signals {
+            return Err(BackendError::config("path", format!("the recording's signals {:?} are not the device's {signals:?}", h.signals)));
+        }
+        if h.period != PERIOD {
+            return Err(BackendError::config("path", format!("the recording's period is {:?}; the cochlea's is {PERIOD:?}", h.period)));
+        }
+        // Whether it carries a scenario's ground truth: its first frame says.
+        let truth = matches!(ati_record::first_input(&path).map_err(ati_record::build_error)?, Some(RawInput::Audio { truth: Some(_), .. }));
+        let r = Replayed { player, truth, speech: Vec::new(), noise: Vec::new(), span: (0, 0), target: None };
+        Ok(Box::new(CochleaBackend::new(Self::KIND, ctx, Input::Replay(Box::new(r)), h.ticks_per_episode, &c.model)?))
+    }
+}
+
 impl Backend for CochleaBackend {
     fn capabilities(&self) -> Capabilities {
         Capabilities {
@@ -406,8 +516,8 @@ impl Backend for CochleaBackend {
         }
     }
 
-    fn sample(&mut self, _tick: u64, _now: Timestamp, out: &mut [f64]) -> Result<bool, BackendError> {
-        if !self.read()? {
+    fn sample(&mut self, tick: u64, _now: Timestamp, out: &mut [f64]) -> Result<bool, BackendError> {
+        if !self.read(tick)? {
             return Ok(false);
         }
         let (levels, lv) = self.ear.listen(&self.frame).map_err(|e| BackendError::Device(e.to_string()))?;
@@ -423,7 +533,11 @@ impl Backend for CochleaBackend {
         let Some(lv) = self.probe.take() else { return Ok(Observation::default()) };
         let t = Instant::now();
         let before = self.ear.spotter.as_ref().map_or(0, |s| s.inferences);
-        let scenario = matches!(self.input, Input::Scenario(_));
+        let scenario = match &self.input {
+            Input::Scenario(_) => true,
+            Input::Replay(r) => r.truth,
+            _ => false,
+        };
         let heard = if scenario {
             let (s, n) = (&mut self.shadow_s, &mut self.shadow_n);
             let h = self.ear.process(&mut self.frame, &mut [&mut s[..], &mut n[..]], &lv);
@@ -446,6 +560,7 @@ impl Backend for CochleaBackend {
             let avg = sp.detector.average();
             let target = match &self.input {
                 Input::Scenario(sc) => sc.target,
+                Input::Replay(r) => r.target,
                 _ => None,
             };
             // L3's current answer: the best keyword's averaged score.
@@ -490,23 +605,43 @@ impl Backend for CochleaBackend {
 
     fn end_episode(&mut self) -> Option<f64> {
         let conf = f64::from(std::mem::take(&mut self.best));
-        let mut reward = Some(conf);
-        if let Input::Scenario(sc) = &mut self.input {
-            // The keyword's span in the input and, one frame later (the suppressor's delay), in
-            // the output tracks.
-            let (a, b) = sc.span;
-            let snr_in = snr_db(&sc.speech[a..b.min(sc.speech.len())], &sc.noise[a..b.min(sc.noise.len())]);
-            let (oa, ob) = ((a + FRAME).min(self.s_out.len()), (b + FRAME).min(self.s_out.len()));
-            let snr_out = snr_db(&self.s_out[oa..ob], &self.n_out[oa..ob]);
-            reward = (oa < ob).then(|| conf + SNR_WEIGHT * (snr_out - snr_in).clamp(-10.0, 10.0));
-            self.s_out.clear();
-            self.n_out.clear();
-            if let Some(s) = self.ear.spotter.as_mut() {
-                s.reset();
+        // The utterance's ground truth: a scenario's own, or one rebuilt from its recording.
+        let truth = match &self.input {
+            Input::Scenario(sc) => Some((sc.span, &sc.speech[..], &sc.noise[..])),
+            Input::Replay(r) if r.truth => Some((r.span, &r.speech[..], &r.noise[..])),
+            _ => None,
+        };
+        let Some(((a, b), speech, noise)) = truth else { return Some(conf) };
+        // The keyword's span in the input and, one frame later (the suppressor's delay), in the
+        // output tracks.
+        let (a, b) = (a.min(speech.len()), b.min(speech.len()).min(noise.len()));
+        let snr_in = snr_db(&speech[a..b.max(a)], &noise[a..b.max(a)]);
+        let (oa, ob) = ((a + FRAME).min(self.s_out.len()), (b + FRAME).min(self.s_out.len()));
+        let snr_out = snr_db(&self.s_out[oa..ob.max(oa)], &self.n_out[oa..ob.max(oa)]);
+        let reward = (oa < ob).then(|| conf + SNR_WEIGHT * (snr_out - snr_in).clamp(-10.0, 10.0));
+        self.s_out.clear();
+        self.n_out.clear();
+        if let Some(s) = self.ear.spotter.as_mut() {
+            s.reset();
+        }
+        match &mut self.input {
+            Input::Scenario(sc) => sc.next(&CochleaBackend::class_of(&self.labels)),
+            Input::Replay(r) => {
+                r.speech.clear();
+                r.noise.clear();
             }
-            sc.next(&CochleaBackend::class_of(&self.labels));
+            _ => {}
         }
         reward
+    }
+
+    fn record(&mut self) -> Option<Replayable> {
+        self.record = true;
+        Some(COCHLEA_REPLAY)
+    }
+
+    fn take_raw(&mut self) -> Option<RawInput> {
+        self.raw.take()
     }
 
     fn analyser(&self) -> Option<Arc<dyn Analyse>> {

@@ -13,8 +13,9 @@ use ati_core::escalation::Payload;
 use ati_core::qv::Metric;
 use ati_core::rng::Rng;
 use ati_core::{Enforced, SensorControl, Timestamp};
+use ati_record::Player;
 use ati_runtime::bus::IMU_SAMPLE;
-use ati_runtime::{Analyse, Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, L3Answer, Observation, PayloadKind};
+use ati_runtime::{Analyse, Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, L3Answer, Observation, PayloadKind, RawInput, Replayable};
 use serde::Deserialize;
 
 use crate::classifier::{self, Classifier, INPUT, ModelError, View};
@@ -83,15 +84,10 @@ impl BackendKind for SimCameraBackend {
     }
 
     fn build(c: SimCameraConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
-        let (classifier, class_names) = match &c.model {
-            Some(dir) => {
-                let dir = (ctx.resolve)(dir);
-                let clf = Classifier::load(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), 1)
-                    .map_err(|e| BackendError::config("model", format!("{}: {e}", dir.display())))?;
-                let names = short_labels(clf.labels());
-                (Some(Arc::new(Mutex::new(clf))), names)
-            }
-            None => (None, Vec::new()),
+        let classifier = load_l3(c.model.as_deref(), ctx)?;
+        let class_names = match &classifier {
+            Some(clf) => short_labels(clf.lock().unwrap_or_else(|p| p.into_inner()).labels()),
+            None => Vec::new(),
         };
         let dir = (ctx.resolve)(&c.scenes);
         let scenes = load_scenes(&dir, &class_names, 480).map_err(|e| BackendError::config("scenes", e.to_string()))?;
@@ -209,10 +205,131 @@ impl Backend for SimCameraBackend {
         self.meter.finish()
     }
 
+    fn record(&mut self) -> Option<Replayable> {
+        Some(self.meter.record(&knob_names(self.rig.reflex.envelope())))
+    }
+
+    fn take_raw(&mut self) -> Option<RawInput> {
+        self.meter.take_raw()
+    }
+
     fn analyser(&self) -> Option<Arc<dyn Analyse>> {
         let exposure = self.rig.reflex.envelope().knob_index("exposure")?;
         let iso = self.rig.reflex.envelope().knob_index("iso")?;
         Some(self.meter.analyser(exposure, iso))
+    }
+}
+
+/// How every camera backend is replayed: frames as captured, measured again (QV, L3, the lap
+/// reward) by `camera_replay` with the recorded source's L3 model.
+pub const CAMERA_REPLAY: Replayable = Replayable { kind: CameraReplayBackend::KIND, keep: &["model"] };
+
+/// L3 from a model folder (`efficientnet_lite0.onnx`, `imagenet_labels.txt`) as every camera
+/// backend's `model` key names it; `None`: no L3.
+pub fn load_l3(model: Option<&std::path::Path>, ctx: &BuildContext) -> Result<Option<Arc<Mutex<Classifier>>>, BackendError> {
+    let Some(dir) = model else { return Ok(None) };
+    let dir = (ctx.resolve)(dir);
+    let clf = Classifier::load(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), 1)
+        .map_err(|e| BackendError::config("model", format!("{}: {e}", dir.display())))?;
+    Ok(Some(Arc::new(Mutex::new(clf))))
+}
+
+/// The envelope's knob names, in order.
+pub fn knob_names(env: &ati_core::Envelope) -> Vec<String> {
+    env.knobs().iter().map(|k| k.name.clone()).collect()
+}
+
+/// `source = { kind = "camera_replay", path = "DIR/camera.atirec", model = "models/efficientnet-lite0" }`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraReplayConfig {
+    /// A camera recording (`atid serve --record`).
+    pub path: PathBuf,
+    /// L3's folder (as for `sim_camera`); omit to replay without L3.
+    #[serde(default)]
+    pub model: Option<PathBuf>,
+}
+
+/// A recorded camera, replayed on the loop's clock: each tick gives the recorded readings, and a
+/// tick that measured a frame measures the recorded frame again (QV, L3, the lap reward) with the
+/// exposure and ISO it was captured with. A sensor's exposure cannot be changed after the fact,
+/// so under another policy the frames are still the recorded ones: the replay shows what that
+/// policy would have decided, and what L3 makes of the frames.
+pub struct CameraReplayBackend {
+    player: Player,
+    meter: FrameMeter,
+    /// Indices of exposure and iso among the recorded knobs.
+    exposure: Option<usize>,
+    iso: Option<usize>,
+    current: Option<ati_runtime::RawTick>,
+    camera: Device,
+}
+
+impl BackendKind for CameraReplayBackend {
+    const KIND: &'static str = "camera_replay";
+    const ABOUT: &'static str = "a camera recording (`atid serve --record`) replayed through the loop: its readings, and its frames measured again";
+    type Config = CameraReplayConfig;
+
+    fn build(c: CameraReplayConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
+        let player = Player::open(&(ctx.resolve)(&c.path)).map_err(ati_record::build_error)?;
+        let h = player.header();
+        let env = ctx.reflex.envelope();
+        let signals: Vec<String> = env.signals().iter().map(|s| s.name.clone()).collect();
+        if h.signals != signals || h.knobs != knob_names(env) {
+            return Err(BackendError::config(
+                "path",
+                format!("the recording's signals {:?} and knobs {:?} are not the device's {:?} and {:?}", h.signals, h.knobs, signals, knob_names(env)),
+            ));
+        }
+        let classifier = load_l3(c.model.as_deref(), ctx)?;
+        let camera = Device::new(&[env]).map_err(|e| BackendError::config("device", e.to_string()))?;
+        let (exposure, iso) = (h.knobs.iter().position(|k| k == "exposure"), h.knobs.iter().position(|k| k == "iso"));
+        Ok(Box::new(Self { player, meter: FrameMeter::new(classifier, SensorModel::PHONE, ctx.reward_alpha), exposure, iso, current: None, camera }))
+    }
+}
+
+impl Backend for CameraReplayBackend {
+    fn capabilities(&self) -> Capabilities {
+        let h = self.player.header();
+        Capabilities {
+            kind: Self::KIND,
+            period: h.period,
+            ticks_per_episode: h.ticks_per_episode,
+            payload: PayloadKind::Image,
+            l3: self.meter.l3(),
+            publishes: Vec::new(),
+        }
+    }
+
+    fn sample(&mut self, tick: u64, _now: Timestamp, out: &mut [f64]) -> Result<bool, BackendError> {
+        self.current = self.player.at(tick).map_err(BackendError::device)?;
+        Player::sample(self.current.as_ref(), out)
+    }
+
+    fn actuate(&mut self, _tick: u64, setting: Enforced) -> Result<Observation, BackendError> {
+        self.camera.apply(setting).map_err(BackendError::device)?;
+        let Some(RawInput::Image { width, height, rgb, applied }) = self.current.take().and_then(|t| t.input) else {
+            return Ok(Observation::default());
+        };
+        let at = |i: Option<usize>| i.and_then(|i| applied.get(i).copied()).unwrap_or(0.0);
+        let capture = Capture { exposure_s: at(self.exposure), iso: at(self.iso) };
+        Ok(self.meter.measure(Frame { width: width as usize, height: height as usize, rgb }, capture))
+    }
+
+    fn end_episode(&mut self) -> Option<f64> {
+        self.meter.finish()
+    }
+
+    fn record(&mut self) -> Option<Replayable> {
+        Some(self.meter.record(&self.player.header().knobs.clone()))
+    }
+
+    fn take_raw(&mut self) -> Option<RawInput> {
+        self.meter.take_raw()
+    }
+
+    fn analyser(&self) -> Option<Arc<dyn Analyse>> {
+        Some(self.meter.analyser(self.exposure?, self.iso?))
     }
 }
 
@@ -224,11 +341,34 @@ pub struct FrameMeter {
     reward: LapReward,
     scratch: QvScratch,
     input: Vec<f32>,
+    /// While recording: the envelope's knob names, and the last frame measured.
+    record: Option<Vec<String>>,
+    raw: Option<RawInput>,
 }
 
 impl FrameMeter {
     pub fn new(classifier: Option<Arc<Mutex<Classifier>>>, model: SensorModel, reward_alpha: f64) -> Self {
-        Self { classifier, model, reward: LapReward::new(reward_alpha), scratch: QvScratch::default(), input: vec![0.0; 3 * INPUT * INPUT] }
+        Self {
+            classifier,
+            model,
+            reward: LapReward::new(reward_alpha),
+            scratch: QvScratch::default(),
+            input: vec![0.0; 3 * INPUT * INPUT],
+            record: None,
+            raw: None,
+        }
+    }
+
+    /// Keeps every measured frame, with the capture's values for these knobs (exposure, iso), for
+    /// [`FrameMeter::take_raw`]. Every camera backend is recorded through this.
+    pub fn record(&mut self, knobs: &[String]) -> Replayable {
+        self.record = Some(knobs.to_vec());
+        CAMERA_REPLAY
+    }
+
+    /// The frame measured since the last call, while recording.
+    pub fn take_raw(&mut self) -> Option<RawInput> {
+        self.raw.take()
     }
 
     /// The L3 model's name, if there is one.
@@ -238,6 +378,17 @@ impl FrameMeter {
 
     /// QV and L3 on `frame`, captured with `capture`.
     pub fn measure(&mut self, frame: Frame, capture: Capture) -> Observation {
+        if let Some(knobs) = &self.record {
+            let applied = knobs
+                .iter()
+                .map(|k| match k.as_str() {
+                    "exposure" => capture.exposure_s,
+                    "iso" => capture.iso,
+                    _ => f64::NAN,
+                })
+                .collect();
+            self.raw = Some(RawInput::Image { width: frame.width as u32, height: frame.height as u32, rgb: frame.rgb.clone(), applied });
+        }
         let qv = quality(&frame, capture, &self.model, &mut self.scratch);
         let mut obs = Observation { qv: Some(qv), ..Observation::default() };
         if let Some(clf) = &self.classifier {

@@ -10,8 +10,9 @@
 use std::time::Duration;
 
 use ati_core::{Enforced, SensorControl, Timestamp};
+use ati_record::Player;
 use ati_runtime::bus::IMU_SAMPLE;
-use ati_runtime::{Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Observation, PayloadKind};
+use ati_runtime::{Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Observation, PayloadKind, RawInput, Replayable};
 use nalgebra::Vector3;
 use serde::Deserialize;
 use std::sync::Arc;
@@ -66,11 +67,27 @@ pub struct ImuSide {
     pub front: ImuFrontEnd,
     current: Option<Sample>,
     signals: Vec<String>,
+    /// While recording: the last sample read (every IMU backend is recorded through this).
+    record: bool,
+    raw: Option<RawInput>,
 }
+
+/// How every IMU backend is replayed: its samples through the front end again, with the
+/// recorded source's filter.
+pub const IMU_REPLAY: Replayable = Replayable { kind: ImuReplayBackend::KIND, keep: &["filter"] };
 
 impl ImuSide {
     fn new(front: ImuFrontEnd, env: &ati_core::Envelope) -> Self {
-        Self { front, current: None, signals: env.signals().iter().map(|s| s.name.clone()).collect() }
+        Self { front, current: None, signals: env.signals().iter().map(|s| s.name.clone()).collect(), record: false, raw: None }
+    }
+
+    fn record(&mut self) -> Option<Replayable> {
+        self.record = true;
+        Some(IMU_REPLAY)
+    }
+
+    fn take_raw(&mut self) -> Option<RawInput> {
+        self.raw.take()
     }
 
     /// Writes the sample's readings (|linear acceleration|, |angular rate|) and keeps the sample.
@@ -83,6 +100,14 @@ impl ImuSide {
                 _ => {}
             }
         }
+        if self.record {
+            let (g, a) = (s.gyro, s.acc);
+            let mut v = vec![s.t_s, g.x, g.y, g.z, a.x, a.y, a.z];
+            if let Some(m) = s.mag {
+                v.extend([m.x, m.y, m.z]);
+            }
+            self.raw = Some(RawInput::Samples(v));
+        }
         self.current = Some(s);
     }
 
@@ -93,6 +118,27 @@ impl ImuSide {
         }
         Ok(Observation::default())
     }
+}
+
+/// The `Backend` methods every IMU backend hands to its [`ImuSide`] (`self.imu`).
+macro_rules! imu_side_methods {
+    () => {
+        fn actuate(&mut self, _tick: u64, setting: Enforced) -> Result<Observation, BackendError> {
+            self.imu.actuate(setting)
+        }
+
+        fn end_episode(&mut self) -> Option<f64> {
+            self.imu.front.take_reward()
+        }
+
+        fn record(&mut self) -> Option<Replayable> {
+            self.imu.record()
+        }
+
+        fn take_raw(&mut self) -> Option<RawInput> {
+            self.imu.take_raw()
+        }
+    };
 }
 
 pub struct SimImuBackend {
@@ -158,13 +204,7 @@ impl Backend for SimImuBackend {
         Ok(true)
     }
 
-    fn actuate(&mut self, _tick: u64, setting: Enforced) -> Result<Observation, BackendError> {
-        self.imu.actuate(setting)
-    }
-
-    fn end_episode(&mut self) -> Option<f64> {
-        self.imu.front.take_reward()
-    }
+    imu_side_methods!();
 }
 
 /// `source = { kind = "imu_recording", path = "…", episode_s = 1.0, filter = "madgwick" }`.
@@ -263,11 +303,73 @@ impl Backend for RecordedImuBackend {
         Ok(true)
     }
 
-    fn actuate(&mut self, _tick: u64, setting: Enforced) -> Result<Observation, BackendError> {
-        self.imu.actuate(setting)
+    imu_side_methods!();
+}
+
+/// `source = { kind = "imu_replay", path = "DIR/imu.atirec", filter = "madgwick" }`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImuReplayConfig {
+    /// An IMU recording (`atid serve --record`).
+    pub path: std::path::PathBuf,
+    #[serde(default = "madgwick")]
+    pub filter: String,
+}
+
+/// A recorded IMU replayed on the loop's clock: each recorded sample goes through the front end
+/// again, so another policy's filter gain is applied to the same motion.
+pub struct ImuReplayBackend {
+    pub imu: ImuSide,
+    player: Player,
+}
+
+impl BackendKind for ImuReplayBackend {
+    const KIND: &'static str = "imu_replay";
+    const ABOUT: &'static str = "an IMU recording (`atid serve --record`) replayed through the front end and the loop";
+    type Config = ImuReplayConfig;
+
+    fn check(c: &ImuReplayConfig) -> Result<(), (String, String)> {
+        check_filter(&c.filter).map(|_| ())
     }
 
-    fn end_episode(&mut self) -> Option<f64> {
-        self.imu.front.take_reward()
+    fn build(c: ImuReplayConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
+        let kind = filter_kind(&c.filter).ok_or_else(|| BackendError::config("filter", c.filter.clone()))?;
+        let player = Player::open(&(ctx.resolve)(&c.path)).map_err(ati_record::build_error)?;
+        let env = ctx.reflex.envelope();
+        let signals: Vec<String> = env.signals().iter().map(|s| s.name.clone()).collect();
+        if player.header().signals != signals {
+            return Err(BackendError::config("path", format!("the recording's signals {:?} are not the device's {:?}", player.header().signals, signals)));
+        }
+        let front = ImuFrontEnd::new(env.device(), ctx.reflex, kind).map_err(|e| BackendError::config("device", e.to_string()))?;
+        Ok(Box::new(Self { imu: ImuSide::new(front, env), player }))
     }
+}
+
+impl Backend for ImuReplayBackend {
+    fn capabilities(&self) -> Capabilities {
+        let h = self.player.header();
+        Capabilities { kind: Self::KIND, period: h.period, ticks_per_episode: h.ticks_per_episode, payload: PayloadKind::None, l3: None, publishes: Vec::new() }
+    }
+
+    fn sample(&mut self, tick: u64, _now: Timestamp, out: &mut [f64]) -> Result<bool, BackendError> {
+        let t = self.player.at(tick).map_err(BackendError::device)?;
+        if !Player::sample(t.as_ref(), &mut [])? {
+            return Ok(false);
+        }
+        let Some(RawInput::Samples(v)) = t.and_then(|t| t.input) else {
+            return Err(BackendError::Device(format!("tick {tick}: the recording has readings but no IMU sample")));
+        };
+        let (s, mag) = match v[..] {
+            [t_s, gx, gy, gz, ax, ay, az] => (Sample { t_s, gyro: Vector3::new(gx, gy, gz), acc: Vector3::new(ax, ay, az), mag: None }, false),
+            [t_s, gx, gy, gz, ax, ay, az, mx, my, mz] => {
+                (Sample { t_s, gyro: Vector3::new(gx, gy, gz), acc: Vector3::new(ax, ay, az), mag: Some(Vector3::new(mx, my, mz)) }, true)
+            }
+            _ => return Err(BackendError::Device(format!("tick {tick}: an IMU sample has 7 or 10 values, this one {}", v.len()))),
+        };
+        self.imu.front.device.filter.use_mag = mag;
+        self.imu.read(s, out);
+        Ok(true)
+    }
+
+    imu_side_methods!();
 }

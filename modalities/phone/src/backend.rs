@@ -5,19 +5,18 @@
 //! wanted setting for it, so a slow, unplugged or restarting phone never stalls the loop.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use crate::bridge::Format;
 use ati_camera::backend::{FRAME_PERIOD, FrameMeter};
-use ati_camera::classifier::Classifier;
 use ati_camera::device::SimCamera as Camera;
 use ati_camera::photo::Frame;
 use ati_camera::sensor::{Capture, SensorModel};
 use ati_core::{Enforced, SensorControl, Timestamp};
 use ati_runtime::bus::IMU_SAMPLE;
-use ati_runtime::{Analyse, Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Observation, PayloadKind};
+use ati_runtime::{Analyse, Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Observation, PayloadKind, RawInput, Replayable};
 use serde::Deserialize;
 use tokio::sync::watch;
 
@@ -79,6 +78,7 @@ pub struct AdbCameraBackend {
     camera: Camera,
     meter: FrameMeter,
     signals: Vec<String>,
+    knobs: Vec<String>,
     l3_every: u32,
     episode_frames: u64,
     bus: Arc<Bus>,
@@ -110,15 +110,7 @@ impl BackendKind for AdbCameraBackend {
     fn build(c: AdbCameraConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
         let envelope = ctx.reflex.envelope();
         let camera = Camera::new(&[envelope]).map_err(|e| BackendError::config("device", e.to_string()))?;
-        let classifier = match &c.model {
-            Some(dir) => {
-                let dir = (ctx.resolve)(dir);
-                let clf = Classifier::load(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), 1)
-                    .map_err(|e| BackendError::config("model", format!("{}: {e}", dir.display())))?;
-                Some(Arc::new(Mutex::new(clf)))
-            }
-            None => None,
-        };
+        let classifier = ati_camera::backend::load_l3(c.model.as_deref(), ctx)?;
         let agent = c.agent.as_ref().map(|p| (ctx.resolve)(p));
         if let Some(a) = &agent
             && !a.is_file()
@@ -149,6 +141,7 @@ impl BackendKind for AdbCameraBackend {
             camera,
             meter,
             signals: envelope.signals().iter().map(|s| s.name.clone()).collect(),
+            knobs: ati_camera::backend::knob_names(envelope),
             l3_every: c.l3_every,
             episode_frames: c.episode_frames,
             bus: ctx.bus.clone(),
@@ -241,6 +234,16 @@ impl Backend for AdbCameraBackend {
 
     fn end_episode(&mut self) -> Option<f64> {
         self.meter.finish()
+    }
+
+    /// Frames as the phone delivered them (converted to RGB) with the capture result's exposure
+    /// and ISO: replayed by `camera_replay`.
+    fn record(&mut self) -> Option<Replayable> {
+        Some(self.meter.record(&self.knobs))
+    }
+
+    fn take_raw(&mut self) -> Option<RawInput> {
+        self.meter.take_raw()
     }
 
     fn dropped(&self) -> u64 {

@@ -8,6 +8,8 @@ use ati_core::escalation::Payload;
 use ati_core::qv::QualityVector;
 use ati_core::{Enforced, Timestamp};
 
+use crate::raw::{RawInput, Replayable};
+
 /// A backend failure. The loop logs it, counts it and goes on with the next tick.
 #[derive(Debug, thiserror::Error)]
 pub enum BackendError {
@@ -131,6 +133,18 @@ pub trait Backend: Send {
     /// The backend's own gauges and counters (a link's state, a device's latency), read without
     /// its lock for `/metrics`. `None`: it has none beyond the loop's.
     fn gauges(&self) -> Option<Arc<dyn Gauges>> {
+        None
+    }
+
+    /// Starts keeping each tick's raw input for [`Backend::take_raw`] (`atid serve --record`).
+    /// `None`: this backend cannot be recorded.
+    fn record(&mut self) -> Option<Replayable> {
+        None
+    }
+
+    /// The raw input consumed since the last call (taken after `actuate`, or after `sample` on a
+    /// tick that actuated nothing).
+    fn take_raw(&mut self) -> Option<RawInput> {
         None
     }
 }

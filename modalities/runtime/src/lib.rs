@@ -25,6 +25,7 @@
 //!   one file and one registration line;
 //! - [`schedule`]: every modality at its own rate on the injected clock (simulated time replays
 //!   deterministically);
+//! - [`raw`]: a tick's raw input, for recording and replay;
 //! - [`scripted`]: the scripted backend (readings only, for devices without a simulator);
 //! - [`waits`]: the loop's waits on locks it shares, counted and timed where they happen.
 //!
@@ -34,6 +35,7 @@ pub mod backend;
 pub mod bus;
 pub mod episode;
 pub mod modality;
+pub mod raw;
 pub mod registry;
 pub mod schedule;
 pub mod scripted;
@@ -43,5 +45,6 @@ pub use backend::{Analyse, Backend, BackendError, Capabilities, Gauge, Gauges, L
 pub use bus::Bus;
 pub use episode::{DecisionRow, EpisodeLoop, LoopConfig, Step};
 pub use modality::{Modality, ModalitySpec, RouterConfig, Tick, TickWaits};
+pub use raw::{AudioTruth, RawInput, RawStatus, RawTick, Replayable};
 pub use registry::{BackendKind, BuildContext, Registry};
 pub use waits::{WaitCounter, Waits};

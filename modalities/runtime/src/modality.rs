@@ -5,6 +5,7 @@
 //! backend lock for a tick's sensing (a render, L3). A control-plane call takes only the loop
 //! lock, and a client's payload is analysed through the backend's [`Analyse`] without either.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use ati_core::router::frame::{Conditions, FrameInputs, QualityGate, Route, route};
@@ -13,6 +14,7 @@ use ati_core::{Readings, Timestamp};
 use crate::backend::{Analyse, Backend, Capabilities, Gauges, Observation};
 use crate::bus::Bus;
 use crate::episode::{DecisionRow, EpisodeLoop};
+use crate::raw::{RawStatus, RawTick, Replayable};
 use crate::waits::WaitCounter;
 
 /// The router's inputs that do not come from the frame (§3.4).
@@ -76,6 +78,8 @@ pub struct Tick {
     pub error: Option<String>,
     /// Input the backend has dropped so far ([`Backend::dropped`]).
     pub dropped: u64,
+    /// The tick's raw input, when the modality is being recorded ([`Modality::record`]).
+    pub raw: Option<RawTick>,
 }
 
 /// The decision part of a tick.
@@ -109,6 +113,8 @@ pub struct Modality {
     /// Waits of [`Modality::tick`] on the control lock (held by the control plane for a decision
     /// or a table edit) and on the backend lock.
     pub waits: TickWaits,
+    /// Set by [`Modality::record`]: every tick carries its raw input.
+    recording: AtomicBool,
 }
 
 /// The loop's waits inside [`Modality::tick`], per lock.
@@ -143,7 +149,16 @@ impl Modality {
             links,
             signals,
             waits: TickWaits::default(),
+            recording: AtomicBool::new(false),
         }
+    }
+
+    /// Starts recording: from the next tick on, [`Tick::raw`] holds what the backend consumed.
+    /// `None` (and nothing recorded): the backend cannot be recorded.
+    pub fn record(&self) -> Option<Replayable> {
+        let r = self.backend().record();
+        self.recording.store(r.is_some(), Ordering::Relaxed);
+        r
     }
 
     /// L1/L2 state. Every update under this lock is a whole step, so a poisoned lock (a panic
@@ -175,7 +190,9 @@ impl Modality {
     /// the router on what L3 said.
     pub fn tick(&self, tick: u64, now: Timestamp, bus: &Bus, router: &RouterConfig) -> Tick {
         let tpe = self.caps.ticks_per_episode.max(1);
-        let mut out = Tick { tick, at: now, scene: tick / tpe, ended: None, step: None, obs: Observation::default(), route: None, error: None, dropped: 0 };
+        let mut out =
+            Tick { tick, at: now, scene: tick / tpe, ended: None, step: None, obs: Observation::default(), route: None, error: None, dropped: 0, raw: None };
+        let recording = self.recording.load(Ordering::Relaxed);
         let mut backend = self.waits.backend.lock(&self.backend);
         if tick > 0 && tick.is_multiple_of(tpe) {
             let reward = backend.end_episode();
@@ -184,14 +201,22 @@ impl Modality {
         let mut values = vec![f64::NAN; self.signals];
         let sampled = backend.sample(tick, now, &mut values);
         out.dropped = backend.dropped();
+        let raw = |backend: &mut Box<dyn Backend>, status: RawStatus, readings: &[f64]| {
+            recording.then(|| RawTick { tick, at: now, status, readings: readings.to_vec(), input: backend.take_raw() })
+        };
         match sampled {
             Ok(true) => {}
-            Ok(false) => return out,
+            Ok(false) => {
+                out.raw = raw(&mut backend, RawStatus::Nothing, &[]);
+                return out;
+            }
             Err(e) => {
+                out.raw = raw(&mut backend, RawStatus::Error(e.to_string()), &[]);
                 out.error = Some(e.to_string());
                 return out;
             }
         }
+        let sampled_values = if recording { values.clone() } else { Vec::new() };
         for (i, topic) in &self.borrowed {
             if let Some(v) = bus.scalar(topic) {
                 values[*i] = v;
@@ -200,6 +225,8 @@ impl Modality {
         let (step, report) = {
             let mut control = self.waits.control.lock(&self.control);
             let Some(step) = control.tick(now, &values) else {
+                drop(control);
+                out.raw = raw(&mut backend, RawStatus::Sampled, &sampled_values);
                 return out;
             };
             let env = control.reflex.envelope();
@@ -223,6 +250,7 @@ impl Modality {
             Ok(obs) => out.obs = obs,
             Err(e) => out.error = Some(e.to_string()),
         }
+        out.raw = raw(&mut backend, RawStatus::Sampled, &sampled_values);
         drop(backend);
         if let (Some(qv), Some(a)) = (&out.obs.qv, &out.obs.l3) {
             out.route = Some(router.route(now, qv, f64::from(a.confidence), 0.0, 0.0));

@@ -1,0 +1,291 @@
+//! `atid serve --record DIR`: what a run consumed and decided, so that it can be replayed
+//! (`atid replay`, [`crate::replay`]).
+//!
+//! ```text
+//! DIR/manifest.json        what is in the folder: modalities, files, how each is replayed
+//! DIR/config.toml          the configuration in force (device paths → DIR/devices/)
+//! DIR/devices/NAME.toml    each modality's device spec, as loaded
+//! DIR/start.db             the store as the run began (its L2 tables and statistics)
+//! DIR/NAME.atirec          a modality's raw inputs, tick by tick (ati-record's format)
+//! DIR/NAME.trace.jsonl     a modality's decisions, one JSON line per decided tick and per episode
+//! ```
+//!
+//! The loop thread hands each tick's raw input and trace line to the modality's writer thread
+//! through a bounded queue; when the queue is full the loop waits (counted as
+//! `atid_loop_waits_total{on="record"}`) rather than drop a tick, because a recording with a hole
+//! would not replay.
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use ati_record::{Header, RecordError, Writer};
+use ati_runtime::episode::DecisionRow;
+use ati_runtime::{RawTick, Replayable};
+use serde::{Deserialize, Serialize};
+use tracing::{info, warn};
+
+use crate::config::Config;
+use crate::hub::{Event, Hub, Modality};
+use crate::store::Store;
+
+/// The manifest's file name and format version.
+pub const MANIFEST: &str = "manifest.json";
+pub const FORMAT: u32 = 1;
+
+/// `DIR/manifest.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    pub format: u32,
+    pub atid_version: String,
+    /// Whether the run was on the simulated clock.
+    pub sim_time: bool,
+    pub modalities: Vec<Recorded>,
+    /// Modalities whose backend cannot be recorded (a replay runs them as configured).
+    pub not_recorded: Vec<String>,
+}
+
+/// One recorded modality.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Recorded {
+    pub name: String,
+    /// Its raw inputs (absent when only decisions were traced, as in a replay's output).
+    pub inputs: Option<String>,
+    pub trace: String,
+    pub source_kind: String,
+    pub replay_kind: String,
+    /// Keys of the recorded source that its replay keeps (the L3 model, the filter).
+    pub keep: Vec<String>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    #[error("recording folder {path}: {source}")]
+    Folder { path: String, source: std::io::Error },
+    #[error("{path}: {source}")]
+    Write { path: String, source: std::io::Error },
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    #[error("recording: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
+    #[error("recording writer for `{0}` panicked")]
+    Panicked(String),
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<(), RecordingError> {
+    std::fs::write(path, bytes).map_err(|source| RecordingError::Write { path: path.display().to_string(), source })
+}
+
+enum Item {
+    Tick(RawTick),
+    Trace(String),
+    /// The loops have stopped: close the files.
+    End,
+}
+
+/// A modality's feed to its writer thread (set on the hub's modality when recording).
+pub struct Tap {
+    tx: SyncSender<Item>,
+}
+
+/// The writer threads of one recording.
+pub struct Recording {
+    dir: PathBuf,
+    writers: Vec<(String, JoinHandle<Result<Written, RecordingError>>)>,
+}
+
+/// What one writer wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Written {
+    pub modality: String,
+    pub ticks: u64,
+    pub bytes: u64,
+    pub trace_lines: u64,
+}
+
+/// Starts recording `hub`'s modalities into `dir` (created; files in it are replaced). With
+/// `inputs` false only the decisions are traced (a replay's output).
+pub async fn start(dir: &Path, cfg: &Config, store: &Store, hub: &Hub, sim_time: bool, inputs: bool) -> Result<Recording, RecordingError> {
+    std::fs::create_dir_all(dir.join("devices")).map_err(|source| RecordingError::Folder { path: dir.display().to_string(), source })?;
+    let mut manifest = Manifest { format: FORMAT, atid_version: env!("CARGO_PKG_VERSION").into(), sim_time, modalities: Vec::new(), not_recorded: Vec::new() };
+    let mut cfg = cfg.clone();
+    for mc in &mut cfg.modalities {
+        let src = device_source(&mc.device)?;
+        let rel = format!("devices/{}.toml", mc.name);
+        write_file(&dir.join(&rel), src.as_bytes())?;
+        mc.device = rel;
+    }
+    let text = toml::to_string(&cfg).map_err(|e| RecordingError::Config(e.to_string()))?;
+    write_file(&dir.join("config.toml"), format!("# The configuration `atid serve --record` ran with.\n{text}").as_bytes())?;
+    let snapshot = dir.join("start.db");
+    if inputs {
+        let _ = std::fs::remove_file(&snapshot);
+        store.snapshot(&snapshot).await?;
+    }
+    let mut writers = Vec::new();
+    for m in &hub.modalities {
+        let replay = if inputs { m.core.record() } else { Some(Replayable { kind: "", keep: &[] }) };
+        let Some(replay) = replay else {
+            warn!(modality = %m.name, backend = m.core.caps.kind, "this backend cannot be recorded; a replay runs it as configured");
+            manifest.not_recorded.push(m.name.clone());
+            continue;
+        };
+        let header = {
+            let control = m.rt();
+            let env = control.reflex.envelope();
+            Header {
+                modality: m.name.clone(),
+                source_kind: m.core.caps.kind.into(),
+                replay_kind: replay.kind.into(),
+                period: m.core.caps.period,
+                ticks_per_episode: m.core.caps.ticks_per_episode,
+                signals: env.signals().iter().map(|s| s.name.clone()).collect(),
+                knobs: env.knobs().iter().map(|k| k.name.clone()).collect(),
+                atid_version: env!("CARGO_PKG_VERSION").into(),
+            }
+        };
+        let inputs_file = inputs.then(|| format!("{}.atirec", m.name));
+        let trace_file = format!("{}.trace.jsonl", m.name);
+        let writer = match &inputs_file {
+            Some(f) => Some(Writer::create(&dir.join(f), &header)?),
+            None => None,
+        };
+        let trace_path = dir.join(&trace_file);
+        let trace = std::fs::File::create(&trace_path).map_err(|source| RecordingError::Write { path: trace_path.display().to_string(), source })?;
+        manifest.modalities.push(Recorded {
+            name: m.name.clone(),
+            inputs: inputs_file,
+            trace: trace_file,
+            source_kind: header.source_kind.clone(),
+            replay_kind: header.replay_kind.clone(),
+            keep: replay.keep.iter().map(|k| k.to_string()).collect(),
+        });
+        // About 4 s of camera frames at 10 measured frames per second.
+        let (tx, rx) = sync_channel(256);
+        let name = m.name.clone();
+        let t = std::thread::Builder::new()
+            .name(format!("atid-record-{name}"))
+            .spawn(move || write_loop(&name, rx, writer, trace, trace_path))
+            .map_err(|source| RecordingError::Folder { path: dir.display().to_string(), source })?;
+        if m.recorder.set(Tap { tx }).is_err() {
+            return Err(RecordingError::Config(format!("modality `{}` is already being recorded", m.name)));
+        }
+        writers.push((m.name.clone(), t));
+    }
+    let json = serde_json::to_string_pretty(&manifest).map_err(|e| RecordingError::Config(e.to_string()))?;
+    write_file(&dir.join(MANIFEST), json.as_bytes())?;
+    info!(dir = %dir.display(), modalities = writers.len(), inputs, "recording");
+    Ok(Recording { dir: dir.to_path_buf(), writers })
+}
+
+/// The text of a device spec as the config names it.
+fn device_source(device: &str) -> Result<String, RecordingError> {
+    match device.strip_prefix("embedded:") {
+        Some(name) => ati_core::devices::ALL
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, s)| s.to_string())
+            .ok_or_else(|| RecordingError::Config(format!("no embedded device `{name}`"))),
+        None => std::fs::read_to_string(device).map_err(|source| RecordingError::Write { path: device.to_string(), source }),
+    }
+}
+
+fn write_loop(name: &str, rx: Receiver<Item>, mut writer: Option<Writer>, trace: std::fs::File, trace_path: PathBuf) -> Result<Written, RecordingError> {
+    use std::io::Write as _;
+    let mut out = std::io::BufWriter::new(trace);
+    let mut w = Written { modality: name.to_string(), ticks: 0, bytes: 0, trace_lines: 0 };
+    let terr = |source| RecordingError::Write { path: trace_path.display().to_string(), source };
+    // Ends at `End` (sent by `Recording::finish`) or when every sender is gone.
+    while let Ok(item) = rx.recv() {
+        match item {
+            Item::End => break,
+            Item::Tick(t) => {
+                if let Some(wr) = writer.as_mut() {
+                    wr.write(&t)?;
+                    w.ticks += 1;
+                }
+            }
+            Item::Trace(line) => {
+                out.write_all(line.as_bytes()).map_err(terr)?;
+                out.write_all(b"\n").map_err(terr)?;
+                w.trace_lines += 1;
+            }
+        }
+    }
+    out.flush().map_err(terr)?;
+    out.get_ref().sync_all().map_err(terr)?;
+    if let Some(wr) = writer {
+        w.bytes = wr.finish()?;
+    }
+    Ok(w)
+}
+
+impl Recording {
+    /// Closes the recording once the loops have stopped: every writer drains its queue and
+    /// closes its files.
+    pub fn finish(self, hub: &Hub) -> Result<Vec<Written>, RecordingError> {
+        for m in &hub.modalities {
+            if let Some(tap) = m.recorder.get() {
+                let _ = tap.tx.send(Item::End);
+            }
+        }
+        let mut out = Vec::new();
+        for (name, t) in self.writers {
+            out.push(t.join().map_err(|_| RecordingError::Panicked(name))??);
+        }
+        info!(dir = %self.dir.display(), ticks = out.iter().map(|w| w.ticks).sum::<u64>(), "recording closed");
+        Ok(out)
+    }
+}
+
+fn send(m: &Modality, tap: &Tap, item: Item) {
+    match tap.tx.try_send(item) {
+        Ok(()) | Err(TrySendError::Disconnected(_)) => {}
+        Err(TrySendError::Full(item)) => {
+            let w = Instant::now();
+            let _ = tap.tx.send(item);
+            m.waits.record.add(w.elapsed().as_nanos() as u64);
+        }
+    }
+}
+
+/// Called by the loop thread for each tick of a recorded modality: the episode that ended, the
+/// tick's raw input, its decision.
+pub fn tap(m: &Modality, tick: u64, ended: Option<&DecisionRow>, raw: Option<RawTick>, event: Option<&Event>) {
+    let Some(tap) = m.recorder.get() else { return };
+    if let Some(row) = ended {
+        let line = serde_json::json!({
+            "episode_end": tick, "context": row.context, "arm": row.arm, "propensity": row.propensity, "reward": row.reward, "setting": row.setting, "clamped": row.clamped,
+        });
+        send(m, tap, Item::Trace(line.to_string()));
+    }
+    if let Some(r) = raw {
+        send(m, tap, Item::Tick(r));
+    }
+    if let Some(e) = event {
+        send(m, tap, Item::Trace(trace_line(e)));
+    }
+}
+
+/// One decided tick as a trace line: what the loop decided and what L3 said.
+pub fn trace_line(e: &Event) -> String {
+    let route = e.route.as_ref().map(|(r, _)| format!("{r:?}").to_lowercase());
+    serde_json::json!({
+        "tick": e.frame,
+        "at_ns": e.at.0,
+        "readings": e.readings,
+        "setting": e.setting.iter().map(|(_, v)| *v).collect::<Vec<_>>(),
+        "clamped": e.clamped,
+        "context": e.context,
+        "arm": e.arm,
+        "l3": e.l3.as_ref().map(|a| serde_json::json!({ "label": a.label, "confidence": a.confidence })),
+        "detections": e.detections.iter().map(|d| d.label.clone()).collect::<Vec<_>>(),
+        "route": route,
+    })
+    .to_string()
+}
