@@ -11,22 +11,22 @@ use serde_json::Value;
 /// A copy of the committed recording in `dir` (a replay writes beside it).
 fn committed_copy(dir: &Path) -> PathBuf {
     let to = dir.join("recording");
-    std::fs::create_dir_all(to.join("devices")).unwrap();
+    std::fs::create_dir_all(to.join("devices")).expect("test setup");
     let from = repo().join("tests/data/recording");
     for e in walk(&from) {
-        let rel = e.strip_prefix(&from).unwrap();
+        let rel = e.strip_prefix(&from).expect("test setup");
         if rel.starts_with("replay") {
             continue;
         }
-        std::fs::copy(&e, to.join(rel)).unwrap();
+        std::fs::copy(&e, to.join(rel)).expect("test setup");
     }
     to
 }
 
 fn walk(d: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
-    for e in std::fs::read_dir(d).unwrap() {
-        let p = e.unwrap().path();
+    for e in std::fs::read_dir(d).expect("test setup") {
+        let p = e.expect("test setup").path();
         if p.is_dir() { out.extend(walk(&p)) } else { out.push(p) }
     }
     out
@@ -34,12 +34,12 @@ fn walk(d: &Path) -> Vec<PathBuf> {
 
 /// `atid [pre…] replay DIR --out OUT`; panics unless it succeeds; the comparison's modalities.
 fn replay(cwd: &Path, pre: &[&str], rec: &Path, out: &Path) -> Vec<Value> {
-    let o = atid(cwd).args(pre).arg("replay").arg(rec).arg("--out").arg(out).output().unwrap();
+    let o = atid(cwd).args(pre).arg("replay").arg(rec).arg("--out").arg(out).output().expect("test setup");
     let (so, se) = text(&o);
     assert!(o.status.success(), "{so}\n{se}");
     assert!(so.contains("| modality |"), "{so}");
-    let v: Value = serde_json::from_str(&std::fs::read_to_string(out.join("comparison.json")).unwrap()).unwrap();
-    v["modalities"].as_array().unwrap().clone()
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(out.join("comparison.json")).expect("test setup")).expect("test setup");
+    v["modalities"].as_array().expect("test setup").clone()
 }
 
 fn by_name<'a>(ms: &'a [Value], name: &str) -> &'a Value {
@@ -52,7 +52,7 @@ fn decisions(db: &Path) -> String {
         .args(["-c", "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); [print(r) for r in c.execute('SELECT t_ns, modality, context, arm, propensity, reward, setting, clamped FROM decisions ORDER BY modality, t_ns, id')]"])
         .arg(db)
         .output()
-        .unwrap();
+        .expect("test setup");
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     out
@@ -63,7 +63,7 @@ fn runs(db: &Path) -> String {
         .args(["-c", "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); [print(r) for r in c.execute('SELECT id, kind FROM runs ORDER BY id')]"])
         .arg(db)
         .output()
-        .unwrap();
+        .expect("test setup");
     text(&o).0
 }
 
@@ -100,10 +100,23 @@ fn a_recorded_run_replays_to_the_decisions_it_made() {
     assert!(runs(&out_dir.join("replay.db")).contains("'replay'"));
     assert!(!runs(&dir.path().join("atid.db")).contains("'replay'"));
     // A replay can be watched in Rerun like a live run.
-    let o = atid(dir.path()).arg("replay").arg(&rec).arg("--out").arg(dir.path().join("again")).arg("--rerun").arg(format!("save={}", rrd.display())).output().unwrap();
+    let o = atid(dir.path())
+        .arg("replay")
+        .arg(&rec)
+        .arg("--out")
+        .arg(dir.path().join("again"))
+        .arg("--rerun")
+        .arg(format!("save={}", rrd.display()))
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{:?}", text(&o));
     let rerun = python().with_file_name("rerun");
-    let o = std::process::Command::new(&rerun).args(["rrd", "verify"]).arg(&rrd).env("RERUN_ANALYTICS", "0").output().expect("rerun CLI (./dev setup installs rerun-sdk)");
+    let o = std::process::Command::new(&rerun)
+        .args(["rrd", "verify"])
+        .arg(&rrd)
+        .env("RERUN_ANALYTICS", "0")
+        .output()
+        .expect("rerun CLI (./dev setup installs rerun-sdk)");
     assert!(o.status.success(), "rerun rrd verify: {:?}", text(&o));
 }
 
