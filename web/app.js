@@ -1,5 +1,9 @@
-// ATI dashboard: the lookup table as a heat map, live QV sparklines, mode/reset/consolidate and
-// cell edits. Talks only to the JSON API under /api/v1 (see /openapi.json).
+// ATI dashboard: a live card per modality (the camera's latest frame, settings over time beside
+// L1's proposal and L2's arm, the cochlea's level, clipping and keywords, the IMU's attitude and
+// e-stops, L4's escalations and their outcomes), then the selected modality's lookup table as a
+// heat map, QV sparklines, mode/reset/consolidate and cell edits. Talks only to the JSON API under
+// /api/v1 (see /openapi.json), each card once a second: the loop keeps a thinned history for it
+// and copies frames only while a page asks for them.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
@@ -180,6 +184,203 @@ $("ed-clear").onclick = () => act("clear cell " + state.selected, async () => { 
 $("ed-close").onclick = () => { state.selected = null; $("editor").hidden = true; renderTable(); };
 $("modality").onchange = () => { state.modality = $("modality").value; state.selected = null; state.history = []; state.lastFrame = 0; $("sparklines").replaceChildren(); act("load", refreshTable); };
 
+
+// ---- Live cards -------------------------------------------------------------------------------
+
+const live = {};
+
+const fmtKnob = (v, unit) => (unit === "s" ? (v * 1000).toFixed(v < 0.01 ? 2 : 1) + " ms" : (Math.abs(v) >= 100 ? v.toFixed(0) : v.toPrecision(3)) + (unit && unit !== "1" ? " " + unit : ""));
+const fmtNum = (v) => (v === null || v === undefined ? "—" : Math.abs(v) >= 100 ? v.toFixed(0) : v.toPrecision(3));
+const el = (tag, cls, text) => { const e = document.createElement(tag); if (cls) e.className = cls; if (text !== undefined) e.textContent = text; return e; };
+
+function makeCard(m) {
+  const c = el("div", "card");
+  c.dataset.modality = m.name;
+  const h = el("h3");
+  h.append(el("span", "", m.name), el("span", "badge kind", m.backend), el("span", "badge rate", m.rate_hz.toFixed(0) + " Hz"), el("span", "badge frames", "0 ticks"), el("span", "badge estop-count", "0 e-stops"));
+  c.appendChild(h);
+  if (m.payload === "image") {
+    const img = el("img", "thumb");
+    img.alt = m.name + ": latest frame";
+    c.appendChild(img);
+  }
+  c.appendChild(el("div", "facts now"));
+  c.appendChild(el("div", "settings-box"));
+  const lg = el("div", "legend");
+  lg.innerHTML = '<i style="background:#4fb3ff"></i>enforced<i style="background:#8a96a3"></i>L1 alone<i style="background:#f0a24b"></i>L2 arm';
+  c.appendChild(lg);
+  c.appendChild(el("div", "extra"));
+  const t = el("table", "escalations");
+  t.innerHTML = "<thead><tr><th>frame at</th><th>outcome</th><th>round trip</th><th>answer</th></tr></thead><tbody></tbody>";
+  t.hidden = true;
+  c.appendChild(t);
+  return c;
+}
+
+function drawSettings(cv, pts, k, arms) {
+  const g = cv.getContext("2d");
+  const w = (cv.width = cv.clientWidth || 400), h = (cv.height = 70);
+  g.clearRect(0, 0, w, h);
+  if (pts.length < 2) return;
+  const ys = pts.flatMap((p) => [p.setting[k], p.baseline[k]]).filter((v) => Number.isFinite(v));
+  const lo = Math.min(...ys), hi = Math.max(...ys), span = hi - lo || Math.abs(hi) || 1;
+  const x = (i) => (i / (pts.length - 1)) * (w - 2) + 1;
+  const y = (v) => h * 0.72 - 3 - ((v - lo) / span) * (h * 0.72 - 6);
+  const line = (vals, colour, dash) => {
+    g.strokeStyle = colour;
+    g.setLineDash(dash);
+    g.beginPath();
+    vals.forEach((v, i) => (i ? g.lineTo(x(i), y(v)) : g.moveTo(x(i), y(v))));
+    g.stroke();
+  };
+  line(pts.map((p) => p.baseline[k]), "#8a96a3", [4, 3]);
+  line(pts.map((p) => p.setting[k]), "#4fb3ff", []);
+  // L2's arm as a step trace in the bottom quarter.
+  g.setLineDash([]);
+  g.strokeStyle = "#f0a24b";
+  g.beginPath();
+  const ya = (a) => h - 2 - (a / Math.max(1, arms - 1)) * (h * 0.22);
+  pts.forEach((p, i) => (i ? (g.lineTo(x(i), ya(pts[i - 1].arm)), g.lineTo(x(i), ya(p.arm))) : g.moveTo(x(i), ya(p.arm))));
+  g.stroke();
+  // E-stops as red ticks.
+  g.fillStyle = "#ff6b6b";
+  pts.forEach((p, i) => p.estop && g.fillRect(x(i) - 1, 0, 2, 6));
+}
+
+function drawHorizon(cv, roll, pitch) {
+  const g = cv.getContext("2d");
+  const s = (cv.width = cv.height = 90), r = s / 2;
+  g.clearRect(0, 0, s, s);
+  g.save();
+  g.beginPath();
+  g.arc(r, r, r - 1, 0, 2 * Math.PI);
+  g.clip();
+  g.translate(r, r);
+  g.rotate((-roll * Math.PI) / 180);
+  const off = Math.max(-r, Math.min(r, (pitch / 90) * r));
+  g.fillStyle = "#2d5d8a";
+  g.fillRect(-s, -s, 2 * s, s + off);
+  g.fillStyle = "#6b4a2b";
+  g.fillRect(-s, off, 2 * s, s);
+  g.strokeStyle = "#fff";
+  g.beginPath();
+  g.moveTo(-s, off);
+  g.lineTo(s, off);
+  g.stroke();
+  g.restore();
+  g.strokeStyle = "#f0a24b";
+  g.beginPath();
+  g.moveTo(r - 22, r);
+  g.lineTo(r + 22, r);
+  g.stroke();
+}
+
+async function fetchFrame(name) {
+  const L = live[name];
+  const headers = {};
+  const token = $("token").value.trim();
+  if (token) headers["Authorization"] = "Bearer " + token;
+  const r = await fetch("/api/v1/modalities/" + encodeURIComponent(name) + "/frame", { headers });
+  if (r.status === 404) return; // the loop starts keeping frames once asked
+  if (!r.ok) throw new Error("frame: HTTP " + r.status);
+  const n = r.headers.get("x-ati-frame");
+  const img = L.card.querySelector("img.thumb");
+  if (n === img.dataset.frame) return;
+  const url = URL.createObjectURL(await r.blob());
+  if (L.url) URL.revokeObjectURL(L.url);
+  L.url = url;
+  img.src = url;
+  img.dataset.frame = n;
+}
+
+function renderCard(name, d) {
+  const L = live[name], c = L.card;
+  c.querySelector(".frames").textContent = d.frames + " ticks";
+  const es = c.querySelector(".estop-count");
+  es.textContent = d.estops + " e-stops";
+  es.classList.toggle("estop", d.in_estop);
+  const last = L.points[L.points.length - 1];
+  const facts = [];
+  if (last) {
+    d.knobs.forEach((k, i) => facts.push(`${k.name} <b>${fmtKnob(last.setting[i], k.unit)}</b>`));
+    facts.push(`arm <b>${last.arm}</b> · context ${last.context}`);
+    facts.push(d.signals.map((s, i) => `${s} ${fmtNum(last.readings[i])}`).join(" · "));
+  }
+  if (d.image) {
+    const l3 = d.image.l3 ? `L3 <b>${d.image.l3.label}</b> ${(d.image.l3.confidence * 100).toFixed(0)} %` : "no L3";
+    const q = d.image.qv || {};
+    facts.unshift(`frame ${d.image.frame}: ${l3} · sharpness ${fmtNum(q.sharpness)} · saturation ${fmtNum(q.saturation_ratio)} · SNR ${fmtNum(q.snr)} dB`);
+  } else if (d.qv && d.qv.clipping_ratio !== undefined) {
+    facts.unshift(`input <b>${fmtNum(d.qv.rms)} dBFS</b> · noise floor ${fmtNum(d.qv.noise_floor)} dBFS · SNR ${fmtNum(d.qv.snr)} dB · clipping <b>${(d.qv.clipping_ratio * 100).toFixed(1)} %</b> (${d.clipped_recent} of the last 300 frames clipped)`);
+  }
+  c.querySelector(".now").innerHTML = facts.join("<br>");
+  const box = c.querySelector(".settings-box");
+  d.knobs.forEach((k, i) => {
+    let cv = box.querySelector(`canvas[data-knob="${k.name}"]`);
+    if (!cv) {
+      box.appendChild(el("div", "legend", k.name + (k.unit ? " (" + k.unit + ")" : "")));
+      cv = el("canvas", "settings");
+      cv.dataset.knob = k.name;
+      box.appendChild(cv);
+    }
+    drawSettings(cv, L.points, i, L.arms || 1);
+  });
+  const extra = c.querySelector(".extra");
+  const att = Object.fromEntries(d.gauges.filter((g) => g.name.startsWith("attitude_")).map((g) => [g.name, g.value]));
+  if (att.attitude_roll_degrees !== undefined) {
+    let cv = extra.querySelector("canvas.horizon");
+    if (!cv) {
+      cv = el("canvas", "horizon");
+      extra.appendChild(cv);
+      extra.appendChild(el("div", "facts attitude"));
+    }
+    drawHorizon(cv, att.attitude_roll_degrees, att.attitude_pitch_degrees);
+    extra.querySelector(".attitude").innerHTML = `attitude: roll <b>${att.attitude_roll_degrees.toFixed(1)}°</b> · pitch <b>${att.attitude_pitch_degrees.toFixed(1)}°</b> · yaw ${att.attitude_yaw_degrees.toFixed(1)}°`;
+  }
+  if (d.detections.length || d.detections_total) {
+    let t = extra.querySelector("table.detections");
+    if (!t) {
+      t = el("table", "detections");
+      t.innerHTML = "<thead><tr><th>keyword</th><th>score</th><th>tick</th></tr></thead><tbody></tbody>";
+      extra.appendChild(t);
+    }
+    t.tBodies[0].replaceChildren(...d.detections.slice(-5).reverse().map((x) => { const tr = el("tr"); [x.label, x.confidence.toFixed(2), x.frame].forEach((v) => tr.appendChild(el("td", "", String(v)))); return tr; }));
+  }
+  const et = c.querySelector("table.escalations");
+  if (d.l4.sent > 0) {
+    et.hidden = false;
+    et.tBodies[0].replaceChildren(...d.escalations.slice(-6).reverse().map((x) => {
+      const tr = el("tr", "outcome-" + x.outcome);
+      const answer = x.label ? `${x.label} ${(x.confidence * 100).toFixed(0)} %` : x.reason || "";
+      [(x.origin_ns / 1e9).toFixed(1) + " s", x.outcome, x.round_trip_ms.toFixed(0) + " ms", answer].forEach((v, i) => tr.appendChild(el("td", i === 1 ? "outcome" : "", v)));
+      return tr;
+    }));
+    et.title = `L4: ${d.l4.sent} sent, ${d.l4.merged} merged, ${d.l4.dropped} dropped or late, ${d.l4.failed} failed, ${d.l4.infeasible} infeasible`;
+  }
+}
+
+async function refreshLive(name) {
+  const L = live[name];
+  const d = await api("GET", "/api/v1/modalities/" + encodeURIComponent(name) + "/live?since_frame=" + L.lastFrame);
+  if (d.points.length) {
+    L.points = L.points.concat(d.points).slice(-300);
+    L.lastFrame = d.points[d.points.length - 1].frame;
+  }
+  renderCard(name, d);
+  if (L.card.querySelector("img.thumb")) await fetchFrame(name);
+}
+
+async function initLive(modalities) {
+  for (const m of modalities) {
+    const card = makeCard(m);
+    $("cards").appendChild(card);
+    live[m.name] = { card, points: [], lastFrame: 0, url: null, arms: m.arms };
+  }
+  const tick = () => Promise.all(modalities.map((m) => refreshLive(m.name).catch((e) => status(m.name + ": " + e.message, true))));
+  await tick();
+  setInterval(tick, 1000);
+}
+
 async function main() {
   try {
     const r = await api("GET", "/api/v1/modalities");
@@ -192,6 +393,8 @@ async function main() {
     state.modality = r.modalities.length ? r.modalities[0].name : null;
     if (!state.modality) return status("no modalities", true);
     await refreshTable();
+    const infos = await Promise.all(r.modalities.map((m) => api("GET", "/api/v1/modalities/" + encodeURIComponent(m.name))));
+    initLive(infos).catch((e) => status("live: " + e.message, true));
     status("connected");
   } catch (e) {
     return status("cannot load: " + e.message, true);

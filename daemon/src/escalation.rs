@@ -18,14 +18,14 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
-use ati_core::escalation::{Budget, EscalationRequest, Payload};
+use ati_core::escalation::{Budget, Dropped, EscalationRequest, Payload};
 use ati_core::{Clock, Timestamp};
 use ati_l4::Escalator;
 use ati_l4::escalate::NoAdvice;
 use tokio::sync::mpsc;
 
 use crate::config::EscalationConfig;
-use crate::hub::{Hub, Modality};
+use crate::hub::{EscalationRow, Hub, Modality};
 
 /// One escalation for the dispatcher.
 pub struct Job {
@@ -72,26 +72,44 @@ pub async fn dispatch(l4: Arc<dyn Escalator>, clock: Arc<dyn Clock>, e: Escalati
         let (l4, clock) = (l4.clone(), clock.clone());
         tokio::spawn(async move {
             let scene_now = || m.scene.load(Ordering::Relaxed);
+            let started = std::time::Instant::now();
             let r = ati_l4::escalate::escalate(l4.as_ref(), clock.as_ref(), &request, rtt, inference, scene_now).await;
             let c = &m.counters;
+            let mut row = EscalationRow {
+                origin_ns: request.origin.0,
+                scene: request.scene,
+                outcome: "merged",
+                round_trip_ms: started.elapsed().as_secs_f64() * 1e3,
+                label: None,
+                confidence: None,
+                reason: None,
+            };
             match r {
                 Ok(a) => {
                     c.l4_merged.fetch_add(1, Ordering::Relaxed);
+                    (row.label, row.confidence) = (Some(a.label.clone()), Some(a.confidence));
                     // The loop thread holds the receiver for the whole run; if it has ended, the
                     // answer has no one to go to.
                     let _ = m.advice_tx.send(a);
                 }
-                Err(NoAdvice::Dropped(_)) => {
+                Err(NoAdvice::Dropped(d)) => {
                     c.l4_dropped.fetch_add(1, Ordering::Relaxed);
+                    row.outcome = if matches!(d, Dropped::Late { .. } | Dropped::PastDeadline) { "late" } else { "dropped" };
+                    row.reason = Some(d.to_string());
                 }
                 Err(NoAdvice::Infeasible) => {
                     c.l4_infeasible.fetch_add(1, Ordering::Relaxed);
+                    row.outcome = "infeasible";
+                    row.reason = Some(NoAdvice::Infeasible.to_string());
                 }
                 Err(e) => {
                     c.l4_failed.fetch_add(1, Ordering::Relaxed);
                     tracing::debug!(modality = %m.name, error = %e, "L4 gave no advice");
+                    row.outcome = "failed";
+                    row.reason = Some(e.to_string());
                 }
             }
+            m.record_escalation(row);
             m.l4_inflight.store(false, Ordering::Release);
         });
     }

@@ -30,7 +30,11 @@ pub struct Event {
     pub readings: Vec<f64>,
     /// Knob values of the enforced setting, in the envelope's knob order.
     pub setting: Vec<(u16, f64)>,
+    /// L1's own proposal per knob (values), before L2's offsets and the bounds.
+    pub baseline: Vec<f64>,
     pub clamped: bool,
+    /// Over a kinematic limit this tick (L1's e-stop).
+    pub estop: bool,
     pub context: u16,
     pub arm: u16,
     pub qv: Option<QualityVector>,
@@ -40,6 +44,81 @@ pub struct Event {
     pub route: Option<(Route, Conditions)>,
     /// An L4 answer merged since the last frame (label, confidence, origin frame time).
     pub l4: Option<Advice>,
+}
+
+/// Points of a modality's live view: the last 300, about ten a second (30 s).
+pub const LIVE_POINTS: usize = 300;
+/// Detections and escalations kept for the live view.
+pub const LIVE_EVENTS: usize = 20;
+/// The loop copies its latest frame for the dashboard only while one was asked for this recently.
+pub const FRAME_WATCH_MS: u64 = 5_000;
+
+/// One tick of the live view.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LivePoint {
+    pub frame: u64,
+    pub at_ns: u64,
+    pub setting: Vec<f64>,
+    pub baseline: Vec<f64>,
+    pub arm: u16,
+    pub context: u16,
+    pub readings: Vec<f64>,
+    pub estop: bool,
+}
+
+/// A detection (a keyword spotted) in the live view.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LiveDetection {
+    pub frame: u64,
+    pub at_ns: u64,
+    pub label: String,
+    pub confidence: f32,
+}
+
+/// One escalation to L4 and what became of it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EscalationRow {
+    /// The frame's time on the loop's clock, and its scene.
+    pub origin_ns: u64,
+    pub scene: u64,
+    /// merged | late | dropped | infeasible | failed
+    pub outcome: &'static str,
+    /// From the hand-off to the outcome, wall clock.
+    pub round_trip_ms: f64,
+    pub label: Option<String>,
+    pub confidence: Option<f64>,
+    /// Why it was not merged.
+    pub reason: Option<String>,
+}
+
+/// The latest measured frame, kept while the dashboard watches.
+#[derive(Debug, Clone)]
+pub struct LiveFrame {
+    pub frame: u64,
+    pub at_ns: u64,
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
+    pub setting: Vec<f64>,
+    pub qv: Option<QualityVector>,
+    pub l3: Option<(String, f32)>,
+}
+
+/// What the dashboard's live view shows of one modality.
+#[derive(Debug, Default)]
+pub struct Live {
+    pub points: VecDeque<LivePoint>,
+    pub detections: VecDeque<LiveDetection>,
+    pub escalations: VecDeque<EscalationRow>,
+    /// Shared, so that a reader takes it out from under the lock without copying the pixels.
+    pub frame: Option<Arc<LiveFrame>>,
+}
+
+fn push_capped<T>(q: &mut VecDeque<T>, v: T, cap: usize) {
+    if q.len() == cap {
+        q.pop_front();
+    }
+    q.push_back(v);
 }
 
 /// A point of the QV history.
@@ -93,6 +172,8 @@ pub struct LoopWaits {
     pub log: WaitCounter,
     /// The recording's queue when full (`serve --record`).
     pub record: WaitCounter,
+    /// The dashboard's live view (shared with its readers and the escalation tasks).
+    pub live: WaitCounter,
 }
 
 pub struct Modality {
@@ -118,6 +199,11 @@ pub struct Modality {
     pub waits: LoopWaits,
     /// The recording's feed, when the run is recorded (`serve --record`).
     pub recorder: std::sync::OnceLock<crate::record::Tap>,
+    /// The dashboard's live view (thinned to about ten points a second).
+    pub live: Mutex<Live>,
+    live_every: u64,
+    /// When the dashboard last asked for a frame, ms since the hub started (0: never).
+    pub frame_wanted_ms: AtomicU64,
 }
 
 /// Quantiles of the kept step times, seconds.
@@ -133,6 +219,7 @@ pub const STEP_WINDOW: usize = 4096;
 
 impl Modality {
     pub fn new(core: ati_runtime::Modality) -> Self {
+        let core_period = core.caps.period;
         let (events, _) = broadcast::channel(1024);
         let (advice_tx, advice_rx) = mpsc::unbounded_channel();
         Self {
@@ -149,6 +236,9 @@ impl Modality {
             step_us: Mutex::new(VecDeque::with_capacity(STEP_WINDOW)),
             waits: LoopWaits::default(),
             recorder: std::sync::OnceLock::new(),
+            live: Mutex::new(Live::default()),
+            live_every: (0.1 / core_period.as_secs_f64().max(1e-6)).round().max(1.0) as u64,
+            frame_wanted_ms: AtomicU64::new(0),
         }
     }
 
@@ -188,6 +278,63 @@ impl Modality {
             StepQuantiles { p50: at(0.5), p99: at(0.99), max: at(1.0) }
         };
         Some((q(&mut wall), q(&mut cpu)))
+    }
+
+    /// Whether a page asked for this modality's frame in the last [`FRAME_WATCH_MS`] (`now_ms`:
+    /// since the hub started).
+    pub fn frame_watched(&self, now_ms: u64) -> bool {
+        let wanted = self.frame_wanted_ms.load(Ordering::Relaxed);
+        wanted > 0 && now_ms.saturating_sub(wanted) < FRAME_WATCH_MS
+    }
+
+    /// Keeps the tick for the live view (called by the loop thread): every `live_every`-th tick,
+    /// every e-stop and detection, and `image` (the frame as measured, copied only while
+    /// [`Modality::frame_watched`]).
+    pub fn record_live(&self, e: &Event, image: Option<(u32, u32, Vec<u8>)>) {
+        let point = e.frame.is_multiple_of(self.live_every) || e.estop;
+        let frame = image;
+        if !point && e.detections.is_empty() && frame.is_none() {
+            return;
+        }
+        let mut live = self.waits.live.lock(&self.live);
+        if point {
+            let p = LivePoint {
+                frame: e.frame,
+                at_ns: e.at.0,
+                setting: e.setting.iter().map(|(_, v)| *v).collect(),
+                baseline: e.baseline.clone(),
+                arm: e.arm,
+                context: e.context,
+                readings: e.readings.clone(),
+                estop: e.estop,
+            };
+            push_capped(&mut live.points, p, LIVE_POINTS);
+        }
+        for d in &e.detections {
+            push_capped(&mut live.detections, LiveDetection { frame: e.frame, at_ns: e.at.0, label: d.label.clone(), confidence: d.confidence }, LIVE_EVENTS);
+        }
+        if let Some((width, height, rgb)) = frame {
+            live.frame = Some(Arc::new(LiveFrame {
+                frame: e.frame,
+                at_ns: e.at.0,
+                width,
+                height,
+                rgb,
+                setting: e.setting.iter().map(|(_, v)| *v).collect(),
+                qv: e.qv,
+                l3: e.l3.as_ref().map(|a| (a.label.clone(), a.confidence)),
+            }));
+        }
+    }
+
+    /// Keeps what became of an escalation (called by its task).
+    pub fn record_escalation(&self, row: EscalationRow) {
+        push_capped(&mut self.live.lock().unwrap_or_else(|p| p.into_inner()).escalations, row, LIVE_EVENTS);
+    }
+
+    /// The live view's lock, for a reader (held to copy).
+    pub fn live(&self) -> MutexGuard<'_, Live> {
+        self.live.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     /// Keeps the frame's QV for the dashboard (called by the loop thread).
@@ -292,5 +439,85 @@ impl Hub {
         if self.log.try_send(LogRow { modality, row }).is_err() {
             self.decisions_dropped.fetch_add(1, Ordering::Relaxed);
         }
+    }
+}
+
+#[cfg(test)]
+mod live_tests {
+    use super::*;
+    use ati_core::calibration::{Consolidation, Mode, Strategy};
+    use ati_core::{Reflex, devices};
+    use ati_runtime::scripted::Scripted;
+    use ati_runtime::{LoopConfig, ModalitySpec};
+
+    fn modality() -> Modality {
+        let (name, spec) = devices::ALL.iter().find(|(n, _)| *n == "sim-camera").unwrap();
+        let reflex = Reflex::from_toml_str(name, spec).unwrap();
+        let lc = LoopConfig { strategy: Strategy::default(), seed: 1, mode: Mode::Learn, consolidation: Consolidation::default() };
+        let control = EpisodeLoop::new(name.to_string(), reflex.clone(), &lc).unwrap();
+        let backend = Box::new(Scripted::new(reflex.envelope().clone(), 3.0, 30.0, 1));
+        Modality::new(ati_runtime::Modality::new(&ModalitySpec { name: "camera".into(), ..ModalitySpec::default() }, control, backend))
+    }
+
+    fn event(frame: u64, estop: bool) -> Event {
+        Event {
+            at: Timestamp(frame * 33_333_333),
+            frame,
+            readings: vec![100.0, 1.0, 1.0],
+            setting: vec![(3, 0.01), (5, 400.0)],
+            baseline: vec![0.01, 200.0],
+            clamped: false,
+            estop,
+            context: 7,
+            arm: 4,
+            qv: None,
+            l3: None,
+            detections: Vec::new(),
+            route: None,
+            l4: None,
+        }
+    }
+
+    #[test]
+    fn the_live_view_keeps_about_ten_ticks_a_second_and_every_estop() {
+        let m = modality();
+        for f in 0..300 {
+            m.record_live(&event(f, f == 31), None);
+        }
+        let live = m.live();
+        // 30 fps → every 3rd tick, plus the e-stop at tick 31.
+        assert_eq!(live.points.len(), 101);
+        assert!(live.points.iter().any(|p| p.frame == 31 && p.estop));
+        assert_eq!(live.points.back().map(|p| (p.setting.clone(), p.baseline.clone())), Some((vec![0.01, 400.0], vec![0.01, 200.0])));
+    }
+
+    #[test]
+    fn a_frame_is_copied_only_while_a_page_watches() {
+        let m = modality();
+        assert!(!m.frame_watched(10_000), "never asked");
+        m.frame_wanted_ms.store(10_000, Ordering::Relaxed);
+        assert!(m.frame_watched(12_000));
+        assert!(!m.frame_watched(10_000 + FRAME_WATCH_MS), "asked too long ago");
+        m.record_live(&event(1, false), Some((2, 1, vec![1, 2, 3, 4, 5, 6])));
+        assert_eq!(m.live().frame.as_ref().map(|f| (f.frame, f.rgb.len())), Some((1, 6)));
+    }
+
+    #[test]
+    fn escalations_keep_the_last_twenty() {
+        let m = modality();
+        for i in 0..25 {
+            m.record_escalation(EscalationRow {
+                origin_ns: i,
+                scene: 0,
+                outcome: "late",
+                round_trip_ms: 1.0,
+                label: None,
+                confidence: None,
+                reason: Some("late".into()),
+            });
+        }
+        let live = m.live();
+        assert_eq!(live.escalations.len(), LIVE_EVENTS);
+        assert_eq!(live.escalations.front().map(|e| e.origin_ns), Some(5));
     }
 }

@@ -2,7 +2,7 @@
 //!
 //! For a fixed time it runs, at once: closed-loop `Decide` callers spread over a few connections,
 //! `DecideStream` streams sending at a fixed rate, telemetry subscribers taking every frame, and
-//! dashboard pollers (`/api/v1/…/table`, `…/qv`, `/metrics`, as the page does). Before the load
+//! dashboard pollers (the live cards, the camera's frame, `…/table`, `…/qv`, `/metrics`, as the page does). Before the load
 //! it watches the daemon idle for as long, so the loop's deadline misses and waits are compared
 //! with and without load in the same run. With the daemon's pid it samples resident memory and
 //! open descriptors every second (RSS slope by least squares).
@@ -291,12 +291,24 @@ pub async fn run(spec: &LoadSpec) -> Result<LoadReport, LoadError> {
                 let t = Instant::now();
                 let qv = format!("/api/v1/modalities/camera/qv?since_frame={since}");
                 let mut ok = true;
-                for path in ["/api/v1/modalities/camera/table", qv.as_str(), "/metrics"] {
+                // What an open dashboard asks each second: the live cards, the camera's frame, the QV
+                // history, the table (every 3 s in the page; here each poll) and /metrics.
+                for path in [
+                    "/api/v1/modalities/camera/live",
+                    "/api/v1/modalities/imu/live",
+                    "/api/v1/modalities/cochlea/live",
+                    "/api/v1/modalities/camera/frame",
+                    "/api/v1/modalities/camera/table",
+                    qv.as_str(),
+                    "/metrics",
+                ] {
                     match get(http, path, &token).await {
                         Ok(body) if path == qv => {
                             since = body.rsplit("\"frame\":").next().and_then(|v| v.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()).unwrap_or(since);
                         }
                         Ok(_) => {}
+                        // Until a frame has been measured since the first ask, there is none.
+                        Err(e) if path.ends_with("/frame") && e.contains(" 404 ") => {}
                         Err(_) => ok = false,
                     }
                 }
@@ -401,7 +413,7 @@ impl LoadReport {
         s += &format!("| telemetry events dropped for slow subscribers | {} | {} |\n\n", i.telemetry_dropped, l.telemetry_dropped);
         let d = &self.decide;
         s += &format!(
-            "Decide: {} calls ({:.0}/s), {} errors, p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms. DecideStream: {} replies, {} errors. Telemetry: {} events, {} errors. Dashboard polls (3 requests each): {}, {} errors, p50 {:.2} ms, p99 {:.2} ms.\n",
+            "Decide: {} calls ({:.0}/s), {} errors, p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms. DecideStream: {} replies, {} errors. Telemetry: {} events, {} errors. Dashboard polls (7 requests each: 3 live cards, the camera frame, table, QV, metrics): {}, {} errors, p50 {:.2} ms, p99 {:.2} ms.\n",
             d.count,
             d.count as f64 / l.seconds.max(1e-9),
             d.errors,

@@ -151,7 +151,7 @@ enum Cmd {
         stream_hz: f64,
         #[arg(long, default_value_t = 8)]
         subscribers: usize,
-        /// Dashboard pollers (table, QV since the last frame, /metrics).
+        /// Dashboard pollers (what an open page asks: the live cards, the camera frame, table, QV, /metrics).
         #[arg(long, default_value_t = 4)]
         pollers: usize,
         #[arg(long, default_value_t = 5.0)]

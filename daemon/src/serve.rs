@@ -667,6 +667,12 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
         }
         .fetch_add(1, Ordering::Relaxed);
     }
+    // The frame is copied for the dashboard only while a page is watching it.
+    let now_ms = hub.started.elapsed().as_millis() as u64;
+    let image = match &obs.payload {
+        Some(ati_core::escalation::Payload::Image { width, height, channels: 3, data }) if m.frame_watched(now_ms) => Some((*width, *height, data.clone())),
+        _ => None,
+    };
     if let Some((Route::Escalate, _)) = &t.route {
         // L4 here answers images; other payloads are not escalated.
         if let Some(p @ ati_core::escalation::Payload::Image { .. }) = obs.payload {
@@ -685,7 +691,9 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
         frame: tick,
         readings: s.readings,
         setting: s.setting,
+        baseline: s.baseline,
         clamped: s.clamped,
+        estop: over,
         context: s.context,
         arm: s.arm,
         qv: obs.qv,
@@ -695,6 +703,7 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
         l4,
     };
     m.record(&e);
+    m.record_live(&e, image);
     crate::record::tap(m, tick, None, None, Some(&e));
     // No subscriber is not an error.
     let _ = m.events.send(Arc::new(e));

@@ -1,6 +1,9 @@
-"""Loads the dashboard in headless Chromium (Debian's chromium + chromium-driver, via selenium),
-checks that the lookup table renders as a heat map, edits a cell through the page, and checks
-over gRPC (stubs generated from proto/) that the daemon now holds the edit. Saves a screenshot.
+"""Loads the dashboard in headless Chromium (Debian's chromium + chromium-driver, via selenium):
+the live cards of all three modalities (the camera's thumbnail changes between two screenshots,
+the settings charts are drawn, an L4 escalation's outcome is listed, the IMU's attitude and the
+cochlea's level are shown), then the lookup table as a heat map; edits a cell through the page and
+checks over gRPC (stubs generated from proto/) that the daemon now holds the edit. Saves a
+screenshot.
 
 Usage: dashboard.py --http HOST:PORT --grpc HOST:PORT --token TOKEN --screenshot FILE.png
 """
@@ -13,6 +16,7 @@ from pathlib import Path
 import grpc
 from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
+from selenium.common.exceptions import StaleElementReferenceException
 from selenium.webdriver.common.by import By
 from selenium.webdriver.support import expected_conditions as EC
 from selenium.webdriver.support.ui import Select, WebDriverWait
@@ -24,9 +28,30 @@ from grpc_client import expect, generate  # noqa: E402
 def chromium():
     o = webdriver.ChromeOptions()
     o.binary_location = "/usr/bin/chromium"
-    for a in ["--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--disable-gpu", "--window-size=1400,1000"]:
+    for a in ["--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--disable-gpu", "--window-size=1400,2000"]:
         o.add_argument(a)
     return webdriver.Chrome(service=Service("/usr/bin/chromedriver"), options=o)
+
+
+def click(d, selector, tries=10):
+    """Clicks `selector`, again if the page re-rendered it in between (the heat map is redrawn
+    every 3 s)."""
+    for _ in range(tries):
+        try:
+            d.find_element(By.CSS_SELECTOR, selector).click()
+            return
+        except StaleElementReferenceException:
+            time.sleep(0.1)
+    raise AssertionError(f"{selector} kept being re-rendered")
+
+
+def text_of(d, selector, tries=10):
+    for _ in range(tries):
+        try:
+            return d.find_element(By.CSS_SELECTOR, selector).text
+        except StaleElementReferenceException:
+            time.sleep(0.1)
+    raise AssertionError(f"{selector} kept being re-rendered")
 
 
 def main():
@@ -57,18 +82,45 @@ def main():
         for name, n in [("cochlea", 9), ("imu", 5), ("camera", 25)]:
             Select(d.find_element(By.ID, "modality")).select_by_value(name)
             wait.until(lambda drv, n=n: len(drv.find_elements(By.CSS_SELECTOR, "#heatmap td.cell")) == n)
+        # The live cards: one per modality.
+        wait.until(lambda drv: len(drv.find_elements(By.CSS_SELECTOR, "#cards .card")) == 3)
+        cam = '#cards .card[data-modality="camera"]'
+        # The camera's latest frame, twice: the loop moves on, so the thumbnail changes.
+        wait.until(lambda drv: drv.find_element(By.CSS_SELECTOR, cam + " img.thumb").get_attribute("data-frame"))
+        thumb = d.find_element(By.CSS_SELECTOR, cam + " img.thumb")
+        wait.until(lambda drv: drv.execute_script("return arguments[0].complete && arguments[0].naturalWidth", thumb) == 320)
+        first_frame, first_png = thumb.get_attribute("data-frame"), thumb.screenshot_as_png
+        wait.until(lambda drv: thumb.get_attribute("data-frame") != first_frame)
+        wait.until(lambda drv: drv.execute_script("return arguments[0].complete && arguments[0].naturalWidth", thumb) == 320)
+        second_frame, second_png = thumb.get_attribute("data-frame"), thumb.screenshot_as_png
+        expect(first_png != second_png, f"the thumbnail did not change between frames {first_frame} and {second_frame}")
+        # Settings over time: exposure and ISO charts with lines drawn on them.
+        drawn = """const c = arguments[0], g = c.getContext('2d'), px = g.getImageData(0, 0, c.width, c.height).data;
+                   let n = 0; for (let i = 3; i < px.length; i += 4) if (px[i] > 0) n++; return n;"""
+        wait.until(lambda drv: len(drv.find_elements(By.CSS_SELECTOR, cam + " canvas.settings")) == 2)
+        wait.until(lambda drv: all(drv.execute_script(drawn, cv) > 200 for cv in drv.find_elements(By.CSS_SELECTOR, cam + " canvas.settings")))
+        expect("exposure" in d.find_element(By.CSS_SELECTOR, cam + " .now").text, "the camera's exposure is shown")
+        # An escalation to the local L4 and its outcome.
+        WebDriverWait(d, 90).until(lambda drv: drv.find_elements(By.CSS_SELECTOR, cam + " table.escalations tbody tr[class^='outcome-']"))
+        row = d.find_element(By.CSS_SELECTOR, cam + " table.escalations tbody tr")
+        row_text = row.text
+        expect(row.find_element(By.CSS_SELECTOR, "td.outcome").text in ("merged", "late", "dropped", "failed", "infeasible"), f"outcome row: {row.text!r}")
+        # The IMU's attitude and the cochlea's level and clipping.
+        wait.until(lambda drv: "roll" in drv.find_element(By.CSS_SELECTOR, '#cards .card[data-modality="imu"] .extra').text)
+        wait.until(lambda drv: "clipping" in drv.find_element(By.CSS_SELECTOR, '#cards .card[data-modality="cochlea"] .now').text)
         # Sparklines appear once the loop has measured frames.
         wait.until(lambda drv: len(drv.find_elements(By.CSS_SELECTOR, "#sparklines .spark")) >= 3)
 
-        d.find_element(By.CSS_SELECTOR, '#heatmap td.cell[data-context="12"]').click()
+        click(d, '#heatmap td.cell[data-context="12"]')
         wait.until(EC.visibility_of_element_located((By.ID, "editor")))
         Select(d.find_element(By.ID, "ed-arm")).select_by_value(str(target_arm))
         d.find_element(By.ID, "ed-value").send_keys("0.61")
         d.find_element(By.ID, "ed-set").click()
         wait.until(EC.text_to_be_present_in_element((By.ID, "status"), "set cell 12: done"))
-        wait.until(lambda drv: "consolidated" in drv.find_element(By.CSS_SELECTOR, '#heatmap td.cell[data-context="12"]').get_attribute("class"))
-        cell = d.find_element(By.CSS_SELECTOR, '#heatmap td.cell[data-context="12"]')
-        expect(f"arm {target_arm}" in cell.text and "0.610" in cell.text, f"cell 12 shows the edit: {cell.text!r}")
+        wait.until(lambda drv: "0.610" in text_of(drv, '#heatmap td.cell[data-context="12"]'))
+        cell = text_of(d, '#heatmap td.cell[data-context="12"]')
+        expect(f"arm {target_arm}" in cell and "0.610" in cell, f"cell 12 shows the edit: {cell!r}")
+        d.execute_script("window.scrollTo(0, 0)")
         Path(a.screenshot).parent.mkdir(parents=True, exist_ok=True)
         d.save_screenshot(a.screenshot)
 
@@ -83,7 +135,7 @@ def main():
 
     after = policy.GetTable(pb.TableRequest(modality="camera"), timeout=5).cells[12]
     expect(after.consolidated and after.arm == target_arm and abs(after.value - 0.61) < 1e-9, f"gRPC sees the edit: {after}")
-    print(f"cell 12: arm {before.arm} -> {after.arm}, value {after.value}; screenshot {a.screenshot}")
+    print(f"cell 12: arm {before.arm} -> {after.arm}, value {after.value}; thumbnail frames {first_frame} -> {second_frame}; escalation row {row_text!r}; screenshot {a.screenshot}")
 
 
 if __name__ == "__main__":

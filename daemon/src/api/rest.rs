@@ -56,6 +56,8 @@ pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, max_bytes: usize, timeout: Duratio
         .route("/api/v1/modalities/{m}/mode", put(set_mode))
         .route("/api/v1/modalities/{m}/consolidate", post(consolidate))
         .route("/api/v1/modalities/{m}/qv", get(qv_history))
+        .route("/api/v1/modalities/{m}/live", get(live))
+        .route("/api/v1/modalities/{m}/frame", get(frame))
         .route("/metrics", get(metrics))
         .layer(middleware::from_fn_with_state(ctx.clone(), authorize));
     Router::new()
@@ -258,16 +260,106 @@ struct Since {
     since_frame: Option<u64>,
 }
 
-async fn qv_history(
-    State(ctx): State<Ctx>,
-    Path(m): Path<String>,
-    q: Result<Query<Since>, axum::extract::rejection::QueryRejection>,
-) -> ApiResult<serde_json::Value> {
-    let Query(q) = q.map_err(|e| invalid("since_frame", e.body_text()))?;
+type SinceQuery = Result<Query<Since>, axum::extract::rejection::QueryRejection>;
+
+fn since(q: SinceQuery) -> Result<Since, ApiError> {
+    q.map(|Query(q)| q).map_err(|e| invalid("since_frame", e.body_text()))
+}
+
+/// A page asked for `m`'s frames: the loop keeps them for the next few seconds.
+fn watch_frames(ctx: &Ctx, m: &Modality) {
+    m.frame_wanted_ms.store((ctx.hub.started.elapsed().as_millis() as u64).max(1), std::sync::atomic::Ordering::Relaxed);
+}
+
+async fn qv_history(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> ApiResult<serde_json::Value> {
+    let q = since(q)?;
     let m = find(&ctx, &m)?;
     let h = m.history.lock().unwrap_or_else(|p| p.into_inner());
     let points: Vec<_> = h.iter().filter(|p| q.since_frame.is_none_or(|s| p.frame > s)).cloned().collect();
     Ok(Json(json!({ "modality": m.name, "points": points })))
+}
+
+/// The live view of a modality: its settings beside L1's baseline and L2's arm (about ten points
+/// a second, the last 30 s; `since_frame` for what is new), detections, escalations and their
+/// outcomes, the backend's gauges (the IMU's attitude), e-stops, and the latest frame's
+/// metadata (its pixels at `/frame`).
+async fn live(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> ApiResult<serde_json::Value> {
+    use std::sync::atomic::Ordering::Relaxed;
+    let q = since(q)?;
+    let m = find(&ctx, &m)?;
+    if m.payload() == ati_runtime::PayloadKind::Image {
+        watch_frames(&ctx, m);
+    }
+    let (knobs, signals) = {
+        let rt = m.rt();
+        let env = rt.reflex.envelope();
+        let knobs: Vec<_> = env.knobs().iter().map(|k| json!({ "name": k.name, "unit": k.unit.to_string() })).collect();
+        let signals: Vec<_> = env.signals().iter().map(|s| s.name.clone()).collect();
+        (knobs, signals)
+    };
+    let gauges: Vec<_> = m.core.gauges().map(|g| g.read()).unwrap_or_default().into_iter().map(|g| json!({ "name": g.name, "value": g.value })).collect();
+    let (qv, clipped_recent) = {
+        let h = m.history.lock().unwrap_or_else(|p| p.into_inner());
+        let clipped = h.iter().filter(|p| p.qv.get(ati_core::qv::Metric::ClippingRatio).is_some_and(|v| v > 0.0)).count();
+        (h.back().map(|p| p.qv), clipped)
+    };
+    let c = &m.counters;
+    let (points, detections, escalations, frame) = {
+        let live = m.live();
+        let points: Vec<_> = live.points.iter().filter(|p| q.since_frame.is_none_or(|s| p.frame > s)).cloned().collect();
+        (points, live.detections.iter().cloned().collect::<Vec<_>>(), live.escalations.iter().cloned().collect::<Vec<_>>(), live.frame.clone())
+    };
+    let image = frame.as_ref().map(|f| json!({ "frame": f.frame, "at_ns": f.at_ns, "width": f.width, "height": f.height, "setting": f.setting, "qv": f.qv, "l3": f.l3.as_ref().map(|(l, p)| json!({ "label": l, "confidence": p })) }));
+    Ok(Json(json!({
+        "modality": m.name,
+        "backend": m.core.caps.kind,
+        "rate_hz": 1.0 / m.core.caps.period.as_secs_f64(),
+        "knobs": knobs,
+        "signals": signals,
+        "frames": c.frames.load(Relaxed),
+        "estops": c.violations.load(Relaxed),
+        "in_estop": m.in_estop.load(Relaxed),
+        "detections_total": c.detections.load(Relaxed),
+        "l4": { "sent": c.l4_sent.load(Relaxed), "merged": c.l4_merged.load(Relaxed), "dropped": c.l4_dropped.load(Relaxed), "failed": c.l4_failed.load(Relaxed), "infeasible": c.l4_infeasible.load(Relaxed), "busy": c.l4_busy.load(Relaxed) },
+        "points": points,
+        "detections": detections,
+        "escalations": escalations,
+        "gauges": gauges,
+        "qv": qv,
+        "clipped_recent": clipped_recent,
+        "image": image,
+    })))
+}
+
+/// The latest measured frame as a JPEG. Asking starts the loop keeping frames for a few seconds
+/// (it copies none while no page watches); the first call may find none yet (404).
+async fn frame(State(ctx): State<Ctx>, Path(m): Path<String>) -> Result<Response, ApiError> {
+    let m = find(&ctx, &m)?.clone();
+    if m.payload() != ati_runtime::PayloadKind::Image {
+        return Err(invalid("modality", format!("`{}` has no frames (its payload is {})", m.name, m.payload().name())));
+    }
+    watch_frames(&ctx, &m);
+    let Some(f) = m.live().frame.clone() else {
+        return Ok((StatusCode::NOT_FOUND, Json(json!({ "error": "no frame yet: the loop keeps frames once a page asks; try again" }))).into_response());
+    };
+    let jpeg = tokio::task::spawn_blocking(move || {
+        let mut out = Vec::new();
+        let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 85);
+        image::ImageEncoder::write_image(enc, &f.rgb, f.width, f.height, image::ExtendedColorType::Rgb8).map(|_| (out, f.frame))
+    })
+    .await
+    .map_err(|e| ApiError::Internal(e.to_string()))?
+    .map_err(|e| ApiError::Internal(format!("encoding the frame: {e}")))?;
+    let (bytes, n) = jpeg;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/jpeg".to_string()),
+            (header::CACHE_CONTROL, "no-store".to_string()),
+            (header::HeaderName::from_static("x-ati-frame"), n.to_string()),
+        ],
+        bytes,
+    )
+        .into_response())
 }
 
 async fn metrics(State(ctx): State<Ctx>, _h: HeaderMap) -> Response {

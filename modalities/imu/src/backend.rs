@@ -12,7 +12,7 @@ use std::time::Duration;
 use ati_core::{Enforced, SensorControl, Timestamp};
 use ati_record::Player;
 use ati_runtime::bus::IMU_SAMPLE;
-use ati_runtime::{Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Observation, PayloadKind, RawInput, Replayable};
+use ati_runtime::{Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Gauge, Gauges, Observation, PayloadKind, RawInput, Replayable};
 use nalgebra::Vector3;
 use serde::Deserialize;
 use std::sync::Arc;
@@ -70,6 +70,38 @@ pub struct ImuSide {
     /// While recording: the last sample read (every IMU backend is recorded through this).
     record: bool,
     raw: Option<RawInput>,
+    /// The filter's attitude after the last update, for `/metrics` and the dashboard.
+    attitude: Arc<Attitude>,
+}
+
+/// Roll, pitch and yaw of the filter's orientation, degrees, as f64 bits (written by the loop,
+/// read by anyone without the backend's lock).
+#[derive(Debug, Default)]
+pub struct Attitude([std::sync::atomic::AtomicU64; 3]);
+
+impl Attitude {
+    fn set(&self, q: &nalgebra::UnitQuaternion<f64>) {
+        let (r, p, y) = q.euler_angles();
+        for (a, v) in self.0.iter().zip([r, p, y]) {
+            a.store(v.to_degrees().to_bits(), std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+}
+
+impl Gauges for Attitude {
+    fn read(&self) -> Vec<Gauge> {
+        let v = |i: usize| f64::from_bits(self.0[i].load(std::sync::atomic::Ordering::Relaxed));
+        vec![
+            Gauge { name: "attitude_roll_degrees", counter: false, help: "Roll of the orientation filter's estimate.", value: v(0) },
+            Gauge { name: "attitude_pitch_degrees", counter: false, help: "Pitch of the orientation filter's estimate.", value: v(1) },
+            Gauge {
+                name: "attitude_yaw_degrees",
+                counter: false,
+                help: "Yaw of the orientation filter's estimate (drifts without a magnetometer).",
+                value: v(2),
+            },
+        ]
+    }
 }
 
 /// How every IMU backend is replayed: its samples through the front end again, with the
@@ -78,7 +110,7 @@ pub const IMU_REPLAY: Replayable = Replayable { kind: ImuReplayBackend::KIND, ke
 
 impl ImuSide {
     fn new(front: ImuFrontEnd, env: &ati_core::Envelope) -> Self {
-        Self { front, current: None, signals: env.signals().iter().map(|s| s.name.clone()).collect(), record: false, raw: None }
+        Self { front, current: None, signals: env.signals().iter().map(|s| s.name.clone()).collect(), record: false, raw: None, attitude: Arc::default() }
     }
 
     fn record(&mut self) -> Option<Replayable> {
@@ -115,6 +147,7 @@ impl ImuSide {
         self.front.device.apply(setting).map_err(BackendError::device)?;
         if let Some(s) = self.current.take() {
             self.front.step(&s);
+            self.attitude.set(&self.front.device.filter.quaternion());
         }
         Ok(Observation::default())
     }
@@ -137,6 +170,10 @@ macro_rules! imu_side_methods {
 
         fn take_raw(&mut self) -> Option<RawInput> {
             self.imu.take_raw()
+        }
+
+        fn gauges(&self) -> Option<Arc<dyn Gauges>> {
+            Some(self.imu.attitude.clone())
         }
     };
 }

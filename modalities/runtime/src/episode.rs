@@ -8,7 +8,7 @@
 //! stop the loop: it holds the last good readings and reports the fault.
 
 use ati_core::calibration::{Calibration, Choice, Consolidation, Mode, RealisedTally, Strategy};
-use ati_core::envelope::{Enforcement, MAX_SIGNALS};
+use ati_core::envelope::{Enforcement, MAX_SIGNALS, Proposal};
 use ati_core::{ReadingError, Readings, Reflex, Setting, SpecError, Timestamp};
 
 /// How an [`EpisodeLoop`] learns.
@@ -35,6 +35,8 @@ pub struct DecisionRow {
 
 /// What one tick decided.
 pub struct Step {
+    /// What L1's rule proposed alone, before L2's offsets and the bounds.
+    pub baseline: Proposal,
     pub enforcement: Enforcement,
     pub readings: Readings,
     pub choice: Choice,
@@ -110,7 +112,8 @@ impl EpisodeLoop {
         }
         let ep = self.episode.as_mut()?;
         let arms = &self.l2.arms;
-        let enforcement = self.reflex.decide(arms.knobs(), arms.offsets(ep.choice.arm), &readings, self.previous.as_ref());
+        let baseline = self.reflex.baseline(&readings, self.previous.as_ref());
+        let enforcement = self.reflex.envelope().enforce(&baseline.offset(arms.knobs(), arms.offsets(ep.choice.arm)), &readings, self.previous.as_ref());
         ep.realised.add(self.l2.realised_arm(&self.reflex, &readings, self.previous.as_ref(), ep.choice.arm, &enforcement));
         for (s, v) in ep.sum.iter_mut().zip(readings.values()) {
             *s += v;
@@ -118,7 +121,7 @@ impl EpisodeLoop {
         ep.ticks += 1;
         ep.clamped_ticks += u32::from(enforcement.was_clamped());
         self.previous = Some(enforcement.setting());
-        Some(Step { enforcement, readings, choice: ep.choice, fault })
+        Some(Step { baseline, enforcement, readings, choice: ep.choice, fault })
     }
 
     /// Ends the episode: learns from `reward` (credited to the realised arm), runs the

@@ -88,6 +88,8 @@ pub struct StepReport {
     pub readings: Vec<f64>,
     /// (grid index, value) per knob of the enforced setting.
     pub setting: Vec<(u16, f64)>,
+    /// L1's own proposal per knob (values), before L2's offsets and the bounds.
+    pub baseline: Vec<f64>,
     pub clamped: bool,
     /// Signals over a kinematic limit (bit i = signal i): L1's e-stop.
     pub violations: u8,
@@ -233,9 +235,11 @@ impl Modality {
             let s = step.enforcement.setting();
             let knob_values = env.values(&s);
             let setting = s.indices().iter().zip(knob_values).map(|(&i, v)| (i, v)).collect();
+            let baseline = env.proposal_values(&step.baseline)[..env.knobs().len()].to_vec();
             let report = StepReport {
                 readings: values,
                 setting,
+                baseline,
                 clamped: step.enforcement.was_clamped(),
                 violations: step.enforcement.violations,
                 context: step.choice.context,
