@@ -93,6 +93,37 @@ pub fn imu_rows(data: &[u8]) {
 pub type Check = fn(&[u8]);
 
 /// Every target: (name, check).
+/// A recording's reader (`ati_record::Reader`) on arbitrary bytes: no panic; ticks until a clean
+/// end or an error whose offset lies inside the input; every tick it returns has the shape its
+/// header promises (a reading per signal, an applied value per knob, a whole RGB frame).
+pub fn recording(data: &[u8]) {
+    use ati_runtime::{RawInput, RawStatus};
+    let inside = |e: &ati_record::RecordError| match e {
+        ati_record::RecordError::Corrupt { offset, .. } => assert!(*offset as usize <= data.len(), "offset {offset} past {} bytes", data.len()),
+        ati_record::RecordError::Io { .. } => panic!("a slice read failed: {e}"),
+    };
+    let mut r = match ati_record::Reader::from_reader("fuzz", data) {
+        Ok(r) => r,
+        Err(e) => return inside(&e),
+    };
+    let (signals, knobs) = (r.header().signals.len(), r.header().knobs.len());
+    loop {
+        match r.next_tick() {
+            Ok(Some(t)) => {
+                if t.status == RawStatus::Sampled {
+                    assert_eq!(t.readings.len(), signals);
+                }
+                if let Some(RawInput::Image { width, height, rgb, applied }) = &t.input {
+                    assert_eq!(applied.len(), knobs);
+                    assert_eq!(rgb.len() as u64, u64::from(*width) * u64::from(*height) * 3);
+                }
+            }
+            Ok(None) => return,
+            Err(e) => return inside(&e),
+        }
+    }
+}
+
 pub const TARGETS: &[(&str, Check)] = &[
     ("bridge_decoder", bridge_decoder),
     ("device_spec", device_spec),
@@ -100,6 +131,7 @@ pub const TARGETS: &[(&str, Check)] = &[
     ("vlm_reply", vlm_reply),
     ("imu_rows", imu_rows),
     ("wav", wav),
+    ("recording", recording),
     #[cfg(any(not(fuzzing), feature = "control"))]
     ("control_requests", control_requests),
 ];

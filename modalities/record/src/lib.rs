@@ -118,10 +118,10 @@ impl Writer {
     }
 }
 
-/// Reads a recording's ticks in order, checking each record.
-pub struct Reader {
+/// Reads a recording's ticks in order, checking each record (from a file, or any reader).
+pub struct Reader<R: Read = BufReader<File>> {
     file: String,
-    input: BufReader<File>,
+    input: R,
     offset: u64,
     header: Header,
     last: Option<u64>,
@@ -133,7 +133,14 @@ impl Reader {
     pub fn open(path: &Path) -> Result<Self, RecordError> {
         let file = path.display().to_string();
         let f = File::open(path).map_err(io(&file))?;
-        let mut input = BufReader::with_capacity(1 << 20, f);
+        Reader::from_reader(&file, BufReader::with_capacity(1 << 20, f))
+    }
+}
+
+impl<R: Read> Reader<R> {
+    /// Reads the header from `input`; `file` names it in errors.
+    pub fn from_reader(file: &str, mut input: R) -> Result<Self, RecordError> {
+        let file = file.to_string();
         let mut magic = [0u8; 8];
         let n = read_full(&mut input, &mut magic).map_err(io(&file))?;
         if n < magic.len() || &magic != MAGIC {

@@ -1,0 +1,57 @@
+//! What the dashboard's live view costs the loop thread per tick (`hub::Modality::record_live`):
+//! a tick the thinned ring does not keep, one it keeps, and one that also keeps a 320×240 frame
+//! (the copy the loop makes only while a page watches). Telemetry, history and the rest of the
+//! step are not in it; `atid load --pollers 1 --poll-hz 1` measures the whole step with a page
+//! open.
+
+use std::hint::black_box;
+
+use ati_core::calibration::{Consolidation, Mode, Strategy};
+use ati_core::{Reflex, Timestamp, devices};
+use ati_runtime::scripted::Scripted;
+use ati_runtime::{EpisodeLoop, LoopConfig, ModalitySpec};
+use atid::hub::{Event, Modality};
+use criterion::{Criterion, criterion_group, criterion_main};
+
+fn modality() -> Modality {
+    let (name, spec) = devices::ALL.iter().find(|(n, _)| *n == "sim-camera").expect("the embedded camera spec");
+    let reflex = Reflex::from_toml_str(name, spec).expect("it loads");
+    let lc = LoopConfig { strategy: Strategy::default(), seed: 1, mode: Mode::Learn, consolidation: Consolidation::default() };
+    let control = EpisodeLoop::new(name.to_string(), reflex.clone(), &lc).expect("it loads");
+    let backend = Box::new(Scripted::new(reflex.envelope().clone(), 3.0, 30.0, 1));
+    Modality::new(ati_runtime::Modality::new(&ModalitySpec { name: "camera".into(), ..ModalitySpec::default() }, control, backend))
+}
+
+fn event(frame: u64) -> Event {
+    Event {
+        at: Timestamp(frame * 33_333_333),
+        frame,
+        readings: vec![100.0, 1.0, 1.0],
+        setting: vec![(3, 0.01), (5, 400.0)],
+        baseline: vec![0.01, 200.0],
+        clamped: false,
+        estop: false,
+        context: 7,
+        arm: 4,
+        qv: None,
+        l3: None,
+        detections: Vec::new(),
+        route: None,
+        l4: None,
+    }
+}
+
+fn live(c: &mut Criterion) {
+    let m = modality();
+    let mut g = c.benchmark_group("live_view");
+    // 30 fps: every 3rd tick is kept.
+    let (skipped, kept) = (event(1), event(3));
+    g.bench_function("tick_not_kept", |b| b.iter(|| m.record_live(black_box(&skipped), None)));
+    g.bench_function("tick_kept", |b| b.iter(|| m.record_live(black_box(&kept), None)));
+    let rgb = vec![90u8; 320 * 240 * 3];
+    g.bench_function("tick_kept_with_frame_320x240", |b| b.iter(|| m.record_live(black_box(&kept), Some((320, 240, rgb.clone())))));
+    g.finish();
+}
+
+criterion_group!(benches, live);
+criterion_main!(benches);
