@@ -195,7 +195,17 @@ fn device_source(device: &str) -> Result<String, RecordingError> {
     }
 }
 
-fn write_loop(name: &str, rx: Receiver<Item>, mut writer: Option<Writer>, trace: std::fs::File, trace_path: PathBuf) -> Result<Written, RecordingError> {
+/// A writer thread: on an error (a full disk) it says so at once and ends, so that the loop's
+/// sends find the queue closed instead of full; `serve` then exits with the error at its stop.
+fn write_loop(name: &str, rx: Receiver<Item>, writer: Option<Writer>, trace: std::fs::File, trace_path: PathBuf) -> Result<Written, RecordingError> {
+    let r = write_all(name, rx, writer, trace, trace_path);
+    if let Err(e) = &r {
+        tracing::error!(modality = %name, error = %e, "the recording failed; the loop goes on unrecorded");
+    }
+    r
+}
+
+fn write_all(name: &str, rx: Receiver<Item>, mut writer: Option<Writer>, trace: std::fs::File, trace_path: PathBuf) -> Result<Written, RecordingError> {
     use std::io::Write as _;
     let mut out = std::io::BufWriter::new(trace);
     let mut w = Written { modality: name.to_string(), ticks: 0, bytes: 0, trace_lines: 0 };

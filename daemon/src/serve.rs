@@ -387,13 +387,14 @@ impl Running {
             summary.per_modality.push((m.name.clone(), m.counters.frames.load(Ordering::Relaxed), m.counters.l3_runs.load(Ordering::Relaxed)));
         }
         summary.decisions = logged;
-        let recorded = recorded.transpose()?;
-        store.finish_run(run, if panicked.is_some() { "failed" } else { "finished" }).await?;
+        // A recording that failed (a full disk) fails the run, after everything else is saved.
+        let failed = panicked.is_some() || matches!(recorded, Some(Err(_)));
+        store.finish_run(run, if failed { "failed" } else { "finished" }).await?;
         store.checkpoint().await?;
         if let Some(e) = panicked {
             return Err(e);
         }
-        summary.recorded = recorded.unwrap_or_default();
+        summary.recorded = recorded.transpose()?.unwrap_or_default();
         info!(?summary, "stopped");
         Ok(summary)
     }

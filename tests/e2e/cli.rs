@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use ati_e2e::{atid, http_get, metric, text};
+use ati_e2e::{SmallDisk, atid, http_get, metric, text};
 
 /// 30 s of simulated time, on ports the OS picks (tests run in parallel).
 const SERVE_30S: &[&str] = &["serve", "--sim-time", "--duration", "30", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"];
@@ -513,30 +513,6 @@ fn decisions_are_held_while_the_store_is_locked_and_written_after() {
             assert!(h.wait().unwrap().success());
         },
     );
-}
-
-/// A small tmpfs mounted for one test (root only), unmounted when dropped.
-struct SmallDisk(std::path::PathBuf);
-
-impl SmallDisk {
-    /// Mounts `size` of tmpfs at `at`; `None` (with the reason on stderr) when this user may not mount.
-    fn mount(at: &std::path::Path, size: &str) -> Option<SmallDisk> {
-        std::fs::create_dir_all(at).expect("the mount point");
-        let o = std::process::Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"]).arg(at).output().expect("run mount");
-        if o.status.success() {
-            return Some(SmallDisk(at.to_path_buf()));
-        }
-        let root = text(&std::process::Command::new("id").arg("-u").output().expect("run id")).0.trim() == "0";
-        assert!(!root, "root could not mount a tmpfs: {}", text(&o).1);
-        eprintln!("SKIPPED: a full disk needs a tmpfs mount, which only root can make here ({})", text(&o).1.trim());
-        None
-    }
-}
-
-impl Drop for SmallDisk {
-    fn drop(&mut self) {
-        let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).status();
-    }
 }
 
 /// The store's disk full while `atid serve` runs (#17's store faults): the store on an 8 MiB tmpfs,

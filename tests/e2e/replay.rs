@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use ati_e2e::{atid, python, repo, text};
+use ati_e2e::{SmallDisk, atid, python, repo, text};
 use serde_json::Value;
 
 /// A copy of the committed recording in `dir` (a replay writes beside it).
@@ -202,4 +202,26 @@ fn a_truncated_or_corrupt_recording_is_refused_by_file_and_offset_and_nothing_is
     let o = atid(dir.path()).arg("--db").arg(&db).arg("replay").arg(&rec).output().unwrap();
     let (_, err) = text(&o);
     assert!(!o.status.success() && err.contains("manifest.json") && err.contains("is") && !db.exists(), "{err}");
+}
+
+#[test]
+fn a_recording_that_fills_its_disk_fails_the_run_and_loses_no_decision() {
+    let dir = tempfile::tempdir().unwrap();
+    // 4 MiB: the camera's frames (230 kB each, ten a second) fill it within two seconds.
+    let Some(disk) = SmallDisk::mount(&dir.path().join("small"), "4m") else { return };
+    let o = atid(dir.path())
+        .args(["serve", "--sim-time", "--duration", "10", "--grpc", "", "--http", ""])
+        .arg("--record")
+        .arg(disk.0.join("rec"))
+        .env("RUST_LOG", "error")
+        .output()
+        .unwrap();
+    let (out, err) = text(&o);
+    assert!(!o.status.success(), "a recording that could not be written ended well:\n{out}\n{err}");
+    assert!(err.contains("the recording failed") && err.contains("os error 28"), "{err}");
+    // The loop went on unrecorded: ten seconds of decisions are in the store, and the run says failed.
+    let q = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); print(c.execute('SELECT status FROM runs').fetchall(), c.execute('SELECT modality, COUNT(*) FROM decisions GROUP BY modality ORDER BY modality').fetchall())";
+    let o = std::process::Command::new(python()).args(["-c", q]).arg(dir.path().join("atid.db")).output().unwrap();
+    let (got, _) = text(&o);
+    assert_eq!(got.trim(), "[('failed',)] [('camera', 4), ('cochlea', 7), ('imu', 10)]", "{got}");
 }

@@ -113,3 +113,27 @@ pub fn run_python(script: &str, args: &[&str]) -> String {
     assert!(o.status.success(), "{script} failed ({}):\n{out}\n{err}", o.status);
     out
 }
+
+/// A small tmpfs mounted for one test (root only), unmounted when dropped.
+pub struct SmallDisk(pub std::path::PathBuf);
+
+impl SmallDisk {
+    /// Mounts `size` of tmpfs at `at`; `None` (with the reason on stderr) when this user may not mount.
+    pub fn mount(at: &std::path::Path, size: &str) -> Option<SmallDisk> {
+        std::fs::create_dir_all(at).expect("the mount point");
+        let o = std::process::Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"]).arg(at).output().expect("run mount");
+        if o.status.success() {
+            return Some(SmallDisk(at.to_path_buf()));
+        }
+        let root = text(&std::process::Command::new("id").arg("-u").output().expect("run id")).0.trim() == "0";
+        assert!(!root, "root could not mount a tmpfs: {}", text(&o).1);
+        eprintln!("SKIPPED: a full disk needs a tmpfs mount, which only root can make here ({})", text(&o).1.trim());
+        None
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
