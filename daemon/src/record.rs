@@ -114,6 +114,8 @@ pub async fn start(dir: &Path, cfg: &Config, store: &Store, hub: &Hub, sim_time:
     std::fs::create_dir_all(dir.join("devices")).map_err(|source| RecordingError::Folder { path: dir.display().to_string(), source })?;
     let mut manifest = Manifest { format: FORMAT, atid_version: env!("CARGO_PKG_VERSION").into(), sim_time, modalities: Vec::new(), not_recorded: Vec::new() };
     let mut cfg = cfg.clone();
+    // The bearer token is the operator's secret: a recording is meant to be shared.
+    cfg.server.token = String::new();
     for mc in &mut cfg.modalities {
         let src = device_source(&mc.device)?;
         let rel = format!("devices/{}.toml", mc.name);

@@ -73,12 +73,24 @@ fn a_recorded_run_replays_to_the_decisions_it_made() {
     let rec = dir.path().join("rec");
     let rrd = dir.path().join("replay.rrd");
     // The embedded default: simulated camera, IMU and cochlea, 2 s of simulated time.
-    let o = atid(dir.path()).args(["serve", "--sim-time", "--duration", "2", "--grpc", "", "--http", ""]).arg("--record").arg(&rec).output().unwrap();
+    // The embedded default, with a configured token (which the recording must not keep).
+    let default = text(&atid(dir.path()).arg("config").output().unwrap()).0;
+    let with_token = default.replacen("token = \"\"", "token = \"the-operators-secret\"", 1);
+    assert_ne!(default, with_token);
+    std::fs::write(dir.path().join("atid.toml"), with_token).unwrap();
+    let o = atid(dir.path())
+        .args(["--config", "atid.toml", "serve", "--sim-time", "--duration", "2", "--grpc", "", "--http", ""])
+        .arg("--record")
+        .arg(&rec)
+        .output()
+        .unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
     for f in ["manifest.json", "config.toml", "start.db", "camera.atirec", "imu.atirec", "cochlea.atirec", "devices/camera.toml"] {
         assert!(rec.join(f).exists(), "{f} missing from the recording");
     }
+    let config = std::fs::read_to_string(rec.join("config.toml")).unwrap();
+    assert!(!config.contains("the-operators-secret"), "the token was written into the recording:\n{config}");
     let out_dir = dir.path().join("replayed");
     let ms = replay(dir.path(), &[], &rec, &out_dir);
     assert_eq!(ms.len(), 3);

@@ -201,8 +201,10 @@ impl<R: Read> Reader<R> {
         if len > MAX_RECORD {
             return Err(self.corrupt(at, format!("a record of {len} bytes is over the {MAX_RECORD}-byte limit")));
         }
-        self.buf.resize(len, 0);
-        let got = read_full(&mut self.input, &mut self.buf).map_err(io(&self.file))?;
+        // Read what is there, growing as it comes: a short file claiming a large record costs
+        // its own size, not the claim.
+        self.buf.clear();
+        let got = (&mut self.input).take(len as u64).read_to_end(&mut self.buf).map_err(io(&self.file))?;
         if got < len {
             return Err(self.corrupt(at, format!("truncated: a record of {len} bytes has {got}")));
         }
