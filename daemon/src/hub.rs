@@ -292,8 +292,7 @@ impl Modality {
     /// [`Modality::frame_watched`]).
     pub fn record_live(&self, e: &Event, image: Option<(u32, u32, Vec<u8>)>) {
         let point = e.frame.is_multiple_of(self.live_every) || e.estop;
-        let frame = image;
-        if !point && e.detections.is_empty() && frame.is_none() {
+        if !point && e.detections.is_empty() && image.is_none() {
             return;
         }
         let mut live = self.waits.live.lock(&self.live);
@@ -313,7 +312,7 @@ impl Modality {
         for d in &e.detections {
             push_capped(&mut live.detections, LiveDetection { frame: e.frame, at_ns: e.at.0, label: d.label.clone(), confidence: d.confidence }, LIVE_EVENTS);
         }
-        if let Some((width, height, rgb)) = frame {
+        if let Some((width, height, rgb)) = image {
             live.frame = Some(Arc::new(LiveFrame {
                 frame: e.frame,
                 at_ns: e.at.0,

@@ -668,10 +668,12 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
         }
         .fetch_add(1, Ordering::Relaxed);
     }
-    // The frame is copied for the dashboard only while a page is watching it.
-    let now_ms = hub.started.elapsed().as_millis() as u64;
+    // The frame is copied for the dashboard only while a page is watching it (the clock is read
+    // only on ticks that have a frame).
     let image = match &obs.payload {
-        Some(ati_core::escalation::Payload::Image { width, height, channels: 3, data }) if m.frame_watched(now_ms) => Some((*width, *height, data.clone())),
+        Some(ati_core::escalation::Payload::Image { width, height, channels: 3, data }) if m.frame_watched(hub.started.elapsed().as_millis() as u64) => {
+            Some((*width, *height, data.clone()))
+        }
         _ => None,
     };
     if let Some((Route::Escalate, _)) = &t.route {
