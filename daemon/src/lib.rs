@@ -13,6 +13,7 @@
 //!   [`api::grpc`] and [`api::rest`].
 //! - [`escalation`]: the loop's hand-off to L4, which never makes the loop wait.
 //! - [`load`]: `atid load`, a bounded load generator against a running daemon (loopback only).
+//! - [`peers`]: `atid bench peers`' control-plane part (Decide against a grpcio server, memory).
 //! - [`rerun_sink`]: telemetry to Rerun in batched columns.
 //! - [`admission`]: gRPC connections admitted once they send HTTP/2's preface in time.
 //! - [`serve`]: the main job (`atid serve`): the loop thread, the servers, shutdown.
@@ -26,6 +27,7 @@ pub mod control;
 pub mod escalation;
 pub mod hub;
 pub mod load;
+pub mod peers;
 pub mod record;
 pub mod replay;
 pub mod rerun_sink;

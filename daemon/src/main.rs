@@ -180,6 +180,43 @@ enum BenchCmd {
     Imu(ImuArgs),
     /// The smart cochlea (§6.1): keyword spotting through passive AGC, L1 and L1/L2 in noise.
     Cochlea(CochleaArgs),
+    /// ATI beside what a user would pick instead (Python, OpenCV, onnxruntime, ahrs, imufusion, a
+    /// grpcio server), interleaved in one run, with floors, goals and scaling curves: writes
+    /// OUT/peers.md, .csv, .json, curves.csv and curve_*.png.
+    Peers(PeersArgs),
+}
+
+#[derive(clap::Args)]
+struct PeersArgs {
+    /// The repository (models/, data/, proto/, daemon/bench/peers/).
+    #[arg(long, default_value = ".")]
+    root: PathBuf,
+    #[arg(long, default_value = "target/bench")]
+    out: PathBuf,
+    /// The Python with the peers' packages (`./dev bench peers` installs them).
+    #[arg(long, default_value = ".venv/bin/python")]
+    python: PathBuf,
+    /// Alternating rounds per in-process comparison.
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
+    /// Samples (~2 ms each) per side per round.
+    #[arg(long, default_value_t = 10)]
+    samples: usize,
+    /// Seconds per gRPC load point, per server, per round (two rounds).
+    #[arg(long, default_value_t = 2.0)]
+    seconds: f64,
+    /// The open-loop Decide rate of the latency goal.
+    #[arg(long, default_value_t = 5000.0)]
+    rate: f64,
+    /// Seconds the default `atid serve` is watched for its resident memory.
+    #[arg(long, default_value_t = 20.0)]
+    rss_seconds: f64,
+    /// Skip the scaling curves.
+    #[arg(long)]
+    no_curves: bool,
+    /// Skip the gRPC comparison and the memory row (no servers started).
+    #[arg(long)]
+    no_control: bool,
 }
 
 #[derive(Subcommand)]
@@ -464,6 +501,7 @@ fn run() -> Result<()> {
                 Ok(())
             }
             Cmd::Bench { which: BenchCmd::Laps(args) } => bench_laps(&cfg, &db, args).await,
+            Cmd::Bench { which: BenchCmd::Peers(a) } => bench_peers(a).await,
             Cmd::Phone { op: PhoneOp::Probe { serial, server, connect, socket, agent, exposure_ms, iso, timeout_ms } } => {
                 use ati_phone::link::{LinkConfig, Wanted};
                 if !(exposure_ms.is_finite() && exposure_ms > 0.0) || iso <= 0 {
@@ -679,6 +717,51 @@ fn asset_dir(rel: &str) -> PathBuf {
 /// defaults.
 fn l2_of(cfg: &Config, name: &str) -> (ati_core::calibration::Strategy, ati_core::calibration::Consolidation) {
     cfg.modalities.iter().find(|m| m.name == name).map(|m| (m.strategy, m.consolidation)).unwrap_or_default()
+}
+
+async fn bench_peers(a: PeersArgs) -> Result<()> {
+    use atid::bench::peers;
+    let started = std::time::Instant::now();
+    let root = std::path::absolute(&a.root)?;
+    let opts =
+        peers::PeersOptions { root: root.clone(), python: a.python.clone(), out: a.out.clone(), rounds: a.rounds, samples: a.samples, no_curves: a.no_curves };
+    let local = tokio::task::block_in_place(|| peers::run_local(&opts))?;
+    let (mut rows, mut curves) = (local.rows, local.curves);
+    if !a.no_control {
+        let co = atid::peers::ControlOptions {
+            root: root.clone(),
+            python: a.python,
+            out: a.out.clone(),
+            seconds: a.seconds,
+            rounds: 2,
+            rate: a.rate,
+            rss_seconds: a.rss_seconds,
+        };
+        let (r, c) = atid::peers::run(&co, local.machine.loopback_rtt_ns).await?;
+        rows.extend(r);
+        curves.extend(c);
+    }
+    if !a.no_curves {
+        curves.push(atid::peers::laps_vs_workers(&root, &a.out, &[1, 2, 4]).await?);
+    }
+    peers::scaling::write_curves(&a.out, &curves)?;
+    let header = format!(
+        "atid {} ({} build); {} alternating rounds × {} samples of ~2 ms per side; peers: {}. Wall time {:.0} s.",
+        env!("CARGO_PKG_VERSION"),
+        if cfg!(debug_assertions) { "debug — figures are not representative" } else { "release" },
+        a.rounds,
+        a.samples,
+        local
+            .versions
+            .as_object()
+            .map(|m| m.iter().map(|(k, v)| format!("{k} {}", v.as_str().unwrap_or("?"))).collect::<Vec<_>>().join(", "))
+            .unwrap_or_default(),
+        started.elapsed().as_secs_f64()
+    );
+    let md = peers::report::write(&a.out, &rows, &local.machine, &header)?;
+    println!("{md}");
+    println!("files in {}", a.out.display());
+    Ok(())
 }
 
 async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<()> {

@@ -31,11 +31,14 @@ impl LocalL4 {
             .name("ati-l4-local".into())
             .spawn(move || {
                 lower_priority();
+                // What loading the model allocated and freed (graph optimisation) goes back too.
+                release_freed_memory();
                 for (req, reply) in rx {
                     if reply.is_closed() {
                         continue;
                     }
                     let _ = reply.send(m.infer(&req));
+                    release_freed_memory();
                 }
             })
             .map_err(|e| L4Error::Unavailable(format!("cannot start the local L4 thread: {e}")))?;
@@ -83,6 +86,19 @@ impl Drop for LocalL4 {
         drop(self.jobs.take());
         if let Some(w) = self.worker.take() {
             let _ = w.join();
+        }
+    }
+}
+
+/// Hands the pages the call freed back to the OS (glibc keeps freed heap pages otherwise): the
+/// model's activations are freed after each call (`Memory::Lean`), and an advisory model that ran a
+/// minute ago should not stay resident. A few hundred µs after a call of ~150 ms.
+fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: malloc_trim only walks and trims the allocator's own free lists; no preconditions.
+        unsafe {
+            libc::malloc_trim(0);
         }
     }
 }

@@ -17,6 +17,7 @@ pub mod cochlea;
 pub mod imu;
 pub mod laps;
 pub mod paired;
+pub mod peers;
 pub mod regret;
 pub mod report;
 pub mod sweep;

@@ -7,7 +7,7 @@
 
 use std::sync::Mutex;
 
-use ati_camera::classifier::{Classifier, ModelError, classify_tta_batch};
+use ati_camera::classifier::{Classifier, Memory, ModelError, classify_tta_batch};
 use ati_camera::photo::Frame;
 use ati_l4::server::{Model, output, tensor_metadata};
 use ati_l4::tensor::{encode_bytes, f32_raw, i64_raw};
@@ -24,8 +24,15 @@ pub struct ImagenetL4 {
 impl ImagenetL4 {
     pub const NAME: &'static str = "imagenet-l4";
 
+    /// The model in `dir`, with ONNX Runtime's arena (a server that does nothing else).
     pub fn load(dir: &std::path::Path, threads: usize) -> Result<Self, ModelError> {
-        let clf = Classifier::load(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), threads)?;
+        Self::load_with(dir, threads, Memory::Arena)
+    }
+
+    /// [`ImagenetL4::load`] with a choice of memory: [`Memory::Lean`] frees the activations of
+    /// each call, so an occasional advisory batch does not stay resident beside a daemon's loops.
+    pub fn load_with(dir: &std::path::Path, threads: usize, memory: Memory) -> Result<Self, ModelError> {
+        let clf = Classifier::load_with(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), threads, memory)?;
         let labels = clf.labels().to_vec();
         Ok(Self { clf: Mutex::new(clf), labels })
     }

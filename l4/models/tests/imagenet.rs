@@ -45,3 +45,20 @@ fn batched_imagenet_answers_equal_one_by_one_answers_on_real_photos() {
     let first = ati_l4::client::parse_answer(batched[0].as_ref().unwrap()).unwrap();
     assert_eq!(first.label, "orange");
 }
+
+#[test]
+fn the_lean_session_answers_what_the_arena_session_answers() {
+    // Lean runs the six TTA views one at a time without ONNX Runtime's arena (what `atid serve`
+    // hosts in-process); the answers must not change with it.
+    let root = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."));
+    let dir = root.join("models/efficientnet-lite0");
+    let arena = ImagenetL4::load(&dir, 1).unwrap();
+    let lean = ImagenetL4::load_with(&dir, 1, ati_camera::classifier::Memory::Lean).unwrap();
+    for p in ["orange.jpg", "apple.jpg", "baboon.jpg", "chelsea.png"] {
+        let r = request(&Frame::load(&root.join("data/scenes").join(p)).unwrap());
+        let a = ati_l4::client::parse_answer(&arena.infer(&r).unwrap()).unwrap();
+        let l = ati_l4::client::parse_answer(&lean.infer(&r).unwrap()).unwrap();
+        assert_eq!(a.label, l.label, "{p}");
+        assert!((a.confidence - l.confidence).abs() < 1e-4, "{p}: arena {} vs lean {}", a.confidence, l.confidence);
+    }
+}

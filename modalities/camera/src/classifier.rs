@@ -33,6 +33,14 @@ pub fn environment() -> Result<&'static ort::environment::Environment, ModelErro
     Ok(ati_onnx::environment()?)
 }
 
+/// One container of pre-packed weights for every session of the process: two sessions of the same
+/// model (the loop's L3 and the in-process L4) share their packed kernels' weights instead of
+/// holding a copy each. Created after the runtime is loaded ([`environment`]).
+fn shared_prepacked_weights() -> &'static ort::session::builder::PrepackedWeights {
+    static W: std::sync::OnceLock<ort::session::builder::PrepackedWeights> = std::sync::OnceLock::new();
+    W.get_or_init(ort::session::builder::PrepackedWeights::new)
+}
+
 /// One prediction: the top class and its softmax probability.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Prediction {
@@ -50,11 +58,18 @@ pub struct Classifier {
     labels: Vec<String>,
     input: String,
     output: String,
+    /// Images per session run at most ([`Classifier::with_max_batch`]).
+    max_batch: usize,
 }
 
 impl Classifier {
     /// Loads `model` (ONNX, input [N,3,224,224], output [N,C]) and `labels` (C lines).
     pub fn load(model: &Path, labels: &Path, threads: usize) -> Result<Self, ModelError> {
+        Self::load_with(model, labels, threads, Memory::Arena)
+    }
+
+    /// [`Classifier::load`] with a choice of how ONNX Runtime keeps its working memory.
+    pub fn load_with(model: &Path, labels: &Path, threads: usize, memory: Memory) -> Result<Self, ModelError> {
         let mp = model.display().to_string();
         if !model.exists() {
             return Err(ModelError::ModelMissing(mp));
@@ -68,6 +83,12 @@ impl Classifier {
             .with_intra_threads(threads.max(1))
             .map_err(|e| err(e.to_string()))?
             .with_inter_threads(1)
+            .map_err(|e| err(e.to_string()))?
+            .with_execution_providers([ort::ep::CPU::default().with_arena_allocator(memory == Memory::Arena).build()])
+            .map_err(|e| err(e.to_string()))?
+            .with_memory_pattern(memory == Memory::Arena)
+            .map_err(|e| err(e.to_string()))?
+            .with_prepacked_weights(shared_prepacked_weights())
             .map_err(|e| err(e.to_string()))?
             .commit_from_file(model)
             .map_err(|e| err(e.to_string()))?;
@@ -84,11 +105,18 @@ impl Classifier {
             return Err(wrong(format!("output `{}` has shape {out_shape:?}, expected [N, {}] (one per label)", out.name(), labels.len())));
         }
         let (input, output) = (inp.name().to_string(), out.name().to_string());
-        Ok(Self { session, labels, input, output })
+        let max_batch = if memory == Memory::Lean { 1 } else { usize::MAX };
+        Ok(Self { session, labels, input, output, max_batch })
     }
 
     pub fn labels(&self) -> &[String] {
         &self.labels
+    }
+    /// Runs of at most `n` images: a larger batch is split (the answers are the same; the working
+    /// memory is that of `n` images).
+    pub fn with_max_batch(mut self, n: usize) -> Self {
+        self.max_batch = n.max(1);
+        self
     }
     pub fn classes(&self) -> usize {
         self.labels.len()
@@ -102,14 +130,19 @@ impl Classifier {
         if batch.len() != n * 3 * INPUT * INPUT {
             return Err(ModelError::Inference(format!("batch of {} values is not {n} images", batch.len())));
         }
-        let t = TensorRef::from_array_view(([n, 3, INPUT, INPUT], batch)).map_err(|e| ModelError::Inference(e.to_string()))?;
-        let outputs = self.session.run(ort::inputs![self.input.as_str() => t]).map_err(|e| ModelError::Inference(e.to_string()))?;
-        let (_, logits) = outputs[self.output.as_str()].try_extract_tensor::<f32>().map_err(|e| ModelError::Inference(e.to_string()))?;
         let c = self.labels.len();
-        if logits.len() != n * c {
-            return Err(ModelError::Inference(format!("got {} logits for {n} images of {c} classes", logits.len())));
+        let one = 3 * INPUT * INPUT;
+        let mut probs = Vec::with_capacity(n * c);
+        for chunk in batch.chunks(self.max_batch.saturating_mul(one).max(one)) {
+            let m = chunk.len() / one;
+            let t = TensorRef::from_array_view(([m, 3, INPUT, INPUT], chunk)).map_err(|e| ModelError::Inference(e.to_string()))?;
+            let outputs = self.session.run(ort::inputs![self.input.as_str() => t]).map_err(|e| ModelError::Inference(e.to_string()))?;
+            let (_, logits) = outputs[self.output.as_str()].try_extract_tensor::<f32>().map_err(|e| ModelError::Inference(e.to_string()))?;
+            if logits.len() != m * c {
+                return Err(ModelError::Inference(format!("got {} logits for {m} images of {c} classes", logits.len())));
+            }
+            probs.extend_from_slice(logits);
         }
-        let mut probs = logits.to_vec();
         for row in probs.chunks_exact_mut(c) {
             softmax(row);
         }
@@ -196,6 +229,18 @@ impl Taps {
         }
         Taps { k, first, w }
     }
+}
+
+/// How a session keeps the memory its activations need between runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Memory {
+    /// ONNX Runtime's CPU arena and memory pattern: the buffers of the largest run so far are kept
+    /// and reused (no allocation per run). For the loop's L3.
+    Arena,
+    /// No arena, no memory pattern, one image per run: each run allocates the activations of one
+    /// image and frees them after, so an occasional large batch (L4's test-time augmentation) does
+    /// not stay resident.
+    Lean,
 }
 
 /// Writes view `v` of `frame` as one CHW input (3 × 224 × 224) into `out`, resampled with a
