@@ -16,7 +16,7 @@ from pathlib import Path
 import grpc
 from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
-from selenium.common.exceptions import StaleElementReferenceException
+from selenium.common.exceptions import StaleElementReferenceException, TimeoutException
 from selenium.webdriver.common.by import By
 from selenium.webdriver.support import expected_conditions as EC
 from selenium.webdriver.support.ui import Select, WebDriverWait
@@ -90,10 +90,19 @@ def main():
         thumb = d.find_element(By.CSS_SELECTOR, cam + " img.thumb")
         wait.until(lambda drv: drv.execute_script("return arguments[0].complete && arguments[0].naturalWidth", thumb) == 320)
         first_frame, first_png = thumb.get_attribute("data-frame"), thumb.screenshot_as_png
-        wait.until(lambda drv: thumb.get_attribute("data-frame") != first_frame)
-        wait.until(lambda drv: drv.execute_script("return arguments[0].complete && arguments[0].naturalWidth", thumb) == 320)
-        second_frame, second_png = thumb.get_attribute("data-frame"), thumb.screenshot_as_png
-        expect(first_png != second_png, f"the thumbnail did not change between frames {first_frame} and {second_frame}")
+
+        def changed(drv):
+            # The frame number can move before the new image has been decoded and painted: the
+            # picture is what is compared, for as long as the wait allows.
+            t = drv.find_element(By.CSS_SELECTOR, cam + " img.thumb")
+            loaded = drv.execute_script("return arguments[0].complete && arguments[0].naturalWidth", t) == 320
+            return loaded and t.get_attribute("data-frame") != first_frame and t.screenshot_as_png != first_png
+
+        try:
+            WebDriverWait(d, 30, ignored_exceptions=(StaleElementReferenceException,)).until(changed)
+        except TimeoutException:
+            sys.exit(f"FAILED: the thumbnail did not change in 30 s after frame {first_frame}")
+        second_frame = d.find_element(By.CSS_SELECTOR, cam + " img.thumb").get_attribute("data-frame")
         # Settings over time: exposure and ISO charts with lines drawn on them.
         drawn = """const c = arguments[0], g = c.getContext('2d'), px = g.getImageData(0, 0, c.width, c.height).data;
                    let n = 0; for (let i = 3; i < px.length; i += 4) if (px[i] > 0) n++; return n;"""
