@@ -345,6 +345,13 @@ def stage_tf_microfrontend(a):
         from tensorflow.lite.experimental.microfrontend.python.ops import audio_microfrontend_op as fe
     except ImportError as e:
         raise RuntimeError(f"TensorFlow is not installed ({e.name})") from None
+    # One thread, like ATI's front end: TensorFlow's own pools would otherwise take the core the
+    # other side is timed on.
+    try:
+        tf.config.threading.set_intra_op_parallelism_threads(1)
+        tf.config.threading.set_inter_op_parallelism_threads(1)
+    except RuntimeError:
+        pass  # already initialised in this worker
     audio = tf.constant(np.frombuffer(Path(a["pcm"]).read_bytes(), dtype="<i2"))
 
     def run():
