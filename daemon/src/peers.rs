@@ -59,12 +59,6 @@ fn free_port() -> Result<u16, PeersError> {
     Ok(l.local_addr().map_err(err)?.port())
 }
 
-fn rss_mb(pid: u32) -> Option<f64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let kib: f64 = s.lines().find_map(|l| l.strip_prefix("VmRSS:"))?.split_whitespace().next()?.parse().ok()?;
-    Some(kib / 1024.0)
-}
-
 /// `atid serve` from this binary, with `config` (None: the embedded default), on its own store.
 fn start_atid(config: Option<&Path>, db: &Path, grpc: SocketAddr) -> Result<Server, PeersError> {
     let exe = std::env::current_exe().map_err(err)?;
@@ -225,7 +219,7 @@ async fn default_rss(out: &Path, seconds: f64) -> Result<(f64, f64), PeersError>
     let t = Instant::now();
     while t.elapsed().as_secs_f64() < seconds {
         tokio::time::sleep(Duration::from_millis(200)).await;
-        v.extend(rss_mb(s.child.id()));
+        v.extend(crate::load::proc_sample(s.child.id()).map(|(mb, _)| mb));
     }
     Ok((quantile(&v, 0.5), quantile(&v, 1.0)))
 }
@@ -366,7 +360,6 @@ pub async fn run(o: &ControlOptions, rtt_ns: f64) -> Result<(Vec<Row>, Vec<Curve
     );
     let mut r = Row::new("control plane", &format!("Decide p99, open loop at {:.0}/s", o.rate), "ms");
     r.ati = a_open.q(0.99);
-    (r.ati_p10, r.ati_p90) = (a_open.q(0.5), a_open.q(0.9));
     let r = r.peer(peer, Some(p_open.q(0.99)));
     let met = r.ati <= 1.0 && a_open.errors == 0;
     rows.push(r.bound(rtt_ms, "one loopback TCP round trip").goal(&format!("p99 ≤ 1 ms at {:.0}/s", o.rate), met).outputs(format!(
@@ -380,7 +373,7 @@ pub async fn run(o: &ControlOptions, rtt_ns: f64) -> Result<(Vec<Row>, Vec<Curve
     let mut r = Row::new("memory", "atid serve RSS, default configuration (median of 200 ms samples)", "MB");
     r.ati = rss_median;
     rows.push(r.goal("≤ 150 MB", rss_median <= 150.0).outputs(format!("largest sample {rss_max:.1} MB over {:.0} s", o.rss_seconds)).note(
-        "The in-process L4 (the camera's TTA classifier) runs its six views one at a time without ONNX Runtime's arena and hands the freed pages back after each call (`Memory::Lean` + malloc_trim): between calls the daemon holds about 135–140 MB, during a call up to ~152 MB. With the arena and the 6-view batch it held 256–263 MB.",
+        "The in-process L4 (the camera's TTA classifier) runs its six views one at a time without ONNX Runtime's arena and hands the freed pages back after each call (`Memory::Lean` + malloc_trim): between calls the daemon holds about 133–140 MB, during a call up to ~155 MB. With the arena and the 6-view batch it held 256–263 MB.",
     ));
 
     let series = |name: &str, pts: &[Point], f: &dyn Fn(&Point) -> f64| (name.to_string(), clients.iter().zip(pts).map(|(&c, p)| (c as f64, f(p))).collect());

@@ -12,7 +12,7 @@ compares with ATI's: a peer that computes something else is reported, not timed 
 `serve-decide --port P` instead serves ati.v1.Decision/Decide with grpcio and the same L1/L2 rule.
 
 The ports are written to be fast in their language: plain floats and `bisect` for the scalar rule
-(numpy scalars cost ~100 ns per operation), whole-array numpy/OpenCV calls for frames, Pillow's C
+(`a*b + a` on numpy float64 scalars took 157 ns against 49 ns on floats here, `python -m timeit`), whole-array numpy/OpenCV calls for frames, Pillow's C
 resampler for the L3 input, onnxruntime's own session with the same thread count as ATI's.
 """
 import argparse

@@ -33,14 +33,6 @@ pub fn environment() -> Result<&'static ort::environment::Environment, ModelErro
     Ok(ati_onnx::environment()?)
 }
 
-/// One container of pre-packed weights for every session of the process: two sessions of the same
-/// model (the loop's L3 and the in-process L4) share their packed kernels' weights instead of
-/// holding a copy each. Created after the runtime is loaded ([`environment`]).
-fn shared_prepacked_weights() -> &'static ort::session::builder::PrepackedWeights {
-    static W: std::sync::OnceLock<ort::session::builder::PrepackedWeights> = std::sync::OnceLock::new();
-    W.get_or_init(ort::session::builder::PrepackedWeights::new)
-}
-
 /// One prediction: the top class and its softmax probability.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Prediction {
@@ -58,7 +50,7 @@ pub struct Classifier {
     labels: Vec<String>,
     input: String,
     output: String,
-    /// Images per session run at most ([`Classifier::with_max_batch`]).
+    /// Images per session run at most (1 for [`Memory::Lean`]): a larger batch is split into runs.
     max_batch: usize,
 }
 
@@ -88,8 +80,6 @@ impl Classifier {
             .map_err(|e| err(e.to_string()))?
             .with_memory_pattern(memory == Memory::Arena)
             .map_err(|e| err(e.to_string()))?
-            .with_prepacked_weights(shared_prepacked_weights())
-            .map_err(|e| err(e.to_string()))?
             .commit_from_file(model)
             .map_err(|e| err(e.to_string()))?;
         let wrong = |reason: String| ModelError::WrongModel { path: mp.clone(), reason };
@@ -111,12 +101,6 @@ impl Classifier {
 
     pub fn labels(&self) -> &[String] {
         &self.labels
-    }
-    /// Runs of at most `n` images: a larger batch is split (the answers are the same; the working
-    /// memory is that of `n` images).
-    pub fn with_max_batch(mut self, n: usize) -> Self {
-        self.max_batch = n.max(1);
-        self
     }
     pub fn classes(&self) -> usize {
         self.labels.len()

@@ -71,8 +71,7 @@ impl Bench<'_> {
 }
 
 fn row(group: &str, stage: &str, t: &Timed, peer: &str) -> Row {
-    let mut r = Row::new(group, stage, "ns");
-    (r.ati, r.ati_p10, r.ati_p90) = (t.ati.median, t.ati.p10, t.ati.p90);
+    let r = ati_row(group, stage, t.ati);
     match &t.peer {
         Ok(v) => r.peer(peer, Some(*v)),
         Err(e) => r.peer(&format!("{peer} — unavailable: {e}"), None),
@@ -190,7 +189,7 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
     let mut r = row("camera", "L1 + L2 decision (ε-greedy, learn; 25 contexts × 9 arms)", &t, "the same rule in Python (floats, bisect)");
     let met = r.ati <= 50.0 && r.advantage.is_some_and(|a| a >= 16.0);
     r = r.goal("≤ 50 ns and ≥ 16× Python", met).outputs(agree.map_or("—".into(), |(same, n)| format!("L1 setting equal on {same}/{n} readings")));
-    rows.push(r.note("The Python port reads the same sim-camera.toml and implements the same maps, grid snapping, envelope and ε-greedy choice; ATI also checks each reading against the envelope's declared ranges when the readings are built (outside the timed call, as in the daemon)."));
+    rows.push(r.note("The Python port reads the same sim-camera.toml and implements the same maps, grid snapping, envelope and ε-greedy choice; ATI also checks each reading against the envelope's declared ranges when the readings are built, outside the timed call here (the port makes no such check)."));
     let mut l2 = primed(Strategy::default())?;
     let s = b.ati_only(|| {
         i = (i + 1) & 63;
@@ -302,7 +301,15 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
     rows.push(r);
 
     // ---- audio
-    let frames: Vec<Vec<f32>> = inp.pcm.chunks_exact(FRAME).map(|f| f.iter().map(|&s| f32::from(s) / 32768.0).collect()).collect();
+    let frames: Vec<Vec<f32>> = inp
+        .pcm
+        .chunks_exact(FRAME)
+        .map(|f| {
+            let mut x = Vec::with_capacity(FRAME);
+            ati_audio::dsp::to_f32(f, &mut x);
+            x
+        })
+        .collect();
     let (level, gain_db) = (3usize, 6.0f32);
     let check_samples = 40 * FRAME;
     let mut ati_sum = 0.0f64;
