@@ -214,7 +214,7 @@ struct PeersArgs {
     /// Skip the scaling curves.
     #[arg(long)]
     no_curves: bool,
-    /// Skip the gRPC comparison and the memory row (no servers started).
+    /// Skip the gRPC comparisons (Decide, L4) and the memory row (no servers started).
     #[arg(long)]
     no_control: bool,
 }
@@ -740,6 +740,7 @@ async fn bench_peers(a: PeersArgs) -> Result<()> {
         let (r, c) = atid::peers::run(&co, local.machine.loopback_rtt_ns).await?;
         rows.extend(r);
         curves.extend(c);
+        rows.extend(atid::peers::l4::run(&co).await?);
     }
     if !a.no_curves {
         curves.push(atid::peers::laps_vs_workers(&root, &a.out, &[1, 2, 4]).await?);

@@ -1,6 +1,6 @@
 //! `atid bench peers` end to end, in a smoke configuration (one round, tiny samples): every stage
 //! gets a figure from ATI and from its installed peer, the peers compute what ATI computes, and
-//! Decide is served by both the daemon and the grpcio server. Figures from a debug build mean
+//! Decide is served by both the daemon and the grpcio server, L4 by ati-l4's service and MLServer. Figures from a debug build mean
 //! nothing; the report says so.
 
 use ati_e2e::{atid, python, repo, text};
@@ -41,6 +41,8 @@ fn the_peer_table_has_every_stage_measured_on_both_sides() {
         "one Madgwick update, 9-axis",
         "Decide throughput",
         "Decide p99",
+        "ModelInfer round trip",
+        "ModelInfer throughput",
     ] {
         let r = find(stage);
         let (a, p) = (r["ati"].as_f64().unwrap_or(f64::NAN), r["peer"].as_f64().unwrap_or(f64::NAN));
@@ -56,6 +58,8 @@ fn the_peer_table_has_every_stage_measured_on_both_sides() {
     let tf = find("TFLM front end");
     assert!(tf["ati"].as_f64().unwrap_or(0.0) > 0.0);
     assert!(tf["peer"].is_number() || tf["peer_name"].as_str().unwrap_or("").contains("unavailable"), "{tf}");
+    // MLServer's model is the same TTA classifier: the same answer on the same photo.
+    assert!(outputs("ModelInfer round trip").contains("the same label everywhere"), "{}", outputs("ModelInfer round trip"));
     let mem = find("atid serve RSS");
     assert!(mem["ati"].as_f64().unwrap_or(0.0) > 10.0, "{mem}");
     let csv = std::fs::read_to_string(out.join("peers.csv")).expect("peers.csv");

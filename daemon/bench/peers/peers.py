@@ -426,7 +426,7 @@ def versions():
     import importlib.metadata as md
 
     out = {"python": sys.version.split()[0]}
-    for p in ["numpy", "opencv-python-headless", "pillow", "onnxruntime", "scipy", "ahrs", "imufusion", "grpcio", "tensorflow-cpu"]:
+    for p in ["numpy", "opencv-python-headless", "pillow", "onnxruntime", "scipy", "ahrs", "imufusion", "grpcio", "mlserver", "tensorflow-cpu"]:
         try:
             out[p] = md.version(p)
         except md.PackageNotFoundError:

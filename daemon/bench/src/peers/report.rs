@@ -20,7 +20,7 @@ pub struct Goal {
 pub struct Row {
     pub group: String,
     pub stage: String,
-    /// `ns` (per call, lower is better), `ms` (latency, lower is better) or `rps` (higher is better).
+    /// `ns` (per call) or `ms` (latency), lower is better; `rps` or `images/s`, higher is better; `MB`.
     pub unit: String,
     pub ati: f64,
     pub ati_p10: f64,
@@ -57,8 +57,9 @@ impl Row {
             note: String::new(),
         }
     }
+    /// Rates (`rps`, `images/s`) are better higher; times and sizes lower.
     pub fn higher_is_better(&self) -> bool {
-        self.unit == "rps"
+        self.unit == "rps" || self.unit.ends_with("/s")
     }
     /// Sets the peer's figure and the advantage.
     pub fn peer(mut self, name: &str, value: Option<f64>) -> Row {
@@ -103,6 +104,7 @@ pub fn fmt_value(v: f64, unit: &str) -> String {
         "ns" => format!("{v:.1} ns"),
         "ms" => format!("{v:.3} ms"),
         "rps" => format!("{v:.0} /s"),
+        "images/s" => format!("{v:.2} images/s"),
         "MB" => format!("{v:.1} MB"),
         u => format!("{v:.3} {u}"),
     }
@@ -204,6 +206,9 @@ mod tests {
         let mut r = Row::new("g", "rate", "rps");
         r.ati = 3000.0;
         assert_eq!(r.peer("p", Some(1000.0)).advantage, Some(3.0));
+        let mut i = Row::new("g", "images", "images/s");
+        i.ati = 8.0;
+        assert_eq!(i.peer("p", Some(4.0)).advantage, Some(2.0));
         let mut b = Row::new("g", "bounded", "ns");
         b.ati = 30.0;
         assert_eq!(b.bound(10.0, "floor").over_bound(), Some(3.0));

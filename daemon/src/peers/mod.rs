@@ -5,7 +5,10 @@
 //!   loop at 1–256 clients and open loop at a fixed rate (latency from each request's scheduled
 //!   time, so a stalled server is not excused by coordinated omission);
 //! - the resident memory of `atid serve` in the default configuration, sampled over its first
-//!   seconds.
+//!   seconds;
+//! - the L4 path against MLServer ([`l4`]).
+
+pub mod l4;
 
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
