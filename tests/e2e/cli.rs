@@ -40,7 +40,7 @@ fn serve_runs_on_the_embedded_default_and_logs_to_sqlite() {
     // A second run with the same store goes on from the stored statistics.
     let o2 = atid(dir.path()).args(SERVE_30S).output().unwrap();
     assert!(text(&o2).0.contains("4800 frames"));
-    // The IMU's decisions carry its innovation reward.
+    // The IMU's decisions carry its hindcast reward.
     let o = atid(dir.path()).args(["ope", "--modality", "imu"]).output().unwrap();
     let v: serde_json::Value = serde_json::from_str(&text(&o).0).unwrap();
     assert!(v["n"].as_u64().unwrap() >= 29, "{v}");
@@ -188,7 +188,7 @@ fn bench_imu_replays_the_recordings_and_writes_the_tables() {
     assert!(o.status.success(), "{out}\n{err}");
     let csv = std::fs::read_to_string(dir.path().join("out/table.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines[0], "recording,filter,axes,gain,tilt_rms_deg,tilt_p95_deg,heading_rms_deg,heading_p95_deg,innovation_deg");
+    assert_eq!(lines[0], "recording,filter,axes,gain,tilt_rms_deg,tilt_p95_deg,heading_rms_deg,heading_p95_deg,innovation_deg,hindcast_deg");
     // x-IMU and NGIMU at 6 and 9 axes, EuRoC at 6: (3 + 4 + 3 + 2) + 2 × (4 + 3 + 2) per magnetometer recording.
     assert_eq!(lines.len() - 1, 54, "{csv}");
     for row in lines.iter().filter(|l| l.starts_with("xio") || l.starts_with("ngimu")) {
@@ -199,7 +199,7 @@ fn bench_imu_replays_the_recordings_and_writes_the_tables() {
     assert!(md.contains("What L2 chose per motion context") && md.contains("ρ(reward, tilt RMS)"), "{md}");
     // ρ is reported for every recording with a reference (x-IMU and NGIMU, 6 and 9 axes).
     assert_eq!(
-        md.lines().filter(|l| (l.starts_with("| xio") || l.starts_with("| ngimu")) && l.matches("| β ").count() == 2 && l.matches('|').count() == 10).count(),
+        md.lines().filter(|l| (l.starts_with("| xio") || l.starts_with("| ngimu")) && l.matches("| β ").count() == 2 && l.matches('|').count() == 11).count(),
         4,
         "{md}"
     );

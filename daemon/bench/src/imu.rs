@@ -1,17 +1,16 @@
 //! `atid bench imu`: replays the shipped IMU recordings through fixed-gain filters and through the
 //! L2-tuned filter, and reports orientation error against each device's reference quaternions
 //! (tilt; heading where the reference used a magnetometer and the filter does too), plus the
-//! no-ground-truth score L2 optimises (the mean one-step tilt innovation). Writes `table.md` and
-//! `table.csv`.
+//! no-ground-truth score L2 optimises (the mean hindcast error, `ati_imu::reward`) and, beside it,
+//! the one-step tilt innovation it replaced. Writes `table.md` and `table.csv`.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use ati_core::calibration::{Mode, Strategy};
 use ati_core::{Reflex, Timestamp};
-use ati_imu::bias::GyroBias;
 use ati_imu::error::{Stats, circular_mean, heading, stats, tilt, wrap};
-use ati_imu::modality::ImuLoop;
+use ati_imu::modality::{ImuFrontEnd, ImuLoop};
 use ati_imu::recording::{self, Recording, RecordingError};
 use ati_imu::{Filter, FilterKind, G};
 
@@ -50,8 +49,10 @@ pub struct Row {
     pub gain: String,
     pub tilt: Option<Stats>,
     pub heading: Option<Stats>,
-    /// Mean one-step tilt innovation on samples near 1 g, degrees (what L2's reward measures).
+    /// Mean one-step tilt innovation on samples near 1 g, degrees (the former reward, for comparison).
     pub innovation_deg: f64,
+    /// Mean hindcast error, degrees (what L2's reward measures).
+    pub hindcast_deg: f64,
     /// Mean tilt error per whole second of the recording (for paired comparisons), degrees.
     pub tilt_by_second: std::collections::BTreeMap<i64, f64>,
 }
@@ -101,7 +102,8 @@ impl<'a> Scorer<'a> {
         }
     }
 
-    fn finish(self, filter: &'static str, axes: u8, gain: String) -> Row {
+    /// The row, with `hindcast_deg` the front end's score over the same samples.
+    fn finish(self, filter: &'static str, axes: u8, gain: String, hindcast_deg: Option<f64>) -> Row {
         // The two earth frames' headings differ by a constant: remove the mean offset of the
         // first 2 s after warm-up, then score the rest.
         let heading = (!self.headings.is_empty()).then(|| {
@@ -118,35 +120,28 @@ impl<'a> Scorer<'a> {
             tilt: (!self.tilts.is_empty()).then(|| stats(&self.tilts)),
             heading: heading.filter(|h| h.n > 0),
             innovation_deg: if self.innovation.1 > 0 { (self.innovation.0 / f64::from(self.innovation.1)).to_degrees() } else { f64::NAN },
+            hindcast_deg: hindcast_deg.unwrap_or(f64::NAN),
             tilt_by_second: self.by_second.into_iter().map(|(k, (s, n))| (k, s / f64::from(n))).collect(),
         }
     }
 }
 
-fn fixed(rec: &Recording, kind: FilterKind, gain: f64, nine: bool) -> Row {
-    let mut f = Filter::new(kind, gain);
-    f.use_mag = nine;
-    let mut bias = GyroBias::new(Default::default());
+/// A fixed-gain filter through the same front end the loop runs (bias correction, filter, reward).
+fn fixed(rec: &Recording, reflex: &Reflex, kind: FilterKind, gain: f64, nine: bool) -> Result<Row, ImuBenchError> {
+    let mut front = ImuFrontEnd::new("<embedded imu.toml>", reflex, kind)?;
+    front.device.filter = Filter::new(kind, gain);
+    front.device.filter.use_mag = nine;
     let mut sc = Scorer::new(rec, nine);
-    let mut last: Option<f64> = None;
     for s in &rec.samples {
-        let gyro = bias.observe(s.t_s, &s.gyro, &s.acc);
-        let s2 = ati_imu::Sample { gyro, ..*s };
-        match last.map(|t| s.t_s - t) {
-            Some(dt) if dt > 0.0 && dt < 1.0 => {
-                f.update(&s2, dt);
-            }
-            _ => f.initialise(&s.acc, if nine { s.mag.as_ref() } else { None }),
-        }
-        last = Some(s.t_s);
-        sc.observe(s.t_s, &f.quaternion(), f.innovation, s.acc.norm());
+        front.step(s);
+        sc.observe(s.t_s, &front.device.filter.quaternion(), front.device.filter.innovation, s.acc.norm());
     }
     let label = match kind {
         FilterKind::Madgwick => format!("β {gain}"),
         FilterKind::Mahony { ki } => format!("Kp {} Ki {ki}", 10.0 * gain),
         FilterKind::Complementary => format!("{gain}/s"),
     };
-    sc.finish(kind.name(), if nine { 9 } else { 6 }, label)
+    Ok(sc.finish(kind.name(), if nine { 9 } else { 6 }, label, front.hindcast.total_deg()))
 }
 
 /// L2 on Madgwick: `passes` learning passes, then one pass in infer mode on what it consolidated.
@@ -165,6 +160,7 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -
     for pass in 0..passes.max(1) {
         // Each pass replays the recording on a fresh filter, keeping what L2 learned.
         l.reset_filter();
+        l.front.hindcast.reset_total();
         let mut sc = Scorer::new(rec, nine);
         let t0 = f64::from(pass) * (rec.duration_s() + 1.0);
         for s in &rec.samples {
@@ -175,13 +171,14 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -
         }
         credit(l.flush());
         if pass == 0 {
-            online = Some(sc.finish("madgwick", if nine { 9 } else { 6 }, "L2 online (1st pass)".into()));
+            online = Some(sc.finish("madgwick", if nine { 9 } else { 6 }, "L2 online (1st pass)".into(), l.front.hindcast.total_deg()));
         }
     }
     let consolidated = l.control.l2.bandit.consolidate(Timestamp::ZERO);
     l.set_mode(Mode::Infer);
     let mut sc = Scorer::new(rec, nine);
     l.reset_filter();
+    l.front.hindcast.reset_total();
     let t0 = f64::from(passes.max(1)) * (rec.duration_s() + 1.0);
     for s in &rec.samples {
         let st = l.push(&ati_imu::Sample { t_s: s.t_s + t0, ..*s });
@@ -200,7 +197,8 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -
             format!("m{c}: β {}{mark} ({pulls} ep)", grid[idx])
         })
         .collect();
-    let infer = sc.finish("madgwick", if nine { 9 } else { 6 }, format!("L2 infer after {passes} passes ({consolidated} consolidated)"));
+    let infer =
+        sc.finish("madgwick", if nine { 9 } else { 6 }, format!("L2 infer after {passes} passes ({consolidated} consolidated)"), l.front.hindcast.total_deg());
     let online = online.ok_or_else(|| ImuBenchError::Io("no training pass ran".into()))?;
     Ok((online, infer, learned.join(", "), crate::regret::cumulative(&credited)))
 }
@@ -225,31 +223,50 @@ pub fn run(opts: &ImuBenchOptions) -> Result<ImuRun, ImuBenchError> {
         for &nine in axes {
             if !nine {
                 for g in [0.3, 1.0, 3.0] {
-                    rows.push(fixed(&rec, FilterKind::Complementary, g, false));
+                    rows.push(fixed(&rec, &reflex, FilterKind::Complementary, g, false)?);
                 }
             }
             for b in [0.01, 0.03, 0.1, 0.3] {
-                rows.push(fixed(&rec, FilterKind::Madgwick, b, nine));
+                rows.push(fixed(&rec, &reflex, FilterKind::Madgwick, b, nine)?);
             }
             for g in [0.05, 0.2, 0.5] {
-                rows.push(fixed(&rec, FilterKind::Mahony { ki: 0.05 }, g, nine));
+                rows.push(fixed(&rec, &reflex, FilterKind::Mahony { ki: 0.05 }, g, nine)?);
             }
             let (online, infer, what, regret) = tuned(&rec, &reflex, nine, opts)?;
             // Against L1 alone: the same filter at L1's default gain, second by second.
             let l1_gain = reflex.envelope().knobs()[0].grid.value(reflex.envelope().defaults().get(0));
-            let l1 = fixed(&rec, FilterKind::Madgwick, l1_gain, nine);
+            let l1 = fixed(&rec, &reflex, FilterKind::Madgwick, l1_gain, nine)?;
             let (a, b): (Vec<f64>, Vec<f64>) = infer.tilt_by_second.iter().filter_map(|(k, v)| l1.tilt_by_second.get(k).map(|w| (*v, *w))).unzip();
             let vs_l1 = Paired::of(&a, &b);
             // Does the reward track the task? Across the gain grid, rank the reward against the
             // tilt error (ρ = −1: the reward's best gain is the most accurate).
-            let grid: Vec<Row> = reflex.envelope().knobs()[0].grid.values().iter().map(|&g| fixed(&rec, FilterKind::Madgwick, g, nine)).collect();
-            let pairs: Vec<(f64, f64)> = grid.iter().filter_map(|r| r.tilt.as_ref().map(|t| (1.0 / (1.0 + r.innovation_deg), t.rmse_deg))).collect();
-            let rho = spearman(&pairs);
-            let best_reward = grid.iter().max_by(|x, y| x.innovation_deg.total_cmp(&y.innovation_deg).reverse()).map(|r| r.gain.clone());
+            let grid = reflex.envelope().knobs()[0]
+                .grid
+                .values()
+                .iter()
+                .map(|&g| fixed(&rec, &reflex, FilterKind::Madgwick, g, nine))
+                .collect::<Result<Vec<Row>, _>>()?;
+            let rho_of = |score: &dyn Fn(&Row) -> f64| {
+                let pairs: Vec<(f64, f64)> = grid.iter().filter_map(|r| r.tilt.as_ref().map(|t| (ati_imu::reward::reward(score(r)), t.rmse_deg))).collect();
+                spearman(&pairs)
+            };
+            let rho = rho_of(&|r| r.hindcast_deg);
+            let rho_innovation = rho_of(&|r| r.innovation_deg);
+            let best_reward = grid.iter().max_by(|x, y| x.hindcast_deg.total_cmp(&y.hindcast_deg).reverse()).map(|r| r.gain.clone());
             let best_tilt = grid.iter().filter(|r| r.tilt.is_some()).min_by(|x, y| cell_v(x).total_cmp(&cell_v(y))).map(|r| r.gain.clone());
             rows.push(online);
             rows.push(infer);
-            learned.push(Learned { recording: rec.name.clone(), axes: if nine { 9 } else { 6 }, what, vs_l1, rho, best_reward, best_tilt, regret });
+            learned.push(Learned {
+                recording: rec.name.clone(),
+                axes: if nine { 9 } else { 6 },
+                what,
+                vs_l1,
+                rho,
+                rho_innovation,
+                best_reward,
+                best_tilt,
+                regret,
+            });
         }
     }
     write_reports(&rows, &learned, &opts.out)?;
@@ -263,8 +280,10 @@ pub struct Learned {
     pub what: String,
     /// L2 infer minus Madgwick at L1's gain: tilt error per second, degrees.
     pub vs_l1: Option<Paired>,
-    /// Spearman's ρ between the reward and the tilt RMS across the gain grid.
+    /// Spearman's ρ between the reward (hindcast) and the tilt RMS across the gain grid.
     pub rho: Option<f64>,
+    /// The same for the one-step innovation, the reward the hindcast replaced.
+    pub rho_innovation: Option<f64>,
     pub best_reward: Option<String>,
     pub best_tilt: Option<String>,
     /// L2's cumulative pseudo-regret after each training episode.
@@ -316,15 +335,17 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
     let mut md = String::from(
         "# IMU orientation error vs each device's reference (after 2 s warm-up)\n\n\
          Tilt and heading in degrees (RMS / p95). Heading only where the reference used a magnetometer and the filter is 9-axis. \
-         Innovation: mean one-step tilt innovation on samples near 1 g (deg), the no-ground-truth score L2 maximises as 1/(1+x). \
+         Hindcast: the mean angle between the accelerometer where it read gravity alone and the gravity the filter's attitude implies \
+         for that moment when carried back to it from 1 s later by the gyro (deg), the no-ground-truth score L2 maximises as 1/(1+x). \
+         Innovation: the mean one-step tilt innovation on samples near 1 g (deg), the score it replaced, for comparison. \
          References are the vendors' own fusion, not motion capture. EuRoC has no reference in this file.\n\n\
-         | recording | filter | axes | gain | tilt RMS | tilt p95 | heading RMS | heading p95 | innovation |\n|---|---|---|---|---|---|---|---|---|\n",
+         | recording | filter | axes | gain | tilt RMS | tilt p95 | heading RMS | heading p95 | hindcast | innovation |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
-    let mut csv = String::from("recording,filter,axes,gain,tilt_rms_deg,tilt_p95_deg,heading_rms_deg,heading_p95_deg,innovation_deg\n");
+    let mut csv = String::from("recording,filter,axes,gain,tilt_rms_deg,tilt_p95_deg,heading_rms_deg,heading_p95_deg,innovation_deg,hindcast_deg\n");
     for r in rows {
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.3} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.3} |",
             r.recording,
             r.filter,
             r.axes,
@@ -333,12 +354,13 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
             cell(&r.tilt, |s| s.p95_deg),
             cell(&r.heading, |s| s.rmse_deg),
             cell(&r.heading, |s| s.p95_deg),
+            r.hindcast_deg,
             r.innovation_deg
         );
         let c = |s: &Option<Stats>, f: fn(&Stats) -> f64| s.as_ref().map_or(String::new(), |s| format!("{:.4}", f(s)));
         let _ = writeln!(
             csv,
-            "{},{},{},\"{}\",{},{},{},{},{:.4}",
+            "{},{},{},\"{}\",{},{},{},{},{:.4},{:.4}",
             r.recording,
             r.filter,
             r.axes,
@@ -347,7 +369,8 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
             c(&r.tilt, |s| s.p95_deg),
             c(&r.heading, |s| s.rmse_deg),
             c(&r.heading, |s| s.p95_deg),
-            r.innovation_deg
+            r.innovation_deg,
+            r.hindcast_deg
         );
     }
     md.push_str("\nWhat L2 chose per motion context (m0 still … m4 violent; * = consolidated; ep = episodes):\n\n");
@@ -356,21 +379,23 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
     }
     md.push_str(
         "\nL2 (infer) against L1 alone (Madgwick at L1's default gain), paired second by second: mean tilt error difference in degrees \
-         with its 95 % CI (negative = L2 better). And whether the reward tracks the task: Spearman's ρ between the reward 1/(1+innovation) \
-         and the tilt RMS across the gain grid (−1: the gain the reward prefers is the most accurate; +1: the least).\n\n\
+         with its 95 % CI (negative = L2 better). And whether the reward tracks the task: Spearman's ρ between the reward 1/(1+hindcast) \
+         and the tilt RMS across the gain grid (−1: the gain the reward prefers is the most accurate; +1: the least), and the same ρ for the \
+         one-step innovation it replaced.\n\n\
          L2's cumulative pseudo-regret over the training passes is in reward units, with its mean per episode over the last tenth (`regret.png`).\n\n\
-         | recording | axes | L2 − L1 tilt (deg) | seconds | ρ(reward, tilt RMS) | reward's best gain | most accurate gain | regret (episodes) | regret / episode, last tenth |\n|---|---|---:|---:|---:|---|---|---:|---:|\n",
+         | recording | axes | L2 − L1 tilt (deg) | seconds | ρ(reward, tilt RMS) | ρ, one-step innovation | reward's best gain | most accurate gain | regret (episodes) | regret / episode, last tenth |\n|---|---|---:|---:|---:|---:|---|---|---:|---:|\n",
     );
     for l in learned {
         let (total, slope) = crate::regret::summary(&l.regret);
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {} | {total:.2} ({}) | {slope:.5} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {total:.2} ({}) | {slope:.5} |",
             l.recording,
             l.axes,
             l.vs_l1.map_or("—".into(), |p| p.text(3)),
             l.vs_l1.map_or(0, |p| p.n),
             l.rho.map_or("—".into(), |r| format!("{r:+.2}")),
+            l.rho_innovation.map_or("—".into(), |r| format!("{r:+.2}")),
             l.best_reward.as_deref().unwrap_or("—"),
             l.best_tilt.as_deref().unwrap_or("—"),
             l.regret.len()

@@ -5,7 +5,7 @@
 //! (`camera/imu_sample`), gives L1 its readings (|linear acceleration|, |angular rate|: the
 //! kinematic limits and the motion context), and after L1 has enforced the filter's gain it
 //! bias-corrects the gyro and updates the filter. Its episode reward is the front end's
-//! no-ground-truth innovation score.
+//! no-ground-truth hindcast score (`crate::reward`).
 
 use std::time::Duration;
 
@@ -62,7 +62,7 @@ fn filter_kind(name: &str) -> Option<FilterKind> {
 }
 
 /// The part both IMU backends share: a sample's readings for L1, then — once L1 has enforced the
-/// filter's gain — the bias-corrected filter update; the episode's innovation reward.
+/// filter's gain — the bias-corrected filter update; the episode's hindcast reward.
 pub struct ImuSide {
     pub front: ImuFrontEnd,
     current: Option<Sample>,

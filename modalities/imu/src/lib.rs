@@ -6,8 +6,11 @@
 //! - [`bias`]: rest detection and online gyro-bias estimation.
 //! - [`modality`]: the closed loop — L1's kinematic-limit e-stop on the first sample over a bound,
 //!   the motion context the camera's L1/L2 consume, and L2 choosing the filter gain per motion
-//!   context from a reward that needs no ground truth (the accelerometer's one-step tilt
-//!   innovation). The gain reaches the filter only as an L1-[`Enforced`](ati_core::Enforced) setting.
+//!   context from a reward that needs no ground truth. The gain reaches the filter only as an
+//!   L1-[`Enforced`](ati_core::Enforced) setting.
+//! - [`reward`]: that reward — the current attitude carried back a horizon by the gyro and compared
+//!   with the accelerometer then (a hindcast), which, unlike the one-step innovation, does not
+//!   favour a filter for copying the accelerometer.
 //! - [`recording`]: loaders for real recordings (x-IMU, NGIMU, EuRoC), each format's units, axis
 //!   order and quaternion convention handled explicitly; malformed rows are rejected with the line.
 //! - [`error`]: tilt and heading error against reference quaternions.
@@ -21,6 +24,7 @@ pub mod error;
 pub mod filter;
 pub mod modality;
 pub mod recording;
+pub mod reward;
 
 pub use filter::{Filter, FilterKind, Sample};
 

@@ -3,8 +3,8 @@
 //! gyro is bias-corrected and the filter updated. Per episode (`episode_s`): L2 picks a gain arm
 //! for the context of the previous episode's mean readings, L1 enforces baseline + offset, and only
 //! that [`Enforced`] setting reaches the filter. The episode's reward needs no ground truth: the
-//! filter's mean one-step tilt innovation on samples where the accelerometer measures gravity alone,
-//! r = 1 / (1 + innovation in degrees).
+//! filter's mean hindcast error ([`crate::reward`]: the attitude carried back 1 s by the gyro
+//! against the accelerometer where it measured gravity alone), r = 1 / (1 + error in degrees).
 
 use ati_core::calibration::{Choice, Mode};
 use ati_core::{Enforced, ReadingError, Reflex, SensorControl, SpecError};
@@ -14,6 +14,7 @@ use nalgebra::UnitQuaternion;
 use crate::G;
 use crate::bias::{GyroBias, RestConfig};
 use crate::filter::{Filter, FilterKind, Sample};
+use crate::reward::{Hindcast, HindcastConfig};
 
 /// The filter as the thing L1 controls: it takes its gain only from an enforced setting.
 pub struct FilterGain {
@@ -74,16 +75,15 @@ pub struct Step {
 }
 
 /// The sensor side of the IMU loop, without L2: the readings L1 checks, gyro-bias correction, the
-/// filter (which takes its gain only as an [`Enforced`] setting), and the no-ground-truth reward.
-/// [`ImuLoop`] adds L1/L2's episode logic; the daemon drives a front end with its own runtime.
+/// filter (which takes its gain only as an [`Enforced`] setting), and the no-ground-truth reward
+/// ([`Hindcast`]). [`ImuLoop`] adds L1/L2's episode logic; the daemon drives a front end with its
+/// own runtime.
 pub struct ImuFrontEnd {
     pub device: FilterGain,
     pub bias: GyroBias,
-    /// Accelerometer samples within this of 1 g feed the innovation reward, m/s².
-    pub trusted_acc: f64,
+    /// The reward's score: the current attitude carried back a horizon against the accelerometer.
+    pub hindcast: Hindcast,
     last_t: Option<f64>,
-    innovation_sum: f64,
-    innovation_n: u32,
 }
 
 impl ImuFrontEnd {
@@ -99,10 +99,8 @@ impl ImuFrontEnd {
         Ok(Self {
             device: FilterGain { filter, envelope: env.id(), knob, grid },
             bias: GyroBias::new(RestConfig::default()),
-            trusted_acc: 0.5,
+            hindcast: Hindcast::new(HindcastConfig::default()),
             last_t: None,
-            innovation_sum: 0.0,
-            innovation_n: 0,
         })
     }
 
@@ -114,31 +112,25 @@ impl ImuFrontEnd {
         [lin, s.gyro.norm()]
     }
 
-    /// Bias correction and one filter update; accumulates the innovation reward.
+    /// Bias correction and one filter update; feeds the reward's hindcast.
     pub fn step(&mut self, s: &Sample) {
         let gyro = self.bias.observe(s.t_s, &s.gyro, &s.acc);
         let corrected = Sample { gyro, ..*s };
         let dt = self.last_t.map(|t| s.t_s - t);
         self.last_t = Some(s.t_s);
-        match dt {
-            Some(dt) if dt > 0.0 && dt < 1.0 => {
-                self.device.filter.update(&corrected, dt);
+        let stepped = match dt {
+            Some(dt) if dt > 0.0 && dt < 1.0 => self.device.filter.update(&corrected, dt).then_some(dt),
+            _ => {
+                self.device.filter.initialise(&s.acc, s.mag.as_ref());
+                None
             }
-            _ => self.device.filter.initialise(&s.acc, s.mag.as_ref()),
-        }
-        let inn = self.device.filter.innovation;
-        if inn.is_finite() && (s.acc.norm() - G).abs() < self.trusted_acc {
-            self.innovation_sum += inn;
-            self.innovation_n += 1;
-        }
+        };
+        self.hindcast.observe(s.t_s, &self.device.filter.quaternion(), &gyro, stepped, &s.acc);
     }
 
-    /// The reward since the last call: 1 / (1 + mean innovation in degrees), if any sample counted.
+    /// The reward since the last call: 1 / (1 + mean hindcast error in degrees), if one was scored.
     pub fn take_reward(&mut self) -> Option<f64> {
-        let r = (self.innovation_n > 0).then(|| 1.0 / (1.0 + (self.innovation_sum / f64::from(self.innovation_n)).to_degrees()));
-        self.innovation_sum = 0.0;
-        self.innovation_n = 0;
-        r
+        self.hindcast.take_deg().map(crate::reward::reward)
     }
 
     /// Restarts the filter's state keeping its enforced gain.
@@ -148,6 +140,7 @@ impl ImuFrontEnd {
         fresh.use_mag = f.use_mag;
         self.device.filter = fresh;
         self.last_t = None;
+        self.hindcast.restart();
     }
 }
 

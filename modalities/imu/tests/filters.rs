@@ -157,3 +157,47 @@ fn l2_reports_the_motion_context_and_keeps_the_gain_in_the_envelope() {
     assert!(episodes >= 55, "{episodes} one-second episodes");
     assert!(motions.contains(&0) && motions.iter().any(|m| *m >= 3), "{motions:?}");
 }
+
+/// A device held still while it sways sideways from rest (0.7 and 0.45 Hz, 1.5 m/s²: the magnitude stays
+/// within 0.5 m/s² of 1 g, so every reading passes as gravity alone, tilted by up to ~9°), through
+/// the loop's own front end at a fixed gain: (true tilt RMS, one-step innovation, hindcast), degrees.
+fn swaying(gain: f64) -> (f64, f64, f64) {
+    let r = Reflex::from_toml_str("imu.toml", IMU).unwrap();
+    let mut front = ati_imu::modality::ImuFrontEnd::new("imu.toml", &r, FilterKind::Madgwick).unwrap();
+    front.device.filter = Filter::new(FilterKind::Madgwick, gain);
+    front.device.filter.use_mag = false;
+    let mut rng = Rng::seed(9);
+    let (rate, secs) = (200.0, 60.0);
+    let (mut tilt2, mut n, mut inn, mut inn_n) = (0.0, 0u32, 0.0, 0u32);
+    for i in 0..(rate * secs) as usize {
+        let t = i as f64 / rate;
+        let sway = Vector3::new(1.5 * (2.0 * std::f64::consts::PI * 0.7 * t).sin(), 1.5 * (2.0 * std::f64::consts::PI * 0.45 * t).sin(), 0.0);
+        let gyro = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.002;
+        front.step(&Sample { t_s: t, gyro, acc: Vector3::new(0.0, 0.0, G) + sway, mag: None });
+        if t > 5.0 {
+            tilt2 += tilt(&front.device.filter.quaternion(), &UnitQuaternion::identity()).to_degrees().powi(2);
+            n += 1;
+            let x = front.device.filter.innovation;
+            if x.is_finite() {
+                inn += x.to_degrees();
+                inn_n += 1;
+            }
+        }
+    }
+    let hindcast = front.hindcast.total_deg().unwrap();
+    ((tilt2 / f64::from(n)).sqrt(), inn / f64::from(inn_n), hindcast)
+}
+
+#[test]
+fn the_hindcast_ranks_gains_by_their_true_error_where_the_one_step_innovation_inverts_them() {
+    // Still and swaying, the gyro is right and the accelerometer wrong: the lower the gain, the
+    // smaller the true error. The one-step innovation rewards copying the accelerometer (high
+    // gain); the hindcast must not.
+    let runs: Vec<(f64, (f64, f64, f64))> = [0.005, 0.03, 0.3].into_iter().map(|g| (g, swaying(g))).collect();
+    for w in runs.windows(2) {
+        let ((g0, (e0, i0, h0)), (g1, (e1, i1, h1))) = (w[0], w[1]);
+        assert!(e0 < e1, "true tilt error should grow with the gain: β {g0} {e0:.2}°, β {g1} {e1:.2}°");
+        assert!(i0 > i1, "the one-step innovation should fall with the gain (why it was replaced): β {g0} {i0:.2}°, β {g1} {i1:.2}°");
+        assert!(h0 < h1, "the hindcast should grow with the true error: β {g0} {h0:.2}°, β {g1} {h1:.2}° ({runs:?})");
+    }
+}
