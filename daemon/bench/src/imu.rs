@@ -83,7 +83,8 @@ impl<'a> Scorer<'a> {
     }
 
     fn observe(&mut self, t_s: f64, q: &UnitQuaternion<f64>, innovation: f64, acc_norm: f64) {
-        if innovation.is_finite() && (acc_norm - G).abs() < 0.5 {
+        // The same readings the reward trusts as gravity alone.
+        if innovation.is_finite() && (acc_norm - G).abs() < ati_imu::reward::HindcastConfig::default().trusted_acc {
             self.innovation.0 += innovation;
             self.innovation.1 += 1;
         }

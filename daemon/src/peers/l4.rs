@@ -144,7 +144,6 @@ struct Trips {
     ms: Vec<f64>,
     answers: Vec<(String, f32)>,
     errors: Vec<String>,
-    images: usize,
     seconds: f64,
 }
 
@@ -153,11 +152,10 @@ impl Trips {
         self.ms.extend(o.ms);
         self.answers.extend(o.answers);
         self.errors.extend(o.errors);
-        self.images += o.images;
         self.seconds += o.seconds;
     }
     fn ips(&self) -> f64 {
-        self.images as f64 / self.seconds.max(1e-9)
+        self.answers.len() as f64 / self.seconds.max(1e-9)
     }
 }
 
@@ -167,7 +165,6 @@ async fn one(client: &L4Client, photo: &Frame, t: &mut Trips) {
         Ok(a) => {
             t.ms.push(s.elapsed().as_secs_f64() * 1e3);
             t.answers.push((a.label, a.confidence));
-            t.images += 1;
         }
         Err(e) => t.errors.push(e.to_string()),
     }
@@ -284,7 +281,7 @@ pub async fn run(o: &ControlOptions) -> Result<Vec<Row>, PeersError> {
         return Err(PeersError::Python("MLServer exited during the load; see target/bench/peers-mlserver.log".into()));
     }
     let errors = |t: &Trips| if t.errors.is_empty() { "no errors".to_string() } else { format!("{} errors (first: {})", t.errors.len(), t.errors[0]) };
-    let peer = format!("MLServer 1.7.1, a custom MLModel (onnxruntime, {THREADS} threads, the same TTA; peers/mlserver/imagenet_tta.py)");
+    let peer = format!("MLServer, a custom MLModel (onnxruntime, {THREADS} threads, the same TTA; peers/mlserver/imagenet_tta.py)");
     let same = !a1.answers.is_empty() && a1.answers.iter().chain(&m1.answers).chain(&a8.answers).chain(&m8.answers).all(|(l, _)| *l == a1.answers[0].0);
 
     let mut r = Row::new("L4", &format!("ModelInfer round trip, one request at a time ({}×{} photo, 6 views)", photo.width, photo.height), "ms");
@@ -311,7 +308,7 @@ pub async fn run(o: &ControlOptions) -> Result<Vec<Row>, PeersError> {
     r.ati = a8.ips();
     let r = r.peer(&peer, Some(m8.ips())).bound(quantile(&floor_ips, 0.5), "the model alone on a batch of 8 in this process");
     rows.push(
-        r.outputs(format!("{} images ATI, {} MLServer; ATI {}, MLServer {}", a8.images, m8.images, errors(&a8), errors(&m8)))
+        r.outputs(format!("{} images ATI, {} MLServer; ATI {}, MLServer {}", a8.answers.len(), m8.answers.len(), errors(&a8), errors(&m8)))
             .note(format!("Images per second until the last answer. ati-l4: up to {CLIENTS} requests per batch, those queued while the previous batch ran; MLServer: adaptive batching, max_batch_size {CLIENTS}, max_batch_time {:.0} ms. Both run the batch's 6 × N views in one onnxruntime call.", ML_BATCH_WINDOW_S * 1e3)),
     );
     Ok(rows)

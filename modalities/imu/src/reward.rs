@@ -43,9 +43,9 @@ impl Default for HindcastConfig {
 #[derive(Debug, Clone, Copy)]
 struct Kept {
     t_s: f64,
-    /// The gyro rate (bias-corrected) that carried the attitude from the previous sample to this one.
-    gyro: Vector3<f64>,
-    dt: f64,
+    /// exp(−ω dt): undoes the step the (bias-corrected) gyro made from the previous sample to this
+    /// one; computed once, though every hindcast within two horizons walks over it.
+    back: UnitQuaternion<f64>,
     /// The accelerometer's unit direction, if it read gravity alone.
     gravity: Option<Vector3<f64>>,
 }
@@ -80,10 +80,12 @@ impl Hindcast {
         let norm = acc.norm();
         let gravity = (norm.is_finite() && (norm - G).abs() < self.config.trusted_acc).then(|| acc / norm);
         match dt {
-            Some(dt) if dt > 0.0 && dt.is_finite() && gyro.iter().all(|v| v.is_finite()) => self.kept.push_back(Kept { t_s, gyro: *gyro, dt, gravity }),
+            Some(dt) if dt > 0.0 && dt.is_finite() && gyro.iter().all(|v| v.is_finite()) => {
+                self.kept.push_back(Kept { t_s, back: UnitQuaternion::from_scaled_axis(-gyro * dt), gravity })
+            }
             _ => {
                 self.restart();
-                self.kept.push_back(Kept { t_s, gyro: Vector3::zeros(), dt: 0.0, gravity });
+                self.kept.push_back(Kept { t_s, back: UnitQuaternion::identity(), gravity });
             }
         }
         // Keep what the longest walk back can reach: the horizon, and as much again to find a
@@ -115,7 +117,7 @@ impl Hindcast {
             {
                 return Some(a.dot(&gravity_in_body(q.quaternion())).clamp(-1.0, 1.0).acos());
             }
-            q *= UnitQuaternion::from_scaled_axis(-k.gyro * k.dt);
+            q *= k.back;
         }
         None
     }
@@ -179,7 +181,7 @@ mod tests {
         run(&mut h, 3.0, 5.0);
         let three = h.take_deg().unwrap();
         assert!((three - 3.0).abs() < 1e-4, "{three}");
-        // Scored every stride once a horizon is kept: (5 s − 1 s) / 0.1 s ≈ 40 per run.
+        // Taking the score resets it.
         assert!(h.take_deg().is_none());
     }
 
