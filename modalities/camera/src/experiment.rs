@@ -325,8 +325,9 @@ impl Rig {
         (self.model.render(layers, f.lux, capture, crop, seed), visible)
     }
 
-    /// Mean linear luma of the noiseless frame, on a 40×30 thumbnail (what AE meters).
-    fn meter(&self, lap: &Lap, f: &FrameState, scene: &Scene, sensing: Sensing, capture: Capture) -> f64 {
+    /// Mean linear luma of the noiseless frame `f` taken with `capture`, on a 40×30 thumbnail
+    /// (what AE meters).
+    pub fn meter(&self, lap: &Lap, f: &FrameState, scene: &Scene, sensing: Sensing, capture: Capture) -> f64 {
         let (layers, _, _) = self.layers(lap, f, scene, sensing, 40, 30);
         let mut rho = layers[0].image.data.clone();
         if let (Some(obj), Some(a)) = (layers.get(1), layers.get(1).and_then(|l| l.alpha.as_ref())) {

@@ -7,6 +7,12 @@
 //! ranges, acknowledged at once, and reaches the sensor `pipeline_depth` frames later (as Camera2
 //! applies a request a few frames after it was queued); each frame echoes what it was rendered
 //! with and the id of the control that set it. One host at a time: a new connection waits.
+//!
+//! `ae = true` in a control hands exposure to the phone's own auto exposure (Camera2's
+//! `CONTROL_AE_MODE_ON`), which the simulator models with the lap bench's AE baseline
+//! (`ati_camera::ae::AutoExposure`, the phone profile, its gain limited to the reported ISO
+//! range): each frame is metered and the next one exposed for it; frames say `ae` while it runs.
+//! A control with `ae = false` is manual again, at the last exposure and ISO a control asked for.
 
 use std::collections::VecDeque;
 use std::io::{Read, Write};
@@ -19,6 +25,7 @@ use std::time::{Duration, Instant};
 use ati_bridge::yuv;
 use ati_bridge::{self as bridge, Applied, Body, BridgeError, Camera, Decoder, Frame, Goodbye, SensorSample};
 use ati_bridge::{Format, SensorKind as Kind};
+use ati_camera::ae::{AeProfile, AutoExposure};
 use ati_camera::experiment::{Rig, RigConfig, Sensing, frame_seed};
 use ati_camera::scene::{Scene, load_scenes};
 use ati_camera::sensor::Capture;
@@ -240,6 +247,8 @@ struct Pending {
     at_frame: u64,
     id: u64,
     capture: Capture,
+    /// The phone's AE on (`Some(true)`) or off from this frame on.
+    ae: Option<bool>,
 }
 
 fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn Fn(String)) -> Result<String, BridgeError> {
@@ -283,6 +292,15 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn 
     let period = Duration::from_secs_f64(1.0 / world.cfg.fps.max(1.0));
     let fpl = u64::from(world.rig.track.frames_per_lap().max(1));
     let mut current = (0u64, Capture { exposure_s: 1.0 / 60.0, iso: 100.0 });
+    // The phone's AE while it is on: the phone profile inside the reported ranges.
+    let profile = AeProfile {
+        base_iso: f64::from(cam.iso_min.max(1)),
+        max_iso: f64::from(cam.iso_max.max(cam.iso_min.max(1))),
+        min_exposure_s: cam.exposure_min_ns as f64 * 1e-9,
+        ..AeProfile::PHONE
+    };
+    let max_exposure_s = cam.exposure_max_ns as f64 * 1e-9;
+    let mut ae: Option<AutoExposure> = None;
     let mut pending: VecDeque<Pending> = VecDeque::new();
     let mut lap: Option<(usize, Lap)> = None;
     let mut gravity_noise = ati_core::rng::Rng::seed(world.cfg.seed ^ 0x9e37);
@@ -310,7 +328,9 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn 
                     if let Some(i) = iso {
                         next.iso = f64::from(i);
                     }
-                    pending.push_back(Pending { at_frame: n + u64::from(cam.pipeline_depth), id: c.id, capture: next });
+                    // Under AE a manual exposure or ISO is kept for when AE goes off (Camera2 ignores
+                    // it meanwhile), as the Java agent does.
+                    pending.push_back(Pending { at_frame: n + u64::from(cam.pipeline_depth), id: c.id, capture: next, ae: c.ae });
                     let ack = bridge::Ack {
                         control_id: c.id,
                         ok: true,
@@ -336,7 +356,13 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn 
         }
         while pending.front().is_some_and(|p| p.at_frame <= n) {
             if let Some(p) = pending.pop_front() {
-                current = (p.id, p.capture);
+                match p.ae {
+                    // AE starts from the exposure in force, as a phone's does.
+                    Some(true) if ae.is_none() => ae = Some(AutoExposure { profile, total: current.1.exposure_s * current.1.iso / profile.base_iso }),
+                    Some(false) => ae = None,
+                    _ => {}
+                }
+                current = (p.id, if ae.is_some() { current.1 } else { p.capture });
             }
         }
 
@@ -362,6 +388,18 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn 
         }
         let seed = frame_seed(world.cfg.seed, *scene, lap_no, f.index);
         let (img, _) = world.rig.render(l, &f, &world.scenes[*scene], Sensing::L1L2, current.1, 1, seed);
+        let applied = Applied {
+            exposure_ns: (current.1.exposure_s * 1e9).round() as i64,
+            iso: current.1.iso.round() as i32,
+            frame_duration_ns: period.as_nanos() as i64,
+            ae: ae.is_some(),
+            control_id: current.0,
+        };
+        if let Some(a) = ae.as_mut() {
+            // The next frame is exposed for this one's metered luminance.
+            let (s, iso) = a.update(world.rig.meter(l, &f, &world.scenes[*scene], Sensing::L1L2, current.1));
+            current.1 = Capture { exposure_s: s.min(max_exposure_s), iso };
+        }
         let frame = Frame {
             frame_number: n,
             sensor_timestamp_ns: ts,
@@ -369,13 +407,7 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn 
             height: img.height as u32,
             format: Format::I420 as i32,
             data: yuv::rgb_to_i420(&img.rgb, img.width, img.height),
-            applied: Some(Applied {
-                exposure_ns: (current.1.exposure_s * 1e9).round() as i64,
-                iso: current.1.iso.round() as i32,
-                frame_duration_ns: period.as_nanos() as i64,
-                ae: false,
-                control_id: current.0,
-            }),
+            applied: Some(applied),
         };
         send(&mut *conn, Body::Frame(frame), &mut scratch)?;
         n += 1;
