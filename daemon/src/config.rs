@@ -357,6 +357,9 @@ fn check_strategy(s: &Strategy) -> Result<(), String> {
             prior_mean.is_finite() && prior_sd.is_finite() && prior_sd > 0.0 && propensity_draws > 0
         }
         Strategy::Lucb { uniform } => (0.0..=1.0).contains(&uniform),
+        Strategy::TopTwo { beta, prior_mean, prior_sd, propensity_draws } => {
+            (0.0..=1.0).contains(&beta) && prior_mean.is_finite() && prior_sd.is_finite() && prior_sd > 0.0 && propensity_draws > 0
+        }
     };
     if ok { Ok(()) } else { Err(format!("parameters out of range: {s:?}")) }
 }

@@ -83,6 +83,11 @@ fn thompson_finds_the_best_arms() {
 }
 
 #[test]
+fn top_two_thompson_finds_the_best_arms() {
+    check("top-two", Strategy::TopTwo { beta: 0.5, prior_mean: 0.5, prior_sd: 0.5, propensity_draws: 16 });
+}
+
+#[test]
 fn lucb_finds_the_best_arms() {
     check("lucb", Strategy::Lucb { uniform: 0.0 });
 }
@@ -325,5 +330,36 @@ fn lucb_follows_every_update() {
         let ch = u.select(0);
         let p = if ch.arm == 0 { 0.8 + 0.05 } else { 0.05 };
         assert!((ch.propensity - p).abs() < 1e-12, "{ch:?}");
+    }
+}
+
+/// A randomised strategy's logged propensity is the probability of what it chose: over many
+/// choices from one state, each arm's share of choices matches its mean logged propensity.
+#[test]
+fn randomised_propensities_match_the_choice_frequencies() {
+    for strategy in [
+        Strategy::Thompson { prior_mean: 0.5, prior_sd: 0.5, propensity_draws: 64 },
+        Strategy::TopTwo { beta: 0.5, prior_mean: 0.5, prior_sd: 0.5, propensity_draws: 64 },
+        Strategy::Lucb { uniform: 0.3 },
+    ] {
+        let mut b = Bandit::new(1, 3, 0, strategy, 5);
+        for (arm, rewards) in [(0u16, [0.50, 0.55, 0.45]), (1, [0.52, 0.60, 0.50]), (2, [0.30, 0.35, 0.40])] {
+            for r in rewards {
+                b.update(0, arm, r).unwrap();
+            }
+        }
+        let n = 20_000;
+        let (mut count, mut logged) = ([0u32; 3], [0f64; 3]);
+        for _ in 0..n {
+            let ch = b.select(0);
+            count[usize::from(ch.arm)] += 1;
+            logged[usize::from(ch.arm)] += ch.propensity;
+        }
+        for a in 0..3 {
+            let share = f64::from(count[a]) / f64::from(n);
+            let mean = if count[a] == 0 { 0.0 } else { logged[a] / f64::from(count[a]) };
+            eprintln!("{strategy:?}: arm {a} chosen {share:.3}, logged propensity {mean:.3}");
+            assert!((share - mean).abs() < 0.05, "{strategy:?}: arm {a} chosen {share:.3} of the time, logged {mean:.3}");
+        }
     }
 }

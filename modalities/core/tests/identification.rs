@@ -1,7 +1,7 @@
 //! The (ε, δ)-PAC consolidation rule on synthetic bandits with known means: over 1000 seeded runs
 //! per problem it consolidates an arm that is truly ε-good in all but at most a δ share, it
-//! consolidates tied arms instead of never, and LUCB reaches the rule in fewer pulls than
-//! ε-greedy. `cargo run --release -p ati-core --example identification` prints the full table.
+//! consolidates tied arms instead of never, and LUCB and top-two Thompson reach the rule in fewer
+//! pulls than ε-greedy. `cargo run --release -p ati-core --example identification` prints the full table.
 
 #![allow(clippy::unwrap_used)] // test code: a failed unwrap is a failed run
 
@@ -120,19 +120,36 @@ fn tied_arms_prefer_the_zero_arm() {
     assert!(s.taken.iter().enumerate().all(|(a, &n)| a == usize::from(p.zero) || n < z), "arms taken {:?}", s.taken);
 }
 
+/// Top-two Thompson with β = 1/2 (Russo 2016's choice) and the Thompson prior the configs use.
+/// Its propensity estimate does not change what it plays, so one draw keeps these runs cheap.
+const TOP_TWO: Strategy = Strategy::TopTwo { beta: 0.5, prior_mean: 0.5, prior_sd: 0.5, propensity_draws: 1 };
+
 #[test]
-fn lucb_stops_sooner_than_epsilon_greedy() {
+fn lucb_and_top_two_stop_sooner_than_epsilon_greedy() {
     let rule = Consolidation::default();
     for p in &PROBLEMS[..4] {
         let lucb = summarise(p, Strategy::Lucb { uniform: 0.0 }, rule, 200);
+        let tt = summarise(p, TOP_TWO, rule, 200);
         let eg = summarise(p, Strategy::EPSILON_GREEDY, rule, 200);
         let ucb = summarise(p, Strategy::Ucb1 { c: 0.2 }, rule, 200);
         eprintln!(
-            "{}: median pulls to the rule (runs stopped of 200): LUCB {} ({}), ε-greedy {} ({}), UCB1 c = 0.2 {} ({})",
-            p.name, lucb.median_pulls, lucb.stopped, eg.median_pulls, eg.stopped, ucb.median_pulls, ucb.stopped
+            "{}: median pulls to the rule (runs stopped of 200): LUCB {} ({}), top-two {} ({}), ε-greedy {} ({}), UCB1 c = 0.2 {} ({})",
+            p.name, lucb.median_pulls, lucb.stopped, tt.median_pulls, tt.stopped, eg.median_pulls, eg.stopped, ucb.median_pulls, ucb.stopped
         );
-        assert!(lucb.stopped >= eg.stopped, "{}: LUCB stopped {} vs ε-greedy {}", p.name, lucb.stopped, eg.stopped);
-        assert!(lucb.median_pulls < eg.median_pulls, "{}: LUCB median {} pulls vs ε-greedy {}", p.name, lucb.median_pulls, eg.median_pulls);
+        for (name, s) in [("LUCB", &lucb), ("top-two", &tt)] {
+            assert!(s.stopped >= eg.stopped, "{}: {name} stopped {} vs ε-greedy {}", p.name, s.stopped, eg.stopped);
+            assert!(s.median_pulls < eg.median_pulls, "{}: {name} median {} pulls vs ε-greedy {}", p.name, s.median_pulls, eg.median_pulls);
+        }
+    }
+}
+
+#[test]
+fn top_two_with_the_default_rule_is_pac() {
+    let rule = Consolidation::default();
+    for p in PROBLEMS {
+        let s = summarise(p, TOP_TWO, rule, RUNS);
+        eprintln!("top-two, {}: stopped {}/{RUNS}, errors {}, median pulls {}", p.name, s.stopped, s.errors, s.median_pulls);
+        assert!(s.errors as f64 <= rule.delta * RUNS as f64, "{}: {} errors in {RUNS} runs", p.name, s.errors);
     }
 }
 

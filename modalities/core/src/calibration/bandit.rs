@@ -1,9 +1,9 @@
-//! The contextual bandit: per-context arm statistics, three selectable strategies, learn/infer modes,
+//! The contextual bandit: per-context arm statistics, five selectable strategies, learn/infer modes,
 //! consolidation into a [`LookupTable`], and a propensity for every choice (for off-policy scoring).
 
 use serde::{Deserialize, Serialize};
 
-use super::identify::{Consolidation, Evidence};
+use super::identify::{Consolidation, Evidence, posterior_draw};
 use super::table::{LookupTable, TableEntry};
 use crate::clock::Timestamp;
 use crate::rng::Rng;
@@ -26,6 +26,12 @@ pub enum Strategy {
     /// arm drawn uniformly instead, so that every arm keeps a propensity above 0 (off-policy
     /// evaluation needs it); `uniform = 0` is deterministic (propensity 1).
     Lucb { uniform: f64 },
+    /// Top-two Thompson sampling (Russo 2016), for identification: draw every arm's mean from the
+    /// Student-t posterior the consolidation rule judges it by (an untried arm from
+    /// N(prior_mean, prior_sd²)); with probability `beta` play the arm that won the draw,
+    /// otherwise redraw until another arm wins (at most 64 redraws) and play that one. Its
+    /// propensity is computed from each arm's share of `propensity_draws` winning draws.
+    TopTwo { beta: f64, prior_mean: f64, prior_sd: f64, propensity_draws: u16 },
 }
 
 impl Strategy {
@@ -328,6 +334,7 @@ impl Bandit {
                 let propensity = f64::from(hits) / f64::from(u32::from(draws) + 1);
                 Choice { context: c, arm, propensity, from_table: false }
             }
+            Strategy::TopTwo { beta, prior_mean, prior_sd, propensity_draws } => self.top_two(c, beta, prior_mean, prior_sd, propensity_draws),
             Strategy::Lucb { uniform } => {
                 let target = match self.lucb_next[usize::from(c)] {
                     Some(a) => a,
@@ -355,8 +362,46 @@ impl Bandit {
         }
     }
 
+    /// Top-two Thompson's choice in context `c` and its propensity.
+    fn top_two(&mut self, c: u16, beta: f64, prior_mean: f64, prior_sd: f64, draws: u16) -> Choice {
+        let beta = beta.clamp(0.0, 1.0);
+        let leader = self.rule_draw(c, prior_mean, prior_sd);
+        let arm =
+            if self.rng.f64() < beta { leader } else { (0..64).map(|_| self.rule_draw(c, prior_mean, prior_sd)).find(|&a| a != leader).unwrap_or(leader) };
+        // P(arm) = β·p(arm) + (1 − β)·Σ_{i ≠ arm} p(i)·p(arm)/(1 − p(i)), with p the arms' shares
+        // of winning draws (the draw that chose counts, so p(arm) > 0).
+        let mut wins = vec![0u32; usize::from(self.arms)];
+        wins[usize::from(arm)] += 1;
+        for _ in 0..draws.max(1) {
+            wins[usize::from(self.rule_draw(c, prior_mean, prior_sd))] += 1;
+        }
+        let n = f64::from(u32::from(draws.max(1)) + 1);
+        let p = |a: usize| f64::from(wins[a]) / n;
+        let pa = p(usize::from(arm));
+        let second: f64 = (0..wins.len()).filter(|&i| i != usize::from(arm) && p(i) < 1.0).map(|i| p(i) * pa / (1.0 - p(i))).sum();
+        let propensity = (beta * pa + (1.0 - beta) * second).clamp(f64::MIN_POSITIVE, 1.0);
+        Choice { context: c, arm, propensity, from_table: false }
+    }
+
     fn evidence(&self, c: u16) -> Evidence<'_, impl Fn(usize) -> bool + '_> {
         Evidence { stats: self.stats(c), feasible: move |a: usize| self.feasible(c, a as u16), zero: usize::from(self.zero_arm) }
+    }
+
+    /// The feasible arm whose mean, drawn from the rule's posterior, is highest.
+    fn rule_draw(&mut self, c: u16, prior_mean: f64, prior_sd: f64) -> u16 {
+        let base = usize::from(c) * usize::from(self.arms);
+        let mut best = (self.zero_arm, f64::NEG_INFINITY);
+        for i in 0..self.arms {
+            if !self.feasible(c, i) {
+                continue;
+            }
+            let s = self.stats[base + usize::from(i)];
+            let v = if s.pulls == 0 { prior_mean + prior_sd * self.rng.normal() } else { posterior_draw(&s, self.rule.prior_sd, &mut self.rng) };
+            if v > best.1 {
+                best = (i, v);
+            }
+        }
+        best.0
     }
 
     fn thompson_draw(&mut self, c: u16, prior_mean: f64, prior_sd: f64) -> u16 {

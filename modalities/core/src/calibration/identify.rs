@@ -25,6 +25,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::bandit::ArmStats;
+use crate::rng::Rng;
 
 /// Which bound backs the consolidation rule.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -239,6 +240,21 @@ fn mean_posterior(s: &ArmStats, prior_sd: f64) -> (f64, f64) {
     let ss = if s.pulls < 2 { 0.0 } else { s.sd().powi(2) * (n - 1.0) };
     let var = (prior_sd * prior_sd + ss) / n;
     (var / n, n)
+}
+
+/// A draw of an arm's mean from the posterior the rule judges it by (Student-t with the variance
+/// and degrees of freedom of [`mean_posterior`]; ν > 30 drawn as normal). For an arm with pulls.
+pub(crate) fn posterior_draw(s: &ArmStats, prior_sd: f64, rng: &mut Rng) -> f64 {
+    let (var, nu) = mean_posterior(s, prior_sd);
+    let z = rng.normal();
+    let t = if nu > 30.0 {
+        z
+    } else {
+        let k = nu.round().max(1.0) as u32;
+        let chi2: f64 = (0..k).map(|_| rng.normal().powi(2)).sum();
+        z / (chi2 / f64::from(k)).sqrt().max(1e-12)
+    };
+    s.mean() + var.sqrt() * t
 }
 
 /// P(μ_j − μ_a > ε) under the two arms' independent Student-t posteriors, their difference
