@@ -107,6 +107,10 @@ pub struct ModelRun {
     pub contexts: usize,
     /// How well the training reward separates utterances spotted right from wrong (AUC).
     pub reward_auc: Option<f64>,
+    /// The spread of one (context, arm)'s training rewards, median over the pairs with ≥ 10
+    /// utterances: (the reward's own sd, the sd of what L2 learned from — relative to L1's
+    /// setting on the same utterance).
+    pub reward_sd: Option<(f64, f64)>,
     /// L2's cumulative pseudo-regret after each training utterance (`regret`).
     #[serde(skip)]
     pub regret: Vec<f64>,
@@ -152,6 +156,29 @@ fn summarise(model: &str, strategy: Strategy, trials: &[Trial], res: &[EpisodeRe
     }
 }
 
+/// The median over (context, credited arm) pairs with at least 10 training utterances of the
+/// sd of their rewards, and of their learned (relative) rewards.
+fn reward_spread(res: &[EpisodeResult]) -> Option<(f64, f64)> {
+    let mut by: std::collections::BTreeMap<(u16, u16), Vec<(f64, f64)>> = Default::default();
+    for r in res {
+        if let Some(key) = r.l2 {
+            by.entry(key).or_default().push((r.reward(), r.learned()));
+        }
+    }
+    let sd = |x: &[f64]| {
+        let n = x.len() as f64;
+        let m = x.iter().sum::<f64>() / n;
+        (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+    };
+    let (mut a, mut b): (Vec<f64>, Vec<f64>) =
+        by.values().filter(|v| v.len() >= 10).map(|v| (sd(&v.iter().map(|p| p.0).collect::<Vec<_>>()), sd(&v.iter().map(|p| p.1).collect::<Vec<_>>()))).unzip();
+    let median = |x: &mut Vec<f64>| {
+        x.sort_by(f64::total_cmp);
+        x.get(x.len() / 2).copied()
+    };
+    median(&mut a).zip(median(&mut b))
+}
+
 fn corpus(opts: &CochleaOptions, words: &[String]) -> Result<Corpus, CochleaBenchError> {
     let mut c = Corpus::default();
     let speeds: &[u32] = if opts.quick { &SPEEDS[1..2] } else { SPEEDS };
@@ -189,6 +216,7 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
         consolidated: 0,
         contexts: 0,
         reward_auc: None,
+        reward_sd: None,
         regret: Vec::new(),
         table: Vec::new(),
         rows: Vec::new(),
@@ -198,7 +226,8 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
     for strategy in Strategy::ALL {
         let spotter = Spotter::new(Recogniser::load_named(&opts.models, stem)?, STRIDE)?;
         let lc = ati_runtime::LoopConfig { strategy: opts.strategy, seed: opts.seed, mode: Mode::Learn, consolidation: opts.consolidation };
-        let mut c = Cochlea::new("<embedded mic.toml>", reflex.clone(), strategy, &lc)?.with_spotter(spotter);
+        let reference = Spotter::new(Recogniser::load_named(&opts.models, stem)?, STRIDE)?;
+        let mut c = Cochlea::new("<embedded mic.toml>", reflex.clone(), strategy, &lc)?.with_spotter(spotter).with_reference(reference)?;
         if strategy == Strategy::L1L2 {
             let bar = indicatif::ProgressBar::new(train.len() as u64);
             bar.set_message(format!("{stem}: training L2"));
@@ -217,7 +246,8 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
             let scored: Vec<(f64, bool)> = (0..res.len()).map(|i| (res[i].reward(), res[i].correct(class_of(&corpus.clips[train[i].clip].word)))).collect();
             out.reward_auc = crate::paired::auc(&scored);
             let credited: Vec<Credited> =
-                res.iter().filter_map(|r| r.l2.map(|(context, realised)| Credited { context, realised, reward: Some(r.reward()) })).collect();
+                res.iter().filter_map(|r| r.l2.map(|(context, realised)| Credited { context, realised, reward: Some(r.learned()) })).collect();
+            out.reward_sd = reward_spread(&res);
             out.regret = crate::regret::cumulative(&credited);
             out.train_accuracy = pct((0..res.len()).filter(|&i| res[i].correct(class_of(&corpus.clips[train[i].clip].word))).count(), res.len());
             out.consolidated = c.control.l2.bandit.consolidate(Timestamp::ZERO);
@@ -349,6 +379,12 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
             "\nThe reward (keyword confidence + 0.02 × SNR gained) separates the training utterances spotted right from those spotted wrong with AUC {}.",
             m.reward_auc.map_or("-".to_string(), |a| format!("{a:.3}"))
         );
+        if let Some((own, rel)) = m.reward_sd {
+            let _ = writeln!(
+                md,
+                "\nL2 learns from the reward minus L1's own setting's on the same utterance. Spread of one (context, arm)'s training rewards (median sd over pairs with ≥ 10 utterances): {own:.3} for the reward itself, {rel:.3} for the relative reward."
+            );
+        }
         let (total, slope) = crate::regret::summary(&m.regret);
         let _ = writeln!(
             md,

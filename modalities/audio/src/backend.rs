@@ -11,6 +11,9 @@
 //! the spotter gave in it: L2 learns the setting under which the spotter is most sure it heard a
 //! keyword — like the camera's max-confidence reward, blind to false alarms.
 //!
+//! Either way the reward L2 learns from is relative: the episode's minus that of L1's own
+//! setting on the same frames, heard by a second chain (a [`Reference`], see [`crate::reward`]).
+//!
 //! Every backend hears through the same [`Ear`] (levels → enforced gain and suppression →
 //! 16-bit → spotter → QV); a keyword detection is an [`Observation::detections`] entry.
 
@@ -28,10 +31,10 @@ use ati_runtime::{
 };
 use serde::Deserialize;
 
-use crate::cochlea::Ear;
+use crate::cochlea::{Ear, Reference};
 use crate::dsp::{FRAME, LevelReadings, Levels, SAMPLE_RATE, rms};
-use crate::experiment::SNR_WEIGHT;
 use crate::kws::{Recogniser, Spotter};
+use crate::reward::{Truth, Utterance};
 use crate::scenario::{Condition, compose, pink_noise};
 use crate::source::{Capture, load_wav};
 
@@ -217,10 +220,9 @@ pub struct CochleaBackend {
     /// Shadows of the current utterance's frame (scenario only).
     shadow_s: Vec<f32>,
     shadow_n: Vec<f32>,
-    s_out: Vec<f32>,
-    n_out: Vec<f32>,
-    /// Best averaged score of the target keyword (scenario) or of any keyword (otherwise).
-    best: f32,
+    /// The utterance as this chain heard it, and as L1's own setting heard it.
+    heard: Utterance,
+    reference: Reference,
     keywords: Vec<usize>,
     labels: Vec<String>,
     /// Audio kept for L4 (the last second).
@@ -247,6 +249,8 @@ impl CochleaBackend {
         let keywords: Vec<usize> = spotter.recogniser.summary.keywords().collect();
         let labels = spotter.recogniser.summary.classes.clone();
         ear.spotter = Some(spotter);
+        let reference =
+            Reference::new(env.device(), ctx.reflex, load_spotter(model, ctx.resolve)?).map_err(|e| BackendError::config("device", e.to_string()))?;
         let clips = Arc::new(ClipAnalyser { spotter: Mutex::new(load_spotter(model, ctx.resolve)?), labels: labels.clone(), keywords: keywords.clone() });
         Ok(Self {
             kind,
@@ -258,9 +262,8 @@ impl CochleaBackend {
             probe: None,
             shadow_s: vec![0.0; FRAME],
             shadow_n: vec![0.0; FRAME],
-            s_out: Vec::new(),
-            n_out: Vec::new(),
-            best: 0.0,
+            heard: Utterance::default(),
+            reference,
             keywords,
             labels,
             recent: VecDeque::with_capacity(SAMPLE_RATE as usize),
@@ -276,6 +279,15 @@ impl CochleaBackend {
 
     fn class_of(labels: &[String]) -> impl Fn(&str) -> Option<usize> + '_ {
         move |w: &str| labels.iter().position(|l| l == w)
+    }
+
+    /// The current utterance's keyword and whether its speech and noise tracks are known.
+    fn truth(&self) -> (Option<usize>, bool) {
+        match &self.input {
+            Input::Scenario(sc) => (sc.target, true),
+            Input::Replay(r) => (r.target, r.truth),
+            _ => (None, false),
+        }
     }
 
     /// The next frame into `self.frame` (and the shadows); false if none is there yet. While
@@ -368,11 +380,6 @@ impl CochleaBackend {
         }
         Ok(true)
     }
-}
-
-fn snr_db(s: &[f32], n: &[f32]) -> f64 {
-    let e = |x: &[f32]| x.iter().map(|v| f64::from(*v) * f64::from(*v)).sum::<f64>();
-    10.0 * (e(s).max(1e-20) / e(n).max(1e-20)).log10()
 }
 
 /// The `scenario` kind.
@@ -524,6 +531,9 @@ impl Backend for CochleaBackend {
         let r = Ear::readings(&self.envelope, &lv).map_err(|e| BackendError::Device(e.to_string()))?;
         out.copy_from_slice(&r.values()[..out.len()]);
         self.ear.commit(levels);
+        let (target, tracks) = self.truth();
+        let tracks = tracks.then_some((&self.shadow_s[..], &self.shadow_n[..]));
+        self.reference.hear(&self.frame, tracks, &lv, &r, target).map_err(|e| BackendError::Device(format!("keyword spotter: {e}")))?;
         self.probe = Some(lv);
         Ok(true)
     }
@@ -533,17 +543,10 @@ impl Backend for CochleaBackend {
         let Some(lv) = self.probe.take() else { return Ok(Observation::default()) };
         let t = Instant::now();
         let before = self.ear.spotter.as_ref().map_or(0, |s| s.inferences);
-        let scenario = match &self.input {
-            Input::Scenario(_) => true,
-            Input::Replay(r) => r.truth,
-            _ => false,
-        };
+        let (target, scenario) = self.truth();
         let heard = if scenario {
             let (s, n) = (&mut self.shadow_s, &mut self.shadow_n);
-            let h = self.ear.process(&mut self.frame, &mut [&mut s[..], &mut n[..]], &lv);
-            self.s_out.extend_from_slice(s);
-            self.n_out.extend_from_slice(n);
-            h
+            self.ear.process(&mut self.frame, &mut [&mut s[..], &mut n[..]], &lv)
         } else {
             self.ear.process(&mut self.frame, &mut [], &lv)
         };
@@ -558,23 +561,12 @@ impl Backend for CochleaBackend {
         let mut obs = Observation { qv: Some(heard.qv), ..Observation::default() };
         if let Some(sp) = self.ear.spotter.as_ref() {
             let avg = sp.detector.average();
-            let target = match &self.input {
-                Input::Scenario(sc) => sc.target,
-                Input::Replay(r) => r.target,
-                _ => None,
-            };
+            self.heard.hear(&avg, target, &self.keywords, scenario.then_some((&self.shadow_s[..], &self.shadow_n[..])));
             // L3's current answer: the best keyword's averaged score.
             let best = self.keywords.iter().copied().filter_map(|k| avg.get(k).map(|p| (k, *p))).fold(None, |b: Option<(usize, f32)>, (k, p)| match b {
                 Some((_, bp)) if bp >= p => b,
                 _ => Some((k, p)),
             });
-            let score = match target {
-                Some(t) => avg.get(t).copied(),
-                None => best.map(|(_, p)| p),
-            };
-            if let Some(p) = score {
-                self.best = self.best.max(p);
-            }
             // L3's answer is reported on the ticks it ran (every STRIDE frames).
             if let (Some((k, p)), true) = (best, sp.inferences > before) {
                 obs.l3 = Some(L3Answer { class: k, label: self.labels.get(k).cloned().unwrap_or_default(), confidence: p, latency });
@@ -604,23 +596,16 @@ impl Backend for CochleaBackend {
     }
 
     fn end_episode(&mut self) -> Option<f64> {
-        let conf = f64::from(std::mem::take(&mut self.best));
         // The utterance's ground truth: a scenario's own, or one rebuilt from its recording.
         let truth = match &self.input {
-            Input::Scenario(sc) => Some((sc.span, &sc.speech[..], &sc.noise[..])),
-            Input::Replay(r) if r.truth => Some((r.span, &r.speech[..], &r.noise[..])),
+            Input::Scenario(sc) => Some(Truth { span: sc.span, speech: &sc.speech, noise: &sc.noise }),
+            Input::Replay(r) if r.truth => Some(Truth { span: r.span, speech: &r.speech, noise: &r.noise }),
             _ => None,
         };
-        let Some(((a, b), speech, noise)) = truth else { return Some(conf) };
-        // The keyword's span in the input and, one frame later (the suppressor's delay), in the
-        // output tracks.
-        let (a, b) = (a.min(speech.len()), b.min(speech.len()).min(noise.len()));
-        let snr_in = snr_db(&speech[a..b.max(a)], &noise[a..b.max(a)]);
-        let (oa, ob) = ((a + FRAME).min(self.s_out.len()), (b + FRAME).min(self.s_out.len()));
-        let snr_out = snr_db(&self.s_out[oa..ob.max(oa)], &self.n_out[oa..ob.max(oa)]);
-        let reward = (oa < ob).then(|| conf + SNR_WEIGHT * (snr_out - snr_in).clamp(-10.0, 10.0));
-        self.s_out.clear();
-        self.n_out.clear();
+        let ours = self.heard.reward(truth.as_ref());
+        let reward = ours.zip(self.reference.heard.reward(truth.as_ref())).map(|(a, b)| a - b);
+        self.heard.clear();
+        self.reference.next_utterance();
         if let Some(s) = self.ear.spotter.as_mut() {
             s.reset();
         }

@@ -10,7 +10,9 @@
 //!   suppression, chosen per noise × speech-level context and learned from the spotter's
 //!   confidence on the keyword. L1/L2 runs on `ati_runtime::EpisodeLoop`, the loop `atid serve`
 //!   runs: the context is the previous utterance's mean levels, the reward is credited to the arm
-//!   L1 realised, and the consolidation rule runs after every learned utterance.
+//!   L1 realised, and the consolidation rule runs after every learned utterance. With a
+//!   [`Reference`] (`Cochlea::with_reference`), the reward it learns from is the utterance's
+//!   minus L1's own setting's on the same sound (see [`crate::reward`]).
 
 use ati_core::calibration::{Choice, Mode};
 use ati_core::envelope::Readings;
@@ -20,6 +22,7 @@ use ati_runtime::{EpisodeLoop, LoopConfig};
 
 use crate::dsp::{Agc, FRAME, LevelReadings, Levels, NoiseSuppressor, SAMPLE_RATE, apply_gain, to_i16};
 use crate::kws::{Detection, KwsError, Spotter};
+use crate::reward::Utterance;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Strategy {
@@ -198,6 +201,83 @@ impl Ear {
     }
 }
 
+/// L1's own setting on the same sound: a second chain that hears every frame the loop hears,
+/// before the loop's gain and suppression touch it, at the setting L1 decides alone (L2's zero
+/// arm, with its own slew history). Its utterance score is what a relative reward subtracts.
+pub struct Reference {
+    reflex: Reflex,
+    ear: Ear,
+    setting: Setting,
+    keywords: Vec<usize>,
+    frame: Vec<f32>,
+    speech: Vec<f32>,
+    noise: Vec<f32>,
+    pub heard: Utterance,
+}
+
+impl Reference {
+    pub fn new(file: &str, reflex: &Reflex, spotter: Spotter) -> Result<Self, SpecError> {
+        let env = reflex.envelope();
+        let mut ear = Ear::new(file, env, &[env.id()])?;
+        let keywords = spotter.recogniser.summary.keywords().collect();
+        ear.spotter = Some(spotter);
+        Ok(Self {
+            reflex: reflex.clone(),
+            ear,
+            setting: env.defaults(),
+            keywords,
+            frame: Vec::with_capacity(FRAME),
+            speech: Vec::with_capacity(FRAME),
+            noise: Vec::with_capacity(FRAME),
+            heard: Utterance::default(),
+        })
+    }
+
+    /// One frame as it came in (with its speech and noise tracks when there is ground truth),
+    /// its levels and L1's readings of them, scored for keyword `target`.
+    pub fn hear(&mut self, frame: &[f32], tracks: Option<(&[f32], &[f32])>, lv: &LevelReadings, r: &Readings, target: Option<usize>) -> Result<(), KwsError> {
+        let e = self.reflex.decide(&[], &[], r, Some(&self.setting));
+        self.setting = e.setting();
+        // The reference's own envelope built `e`: apply cannot refuse it.
+        let _ = self.ear.dsp.apply(e.enforced);
+        self.frame.clear();
+        self.frame.extend_from_slice(frame);
+        match tracks {
+            Some((s, n)) => {
+                self.speech.clear();
+                self.speech.extend_from_slice(s);
+                self.noise.clear();
+                self.noise.extend_from_slice(n);
+                self.ear.process(&mut self.frame, &mut [&mut self.speech[..], &mut self.noise[..]], lv)?;
+            }
+            None => {
+                self.ear.process(&mut self.frame, &mut [], lv)?;
+            }
+        }
+        if let Some(sp) = self.ear.spotter.as_ref() {
+            let tracks = tracks.map(|_| (&self.speech[..], &self.noise[..]));
+            self.heard.hear(&sp.detector.average(), target, &self.keywords, tracks);
+        }
+        Ok(())
+    }
+
+    /// A new utterance: the spotter and the score start again; levels and suppressor carry on.
+    pub fn next_utterance(&mut self) {
+        if let Some(s) = self.ear.spotter.as_mut() {
+            s.reset();
+        }
+        self.heard.clear();
+    }
+
+    /// A new session (the sensor restarted): everything heard is forgotten, L1 starts again
+    /// from the defaults.
+    pub fn restart(&mut self) {
+        self.ear.reset();
+        self.heard.clear();
+        self.setting = self.reflex.envelope().defaults();
+    }
+}
+
 pub struct Cochlea {
     pub strategy: Strategy,
     pub reflex: Reflex,
@@ -209,6 +289,10 @@ pub struct Cochlea {
     setting: Setting,
     /// Frames heard: the loop's clock (10 ms each).
     frames: u64,
+    /// L1/L2 only: L1's own setting on the same sound, for the relative reward.
+    pub reference: Option<Reference>,
+    /// The current utterance's keyword (what the reference scores).
+    target: Option<usize>,
 }
 
 impl Cochlea {
@@ -218,7 +302,29 @@ impl Cochlea {
         let ear = Ear::new(file, env, &[env.id(), hardware.id()])?;
         let control = EpisodeLoop::new(file.to_string(), reflex.clone(), l2)?;
         let setting = env.defaults();
-        Ok(Self { strategy, reflex, hardware, control, agc: Agc::default(), ear, setting, frames: 0 })
+        Ok(Self { strategy, reflex, hardware, control, agc: Agc::default(), ear, setting, frames: 0, reference: None, target: None })
+    }
+
+    /// Gives L1/L2 a [`Reference`] hearing through `spotter` (a second instance of the model):
+    /// its reward becomes relative to L1's own setting on the same utterances. Other
+    /// strategies have nothing to compare and ignore it.
+    pub fn with_reference(mut self, spotter: Spotter) -> Result<Self, SpecError> {
+        if self.strategy == Strategy::L1L2 {
+            self.reference = Some(Reference::new(self.control.device_file.as_str(), &self.reflex, spotter)?);
+        }
+        Ok(self)
+    }
+
+    /// A new utterance with keyword `target`: the spotters start again (levels, suppression and
+    /// what L2 learned carry on).
+    pub fn next_utterance(&mut self, target: Option<usize>) {
+        if let Some(s) = self.ear.spotter.as_mut() {
+            s.reset();
+        }
+        if let Some(r) = self.reference.as_mut() {
+            r.next_utterance();
+        }
+        self.target = target;
     }
 
     fn now(&self) -> ati_core::Timestamp {
@@ -241,6 +347,9 @@ impl Cochlea {
         self.agc.reset();
         self.setting = self.reflex.envelope().defaults();
         self.control.restart();
+        if let Some(r) = self.reference.as_mut() {
+            r.restart();
+        }
     }
 
     /// Ends the episode (an utterance) with its reward, if it is to be learned from: L1/L2's loop
@@ -261,6 +370,13 @@ impl Cochlea {
         let (levels, lv) = self.ear.listen(frame)?;
         let r = Ear::readings(self.reflex.envelope(), &lv)?;
         self.ear.commit(levels);
+        if let Some(re) = self.reference.as_mut() {
+            let tracks = match shadows {
+                [s, n, ..] => Some((&s[..], &n[..])),
+                _ => None,
+            };
+            re.hear(frame, tracks, &lv, &r, self.target)?;
+        }
         let at = self.now();
         self.frames += 1;
         let e = match self.strategy {

@@ -4,16 +4,15 @@
 
 use crate::cochlea::{Cochlea, FrameError};
 use crate::dsp::FRAME;
+use crate::reward::{Truth, Utterance};
 use crate::scenario::Scene;
-
-/// The reward's SNR term: this much per dB of SNR gained, the gain clamped to ±10 dB.
-pub const SNR_WEIGHT: f64 = 0.02;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeResult {
     /// The first keyword detected, if any.
     pub detected: Option<usize>,
-    /// Highest averaged probability of the true keyword over the clip (0 with no target).
+    /// Highest averaged probability of the true keyword over the clip (of any keyword without
+    /// a target).
     pub confidence: f64,
     pub snr_in_db: f64,
     pub snr_out_db: f64,
@@ -23,6 +22,8 @@ pub struct EpisodeResult {
     pub clamped: usize,
     pub mean_gain_db: f64,
     pub mean_ns: f64,
+    /// L1/L2 with a [`crate::cochlea::Reference`]: L1's own setting's reward on the same sound.
+    pub reference: Option<f64>,
     /// L1/L2: the episode's context and the arm its reward was credited to.
     pub l2: Option<(u16, u16)>,
 }
@@ -34,30 +35,27 @@ impl EpisodeResult {
     pub fn snr_gain_db(&self) -> f64 {
         self.snr_out_db - self.snr_in_db
     }
-    /// L2's reward: confidence on the keyword plus the SNR term.
+    /// The utterance's reward ([`crate::reward::reward`]).
     pub fn reward(&self) -> f64 {
-        self.confidence + SNR_WEIGHT * self.snr_gain_db().clamp(-10.0, 10.0)
+        crate::reward::reward(self.confidence, self.snr_in_db, self.snr_out_db)
     }
-}
-
-fn snr_db(s: &[f32], n: &[f32]) -> f64 {
-    let e = |x: &[f32]| x.iter().map(|v| f64::from(*v) * f64::from(*v)).sum::<f64>();
-    10.0 * (e(s).max(1e-20) / e(n).max(1e-20)).log10()
+    /// What L2 learns from: the reward relative to the reference's, when there is one.
+    pub fn learned(&self) -> f64 {
+        self.reward() - self.reference.unwrap_or(0.0)
+    }
 }
 
 /// Runs `scene` (its length a multiple of [`FRAME`]; a partial last frame is dropped) with the
-/// keyword `target` (a class index, or `None` for a clip without one). The spotter is reset
+/// keyword `target` (a class index, or `None` for a clip without one). The spotters are reset
 /// first; levels and L2 carry over from earlier episodes.
 pub fn run_episode(c: &mut Cochlea, scene: &Scene, keyword_len: usize, target: Option<usize>) -> Result<EpisodeResult, FrameError> {
-    if let Some(s) = c.ear.spotter.as_mut() {
-        s.reset();
-    }
+    c.next_utterance(target);
+    let keywords: Vec<usize> = c.ear.spotter.as_ref().map(|s| s.recogniser.summary.keywords().collect()).unwrap_or_default();
     // The microphone's ADC: saturation at full scale and 16-bit quantisation.
     let mix: Vec<f32> = scene.mix().into_iter().map(|v| f32::from((v.clamp(-1.0, 1.0) * 32767.0).round() as i16) / 32768.0).collect();
     let frames = mix.len() / FRAME;
-    let (mut s_out, mut n_out) = (Vec::with_capacity(mix.len()), Vec::with_capacity(mix.len()));
+    let mut heard = Utterance::default();
     let mut detected = None;
-    let mut confidence = 0.0f64;
     let (mut clipped, mut clamped, mut gain, mut ns) = (0, 0, 0.0, 0.0);
     for k in 0..frames {
         let r = k * FRAME..(k + 1) * FRAME;
@@ -72,24 +70,16 @@ pub fn run_episode(c: &mut Cochlea, scene: &Scene, keyword_len: usize, target: O
         if detected.is_none() {
             detected = out.detections.first().map(|d| d.class);
         }
-        if let (Some(t), Some(sp)) = (target, c.ear.spotter.as_ref())
-            && let Some(p) = sp.detector.average().get(t)
-        {
-            confidence = confidence.max(f64::from(*p));
-        }
-        s_out.extend(s);
-        n_out.extend(n);
+        let average = c.ear.spotter.as_ref().map(|sp| sp.detector.average()).unwrap_or_default();
+        heard.hear(&average, target, &keywords, Some((&s, &n)));
     }
-    // The keyword's span, in the input and (one frame later, the suppressor's delay) the output.
-    let a = scene.onset.min(mix.len());
-    let b = (scene.onset + keyword_len).min(frames * FRAME);
-    let snr_in = snr_db(&scene.speech[a..b], &scene.noise[a..b]);
-    let (oa, ob) = ((a + FRAME).min(s_out.len()), (b + FRAME).min(s_out.len()));
-    let snr_out = snr_db(&s_out[oa..ob], &n_out[oa..ob]);
+    let truth = Truth { span: (scene.onset, scene.onset + keyword_len), speech: &scene.speech[..frames * FRAME], noise: &scene.noise[..frames * FRAME] };
+    let (snr_in, snr_out) = heard.snr(&truth).unwrap_or((0.0, 0.0));
+    let reference = c.reference.as_ref().and_then(|r| r.heard.reward(Some(&truth)));
     let f = frames.max(1) as f64;
     Ok(EpisodeResult {
         detected,
-        confidence,
+        confidence: f64::from(heard.confidence),
         snr_in_db: snr_in,
         snr_out_db: snr_out,
         clipped,
@@ -97,6 +87,7 @@ pub fn run_episode(c: &mut Cochlea, scene: &Scene, keyword_len: usize, target: O
         clamped,
         mean_gain_db: gain / f,
         mean_ns: ns / f,
+        reference,
         l2: None,
     })
 }
@@ -199,7 +190,7 @@ pub fn run(
         let clip = &corpus.clips[t.clip];
         let sc = scene(corpus, t);
         let mut r = run_episode(c, &sc, clip.samples.len(), class_of(&clip.word))?;
-        let choice = c.end_episode(learn.then(|| r.reward()));
+        let choice = c.end_episode(learn.then(|| r.learned()));
         r.l2 = choice.map(|ch| (ch.context, c.control.last_realised().unwrap_or(ch.arm)));
         out.push(r);
     }

@@ -21,6 +21,8 @@
 //! - [`frontend`]: the TensorFlow Lite Micro audio front end, bit-exact with the reference.
 //! - [`kws`]: keyword models through ONNX Runtime and micro_speech-style streaming detection.
 //! - [`cochlea`]: the per-frame loop and its three strategies (passive AGC, L1, L1/L2).
+//! - [`reward`]: what L2 learns from — keyword confidence and SNR gained, relative to L1's own
+//!   setting on the same sound.
 //! - [`scenario`]: keyword-in-noise scenes for experiments.
 
 pub mod backend;
@@ -29,6 +31,7 @@ pub mod dsp;
 pub mod experiment;
 pub mod frontend;
 pub mod kws;
+pub mod reward;
 pub mod scenario;
 pub mod source;
 pub mod synth;

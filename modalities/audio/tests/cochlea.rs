@@ -22,6 +22,24 @@ fn cochlea(strategy: Strategy) -> Cochlea {
     .expect("cochlea")
 }
 
+const MODELS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/kws");
+
+/// Every keyword of model `stem` spoken by `voices` at 160 wpm, and a pink-noise bed.
+fn corpus(stem: &str, voices: &[&str], seed: u64) -> (ati_audio::kws::ModelSummary, Corpus) {
+    let summary = Recogniser::load_named(std::path::Path::new(MODELS), stem).expect("model").summary;
+    let mut corpus = Corpus::default();
+    for i in summary.keywords() {
+        let w = &summary.classes[i];
+        for v in voices {
+            let samples = ati_audio::synth::speak(w, v, 160).expect("espeak-ng and sox");
+            corpus.clips.push(Clip { word: w.clone(), voice: (*v).into(), speed: 160, samples });
+        }
+    }
+    let mut rng = ati_core::rng::Rng::seed(seed);
+    corpus.beds.push(("pink".into(), ati_audio::scenario::pink_noise(16_000 * 6, &mut rng)));
+    (summary, corpus)
+}
+
 /// 10 ms of a 300 Hz tone at `amp` (continuing the phase of frame `k`).
 fn tone(amp: f32, k: usize) -> Vec<f32> {
     (0..FRAME).map(|i| amp * (2.0 * std::f32::consts::PI * 300.0 * (k * FRAME + i) as f32 / 16_000.0).sin()).collect()
@@ -85,19 +103,9 @@ fn a_frame_with_nan_or_the_wrong_length_is_refused_and_changes_nothing() {
 /// consolidate (printed), so infer mode plays L1's baseline: the margin is L1's reflex.
 #[test]
 fn l2_beats_the_passive_agc_on_keywords_in_noise() {
-    let models = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/kws"));
+    let models = std::path::Path::new(MODELS);
     let stem = "keyword_spotting_mobilenetv2";
-    let summary = Recogniser::load_named(models, stem).expect("model").summary;
-    let mut corpus = Corpus::default();
-    for i in summary.keywords() {
-        let w = &summary.classes[i];
-        for v in ["en-us", "en-gb", "en-us+m3", "en-us+f3"] {
-            let samples = ati_audio::synth::speak(w, v, 160).expect("espeak-ng and sox");
-            corpus.clips.push(Clip { word: w.clone(), voice: v.into(), speed: 160, samples });
-        }
-    }
-    let mut rng = ati_core::rng::Rng::seed(5);
-    corpus.beds.push(("pink".into(), ati_audio::scenario::pink_noise(16_000 * 6, &mut rng)));
+    let (summary, corpus) = corpus(stem, &["en-us", "en-gb", "en-us+m3", "en-us+f3"], 5);
     let voice = |names: &[&str]| -> Vec<usize> { (0..corpus.clips.len()).filter(|&i| names.contains(&corpus.clips[i].voice.as_str())).collect() };
     let levels = [-50.0, -30.0, -10.0];
     let snrs = [0.0, 10.0];
@@ -124,6 +132,46 @@ fn l2_beats_the_passive_agc_on_keywords_in_noise() {
     println!("AGC {agc:.3} {agc_snr:.2} dB, L1/L2 {l2:.3} {l2_snr:.2} dB");
     assert!(l2 > agc + 0.05, "L1/L2 {:.1} % vs passive AGC {:.1} %", l2 * 100.0, agc * 100.0);
     assert!(l2_snr > agc_snr + 1.0, "SNR gain L1/L2 {l2_snr:.2} dB vs AGC {agc_snr:.2} dB");
+}
+
+/// The reference hears L1's own setting on the same sound: while L1/L2 plays the zero arm (infer
+/// mode, empty table) every relative reward is exactly 0 though the rewards themselves vary;
+/// while it plays another arm, the relative rewards vary less than the rewards (here 0.126 against
+/// 0.163).
+#[test]
+fn the_reference_takes_the_utterance_out_of_the_reward() {
+    let models = std::path::Path::new(MODELS);
+    let stem = "tflite_micro_speech";
+    let (summary, corpus) = corpus(stem, &["en-us", "en-gb"], 7);
+    let all: Vec<usize> = (0..corpus.clips.len()).collect();
+    let conds = experiment::Conditions { levels: &[-50.0, -30.0, -12.0], snrs: &[0.0, 5.0, 15.0], bang_p: 0.1, per_session: 4 };
+    let trials = experiment::plan(&corpus, &all, 10, &conds, 3);
+    let class_of = |w: &str| summary.class_index(w);
+    let spotter = || Spotter::new(Recogniser::load_named(models, stem).expect("model"), 2).expect("spotter");
+    let sd = |x: &[f64]| {
+        let m = x.iter().sum::<f64>() / x.len() as f64;
+        (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (x.len() as f64 - 1.0)).sqrt()
+    };
+    let mut c = cochlea(Strategy::L1L2).with_spotter(spotter()).with_reference(spotter()).expect("reference");
+    c.set_mode(Mode::Infer);
+    let zero = experiment::run(&mut c, &corpus, &trials, false, &class_of).expect("zero arm");
+    let rewards: Vec<f64> = zero.iter().map(|r| r.reward()).collect();
+    assert!(zero.iter().all(|r| r.learned() == 0.0), "{:?}", zero.iter().map(|r| r.learned()).collect::<Vec<_>>());
+    assert!(sd(&rewards) > 0.05, "the utterances differ: sd {}", sd(&rewards));
+
+    // Every context plays +6 dB and one level more suppression.
+    let arms = &c.control.l2.arms;
+    let arm = (0..arms.len() as u16).find(|&a| arms.offsets(a) == [3, 1]).expect("the +6 dB, NS +1 arm");
+    let mut table = c.control.l2.bandit.table().clone();
+    for e in table.entries.iter_mut() {
+        *e = Some(ati_core::calibration::table::TableEntry { arm, value: 0.0, visits: 0, consolidated_at: Timestamp::ZERO });
+    }
+    c.control.l2.bandit.set_table(table).expect("table");
+    let other = experiment::run(&mut c, &corpus, &trials, false, &class_of).expect("another arm");
+    let (own, rel): (Vec<f64>, Vec<f64>) = other.iter().map(|r| (r.reward(), r.learned())).unzip();
+    println!("sd of the reward {:.3}, of the relative reward {:.3}", sd(&own), sd(&rel));
+    assert!(rel.iter().any(|v| *v != 0.0), "the arm changed what was heard");
+    assert!(sd(&rel) < sd(&own), "relative {:.3} vs own {:.3}", sd(&rel), sd(&own));
 }
 
 #[test]
