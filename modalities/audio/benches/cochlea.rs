@@ -1,6 +1,7 @@
 //! The cochlea's costs: one 10 ms frame through levels + L1 + gain + noise suppression (without
 //! and with two shadow tracks), the TFLM front end on 1 s of audio, one keyword inference per
-//! model, and a whole frame with the streaming spotter.
+//! model, a whole frame with the streaming spotter, and L1/L2's frame with and without the
+//! reference chain of the relative reward.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -64,8 +65,8 @@ fn bench(c: &mut Criterion) {
         let feats: Vec<i8> = (0..n).map(|i| ((i * 37) % 256) as i8).collect();
         c.bench_function(&format!("kws_inference_{stem}"), |b| b.iter(|| black_box(r.classify(black_box(&feats)).expect("inference"))));
     }
-    let r = Recogniser::load_named(&models, "keyword_spotting_mobilenetv2").expect("model");
-    let mut co = Cochlea::new("mic.toml", reflex, Strategy::L1, &l2).expect("cochlea").with_spotter(Spotter::new(r, 2).expect("spotter"));
+    let spotter = || Spotter::new(Recogniser::load_named(&models, "keyword_spotting_mobilenetv2").expect("model"), 2).expect("spotter");
+    let mut co = Cochlea::new("mic.toml", reflex.clone(), Strategy::L1, &l2).expect("cochlea").with_spotter(spotter());
     let mut k = 0;
     c.bench_function("frame_with_spotter_mobilenetv2_stride2", |b| {
         b.iter(|| {
@@ -74,6 +75,21 @@ fn bench(c: &mut Criterion) {
             black_box(co.frame(&mut f, &mut []).expect("frame").detections.len())
         })
     });
+    // What the relative reward costs: L1/L2 with its reference chain (a second chain and spotter),
+    // with the two shadow tracks a scenario's reward needs, against the same without the reference.
+    for reference in [false, true] {
+        let co = Cochlea::new("mic.toml", reflex.clone(), Strategy::L1L2, &l2).expect("cochlea").with_spotter(spotter());
+        let mut co = if reference { co.with_reference(spotter()).expect("reference") } else { co };
+        let mut k = 0;
+        let name = format!("frame_l1l2_spotter_two_shadows_{}", if reference { "with_reference" } else { "alone" });
+        c.bench_function(&name, |b| {
+            b.iter(|| {
+                k = (k + 1) % frames.len();
+                let (mut f, mut s, mut n) = (frames[k].clone(), frames[k].clone(), frames[k].clone());
+                black_box(co.frame(&mut f, &mut [&mut s, &mut n]).expect("frame").detections.len())
+            })
+        });
+    }
 }
 
 criterion_group!(benches, bench);
