@@ -280,15 +280,20 @@ fn phone_probe_reports_the_camera_and_the_frame_that_applied_a_setting() {
     let port = free_port();
     let _sim = phone(port, &dir.path().join("sandbox"), &dir.path().join("phone.log"));
     let jar = build_agent(&dir.path().join("agent"));
-    let o = Command::new(ati_e2e::atid_bin())
-        .args(["phone", "probe", "--server", &format!("127.0.0.1:{}", server.0), "--connect", &format!("127.0.0.1:{port}")])
-        .args(["--socket", &format!("ati-probe-{port}"), "--exposure-ms", "30", "--iso", "1600", "--agent"])
-        .arg(&jar)
-        .output()
-        .unwrap();
-    let (out, err) = text(&o);
-    assert!(o.status.success(), "{out}\n{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    // `atid phone probe` through the adb server, pushing and starting the agent on `socket`.
+    let probe = |socket: &str, args: &[&str]| -> serde_json::Value {
+        let o = Command::new(ati_e2e::atid_bin())
+            .args(["phone", "probe", "--server", &format!("127.0.0.1:{}", server.0), "--connect", &format!("127.0.0.1:{port}"), "--socket", socket])
+            .args(args)
+            .arg("--agent")
+            .arg(&jar)
+            .output()
+            .unwrap();
+        let (out, err) = text(&o);
+        assert!(o.status.success(), "{out}\n{err}");
+        serde_json::from_str(&out).unwrap()
+    };
+    let v = probe(&format!("ati-probe-{port}"), &["--exposure-ms", "30", "--iso", "1600"]);
     assert_eq!(v["camera"]["iso"], serde_json::json!([100, 800]), "{v}");
     // Asked 30 ms at ISO 1600 of a camera that reports at most 20 ms and ISO 800: the phone clamps,
     // and the frame says what was applied.
@@ -297,6 +302,16 @@ fn phone_probe_reports_the_camera_and_the_frame_that_applied_a_setting() {
     // Not before the pipeline depth (3 frames) after the frame during which it was sent.
     assert!(a["frame"].as_u64().unwrap() >= v["first_frame"]["frame"].as_u64().unwrap() + 3, "{v}");
     assert!(v["settings_to_frame_ms"].as_f64().unwrap() > 0.0 && v["sensor_samples"].as_u64().unwrap() > 0, "{v}");
+
+    // The phone's own AE through the same path (a new agent on a socket of its own: the first one
+    // ends with the first probe's shell): AE on the frame that applied the request and on the frame
+    // 30 later, and AE has moved the exposure.
+    let v = probe(&format!("ati-probe-ae-{port}"), &["--ae", "--ae-frames", "30"]);
+    let (a, s) = (&v["applied_frame"], &v["settled_frame"]);
+    assert_eq!((a["ae"].as_bool(), a["control"].as_u64(), s["ae"].as_bool()), (Some(true), Some(1), Some(true)), "{v}");
+    assert!(s["frame"].as_u64().unwrap() >= a["frame"].as_u64().unwrap() + 30, "{v}");
+    let total = |f: &serde_json::Value| f["exposure_ms"].as_f64().unwrap() * f["iso"].as_f64().unwrap();
+    assert!((total(s) - total(&v["first_frame"])).abs() > 1e-6, "AE left the exposure where it was: {v}");
 }
 
 #[test]

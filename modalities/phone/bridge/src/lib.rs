@@ -38,6 +38,8 @@ pub enum BridgeError {
     Unexpected { expected: &'static str, got: &'static str },
     #[error("peer said goodbye: {0}")]
     Goodbye(String),
+    #[error("the peer closed the stream before its hello")]
+    NoHello,
     #[error("I/O: {0}")]
     Io(#[from] std::io::Error),
 }
@@ -184,7 +186,7 @@ pub fn expect_hello(first: Option<Body>) -> Result<Hello, BridgeError> {
         Some(Body::Hello(h)) => Err(BridgeError::Version { peer: h.protocol, role: if h.role.is_empty() { "peer".into() } else { h.role } }),
         Some(Body::Goodbye(g)) => Err(BridgeError::Goodbye(g.reason)),
         Some(b) => Err(BridgeError::Unexpected { expected: "hello", got: body_name(&b) }),
-        None => Err(BridgeError::Truncated { have: 0, want: HEADER }),
+        None => Err(BridgeError::NoHello),
     }
 }
 
@@ -253,6 +255,7 @@ mod tests {
         h.protocol = 2;
         let e = expect_hello(Some(Body::Hello(h))).expect_err("version 2");
         assert_eq!(e.to_string(), "protocol version 2 from the agent, this side speaks 1");
+        assert_eq!(expect_hello(None).expect_err("closed").to_string(), "the peer closed the stream before its hello");
         let e = expect_hello(Some(frame(0))).expect_err("a frame first");
         assert_eq!(e.to_string(), "expected hello first, got frame");
     }
