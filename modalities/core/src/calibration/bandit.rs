@@ -387,8 +387,9 @@ impl Bandit {
         Evidence { stats: self.stats(c), feasible: move |a: usize| self.feasible(c, a as u16), zero: usize::from(self.zero_arm) }
     }
 
-    /// The feasible arm whose mean, drawn from the rule's posterior, is highest.
-    fn rule_draw(&mut self, c: u16, prior_mean: f64, prior_sd: f64) -> u16 {
+    /// The feasible arm whose drawn mean is highest: `draw` gives a tried arm's draw, an untried
+    /// one is drawn from N(prior_mean, prior_sd²).
+    fn draw_best(&mut self, c: u16, prior_mean: f64, prior_sd: f64, draw: impl Fn(&ArmStats, &mut Rng) -> f64) -> u16 {
         let base = usize::from(c) * usize::from(self.arms);
         let mut best = (self.zero_arm, f64::NEG_INFINITY);
         for i in 0..self.arms {
@@ -396,7 +397,7 @@ impl Bandit {
                 continue;
             }
             let s = self.stats[base + usize::from(i)];
-            let v = if s.pulls == 0 { prior_mean + prior_sd * self.rng.normal() } else { posterior_draw(&s, self.rule.prior_sd, &mut self.rng) };
+            let v = if s.pulls == 0 { prior_mean + prior_sd * self.rng.normal() } else { draw(&s, &mut self.rng) };
             if v > best.1 {
                 best = (i, v);
             }
@@ -404,29 +405,18 @@ impl Bandit {
         best.0
     }
 
+    /// Top-two's draw: tried arms from the Student-t posterior the consolidation rule uses.
+    fn rule_draw(&mut self, c: u16, prior_mean: f64, prior_sd: f64) -> u16 {
+        let rule_sd = self.rule.prior_sd;
+        self.draw_best(c, prior_mean, prior_sd, |s, rng| posterior_draw(s, rule_sd, rng))
+    }
+
+    /// Thompson's draw: tried arms from N(mean, s²/(n + 1)).
     fn thompson_draw(&mut self, c: u16, prior_mean: f64, prior_sd: f64) -> u16 {
-        let a = usize::from(self.arms);
-        let base = usize::from(c) * a;
-        let mut best = self.zero_arm;
-        let mut best_v = f64::NEG_INFINITY;
-        for i in 0..a {
-            if !self.feasible(c, i as u16) {
-                continue;
-            }
-            let s = self.stats[base + i];
-            let (m, sd) = if s.pulls == 0 {
-                (prior_mean, prior_sd)
-            } else {
-                let sd = if s.pulls < 2 { prior_sd } else { s.sd().max(0.01) };
-                (s.mean(), sd / f64::from(s.pulls + 1).sqrt())
-            };
-            let v = m + sd * self.rng.normal();
-            if v > best_v {
-                best_v = v;
-                best = i as u16;
-            }
-        }
-        best
+        self.draw_best(c, prior_mean, prior_sd, |s, rng| {
+            let sd = if s.pulls < 2 { prior_sd } else { s.sd().max(0.01) };
+            s.mean() + sd / f64::from(s.pulls + 1).sqrt() * rng.normal()
+        })
     }
 
     /// Learns from one reward. In infer mode statistics still accumulate (they cost nothing and
