@@ -385,6 +385,19 @@ pub struct Hub {
     pub l4_jobs: Option<mpsc::UnboundedSender<crate::escalation::Job>>,
 }
 
+/// The router's settings in `cfg` (τ_conf, the escalation's round trip, deadline and cost).
+pub fn router_config(cfg: &crate::config::Config) -> RouterConfig {
+    let e = &cfg.escalation;
+    RouterConfig {
+        tau_conf: cfg.router.tau_conf,
+        gate: Default::default(),
+        rtt_ms: e.rtt_ms,
+        l4_inference_ms: e.l4_inference_ms,
+        deadline_ms: e.deadline_ms,
+        cost: e.cost,
+    }
+}
+
 impl Hub {
     /// A hub over `modalities`, with the router and escalation settings of `cfg`.
     pub fn new(
@@ -396,15 +409,7 @@ impl Hub {
         bus: Arc<Bus>,
         cfg: &crate::config::Config,
     ) -> Self {
-        let e = &cfg.escalation;
-        let router = RouterConfig {
-            tau_conf: cfg.router.tau_conf,
-            gate: Default::default(),
-            rtt_ms: e.rtt_ms,
-            l4_inference_ms: e.l4_inference_ms,
-            deadline_ms: e.deadline_ms,
-            cost: e.cost,
-        };
+        let router = router_config(cfg);
         Self {
             modalities,
             store,

@@ -173,6 +173,8 @@ enum Cmd {
 }
 
 #[derive(Subcommand)]
+// Parsed once at start-up: the size of the largest variant costs nothing.
+#[allow(clippy::large_enum_variant)]
 enum BenchCmd {
     /// The camera lap benchmark (§5): 4 sensing × 3 inference configurations over every scene.
     Laps(LapsArgs),
@@ -365,6 +367,26 @@ struct LapsArgs {
     /// The remote L4's model name.
     #[arg(long, default_value = "imagenet-l4")]
     l4_model: String,
+    /// `sim` (the track simulator, the matrix above) or `adb` / `adb:SERIAL`: the lap protocol
+    /// on a phone's camera through adb, in real time (training episodes, then blocks of the
+    /// phone's AE, L1 and L1/L2). The configuration's camera modality gives the adb source.
+    #[arg(long, default_value = "sim")]
+    camera: String,
+    /// With `--camera adb`: the agent jar to push and start when none runs.
+    #[arg(long)]
+    agent: Option<PathBuf>,
+    /// With `--camera adb`: the ImageNet labels that count as correct for what the camera is
+    /// pointed at (comma-separated short names, as data/scenes/scenes.toml writes them); without
+    /// it only the lap reward is scored.
+    #[arg(long, value_delimiter = ',')]
+    label: Vec<String>,
+    /// With `--camera adb`: L2 training episodes (learn mode, the configured strategy and rule).
+    #[arg(long, default_value_t = 300)]
+    train_episodes: u64,
+    /// With `--camera adb`: evaluation blocks (each: a warm-up and a scored episode of AE, L1 and
+    /// L1/L2, the order rotated block to block).
+    #[arg(long, default_value_t = 20)]
+    blocks: u64,
 }
 
 #[derive(Subcommand)]
@@ -515,7 +537,7 @@ fn run() -> Result<()> {
                     bail!("--exposure-ms and --iso must be positive");
                 }
                 let cfg = LinkConfig { server: server.unwrap_or_else(ati_phone::adb::default_server), serial, connect, socket, agent: agent.map(|a| std::path::absolute(&a).unwrap_or(a)) };
-                let ask = if ae { Ask::Ae { frames: ae_frames } } else { Ask::Manual(Wanted { exposure_ns: (exposure_ms * 1e6).round() as i64, iso }) };
+                let ask = if ae { Ask::Ae { frames: ae_frames } } else { Ask::Manual(Wanted { exposure_ns: (exposure_ms * 1e6).round() as i64, iso, ae: false }) };
                 let p = ati_phone::probe::probe(&cfg, ask, Duration::from_millis(timeout_ms)).await?;
                 let applied = |f: &ati_phone::bridge::Frame| {
                     let a = f.applied.unwrap_or_default();
@@ -539,7 +561,7 @@ fn run() -> Result<()> {
                 if p.applied.is_none() {
                     bail!("no frame applied the setting within {timeout_ms} ms ({} frames seen)", p.frames);
                 }
-                if ae && p.settled.is_none() {
+                if ae && ae_frames > 0 && p.settled.is_none() {
                     bail!("AE ran, but {ae_frames} more frames did not come within {timeout_ms} ms ({} frames seen)", p.frames);
                 }
                 Ok(())
@@ -778,6 +800,11 @@ async fn bench_peers(a: PeersArgs) -> Result<()> {
 
 async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<()> {
     use atid::bench::{laps, report, sweep};
+    match a.camera.clone().as_str() {
+        "sim" => {}
+        c if c == "adb" || c.starts_with("adb:") => return bench_device(cfg.clone(), c.strip_prefix("adb:").unwrap_or(""), a).await,
+        other => bail!("--camera `{other}`: expected sim, adb or adb:SERIAL"),
+    }
     if a.sweep {
         let opts = sweep::SweepOptions {
             out: a.out.clone(),
@@ -834,6 +861,74 @@ async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<(
     };
     println!("{md}");
     println!("wall time {:.1} s; run {} recorded in {}; files in {}", run.wall_s, run.run_id, db.display(), a.out.display());
+    Ok(())
+}
+
+/// `atid bench laps --camera adb`: the configuration's camera on the phone, alone, with a fresh
+/// L2 and its own store in `--out`.
+async fn bench_device(mut cfg: Config, serial: &str, a: LapsArgs) -> Result<()> {
+    use atid::bench::device;
+    let agent = a.agent.map(|p| std::path::absolute(&p).unwrap_or(p));
+    cfg.use_phone_camera(serial, agent.as_deref());
+    cfg.modalities.retain(|m| m.kind() == "adb");
+    cfg.modalities.truncate(1);
+    let Some(name) = cfg.modalities.first().map(|m| m.name.clone()) else {
+        bail!("--camera adb: the configuration has no camera modality (a `sim_camera` or `adb` source)");
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let db = a.out.join("device.sqlite");
+    for ext in ["", "-wal", "-shm"] {
+        let _ = std::fs::remove_file(format!("{}{ext}", db.display()));
+    }
+    let store = Store::open(&db).await?;
+    let bus = std::sync::Arc::new(ati_runtime::Bus::default());
+    let modalities = atid::serve::build_modalities(&cfg, &store, &bus).await?;
+    let m = modalities.first().context("no modality was built")?.clone();
+    let opts = device::DeviceOptions {
+        train_episodes: if a.quick { 6 } else { a.train_episodes },
+        blocks: if a.quick { 2 } else { a.blocks },
+        labels: a.label.iter().map(|l| l.trim().to_string()).filter(|l| !l.is_empty()).collect(),
+        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    };
+    let config = serde_json::json!({ "modality": name, "train_episodes": opts.train_episodes, "blocks": opts.blocks, "labels": opts.labels });
+    let run_id = store.begin_run("bench-laps-device", None, &config.to_string()).await?;
+    let router = atid::hub::router_config(&cfg);
+    let run = {
+        let m = m.clone();
+        let bus = bus.clone();
+        let opts = opts.clone();
+        tokio::task::spawn_blocking(move || device::run(&m.core, &bus, router, &opts)).await?
+    };
+    let run = match run {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = store.finish_run(run_id, "failed").await;
+            return Err(e.into());
+        }
+    };
+    let decisions: Vec<atid::store::LoggedDecision> = run
+        .training
+        .iter()
+        .chain(run.warmups.iter().chain(&run.evaluation))
+        .map(|s| atid::store::LoggedDecision {
+            at: ati_core::Timestamp::from_secs_f64(s.at_s),
+            context: s.context,
+            arm: s.arm,
+            propensity: s.propensity,
+            reward: s.reward,
+            setting: Vec::new(),
+            clamped: s.tally.clamped > 0,
+        })
+        .collect();
+    store.log_decisions(run_id, &name, &decisions).await?;
+    let arms = run.trained.arms.clone();
+    store.save_table(&name, run.trained.bandit.table(), &|x| arms.offsets(x).to_vec()).await?;
+    store.save_stats(&name, &run.trained.bandit).await?;
+    store.finish_run(run_id, "finished").await?;
+    store.checkpoint().await?;
+    let md = run.write(&a.out)?;
+    println!("{md}");
+    println!("wall time {:.1} s; run {run_id} (decisions, the trained table) in {}; files in {}", run.wall_s, db.display(), a.out.display());
     Ok(())
 }
 

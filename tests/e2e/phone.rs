@@ -54,6 +54,11 @@ impl Drop for Killed {
 
 /// The emulated phone on `port`, with the camera's reported ranges narrower than L1's envelope.
 fn phone(port: u16, sandbox: &Path, log: &Path) -> Killed {
+    phone_with(port, sandbox, log, &[])
+}
+
+/// The same with more of `ati-phone-sim device`'s options.
+fn phone_with(port: u16, sandbox: &Path, log: &Path, extra: &[&str]) -> Killed {
     let log = std::fs::OpenOptions::new().create(true).append(true).open(log).unwrap();
     let child = Command::new(workspace_bin("ati-phone-sim"))
         .args(["device", "--listen", &format!("127.0.0.1:{port}"), "--sandbox"])
@@ -61,6 +66,7 @@ fn phone(port: u16, sandbox: &Path, log: &Path) -> Killed {
         .arg("--scenes")
         .arg(repo().join("data/scenes"))
         .args(["--exposure-us", "100,20000", "--iso", "100,800"])
+        .args(extra)
         .stdout(Stdio::null())
         .stderr(log)
         .spawn()
@@ -114,6 +120,13 @@ l4 = ""
     p
 }
 
+/// `atid --config CFG` in `dir`, logging at info, deaf to the environment's config and store.
+fn atid_with(dir: &Path, cfg: &Path) -> Command {
+    let mut c = Command::new(ati_e2e::atid_bin());
+    c.current_dir(dir).env_remove("ATI_CONFIG").env_remove("ATI_DB").env("RUST_LOG", "info").arg("--config").arg(cfg);
+    c
+}
+
 fn wait_for(file: &Path, needle: &str, limit: Duration) -> String {
     let t = Instant::now();
     loop {
@@ -138,13 +151,7 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     let cfg = config(dir.path(), server.0, port, &jar);
 
     let log = dir.path().join("atid.log");
-    let mut atid = Command::new(ati_e2e::atid_bin())
-        .current_dir(dir.path())
-        .env_remove("ATI_CONFIG")
-        .env_remove("ATI_DB")
-        .env("RUST_LOG", "info")
-        .arg("--config")
-        .arg(&cfg)
+    let mut atid = atid_with(dir.path(), &cfg)
         .args(["serve", "--duration", "24", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
         .stdout(Stdio::piped())
         .stderr(std::fs::File::create(&log).unwrap())
@@ -198,6 +205,50 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     let v: Vec<u64> = out.split_whitespace().map(|x| x.parse().unwrap()).collect();
     assert_eq!(v.first().copied(), Some(decisions), "{out} {err}");
     assert!(v[1] > 10 && v[2] > 0, "rewarded decisions and camera statistics: {out}");
+}
+
+#[test]
+fn bench_laps_runs_the_lap_protocol_on_the_phone_through_real_adb() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = AdbServer::start();
+    let port = free_port();
+    // The phone pointed at one object: every lap shows the orange.
+    let _sim = phone_with(port, &dir.path().join("sandbox"), &dir.path().join("phone.log"), &["--scene", "orange"]);
+    let jar = build_agent(&dir.path().join("agent"));
+    let cfg = config(dir.path(), server.0, port, &jar);
+    let out = dir.path().join("out");
+    let o = atid_with(dir.path(), &cfg).args(["bench", "laps", "--camera", "adb", "--quick", "--label", "orange", "--out"]).arg(&out).output().unwrap();
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stdout}\n{stderr}");
+    println!("{stdout}");
+    assert!(stdout.contains("| AE | 2 |") && stdout.contains("| L1/L2 − L1 |"), "{stdout}");
+    // The phone's AE was asked for once per block (its warm-up and scored episode run back to
+    // back) and taken back by the next condition's first setting: the agent says so in its log,
+    // which the link relays. Block 0 runs AE, L1, L1/L2; block 1 L1, L1/L2, AE, the run's end.
+    assert_eq!((stderr.matches(": AE on").count(), stderr.matches(": AE off").count()), (2, 1), "{stderr}");
+    assert!(!stderr.contains("out of the reported ranges"), "a setting outside the phone's ranges: {stderr}");
+
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("device.json")).unwrap()).unwrap();
+    let run = &v["run"];
+    assert_eq!(run["training"].as_array().unwrap().len(), 6, "{v}");
+    let eval = run["evaluation"].as_array().unwrap();
+    assert_eq!(eval.len(), 6, "{v}");
+    for c in ["Ae", "L1", "L1L2"] {
+        assert_eq!(eval.iter().filter(|s| s["condition"] == c).count(), 2, "{c}: {v}");
+    }
+    // Every scored episode saw the phone's frames, classified some and was rewarded.
+    for s in eval {
+        assert!(s["tally"]["frames_classified"].as_u64().unwrap() > 0 && s["reward"].is_number() && s["best_correct"].is_boolean(), "{s}");
+    }
+    // With two blocks every comparison has its two pairs.
+    let cmp = v["comparisons"].as_array().unwrap();
+    assert_eq!(cmp.len(), 9, "{v}");
+    assert!(cmp.iter().all(|c| c["paired"]["n"] == 2), "{v}");
+    // The run's decisions (training, warm-ups, scored episodes) are in its SQLite file.
+    let q = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); print(*c.execute(\"select count(*), sum(reward is not null) from decisions where modality='camera'\").fetchone())";
+    let o = Command::new(python()).args(["-c", q]).arg(out.join("device.sqlite")).output().unwrap();
+    let (rows, err) = text(&o);
+    assert_eq!(rows.trim(), "18 18", "{err}");
 }
 
 #[test]

@@ -5,6 +5,8 @@
 //!
 //! - [`laps`]: the camera lap benchmark (§5: the 4 sensing × 3 inference matrix, the τ ablation,
 //!   alternating light).
+//! - [`device`]: the lap protocol on a real camera (a phone over adb): the sensor's own AE, L1
+//!   and L1/L2 in rotated blocks, scored by the lap reward and, given labels, by L3's accuracy.
 //! - [`cochlea`]: keyword spotting through passive AGC, L1 and L1/L2 in noise (§6.1).
 //! - [`imu`]: IMU filters vs reference orientation on real recordings, fixed gains vs L2.
 //! - [`paired`]: paired differences with their 95 % interval (one strategy against another on
@@ -14,6 +16,7 @@
 //! - [`report`]: tables (Markdown, CSV, JSON) and charts (PNG).
 
 pub mod cochlea;
+pub mod device;
 pub mod imu;
 pub mod laps;
 pub mod paired;

@@ -85,6 +85,8 @@ pub struct AdbCameraBackend {
     imu_topic: String,
     last_imu: f64,
     analyser: Option<Arc<dyn Analyse>>,
+    /// The phone's own AE is on ([`Backend::sensor_auto`]).
+    ae: bool,
 }
 
 impl BackendKind for AdbCameraBackend {
@@ -148,6 +150,7 @@ impl BackendKind for AdbCameraBackend {
             imu_topic: Bus::topic(ctx.name, IMU_SAMPLE),
             last_imu: f64::NEG_INFINITY,
             analyser,
+            ae: false,
         }))
     }
 }
@@ -217,7 +220,7 @@ impl Backend for AdbCameraBackend {
 
     fn actuate(&mut self, tick: u64, setting: Enforced) -> Result<Observation, BackendError> {
         self.camera.apply(setting).map_err(BackendError::device)?;
-        let want = wanted(self.camera.capture());
+        let want = Wanted { ae: self.ae, ..wanted(self.camera.capture()) };
         self.wanted.send_if_modified(|w| {
             let changed = *w != Some(want);
             *w = Some(want);
@@ -257,12 +260,19 @@ impl Backend for AdbCameraBackend {
     fn gauges(&self) -> Option<Arc<dyn ati_runtime::Gauges>> {
         Some(self.shared.clone())
     }
+
+    /// The phone's AE: the next control asks for `CONTROL_AE_MODE_ON`, and frames are measured
+    /// with the exposure and ISO its capture results report.
+    fn sensor_auto(&mut self, on: bool) -> bool {
+        self.ae = on;
+        true
+    }
 }
 
 /// The setting to send for the capture L1 enforced (the link narrows it to the phone's ranges,
 /// [`crate::link::narrow`]).
 fn wanted(c: Capture) -> Wanted {
-    Wanted { exposure_ns: (c.exposure_s * 1e9).round() as i64, iso: c.iso.round() as i32 }
+    Wanted { exposure_ns: (c.exposure_s * 1e9).round() as i64, iso: c.iso.round() as i32, ae: false }
 }
 
 #[cfg(test)]
@@ -283,7 +293,7 @@ mod tests {
             cam.apply(reflex.enforce(&reflex.baseline(&r, None), &r, None).enforced).expect("own envelope");
             let c = cam.capture();
             let want = wanted(c);
-            assert_eq!(want, Wanted { exposure_ns: (c.exposure_s * 1e9).round() as i64, iso: c.iso.round() as i32 });
+            assert_eq!(want, Wanted { exposure_ns: (c.exposure_s * 1e9).round() as i64, iso: c.iso.round() as i32, ae: false });
             let w = crate::link::narrow(want, &narrow);
             assert!((1_000_000..=20_000_000).contains(&w.exposure_ns) && (100..=800).contains(&w.iso), "{lux} lux: {w:?}");
             outside += usize::from(w != want);

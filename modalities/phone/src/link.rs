@@ -38,11 +38,25 @@ pub enum LinkError {
     Device(String),
 }
 
-/// The exposure and ISO the loop wants applied.
+/// The exposure and ISO the loop wants applied, or the phone's own auto exposure.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Wanted {
     pub exposure_ns: i64,
     pub iso: i32,
+    /// The phone's AE (`CONTROL_AE_MODE_ON`) instead: exposure and ISO are not sent (the AE
+    /// baseline of `atid bench laps --camera adb`).
+    pub ae: bool,
+}
+
+impl Wanted {
+    /// The control that asks for it.
+    pub fn control(self, id: u64) -> Control {
+        if self.ae {
+            Control { id, ae: Some(true), ..Control::default() }
+        } else {
+            Control { id, exposure_ns: Some(self.exposure_ns), iso: Some(self.iso), ae: Some(false), ..Control::default() }
+        }
+    }
 }
 
 /// `want` within the ranges the camera reported (a sub-range of L1's envelope stays inside it);
@@ -443,9 +457,8 @@ where
                 }
                 let want = *wanted.borrow_and_update();
                 if let Some(want) = want.map(|x| narrow(x, camera)) {
-                    let c = Control { id: next_id, exposure_ns: Some(want.exposure_ns), iso: Some(want.iso), ae: Some(false), ..Control::default() };
                     out.clear();
-                    bridge::encode(Body::Control(c), &mut out);
+                    bridge::encode(Body::Control(want.control(next_id)), &mut out);
                     w.write_all(&out).await.map_err(BridgeError::Io)?;
                     sent.push_back((next_id, Instant::now()));
                     if sent.len() > 256 {
@@ -596,7 +609,7 @@ mod tests {
     async fn the_link_sends_settings_narrowed_to_the_phones_ranges() {
         let shared = Shared::default();
         // L1 enforced 50 ms at ISO 3200; the phone reports 0.1–20 ms and ISO 100–800.
-        let (_tx, mut rx) = watch::channel(Some(Wanted { exposure_ns: 50_000_000, iso: 3200 }));
+        let (_tx, mut rx) = watch::channel(Some(Wanted { exposure_ns: 50_000_000, iso: 3200, ae: false }));
         let stop = AtomicBool::new(false);
         let (host, agent) = tokio::io::duplex(1 << 16);
         let (mut hr, mut hw) = tokio::io::split(host);
@@ -613,6 +626,15 @@ mod tests {
         out.expect("a clean end");
         let Body::Control(c) = phone.await.expect("phone") else { panic!("not a control") };
         assert_eq!((c.exposure_ns, c.iso, c.ae), (Some(20_000_000), Some(800), Some(false)));
+    }
+
+    #[test]
+    fn ae_is_asked_for_without_a_setting_and_manual_with_one() {
+        let manual = Wanted { exposure_ns: 10_000_000, iso: 400, ae: false }.control(3);
+        assert_eq!((manual.id, manual.exposure_ns, manual.iso, manual.ae), (3, Some(10_000_000), Some(400), Some(false)));
+        // Under AE the phone picks exposure and ISO: sending L1's would only be ignored.
+        let ae = Wanted { ae: true, ..Wanted { exposure_ns: 10_000_000, iso: 400, ae: false } }.control(4);
+        assert_eq!((ae.id, ae.exposure_ns, ae.iso, ae.ae), (4, None, None, Some(true)));
     }
 
     #[tokio::test]

@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use crate::bridge::{self, Body, Camera, Control, Frame, Hello};
+use crate::bridge::{self, Body, Camera, Frame, Hello};
 use crate::link::{LinkConfig, LinkError, Wanted, handshake, reach};
 
 /// What the probe asks the phone for.
@@ -68,8 +68,8 @@ pub async fn probe(cfg: &LinkConfig, ask: Ask, limit: Duration) -> Result<Probe,
                     f.data.truncate(0);
                     p.first = Some(f);
                     let c = match ask {
-                        Ask::Manual(want) => Control { id: 1, exposure_ns: Some(want.exposure_ns), iso: Some(want.iso), ae: Some(false), ..Control::default() },
-                        Ask::Ae { .. } => Control { id: 1, ae: Some(true), ..Control::default() },
+                        Ask::Manual(want) => Wanted { ae: false, ..want }.control(1),
+                        Ask::Ae { .. } => Wanted { exposure_ns: 0, iso: 0, ae: true }.control(1),
                     };
                     bridge::write(&mut w, Body::Control(c)).await?;
                     sent = Some(Instant::now());

@@ -147,6 +147,13 @@ pub trait Backend: Send {
     fn take_raw(&mut self) -> Option<RawInput> {
         None
     }
+
+    /// Hands the sensor to its own automatic control (a phone camera's AE) until called with
+    /// `false`: the baseline a bench compares L1 and L1/L2 against. Meanwhile L1 still decides
+    /// every tick and its settings are not sent. `false`: the sensor has no such mode.
+    fn sensor_auto(&mut self, _on: bool) -> bool {
+        false
+    }
 }
 
 /// One value a backend reports; `/metrics` exposes it as `atid_backend_{name}{modality="…"}`.

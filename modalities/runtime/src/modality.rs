@@ -197,8 +197,7 @@ impl Modality {
         let recording = self.recording.load(Ordering::Relaxed);
         let mut backend = self.waits.backend.lock(&self.backend);
         if tick > 0 && tick.is_multiple_of(tpe) {
-            let reward = backend.end_episode();
-            out.ended = self.waits.control.lock(&self.control).end_episode(now, reward);
+            out.ended = self.end_with(&mut backend, now);
         }
         let mut values = vec![f64::NAN; self.signals];
         let sampled = backend.sample(tick, now, &mut values);
@@ -271,5 +270,18 @@ impl Modality {
     /// Ends the episode in progress without a reward (at shutdown).
     pub fn finish(&self, now: Timestamp) -> Option<DecisionRow> {
         self.control().end_episode(now, None)
+    }
+
+    /// Ends the episode in progress now, with the backend's reward, as the next episode
+    /// boundary would (which then finds none to end): for a caller that changes L2 or the
+    /// sensor's mode between episodes and wants the episode credited before it does.
+    pub fn end_episode(&self, now: Timestamp) -> Option<DecisionRow> {
+        let mut backend = self.waits.backend.lock(&self.backend);
+        self.end_with(&mut backend, now)
+    }
+
+    fn end_with(&self, backend: &mut Box<dyn Backend>, now: Timestamp) -> Option<DecisionRow> {
+        let reward = backend.end_episode();
+        self.waits.control.lock(&self.control).end_episode(now, reward)
     }
 }

@@ -38,6 +38,9 @@ pub const MAIN_CLASS: &str = "org.ati.agent.Agent";
 #[derive(Debug, Clone)]
 pub struct AgentConfig {
     pub scenes: PathBuf,
+    /// Show only this scene, every lap (a phone pointed at one object); `None`: each scene in
+    /// turn, one per lap.
+    pub scene: Option<String>,
     pub light: Light,
     pub fps: f64,
     /// SENSOR_INFO_EXPOSURE_TIME_RANGE, ns (Samsung caps Camera2 near 0.1 s).
@@ -54,6 +57,7 @@ impl Default for AgentConfig {
     fn default() -> Self {
         Self {
             scenes: PathBuf::from("data/scenes"),
+            scene: None,
             light: Light::Alternating,
             fps: 30.0,
             exposure_ns: (20_000, 100_000_000),
@@ -85,7 +89,13 @@ pub struct World {
 
 impl World {
     pub fn new(cfg: AgentConfig) -> Result<Self, AgentError> {
-        let scenes = load_scenes(&cfg.scenes, &[], 480).map_err(|e| AgentError::Scenes(e.to_string()))?;
+        let mut scenes = load_scenes(&cfg.scenes, &[], 480).map_err(|e| AgentError::Scenes(e.to_string()))?;
+        if let Some(name) = &cfg.scene {
+            scenes.retain(|s| &s.name == name);
+            if scenes.is_empty() {
+                return Err(AgentError::Scenes(format!("{} has no scene `{name}`", cfg.scenes.display())));
+            }
+        }
         if scenes.is_empty() {
             return Err(AgentError::Scenes(format!("{} has no scenes", cfg.scenes.display())));
         }
@@ -358,8 +368,14 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn 
             if let Some(p) = pending.pop_front() {
                 match p.ae {
                     // AE starts from the exposure in force, as a phone's does.
-                    Some(true) if ae.is_none() => ae = Some(AutoExposure { profile, total: current.1.exposure_s * current.1.iso / profile.base_iso }),
-                    Some(false) => ae = None,
+                    Some(true) if ae.is_none() => {
+                        ae = Some(AutoExposure { profile, total: current.1.exposure_s * current.1.iso / profile.base_iso });
+                        log(format!("control {}: AE on", p.id));
+                    }
+                    Some(false) if ae.is_some() => {
+                        ae = None;
+                        log(format!("control {}: AE off", p.id));
+                    }
                     _ => {}
                 }
                 current = (p.id, if ae.is_some() { current.1 } else { p.capture });

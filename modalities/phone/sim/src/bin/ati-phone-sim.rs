@@ -44,6 +44,9 @@ struct CameraArgs {
     /// Folder with scenes.toml.
     #[arg(long, default_value = "data/scenes")]
     scenes: PathBuf,
+    /// Show only this scene of the folder, every lap (the camera pointed at one object).
+    #[arg(long)]
+    scene: Option<String>,
     #[arg(long, default_value = "alternating", value_parser = ["bright", "dark", "alternating"])]
     light: String,
     #[arg(long, default_value_t = 30.0)]
@@ -74,6 +77,7 @@ impl CameraArgs {
         anyhow::ensure!(i.len() == 2 && i[0] > 0 && i[0] <= i[1], "--iso MIN,MAX with 0 < MIN <= MAX");
         let cfg = AgentConfig {
             scenes: self.scenes.clone(),
+            scene: self.scene.clone(),
             light,
             fps: self.fps,
             exposure_ns: (e[0] * 1000, e[1] * 1000),

@@ -169,7 +169,10 @@ final class CameraSource {
         if (exposure >= 0) exposureNs = Math.max(exposureRange.getLower(), Math.min(exposureRange.getUpper(), exposure));
         if (iso >= 0) this.iso = Math.max(isoRange.getLower(), Math.min(isoRange.getUpper(), iso));
         if (frameDuration > 0) frameDurationNs = maxFrameDuration > 0 ? Math.min(frameDuration, maxFrameDuration) : frameDuration;
-        if (ae != null) this.ae = ae;
+        if (ae != null && ae != this.ae) {
+            this.ae = ae;
+            Agent.log("control " + id + ": AE " + (ae ? "on" : "off"));
+        }
         controlId = id;
         handler.post(this::submit);
         return new long[] {exposureNs, this.iso};
