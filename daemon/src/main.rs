@@ -384,8 +384,9 @@ struct LapsArgs {
     #[arg(long, default_value_t = 300)]
     train_episodes: u64,
     /// With `--camera adb`: evaluation blocks (each: a warm-up and a scored episode of AE, L1 and
-    /// L1/L2, the order rotated block to block).
-    #[arg(long, default_value_t = 20)]
+    /// L1/L2, the order rotated block to block; a multiple of 3 puts each condition in each
+    /// position equally often).
+    #[arg(long, default_value_t = 21)]
     blocks: u64,
 }
 

@@ -324,10 +324,14 @@ pub fn accepts(accepted: &[String], label: &str) -> bool {
 }
 
 impl DeviceRun {
-    fn scores(&self, cond: Condition, metric: impl Fn(&Scored) -> Option<f64>) -> Vec<Option<f64>> {
-        let mut v: Vec<(u64, Option<f64>)> = self.evaluation.iter().filter(|s| s.condition == cond).map(|s| (s.block.unwrap_or(0), metric(s))).collect();
-        v.sort_by_key(|(b, _)| *b);
-        v.into_iter().map(|(_, x)| x).collect()
+    /// `metric` of `a`'s and `b`'s scored episodes, paired by block (blocks where either has
+    /// no score are left out).
+    fn paired_scores(&self, a: Condition, b: Condition, metric: impl Fn(&Scored) -> Option<f64>) -> (Vec<f64>, Vec<f64>) {
+        let of = |cond: Condition| -> std::collections::BTreeMap<u64, f64> {
+            self.evaluation.iter().filter(|s| s.condition == cond).filter_map(|s| Some((s.block?, metric(s)?))).collect()
+        };
+        let (xa, xb) = (of(a), of(b));
+        xa.iter().filter_map(|(blk, x)| Some((*x, *xb.get(blk)?))).unzip()
     }
 
     /// L1/L2 − L1, L1/L2 − AE and L1 − AE for the reward, and with labels for frame accuracy
@@ -344,8 +348,7 @@ impl DeviceRun {
         let mut out = Vec::new();
         for (metric, k, f) in metrics {
             for (a, b) in pairs {
-                let (xa, xb) = (self.scores(a, f), self.scores(b, f));
-                let (pa, pb): (Vec<f64>, Vec<f64>) = xa.iter().zip(&xb).filter_map(|(x, y)| Some(((*x)?, (*y)?))).unzip();
+                let (pa, pb) = self.paired_scores(a, b, f);
                 out.push(Comparison { metric, a: a.name(), b: b.name(), paired: Paired::of(&pa, &pb).map(|p| p.scaled(k)) });
             }
         }
@@ -454,5 +457,91 @@ mod tests {
         assert!(accepts(&accepted, "Tabby, tabby cat"));
         assert!(!accepts(&accepted, "tiger cat"));
         assert!(!accepts(&[], "tabby"));
+    }
+
+    fn scored(condition: Condition, block: u64, context: u16, reward: Option<f64>, correct: u64) -> Scored {
+        let tally =
+            Tally { ticks: 10, frames_classified: 10, frames_correct: correct, measured: 10, sharpness_sum: 1.0, luminance_sum: 2.0, ..Tally::default() };
+        Scored {
+            condition,
+            block: Some(block),
+            context,
+            arm: 0,
+            realised: 0,
+            propensity: 1.0,
+            at_s: 0.0,
+            reward,
+            tally,
+            best_correct: Some(correct > 5),
+            consolidated: false,
+        }
+    }
+
+    /// A run with L1/L2 ahead of L1 by 0.1 in every block but the last, whose L1/L2 episode has
+    /// no reward; the evaluation is stored in a scrambled order, as blocks would not be.
+    fn run() -> DeviceRun {
+        use ati_core::Reflex;
+        use ati_core::calibration::table::{LookupTable, TableEntry};
+        use ati_core::calibration::{Calibration, Strategy};
+        let reflex = Reflex::from_toml_str("sim-camera.toml", ati_core::devices::SIM_CAMERA).unwrap();
+        let mut trained = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::default(), 1).unwrap();
+        let mut table = LookupTable::empty(trained.contexts.len() as u16, trained.arms.len() as u16);
+        table.entries[3] = Some(TableEntry { arm: 1, value: 0.5, visits: 40, consolidated_at: Timestamp::ZERO });
+        trained.bandit.set_table(table).unwrap();
+        let mut evaluation = Vec::new();
+        for block in (0..4).rev() {
+            let last = block == 3;
+            evaluation.push(scored(Condition::L1L2, block, if block < 2 { 3 } else { 4 }, (!last).then_some(0.5 + 0.1 * block as f64), 8));
+            evaluation.push(scored(Condition::L1, block, 3, Some(0.4 + 0.1 * block as f64), 6));
+            evaluation.push(scored(Condition::Ae, block, 3, Some(0.2), 2));
+        }
+        DeviceRun {
+            modality: "camera".into(),
+            backend: "adb",
+            ticks_per_episode: 10,
+            period_s: 1.0 / 30.0,
+            labels: vec!["orange".into()],
+            training: Vec::new(),
+            contexts_trained: 2,
+            consolidated: 1,
+            evaluation,
+            warmups: Vec::new(),
+            wall_s: 1.0,
+            trained,
+        }
+    }
+
+    #[test]
+    fn conditions_are_paired_by_block_and_missing_scores_drop_their_pair() {
+        let r = run();
+        let c = r.comparisons();
+        assert_eq!(c.len(), 9, "three metrics × three pairs");
+        let find = |metric: &str, a: &str, b: &str| c.iter().find(|x| x.metric == metric && x.a == a && x.b == b).and_then(|x| x.paired).unwrap();
+        let d = find("lap reward", "L1/L2", "L1");
+        assert_eq!(d.n, 3, "block 3's L1/L2 episode has no reward");
+        assert!((d.mean - 0.1).abs() < 1e-12 && (d.lo - 0.1).abs() < 1e-9 && (d.hi - 0.1).abs() < 1e-9, "{d:?}");
+        let d = find("lap reward", "L1", "AE");
+        assert_eq!(d.n, 4);
+        assert!((d.mean - 0.35).abs() < 1e-12, "{d:?}");
+        let d = find("frame accuracy (pp)", "L1/L2", "AE");
+        assert_eq!(d.n, 4);
+        assert!((d.mean - 60.0).abs() < 1e-9, "{d:?}");
+        let d = find("lap correct (pp)", "L1", "AE");
+        assert!((d.mean - 100.0).abs() < 1e-9, "{d:?}");
+        let s = r.summary(Condition::L1L2);
+        assert_eq!(s.episodes, 4);
+        assert!((s.reward.unwrap() - 0.6).abs() < 1e-12, "the mean over the three rewarded episodes");
+        assert!((s.frame_accuracy.unwrap() - 80.0).abs() < 1e-9);
+        assert!((s.sharpness.unwrap() - 0.1).abs() < 1e-12 && (s.luminance.unwrap() - 0.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_report_counts_scored_episodes_in_a_consolidated_context() {
+        let dir = std::env::temp_dir().join(format!("ati-device-report-{}", std::process::id()));
+        let md = run().write(&dir).unwrap();
+        assert!(md.contains("Scored L1/L2 episodes in a consolidated context: 2 of 4"), "{md}");
+        assert!(md.contains("| lap reward | L1/L2 − L1 | +0.100 [+0.100, +0.100] | 3 |"), "{md}");
+        assert!(dir.join("device.json").is_file());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
