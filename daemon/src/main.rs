@@ -907,20 +907,9 @@ async fn bench_device(mut cfg: Config, serial: &str, a: LapsArgs) -> Result<()> 
             return Err(e.into());
         }
     };
-    let decisions: Vec<atid::store::LoggedDecision> = run
-        .training
-        .iter()
-        .chain(run.warmups.iter().chain(&run.evaluation))
-        .map(|s| atid::store::LoggedDecision {
-            at: ati_core::Timestamp::from_secs_f64(s.at_s),
-            context: s.context,
-            arm: s.arm,
-            propensity: s.propensity,
-            reward: s.reward,
-            setting: Vec::new(),
-            clamped: s.tally.clamped > 0,
-        })
-        .collect();
+    // Every episode's decision as the loop made it (the row `serve` logs).
+    let decisions: Vec<atid::store::LoggedDecision> =
+        run.training.iter().chain(run.warmups.iter().chain(&run.evaluation)).filter_map(|s| s.decision.clone()).collect();
     store.log_decisions(run_id, &name, &decisions).await?;
     let arms = run.trained.arms.clone();
     store.save_table(&name, run.trained.bandit.table(), &|x| arms.offsets(x).to_vec()).await?;

@@ -245,10 +245,10 @@ fn bench_laps_runs_the_lap_protocol_on_the_phone_through_real_adb() {
     assert_eq!(cmp.len(), 9, "{v}");
     assert!(cmp.iter().all(|c| c["paired"]["n"] == 2), "{v}");
     // The run's decisions (training, warm-ups, scored episodes) are in its SQLite file.
-    let q = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); print(*c.execute(\"select count(*), sum(reward is not null) from decisions where modality='camera'\").fetchone())";
+    let q = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); print(*c.execute(\"select count(*), sum(reward is not null), sum(setting != '[]') from decisions where modality='camera'\").fetchone())";
     let o = Command::new(python()).args(["-c", q]).arg(out.join("device.sqlite")).output().unwrap();
     let (rows, err) = text(&o);
-    assert_eq!(rows.trim(), "18 18", "{err}");
+    assert_eq!(rows.trim(), "18 18 18", "every decision with its reward and the setting L1 enforced: {err}");
 }
 
 #[test]

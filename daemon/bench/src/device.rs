@@ -25,7 +25,7 @@ use std::time::Instant;
 use ati_core::Timestamp;
 use ati_core::calibration::Mode;
 use ati_core::qv::Metric;
-use ati_runtime::{Bus, Modality, RouterConfig};
+use ati_runtime::{Bus, DecisionRow, Modality, RouterConfig};
 use serde::Serialize;
 
 use crate::laps::BenchError;
@@ -119,6 +119,9 @@ pub struct Scored {
     pub best_correct: Option<bool>,
     /// After a training episode: whether its context held a table entry.
     pub consolidated: bool,
+    /// The loop's decision row for the episode, as `serve` logs it (none if nothing was decided).
+    #[serde(skip)]
+    pub decision: Option<DecisionRow>,
 }
 
 /// A whole run.
@@ -312,7 +315,8 @@ impl Driver<'_> {
         let (context, arm) = row.as_ref().map_or(first.unwrap_or((0, 0)), |r| (r.context, r.arm));
         let best_correct = (!self.labels.is_empty()).then(|| tally.best.as_ref().is_some_and(|(l, _)| accepts(self.labels, l)));
         let propensity = row.as_ref().map_or(1.0, |r| r.propensity);
-        Ok(Scored { condition, block, context, arm, realised, propensity, at_s, reward: row.and_then(|r| r.reward), tally, best_correct, consolidated: false })
+        let reward = row.as_ref().and_then(|r| r.reward);
+        Ok(Scored { condition, block, context, arm, realised, propensity, at_s, reward, tally, best_correct, consolidated: false, decision: row })
     }
 }
 
@@ -474,6 +478,7 @@ mod tests {
             tally,
             best_correct: Some(correct > 5),
             consolidated: false,
+            decision: None,
         }
     }
 
