@@ -240,6 +240,15 @@ fn bench_laps_runs_the_lap_protocol_on_the_phone_through_real_adb() {
     for s in eval {
         assert!(s["tally"]["frames_classified"].as_u64().unwrap() > 0 && s["reward"].is_number() && s["best_correct"].is_boolean(), "{s}");
     }
+    // The frames' capture results: the phone's AE exposes far longer than L1 (1/30 s against
+    // ≈ 1/680 s on the moving track), and L1's frames carry the exposure L1 sent (its ISO is
+    // narrowed to the phone's range).
+    let summary = |name: &str| v["summary"].as_array().unwrap().iter().find(|x| x[0] == name).map(|x| x[1].clone()).unwrap();
+    let (ae, l1) = (summary("AE"), summary("L1"));
+    let (ae_ms, l1_ms) = (ae["applied_exposure_ms"].as_f64().unwrap(), l1["applied_exposure_ms"].as_f64().unwrap());
+    assert!(ae_ms > 5.0 * l1_ms, "applied exposure AE {ae_ms} ms, L1 {l1_ms} ms: {v}");
+    let l1_sent = l1["l1_exposure_ms"].as_f64().unwrap();
+    assert!((l1_ms - l1_sent).abs() < 0.2 * l1_sent, "L1 sent {l1_sent} ms, the frames applied {l1_ms} ms: {v}");
     // With two blocks every comparison has its two pairs.
     let cmp = v["comparisons"].as_array().unwrap();
     assert_eq!(cmp.len(), 9, "{v}");

@@ -25,7 +25,7 @@ use std::time::Instant;
 use ati_core::Timestamp;
 use ati_core::calibration::Mode;
 use ati_core::qv::Metric;
-use ati_runtime::{Bus, DecisionRow, Modality, RouterConfig};
+use ati_runtime::{Bus, DecisionRow, Gauges, Modality, RouterConfig, gauge};
 use serde::Serialize;
 
 use crate::laps::BenchError;
@@ -80,6 +80,11 @@ pub struct Tally {
     pub sharpness_sum: f64,
     pub luminance_sum: f64,
     pub measured: u64,
+    /// The exposure and ISO the sensor reported applying to the measured frames (backends
+    /// with the [`gauge`] names; under AE: what the phone's AE chose).
+    pub applied_exposure_s_sum: f64,
+    pub applied_iso_sum: f64,
+    pub applied: u64,
     pub clamped: u64,
     /// Ticks on which the backend failed (the loop went on).
     pub errors: u64,
@@ -92,6 +97,11 @@ impl Tally {
     pub fn mean_setting(&self) -> (f64, f64) {
         let n = self.settings.max(1) as f64;
         (self.exposure_s_sum / n, self.iso_sum / n)
+    }
+    /// Mean applied (exposure s, ISO) of the measured frames whose capture result was known.
+    pub fn mean_applied(&self) -> Option<(f64, f64)> {
+        let n = self.applied as f64;
+        (self.applied > 0).then(|| (self.applied_exposure_s_sum / n, self.applied_iso_sum / n))
     }
     /// Mean (sharpness, luminance) of the measured frames.
     pub fn mean_quality(&self) -> Option<(f64, f64)> {
@@ -166,6 +176,9 @@ pub struct Summary {
     /// What L1 enforced (under AE: would have sent).
     pub l1_exposure_ms: f64,
     pub l1_iso: f64,
+    /// What the sensor reported applying to the measured frames (`None`: it does not say).
+    pub applied_exposure_ms: Option<f64>,
+    pub applied_iso: Option<f64>,
 }
 
 /// Drives `m` through training and the evaluation blocks (blocking: real time at the backend's
@@ -183,7 +196,8 @@ pub fn run(m: &Modality, bus: &Bus, router: RouterConfig, opts: &DeviceOptions) 
         let env = c.reflex.envelope();
         (env.knob_index("exposure"), env.knob_index("iso"))
     };
-    let mut driver = Driver { m, bus, router, started, tick: 0, labels: &opts.labels, knobs };
+    let gauges = m.backend().gauges();
+    let mut driver = Driver { m, bus, router, started, tick: 0, labels: &opts.labels, knobs, gauges };
     let fresh = {
         let c = m.control();
         let mut l2 = c.l2.clone();
@@ -260,6 +274,8 @@ struct Driver<'a> {
     labels: &'a [String],
     /// The exposure and ISO knobs' indices in the envelope.
     knobs: (Option<usize>, Option<usize>),
+    /// The backend's gauges (what the sensor applied, where it says).
+    gauges: Option<std::sync::Arc<dyn Gauges>>,
 }
 
 impl Driver<'_> {
@@ -299,6 +315,11 @@ impl Driver<'_> {
                 tally.sharpness_sum += sh;
                 tally.luminance_sum += lum;
                 tally.measured += 1;
+                if let Some((e, i)) = self.gauges.as_ref().and_then(|g| applied(&g.read())) {
+                    tally.applied_exposure_s_sum += e;
+                    tally.applied_iso_sum += i;
+                    tally.applied += 1;
+                }
             }
             if let Some(a) = &t.obs.l3 {
                 tally.frames_classified += 1;
@@ -318,6 +339,12 @@ impl Driver<'_> {
         let reward = row.as_ref().and_then(|r| r.reward);
         Ok(Scored { condition, block, context, arm, realised, propensity, at_s, reward, tally, best_correct, consolidated: false, decision: row })
     }
+}
+
+/// The applied (exposure s, ISO) among a backend's gauges, when it reports both.
+fn applied(gauges: &[ati_runtime::Gauge]) -> Option<(f64, f64)> {
+    let value = |name: &str| gauges.iter().find(|g| g.name == name).map(|g| g.value);
+    Some((value(gauge::APPLIED_EXPOSURE_SECONDS)?, value(gauge::APPLIED_ISO)?))
 }
 
 /// Whether L3's `label` (a line of the label file: "fox squirrel, eastern fox squirrel, …") is
@@ -374,6 +401,8 @@ impl DeviceRun {
             luminance: mean(eps.iter().filter_map(|s| s.tally.mean_quality()).map(|q| q.1).collect()),
             l1_exposure_ms: mean(eps.iter().map(|s| s.tally.mean_setting().0 * 1e3).collect()).unwrap_or(0.0),
             l1_iso: mean(eps.iter().map(|s| s.tally.mean_setting().1).collect()).unwrap_or(0.0),
+            applied_exposure_ms: mean(eps.iter().filter_map(|s| s.tally.mean_applied()).map(|a| a.0 * 1e3).collect()),
+            applied_iso: mean(eps.iter().filter_map(|s| s.tally.mean_applied()).map(|a| a.1).collect()),
         }
     }
 
@@ -412,12 +441,12 @@ impl DeviceRun {
             md.push_str(&format!("Accepted labels: {}.\n\n", self.labels.join(", ")));
         }
         md.push_str(
-            "| sensing | episodes | mean reward | frame accuracy % | lap correct % | sharpness | mean luminance | L1's exposure ms | L1's ISO |\n|---|---|---|---|---|---|---|---|---|\n",
+            "| sensing | episodes | mean reward | frame accuracy % | lap correct % | sharpness | mean luminance | L1's exposure ms | L1's ISO | applied exposure ms | applied ISO |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
         );
         for c in Condition::ALL {
             let x = self.summary(c);
             md.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.0} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.0} | {} | {} |\n",
                 c.name(),
                 x.episodes,
                 opt(x.reward, 3),
@@ -426,10 +455,12 @@ impl DeviceRun {
                 opt(x.sharpness, 3),
                 opt(x.luminance, 3),
                 x.l1_exposure_ms,
-                x.l1_iso
+                x.l1_iso,
+                opt(x.applied_exposure_ms, 2),
+                opt(x.applied_iso, 0)
             ));
         }
-        md.push_str("\nUnder AE the phone exposes the frames; L1's columns say what L1 would have sent.\n");
+        md.push_str("\nUnder AE the phone exposes the frames; L1's columns say what L1 would have sent. The applied columns are the frames' capture results (the setting after the phone's ranges and its pipeline delay).\n");
         md.push_str("\n| metric | difference | mean [95 % CI] | pairs |\n|---|---|---|---|\n");
         let comparisons = self.comparisons();
         for c in &comparisons {
@@ -464,8 +495,18 @@ mod tests {
     }
 
     fn scored(condition: Condition, block: u64, context: u16, reward: Option<f64>, correct: u64) -> Scored {
-        let tally =
-            Tally { ticks: 10, frames_classified: 10, frames_correct: correct, measured: 10, sharpness_sum: 1.0, luminance_sum: 2.0, ..Tally::default() };
+        let tally = Tally {
+            ticks: 10,
+            frames_classified: 10,
+            frames_correct: correct,
+            measured: 10,
+            sharpness_sum: 1.0,
+            luminance_sum: 2.0,
+            applied_exposure_s_sum: 0.02 * f64::from(context),
+            applied_iso_sum: 8000.0,
+            applied: 10,
+            ..Tally::default()
+        };
         Scored {
             condition,
             block: Some(block),
@@ -538,6 +579,17 @@ mod tests {
         assert!((s.reward.unwrap() - 0.6).abs() < 1e-12, "the mean over the three rewarded episodes");
         assert!((s.frame_accuracy.unwrap() - 80.0).abs() < 1e-9);
         assert!((s.sharpness.unwrap() - 0.1).abs() < 1e-12 && (s.luminance.unwrap() - 0.2).abs() < 1e-12);
+        // Two episodes at 6 ms (context 3), two at 8 ms (context 4).
+        assert!((s.applied_exposure_ms.unwrap() - 7.0).abs() < 1e-9 && (s.applied_iso.unwrap() - 800.0).abs() < 1e-9, "{s:?}");
+    }
+
+    #[test]
+    fn applied_settings_are_read_from_the_gauges_by_name() {
+        use ati_runtime::Gauge;
+        let g = |name, value| Gauge { name, counter: false, help: "", value };
+        assert_eq!(applied(&[g("x", 1.0), g(gauge::APPLIED_ISO, 400.0), g(gauge::APPLIED_EXPOSURE_SECONDS, 0.01)]), Some((0.01, 400.0)));
+        assert_eq!(applied(&[g(gauge::APPLIED_EXPOSURE_SECONDS, 0.01)]), None, "no ISO: nothing applied is known");
+        assert_eq!(applied(&[]), None);
     }
 
     #[test]

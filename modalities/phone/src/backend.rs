@@ -176,6 +176,7 @@ impl AdbCameraBackend {
                 return None;
             }
         };
+        *lock(&self.shared.applied) = f.applied;
         let a = f.applied.unwrap_or_default();
         Some((Frame { width: w, height: h, rgb }, Capture { exposure_s: a.exposure_ns as f64 * 1e-9, iso: f64::from(a.iso) }))
     }

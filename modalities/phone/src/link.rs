@@ -12,7 +12,7 @@ use tokio::io::AsyncWriteExt;
 use tokio::sync::watch;
 
 use crate::adb::{AdbError, AdbServer, ShellEvent};
-use crate::bridge::{self, Body, BridgeError, Camera, Control, Decoder, Frame};
+use crate::bridge::{self, Applied, Body, BridgeError, Camera, Control, Decoder, Frame};
 
 /// Where the agent jar goes on the phone.
 pub const REMOTE_JAR: &str = "/data/local/tmp/ati-agent.jar";
@@ -108,6 +108,8 @@ pub struct Shared {
     pub camera: Mutex<Option<Camera>>,
     /// Settings-to-frame latency: from sending a control to the first frame that applied it.
     pub latency: Mutex<Latency>,
+    /// The capture result of the last frame the loop measured (what the phone applied).
+    pub applied: Mutex<Option<Applied>>,
 }
 
 impl ati_runtime::Gauges for Shared {
@@ -115,14 +117,25 @@ impl ati_runtime::Gauges for Shared {
         use ati_runtime::Gauge;
         let l = *lock(&self.latency);
         let g = |name, counter, help, value| Gauge { name, counter, help, value };
-        vec![
+        let mut v = vec![
             g("phone_connected", false, "1 while a bridge session to the phone's agent is up.", f64::from(u8::from(self.connected.load(Ordering::Relaxed)))),
             g("phone_sessions_total", true, "Bridge sessions opened (each reconnect is one more).", self.sessions.load(Ordering::Relaxed) as f64),
             g("phone_frames_total", true, "Frames received from the phone.", self.frames.load(Ordering::Relaxed) as f64),
             g("phone_settings_latency_seconds_sum", true, "Settings-to-frame latency: sum over controls applied.", l.total.as_secs_f64()),
             g("phone_settings_latency_seconds_count", true, "Settings-to-frame latency: controls applied.", l.count as f64),
             g("phone_settings_latency_seconds_max", false, "Settings-to-frame latency: the largest so far.", l.max.as_secs_f64()),
-        ]
+        ];
+        if let Some(a) = *lock(&self.applied) {
+            v.push(g(
+                ati_runtime::gauge::APPLIED_EXPOSURE_SECONDS,
+                false,
+                "Exposure time of the last measured frame, from its capture result.",
+                a.exposure_ns as f64 * 1e-9,
+            ));
+            v.push(g(ati_runtime::gauge::APPLIED_ISO, false, "Sensitivity of the last measured frame, from its capture result.", f64::from(a.iso)));
+            v.push(g("phone_applied_ae", false, "1 when the last measured frame was exposed by the phone's own AE.", f64::from(u8::from(a.ae))));
+        }
+        v
     }
 }
 
@@ -138,6 +151,7 @@ impl Default for Shared {
             sessions: AtomicU64::default(),
             camera: Mutex::default(),
             latency: Mutex::default(),
+            applied: Mutex::default(),
         }
     }
 }

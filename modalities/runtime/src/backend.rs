@@ -166,6 +166,16 @@ pub struct Gauge {
     pub value: f64,
 }
 
+/// Gauge names with one meaning in every backend that reports them, for tools that read any
+/// backend's gauges (the device bench).
+pub mod gauge {
+    /// A camera's exposure time of the last frame the loop measured, as the sensor reported
+    /// applying it, s.
+    pub const APPLIED_EXPOSURE_SECONDS: &str = "applied_exposure_seconds";
+    /// The sensitivity (ISO) of that frame, as the sensor reported it.
+    pub const APPLIED_ISO: &str = "applied_iso";
+}
+
 /// A backend's gauges, read from any thread (atomics or a short lock: never the backend's).
 pub trait Gauges: Send + Sync {
     fn read(&self) -> Vec<Gauge>;
