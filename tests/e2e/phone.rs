@@ -176,6 +176,10 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     let frames = metric(&metrics, "atid_backend_phone_frames_total{modality=\"camera\"}");
     assert!(frames.is_some_and(|f| f > 30.0), "{metrics}");
     assert!(metrics.contains("# TYPE atid_backend_phone_settings_latency_seconds_sum counter"), "{metrics}");
+    // What the last measured frame applied, inside the ranges the phone reported.
+    let exposure = metric(&metrics, "atid_backend_applied_exposure_seconds{modality=\"camera\"}");
+    let iso = metric(&metrics, "atid_backend_applied_iso{modality=\"camera\"}");
+    assert!(exposure.is_some_and(|e| (100e-6..=20e-3).contains(&e)) && iso.is_some_and(|i| (100.0..=800.0).contains(&i)), "{metrics}");
 
     // Unplug the phone, then bring it back: the loop goes on, the link comes back by itself.
     let _ = sim.0.kill();
