@@ -1,7 +1,8 @@
 //! The (ε, δ)-PAC consolidation rule on synthetic bandits with known means: over 1000 seeded runs
 //! per problem it consolidates an arm that is truly ε-good in all but at most a δ share, it
 //! consolidates tied arms instead of never, and LUCB and top-two Thompson reach the rule in fewer
-//! pulls than ε-greedy. `cargo run --release -p ati-core --example identification` prints the full table.
+//! pulls than ε-greedy; in learn mode an entry does not flip between tied arms.
+//! `cargo test --release -p ati-core --test identification -- --nocapture` prints the figures.
 
 #![allow(clippy::unwrap_used)] // test code: a failed unwrap is a failed run
 
@@ -183,4 +184,65 @@ fn a_consolidated_entry_follows_new_evidence() {
     b.consolidate_context(0, Timestamp(2));
     let e = b.table().get(0).unwrap();
     assert_eq!((e.arm, e.consolidated_at), (0, Timestamp(2)));
+}
+
+/// Learn mode as `serve` runs it: the rule re-runs after every pull. Returns how often the
+/// table's entry changed arm after it first appeared, and the final entry's arm.
+fn entry_changes(p: &Problem, strategy: Strategy, seed: u64, pulls: u32) -> (u32, Option<u16>) {
+    let mut b = Bandit::new(1, p.means.len() as u16, p.zero, strategy, seed);
+    let mut env = Rng::seed(seed ^ 0x9e37_79b9_7f4a_7c15);
+    let (mut changes, mut last) = (0, None);
+    for t in 1..=pulls {
+        let arm = b.select(0).arm;
+        b.update(0, arm, reward(&mut env, p.means[usize::from(arm)], p.noise)).unwrap();
+        b.consolidate_context(0, Timestamp(u64::from(t)));
+        let now = b.table().get(0).map(|e| e.arm);
+        if last.is_some() && now != last {
+            changes += 1;
+        }
+        last = now;
+    }
+    (changes, last)
+}
+
+#[test]
+fn a_table_entry_does_not_flip_between_tied_arms() {
+    // Two arms tied at the top, both ε-good; L1's own setting clearly worse.
+    let p = Problem { name: "tied top pair", means: &[0.40, 0.60, 0.61, 0.45], zero: 0, noise: Noise::Gauss(0.15), budget: 3000, must_stop: 1.0 };
+    let (mut changes, mut flipped, mut bad) = (0, 0, 0);
+    for seed in 0..200 {
+        let (c, last) = entry_changes(&p, Strategy::default(), seed, p.budget);
+        changes += c;
+        flipped += u32::from(c > 0);
+        bad += u32::from(last.is_none_or(|a| a != 1 && a != 2));
+    }
+    eprintln!("{}: {changes} entry changes in 200 runs of {} pulls, {flipped} runs changed at all, {bad} ended without an ε-good entry", p.name, p.budget);
+    assert_eq!(bad, 0);
+    assert!(flipped <= 10, "{flipped} of 200 runs changed their entry");
+}
+
+#[test]
+fn an_entry_gives_way_to_an_arm_that_is_clearly_better() {
+    // The entry is arm 1; then arm 2 (not L1's) becomes clearly better and takes over.
+    let mut b = Bandit::new(1, 3, 0, Strategy::default(), 1);
+    let mut rng = Rng::seed(5);
+    let mut pull = |b: &mut Bandit, means: [f64; 3], n: usize| {
+        for _ in 0..n {
+            for (arm, m) in means.iter().enumerate() {
+                b.update(0, arm as u16, reward(&mut rng, *m, Noise::Gauss(0.1))).unwrap();
+            }
+        }
+    };
+    pull(&mut b, [0.3, 0.6, 0.45], 60);
+    assert!(b.consolidate_context(0, Timestamp(1)));
+    assert_eq!(b.table().get(0).map(|e| e.arm), Some(1));
+    // Arm 2 now has the higher mean, but the entry is still ε-good: it stays.
+    pull(&mut b, [0.3, 0.6, 0.64], 1000);
+    let means: Vec<f64> = b.stats(0).iter().map(|s| s.mean()).collect();
+    assert!(means[2] > means[1], "{means:?}");
+    b.consolidate_context(0, Timestamp(2));
+    assert_eq!(b.table().get(0).map(|e| (e.arm, e.consolidated_at)), Some((1, Timestamp(1))));
+    pull(&mut b, [0.3, 0.4, 0.9], 2000);
+    b.consolidate_context(0, Timestamp(3));
+    assert_eq!(b.table().get(0).map(|e| (e.arm, e.consolidated_at)), Some((2, Timestamp(3))));
 }

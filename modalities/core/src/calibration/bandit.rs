@@ -384,7 +384,12 @@ impl Bandit {
     }
 
     fn evidence(&self, c: u16) -> Evidence<'_, impl Fn(usize) -> bool + '_> {
-        Evidence { stats: self.stats(c), feasible: move |a: usize| self.feasible(c, a as u16), zero: usize::from(self.zero_arm) }
+        Evidence {
+            stats: self.stats(c),
+            feasible: move |a: usize| self.feasible(c, a as u16),
+            zero: usize::from(self.zero_arm),
+            incumbent: self.table.get(c).map(|e| usize::from(e.arm)),
+        }
     }
 
     /// The feasible arm whose drawn mean is highest: `draw` gives a tried arm's draw, an untried

@@ -19,8 +19,10 @@
 //!   ≥ 1 − δ (the union over n as in Mnih et al. 2008, empirical Bernstein stopping). â passes
 //!   when LCB(â) ≥ UCB(j) − ε for every other feasible arm j. It needs far more pulls.
 //!
-//! Tie rule: among the arms that pass, the zero arm (L1's own setting) when it does, else the arm
-//! with the highest mean.
+//! Tie rule: among the arms that pass, the context's current entry when it still does, else the
+//! zero arm (L1's own setting) when it does, else the arm with the highest mean — provided it
+//! looks more than ε/2 better than both the entry and the zero arm. So an entry changes when the
+//! evidence turns against it, not whenever two tied arms swap places.
 
 use serde::{Deserialize, Serialize};
 
@@ -42,7 +44,7 @@ pub enum Bound {
 /// `bound`. `epsilon` is in reward units. `prior_sd` is the posterior's prior on an arm's reward
 /// spread, worth one observation (a scaled inverse-χ² prior with one degree of freedom): it keeps
 /// two or three identical rewards from claiming certainty and fades as pulls accumulate. The
-/// rule re-runs on every call, so an entry follows new evidence.
+/// rule re-runs on every call, so an entry follows evidence that turns against it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Consolidation {
@@ -124,6 +126,8 @@ pub(crate) struct Evidence<'a, F: Fn(usize) -> bool> {
     pub stats: &'a [ArmStats],
     pub feasible: F,
     pub zero: usize,
+    /// The context's table entry, if it has one.
+    pub incumbent: Option<usize>,
 }
 
 impl<F: Fn(usize) -> bool> Evidence<'_, F> {
@@ -154,13 +158,21 @@ impl<F: Fn(usize) -> bool> Evidence<'_, F> {
         }
         let best = self.best_mean()?;
         let level = self.level(rule);
-        let zero_feasible = (self.feasible)(self.zero);
-        if zero_feasible && self.passes(rule, self.zero, level) {
-            return Some(self.zero);
+        let incumbent = self.incumbent.filter(|&i| i < self.stats.len() && (self.feasible)(i));
+        if let Some(i) = incumbent
+            && self.passes(rule, i, level)
+        {
+            return Some(i);
         }
-        // L1's own setting gives way only to an arm that looks more than ε/2 better.
-        let zero_close = zero_feasible && self.stats[self.zero].pulls > 0 && self.stats[self.zero].mean() >= self.stats[best].mean() - rule.epsilon / 2.0;
-        (best != self.zero && !zero_close && self.passes(rule, best, level)).then_some(best)
+        let zero = Some(self.zero).filter(|&z| (self.feasible)(z));
+        if let Some(z) = zero
+            && self.passes(rule, z, level)
+        {
+            return Some(z);
+        }
+        // The entry, and L1's own setting, give way only to an arm that looks more than ε/2 better.
+        let close = |a: Option<usize>| a.is_some_and(|a| self.stats[a].pulls > 0 && self.stats[a].mean() >= self.stats[best].mean() - rule.epsilon / 2.0);
+        (Some(best) != zero && !close(zero) && !close(incumbent) && self.passes(rule, best, level)).then_some(best)
     }
 
     /// The error a check may spend. The rule is checked again after every pull, so δ is shared
