@@ -111,9 +111,9 @@ pub struct ModelRun {
     /// utterances: (the reward's own sd, the sd of what L2 learned from — relative to L1's
     /// setting on the same utterance).
     pub reward_sd: Option<(f64, f64)>,
-    /// L2's cumulative pseudo-regret after each training utterance (`regret`).
+    /// L2's cumulative pseudo-regret over the training utterances (`regret`).
     #[serde(skip)]
-    pub regret: Vec<f64>,
+    pub regret: crate::regret::Regret,
     pub table: Vec<TableRow>,
     pub rows: Vec<Summary>,
     /// L1/L2 minus another strategy on the same test utterances: (against, accuracy in
@@ -217,7 +217,7 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
         contexts: 0,
         reward_auc: None,
         reward_sd: None,
-        regret: Vec::new(),
+        regret: crate::regret::Regret::default(),
         table: Vec::new(),
         rows: Vec::new(),
         paired: Vec::new(),
@@ -248,7 +248,7 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
             let credited: Vec<Credited> =
                 res.iter().filter_map(|r| r.l2.map(|(context, realised)| Credited { context, realised, reward: Some(r.learned()) })).collect();
             out.reward_sd = reward_spread(&res);
-            out.regret = crate::regret::cumulative(&credited);
+            out.regret = crate::regret::Regret::of(&credited);
             out.train_accuracy = pct((0..res.len()).filter(|&i| res[i].correct(class_of(&corpus.clips[train[i].clip].word))).count(), res.len());
             out.consolidated = c.control.l2.bandit.consolidate(Timestamp::ZERO);
             out.contexts = usize::from(c.control.l2.bandit.contexts());
@@ -385,11 +385,12 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
                 "\nL2 learns from the reward minus L1's own setting's on the same utterance. Spread of one (context, arm)'s training rewards (median sd over pairs with ≥ 10 utterances): {own:.3} for the reward itself, {rel:.3} for the relative reward."
             );
         }
-        let (total, slope) = crate::regret::summary(&m.regret);
+        let (total, slope) = m.regret.summary();
         let _ = writeln!(
             md,
-            "\nL2's cumulative pseudo-regret over training: {total:.1} reward units after {} utterances, {slope:.4} per utterance over the last tenth (`regret.png`).",
-            m.regret.len()
+            "\nL2's cumulative pseudo-regret over training: {total:.1} reward units after {} utterances, {slope:.4} per utterance over the last tenth (`regret.png`; arms' means shrunk toward their context's, {:.1} with the raw means).",
+            m.regret.curve.len(),
+            m.regret.raw_total
         );
         md.push_str("\nPaired differences, L1/L2 minus each strategy on the same test utterances (95 % CI):\n\n| against | accuracy (pp) | SNR gain (dB) |\n|---|---:|---:|\n");
         for (against, acc, snr) in &m.paired {
@@ -415,7 +416,7 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
     write(&out.join("table.csv"), &csv)?;
     write(&out.join("results.json"), &serde_json::to_string_pretty(run).map_err(io)?)?;
     chart(&out.join("accuracy.png"), run)?;
-    let series: Vec<(String, Vec<f64>)> = run.runs.iter().map(|m| (m.model.clone(), m.regret.clone())).collect();
+    let series: Vec<(String, Vec<f64>)> = run.runs.iter().map(|m| (m.model.clone(), m.regret.curve.clone())).collect();
     crate::regret::plot(&out.join("regret.png"), "L1/L2 training", &series).map_err(io)?;
     Ok(())
 }

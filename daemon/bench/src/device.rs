@@ -407,9 +407,9 @@ impl DeviceRun {
     }
 
     /// L2's cumulative pseudo-regret over training ([`regret`]).
-    pub fn regret(&self) -> Vec<f64> {
+    pub fn regret(&self) -> regret::Regret {
         let eps: Vec<Credited> = self.training.iter().map(|s| Credited { context: s.context, realised: s.realised, reward: s.reward }).collect();
-        regret::cumulative(&eps)
+        regret::Regret::of(&eps)
     }
 
     /// `device.md`, `device.json` and `device_regret.png` in `out`; returns the Markdown.
@@ -467,9 +467,13 @@ impl DeviceRun {
             let (text, n) = c.paired.map_or(("–".to_string(), 0), |p| (p.text(if c.metric == "lap reward" { 3 } else { 1 }), p.n));
             md.push_str(&format!("| {} | {} − {} | {text} | {n} |\n", c.metric, c.a, c.b));
         }
-        let curve = self.regret();
-        let (total, slope) = regret::summary(&curve);
-        md.push_str(&format!("\nL2's pseudo-regret over training: {total:.3} (last tenth: {slope:.4} per episode); `device_regret.png`.\n"));
+        let regret = self.regret();
+        let (total, slope) = regret.summary();
+        md.push_str(&format!(
+            "\nL2's pseudo-regret over training: {total:.3} (last tenth: {slope:.4} per episode; arms' means shrunk toward their context's, {:.3} with the raw means); `device_regret.png`.\n",
+            regret.raw_total
+        ));
+        let curve = regret.curve;
         std::fs::write(out.join("device.md"), &md).map_err(|e| BenchError::Io(e.to_string()))?;
         let summaries: Vec<(&str, Summary)> = Condition::ALL.iter().map(|c| (c.name(), self.summary(*c))).collect();
         let json = serde_json::json!({ "run": self, "summary": summaries, "comparisons": comparisons, "regret": curve });

@@ -146,7 +146,7 @@ fn fixed(rec: &Recording, reflex: &Reflex, kind: FilterKind, gain: f64, nine: bo
 }
 
 /// L2 on Madgwick: `passes` learning passes, then one pass in infer mode on what it consolidated.
-fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -> Result<(Row, Row, String, Vec<f64>), ImuBenchError> {
+fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -> Result<(Row, Row, String, crate::regret::Regret), ImuBenchError> {
     let (passes, seed) = (opts.passes, opts.seed);
     let lc = ati_runtime::LoopConfig { strategy: opts.strategy, seed, mode: Mode::Learn, consolidation: opts.consolidation };
     let mut l = ImuLoop::new("<embedded imu.toml>", reflex.clone(), FilterKind::Madgwick, &lc)?;
@@ -201,7 +201,7 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -
     let infer =
         sc.finish("madgwick", if nine { 9 } else { 6 }, format!("L2 infer after {passes} passes ({consolidated} consolidated)"), l.front.hindcast.total_deg());
     let online = online.ok_or_else(|| ImuBenchError::Io("no training pass ran".into()))?;
-    Ok((online, infer, learned.join(", "), crate::regret::cumulative(&credited)))
+    Ok((online, infer, learned.join(", "), crate::regret::Regret::of(&credited)))
 }
 
 pub struct ImuRun {
@@ -287,8 +287,8 @@ pub struct Learned {
     pub rho_innovation: Option<f64>,
     pub best_reward: Option<String>,
     pub best_tilt: Option<String>,
-    /// L2's cumulative pseudo-regret after each training episode.
-    pub regret: Vec<f64>,
+    /// L2's cumulative pseudo-regret over the training episodes.
+    pub regret: crate::regret::Regret,
 }
 
 fn cell_v(r: &Row) -> f64 {
@@ -383,14 +383,14 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
          with its 95 % CI (negative = L2 better). And whether the reward tracks the task: Spearman's ρ between the reward 1/(1+hindcast) \
          and the tilt RMS across the gain grid (−1: the gain the reward prefers is the most accurate; +1: the least), and the same ρ for the \
          one-step innovation it replaced.\n\n\
-         L2's cumulative pseudo-regret over the training passes is in reward units, with its mean per episode over the last tenth (`regret.png`).\n\n\
+         L2's cumulative pseudo-regret over the training passes is in reward units, with its mean per episode over the last tenth (`regret.png`); arms' means are shrunk toward their context's (empirical Bayes), the raw means' total in brackets.\n\n\
          | recording | axes | L2 − L1 tilt (deg) | seconds | ρ(reward, tilt RMS) | ρ, one-step innovation | reward's best gain | most accurate gain | regret (episodes) | regret / episode, last tenth |\n|---|---|---:|---:|---:|---:|---|---|---:|---:|\n",
     );
     for l in learned {
-        let (total, slope) = crate::regret::summary(&l.regret);
+        let (total, slope) = l.regret.summary();
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {total:.2} ({}) | {slope:.5} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {total:.2} [{:.2}] ({}) | {slope:.5} |",
             l.recording,
             l.axes,
             l.vs_l1.map_or("—".into(), |p| p.text(3)),
@@ -399,10 +399,11 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
             l.rho_innovation.map_or("—".into(), |r| format!("{r:+.2}")),
             l.best_reward.as_deref().unwrap_or("—"),
             l.best_tilt.as_deref().unwrap_or("—"),
-            l.regret.len()
+            l.regret.raw_total,
+            l.regret.curve.len()
         );
     }
-    let series: Vec<(String, Vec<f64>)> = learned.iter().map(|l| (format!("{} ({}-axis)", l.recording, l.axes), l.regret.clone())).collect();
+    let series: Vec<(String, Vec<f64>)> = learned.iter().map(|l| (format!("{} ({}-axis)", l.recording, l.axes), l.regret.curve.clone())).collect();
     crate::regret::plot(&out.join("regret.png"), "L2 on Madgwick, training passes", &series).map_err(ImuBenchError::Io)?;
     let write = |p: PathBuf, s: &str| std::fs::write(&p, s).map_err(|e| ImuBenchError::Io(format!("writing {}: {e}", p.display())));
     write(out.join("table.md"), &md)?;
