@@ -323,6 +323,20 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn 
         }
         loop {
             match rx.try_recv() {
+                Ok(Ok(Body::Control(c))) if c.roi.is_some() || c.hdr.is_some() => {
+                    // A control lands whole or not at all: one that asks for what this agent does
+                    // not apply is refused, and nothing of it is applied.
+                    let what = if c.roi.is_some() { "roi" } else { "hdr" };
+                    let keep = pending.back().map_or(current.1, |p| p.capture);
+                    let ack = bridge::Ack {
+                        control_id: c.id,
+                        ok: false,
+                        error: format!("{what} is not applied by this agent; nothing of control {} was applied", c.id),
+                        exposure_ns: (keep.exposure_s * 1e9).round() as i64,
+                        iso: keep.iso as i32,
+                    };
+                    send(&mut *conn, Body::Ack(ack), &mut scratch)?;
+                }
                 Ok(Ok(Body::Control(c))) => {
                     let exp = c.exposure_ns.map(|e| e.clamp(cam.exposure_min_ns, cam.exposure_max_ns));
                     let iso = c.iso.map(|i| i.clamp(cam.iso_min, cam.iso_max));

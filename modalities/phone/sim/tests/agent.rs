@@ -101,3 +101,39 @@ fn the_phones_auto_exposure_runs_from_ae_on_until_a_manual_control() {
     }
     assert!(after >= depth as usize - 1, "the control took {after} frames, the pipeline is {depth} deep");
 }
+
+#[test]
+fn a_control_the_agent_cannot_apply_is_refused_whole() {
+    let scenes = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../data/scenes");
+    let cfg = AgentConfig { scenes: scenes.into(), fps: 500.0, ..AgentConfig::default() };
+    let world = Arc::new(World::new(cfg).expect("the simulator"));
+    let name = format!("ati-agent-refuse-test-{}", std::process::id());
+    let _agent = agent::spawn(world, Listener::bind(&format!("@{name}")).expect("listen"), |_| {});
+    let s = UnixStream::connect_addr(&SocketAddr::from_abstract_name(&name).expect("name")).expect("connect");
+    let mut h = Host { s, d: Decoder::new(bridge::MAX_MESSAGE), buf: Vec::new() };
+    bridge::expect_hello(Some(h.next())).expect("the agent's hello");
+    h.send(Body::Hello(bridge::hello("host", "agent test", 0)));
+    let ack = |h: &mut Host| loop {
+        if let Body::Ack(a) = h.next() {
+            return a;
+        }
+    };
+    h.send(Body::Control(Control { id: 1, exposure_ns: Some(2_000_000), iso: Some(400), ae: Some(false), ..Control::default() }));
+    let a = ack(&mut h);
+    assert!(a.ok, "{a:?}");
+    // Exposure and ISO beside a crop: refused, and the exposure does not change either.
+    h.send(Body::Control(Control { id: 2, exposure_ns: Some(8_000_000), iso: Some(100), roi: Some(0.5), ..Control::default() }));
+    let a = ack(&mut h);
+    assert!(!a.ok && a.control_id == 2 && a.error.contains("roi"), "{a:?}");
+    assert_eq!((a.exposure_ns, a.iso), (2_000_000, 400), "the ack says what stays requested");
+    h.send(Body::Control(Control { id: 3, hdr: Some(1), ..Control::default() }));
+    let a = ack(&mut h);
+    assert!(!a.ok && a.error.contains("hdr"), "{a:?}");
+    for _ in 0..20 {
+        let (_, a) = h.frame();
+        assert_ne!(a.control_id, 2, "a refused control produced a frame");
+        if a.control_id == 1 {
+            assert_eq!((a.exposure_ns, a.iso), (2_000_000, 400));
+        }
+    }
+}

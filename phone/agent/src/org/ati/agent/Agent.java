@@ -20,7 +20,8 @@ import java.io.OutputStream;
  * `localabstract:NAME`), opens the back camera in manual mode through a shell context (as scrcpy
  * does), and streams the bridge protocol: its hello, the accelerometer, gyroscope and light
  * sensor, and every frame's Y/U/V planes with the exposure and ISO its CaptureResult reports.
- * Controls from atid are clamped to the camera's ranges and acknowledged. One host at a time.
+ * Controls from atid are clamped to the camera's ranges and acknowledged; one with a crop (roi) or
+ * HDR, which this agent does not apply, is refused whole. One host at a time.
  * Log lines go to stdout, which atid keeps open through adb's shell.
  */
 public final class Agent {
@@ -107,6 +108,7 @@ public final class Agent {
             long id = 0, exposure = -1, frameDuration = -1;
             int iso = -1;
             Boolean ae = null;
+            String unsupported = null;
             Wire.Reader c = new Wire.Reader(body.bytes);
             for (Wire.Field f; (f = c.next()) != null; ) {
                 switch (f.number) {
@@ -114,9 +116,18 @@ public final class Agent {
                     case 2: exposure = f.varint; break;
                     case 3: iso = (int) f.varint; break;
                     case 4: frameDuration = f.varint; break;
+                    case 5: unsupported = "roi"; break;
+                    case 6: unsupported = "hdr"; break;
                     case 7: ae = f.varint != 0; break;
-                    default: break; // roi and hdr: not applied by this agent yet
+                    default: break;
                 }
+            }
+            if (unsupported != null) {
+                // A control lands whole or not at all: nothing of one this agent cannot apply.
+                long[] kept = camera.requested();
+                String why = unsupported + " is not applied by this agent; nothing of control " + id + " was applied";
+                Wire.send(out, Wire.ACK, new Wire.Msg().u64(1, id).bool(2, false).str(3, why).u64(4, kept[0]).i32(5, (int) kept[1]));
+                continue;
             }
             long[] applied = camera.control(id, exposure, iso, frameDuration, ae);
             Wire.send(out, Wire.ACK, new Wire.Msg().u64(1, id).bool(2, true).u64(4, applied[0]).i32(5, (int) applied[1]));

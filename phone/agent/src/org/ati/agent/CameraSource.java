@@ -178,6 +178,11 @@ final class CameraSource {
         return new long[] {exposureNs, this.iso};
     }
 
+    /** The exposure and ISO the agent requests now. */
+    synchronized long[] requested() {
+        return new long[] {exposureNs, iso};
+    }
+
     private synchronized void submit() {
         builder.set(CaptureRequest.CONTROL_AE_MODE, ae ? CameraMetadata.CONTROL_AE_MODE_ON : CameraMetadata.CONTROL_AE_MODE_OFF);
         if (!ae) {
