@@ -43,6 +43,20 @@ impl Host {
     }
 }
 
+/// A simulated agent on its own abstract socket, and a host that has exchanged hellos with it.
+fn start(test: &str) -> (Host, bridge::Hello, agent::Agent) {
+    let scenes = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../data/scenes");
+    let cfg = AgentConfig { scenes: scenes.into(), fps: 500.0, ..AgentConfig::default() };
+    let world = Arc::new(World::new(cfg).expect("the simulator"));
+    let name = format!("ati-agent-{test}-test-{}", std::process::id());
+    let agent = agent::spawn(world, Listener::bind(&format!("@{name}")).expect("listen"), |_| {});
+    let s = UnixStream::connect_addr(&SocketAddr::from_abstract_name(&name).expect("name")).expect("connect");
+    let mut h = Host { s, d: Decoder::new(bridge::MAX_MESSAGE), buf: Vec::new() };
+    let phone = bridge::expect_hello(Some(h.next())).expect("the agent's hello");
+    h.send(Body::Hello(bridge::hello("host", "agent test", 0)));
+    (h, phone, agent)
+}
+
 fn mean_y(f: &Frame) -> f64 {
     let n = (f.width * f.height) as usize;
     f.data[..n].iter().map(|&v| f64::from(v)).sum::<f64>() / n as f64
@@ -50,16 +64,8 @@ fn mean_y(f: &Frame) -> f64 {
 
 #[test]
 fn the_phones_auto_exposure_runs_from_ae_on_until_a_manual_control() {
-    let scenes = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../data/scenes");
-    let cfg = AgentConfig { scenes: scenes.into(), fps: 500.0, ..AgentConfig::default() };
-    let world = Arc::new(World::new(cfg).expect("the simulator"));
-    let name = format!("ati-agent-ae-test-{}", std::process::id());
-    let _agent = agent::spawn(world, Listener::bind(&format!("@{name}")).expect("listen"), |_| {});
-    let s = UnixStream::connect_addr(&SocketAddr::from_abstract_name(&name).expect("name")).expect("connect");
-    let mut h = Host { s, d: Decoder::new(bridge::MAX_MESSAGE), buf: Vec::new() };
-    let phone = bridge::expect_hello(Some(h.next())).expect("the agent's hello");
+    let (mut h, phone, _agent) = start("ae");
     let depth = phone.cameras[0].pipeline_depth;
-    h.send(Body::Hello(bridge::hello("host", "agent test", 0)));
 
     // Manual and far too dark: the shortest exposure at the lowest ISO.
     h.send(Body::Control(Control { id: 1, exposure_ns: Some(20_000), iso: Some(50), ae: Some(false), ..Control::default() }));
@@ -104,15 +110,7 @@ fn the_phones_auto_exposure_runs_from_ae_on_until_a_manual_control() {
 
 #[test]
 fn a_control_the_agent_cannot_apply_is_refused_whole() {
-    let scenes = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../data/scenes");
-    let cfg = AgentConfig { scenes: scenes.into(), fps: 500.0, ..AgentConfig::default() };
-    let world = Arc::new(World::new(cfg).expect("the simulator"));
-    let name = format!("ati-agent-refuse-test-{}", std::process::id());
-    let _agent = agent::spawn(world, Listener::bind(&format!("@{name}")).expect("listen"), |_| {});
-    let s = UnixStream::connect_addr(&SocketAddr::from_abstract_name(&name).expect("name")).expect("connect");
-    let mut h = Host { s, d: Decoder::new(bridge::MAX_MESSAGE), buf: Vec::new() };
-    bridge::expect_hello(Some(h.next())).expect("the agent's hello");
-    h.send(Body::Hello(bridge::hello("host", "agent test", 0)));
+    let (mut h, _, _agent) = start("refuse");
     let ack = |h: &mut Host| loop {
         if let Body::Ack(a) = h.next() {
             return a;
