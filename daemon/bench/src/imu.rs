@@ -247,14 +247,19 @@ pub fn run(opts: &ImuBenchOptions) -> Result<ImuRun, ImuBenchError> {
                 .iter()
                 .map(|&g| fixed(&rec, &reflex, FilterKind::Madgwick, g, nine))
                 .collect::<Result<Vec<Row>, _>>()?;
-            let rho_of = |score: &dyn Fn(&Row) -> f64| {
-                let pairs: Vec<(f64, f64)> = grid.iter().filter_map(|r| r.tilt.as_ref().map(|t| (ati_imu::reward::reward(score(r)), t.rmse_deg))).collect();
+            let rho_of = |score: &dyn Fn(&Row) -> f64, error: &dyn Fn(&Row) -> Option<f64>| {
+                let pairs: Vec<(f64, f64)> = grid.iter().filter_map(|r| error(r).map(|e| (ati_imu::reward::reward(score(r)), e))).collect();
                 spearman(&pairs)
             };
-            let rho = rho_of(&|r| r.hindcast_deg);
-            let rho_innovation = rho_of(&|r| r.innovation_deg);
+            let tilt = |r: &Row| r.tilt.as_ref().map(|t| t.rmse_deg);
+            let rho = rho_of(&|r| r.hindcast_deg, &tilt);
+            let rho_innovation = rho_of(&|r| r.innovation_deg, &tilt);
+            // A 9-axis filter also answers for heading, which the gain trades against tilt.
+            let rho_heading = rho_of(&|r| r.hindcast_deg, &|r| r.heading.as_ref().map(|h| h.rmse_deg));
             let best_reward = grid.iter().max_by(|x, y| x.hindcast_deg.total_cmp(&y.hindcast_deg).reverse()).map(|r| r.gain.clone());
             let best_tilt = grid.iter().filter(|r| r.tilt.is_some()).min_by(|x, y| cell_v(x).total_cmp(&cell_v(y))).map(|r| r.gain.clone());
+            let heading_rms = |r: &Row| r.heading.as_ref().map_or(f64::INFINITY, |h| h.rmse_deg);
+            let best_heading = grid.iter().filter(|r| r.heading.is_some()).min_by(|x, y| heading_rms(x).total_cmp(&heading_rms(y))).map(|r| r.gain.clone());
             rows.push(online);
             rows.push(infer);
             learned.push(Learned {
@@ -264,8 +269,10 @@ pub fn run(opts: &ImuBenchOptions) -> Result<ImuRun, ImuBenchError> {
                 vs_l1,
                 rho,
                 rho_innovation,
+                rho_heading,
                 best_reward,
                 best_tilt,
+                best_heading,
                 regret,
             });
         }
@@ -285,8 +292,11 @@ pub struct Learned {
     pub rho: Option<f64>,
     /// The same for the one-step innovation, the reward the hindcast replaced.
     pub rho_innovation: Option<f64>,
+    /// Spearman's ρ between the reward and the heading RMS (where the reference has heading).
+    pub rho_heading: Option<f64>,
     pub best_reward: Option<String>,
     pub best_tilt: Option<String>,
+    pub best_heading: Option<String>,
     /// L2's cumulative pseudo-regret over the training episodes.
     pub regret: crate::regret::Regret,
 }
@@ -382,23 +392,26 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
         "\nL2 (infer) against L1 alone (Madgwick at L1's default gain), paired second by second: mean tilt error difference in degrees \
          with its 95 % CI (negative = L2 better). And whether the reward tracks the task: Spearman's ρ between the reward 1/(1+hindcast) \
          and the tilt RMS across the gain grid (−1: the gain the reward prefers is the most accurate; +1: the least), and the same ρ for the \
-         one-step innovation it replaced.\n\n\
+         one-step innovation it replaced; for a 9-axis filter whose reference has heading, also ρ against the heading RMS (the gain trades \
+         tilt against heading) and the gain with the least heading error.\n\n\
          L2's cumulative pseudo-regret over the training passes is in reward units, with its mean per episode over the last tenth (`regret.png`); arms' means are shrunk toward their context's (empirical Bayes), the raw means' total in brackets.\n\n\
-         | recording | axes | L2 − L1 tilt (deg) | seconds | ρ(reward, tilt RMS) | ρ, one-step innovation | reward's best gain | most accurate gain | regret (episodes) | regret / episode, last tenth |\n|---|---|---:|---:|---:|---:|---|---|---:|---:|\n",
+         | recording | axes | L2 − L1 tilt (deg) | seconds | ρ(reward, tilt RMS) | ρ, one-step innovation | ρ(reward, heading RMS) | reward's best gain | most accurate gain | least heading error | regret (episodes) | regret / episode, last tenth |\n|---|---|---:|---:|---:|---:|---:|---|---|---|---:|---:|\n",
     );
     for l in learned {
         let (total, slope) = l.regret.summary();
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {total:.2} [{:.2}] ({}) | {slope:.5} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {total:.2} [{:.2}] ({}) | {slope:.5} |",
             l.recording,
             l.axes,
             l.vs_l1.map_or("—".into(), |p| p.text(3)),
             l.vs_l1.map_or(0, |p| p.n),
             l.rho.map_or("—".into(), |r| format!("{r:+.2}")),
             l.rho_innovation.map_or("—".into(), |r| format!("{r:+.2}")),
+            l.rho_heading.map_or("—".into(), |r| format!("{r:+.2}")),
             l.best_reward.as_deref().unwrap_or("—"),
             l.best_tilt.as_deref().unwrap_or("—"),
+            l.best_heading.as_deref().unwrap_or("—"),
             l.regret.raw_total,
             l.regret.curve.len()
         );
