@@ -246,3 +246,22 @@ fn an_entry_gives_way_to_an_arm_that_is_clearly_better() {
     b.consolidate_context(0, Timestamp(3));
     assert_eq!(b.table().get(0).map(|e| (e.arm, e.consolidated_at)), Some((2, Timestamp(3))));
 }
+
+#[test]
+fn l1s_own_setting_takes_over_an_entry_once_it_is_e_good() {
+    // The entry is arm 1 while L1's setting (arm 0) looks worse; then arm 0 turns out as good.
+    let mut b = Bandit::new(1, 2, 0, Strategy::default(), 1);
+    let mut rng = Rng::seed(6);
+    for _ in 0..60 {
+        b.update(0, 0, reward(&mut rng, 0.3, Noise::Gauss(0.1))).unwrap();
+        b.update(0, 1, reward(&mut rng, 0.6, Noise::Gauss(0.1))).unwrap();
+    }
+    assert!(b.consolidate_context(0, Timestamp(1)));
+    assert_eq!(b.table().get(0).map(|e| e.arm), Some(1));
+    for _ in 0..3000 {
+        b.update(0, 0, reward(&mut rng, 0.62, Noise::Gauss(0.1))).unwrap();
+        b.update(0, 1, reward(&mut rng, 0.6, Noise::Gauss(0.1))).unwrap();
+    }
+    b.consolidate_context(0, Timestamp(2));
+    assert_eq!(b.table().get(0).map(|e| (e.arm, e.consolidated_at)), Some((0, Timestamp(2))));
+}

@@ -19,10 +19,10 @@
 //!   ≥ 1 − δ (the union over n as in Mnih et al. 2008, empirical Bernstein stopping). â passes
 //!   when LCB(â) ≥ UCB(j) − ε for every other feasible arm j. It needs far more pulls.
 //!
-//! Tie rule: among the arms that pass, the context's current entry when it still does, else the
-//! zero arm (L1's own setting) when it does, else the arm with the highest mean — provided it
-//! looks more than ε/2 better than both the entry and the zero arm. So an entry changes when the
-//! evidence turns against it, not whenever two tied arms swap places.
+//! Tie rule: among the arms that pass, the zero arm (L1's own setting) when it does, else the
+//! context's current entry when it still does, else the arm with the highest mean — provided it
+//! looks more than ε/2 better than both the zero arm and the entry. So an entry changes when the
+//! evidence turns against it (or for L1's own setting), not whenever two tied arms swap places.
 
 use serde::{Deserialize, Serialize};
 
@@ -158,17 +158,12 @@ impl<F: Fn(usize) -> bool> Evidence<'_, F> {
         }
         let best = self.best_mean()?;
         let level = self.level(rule);
-        let incumbent = self.incumbent.filter(|&i| i < self.stats.len() && (self.feasible)(i));
-        if let Some(i) = incumbent
-            && self.passes(rule, i, level)
-        {
-            return Some(i);
-        }
         let zero = Some(self.zero).filter(|&z| (self.feasible)(z));
-        if let Some(z) = zero
-            && self.passes(rule, z, level)
-        {
-            return Some(z);
+        let incumbent = self.incumbent.filter(|&i| i < self.stats.len() && (self.feasible)(i));
+        for a in [zero, incumbent].into_iter().flatten() {
+            if self.passes(rule, a, level) {
+                return Some(a);
+            }
         }
         // The entry, and L1's own setting, give way only to an arm that looks more than ε/2 better.
         let close = |a: Option<usize>| a.is_some_and(|a| self.stats[a].pulls > 0 && self.stats[a].mean() >= self.stats[best].mean() - rule.epsilon / 2.0);
