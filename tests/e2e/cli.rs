@@ -197,12 +197,14 @@ fn bench_imu_replays_the_recordings_and_writes_the_tables() {
     }
     let md = std::fs::read_to_string(dir.path().join("out/table.md")).unwrap();
     assert!(md.contains("What L2 chose per motion context") && md.contains("ρ(reward, tilt RMS)"), "{md}");
-    // ρ is reported for every recording with a reference (x-IMU and NGIMU, 6 and 9 axes).
+    // ρ is reported for every recording with a reference (x-IMU and NGIMU, 6 and 9 axes), and
+    // against heading where the reference has heading (x-IMU 9-axis).
     assert_eq!(
-        md.lines().filter(|l| (l.starts_with("| xio") || l.starts_with("| ngimu")) && l.matches("| β ").count() == 2 && l.matches('|').count() == 11).count(),
+        md.lines().filter(|l| (l.starts_with("| xio") || l.starts_with("| ngimu")) && l.matches("| β ").count() >= 2 && l.matches('|').count() == 13).count(),
         4,
         "{md}"
     );
+    assert_eq!(md.lines().filter(|l| l.starts_with("| xio/00033 | 9 |") && l.matches("| β ").count() == 3).count(), 1, "{md}");
     // The regret of L2's training, per recording and axes, as a number and a chart.
     assert!(md.contains("cumulative pseudo-regret"), "{md}");
     let png = std::fs::read(dir.path().join("out/regret.png")).unwrap();
