@@ -166,21 +166,24 @@ fn the_distribution_free_bound_never_errs_and_needs_more_pulls() {
     assert!(s.median_pulls > post.median_pulls);
 }
 
+/// `n` rounds of one reward for every arm, each arm's drawn around its mean in `means`.
+fn pull_all(b: &mut Bandit, rng: &mut Rng, means: &[f64], n: usize) {
+    for _ in 0..n {
+        for (arm, m) in means.iter().enumerate() {
+            b.update(0, arm as u16, reward(rng, *m, Noise::Gauss(0.1))).unwrap();
+        }
+    }
+}
+
 #[test]
 fn a_consolidated_entry_follows_new_evidence() {
     // Arm 1 looks best, then the world changes and arm 0 becomes clearly better.
     let mut b = Bandit::new(1, 2, 0, Strategy::default(), 1);
     let mut rng = Rng::seed(4);
-    for _ in 0..60 {
-        b.update(0, 0, reward(&mut rng, 0.3, Noise::Gauss(0.1))).unwrap();
-        b.update(0, 1, reward(&mut rng, 0.6, Noise::Gauss(0.1))).unwrap();
-    }
+    pull_all(&mut b, &mut rng, &[0.3, 0.6], 60);
     assert!(b.consolidate_context(0, Timestamp(1)));
     assert_eq!(b.table().get(0).map(|e| e.arm), Some(1));
-    for _ in 0..2000 {
-        b.update(0, 0, reward(&mut rng, 0.9, Noise::Gauss(0.1))).unwrap();
-        b.update(0, 1, reward(&mut rng, 0.4, Noise::Gauss(0.1))).unwrap();
-    }
+    pull_all(&mut b, &mut rng, &[0.9, 0.4], 2000);
     b.consolidate_context(0, Timestamp(2));
     let e = b.table().get(0).unwrap();
     assert_eq!((e.arm, e.consolidated_at), (0, Timestamp(2)));
@@ -226,23 +229,16 @@ fn an_entry_gives_way_to_an_arm_that_is_clearly_better() {
     // The entry is arm 1; then arm 2 (not L1's) becomes clearly better and takes over.
     let mut b = Bandit::new(1, 3, 0, Strategy::default(), 1);
     let mut rng = Rng::seed(5);
-    let mut pull = |b: &mut Bandit, means: [f64; 3], n: usize| {
-        for _ in 0..n {
-            for (arm, m) in means.iter().enumerate() {
-                b.update(0, arm as u16, reward(&mut rng, *m, Noise::Gauss(0.1))).unwrap();
-            }
-        }
-    };
-    pull(&mut b, [0.3, 0.6, 0.45], 60);
+    pull_all(&mut b, &mut rng, &[0.3, 0.6, 0.45], 60);
     assert!(b.consolidate_context(0, Timestamp(1)));
     assert_eq!(b.table().get(0).map(|e| e.arm), Some(1));
     // Arm 2 now has the higher mean, but the entry is still ε-good: it stays.
-    pull(&mut b, [0.3, 0.6, 0.64], 1000);
+    pull_all(&mut b, &mut rng, &[0.3, 0.6, 0.64], 1000);
     let means: Vec<f64> = b.stats(0).iter().map(|s| s.mean()).collect();
     assert!(means[2] > means[1], "{means:?}");
     b.consolidate_context(0, Timestamp(2));
     assert_eq!(b.table().get(0).map(|e| (e.arm, e.consolidated_at)), Some((1, Timestamp(1))));
-    pull(&mut b, [0.3, 0.4, 0.9], 2000);
+    pull_all(&mut b, &mut rng, &[0.3, 0.4, 0.9], 2000);
     b.consolidate_context(0, Timestamp(3));
     assert_eq!(b.table().get(0).map(|e| (e.arm, e.consolidated_at)), Some((2, Timestamp(3))));
 }
@@ -252,16 +248,10 @@ fn l1s_own_setting_takes_over_an_entry_once_it_is_e_good() {
     // The entry is arm 1 while L1's setting (arm 0) looks worse; then arm 0 turns out as good.
     let mut b = Bandit::new(1, 2, 0, Strategy::default(), 1);
     let mut rng = Rng::seed(6);
-    for _ in 0..60 {
-        b.update(0, 0, reward(&mut rng, 0.3, Noise::Gauss(0.1))).unwrap();
-        b.update(0, 1, reward(&mut rng, 0.6, Noise::Gauss(0.1))).unwrap();
-    }
+    pull_all(&mut b, &mut rng, &[0.3, 0.6], 60);
     assert!(b.consolidate_context(0, Timestamp(1)));
     assert_eq!(b.table().get(0).map(|e| e.arm), Some(1));
-    for _ in 0..3000 {
-        b.update(0, 0, reward(&mut rng, 0.62, Noise::Gauss(0.1))).unwrap();
-        b.update(0, 1, reward(&mut rng, 0.6, Noise::Gauss(0.1))).unwrap();
-    }
+    pull_all(&mut b, &mut rng, &[0.62, 0.6], 3000);
     b.consolidate_context(0, Timestamp(2));
     assert_eq!(b.table().get(0).map(|e| (e.arm, e.consolidated_at)), Some((0, Timestamp(2))));
 }

@@ -323,42 +323,33 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn 
         }
         loop {
             match rx.try_recv() {
-                Ok(Ok(Body::Control(c))) if c.roi.is_some() || c.hdr.is_some() => {
+                Ok(Ok(Body::Control(c))) => {
+                    let mut next = pending.back().map_or(current.1, |p| p.capture);
                     // A control lands whole or not at all: one that asks for what this agent does
                     // not apply is refused, and nothing of it is applied.
-                    let what = if c.roi.is_some() { "roi" } else { "hdr" };
-                    let keep = pending.back().map_or(current.1, |p| p.capture);
+                    let refused = [("roi", c.roi.is_some()), ("hdr", c.hdr.is_some())].into_iter().find(|(_, set)| *set).map(|(what, _)| what);
+                    if refused.is_none() {
+                        let exp = c.exposure_ns.map(|e| e.clamp(cam.exposure_min_ns, cam.exposure_max_ns));
+                        let iso = c.iso.map(|i| i.clamp(cam.iso_min, cam.iso_max));
+                        if exp != c.exposure_ns || iso != c.iso {
+                            // Camera2 would clamp silently; the simulator says so, so that a host
+                            // that ignores the reported ranges is seen.
+                            log(format!("control {} out of the reported ranges (exposure {:?} ns, ISO {:?}): clamped", c.id, c.exposure_ns, c.iso));
+                        }
+                        if let Some(e) = exp {
+                            next.exposure_s = e as f64 * 1e-9;
+                        }
+                        if let Some(i) = iso {
+                            next.iso = f64::from(i);
+                        }
+                        // Under AE a manual exposure or ISO is kept for when AE goes off (Camera2
+                        // ignores it meanwhile), as the Java agent does.
+                        pending.push_back(Pending { at_frame: n + u64::from(cam.pipeline_depth), id: c.id, capture: next, ae: c.ae });
+                    }
                     let ack = bridge::Ack {
                         control_id: c.id,
-                        ok: false,
-                        error: format!("{what} is not applied by this agent; nothing of control {} was applied", c.id),
-                        exposure_ns: (keep.exposure_s * 1e9).round() as i64,
-                        iso: keep.iso as i32,
-                    };
-                    send(&mut *conn, Body::Ack(ack), &mut scratch)?;
-                }
-                Ok(Ok(Body::Control(c))) => {
-                    let exp = c.exposure_ns.map(|e| e.clamp(cam.exposure_min_ns, cam.exposure_max_ns));
-                    let iso = c.iso.map(|i| i.clamp(cam.iso_min, cam.iso_max));
-                    if exp != c.exposure_ns || iso != c.iso {
-                        // Camera2 would clamp silently; the simulator says so, so that a host that
-                        // ignores the reported ranges is seen.
-                        log(format!("control {} out of the reported ranges (exposure {:?} ns, ISO {:?}): clamped", c.id, c.exposure_ns, c.iso));
-                    }
-                    let mut next = pending.back().map_or(current.1, |p| p.capture);
-                    if let Some(e) = exp {
-                        next.exposure_s = e as f64 * 1e-9;
-                    }
-                    if let Some(i) = iso {
-                        next.iso = f64::from(i);
-                    }
-                    // Under AE a manual exposure or ISO is kept for when AE goes off (Camera2 ignores
-                    // it meanwhile), as the Java agent does.
-                    pending.push_back(Pending { at_frame: n + u64::from(cam.pipeline_depth), id: c.id, capture: next, ae: c.ae });
-                    let ack = bridge::Ack {
-                        control_id: c.id,
-                        ok: true,
-                        error: String::new(),
+                        ok: refused.is_none(),
+                        error: refused.map(|what| format!("{what} is not applied by this agent; nothing of control {} was applied", c.id)).unwrap_or_default(),
                         exposure_ns: (next.exposure_s * 1e9).round() as i64,
                         iso: next.iso as i32,
                     };
