@@ -245,7 +245,13 @@ fn a_bounded_load_is_served_and_leaves_nothing_behind() {
     while fds() > n("/fds_start") && std::time::Instant::now() < until {
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
-    assert!(fds() <= n("/fds_start"), "descriptors: {} before the load, {} after: {r}", n("/fds_start"), fds());
+    // What each descriptor is, so that a leak says what leaked.
+    let open: Vec<String> = std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| format!("{} → {}", e.file_name().to_string_lossy(), std::fs::read_link(e.path()).map(|t| t.display().to_string()).unwrap_or_default()))
+        .collect();
+    assert!(fds() <= n("/fds_start"), "descriptors: {} before the load, {} after ({open:?}): {r}", n("/fds_start"), fds());
     let health = ati_e2e::http_get(&d.http, "/healthz", TOKEN);
     assert_eq!(health, "ok\n");
 }
