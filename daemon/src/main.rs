@@ -298,9 +298,10 @@ struct CochleaArgs {
     /// Keyword models (stems in models/kws), comma-separated.
     #[arg(long, default_value = "tflite_micro_speech,keyword_spotting_mobilenetv2", value_delimiter = ',')]
     models: Vec<String>,
-    /// L2 training sessions (4 utterances each; 7500 = 30 000 utterances, what the default rule
-    /// needs to consolidate most contexts).
-    #[arg(long, default_value_t = 7500)]
+    /// L2 training sessions (4 utterances each; 15000 = 60 000 utterances, what the default rule
+    /// needs to consolidate every context the bench trains: the rarest, a loud talker in a clean
+    /// room, consolidated after 35 144 for the MobileNetV2 spotter).
+    #[arg(long, default_value_t = 15000)]
     train_sessions: usize,
     /// Test sessions per strategy (4 utterances each).
     #[arg(long, default_value_t = 60)]

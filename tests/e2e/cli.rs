@@ -220,6 +220,7 @@ fn bench_cochlea_quick_synthesises_mixes_and_writes_the_tables() {
     let csv = std::fs::read_to_string(dir.path().join("out/table.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
     assert!(lines[0].starts_with("model,strategy,episodes,accuracy,acc_level_-55"), "{}", lines[0]);
+    assert!(lines[0].contains(",acc_snr_20,acc_snr_clean,"), "the clean condition has its column: {}", lines[0]);
     // Two models × three strategies, 10 test sessions of 4 utterances each.
     assert_eq!(lines.len() - 1, 6, "{csv}");
     for row in &lines[1..] {

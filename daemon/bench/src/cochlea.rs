@@ -61,7 +61,9 @@ pub const TRAIN_VOICES: &[&str] = &["en-us", "en-gb", "en-gb-scotland", "en-us+m
 pub const TEST_VOICES: &[&str] = &["en-us+f3", "en-gb-x-rp"];
 const SPEEDS: &[u32] = &[130, 160, 190];
 const LEVELS: &[f32] = &[-55.0, -42.0, -30.0, -18.0, -8.0];
-const SNRS: &[f32] = &[0.0, 5.0, 10.0, 20.0];
+/// Aurora-2's SNRs (Hirsch & Pearce 2000) from 0 dB up, 15 dB left out, and its clean condition:
+/// a loud talker in a quiet room is the only way into the cochlea's (quiet, loud) context.
+const SNRS: &[f32] = &[0.0, 5.0, 10.0, 20.0, ati_audio::scenario::CLEAN];
 const PER_SESSION: usize = 4;
 const BANG_P: f64 = 0.15;
 /// Frames between keyword inferences.
@@ -74,7 +76,8 @@ pub struct Summary {
     pub episodes: usize,
     pub accuracy: f64,
     pub by_level: Vec<(f32, f64)>,
-    pub by_snr: Vec<(f32, f64)>,
+    /// Accuracy by input SNR, named as [`snr_label`] names it (JSON has no infinity).
+    pub by_snr: Vec<(String, f64)>,
     pub with_bang: f64,
     pub mean_confidence: f64,
     pub snr_gain_db: f64,
@@ -145,7 +148,7 @@ fn summarise(model: &str, strategy: Strategy, trials: &[Trial], res: &[EpisodeRe
         episodes: res.len(),
         accuracy: pct((0..res.len()).filter(|&i| ok(i)).count(), res.len()),
         by_level: LEVELS.iter().map(|&l| (l, frac(&|t: &Trial| t.cond.speech_dbfs == l))).collect(),
-        by_snr: SNRS.iter().map(|&s| (s, frac(&|t: &Trial| t.cond.snr_db == s))).collect(),
+        by_snr: SNRS.iter().map(|&s| (snr_label(s), frac(&|t: &Trial| t.cond.snr_db == s))).collect(),
         with_bang: frac(&|t: &Trial| t.cond.bang_dbfs.is_some()),
         mean_confidence: res.iter().map(|r| r.confidence).sum::<f64>() / n,
         snr_gain_db: res.iter().map(|r| r.snr_gain_db()).sum::<f64>() / n,
@@ -303,6 +306,11 @@ pub fn run(opts: &CochleaOptions) -> Result<CochleaRun, CochleaBenchError> {
     Ok(run)
 }
 
+/// An SNR as the tables name it: dB, or `clean`.
+fn snr_label(snr: f32) -> String {
+    if snr.is_finite() { format!("{snr}") } else { "clean".into() }
+}
+
 fn write(path: &Path, text: &str) -> Result<(), CochleaBenchError> {
     std::fs::write(path, text).map_err(|e| io(format!("writing {}: {e}", path.display())))
 }
@@ -311,13 +319,13 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
     let mut md = String::new();
     let _ = writeln!(
         md,
-        "# Smart cochlea: keyword spotting through passive AGC, L1 and L1/L2\n\n{} synthesised clips (espeak-ng, train voices {}, test voices {}, speeds {:?} wpm); noise beds Noise.wav, babble (real speech), pink; speech levels {:?} dBFS, SNRs {:?} dB, bangs in {:.0} % of clips; {} test episodes per strategy and model. Wall time {:.1} s.\n",
+        "# Smart cochlea: keyword spotting through passive AGC, L1 and L1/L2\n\n{} synthesised clips (espeak-ng, train voices {}, test voices {}, speeds {:?} wpm); noise beds Noise.wav, babble (real speech), pink; speech levels {:?} dBFS, SNRs {} dB, bangs in {:.0} % of clips; {} test episodes per strategy and model. Wall time {:.1} s.\n",
         run.clips,
         TRAIN_VOICES.join(", "),
         TEST_VOICES.join(", "),
         if opts.quick { &SPEEDS[1..2] } else { SPEEDS },
         LEVELS,
-        SNRS,
+        SNRS.iter().map(|&s| snr_label(s)).collect::<Vec<_>>().join(", "),
         BANG_P * 100.0,
         run.runs.first().and_then(|r| r.rows.first()).map_or(0, |s| s.episodes),
         run.wall_s
@@ -326,8 +334,8 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
     for l in LEVELS {
         let _ = write!(csv, ",acc_level_{l}");
     }
-    for s in SNRS {
-        let _ = write!(csv, ",acc_snr_{s}");
+    for &s in SNRS {
+        let _ = write!(csv, ",acc_snr_{}", snr_label(s));
     }
     csv.push_str(",acc_with_bang,mean_confidence,snr_gain_db,clipped_samples,clipped_episodes,mean_gain_db,mean_ns\n");
     for m in &run.runs {
@@ -346,8 +354,8 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
         for l in LEVELS {
             let _ = write!(md, " {l} dBFS |");
         }
-        for s in SNRS {
-            let _ = write!(md, " SNR {s} dB |");
+        for &s in SNRS {
+            let _ = write!(md, " SNR {} |", if s.is_finite() { format!("{s} dB") } else { "clean".into() });
         }
         md.push_str(" with bang | SNR gain (dB) | clipped samples (episodes) | mean gain (dB) | mean NS level |\n|---|---:|");
         md.push_str(&"---:|".repeat(LEVELS.len() + SNRS.len() + 5));
@@ -422,6 +430,9 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
 }
 
 /// Accuracy against SNR, one line per strategy, one panel per model.
+/// Where the accuracy chart draws the clean condition on its SNR axis.
+const CLEAN_AT_DB: f64 = 30.0;
+
 fn chart(path: &Path, run: &CochleaRun) -> Result<(), CochleaBenchError> {
     crate::report::fonts().map_err(io)?;
     let root = BitMapBackend::new(path, (1000, 420 * run.runs.len().max(1) as u32)).into_drawing_area();
@@ -434,11 +445,17 @@ fn chart(path: &Path, run: &CochleaRun) -> Result<(), CochleaBenchError> {
             .x_label_area_size(32)
             .y_label_area_size(50)
             .caption(format!("{}: keyword accuracy on held-out voices", m.model), ("sans-serif", 18))
-            .build_cartesian_2d(-1f64..21f64, 0f64..100f64)
+            .build_cartesian_2d(-1f64..(CLEAN_AT_DB + 1.0), 0f64..100f64)
             .map_err(io)?;
-        chart.configure_mesh().x_desc("input SNR (dB)").y_desc("accuracy (%)").label_style(("sans-serif", 13)).draw().map_err(io)?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("input SNR (dB; clean drawn at {CLEAN_AT_DB})"))
+            .y_desc("accuracy (%)")
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(io)?;
         for (r, color) in m.rows.iter().zip(colors) {
-            let pts: Vec<(f64, f64)> = r.by_snr.iter().map(|(s, a)| (f64::from(*s), *a)).collect();
+            let pts: Vec<(f64, f64)> = SNRS.iter().zip(&r.by_snr).map(|(s, (_, a))| (if s.is_finite() { f64::from(*s) } else { CLEAN_AT_DB }, *a)).collect();
             chart
                 .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
                 .map_err(io)?

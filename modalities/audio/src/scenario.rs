@@ -68,10 +68,18 @@ fn normalise(x: &mut [f32]) {
     }
 }
 
+/// Aurora-2's "clean" condition (Hirsch & Pearce 2000): no noise bed; what is left is the
+/// microphone's own noise.
+pub const CLEAN: f32 = f32::INFINITY;
+
+/// The microphone's self-noise, dBFS RMS, in every scene: a MEMS microphone's sensitivity of
+/// −26 dBFS at 94 dB SPL less its 65 dBA SNR (the ICS-43434 and SPH0645 datasheets), white.
+pub const SELF_NOISE_DBFS: f32 = -91.0;
+
 /// How one clip is heard.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Condition {
-    /// Active speech RMS over noise RMS, dB.
+    /// Active speech RMS over the bed's RMS, dB; [`CLEAN`] for no bed.
     pub snr_db: f32,
     /// Active speech RMS, dBFS.
     pub speech_dbfs: f32,
@@ -98,8 +106,8 @@ impl Scene {
 }
 
 /// Places `keyword` at `onset` in `total` samples of `bed` (looped from a random offset), scaled to
-/// the condition's speech level and SNR; adds the bang, if any, to the noise track at a random
-/// time in the keyword.
+/// the condition's speech level and SNR; adds the microphone's self-noise and the bang, if any, to
+/// the noise track, the bang at a random time in the keyword.
 pub fn compose(keyword: &[f32], bed: &[f32], cond: &Condition, total: usize, onset: usize, rng: &mut Rng) -> Scene {
     let mut speech = vec![0.0f32; total];
     let g = db_to_gain(cond.speech_dbfs) / active_rms(keyword).max(1e-6);
@@ -109,12 +117,16 @@ pub fn compose(keyword: &[f32], bed: &[f32], cond: &Condition, total: usize, ons
         }
     }
     let mut noise = vec![0.0f32; total];
-    if !bed.is_empty() {
+    if !bed.is_empty() && cond.snr_db.is_finite() {
         let nrms = db_to_gain(cond.speech_dbfs - cond.snr_db) / rms(bed).max(1e-9);
         let off = rng.below(bed.len() as u32) as usize;
         for (i, n) in noise.iter_mut().enumerate() {
             *n = bed[(off + i) % bed.len()] * nrms;
         }
+    }
+    let self_noise = f64::from(db_to_gain(SELF_NOISE_DBFS));
+    for n in &mut noise {
+        *n += (self_noise * rng.normal()) as f32;
     }
     if let Some(b) = cond.bang_dbfs {
         let at = onset + rng.below(keyword.len().max(1) as u32) as usize;
@@ -148,5 +160,17 @@ mod tests {
         let bang = compose(&kw, &bed, &Condition { bang_dbfs: Some(-1.0), ..cond }, 24000, 4000, &mut rng);
         let p = bang.noise.iter().fold(0.0f32, |m, v| m.max(v.abs()));
         assert!(dbfs(p) > -3.0 && dbfs(p) < 0.5, "bang peak {} dBFS", dbfs(p));
+    }
+
+    #[test]
+    fn a_clean_scene_has_only_the_microphones_own_noise() {
+        let mut rng = Rng::seed(4);
+        let kw: Vec<f32> = (0..8000).map(|i| (i as f32 * 0.05).sin()).collect();
+        let bed = pink_noise(32000, &mut rng);
+        let cond = Condition { snr_db: CLEAN, speech_dbfs: -18.0, bang_dbfs: None };
+        let s = compose(&kw, &bed, &cond, 24000, 4000, &mut rng);
+        assert!((dbfs(rms(&s.noise)) - SELF_NOISE_DBFS).abs() < 0.2, "{} dBFS", dbfs(rms(&s.noise)));
+        let snr = crate::reward::snr_db(&s.speech[4000..12000], &s.noise[4000..12000]);
+        assert!(snr.is_finite() && (snr - 73.0).abs() < 1.0, "clean SNR {snr} dB");
     }
 }
