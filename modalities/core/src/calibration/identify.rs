@@ -159,7 +159,7 @@ impl<F: Fn(usize) -> bool> Evidence<'_, F> {
         let best = self.best_mean()?;
         let level = self.level(rule);
         let zero = Some(self.zero).filter(|&z| (self.feasible)(z));
-        let incumbent = self.incumbent.filter(|&i| i < self.stats.len() && (self.feasible)(i));
+        let incumbent = self.incumbent.filter(|&i| i < self.stats.len() && (self.feasible)(i) && Some(i) != zero);
         for a in [zero, incumbent].into_iter().flatten() {
             if self.passes(rule, a, level) {
                 return Some(a);
