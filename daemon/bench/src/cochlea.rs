@@ -311,6 +311,11 @@ fn snr_label(snr: f32) -> String {
     if snr.is_finite() { format!("{snr}") } else { "clean".into() }
 }
 
+/// An SNR with its unit, for prose and column headings: `20 dB`, `clean`.
+fn snr_heading(snr: f32) -> String {
+    if snr.is_finite() { format!("{snr} dB") } else { "clean".into() }
+}
+
 fn write(path: &Path, text: &str) -> Result<(), CochleaBenchError> {
     std::fs::write(path, text).map_err(|e| io(format!("writing {}: {e}", path.display())))
 }
@@ -319,13 +324,13 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
     let mut md = String::new();
     let _ = writeln!(
         md,
-        "# Smart cochlea: keyword spotting through passive AGC, L1 and L1/L2\n\n{} synthesised clips (espeak-ng, train voices {}, test voices {}, speeds {:?} wpm); noise beds Noise.wav, babble (real speech), pink; speech levels {:?} dBFS, SNRs {} dB, bangs in {:.0} % of clips; {} test episodes per strategy and model. Wall time {:.1} s.\n",
+        "# Smart cochlea: keyword spotting through passive AGC, L1 and L1/L2\n\n{} synthesised clips (espeak-ng, train voices {}, test voices {}, speeds {:?} wpm); noise beds Noise.wav, babble (real speech), pink; speech levels {:?} dBFS, SNRs {}, bangs in {:.0} % of clips; {} test episodes per strategy and model. Wall time {:.1} s.\n",
         run.clips,
         TRAIN_VOICES.join(", "),
         TEST_VOICES.join(", "),
         if opts.quick { &SPEEDS[1..2] } else { SPEEDS },
         LEVELS,
-        SNRS.iter().map(|&s| snr_label(s)).collect::<Vec<_>>().join(", "),
+        SNRS.iter().map(|&s| snr_heading(s)).collect::<Vec<_>>().join(", "),
         BANG_P * 100.0,
         run.runs.first().and_then(|r| r.rows.first()).map_or(0, |s| s.episodes),
         run.wall_s
@@ -355,7 +360,7 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
             let _ = write!(md, " {l} dBFS |");
         }
         for &s in SNRS {
-            let _ = write!(md, " SNR {} |", if s.is_finite() { format!("{s} dB") } else { "clean".into() });
+            let _ = write!(md, " SNR {} |", snr_heading(s));
         }
         md.push_str(" with bang | SNR gain (dB) | clipped samples (episodes) | mean gain (dB) | mean NS level |\n|---|---:|");
         md.push_str(&"---:|".repeat(LEVELS.len() + SNRS.len() + 5));
@@ -429,10 +434,10 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
     Ok(())
 }
 
-/// Accuracy against SNR, one line per strategy, one panel per model.
 /// Where the accuracy chart draws the clean condition on its SNR axis.
 const CLEAN_AT_DB: f64 = 30.0;
 
+/// Accuracy against SNR, one line per strategy, one panel per model.
 fn chart(path: &Path, run: &CochleaRun) -> Result<(), CochleaBenchError> {
     crate::report::fonts().map_err(io)?;
     let root = BitMapBackend::new(path, (1000, 420 * run.runs.len().max(1) as u32)).into_drawing_area();
