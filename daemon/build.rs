@@ -1,4 +1,48 @@
+//! sqlx::migrate! embeds the migrations at compile time; with the `embedded-data` feature the
+//! shipped models and data (`models/`, `data/`) are embedded too (`assets.rs`).
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
 fn main() {
-    // sqlx::migrate! embeds the migrations at compile time.
     println!("cargo:rerun-if-changed=../migrations");
+    let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR")).join("..");
+    let out = PathBuf::from(std::env::var("OUT_DIR").expect("cargo sets OUT_DIR")).join("embedded_assets.rs");
+    let mut files = Vec::new();
+    if std::env::var_os("CARGO_FEATURE_EMBEDDED_DATA").is_some() {
+        for top in ["models", "data"] {
+            println!("cargo:rerun-if-changed=../{top}");
+            walk(&root, &root.join(top), &mut files);
+        }
+    }
+    files.sort();
+    // A content fingerprint: the cache folder the embedded files unpack into is keyed by it.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut body = String::from("pub static FILES: &[(&str, &[u8])] = &[\n");
+    for (rel, abs) in &files {
+        let bytes = std::fs::read(abs).unwrap_or_else(|e| panic!("reading {}: {e}", abs.display()));
+        for b in rel.as_bytes().iter().chain(bytes.iter()) {
+            h = (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3);
+        }
+        // Directories are watched above; a file's own change is caught through its folder's mtime
+        // only on some filesystems, so each file is watched too.
+        println!("cargo:rerun-if-changed={}", abs.display());
+        let _ = writeln!(body, "    ({rel:?}, include_bytes!({:?})),", abs.display().to_string());
+    }
+    body.push_str("];\n");
+    let _ = writeln!(body, "pub const FINGERPRINT: &str = \"{h:016x}\";");
+    std::fs::write(&out, body).unwrap_or_else(|e| panic!("writing {}: {e}", out.display()));
+}
+
+fn walk(root: &Path, dir: &Path, out: &mut Vec<(String, PathBuf)>) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for e in entries.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            walk(root, &p, out);
+        } else if let Ok(rel) = p.strip_prefix(root) {
+            let rel = rel.to_string_lossy().replace('\\', "/");
+            out.push((rel, p.canonicalize().unwrap_or(p)));
+        }
+    }
 }

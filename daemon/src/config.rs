@@ -25,6 +25,8 @@ pub struct Config {
     pub server: ServerConfig,
     #[serde(default)]
     pub escalation: EscalationConfig,
+    #[serde(default)]
+    pub paths: PathsConfig,
     /// The folder the config came from: relative asset paths resolve against it.
     #[serde(skip)]
     pub base: PathBuf,
@@ -106,6 +108,15 @@ impl Default for EscalationConfig {
             local_model: PathBuf::from("models/efficientnet-lite0"),
         }
     }
+}
+
+/// `[paths]`: where models and data are found beyond the config's folder and the working
+/// directory (see [`crate::assets`]).
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PathsConfig {
+    /// A data directory searched before `ATI_DATA_DIR`, `$XDG_DATA_HOME/atid` and `/usr/share/atid`.
+    pub data: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -336,15 +347,23 @@ fn check_sources(file: &str, ms: &[ModalityConfig]) -> Result<(), SpecError> {
     Ok(())
 }
 
-/// A relative asset path: against the config's folder if it exists there, else the working
-/// directory, else the source tree this binary was built from (so `cargo run` and the embedded
-/// default work from anywhere in the checkout).
-pub fn resolve_asset(base: &Path, p: &Path) -> PathBuf {
-    if p.is_absolute() {
-        return p.to_path_buf();
+/// The config file used when none is given: `$XDG_CONFIG_HOME/atid/atid.toml` (or
+/// `~/.config/atid/atid.toml`), else `/etc/atid/atid.toml`, if it exists; else None (the embedded default).
+pub fn discover() -> Option<PathBuf> {
+    let user = std::env::var_os("XDG_CONFIG_HOME")
+        .filter(|d| !d.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").filter(|h| !h.is_empty()).map(|h| PathBuf::from(h).join(".config")))
+        .map(|d| d.join("atid/atid.toml"));
+    user.into_iter().chain([PathBuf::from("/etc/atid/atid.toml")]).find(|p| p.is_file())
+}
+
+impl Config {
+    /// Where this config's relative model and data paths are looked up.
+    pub fn assets(&self) -> crate::assets::Assets {
+        let data = self.paths.data.as_ref().map(|d| self.base.join(d));
+        crate::assets::Assets::new(&self.base, data.as_deref())
     }
-    let candidates = [base.join(p), p.to_path_buf(), Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join(p)];
-    candidates.iter().find(|c| c.exists()).cloned().unwrap_or_else(|| base.join(p))
 }
 
 fn check_strategy(s: &Strategy) -> Result<(), String> {
@@ -437,6 +456,26 @@ mod tests {
         let e = load_device("embedded:nope").unwrap_err();
         assert!(e.reason.contains("sim-camera"), "{e}");
         assert_eq!(bad(r#"l4 = "local""#, r#"l4 = "openai+ftp://x""#).key, "escalation.l4");
+    }
+
+    /// The Debian package's /etc/atid/atid.toml is this default with the store and the data moved.
+    #[test]
+    fn the_packaged_config_is_the_default_with_its_paths() {
+        let expected = DEFAULT
+            .replacen(
+                "# atid's embedded default configuration. `atid config` prints it; `--config FILE` replaces it.",
+                "# /etc/atid/atid.toml: atid's embedded default (`atid config`) with the store and the data where\n# the Debian package puts them. Edit it and `systemctl restart atid`.",
+                1,
+            )
+            .replacen(
+                r#"path = "atid.db"          # SQLite file (WAL); relative paths are relative to the working directory"#,
+                "path = \"/var/lib/atid/atid.db\"   # SQLite file (WAL), in the service's StateDirectory\n\n[paths]\ndata = \"/usr/share/atid\"          # models and data, as the package installs them",
+                1,
+            );
+        let packaged = include_str!("../../packaging/atid.toml");
+        assert!(packaged == expected, "packaging/atid.toml has drifted from the embedded default; it should read:\n{expected}");
+        let c = Config::parse("atid.toml", packaged, Path::new("/etc/atid")).unwrap();
+        assert_eq!((c.store.path.as_path(), c.paths.data.as_deref()), (Path::new("/var/lib/atid/atid.db"), Some(Path::new("/usr/share/atid"))));
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! bandit statistics and every decision (with its propensity) go to a SQLite store.
 //!
 //! - [`config`]: TOML configuration with an embedded default.
+//! - [`assets`]: where models and data are found (data directories, the embedded copy).
 //! - [`backends`]: the backend registry (`source.kind` → a modality crate's backend).
 //! - [`store`]: the SQLite store (`ati-store`: sqlx, WAL, `migrations/`).
 //! - [`hub`]: the state the loop threads and the control plane share.
@@ -21,9 +22,11 @@
 
 pub mod admission;
 pub mod api;
+pub mod assets;
 pub mod backends;
 pub mod config;
 pub mod control;
+pub mod doctor;
 pub mod escalation;
 pub mod hub;
 pub mod load;

@@ -17,7 +17,8 @@ use clap::{Parser, Subcommand};
 #[derive(Parser)]
 #[command(name = "atid", version, about = "ATI daemon: sensor-first L1 reflex, L2 calibration, L3/L4 routing")]
 struct Cli {
-    /// Configuration file (default: the embedded atid.toml; see `atid config`).
+    /// Configuration file (default: `$XDG_CONFIG_HOME/atid/atid.toml`, else `/etc/atid/atid.toml`,
+    /// else the embedded atid.toml that `atid config` prints).
     #[arg(long, global = true, env = "ATI_CONFIG")]
     config: Option<PathBuf>,
     /// SQLite store (overrides `[store] path`).
@@ -158,6 +159,22 @@ enum Cmd {
         poll_hz: f64,
         #[arg(long)]
         json: bool,
+    },
+    /// Check what this machine gives the daemon: ONNX Runtime, models and data, audio input, adb,
+    /// the store, the ports. Exits non-zero when `serve` would fail.
+    Doctor {
+        #[arg(long)]
+        json: bool,
+    },
+    /// The models and data built into this binary.
+    Data {
+        #[command(subcommand)]
+        op: DataOp,
+    },
+    /// Audio input through cpal.
+    Audio {
+        #[command(subcommand)]
+        op: AudioOp,
     },
     /// Score the stored lookup table (or a JSON table) on logged decisions with IPS and SNIPS.
     Ope {
@@ -322,7 +339,7 @@ struct LapsArgs {
     #[arg(long, default_value_t = 50)]
     laps: u64,
     /// L2 training laps (§5.2 uses 270; under the default (ε, δ) rule the training context
-    /// consolidated after 213 laps in the README's run).
+    /// consolidated after 213 laps in docs/results/laps.md).
     #[arg(long, default_value_t = 500)]
     train_laps: u64,
     /// Scene L2 trains on (default: the first of the set).
@@ -392,6 +409,20 @@ struct LapsArgs {
 }
 
 #[derive(Subcommand)]
+enum DataOp {
+    /// Write the embedded models and data into a data directory (default: `$XDG_DATA_HOME/atid`).
+    Install { dir: Option<PathBuf> },
+    /// Where models and data are searched, in order, and what is embedded.
+    List,
+}
+
+#[derive(Subcommand)]
+enum AudioOp {
+    /// The host's input devices and the configurations each supports (for `serve --mic DEVICE`).
+    Devices,
+}
+
+#[derive(Subcommand)]
 enum TableOp {
     Show {
         #[arg(long, default_value = "camera")]
@@ -446,7 +477,8 @@ fn report(e: &anyhow::Error) -> String {
 
 fn run() -> Result<()> {
     let cli = Cli::parse();
-    let cfg = match &cli.config {
+    let config_file = cli.config.clone().or_else(config::discover);
+    let cfg = match &config_file {
         Some(p) => Config::load(p)?,
         None => Config::embedded()?,
     };
@@ -454,6 +486,7 @@ fn run() -> Result<()> {
     // Colours only on a terminal: a log file or a pipe gets plain `key=value` lines.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi).init();
+    tracing::debug!(config = %config_file.as_deref().map_or_else(|| config::DEFAULT_NAME.to_string(), |p| p.display().to_string()), "configuration");
     let db = cli.db.clone().unwrap_or_else(|| cfg.store.path.clone());
     let (config_path, explicit_db) = (cli.config.clone(), cli.db.clone());
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
@@ -517,6 +550,20 @@ fn run() -> Result<()> {
                 );
                 Ok(())
             }
+            Cmd::Doctor { json } => {
+                let checks = atid::doctor::run(&cfg, config_file.as_deref(), &db).await;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&checks)?);
+                } else {
+                    print!("{}", atid::doctor::render(&checks));
+                }
+                if checks.iter().any(|c| c.status == atid::doctor::Status::Fail) {
+                    bail!("some checks failed");
+                }
+                Ok(())
+            }
+            Cmd::Data { op } => data(&cfg, op),
+            Cmd::Audio { op: AudioOp::Devices } => audio_devices(),
             Cmd::Enforce { modality, readings, propose } => enforce(&cfg, &modality, &readings, propose.as_deref()),
             Cmd::Table { op } => table(&cfg, &db, op).await,
             Cmd::Ope { modality, run, table } => ope(&cfg, &db, &modality, run, table).await,
@@ -589,7 +636,7 @@ fn run() -> Result<()> {
             }
             Cmd::Bench { which: BenchCmd::Imu(a) } => {
                 let opts = atid::bench::imu::ImuBenchOptions {
-                    data: a.data.unwrap_or_else(|| asset_dir("data/imu")),
+                    data: or_asset(&cfg, a.data, "data/imu")?,
                     out: a.out.clone(),
                     passes: a.passes,
                     seed: a.seed,
@@ -603,8 +650,8 @@ fn run() -> Result<()> {
             Cmd::Bench { which: BenchCmd::Cochlea(a) } => {
                 let opts = atid::bench::cochlea::CochleaOptions {
                     out: a.out.clone(),
-                    models: asset_dir("models/kws"),
-                    data: asset_dir("data/audio"),
+                    models: asset_dir(&cfg, "models/kws")?,
+                    data: asset_dir(&cfg, "data/audio")?,
                     model_stems: a.models,
                     train_sessions: if a.quick { 40 } else { a.train_sessions },
                     test_sessions: if a.quick { 10 } else { a.test_sessions },
@@ -744,8 +791,55 @@ async fn table(cfg: &Config, db: &std::path::Path, op: TableOp) -> Result<()> {
     Ok(())
 }
 
-fn asset_dir(rel: &str) -> PathBuf {
-    config::resolve_asset(std::path::Path::new("."), std::path::Path::new(rel))
+fn data(cfg: &Config, op: DataOp) -> Result<()> {
+    match op {
+        DataOp::Install { dir } => {
+            let dir = match dir {
+                Some(d) => d,
+                None => atid::assets::user_data_dir().context("no HOME or XDG_DATA_HOME: name the folder, `atid data install DIR`")?,
+            };
+            let n = atid::assets::install(&dir).with_context(|| format!("installing into {}", dir.display()))?;
+            println!("{n} files written into {} ({} embedded)", dir.display(), atid::assets::embedded_files().count());
+        }
+        DataOp::List => {
+            for p in cfg.assets().places() {
+                println!("{:<28} {}{}", p.origin, p.path.display(), if p.path.is_dir() { "" } else { " (absent)" });
+            }
+            let (n, bytes) = atid::assets::embedded_files().fold((0, 0), |(n, b), (_, len)| (n + 1, b + len));
+            println!("{:<28} {n} files, {:.1} MB", "embedded", bytes as f64 / 1e6);
+        }
+    }
+    Ok(())
+}
+
+fn audio_devices() -> Result<()> {
+    let inputs = ati_audio::source::describe_inputs()?;
+    println!("host {}; default input: {}", inputs.host, inputs.default.as_deref().unwrap_or("none"));
+    for (d, configs) in inputs.devices {
+        println!("{}  (id {})", d.name, if d.id.is_empty() { "?" } else { &d.id });
+        match configs {
+            Ok(cs) if cs.is_empty() => println!("    no configuration offered"),
+            Ok(cs) => {
+                for c in cs {
+                    println!("    {} ch, {}-{} Hz, {}", c.channels, c.min_hz, c.max_hz, c.format);
+                }
+            }
+            Err(e) => println!("    cannot list its configurations: {e}"),
+        }
+    }
+    Ok(())
+}
+
+fn asset_dir(cfg: &Config, rel: &str) -> Result<PathBuf> {
+    Ok(cfg.assets().resolve(std::path::Path::new(rel))?)
+}
+
+/// A folder given on the command line, else the shipped one through the asset search path.
+fn or_asset(cfg: &Config, given: Option<PathBuf>, rel: &str) -> Result<PathBuf> {
+    match given {
+        Some(d) => Ok(d),
+        None => asset_dir(cfg, rel),
+    }
 }
 
 /// The explorer and consolidation rule of the config's modality `name` (what `serve` runs), or the
@@ -810,8 +904,8 @@ async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<(
     if a.sweep {
         let opts = sweep::SweepOptions {
             out: a.out.clone(),
-            scenes: a.scenes.unwrap_or_else(|| asset_dir("data/scenes")),
-            models: a.models.unwrap_or_else(|| asset_dir("models/efficientnet-lite0")),
+            scenes: or_asset(cfg, a.scenes, "data/scenes")?,
+            models: or_asset(cfg, a.models, "models/efficientnet-lite0")?,
             laps: a.sweep_laps,
             seed: a.seed,
             workers: a.workers,
@@ -832,8 +926,8 @@ async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<(
     };
     let opts = laps::LapsOptions {
         out: a.out.clone(),
-        scenes: a.scenes.unwrap_or_else(|| asset_dir("data/scenes")),
-        models: a.models.unwrap_or_else(|| asset_dir("models/efficientnet-lite0")),
+        scenes: or_asset(cfg, a.scenes, "data/scenes")?,
+        models: or_asset(cfg, a.models, "models/efficientnet-lite0")?,
         db: db.to_path_buf(),
         laps: if a.quick { 4 } else { a.laps },
         train_laps: if a.quick { 12 } else { a.train_laps },

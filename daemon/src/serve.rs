@@ -24,7 +24,7 @@ use tokio::sync::{mpsc, watch};
 use tracing::{info, warn};
 
 use crate::api::auth::{Auth, OpenBind};
-use crate::config::{Config, load_device, resolve_asset};
+use crate::config::{Config, load_device};
 use crate::hub::{Event, Hub, LogRow, Modality};
 use crate::store::{Store, StoreError};
 
@@ -96,7 +96,7 @@ fn l4_target(cfg: &Config, clock: &Arc<dyn Clock>) -> Result<Option<Arc<dyn ati_
     let l4: Arc<dyn ati_l4::Escalator> = match e.l4.as_str() {
         "" => return Ok(None),
         "local" => {
-            let dir = resolve_asset(&cfg.base, &e.local_model);
+            let dir = cfg.assets().resolve(&e.local_model).map_err(|x| err(x.to_string()))?;
             // Lean: the TTA views run one at a time and their activations are freed after each
             // call, so the advisory model does not keep a 6-image arena resident beside the loops
             // (`cargo run --release -p ati-l4-models --example l4_memory` measures both).
@@ -106,7 +106,7 @@ fn l4_target(cfg: &Config, clock: &Arc<dyn Clock>) -> Result<Option<Arc<dyn ati_
         }
         url if url.starts_with("openai+") => {
             let base = &url["openai+".len()..];
-            let labels_path = resolve_asset(&cfg.base, &e.local_model.join("imagenet_labels.txt"));
+            let labels_path = cfg.assets().resolve(&e.local_model.join("imagenet_labels.txt")).map_err(|x| err(x.to_string()))?;
             let labels = ati_l4::vlm::Labels::load(&labels_path).map_err(|x| err(x.to_string()))?;
             let key = std::env::var("ATI_VLM_API_KEY").ok().filter(|k| !k.is_empty());
             let c = ati_l4::vlm::VlmClient::new(base, &e.model, key, labels, BreakerConfig::default()).map_err(|x| err(x.to_string()))?;
@@ -499,8 +499,8 @@ pub async fn build_modalities(cfg: &Config, store: &Store, bus: &Arc<Bus>) -> Re
         let table = store.load_table(&m.name, b.contexts(), b.arms()).await?;
         b.set_table(table).map_err(|source| StoreError::Shape { modality: m.name.clone(), source })?;
         store.load_stats(&m.name, b).await?;
-        let base = cfg.base.clone();
-        let resolve = move |p: &std::path::Path| resolve_asset(&base, p);
+        let assets = cfg.assets();
+        let resolve = move |p: &std::path::Path| assets.resolve(p).map_err(|e| e.to_string());
         let ctx = BuildContext { name: &m.name, reflex: &control.reflex, seed: m.seed, reward_alpha: m.reward_alpha, bus: bus.clone(), resolve: &resolve };
         let err = |error| ServeError::Source { modality: m.name.clone(), error };
         let links = registry.check(&m.source).map_err(err)?.links.into_iter().map(|(name, _)| name).collect();
@@ -517,6 +517,9 @@ pub async fn build_modalities(cfg: &Config, store: &Store, bus: &Arc<Bus>) -> Re
             );
         }
         out.push(Arc::new(Modality::new(core)));
+    }
+    if let Some(f) = ati_onnx::loaded() {
+        info!(library = %f.path.display(), found = f.origin, version = f.version().as_deref().unwrap_or("unknown"), "ONNX Runtime");
     }
     Ok(out)
 }

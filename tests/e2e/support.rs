@@ -23,7 +23,8 @@ pub fn workspace_bin(name: &str) -> PathBuf {
 /// `atid` in `dir` with the given arguments.
 pub fn atid(dir: &std::path::Path) -> Command {
     let mut c = Command::new(atid_bin());
-    c.current_dir(dir).env_remove("ATI_CONFIG").env_remove("ATI_DB").env("RUST_LOG", "warn");
+    // No user config (`$XDG_CONFIG_HOME/atid/atid.toml`) may stand in for the embedded default.
+    c.current_dir(dir).env_remove("ATI_CONFIG").env_remove("ATI_DB").env("XDG_CONFIG_HOME", dir.join(".no-config")).env("RUST_LOG", "warn");
     c
 }
 
@@ -56,14 +57,15 @@ pub struct Daemon {
 impl Daemon {
     /// Starts `atid serve` in `dir` with `ATI_TOKEN=token` and extra arguments.
     pub fn start(dir: &std::path::Path, token: &str, extra: &[&str]) -> Daemon {
+        let mut c = atid(dir);
+        c.args(["serve", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"]).args(extra).env("ATI_TOKEN", token);
+        Daemon::spawn(c)
+    }
+
+    /// Spawns an `atid serve` command (its stdout taken here) and waits until it listens.
+    pub fn spawn(mut c: Command) -> Daemon {
         use std::io::BufRead;
-        let mut child = atid(dir)
-            .args(["serve", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
-            .args(extra)
-            .env("ATI_TOKEN", token)
-            .stdout(std::process::Stdio::piped())
-            .spawn()
-            .expect("spawn atid");
+        let mut child = c.stdout(std::process::Stdio::piped()).spawn().expect("spawn atid");
         let out = child.stdout.take().expect("stdout");
         let mut lines = std::io::BufReader::new(out).lines();
         let line = lines.find_map(|l| l.ok().filter(|l| l.starts_with("atid listening"))).expect("atid exited before listening");

@@ -134,7 +134,7 @@ fn a_toy_backend_runs_through_the_one_loop() {
     let lc = LoopConfig { strategy: Strategy::Ucb1 { c: 0.2 }, seed: 1, mode: Mode::Learn, consolidation: Consolidation::default() };
     let control = EpisodeLoop::new("heater.toml".into(), reflex.clone(), &lc).unwrap();
     let bus = Arc::new(Bus::default());
-    let resolve = |p: &std::path::Path| p.to_path_buf();
+    let resolve = |p: &std::path::Path| Ok(p.to_path_buf());
     let ctx = BuildContext { name: "heater", reflex: &reflex, seed: 1, reward_alpha: 0.9, bus: bus.clone(), resolve: &resolve };
     let backend = registry.build(&source, &ctx).unwrap();
     let m = Modality::new(&ModalitySpec { name: "heater".into(), ..ModalitySpec::default() }, control, backend);

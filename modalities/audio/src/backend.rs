@@ -18,7 +18,7 @@
 //! 16-bit → spotter → QV); a keyword detection is an [`Observation::detections`] entry.
 
 use std::collections::{BTreeMap, VecDeque};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -68,8 +68,8 @@ impl Default for ModelConfig {
     }
 }
 
-fn load_spotter(m: &ModelConfig, resolve: &dyn Fn(&Path) -> PathBuf) -> Result<Spotter, BackendError> {
-    let dir = resolve(&m.dir);
+fn load_spotter(m: &ModelConfig, ctx: &BuildContext) -> Result<Spotter, BackendError> {
+    let dir = ctx.asset("model", &m.dir)?;
     let rec = Recogniser::load_named(&dir, &m.stem).map_err(|e| BackendError::config("model", e.to_string()))?;
     Spotter::new(rec, STRIDE).map_err(|e| BackendError::config("model", e.to_string()))
 }
@@ -190,6 +190,10 @@ pub struct CpalConfig {
     /// clock paces (an ALSA `file` PCM in a test); a real microphone would overrun.
     #[serde(default)]
     pub block_when_behind: bool,
+    /// The device configuration to ask for (`{ rate = 48000, channels = 2, format = "f32" }`);
+    /// by default the one that needs least conversion (16 kHz if the device has it).
+    #[serde(default)]
+    pub capture: crate::source::DeviceFormat,
 }
 
 fn half_s() -> f64 {
@@ -245,13 +249,12 @@ impl CochleaBackend {
     fn new(kind: &'static str, ctx: &BuildContext, input: Input, episode_ticks: u64, model: &ModelConfig) -> Result<Self, BackendError> {
         let env = ctx.reflex.envelope();
         let mut ear = Ear::new(env.device(), env, &[env.id()]).map_err(|e| BackendError::config("device", e.to_string()))?;
-        let spotter = load_spotter(model, ctx.resolve)?;
+        let spotter = load_spotter(model, ctx)?;
         let keywords: Vec<usize> = spotter.recogniser.summary.keywords().collect();
         let labels = spotter.recogniser.summary.classes.clone();
         ear.spotter = Some(spotter);
-        let reference =
-            Reference::new(env.device(), ctx.reflex, load_spotter(model, ctx.resolve)?).map_err(|e| BackendError::config("device", e.to_string()))?;
-        let clips = Arc::new(ClipAnalyser { spotter: Mutex::new(load_spotter(model, ctx.resolve)?), labels: labels.clone(), keywords: keywords.clone() });
+        let reference = Reference::new(env.device(), ctx.reflex, load_spotter(model, ctx)?).map_err(|e| BackendError::config("device", e.to_string()))?;
+        let clips = Arc::new(ClipAnalyser { spotter: Mutex::new(load_spotter(model, ctx)?), labels: labels.clone(), keywords: keywords.clone() });
         Ok(Self {
             kind,
             ear,
@@ -400,14 +403,14 @@ impl BackendKind for ScenarioKind {
     fn build(c: ScenarioConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
         let mut keywords = Vec::new();
         for (word, p) in &c.keywords {
-            let path = (ctx.resolve)(p);
+            let path = ctx.asset(&format!("keywords.{word}"), p)?;
             let samples = load_wav(&path).map_err(|e| BackendError::config(format!("keywords.{word}"), e.to_string()))?;
             keywords.push((word.clone(), samples));
         }
         let mut rng = Rng::seed(ctx.seed ^ 0xc0c1ea);
         let mut beds = vec![pink_noise(SAMPLE_RATE as usize * 8, &mut rng)];
         for (i, p) in c.noise.iter().enumerate() {
-            let path = (ctx.resolve)(p);
+            let path = ctx.asset(&format!("noise[{i}]"), p)?;
             beds.push(load_wav(&path).map_err(|e| BackendError::config(format!("noise[{i}]"), e.to_string()))?);
         }
         let utterance = (c.utterance_s * f64::from(SAMPLE_RATE)) as usize / FRAME * FRAME;
@@ -438,7 +441,7 @@ impl BackendKind for WavKind {
     }
 
     fn build(c: WavConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
-        let path = (ctx.resolve)(&c.path);
+        let path = ctx.asset("path", &c.path)?;
         let samples = load_wav(&path).map_err(|e| BackendError::config("path", e.to_string()))?;
         if samples.is_empty() {
             return Err(BackendError::config("path", format!("{}: no samples", path.display())));
@@ -464,7 +467,7 @@ impl BackendKind for CpalKind {
     }
 
     fn build(c: CpalConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
-        let cap = Capture::open_with(c.device.as_deref(), c.block_when_behind).map_err(|e| BackendError::config("device", e.to_string()))?;
+        let cap = Capture::open_with(c.device.as_deref(), c.block_when_behind, &c.capture).map_err(|e| BackendError::config("device", e.to_string()))?;
         let ticks = (c.episode_s / PERIOD.as_secs_f64()).round() as u64;
         let mut b = CochleaBackend::new(Self::KIND, ctx, Input::Live(Box::new(cap)), ticks, &c.model)?;
         // Blocking: take one frame per tick and queue nothing, so the device waits for the loop.
@@ -494,7 +497,7 @@ impl BackendKind for ReplayKind {
     type Config = ReplayConfig;
 
     fn build(c: ReplayConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
-        let path = (ctx.resolve)(&c.path);
+        let path = ctx.asset("path", &c.path)?;
         let player = Player::open(&path).map_err(ati_record::build_error)?;
         let h = player.header().clone();
         let signals: Vec<String> = ctx.reflex.envelope().signals().iter().map(|s| s.name.clone()).collect();

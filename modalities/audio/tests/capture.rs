@@ -44,7 +44,10 @@ fn captures_a_recording_through_a_file_backed_alsa_device_and_spots_the_keyword(
     let default = Capture::open(None).err().expect("refused");
     assert!(default.to_string().starts_with("no usable audio input device"), "{default}");
     let missing = Capture::open(Some("no-such-microphone")).err().expect("refused");
-    assert_eq!(missing.to_string(), "no usable audio input device named `no-such-microphone`: not among the host's input devices");
+    assert_eq!(
+        missing.to_string(),
+        "no usable audio input device named `no-such-microphone`: not among the host's input devices (`atid audio devices` lists them)"
+    );
 
     let mut cap = Capture::open(Some(&mic.id)).expect("capture opens");
     let mut got = Vec::new();

@@ -89,7 +89,7 @@ impl BackendKind for SimCameraBackend {
             Some(clf) => short_labels(clf.lock().unwrap_or_else(|p| p.into_inner()).labels()),
             None => Vec::new(),
         };
-        let dir = (ctx.resolve)(&c.scenes);
+        let dir = ctx.asset("scenes", &c.scenes)?;
         let scenes = load_scenes(&dir, &class_names, 480).map_err(|e| BackendError::config("scenes", e.to_string()))?;
         if scenes.is_empty() {
             return Err(BackendError::config("scenes", format!("{} has no scenes", dir.display())));
@@ -228,7 +228,7 @@ pub const CAMERA_REPLAY: Replayable = Replayable { kind: CameraReplayBackend::KI
 /// backend's `model` key names it; `None`: no L3.
 pub fn load_l3(model: Option<&std::path::Path>, ctx: &BuildContext) -> Result<Option<Arc<Mutex<Classifier>>>, BackendError> {
     let Some(dir) = model else { return Ok(None) };
-    let dir = (ctx.resolve)(dir);
+    let dir = ctx.asset("model", dir)?;
     let clf = Classifier::load(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), 1)
         .map_err(|e| BackendError::config("model", format!("{}: {e}", dir.display())))?;
     Ok(Some(Arc::new(Mutex::new(clf))))
@@ -271,7 +271,7 @@ impl BackendKind for CameraReplayBackend {
     type Config = CameraReplayConfig;
 
     fn build(c: CameraReplayConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
-        let player = Player::open(&(ctx.resolve)(&c.path)).map_err(ati_record::build_error)?;
+        let player = Player::open(&ctx.asset("path", &c.path)?).map_err(ati_record::build_error)?;
         let h = player.header();
         let env = ctx.reflex.envelope();
         let signals: Vec<String> = env.signals().iter().map(|s| s.name.clone()).collect();

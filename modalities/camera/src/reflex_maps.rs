@@ -2,7 +2,7 @@
 //! `sim-camera.toml`'s `T_safe(acc)`, `T_safe(gyro)`, `T_safe(lux)`, `ISO_def(lux)` and
 //! `ISO_cap(lux)` follows from a stated formula and stated constants (`tests/reflex_maps.rs`
 //! recomputes them from the spec). The constants were written down before the benchmark reran on
-//! them; see the README's "The camera reflex".
+//! them; see "The camera reflex" in docs/design/l1-l2.md.
 //!
 //! - **Blur budget** b = 1 px at analysis resolution. A box blur of length b passes spatial
 //!   frequency ν with gain |sinc(bν)|: at 1 px the Nyquist frequency (0.5 cycle/px) keeps 64 %

@@ -1,6 +1,6 @@
 //! A physics-grounded phone-camera sensor. Constants are those of a phone-class main camera (the
 //! Galaxy S25's 50 MP main camera read out 2×2-binned), fixed before any benchmark was run (see the
-//! README's "Camera simulator"):
+//! docs/design/camera-simulator.md):
 //!
 //! - optics: f/1.8, lens transmission 0.9, 74° horizontal field of view (a 24 mm-equivalent main
 //!   camera);

@@ -39,7 +39,7 @@ fn camera_maps_follow_their_formulas() {
 #[test]
 fn the_derived_numbers_are_the_documented_ones() {
     let c = MapConstants::SIM_CAMERA;
-    // The README's table: N, f_px, the SNR floor, and the maps at the track's readings.
+    // The table in docs/design/l1-l2.md: N, f_px, the SNR floor, and the maps at the track's readings.
     assert!((c.model.pixels_per_output(320, 240, 1.0) - 162.5625).abs() < 1e-9);
     assert!((c.model.focal_px(320) - 212.327).abs() < 1e-3);
     assert!((c.snr_floor_electrons() - 1.9076).abs() < 1e-4);

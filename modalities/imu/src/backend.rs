@@ -285,7 +285,7 @@ impl BackendKind for RecordedImuBackend {
 
     fn build(c: RecordingConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
         let kind = filter_kind(&c.filter).ok_or_else(|| BackendError::config("filter", c.filter.clone()))?;
-        let path = (ctx.resolve)(&c.path);
+        let path = ctx.asset("path", &c.path)?;
         let mut found = discover(&path).map_err(|e| BackendError::config("path", e.to_string()))?;
         if found.len() > 1 {
             let names: Vec<&str> = found.iter().map(|r| r.name.as_str()).collect();
@@ -371,7 +371,7 @@ impl BackendKind for ImuReplayBackend {
 
     fn build(c: ImuReplayConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
         let kind = filter_kind(&c.filter).ok_or_else(|| BackendError::config("filter", c.filter.clone()))?;
-        let player = Player::open(&(ctx.resolve)(&c.path)).map_err(ati_record::build_error)?;
+        let player = Player::open(&ctx.asset("path", &c.path)?).map_err(ati_record::build_error)?;
         let env = ctx.reflex.envelope();
         let signals: Vec<String> = env.signals().iter().map(|s| s.name.clone()).collect();
         if player.header().signals != signals {

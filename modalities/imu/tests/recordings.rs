@@ -125,7 +125,7 @@ fn a_recording_plays_through_the_runtime_loop_at_its_own_rate() {
     use ati_runtime::{BackendKind, BuildContext, Bus, EpisodeLoop, LoopConfig, Modality, ModalitySpec, RouterConfig};
     let reflex = ati_core::Reflex::from_toml_str("imu.toml", ati_core::devices::IMU).unwrap();
     let bus = std::sync::Arc::new(Bus::default());
-    let resolve = |p: &std::path::Path| p.to_path_buf();
+    let resolve = |p: &std::path::Path| Ok(p.to_path_buf());
     let ctx = BuildContext { name: "imu", reflex: &reflex, seed: 1, reward_alpha: 0.9, bus: bus.clone(), resolve: &resolve };
     let cfg = |path: PathBuf| ati_imu::backend::RecordingConfig { path, episode_s: 1.0, filter: "madgwick".into() };
     // A folder of several recordings is refused, naming them.

@@ -113,7 +113,7 @@ impl BackendKind for AdbCameraBackend {
         let envelope = ctx.reflex.envelope();
         let camera = Camera::new(&[envelope]).map_err(|e| BackendError::config("device", e.to_string()))?;
         let classifier = ati_camera::backend::load_l3(c.model.as_deref(), ctx)?;
-        let agent = c.agent.as_ref().map(|p| (ctx.resolve)(p));
+        let agent = c.agent.as_ref().map(|p| ctx.asset("agent", p)).transpose()?;
         if let Some(a) = &agent
             && !a.is_file()
         {

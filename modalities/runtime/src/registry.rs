@@ -20,8 +20,15 @@ pub struct BuildContext<'a> {
     /// The lap reward's α (§4.3), for backends whose reward mixes confidence and sharpness.
     pub reward_alpha: f64,
     pub bus: Arc<Bus>,
-    /// Resolves a relative asset path (a model folder, a scene folder).
-    pub resolve: &'a dyn Fn(&Path) -> PathBuf,
+    /// Resolves a relative asset path (a model folder, a scene folder); Err says where it looked.
+    pub resolve: &'a dyn Fn(&Path) -> Result<PathBuf, String>,
+}
+
+impl BuildContext<'_> {
+    /// The asset a config key names, through [`Self::resolve`]; a missing one is that key's error.
+    pub fn asset(&self, key: &str, p: &Path) -> Result<PathBuf, BackendError> {
+        (self.resolve)(p).map_err(|reason| BackendError::config(key, reason))
+    }
 }
 
 /// One kind of backend.

@@ -69,7 +69,7 @@ fn default_bound() -> Bound {
 }
 
 impl Default for Consolidation {
-    /// ε = 0.05 and δ = 0.05: see the README's L2 section for what that means per modality.
+    /// ε = 0.05 and δ = 0.05: see docs/design/l1-l2.md (L2) for what that means per modality.
     fn default() -> Self {
         Self { epsilon: 0.05, delta: 0.05, min_pulls: min_pulls(), prior_sd: prior_sd(), bound: Bound::Posterior }
     }
