@@ -125,13 +125,14 @@ fn xdg(var: &str, under_home: &str) -> Option<PathBuf> {
 }
 
 /// Where the embedded files unpack: systemd's `CACHE_DIRECTORY`, `$XDG_CACHE_HOME/atid`
-/// (`~/.cache/atid`), else the temporary directory; one folder per content fingerprint.
+/// (`~/.cache/atid`), else `atid-UID` in the temporary directory; one folder per content fingerprint.
 fn cache_dir() -> PathBuf {
     let root = std::env::var_os("CACHE_DIRECTORY")
         .filter(|d| !d.is_empty())
         .map(PathBuf::from)
         .or_else(|| xdg("XDG_CACHE_HOME", ".cache").map(|d| d.join("atid")))
-        .unwrap_or_else(|| std::env::temp_dir().join("atid"));
+        // SAFETY: getuid has no preconditions and cannot fail.
+        .unwrap_or_else(|| std::env::temp_dir().join(format!("atid-{}", unsafe { libc::getuid() })));
     root.join(format!("data-{}", embedded::FINGERPRINT))
 }
 

@@ -294,8 +294,9 @@ enum L4Op {
 #[derive(clap::Args)]
 struct ImuArgs {
     /// Output directory for table.md and table.csv.
-    #[arg(long, default_value = "out/imu")]
-    out: PathBuf,
+    /// (default: docs/results/imu)
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Folder with the recordings (default: the shipped data/imu).
     #[arg(long)]
     data: Option<PathBuf>,
@@ -310,8 +311,9 @@ struct ImuArgs {
 #[derive(clap::Args)]
 struct CochleaArgs {
     /// Output directory for table.md, table.csv, results.json and accuracy.png.
-    #[arg(long, default_value = "out/cochlea")]
-    out: PathBuf,
+    /// (default: docs/results/cochlea; with --quick, out/cochlea-quick)
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Keyword models (stems in models/kws), comma-separated.
     #[arg(long, default_value = "tflite_micro_speech,keyword_spotting_mobilenetv2", value_delimiter = ',')]
     models: Vec<String>,
@@ -333,8 +335,9 @@ struct CochleaArgs {
 #[derive(clap::Args)]
 struct LapsArgs {
     /// Output directory for table.md, table.csv, results.json and the charts.
-    #[arg(long, default_value = "out/laps")]
-    out: PathBuf,
+    /// (default: docs/results/laps; with --quick, out/laps-quick)
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Laps per scene and configuration.
     #[arg(long, default_value_t = 50)]
     laps: u64,
@@ -440,6 +443,30 @@ enum TableOp {
         #[arg(long)]
         file: PathBuf,
     },
+}
+
+/// Where a bench writes when `--out` is not given: `docs/results/NAME`, the results the docs
+/// quote; a smoke run (`--quick`) goes to `out/NAME-quick` instead, so it never replaces them.
+fn results_dir(out: &Option<PathBuf>, name: &str, quick: bool) -> PathBuf {
+    out.clone().unwrap_or_else(|| if quick { PathBuf::from(format!("out/{name}-quick")) } else { PathBuf::from("docs/results").join(name) })
+}
+
+impl ImuArgs {
+    fn out(&self) -> PathBuf {
+        results_dir(&self.out, "imu", false)
+    }
+}
+
+impl CochleaArgs {
+    fn out(&self) -> PathBuf {
+        results_dir(&self.out, "cochlea", self.quick)
+    }
+}
+
+impl LapsArgs {
+    fn out(&self) -> PathBuf {
+        results_dir(&self.out, if self.camera == "sim" { "laps" } else { "device" }, self.quick)
+    }
 }
 
 fn parse_kv(s: &str) -> Result<(String, f64), String> {
@@ -635,21 +662,23 @@ fn run() -> Result<()> {
                 Ok(())
             }
             Cmd::Bench { which: BenchCmd::Imu(a) } => {
+                let out = a.out();
                 let opts = atid::bench::imu::ImuBenchOptions {
                     data: or_asset(&cfg, a.data, "data/imu")?,
-                    out: a.out.clone(),
+                    out: out.clone(),
                     passes: a.passes,
                     seed: a.seed,
                     strategy: l2_of(&cfg, "imu").0,
                     consolidation: l2_of(&cfg, "imu").1,
                 };
                 let run = atid::bench::imu::run(&opts)?;
-                println!("{} configurations on {} recordings; wrote {}/table.md and table.csv", run.rows.len(), run.learned.len(), a.out.display());
+                println!("{} configurations on {} recordings; wrote {}/table.md and table.csv", run.rows.len(), run.learned.len(), out.display());
                 Ok(())
             }
             Cmd::Bench { which: BenchCmd::Cochlea(a) } => {
+                let out = a.out();
                 let opts = atid::bench::cochlea::CochleaOptions {
-                    out: a.out.clone(),
+                    out: out.clone(),
                     models: asset_dir(&cfg, "models/kws")?,
                     data: asset_dir(&cfg, "data/audio")?,
                     model_stems: a.models,
@@ -666,7 +695,7 @@ fn run() -> Result<()> {
                         println!("{}: {:<12} accuracy {:5.1} %  SNR gain {:+.2} dB  clipped {}", m.model, r.strategy, r.accuracy, r.snr_gain_db, r.clipped_samples);
                     }
                 }
-                println!("wrote {}/table.md, table.csv, results.json, accuracy.png in {:.1} s", a.out.display(), run.wall_s);
+                println!("wrote {}/table.md, table.csv, results.json, accuracy.png in {:.1} s", out.display(), run.wall_s);
                 Ok(())
             }
             Cmd::Runs => {
@@ -895,6 +924,7 @@ async fn bench_peers(a: PeersArgs) -> Result<()> {
 }
 
 async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<()> {
+    let out = a.out();
     use atid::bench::{laps, report, sweep};
     match a.camera.clone().as_str() {
         "sim" => {}
@@ -903,7 +933,7 @@ async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<(
     }
     if a.sweep {
         let opts = sweep::SweepOptions {
-            out: a.out.clone(),
+            out: out.clone(),
             scenes: or_asset(cfg, a.scenes, "data/scenes")?,
             models: or_asset(cfg, a.models, "models/efficientnet-lite0")?,
             laps: a.sweep_laps,
@@ -914,8 +944,8 @@ async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<(
         };
         let run = tokio::task::block_in_place(|| sweep::run(&opts))?;
         let track = ati_camera::track::TrackConfig::default();
-        println!("{}", sweep::write(&a.out, &run, (track.bright_lux, track.dark_lux))?);
-        println!("wall time {:.1} s; files in {}", run.wall_s, a.out.display());
+        println!("{}", sweep::write(&out, &run, (track.bright_lux, track.dark_lux))?);
+        println!("wall time {:.1} s; files in {}", run.wall_s, out.display());
         return Ok(());
     }
     let light = match a.light.as_str() {
@@ -925,7 +955,7 @@ async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<(
         _ => laps::LightMode::Both,
     };
     let opts = laps::LapsOptions {
-        out: a.out.clone(),
+        out: out.clone(),
         scenes: or_asset(cfg, a.scenes, "data/scenes")?,
         models: or_asset(cfg, a.models, "models/efficientnet-lite0")?,
         db: db.to_path_buf(),
@@ -946,23 +976,24 @@ async fn bench_laps(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<(
     };
     let run = laps::run(&opts).await?;
     let md = if light == laps::LightMode::Alternating {
-        report::write_alternating(&a.out, &run, &opts.rule)?
+        report::write_alternating(&out, &run, &opts.rule)?
     } else {
-        let mut md = report::write_matrix(&a.out, &run, &opts.rule)?;
+        let mut md = report::write_matrix(&out, &run, &opts.rule)?;
         if opts.ablation_tau {
             md.push_str("\nτ_conf ablation:\n\n");
-            md.push_str(&report::write_ablation(&a.out, &run, &opts.rule)?);
+            md.push_str(&report::write_ablation(&out, &run, &opts.rule)?);
         }
         md
     };
     println!("{md}");
-    println!("wall time {:.1} s; run {} recorded in {}; files in {}", run.wall_s, run.run_id, db.display(), a.out.display());
+    println!("wall time {:.1} s; run {} recorded in {}; files in {}", run.wall_s, run.run_id, db.display(), out.display());
     Ok(())
 }
 
 /// `atid bench laps --camera adb`: the configuration's camera on the phone, alone, with a fresh
 /// L2 and its own store in `--out`.
 async fn bench_device(mut cfg: Config, serial: &str, a: LapsArgs) -> Result<()> {
+    let out = a.out();
     use atid::bench::device;
     let agent = a.agent.map(|p| std::path::absolute(&p).unwrap_or(p));
     cfg.use_phone_camera(serial, agent.as_deref());
@@ -971,8 +1002,8 @@ async fn bench_device(mut cfg: Config, serial: &str, a: LapsArgs) -> Result<()> 
     let Some(name) = cfg.modalities.first().map(|m| m.name.clone()) else {
         bail!("--camera adb: the configuration has no camera modality (a `sim_camera` or `adb` source)");
     };
-    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let db = a.out.join("device.sqlite");
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let db = out.join("device.sqlite");
     for ext in ["", "-wal", "-shm"] {
         let _ = std::fs::remove_file(format!("{}{ext}", db.display()));
     }
@@ -1011,9 +1042,9 @@ async fn bench_device(mut cfg: Config, serial: &str, a: LapsArgs) -> Result<()> 
     store.save_stats(&name, &run.trained.bandit).await?;
     store.finish_run(run_id, "finished").await?;
     store.checkpoint().await?;
-    let md = run.write(&a.out)?;
+    let md = run.write(&out)?;
     println!("{md}");
-    println!("wall time {:.1} s; run {run_id} (decisions, the trained table) in {}; files in {}", run.wall_s, db.display(), a.out.display());
+    println!("wall time {:.1} s; run {run_id} (decisions, the trained table) in {}; files in {}", run.wall_s, db.display(), out.display());
     Ok(())
 }
 

@@ -317,6 +317,7 @@ fn snr_heading(snr: f32) -> String {
 }
 
 fn write(path: &Path, text: &str) -> Result<(), CochleaBenchError> {
+    let text = if path.extension().is_some_and(|e| e == "md") { crate::provenance::headed(text) } else { text.to_string() };
     std::fs::write(path, text).map_err(|e| io(format!("writing {}: {e}", path.display())))
 }
 

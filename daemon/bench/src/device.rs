@@ -474,7 +474,7 @@ impl DeviceRun {
             regret.raw_total
         ));
         let curve = regret.curve;
-        std::fs::write(out.join("device.md"), &md).map_err(|e| BenchError::Io(e.to_string()))?;
+        crate::provenance::write_md(&out.join("device.md"), &md).map_err(|e| BenchError::Io(e.to_string()))?;
         let summaries: Vec<(&str, Summary)> = Condition::ALL.iter().map(|c| (c.name(), self.summary(*c))).collect();
         let json = serde_json::json!({ "run": self, "summary": summaries, "comparisons": comparisons, "regret": curve });
         std::fs::write(out.join("device.json"), serde_json::to_string_pretty(&json).unwrap_or_default()).map_err(|e| BenchError::Io(e.to_string()))?;

@@ -419,7 +419,7 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
     let series: Vec<(String, Vec<f64>)> = learned.iter().map(|l| (format!("{} ({}-axis)", l.recording, l.axes), l.regret.curve.clone())).collect();
     crate::regret::plot(&out.join("regret.png"), "L2 on Madgwick, training passes", &series).map_err(ImuBenchError::Io)?;
     let write = |p: PathBuf, s: &str| std::fs::write(&p, s).map_err(|e| ImuBenchError::Io(format!("writing {}: {e}", p.display())));
-    write(out.join("table.md"), &md)?;
+    write(out.join("table.md"), &crate::provenance::headed(&md))?;
     write(out.join("table.csv"), &csv)?;
     Ok(())
 }

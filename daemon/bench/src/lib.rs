@@ -14,6 +14,7 @@
 //! - [`regret`]: L2's cumulative pseudo-regret over training, the same for every bench.
 //! - [`sweep`]: L3 accuracy over exposure × ISO on the track, with L1's setting and its arms.
 //! - [`report`]: tables (Markdown, CSV, JSON) and charts (PNG).
+//! - [`provenance`]: the command, commit, date and machine that head every Markdown report.
 
 pub mod cochlea;
 pub mod device;
@@ -21,6 +22,7 @@ pub mod imu;
 pub mod laps;
 pub mod paired;
 pub mod peers;
+pub mod provenance;
 pub mod regret;
 pub mod report;
 pub mod sweep;

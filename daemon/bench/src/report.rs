@@ -19,6 +19,7 @@ fn io(e: impl std::fmt::Display) -> BenchError {
 }
 
 fn write(path: &Path, text: &str) -> Result<(), BenchError> {
+    let text = if path.extension().is_some_and(|e| e == "md") { crate::provenance::headed(text) } else { text.to_string() };
     std::fs::write(path, text).map_err(|e| BenchError::Io(format!("writing {}: {e}", path.display())))
 }
 

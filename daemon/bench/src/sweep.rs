@@ -294,7 +294,7 @@ pub fn write(out: &Path, run: &SweepRun, lux: (f64, f64)) -> Result<String, Benc
         }
     }
     std::fs::write(out.join("sweep.csv"), &csv).map_err(io)?;
-    std::fs::write(out.join("sweep.md"), &md).map_err(io)?;
+    crate::provenance::write_md(&out.join("sweep.md"), &md).map_err(io)?;
     heat_maps(&out.join("sweep.png"), run)?;
     Ok(md)
 }

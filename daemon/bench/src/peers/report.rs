@@ -160,7 +160,7 @@ pub fn write(out: &Path, rows: &[Row], machine: &Machine, header: &str) -> Resul
         }
     }
     let p = out.join("peers.md");
-    std::fs::write(&p, &md).map_err(|e| io(&p, e))?;
+    crate::provenance::write_md(&p, &md).map_err(|e| io(&p, e))?;
 
     let mut csv = String::from("group,stage,unit,ati,ati_p10,ati_p90,peer_name,peer,advantage,bound,bound_what,ati_over_bound,goal,goal_met,outputs\n");
     let q = |s: &str| format!("\"{}\"", s.replace('"', "\"\""));
