@@ -48,7 +48,8 @@ fn lib_in(dir: &Path) -> Option<PathBuf> {
         .collect();
     // The versioned name sorts after the bare one: prefer the real file over a dangling link.
     hits.sort();
-    hits.into_iter().rev().find(|p| p.exists())
+    // Canonical: `../lib` spelled out, and a link named by the file it points to (its version).
+    hits.into_iter().rev().find(|p| p.exists()).map(|p| p.canonicalize().unwrap_or(p))
 }
 
 /// `site-packages` (or `dist-packages`) folders under `lib` of a Python prefix.
