@@ -10,7 +10,7 @@ cargo build -q -p atid --bin atid
 work=$(mktemp -d)
 trap 'kill "$pid" 2>/dev/null || true; wait "$pid" 2>/dev/null || true; rm -rf "$work"' EXIT
 export ORT_DYLIB_PATH=${ORT_DYLIB_PATH:-$(ls "$ROOT"/.venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so* | head -1)}
-(cd "$work" && ATI_TOKEN=screenshot RUST_LOG=warn XDG_CONFIG_HOME="$work/none" exec "$ROOT/target/debug/atid" serve --grpc 127.0.0.1:0 --http 127.0.0.1:0 > "$work/out" 2>&1) &
+(cd "$work" && ATI_TOKEN=screenshot RUST_LOG=warn ATI_CONFIG=embedded exec "$ROOT/target/debug/atid" serve --grpc 127.0.0.1:0 --http 127.0.0.1:0 > "$work/out" 2>&1) &
 pid=$!
 for _ in $(seq 100); do grep -q '^atid listening' "$work/out" 2>/dev/null && break; sleep 0.2; done
 http=$(sed -n 's/^atid listening .*http=\([^ ]*\).*/\1/p' "$work/out")

@@ -18,7 +18,7 @@ use clap::{Parser, Subcommand};
 #[command(name = "atid", version, about = "ATI daemon: sensor-first L1 reflex, L2 calibration, L3/L4 routing")]
 struct Cli {
     /// Configuration file (default: `$XDG_CONFIG_HOME/atid/atid.toml`, else `/etc/atid/atid.toml`,
-    /// else the embedded atid.toml that `atid config` prints).
+    /// else the embedded atid.toml that `atid config` prints; `embedded`: that one, always).
     #[arg(long, global = true, env = "ATI_CONFIG")]
     config: Option<PathBuf>,
     /// SQLite store (overrides `[store] path`).
@@ -504,7 +504,10 @@ fn report(e: &anyhow::Error) -> String {
 
 fn run() -> Result<()> {
     let cli = Cli::parse();
-    let config_file = cli.config.clone().or_else(config::discover);
+    // `--config embedded` (or ATI_CONFIG=embedded): the embedded default, whatever config files exist.
+    let embedded = cli.config.as_deref() == Some(std::path::Path::new("embedded"));
+    let explicit = cli.config.clone().filter(|_| !embedded);
+    let config_file = if embedded { None } else { explicit.clone().or_else(config::discover) };
     let cfg = match &config_file {
         Some(p) => Config::load(p)?,
         None => Config::embedded()?,
@@ -515,7 +518,7 @@ fn run() -> Result<()> {
     tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi).init();
     tracing::debug!(config = %config_file.as_deref().map_or_else(|| config::DEFAULT_NAME.to_string(), |p| p.display().to_string()), "configuration");
     let db = cli.db.clone().unwrap_or_else(|| cfg.store.path.clone());
-    let (config_path, explicit_db) = (cli.config.clone(), cli.db.clone());
+    let (config_path, explicit_db) = (explicit, cli.db.clone());
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     rt.block_on(async move {
         match cli.cmd {

@@ -30,7 +30,14 @@ fn venv_onnxruntime() -> std::path::PathBuf {
 /// directory, a fresh HOME, no ORT_DYLIB_PATH, no data directory but the ones searched by default.
 fn installed(bin: &Path, cwd: &Path, home: &Path) -> Command {
     let mut c = Command::new(bin);
-    c.current_dir(cwd).env_clear().env("PATH", "/usr/bin:/bin").env("HOME", home).env("RUST_LOG", "info").stderr(std::process::Stdio::piped());
+    // ATI_CONFIG=embedded: a config file of this machine (the package installed) must not stand in for the default.
+    c.current_dir(cwd)
+        .env_clear()
+        .env("PATH", "/usr/bin:/bin")
+        .env("HOME", home)
+        .env("ATI_CONFIG", "embedded")
+        .env("RUST_LOG", "info")
+        .stderr(std::process::Stdio::piped());
     c
 }
 

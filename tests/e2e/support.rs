@@ -23,8 +23,8 @@ pub fn workspace_bin(name: &str) -> PathBuf {
 /// `atid` in `dir` with the given arguments.
 pub fn atid(dir: &std::path::Path) -> Command {
     let mut c = Command::new(atid_bin());
-    // No user config (`$XDG_CONFIG_HOME/atid/atid.toml`) may stand in for the embedded default.
-    c.current_dir(dir).env_remove("ATI_CONFIG").env_remove("ATI_DB").env("XDG_CONFIG_HOME", dir.join(".no-config")).env("RUST_LOG", "warn");
+    // No config file of this machine (`~/.config/atid`, `/etc/atid`) may stand in for the embedded default.
+    c.current_dir(dir).env("ATI_CONFIG", "embedded").env_remove("ATI_DB").env("RUST_LOG", "warn");
     c
 }
 
