@@ -319,7 +319,7 @@ struct CochleaArgs {
     models: Vec<String>,
     /// L2 training sessions (4 utterances each; 15000 = 60 000 utterances, what the default rule
     /// needs to consolidate every context the bench trains: the rarest, a loud talker in a clean
-    /// room, consolidated after 35 144 for the MobileNetV2 spotter).
+    /// room, consolidated after 37 424 for the MobileNetV2 spotter in docs/results/cochlea).
     #[arg(long, default_value_t = 15000)]
     train_sessions: usize,
     /// Test sessions per strategy (4 utterances each).
