@@ -1,1 +1,0 @@
-"""Stubs generated from proto/ati/v1/ati.proto by generate.py; do not edit."""
