@@ -884,15 +884,17 @@ async fn bench_peers(a: PeersArgs) -> Result<()> {
     use atid::bench::peers;
     let started = std::time::Instant::now();
     let root = std::path::absolute(&a.root)?;
+    // Absolute once, here: child processes (MLServer) start in folders under it.
+    let out = std::path::absolute(&a.out)?;
     let opts =
-        peers::PeersOptions { root: root.clone(), python: a.python.clone(), out: a.out.clone(), rounds: a.rounds, samples: a.samples, no_curves: a.no_curves };
+        peers::PeersOptions { root: root.clone(), python: a.python.clone(), out: out.clone(), rounds: a.rounds, samples: a.samples, no_curves: a.no_curves };
     let local = tokio::task::block_in_place(|| peers::run_local(&opts))?;
     let (mut rows, mut curves) = (local.rows, local.curves);
     if !a.no_control {
         let co = atid::peers::ControlOptions {
             root: root.clone(),
             python: a.python,
-            out: a.out.clone(),
+            out: out.clone(),
             seconds: a.seconds,
             rounds: 2,
             rate: a.rate,
@@ -904,9 +906,9 @@ async fn bench_peers(a: PeersArgs) -> Result<()> {
         rows.extend(atid::peers::l4::run(&co).await?);
     }
     if !a.no_curves {
-        curves.push(atid::peers::laps_vs_workers(&root, &a.out, &[1, 2, 4]).await?);
+        curves.push(atid::peers::laps_vs_workers(&root, &out, &[1, 2, 4]).await?);
     }
-    peers::scaling::write_curves(&a.out, &curves)?;
+    peers::scaling::write_curves(&out, &curves)?;
     let header = format!(
         "atid {} ({} build); {} alternating rounds × {} samples of ~2 ms per side; peers: {}. Wall time {:.0} s.",
         env!("CARGO_PKG_VERSION"),
@@ -920,9 +922,9 @@ async fn bench_peers(a: PeersArgs) -> Result<()> {
             .unwrap_or_default(),
         started.elapsed().as_secs_f64()
     );
-    let md = peers::report::write(&a.out, &rows, &local.machine, &header)?;
+    let md = peers::report::write(&out, &rows, &local.machine, &header)?;
     println!("{md}");
-    println!("files in {}", a.out.display());
+    println!("files in {}", out.display());
     Ok(())
 }
 

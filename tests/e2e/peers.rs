@@ -15,8 +15,9 @@ fn the_peer_table_has_every_stage_measured_on_both_sides() {
         .args(["bench", "peers", "--rounds", "1", "--samples", "2", "--seconds", "0.3", "--rss-seconds", "2", "--rate", "300", "--no-curves"])
         .arg("--root")
         .arg(&root)
+        // Relative, as the default is: MLServer starts in a folder under it.
         .arg("--out")
-        .arg(&out)
+        .arg("bench")
         .arg("--python")
         .arg(python())
         .output()

@@ -119,20 +119,18 @@ fn start_mlserver(o: &ControlOptions, dir: &Path, grpc: u16, http: u16) -> Resul
 }
 
 /// Waits until `client`'s model is ready (MLServer loads for several seconds).
-async fn ready(client: &L4Client, server: &mut Server, within: Duration) -> Result<(), PeersError> {
+/// `log`: the server's log, named in the error.
+async fn ready(client: &L4Client, server: &mut Server, within: Duration, log: &Path) -> Result<(), PeersError> {
     let t = Instant::now();
     loop {
         if let Ok(true) = client.model_ready(Duration::from_secs(2)).await {
             return Ok(());
         }
         if let Ok(Some(st)) = server.child.try_wait() {
-            return Err(PeersError::Python(format!("{} exited with {st} before it served; see target/bench/peers-mlserver.log", server.what)));
+            return Err(PeersError::Python(format!("{} exited with {st} before it served; see {}", server.what, log.display())));
         }
         if t.elapsed() > within {
-            return Err(PeersError::Python(format!(
-                "{}'s model `{}` was not ready within {within:?}; see target/bench/peers-mlserver.log",
-                server.what, client.model
-            )));
+            return Err(PeersError::Python(format!("{}'s model `{}` was not ready within {within:?}; see {}", server.what, client.model, log.display())));
         }
         tokio::time::sleep(Duration::from_millis(300)).await;
     }
@@ -254,8 +252,9 @@ pub async fn run(o: &ControlOptions) -> Result<Vec<Row>, PeersError> {
     let ati = Arc::new(client(&format!("grpc://{}", ati_host.addr), ImagenetL4::NAME)?);
     let ml_one = client(&format!("grpc://127.0.0.1:{grpc}"), "imagenet-l4")?;
     let ml_batched = Arc::new(client(&format!("grpc://127.0.0.1:{grpc}"), "imagenet-l4-batched")?);
-    ready(&ml_one, &mut ml, Duration::from_secs(180)).await?;
-    ready(&ml_batched, &mut ml, Duration::from_secs(60)).await?;
+    let log = o.out.join("peers-mlserver.log");
+    ready(&ml_one, &mut ml, Duration::from_secs(180), &log).await?;
+    ready(&ml_batched, &mut ml, Duration::from_secs(60), &log).await?;
     let photo = Arc::new(photo);
     // Warm-up: each path's first calls (sessions, connections, allocator).
     let _ = sequential(&ati, &photo, 0.0).await;
