@@ -106,7 +106,7 @@ fn user_dir() -> String {
 }
 
 /// Keys of a backend's source whose values are paths to models or data.
-const PATH_KEYS: [&str; 6] = ["model", "scenes", "path", "dir", "noise", "keywords"];
+const PATH_KEYS: [&str; 7] = ["model", "scenes", "path", "dir", "noise", "keywords", "agent"];
 
 fn collect(at: &str, v: &toml::Value, out: &mut Vec<(String, PathBuf)>) {
     let toml::Value::Table(t) = v else { return };

@@ -852,8 +852,26 @@ fn audio_devices() -> Result<()> {
         match configs {
             Ok(cs) if cs.is_empty() => println!("    no configuration offered"),
             Ok(cs) => {
-                for c in cs {
-                    println!("    {} ch, {}-{} Hz, {}", c.channels, c.min_hz, c.max_hz, c.format);
+                // A device lists one range per channel count and format: one line per rate range
+                // and channel span, with its formats.
+                // (min Hz, max Hz, fewest channels, most channels) → formats.
+                type Span = (u32, u32, u16, u16);
+                let mut lines: Vec<(Span, Vec<String>)> = Vec::new();
+                for c in &cs {
+                    let (lo, hi) = cs
+                        .iter()
+                        .filter(|o| (o.min_hz, o.max_hz, &o.format) == (c.min_hz, c.max_hz, &c.format))
+                        .fold((u16::MAX, 0), |(lo, hi), o| (lo.min(o.channels), hi.max(o.channels)));
+                    let key = (c.min_hz, c.max_hz, lo, hi);
+                    match lines.iter_mut().find(|(k, _)| *k == key) {
+                        Some((_, f)) if !f.contains(&c.format) => f.push(c.format.clone()),
+                        Some(_) => {}
+                        None => lines.push((key, vec![c.format.clone()])),
+                    }
+                }
+                for ((min_hz, max_hz, lo, hi), formats) in lines {
+                    let ch = if lo == hi { lo.to_string() } else { format!("{lo}-{hi}") };
+                    println!("    {ch} ch, {min_hz}-{max_hz} Hz: {}", formats.join(", "));
                 }
             }
             Err(e) => println!("    cannot list its configurations: {e}"),

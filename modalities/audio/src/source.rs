@@ -189,15 +189,6 @@ impl ToMono16k {
     }
 }
 
-/// A whole mono clip at `from_hz` to 16 kHz ([`ToMono16k`] on one channel).
-pub fn resample(x: &[f32], from_hz: u32) -> Vec<f32> {
-    let Ok(mut c) = ToMono16k::new(from_hz, 1) else { return Vec::new() };
-    let mut out = Vec::with_capacity((x.len() as f64 * c.ratio) as usize + 1);
-    c.push(x, &mut out);
-    c.finish(&mut out);
-    out
-}
-
 /// An input device the host lists: its id (e.g. ALSA's PCM name) and its description.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct InputDevice {
@@ -222,6 +213,12 @@ pub struct SupportedConfig {
     pub format: String,
 }
 
+impl From<&cpal::SupportedStreamConfigRange> for SupportedConfig {
+    fn from(c: &cpal::SupportedStreamConfigRange) -> Self {
+        Self { channels: c.channels(), min_hz: c.min_sample_rate(), max_hz: c.max_sample_rate(), format: c.sample_format().to_string() }
+    }
+}
+
 /// What the default host offers for capture.
 #[derive(Debug, Clone)]
 pub struct Inputs {
@@ -239,15 +236,7 @@ pub fn describe_inputs() -> Result<Inputs, SourceError> {
     let mut out = Vec::new();
     for d in devices {
         let dev = InputDevice { id: d.id().map(|i| i.to_string()).unwrap_or_default(), name: d.to_string() };
-        let configs = d.supported_input_configs().map_err(|e| e.to_string()).map(|cs| {
-            cs.map(|c| SupportedConfig {
-                channels: c.channels(),
-                min_hz: c.min_sample_rate(),
-                max_hz: c.max_sample_rate(),
-                format: c.sample_format().to_string(),
-            })
-            .collect()
-        });
+        let configs = d.supported_input_configs().map_err(|e| e.to_string()).map(|cs| cs.map(|c| SupportedConfig::from(&c)).collect());
         out.push((dev, configs));
     }
     Ok(Inputs { host: host.id().name().to_string(), default, devices: out })
@@ -413,11 +402,8 @@ fn start(
     };
     let label = device.to_string();
     // Probing the device's configurations is what fails on a machine without a sound card.
-    let offered: Vec<SupportedConfig> = device
-        .supported_input_configs()
-        .map_err(|e| no(format!("`{label}`: {e}")))?
-        .map(|c| SupportedConfig { channels: c.channels(), min_hz: c.min_sample_rate(), max_hz: c.max_sample_rate(), format: c.sample_format().to_string() })
-        .collect();
+    let offered: Vec<SupportedConfig> =
+        device.supported_input_configs().map_err(|e| no(format!("`{label}`: {e}")))?.map(|c| SupportedConfig::from(&c)).collect();
     let (channels, rate, format) = choose_config(&offered, want).ok_or_else(|| SourceError::Config {
         device: label.clone(),
         reason: format!(
@@ -488,6 +474,15 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A whole mono clip at `from_hz` to 16 kHz ([`ToMono16k`] on one channel).
+    fn resample(x: &[f32], from_hz: u32) -> Vec<f32> {
+        let Ok(mut c) = ToMono16k::new(from_hz, 1) else { return Vec::new() };
+        let mut out = Vec::with_capacity((x.len() as f64 * c.ratio) as usize + 1);
+        c.push(x, &mut out);
+        c.finish(&mut out);
+        out
+    }
 
     #[test]
     fn resampling_keeps_a_tone_and_its_level() {
