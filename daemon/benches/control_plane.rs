@@ -145,7 +145,7 @@ fn loop_wall(dir: &std::path::Path, rerun: bool, sim_seconds: u32) -> Duration {
     let mut c = atid();
     c.current_dir(dir).args(["serve", "--sim-time", "--duration", &sim_seconds.to_string(), "--grpc", "", "--http", ""]);
     if rerun {
-        c.arg("--rerun").arg(format!("save={}", dir.join("bench.rrd").display()));
+        c.arg("--save").arg(dir.join("bench.rrd"));
     }
     let t = Instant::now();
     let o = c.output().expect("run atid");

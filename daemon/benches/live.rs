@@ -5,12 +5,13 @@
 //! open.
 
 use std::hint::black_box;
+use std::sync::Arc;
 
 use ati_core::calibration::{Consolidation, Mode, Strategy};
 use ati_core::{Reflex, Timestamp, devices};
 use ati_runtime::scripted::Scripted;
 use ati_runtime::{EpisodeLoop, LoopConfig, ModalitySpec};
-use atid::hub::{Event, Modality};
+use atid::hub::{Event, Modality, RgbImage};
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn modality() -> Modality {
@@ -38,6 +39,8 @@ fn event(frame: u64) -> Event {
         detections: Vec::new(),
         route: None,
         l4: None,
+        image: None,
+        trace: None,
     }
 }
 
@@ -46,10 +49,17 @@ fn live(c: &mut Criterion) {
     let mut g = c.benchmark_group("live_view");
     // 30 fps: every 3rd tick is kept.
     let (skipped, kept) = (event(1), event(3));
-    g.bench_function("tick_not_kept", |b| b.iter(|| m.record_live(black_box(&skipped), None)));
-    g.bench_function("tick_kept", |b| b.iter(|| m.record_live(black_box(&kept), None)));
+    g.bench_function("tick_not_kept", |b| b.iter(|| m.record_live(black_box(&skipped))));
+    g.bench_function("tick_kept", |b| b.iter(|| m.record_live(black_box(&kept))));
     let rgb = vec![90u8; 320 * 240 * 3];
-    g.bench_function("tick_kept_with_frame_320x240", |b| b.iter(|| m.record_live(black_box(&kept), Some((320, 240, rgb.clone())))));
+    // The frame's copy (made by the loop on the ticks a watcher wants it) and its keeping.
+    let mut with_frame = event(3);
+    g.bench_function("tick_kept_with_frame_320x240", |b| {
+        b.iter(|| {
+            with_frame.image = Some(Arc::new(RgbImage { width: 320, height: 240, rgb: rgb.clone() }));
+            m.record_live(black_box(&with_frame))
+        })
+    });
     g.finish();
 }
 

@@ -26,6 +26,8 @@ pub struct Config {
     #[serde(default)]
     pub escalation: EscalationConfig,
     #[serde(default)]
+    pub rerun: RerunConfig,
+    #[serde(default)]
     pub paths: PathsConfig,
     /// The folder the config came from: relative asset paths resolve against it.
     #[serde(skip)]
@@ -51,8 +53,25 @@ pub struct ServerConfig {
     /// Open gRPC connections at most; more wait in the kernel's accept queue. A gRPC client must
     /// send HTTP/2's preface within `header_timeout_ms` too.
     pub max_grpc_connections: usize,
-    /// Rerun sink: `save=FILE.rrd` or `connect=rerun+http://HOST:PORT/proxy`; "" for none.
-    pub rerun: String,
+}
+
+/// `[rerun]`: the live trace for the Rerun viewer.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RerunConfig {
+    /// Where the trace goes: "" (nowhere), `save=FILE.rrd`, `connect` or `connect=URL` (a
+    /// running viewer; default `rerun+http://127.0.0.1:9876/proxy`), `spawn` (start `rerun`).
+    /// `--save`, `--connect` and `--spawn` override it.
+    pub sink: String,
+    /// Camera frames sent per second of the loop's clock, as JPEG (0: none).
+    pub frames_per_s: f64,
+    pub jpeg_quality: u8,
+}
+
+impl Default for RerunConfig {
+    fn default() -> Self {
+        Self { sink: String::new(), frames_per_s: 2.0, jpeg_quality: 80 }
+    }
 }
 
 impl Default for ServerConfig {
@@ -66,7 +85,6 @@ impl Default for ServerConfig {
             header_timeout_ms: 10_000,
             max_http_connections: 512,
             max_grpc_connections: 512,
-            rerun: String::new(),
         }
     }
 }
@@ -295,6 +313,14 @@ impl Config {
         }
         if sv.request_timeout_ms == 0 {
             return Err(SpecError::new(file, "server.request_timeout_ms", "must be at least 1"));
+        }
+        let rr = &c.rerun;
+        crate::rerun_sink::Sink::parse(&rr.sink).map_err(|e| SpecError::new(file, "rerun.sink", e.to_string()))?;
+        if !(rr.frames_per_s.is_finite() && (0.0..=240.0).contains(&rr.frames_per_s)) {
+            return Err(SpecError::new(file, "rerun.frames_per_s", format!("must be in 0..=240, got {}", rr.frames_per_s)));
+        }
+        if !(1..=100).contains(&rr.jpeg_quality) {
+            return Err(SpecError::new(file, "rerun.jpeg_quality", format!("must be in 1..=100, got {}", rr.jpeg_quality)));
         }
         let e = &c.escalation;
         let openai = e.l4.strip_prefix("openai+").is_some_and(|b| b.starts_with("http://") || b.starts_with("https://"));

@@ -44,6 +44,19 @@ pub struct Event {
     pub route: Option<(Route, Conditions)>,
     /// An L4 answer merged since the last frame (label, confidence, origin frame time).
     pub l4: Option<Advice>,
+    /// The frame as measured, copied only on the ticks a watcher wants one (the dashboard's
+    /// frame view, Rerun's thinned frames).
+    pub image: Option<Arc<RgbImage>>,
+    /// The backend's trace for a watcher (an orientation, a spectrogram).
+    pub trace: Option<ati_runtime::Trace>,
+}
+
+/// Interleaved 8-bit RGB, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RgbImage {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
 }
 
 /// Points of a modality's live view: the last 300, about ten a second (30 s).
@@ -96,9 +109,7 @@ pub struct EscalationRow {
 pub struct LiveFrame {
     pub frame: u64,
     pub at_ns: u64,
-    pub width: u32,
-    pub height: u32,
-    pub rgb: Vec<u8>,
+    pub image: Arc<RgbImage>,
     pub setting: Vec<f64>,
     pub qv: Option<QualityVector>,
     pub l3: Option<(String, f32)>,
@@ -112,6 +123,19 @@ pub struct Live {
     pub escalations: VecDeque<EscalationRow>,
     /// Shared, so that a reader takes it out from under the lock without copying the pixels.
     pub frame: Option<Arc<LiveFrame>>,
+}
+
+/// Thinning to one per `every_ns` of clock time, on a fixed schedule: true when `now_ns` has
+/// reached `next_ns` (0: the first one), which then moves on by `every_ns` (from now, after a
+/// gap longer than that), so ticks that do not fall on the interval do not make it drift.
+/// `every_ns` 0: never.
+pub fn pace(next_ns: &mut u64, now_ns: u64, every_ns: u64) -> bool {
+    if every_ns == 0 || now_ns < *next_ns {
+        return false;
+    }
+    let n = next_ns.saturating_add(every_ns);
+    *next_ns = if n > now_ns { n } else { now_ns.saturating_add(every_ns) };
+    true
 }
 
 fn push_capped<T>(q: &mut VecDeque<T>, v: T, cap: usize) {
@@ -204,6 +228,11 @@ pub struct Modality {
     live_every: u64,
     /// When the dashboard last asked for a frame, ms since the hub started (0: never).
     pub frame_wanted_ms: AtomicU64,
+    /// Clock time between the frames copied for Rerun, ns (0: none; set when Rerun is on).
+    pub trace_every_ns: AtomicU64,
+    trace_next_ns: AtomicU64,
+    /// What became of each escalation, for watchers (Rerun's event log).
+    pub escalations: broadcast::Sender<Arc<EscalationRow>>,
 }
 
 /// Quantiles of the kept step times, seconds.
@@ -239,6 +268,9 @@ impl Modality {
             live: Mutex::new(Live::default()),
             live_every: (0.1 / core_period.as_secs_f64().max(1e-6)).round().max(1.0) as u64,
             frame_wanted_ms: AtomicU64::new(0),
+            trace_every_ns: AtomicU64::new(0),
+            trace_next_ns: AtomicU64::new(0),
+            escalations: broadcast::channel(64).0,
         }
     }
 
@@ -287,12 +319,23 @@ impl Modality {
         wanted > 0 && now_ms.saturating_sub(wanted) < FRAME_WATCH_MS
     }
 
+    /// Whether the loop should copy this tick's frame for a watcher: a page asked for one
+    /// recently ([`Modality::frame_watched`]), or Rerun's next thinned frame is due (called by
+    /// the loop thread only).
+    pub fn image_wanted(&self, now_ms: u64, clock_ns: u64) -> bool {
+        let mut next = self.trace_next_ns.load(Ordering::Relaxed);
+        let due = pace(&mut next, clock_ns, self.trace_every_ns.load(Ordering::Relaxed));
+        if due {
+            self.trace_next_ns.store(next, Ordering::Relaxed);
+        }
+        due || self.frame_watched(now_ms)
+    }
+
     /// Keeps the tick for the live view (called by the loop thread): every `live_every`-th tick,
-    /// every e-stop and detection, and `image` (the frame as measured, copied only while
-    /// [`Modality::frame_watched`]).
-    pub fn record_live(&self, e: &Event, image: Option<(u32, u32, Vec<u8>)>) {
+    /// every e-stop and detection, and the frame, if the loop copied one.
+    pub fn record_live(&self, e: &Event) {
         let point = e.frame.is_multiple_of(self.live_every) || e.estop;
-        if !point && e.detections.is_empty() && image.is_none() {
+        if !point && e.detections.is_empty() && e.image.is_none() {
             return;
         }
         let mut live = self.waits.live.lock(&self.live);
@@ -312,13 +355,11 @@ impl Modality {
         for d in &e.detections {
             push_capped(&mut live.detections, LiveDetection { frame: e.frame, at_ns: e.at.0, label: d.label.clone(), confidence: d.confidence }, LIVE_EVENTS);
         }
-        if let Some((width, height, rgb)) = image {
+        if let Some(image) = &e.image {
             live.frame = Some(Arc::new(LiveFrame {
                 frame: e.frame,
                 at_ns: e.at.0,
-                width,
-                height,
-                rgb,
+                image: image.clone(),
                 setting: e.setting.iter().map(|(_, v)| *v).collect(),
                 qv: e.qv,
                 l3: e.l3.as_ref().map(|a| (a.label.clone(), a.confidence)),
@@ -328,6 +369,8 @@ impl Modality {
 
     /// Keeps what became of an escalation (called by its task).
     pub fn record_escalation(&self, row: EscalationRow) {
+        // No watcher is not an error.
+        let _ = self.escalations.send(Arc::new(row.clone()));
         push_capped(&mut self.live.lock().unwrap_or_else(|p| p.into_inner()).escalations, row, LIVE_EVENTS);
     }
 
@@ -479,6 +522,8 @@ mod live_tests {
             detections: Vec::new(),
             route: None,
             l4: None,
+            image: None,
+            trace: None,
         }
     }
 
@@ -486,7 +531,7 @@ mod live_tests {
     fn the_live_view_keeps_about_ten_ticks_a_second_and_every_estop() {
         let m = modality();
         for f in 0..300 {
-            m.record_live(&event(f, f == 31), None);
+            m.record_live(&event(f, f == 31));
         }
         let live = m.live();
         // 30 fps → every 3rd tick, plus the e-stop at tick 31.
@@ -502,8 +547,37 @@ mod live_tests {
         m.frame_wanted_ms.store(10_000, Ordering::Relaxed);
         assert!(m.frame_watched(12_000));
         assert!(!m.frame_watched(10_000 + FRAME_WATCH_MS), "asked too long ago");
-        m.record_live(&event(1, false), Some((2, 1, vec![1, 2, 3, 4, 5, 6])));
-        assert_eq!(m.live().frame.as_ref().map(|f| (f.frame, f.rgb.len())), Some((1, 6)));
+        let image = Some(Arc::new(RgbImage { width: 2, height: 1, rgb: vec![1, 2, 3, 4, 5, 6] }));
+        m.record_live(&Event { image, ..event(1, false) });
+        assert_eq!(m.live().frame.as_ref().map(|f| (f.frame, f.image.rgb.len())), Some((1, 6)));
+    }
+
+    #[test]
+    fn rerun_gets_a_frame_at_its_rate_and_none_when_off() {
+        let m = modality();
+        let wanted = |m: &Modality| (0..10u64).filter(|f| m.image_wanted(0, f * 100_000_000)).count();
+        assert_eq!(wanted(&m), 0, "Rerun off, no page watching");
+        // 2 frames a second of a 10 fps camera: ticks 0 and 5 of the first second.
+        m.trace_every_ns.store(500_000_000, Ordering::Relaxed);
+        let due: Vec<u64> = (0..10u64).filter(|f| m.image_wanted(0, f * 100_000_000)).collect();
+        assert_eq!(due, [0, 5]);
+        // A page watching gets every frame.
+        m.frame_wanted_ms.store(1, Ordering::Relaxed);
+        assert!((10..20u64).all(|f| m.image_wanted(2, f * 100_000_000)));
+    }
+
+    #[test]
+    fn pacing_keeps_its_schedule_when_ticks_miss_it() {
+        // Frames every 3rd tick of 30 fps, from tick 2, paced to 2 a second: one per 15 ticks
+        // over 10 s (20), not one per 18 (a schedule restarted at each frame would drift).
+        let mut next = 0;
+        let sent = (0..300u64).filter(|t| t % 3 == 2).filter(|t| pace(&mut next, t * 33_333_333, 500_000_000)).count();
+        assert_eq!(sent, 20);
+        // After a long gap the schedule restarts from now rather than firing to catch up.
+        let mut next = 0;
+        let sent: Vec<u64> = [0u64, 10, 11, 12, 20].into_iter().filter(|&t| pace(&mut next, t, 2)).collect();
+        assert_eq!(sent, [0, 10, 12, 20]);
+        assert!(!pace(&mut 0, 5, 0), "every 0: never");
     }
 
     #[test]

@@ -44,9 +44,8 @@ enum Cmd {
         /// HTTP listen address for the dashboard, REST API and /metrics (overrides `[server] http`).
         #[arg(long)]
         http: Option<String>,
-        /// Rerun sink: `save=FILE.rrd` or `connect=rerun+http://HOST:PORT/proxy`.
-        #[arg(long)]
-        rerun: Option<String>,
+        #[command(flatten)]
+        rerun: atid::rerun_sink::RerunArgs,
         /// Bearer token for mutating calls (overrides `[server] token`).
         #[arg(long, env = "ATI_TOKEN", hide_env_values = true)]
         token: Option<String>,
@@ -74,9 +73,8 @@ enum Cmd {
         /// `--db`, its store go (default: DIR/replay).
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Rerun sink for the replay: `save=FILE.rrd` or `connect=…`.
-        #[arg(long)]
-        rerun: Option<String>,
+        #[command(flatten)]
+        rerun: atid::rerun_sink::RerunArgs,
     },
     /// Validate the configuration and device specs, and describe them.
     Check {
@@ -536,7 +534,7 @@ fn run() -> Result<()> {
                     None => atid::replay::fresh_store(&p)?,
                 };
                 let store = Store::open(&db).await?;
-                let report = atid::replay::run(&p, &store, rerun).await?;
+                let report = atid::replay::run(&p, &store, rerun.sink()).await?;
                 let md = report.markdown(&dir);
                 std::fs::write(out.join("comparison.md"), &md)?;
                 std::fs::write(out.join("comparison.json"), serde_json::to_string_pretty(&report)?)?;
@@ -563,7 +561,7 @@ fn run() -> Result<()> {
                 let duration = duration.map(|d| {
                     if d.is_finite() && d >= 0.0 { Ok(Duration::from_secs_f64(d)) } else { bail!("--duration must be >= 0") }
                 });
-                let opts = ServeOptions { duration: duration.transpose()?, sim_time, grpc, http, rerun, token, record, ..ServeOptions::default() };
+                let opts = ServeOptions { duration: duration.transpose()?, sim_time, grpc, http, rerun: rerun.sink(), token, record, ..ServeOptions::default() };
                 let store = Store::open(&db).await?;
                 let s = serve(&cfg, &store, &opts).await?;
                 let each: Vec<String> = s.per_modality.iter().map(|(m, f, l3)| format!("{m} {f}/{l3}")).collect();

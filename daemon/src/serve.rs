@@ -25,17 +25,17 @@ use tracing::{info, warn};
 
 use crate::api::auth::{Auth, OpenBind};
 use crate::config::{Config, load_device};
-use crate::hub::{Event, Hub, LogRow, Modality};
+use crate::hub::{Event, Hub, LogRow, Modality, RgbImage};
 use crate::store::{Store, StoreError};
 
 #[derive(Debug, Clone, Default)]
 pub struct ServeOptions {
     pub duration: Option<Duration>,
     pub sim_time: bool,
-    /// Override `[server] grpc` / `http` / `rerun` ("" disables a listener).
+    /// Override `[server] grpc` / `http` ("" disables a listener) and `[rerun] sink`.
     pub grpc: Option<String>,
     pub http: Option<String>,
-    pub rerun: Option<String>,
+    pub rerun: Option<crate::rerun_sink::Sink>,
     /// The token from `ATI_TOKEN`, overriding `[server] token`.
     pub token: Option<String>,
     /// Record into this folder (`--record`): raw inputs and decisions ([`crate::record`]).
@@ -213,11 +213,14 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let token = opts.token.clone().filter(|t| !t.is_empty()).unwrap_or_else(|| sv.token.clone());
     let addrs: Vec<SocketAddr> = grpc_addr.iter().chain(http_addr.iter()).copied().collect();
     let auth = Arc::new(Auth::new(&token, &addrs)?);
-    let rerun_spec = opts.rerun.clone().unwrap_or_else(|| sv.rerun.clone());
-    let recording = if rerun_spec.is_empty() { None } else { Some(crate::rerun_sink::open(&rerun_spec)?) };
+    let sink = match &opts.rerun {
+        Some(s) => s.clone(),
+        None => crate::rerun_sink::Sink::parse(&cfg.rerun.sink)?,
+    };
 
     let bus = Arc::new(Bus::default());
     let modalities = build_modalities(cfg, store, &bus).await?;
+    let recording = crate::rerun_sink::open(&sink, &modalities)?;
     let config_json = serde_json::json!({ "modalities": cfg.modalities.iter().map(|m| &m.name).collect::<Vec<_>>() }).to_string();
     let run = store.begin_run(opts.run_kind.unwrap_or("serve"), None, &config_json).await?;
     let sim = opts.sim_time.then(|| SimClock::new(Timestamp::ZERO));
@@ -241,7 +244,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let (finish_tx, finish_rx) = tokio::sync::oneshot::channel();
     let writer = tokio::spawn(write_decisions(hub.clone(), log_rx, finish_rx));
     let (stop_tx, stop_rx) = watch::channel(false);
-    let rerun_task = recording.map(|rec| tokio::spawn(crate::rerun_sink::run(hub.clone(), rec, stop_rx.clone())));
+    let rerun_task = recording.map(|rec| tokio::spawn(crate::rerun_sink::run(hub.clone(), rec, cfg.rerun.clone(), stop_rx.clone())));
 
     // Listeners are bound before anything is announced, so a taken port fails the start.
     let timeout = Duration::from_millis(sv.request_timeout_ms);
@@ -674,11 +677,11 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
         }
         .fetch_add(1, Ordering::Relaxed);
     }
-    // The frame is copied for the dashboard only while a page is watching it (the clock is read
-    // only on ticks that have a frame).
+    // The frame is copied only while the dashboard watches it or Rerun's next frame is due (the
+    // clock is read only on ticks that have a frame).
     let image = match &obs.payload {
-        Some(ati_core::escalation::Payload::Image { width, height, channels: 3, data }) if m.frame_watched(hub.started.elapsed().as_millis() as u64) => {
-            Some((*width, *height, data.clone()))
+        Some(ati_core::escalation::Payload::Image { width, height, channels: 3, data }) if m.image_wanted(hub.started.elapsed().as_millis() as u64, now.0) => {
+            Some(Arc::new(RgbImage { width: *width, height: *height, rgb: data.clone() }))
         }
         _ => None,
     };
@@ -710,9 +713,11 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
         detections: obs.detections,
         route: t.route,
         l4,
+        image,
+        trace: obs.trace,
     };
     m.record(&e);
-    m.record_live(&e, image);
+    m.record_live(&e);
     crate::record::tap(m, tick, None, None, Some(&e));
     // No subscriber is not an error.
     let _ = m.events.send(Arc::new(e));

@@ -116,12 +116,7 @@ fn non_loopback_without_a_token_is_refused_at_start() {
 fn a_rerun_recording_passes_the_rerun_cli_and_holds_every_frame() {
     let dir = tempfile::tempdir().unwrap();
     let rrd = dir.path().join("ati.rrd");
-    let o = atid(dir.path())
-        .args(["serve", "--sim-time", "--duration", "10", "--grpc", "", "--http", ""])
-        .arg("--rerun")
-        .arg(format!("save={}", rrd.display()))
-        .output()
-        .unwrap();
+    let o = atid(dir.path()).args(["serve", "--sim-time", "--duration", "10", "--grpc", "", "--http", ""]).arg("--save").arg(&rrd).output().unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
     assert!(out.contains("camera 300/100, imu 300/0, cochlea 1000/"), "{out}");
@@ -146,16 +141,29 @@ fn a_rerun_recording_passes_the_rerun_cli_and_holds_every_frame() {
         assert_eq!(rows(&format!("/camera/qv/{m}")), 100, "/camera/qv/{m} in:\n{printed}");
     }
     assert_eq!(rows("/camera/l2/arm"), 300);
-    assert_eq!(rows("/camera/setting/exposure"), 300);
+    // The enforced setting beside L1's own proposal, on one plot per knob.
+    assert_eq!(rows("/camera/setting/exposure/enforced"), 300);
+    assert_eq!(rows("/camera/setting/exposure/l1"), 300);
     assert_eq!(rows("/camera/l3/confidence"), 100);
-    // The IMU riding the camera: its filter gain and its L2 context, every frame.
-    assert_eq!(rows("/imu/setting/gain"), 300);
+    // The frame L3 saw, two a second of the loop's clock (the default): ticks 0, 15, …, 285.
+    assert_eq!(rows("/camera/frame"), 20);
+    assert!(rows("/camera/l3/label") >= 1, "L3's label: {printed}");
+    // The IMU riding the camera: its filter gain, its L2 context and its orientation, every frame.
+    assert_eq!(rows("/imu/setting/gain/enforced"), 300);
     assert_eq!(rows("/imu/l2/context"), 300);
-    // The cochlea at 100 Hz: its gain, suppression and QV every 10 ms frame.
-    assert_eq!(rows("/cochlea/setting/gain"), 1000);
-    assert_eq!(rows("/cochlea/setting/ns"), 1000);
+    assert_eq!(rows("/imu/pose"), 300);
+    // The cochlea at 100 Hz: its gain, suppression and QV every 10 ms frame; the spotter's
+    // features at most twice a second, on frames where it ran.
+    assert_eq!(rows("/cochlea/setting/gain/enforced"), 1000);
+    assert_eq!(rows("/cochlea/setting/ns/l1"), 1000);
     assert_eq!(rows("/cochlea/qv/rms"), 1000);
     assert_eq!(rows("/cochlea/qv/snr"), 1000);
+    let spectrograms = rows("/cochlea/spectrogram");
+    assert!((15..=20).contains(&spectrograms), "{spectrograms} spectrograms");
+    let stats = run(&["rrd", "stats", &rrd.display().to_string()]);
+    for c in ["EncodedImage:blob", "Transform3D:quaternion", "Image:buffer", "TextLog:text", "Scalars:scalars", "ViewportBlueprint:root_container"] {
+        assert!(stats.contains(c), "{c} missing from rrd stats:\n{stats}");
+    }
 }
 
 /// A slow-loris client (headers trickled, never finished; on gRPC, an HTTP/2 preface never

@@ -112,24 +112,22 @@ fn a_recorded_run_replays_to_the_decisions_it_made() {
     assert!(runs(&out_dir.join("replay.db")).contains("'replay'"));
     assert!(!runs(&dir.path().join("atid.db")).contains("'replay'"));
     // A replay can be watched in Rerun like a live run.
-    let o = atid(dir.path())
-        .arg("replay")
-        .arg(&rec)
-        .arg("--out")
-        .arg(dir.path().join("again"))
-        .arg("--rerun")
-        .arg(format!("save={}", rrd.display()))
-        .output()
-        .unwrap();
+    let o = atid(dir.path()).arg("replay").arg(&rec).arg("--out").arg(dir.path().join("again")).arg("--save").arg(&rrd).output().unwrap();
     assert!(o.status.success(), "{:?}", text(&o));
     let rerun = python().with_file_name("rerun");
-    let o = std::process::Command::new(&rerun)
-        .args(["rrd", "verify"])
-        .arg(&rrd)
-        .env("RERUN_ANALYTICS", "0")
-        .output()
-        .expect("rerun CLI (./dev setup installs rerun-sdk)");
-    assert!(o.status.success(), "rerun rrd verify: {:?}", text(&o));
+    let cli = |args: &[&str]| {
+        let o =
+            std::process::Command::new(&rerun).args(args).arg(&rrd).env("RERUN_ANALYTICS", "0").output().expect("rerun CLI (./dev setup installs rerun-sdk)");
+        assert!(o.status.success(), "rerun {args:?}: {:?}", text(&o));
+        let (out, err) = text(&o);
+        out + &err
+    };
+    cli(&["rrd", "verify"]);
+    // The same entities as a live run: the frames, the IMU's orientation, the scalars.
+    let stats = cli(&["rrd", "stats"]);
+    for c in ["EncodedImage:blob", "Transform3D:quaternion", "Scalars:scalars"] {
+        assert!(stats.contains(c), "{c} missing from the replay's rrd stats:\n{stats}");
+    }
 }
 
 #[test]

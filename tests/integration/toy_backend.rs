@@ -95,6 +95,7 @@ impl Backend for Heater {
             payload: PayloadKind::None,
             l3: None,
             publishes: Vec::new(),
+            trace: None,
         }
     }
 

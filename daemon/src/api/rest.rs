@@ -309,7 +309,7 @@ async fn live(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> A
         let points: Vec<_> = live.points.iter().filter(|p| q.since_frame.is_none_or(|s| p.frame > s)).cloned().collect();
         (points, live.detections.iter().cloned().collect::<Vec<_>>(), live.escalations.iter().cloned().collect::<Vec<_>>(), live.frame.clone())
     };
-    let image = frame.as_ref().map(|f| json!({ "frame": f.frame, "at_ns": f.at_ns, "width": f.width, "height": f.height, "setting": f.setting, "qv": f.qv, "l3": f.l3.as_ref().map(|(l, p)| json!({ "label": l, "confidence": p })) }));
+    let image = frame.as_ref().map(|f| json!({ "frame": f.frame, "at_ns": f.at_ns, "width": f.image.width, "height": f.image.height, "setting": f.setting, "qv": f.qv, "l3": f.l3.as_ref().map(|(l, p)| json!({ "label": l, "confidence": p })) }));
     Ok(Json(json!({
         "modality": m.name,
         "backend": m.core.caps.kind,
@@ -345,7 +345,7 @@ async fn frame(State(ctx): State<Ctx>, Path(m): Path<String>) -> Result<Response
     let jpeg = tokio::task::spawn_blocking(move || {
         let mut out = Vec::new();
         let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 85);
-        image::ImageEncoder::write_image(enc, &f.rgb, f.width, f.height, image::ExtendedColorType::Rgb8).map(|_| (out, f.frame))
+        image::ImageEncoder::write_image(enc, &f.image.rgb, f.image.width, f.image.height, image::ExtendedColorType::Rgb8).map(|_| (out, f.frame))
     })
     .await
     .map_err(|e| ApiError::Internal(e.to_string()))?

@@ -27,7 +27,8 @@ use ati_core::rng::Rng;
 use ati_core::{Enforced, SensorControl, Timestamp};
 use ati_record::Player;
 use ati_runtime::{
-    Analyse, AudioTruth, Backend, BackendError, BackendKind, BuildContext, Capabilities, L3Answer, Observation, PayloadKind, RawInput, Replayable,
+    Analyse, AudioTruth, Backend, BackendError, BackendKind, BuildContext, Capabilities, L3Answer, Observation, PayloadKind, RawInput, Replayable, Trace,
+    TraceKind,
 };
 use serde::Deserialize;
 
@@ -523,6 +524,7 @@ impl Backend for CochleaBackend {
             payload: PayloadKind::Audio,
             l3: Some(self.model.stem.clone()),
             publishes: Vec::new(),
+            trace: Some(TraceKind::Spectrogram),
         }
     }
 
@@ -562,7 +564,12 @@ impl Backend for CochleaBackend {
             self.recent.push_back(v);
         }
         let mut obs = Observation { qv: Some(heard.qv), ..Observation::default() };
-        if let Some(sp) = self.ear.spotter.as_ref() {
+        if let Some(sp) = self.ear.spotter.as_mut() {
+            let ran = sp.inferences > before;
+            if ran {
+                let (frames, bands, data) = sp.spectrogram();
+                obs.trace = Some(Trace::Spectrogram { frames: frames as u32, bands: bands as u32, data });
+            }
             let avg = sp.detector.average();
             self.heard.hear(&avg, target, &self.keywords, scenario.then_some((&self.shadow_s[..], &self.shadow_n[..])));
             // L3's current answer: the best keyword's averaged score.
@@ -571,7 +578,7 @@ impl Backend for CochleaBackend {
                 _ => Some((k, p)),
             });
             // L3's answer is reported on the ticks it ran (every STRIDE frames).
-            if let (Some((k, p)), true) = (best, sp.inferences > before) {
+            if let (Some((k, p)), true) = (best, ran) {
                 obs.l3 = Some(L3Answer { class: k, label: self.labels.get(k).cloned().unwrap_or_default(), confidence: p, latency });
             }
             obs.detections = heard

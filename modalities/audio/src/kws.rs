@@ -278,6 +278,13 @@ impl Spotter {
         self.last.clear();
     }
 
+    /// The features the last inference read (`frames × channels`, oldest frame first), shifted
+    /// from int8 to 0..=255 so that 0 is the front end's floor: the spectrogram L3 sees.
+    pub fn spectrogram(&mut self) -> (usize, usize, Vec<u8>) {
+        let data = self.ring.make_contiguous().iter().map(|&v| (i16::from(v) + 128) as u8).collect();
+        (self.recogniser.frames(), self.frontend.channels(), data)
+    }
+
     pub fn step_ms(&self) -> u64 {
         u64::from(self.recogniser.summary.frontend.window_step_ms)
     }

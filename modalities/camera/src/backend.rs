@@ -167,6 +167,7 @@ impl Backend for SimCameraBackend {
             payload: PayloadKind::Image,
             l3: self.meter.l3(),
             publishes: vec![IMU_SAMPLE],
+            trace: None,
         }
     }
 
@@ -298,6 +299,7 @@ impl Backend for CameraReplayBackend {
             payload: PayloadKind::Image,
             l3: self.meter.l3(),
             publishes: Vec::new(),
+            trace: None,
         }
     }
 

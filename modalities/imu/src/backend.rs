@@ -12,7 +12,9 @@ use std::time::Duration;
 use ati_core::{Enforced, SensorControl, Timestamp};
 use ati_record::Player;
 use ati_runtime::bus::IMU_SAMPLE;
-use ati_runtime::{Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Gauge, Gauges, Observation, PayloadKind, RawInput, Replayable};
+use ati_runtime::{
+    Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Gauge, Gauges, Observation, PayloadKind, RawInput, Replayable, Trace, TraceKind,
+};
 use nalgebra::Vector3;
 use serde::Deserialize;
 use std::sync::Arc;
@@ -145,11 +147,12 @@ impl ImuSide {
 
     fn actuate(&mut self, setting: Enforced) -> Result<Observation, BackendError> {
         self.front.device.apply(setting).map_err(BackendError::device)?;
-        if let Some(s) = self.current.take() {
-            self.front.step(&s);
-            self.attitude.set(&self.front.device.filter.quaternion());
-        }
-        Ok(Observation::default())
+        let Some(s) = self.current.take() else { return Ok(Observation::default()) };
+        self.front.step(&s);
+        let q = self.front.device.filter.quaternion();
+        self.attitude.set(&q);
+        let c = q.coords;
+        Ok(Observation { trace: Some(Trace::Orientation([c.x as f32, c.y as f32, c.z as f32, c.w as f32])), ..Observation::default() })
     }
 }
 
@@ -229,6 +232,7 @@ impl Backend for SimImuBackend {
             payload: PayloadKind::None,
             l3: None,
             publishes: Vec::new(),
+            trace: Some(TraceKind::Orientation),
         }
     }
 
@@ -328,6 +332,7 @@ impl Backend for RecordedImuBackend {
             payload: PayloadKind::None,
             l3: None,
             publishes: Vec::new(),
+            trace: Some(TraceKind::Orientation),
         }
     }
 
@@ -385,7 +390,15 @@ impl BackendKind for ImuReplayBackend {
 impl Backend for ImuReplayBackend {
     fn capabilities(&self) -> Capabilities {
         let h = self.player.header();
-        Capabilities { kind: Self::KIND, period: h.period, ticks_per_episode: h.ticks_per_episode, payload: PayloadKind::None, l3: None, publishes: Vec::new() }
+        Capabilities {
+            kind: Self::KIND,
+            period: h.period,
+            ticks_per_episode: h.ticks_per_episode,
+            payload: PayloadKind::None,
+            l3: None,
+            publishes: Vec::new(),
+            trace: Some(TraceKind::Orientation),
+        }
     }
 
     fn sample(&mut self, tick: u64, _now: Timestamp, out: &mut [f64]) -> Result<bool, BackendError> {

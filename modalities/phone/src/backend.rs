@@ -191,6 +191,7 @@ impl Backend for AdbCameraBackend {
             payload: PayloadKind::Image,
             l3: self.meter.l3(),
             publishes: vec![IMU_SAMPLE],
+            trace: None,
         }
     }
 

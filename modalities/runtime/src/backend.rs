@@ -77,6 +77,36 @@ pub struct Capabilities {
     pub l3: Option<String>,
     /// Bus topics it publishes, relative to its modality (`imu_sample` → `camera/imu_sample`).
     pub publishes: Vec<&'static str>,
+    /// The trace it attaches to its observations for a person watching, if any.
+    pub trace: Option<TraceKind>,
+}
+
+/// Which [`Trace`] a backend attaches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TraceKind {
+    Orientation,
+    Spectrogram,
+}
+
+/// What a person watching the loop looks at beside the numbers and the payload (the Rerun
+/// viewer); the loop itself never reads it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Trace {
+    /// The orientation filter's estimate, a unit quaternion `[x, y, z, w]`, sensor to world.
+    Orientation([f32; 4]),
+    /// The features L3 reads, `frames × bands`, oldest frame first, one byte each (0: the
+    /// floor), on the ticks L3 ran.
+    Spectrogram { frames: u32, bands: u32, data: Vec<u8> },
+}
+
+impl Trace {
+    pub fn kind(&self) -> TraceKind {
+        match self {
+            Trace::Orientation(_) => TraceKind::Orientation,
+            Trace::Spectrogram { .. } => TraceKind::Spectrogram,
+        }
+    }
 }
 
 /// L3's answer on one observation.
@@ -100,6 +130,8 @@ pub struct Observation {
     pub detections: Vec<L3Answer>,
     /// What L4 would get on escalation.
     pub payload: Option<Payload>,
+    /// For a person watching (Rerun), of the kind [`Capabilities::trace`] declares.
+    pub trace: Option<Trace>,
 }
 
 /// One modality's sensor side. Every setting reaches it as [`Enforced`], which only L1's

@@ -41,7 +41,7 @@ pub mod schedule;
 pub mod scripted;
 pub mod waits;
 
-pub use backend::{Analyse, Backend, BackendError, Capabilities, Gauge, Gauges, L3Answer, Observation, PayloadKind, gauge};
+pub use backend::{Analyse, Backend, BackendError, Capabilities, Gauge, Gauges, L3Answer, Observation, PayloadKind, Trace, TraceKind, gauge};
 pub use bus::Bus;
 pub use episode::{DecisionRow, EpisodeLoop, LoopConfig, Step};
 pub use modality::{Modality, ModalitySpec, RouterConfig, Tick, TickWaits};

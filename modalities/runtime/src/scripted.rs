@@ -97,6 +97,7 @@ impl Backend for Scripted {
             payload: PayloadKind::None,
             l3: None,
             publishes: Vec::new(),
+            trace: None,
         }
     }
 
