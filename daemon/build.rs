@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 fn main() {
     println!("cargo:rerun-if-changed=../migrations");
+    commit();
     let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR")).join("..");
     let out = PathBuf::from(std::env::var("OUT_DIR").expect("cargo sets OUT_DIR")).join("embedded_assets.rs");
     let mut files = Vec::new();
@@ -45,4 +46,26 @@ fn walk(root: &Path, dir: &Path, out: &mut Vec<(String, PathBuf)>) {
             out.push((rel, p.canonicalize().unwrap_or(p)));
         }
     }
+}
+
+/// `ATID_COMMIT` for `atid_build_info`: the environment's (a packager's), else the checkout's
+/// `git rev-parse --short=12 HEAD`, else "unknown" (a source tarball). Re-run when HEAD moves.
+fn commit() {
+    println!("cargo:rerun-if-env-changed=ATID_COMMIT");
+    let root = Path::new("..");
+    let head = root.join(".git/HEAD");
+    if head.exists() {
+        println!("cargo:rerun-if-changed={}", head.display());
+        if let Some(r) = std::fs::read_to_string(&head).ok().and_then(|h| h.strip_prefix("ref: ").map(|r| r.trim().to_string())) {
+            let reference = root.join(".git").join(r);
+            if reference.exists() {
+                println!("cargo:rerun-if-changed={}", reference.display());
+            }
+        }
+    }
+    let described = std::env::var("ATID_COMMIT").ok().filter(|c| !c.is_empty()).or_else(|| {
+        let o = std::process::Command::new("git").args(["rev-parse", "--short=12", "HEAD"]).current_dir(root).output().ok()?;
+        o.status.success().then(|| String::from_utf8_lossy(&o.stdout).trim().to_string()).filter(|c| !c.is_empty())
+    });
+    println!("cargo:rustc-env=ATID_COMMIT={}", described.as_deref().unwrap_or("unknown"));
 }

@@ -53,6 +53,10 @@ pub struct ServerConfig {
     /// Open gRPC connections at most; more wait in the kernel's accept queue. A gRPC client must
     /// send HTTP/2's preface within `header_timeout_ms` too.
     pub max_grpc_connections: usize,
+    /// Where `[rerun] sink` used to be (configs and recordings written before it moved); read
+    /// into `[rerun] sink` when that is empty.
+    #[serde(skip_serializing)]
+    pub rerun: Option<String>,
 }
 
 /// `[rerun]`: the live trace for the Rerun viewer.
@@ -85,6 +89,7 @@ impl Default for ServerConfig {
             header_timeout_ms: 10_000,
             max_http_connections: 512,
             max_grpc_connections: 512,
+            rerun: None,
         }
     }
 }
@@ -314,6 +319,12 @@ impl Config {
         if sv.request_timeout_ms == 0 {
             return Err(SpecError::new(file, "server.request_timeout_ms", "must be at least 1"));
         }
+        if let Some(old) = c.server.rerun.take().filter(|s| !s.is_empty()) {
+            tracing::warn!(file, "`[server] rerun` has moved to `[rerun] sink`; read from there");
+            if c.rerun.sink.is_empty() {
+                c.rerun.sink = old;
+            }
+        }
         let rr = &c.rerun;
         crate::rerun_sink::Sink::parse(&rr.sink).map_err(|e| SpecError::new(file, "rerun.sink", e.to_string()))?;
         if !(rr.frames_per_s.is_finite() && (0.0..=240.0).contains(&rr.frames_per_s)) {
@@ -502,6 +513,16 @@ mod tests {
         assert!(packaged == expected, "packaging/atid.toml has drifted from the embedded default; it should read:\n{expected}");
         let c = Config::parse("atid.toml", packaged, Path::new("/etc/atid")).unwrap();
         assert_eq!((c.store.path.as_path(), c.paths.data.as_deref()), (Path::new("/var/lib/atid/atid.db"), Some(Path::new("/usr/share/atid"))));
+    }
+
+    #[test]
+    fn the_rerun_sink_is_read_from_where_it_used_to_be_and_a_bad_one_is_named() {
+        let old = DEFAULT.replacen("max_grpc_connections = 512", "max_grpc_connections = 512\nrerun = \"save=old.rrd\"", 1);
+        let c = Config::parse("old.toml", &old, Path::new(".")).unwrap();
+        assert_eq!(c.rerun.sink, "save=old.rrd");
+        let bad = |from: &str, to: &str| Config::parse("x.toml", &DEFAULT.replacen(from, to, 1), Path::new(".")).unwrap_err().key;
+        assert_eq!(bad("sink = \"\"", "sink = \"viewer\""), "rerun.sink");
+        assert_eq!(bad("frames_per_s = 2.0", "frames_per_s = nan"), "rerun.frames_per_s");
     }
 
     #[test]

@@ -14,7 +14,8 @@ use ati_core::router::frame::{Conditions, Route};
 use tokio::sync::{broadcast, mpsc};
 
 use ati_runtime::episode::EpisodeLoop;
-use ati_runtime::{Bus, L3Answer, PayloadKind, RouterConfig, WaitCounter};
+use ati_runtime::histogram::buckets;
+use ati_runtime::{Bus, Histogram, L3Answer, PayloadKind, RouterConfig, WaitCounter};
 
 use crate::config::EscalationConfig;
 use crate::store::{LoggedDecision, RunId, Store};
@@ -161,7 +162,6 @@ pub struct Counters {
     pub reading_faults: AtomicU64,
     pub l3_runs: AtomicU64,
     pub l3_errors: AtomicU64,
-    pub l3_micros: AtomicU64,
     pub route_local: AtomicU64,
     pub route_escalate: AtomicU64,
     pub route_resample: AtomicU64,
@@ -192,7 +192,6 @@ pub struct Counters {
 #[derive(Debug, Default)]
 pub struct LoopWaits {
     pub history: WaitCounter,
-    pub steps: WaitCounter,
     pub log: WaitCounter,
     /// The recording's queue when full (`serve --record`).
     pub record: WaitCounter,
@@ -218,8 +217,10 @@ pub struct Modality {
     pub advice_tx: mpsc::UnboundedSender<Advice>,
     /// The receiving end, taken once by the loop thread that runs this modality.
     pub advice_rx: Mutex<Option<mpsc::UnboundedReceiver<Advice>>>,
-    /// (wall, thread CPU) time of the last ticks' loop steps, µs (the step quantiles in /metrics).
-    pub step_us: Mutex<VecDeque<(u32, u32)>>,
+    /// Each loop step's wall and thread CPU time, and each L3 inference's (lock-free).
+    pub step_wall: Histogram,
+    pub step_cpu: Histogram,
+    pub l3_seconds: Histogram,
     pub waits: LoopWaits,
     /// The recording's feed, when the run is recorded (`serve --record`).
     pub recorder: std::sync::OnceLock<crate::record::Tap>,
@@ -234,17 +235,6 @@ pub struct Modality {
     /// What became of each escalation, for watchers (Rerun's event log).
     pub escalations: broadcast::Sender<Arc<EscalationRow>>,
 }
-
-/// Quantiles of the kept step times, seconds.
-#[derive(Debug, Clone, Copy)]
-pub struct StepQuantiles {
-    pub p50: f64,
-    pub p99: f64,
-    pub max: f64,
-}
-
-/// Ticks whose step time is kept.
-pub const STEP_WINDOW: usize = 4096;
 
 impl Modality {
     pub fn new(core: ati_runtime::Modality) -> Self {
@@ -262,7 +252,9 @@ impl Modality {
             scene: AtomicU64::new(0),
             advice_tx,
             advice_rx: Mutex::new(Some(advice_rx)),
-            step_us: Mutex::new(VecDeque::with_capacity(STEP_WINDOW)),
+            step_wall: Histogram::new(buckets::STEP),
+            step_cpu: Histogram::new(buckets::STEP),
+            l3_seconds: Histogram::new(buckets::INFERENCE),
             waits: LoopWaits::default(),
             recorder: std::sync::OnceLock::new(),
             live: Mutex::new(Live::default()),
@@ -290,26 +282,8 @@ impl Modality {
 
     /// Keeps one step's wall and thread CPU time (called by the loop thread).
     pub fn record_step(&self, wall: std::time::Duration, cpu: std::time::Duration) {
-        let us = |d: std::time::Duration| u32::try_from(d.as_micros()).unwrap_or(u32::MAX);
-        let mut w = self.waits.steps.lock(&self.step_us);
-        if w.len() == STEP_WINDOW {
-            w.pop_front();
-        }
-        w.push_back((us(wall), us(cpu)));
-    }
-
-    /// Quantiles of the kept steps' (wall, thread CPU) times.
-    pub fn step_quantiles(&self) -> Option<(StepQuantiles, StepQuantiles)> {
-        let (mut wall, mut cpu): (Vec<u32>, Vec<u32>) = self.step_us.lock().unwrap_or_else(|p| p.into_inner()).iter().copied().unzip();
-        if wall.is_empty() {
-            return None;
-        }
-        let q = |v: &mut Vec<u32>| {
-            v.sort_unstable();
-            let at = |p: f64| f64::from(v[((v.len() - 1) as f64 * p).round() as usize]) / 1e6;
-            StepQuantiles { p50: at(0.5), p99: at(0.99), max: at(1.0) }
-        };
-        Some((q(&mut wall), q(&mut cpu)))
+        self.step_wall.observe(wall);
+        self.step_cpu.observe(cpu);
     }
 
     /// Whether a page asked for this modality's frame in the last [`FRAME_WATCH_MS`] (`now_ms`:
@@ -426,6 +400,8 @@ pub struct Hub {
     pub grpc_refused: Arc<crate::admission::Refused>,
     /// The escalation dispatcher's queue (lock-free; the loop never waits on it).
     pub l4_jobs: Option<mpsc::UnboundedSender<crate::escalation::Job>>,
+    /// Each gRPC method's latency.
+    pub rpc_times: Arc<crate::api::timing::RpcTimes>,
 }
 
 /// The router's settings in `cfg` (τ_conf, the escalation's round trip, deadline and cost).
@@ -473,6 +449,7 @@ impl Hub {
             l4: None,
             l4_jobs: None,
             grpc_refused: Default::default(),
+            rpc_times: Default::default(),
         }
     }
 

@@ -256,6 +256,8 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         announce.push(format!("grpc={local}"));
         let routes = crate::api::grpc::router(crate::api::grpc::Services::new(hub.clone(), auth.clone()), sv.max_request_bytes)
             .map_err(|e| ServeError::Grpc(e.to_string()))?;
+        let timed = axum::middleware::from_fn_with_state(hub.rpc_times.clone(), crate::api::timing::rpc);
+        let routes = tonic::service::Routes::from(routes.into_axum_router().layer(timed));
         let mut stop = stop_rx.clone();
         let header_timeout = Duration::from_millis(sv.header_timeout_ms.max(1));
         let incoming = crate::admission::incoming(l, header_timeout, sv.max_grpc_connections, hub.grpc_refused.clone());
@@ -663,7 +665,7 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
     }
     if let Some(a) = &obs.l3 {
         c.l3_runs.fetch_add(1, Ordering::Relaxed);
-        c.l3_micros.fetch_add(a.latency.as_micros() as u64, Ordering::Relaxed);
+        m.l3_seconds.observe(a.latency);
     }
     for d in &obs.detections {
         c.detections.fetch_add(1, Ordering::Relaxed);

@@ -14,6 +14,9 @@ fn every_rpc_from_a_generated_python_client() {
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
     assert_eq!(v["health"], "SERVING");
     assert!(v["telemetry_events"].as_u64().unwrap() >= 3);
+    // Each call was timed, by method.
+    let m = ati_e2e::http_get(&d.http, "/metrics", TOKEN);
+    assert!(m.contains("atid_rpc_seconds_bucket{method=\"/ati.v1.Decision/Decide\",le=\"0.001\"}"), "{m}");
     assert!(d.stop(), "SIGTERM exits 0");
     // The edits made over gRPC were persisted: the imported table (cell 7 → arm 5) is in the store.
     let o = atid(dir.path()).args(["table", "show"]).output().unwrap();
@@ -96,6 +99,32 @@ print(json.dumps(out))
     assert_eq!(t["cells"][3]["arm"], 1);
     let metrics = body("metrics");
     assert!(metrics.contains("atid_frames_total{modality=\"camera\"}"));
+    // By Prometheus' own rules: promtool (Debian's prometheus, `./dev setup`) finds nothing.
+    let mut lint = std::process::Command::new(python().with_file_name("promtool"))
+        .args(["check", "metrics"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("promtool (./dev setup puts it in .venv/bin)");
+    std::io::Write::write_all(&mut lint.stdin.take().unwrap(), metrics.as_bytes()).unwrap();
+    let o = lint.wait_with_output().unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success() && out.is_empty() && err.is_empty(), "promtool check metrics: {out}{err}");
+    for family in [
+        "# TYPE atid_frame_step_seconds histogram",
+        "# TYPE atid_frame_step_cpu_seconds histogram",
+        "# TYPE atid_l3_inference_seconds histogram",
+        "# TYPE process_resident_memory_bytes gauge",
+        "# TYPE process_open_fds gauge",
+        "# TYPE process_start_time_seconds gauge",
+    ] {
+        assert!(metrics.contains(family), "{family} missing:\n{metrics}");
+    }
+    // The camera's frame period is a bound of the step histogram.
+    assert!(metrics.contains("atid_frame_step_seconds_bucket{modality=\"camera\",le=\"0.0334\"}"), "{metrics}");
+    let version = format!("atid_build_info{{version=\"{}\",commit=\"", env!("CARGO_PKG_VERSION"));
+    assert!(metrics.contains(&version), "{metrics}");
     // A scenario source drops nothing, and says so; the local L4's client counts its calls.
     assert!(metrics.contains("atid_input_dropped_total{modality=\"cochlea\"} 0"), "{metrics}");
     assert!(metrics.contains("atid_l4_calls_total{outcome=\"short_circuited\"} 0"), "{metrics}");

@@ -162,10 +162,24 @@ fn camera(m: &str) -> Camera {
         dropped,
         failed,
         misses: v("atid_deadline_misses_total{modality=\"camera\"}"),
-        // Absent until the first step.
-        step_p99_ms: 1e3 * metric(m, "atid_frame_step_seconds{modality=\"camera\",quantile=\"0.99\"}").unwrap_or(f64::NAN),
-        cpu_p99_ms: 1e3 * metric(m, "atid_frame_step_cpu_seconds{modality=\"camera\",quantile=\"0.99\"}").unwrap_or(f64::NAN),
+        step_p99_ms: 1e3 * p99_bound(m, "atid_frame_step_seconds"),
+        cpu_p99_ms: 1e3 * p99_bound(m, "atid_frame_step_cpu_seconds"),
     }
+}
+
+/// The camera's p99 as a histogram gives it: the upper bound of the bucket it falls in (NaN
+/// before the first step; +Inf past the last bound).
+fn p99_bound(m: &str, family: &str) -> f64 {
+    let prefix = format!("{family}_bucket{{modality=\"camera\",le=\"");
+    let buckets: Vec<(f64, f64)> = m
+        .lines()
+        .filter_map(|l| {
+            let (le, n) = l.strip_prefix(&prefix)?.split_once("\"} ")?;
+            Some((if le == "+Inf" { f64::INFINITY } else { le.parse().ok()? }, n.trim().parse().ok()?))
+        })
+        .collect();
+    let total = buckets.last().map_or(0.0, |b| b.1);
+    buckets.iter().find(|(_, n)| total > 0.0 && *n >= 0.99 * total).map_or(f64::NAN, |b| b.0)
 }
 
 /// Reads the camera's counters every 250 ms until `done` says so (panics after 30 s).

@@ -175,7 +175,7 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     assert!(metrics.contains("atid_backend_phone_connected{modality=\"camera\"} 1"), "{metrics}");
     let frames = metric(&metrics, "atid_backend_phone_frames_total{modality=\"camera\"}");
     assert!(frames.is_some_and(|f| f > 30.0), "{metrics}");
-    assert!(metrics.contains("# TYPE atid_backend_phone_settings_latency_seconds_sum counter"), "{metrics}");
+    assert!(metrics.contains("# TYPE atid_backend_phone_settings_round_trip_seconds histogram"), "{metrics}");
     // What the last measured frame applied, inside the ranges the phone reported.
     let exposure = metric(&metrics, "atid_backend_applied_exposure_seconds{modality=\"camera\"}");
     let iso = metric(&metrics, "atid_backend_applied_iso{modality=\"camera\"}");

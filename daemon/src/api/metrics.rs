@@ -1,48 +1,156 @@
-//! Prometheus text exposition of the daemon's counters (`GET /metrics`).
+//! `GET /metrics`: the daemon's counters, gauges and histograms in Prometheus' text format
+//! (0.0.4), written by the `prometheus` crate's encoder from metric families built at scrape
+//! time out of the types that own the values (atomics, lock-free histograms), plus `process_*`
+//! (procfs) and `atid_build_info`. `promtool check metrics` finds nothing to say (`./dev test`).
 
-use std::fmt::Write;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicU64, Ordering};
 
-use crate::hub::Hub;
+use ati_runtime::histogram::Snapshot;
+use prometheus::core::Collector;
+use prometheus::proto::{Bucket, LabelPair, Metric, MetricFamily, MetricType};
+
+use crate::hub::{Hub, Modality};
+
+/// The content type of what [`render`] writes.
+pub const CONTENT_TYPE: &str = prometheus::TEXT_FORMAT;
+
+/// The commit the binary was built from (`git rev-parse --short=12 HEAD`, else "unknown"), for `atid_build_info`.
+pub const COMMIT: &str = env!("ATID_COMMIT");
+
+type Labels = Vec<(&'static str, String)>;
+
+/// The families of one scrape, in order.
+#[derive(Default)]
+struct Families(Vec<MetricFamily>);
+
+fn metric(labels: Labels) -> Metric {
+    let mut m = Metric::default();
+    m.set_label(
+        labels
+            .into_iter()
+            .map(|(k, v)| {
+                let mut l = LabelPair::default();
+                l.set_name(k.to_string());
+                l.set_value(v);
+                l
+            })
+            .collect(),
+    );
+    m
+}
+
+impl Families {
+    /// A family with no metrics is left out (the encoder refuses one: no RPC called yet).
+    fn push(&mut self, name: &str, help: &str, kind: MetricType, metrics: Vec<Metric>) {
+        if metrics.is_empty() {
+            return;
+        }
+        let mut f = MetricFamily::default();
+        f.set_name(name.to_string());
+        f.set_help(help.to_string());
+        f.set_field_type(kind);
+        f.set_metric(metrics);
+        self.0.push(f);
+    }
+
+    fn counter(&mut self, name: &str, help: &str, rows: impl IntoIterator<Item = (Labels, f64)>) {
+        let ms = rows
+            .into_iter()
+            .map(|(l, v)| {
+                let mut m = metric(l);
+                let mut c = prometheus::proto::Counter::default();
+                c.set_value(v);
+                m.set_counter(c);
+                m
+            })
+            .collect();
+        self.push(name, help, MetricType::COUNTER, ms);
+    }
+
+    fn gauge(&mut self, name: &str, help: &str, rows: impl IntoIterator<Item = (Labels, f64)>) {
+        let ms = rows
+            .into_iter()
+            .map(|(l, v)| {
+                let mut m = metric(l);
+                let mut g = prometheus::proto::Gauge::default();
+                g.set_value(v);
+                m.set_gauge(g);
+                m
+            })
+            .collect();
+        self.push(name, help, MetricType::GAUGE, ms);
+    }
+
+    fn histogram(&mut self, name: &str, help: &str, rows: impl IntoIterator<Item = (Labels, Snapshot)>) {
+        let ms = rows
+            .into_iter()
+            .map(|(l, s)| {
+                let mut m = metric(l);
+                let mut h = prometheus::proto::Histogram::default();
+                h.set_sample_count(s.count);
+                h.set_sample_sum(s.sum_seconds);
+                h.set_bucket(
+                    s.bounds
+                        .iter()
+                        .zip(&s.cumulative)
+                        .map(|(b, c)| {
+                            let mut k = Bucket::default();
+                            k.set_upper_bound(*b);
+                            k.set_cumulative_count(*c);
+                            k
+                        })
+                        .collect(),
+                );
+                m.set_histogram(h);
+                m
+            })
+            .collect();
+        self.push(name, help, MetricType::HISTOGRAM, ms);
+    }
+}
+
+fn c(a: &AtomicU64) -> f64 {
+    a.load(Ordering::Relaxed) as f64
+}
+
+fn modality(m: &Modality) -> Labels {
+    vec![("modality", m.name.clone())]
+}
+
+fn with(m: &Modality, k: &'static str, v: &str) -> Labels {
+    vec![("modality", m.name.clone()), (k, v.to_string())]
+}
 
 pub fn render(hub: &Hub) -> String {
-    let mut out = String::with_capacity(4096);
-    let mut family = |name: &str, kind: &str, help: &str, rows: Vec<(String, f64)>| {
-        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
-        for (labels, v) in rows {
-            let _ = writeln!(out, "{name}{labels} {v}");
-        }
-    };
-    let per = |f: &dyn Fn(&crate::hub::Modality) -> f64| -> Vec<(String, f64)> {
-        hub.modalities.iter().map(|m| (format!("{{modality=\"{}\"}}", m.name), f(m))).collect()
-    };
-    let c = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed) as f64;
-    family("atid_frames_total", "counter", "Frames enforced by L1 in the loop.", per(&|m| c(&m.counters.frames)));
-    family("atid_clamped_frames_total", "counter", "Frames whose proposal L1 clamped.", per(&|m| c(&m.counters.clamped)));
-    family("atid_violations_total", "counter", "Frames with a kinematic limit exceeded (e-stop).", per(&|m| c(&m.counters.violations)));
-    family(
-        "atid_reading_faults_total",
-        "counter",
-        "Readings rejected (NaN, out of range); the loop held the last good one.",
-        per(&|m| c(&m.counters.reading_faults)),
+    let mut f = Families::default();
+    let ms = &hub.modalities;
+    let per = |pick: &dyn Fn(&Modality) -> f64| -> Vec<(Labels, f64)> { ms.iter().map(|m| (modality(m), pick(m))).collect() };
+    let one = |v: f64| vec![(Labels::new(), v)];
+
+    f.gauge(
+        "atid_build_info",
+        "The running binary: its version and the commit it was built from; always 1.",
+        [(vec![("version", env!("CARGO_PKG_VERSION").to_string()), ("commit", COMMIT.to_string())], 1.0)],
     );
-    family("atid_episodes_total", "counter", "Episodes (laps) ended, each one L2 decision.", per(&|m| c(&m.counters.episodes)));
-    family("atid_l3_inferences_total", "counter", "L3 inferences in the loop.", per(&|m| c(&m.counters.l3_runs)));
-    family("atid_l3_errors_total", "counter", "L3 inferences that failed.", per(&|m| c(&m.counters.l3_errors)));
-    family("atid_l3_seconds_sum", "counter", "Total L3 inference time in the loop.", per(&|m| c(&m.counters.l3_micros) / 1e6));
-    let routes: Vec<(String, f64)> = hub
-        .modalities
-        .iter()
-        .flat_map(|m| {
-            [("local", &m.counters.route_local), ("escalate", &m.counters.route_escalate), ("resample", &m.counters.route_resample)]
-                .map(|(r, a)| (format!("{{modality=\"{}\",route=\"{r}\"}}", m.name), c(a)))
-        })
-        .collect();
-    family("atid_route_total", "counter", "Router decisions on L3 frames (§3.4).", routes);
-    let l4: Vec<(String, f64)> = hub
-        .modalities
-        .iter()
-        .flat_map(|m| {
+    f.counter("atid_frames_total", "Frames enforced by L1 in the loop.", per(&|m| c(&m.counters.frames)));
+    f.counter("atid_clamped_frames_total", "Frames whose proposal L1 clamped.", per(&|m| c(&m.counters.clamped)));
+    f.counter("atid_violations_total", "Frames with a kinematic limit exceeded (e-stop).", per(&|m| c(&m.counters.violations)));
+    f.counter("atid_reading_faults_total", "Readings rejected (NaN, out of range); the loop held the last good one.", per(&|m| c(&m.counters.reading_faults)));
+    f.counter("atid_episodes_total", "Episodes (laps) ended, each one L2 decision.", per(&|m| c(&m.counters.episodes)));
+    f.counter("atid_l3_inferences_total", "L3 inferences in the loop.", per(&|m| c(&m.counters.l3_runs)));
+    f.counter("atid_l3_errors_total", "L3 inferences that failed.", per(&|m| c(&m.counters.l3_errors)));
+    f.counter(
+        "atid_route_total",
+        "Router decisions on L3 frames (section 3.4).",
+        ms.iter().flat_map(|m| {
+            let k = &m.counters;
+            [("local", &k.route_local), ("escalate", &k.route_escalate), ("resample", &k.route_resample)].map(|(r, a)| (with(m, "route", r), c(a)))
+        }),
+    );
+    f.counter(
+        "atid_l4_escalations_total",
+        "Escalations to L4 by outcome (busy: one was already in flight).",
+        ms.iter().flat_map(|m| {
             let k = &m.counters;
             [
                 ("sent", &k.l4_sent),
@@ -52,28 +160,9 @@ pub fn render(hub: &Hub) -> String {
                 ("infeasible", &k.l4_infeasible),
                 ("busy", &k.l4_busy),
             ]
-            .map(|(o, a)| (format!("{{modality=\"{}\",outcome=\"{o}\"}}", m.name), c(a)))
-        })
-        .collect();
-    // Each backend's own gauges, one family per name across the modalities that report it.
-    struct Family {
-        first: ati_runtime::Gauge,
-        rows: Vec<(String, f64)>,
-    }
-    let mut own: Vec<Family> = Vec::new();
-    for m in &hub.modalities {
-        for g in m.core.gauges().map(|g| g.read()).unwrap_or_default() {
-            let row = (format!("{{modality=\"{}\"}}", m.name), g.value);
-            match own.iter_mut().find(|f| f.first.name == g.name) {
-                Some(f) => f.rows.push(row),
-                None => own.push(Family { first: g, rows: vec![row] }),
-            }
-        }
-    }
-    for f in own {
-        family(&format!("atid_backend_{}", f.first.name), if f.first.counter { "counter" } else { "gauge" }, f.first.help, f.rows);
-    }
-    family("atid_l4_escalations_total", "counter", "Escalations to L4 by outcome (busy: one was already in flight).", l4);
+            .map(|(o, a)| (with(m, "outcome", o), c(a)))
+        }),
+    );
     if let Some(l4) = &hub.l4 {
         let st = l4.stats();
         let rows = [
@@ -85,43 +174,70 @@ pub fn render(hub: &Hub) -> String {
             ("refused", st.refused),
             ("short_circuited", st.short_circuited),
         ]
-        .map(|(o, v)| (format!("{{outcome=\"{o}\"}}"), v as f64))
-        .to_vec();
-        family("atid_l4_calls_total", "counter", "Calls the L4 client made, by outcome (short_circuited: the breaker was open).", rows);
+        .map(|(o, v)| (vec![("outcome", o.to_string())], v as f64));
+        f.counter("atid_l4_calls_total", "Calls the L4 client made, by outcome (short_circuited: the breaker was open).", rows);
     }
-    let quantiles = hub.modalities.iter().filter_map(|m| m.step_quantiles().map(|q| (m, q))).collect::<Vec<_>>();
-    let rows = |pick: &dyn Fn(&(crate::hub::StepQuantiles, crate::hub::StepQuantiles)) -> crate::hub::StepQuantiles| -> Vec<(String, f64)> {
-        quantiles
-            .iter()
-            .flat_map(|(m, q)| {
-                let q = pick(q);
-                [("0.5", q.p50), ("0.99", q.p99), ("1", q.max)].map(|(k, v)| (format!("{{modality=\"{}\",quantile=\"{k}\"}}", m.name), v))
-            })
-            .collect()
-    };
-    family("atid_frame_step_seconds", "summary", "Wall time of one loop step (readings to telemetry), over the last 4096 frames.", rows(&|q| q.0));
-    family(
-        "atid_frame_step_cpu_seconds",
-        "summary",
-        "The loop thread's CPU time for one step (excludes time off the CPU: waits, host preemption), over the last 4096 frames.",
-        rows(&|q| q.1),
+    // Each backend's own gauges and histograms, one family per name across the modalities that
+    // report it.
+    let mut own: Vec<(ati_runtime::Gauge, Vec<(Labels, f64)>)> = Vec::new();
+    let mut own_h: Vec<(ati_runtime::NamedHistogram, Vec<(Labels, Snapshot)>)> = Vec::new();
+    for m in ms {
+        let Some(g) = m.core.gauges() else { continue };
+        for v in g.read() {
+            let row = (modality(m), v.value);
+            match own.iter_mut().find(|(first, _)| first.name == v.name) {
+                Some((_, rows)) => rows.push(row),
+                None => own.push((v, vec![row])),
+            }
+        }
+        for h in g.histograms() {
+            let row = (modality(m), h.snapshot.clone());
+            match own_h.iter_mut().find(|(first, _)| first.name == h.name) {
+                Some((_, rows)) => rows.push(row),
+                None => own_h.push((h, vec![row])),
+            }
+        }
+    }
+    for (first, rows) in own {
+        let name = format!("atid_backend_{}", first.name);
+        if first.counter { f.counter(&name, first.help, rows) } else { f.gauge(&name, first.help, rows) }
+    }
+    for (first, rows) in own_h {
+        f.histogram(&format!("atid_backend_{}", first.name), first.help, rows);
+    }
+    f.histogram(
+        "atid_frame_step_seconds",
+        "Wall time of one loop step (readings to telemetry); 0.01 and 0.0334 are the audio and camera frame periods.",
+        ms.iter().map(|m| (modality(m), m.step_wall.snapshot())),
     );
-    family(
+    f.histogram(
+        "atid_frame_step_cpu_seconds",
+        "The loop thread's CPU time for one step (excludes time off the CPU: waits, host preemption).",
+        ms.iter().map(|m| (modality(m), m.step_cpu.snapshot())),
+    );
+    f.histogram(
+        "atid_l3_inference_seconds",
+        "One L3 inference in the loop (preprocessing and the model).",
+        ms.iter().map(|m| (modality(m), m.l3_seconds.snapshot())),
+    );
+    f.histogram(
+        "atid_rpc_seconds",
+        "One gRPC call, to its response's headers (a unary call whole; a stream's start), by method.",
+        hub.rpc_times.snapshots().into_iter().map(|(method, s)| (vec![("method", method)], s)),
+    );
+    f.counter(
         "atid_deadline_misses_total",
-        "counter",
         "Loop steps that ended after their frame's deadline (the next tick's due time; wall clock only).",
         per(&|m| c(&m.counters.deadline_misses)),
     );
-    family(
+    f.counter(
         "atid_frames_l4_outstanding_total",
-        "counter",
         "Frames the loop finished while an escalation of the modality was outstanding.",
         per(&|m| c(&m.counters.frames_l4_outstanding)),
     );
     // Every lock the loop thread shares, by what it is shared with. None is shared with L4
     // (daemon/src/escalation.rs).
-    let waits: Vec<(&crate::hub::Modality, &str, ati_runtime::Waits)> = hub
-        .modalities
+    let waits: Vec<(&Modality, &str, ati_runtime::Waits)> = ms
         .iter()
         .flat_map(|m| {
             let (t, d) = (&m.core.waits, &m.waits);
@@ -129,67 +245,59 @@ pub fn render(hub: &Hub) -> String {
                 ("control", t.control.read()),
                 ("backend", t.backend.read()),
                 ("history", d.history.read()),
-                ("steps", d.steps.read()),
                 ("log", d.log.read()),
                 ("record", d.record.read()),
+                ("live", d.live.read()),
             ]
             .map(|(on, w)| (m.as_ref(), on, w))
         })
         .collect();
-    let label = |m: &crate::hub::Modality, on: &str| format!("{{modality=\"{}\",on=\"{on}\"}}", m.name);
-    family(
+    f.counter(
         "atid_loop_waits_total",
-        "counter",
-        "Times the loop thread waited for a lock another thread held (control: the control plane's decisions and table edits; backend; history and steps: dashboard and /metrics readers; log: a full decision queue).",
-        waits.iter().map(|(m, on, w)| (label(m, on), w.count as f64)).collect(),
+        "Times the loop thread waited for a lock another thread held (control: the control plane's decisions and table edits; backend; history and live: dashboard and /metrics readers; log: a full decision queue; record: a full recording queue).",
+        waits.iter().map(|(m, on, w)| (with(m, "on", on), w.count as f64)),
     );
-    family(
+    f.counter(
         "atid_loop_wait_seconds_total",
-        "counter",
         "Time the loop thread spent in those waits.",
-        waits.iter().map(|(m, on, w)| (label(m, on), w.nanos as f64 / 1e9)).collect(),
+        waits.iter().map(|(m, on, w)| (with(m, "on", on), w.nanos as f64 / 1e9)),
     );
-    family(
-        "atid_loop_wait_seconds_max",
-        "gauge",
-        "The longest of those waits.",
-        waits.iter().map(|(m, on, w)| (label(m, on), w.max_nanos as f64 / 1e9)).collect(),
-    );
-    family("atid_rpc_decisions_total", "counter", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
-    family("atid_detections_total", "counter", "Discrete L3 detections (keywords spotted).", per(&|m| c(&m.counters.detections)));
-    family("atid_skipped_ticks_total", "counter", "Ticks skipped because the loop fell more than 5 periods behind.", per(&|m| c(&m.counters.skipped_ticks)));
-    family(
+    f.gauge("atid_loop_wait_seconds_max", "The longest of those waits.", waits.iter().map(|(m, on, w)| (with(m, "on", on), w.max_nanos as f64 / 1e9)));
+    f.counter("atid_rpc_decisions_total", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
+    f.counter("atid_detections_total", "Discrete L3 detections (keywords spotted).", per(&|m| c(&m.counters.detections)));
+    f.counter("atid_skipped_ticks_total", "Ticks skipped because the loop fell more than 5 periods behind.", per(&|m| c(&m.counters.skipped_ticks)));
+    f.counter(
         "atid_input_dropped_total",
-        "counter",
         "Input the backend dropped because the loop fell behind its source (audio frames).",
         per(&|m| c(&m.counters.input_dropped)),
     );
-    family("atid_backend_errors_total", "counter", "Ticks on which the backend failed (logged, the loop goes on).", per(&|m| c(&m.counters.backend_errors)));
-    family("atid_consolidated_contexts", "gauge", "Contexts with a lookup-table entry.", per(&|m| m.rt().l2.bandit.table().consolidated() as f64));
-    family("atid_decisions_logged_total", "counter", "Decisions written to the store.", vec![(String::new(), c(&hub.decisions_logged))]);
-    family("atid_decisions_pending", "gauge", "Decisions accepted and not yet written to the store.", vec![(String::new(), c(&hub.decisions_pending))]);
-    family(
+    f.counter("atid_backend_errors_total", "Ticks on which the backend failed (logged, the loop goes on).", per(&|m| c(&m.counters.backend_errors)));
+    f.gauge("atid_consolidated_contexts", "Contexts with a lookup-table entry.", per(&|m| m.rt().l2.bandit.table().consolidated() as f64));
+    f.counter("atid_decisions_logged_total", "Decisions written to the store.", one(c(&hub.decisions_logged)));
+    f.gauge("atid_decisions_pending", "Decisions accepted and not yet written to the store.", one(c(&hub.decisions_pending)));
+    f.gauge(
         "atid_store_writable",
-        "gauge",
         "1 while decision batches are written, 0 while they fail (held and retried).",
-        vec![(String::new(), if hub.store_writable.load(Ordering::Relaxed) { 1.0 } else { 0.0 })],
+        one(if hub.store_writable.load(Ordering::Relaxed) { 1.0 } else { 0.0 }),
     );
-    family("atid_store_write_errors_total", "counter", "Decision batches the store refused.", vec![(String::new(), c(&hub.store_write_errors))]);
-    family(
-        "atid_decisions_dropped_total",
-        "counter",
-        "API decisions not logged because the writer queue was full.",
-        vec![(String::new(), c(&hub.decisions_dropped))],
-    );
-    family("atid_telemetry_dropped_total", "counter", "Telemetry events a slow subscriber missed.", vec![(String::new(), c(&hub.telemetry_dropped))]);
+    f.counter("atid_store_write_errors_total", "Decision batches the store refused.", one(c(&hub.store_write_errors)));
+    f.counter("atid_decisions_dropped_total", "API decisions not logged because the writer queue was full.", one(c(&hub.decisions_dropped)));
+    f.counter("atid_telemetry_dropped_total", "Telemetry events a slow subscriber missed.", one(c(&hub.telemetry_dropped)));
     let r = &hub.grpc_refused;
-    family(
+    f.counter(
         "atid_connections_refused_total",
-        "counter",
         "Connections closed before they reached a server (stalled: no HTTP/2 preface within the header timeout; not_http2: another protocol).",
-        vec![("{listener=\"grpc\",reason=\"stalled\"}".into(), c(&r.stalled)), ("{listener=\"grpc\",reason=\"not_http2\"}".into(), c(&r.not_http2))],
+        [("stalled", &r.stalled), ("not_http2", &r.not_http2)].map(|(why, a)| (vec![("listener", "grpc".to_string()), ("reason", why.to_string())], c(a))),
     );
-    family("atid_rerun_rows_total", "counter", "Rows sent to the Rerun sink.", vec![(String::new(), c(&hub.rerun_rows))]);
-    family("atid_uptime_seconds", "gauge", "Seconds since start.", vec![(String::new(), hub.started.elapsed().as_secs_f64())]);
+    f.counter("atid_rerun_rows_total", "Rows sent to the Rerun sink.", one(c(&hub.rerun_rows)));
+    f.gauge("atid_uptime_seconds", "Seconds since start.", one(hub.started.elapsed().as_secs_f64()));
+    let mut families = f.0;
+    // CPU, resident memory, open and maximum descriptors, threads, start time (Linux procfs).
+    families.extend(prometheus::process_collector::ProcessCollector::for_self().collect());
+    let mut out = String::with_capacity(16 * 1024);
+    if let Err(e) = prometheus::TextEncoder::new().encode_utf8(&families, &mut out) {
+        // Only a family without metrics of a kind the encoder cannot write: a bug of this module.
+        tracing::error!(error = %e, "/metrics: encoding failed");
+    }
     out
 }

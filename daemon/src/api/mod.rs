@@ -5,3 +5,4 @@ pub mod auth;
 pub mod grpc;
 pub mod metrics;
 pub mod rest;
+pub mod timing;

@@ -363,7 +363,7 @@ async fn frame(State(ctx): State<Ctx>, Path(m): Path<String>) -> Result<Response
 }
 
 async fn metrics(State(ctx): State<Ctx>, _h: HeaderMap) -> Response {
-    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], super::metrics::render(&ctx.hub)).into_response()
+    ([(header::CONTENT_TYPE, super::metrics::CONTENT_TYPE)], super::metrics::render(&ctx.hub)).into_response()
 }
 
 #[cfg(test)]

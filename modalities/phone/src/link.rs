@@ -85,14 +85,6 @@ pub struct Readings {
     pub imu: Option<[f64; 7]>,
 }
 
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Latency {
-    pub count: u64,
-    pub last: Duration,
-    pub max: Duration,
-    pub total: Duration,
-}
-
 /// What the link and the loop share. Locks are held only to copy values.
 pub struct Shared {
     /// The time base of the published IMU samples (one for every session, so they keep rising).
@@ -107,7 +99,7 @@ pub struct Shared {
     /// The camera the agent opened (its ranges refine L1's envelope).
     pub camera: Mutex<Option<Camera>>,
     /// Settings-to-frame latency: from sending a control to the first frame that applied it.
-    pub latency: Mutex<Latency>,
+    pub round_trip: ati_runtime::Histogram,
     /// The capture result of the last frame the loop measured (what the phone applied).
     pub applied: Mutex<Option<Applied>>,
 }
@@ -115,15 +107,11 @@ pub struct Shared {
 impl ati_runtime::Gauges for Shared {
     fn read(&self) -> Vec<ati_runtime::Gauge> {
         use ati_runtime::Gauge;
-        let l = *lock(&self.latency);
         let g = |name, counter, help, value| Gauge { name, counter, help, value };
         let mut v = vec![
             g("phone_connected", false, "1 while a bridge session to the phone's agent is up.", f64::from(u8::from(self.connected.load(Ordering::Relaxed)))),
             g("phone_sessions_total", true, "Bridge sessions opened (each reconnect is one more).", self.sessions.load(Ordering::Relaxed) as f64),
             g("phone_frames_total", true, "Frames received from the phone.", self.frames.load(Ordering::Relaxed) as f64),
-            g("phone_settings_latency_seconds_sum", true, "Settings-to-frame latency: sum over controls applied.", l.total.as_secs_f64()),
-            g("phone_settings_latency_seconds_count", true, "Settings-to-frame latency: controls applied.", l.count as f64),
-            g("phone_settings_latency_seconds_max", false, "Settings-to-frame latency: the largest so far.", l.max.as_secs_f64()),
         ];
         if let Some(a) = *lock(&self.applied) {
             v.push(g(
@@ -136,6 +124,14 @@ impl ati_runtime::Gauges for Shared {
             v.push(g("phone_applied_ae", false, "1 when the last measured frame was exposed by the phone's own AE.", f64::from(u8::from(a.ae))));
         }
         v
+    }
+
+    fn histograms(&self) -> Vec<ati_runtime::NamedHistogram> {
+        vec![ati_runtime::NamedHistogram {
+            name: "phone_settings_round_trip_seconds",
+            help: "From sending a setting to the phone to the first frame whose capture result applied it.",
+            snapshot: self.round_trip.snapshot(),
+        }]
     }
 }
 
@@ -150,7 +146,7 @@ impl Default for Shared {
             connected: AtomicBool::default(),
             sessions: AtomicU64::default(),
             camera: Mutex::default(),
-            latency: Mutex::default(),
+            round_trip: ati_runtime::Histogram::new(ati_runtime::histogram::buckets::ROUND_TRIP),
             applied: Mutex::default(),
         }
     }
@@ -388,10 +384,10 @@ where
     }
 
     // The shared counters run over every session: this session's figures are their increase.
-    let (frames0, lat0) = (shared.frames.load(Ordering::Relaxed), *lock(&shared.latency));
+    let (frames0, lat0) = (shared.frames.load(Ordering::Relaxed), shared.round_trip.snapshot());
     let outcome = pump(shared, wanted, stop, serial, r, w, limit, &camera).await;
-    let l = *lock(&shared.latency);
-    let (count, total) = (l.count - lat0.count, l.total.saturating_sub(lat0.total));
+    let l = shared.round_trip.snapshot();
+    let (count, total) = (l.count - lat0.count, Duration::from_secs_f64((l.sum_seconds - lat0.sum_seconds).max(0.0)));
     tracing::info!(
         "phone {serial}: session {n} ended after {} frames; settings-to-frame latency over {count} controls: mean {}",
         shared.frames.load(Ordering::Relaxed) - frames0,
@@ -445,12 +441,7 @@ where
                             let applied = f.applied.as_ref().map_or(0, |a| a.control_id);
                             while sent.front().is_some_and(|(id, _)| *id <= applied) {
                                 if let Some((_, at)) = sent.pop_front() {
-                                    let d = at.elapsed();
-                                    let mut l = lock(&shared.latency);
-                                    l.count += 1;
-                                    l.last = d;
-                                    l.max = l.max.max(d);
-                                    l.total += d;
+                                    shared.round_trip.observe(at.elapsed());
                                 }
                             }
                             shared.frames.fetch_add(1, Ordering::Relaxed);

@@ -211,6 +211,19 @@ pub mod gauge {
 /// A backend's gauges, read from any thread (atomics or a short lock: never the backend's).
 pub trait Gauges: Send + Sync {
     fn read(&self) -> Vec<Gauge>;
+
+    /// Its histograms (a device's round trip), read the same way.
+    fn histograms(&self) -> Vec<NamedHistogram> {
+        Vec::new()
+    }
+}
+
+/// One histogram of a backend, `name` in base units (`…_seconds`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NamedHistogram {
+    pub name: &'static str,
+    pub help: &'static str,
+    pub snapshot: crate::histogram::Snapshot,
 }
 
 /// QV and L3 on a payload a client sent, captured with the given knob values (the envelope's

@@ -34,6 +34,7 @@
 pub mod backend;
 pub mod bus;
 pub mod episode;
+pub mod histogram;
 pub mod modality;
 pub mod raw;
 pub mod registry;
@@ -41,9 +42,10 @@ pub mod schedule;
 pub mod scripted;
 pub mod waits;
 
-pub use backend::{Analyse, Backend, BackendError, Capabilities, Gauge, Gauges, L3Answer, Observation, PayloadKind, Trace, TraceKind, gauge};
+pub use backend::{Analyse, Backend, BackendError, Capabilities, Gauge, Gauges, L3Answer, NamedHistogram, Observation, PayloadKind, Trace, TraceKind, gauge};
 pub use bus::Bus;
 pub use episode::{DecisionRow, EpisodeLoop, LoopConfig, Step};
+pub use histogram::Histogram;
 pub use modality::{Modality, ModalitySpec, RouterConfig, Tick, TickWaits};
 pub use raw::{AudioTruth, RawInput, RawStatus, RawTick, Replayable};
 pub use registry::{BackendKind, BuildContext, Registry};
