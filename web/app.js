@@ -1,13 +1,13 @@
 // ATI dashboard: a live card per modality (the camera's latest frame, settings over time beside
 // L1's proposal and L2's arm, the cochlea's level, clipping and keywords, the IMU's attitude and
 // e-stops, L4's escalations and their outcomes), then the selected modality's lookup table as a
-// heat map, QV sparklines, mode/reset/consolidate and cell edits. Talks only to the JSON API under
+// heat map, QV charts, mode/reset/consolidate and cell edits. Talks only to the JSON API under
 // /api/v1 (see /openapi.json), each card once a second: the loop keeps a thinned history for it
 // and copies frames only while a page asks for them.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const state = { modality: null, info: null, table: null, selected: null, lastFrame: 0, history: [] };
+const state = { modality: null, info: null, table: null, selected: null, lastFrame: 0, history: [], units: {} };
 
 // The token: #token=… (printed by atid at start) is remembered in localStorage and taken out of
 // the address bar. A fragment is never sent to a server, so it reaches no access log and no Referer.
@@ -120,39 +120,57 @@ async function refreshTable() {
   renderTable();
 }
 
+// Time-series charts (uPlot, vendored in web/vendor with its licence): x is seconds of the loop's
+// clock before the latest point, with axes, units, a legend and the values under the cursor.
+const charts = {};
+window.atiCharts = charts; // for the browser test and the console
+const axis = (label, extra) => ({ label, stroke: "#8a96a3", grid: { stroke: "#1d2630", width: 1 }, ticks: { stroke: "#26313c", width: 1 }, size: 52, labelSize: 18, font: "11px system-ui", labelFont: "11px system-ui", ...extra });
+
+function timeChart(parent, key, yLabel, series, extra) {
+  const have = charts[key];
+  if (have && have.root.isConnected) return have;
+  const opts = {
+    width: Math.max(240, parent.clientWidth || 400),
+    height: extra && extra.height ? extra.height : 150,
+    scales: { x: { time: false }, ...(extra && extra.scales) },
+    axes: [axis("s before the latest point (loop clock)"), axis(yLabel), ...((extra && extra.axes) || [])],
+    series: [{ label: "t", value: (u, v) => (v == null ? "—" : v.toFixed(2) + " s") }, ...series],
+    legend: { live: true },
+    cursor: { drag: { x: false, y: false } },
+    hooks: extra && extra.hooks,
+  };
+  const u = new uPlot(opts, [[], ...series.map(() => [])], parent);
+  charts[key] = u;
+  return u;
+}
+
+// Seconds before the last of `ns` (clock times, ns).
+const ago = (ns) => { const t1 = ns.length ? ns[ns.length - 1] : 0; return ns.map((t) => (t - t1) / 1e9); };
+
 function renderSparklines() {
   const pts = state.history;
   const box = $("sparklines");
   const metrics = [...new Set(pts.flatMap((p) => Object.keys(p.qv)))];
   if (pts.some((p) => p.confidence !== null && p.confidence !== undefined)) metrics.push("l3_confidence");
+  const xs = ago(pts.map((p) => p.at_ns));
   for (const m of metrics) {
     let row = box.querySelector(`[data-metric="${m}"]`);
     if (!row) {
-      row = document.createElement("div");
-      row.className = "spark";
+      row = el("div", "qv-chart");
       row.dataset.metric = m;
-      row.innerHTML = `<span>${m}</span><canvas width="400" height="34"></canvas><span class="v"></span>`;
       box.appendChild(row);
     }
-    const ys = pts.map((p) => (m === "l3_confidence" ? p.confidence : p.qv[m])).filter((v) => v !== undefined && v !== null);
-    const cv = row.querySelector("canvas"), g = cv.getContext("2d");
-    g.clearRect(0, 0, cv.width, cv.height);
-    if (!ys.length) continue;
-    const lo = Math.min(...ys), hi = Math.max(...ys), span = hi - lo || 1;
-    g.strokeStyle = "#4fb3ff";
-    g.beginPath();
-    ys.forEach((y, i) => {
-      const x = (i / Math.max(1, ys.length - 1)) * (cv.width - 2) + 1;
-      const yy = cv.height - 3 - ((y - lo) / span) * (cv.height - 6);
-      i ? g.lineTo(x, yy) : g.moveTo(x, yy);
-    });
-    g.stroke();
-    row.querySelector(".v").textContent = ys[ys.length - 1].toPrecision(3);
+    const unit = m === "l3_confidence" ? "probability" : state.units[m] || "";
+    const label = unit && unit !== "1" ? `${m} (${unit})` : m;
+    const u = timeChart(row, "qv/" + state.modality + "/" + m, label, [{ label: m, stroke: "#4fb3ff", width: 1.5, value: (u, v) => fmtNum(v) }], { height: 120 });
+    const ys = pts.map((p) => { const v = m === "l3_confidence" ? p.confidence : p.qv[m]; return v === undefined || v === null || !Number.isFinite(v) ? null : v; });
+    u.setData([xs, ys]);
   }
 }
 
 async function refreshQv() {
   const r = await api("GET", mpath() + "/qv?since_frame=" + state.lastFrame);
+  state.units = r.units || {};
   if (r.points.length) {
     state.history = state.history.concat(r.points).slice(-300);
     state.lastFrame = r.points[r.points.length - 1].frame;
@@ -206,9 +224,6 @@ function makeCard(m) {
   }
   c.appendChild(el("div", "facts now"));
   c.appendChild(el("div", "settings-box"));
-  const lg = el("div", "legend");
-  lg.innerHTML = '<i style="background:#4fb3ff"></i>enforced<i style="background:#8a96a3"></i>L1 alone<i style="background:#f0a24b"></i>L2 arm';
-  c.appendChild(lg);
   c.appendChild(el("div", "extra"));
   const t = el("table", "escalations");
   t.innerHTML = "<thead><tr><th>frame at</th><th>outcome</th><th>round trip</th><th>answer</th></tr></thead><tbody></tbody>";
@@ -217,34 +232,24 @@ function makeCard(m) {
   return c;
 }
 
-function drawSettings(cv, pts, k, arms) {
-  const g = cv.getContext("2d");
-  const w = (cv.width = cv.clientWidth || 400), h = (cv.height = 70);
-  g.clearRect(0, 0, w, h);
-  if (pts.length < 2) return;
-  const ys = pts.flatMap((p) => [p.setting[k], p.baseline[k]]).filter((v) => Number.isFinite(v));
-  const lo = Math.min(...ys), hi = Math.max(...ys), span = hi - lo || Math.abs(hi) || 1;
-  const x = (i) => (i / (pts.length - 1)) * (w - 2) + 1;
-  const y = (v) => h * 0.72 - 3 - ((v - lo) / span) * (h * 0.72 - 6);
-  const line = (vals, colour, dash) => {
-    g.strokeStyle = colour;
-    g.setLineDash(dash);
-    g.beginPath();
-    vals.forEach((v, i) => (i ? g.lineTo(x(i), y(v)) : g.moveTo(x(i), y(v))));
-    g.stroke();
+// One chart per knob: the enforced value, L1's own proposal and L2's arm (right axis, stepped);
+// e-stops as red marks along the top.
+function settingsChart(box, name, k, i, arms) {
+  const unit = k.unit && k.unit !== "1" ? k.unit : "value";
+  const estops = (u) => {
+    const g = u.ctx, xs = u.data[0], es = u.estops || [];
+    g.fillStyle = "#ff6b6b";
+    es.forEach((e, j) => e && g.fillRect(u.valToPos(xs[j], "x", true) - 1, u.bbox.top, 2, 6 * devicePixelRatio));
   };
-  line(pts.map((p) => p.baseline[k]), "#8a96a3", [4, 3]);
-  line(pts.map((p) => p.setting[k]), "#4fb3ff", []);
-  // L2's arm as a step trace in the bottom quarter.
-  g.setLineDash([]);
-  g.strokeStyle = "#f0a24b";
-  g.beginPath();
-  const ya = (a) => h - 2 - (a / Math.max(1, arms - 1)) * (h * 0.22);
-  pts.forEach((p, i) => (i ? (g.lineTo(x(i), ya(pts[i - 1].arm)), g.lineTo(x(i), ya(p.arm))) : g.moveTo(x(i), ya(p.arm))));
-  g.stroke();
-  // E-stops as red ticks.
-  g.fillStyle = "#ff6b6b";
-  pts.forEach((p, i) => p.estop && g.fillRect(x(i) - 1, 0, 2, 6));
+  return timeChart(box, "settings/" + name + "/" + k.name, `${k.name} (${unit})`, [
+    { label: "enforced", stroke: "#4fb3ff", width: 1.5, value: (u, v) => (v == null ? "—" : fmtKnob(v, k.unit)) },
+    { label: "L1 alone", stroke: "#8a96a3", dash: [4, 3], value: (u, v) => (v == null ? "—" : fmtKnob(v, k.unit)) },
+    { label: "L2 arm", stroke: "#f0a24b", scale: "arm", paths: uPlot.paths.stepped({ align: 1 }), value: (u, v) => (v == null ? "—" : String(v)) },
+  ], {
+    scales: { arm: { range: [0, Math.max(1, arms - 1)] } },
+    axes: [axis("L2 arm", { scale: "arm", side: 1, grid: { show: false }, size: 40 })],
+    hooks: { draw: [estops] },
+  });
 }
 
 function drawHorizon(cv, roll, pitch) {
@@ -315,15 +320,17 @@ function renderCard(name, d) {
   }
   c.querySelector(".now").innerHTML = facts.join("<br>");
   const box = c.querySelector(".settings-box");
+  const xs = ago(L.points.map((p) => p.at_ns));
   d.knobs.forEach((k, i) => {
-    let cv = box.querySelector(`canvas[data-knob="${k.name}"]`);
-    if (!cv) {
-      box.appendChild(el("div", "legend", k.name + (k.unit ? " (" + k.unit + ")" : "")));
-      cv = el("canvas", "settings");
-      cv.dataset.knob = k.name;
-      box.appendChild(cv);
+    let slot = box.querySelector(`[data-knob="${k.name}"]`);
+    if (!slot) {
+      slot = el("div", "settings");
+      slot.dataset.knob = k.name;
+      box.appendChild(slot);
     }
-    drawSettings(cv, L.points, i, L.arms || 1);
+    const u = settingsChart(slot, name, k, i, L.arms || 1);
+    u.estops = L.points.map((p) => p.estop);
+    u.setData([xs, L.points.map((p) => p.setting[i]), L.points.map((p) => p.baseline[i]), L.points.map((p) => p.arm)]);
   });
   const extra = c.querySelector(".extra");
   const att = Object.fromEntries(d.gauges.filter((g) => g.name.startsWith("attitude_")).map((g) => [g.name, g.value]));

@@ -24,6 +24,9 @@ struct Cli {
     /// SQLite store (overrides `[store] path`).
     #[arg(long, global = true, env = "ATI_DB")]
     db: Option<PathBuf>,
+    /// Log lines as text or as JSON objects (overrides `[log] format`).
+    #[arg(long, global = true, env = "ATI_LOG_FORMAT", value_enum)]
+    log_format: Option<config::LogFormat>,
     #[command(subcommand)]
     cmd: Cmd,
 }
@@ -513,7 +516,11 @@ fn run() -> Result<()> {
     let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| cfg.log.filter.clone());
     // Colours only on a terminal: a log file or a pipe gets plain `key=value` lines.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi).init();
+    let logs = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    match cli.log_format.unwrap_or(cfg.log.format) {
+        config::LogFormat::Text => logs.with_ansi(ansi).init(),
+        config::LogFormat::Json => logs.json().with_current_span(false).init(),
+    }
     tracing::debug!(config = %config_file.as_deref().map_or_else(|| config::DEFAULT_NAME.to_string(), |p| p.display().to_string()), "configuration");
     let db = cli.db.clone().unwrap_or_else(|| cfg.store.path.clone());
     let (config_path, explicit_db) = (explicit, cli.db.clone());

@@ -50,6 +50,27 @@ fn serve_runs_on_the_embedded_default_and_logs_to_sqlite() {
     assert!(v["n"].as_u64().unwrap() >= 19, "{v}");
 }
 
+/// `--log-format json`: every log line is one JSON object a log pipeline can read, with its
+/// level, message and fields; text stays the default.
+#[test]
+fn json_logs_are_one_object_per_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = atid(dir.path())
+        .env("RUST_LOG", "info")
+        .args(["--log-format", "json", "serve", "--sim-time", "--duration", "2", "--grpc", "", "--http", ""])
+        .output()
+        .unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}{err}");
+    let lines: Vec<serde_json::Value> = err.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"))).collect();
+    let ready = lines.iter().find(|v| v["fields"]["message"] == "modality ready" && v["fields"]["modality"] == "camera").expect("the camera's ready line");
+    assert_eq!(ready["level"], "INFO");
+    assert_eq!(ready["fields"]["backend"], "sim_camera");
+    let o = atid(dir.path()).env("RUST_LOG", "info").args(["serve", "--sim-time", "--duration", "1", "--grpc", "", "--http", ""]).output().unwrap();
+    let (_, err) = text(&o);
+    assert!(err.lines().any(|l| l.contains("modality ready") && !l.starts_with('{')), "text by default: {err}");
+}
+
 #[test]
 fn a_bad_config_names_file_and_key_and_exits_nonzero() {
     let dir = tempfile::tempdir().unwrap();

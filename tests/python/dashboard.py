@@ -1,6 +1,6 @@
 """Loads the dashboard in headless Chromium (Debian's chromium + chromium-driver, via selenium):
 the live cards of all three modalities (the camera's thumbnail changes between two screenshots,
-the settings charts are drawn, an L4 escalation's outcome is listed, the IMU's attitude and the
+the settings and QV charts are drawn with points, axes and units, an L4 escalation's outcome is listed, the IMU's attitude and the
 cochlea's level are shown), then the lookup table as a heat map; edits a cell through the page and
 checks over gRPC (stubs generated from proto/) that the daemon now holds the edit. Saves a
 screenshot.
@@ -103,11 +103,19 @@ def main():
         except TimeoutException:
             sys.exit(f"FAILED: the thumbnail did not change in 30 s after frame {first_frame}")
         second_frame = d.find_element(By.CSS_SELECTOR, cam + " img.thumb").get_attribute("data-frame")
-        # Settings over time: exposure and ISO charts with lines drawn on them.
+        # Settings over time: exposure and ISO charts (uPlot) with points, axis labels with units,
+        # a legend, and lines drawn on the canvas.
         drawn = """const c = arguments[0], g = c.getContext('2d'), px = g.getImageData(0, 0, c.width, c.height).data;
                    let n = 0; for (let i = 3; i < px.length; i += 4) if (px[i] > 0) n++; return n;"""
-        wait.until(lambda drv: len(drv.find_elements(By.CSS_SELECTOR, cam + " canvas.settings")) == 2)
-        wait.until(lambda drv: all(drv.execute_script(drawn, cv) > 200 for cv in drv.find_elements(By.CSS_SELECTOR, cam + " canvas.settings")))
+        chart = """const u = window.atiCharts[arguments[0]]; if (!u) return null;
+                   return { points: u.data[1].filter((v) => v !== null && v !== undefined).length,
+                            axes: u.axes.map((a) => a.label), legend: u.root.querySelector('.u-legend').textContent };"""
+        wait.until(lambda drv: len(drv.find_elements(By.CSS_SELECTOR, cam + " .settings .uplot")) == 2)
+        wait.until(lambda drv: all((drv.execute_script(chart, f"settings/camera/{k}") or {}).get("points", 0) >= 2 for k in ("exposure", "iso")))
+        exposure = d.execute_script(chart, "settings/camera/exposure")
+        expect(exposure["axes"][:2] == ["s before the latest point (loop clock)", "exposure (s)"], f"exposure chart axes: {exposure['axes']}")
+        expect(all(w in exposure["legend"] for w in ("enforced", "L1 alone", "L2 arm")), f"exposure legend: {exposure['legend']!r}")
+        wait.until(lambda drv: all(drv.execute_script(drawn, cv) > 200 for cv in drv.find_elements(By.CSS_SELECTOR, cam + " .settings canvas")))
         expect("exposure" in d.find_element(By.CSS_SELECTOR, cam + " .now").text, "the camera's exposure is shown")
         # An escalation to the local L4 and its outcome.
         WebDriverWait(d, 90).until(lambda drv: drv.find_elements(By.CSS_SELECTOR, cam + " table.escalations tbody tr[class^='outcome-']"))
@@ -117,8 +125,11 @@ def main():
         # The IMU's attitude and the cochlea's level and clipping.
         wait.until(lambda drv: "roll" in drv.find_element(By.CSS_SELECTOR, '#cards .card[data-modality="imu"] .extra').text)
         wait.until(lambda drv: "clipping" in drv.find_element(By.CSS_SELECTOR, '#cards .card[data-modality="cochlea"] .now').text)
-        # Sparklines appear once the loop has measured frames.
-        wait.until(lambda drv: len(drv.find_elements(By.CSS_SELECTOR, "#sparklines .spark")) >= 3)
+        # The QV charts appear once the loop has measured frames, each with its unit on the y axis.
+        wait.until(lambda drv: len(drv.find_elements(By.CSS_SELECTOR, "#sparklines .qv-chart .uplot")) >= 3)
+        wait.until(lambda drv: (drv.execute_script(chart, "qv/camera/estimated_lux") or {}).get("points", 0) >= 2)
+        lux = d.execute_script(chart, "qv/camera/estimated_lux")
+        expect(lux["axes"][1] == "estimated_lux (lux)", f"lux chart axes: {lux['axes']}")
 
         click(d, '#heatmap td.cell[data-context="12"]')
         wait.until(EC.visibility_of_element_located((By.ID, "editor")))

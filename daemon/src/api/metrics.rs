@@ -54,31 +54,31 @@ impl Families {
     }
 
     fn counter(&mut self, name: &str, help: &str, rows: impl IntoIterator<Item = (Labels, f64)>) {
-        let ms = rows
-            .into_iter()
-            .map(|(l, v)| {
-                let mut m = metric(l);
-                let mut c = prometheus::proto::Counter::default();
-                c.set_value(v);
-                m.set_counter(c);
-                m
-            })
-            .collect();
-        self.push(name, help, MetricType::COUNTER, ms);
+        self.scalars(name, help, MetricType::COUNTER, rows);
     }
 
     fn gauge(&mut self, name: &str, help: &str, rows: impl IntoIterator<Item = (Labels, f64)>) {
+        self.scalars(name, help, MetricType::GAUGE, rows);
+    }
+
+    fn scalars(&mut self, name: &str, help: &str, kind: MetricType, rows: impl IntoIterator<Item = (Labels, f64)>) {
         let ms = rows
             .into_iter()
             .map(|(l, v)| {
                 let mut m = metric(l);
-                let mut g = prometheus::proto::Gauge::default();
-                g.set_value(v);
-                m.set_gauge(g);
+                if kind == MetricType::COUNTER {
+                    let mut c = prometheus::proto::Counter::default();
+                    c.set_value(v);
+                    m.set_counter(c);
+                } else {
+                    let mut g = prometheus::proto::Gauge::default();
+                    g.set_value(v);
+                    m.set_gauge(g);
+                }
                 m
             })
             .collect();
-        self.push(name, help, MetricType::GAUGE, ms);
+        self.push(name, help, kind, ms);
     }
 
     fn histogram(&mut self, name: &str, help: &str, rows: impl IntoIterator<Item = (Labels, Snapshot)>) {

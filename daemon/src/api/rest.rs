@@ -65,6 +65,8 @@ pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, max_bytes: usize, timeout: Duratio
         .route("/", get(|| async { static_file("index.html") }))
         .route("/app.js", get(|| async { static_file("app.js") }))
         .route("/style.css", get(|| async { static_file("style.css") }))
+        .route("/vendor/uPlot.iife.min.js", get(|| async { static_file("uPlot.iife.min.js") }))
+        .route("/vendor/uPlot.min.css", get(|| async { static_file("uPlot.min.css") }))
         .route("/openapi.json", get(|| async { ([(header::CONTENT_TYPE, "application/json")], OPENAPI) }))
         .route("/healthz", get(healthz))
         .fallback(|| async {
@@ -150,12 +152,17 @@ async fn deadline(State(ctx): State<Ctx>, req: Request, next: Next) -> Response 
 const WEB_INDEX: &str = include_str!("../../../web/index.html");
 const WEB_JS: &str = include_str!("../../../web/app.js");
 const WEB_CSS: &str = include_str!("../../../web/style.css");
+/// uPlot 1.6.32 (MIT, web/vendor/uPlot.LICENSE): the dashboard's time-series charts.
+const UPLOT_JS: &str = include_str!("../../../web/vendor/uPlot.iife.min.js");
+const UPLOT_CSS: &str = include_str!("../../../web/vendor/uPlot.min.css");
 const OPENAPI: &str = include_str!("../../../web/openapi.json");
 
 fn static_file(name: &str) -> Response {
     let (ct, body) = match name {
         "index.html" => ("text/html; charset=utf-8", WEB_INDEX),
         "app.js" => ("text/javascript; charset=utf-8", WEB_JS),
+        "uPlot.iife.min.js" => ("text/javascript; charset=utf-8", UPLOT_JS),
+        "uPlot.min.css" => ("text/css; charset=utf-8", UPLOT_CSS),
         _ => ("text/css; charset=utf-8", WEB_CSS),
     };
     ([(header::CONTENT_TYPE, ct), (header::CACHE_CONTROL, "no-cache")], body).into_response()
@@ -276,7 +283,8 @@ async fn qv_history(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery
     let m = find(&ctx, &m)?;
     let h = m.history.lock().unwrap_or_else(|p| p.into_inner());
     let points: Vec<_> = h.iter().filter(|p| q.since_frame.is_none_or(|s| p.frame > s)).cloned().collect();
-    Ok(Json(json!({ "modality": m.name, "points": points })))
+    let units: serde_json::Map<String, serde_json::Value> = ati_core::qv::Metric::ALL.iter().map(|q| (q.name().to_string(), json!(q.unit()))).collect();
+    Ok(Json(json!({ "modality": m.name, "points": points, "units": units })))
 }
 
 /// The live view of a modality: its settings beside L1's baseline and L2's arm (about ten points
