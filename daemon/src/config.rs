@@ -149,7 +149,7 @@ pub struct StoreConfig {
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct LogConfig {
     pub filter: String,
     /// `text` (a person reading) or `json` (one object per line, for a log pipeline);
@@ -534,6 +534,19 @@ mod tests {
         let bad = |from: &str, to: &str| Config::parse("x.toml", &DEFAULT.replacen(from, to, 1), Path::new(".")).unwrap_err().key;
         assert_eq!(bad("sink = \"\"", "sink = \"viewer\""), "rerun.sink");
         assert_eq!(bad("frames_per_s = 2.0", "frames_per_s = nan"), "rerun.frames_per_s");
+    }
+
+    /// A config written before a key existed (a recording's) still loads: every section's new keys
+    /// have defaults.
+    #[test]
+    fn a_config_without_the_newer_keys_loads() {
+        let old = DEFAULT.replacen("format = \"text\"", "", 1);
+        let c = Config::parse("old.toml", &old, Path::new(".")).unwrap();
+        assert_eq!(c.log.format, LogFormat::Text);
+        let start = DEFAULT.find("[rerun]").unwrap();
+        let end = DEFAULT[start..].find("\n\n").map_or(DEFAULT.len(), |n| start + n);
+        let c = Config::parse("old.toml", &format!("{}{}", &DEFAULT[..start], &DEFAULT[end..]), Path::new(".")).unwrap();
+        assert_eq!((c.rerun.sink.as_str(), c.rerun.frames_per_s), ("", 2.0));
     }
 
     #[test]
