@@ -158,6 +158,9 @@ pub struct HistoryPoint {
 #[derive(Default)]
 pub struct Counters {
     pub frames: AtomicU64,
+    /// Health transitions ([`crate::health`]).
+    pub health_to_serving: AtomicU64,
+    pub health_to_not_serving: AtomicU64,
     pub clamped: AtomicU64,
     pub reading_faults: AtomicU64,
     pub l3_runs: AtomicU64,
@@ -234,6 +237,12 @@ pub struct Modality {
     trace_next_ns: AtomicU64,
     /// What became of each escalation, for watchers (Rerun's event log).
     pub escalations: broadcast::Sender<Arc<EscalationRow>>,
+    /// When the loop last enforced a frame, ms since the hub started (`u64::MAX`: not yet).
+    pub last_frame_ms: AtomicU64,
+    /// L3 inferences that failed since the last one that did not.
+    pub l3_failures_in_a_row: AtomicU64,
+    /// Why the modality is not serving, or `None` while it is ([`crate::health::watch`]).
+    pub health: Mutex<Option<String>>,
 }
 
 impl Modality {
@@ -263,6 +272,9 @@ impl Modality {
             trace_every_ns: AtomicU64::new(0),
             trace_next_ns: AtomicU64::new(0),
             escalations: broadcast::channel(64).0,
+            last_frame_ms: AtomicU64::new(u64::MAX),
+            l3_failures_in_a_row: AtomicU64::new(0),
+            health: Mutex::new(Some("starting".into())),
         }
     }
 

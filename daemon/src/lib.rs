@@ -15,7 +15,8 @@
 //! - [`escalation`]: the loop's hand-off to L4, which never makes the loop wait.
 //! - [`load`]: `atid load`, a bounded load generator against a running daemon (loopback only).
 //! - [`peers`]: `atid bench peers`' control-plane part (Decide against a grpcio server, memory).
-//! - [`rerun_sink`]: telemetry to Rerun in batched columns.
+//! - [`rerun_sink`]: the live trace for the Rerun viewer.
+//! - [`health`]: health per modality (gRPC health's `ati.{modality}`, `/readyz`).
 //! - [`admission`]: gRPC connections admitted once they send HTTP/2's preface in time.
 //! - [`serve`]: the main job (`atid serve`): the loop thread, the servers, shutdown.
 //! - [`bench`]: the paper's experiments (`ati-bench`: `atid bench laps|cochlea|imu`).
@@ -28,6 +29,7 @@ pub mod config;
 pub mod control;
 pub mod doctor;
 pub mod escalation;
+pub mod health;
 pub mod hub;
 pub mod load;
 pub mod peers;

@@ -248,14 +248,16 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
 
     // Listeners are bound before anything is announced, so a taken port fails the start.
     let timeout = Duration::from_millis(sv.request_timeout_ms);
+    let mut reporter = None;
     let mut servers = Vec::new();
     let mut announce = Vec::new();
     if let Some(a) = grpc_addr {
         let l = bind("gRPC", a).await?;
         let local = l.local_addr().map_err(|e| ServeError::Listen { what: "gRPC", addr: a.to_string(), reason: e.to_string() })?;
         announce.push(format!("grpc={local}"));
-        let routes = crate::api::grpc::router(crate::api::grpc::Services::new(hub.clone(), auth.clone()), sv.max_request_bytes)
+        let (routes, health) = crate::api::grpc::router(crate::api::grpc::Services::new(hub.clone(), auth.clone()), sv.max_request_bytes)
             .map_err(|e| ServeError::Grpc(e.to_string()))?;
+        reporter = Some(health);
         let timed = axum::middleware::from_fn_with_state(hub.rpc_times.clone(), crate::api::timing::rpc);
         let routes = tonic::service::Routes::from(routes.into_axum_router().layer(timed));
         let mut stop = stop_rx.clone();
@@ -287,6 +289,14 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         let stop = stop_rx.clone();
         let limits = HttpLimits { header_timeout: Duration::from_millis(sv.header_timeout_ms.max(1)), max_connections: sv.max_http_connections.max(1) };
         servers.push(tokio::spawn(serve_http(l, app, limits, stop)));
+    }
+    // Health follows the wall clock (links, fresh readings); in simulated time it is not judged.
+    if opts.sim_time {
+        for m in &hub.modalities {
+            *m.health.lock().unwrap_or_else(|p| p.into_inner()) = None;
+        }
+    } else {
+        tokio::spawn(crate::health::watch(hub.clone(), reporter, stop_rx.clone()));
     }
     if auth.generated {
         info!(token = %auth.token(), "no token configured: mutations need `authorization: Bearer <token>` with this one (set ATI_TOKEN to choose)");
@@ -638,6 +648,7 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
     }
     let Some(s) = t.step else { return };
     c.frames.fetch_add(1, Ordering::Relaxed);
+    m.last_frame_ms.store(hub.started.elapsed().as_millis() as u64, Ordering::Relaxed);
     if m.l4_inflight.load(Ordering::Relaxed) {
         c.frames_l4_outstanding.fetch_add(1, Ordering::Relaxed);
     }
@@ -661,10 +672,12 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
     let obs = t.obs;
     if let Some(e) = &obs.l3_error {
         c.l3_errors.fetch_add(1, Ordering::Relaxed);
+        m.l3_failures_in_a_row.fetch_add(1, Ordering::Relaxed);
         warn!(modality = %m.name, error = %e, "L3 failed on a tick");
     }
     if let Some(a) = &obs.l3 {
         c.l3_runs.fetch_add(1, Ordering::Relaxed);
+        m.l3_failures_in_a_row.store(0, Ordering::Relaxed);
         m.l3_seconds.observe(a.latency);
     }
     for d in &obs.detections {

@@ -40,6 +40,13 @@ fn dashboard_in_headless_chromium_edits_a_cell_seen_over_grpc() {
 fn rest_errors_name_the_field_and_mutations_need_the_token() {
     let dir = tempfile::tempdir().unwrap();
     let d = Daemon::start(dir.path(), TOKEN, &[]);
+    // Alive at once; ready once every modality has enforced a frame (the cochlea loads its model).
+    assert_eq!(ati_e2e::http_get(&d.http, "/livez", ""), "alive\n");
+    let t = std::time::Instant::now();
+    while ati_e2e::http_get(&d.http, "/readyz", "") != "ready\n" {
+        assert!(t.elapsed() < std::time::Duration::from_secs(20), "not ready in 20 s: {}", ati_e2e::http_get(&d.http, "/readyz", ""));
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
     let script = r#"
 import json, sys, urllib.request, urllib.error
 base, token = sys.argv[1], sys.argv[2]

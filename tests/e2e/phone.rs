@@ -139,6 +139,28 @@ fn wait_for(file: &Path, needle: &str, limit: Duration) -> String {
     }
 }
 
+/// Polls gRPC health's `service` (a stock grpcio client) until it reports `want`: the seconds it
+/// took, or the last status seen after `limit_s`.
+fn health_until(grpc: &str, service: &str, want: &str, limit_s: f64) -> Result<f64, String> {
+    let script = r#"
+import grpc, sys, time
+from grpc_health.v1 import health_pb2 as h, health_pb2_grpc as g
+stub = g.HealthStub(grpc.insecure_channel(sys.argv[1]))
+t0, last = time.monotonic(), None
+while time.monotonic() - t0 < float(sys.argv[4]):
+    last = h.HealthCheckResponse.ServingStatus.Name(stub.Check(h.HealthCheckRequest(service=sys.argv[2]), timeout=5).status)
+    if last == sys.argv[3]:
+        print(f"{time.monotonic() - t0:.3f}")
+        sys.exit(0)
+    time.sleep(0.05)
+print(last)
+sys.exit(1)
+"#;
+    let o = Command::new(python()).args(["-c", script, grpc, service, want, &limit_s.to_string()]).output().unwrap();
+    let (out, err) = text(&o);
+    if o.status.success() { out.trim().parse().map_err(|_| format!("{out}{err}")) } else { Err(format!("{}{err}", out.trim())) }
+}
+
 #[test]
 fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     let dir = tempfile::tempdir().unwrap();
@@ -160,6 +182,7 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     let mut lines = std::io::BufReader::new(atid.stdout.take().unwrap()).lines();
     let listening = lines.find_map(|l| l.ok().filter(|l| l.starts_with("atid listening"))).expect("atid listens");
     let http = listening.split_whitespace().find_map(|w| w.strip_prefix("http=")).unwrap().to_string();
+    let grpc = listening.split_whitespace().find_map(|w| w.strip_prefix("grpc=")).unwrap().to_string();
 
     // The agent was pushed into the phone's /data/local/tmp and started through adb's shell.
     let s = wait_for(&log, "pipeline depth 3", Duration::from_secs(30));
@@ -181,12 +204,28 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     let iso = metric(&metrics, "atid_backend_applied_iso{modality=\"camera\"}");
     assert!(exposure.is_some_and(|e| (100e-6..=20e-3).contains(&e)) && iso.is_some_and(|i| (100.0..=800.0).contains(&i)), "{metrics}");
 
-    // Unplug the phone, then bring it back: the loop goes on, the link comes back by itself.
+    // Health per modality: the camera serves while its link is up.
+    assert_eq!(http_get(&http, "/readyz", ""), "ready\n");
+    assert!(health_until(&grpc, "ati.camera", "SERVING", 5.0).is_ok());
+
+    // Unplug the phone, then bring it back: the loop goes on, the link comes back by itself, and
+    // gRPC health's `ati.camera` follows (the watcher judges every 200 ms; the link notices a
+    // closed socket at once).
+    let gone = Instant::now();
     let _ = sim.0.kill();
     let _ = sim.0.wait();
+    health_until(&grpc, "ati.camera", "NOT_SERVING", 3.0).unwrap_or_else(|last| panic!("ati.camera still {last} 3 s after the phone went"));
+    let down = gone.elapsed().as_secs_f64();
+    let why = http_get(&http, "/readyz", "");
+    assert!(why.contains("camera: the device's link is down"), "{why}");
+    assert!(health_until(&grpc, "ati.imu", "SERVING", 1.0).is_ok(), "the IMU rides the camera's track, not the phone");
     std::thread::sleep(Duration::from_secs(2));
     sim = phone(port, &sandbox, &phone_log);
     wait_for(&log, "link back (session 2)", Duration::from_secs(30));
+    let back = Instant::now();
+    health_until(&grpc, "ati.camera", "SERVING", 5.0).unwrap_or_else(|last| panic!("ati.camera still {last} 5 s after the link came back"));
+    // Upper bounds: each includes the Python client's start (a few hundred ms).
+    eprintln!("ati.camera: NOT_SERVING ≤ {down:.2} s after the phone went; SERVING ≤ {:.2} s after the link came back", back.elapsed().as_secs_f64());
 
     let summary = lines.find_map(|l| l.ok().filter(|l| l.starts_with("run "))).expect("a summary line");
     drop(sim);

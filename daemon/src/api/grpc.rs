@@ -57,9 +57,14 @@ impl Services {
     }
 }
 
-/// The tonic router with every service, size limits applied.
-pub fn router(s: Services, max_bytes: usize) -> Result<tonic::service::Routes, Box<dyn std::error::Error + Send + Sync>> {
+/// The tonic router with every service, size limits applied, and gRPC health's reporter (the
+/// modalities' services `ati.{modality}` are set by [`crate::health::watch`]).
+pub fn router(
+    s: Services,
+    max_bytes: usize,
+) -> Result<(tonic::service::Routes, tonic_health::server::HealthReporter), Box<dyn std::error::Error + Send + Sync>> {
     let (health, health_svc) = tonic_health::server::health_reporter();
+    let reporter = health.clone();
     // Reported SERVING from the start: the loops are running before the listener opens.
     tokio::spawn(async move {
         health.set_serving::<DecisionServer<Services>>().await;
@@ -82,7 +87,7 @@ pub fn router(s: Services, max_bytes: usize) -> Result<tonic::service::Routes, B
         .add_service(PolicyServer::new(s.clone()).max_decoding_message_size(max_bytes))
         .add_service(TelemetryServer::new(s.clone()).max_decoding_message_size(max_bytes))
         .add_service(ati_proto::v1::escalation_server::EscalationServer::new(s).max_decoding_message_size(max_bytes));
-    Ok(routes)
+    Ok((routes, reporter))
 }
 
 fn knobs(v: &[KnobValue]) -> Option<pb::Setting> {

@@ -263,6 +263,19 @@ pub fn render(hub: &Hub) -> String {
         waits.iter().map(|(m, on, w)| (with(m, "on", on), w.nanos as f64 / 1e9)),
     );
     f.gauge("atid_loop_wait_seconds_max", "The longest of those waits.", waits.iter().map(|(m, on, w)| (with(m, "on", on), w.max_nanos as f64 / 1e9)));
+    f.gauge(
+        "atid_modality_serving",
+        "1 while the modality serves (its link up, its readings fresh, L3 not failing), else 0; gRPC health's ati.MODALITY.",
+        per(&|m| f64::from(u8::from(m.health.lock().unwrap_or_else(|p| p.into_inner()).is_none()))),
+    );
+    f.counter(
+        "atid_health_transitions_total",
+        "Times the modality's health changed, by the state it changed to.",
+        ms.iter().flat_map(|m| {
+            let k = &m.counters;
+            [("serving", &k.health_to_serving), ("not_serving", &k.health_to_not_serving)].map(|(to, a)| (with(m, "to", to), c(a)))
+        }),
+    );
     f.counter("atid_rpc_decisions_total", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
     f.counter("atid_detections_total", "Discrete L3 detections (keywords spotted).", per(&|m| c(&m.counters.detections)));
     f.counter("atid_skipped_ticks_total", "Ticks skipped because the loop fell more than 5 periods behind.", per(&|m| c(&m.counters.skipped_ticks)));

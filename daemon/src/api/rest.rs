@@ -69,6 +69,8 @@ pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, max_bytes: usize, timeout: Duratio
         .route("/vendor/uPlot.min.css", get(|| async { static_file("uPlot.min.css") }))
         .route("/openapi.json", get(|| async { ([(header::CONTENT_TYPE, "application/json")], OPENAPI) }))
         .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/livez", get(|| async { "alive\n" }))
         .fallback(|| async {
             ApiError::Invalid { field: "path".into(), reason: "no such endpoint (see /openapi.json)".into() }.into_response_with(StatusCode::NOT_FOUND)
         })
@@ -99,6 +101,15 @@ async fn healthz(State(ctx): State<Ctx>) -> String {
     } else {
         let pending = hub.decisions_pending.load(std::sync::atomic::Ordering::Relaxed);
         format!("degraded: the store cannot be written; {pending} decisions held in memory and retried\n")
+    }
+}
+
+/// 200 `ready` while every modality serves and the store takes writes; else 503 with one line
+/// per reason (`camera: the device's link is down`).
+async fn readyz(State(ctx): State<Ctx>) -> Response {
+    match crate::health::not_ready(&ctx.hub) {
+        None => "ready\n".into_response(),
+        Some(why) => (StatusCode::SERVICE_UNAVAILABLE, why.join("\n") + "\n").into_response(),
     }
 }
 

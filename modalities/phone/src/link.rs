@@ -126,6 +126,10 @@ impl ati_runtime::Gauges for Shared {
         v
     }
 
+    fn link_up(&self) -> Option<bool> {
+        Some(self.connected.load(Ordering::Relaxed))
+    }
+
     fn histograms(&self) -> Vec<ati_runtime::NamedHistogram> {
         vec![ati_runtime::NamedHistogram {
             name: "phone_settings_round_trip_seconds",

@@ -216,6 +216,12 @@ pub trait Gauges: Send + Sync {
     fn histograms(&self) -> Vec<NamedHistogram> {
         Vec::new()
     }
+
+    /// Whether the link to the device is up, for a backend that has one (a phone over adb);
+    /// `None`: no link to speak of. The daemon's health follows it.
+    fn link_up(&self) -> Option<bool> {
+        None
+    }
 }
 
 /// One histogram of a backend, `name` in base units (`…_seconds`).
