@@ -18,8 +18,27 @@ const state = { modality: null, info: null, table: null, selected: null, lastFra
     history.replaceState(null, "", location.pathname + location.search);
   }
   $("token").value = localStorage.getItem("ati-token") || "";
-  $("token").addEventListener("change", () => localStorage.setItem("ati-token", $("token").value.trim()));
+  $("token").addEventListener("change", () => { localStorage.setItem("ati-token", $("token").value.trim()); refreshScope(); });
 })();
+
+// What the token allows: with a read token (or none) every control that writes is greyed out.
+const WRITES = ["mode-learn", "mode-infer", "consolidate", "reset", "ed-set", "ed-clear"];
+async function refreshScope() {
+  let scope = null;
+  try {
+    scope = (await api("GET", "/api/v1/auth")).scope;
+  } catch (e) {
+    status("token: " + e.message, true);
+  }
+  const write = scope === "write";
+  for (const id of WRITES) {
+    $(id).disabled = !write;
+    $(id).title = write ? "" : "needs a write token";
+  }
+  const box = $("scope");
+  box.textContent = write ? "token: read and write" : scope === "read" ? "token: read only" : "no token: read only";
+  box.className = "badge " + (write ? "scope-write" : "scope-read");
+}
 
 function status(msg, isError) {
   const s = $("status");
@@ -400,6 +419,7 @@ async function main() {
     state.modality = r.modalities.length ? r.modalities[0].name : null;
     if (!state.modality) return status("no modalities", true);
     await refreshTable();
+    await refreshScope();
     const infos = await Promise.all(r.modalities.map((m) => api("GET", "/api/v1/modalities/" + encodeURIComponent(m.name))));
     initLive(infos).catch((e) => status("live: " + e.message, true));
     status("connected");

@@ -42,8 +42,12 @@ pub struct ServerConfig {
     pub grpc: String,
     /// REST + dashboard + /metrics; "" disables it.
     pub http: String,
-    /// Bearer token for mutating calls; `ATI_TOKEN` overrides. Empty: a random one per start.
+    /// Bearer token for mutating calls; `ATI_TOKEN` overrides. Empty (and no `tokens`): a random
+    /// one per start.
     pub token: String,
+    /// More tokens, each `read` or `write`, held as the SHA-256 of the token (`atid token`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub tokens: Vec<crate::api::auth::HashedToken>,
     pub max_request_bytes: usize,
     pub request_timeout_ms: u64,
     /// An HTTP client must finish its request headers within this (slow-loris guard), ms.
@@ -84,6 +88,7 @@ impl Default for ServerConfig {
             grpc: "127.0.0.1:50051".into(),
             http: "127.0.0.1:8080".into(),
             token: String::new(),
+            tokens: Vec::new(),
             max_request_bytes: 4 << 20,
             request_timeout_ms: 5_000,
             header_timeout_ms: 10_000,
@@ -323,6 +328,9 @@ impl Config {
             if !a.is_empty() && a.parse::<std::net::SocketAddr>().is_err() {
                 return Err(SpecError::new(file, k, format!("`{a}` is not an address like 127.0.0.1:50051")));
             }
+        }
+        for (i, t) in sv.tokens.iter().enumerate() {
+            crate::api::auth::parse_hash(&t.sha256).map_err(|r| SpecError::new(file, format!("server.tokens[{i}].sha256"), r))?;
         }
         if sv.max_request_bytes < 1024 {
             return Err(SpecError::new(file, "server.max_request_bytes", "must be at least 1024"));

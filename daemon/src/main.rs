@@ -105,6 +105,12 @@ enum Cmd {
     },
     /// List the runs in the store (JSON lines).
     Runs,
+    /// A new token for `[[server.tokens]]`: prints the token (for the client) and the lines to add
+    /// to the config (its SHA-256: the config holds no secret).
+    Token {
+        #[arg(long, value_enum, default_value = "read")]
+        scope: atid::api::auth::Scope,
+    },
     /// The paper's experiments.
     Bench {
         #[command(subcommand)]
@@ -704,6 +710,11 @@ fn run() -> Result<()> {
                     }
                 }
                 println!("wrote {}/table.md, table.csv, results.json, accuracy.png in {:.1} s", out.display(), run.wall_s);
+                Ok(())
+            }
+            Cmd::Token { scope } => {
+                let (token, lines) = atid::api::auth::new_token(scope);
+                println!("token: {token}\n\n# add to atid.toml:\n{lines}");
                 Ok(())
             }
             Cmd::Runs => {

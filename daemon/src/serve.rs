@@ -212,7 +212,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let http_addr = parse_addr("HTTP", opts.http.as_deref().unwrap_or(&sv.http))?;
     let token = opts.token.clone().filter(|t| !t.is_empty()).unwrap_or_else(|| sv.token.clone());
     let addrs: Vec<SocketAddr> = grpc_addr.iter().chain(http_addr.iter()).copied().collect();
-    let auth = Arc::new(Auth::new(&token, &addrs)?);
+    let auth = Arc::new(Auth::new(&token, &sv.tokens, &addrs)?);
     let sink = match &opts.rerun {
         Some(s) => s.clone(),
         None => crate::rerun_sink::Sink::parse(&cfg.rerun.sink)?,

@@ -299,3 +299,46 @@ fn a_bounded_load_is_served_and_leaves_nothing_behind() {
     let health = ati_e2e::http_get(&d.http, "/healthz", TOKEN);
     assert_eq!(health, "ok\n");
 }
+
+/// `PUT path` with a JSON body and a bearer token; the status code.
+fn put(addr: &str, path: &str, token: &str, body: &str) -> u16 {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).expect("connect to atid's HTTP port");
+    write!(s, "PUT {path} HTTP/1.1\r\nHost: e2e\r\nAuthorization: Bearer {token}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}", body.len()).expect("send the request");
+    let mut out = String::new();
+    s.read_to_string(&mut out).expect("read the response");
+    out.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0)
+}
+
+/// Scoped tokens, held in the config as their SHA-256 (computed here by Python's hashlib): a read
+/// token reads and cannot edit (403), a write token edits; the dashboard's `/api/v1/auth` says which.
+#[test]
+fn a_read_token_cannot_edit_a_table_and_a_write_token_can() {
+    let dir = tempfile::tempdir().unwrap();
+    let sha = |t: &str| {
+        let o = std::process::Command::new(python())
+            .args(["-c", "import hashlib,sys; print(hashlib.sha256(sys.argv[1].encode()).hexdigest())", t])
+            .output()
+            .unwrap();
+        text(&o).0.trim().to_string()
+    };
+    let (read, write) = ("viewer-7f3a", "operator-91c2");
+    let cfg = text(&atid(dir.path()).arg("config").output().unwrap()).0;
+    let cfg = format!(
+        "{cfg}\n[[server.tokens]]\nscope = \"read\"\nsha256 = \"{}\"\n\n[[server.tokens]]\nscope = \"write\"\nsha256 = \"{}\"\n",
+        sha(read),
+        sha(write)
+    );
+    let path = dir.path().join("atid.toml");
+    std::fs::write(&path, &cfg).unwrap();
+    assert!(!cfg.contains(read) && !cfg.contains(write), "the config holds no token");
+    let d = Daemon::start(dir.path(), "", &["--config", path.to_str().unwrap()]);
+    let cell = "/api/v1/modalities/camera/table/cells/3";
+    assert_eq!(put(&d.http, cell, read, r#"{"arm": 2}"#), 403);
+    assert_eq!(put(&d.http, cell, "nobody", r#"{"arm": 2}"#), 403);
+    assert_eq!(put(&d.http, cell, write, r#"{"arm": 2}"#), 200);
+    assert!(ati_e2e::http_get(&d.http, "/api/v1/auth", read).contains(r#""scope":"read""#));
+    assert!(ati_e2e::http_get(&d.http, "/api/v1/auth", write).contains(r#""scope":"write""#));
+    let t: serde_json::Value = serde_json::from_str(&ati_e2e::http_get(&d.http, "/api/v1/modalities/camera/table", read)).unwrap();
+    assert_eq!(t["cells"][3]["arm"], 2, "the write token's edit, read back with the read token");
+}

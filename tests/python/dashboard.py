@@ -144,12 +144,14 @@ def main():
         Path(a.screenshot).parent.mkdir(parents=True, exist_ok=True)
         d.save_screenshot(a.screenshot)
 
-        # Without the token, the page's mutation is refused and says so.
+        # With the write token the page says so; without one, every control that writes is greyed out.
+        expect(d.find_element(By.ID, "scope").text == "token: read and write", f"scope badge: {d.find_element(By.ID, 'scope').text!r}")
         d.execute_script("localStorage.removeItem('ati-token')")
         d.get(f"http://{a.http}/")
         wait.until(EC.presence_of_element_located((By.CSS_SELECTOR, "#heatmap td.cell")))
-        d.find_element(By.ID, "consolidate").click()
-        wait.until(EC.text_to_be_present_in_element((By.ID, "status"), "consolidate: missing"))
+        wait.until(EC.text_to_be_present_in_element((By.ID, "scope"), "no token: read only"))
+        for b in ("consolidate", "reset", "mode-learn", "mode-infer"):
+            expect(not d.find_element(By.ID, b).is_enabled(), f"#{b} is still enabled without a token")
     finally:
         d.quit()
 

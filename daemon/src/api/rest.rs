@@ -46,6 +46,7 @@ fn body<T>(b: Result<Json<T>, JsonRejection>) -> Result<T, ApiError> {
 pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, max_bytes: usize, timeout: Duration) -> Router {
     let ctx = Ctx { hub, auth, timeout };
     let api = Router::new()
+        .route("/api/v1/auth", get(whoami))
         .route("/api/v1/modalities", get(list))
         .route("/api/v1/modalities/{m}", get(one))
         .route("/api/v1/modalities/{m}/table", get(table).patch(patch_table))
@@ -181,6 +182,14 @@ fn static_file(name: &str) -> Response {
 
 fn find<'a>(ctx: &'a Ctx, name: &str) -> Result<&'a Arc<Modality>, ApiError> {
     Ok(ctx.hub.modality(name)?.1)
+}
+
+/// What the caller's token allows: `{"scope": "read" | "write" | null, "reads_open": bool}`
+/// (null: no token, and reads are open). The dashboard greys out what the token may not do.
+async fn whoami(State(ctx): State<Ctx>, headers: axum::http::HeaderMap) -> ApiResult<serde_json::Value> {
+    let h = headers.get(header::AUTHORIZATION).and_then(|v| v.to_str().ok());
+    let scope = ctx.auth.allows(h)?;
+    Ok(Json(json!({ "scope": scope, "reads_open": ctx.auth.reads_open })))
 }
 
 async fn list(State(ctx): State<Ctx>) -> ApiResult<serde_json::Value> {
