@@ -6,7 +6,8 @@
 //! connections and sends nothing (or trickles bytes) would hold them open forever. Here each
 //! accepted connection reads the preface on its own task under a timeout; a stalled or non-HTTP/2
 //! client is closed and counted (`atid_connections_refused_total`), and the bytes read are given
-//! back to the server in front of the stream.
+//! back to the server in front of the stream. With TLS the handshake comes first, inside the same
+//! timeout; a failed handshake is closed and counted too.
 
 use std::io;
 use std::pin::Pin;
@@ -32,11 +33,75 @@ pub struct Refused {
     pub stalled: AtomicU64,
     /// The first 24 bytes were not the preface (not an HTTP/2 client).
     pub not_http2: AtomicU64,
+    /// The TLS handshake failed (no TLS, an unknown CA, no client certificate under mutual TLS).
+    pub tls: AtomicU64,
+}
+
+/// An accepted connection, in the clear or inside TLS.
+pub enum Io {
+    Plain(TcpStream),
+    Tls(Box<tokio_rustls::server::TlsStream<TcpStream>>),
+}
+
+impl Io {
+    fn tcp(&self) -> &TcpStream {
+        match self {
+            Io::Plain(s) => s,
+            Io::Tls(s) => s.get_ref().0,
+        }
+    }
+
+    /// `stream` as it is, or after a TLS handshake with `tls`.
+    pub async fn accept(stream: TcpStream, tls: Option<&crate::tls::Tls>) -> io::Result<Io> {
+        match tls {
+            None => Ok(Io::Plain(stream)),
+            Some(t) => Ok(Io::Tls(Box::new(t.acceptor().accept(stream).await?))),
+        }
+    }
+}
+
+macro_rules! io_delegate {
+    ($self:ident, $s:ident => $e:expr) => {
+        match $self.get_mut() {
+            Io::Plain($s) => $e,
+            Io::Tls($s) => {
+                let $s = $s.as_mut();
+                $e
+            }
+        }
+    };
+}
+
+impl AsyncRead for Io {
+    fn poll_read(self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<io::Result<()>> {
+        io_delegate!(self, s => Pin::new(s).poll_read(cx, buf))
+    }
+}
+
+impl AsyncWrite for Io {
+    fn poll_write(self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<io::Result<usize>> {
+        io_delegate!(self, s => Pin::new(s).poll_write(cx, buf))
+    }
+    fn poll_write_vectored(self: Pin<&mut Self>, cx: &mut Context<'_>, bufs: &[io::IoSlice<'_>]) -> Poll<io::Result<usize>> {
+        io_delegate!(self, s => Pin::new(s).poll_write_vectored(cx, bufs))
+    }
+    fn is_write_vectored(&self) -> bool {
+        match self {
+            Io::Plain(s) => s.is_write_vectored(),
+            Io::Tls(s) => s.is_write_vectored(),
+        }
+    }
+    fn poll_flush(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        io_delegate!(self, s => Pin::new(s).poll_flush(cx))
+    }
+    fn poll_shutdown(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        io_delegate!(self, s => Pin::new(s).poll_shutdown(cx))
+    }
 }
 
 /// A connection whose preface has been read and checked; reads give it back first.
 pub struct Admitted {
-    stream: TcpStream,
+    stream: Io,
     served: usize,
     _slot: OwnedSemaphorePermit,
 }
@@ -44,7 +109,7 @@ pub struct Admitted {
 impl Connected for Admitted {
     type ConnectInfo = TcpConnectInfo;
     fn connect_info(&self) -> TcpConnectInfo {
-        self.stream.connect_info()
+        self.stream.tcp().connect_info()
     }
 }
 
@@ -97,7 +162,13 @@ pub async fn accept(l: &TcpListener, what: &str) -> (TcpStream, std::net::Socket
 
 /// The admitted connections of `l`, for `Server::serve_with_incoming_shutdown`. The accept loop
 /// ends when the server drops the stream.
-pub fn incoming(l: TcpListener, preface_timeout: Duration, max_connections: usize, refused: Arc<Refused>) -> ReceiverStream<io::Result<Admitted>> {
+pub fn incoming(
+    l: TcpListener,
+    preface_timeout: Duration,
+    max_connections: usize,
+    refused: Arc<Refused>,
+    tls: Option<Arc<crate::tls::Tls>>,
+) -> ReceiverStream<io::Result<Admitted>> {
     let (tx, rx) = mpsc::channel(64);
     let slots = Arc::new(Semaphore::new(max_connections.max(1)));
     tokio::spawn(async move {
@@ -106,22 +177,31 @@ pub fn incoming(l: TcpListener, preface_timeout: Duration, max_connections: usiz
                 s = slots.clone().acquire_owned() => match s { Ok(s) => s, Err(_) => return },
                 _ = tx.closed() => return,
             };
-            let (mut stream, peer) = tokio::select! {
+            let (stream, peer) = tokio::select! {
                 a = accept(&l, "gRPC") => a,
                 _ = tx.closed() => return,
             };
-            let (tx, refused) = (tx.clone(), refused.clone());
+            let (tx, refused, tls) = (tx.clone(), refused.clone(), tls.clone());
             tokio::spawn(async move {
                 let mut first = [0u8; PREFACE.len()];
-                match tokio::time::timeout(preface_timeout, stream.read_exact(&mut first)).await {
-                    Ok(Ok(_)) if &first == PREFACE => {
+                let admit = async {
+                    let mut io = Io::accept(stream, tls.as_deref()).await.map_err(|e| (true, e))?;
+                    io.read_exact(&mut first).await.map_err(|e| (false, e))?;
+                    Ok::<Io, (bool, io::Error)>(io)
+                };
+                match tokio::time::timeout(preface_timeout, admit).await {
+                    Ok(Ok(stream)) if &first == PREFACE => {
                         let _ = tx.send(Ok(Admitted { stream, served: 0, _slot: slot })).await;
+                    }
+                    Ok(Err((true, e))) => {
+                        refused.tls.fetch_add(1, Ordering::Relaxed);
+                        debug!(%peer, error = %e, "gRPC: TLS handshake failed; closed");
                     }
                     Ok(Ok(_)) => {
                         refused.not_http2.fetch_add(1, Ordering::Relaxed);
                         debug!(%peer, "gRPC: not an HTTP/2 client; closed");
                     }
-                    Ok(Err(e)) => debug!(%peer, error = %e, "gRPC: closed before its preface"),
+                    Ok(Err((false, e))) => debug!(%peer, error = %e, "gRPC: closed before its preface"),
                     Err(_) => {
                         refused.stalled.fetch_add(1, Ordering::Relaxed);
                         debug!(%peer, "gRPC: no HTTP/2 preface within the header timeout; closed");
@@ -149,7 +229,7 @@ mod tests {
     async fn a_client_that_sends_the_preface_is_admitted_and_reads_it_back() {
         let (l, a) = listener().await;
         let refused = Arc::new(Refused::default());
-        let mut s = incoming(l, Duration::from_secs(5), 4, refused.clone());
+        let mut s = incoming(l, Duration::from_secs(5), 4, refused.clone(), None);
         let mut c = TcpStream::connect(a).await.unwrap();
         c.write_all(PREFACE).await.unwrap();
         c.write_all(b"frames").await.unwrap();
@@ -165,7 +245,7 @@ mod tests {
     async fn a_stalled_or_foreign_client_is_closed_and_counted() {
         let (l, a) = listener().await;
         let refused = Arc::new(Refused::default());
-        let mut s = incoming(l, Duration::from_millis(300), 4, refused.clone());
+        let mut s = incoming(l, Duration::from_millis(300), 4, refused.clone(), None);
         let mut stalled = TcpStream::connect(a).await.unwrap();
         stalled.write_all(&PREFACE[..10]).await.unwrap();
         let mut foreign = TcpStream::connect(a).await.unwrap();
@@ -185,7 +265,7 @@ mod tests {
     #[tokio::test]
     async fn connections_past_the_cap_wait_for_a_slot() {
         let (l, a) = listener().await;
-        let mut s = incoming(l, Duration::from_secs(5), 1, Arc::new(Refused::default()));
+        let mut s = incoming(l, Duration::from_secs(5), 1, Arc::new(Refused::default()), None);
         let mut c1 = TcpStream::connect(a).await.unwrap();
         c1.write_all(PREFACE).await.unwrap();
         let first = s.next().await.unwrap().unwrap();

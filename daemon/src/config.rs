@@ -48,6 +48,11 @@ pub struct ServerConfig {
     /// More tokens, each `read` or `write`, held as the SHA-256 of the token (`atid token`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub tokens: Vec<crate::api::auth::HashedToken>,
+    /// TLS on both listeners (`[server.tls] cert`, `key`, optional `client_ca`); reloaded on SIGHUP.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls: Option<crate::tls::TlsConfig>,
+    /// Listen off loopback without TLS (tokens and decisions in the clear): only when this says so.
+    pub insecure: bool,
     pub max_request_bytes: usize,
     pub request_timeout_ms: u64,
     /// An HTTP client must finish its request headers within this (slow-loris guard), ms.
@@ -89,6 +94,8 @@ impl Default for ServerConfig {
             http: "127.0.0.1:8080".into(),
             token: String::new(),
             tokens: Vec::new(),
+            tls: None,
+            insecure: false,
             max_request_bytes: 4 << 20,
             request_timeout_ms: 5_000,
             header_timeout_ms: 10_000,

@@ -37,6 +37,7 @@ pub mod record;
 pub mod replay;
 pub mod rerun_sink;
 pub mod serve;
+pub mod tls;
 
 pub use ati_bench as bench;
 pub use ati_store as store;

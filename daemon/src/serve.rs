@@ -84,6 +84,12 @@ pub enum ServeError {
     L4 { target: String, reason: String },
     #[error(transparent)]
     Recording(#[from] crate::record::RecordingError),
+    #[error(transparent)]
+    Tls(#[from] crate::tls::TlsError),
+    #[error(
+        "refusing to listen on non-loopback address {0} without TLS: set [server.tls] cert and key, or [server] insecure = true to send tokens and decisions in the clear"
+    )]
+    Cleartext(SocketAddr),
 }
 
 /// The L4 that `[escalation] l4` names: the higher-capacity classifier in-process ("local"), a
@@ -139,7 +145,7 @@ struct HttpLimits {
 /// The HTTP/1.1 + HTTP/2 server: hyper with a header-read timeout (a client that trickles its
 /// headers is cut off) and a cap on open connections; on stop, open connections finish their
 /// requests.
-async fn serve_http(l: TcpListener, app: axum::Router, limits: HttpLimits, mut stop: tokio::sync::watch::Receiver<bool>) {
+async fn serve_http(l: TcpListener, app: axum::Router, limits: HttpLimits, tls: Option<Arc<crate::tls::Tls>>, mut stop: tokio::sync::watch::Receiver<bool>) {
     use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
     use hyper_util::server::conn::auto::Builder;
     use hyper_util::service::TowerToHyperService;
@@ -156,14 +162,21 @@ async fn serve_http(l: TcpListener, app: axum::Router, limits: HttpLimits, mut s
             p = slots.clone().acquire_owned() => match p { Ok(p) => p, Err(_) => break },
             _ = &mut stopping => break,
         };
-        let (stream, _) = tokio::select! {
+        let (stream, peer) = tokio::select! {
             a = crate::admission::accept(&l, "HTTP") => a,
             _ = &mut stopping => break,
         };
-        let conn = builder.serve_connection_with_upgrades(TokioIo::new(stream), TowerToHyperService::new(app.clone())).into_owned();
-        let conn = graceful.watch(conn);
+        let (builder, app, watcher, tls) = (builder.clone(), app.clone(), graceful.watcher(), tls.clone());
+        let handshake = limits.header_timeout;
         tokio::spawn(async move {
-            let _ = conn.await;
+            // The handshake on the connection's own task, within the header timeout.
+            let io = match tokio::time::timeout(handshake, crate::admission::Io::accept(stream, tls.as_deref())).await {
+                Ok(Ok(io)) => io,
+                Ok(Err(e)) => return tracing::debug!(%peer, error = %e, "HTTP: TLS handshake failed; closed"),
+                Err(_) => return tracing::debug!(%peer, "HTTP: no TLS handshake within the header timeout; closed"),
+            };
+            let conn = builder.serve_connection_with_upgrades(TokioIo::new(io), TowerToHyperService::new(app)).into_owned();
+            let _ = watcher.watch(conn).await;
             drop(permit);
         });
     }
@@ -213,6 +226,15 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let token = opts.token.clone().filter(|t| !t.is_empty()).unwrap_or_else(|| sv.token.clone());
     let addrs: Vec<SocketAddr> = grpc_addr.iter().chain(http_addr.iter()).copied().collect();
     let auth = Arc::new(Auth::new(&token, &sv.tokens, &addrs)?);
+    if let Some(a) = addrs.iter().find(|a| !a.ip().is_loopback()) {
+        match (&sv.tls, sv.insecure) {
+            (Some(_), _) => {}
+            (None, true) => warn!(address = %a, "listening off loopback without TLS ([server] insecure = true): tokens and decisions go in the clear"),
+            (None, false) => return Err(ServeError::Cleartext(*a)),
+        }
+    }
+    let tls_grpc = sv.tls.as_ref().map(|t| crate::tls::Tls::load(t, crate::tls::Alpn::H2)).transpose()?.map(Arc::new);
+    let tls_http = sv.tls.as_ref().map(|t| crate::tls::Tls::load(t, crate::tls::Alpn::Http)).transpose()?.map(Arc::new);
     let sink = match &opts.rerun {
         Some(s) => s.clone(),
         None => crate::rerun_sink::Sink::parse(&cfg.rerun.sink)?,
@@ -262,7 +284,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         let routes = tonic::service::Routes::from(routes.into_axum_router().layer(timed));
         let mut stop = stop_rx.clone();
         let header_timeout = Duration::from_millis(sv.header_timeout_ms.max(1));
-        let incoming = crate::admission::incoming(l, header_timeout, sv.max_grpc_connections, hub.grpc_refused.clone());
+        let incoming = crate::admission::incoming(l, header_timeout, sv.max_grpc_connections, hub.grpc_refused.clone(), tls_grpc.clone());
         servers.push(tokio::spawn(async move {
             let r = tonic::transport::Server::builder()
                 .timeout(timeout)
@@ -288,7 +310,25 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         let app = crate::api::rest::router(hub.clone(), auth.clone(), sv.max_request_bytes, timeout);
         let stop = stop_rx.clone();
         let limits = HttpLimits { header_timeout: Duration::from_millis(sv.header_timeout_ms.max(1)), max_connections: sv.max_http_connections.max(1) };
-        servers.push(tokio::spawn(serve_http(l, app, limits, stop)));
+        servers.push(tokio::spawn(serve_http(l, app, limits, tls_http.clone(), stop)));
+    }
+    // SIGHUP: the certificates are read again; connections already open keep theirs.
+    if tls_grpc.is_some() || tls_http.is_some() {
+        let (tls, mut stop) = ([tls_grpc.clone(), tls_http.clone()], stop_rx.clone());
+        tokio::spawn(async move {
+            let Ok(mut hup) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()) else { return };
+            loop {
+                tokio::select! {
+                    _ = hup.recv() => {}
+                    _ = stop.changed() => return,
+                }
+                let r: Result<(), crate::tls::TlsError> = tls.iter().flatten().try_for_each(|t| t.reload());
+                match r {
+                    Ok(()) => info!("SIGHUP: TLS certificates reloaded"),
+                    Err(e) => warn!(error = %e, "SIGHUP: TLS reload failed; the previous certificates stay"),
+                }
+            }
+        });
     }
     // Health follows the wall clock (links, fresh readings); in simulated time it is not judged.
     if opts.sim_time {
@@ -304,10 +344,11 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     if let Some(h) = announce.iter().find_map(|a| a.strip_prefix("http=")) {
         // A configured token is the operator's secret: never in the log. A generated one exists
         // only for this run and is how the operator learns it.
+        let scheme = if tls_http.is_some() { "https" } else { "http" };
         if auth.generated {
-            info!("dashboard: http://{h}/#token={}", auth.token());
+            info!("dashboard: {scheme}://{h}/#token={}", auth.token());
         } else {
-            info!("dashboard: http://{h}/ (enter the configured token in the page)");
+            info!("dashboard: {scheme}://{h}/ (enter the configured token in the page)");
         }
     }
     // One line on stdout that scripts can parse (ports may have been chosen by the OS).

@@ -299,8 +299,8 @@ pub fn render(hub: &Hub) -> String {
     let r = &hub.grpc_refused;
     f.counter(
         "atid_connections_refused_total",
-        "Connections closed before they reached a server (stalled: no HTTP/2 preface within the header timeout; not_http2: another protocol).",
-        [("stalled", &r.stalled), ("not_http2", &r.not_http2)].map(|(why, a)| (vec![("listener", "grpc".to_string()), ("reason", why.to_string())], c(a))),
+        "Connections closed before they reached a server (stalled: no HTTP/2 preface within the header timeout; not_http2: another protocol; tls: a failed TLS handshake).",
+        [("stalled", &r.stalled), ("not_http2", &r.not_http2), ("tls", &r.tls)].map(|(why, a)| (vec![("listener", "grpc".to_string()), ("reason", why.to_string())], c(a))),
     );
     f.counter("atid_rerun_rows_total", "Rows sent to the Rerun sink.", one(c(&hub.rerun_rows)));
     f.gauge("atid_uptime_seconds", "Seconds since start.", one(hub.started.elapsed().as_secs_f64()));
