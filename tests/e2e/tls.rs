@@ -170,3 +170,31 @@ fn off_loopback_without_tls_is_refused_unless_the_config_says_insecure() {
     assert!(o.status.success(), "{out}{err}");
     assert!(err.contains("listening off loopback without TLS ([server] insecure = true)"), "warned: {err}");
 }
+
+/// The base64 SHA-256 of a certificate's public key (what Chromium's SPKI allow-list takes).
+fn spki(cert: &Path) -> String {
+    let cmd = format!("openssl x509 -in '{}' -pubkey -noout | openssl pkey -pubin -outform der | openssl dgst -sha256 -binary | base64", cert.display());
+    let o = Command::new("sh").args(["-c", &cmd]).output().unwrap();
+    assert!(o.status.success(), "{:?}", text(&o));
+    text(&o).0.trim().to_string()
+}
+
+#[test]
+fn the_dashboard_loads_over_https_in_headless_chromium() {
+    let dir = tempfile::tempdir().unwrap();
+    let d0 = dir.path();
+    let d = tls_daemon(d0, false);
+    let port = d.http.rsplit(':').next().unwrap();
+    let out = ati_e2e::run_python(
+        "dashboard_https.py",
+        &[
+            "--url",
+            &format!("https://localhost:{port}/#token={TOKEN}"),
+            "--spki",
+            &spki(&d0.join("a-server.pem")),
+            "--other-spki",
+            &spki(&d0.join("b-server.pem")),
+        ],
+    );
+    assert!(out.contains("https dashboard: 25 cells, 3 cards") && out.contains("another key: refused"), "{out}");
+}
