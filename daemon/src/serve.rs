@@ -312,15 +312,21 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         let limits = HttpLimits { header_timeout: Duration::from_millis(sv.header_timeout_ms.max(1)), max_connections: sv.max_http_connections.max(1) };
         servers.push(tokio::spawn(serve_http(l, app, limits, tls_http.clone(), stop)));
     }
-    // SIGHUP: the certificates are read again; connections already open keep theirs.
-    if tls_grpc.is_some() || tls_http.is_some() {
+    // SIGHUP: the certificates are read again; connections already open keep theirs. Handled
+    // without TLS too, so that a stray hang-up (a closed terminal, a reload) never ends the daemon.
+    // Installed here, before the loops start, so none is lost in between.
+    let mut hup = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()).map_err(|e| ServeError::Grpc(format!("cannot handle SIGHUP: {e}")))?;
+    {
         let (tls, mut stop) = ([tls_grpc.clone(), tls_http.clone()], stop_rx.clone());
         tokio::spawn(async move {
-            let Ok(mut hup) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()) else { return };
             loop {
                 tokio::select! {
                     _ = hup.recv() => {}
                     _ = stop.changed() => return,
+                }
+                if tls.iter().all(Option::is_none) {
+                    info!("SIGHUP: nothing to reload (no [server.tls])");
+                    continue;
                 }
                 let r: Result<(), crate::tls::TlsError> = tls.iter().flatten().try_for_each(|t| t.reload());
                 match r {

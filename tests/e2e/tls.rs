@@ -198,3 +198,17 @@ fn the_dashboard_loads_over_https_in_headless_chromium() {
     );
     assert!(out.contains("https dashboard: 25 cells, 3 cards") && out.contains("another key: refused"), "{out}");
 }
+
+/// A hang-up (a closed terminal, `systemctl reload`) never ends the daemon, TLS or not.
+#[test]
+fn sighup_without_tls_leaves_the_daemon_serving() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut d = Daemon::start(dir.path(), TOKEN, &[]);
+    let pid = d.child.id().to_string();
+    for _ in 0..3 {
+        assert!(Command::new("kill").args(["-HUP", &pid]).status().unwrap().success());
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        assert_eq!(ati_e2e::http_get(&d.http, "/livez", ""), "alive\n");
+    }
+    assert!(d.stop(), "SIGTERM still exits 0");
+}
