@@ -132,6 +132,21 @@ print(json.dumps(out))
     assert!(metrics.contains("atid_frame_step_seconds_bucket{modality=\"camera\",le=\"0.0334\"}"), "{metrics}");
     let version = format!("atid_build_info{{version=\"{}\",commit=\"", env!("CARGO_PKG_VERSION"));
     assert!(metrics.contains(&version), "{metrics}");
+    // OpenMetrics when asked for, as Python's prometheus_client (a strict OpenMetrics parser) reads it.
+    let om = r#"
+import sys, urllib.request
+from prometheus_client.openmetrics.parser import text_string_to_metric_families
+req = urllib.request.Request(sys.argv[1] + "/metrics", headers={"Accept": "application/openmetrics-text; version=1.0.0"})
+with urllib.request.urlopen(req) as r:
+    ctype, body = r.headers["Content-Type"], r.read().decode()
+fams = {f.name: f.type for f in text_string_to_metric_families(body)}
+print(ctype)
+print(fams["atid_frames"], fams["atid_frame_step_seconds"], fams["process_cpu_seconds"], len(fams))
+"#;
+    let o = std::process::Command::new(python()).args(["-c", om, &format!("http://{}", d.http)]).output().unwrap();
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "OpenMetrics: {out}{err}");
+    assert!(out.starts_with("application/openmetrics-text; version=1.0.0") && out.contains("counter histogram counter"), "{out}");
     // A scenario source drops nothing, and says so; the local L4's client counts its calls.
     assert!(metrics.contains("atid_input_dropped_total{modality=\"cochlea\"} 0"), "{metrics}");
     assert!(metrics.contains("atid_l4_calls_total{outcome=\"short_circuited\"} 0"), "{metrics}");

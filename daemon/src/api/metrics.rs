@@ -1,7 +1,8 @@
 //! `GET /metrics`: the daemon's counters, gauges and histograms in Prometheus' text format
 //! (0.0.4), written by the `prometheus` crate's encoder from metric families built at scrape
 //! time out of the types that own the values (atomics, lock-free histograms), plus `process_*`
-//! (procfs) and `atid_build_info`. `promtool check metrics` finds nothing to say (`./dev test`).
+//! (procfs) and `atid_build_info`. `promtool check metrics` finds nothing to say (`./dev test`);
+//! OpenMetrics when the scraper asks for it.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -121,7 +122,62 @@ fn with(m: &Modality, k: &'static str, v: &str) -> Labels {
     vec![("modality", m.name.clone()), (k, v.to_string())]
 }
 
-pub fn render(hub: &Hub) -> String {
+/// The exposition a scraper asked for (`Accept`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// Prometheus' text format 0.0.4 (the default).
+    Text,
+    /// OpenMetrics 1.0 text.
+    OpenMetrics,
+}
+
+impl Format {
+    /// OpenMetrics when the `Accept` header names it, else the text format.
+    pub fn negotiate(accept: Option<&str>) -> Format {
+        if accept.is_some_and(|a| a.contains("application/openmetrics-text")) { Format::OpenMetrics } else { Format::Text }
+    }
+
+    pub fn content_type(self) -> &'static str {
+        match self {
+            Format::Text => CONTENT_TYPE,
+            Format::OpenMetrics => "application/openmetrics-text; version=1.0.0; charset=utf-8",
+        }
+    }
+}
+
+/// `/metrics` in `format`. Both are the `prometheus` crate's encoding of the same families; for
+/// OpenMetrics a counter family is named without its `_total` (its samples keep it) and the
+/// exposition ends with `# EOF`, the two places where the formats differ for these families.
+pub fn render(hub: &Hub, format: Format) -> String {
+    let families = families(hub);
+    let encoder = prometheus::TextEncoder::new();
+    let mut out = String::with_capacity(16 * 1024);
+    for f in &families {
+        let mut one = String::new();
+        if let Err(e) = encoder.encode_utf8(std::slice::from_ref(f), &mut one) {
+            // Only a family without metrics: a bug of this module.
+            tracing::error!(error = %e, family = f.name(), "/metrics: encoding failed");
+            continue;
+        }
+        match (format, f.get_field_type(), f.name().strip_suffix("_total")) {
+            (Format::OpenMetrics, MetricType::COUNTER, Some(base)) => {
+                let name = f.name();
+                out.push_str(&one.replacen(&format!("# HELP {name} "), &format!("# HELP {base} "), 1).replacen(
+                    &format!("# TYPE {name} "),
+                    &format!("# TYPE {base} "),
+                    1,
+                ));
+            }
+            _ => out.push_str(&one),
+        }
+    }
+    if format == Format::OpenMetrics {
+        out.push_str("# EOF\n");
+    }
+    out
+}
+
+fn families(hub: &Hub) -> Vec<MetricFamily> {
     let mut f = Families::default();
     let ms = &hub.modalities;
     let per = |pick: &dyn Fn(&Modality) -> f64| -> Vec<(Labels, f64)> { ms.iter().map(|m| (modality(m), pick(m))).collect() };
@@ -307,10 +363,5 @@ pub fn render(hub: &Hub) -> String {
     let mut families = f.0;
     // CPU, resident memory, open and maximum descriptors, threads, start time (Linux procfs).
     families.extend(prometheus::process_collector::ProcessCollector::for_self().collect());
-    let mut out = String::with_capacity(16 * 1024);
-    if let Err(e) = prometheus::TextEncoder::new().encode_utf8(&families, &mut out) {
-        // Only a family without metrics of a kind the encoder cannot write: a bug of this module.
-        tracing::error!(error = %e, "/metrics: encoding failed");
-    }
-    out
+    families
 }

@@ -390,8 +390,10 @@ async fn frame(State(ctx): State<Ctx>, Path(m): Path<String>) -> Result<Response
         .into_response())
 }
 
-async fn metrics(State(ctx): State<Ctx>, _h: HeaderMap) -> Response {
-    ([(header::CONTENT_TYPE, super::metrics::CONTENT_TYPE)], super::metrics::render(&ctx.hub)).into_response()
+async fn metrics(State(ctx): State<Ctx>, h: HeaderMap) -> Response {
+    use super::metrics::{Format, render};
+    let format = Format::negotiate(h.get(header::ACCEPT).and_then(|v| v.to_str().ok()));
+    ([(header::CONTENT_TYPE, format.content_type())], render(&ctx.hub, format)).into_response()
 }
 
 #[cfg(test)]
