@@ -73,16 +73,15 @@ impl Sink {
 
 /// The Rerun SDK's flags (`rerun::clap::RerunArgs`), with the trace off unless one is given.
 #[derive(Debug, Clone, Default, clap::Args)]
-#[command(next_help_heading = "Rerun")]
 pub struct RerunArgs {
     /// Save the trace to an .rrd file (`rerun FILE.rrd` opens it).
-    #[arg(long, value_name = "FILE.rrd", conflicts_with_all = ["connect", "spawn"])]
+    #[arg(long, value_name = "FILE.rrd", conflicts_with_all = ["connect", "spawn"], help_heading = "Rerun")]
     save: Option<PathBuf>,
     /// Stream the trace to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
-    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = rerun::DEFAULT_CONNECT_URL, conflicts_with = "spawn")]
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = rerun::DEFAULT_CONNECT_URL, conflicts_with = "spawn", help_heading = "Rerun")]
     connect: Option<String>,
     /// Start a Rerun viewer (`rerun` on the PATH) and stream the trace to it.
-    #[arg(long)]
+    #[arg(long, help_heading = "Rerun")]
     spawn: bool,
 }
 
