@@ -243,6 +243,9 @@ struct PeersArgs {
     /// Skip the gRPC comparisons (Decide, L4) and the memory row (no servers started).
     #[arg(long)]
     no_control: bool,
+    /// Exit non-zero when any stage misses its goal (the report is written first).
+    #[arg(long)]
+    check: bool,
 }
 
 #[derive(Subcommand)]
@@ -959,6 +962,10 @@ async fn bench_peers(a: PeersArgs) -> Result<()> {
     let md = peers::report::write(&out, &rows, &local.machine, &header)?;
     println!("{md}");
     println!("files in {}", out.display());
+    let unmet = peers::report::unmet(&rows);
+    if a.check && !unmet.is_empty() {
+        bail!("{} stage(s) missed their goal:\n  {}", unmet.len(), unmet.join("\n  "));
+    }
     Ok(())
 }
 

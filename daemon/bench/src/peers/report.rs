@@ -194,6 +194,20 @@ pub fn write(out: &Path, rows: &[Row], machine: &Machine, header: &str) -> Resul
     Ok(md)
 }
 
+/// The stages whose goal this run missed, one line each (`atid bench peers --check` fails on any).
+pub fn unmet(rows: &[Row]) -> Vec<String> {
+    rows.iter()
+        .filter_map(|r| {
+            let g = r.goal.as_ref().filter(|g| !g.met)?;
+            let peer = match (r.peer, r.advantage) {
+                (Some(p), Some(adv)) => format!("; {} {} ({adv:.2}×)", r.peer_name, fmt_value(p, &r.unit)),
+                _ => String::new(),
+            };
+            Some(format!("{} / {}: goal {}, ATI {}{peer}", r.group, r.stage, g.text, fmt_value(r.ati, &r.unit)))
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -227,5 +241,17 @@ mod tests {
         let csv = std::fs::read_to_string(dir.path().join("peers.csv")).unwrap();
         assert_eq!(csv.lines().count(), 2);
         assert!(csv.contains("\"same \"\"mean\"\"\""), "{csv}");
+    }
+
+    #[test]
+    fn the_check_lists_exactly_the_missed_goals() {
+        let mut a = Row::new("camera", "QV", "ns");
+        a.ati = 1500.0;
+        let mut b = Row::new("audio", "frame", "ns");
+        b.ati = 100.0;
+        let rows = vec![a.peer("OpenCV", Some(6000.0)).goal("≥ 6×", false), b.goal("≤ 2 µs", true), Row::new("imu", "x", "ns")];
+        let u = unmet(&rows);
+        assert_eq!(u, ["camera / QV: goal ≥ 6×, ATI 1.50 µs; OpenCV 6.00 µs (4.00×)"]);
+        assert!(unmet(&rows[1..]).is_empty(), "a met goal and a row without one pass");
     }
 }
