@@ -175,7 +175,10 @@ impl Columns {
 /// What the sink keeps per modality.
 struct Track {
     name: String,
-    knobs: Vec<String>,
+    /// Each knob's two series (`setting/KNOB/enforced`, `setting/KNOB/l1`), named once.
+    knobs: Vec<(String, String)>,
+    /// `qv/METRIC`, by the metric's id.
+    qv: Vec<String>,
     cols: Columns,
     label: Option<String>,
     in_estop: bool,
@@ -206,7 +209,16 @@ pub async fn run(hub: Arc<Hub>, rec: RecordingStream, cfg: RerunConfig, mut stop
     let mut tracks: Vec<Track> = hub
         .modalities
         .iter()
-        .map(|m| Track { name: m.name.clone(), knobs: knob_names(m), cols: Columns::default(), label: None, in_estop: false, pose_ns: 0, spectrogram_ns: 0 })
+        .map(|m| Track {
+            name: m.name.clone(),
+            knobs: knob_names(m).iter().map(|k| (format!("setting/{k}/enforced"), format!("setting/{k}/l1"))).collect(),
+            qv: ati_core::qv::Metric::ALL.iter().map(|q| format!("qv/{}", q.name())).collect(),
+            cols: Columns::default(),
+            label: None,
+            in_estop: false,
+            pose_ns: 0,
+            spectrogram_ns: 0,
+        })
         .collect();
     let mut poll = tokio::time::interval(POLL);
     let mut last_flush = tokio::time::Instant::now();
@@ -275,18 +287,20 @@ impl Track {
         let t = e.at.0 as i64;
         let c = &mut self.cols;
         c.rows += 1;
-        for ((_, v), n) in e.setting.iter().zip(&self.knobs) {
-            c.push(t, &format!("setting/{n}/enforced"), *v);
+        for ((_, v), (enforced, _)) in e.setting.iter().zip(&self.knobs) {
+            c.push(t, enforced, *v);
         }
-        for (v, n) in e.baseline.iter().zip(&self.knobs) {
-            c.push(t, &format!("setting/{n}/l1"), *v);
+        for (v, (_, l1)) in e.baseline.iter().zip(&self.knobs) {
+            c.push(t, l1, *v);
         }
         c.push(t, "l2/arm", f64::from(e.arm));
         c.push(t, "l2/context", f64::from(e.context));
         c.push(t, "l1/estop", f64::from(u8::from(e.estop)));
         if let Some(q) = &e.qv {
             for (m, v) in q.iter() {
-                c.push(t, &format!("qv/{}", m.name()), v);
+                if let Some(name) = self.qv.get(usize::from(m.id())) {
+                    c.push(t, name, v);
+                }
             }
         }
         if let Some(a) = &e.l3 {
@@ -299,7 +313,7 @@ impl Track {
             c.push(t, "router/escalate", f64::from(u8::from(*r == Route::Escalate)));
         }
         // The rest is logged at the event's time (set for this thread, just before each log).
-        let m = self.name.clone();
+        let m = &self.name;
         let log = |path: String, a: &dyn rerun::AsComponents| {
             rec.set_time("clock", Duration::from_nanos(e.at.0));
             if let Err(err) = rec.log(path.as_str(), a) {

@@ -105,10 +105,6 @@ impl Tls {
     pub fn acceptor(&self) -> TlsAcceptor {
         self.acceptor.read().unwrap_or_else(|p| p.into_inner()).clone()
     }
-
-    pub fn mutual(&self) -> bool {
-        self.config.client_ca.is_some()
-    }
 }
 
 #[cfg(test)]

@@ -4,13 +4,14 @@
 //! (procfs) and `atid_build_info`. `promtool check metrics` finds nothing to say (`./dev test`);
 //! OpenMetrics when the scraper asks for it.
 
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use ati_runtime::histogram::Snapshot;
 use prometheus::core::Collector;
 use prometheus::proto::{Bucket, LabelPair, Metric, MetricFamily, MetricType};
 
-use crate::hub::{Hub, Modality};
+use crate::hub::{Counters, Hub, Modality};
 
 /// The content type of what [`render`] writes.
 pub const CONTENT_TYPE: &str = prometheus::TEXT_FORMAT;
@@ -122,6 +123,11 @@ fn with(m: &Modality, k: &'static str, v: &str) -> Labels {
     vec![("modality", m.name.clone()), (k, v.to_string())]
 }
 
+/// One row per modality and value of `key`: the counters `pick` names, each with its value.
+fn by<const N: usize>(ms: &[Arc<Modality>], key: &'static str, pick: fn(&Counters) -> [(&'static str, &AtomicU64); N]) -> Vec<(Labels, f64)> {
+    ms.iter().flat_map(|m| pick(&m.counters).map(|(v, a)| (with(m, key, v), c(a)))).collect()
+}
+
 /// The exposition a scraper asked for (`Accept`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
@@ -198,16 +204,12 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
     f.counter(
         "atid_route_total",
         "Router decisions on L3 frames (section 3.4).",
-        ms.iter().flat_map(|m| {
-            let k = &m.counters;
-            [("local", &k.route_local), ("escalate", &k.route_escalate), ("resample", &k.route_resample)].map(|(r, a)| (with(m, "route", r), c(a)))
-        }),
+        by(ms, "route", |k| [("local", &k.route_local), ("escalate", &k.route_escalate), ("resample", &k.route_resample)]),
     );
     f.counter(
         "atid_l4_escalations_total",
         "Escalations to L4 by outcome (busy: one was already in flight).",
-        ms.iter().flat_map(|m| {
-            let k = &m.counters;
+        by(ms, "outcome", |k| {
             [
                 ("sent", &k.l4_sent),
                 ("merged", &k.l4_merged),
@@ -216,7 +218,6 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
                 ("infeasible", &k.l4_infeasible),
                 ("busy", &k.l4_busy),
             ]
-            .map(|(o, a)| (with(m, "outcome", o), c(a)))
         }),
     );
     if let Some(l4) = &hub.l4 {
@@ -327,10 +328,7 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
     f.counter(
         "atid_health_transitions_total",
         "Times the modality's health changed, by the state it changed to.",
-        ms.iter().flat_map(|m| {
-            let k = &m.counters;
-            [("serving", &k.health_to_serving), ("not_serving", &k.health_to_not_serving)].map(|(to, a)| (with(m, "to", to), c(a)))
-        }),
+        by(ms, "to", |k| [("serving", &k.health_to_serving), ("not_serving", &k.health_to_not_serving)]),
     );
     f.counter("atid_rpc_decisions_total", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
     f.counter("atid_detections_total", "Discrete L3 detections (keywords spotted).", per(&|m| c(&m.counters.detections)));
