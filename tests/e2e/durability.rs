@@ -4,7 +4,6 @@
 //! The contract: an edit is committed to the store (WAL) before its reply, so a crash of the
 //! process loses no acknowledged edit.
 
-use std::io::{Read, Write};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -14,20 +13,9 @@ use ati_e2e::Daemon;
 const TOKEN: &str = "durability";
 const KILLS: usize = 50;
 
-/// One HTTP/1.1 request with `Connection: close`: (status, body). `None` if the daemon is gone.
+/// One request with this test's token.
 fn request(addr: &str, method: &str, path: &str, body: &str) -> Option<(u16, String)> {
-    let mut s = std::net::TcpStream::connect(addr).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
-    let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    );
-    s.write_all(req.as_bytes()).ok()?;
-    let mut out = String::new();
-    s.read_to_string(&mut out).ok()?;
-    let status = out.split_whitespace().nth(1)?.parse().ok()?;
-    let body = out.split_once("\r\n\r\n")?.1.to_string();
-    Some((status, body))
+    ati_e2e::request(addr, method, path, body, TOKEN)
 }
 
 /// The served table: per context, the consolidated arm (None: not in the table).

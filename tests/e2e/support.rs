@@ -103,6 +103,25 @@ pub fn http_get(addr: &str, path: &str, token: &str) -> String {
     out.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or(out)
 }
 
+/// One HTTP/1.1 request with a bearer token (empty: none), `Connection: close` and 10 s timeouts:
+/// (status, body); `None` if the connection or the exchange failed (the daemon is gone, or cut it).
+pub fn request(addr: &str, method: &str, path: &str, body: &str, token: &str) -> Option<(u16, String)> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).ok()?;
+    s.set_read_timeout(Some(std::time::Duration::from_secs(10))).ok()?;
+    s.set_write_timeout(Some(std::time::Duration::from_secs(10))).ok()?;
+    let auth = if token.is_empty() { String::new() } else { format!("Authorization: Bearer {token}\r\n") };
+    let req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{auth}Content-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    s.write_all(req.as_bytes()).ok()?;
+    let mut out = String::new();
+    s.read_to_string(&mut out).ok()?;
+    let status = out.split_whitespace().nth(1)?.parse().ok()?;
+    Some((status, out.split_once("\r\n\r\n")?.1.to_string()))
+}
+
 /// The value of the sample `series` (name and labels, exactly as exposed) in a Prometheus text.
 pub fn metric(text: &str, series: &str) -> Option<f64> {
     text.lines().find_map(|l| l.strip_prefix(series)?.strip_prefix(' ')?.trim().parse().ok())
@@ -115,6 +134,9 @@ pub fn run_python(script: &str, args: &[&str]) -> String {
     assert!(o.status.success(), "{script} failed ({}):\n{out}\n{err}", o.status);
     out
 }
+
+#[path = "support/phone.rs"]
+pub mod phone;
 
 /// A small tmpfs mounted for one test (root only), unmounted when dropped.
 pub struct SmallDisk(pub std::path::PathBuf);

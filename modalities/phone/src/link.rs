@@ -309,6 +309,19 @@ async fn open_agent(adb: &AdbServer, serial: &str, cfg: &LinkConfig) -> Result<t
     }
 }
 
+/// A session whose agent sends nothing for this many of the camera's longest frame durations
+/// (SENSOR_INFO_MAX_FRAME_DURATION, which it reports) is stalled: an agent streams its sensors'
+/// samples and a frame every frame duration.
+pub const STALL_FRAMES: u32 = 8;
+/// Never sooner than this (a camera may report no longest frame duration).
+pub const STALL_MIN: Duration = Duration::from_secs(1);
+
+/// How long the agent may be silent before the session is dropped as stalled.
+pub fn stalled_after(c: &Camera) -> Duration {
+    let longest = Duration::from_nanos(u64::try_from(c.max_frame_duration_ns).unwrap_or(0));
+    (longest * STALL_FRAMES).max(STALL_MIN)
+}
+
 /// Finds the device and opens the agent's socket on it: (serial, stream).
 pub(crate) async fn reach(cfg: &LinkConfig) -> Result<(String, tokio::net::TcpStream), LinkError> {
     let adb = AdbServer::new(cfg.server.clone());
@@ -423,7 +436,14 @@ where
     let mut buf = vec![0u8; 64 * 1024];
     wanted.mark_changed();
     let mut out = Vec::new();
+    let silent_limit = stalled_after(camera);
+    let mut heard = tokio::time::Instant::now();
     loop {
+        if heard.elapsed() > silent_limit {
+            // A hung agent (socket open, nothing sent) would hold the link forever: drop the session
+            // and reach the agent afresh.
+            return Err(LinkError::Device(format!("the agent sent nothing for {:.1} s (stalled)", heard.elapsed().as_secs_f64())));
+        }
         if stop.load(Ordering::Relaxed) {
             out.clear();
             bridge::encode(Body::Goodbye(bridge::Goodbye { reason: "atid stopping".into() }), &mut out);
@@ -437,6 +457,7 @@ where
                     decoder.finish()?;
                     return Ok(());
                 }
+                heard = tokio::time::Instant::now();
                 decoder.extend(&buf[..n]);
                 while let Some(body) = decoder.decode()? {
                     match body {
@@ -635,6 +656,31 @@ mod tests {
         out.expect("a clean end");
         let Body::Control(c) = phone.await.expect("phone") else { panic!("not a control") };
         assert_eq!((c.exposure_ns, c.iso, c.ae), (Some(20_000_000), Some(800), Some(false)));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_silent_agent_is_dropped_as_stalled_after_eight_longest_frames() {
+        let mut hello = agent_hello();
+        hello.cameras[0].max_frame_duration_ns = 250_000_000;
+        assert_eq!(stalled_after(&hello.cameras[0]), Duration::from_secs(2));
+        assert_eq!(stalled_after(&Camera::default()), STALL_MIN, "a camera that reports none");
+        let shared = Shared::default();
+        let (_tx, mut rx) = watch::channel(None);
+        let stop = AtomicBool::new(false);
+        let (host, agent) = tokio::io::duplex(1 << 16);
+        let (mut hr, mut hw) = tokio::io::split(host);
+        let (mut ar, mut aw) = tokio::io::split(agent);
+        let phone = tokio::spawn(async move {
+            bridge::write(&mut aw, Body::Hello(hello)).await.expect("hello");
+            bridge::write(&mut aw, frame(1)).await.expect("frame");
+            let _ = bridge::read(&mut ar, bridge::MAX_MESSAGE).await;
+            // Then nothing, with the stream open.
+            std::future::pending::<()>().await;
+        });
+        let e = converse(&shared, &mut rx, &stop, "test", &mut hr, &mut hw).await.expect_err("stalled");
+        assert!(e.to_string().starts_with("the agent sent nothing for 2."), "{e}");
+        assert_eq!(shared.frames.load(Ordering::Relaxed), 1);
+        phone.abort();
     }
 
     #[test]

@@ -32,6 +32,8 @@ use ati_camera::sensor::Capture;
 use ati_camera::track::{Lap, Light};
 use ati_core::{Reflex, devices};
 
+use crate::faults::{Faults, Next};
+
 /// The agent's class, as `app_process` is asked to start it.
 pub const MAIN_CLASS: &str = "org.ati.agent.Agent";
 
@@ -85,6 +87,8 @@ pub struct World {
     rig: Rig,
     scenes: Vec<Scene>,
     camera: Camera,
+    /// Faults injected into its agents' sessions.
+    pub faults: Arc<Faults>,
 }
 
 impl World {
@@ -114,13 +118,14 @@ impl World {
             width: rig.cfg.width as u32,
             height: rig.cfg.height as u32,
         };
-        Ok(Self { cfg, rig, scenes, camera })
+        Ok(Self { cfg, rig, scenes, camera, faults: Arc::default() })
     }
 }
 
 /// A running agent; dropping it stops it (its sessions end within a frame).
 pub struct Agent {
     stop: Arc<AtomicBool>,
+    killed: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -133,6 +138,10 @@ impl Agent {
     }
     pub fn is_running(&self) -> bool {
         self.thread.as_ref().is_some_and(|t| !t.is_finished())
+    }
+    /// Whether it died of an injected `kill-agent` rather than stopping.
+    pub fn was_killed(&self) -> bool {
+        self.killed.load(Ordering::Relaxed)
     }
 }
 
@@ -207,14 +216,22 @@ impl Conn for std::net::TcpStream {
 /// Starts serving on `listener`; `log` gets one line per event (the shell's stdout on a phone).
 pub fn spawn(world: Arc<World>, listener: Listener, log: impl Fn(String) + Send + 'static) -> Agent {
     let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
+    let killed = Arc::new(AtomicBool::new(false));
+    let (s, k) = (stop.clone(), killed.clone());
     let thread = std::thread::Builder::new()
         .name("ati-agent".into())
         .spawn(move || {
             log(format!("ati-agent (simulated): camera 0, {} fps, listening", world.cfg.fps));
+            let born = world.faults.kills();
+            let dead = || world.faults.kills() != born;
             while !s.load(Ordering::Relaxed) {
+                if dead() {
+                    k.store(true, Ordering::Relaxed);
+                    log("ati-agent killed".into());
+                    return;
+                }
                 match listener.accept() {
-                    Ok(conn) => match session(&world, conn, &s, &log) {
+                    Ok(conn) => match session(&world, conn, &s, &dead, &log) {
                         Ok(reason) => log(format!("session ended: {reason}")),
                         Err(e) => log(format!("session ended: {e}")),
                     },
@@ -228,7 +245,7 @@ pub fn spawn(world: Arc<World>, listener: Listener, log: impl Fn(String) + Send 
             log("ati-agent stopped".into());
         })
         .ok();
-    Agent { stop, thread }
+    Agent { stop, killed, thread }
 }
 
 fn blocking_read(r: &mut dyn Read, d: &mut Decoder) -> Result<Option<Body>, BridgeError> {
@@ -261,7 +278,7 @@ struct Pending {
     ae: Option<bool>,
 }
 
-fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn Fn(String)) -> Result<String, BridgeError> {
+fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, dead: &dyn Fn() -> bool, log: &dyn Fn(String)) -> Result<String, BridgeError> {
     let t0 = Instant::now();
     let clock = || t0.elapsed().as_nanos() as i64;
     let mut scratch = Vec::new();
@@ -315,11 +332,22 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn 
     let mut lap: Option<(usize, Lap)> = None;
     let mut gravity_noise = ati_core::rng::Rng::seed(world.cfg.seed ^ 0x9e37);
     let mut n = 0u64;
-    let start = Instant::now();
+    let mut start = Instant::now();
     loop {
         if stop.load(Ordering::Relaxed) {
             let _ = send(&mut *conn, Body::Goodbye(Goodbye { reason: "agent stopping".into() }), &mut scratch);
             return Ok("agent stopped".into());
+        }
+        // A killed process says no goodbye: its socket just closes.
+        if dead() {
+            return Ok("killed".into());
+        }
+        let next = world.faults.next();
+        if next == Next::Stall {
+            std::thread::sleep(Duration::from_millis(10));
+            // Frames resume at the frame rate, not in a burst that makes up for the stall.
+            start = Instant::now().checked_sub(period.mul_f64(n as f64)).unwrap_or(start);
+            continue;
         }
         loop {
             match rx.try_recv() {
@@ -430,7 +458,19 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, log: &dyn 
             data: yuv::rgb_to_i420(&img.rgb, img.width, img.height),
             applied: Some(applied),
         };
-        send(&mut *conn, Body::Frame(frame), &mut scratch)?;
+        match next {
+            Next::Truncate => {
+                scratch.clear();
+                bridge::encode(Body::Frame(frame), &mut scratch);
+                conn.write_all(&scratch[..scratch.len() / 2])?;
+                return Ok("cut a frame off halfway (injected)".into());
+            }
+            Next::Oversize => {
+                conn.write_all(&crate::faults::OVERSIZE.to_be_bytes())?;
+                send(&mut *conn, Body::Frame(frame), &mut scratch)?;
+            }
+            _ => send(&mut *conn, Body::Frame(frame), &mut scratch)?,
+        }
         n += 1;
         let due = start + period.mul_f64(n as f64);
         if let Some(wait) = due.checked_duration_since(Instant::now()) {

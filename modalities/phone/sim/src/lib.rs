@@ -10,7 +10,10 @@
 //!   the commanded exposure and ISO, applied a pipeline depth later, with the phone's sensor
 //!   samples from the simulator's track. It listens on an abstract unix socket (as the real agent
 //!   does on the phone) or on TCP.
+//! - [`faults`]: what a phone's agent does wrong in the field (stalls, cut-off and oversized
+//!   frames, death), injected on command while a host is attached.
 
 pub mod agent;
 pub mod device;
+pub mod faults;
 mod shell;

@@ -108,7 +108,8 @@ async fn shell(cmd: String, v2: bool, mut io: StreamIo, phone: Arc<Phone>) {
                 }
             }
             a.0.stop();
-            0
+            // As sh reports a process killed by SIGKILL.
+            if a.0.was_killed() { 137 } else { 0 }
         }
         Err(_) => return,
     };

@@ -1,6 +1,7 @@
 //! `ati-phone-sim device --listen 127.0.0.1:5555 --sandbox DIR`: an emulated phone that the real
 //! adb server reaches with `adb connect 127.0.0.1:5555`.
 //! `ati-phone-sim agent --listen @ati-camera|HOST:PORT`: the simulated camera agent alone.
+//! `--faults ADDR` (device) takes fault commands while a host is attached ([`ati_phone_sim::faults`]).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -27,6 +28,10 @@ enum Cmd {
         /// The folder that stands for /data/local/tmp (created if missing).
         #[arg(long)]
         sandbox: PathBuf,
+        /// Take fault commands on this TCP address, one per line: `stall SECONDS`, `truncate`,
+        /// `oversize`, `kill-agent` (each answered `ok …` or `error …`).
+        #[arg(long, value_name = "ADDR")]
+        faults: Option<String>,
         #[command(flatten)]
         camera: CameraArgs,
     },
@@ -96,13 +101,18 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().cmd {
-        Cmd::Device { listen, sandbox, camera } => {
+        Cmd::Device { listen, sandbox, faults, camera } => {
             let world = camera.world()?;
             std::fs::create_dir_all(&sandbox).with_context(|| format!("cannot create the sandbox {}", sandbox.display()))?;
             let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
             rt.block_on(async move {
                 let l = tokio::net::TcpListener::bind(&listen).await.with_context(|| format!("cannot listen on {listen}"))?;
                 eprintln!("ati-phone-sim: adb device {} on {listen} (sandbox {})", camera.model, sandbox.display());
+                if let Some(addr) = faults {
+                    let f = tokio::net::TcpListener::bind(&addr).await.with_context(|| format!("cannot listen for faults on {addr}"))?;
+                    eprintln!("ati-phone-sim: fault commands on {addr}");
+                    tokio::spawn(ati_phone_sim::faults::serve(f, world.faults.clone()));
+                }
                 let phone = Arc::new(Phone::new(camera.model.clone(), sandbox, world));
                 device::serve(l, phone).await.context("accept")
             })
