@@ -36,6 +36,8 @@ pub struct Signs {
     pub last_frame_ms: Option<u64>,
     pub period: Duration,
     pub link_up: Option<bool>,
+    /// Since the device last sent a reading, ms (a backend that holds readings while it is silent).
+    pub device_silent_ms: Option<u64>,
     pub l3_failures_in_a_row: u64,
 }
 
@@ -45,6 +47,9 @@ pub fn judge(s: Signs) -> Option<String> {
         return Some("the device's link is down".into());
     }
     let stale = (s.period * STALE_PERIODS).max(STALE_MIN).as_millis() as u64;
+    if let Some(t) = s.device_silent_ms.filter(|t| *t > stale) {
+        return Some(format!("readings stale: the device sent nothing for {t} ms (limit {stale} ms)"));
+    }
     match s.last_frame_ms {
         None => return Some("no frame enforced yet".into()),
         Some(t) if s.now_ms.saturating_sub(t) > stale => {
@@ -62,6 +67,7 @@ fn signs(hub: &Hub, m: &Modality) -> Signs {
         last_frame_ms: (last != u64::MAX).then_some(last),
         period: m.core.caps.period,
         link_up: m.core.gauges().and_then(|g| g.link_up()),
+        device_silent_ms: m.core.gauges().and_then(|g| g.readings_age()).map(|d| d.as_millis() as u64),
         l3_failures_in_a_row: m.l3_failures_in_a_row.load(Ordering::Relaxed),
     }
 }
@@ -118,7 +124,7 @@ mod tests {
     use super::*;
 
     fn fresh() -> Signs {
-        Signs { now_ms: 10_000, last_frame_ms: Some(9_990), period: Duration::from_millis(33), link_up: None, l3_failures_in_a_row: 0 }
+        Signs { now_ms: 10_000, last_frame_ms: Some(9_990), period: Duration::from_millis(33), link_up: None, device_silent_ms: None, l3_failures_in_a_row: 0 }
     }
 
     #[test]
@@ -130,6 +136,12 @@ mod tests {
     #[test]
     fn each_sign_of_trouble_is_named() {
         assert_eq!(judge(Signs { link_up: Some(false), ..fresh() }).as_deref(), Some("the device's link is down"));
+        // A device that fell silent while its loop holds readings (a stalled phone agent).
+        assert_eq!(judge(Signs { device_silent_ms: Some(1_000), ..fresh() }), None);
+        assert_eq!(
+            judge(Signs { device_silent_ms: Some(1_001), ..fresh() }).as_deref(),
+            Some("readings stale: the device sent nothing for 1001 ms (limit 1000 ms)")
+        );
         assert_eq!(judge(Signs { last_frame_ms: None, ..fresh() }).as_deref(), Some("no frame enforced yet"));
         // 30 fps: 10 periods is 333 ms, so the 1 s floor decides.
         assert_eq!(judge(Signs { last_frame_ms: Some(9_000), ..fresh() }), None);

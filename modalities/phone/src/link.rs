@@ -130,6 +130,10 @@ impl ati_runtime::Gauges for Shared {
         Some(self.connected.load(Ordering::Relaxed))
     }
 
+    fn readings_age(&self) -> Option<Duration> {
+        lock(&self.readings).at.map(|t| t.elapsed())
+    }
+
     fn histograms(&self) -> Vec<ati_runtime::NamedHistogram> {
         vec![ati_runtime::NamedHistogram {
             name: "phone_settings_round_trip_seconds",

@@ -222,6 +222,13 @@ pub trait Gauges: Send + Sync {
     fn link_up(&self) -> Option<bool> {
         None
     }
+
+    /// How long ago the device last sent a reading, for a backend whose loop goes on with held
+    /// readings when the device falls silent (a phone whose agent stalls); `None`: not known.
+    /// The daemon's health calls the readings stale past its limit.
+    fn readings_age(&self) -> Option<std::time::Duration> {
+        None
+    }
 }
 
 /// One histogram of a backend, `name` in base units (`…_seconds`).

@@ -1,0 +1,101 @@
+//! ARCHITECTURE.md's crate map is drawn from `cargo metadata`: this test fails when the map and
+//! the workspace disagree (a crate added, moved or depending on another), and prints the map as it
+//! should be. `ATI_UPDATE_ARCHITECTURE=1` rewrites it in place. Every crate also needs a row in the
+//! file's "one job" table, and no row may name a crate that is gone.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
+
+const BEGIN: &str = "<!-- crates:begin (generated from cargo metadata by tests/integration/architecture.rs) -->";
+const END: &str = "<!-- crates:end -->";
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Each workspace crate: (folder, the workspace crates it depends on directly, dev-dependencies aside).
+fn workspace() -> BTreeMap<String, (String, BTreeSet<String>)> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let o = std::process::Command::new(cargo)
+        .args(["metadata", "--format-version", "1", "--no-deps", "--offline"])
+        .current_dir(root())
+        .output()
+        .expect("run cargo metadata");
+    assert!(o.status.success(), "cargo metadata: {}", String::from_utf8_lossy(&o.stderr));
+    let m: serde_json::Value = serde_json::from_slice(&o.stdout).expect("cargo metadata's JSON");
+    let packages = m["packages"].as_array().expect("packages");
+    let names: BTreeSet<String> = packages.iter().filter_map(|p| p["name"].as_str().map(str::to_string)).collect();
+    let base = std::fs::canonicalize(root()).expect("the repository");
+    packages
+        .iter()
+        .map(|p| {
+            let name = p["name"].as_str().expect("a name").to_string();
+            let manifest = PathBuf::from(p["manifest_path"].as_str().expect("a manifest"));
+            let folder = manifest.parent().and_then(|d| d.strip_prefix(&base).ok()).map(|d| d.display().to_string()).unwrap_or_default();
+            let deps = p["dependencies"]
+                .as_array()
+                .expect("dependencies")
+                .iter()
+                .filter(|d| d["kind"].is_null())
+                .filter_map(|d| d["name"].as_str())
+                .filter(|d| names.contains(*d))
+                .map(str::to_string)
+                .collect();
+            (name, (folder, deps))
+        })
+        .collect()
+}
+
+/// The map: crates by layer (the longest chain of workspace dependencies under them), then by name.
+fn map(ws: &BTreeMap<String, (String, BTreeSet<String>)>) -> String {
+    fn layer(c: &str, ws: &BTreeMap<String, (String, BTreeSet<String>)>, memo: &mut BTreeMap<String, usize>) -> usize {
+        if let Some(&l) = memo.get(c) {
+            return l;
+        }
+        let l = ws[c].1.iter().map(|d| layer(d, ws, memo) + 1).max().unwrap_or(0);
+        memo.insert(c.to_string(), l);
+        l
+    }
+    let mut memo = BTreeMap::new();
+    let mut rows: Vec<(usize, &String)> = ws.keys().map(|c| (layer(c, ws, &mut memo), c)).collect();
+    rows.sort();
+    let (cw, fw) = (ws.keys().map(String::len).max().unwrap_or(0), ws.values().map(|(f, _)| f.len()).max().unwrap_or(0));
+    let mut out = format!("```\n{:<6} {:<cw$} {:<fw$} depends on (workspace crates)\n", "layer", "crate", "folder");
+    for (l, c) in rows {
+        let (folder, deps) = &ws[c];
+        let deps = if deps.is_empty() { "—".to_string() } else { deps.iter().cloned().collect::<Vec<_>>().join(", ") };
+        out += &format!("{l:<6} {c:<cw$} {folder:<fw$} {deps}\n");
+    }
+    out + "```\n"
+}
+
+#[test]
+fn the_crate_map_is_the_workspace() {
+    let ws = workspace();
+    let path = root().join("ARCHITECTURE.md");
+    let doc = std::fs::read_to_string(&path).expect("ARCHITECTURE.md");
+    let want = map(&ws);
+    let (a, b) = (doc.find(BEGIN).expect("ARCHITECTURE.md has the crates:begin marker"), doc.find(END).expect("the crates:end marker"));
+    let have = doc[a + BEGIN.len()..b].trim_start_matches('\n');
+    if have != want {
+        if std::env::var_os("ATI_UPDATE_ARCHITECTURE").is_some() {
+            let new = format!("{}{BEGIN}\n{want}{}", &doc[..a], &doc[b..]);
+            std::fs::write(&path, new).expect("write ARCHITECTURE.md");
+        } else {
+            panic!("ARCHITECTURE.md's crate map differs from the workspace; it should read (ATI_UPDATE_ARCHITECTURE=1 writes it):\n{want}");
+        }
+    }
+    // The "one job" table: a row per crate, none for a crate that is gone.
+    let named: BTreeSet<String> = doc
+        .lines()
+        .filter(|l| l.starts_with("| `"))
+        .flat_map(|l| l.split('|').nth(1).unwrap_or("").split('`').skip(1).step_by(2).map(str::to_string).collect::<Vec<_>>())
+        .filter(|n| n.starts_with("ati") && !n.contains('/'))
+        .collect();
+    for c in ws.keys() {
+        assert!(named.contains(c), "ARCHITECTURE.md's table has no row for `{c}`");
+    }
+    for n in &named {
+        assert!(ws.contains_key(n), "ARCHITECTURE.md's table names `{n}`, which is not a workspace crate");
+    }
+}
