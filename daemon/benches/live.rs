@@ -8,6 +8,7 @@ use std::hint::black_box;
 use std::sync::Arc;
 
 use ati_core::calibration::{Consolidation, Mode, Strategy};
+use ati_core::envelope::{KnobView, SettingView};
 use ati_core::{Reflex, Timestamp, devices};
 use ati_runtime::scripted::Scripted;
 use ati_runtime::{EpisodeLoop, LoopConfig, ModalitySpec};
@@ -28,10 +29,13 @@ fn event(frame: u64) -> Event {
         at: Timestamp(frame * 33_333_333),
         frame,
         readings: vec![100.0, 1.0, 1.0],
-        setting: vec![(3, 0.01), (5, 400.0)],
-        baseline: vec![0.01, 200.0],
-        clamped: false,
-        estop: false,
+        view: SettingView::new(
+            &[
+                KnobView { index: 3, value: 0.01, asked_index: 3, asked_value: 0.01, clamped: 0 },
+                KnobView { index: 5, value: 400.0, asked_index: 4, asked_value: 200.0, clamped: 0 },
+            ],
+            0,
+        ),
         context: 7,
         arm: 4,
         qv: None,

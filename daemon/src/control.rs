@@ -7,11 +7,11 @@ use std::sync::atomic::Ordering;
 
 use ati_core::calibration::Mode;
 use ati_core::calibration::table::{LookupTable, TableEntry};
-use ati_core::envelope::clamp;
+use ati_core::envelope::clamp_names;
 use ati_core::escalation::Payload;
 use ati_core::qv::QualityVector;
 use ati_core::router::frame::{Conditions, Route};
-use ati_core::{Proposal, Setting, Timestamp};
+use ati_core::{Setting, Timestamp};
 use ati_runtime::episode::EpisodeLoop;
 use ati_runtime::{L3Answer, PayloadKind};
 use serde::{Deserialize, Serialize};
@@ -175,14 +175,6 @@ pub struct DecideOutput {
     /// Keywords (or other discrete events) L3 detected in the payload.
     pub detections: Vec<L3Answer>,
     pub route: Option<(Route, Conditions)>,
-}
-
-pub fn clamp_names(bits: u8) -> Vec<&'static str> {
-    [(clamp::HARDWARE, "hardware"), (clamp::SLEW, "slew"), (clamp::MIN, "min"), (clamp::MAX, "max"), (clamp::CONFLICT, "conflict")]
-        .into_iter()
-        .filter(|(b, _)| bits & b != 0)
-        .map(|(_, n)| n)
-        .collect()
 }
 
 fn mode_name(m: Mode) -> &'static str {
@@ -394,58 +386,47 @@ impl Hub {
             return Err(invalid(format!("readings.{}", env.signals()[i].name), "missing"));
         }
         let readings = env.readings(&values).map_err(|e| invalid(format!("readings.{}", reading_field(&e)), e.to_string()))?;
-        // `previous` by physical value, snapped to each knob's grid.
+        // `previous` by physical value, snapped to each knob's grid (unnamed knobs at their defaults).
         let previous_setting = if input.previous.is_empty() {
             previous.cloned()
         } else {
-            let mut idx: Vec<i32> = env.defaults().indices().iter().map(|&i| i32::from(i)).collect();
-            for (name, v) in &input.previous {
+            let mut v = env.values(&env.defaults());
+            for (name, x) in &input.previous {
                 let k = env.knob_index(name).ok_or_else(|| invalid(format!("previous.{}", quoted(name)), "no such knob"))?;
-                if !v.is_finite() {
-                    return Err(invalid(format!("previous.{name}"), format!("{v} is not finite")));
+                if !x.is_finite() {
+                    return Err(invalid(format!("previous.{name}"), format!("{x} is not finite")));
                 }
-                idx[k] = i32::from(env.knobs()[k].grid.nearest(*v));
+                v[k] = *x;
             }
-            Proposal::new(&idx).map(|p| {
-                let u: Vec<u16> = p.indices().iter().map(|&i| i.max(0) as u16).collect();
-                Setting::from_indices(&u).unwrap_or_else(|| env.defaults())
-            })
+            let idx: Vec<u16> = env.nearest(&v[..env.knobs().len()]).indices().iter().map(|&i| i.max(0) as u16).collect();
+            Some(Setting::from_indices(&idx).unwrap_or_else(|| env.defaults()))
         };
-        let l2 = &mut rt.l2;
-        let context = l2.contexts.context(&readings);
-        let choice = l2.bandit.select(context);
-        let baseline = rt.reflex.baseline(&readings, previous_setting.as_ref());
-        let enforcement = rt.reflex.decide(l2.arms.knobs(), l2.arms.offsets(choice.arm), &readings, previous_setting.as_ref());
-        let setting = enforcement.setting();
-        let knob_values = |indices: &[i32]| -> Vec<KnobValue> {
+        let d = rt.l2.decide(&rt.reflex, &readings, previous_setting.as_ref());
+        let view = d.view(&rt.reflex);
+        let setting = d.enforcement.setting();
+        let named = |asked: bool| -> Vec<KnobValue> {
             env.knobs()
                 .iter()
-                .zip(indices)
-                .map(|(k, &i)| {
-                    let i = i.clamp(0, k.grid.len() as i32 - 1) as u16;
-                    KnobValue { name: k.name.clone(), value: k.grid.value(i), index: i, unit: k.unit.to_string() }
+                .zip(view.knobs())
+                .map(|(k, v)| {
+                    let (index, value) = if asked { (v.asked_index, v.asked_value) } else { (v.index, v.value) };
+                    KnobValue { name: k.name.clone(), value, index, unit: k.unit.to_string() }
                 })
                 .collect()
         };
-        let setting_idx: Vec<i32> = setting.indices().iter().map(|&i| i32::from(i)).collect();
-        let mut clamp_bits = 0u8;
-        for b in &enforcement.clamped[..setting.len()] {
-            clamp_bits |= b;
-        }
-        let violations: Vec<String> =
-            env.signals().iter().enumerate().filter(|(i, _)| enforcement.violations & (1 << i) != 0).map(|(_, s)| s.name.clone()).collect();
+        let (choice, context) = (d.choice, d.choice.context);
         let mut out = DecideOutput {
             at,
             context,
             arm: choice.arm,
             propensity: choice.propensity,
             from_table: choice.from_table,
-            baseline: knob_values(baseline.indices()),
-            setting: knob_values(&setting_idx),
+            baseline: named(true),
+            setting: named(false),
             enforced: setting,
-            clamped: enforcement.was_clamped(),
-            clamp_reasons: clamp_names(clamp_bits).into_iter().map(String::from).collect(),
-            violations,
+            clamped: view.clamped(),
+            clamp_reasons: clamp_names(view.clamp_bits()).into_iter().map(String::from).collect(),
+            violations: view.violated(env).map(String::from).collect(),
             qv: None,
             l3: None,
             detections: Vec::new(),

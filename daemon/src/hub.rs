@@ -8,6 +8,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use ati_core::Timestamp;
+use ati_core::envelope::SettingView;
 use ati_core::escalation::Advice;
 use ati_core::qv::QualityVector;
 use ati_core::router::frame::{Conditions, Route};
@@ -29,13 +30,8 @@ pub struct Event {
     pub at: Timestamp,
     pub frame: u64,
     pub readings: Vec<f64>,
-    /// Knob values of the enforced setting, in the envelope's knob order.
-    pub setting: Vec<(u16, f64)>,
-    /// L1's own proposal per knob (values), before L2's offsets and the bounds.
-    pub baseline: Vec<f64>,
-    pub clamped: bool,
-    /// Over a kinematic limit this tick (L1's e-stop).
-    pub estop: bool,
+    /// The enforced setting against L1's own baseline, what L1 clamped, the e-stop.
+    pub view: SettingView,
     pub context: u16,
     pub arm: u16,
     pub qv: Option<QualityVector>,
@@ -320,7 +316,7 @@ impl Modality {
     /// Keeps the tick for the live view (called by the loop thread): every `live_every`-th tick,
     /// every e-stop and detection, and the frame, if the loop copied one.
     pub fn record_live(&self, e: &Event) {
-        let point = e.frame.is_multiple_of(self.live_every) || e.estop;
+        let point = e.frame.is_multiple_of(self.live_every) || e.view.estop();
         if !point && e.detections.is_empty() && e.image.is_none() {
             return;
         }
@@ -329,12 +325,12 @@ impl Modality {
             let p = LivePoint {
                 frame: e.frame,
                 at_ns: e.at.0,
-                setting: e.setting.iter().map(|(_, v)| *v).collect(),
-                baseline: e.baseline.clone(),
+                setting: e.view.knobs().iter().map(|k| k.value).collect(),
+                baseline: e.view.knobs().iter().map(|k| k.asked_value).collect(),
                 arm: e.arm,
                 context: e.context,
                 readings: e.readings.clone(),
-                estop: e.estop,
+                estop: e.view.estop(),
             };
             push_capped(&mut live.points, p, LIVE_POINTS);
         }
@@ -346,7 +342,7 @@ impl Modality {
                 frame: e.frame,
                 at_ns: e.at.0,
                 image: image.clone(),
-                setting: e.setting.iter().map(|(_, v)| *v).collect(),
+                setting: e.view.knobs().iter().map(|k| k.value).collect(),
                 qv: e.qv,
                 l3: e.l3.as_ref().map(|a| (a.label.clone(), a.confidence)),
             }));
@@ -482,6 +478,7 @@ impl Hub {
 mod live_tests {
     use super::*;
     use ati_core::calibration::{Consolidation, Mode, Strategy};
+    use ati_core::envelope::KnobView;
     use ati_core::{Reflex, devices};
     use ati_runtime::scripted::Scripted;
     use ati_runtime::{LoopConfig, ModalitySpec};
@@ -500,10 +497,13 @@ mod live_tests {
             at: Timestamp(frame * 33_333_333),
             frame,
             readings: vec![100.0, 1.0, 1.0],
-            setting: vec![(3, 0.01), (5, 400.0)],
-            baseline: vec![0.01, 200.0],
-            clamped: false,
-            estop,
+            view: SettingView::new(
+                &[
+                    KnobView { index: 3, value: 0.01, asked_index: 3, asked_value: 0.01, clamped: 0 },
+                    KnobView { index: 5, value: 400.0, asked_index: 4, asked_value: 200.0, clamped: 0 },
+                ],
+                u8::from(estop),
+            ),
             context: 7,
             arm: 4,
             qv: None,

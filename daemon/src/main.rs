@@ -6,10 +6,10 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use ati_core::calibration::ope::{TablePolicy, evaluate};
 use ati_core::calibration::table::LookupTable;
+use ati_core::envelope::clamp_names;
 use ati_core::{Proposal, Setting};
 use ati_runtime::EpisodeLoop;
 use atid::config::{self, Config};
-use atid::control::clamp_names;
 use atid::serve::{ServeOptions, serve};
 use atid::store::Store;
 use clap::{Parser, Subcommand};
@@ -782,16 +782,17 @@ fn enforce(cfg: &Config, modality: &str, readings: &[(String, f64)], propose: Op
     };
     let e = rt.reflex.enforce(&proposal, &r, None);
     let s: Setting = e.setting();
-    let values = env.values(&s);
+    let view = env.view(&proposal, &e);
     let knobs: Vec<_> = env
         .knobs()
         .iter()
+        .zip(view.knobs())
         .enumerate()
-        .map(|(k, knob)| {
+        .map(|(k, (knob, v))| {
             serde_json::json!({
                 "knob": knob.name, "unit": knob.unit.symbol,
-                "proposed": proposal.indices().get(k), "index": s.get(k), "value": values[k],
-                "clamped": clamp_names(e.clamped[k]),
+                "proposed": proposal.indices().get(k), "index": v.index, "value": v.value,
+                "clamped": clamp_names(v.clamped),
             })
         })
         .collect();

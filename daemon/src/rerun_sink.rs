@@ -287,15 +287,13 @@ impl Track {
         let t = e.at.0 as i64;
         let c = &mut self.cols;
         c.rows += 1;
-        for ((_, v), (enforced, _)) in e.setting.iter().zip(&self.knobs) {
-            c.push(t, enforced, *v);
-        }
-        for (v, (_, l1)) in e.baseline.iter().zip(&self.knobs) {
-            c.push(t, l1, *v);
+        for (k, (enforced, l1)) in e.view.knobs().iter().zip(&self.knobs) {
+            c.push(t, enforced, k.value);
+            c.push(t, l1, k.asked_value);
         }
         c.push(t, "l2/arm", f64::from(e.arm));
         c.push(t, "l2/context", f64::from(e.context));
-        c.push(t, "l1/estop", f64::from(u8::from(e.estop)));
+        c.push(t, "l1/estop", f64::from(u8::from(e.view.estop())));
         if let Some(q) = &e.qv {
             for (m, v) in q.iter() {
                 if let Some(name) = self.qv.get(usize::from(m.id())) {
@@ -320,11 +318,11 @@ impl Track {
                 tracing::warn!(modality = %m, entity = %path, error = %err, "rerun: not sent");
             }
         };
-        if e.estop && !self.in_estop {
+        if e.view.estop() && !self.in_estop {
             let text = format!("e-stop: a kinematic limit was exceeded (frame {}, readings {:?})", e.frame, e.readings);
             log(format!("{m}/events"), &rerun::TextLog::new(text).with_level(TextLogLevel::WARN));
         }
-        self.in_estop = e.estop;
+        self.in_estop = e.view.estop();
         for d in &e.detections {
             log(format!("{m}/events"), &rerun::TextLog::new(format!("detected `{}` ({:.2})", d.label, d.confidence)).with_level(TextLogLevel::INFO));
         }

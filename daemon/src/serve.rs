@@ -699,8 +699,8 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
     if m.l4_inflight.load(Ordering::Relaxed) {
         c.frames_l4_outstanding.fetch_add(1, Ordering::Relaxed);
     }
-    c.clamped.fetch_add(u64::from(s.clamped), Ordering::Relaxed);
-    let over = s.violations != 0;
+    c.clamped.fetch_add(u64::from(s.view.clamped()), Ordering::Relaxed);
+    let over = s.view.estop();
     c.violations.fetch_add(u64::from(over), Ordering::Relaxed);
     // L1's e-stop: raised on the first tick over a kinematic limit.
     if over && !m.in_estop.swap(true, Ordering::Relaxed) {
@@ -764,10 +764,7 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
         at: now,
         frame: tick,
         readings: s.readings,
-        setting: s.setting,
-        baseline: s.baseline,
-        clamped: s.clamped,
-        estop: over,
+        view: s.view,
         context: s.context,
         arm: s.arm,
         qv: obs.qv,

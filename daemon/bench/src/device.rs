@@ -301,8 +301,8 @@ impl Driver<'_> {
             tally.errors += u64::from(t.error.is_some());
             if let Some(s) = &t.step {
                 first.get_or_insert((s.context, s.arm));
-                tally.clamped += u64::from(s.clamped);
-                let value = |k: Option<usize>| k.and_then(|k| s.setting.get(k)).map(|(_, v)| *v);
+                tally.clamped += u64::from(s.view.clamped());
+                let value = |k: Option<usize>| k.and_then(|k| s.view.knobs().get(k)).map(|v| v.value);
                 if let (Some(e), Some(i)) = (value(self.knobs.0), value(self.knobs.1)) {
                     tally.exposure_s_sum += e;
                     tally.iso_sum += i;

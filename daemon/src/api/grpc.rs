@@ -238,9 +238,15 @@ pub fn event(modality: &str, names: &[String], signals: &[String], e: &Event) ->
         at_ns: e.at.0 as i64,
         frame: e.frame,
         setting: Some(pb::Setting {
-            knobs: e.setting.iter().zip(names).map(|((i, v), n)| pb::Knob { name: n.clone(), value: *v, index: u32::from(*i), unit: String::new() }).collect(),
+            knobs: e
+                .view
+                .knobs()
+                .iter()
+                .zip(names)
+                .map(|(k, n)| pb::Knob { name: n.clone(), value: k.value, index: u32::from(k.index), unit: String::new() })
+                .collect(),
         }),
-        clamped: e.clamped,
+        clamped: e.view.clamped(),
         context: u32::from(e.context),
         arm: u32::from(e.arm),
         qv: e.qv.as_ref().map(qv),

@@ -7,7 +7,7 @@
 //! arm), and in learn mode the consolidation rule runs after every update. Bad readings never
 //! stop the loop: it holds the last good readings and reports the fault.
 
-use ati_core::calibration::{Calibration, Choice, Consolidation, Mode, RealisedTally, Strategy};
+use ati_core::calibration::{Calibration, Choice, Consolidation, Decision, Mode, RealisedTally, Strategy};
 use ati_core::envelope::{Enforcement, MAX_SIGNALS, Proposal};
 use ati_core::{ReadingError, Readings, Reflex, Setting, SpecError, Timestamp};
 
@@ -111,9 +111,7 @@ impl EpisodeLoop {
             self.begin_episode(at, &readings);
         }
         let ep = self.episode.as_mut()?;
-        let arms = &self.l2.arms;
-        let baseline = self.reflex.baseline(&readings, self.previous.as_ref());
-        let enforcement = self.reflex.envelope().enforce(&baseline.offset(arms.knobs(), arms.offsets(ep.choice.arm)), &readings, self.previous.as_ref());
+        let Decision { baseline, enforcement, .. } = self.l2.apply(&self.reflex, ep.choice, &readings, self.previous.as_ref());
         ep.realised.add(self.l2.realised_arm(&self.reflex, &readings, self.previous.as_ref(), ep.choice.arm, &enforcement));
         for (s, v) in ep.sum.iter_mut().zip(readings.values()) {
             *s += v;

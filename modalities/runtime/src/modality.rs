@@ -8,6 +8,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
+use ati_core::envelope::SettingView;
 use ati_core::router::frame::{Conditions, FrameInputs, QualityGate, Route, route};
 use ati_core::{Readings, Timestamp};
 
@@ -86,13 +87,9 @@ pub struct Tick {
 #[derive(Debug, Clone)]
 pub struct StepReport {
     pub readings: Vec<f64>,
-    /// (grid index, value) per knob of the enforced setting.
-    pub setting: Vec<(u16, f64)>,
-    /// L1's own proposal per knob (values), before L2's offsets and the bounds.
-    pub baseline: Vec<f64>,
-    pub clamped: bool,
-    /// Signals over a kinematic limit (bit i = signal i): L1's e-stop.
-    pub violations: u8,
+    /// The enforced setting against L1's own baseline (before L2's offsets and the bounds), what
+    /// L1 clamped, and the signals over a kinematic limit (L1's e-stop).
+    pub view: SettingView,
     pub context: u16,
     pub arm: u16,
     pub fault: Option<String>,
@@ -230,17 +227,9 @@ impl Modality {
                 out.raw = raw(&mut backend, RawStatus::Sampled, &sampled_values);
                 return out;
             };
-            let env = control.reflex.envelope();
-            let s = step.enforcement.setting();
-            let knob_values = env.values(&s);
-            let setting = s.indices().iter().zip(knob_values).map(|(&i, v)| (i, v)).collect();
-            let baseline = env.proposal_values(&step.baseline)[..env.knobs().len()].to_vec();
             let report = StepReport {
                 readings: values,
-                setting,
-                baseline,
-                clamped: step.enforcement.was_clamped(),
-                violations: step.enforcement.violations,
+                view: control.reflex.envelope().view(&step.baseline, &step.enforcement),
                 context: step.choice.context,
                 arm: step.choice.arm,
                 fault: step.fault.as_ref().map(|e| e.to_string()),

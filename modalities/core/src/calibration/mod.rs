@@ -18,7 +18,7 @@ pub use bandit::{ArmStats, Bandit, Choice, Mode, Strategy};
 pub use context::ContextSpace;
 pub use identify::{Bound, Consolidation};
 
-use crate::envelope::{Enforcement, Readings};
+use crate::envelope::{Enforcement, Proposal, Readings, SettingView};
 use crate::error::SpecError;
 use crate::knob::Setting;
 use crate::reflex::Reflex;
@@ -38,11 +38,20 @@ pub struct Calibration {
     pub bandit: Bandit,
 }
 
-/// One L1/L2 decision: the context, L2's choice, and L1's enforcement of it.
+/// One L1/L2 decision: the context, L2's choice, L1's baseline, and L1's enforcement of the
+/// baseline shifted by the choice's offsets.
 #[derive(Debug, PartialEq)]
 pub struct Decision {
     pub choice: Choice,
+    pub baseline: Proposal,
     pub enforcement: Enforcement,
+}
+
+impl Decision {
+    /// The decision as it is reported: the enforced setting against L1's baseline.
+    pub fn view(&self, reflex: &Reflex) -> SettingView {
+        reflex.envelope().view(&self.baseline, &self.enforcement)
+    }
 }
 
 impl Calibration {
@@ -75,13 +84,21 @@ impl Calibration {
         self.arms.arm_of(&off[..self.arms.knobs().len()]).unwrap_or(chosen)
     }
 
-    /// Context → L2 choice → L1 baseline + offsets → L1 enforcement.
+    /// Context → L2 choice → [`Calibration::apply`].
     #[inline]
     pub fn decide(&mut self, reflex: &Reflex, r: &Readings, previous: Option<&Setting>) -> Decision {
         let context = self.contexts.context(r);
         let choice = self.bandit.select(context);
-        let enforcement = reflex.decide(self.arms.knobs(), self.arms.offsets(choice.arm), r, previous);
-        Decision { choice, enforcement }
+        self.apply(reflex, choice, r, previous)
+    }
+
+    /// L1 baseline + the offsets of `choice`'s arm → L1 enforcement: the one place readings and
+    /// an arm become an enforced setting (the loop's tick applies its episode's choice here).
+    #[inline]
+    pub fn apply(&self, reflex: &Reflex, choice: Choice, r: &Readings, previous: Option<&Setting>) -> Decision {
+        let baseline = reflex.baseline(r, previous);
+        let enforcement = reflex.enforce(&baseline.offset(self.arms.knobs(), self.arms.offsets(choice.arm)), r, previous);
+        Decision { choice, baseline, enforcement }
     }
 }
 

@@ -8,10 +8,12 @@
 
 pub mod map;
 pub mod spec;
+pub mod view;
 
 use std::path::Path;
 
 pub use map::{Interp, PiecewiseLinear, Trend};
+pub use view::{KnobView, SettingView, clamp_names};
 
 use crate::error::{ReadingError, SpecError};
 use crate::knob::{Grid, Knob, MAX_KNOBS, Setting};
