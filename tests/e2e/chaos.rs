@@ -43,9 +43,10 @@ const DETECT_LINK: Duration = Duration::from_secs(2);
 const DETECT_STALE: Duration = Duration::from_secs(3);
 /// - a locked store: a batch fails after SQLite's 5 s busy timeout, retried every 100 ms;
 const DETECT_STORE: Duration = Duration::from_secs(8);
-/// - recovery: the link's backoff tops out at 4 s, then `adb connect`, a push and the agent's
-///   start (≤ 5 s in `open_agent`).
-const RECOVER: Duration = Duration::from_secs(15);
+/// - recovery: the link's backoff tops out at 4 s, then `adb connect`, up to 3 s for a device
+///   still `offline` (`pick_device`), a push and the agent's start (≤ 5 s in `open_agent`): 12 s,
+///   and some room for a loaded machine.
+const RECOVER: Duration = Duration::from_secs(20);
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 enum Kind {
@@ -108,6 +109,13 @@ impl Kind {
             Kind::StoreLocked => Some(("store: ", DETECT_STORE)),
             _ => None,
         }
+    }
+
+    /// Whether the fault ends the phone link's session (it must come back as a new one). A stall
+    /// does only when it outlasts the link's limit (`link::stalled_after`, 2 s here); a shorter
+    /// one resumes the same session.
+    fn drops_the_link(self) -> bool {
+        self.touches("camera") && self != Kind::AgentStall
     }
 
     /// The modalities whose frames the fault may stop. The IMU's samples come from the phone's
@@ -176,6 +184,8 @@ struct Sample {
     fds: f64,
     rss: f64,
     dropped: f64,
+    /// Bridge sessions the phone link opened (each reconnect is one more).
+    sessions: f64,
 }
 
 fn sample(http: &str) -> Sample {
@@ -188,6 +198,7 @@ fn sample(http: &str) -> Sample {
     s.fds = metric(&m, "process_open_fds").unwrap_or(0.0);
     s.rss = metric(&m, "process_resident_memory_bytes").unwrap_or(0.0);
     s.dropped = metric(&m, "atid_decisions_dropped_total").unwrap_or(0.0);
+    s.sessions = metric(&m, "atid_backend_phone_sessions_total{modality=\"camera\"}").unwrap_or(0.0);
     s
 }
 
@@ -551,8 +562,18 @@ fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_fau
                     }
                 }
             }
-            let recovered = wait_ready(end, RECOVER)
+            let mut recovered = wait_ready(end, RECOVER)
                 .unwrap_or_else(|| panic!("{}: not ready {RECOVER:?} after the fault ended: {}", kind.name(), ready.lock().unwrap().now()));
+            // A phone fault took effect (the link lost its session) and the link came back by itself
+            // with a new one: recovered once both hold (a quick reconnect may never show in /readyz).
+            if kind.drops_the_link() {
+                let until = Instant::now() + RECOVER;
+                while sample(&http).sessions <= before.sessions {
+                    assert!(Instant::now() < until, "{}: the phone link has no new session {RECOVER:?} after the fault", kind.name());
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                recovered = recovered.max(now());
+            }
             let detected = kind.expect().map(|(prefix, limit)| {
                 let t = ready.lock().unwrap().first(start, |b| b.lines().any(|l| l.starts_with(prefix)));
                 let t = t.unwrap_or_else(|| panic!("{}: /readyz never named `{prefix}`", kind.name())) - start;
@@ -681,9 +702,9 @@ fn report(
         sh("date", &["-u", "+%Y-%m-%d %H:%M UTC"]),
         sh("nproc", &[])
     );
-    r += "`atid serve` runs the camera on the emulated phone through Debian's adb server, the cochlea on a file-backed ALSA microphone fed in real time, the IMU, and `ati-l4` as L4. \
+    r += "`atid serve` runs the camera on the emulated phone through Debian's adb server, the cochlea on a file-backed ALSA microphone fed in real time, the IMU on the phone's sensors, and `ati-l4` as L4. \
           *Detected*: from the fault's start to `/readyz` naming the faulted part (limits stated in the test before the run: link 2 s, stale readings 3 s, store 8 s). \
-          *Recovered*: from the fault's end to `/readyz` ready (limit 15 s). Every fault must recover; modalities a fault does not touch must enforce frames through it.\n\n";
+          *Recovered*: from the fault's end to `/readyz` ready and, after a phone fault, the link back with a new session (limit 20 s). Every fault must recover; modalities a fault does not touch must enforce frames through it.\n\n";
     r += "| fault | injected | detected | detection p50 / max | recovery p50 / p99 / max |\n|---|---:|---:|---:|---:|\n";
     let mut kinds: Vec<Kind> = outcomes.iter().map(|o| o.kind).collect();
     kinds.sort();

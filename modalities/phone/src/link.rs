@@ -332,7 +332,16 @@ pub(crate) async fn reach(cfg: &LinkConfig) -> Result<(String, tokio::net::TcpSt
     if !cfg.connect.is_empty() {
         adb.connect_device(&cfg.connect).await?;
     }
-    let serial = pick_device(&adb, cfg).await?;
+    let serial = match pick_device(&adb, cfg).await {
+        // A network device that went away and came back stays `offline` in the adb server until the
+        // server's own retry; disconnecting and connecting it again brings it back at once.
+        Err(LinkError::Device(m)) if !cfg.connect.is_empty() && m.ends_with(" is offline") => {
+            let _ = adb.disconnect_device(&cfg.connect).await;
+            adb.connect_device(&cfg.connect).await?;
+            pick_device(&adb, cfg).await?
+        }
+        other => other?,
+    };
     let stream = open_agent(&adb, &serial, cfg).await?;
     Ok((serial, stream))
 }
