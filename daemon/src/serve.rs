@@ -747,11 +747,12 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
         }
         _ => None,
     };
-    if let Some((Route::Escalate, _)) = &t.route {
-        // L4 here answers images; other payloads are not escalated.
-        if let Some(p @ ati_core::escalation::Payload::Image { .. }) = obs.payload {
-            crate::escalation::submit(hub, m, p, now, t.scene);
-        }
+    // Escalated only what the configured L4 says it can answer about (`Escalator::accepts`).
+    if let Some((Route::Escalate, _)) = &t.route
+        && let Some(p) = obs.payload
+        && hub.l4.as_ref().is_some_and(|l4| l4.accepts(&p).is_ok())
+    {
+        crate::escalation::submit(hub, m, p, now, t.scene);
     }
     // The latest answer merged since the last frame, if any.
     let mut l4 = None;
