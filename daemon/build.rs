@@ -56,10 +56,15 @@ fn commit() {
     let head = root.join(".git/HEAD");
     if head.exists() {
         println!("cargo:rerun-if-changed={}", head.display());
+        // The branch's ref is a loose file until `git gc` packs it, and a loose file again after the
+        // next commit: watch its folder (a new file changes it) and packed-refs, never a path that
+        // does not exist (cargo would rerun this script on every build).
         if let Some(r) = std::fs::read_to_string(&head).ok().and_then(|h| h.strip_prefix("ref: ").map(|r| r.trim().to_string())) {
             let reference = root.join(".git").join(r);
-            if reference.exists() {
-                println!("cargo:rerun-if-changed={}", reference.display());
+            for p in [Some(reference.clone()), reference.parent().map(Path::to_path_buf), Some(root.join(".git/packed-refs"))].into_iter().flatten() {
+                if p.exists() {
+                    println!("cargo:rerun-if-changed={}", p.display());
+                }
             }
         }
     }
