@@ -31,6 +31,7 @@ use std::time::{Duration, Instant};
 
 use ati_e2e::phone::{AdbServer, Killed, adb, build_agent, camera_config, free_port, phone_with};
 use ati_e2e::{metric, python, repo, request, text, workspace_bin};
+use ati_runtime::histogram::quantile;
 
 const TOKEN: &str = "chaos-write-token";
 
@@ -156,22 +157,12 @@ impl Readiness {
     }
     /// The first time at or after `from` when the body satisfied `f`.
     fn first(&self, from: f64, f: impl Fn(&str) -> bool) -> Option<f64> {
-        let mut state: Option<(f64, &str)> = None;
-        for (t, b) in &self.changes {
-            if *t <= from {
-                state = Some((*t, b));
-                continue;
-            }
-            if let Some((_, b0)) = state.take()
-                && f(b0)
-            {
-                return Some(from);
-            }
-            if f(b) {
-                return Some(*t);
-            }
+        // The state at `from` is the last change at or before it.
+        let at = self.changes.iter().rposition(|(t, _)| *t <= from);
+        if at.is_some_and(|i| f(&self.changes[i].1)) {
+            return Some(from);
         }
-        state.filter(|(_, b)| f(b)).map(|_| from)
+        self.changes[at.map_or(0, |i| i + 1)..].iter().find(|(_, b)| f(b)).map(|(t, _)| *t)
     }
 }
 
@@ -659,15 +650,6 @@ fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_fau
         // Relative to the repository (the test runs in tests/).
         write_section(&repo().join(path), &report);
     }
-}
-
-fn quantile(v: &[f64], q: f64) -> f64 {
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -21,6 +21,7 @@ use std::time::{Duration, Instant};
 use ati_bench::peers::scaling::Curve;
 use ati_bench::peers::{PeersError, Row};
 use ati_proto::v1 as pb;
+use ati_runtime::histogram::quantile;
 
 use crate::config::Config;
 
@@ -124,12 +125,6 @@ impl Point {
         self.errors += o.errors;
         self.seconds += o.seconds;
     }
-}
-
-fn quantile(v: &[f64], p: f64) -> f64 {
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    v.get(((v.len().max(1) - 1) as f64 * p).round() as usize).copied().unwrap_or(f64::NAN)
 }
 
 fn channels_for(chs: &[tonic::transport::Channel], clients: usize) -> Vec<tonic::transport::Channel> {

@@ -4,6 +4,13 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
+/// The `p` quantile (0..=1) of a sample by nearest rank; NaN for an empty one.
+pub fn quantile(v: &[f64], p: f64) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v.get(((v.len().max(1) - 1) as f64 * p).round() as usize).copied().unwrap_or(f64::NAN)
+}
+
 /// Upper bounds, seconds, ascending; a last `+Inf` bucket is implied.
 pub type Bounds = &'static [f64];
 

@@ -450,16 +450,6 @@ impl Envelope {
         out
     }
 
-    /// The value of each knob of a proposal, each index clipped to its grid (what the proposal
-    /// asks for, before the bounds).
-    pub fn proposal_values(&self, p: &Proposal) -> [f64; MAX_KNOBS] {
-        let mut out = [0.0; MAX_KNOBS];
-        for ((o, knob), &i) in out.iter_mut().zip(&self.knobs).zip(p.indices()) {
-            *o = knob.grid.value(i.clamp(0, knob.grid.len() as i32 - 1) as u16);
-        }
-        out
-    }
-
     /// Whether `s` lies in the safe set for `r`: on every grid, and every bound satisfied.
     pub fn is_safe(&self, s: &Setting, r: &Readings) -> bool {
         s.len() == self.knobs.len()
