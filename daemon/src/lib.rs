@@ -14,12 +14,11 @@
 //!   [`api::grpc`] and [`api::rest`].
 //! - [`escalation`]: the loop's hand-off to L4, which never makes the loop wait.
 //! - [`load`]: `atid load`, a bounded load generator against a running daemon (loopback only).
-//! - [`peers`]: `atid bench peers`' control-plane part (Decide against a grpcio server, memory).
 //! - [`rerun_sink`]: the live trace for the Rerun viewer.
 //! - [`health`]: health per modality (gRPC health's `ati.{modality}`, `/readyz`).
 //! - [`admission`]: gRPC connections admitted once they send HTTP/2's preface in time.
 //! - [`serve`]: the main job (`atid serve`): the loop thread, the servers, shutdown.
-//! - [`bench`]: the paper's experiments (`ati-bench`: `atid bench laps|cochlea|imu`).
+//! - [`launch`]: what every command line does first (global options, configuration, log).
 
 pub mod admission;
 pub mod api;
@@ -31,13 +30,12 @@ pub mod doctor;
 pub mod escalation;
 pub mod health;
 pub mod hub;
+pub mod launch;
 pub mod load;
-pub mod peers;
 pub mod record;
 pub mod replay;
 pub mod rerun_sink;
 pub mod serve;
 pub mod tls;
 
-pub use ati_bench as bench;
 pub use ati_store as store;

@@ -156,9 +156,8 @@ fn phase(a: LoopSample, b: LoopSample, seconds: f64) -> LoopPhase {
     }
 }
 
-/// (RSS MiB, open descriptors) of `pid`.
 /// The resident memory (MB) and open descriptors of process `pid`.
-pub(crate) fn proc_sample(pid: u32) -> Option<(f64, u64)> {
+pub fn proc_sample(pid: u32) -> Option<(f64, u64)> {
     let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     let kib: f64 = s.lines().find_map(|l| l.strip_prefix("VmRSS:"))?.split_whitespace().next()?.parse().ok()?;
     let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;

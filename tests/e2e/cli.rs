@@ -202,6 +202,22 @@ fn bench_laps_quick_writes_the_tables_and_records_every_lap() {
 }
 
 #[test]
+fn atid_bench_without_the_bench_binary_says_what_to_build() {
+    let dir = tempfile::tempdir().unwrap();
+    // An `atid` alone in its folder, with nothing on PATH: no ati-bench beside it or anywhere.
+    let lone = dir.path().join("atid");
+    std::fs::copy(ati_e2e::atid_bin(), &lone).unwrap();
+    let o = std::process::Command::new(&lone).current_dir(dir.path()).env("PATH", "").args(["bench", "imu", "--passes", "1"]).output().unwrap();
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("ati-bench") && err.contains("cargo build --release -p ati-bench"), "{err}");
+    // Beside it, the same command runs the bench, with `--help` reaching ati-bench's parser.
+    let o = atid(dir.path()).args(["bench", "--help"]).output().unwrap();
+    let (out, _) = text(&o);
+    assert!(o.status.success() && out.contains("laps") && out.contains("cochlea") && out.contains("peers"), "{out}");
+}
+
+#[test]
 fn bench_imu_replays_the_recordings_and_writes_the_tables() {
     let dir = tempfile::tempdir().unwrap();
     let o = atid(dir.path()).args(["bench", "imu", "--out", "out", "--passes", "2"]).output().unwrap();

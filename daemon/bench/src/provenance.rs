@@ -27,8 +27,13 @@ pub fn write_md(path: &Path, text: &str) -> std::io::Result<()> {
     std::fs::write(path, headed(text))
 }
 
+/// The program's name; `ati-bench` is what `atid bench` runs, and is named so.
 fn program(a: &str) -> String {
-    Path::new(a).file_name().map_or_else(|| a.to_string(), |f| f.to_string_lossy().into_owned())
+    match Path::new(a).file_name().map(|f| f.to_string_lossy()) {
+        Some(f) if f == "ati-bench" => "atid bench".to_string(),
+        Some(f) => f.into_owned(),
+        None => a.to_string(),
+    }
 }
 
 fn quote(a: &str) -> String {

@@ -17,6 +17,8 @@
 //! control plane's rows (Decide over gRPC against a grpcio server) are measured by the daemon,
 //! which owns the servers, and joined to the same report.
 
+pub mod control;
+pub mod l4;
 pub mod limits;
 pub mod report;
 pub mod scaling;

@@ -8,8 +8,6 @@
 //!   seconds;
 //! - the L4 path against MLServer ([`l4`]).
 
-pub mod l4;
-
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -18,12 +16,12 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use ati_bench::peers::scaling::Curve;
-use ati_bench::peers::{PeersError, Row};
+use super::scaling::Curve;
+use super::{PeersError, Row};
 use ati_proto::v1 as pb;
 use ati_runtime::histogram::quantile;
 
-use crate::config::Config;
+use atid::config::Config;
 
 /// The control plane's part of a peers run.
 #[derive(Debug, Clone)]
@@ -41,14 +39,14 @@ pub struct ControlOptions {
     pub rss_seconds: f64,
 }
 
-fn err(e: impl std::fmt::Display) -> PeersError {
+pub(super) fn err(e: impl std::fmt::Display) -> PeersError {
     PeersError::Io(e.to_string())
 }
 
 /// A child process killed when dropped.
-struct Server {
-    child: Child,
-    what: &'static str,
+pub(super) struct Server {
+    pub(super) child: Child,
+    pub(super) what: &'static str,
 }
 
 impl Drop for Server {
@@ -58,14 +56,24 @@ impl Drop for Server {
     }
 }
 
-fn free_port() -> Result<u16, PeersError> {
+pub(super) fn free_port() -> Result<u16, PeersError> {
     let l = std::net::TcpListener::bind("127.0.0.1:0").map_err(err)?;
     Ok(l.local_addr().map_err(err)?.port())
 }
 
-/// `atid serve` from this binary, with `config` (None: the embedded default), on its own store.
-fn start_atid(config: Option<&Path>, db: &Path, grpc: SocketAddr) -> Result<Server, PeersError> {
+/// The `atid` binary: `$ATID_BIN` (what `atid bench` sets), else `atid` beside this binary.
+fn atid_bin() -> Result<PathBuf, PeersError> {
+    if let Some(p) = std::env::var_os("ATID_BIN") {
+        return Ok(PathBuf::from(p));
+    }
     let exe = std::env::current_exe().map_err(err)?;
+    let atid = exe.with_file_name(format!("atid{}", std::env::consts::EXE_SUFFIX));
+    if atid.is_file() { Ok(atid) } else { Err(PeersError::Ati(format!("no atid binary beside {} (build it: cargo build -p atid)", exe.display()))) }
+}
+
+/// `atid serve` (the binary beside this one), with `config` (None: the embedded default), on its own store.
+fn start_atid(config: Option<&Path>, db: &Path, grpc: SocketAddr) -> Result<Server, PeersError> {
+    let exe = atid_bin()?;
     let _ = std::fs::remove_file(db);
     let mut c = Command::new(exe);
     if let Some(p) = config {
@@ -217,7 +225,7 @@ async fn default_rss(out: &Path, seconds: f64) -> Result<(f64, f64), PeersError>
     let t = Instant::now();
     while t.elapsed().as_secs_f64() < seconds {
         tokio::time::sleep(Duration::from_millis(200)).await;
-        v.extend(crate::load::proc_sample(s.child.id()).map(|(mb, _)| mb));
+        v.extend(atid::load::proc_sample(s.child.id()).map(|(mb, _)| mb));
     }
     Ok((quantile(&v, 0.5), quantile(&v, 1.0)))
 }
@@ -226,7 +234,7 @@ async fn default_rss(out: &Path, seconds: f64) -> Result<(f64, f64), PeersError>
 /// with 1, 2 and 4 workers: its wall time, which should halve from 1 to 2 workers on 2 cores and
 /// then stay.
 pub async fn laps_vs_workers(root: &Path, out: &Path, workers: &[usize]) -> Result<Curve, PeersError> {
-    use ati_bench::laps;
+    use crate::laps;
     let cfg = Config::embedded().map_err(err)?;
     let camera = cfg.modalities.iter().find(|m| m.name == "camera");
     let mut pts = Vec::new();

@@ -18,13 +18,15 @@ use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use ati_bench::peers::{PeersError, Row};
+use super::{PeersError, Row};
 use ati_camera::photo::Frame;
 use ati_l4::client::{BreakerConfig, L4Client, image_request};
 use ati_l4::server::{Batching, Model, Profile, Service};
 use ati_l4_models::ImagenetL4;
 
-use super::{ControlOptions, Server, err, free_port, quantile};
+use ati_runtime::histogram::quantile;
+
+use super::control::{ControlOptions, Server, err, free_port};
 
 /// ONNX Runtime threads on both servers (the `ati-l4` binary's default).
 const THREADS: usize = 2;

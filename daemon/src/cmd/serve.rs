@@ -1,0 +1,81 @@
+//! `atid serve`: every modality's closed loop, the servers, until a signal or `--duration`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Result, bail};
+use atid::launch::Launch;
+use atid::serve::{ServeOptions, serve};
+use atid::store::Store;
+
+#[derive(clap::Args)]
+pub struct ServeArgs {
+    /// Stop after this many seconds of loop time.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Run on a simulated clock as fast as possible (deterministic replay).
+    #[arg(long)]
+    sim_time: bool,
+    /// gRPC listen address (overrides `[server] grpc`; "" disables; port 0 picks a free one).
+    #[arg(long)]
+    grpc: Option<String>,
+    /// HTTP listen address for the dashboard, REST API and /metrics (overrides `[server] http`).
+    #[arg(long)]
+    http: Option<String>,
+    #[command(flatten)]
+    rerun: atid::rerun_sink::RerunArgs,
+    /// Bearer token for mutating calls (overrides `[server] token`).
+    #[arg(long, env = "ATI_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// The cochlea captures live through cpal instead of its file or scenario source: the
+    /// default input device, or `--mic DEVICE` (an id or description as the host lists it).
+    #[arg(long, num_args = 0..=1, default_missing_value = "")]
+    mic: Option<String>,
+    /// `adb` or `adb:SERIAL`: the camera is a phone's, over adb (the agent must run on it, or
+    /// be given with `--agent`); `sim` (the default) keeps the configured source.
+    #[arg(long, value_name = "sim|adb[:SERIAL]")]
+    camera: Option<String>,
+    /// The agent jar to push and start on the phone when none is running (with `--camera adb`).
+    #[arg(long, value_name = "JAR")]
+    agent: Option<PathBuf>,
+    /// Record every modality's raw inputs and decisions into this folder, for `atid replay`.
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
+}
+
+pub async fn run(l: Launch, a: ServeArgs) -> Result<()> {
+    let ServeArgs { duration, sim_time, grpc, http, rerun, token, mic, camera, agent, record } = a;
+    let Launch { mut cfg, db, .. } = l;
+    match camera.as_deref() {
+        None | Some("sim") => {}
+        Some(c) if c == "adb" || c.starts_with("adb:") => {
+            let agent = agent.map(|a| std::path::absolute(&a).unwrap_or(a));
+            if cfg.use_phone_camera(c.strip_prefix("adb:").unwrap_or(""), agent.as_deref()) == 0 {
+                bail!("--camera adb: no camera modality with a `sim_camera` source in the configuration");
+            }
+        }
+        Some(other) => bail!("--camera `{other}`: expected sim, adb or adb:SERIAL"),
+    }
+    if let Some(dev) = &mic
+        && cfg.use_live_audio(Some(dev.as_str()).filter(|d| !d.is_empty())) == 0
+    {
+        bail!("--mic: no audio modality with a `scenario` or `wav` source in the configuration");
+    }
+    let duration = duration.map(|d| if d.is_finite() && d >= 0.0 { Ok(Duration::from_secs_f64(d)) } else { bail!("--duration must be >= 0") });
+    let opts = ServeOptions { duration: duration.transpose()?, sim_time, grpc, http, rerun: rerun.sink(), token, record, ..ServeOptions::default() };
+    let store = Store::open(&db).await?;
+    let s = serve(&cfg, &store, &opts).await?;
+    let each: Vec<String> = s.per_modality.iter().map(|(m, f, l3)| format!("{m} {f}/{l3}")).collect();
+    println!(
+        "run {}: {} frames, {} L3 inferences, {} decisions logged ({} frames clamped by L1, {} bad readings held) in {}; frames/L3 per modality: {}",
+        s.run,
+        s.frames,
+        s.l3_runs,
+        s.decisions,
+        s.clamped,
+        s.reading_faults,
+        db.display(),
+        each.join(", ")
+    );
+    Ok(())
+}
