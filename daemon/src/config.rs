@@ -233,53 +233,36 @@ impl ModalityConfig {
 }
 
 impl Config {
-    /// Switches every audio modality reading a file or a scenario to live capture through cpal
-    /// (`device` = None: the default input device), keeping its keyword model.
-    pub fn use_live_audio(&mut self, device: Option<&str>) -> usize {
+    /// Switches every modality whose source a live kind of the command-line option `option`
+    /// stands in for (`serve --camera adb`, `serve --mic`) to that kind: `kind` names it, or `None`
+    /// takes the option's only one; `params` go into its source table. Returns how many
+    /// modalities changed, or why none could.
+    pub fn stand_in(&mut self, option: &str, kind: Option<&str>, params: &[(&str, toml::Value)]) -> Result<usize, String> {
+        let registry = crate::backends::registry();
+        let offered: Vec<_> = registry.stand_ins(option).collect();
+        let names = || offered.iter().map(|(k, _)| *k).collect::<Vec<_>>().join(", ");
+        let (live, s) = match kind {
+            Some(k) => offered.iter().find(|(o, _)| *o == k).copied().ok_or_else(|| format!("--{option} `{k}`: expected one of {}", names()))?,
+            None if offered.len() == 1 => offered[0],
+            None => return Err(format!("--{option}: name one of {}", names())),
+        };
         let mut n = 0;
         for m in &mut self.modalities {
-            if matches!(m.kind(), "scenario" | "wav") {
-                let mut t = toml::Table::new();
-                t.insert("kind".into(), "cpal".into());
-                if let Some(d) = device {
-                    t.insert("device".into(), d.into());
+            if s.replaces.contains(&m.kind()) {
+                m.source = s.source(live, &m.source, params);
+                if let Some(d) = s.device {
+                    m.device = d.into();
                 }
-                if let Some(model) = m.source.get("model") {
-                    t.insert("model".into(), model.clone());
+                if s.own_signals {
+                    m.signals_from = None;
                 }
-                m.source = t;
                 n += 1;
             }
         }
-        n
-    }
-
-    /// Switches every simulated camera to a phone's camera over adb (`serve --camera adb[:SERIAL]`):
-    /// the Galaxy S25 device spec, the phone's own accelerometer, gyroscope and light sensor as
-    /// L1's readings (so no `signals_from`), the same L3 model; `agent` is the jar to push when no
-    /// agent runs on the phone. Returns how many modalities changed.
-    pub fn use_phone_camera(&mut self, serial: &str, agent: Option<&Path>) -> usize {
-        let mut n = 0;
-        for m in &mut self.modalities {
-            if m.kind() == "sim_camera" {
-                let mut t = toml::Table::new();
-                t.insert("kind".into(), "adb".into());
-                if !serial.is_empty() {
-                    t.insert("serial".into(), serial.into());
-                }
-                if let Some(a) = agent {
-                    t.insert("agent".into(), a.display().to_string().into());
-                }
-                if let Some(model) = m.source.get("model") {
-                    t.insert("model".into(), model.clone());
-                }
-                m.source = t;
-                m.device = "embedded:s25-camera".into();
-                m.signals_from = None;
-                n += 1;
-            }
+        if n == 0 {
+            return Err(format!("--{option} {live}: no modality in the configuration has a source it stands in for ({})", s.replaces.join(", ")));
         }
-        n
+        Ok(n)
     }
 
     /// The embedded default.
@@ -476,7 +459,8 @@ mod tests {
     #[test]
     fn camera_adb_swaps_the_simulated_camera_for_the_phone() {
         let mut c = Config::embedded().unwrap();
-        assert_eq!(c.use_phone_camera("R5CX123", Some(Path::new("/opt/ati-agent.jar"))), 1);
+        let params = [("serial", "R5CX123".into()), ("agent", "/opt/ati-agent.jar".into())];
+        assert_eq!(c.stand_in("camera", Some("adb"), &params), Ok(1));
         let cam = &c.modalities[0];
         assert_eq!((cam.kind(), cam.device.as_str(), cam.signals_from.as_deref()), ("adb", "embedded:s25-camera", None));
         assert_eq!(cam.source.get("serial").and_then(|v| v.as_str()), Some("R5CX123"));
@@ -486,7 +470,21 @@ mod tests {
         load_device(&cam.device).unwrap();
         // The IMU still rides the camera: the phone publishes its own 3-axis samples.
         assert!(checked.publishes.contains(&"imu_sample"));
-        assert_eq!(c.use_phone_camera("", None), 0, "no simulated camera left");
+        let e = c.stand_in("camera", Some("adb"), &[]).unwrap_err();
+        assert!(e.contains("no modality") && e.contains("sim_camera"), "{e}");
+        let e = c.stand_in("camera", Some("usb"), &[]).unwrap_err();
+        assert!(e.contains("`usb`") && e.contains("adb"), "{e}");
+    }
+
+    #[test]
+    fn mic_swaps_the_scenario_for_live_capture_with_the_same_spotter() {
+        let mut c = Config::embedded().unwrap();
+        let before = c.modalities.iter().find(|m| m.kind() == "scenario").map(|m| m.source.get("model").cloned()).unwrap();
+        assert_eq!(c.stand_in("mic", None, &[("device", "hw:1".into())]), Ok(1));
+        let mic = c.modalities.iter().find(|m| m.kind() == "cpal").unwrap();
+        assert_eq!(mic.source.get("device").and_then(|v| v.as_str()), Some("hw:1"));
+        assert_eq!(mic.source.get("model").cloned(), before);
+        crate::backends::registry().check(&mic.source).unwrap();
     }
 
     #[test]

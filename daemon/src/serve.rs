@@ -103,12 +103,9 @@ fn l4_target(cfg: &Config, clock: &Arc<dyn Clock>) -> Result<Option<Arc<dyn ati_
         "" => return Ok(None),
         "local" => {
             let dir = cfg.assets().resolve(&e.local_model).map_err(|x| err(x.to_string()))?;
-            // Lean: the TTA views run one at a time and their activations are freed after each
-            // call, so the advisory model does not keep a 6-image arena resident beside the loops
-            // (`cargo run --release -p ati-l4-models --example l4_memory` measures both).
-            let m = ati_l4_models::ImagenetL4::load_with(&dir, 1, ati_camera::classifier::Memory::Lean).map_err(|x| err(x.to_string()))?;
+            let local = ati_l4_models::ImagenetL4::local(&dir).map_err(err)?;
             info!(model = %dir.display(), "L4: local imagenet-l4 (test-time augmentation)");
-            Arc::new(ati_l4::local::LocalL4::new(Arc::new(m)).map_err(|x| err(x.to_string()))?)
+            Arc::new(local)
         }
         url if url.starts_with("openai+") => {
             let base = &url["openai+".len()..];

@@ -24,7 +24,7 @@ use serde::Serialize;
 #[derive(Debug, thiserror::Error)]
 pub enum CochleaBenchError {
     #[error(transparent)]
-    Kws(#[from] ati_audio::kws::KwsError),
+    Kws(#[from] ati_audio::kws::ModelError),
     #[error(transparent)]
     Synth(#[from] ati_audio::synth::SynthError),
     #[error(transparent)]

@@ -32,7 +32,8 @@ pub struct ServeArgs {
     #[arg(long, num_args = 0..=1, default_missing_value = "")]
     mic: Option<String>,
     /// `adb` or `adb:SERIAL`: the camera is a phone's, over adb (the agent must run on it, or
-    /// be given with `--agent`); `sim` (the default) keeps the configured source.
+    /// be given with `--agent`); `sim` (the default) keeps the configured source. Each live
+    /// camera backend declares the sources it stands in for.
     #[arg(long, value_name = "sim|adb[:SERIAL]")]
     camera: Option<String>,
     /// The agent jar to push and start on the phone when none is running (with `--camera adb`).
@@ -46,20 +47,21 @@ pub struct ServeArgs {
 pub async fn run(l: Launch, a: ServeArgs) -> Result<()> {
     let ServeArgs { duration, sim_time, grpc, http, rerun, token, mic, camera, agent, record } = a;
     let Launch { mut cfg, db, .. } = l;
-    match camera.as_deref() {
-        None | Some("sim") => {}
-        Some(c) if c == "adb" || c.starts_with("adb:") => {
-            let agent = agent.map(|a| std::path::absolute(&a).unwrap_or(a));
-            if cfg.use_phone_camera(c.strip_prefix("adb:").unwrap_or(""), agent.as_deref()) == 0 {
-                bail!("--camera adb: no camera modality with a `sim_camera` source in the configuration");
-            }
+    if let Some(c) = camera.as_deref().filter(|c| *c != "sim") {
+        // KIND[:SERIAL]: a live camera kind (`adb`), the device's serial.
+        let (kind, serial) = c.split_once(':').unwrap_or((c, ""));
+        let mut params: Vec<(&str, toml::Value)> = Vec::new();
+        if !serial.is_empty() {
+            params.push(("serial", serial.into()));
         }
-        Some(other) => bail!("--camera `{other}`: expected sim, adb or adb:SERIAL"),
+        if let Some(a) = agent {
+            params.push(("agent", std::path::absolute(&a).unwrap_or(a).display().to_string().into()));
+        }
+        cfg.stand_in("camera", Some(kind), &params).map_err(anyhow::Error::msg)?;
     }
-    if let Some(dev) = &mic
-        && cfg.use_live_audio(Some(dev.as_str()).filter(|d| !d.is_empty())) == 0
-    {
-        bail!("--mic: no audio modality with a `scenario` or `wav` source in the configuration");
+    if let Some(dev) = mic {
+        let params: Vec<(&str, toml::Value)> = if dev.is_empty() { Vec::new() } else { vec![("device", dev.into())] };
+        cfg.stand_in("mic", None, &params).map_err(anyhow::Error::msg)?;
     }
     let duration = duration.map(|d| if d.is_finite() && d >= 0.0 { Ok(Duration::from_secs_f64(d)) } else { bail!("--duration must be >= 0") });
     let opts = ServeOptions { duration: duration.transpose()?, sim_time, grpc, http, rerun: rerun.sink(), token, record, ..ServeOptions::default() };

@@ -36,6 +36,15 @@ impl ImagenetL4 {
         let labels = clf.labels().to_vec();
         Ok(Self { clf: Mutex::new(clf), labels })
     }
+
+    /// The daemon's in-process L4 (`[escalation] l4 = "local"`) on the model in `dir`: one
+    /// thread, and lean memory, so that the TTA views run one at a time and their activations are
+    /// freed after each call (an advisory model does not keep a 6-image arena resident beside the
+    /// loops; `cargo run --release -p ati-l4-models --example l4_memory` measures both).
+    pub fn local(dir: &std::path::Path) -> Result<ati_l4::local::LocalL4, String> {
+        let m = Self::load_with(dir, 1, Memory::Lean).map_err(|e| e.to_string())?;
+        ati_l4::local::LocalL4::new(std::sync::Arc::new(m)).map_err(|e| e.to_string())
+    }
 }
 
 /// The frames of one `imagenet-l4` request (UINT8 `[N,H,W,3]` input `image`).

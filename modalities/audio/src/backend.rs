@@ -27,8 +27,8 @@ use ati_core::rng::Rng;
 use ati_core::{Enforced, SensorControl, Timestamp};
 use ati_record::Player;
 use ati_runtime::{
-    Analyse, AudioTruth, Backend, BackendError, BackendKind, BuildContext, Capabilities, L3Answer, Observation, PayloadKind, RawInput, Replayable, Trace,
-    TraceKind,
+    Analyse, AudioTruth, Backend, BackendError, BackendKind, BuildContext, Capabilities, L3Answer, Observation, PayloadKind, RawInput, Replayable, StandIn,
+    Trace, TraceKind,
 };
 use serde::Deserialize;
 
@@ -459,6 +459,9 @@ impl BackendKind for CpalKind {
     const KIND: &'static str = "cpal";
     const ABOUT: &'static str = "the smart cochlea on live capture through cpal (default input device, or `device`)";
     type Config = CpalConfig;
+    /// `serve --mic [DEVICE]`: live capture instead of a scenario or a file, with the same spotter.
+    const STANDS_IN: Option<StandIn> =
+        Some(StandIn { option: "mic", replaces: &[ScenarioKind::KIND, WavKind::KIND], keep: &["model"], device: None, own_signals: false });
 
     fn check(c: &CpalConfig) -> Result<(), (String, String)> {
         if !(c.max_queue_s.is_finite() && (0.01..=600.0).contains(&c.max_queue_s)) {

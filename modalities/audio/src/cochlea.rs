@@ -21,7 +21,7 @@ use ati_core::{Enforced, Envelope, ReadingError, Reflex, SensorControl, Setting,
 use ati_runtime::{EpisodeLoop, LoopConfig};
 
 use crate::dsp::{Agc, FRAME, LevelReadings, Levels, NoiseSuppressor, SAMPLE_RATE, apply_gain, to_i16};
-use crate::kws::{Detection, KwsError, Spotter};
+use crate::kws::{Detection, ModelError, Spotter};
 use crate::reward::Utterance;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -51,7 +51,7 @@ pub enum FrameError {
     #[error(transparent)]
     Reading(#[from] ReadingError),
     #[error(transparent)]
-    Kws(#[from] KwsError),
+    Kws(#[from] ModelError),
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -166,7 +166,7 @@ impl Ear {
 
     /// The frame through the enforced gain and suppression (in place; `shadows` get the same
     /// gains), to 16 bits, into the spotter; its QV.
-    pub fn process(&mut self, frame: &mut [f32], shadows: &mut [&mut [f32]], lv: &LevelReadings) -> Result<Heard, KwsError> {
+    pub fn process(&mut self, frame: &mut [f32], shadows: &mut [&mut [f32]], lv: &LevelReadings) -> Result<Heard, ModelError> {
         let g = self.dsp.gain_db;
         apply_gain(frame, g);
         for s in shadows.iter_mut() {
@@ -235,7 +235,7 @@ impl Reference {
 
     /// One frame as it came in (with its speech and noise tracks when there is ground truth),
     /// its levels and L1's readings of them, scored for keyword `target`.
-    pub fn hear(&mut self, frame: &[f32], tracks: Option<(&[f32], &[f32])>, lv: &LevelReadings, r: &Readings, target: Option<usize>) -> Result<(), KwsError> {
+    pub fn hear(&mut self, frame: &[f32], tracks: Option<(&[f32], &[f32])>, lv: &LevelReadings, r: &Readings, target: Option<usize>) -> Result<(), ModelError> {
         let e = self.reflex.decide(&[], &[], r, Some(&self.setting));
         self.setting = e.setting();
         // The reference's own envelope built `e`: apply cannot refuse it.

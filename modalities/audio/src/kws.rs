@@ -10,25 +10,13 @@ use std::path::Path;
 use ort::session::Session;
 use ort::value::TensorRef;
 
-use crate::frontend::{Frontend, FrontendConfig, FrontendError, to_int8};
+use crate::frontend::{Frontend, FrontendConfig, to_int8};
 
-#[derive(Debug, thiserror::Error)]
-pub enum KwsError {
-    #[error(transparent)]
-    Runtime(#[from] ati_onnx::RuntimeError),
-    #[error("keyword model {0} not found")]
-    ModelMissing(String),
-    #[error("cannot load keyword model {path}: {reason}")]
-    Model { path: String, reason: String },
-    #[error("keyword model {path} does not match its summary: {reason}")]
-    WrongModel { path: String, reason: String },
-    #[error("model summary {path}: {reason}")]
-    Summary { path: String, reason: String },
-    #[error("model summary {path}: {source}")]
-    Frontend { path: String, source: FrontendError },
-    #[error("keyword inference failed: {0}")]
-    Inference(String),
-}
+pub use ati_onnx::ModelError;
+
+/// What the spotter's errors call its model and its summary.
+const MODEL: &str = "keyword model";
+const SUMMARY: &str = "model summary";
 
 /// What a model's `*.summary.txt` says about how to run it.
 #[derive(Debug, Clone, PartialEq)]
@@ -44,27 +32,36 @@ pub struct ModelSummary {
 }
 
 impl ModelSummary {
-    pub fn parse(path: &str, text: &str) -> Result<Self, KwsError> {
+    pub fn parse(path: &str, text: &str) -> Result<Self, ModelError> {
         let field = |k: &str| {
-            text.lines()
-                .find_map(|l| l.strip_prefix(k)?.strip_prefix(':').map(str::trim))
-                .ok_or_else(|| KwsError::Summary { path: path.into(), reason: format!("no `{k}:` line") })
+            text.lines().find_map(|l| l.strip_prefix(k)?.strip_prefix(':').map(str::trim)).ok_or_else(|| ModelError::Companion {
+                what: SUMMARY,
+                path: path.into(),
+                reason: format!("no `{k}:` line"),
+            })
         };
-        let num = |k: &str| -> Result<u32, KwsError> {
+        let num = |k: &str| -> Result<u32, ModelError> {
             let v = field(k)?;
-            v.parse().map_err(|_| KwsError::Summary { path: path.into(), reason: format!("`{k}: {v}` is not a non-negative integer") })
+            v.parse().map_err(|_| ModelError::Companion { what: SUMMARY, path: path.into(), reason: format!("`{k}: {v}` is not a non-negative integer") })
         };
         let classes: Vec<String> = field("Classes")?.split(',').map(|c| c.trim().to_string()).filter(|c| !c.is_empty()).collect();
         if classes.len() < 2 {
-            return Err(KwsError::Summary { path: path.into(), reason: "`Classes:` lists fewer than two classes".into() });
+            return Err(ModelError::Companion { what: SUMMARY, path: path.into(), reason: "`Classes:` lists fewer than two classes".into() });
         }
         let threshold = num("detection_threshold")?;
-        let detection_threshold =
-            u8::try_from(threshold).map_err(|_| KwsError::Summary { path: path.into(), reason: format!("detection_threshold {threshold} is over 255") })?;
+        let detection_threshold = u8::try_from(threshold).map_err(|_| ModelError::Companion {
+            what: SUMMARY,
+            path: path.into(),
+            reason: format!("detection_threshold {threshold} is over 255"),
+        })?;
         Ok(Self {
             name: field("Name").unwrap_or("keyword model").to_string(),
             classes,
-            frontend: FrontendConfig::from_summary(text).map_err(|source| KwsError::Frontend { path: path.into(), source })?,
+            frontend: FrontendConfig::from_summary(text).map_err(|source| ModelError::Companion {
+                what: SUMMARY,
+                path: path.into(),
+                reason: source.to_string(),
+            })?,
             average_window_ms: num("average_window_duration_ms")?,
             detection_threshold,
             suppression_ms: num("suppression_ms")?,
@@ -94,20 +91,21 @@ pub struct Recogniser {
 
 impl Recogniser {
     /// Loads `<dir>/<stem>.onnx` with `<dir>/<stem>.tflite.summary.txt`.
-    pub fn load_named(dir: &Path, stem: &str) -> Result<Self, KwsError> {
+    pub fn load_named(dir: &Path, stem: &str) -> Result<Self, ModelError> {
         Self::load(&dir.join(format!("{stem}.onnx")), &dir.join(format!("{stem}.tflite.summary.txt")))
     }
 
-    pub fn load(model: &Path, summary: &Path) -> Result<Self, KwsError> {
+    pub fn load(model: &Path, summary: &Path) -> Result<Self, ModelError> {
         let mp = model.display().to_string();
         if !model.exists() {
-            return Err(KwsError::ModelMissing(mp));
+            return Err(ModelError::ModelMissing { what: MODEL, path: mp });
         }
         let sp = summary.display().to_string();
-        let text = std::fs::read_to_string(summary).map_err(|e| KwsError::Summary { path: sp.clone(), reason: format!("cannot read: {e}") })?;
+        let text =
+            std::fs::read_to_string(summary).map_err(|e| ModelError::Companion { what: SUMMARY, path: sp.clone(), reason: format!("cannot read: {e}") })?;
         let summary = ModelSummary::parse(&sp, &text)?;
         let env = ati_onnx::environment()?;
-        let err = |e: String| KwsError::Model { path: mp.clone(), reason: e };
+        let err = |e: String| ModelError::Model { what: MODEL, path: mp.clone(), reason: e };
         let session = Session::builder(env)
             .map_err(|e| err(e.to_string()))?
             .with_intra_threads(1)
@@ -116,7 +114,7 @@ impl Recogniser {
             .map_err(|e| err(e.to_string()))?
             .commit_from_file(model)
             .map_err(|e| err(e.to_string()))?;
-        let wrong = |reason: String| KwsError::WrongModel { path: mp.clone(), reason };
+        let wrong = |reason: String| ModelError::WrongModel { what: MODEL, path: mp.clone(), expected: "the model its summary describes", reason };
         let (Some(inp), Some(out)) = (session.inputs().first(), session.outputs().first()) else {
             return Err(wrong("no inputs or outputs".into()));
         };
@@ -140,23 +138,27 @@ impl Recogniser {
     }
 
     /// Class probabilities for one window of int8 features (`frames × channels`, oldest first).
-    pub fn classify(&mut self, features: &[i8]) -> Result<Vec<f32>, KwsError> {
+    pub fn classify(&mut self, features: &[i8]) -> Result<Vec<f32>, ModelError> {
         let channels = self.summary.frontend.filterbank_n_channels;
         if features.len() != self.frames * channels {
-            return Err(KwsError::Inference(format!("{} features for a {}×{channels} window", features.len(), self.frames)));
+            return Err(ModelError::Inference(format!("{} features for a {}×{channels} window", features.len(), self.frames)));
         }
         self.buf.clear();
         self.buf.extend(features.iter().map(|&v| f32::from(v)));
-        let t = TensorRef::from_array_view(([1usize, self.frames, channels, 1], self.buf.as_slice())).map_err(|e| KwsError::Inference(e.to_string()))?;
-        let outputs = self.session.run(ort::inputs![self.input.as_str() => t]).map_err(|e| KwsError::Inference(e.to_string()))?;
-        let (_, probs) = outputs[self.output.as_str()].try_extract_tensor::<f32>().map_err(|e| KwsError::Inference(e.to_string()))?;
+        let t = TensorRef::from_array_view(([1usize, self.frames, channels, 1], self.buf.as_slice())).map_err(|e| ModelError::Inference(e.to_string()))?;
+        let outputs = self.session.run(ort::inputs![self.input.as_str() => t]).map_err(|e| ModelError::Inference(e.to_string()))?;
+        let (_, probs) = outputs[self.output.as_str()].try_extract_tensor::<f32>().map_err(|e| ModelError::Inference(e.to_string()))?;
         Ok(probs.to_vec())
     }
 
     /// Probabilities for the last window of a whole clip, run through a fresh front end (a clip
     /// shorter than a window is padded with leading silence).
-    pub fn classify_clip(&mut self, pcm: &[i16]) -> Result<Vec<f32>, KwsError> {
-        let mut fe = Frontend::new(&self.summary.frontend).map_err(|source| KwsError::Frontend { path: self.summary.name.clone(), source })?;
+    pub fn classify_clip(&mut self, pcm: &[i16]) -> Result<Vec<f32>, ModelError> {
+        let mut fe = Frontend::new(&self.summary.frontend).map_err(|source| ModelError::Companion {
+            what: SUMMARY,
+            path: self.summary.name.clone(),
+            reason: source.to_string(),
+        })?;
         let need = (self.summary.frontend.sample_length_ms * self.summary.frontend.sample_rate_hz / 1000) as usize;
         let mut padded = vec![0i16; need.saturating_sub(pcm.len())];
         padded.extend_from_slice(pcm);
@@ -249,8 +251,12 @@ pub struct Spotter {
 
 impl Spotter {
     /// `stride`: frames between inferences (micro_speech runs one per new frame; 1–5 is usual).
-    pub fn new(recogniser: Recogniser, stride: usize) -> Result<Self, KwsError> {
-        let frontend = Frontend::new(&recogniser.summary.frontend).map_err(|source| KwsError::Frontend { path: recogniser.summary.name.clone(), source })?;
+    pub fn new(recogniser: Recogniser, stride: usize) -> Result<Self, ModelError> {
+        let frontend = Frontend::new(&recogniser.summary.frontend).map_err(|source| ModelError::Companion {
+            what: SUMMARY,
+            path: recogniser.summary.name.clone(),
+            reason: source.to_string(),
+        })?;
         let detector = Detector::new(&recogniser.summary);
         let keywords = recogniser.summary.keywords().collect();
         let n = recogniser.frames() * frontend.channels();
@@ -290,7 +296,7 @@ impl Spotter {
     }
 
     /// Feeds samples; returns the detections they caused.
-    pub fn push(&mut self, mut pcm: &[i16]) -> Result<Vec<Detection>, KwsError> {
+    pub fn push(&mut self, mut pcm: &[i16]) -> Result<Vec<Detection>, ModelError> {
         let mut out = Vec::new();
         while !pcm.is_empty() {
             let (n, f) = self.frontend.process(pcm);

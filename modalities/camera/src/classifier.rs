@@ -12,21 +12,10 @@ use crate::photo::Frame;
 pub const INPUT: usize = 224;
 const RESIZE: f32 = 256.0;
 
-#[derive(Debug, thiserror::Error)]
-pub enum ModelError {
-    #[error(transparent)]
-    Runtime(#[from] ati_onnx::RuntimeError),
-    #[error("model file {0} not found")]
-    ModelMissing(String),
-    #[error("cannot load model {path}: {reason}")]
-    Model { path: String, reason: String },
-    #[error("model {path} is not an ImageNet classifier of the expected shape: {reason}")]
-    WrongModel { path: String, reason: String },
-    #[error("label file {path}: {reason}")]
-    Labels { path: String, reason: String },
-    #[error("inference failed: {0}")]
-    Inference(String),
-}
+pub use ati_onnx::ModelError;
+
+/// What the classifier's errors call its model file.
+const MODEL: &str = "model file";
 
 /// The process-wide ONNX Runtime environment (see [`ati_onnx::environment`]).
 pub fn environment() -> Result<&'static ort::environment::Environment, ModelError> {
@@ -64,12 +53,16 @@ impl Classifier {
     pub fn load_with(model: &Path, labels: &Path, threads: usize, memory: Memory) -> Result<Self, ModelError> {
         let mp = model.display().to_string();
         if !model.exists() {
-            return Err(ModelError::ModelMissing(mp));
+            return Err(ModelError::ModelMissing { what: MODEL, path: mp });
         }
-        let labels_text = std::fs::read_to_string(labels).map_err(|e| ModelError::Labels { path: labels.display().to_string(), reason: e.to_string() })?;
+        let labels_text = std::fs::read_to_string(labels).map_err(|e| ModelError::Companion {
+            what: "label file",
+            path: labels.display().to_string(),
+            reason: e.to_string(),
+        })?;
         let labels: Vec<String> = labels_text.lines().map(str::to_string).filter(|l| !l.is_empty()).collect();
         let env = environment()?;
-        let err = |e: String| ModelError::Model { path: mp.clone(), reason: e };
+        let err = |e: String| ModelError::Model { what: MODEL, path: mp.clone(), reason: e };
         let session = Session::builder(env)
             .map_err(|e| err(e.to_string()))?
             .with_intra_threads(threads.max(1))
@@ -82,7 +75,7 @@ impl Classifier {
             .map_err(|e| err(e.to_string()))?
             .commit_from_file(model)
             .map_err(|e| err(e.to_string()))?;
-        let wrong = |reason: String| ModelError::WrongModel { path: mp.clone(), reason };
+        let wrong = |reason: String| ModelError::WrongModel { what: MODEL, path: mp.clone(), expected: "an ImageNet classifier of the expected shape", reason };
         let (Some(inp), Some(out)) = (session.inputs().first(), session.outputs().first()) else {
             return Err(wrong("no inputs or outputs".into()));
         };

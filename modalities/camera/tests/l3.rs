@@ -45,7 +45,7 @@ fn missing_or_wrong_model_files_are_clear_errors() {
     let m = common::root().join("models/efficientnet-lite0");
     let labels = m.join("imagenet_labels.txt");
     let e = Classifier::load(&m.join("nope.onnx"), &labels, 1).err().unwrap();
-    assert!(matches!(e, ModelError::ModelMissing(_)), "{e}");
+    assert!(matches!(e, ModelError::ModelMissing { .. }), "{e}");
     assert!(e.to_string().contains("nope.onnx"));
     // A file that is not a model.
     let dir = std::env::temp_dir().join(format!("ati-l3-{}", std::process::id()));

@@ -22,6 +22,27 @@ pub enum RuntimeError {
     Load { path: String, reason: String },
 }
 
+/// Loading or running an L3 model: the one error type of every modality's models.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum ModelError {
+    #[error(transparent)]
+    Runtime(#[from] RuntimeError),
+    /// The model file is not there (`what`: "model file", "keyword model").
+    #[error("{what} {path} not found")]
+    ModelMissing { what: &'static str, path: String },
+    /// ONNX Runtime could not load it.
+    #[error("cannot load {what} {path}: {reason}")]
+    Model { what: &'static str, path: String, reason: String },
+    /// It loaded, but its inputs or outputs are not what the modality feeds and reads.
+    #[error("{what} {path} is not {expected}: {reason}")]
+    WrongModel { what: &'static str, path: String, expected: &'static str, reason: String },
+    /// A file the model comes with (its labels, its summary) is unreadable or malformed.
+    #[error("{what} {path}: {reason}")]
+    Companion { what: &'static str, path: String, reason: String },
+    #[error("inference failed: {0}")]
+    Inference(String),
+}
+
 /// The library found, and through which rule.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Found {

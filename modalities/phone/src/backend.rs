@@ -16,7 +16,7 @@ use ati_camera::photo::Frame;
 use ati_camera::sensor::{Capture, SensorModel};
 use ati_core::{Enforced, SensorControl, Timestamp};
 use ati_runtime::bus::IMU_SAMPLE;
-use ati_runtime::{Analyse, Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Observation, PayloadKind, RawInput, Replayable};
+use ati_runtime::{Analyse, Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Observation, PayloadKind, RawInput, Replayable, StandIn};
 use serde::Deserialize;
 use tokio::sync::watch;
 
@@ -95,6 +95,15 @@ impl BackendKind for AdbCameraBackend {
         "a phone's camera over adb (exposure, ISO; its accelerometer, gyroscope and light sensor; L3 EfficientNet-Lite0) through the ATI agent";
     type Config = AdbCameraConfig;
     const PUBLISHES: &'static [&'static str] = &[IMU_SAMPLE];
+    /// `serve --camera adb[:SERIAL]`: the phone's camera instead of the simulated one, on the
+    /// phone's envelope and its own accelerometer, gyroscope and light sensor, with the same L3.
+    const STANDS_IN: Option<StandIn> = Some(StandIn {
+        option: "camera",
+        replaces: &[<ati_camera::backend::SimCameraBackend as BackendKind>::KIND],
+        keep: &["model"],
+        device: Some("embedded:s25-camera"),
+        own_signals: true,
+    });
 
     fn check(c: &AdbCameraConfig) -> Result<(), (String, String)> {
         if c.l3_every == 0 {

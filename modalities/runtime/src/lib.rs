@@ -48,5 +48,5 @@ pub use episode::{DecisionRow, EpisodeLoop, LoopConfig, Step};
 pub use histogram::Histogram;
 pub use modality::{Modality, ModalitySpec, RouterConfig, Tick, TickWaits};
 pub use raw::{AudioTruth, RawInput, RawStatus, RawTick, Replayable};
-pub use registry::{BackendKind, BuildContext, Registry};
+pub use registry::{BackendKind, BuildContext, Registry, StandIn};
 pub use waits::{WaitCounter, Waits};

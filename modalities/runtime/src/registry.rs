@@ -31,6 +31,39 @@ impl BuildContext<'_> {
     }
 }
 
+/// A live source that stands in for other kinds when the command line asks for it (`serve
+/// --camera adb`, `serve --mic`), declared by the live kind, as a recorded kind declares its replay.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StandIn {
+    /// The command-line option that asks for it (`camera`, `mic`).
+    pub option: &'static str,
+    /// The kinds it replaces.
+    pub replaces: &'static [&'static str],
+    /// Keys of the replaced source table it keeps (its L3 model).
+    pub keep: &'static [&'static str],
+    /// The device spec it runs on instead of the modality's (a phone's own envelope).
+    pub device: Option<&'static str>,
+    /// It reads its own sensors: the modality's `signals_from` is dropped.
+    pub own_signals: bool,
+}
+
+impl StandIn {
+    /// The source table of live kind `kind` standing in for `replaced`: the kept keys, then `params`.
+    pub fn source(&self, kind: &str, replaced: &toml::Table, params: &[(&str, toml::Value)]) -> toml::Table {
+        let mut t = toml::Table::new();
+        t.insert("kind".into(), kind.into());
+        for k in self.keep {
+            if let Some(v) = replaced.get(*k) {
+                t.insert((*k).into(), v.clone());
+            }
+        }
+        for (k, v) in params {
+            t.insert((*k).into(), v.clone());
+        }
+        t
+    }
+}
+
 /// One kind of backend.
 pub trait BackendKind {
     /// Its `source.kind`.
@@ -41,6 +74,8 @@ pub trait BackendKind {
     type Config: DeserializeOwned;
     /// Bus topics it publishes (relative to its modality), for checking links before a build.
     const PUBLISHES: &'static [&'static str] = &[];
+    /// The kinds it can stand in for from the command line, if it is a live source.
+    const STANDS_IN: Option<StandIn> = None;
 
     /// Checks the config beyond its types (no files opened); `Err((key, reason))`.
     fn check(_cfg: &Self::Config) -> Result<(), (String, String)> {
@@ -67,6 +102,7 @@ type BuildFn = fn(&toml::Table, &BuildContext) -> Result<Box<dyn Backend>, Backe
 struct Entry {
     kind: &'static str,
     about: &'static str,
+    stands_in: Option<StandIn>,
     check: CheckFn,
     build: BuildFn,
 }
@@ -100,13 +136,19 @@ impl Registry {
     /// Registers `K` (a later registration of the same kind replaces it).
     pub fn add<K: BackendKind>(&mut self) -> &mut Self {
         self.entries.retain(|e| e.kind != K::KIND);
-        self.entries.push(Entry { kind: K::KIND, about: K::ABOUT, check: check::<K>, build: build::<K> });
+        self.entries.push(Entry { kind: K::KIND, about: K::ABOUT, stands_in: K::STANDS_IN, check: check::<K>, build: build::<K> });
         self
     }
 
     /// (kind, description) of every registered backend.
     pub fn kinds(&self) -> impl Iterator<Item = (&'static str, &'static str)> + '_ {
         self.entries.iter().map(|e| (e.kind, e.about))
+    }
+
+    /// The live kinds the command-line option `option` can switch to, with what each replaces.
+    pub fn stand_ins(&self, option: &str) -> impl Iterator<Item = (&'static str, StandIn)> + '_ {
+        let option = option.to_string();
+        self.entries.iter().filter_map(move |e| e.stands_in.filter(|s| s.option == option).map(|s| (e.kind, s)))
     }
 
     fn entry(&self, t: &toml::Table) -> Result<&Entry, BackendError> {

@@ -95,10 +95,8 @@ impl LapsArgs {
 pub async fn run(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<()> {
     let out = a.out();
     use ati_bench::{laps, report, sweep};
-    match a.camera.clone().as_str() {
-        "sim" => {}
-        c if c == "adb" || c.starts_with("adb:") => return bench_device(cfg.clone(), c.strip_prefix("adb:").unwrap_or(""), a).await,
-        other => bail!("--camera `{other}`: expected sim, adb or adb:SERIAL"),
+    if a.camera != "sim" {
+        return bench_device(cfg.clone(), a).await;
     }
     if a.sweep {
         let opts = sweep::SweepOptions {
@@ -161,15 +159,24 @@ pub async fn run(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<()> 
 
 /// `atid bench laps --camera adb`: the configuration's camera on the phone, alone, with a fresh
 /// L2 and its own store in `--out`.
-async fn bench_device(mut cfg: Config, serial: &str, a: LapsArgs) -> Result<()> {
+async fn bench_device(mut cfg: Config, a: LapsArgs) -> Result<()> {
     let out = a.out();
     use ati_bench::device;
-    let agent = a.agent.map(|p| std::path::absolute(&p).unwrap_or(p));
-    cfg.use_phone_camera(serial, agent.as_deref());
-    cfg.modalities.retain(|m| m.kind() == "adb");
+    // KIND[:SERIAL], as `serve --camera` takes it.
+    let (kind, serial) = a.camera.split_once(':').unwrap_or((a.camera.as_str(), ""));
+    let mut params: Vec<(&str, toml::Value)> = Vec::new();
+    if !serial.is_empty() {
+        params.push(("serial", serial.into()));
+    }
+    if let Some(p) = &a.agent {
+        params.push(("agent", std::path::absolute(p).unwrap_or(p.clone()).display().to_string().into()));
+    }
+    // A configuration whose camera already is `kind` is used as it is.
+    let switched = cfg.stand_in("camera", Some(kind), &params);
+    cfg.modalities.retain(|m| m.kind() == kind);
     cfg.modalities.truncate(1);
     let Some(name) = cfg.modalities.first().map(|m| m.name.clone()) else {
-        bail!("--camera adb: the configuration has no camera modality (a `sim_camera` or `adb` source)");
+        bail!("{}", switched.err().unwrap_or_else(|| format!("--camera {kind}: no camera modality")));
     };
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let db = out.join("device.sqlite");
