@@ -3,8 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
+use ati_camera::lap::LapRule;
 use ati_core::calibration::{Consolidation, Mode, Strategy};
-use ati_core::router::lap::LapRule;
 use ati_core::{Reflex, SpecError, devices};
 use serde::{Deserialize, Serialize};
 
@@ -215,7 +215,7 @@ fn scripted() -> toml::Table {
 }
 
 fn alpha() -> f64 {
-    ati_core::calibration::reward::LapReward::PAPER_ALPHA
+    ati_camera::reward::LapReward::PAPER_ALPHA
 }
 
 impl ModalityConfig {

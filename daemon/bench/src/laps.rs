@@ -9,11 +9,11 @@ use std::time::Instant;
 
 use ati_camera::classifier::{Classifier, ModelError};
 use ati_camera::experiment::{Inference, LapOptions, LapRecord, Outcome, Rig, RigConfig, Scratch, Sensing, SensingState};
+use ati_camera::lap::LapRule;
 use ati_camera::scene::{Scene, SceneError, load_scenes, short_labels};
 use ati_camera::track::Light;
 use ati_core::calibration::{Calibration, Consolidation, Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
-use ati_core::router::lap::LapRule;
 use ati_core::{Reflex, SpecError, Timestamp};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;

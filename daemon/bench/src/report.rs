@@ -5,8 +5,8 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use ati_camera::experiment::{Inference, Sensing};
+use ati_camera::lap::LapRule;
 use ati_core::Metric;
-use ati_core::router::lap::LapRule;
 use plotters::prelude::*;
 use serde::Serialize;
 

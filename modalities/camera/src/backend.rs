@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use ati_core::calibration::reward::{LapReward, Reward};
+use crate::reward::{LapReward, Reward};
 use ati_core::escalation::Payload;
 use ati_core::qv::Metric;
 use ati_core::rng::Rng;

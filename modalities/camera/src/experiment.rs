@@ -12,10 +12,10 @@
 //! Common random numbers: a lap's IMU, light, object placement and sensor-noise seeds depend only on
 //! (seed, scene, lap), so every strategy faces the same laps.
 
-use ati_core::calibration::reward::{LapReward, Reward};
+use crate::lap::{LapRoute, LapRule};
+use crate::reward::{LapReward, Reward};
 use ati_core::calibration::{Consolidation, Mode, Strategy};
 use ati_core::rng::Rng;
-use ati_core::router::lap::{LapRoute, LapRule};
 use ati_core::{Envelope, Metric, QualityVector, Reflex, SensorControl, SpecError, Timestamp};
 use ati_runtime::{EpisodeLoop, LoopConfig};
 

@@ -6,11 +6,11 @@
 mod common;
 
 use ati_camera::experiment::{Inference, LapOptions, Rig, RigConfig, Scratch, Sensing, SensingState};
+use ati_camera::lap::{LapRoute, LapRule};
 use ati_camera::scene::{load_scenes, short_labels};
 use ati_camera::track::Light;
 use ati_core::calibration::{Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
-use ati_core::router::lap::{LapRoute, LapRule};
 use ati_core::{Reflex, Setting};
 use ati_runtime::LoopConfig;
 

@@ -1,5 +1,5 @@
 //! L2, calibration (cerebellum): a contextual bandit over discretised contexts whose arms are small
-//! offsets around L1's baseline. It learns from L3's feedback (a [`reward::Reward`]), consolidates
+//! offsets around L1's baseline. It learns from L3's feedback (each modality's episode reward), consolidates
 //! into a per-context [`table::LookupTable`], and logs every choice with its propensity so that
 //! [`ope`] can score candidate tables offline. Its proposals still pass through L1.
 
@@ -8,7 +8,6 @@ pub mod bandit;
 pub mod context;
 pub mod identify;
 pub mod ope;
-pub mod reward;
 pub mod table;
 
 use serde::Deserialize;
