@@ -59,9 +59,18 @@ fn commit() {
         // The branch's ref is a loose file until `git gc` packs it, and a loose file again after the
         // next commit: watch its folder (a new file changes it) and packed-refs, never a path that
         // does not exist (cargo would rerun this script on every build).
-        if let Some(r) = std::fs::read_to_string(&head).ok().and_then(|h| h.strip_prefix("ref: ").map(|r| r.trim().to_string())) {
+        if let Some(r) =
+            std::fs::read_to_string(&head).ok().and_then(|h| h.strip_prefix("ref: ").map(|r| r.trim().to_string()))
+        {
             let reference = root.join(".git").join(r);
-            for p in [Some(reference.clone()), reference.parent().map(Path::to_path_buf), Some(root.join(".git/packed-refs"))].into_iter().flatten() {
+            for p in [
+                Some(reference.clone()),
+                reference.parent().map(Path::to_path_buf),
+                Some(root.join(".git/packed-refs")),
+            ]
+            .into_iter()
+            .flatten()
+            {
                 if p.exists() {
                     println!("cargo:rerun-if-changed={}", p.display());
                 }
@@ -69,7 +78,11 @@ fn commit() {
         }
     }
     let described = std::env::var("ATID_COMMIT").ok().filter(|c| !c.is_empty()).or_else(|| {
-        let o = std::process::Command::new("git").args(["rev-parse", "--short=12", "HEAD"]).current_dir(root).output().ok()?;
+        let o = std::process::Command::new("git")
+            .args(["rev-parse", "--short=12", "HEAD"])
+            .current_dir(root)
+            .output()
+            .ok()?;
         o.status.success().then(|| String::from_utf8_lossy(&o.stdout).trim().to_string()).filter(|c| !c.is_empty())
     });
     println!("cargo:rustc-env=ATID_COMMIT={}", described.as_deref().unwrap_or("unknown"));

@@ -1,4 +1,6 @@
-//! Generates ati.v1, the phone bridge (ati.bridge.v1) and the recording format (ati.record.v1), messages only, and the Open Inference Protocol's `inference` package (server and client) and the descriptor set that server reflection serves.
+//! Generates ati.v1, the phone bridge (ati.bridge.v1) and the recording format (ati.record.v1), messages only, and the
+//! Open Inference Protocol's `inference` package (server and client) and the descriptor set that server reflection
+//! serves.
 //! protoc comes from the vendored crate unless PROTOC is set.
 
 use std::path::PathBuf;

@@ -48,14 +48,18 @@ fn stop(mut child: Child) {
 
 fn rss_kib(pid: u32) -> (u64, u64) {
     let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    let field = |k: &str| s.lines().find_map(|l| l.strip_prefix(k)).and_then(|v| v.split_whitespace().next()?.parse().ok()).unwrap_or(0);
+    let field = |k: &str| {
+        s.lines().find_map(|l| l.strip_prefix(k)).and_then(|v| v.split_whitespace().next()?.parse().ok()).unwrap_or(0)
+    };
     (field("VmRSS:"), field("VmHWM:"))
 }
 
 fn request() -> pb::DecideRequest {
     pb::DecideRequest {
         modality: "camera".into(),
-        readings: [("lux".to_string(), 12.0), ("acc".to_string(), 1.4), ("gyro".to_string(), 0.4)].into_iter().collect(),
+        readings: [("lux".to_string(), 12.0), ("acc".to_string(), 1.4), ("gyro".to_string(), 0.4)]
+            .into_iter()
+            .collect(),
         ..Default::default()
     }
 }
@@ -73,7 +77,12 @@ fn arg(name: &str, default: f64) -> f64 {
 }
 
 async fn open_loop(addr: &str, rate: f64, seconds: f64) -> (Vec<Duration>, u64, Duration) {
-    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}")).expect("uri").tcp_nodelay(true).connect().await.expect("connect");
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .expect("uri")
+        .tcp_nodelay(true)
+        .connect()
+        .await
+        .expect("connect");
     let client = DecisionClient::new(ch);
     let n = (rate * seconds) as u64;
     let start = tokio::time::Instant::now() + Duration::from_millis(50);
@@ -104,7 +113,12 @@ async fn open_loop(addr: &str, rate: f64, seconds: f64) -> (Vec<Duration>, u64, 
 
 /// One request at a time: the round trip with no queueing.
 async fn sequential(addr: &str, n: usize) -> Vec<Duration> {
-    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}")).expect("uri").tcp_nodelay(true).connect().await.expect("connect");
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .expect("uri")
+        .tcp_nodelay(true)
+        .connect()
+        .await
+        .expect("connect");
     let mut c = DecisionClient::new(ch);
     let mut lat = Vec::with_capacity(n);
     for _ in 0..n {
@@ -118,7 +132,12 @@ async fn sequential(addr: &str, n: usize) -> Vec<Duration> {
 }
 
 async fn closed_loop(addr: &str, workers: usize, seconds: f64) -> f64 {
-    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}")).expect("uri").tcp_nodelay(true).connect().await.expect("connect");
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .expect("uri")
+        .tcp_nodelay(true)
+        .connect()
+        .await
+        .expect("connect");
     let client = DecisionClient::new(ch);
     let until = Instant::now() + Duration::from_secs_f64(seconds);
     let mut tasks = Vec::new();
@@ -143,7 +162,16 @@ async fn closed_loop(addr: &str, workers: usize, seconds: f64) -> f64 {
 
 fn loop_wall(dir: &std::path::Path, rerun: bool, sim_seconds: u32) -> Duration {
     let mut c = atid();
-    c.current_dir(dir).args(["serve", "--sim-time", "--duration", &sim_seconds.to_string(), "--grpc", "", "--http", ""]);
+    c.current_dir(dir).args([
+        "serve",
+        "--sim-time",
+        "--duration",
+        &sim_seconds.to_string(),
+        "--grpc",
+        "",
+        "--http",
+        "",
+    ]);
     if rerun {
         c.arg("--save").arg(dir.join("bench.rrd"));
     }
@@ -187,12 +215,25 @@ impl ati_l4::server::Model for NullModel {
     fn metadata(&self) -> ati_proto::inference::ModelMetadataResponse {
         Default::default()
     }
-    fn infer(&self, _: &ati_proto::inference::ModelInferRequest) -> Result<ati_proto::inference::ModelInferResponse, tonic::Status> {
+    fn infer(
+        &self,
+        _: &ati_proto::inference::ModelInferRequest,
+    ) -> Result<ati_proto::inference::ModelInferResponse, tonic::Status> {
         use ati_proto::inference::model_infer_response::InferOutputTensor;
         Ok(ati_proto::inference::ModelInferResponse {
             outputs: vec![
-                InferOutputTensor { name: "label".into(), datatype: "BYTES".into(), shape: vec![1], ..Default::default() },
-                InferOutputTensor { name: "confidence".into(), datatype: "FP32".into(), shape: vec![1], ..Default::default() },
+                InferOutputTensor {
+                    name: "label".into(),
+                    datatype: "BYTES".into(),
+                    shape: vec![1],
+                    ..Default::default()
+                },
+                InferOutputTensor {
+                    name: "confidence".into(),
+                    datatype: "FP32".into(),
+                    shape: vec![1],
+                    ..Default::default()
+                },
             ],
             raw_output_contents: vec![ati_l4::tensor::encode_bytes(&[b"orange"]), ati_l4::tensor::f32_raw(&[0.9])],
             ..Default::default()
@@ -244,9 +285,15 @@ fn loop_with_l4(dir: &std::path::Path, l4: &str, secs: u64) -> LoopRun {
         .find_map(|l| l.strip_prefix("atid_frame_step_cpu_seconds{modality=\"camera\",quantile=\"0.99\"} "))
         .and_then(|v| v.trim().parse().ok())
         .unwrap_or(f64::NAN);
-    let sum =
-        |prefix: &str| -> f64 { metrics.lines().filter(|l| l.starts_with(prefix)).filter_map(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok()).sum() };
-    let l4_lines: Vec<&str> = metrics.lines().filter(|l| l.starts_with("atid_l4_escalations_total{modality=\"camera\"")).collect();
+    let sum = |prefix: &str| -> f64 {
+        metrics
+            .lines()
+            .filter(|l| l.starts_with(prefix))
+            .filter_map(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+            .sum()
+    };
+    let l4_lines: Vec<&str> =
+        metrics.lines().filter(|l| l.starts_with("atid_l4_escalations_total{modality=\"camera\"")).collect();
     LoopRun {
         p50: q("0.5"),
         p99: q("0.99"),
@@ -280,7 +327,8 @@ fn main() {
 
     println!("Decision RPC over loopback (atid serve running the simulated camera loop with L3):");
     println!(
-        "  offered {rate:.0}/s for {seconds} s: achieved {achieved:.0}/s, errors {errors}, p50 {:?}, p90 {:?}, p99 {:?}, max {:?}",
+        "  offered {rate:.0}/s for {seconds} s: achieved {achieved:.0}/s, errors {errors}, p50 {:?}, p90 {:?}, p99 \
+            {:?}, max {:?}",
         percentile(&lat, 0.5),
         percentile(&lat, 0.9),
         percentile(&lat, 0.99),
@@ -300,7 +348,8 @@ fn main() {
     if l4_secs > 0 {
         let (med, p99, max, over) = host_jitter(10.0);
         println!(
-            "Host jitter (a fixed compute chunk, 10 s, nothing else running): median {med:?}, p99 {p99:?} ({:.2}× the median), max {max:?}; {:.2} % of chunks over 3× the median",
+            "Host jitter (a fixed compute chunk, 10 s, nothing else running): median {med:?}, p99 {p99:?} ({:.2}× the \
+                median), max {max:?}; {:.2} % of chunks over 3× the median",
             p99.as_secs_f64() / med.as_secs_f64().max(1e-12),
             100.0 * over
         );
@@ -316,7 +365,8 @@ fn main() {
             let b = loop_with_l4(dir.path(), &format!("grpc://{l4_addr}"), l4_secs);
             for (what, x) in [("no L4", &a), ("L4 after 5 s", &b)] {
                 println!(
-                    "  round {} {what}: step p50 {:.2} ms, p99 {:.2} ms wall / {:.2} ms thread CPU; {} frames, {} deadline misses, {} loop waits",
+                    "  round {} {what}: step p50 {:.2} ms, p99 {:.2} ms wall / {:.2} ms thread CPU; {} frames, {} \
+                        deadline misses, {} loop waits",
                     r + 1,
                     x.p50 * 1e3,
                     x.p99 * 1e3,
@@ -338,13 +388,19 @@ fn main() {
         let (off_min, on_min) = (min(&off), min(&on));
         let (off99, on99) = (median(&mut off), median(&mut on));
         println!(
-            "Loop step (camera, wall clock, {rounds} rounds of {l4_secs} s each, median p99): no L4 {:.2} ms; L4 answering after 5 s {:.2} ms: p99 change {:+.1} %",
+            "Loop step (camera, wall clock, {rounds} rounds of {l4_secs} s each, median p99): no L4 {:.2} ms; L4 \
+                answering after 5 s {:.2} ms: p99 change {:+.1} %",
             off99 * 1e3,
             on99 * 1e3,
             100.0 * (on99 / off99 - 1.0)
         );
         // The least-disturbed round of each: host noise only ever adds latency.
-        println!("  lowest p99 of the rounds: no L4 {:.2} ms; L4 {:.2} ms: change {:+.1} %", off_min * 1e3, on_min * 1e3, 100.0 * (on_min / off_min - 1.0));
+        println!(
+            "  lowest p99 of the rounds: no L4 {:.2} ms; L4 {:.2} ms: change {:+.1} %",
+            off_min * 1e3,
+            on_min * 1e3,
+            100.0 * (on_min / off_min - 1.0)
+        );
         println!("  L4 outcomes: {outcomes}");
     }
     let sim_s = arg("--loop-seconds", 60.0) as u32;

@@ -18,10 +18,19 @@ use criterion::{Criterion, criterion_group, criterion_main};
 fn modality() -> Modality {
     let (name, spec) = devices::ALL.iter().find(|(n, _)| *n == "sim-camera").expect("the embedded camera spec");
     let reflex = Reflex::from_toml_str(name, spec).expect("it loads");
-    let lc = LoopConfig { strategy: Strategy::default(), seed: 1, mode: Mode::Learn, consolidation: Consolidation::default() };
+    let lc = LoopConfig {
+        strategy: Strategy::default(),
+        seed: 1,
+        mode: Mode::Learn,
+        consolidation: Consolidation::default(),
+    };
     let control = EpisodeLoop::new(name.to_string(), reflex.clone(), &lc).expect("it loads");
     let backend = Box::new(Scripted::new(reflex.envelope().clone(), 3.0, 30.0, 1));
-    Modality::new(ati_runtime::Modality::new(&ModalitySpec { name: "camera".into(), ..ModalitySpec::default() }, control, backend))
+    Modality::new(ati_runtime::Modality::new(
+        &ModalitySpec { name: "camera".into(), ..ModalitySpec::default() },
+        control,
+        backend,
+    ))
 }
 
 fn event(frame: u64) -> Event {

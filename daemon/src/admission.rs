@@ -82,7 +82,11 @@ impl AsyncWrite for Io {
     fn poll_write(self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<io::Result<usize>> {
         io_delegate!(self, s => Pin::new(s).poll_write(cx, buf))
     }
-    fn poll_write_vectored(self: Pin<&mut Self>, cx: &mut Context<'_>, bufs: &[io::IoSlice<'_>]) -> Poll<io::Result<usize>> {
+    fn poll_write_vectored(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[io::IoSlice<'_>],
+    ) -> Poll<io::Result<usize>> {
         io_delegate!(self, s => Pin::new(s).poll_write_vectored(cx, bufs))
     }
     fn is_write_vectored(&self) -> bool {
@@ -129,7 +133,11 @@ impl AsyncWrite for Admitted {
     fn poll_write(mut self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &[u8]) -> Poll<io::Result<usize>> {
         Pin::new(&mut self.stream).poll_write(cx, buf)
     }
-    fn poll_write_vectored(mut self: Pin<&mut Self>, cx: &mut Context<'_>, bufs: &[io::IoSlice<'_>]) -> Poll<io::Result<usize>> {
+    fn poll_write_vectored(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[io::IoSlice<'_>],
+    ) -> Poll<io::Result<usize>> {
         Pin::new(&mut self.stream).poll_write_vectored(cx, bufs)
     }
     fn is_write_vectored(&self) -> bool {
@@ -255,7 +263,10 @@ mod tests {
         let mut buf = [0u8; 1];
         for s in [&mut stalled, &mut foreign] {
             let r = s.read(&mut buf).await;
-            assert!(matches!(r, Ok(0)) || r.as_ref().is_err_and(|e| e.kind() == io::ErrorKind::ConnectionReset), "{r:?}");
+            assert!(
+                matches!(r, Ok(0)) || r.as_ref().is_err_and(|e| e.kind() == io::ErrorKind::ConnectionReset),
+                "{r:?}"
+            );
         }
         assert_eq!(refused.stalled.load(Ordering::Relaxed), 1);
         assert_eq!(refused.not_http2.load(Ordering::Relaxed), 1);
@@ -271,7 +282,10 @@ mod tests {
         let first = s.next().await.unwrap().unwrap();
         let mut c2 = TcpStream::connect(a).await.unwrap();
         c2.write_all(PREFACE).await.unwrap();
-        assert!(tokio::time::timeout(Duration::from_millis(300), s.next()).await.is_err(), "the second waits while the first is open");
+        assert!(
+            tokio::time::timeout(Duration::from_millis(300), s.next()).await.is_err(),
+            "the second waits while the first is open"
+        );
         drop(first);
         assert!(s.next().await.is_some(), "admitted once the first closed");
     }

@@ -21,7 +21,8 @@ mod embedded {
 
 #[derive(Debug, thiserror::Error)]
 pub enum AssetError {
-    #[error("`{asset}` not found; looked in {}{}", .looked.join(", "), if *.embedded { "" } else { " (this build embeds no data)" })]
+    #[error("`{asset}` not found; looked in {}{}", .looked.join(", "), if *.embedded { "" } else { " (this build \
+        embeds no data)" })]
     NotFound { asset: String, looked: Vec<String>, embedded: bool },
     #[error("unpacking the embedded `{asset}` into {dir}: {reason}")]
     Unpack { asset: String, dir: String, reason: String },
@@ -73,7 +74,11 @@ impl Assets {
     /// an absolute path or the embedded data.
     pub fn locate(&self, p: &Path) -> Result<(PathBuf, Option<&Place>), AssetError> {
         if p.is_absolute() {
-            return if p.exists() { Ok((p.to_path_buf(), None)) } else { Err(not_found(p, vec![p.display().to_string()])) };
+            return if p.exists() {
+                Ok((p.to_path_buf(), None))
+            } else {
+                Err(not_found(p, vec![p.display().to_string()]))
+            };
         }
         for place in &self.places {
             let c = place.path.join(p);
@@ -120,7 +125,8 @@ pub fn user_data_dir() -> Option<PathBuf> {
 }
 
 fn xdg(var: &str, under_home: &str) -> Option<PathBuf> {
-    let from = |v: Option<std::ffi::OsString>| v.filter(|d| !d.is_empty()).map(PathBuf::from).filter(|p| p.is_absolute());
+    let from =
+        |v: Option<std::ffi::OsString>| v.filter(|d| !d.is_empty()).map(PathBuf::from).filter(|p| p.is_absolute());
     from(std::env::var_os(var)).or_else(|| from(std::env::var_os("HOME")).map(|h| h.join(under_home)))
 }
 
@@ -151,7 +157,9 @@ fn key(p: &Path) -> Option<String> {
 
 /// The embedded files at or under `rel`.
 fn embedded_under(rel: &str) -> impl Iterator<Item = &'static (&'static str, &'static [u8])> + '_ {
-    embedded::FILES.iter().filter(move |(name, _)| *name == rel || name.strip_prefix(rel).is_some_and(|rest| rest.starts_with('/')))
+    embedded::FILES
+        .iter()
+        .filter(move |(name, _)| *name == rel || name.strip_prefix(rel).is_some_and(|rest| rest.starts_with('/')))
 }
 
 /// Unpacks the embedded file or folder `p` into the cache, once; None when nothing is embedded there.
@@ -161,7 +169,11 @@ fn unpack(p: &Path) -> Result<Option<PathBuf>, AssetError> {
         return Ok(None);
     }
     let dir = cache_dir();
-    write_files(&dir, embedded_under(&rel)).map_err(|e| AssetError::Unpack { asset: rel.clone(), dir: dir.display().to_string(), reason: e.to_string() })?;
+    write_files(&dir, embedded_under(&rel)).map_err(|e| AssetError::Unpack {
+        asset: rel.clone(),
+        dir: dir.display().to_string(),
+        reason: e.to_string(),
+    })?;
     Ok(Some(dir.join(rel)))
 }
 
@@ -215,7 +227,10 @@ mod tests {
         let base = tempfile::tempdir().unwrap();
         let a = Assets::new(base.path(), Some(Path::new("/nonexistent/configured")));
         let e = a.resolve(Path::new("models/nope")).unwrap_err().to_string();
-        assert!(e.contains("models/nope") && e.contains("/nonexistent/configured") && e.contains("/usr/share/atid"), "{e}");
+        assert!(
+            e.contains("models/nope") && e.contains("/nonexistent/configured") && e.contains("/usr/share/atid"),
+            "{e}"
+        );
         assert!(e.contains(&base.path().display().to_string()), "{e}");
     }
 
@@ -233,14 +248,20 @@ mod tests {
     #[test]
     fn embedded_files_unpack_and_install_whole() {
         let names: Vec<&str> = embedded_files().map(|(n, _)| n).collect();
-        for want in ["models/efficientnet-lite0/efficientnet_lite0.onnx", "models/kws/tflite_micro_speech.onnx", "data/scenes/scenes.toml"] {
+        for want in [
+            "models/efficientnet-lite0/efficientnet_lite0.onnx",
+            "models/kws/tflite_micro_speech.onnx",
+            "data/scenes/scenes.toml",
+        ] {
             assert!(names.contains(&want), "{want} is not embedded");
         }
         let dir = tempfile::tempdir().unwrap();
         let n = install(dir.path()).unwrap();
         assert_eq!(n, names.len());
         let labels = std::fs::read(dir.path().join("models/efficientnet-lite0/imagenet_labels.txt")).unwrap();
-        let shipped = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../models/efficientnet-lite0/imagenet_labels.txt")).unwrap();
+        let shipped =
+            std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../models/efficientnet-lite0/imagenet_labels.txt"))
+                .unwrap();
         assert_eq!(labels, shipped);
         assert_eq!(install(dir.path()).unwrap(), 0, "a second install rewrites nothing");
     }

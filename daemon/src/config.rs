@@ -222,7 +222,12 @@ impl ModalityConfig {
     /// Its device spec and L1/L2 loop, as configured (no table or statistics loaded).
     pub fn episode_loop(&self) -> Result<ati_runtime::EpisodeLoop, SpecError> {
         let (file, reflex) = load_device(&self.device)?;
-        let lc = ati_runtime::LoopConfig { strategy: self.strategy, seed: self.seed, mode: self.mode, consolidation: self.consolidation };
+        let lc = ati_runtime::LoopConfig {
+            strategy: self.strategy,
+            seed: self.seed,
+            mode: self.mode,
+            consolidation: self.consolidation,
+        };
         ati_runtime::EpisodeLoop::new(file, reflex, &lc)
     }
 
@@ -237,12 +242,21 @@ impl Config {
     /// stands in for (`serve --camera adb`, `serve --mic`) to that kind: `kind` names it, or `None`
     /// takes the option's only one; `params` go into its source table. Returns how many
     /// modalities changed, or why none could.
-    pub fn stand_in(&mut self, option: &str, kind: Option<&str>, params: &[(&str, toml::Value)]) -> Result<usize, String> {
+    pub fn stand_in(
+        &mut self,
+        option: &str,
+        kind: Option<&str>,
+        params: &[(&str, toml::Value)],
+    ) -> Result<usize, String> {
         let registry = crate::backends::registry();
         let offered: Vec<_> = registry.stand_ins(option).collect();
         let names = || offered.iter().map(|(k, _)| *k).collect::<Vec<_>>().join(", ");
         let (live, s) = match kind {
-            Some(k) => offered.iter().find(|(o, _)| *o == k).copied().ok_or_else(|| format!("--{option} `{k}`: expected one of {}", names()))?,
+            Some(k) => offered
+                .iter()
+                .find(|(o, _)| *o == k)
+                .copied()
+                .ok_or_else(|| format!("--{option} `{k}`: expected one of {}", names()))?,
             None if offered.len() == 1 => offered[0],
             None => return Err(format!("--{option}: name one of {}", names())),
         };
@@ -260,7 +274,10 @@ impl Config {
             }
         }
         if n == 0 {
-            return Err(format!("--{option} {live}: no modality in the configuration has a source it stands in for ({})", s.replaces.join(", ")));
+            return Err(format!(
+                "--{option} {live}: no modality in the configuration has a source it stands in for ({})",
+                s.replaces.join(", ")
+            ));
         }
         Ok(n)
     }
@@ -288,7 +305,11 @@ impl Config {
                 return Err(SpecError::new(file, key("name"), format!("`{}` must be non-empty [A-Za-z0-9_-]", m.name)));
             }
             if !(0.0..=1.0).contains(&m.reward_alpha) {
-                return Err(SpecError::new(file, key("reward_alpha"), format!("must be in [0, 1], got {}", m.reward_alpha)));
+                return Err(SpecError::new(
+                    file,
+                    key("reward_alpha"),
+                    format!("must be in [0, 1], got {}", m.reward_alpha),
+                ));
             }
             check_strategy(&m.strategy).map_err(|r| SpecError::new(file, key("strategy"), r))?;
             if let Err(e) = m.consolidation.check() {
@@ -320,7 +341,8 @@ impl Config {
             }
         }
         for (i, t) in sv.tokens.iter().enumerate() {
-            crate::api::auth::parse_hash(&t.sha256).map_err(|r| SpecError::new(file, format!("server.tokens[{i}].sha256"), r))?;
+            crate::api::auth::parse_hash(&t.sha256)
+                .map_err(|r| SpecError::new(file, format!("server.tokens[{i}].sha256"), r))?;
         }
         if sv.max_request_bytes < 1024 {
             return Err(SpecError::new(file, "server.max_request_bytes", "must be at least 1024"));
@@ -337,23 +359,46 @@ impl Config {
         let rr = &c.rerun;
         crate::rerun_sink::Sink::parse(&rr.sink).map_err(|e| SpecError::new(file, "rerun.sink", e.to_string()))?;
         if !(rr.frames_per_s.is_finite() && (0.0..=240.0).contains(&rr.frames_per_s)) {
-            return Err(SpecError::new(file, "rerun.frames_per_s", format!("must be in 0..=240, got {}", rr.frames_per_s)));
+            return Err(SpecError::new(
+                file,
+                "rerun.frames_per_s",
+                format!("must be in 0..=240, got {}", rr.frames_per_s),
+            ));
         }
         if !(1..=100).contains(&rr.jpeg_quality) {
-            return Err(SpecError::new(file, "rerun.jpeg_quality", format!("must be in 1..=100, got {}", rr.jpeg_quality)));
+            return Err(SpecError::new(
+                file,
+                "rerun.jpeg_quality",
+                format!("must be in 1..=100, got {}", rr.jpeg_quality),
+            ));
         }
         let e = &c.escalation;
-        let openai = e.l4.strip_prefix("openai+").is_some_and(|b| b.starts_with("http://") || b.starts_with("https://"));
-        if !(e.l4.is_empty() || e.l4 == "local" || e.l4.starts_with("grpc://") || e.l4.starts_with("http://") || openai) {
+        let openai =
+            e.l4.strip_prefix("openai+").is_some_and(|b| b.starts_with("http://") || b.starts_with("https://"));
+        if !(e.l4.is_empty() || e.l4 == "local" || e.l4.starts_with("grpc://") || e.l4.starts_with("http://") || openai)
+        {
             return Err(SpecError::new(
                 file,
                 "escalation.l4",
-                format!("`{}`: expected \"local\", \"grpc://HOST:PORT\", \"openai+http(s)://HOST:PORT/v1\" or \"\"", e.l4),
+                format!(
+                    "`{}`: expected \"local\", \"grpc://HOST:PORT\", \"openai+http(s)://HOST:PORT/v1\" or \"\"",
+                    e.l4
+                ),
             ));
         }
-        for (k, v) in [("rtt_ms", e.rtt_ms), ("l4_inference_ms", e.l4_inference_ms), ("deadline_ms", e.deadline_ms), ("cost", e.cost), ("ttl_ms", e.ttl_ms)] {
+        for (k, v) in [
+            ("rtt_ms", e.rtt_ms),
+            ("l4_inference_ms", e.l4_inference_ms),
+            ("deadline_ms", e.deadline_ms),
+            ("cost", e.cost),
+            ("ttl_ms", e.ttl_ms),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(SpecError::new(file, format!("escalation.{k}"), format!("must be finite and >= 0, got {v}")));
+                return Err(SpecError::new(
+                    file,
+                    format!("escalation.{k}"),
+                    format!("must be finite and >= 0, got {v}"),
+                ));
             }
         }
         Ok(c)
@@ -368,7 +413,9 @@ fn check_sources(file: &str, ms: &[ModalityConfig]) -> Result<(), SpecError> {
     let mut checked = Vec::new();
     for (i, m) in ms.iter().enumerate() {
         let c = reg.check(&m.source).map_err(|e| match e {
-            ati_runtime::BackendError::Config { key, reason } => SpecError::new(file, format!("modality[{i}].source.{key}"), reason),
+            ati_runtime::BackendError::Config { key, reason } => {
+                SpecError::new(file, format!("modality[{i}].source.{key}"), reason)
+            }
             other => SpecError::new(file, format!("modality[{i}].source"), other.to_string()),
         })?;
         checked.push(c);
@@ -380,14 +427,21 @@ fn check_sources(file: &str, ms: &[ModalityConfig]) -> Result<(), SpecError> {
                 return Err(SpecError::new(
                     file,
                     format!("modality[{i}].source"),
-                    format!("`{target}` must be a modality listed before `{}` whose source publishes `{topic}`", m.name),
+                    format!(
+                        "`{target}` must be a modality listed before `{}` whose source publishes `{topic}`",
+                        m.name
+                    ),
                 ));
             }
         }
         if let Some(from) = &m.signals_from
             && (from == &m.name || !ms.iter().any(|o| &o.name == from))
         {
-            return Err(SpecError::new(file, format!("modality[{i}].signals_from"), format!("`{from}` must be another configured modality")));
+            return Err(SpecError::new(
+                file,
+                format!("modality[{i}].signals_from"),
+                format!("`{from}` must be another configured modality"),
+            ));
         }
     }
     Ok(())
@@ -423,7 +477,11 @@ fn check_strategy(s: &Strategy) -> Result<(), String> {
         }
         Strategy::Lucb { uniform } => (0.0..=1.0).contains(&uniform),
         Strategy::TopTwo { beta, prior_mean, prior_sd, propensity_draws } => {
-            (0.0..=1.0).contains(&beta) && prior_mean.is_finite() && prior_sd.is_finite() && prior_sd > 0.0 && propensity_draws > 0
+            (0.0..=1.0).contains(&beta)
+                && prior_mean.is_finite()
+                && prior_sd.is_finite()
+                && prior_sd > 0.0
+                && propensity_draws > 0
         }
     };
     if ok { Ok(()) } else { Err(format!("parameters out of range: {s:?}")) }
@@ -462,7 +520,10 @@ mod tests {
         let params = [("serial", "R5CX123".into()), ("agent", "/opt/ati-agent.jar".into())];
         assert_eq!(c.stand_in("camera", Some("adb"), &params), Ok(1));
         let cam = &c.modalities[0];
-        assert_eq!((cam.kind(), cam.device.as_str(), cam.signals_from.as_deref()), ("adb", "embedded:s25-camera", None));
+        assert_eq!(
+            (cam.kind(), cam.device.as_str(), cam.signals_from.as_deref()),
+            ("adb", "embedded:s25-camera", None)
+        );
         assert_eq!(cam.source.get("serial").and_then(|v| v.as_str()), Some("R5CX123"));
         assert_eq!(cam.source.get("model").and_then(|v| v.as_str()), Some("models/efficientnet-lite0"));
         let checked = crate::backends::registry().check(&cam.source).unwrap();
@@ -479,7 +540,8 @@ mod tests {
     #[test]
     fn mic_swaps_the_scenario_for_live_capture_with_the_same_spotter() {
         let mut c = Config::embedded().unwrap();
-        let before = c.modalities.iter().find(|m| m.kind() == "scenario").map(|m| m.source.get("model").cloned()).unwrap();
+        let before =
+            c.modalities.iter().find(|m| m.kind() == "scenario").map(|m| m.source.get("model").cloned()).unwrap();
         assert_eq!(c.stand_in("mic", None, &[("device", "hw:1".into())]), Ok(1));
         let mic = c.modalities.iter().find(|m| m.kind() == "cpal").unwrap();
         assert_eq!(mic.source.get("device").and_then(|v| v.as_str()), Some("hw:1"));
@@ -525,26 +587,39 @@ mod tests {
         let expected = DEFAULT
             .replacen(
                 "# atid's embedded default configuration. `atid config` prints it; `--config FILE` replaces it.",
-                "# /etc/atid/atid.toml: atid's embedded default (`atid config`) with the store and the data where\n# the Debian package puts them. Edit it and `systemctl restart atid`.",
+                "# /etc/atid/atid.toml: atid's embedded default (`atid config`) with the store and the data where\n# \
+                    the Debian package puts them. Edit it and `systemctl restart atid`.",
                 1,
             )
             .replacen(
-                r#"path = "atid.db"          # SQLite file (WAL); relative paths are relative to the working directory"#,
-                "path = \"/var/lib/atid/atid.db\"   # SQLite file (WAL), in the service's StateDirectory\n\n[paths]\ndata = \"/usr/share/atid\"          # models and data, as the package installs them",
+                "path = \"atid.db\"          # SQLite file (WAL); relative paths are relative to the \
+                    working directory",
+                "path = \"/var/lib/atid/atid.db\"   # SQLite file (WAL), in the service's \
+                    StateDirectory\n\n[paths]\ndata = \"/usr/share/atid\"          # models and data, as the package \
+                    installs them",
                 1,
             );
         let packaged = include_str!("../../packaging/atid.toml");
-        assert!(packaged == expected, "packaging/atid.toml has drifted from the embedded default; it should read:\n{expected}");
+        assert!(
+            packaged == expected,
+            "packaging/atid.toml has drifted from the embedded default; it should read:\n{expected}"
+        );
         let c = Config::parse("atid.toml", packaged, Path::new("/etc/atid")).unwrap();
-        assert_eq!((c.store.path.as_path(), c.paths.data.as_deref()), (Path::new("/var/lib/atid/atid.db"), Some(Path::new("/usr/share/atid"))));
+        assert_eq!(
+            (c.store.path.as_path(), c.paths.data.as_deref()),
+            (Path::new("/var/lib/atid/atid.db"), Some(Path::new("/usr/share/atid")))
+        );
     }
 
     #[test]
     fn the_rerun_sink_is_read_from_where_it_used_to_be_and_a_bad_one_is_named() {
-        let old = DEFAULT.replacen("max_grpc_connections = 512", "max_grpc_connections = 512\nrerun = \"save=old.rrd\"", 1);
+        let old =
+            DEFAULT.replacen("max_grpc_connections = 512", "max_grpc_connections = 512\nrerun = \"save=old.rrd\"", 1);
         let c = Config::parse("old.toml", &old, Path::new(".")).unwrap();
         assert_eq!(c.rerun.sink, "save=old.rrd");
-        let bad = |from: &str, to: &str| Config::parse("x.toml", &DEFAULT.replacen(from, to, 1), Path::new(".")).unwrap_err().key;
+        let bad = |from: &str, to: &str| {
+            Config::parse("x.toml", &DEFAULT.replacen(from, to, 1), Path::new(".")).unwrap_err().key
+        };
         assert_eq!(bad("sink = \"\"", "sink = \"viewer\""), "rerun.sink");
         assert_eq!(bad("frames_per_s = 2.0", "frames_per_s = nan"), "rerun.frames_per_s");
     }
@@ -558,7 +633,8 @@ mod tests {
         assert_eq!(c.log.format, LogFormat::Text);
         let start = DEFAULT.find("[rerun]").unwrap();
         let end = DEFAULT[start..].find("\n\n").map_or(DEFAULT.len(), |n| start + n);
-        let c = Config::parse("old.toml", &format!("{}{}", &DEFAULT[..start], &DEFAULT[end..]), Path::new(".")).unwrap();
+        let c =
+            Config::parse("old.toml", &format!("{}{}", &DEFAULT[..start], &DEFAULT[end..]), Path::new(".")).unwrap();
         assert_eq!((c.rerun.sink.as_str(), c.rerun.frames_per_s), ("", 2.0));
     }
 

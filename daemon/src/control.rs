@@ -223,8 +223,16 @@ impl Hub {
             contexts: l2.bandit.contexts(),
             arms: l2.bandit.arms(),
             consolidated: l2.bandit.table().consolidated(),
-            signals: env.signals().iter().map(|s| SignalInfo { name: s.name.clone(), unit: s.unit.to_string(), min: s.min, max: s.max }).collect(),
-            knobs: env.knobs().iter().map(|k| KnobInfo { name: k.name.clone(), unit: k.unit.to_string(), values: k.grid.values().to_vec() }).collect(),
+            signals: env
+                .signals()
+                .iter()
+                .map(|s| SignalInfo { name: s.name.clone(), unit: s.unit.to_string(), min: s.min, max: s.max })
+                .collect(),
+            knobs: env
+                .knobs()
+                .iter()
+                .map(|k| KnobInfo { name: k.name.clone(), unit: k.unit.to_string(), values: k.grid.values().to_vec() })
+                .collect(),
             l2_knobs: l2.arms.knob_names().to_vec(),
             dims: l2
                 .contexts
@@ -264,10 +272,9 @@ impl Hub {
             let (contexts, arms) = (b.contexts(), b.arms());
             let mut t = b.table().clone();
             for (i, e) in edits.iter().enumerate() {
-                let c = u16::try_from(e.context)
-                    .ok()
-                    .filter(|c| *c < contexts)
-                    .ok_or_else(|| invalid(format!("cells[{i}].context"), format!("{} is out of range 0..{contexts}", e.context)))?;
+                let c = u16::try_from(e.context).ok().filter(|c| *c < contexts).ok_or_else(|| {
+                    invalid(format!("cells[{i}].context"), format!("{} is out of range 0..{contexts}", e.context))
+                })?;
                 if e.clear {
                     t.entries[usize::from(c)] = None;
                     continue;
@@ -323,7 +330,8 @@ impl Hub {
     }
 
     pub async fn import(&self, m: &Modality, json: &str) -> Result<TableView, ApiError> {
-        let t: LookupTable = serde_json::from_str(json).map_err(|e| invalid("json", format!("not a lookup table: {e}")))?;
+        let t: LookupTable =
+            serde_json::from_str(json).map_err(|e| invalid("json", format!("not a lookup table: {e}")))?;
         m.rt().l2.bandit.set_table(t).map_err(|e| invalid("json", e.to_string()))?;
         self.persist_table(m).await?;
         Ok(self.table(m))
@@ -336,7 +344,10 @@ impl Hub {
             .ok()
             .filter(|c| *c < b.contexts())
             .ok_or_else(|| invalid("context", format!("{context} is out of range 0..{}", b.contexts())))?;
-        let a = u16::try_from(arm).ok().filter(|a| *a < b.arms()).ok_or_else(|| invalid("arm", format!("{arm} is out of range 0..{}", b.arms())))?;
+        let a = u16::try_from(arm)
+            .ok()
+            .filter(|a| *a < b.arms())
+            .ok_or_else(|| invalid("arm", format!("{arm} is out of range 0..{}", b.arms())))?;
         if !reward.is_finite() {
             return Err(invalid("reward", format!("{reward} is not finite")));
         }
@@ -364,7 +375,13 @@ impl Hub {
     /// One decision for a client: readings → context → L2 arm → L1 baseline + offsets → L1
     /// enforcement; with a frame, also its QV, L3 on it and the router's decision. The decision
     /// is logged with its propensity.
-    pub fn decide(&self, index: usize, m: &Modality, input: &DecideInput, previous: Option<&Setting>) -> Result<DecideOutput, ApiError> {
+    pub fn decide(
+        &self,
+        index: usize,
+        m: &Modality,
+        input: &DecideInput,
+        previous: Option<&Setting>,
+    ) -> Result<DecideOutput, ApiError> {
         let at = self.clock.now();
         if let Some(p) = &input.payload {
             check_payload(m, p)?;
@@ -385,20 +402,24 @@ impl Hub {
         if let Some(i) = given.iter().position(|g| !g) {
             return Err(invalid(format!("readings.{}", env.signals()[i].name), "missing"));
         }
-        let readings = env.readings(&values).map_err(|e| invalid(format!("readings.{}", reading_field(&e)), e.to_string()))?;
+        let readings =
+            env.readings(&values).map_err(|e| invalid(format!("readings.{}", reading_field(&e)), e.to_string()))?;
         // `previous` by physical value, snapped to each knob's grid (unnamed knobs at their defaults).
         let previous_setting = if input.previous.is_empty() {
             previous.cloned()
         } else {
             let mut v = env.values(&env.defaults());
             for (name, x) in &input.previous {
-                let k = env.knob_index(name).ok_or_else(|| invalid(format!("previous.{}", quoted(name)), "no such knob"))?;
+                let k = env
+                    .knob_index(name)
+                    .ok_or_else(|| invalid(format!("previous.{}", quoted(name)), "no such knob"))?;
                 if !x.is_finite() {
                     return Err(invalid(format!("previous.{name}"), format!("{x} is not finite")));
                 }
                 v[k] = *x;
             }
-            let idx: Vec<u16> = env.nearest(&v[..env.knobs().len()]).indices().iter().map(|&i| i.max(0) as u16).collect();
+            let idx: Vec<u16> =
+                env.nearest(&v[..env.knobs().len()]).indices().iter().map(|&i| i.max(0) as u16).collect();
             Some(Setting::from_indices(&idx).unwrap_or_else(|| env.defaults()))
         };
         let d = rt.l2.decide(&rt.reflex, &readings, previous_setting.as_ref());
@@ -447,7 +468,10 @@ impl Hub {
         m.counters.rpc_decisions.fetch_add(1, Ordering::Relaxed);
         self.log_decision(index, row);
         if let Some(p) = &input.payload {
-            let a = m.core.analyser().ok_or_else(|| invalid("payload", format!("modality `{}` takes no payload", m.name)))?;
+            let a = m
+                .core
+                .analyser()
+                .ok_or_else(|| invalid("payload", format!("modality `{}` takes no payload", m.name)))?;
             let obs = a.analyse(p, &taken_values).map_err(|e| match e {
                 ati_runtime::BackendError::Payload(r) => invalid("payload", r),
                 other => ApiError::Internal(other.to_string()),
@@ -463,7 +487,14 @@ impl Hub {
     }
 
     /// §3.4's router on one frame with the daemon's escalation settings (request values override).
-    pub fn route_frame(&self, now: Timestamp, qv: &QualityVector, confidence: f64, deadline_ms: f64, rtt_ms: f64) -> (Route, Conditions) {
+    pub fn route_frame(
+        &self,
+        now: Timestamp,
+        qv: &QualityVector,
+        confidence: f64,
+        deadline_ms: f64,
+        rtt_ms: f64,
+    ) -> (Route, Conditions) {
         self.router.route(now, qv, confidence, deadline_ms, rtt_ms)
     }
 }
@@ -491,13 +522,19 @@ fn check_payload(m: &Modality, p: &Payload) -> Result<(), ApiError> {
         return Err(invalid("payload", format!("modality `{}` takes no payload", m.name)));
     }
     if got != want {
-        return Err(invalid("payload", format!("modality `{}` takes {} payloads, got {}", m.name, want.name(), got.name())));
+        return Err(invalid(
+            "payload",
+            format!("modality `{}` takes {} payloads, got {}", m.name, want.name(), got.name()),
+        ));
     }
     match p {
         Payload::Image { width, height, data, .. } => check_image("frame", *width, *height, data.len())?,
         Payload::Audio { samples, .. } => {
             if samples.len() > MAX_AUDIO_SAMPLES {
-                return Err(invalid("audio.samples", format!("{} samples: at most {MAX_AUDIO_SAMPLES} (10 s at 16 kHz)", samples.len())));
+                return Err(invalid(
+                    "audio.samples",
+                    format!("{} samples: at most {MAX_AUDIO_SAMPLES} (10 s at 16 kHz)", samples.len()),
+                ));
             }
         }
         Payload::Tensor { .. } => {}
@@ -534,7 +571,12 @@ fn table_view(name: &str, rt: &EpisodeLoop) -> TableView {
                 stats: st
                     .iter()
                     .enumerate()
-                    .map(|(a, s)| ArmStatView { arm: a as u16, pulls: s.pulls, mean: s.mean(), sd: Some(s.sd()).filter(|v| v.is_finite()) })
+                    .map(|(a, s)| ArmStatView {
+                        arm: a as u16,
+                        pulls: s.pulls,
+                        mean: s.mean(),
+                        sd: Some(s.sd()).filter(|v| v.is_finite()),
+                    })
                     .collect(),
             }
         })

@@ -32,7 +32,11 @@ impl Check {
 
 /// Every check, in the order a user would fix them. `config` names the file in use (None: embedded).
 pub async fn run(cfg: &Config, config: Option<&Path>, db: &Path) -> Vec<Check> {
-    let mut out = vec![Check::new("config", Status::Ok, config.map_or_else(|| crate::config::DEFAULT_NAME.to_string(), |p| p.display().to_string()))];
+    let mut out = vec![Check::new(
+        "config",
+        Status::Ok,
+        config.map_or_else(|| crate::config::DEFAULT_NAME.to_string(), |p| p.display().to_string()),
+    )];
     out.push(onnxruntime());
     out.extend(assets(cfg));
     out.push(audio(cfg));
@@ -54,7 +58,9 @@ fn onnxruntime() -> Check {
             let v = found.version().unwrap_or_else(|| "version not in the file name".into());
             Check::new("onnx runtime", Status::Ok, format!("{} ({v}, {})", found.path.display(), found.origin))
         }
-        Err(e) => Check::new("onnx runtime", Status::Fail, format!("{e}; set ORT_DYLIB_PATH to a libonnxruntime.so 1.32")),
+        Err(e) => {
+            Check::new("onnx runtime", Status::Fail, format!("{e}; set ORT_DYLIB_PATH to a libonnxruntime.so 1.32"))
+        }
     }
 }
 
@@ -78,7 +84,13 @@ fn assets(cfg: &Config) -> Vec<Check> {
                     Some(pl) => pl.path.display().to_string(),
                     None if p.is_absolute() => "absolute paths".to_string(),
                     None => {
-                        let root = at.display().to_string().strip_suffix(&p.display().to_string()).unwrap_or("").trim_end_matches('/').to_string();
+                        let root = at
+                            .display()
+                            .to_string()
+                            .strip_suffix(&p.display().to_string())
+                            .unwrap_or("")
+                            .trim_end_matches('/')
+                            .to_string();
                         format!("the embedded data, unpacked in {root}")
                     }
                 };
@@ -96,7 +108,13 @@ fn assets(cfg: &Config) -> Vec<Check> {
     } else {
         missing
             .into_iter()
-            .map(|m| Check::new("models and data", Status::Fail, format!("{m}; `atid data install` puts the shipped ones in {}", user_dir())))
+            .map(|m| {
+                Check::new(
+                    "models and data",
+                    Status::Fail,
+                    format!("{m}; `atid data install` puts the shipped ones in {}", user_dir()),
+                )
+            })
             .collect()
     }
 }
@@ -113,7 +131,9 @@ fn collect(at: &str, v: &toml::Value, out: &mut Vec<(String, PathBuf)>) {
     for (k, v) in t {
         let key = format!("{at}.{k}");
         match v {
-            toml::Value::String(s) if PATH_KEYS.contains(&k.as_str()) || at.ends_with(".keywords") => out.push((key, PathBuf::from(s))),
+            toml::Value::String(s) if PATH_KEYS.contains(&k.as_str()) || at.ends_with(".keywords") => {
+                out.push((key, PathBuf::from(s)))
+            }
             toml::Value::Table(_) if PATH_KEYS.contains(&k.as_str()) => collect(&key, v, out),
             toml::Value::Array(items) if PATH_KEYS.contains(&k.as_str()) => {
                 for (i, item) in items.iter().enumerate() {
@@ -134,12 +154,21 @@ fn audio(cfg: &Config) -> Check {
         Ok(i) if !i.devices.is_empty() => Check::new(
             "audio input",
             Status::Ok,
-            format!("{}: {} input device(s), default {}; `atid audio devices` lists them", i.host, i.devices.len(), i.default.as_deref().unwrap_or("none")),
+            format!(
+                "{}: {} input device(s), default {}; `atid audio devices` lists them",
+                i.host,
+                i.devices.len(),
+                i.default.as_deref().unwrap_or("none")
+            ),
         ),
-        Ok(ati_audio::source::Inputs { host, .. }) => {
-            Check::new("audio input", unneeded, format!("{host} lists no input device; `serve --mic` needs one (the default config does not)"))
+        Ok(ati_audio::source::Inputs { host, .. }) => Check::new(
+            "audio input",
+            unneeded,
+            format!("{host} lists no input device; `serve --mic` needs one (the default config does not)"),
+        ),
+        Err(e) => {
+            Check::new("audio input", unneeded, format!("{e}; `serve --mic` needs one (the default config does not)"))
         }
-        Err(e) => Check::new("audio input", unneeded, format!("{e}; `serve --mic` needs one (the default config does not)")),
     }
 }
 
@@ -159,10 +188,18 @@ async fn adb(cfg: &Config) -> Check {
             Check::new(
                 "adb",
                 status,
-                format!("server {} (protocol {v}), devices: {}", server.addr(), if list.is_empty() { "none".into() } else { list.join(", ") }),
+                format!(
+                    "server {} (protocol {v}), devices: {}",
+                    server.addr(),
+                    if list.is_empty() { "none".into() } else { list.join(", ") }
+                ),
             )
         }
-        Ok(Err(e)) => Check::new("adb", unneeded, format!("{e}; `serve --camera adb` needs it and a phone (the default config does not)")),
+        Ok(Err(e)) => Check::new(
+            "adb",
+            unneeded,
+            format!("{e}; `serve --camera adb` needs it and a phone (the default config does not)"),
+        ),
         Err(_) => Check::new("adb", unneeded, format!("the adb server at {} did not answer within 3 s", server.addr())),
     }
 }
@@ -182,7 +219,10 @@ async fn store(db: &Path) -> Check {
         Err(e) => Check::new(
             "store",
             Status::Fail,
-            format!("{shown}: cannot create a file in {}: {e}; give a writable path with --db or [store] path", dir.display()),
+            format!(
+                "{shown}: cannot create a file in {}: {e}; give a writable path with --db or [store] path",
+                dir.display()
+            ),
         ),
     }
 }
@@ -193,7 +233,11 @@ fn port(name: &'static str, addr: &str) -> Check {
     }
     match std::net::TcpListener::bind(addr) {
         Ok(_) => Check::new(name, Status::Ok, format!("{addr} is free")),
-        Err(e) => Check::new(name, Status::Fail, format!("{addr}: {e} (another atid running? stop it, or pass --grpc/--http with another port)")),
+        Err(e) => Check::new(
+            name,
+            Status::Fail,
+            format!("{addr}: {e} (another atid running? stop it, or pass --grpc/--http with another port)"),
+        ),
     }
 }
 

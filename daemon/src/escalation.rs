@@ -66,7 +66,12 @@ pub fn submit(hub: &Hub, m: &Arc<Modality>, payload: Payload, now: Timestamp, sc
 /// The dispatcher, on the runtime: one task per job. An answer is merged only if it is within its
 /// TTL, before the deadline and about the same scene (`ati_l4::escalate::escalate`). Ends when the
 /// hub (the queue's sender) is dropped.
-pub async fn dispatch(l4: Arc<dyn Escalator>, clock: Arc<dyn Clock>, e: EscalationConfig, mut jobs: mpsc::UnboundedReceiver<Job>) {
+pub async fn dispatch(
+    l4: Arc<dyn Escalator>,
+    clock: Arc<dyn Clock>,
+    e: EscalationConfig,
+    mut jobs: mpsc::UnboundedReceiver<Job>,
+) {
     let (rtt, inference) = (ms(e.rtt_ms), ms(e.l4_inference_ms));
     while let Some(Job { modality: m, request }) = jobs.recv().await {
         let (l4, clock) = (l4.clone(), clock.clone());
@@ -94,7 +99,8 @@ pub async fn dispatch(l4: Arc<dyn Escalator>, clock: Arc<dyn Clock>, e: Escalati
                 }
                 Err(NoAdvice::Dropped(d)) => {
                     c.l4_dropped.fetch_add(1, Ordering::Relaxed);
-                    row.outcome = if matches!(d, Dropped::Late { .. } | Dropped::PastDeadline) { "late" } else { "dropped" };
+                    row.outcome =
+                        if matches!(d, Dropped::Late { .. } | Dropped::PastDeadline) { "late" } else { "dropped" };
                     row.reason = Some(d.to_string());
                 }
                 Err(NoAdvice::Infeasible) => {

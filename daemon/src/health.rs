@@ -57,7 +57,8 @@ pub fn judge(s: Signs) -> Option<String> {
         }
         _ => {}
     }
-    (s.l3_failures_in_a_row >= L3_FAILURES).then(|| format!("L3 failing: the last {} inferences failed", s.l3_failures_in_a_row))
+    (s.l3_failures_in_a_row >= L3_FAILURES)
+        .then(|| format!("L3 failing: the last {} inferences failed", s.l3_failures_in_a_row))
 }
 
 fn signs(hub: &Hub, m: &Modality) -> Signs {
@@ -102,7 +103,11 @@ pub async fn watch(hub: Arc<Hub>, reporter: Option<HealthReporter>, mut stop: wa
                 }
             }
             if let Some(r) = &reporter {
-                r.set_service_status(service(&m.name), if serving { ServingStatus::Serving } else { ServingStatus::NotServing }).await;
+                r.set_service_status(
+                    service(&m.name),
+                    if serving { ServingStatus::Serving } else { ServingStatus::NotServing },
+                )
+                .await;
             }
         }
         first = false;
@@ -111,8 +116,11 @@ pub async fn watch(hub: Arc<Hub>, reporter: Option<HealthReporter>, mut stop: wa
 
 /// `/readyz`: `None` when every modality serves and the store takes writes, else the reasons.
 pub fn not_ready(hub: &Hub) -> Option<Vec<String>> {
-    let mut why: Vec<String> =
-        hub.modalities.iter().filter_map(|m| m.health.lock().unwrap_or_else(|p| p.into_inner()).clone().map(|r| format!("{}: {r}", m.name))).collect();
+    let mut why: Vec<String> = hub
+        .modalities
+        .iter()
+        .filter_map(|m| m.health.lock().unwrap_or_else(|p| p.into_inner()).clone().map(|r| format!("{}: {r}", m.name)))
+        .collect();
     if !hub.store_writable.load(Ordering::Relaxed) {
         why.push("store: decision batches cannot be written".into());
     }
@@ -124,7 +132,14 @@ mod tests {
     use super::*;
 
     fn fresh() -> Signs {
-        Signs { now_ms: 10_000, last_frame_ms: Some(9_990), period: Duration::from_millis(33), link_up: None, device_silent_ms: None, l3_failures_in_a_row: 0 }
+        Signs {
+            now_ms: 10_000,
+            last_frame_ms: Some(9_990),
+            period: Duration::from_millis(33),
+            link_up: None,
+            device_silent_ms: None,
+            l3_failures_in_a_row: 0,
+        }
     }
 
     #[test]
@@ -150,6 +165,9 @@ mod tests {
         // A slow modality (1 Hz): 10 periods.
         assert_eq!(judge(Signs { last_frame_ms: Some(1_000), period: Duration::from_secs(1), ..fresh() }), None);
         assert!(judge(Signs { l3_failures_in_a_row: 2, ..fresh() }).is_none());
-        assert_eq!(judge(Signs { l3_failures_in_a_row: 3, ..fresh() }).as_deref(), Some("L3 failing: the last 3 inferences failed"));
+        assert_eq!(
+            judge(Signs { l3_failures_in_a_row: 3, ..fresh() }).as_deref(),
+            Some("L3 failing: the last 3 inferences failed")
+        );
     }
 }

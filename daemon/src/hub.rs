@@ -16,7 +16,8 @@ use tokio::sync::{broadcast, mpsc};
 
 use ati_runtime::episode::EpisodeLoop;
 use ati_runtime::histogram::buckets;
-use ati_runtime::{Bus, Histogram, L3Answer, PayloadKind, RouterConfig, WaitCounter};
+use ati_runtime::{Bus, Histogram, L3Answer, PayloadKind, RouterConfig, Tick, WaitCounter};
+use tracing::{info, warn};
 
 use crate::config::EscalationConfig;
 use crate::store::{LoggedDecision, RunId, Store};
@@ -242,6 +243,72 @@ pub struct Modality {
 }
 
 impl Modality {
+    /// What one tick tells the counters, the e-stop state, L3's failure streak and the log (rate
+    /// limited): every per-tick telemetry update of the loop thread, in one place. `since_start_ms`
+    /// is the daemon's uptime at the tick (health's "no frame for N ms").
+    pub fn observe(&self, t: &Tick, since_start_ms: u64) {
+        let c = &self.counters;
+        if t.ended.is_some() {
+            c.episodes.fetch_add(1, Ordering::Relaxed);
+        }
+        let before = c.input_dropped.swap(t.dropped, Ordering::Relaxed);
+        // Said on the first loss, then once per 100 frames lost.
+        if t.dropped > before && (before == 0 || before / 100 != t.dropped / 100) {
+            warn!(modality = %self.name, dropped = t.dropped, "input dropped: the loop fell behind its source \
+                (atid_input_dropped_total)");
+        }
+        if let Some(e) = &t.error
+            && c.backend_errors.fetch_add(1, Ordering::Relaxed).is_multiple_of(300)
+        {
+            warn!(modality = %self.name, error = %e, "backend failed on a tick");
+        }
+        let Some(s) = &t.step else { return };
+        c.frames.fetch_add(1, Ordering::Relaxed);
+        self.last_frame_ms.store(since_start_ms, Ordering::Relaxed);
+        if self.l4_inflight.load(Ordering::Relaxed) {
+            c.frames_l4_outstanding.fetch_add(1, Ordering::Relaxed);
+        }
+        c.clamped.fetch_add(u64::from(s.view.clamped()), Ordering::Relaxed);
+        let over = s.view.estop();
+        c.violations.fetch_add(u64::from(over), Ordering::Relaxed);
+        // L1's e-stop: raised on the first tick over a kinematic limit.
+        if over && !self.in_estop.swap(true, Ordering::Relaxed) {
+            let (tick, readings) = (t.tick, &s.readings);
+            warn!(modality = %self.name, tick, ?readings, "e-stop: a kinematic limit was exceeded");
+        } else if !over {
+            self.in_estop.store(false, Ordering::Relaxed);
+        }
+        // Rate-limited: one warning per 300 faults.
+        if let Some(e) = &s.fault
+            && c.reading_faults.fetch_add(1, Ordering::Relaxed).is_multiple_of(300)
+        {
+            warn!(modality = %self.name, error = %e, "bad reading; holding the last good one");
+        }
+        let obs = &t.obs;
+        if let Some(e) = &obs.l3_error {
+            c.l3_errors.fetch_add(1, Ordering::Relaxed);
+            self.l3_failures_in_a_row.fetch_add(1, Ordering::Relaxed);
+            warn!(modality = %self.name, error = %e, "L3 failed on a tick");
+        }
+        if let Some(a) = &obs.l3 {
+            c.l3_runs.fetch_add(1, Ordering::Relaxed);
+            self.l3_failures_in_a_row.store(0, Ordering::Relaxed);
+            self.l3_seconds.observe(a.latency);
+        }
+        for d in &obs.detections {
+            c.detections.fetch_add(1, Ordering::Relaxed);
+            info!(modality = %self.name, label = %d.label, score = format!("{:.2}", d.confidence), "detected");
+        }
+        if let Some((r, _)) = &t.route {
+            match r {
+                Route::Local => &c.route_local,
+                Route::Escalate => &c.route_escalate,
+                Route::Resample => &c.route_resample,
+            }
+            .fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
     pub fn new(core: ati_runtime::Modality) -> Self {
         let core_period = core.caps.period;
         let (events, _) = broadcast::channel(1024);
@@ -335,7 +402,11 @@ impl Modality {
             push_capped(&mut live.points, p, LIVE_POINTS);
         }
         for d in &e.detections {
-            push_capped(&mut live.detections, LiveDetection { frame: e.frame, at_ns: e.at.0, label: d.label.clone(), confidence: d.confidence }, LIVE_EVENTS);
+            push_capped(
+                &mut live.detections,
+                LiveDetection { frame: e.frame, at_ns: e.at.0, label: d.label.clone(), confidence: d.confidence },
+                LIVE_EVENTS,
+            );
         }
         if let Some(image) = &e.image {
             live.frame = Some(Arc::new(LiveFrame {
@@ -368,7 +439,12 @@ impl Modality {
             if h.len() == HISTORY {
                 h.pop_front();
             }
-            h.push_back(HistoryPoint { at_ns: e.at.0, frame: e.frame, qv, confidence: e.l3.as_ref().map(|a| a.confidence) });
+            h.push_back(HistoryPoint {
+                at_ns: e.at.0,
+                frame: e.frame,
+                qv,
+                confidence: e.l3.as_ref().map(|a| a.confidence),
+            });
         }
     }
 }
@@ -486,10 +562,19 @@ mod live_tests {
     fn modality() -> Modality {
         let (name, spec) = devices::ALL.iter().find(|(n, _)| *n == "sim-camera").unwrap();
         let reflex = Reflex::from_toml_str(name, spec).unwrap();
-        let lc = LoopConfig { strategy: Strategy::default(), seed: 1, mode: Mode::Learn, consolidation: Consolidation::default() };
+        let lc = LoopConfig {
+            strategy: Strategy::default(),
+            seed: 1,
+            mode: Mode::Learn,
+            consolidation: Consolidation::default(),
+        };
         let control = EpisodeLoop::new(name.to_string(), reflex.clone(), &lc).unwrap();
         let backend = Box::new(Scripted::new(reflex.envelope().clone(), 3.0, 30.0, 1));
-        Modality::new(ati_runtime::Modality::new(&ModalitySpec { name: "camera".into(), ..ModalitySpec::default() }, control, backend))
+        Modality::new(ati_runtime::Modality::new(
+            &ModalitySpec { name: "camera".into(), ..ModalitySpec::default() },
+            control,
+            backend,
+        ))
     }
 
     fn event(frame: u64, estop: bool) -> Event {
@@ -526,7 +611,10 @@ mod live_tests {
         // 30 fps → every 3rd tick, plus the e-stop at tick 31.
         assert_eq!(live.points.len(), 101);
         assert!(live.points.iter().any(|p| p.frame == 31 && p.estop));
-        assert_eq!(live.points.back().map(|p| (p.setting.clone(), p.baseline.clone())), Some((vec![0.01, 400.0], vec![0.01, 200.0])));
+        assert_eq!(
+            live.points.back().map(|p| (p.setting.clone(), p.baseline.clone())),
+            Some((vec![0.01, 400.0], vec![0.01, 200.0]))
+        );
     }
 
     #[test]

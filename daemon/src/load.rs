@@ -2,7 +2,8 @@
 //!
 //! For a fixed time it runs, at once: closed-loop `Decide` callers spread over a few connections,
 //! `DecideStream` streams sending at a fixed rate, telemetry subscribers taking every frame, and
-//! dashboard pollers (the live cards, the camera's frame, `…/table`, `…/qv`, `/metrics`, as the page does). Before the load
+//! dashboard pollers (the live cards, the camera's frame, `…/table`, `…/qv`, `/metrics`, as the page does). Before the
+//! load
 //! it watches the daemon idle for as long, so the loop's deadline misses and waits are compared
 //! with and without load in the same run. With the daemon's pid it samples resident memory and
 //! open descriptors every second (RSS slope by least squares).
@@ -106,7 +107,9 @@ fn loopback(what: &'static str, a: SocketAddr) -> Result<(), LoadError> {
 async fn get(http: SocketAddr, path: &str, token: &str) -> Result<String, String> {
     let mut s = tokio::net::TcpStream::connect(http).await.map_err(|e| e.to_string())?;
     let auth = if token.is_empty() { String::new() } else { format!("Authorization: Bearer {token}\r\n") };
-    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: {http}\r\n{auth}Connection: close\r\n\r\n").as_bytes()).await.map_err(|e| e.to_string())?;
+    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: {http}\r\n{auth}Connection: close\r\n\r\n").as_bytes())
+        .await
+        .map_err(|e| e.to_string())?;
     let mut out = Vec::new();
     s.read_to_end(&mut out).await.map_err(|e| e.to_string())?;
     let text = String::from_utf8_lossy(&out);
@@ -122,7 +125,11 @@ fn metric(text: &str, series: &str) -> f64 {
 }
 
 async fn sample(http: SocketAddr, token: &str) -> Result<LoopSample, LoadError> {
-    let m = get(http, "/metrics", token).await.map_err(|reason| LoadError::Unreachable { what: "HTTP port", addr: http, reason })?;
+    let m = get(http, "/metrics", token).await.map_err(|reason| LoadError::Unreachable {
+        what: "HTTP port",
+        addr: http,
+        reason,
+    })?;
     let cam = |name: &str| metric(&m, &format!("{name}{{modality=\"camera\"}}"));
     // Every lock the daemon counts, whatever it calls them.
     let total = |family: &str| -> f64 {
@@ -304,7 +311,11 @@ pub async fn run(spec: &LoadSpec) -> Result<LoadReport, LoadError> {
                 ] {
                     match get(http, path, &token).await {
                         Ok(body) if path == qv => {
-                            since = body.rsplit("\"frame\":").next().and_then(|v| v.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()).unwrap_or(since);
+                            since = body
+                                .rsplit("\"frame\":")
+                                .next()
+                                .and_then(|v| v.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok())
+                                .unwrap_or(since);
                         }
                         Ok(_) => {}
                         // Until a frame has been measured since the first ask, there is none.
@@ -366,7 +377,10 @@ pub async fn run(spec: &LoadSpec) -> Result<LoadReport, LoadError> {
 }
 
 /// `DecideRequest`s every `period` until `stop`, with the light stepping so the slew limit works.
-fn async_stream_of(period: Duration, stop: Arc<AtomicBool>) -> impl tokio_stream::Stream<Item = pb::DecideRequest> + Send + 'static {
+fn async_stream_of(
+    period: Duration,
+    stop: Arc<AtomicBool>,
+) -> impl tokio_stream::Stream<Item = pb::DecideRequest> + Send + 'static {
     let tick = tokio_stream::wrappers::IntervalStream::new(tokio::time::interval(period));
     let mut k = 0u64;
     tokio_stream::StreamExt::map_while(tick, move |_| {
@@ -393,8 +407,17 @@ impl LoadReport {
     /// The report as a Markdown table.
     pub fn markdown(&self, spec: &LoadSpec) -> String {
         let mut s = format!(
-            "Load: {} Decide callers over {} connections, {} DecideStream streams at {} Hz, {} telemetry subscribers, {} dashboard pollers at {} Hz, {:.0} s (after {:.0} s idle).\n\n",
-            spec.callers, spec.connections, spec.streams, spec.stream_hz, spec.subscribers, spec.pollers, spec.poll_hz, spec.seconds, spec.baseline_seconds
+            "Load: {} Decide callers over {} connections, {} DecideStream streams at {} Hz, {} telemetry subscribers, \
+                {} dashboard pollers at {} Hz, {:.0} s (after {:.0} s idle).\n\n",
+            spec.callers,
+            spec.connections,
+            spec.streams,
+            spec.stream_hz,
+            spec.subscribers,
+            spec.pollers,
+            spec.poll_hz,
+            spec.seconds,
+            spec.baseline_seconds
         );
         s += "| | idle | loaded |\n|---|---|---|\n";
         let (i, l) = (&self.idle, &self.loaded);
@@ -409,11 +432,19 @@ impl LoadReport {
         );
         s += &format!("| skipped ticks | {} | {} |\n", i.skipped_ticks, l.skipped_ticks);
         s += &format!("| loop waits (total ms) | {} ({:.2}) | {} ({:.2}) |\n", i.waits, i.wait_ms, l.waits, l.wait_ms);
-        s += &format!("| step p99 wall / CPU, ms | {:.2} / {:.2} | {:.2} / {:.2} |\n", i.step_p99_ms, i.step_cpu_p99_ms, l.step_p99_ms, l.step_cpu_p99_ms);
-        s += &format!("| telemetry events dropped for slow subscribers | {} | {} |\n\n", i.telemetry_dropped, l.telemetry_dropped);
+        s += &format!(
+            "| step p99 wall / CPU, ms | {:.2} / {:.2} | {:.2} / {:.2} |\n",
+            i.step_p99_ms, i.step_cpu_p99_ms, l.step_p99_ms, l.step_cpu_p99_ms
+        );
+        s += &format!(
+            "| telemetry events dropped for slow subscribers | {} | {} |\n\n",
+            i.telemetry_dropped, l.telemetry_dropped
+        );
         let d = &self.decide;
         s += &format!(
-            "Decide: {} calls ({:.0}/s), {} errors, p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms. DecideStream: {} replies, {} errors. Telemetry: {} events, {} errors. Dashboard polls (7 requests each: 3 live cards, the camera frame, table, QV, metrics): {}, {} errors, p50 {:.2} ms, p99 {:.2} ms.\n",
+            "Decide: {} calls ({:.0}/s), {} errors, p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms. DecideStream: {} \
+                replies, {} errors. Telemetry: {} events, {} errors. Dashboard polls (7 requests each: 3 live cards, \
+                the camera frame, table, QV, metrics): {}, {} errors, p50 {:.2} ms, p99 {:.2} ms.\n",
             d.count,
             d.count as f64 / l.seconds.max(1e-9),
             d.errors,

@@ -22,12 +22,12 @@ use std::time::Instant;
 
 use ati_record::{Header, RecordError, Writer};
 use ati_runtime::episode::DecisionRow;
-use ati_runtime::{RawTick, Replayable};
+use ati_runtime::{RawTick, Replayable, WaitCounter};
 use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
 
 use crate::config::Config;
-use crate::hub::{Event, Hub, Modality};
+use crate::hub::{Event, Hub};
 use crate::store::Store;
 
 /// The manifest's file name and format version.
@@ -110,9 +110,23 @@ pub struct Written {
 
 /// Starts recording `hub`'s modalities into `dir` (created; files in it are replaced). With
 /// `inputs` false only the decisions are traced (a replay's output).
-pub async fn start(dir: &Path, cfg: &Config, store: &Store, hub: &Hub, sim_time: bool, inputs: bool) -> Result<Recording, RecordingError> {
-    std::fs::create_dir_all(dir.join("devices")).map_err(|source| RecordingError::Folder { path: dir.display().to_string(), source })?;
-    let mut manifest = Manifest { format: FORMAT, atid_version: env!("CARGO_PKG_VERSION").into(), sim_time, modalities: Vec::new(), not_recorded: Vec::new() };
+pub async fn start(
+    dir: &Path,
+    cfg: &Config,
+    store: &Store,
+    hub: &Hub,
+    sim_time: bool,
+    inputs: bool,
+) -> Result<Recording, RecordingError> {
+    std::fs::create_dir_all(dir.join("devices"))
+        .map_err(|source| RecordingError::Folder { path: dir.display().to_string(), source })?;
+    let mut manifest = Manifest {
+        format: FORMAT,
+        atid_version: env!("CARGO_PKG_VERSION").into(),
+        sim_time,
+        modalities: Vec::new(),
+        not_recorded: Vec::new(),
+    };
     let mut cfg = cfg.clone();
     // The bearer token is the operator's secret: a recording is meant to be shared.
     cfg.server.token = String::new();
@@ -123,7 +137,10 @@ pub async fn start(dir: &Path, cfg: &Config, store: &Store, hub: &Hub, sim_time:
         mc.device = rel;
     }
     let text = toml::to_string(&cfg).map_err(|e| RecordingError::Config(e.to_string()))?;
-    write_file(&dir.join("config.toml"), format!("# The configuration `atid serve --record` ran with.\n{text}").as_bytes())?;
+    write_file(
+        &dir.join("config.toml"),
+        format!("# The configuration `atid serve --record` ran with.\n{text}").as_bytes(),
+    )?;
     let snapshot = dir.join("start.db");
     if inputs {
         let _ = std::fs::remove_file(&snapshot);
@@ -133,7 +150,8 @@ pub async fn start(dir: &Path, cfg: &Config, store: &Store, hub: &Hub, sim_time:
     for m in &hub.modalities {
         let replay = if inputs { m.core.record() } else { Some(Replayable { kind: "", keep: &[] }) };
         let Some(replay) = replay else {
-            warn!(modality = %m.name, backend = m.core.caps.kind, "this backend cannot be recorded; a replay runs it as configured");
+            warn!(modality = %m.name, backend = m.core.caps.kind, "this backend cannot be recorded; a replay runs it \
+                as configured");
             manifest.not_recorded.push(m.name.clone());
             continue;
         };
@@ -158,7 +176,8 @@ pub async fn start(dir: &Path, cfg: &Config, store: &Store, hub: &Hub, sim_time:
             None => None,
         };
         let trace_path = dir.join(&trace_file);
-        let trace = std::fs::File::create(&trace_path).map_err(|source| RecordingError::Write { path: trace_path.display().to_string(), source })?;
+        let trace = std::fs::File::create(&trace_path)
+            .map_err(|source| RecordingError::Write { path: trace_path.display().to_string(), source })?;
         manifest.modalities.push(Recorded {
             name: m.name.clone(),
             inputs: inputs_file,
@@ -193,13 +212,21 @@ fn device_source(device: &str) -> Result<String, RecordingError> {
             .find(|(n, _)| *n == name)
             .map(|(_, s)| s.to_string())
             .ok_or_else(|| RecordingError::Config(format!("no embedded device `{name}`"))),
-        None => std::fs::read_to_string(device).map_err(|source| RecordingError::Write { path: device.to_string(), source }),
+        None => {
+            std::fs::read_to_string(device).map_err(|source| RecordingError::Write { path: device.to_string(), source })
+        }
     }
 }
 
 /// A writer thread: on an error (a full disk) it says so at once and ends, so that the loop's
 /// sends find the queue closed instead of full; `serve` then exits with the error at its stop.
-fn write_loop(name: &str, rx: Receiver<Item>, writer: Option<Writer>, trace: std::fs::File, trace_path: PathBuf) -> Result<Written, RecordingError> {
+fn write_loop(
+    name: &str,
+    rx: Receiver<Item>,
+    writer: Option<Writer>,
+    trace: std::fs::File,
+    trace_path: PathBuf,
+) -> Result<Written, RecordingError> {
     let r = write_all(name, rx, writer, trace, trace_path);
     if let Err(e) = &r {
         tracing::error!(modality = %name, error = %e, "the recording failed; the loop goes on unrecorded");
@@ -207,7 +234,13 @@ fn write_loop(name: &str, rx: Receiver<Item>, writer: Option<Writer>, trace: std
     r
 }
 
-fn write_all(name: &str, rx: Receiver<Item>, mut writer: Option<Writer>, trace: std::fs::File, trace_path: PathBuf) -> Result<Written, RecordingError> {
+fn write_all(
+    name: &str,
+    rx: Receiver<Item>,
+    mut writer: Option<Writer>,
+    trace: std::fs::File,
+    trace_path: PathBuf,
+) -> Result<Written, RecordingError> {
     use std::io::Write as _;
     let mut out = std::io::BufWriter::new(trace);
     let mut w = Written { modality: name.to_string(), ticks: 0, bytes: 0, trace_lines: 0 };
@@ -255,32 +288,37 @@ impl Recording {
     }
 }
 
-fn send(m: &Modality, tap: &Tap, item: Item) {
-    match tap.tx.try_send(item) {
-        Ok(()) | Err(TrySendError::Disconnected(_)) => {}
-        Err(TrySendError::Full(item)) => {
-            let w = Instant::now();
-            let _ = tap.tx.send(item);
-            m.waits.record.add(w.elapsed().as_nanos() as u64);
-        }
-    }
-}
-
-/// Called by the loop thread for each tick of a recorded modality: the episode that ended, the
-/// tick's raw input, its decision.
-pub fn tap(m: &Modality, tick: u64, ended: Option<&DecisionRow>, raw: Option<RawTick>, event: Option<&Event>) {
-    let Some(tap) = m.recorder.get() else { return };
-    if let Some(row) = ended {
+/// What the loop thread hands a recorded modality's writer, one call per purpose. A full queue
+/// makes the loop wait (a recording with a hole would not replay); the wait is counted in `waits`.
+impl Tap {
+    /// The episode that ended at `tick`, as a trace line.
+    pub fn episode_end(&self, tick: u64, row: &DecisionRow, waits: &WaitCounter) {
         let line = serde_json::json!({
-            "episode_end": tick, "context": row.context, "arm": row.arm, "propensity": row.propensity, "reward": row.reward, "setting": row.setting, "clamped": row.clamped,
+            "episode_end": tick, "context": row.context, "arm": row.arm, "propensity": row.propensity,
+            "reward": row.reward, "setting": row.setting, "clamped": row.clamped,
         });
-        send(m, tap, Item::Trace(line.to_string()));
+        self.send(Item::Trace(line.to_string()), waits);
     }
-    if let Some(r) = raw {
-        send(m, tap, Item::Tick(r));
+
+    /// The tick's raw input, what a replay feeds back.
+    pub fn raw(&self, raw: RawTick, waits: &WaitCounter) {
+        self.send(Item::Tick(raw), waits);
     }
-    if let Some(e) = event {
-        send(m, tap, Item::Trace(trace_line(e)));
+
+    /// A decided tick, as a trace line ([`trace_line`]).
+    pub fn decision(&self, e: &Event, waits: &WaitCounter) {
+        self.send(Item::Trace(trace_line(e)), waits);
+    }
+
+    fn send(&self, item: Item, waits: &WaitCounter) {
+        match self.tx.try_send(item) {
+            Ok(()) | Err(TrySendError::Disconnected(_)) => {}
+            Err(TrySendError::Full(item)) => {
+                let w = Instant::now();
+                let _ = self.tx.send(item);
+                waits.add(w.elapsed().as_nanos() as u64);
+            }
+        }
     }
 }
 

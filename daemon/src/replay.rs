@@ -56,9 +56,12 @@ pub struct Prepared {
 /// Reads the manifest, checks every recording record by record, and makes the replay's config.
 pub fn prepare(dir: &Path, config: Option<&Path>, out: &Path) -> Result<Prepared, ReplayError> {
     let mpath = dir.join(MANIFEST);
-    let text = std::fs::read_to_string(&mpath)
-        .map_err(|e| ReplayError::Manifest { file: mpath.display().to_string(), reason: format!("cannot read: {e} (is {} a recording?)", dir.display()) })?;
-    let manifest: Manifest = serde_json::from_str(&text).map_err(|e| ReplayError::Manifest { file: mpath.display().to_string(), reason: e.to_string() })?;
+    let text = std::fs::read_to_string(&mpath).map_err(|e| ReplayError::Manifest {
+        file: mpath.display().to_string(),
+        reason: format!("cannot read: {e} (is {} a recording?)", dir.display()),
+    })?;
+    let manifest: Manifest = serde_json::from_str(&text)
+        .map_err(|e| ReplayError::Manifest { file: mpath.display().to_string(), reason: e.to_string() })?;
     if manifest.format != crate::record::FORMAT {
         return Err(ReplayError::Manifest {
             file: mpath.display().to_string(),
@@ -75,7 +78,10 @@ pub fn prepare(dir: &Path, config: Option<&Path>, out: &Path) -> Result<Prepared
         let Some(inputs) = &r.inputs else {
             return Err(ReplayError::Manifest {
                 file: mpath.display().to_string(),
-                reason: format!("modality `{}` has no recorded inputs (a replay's output holds decisions only)", r.name),
+                reason: format!(
+                    "modality `{}` has no recorded inputs (a replay's output holds decisions only)",
+                    r.name
+                ),
             });
         };
         let path = std::path::absolute(dir.join(inputs)).map_err(io_err(dir))?;
@@ -95,14 +101,18 @@ pub fn prepare(dir: &Path, config: Option<&Path>, out: &Path) -> Result<Prepared
                 t.insert(k.clone(), v.clone());
             }
         }
-        crate::backends::registry()
-            .check(&t)
-            .map_err(|e| ReplayError::Manifest { file: mpath.display().to_string(), reason: format!("modality `{}`: {e}", r.name) })?;
+        crate::backends::registry().check(&t).map_err(|e| ReplayError::Manifest {
+            file: mpath.display().to_string(),
+            reason: format!("modality `{}`: {e}", r.name),
+        })?;
         m.source = t;
         replayed.push(r.name.clone());
     }
     if replayed.is_empty() {
-        return Err(ReplayError::Manifest { file: mpath.display().to_string(), reason: "no recorded modality is in the configuration".into() });
+        return Err(ReplayError::Manifest {
+            file: mpath.display().to_string(),
+            reason: "no recorded modality is in the configuration".into(),
+        });
     }
     // L4 never changes a decision, and its answers come on the wall clock.
     cfg.escalation.l4 = String::new();
@@ -198,8 +208,10 @@ fn read_trace(path: &Path) -> Result<Trace, ReplayError> {
     let mut lines = 0;
     for (i, line) in text.lines().enumerate() {
         lines += 1;
-        let v: Value =
-            serde_json::from_str(line).map_err(|e| ReplayError::Manifest { file: path.display().to_string(), reason: format!("line {}: {e}", i + 1) })?;
+        let v: Value = serde_json::from_str(line).map_err(|e| ReplayError::Manifest {
+            file: path.display().to_string(),
+            reason: format!("line {}: {e}", i + 1),
+        })?;
         let mut v = v;
         if let Some(o) = v.as_object_mut() {
             o.remove("at_ns");
@@ -272,7 +284,10 @@ impl Report {
     /// The comparison as Markdown (what `atid replay` prints and writes to OUT/comparison.md).
     pub fn markdown(&self, dir: &Path) -> String {
         let mut s = format!("# Replay of {} (run {})\n\n", dir.display(), self.run);
-        s.push_str("| modality | ticks decided (recorded / replayed) | setting differs | arm differs | L3 label differs | episodes | episode arm differs | mean reward (recorded → replayed) | identical |\n");
+        s.push_str(
+            "| modality | ticks decided (recorded / replayed) | setting differs | arm differs | L3 label \
+            differs | episodes | episode arm differs | mean reward (recorded → replayed) | identical |\n",
+        );
         s.push_str("|---|---|---|---|---|---|---|---|---|\n");
         let f = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.4}"));
         for c in &self.modalities {

@@ -11,7 +11,8 @@
 //! | `m/l3/confidence`, `m/l4/confidence`, `m/router/escalate` | L3, L4, the router | `Scalars` |
 //! | `m/l3/label` | L3's top label, when it changes | `TextLog` |
 //! | `m/events` | e-stops, detections, what became of each escalation | `TextLog` |
-//! | `m/pose`, `m/pose/body`, `m/pose/axes` | the orientation filter's estimate (IMU) | `Transform3D`, `Boxes3D`, `Arrows3D` |
+//! | `m/pose`, `m/pose/body`, `m/pose/axes` | the orientation filter's estimate (IMU) | `Transform3D`, `Boxes3D`,
+//! `Arrows3D` |
 //! | `m/spectrogram` | the features the keyword spotter read, thinned like frames | `Image` (L8) |
 //!
 //! Scalars go in column batches (`send_columns`); the rest is logged as it comes, from a task
@@ -26,7 +27,9 @@ use std::time::Duration;
 
 use ati_core::router::frame::Route;
 use ati_runtime::{PayloadKind, Trace, TraceKind};
-use rerun::blueprint::{Blueprint, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, TextLogView, TimeSeriesView, Vertical};
+use rerun::blueprint::{
+    Blueprint, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, TextLogView, TimeSeriesView, Vertical,
+};
 use rerun::{RecordingStream, RecordingStreamBuilder, TextLogLevel, TimeColumn};
 use tokio::sync::broadcast::error::TryRecvError;
 use tokio::sync::{broadcast, watch};
@@ -78,7 +81,8 @@ pub struct RerunArgs {
     #[arg(long, value_name = "FILE.rrd", conflicts_with_all = ["connect", "spawn"], help_heading = "Rerun")]
     save: Option<PathBuf>,
     /// Stream the trace to a running viewer (default rerun+http://127.0.0.1:9876/proxy).
-    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = rerun::DEFAULT_CONNECT_URL, conflicts_with = "spawn", help_heading = "Rerun")]
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = rerun::DEFAULT_CONNECT_URL,
+        conflicts_with = "spawn", help_heading = "Rerun")]
     connect: Option<String>,
     /// Start a Rerun viewer (`rerun` on the PATH) and stream the trace to it.
     #[arg(long, help_heading = "Rerun")]
@@ -122,26 +126,41 @@ fn blueprint(modalities: &[Arc<Modality>]) -> Blueprint {
             let n = &m.name;
             let mut views: Vec<ContainerLike> = Vec::new();
             match (m.core.caps.payload, m.core.caps.trace) {
-                (PayloadKind::Image, _) => views.push(Spatial2DView::new(format!("{n}: frame")).with_origin(format!("/{n}/frame")).into()),
-                (_, Some(TraceKind::Orientation)) => views.push(Spatial3DView::new(format!("{n}: orientation")).with_origin(format!("/{n}/pose")).into()),
-                (_, Some(TraceKind::Spectrogram)) => {
-                    views.push(Spatial2DView::new(format!("{n}: spectrogram")).with_origin(format!("/{n}/spectrogram")).into())
+                (PayloadKind::Image, _) => {
+                    views.push(Spatial2DView::new(format!("{n}: frame")).with_origin(format!("/{n}/frame")).into())
                 }
+                (_, Some(TraceKind::Orientation)) => {
+                    views.push(Spatial3DView::new(format!("{n}: orientation")).with_origin(format!("/{n}/pose")).into())
+                }
+                (_, Some(TraceKind::Spectrogram)) => views.push(
+                    Spatial2DView::new(format!("{n}: spectrogram")).with_origin(format!("/{n}/spectrogram")).into(),
+                ),
                 _ => {}
             }
             for k in knob_names(m) {
-                views.push(TimeSeriesView::new(format!("{n}: {k} (enforced, L1)")).with_origin(format!("/{n}/setting/{k}")).into());
+                views.push(
+                    TimeSeriesView::new(format!("{n}: {k} (enforced, L1)"))
+                        .with_origin(format!("/{n}/setting/{k}"))
+                        .into(),
+                );
             }
             views.push(TimeSeriesView::new(format!("{n}: L2 arm")).with_origin(format!("/{n}/l2/arm")).into());
             views.push(TimeSeriesView::new(format!("{n}: QV")).with_origin(format!("/{n}/qv")).into());
             views.push(
                 TimeSeriesView::new(format!("{n}: L3/L4 confidence"))
                     .with_origin(format!("/{n}"))
-                    .with_contents([format!("/{n}/l3/confidence"), format!("/{n}/l4/confidence"), format!("/{n}/router/escalate")])
+                    .with_contents([
+                        format!("/{n}/l3/confidence"),
+                        format!("/{n}/l4/confidence"),
+                        format!("/{n}/router/escalate"),
+                    ])
                     .into(),
             );
             views.push(
-                TextLogView::new(format!("{n}: events")).with_origin(format!("/{n}")).with_contents([format!("/{n}/events"), format!("/{n}/l3/label")]).into(),
+                TextLogView::new(format!("{n}: events"))
+                    .with_origin(format!("/{n}"))
+                    .with_contents([format!("/{n}/events"), format!("/{n}/l3/label")])
+                    .into(),
             );
             Vertical::new(views).with_name(n.clone()).into()
         })
@@ -267,9 +286,14 @@ fn next<T: Clone>(hub: &Hub, rx: &mut broadcast::Receiver<T>) -> Option<T> {
 fn static_pose(rec: &RecordingStream, m: &str) {
     let body = rerun::Boxes3D::from_half_sizes([BODY_HALF_SIZES]).with_colors([rerun::Color::from_rgb(160, 160, 170)]);
     let axes = rerun::Arrows3D::from_vectors([[0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]])
-        .with_colors([rerun::Color::from_rgb(230, 60, 60), rerun::Color::from_rgb(60, 200, 60), rerun::Color::from_rgb(60, 90, 230)])
+        .with_colors([
+            rerun::Color::from_rgb(230, 60, 60),
+            rerun::Color::from_rgb(60, 200, 60),
+            rerun::Color::from_rgb(60, 90, 230),
+        ])
         .with_labels(["x", "y", "z"]);
-    let sent = rec.log_static(format!("{m}/pose/body"), &body).and_then(|()| rec.log_static(format!("{m}/pose/axes"), &axes));
+    let sent =
+        rec.log_static(format!("{m}/pose/body"), &body).and_then(|()| rec.log_static(format!("{m}/pose/axes"), &axes));
     if let Err(e) = sent {
         tracing::warn!(modality = %m, error = %e, "rerun: the IMU's body was not sent");
     }
@@ -324,19 +348,29 @@ impl Track {
         }
         self.in_estop = e.view.estop();
         for d in &e.detections {
-            log(format!("{m}/events"), &rerun::TextLog::new(format!("detected `{}` ({:.2})", d.label, d.confidence)).with_level(TextLogLevel::INFO));
+            log(
+                format!("{m}/events"),
+                &rerun::TextLog::new(format!("detected `{}` ({:.2})", d.label, d.confidence))
+                    .with_level(TextLogLevel::INFO),
+            );
         }
         if let Some(a) = &e.l3
             && self.label.as_deref() != Some(a.label.as_str())
         {
-            log(format!("{m}/l3/label"), &rerun::TextLog::new(format!("{} ({:.2})", a.label, a.confidence)).with_level(TextLogLevel::DEBUG));
+            log(
+                format!("{m}/l3/label"),
+                &rerun::TextLog::new(format!("{} ({:.2})", a.label, a.confidence)).with_level(TextLogLevel::DEBUG),
+            );
             self.label = Some(a.label.clone());
         }
         if let Some(img) = &e.image
             && every_ns > 0
         {
             match jpeg(&img.rgb, img.width, img.height, cfg.jpeg_quality) {
-                Ok(bytes) => log(format!("{m}/frame"), &rerun::EncodedImage::from_file_contents(bytes).with_media_type(rerun::MediaType::JPEG)),
+                Ok(bytes) => log(
+                    format!("{m}/frame"),
+                    &rerun::EncodedImage::from_file_contents(bytes).with_media_type(rerun::MediaType::JPEG),
+                ),
                 Err(err) => tracing::warn!(modality = %m, error = %err, "rerun: a frame did not encode"),
             }
         }
@@ -360,7 +394,9 @@ impl Track {
         };
         // At the frame's time, so it lines up with the frame that was escalated.
         rec.set_time("clock", Duration::from_nanos(row.origin_ns));
-        if let Err(e) = rec.log(format!("{}/events", self.name), &rerun::TextLog::new(text).with_level(log_level(row.outcome))) {
+        if let Err(e) =
+            rec.log(format!("{}/events", self.name), &rerun::TextLog::new(text).with_level(log_level(row.outcome)))
+        {
             tracing::warn!(modality = %self.name, error = %e, "rerun: an escalation was not sent");
         }
     }
@@ -372,10 +408,11 @@ impl Track {
         let m = &self.name;
         for (name, (times, values)) in std::mem::take(&mut self.cols.series) {
             let n = values.len();
-            let sent = rerun::Scalars::new(values)
-                .columns_of_unit_batches()
-                .map_err(|e| e.to_string())
-                .and_then(|col| rec.send_columns(format!("{m}/{name}"), [TimeColumn::new_duration_nanos("clock", times)], col).map_err(|e| e.to_string()));
+            let sent =
+                rerun::Scalars::new(values).columns_of_unit_batches().map_err(|e| e.to_string()).and_then(|col| {
+                    rec.send_columns(format!("{m}/{name}"), [TimeColumn::new_duration_nanos("clock", times)], col)
+                        .map_err(|e| e.to_string())
+                });
             if let Err(e) = sent {
                 tracing::warn!(modality = %m, entity = %name, error = %e, "rerun: dropped {n} rows");
             }
@@ -414,7 +451,10 @@ mod tests {
         assert_eq!(Sink::parse("").unwrap(), Sink::Off);
         assert_eq!(Sink::parse("save=a.rrd").unwrap(), Sink::Save("a.rrd".into()));
         assert_eq!(Sink::parse("connect").unwrap(), Sink::Connect(rerun::DEFAULT_CONNECT_URL.into()));
-        assert_eq!(Sink::parse("connect=rerun+http://h:1/proxy").unwrap(), Sink::Connect("rerun+http://h:1/proxy".into()));
+        assert_eq!(
+            Sink::parse("connect=rerun+http://h:1/proxy").unwrap(),
+            Sink::Connect("rerun+http://h:1/proxy".into())
+        );
         assert_eq!(Sink::parse("spawn").unwrap(), Sink::Spawn);
         let e = Sink::parse("save=").unwrap_err().to_string();
         assert!(e.starts_with("`save=`: expected"), "{e}");

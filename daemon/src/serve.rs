@@ -87,7 +87,8 @@ pub enum ServeError {
     #[error(transparent)]
     Tls(#[from] crate::tls::TlsError),
     #[error(
-        "refusing to listen on non-loopback address {0} without TLS: set [server.tls] cert and key, or [server] insecure = true to send tokens and decisions in the clear"
+        "refusing to listen on non-loopback address {0} without TLS: set [server.tls] cert and key, or [server] \
+            insecure = true to send tokens and decisions in the clear"
     )]
     Cleartext(SocketAddr),
 }
@@ -109,10 +110,12 @@ fn l4_target(cfg: &Config, clock: &Arc<dyn Clock>) -> Result<Option<Arc<dyn ati_
         }
         url if url.starts_with("openai+") => {
             let base = &url["openai+".len()..];
-            let labels_path = cfg.assets().resolve(&e.local_model.join("imagenet_labels.txt")).map_err(|x| err(x.to_string()))?;
+            let labels_path =
+                cfg.assets().resolve(&e.local_model.join("imagenet_labels.txt")).map_err(|x| err(x.to_string()))?;
             let labels = ati_l4::vlm::Labels::load(&labels_path).map_err(|x| err(x.to_string()))?;
             let key = std::env::var("ATI_VLM_API_KEY").ok().filter(|k| !k.is_empty());
-            let c = ati_l4::vlm::VlmClient::new(base, &e.model, key, labels, BreakerConfig::default()).map_err(|x| err(x.to_string()))?;
+            let c = ati_l4::vlm::VlmClient::new(base, &e.model, key, labels, BreakerConfig::default())
+                .map_err(|x| err(x.to_string()))?;
             info!(url = base, model = %e.model, "L4: vision-language model (OpenAI-compatible chat completions)");
             Arc::new(c.with_clock(clock.clone()))
         }
@@ -129,7 +132,11 @@ fn parse_addr(what: &'static str, a: &str) -> Result<Option<SocketAddr>, ServeEr
     if a.is_empty() {
         return Ok(None);
     }
-    a.parse().map(Some).map_err(|e: std::net::AddrParseError| ServeError::Listen { what, addr: a.into(), reason: e.to_string() })
+    a.parse().map(Some).map_err(|e: std::net::AddrParseError| ServeError::Listen {
+        what,
+        addr: a.into(),
+        reason: e.to_string(),
+    })
 }
 
 /// What protects the HTTP server from slow or numerous clients.
@@ -142,13 +149,23 @@ struct HttpLimits {
 /// The HTTP/1.1 + HTTP/2 server: hyper with a header-read timeout (a client that trickles its
 /// headers is cut off) and a cap on open connections; on stop, open connections finish their
 /// requests.
-async fn serve_http(l: TcpListener, app: axum::Router, limits: HttpLimits, tls: Option<Arc<crate::tls::Tls>>, mut stop: tokio::sync::watch::Receiver<bool>) {
+async fn serve_http(
+    l: TcpListener,
+    app: axum::Router,
+    limits: HttpLimits,
+    tls: Option<Arc<crate::tls::Tls>>,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) {
     use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
     use hyper_util::server::conn::auto::Builder;
     use hyper_util::service::TowerToHyperService;
     let mut builder = Builder::new(TokioExecutor::new());
     builder.http1().timer(TokioTimer::new()).header_read_timeout(limits.header_timeout);
-    builder.http2().timer(TokioTimer::new()).keep_alive_interval(Some(Duration::from_secs(20))).keep_alive_timeout(limits.header_timeout);
+    builder
+        .http2()
+        .timer(TokioTimer::new())
+        .keep_alive_interval(Some(Duration::from_secs(20)))
+        .keep_alive_timeout(limits.header_timeout);
     let graceful = hyper_util::server::graceful::GracefulShutdown::new();
     let slots = Arc::new(tokio::sync::Semaphore::new(limits.max_connections));
     let mut stopping = std::pin::pin!(async move {
@@ -172,14 +189,16 @@ async fn serve_http(l: TcpListener, app: axum::Router, limits: HttpLimits, tls: 
                 Ok(Err(e)) => return tracing::debug!(%peer, error = %e, "HTTP: TLS handshake failed; closed"),
                 Err(_) => return tracing::debug!(%peer, "HTTP: no TLS handshake within the header timeout; closed"),
             };
-            let conn = builder.serve_connection_with_upgrades(TokioIo::new(io), TowerToHyperService::new(app)).into_owned();
+            let conn =
+                builder.serve_connection_with_upgrades(TokioIo::new(io), TowerToHyperService::new(app)).into_owned();
             let _ = watcher.watch(conn).await;
             drop(permit);
         });
     }
     tokio::select! {
         _ = graceful.shutdown() => {}
-        _ = tokio::time::sleep(Duration::from_secs(5)) => warn!("HTTP connections still open after 5 s at stop; closing them"),
+        _ = tokio::time::sleep(Duration::from_secs(5)) => warn!("HTTP connections still open after 5 s at stop; \
+            closing them"),
     }
 }
 
@@ -226,7 +245,10 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     if let Some(a) = addrs.iter().find(|a| !a.ip().is_loopback()) {
         match (&sv.tls, sv.insecure) {
             (Some(_), _) => {}
-            (None, true) => warn!(address = %a, "listening off loopback without TLS ([server] insecure = true): tokens and decisions go in the clear"),
+            (None, true) => {
+                warn!(address = %a, "listening off loopback without TLS ([server] insecure = true): tokens and \
+                    decisions go in the clear")
+            }
             (None, false) => return Err(ServeError::Cleartext(*a)),
         }
     }
@@ -240,7 +262,8 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let bus = Arc::new(Bus::default());
     let modalities = build_modalities(cfg, store, &bus).await?;
     let recording = crate::rerun_sink::open(&sink, &modalities)?;
-    let config_json = serde_json::json!({ "modalities": cfg.modalities.iter().map(|m| &m.name).collect::<Vec<_>>() }).to_string();
+    let config_json =
+        serde_json::json!({ "modalities": cfg.modalities.iter().map(|m| &m.name).collect::<Vec<_>>() }).to_string();
     let run = store.begin_run(opts.run_kind.unwrap_or("serve"), None, &config_json).await?;
     let sim = opts.sim_time.then(|| SimClock::new(Timestamp::ZERO));
     let clock: Arc<dyn Clock> = match &sim {
@@ -263,7 +286,8 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let (finish_tx, finish_rx) = tokio::sync::oneshot::channel();
     let writer = tokio::spawn(write_decisions(hub.clone(), log_rx, finish_rx));
     let (stop_tx, stop_rx) = watch::channel(false);
-    let rerun_task = recording.map(|rec| tokio::spawn(crate::rerun_sink::run(hub.clone(), rec, cfg.rerun.clone(), stop_rx.clone())));
+    let rerun_task =
+        recording.map(|rec| tokio::spawn(crate::rerun_sink::run(hub.clone(), rec, cfg.rerun.clone(), stop_rx.clone())));
 
     // Listeners are bound before anything is announced, so a taken port fails the start.
     let timeout = Duration::from_millis(sv.request_timeout_ms);
@@ -272,16 +296,27 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let mut announce = Vec::new();
     if let Some(a) = grpc_addr {
         let l = bind("gRPC", a).await?;
-        let local = l.local_addr().map_err(|e| ServeError::Listen { what: "gRPC", addr: a.to_string(), reason: e.to_string() })?;
+        let local = l.local_addr().map_err(|e| ServeError::Listen {
+            what: "gRPC",
+            addr: a.to_string(),
+            reason: e.to_string(),
+        })?;
         announce.push(format!("grpc={local}"));
-        let (routes, health) = crate::api::grpc::router(crate::api::grpc::Services::new(hub.clone(), auth.clone()), sv.max_request_bytes)
-            .map_err(|e| ServeError::Grpc(e.to_string()))?;
+        let (routes, health) =
+            crate::api::grpc::router(crate::api::grpc::Services::new(hub.clone(), auth.clone()), sv.max_request_bytes)
+                .map_err(|e| ServeError::Grpc(e.to_string()))?;
         reporter = Some(health);
         let timed = axum::middleware::from_fn_with_state(hub.rpc_times.clone(), crate::api::timing::rpc);
         let routes = tonic::service::Routes::from(routes.into_axum_router().layer(timed));
         let mut stop = stop_rx.clone();
         let header_timeout = Duration::from_millis(sv.header_timeout_ms.max(1));
-        let incoming = crate::admission::incoming(l, header_timeout, sv.max_grpc_connections, hub.grpc_refused.clone(), tls_grpc.clone());
+        let incoming = crate::admission::incoming(
+            l,
+            header_timeout,
+            sv.max_grpc_connections,
+            hub.grpc_refused.clone(),
+            tls_grpc.clone(),
+        );
         servers.push(tokio::spawn(async move {
             let r = tonic::transport::Server::builder()
                 .timeout(timeout)
@@ -302,17 +337,25 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     }
     if let Some(a) = http_addr {
         let l = bind("HTTP", a).await?;
-        let local = l.local_addr().map_err(|e| ServeError::Listen { what: "HTTP", addr: a.to_string(), reason: e.to_string() })?;
+        let local = l.local_addr().map_err(|e| ServeError::Listen {
+            what: "HTTP",
+            addr: a.to_string(),
+            reason: e.to_string(),
+        })?;
         announce.push(format!("http={local}"));
         let app = crate::api::rest::router(hub.clone(), auth.clone(), sv.max_request_bytes, timeout);
         let stop = stop_rx.clone();
-        let limits = HttpLimits { header_timeout: Duration::from_millis(sv.header_timeout_ms.max(1)), max_connections: sv.max_http_connections.max(1) };
+        let limits = HttpLimits {
+            header_timeout: Duration::from_millis(sv.header_timeout_ms.max(1)),
+            max_connections: sv.max_http_connections.max(1),
+        };
         servers.push(tokio::spawn(serve_http(l, app, limits, tls_http.clone(), stop)));
     }
     // SIGHUP: the certificates are read again; connections already open keep theirs. Handled
     // without TLS too, so that a stray hang-up (a closed terminal, a reload) never ends the daemon.
     // Installed here, before the loops start, so none is lost in between.
-    let mut hup = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()).map_err(|e| ServeError::Grpc(format!("cannot handle SIGHUP: {e}")))?;
+    let mut hup = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup())
+        .map_err(|e| ServeError::Grpc(format!("cannot handle SIGHUP: {e}")))?;
     {
         let (tls, mut stop) = ([tls_grpc.clone(), tls_http.clone()], stop_rx.clone());
         tokio::spawn(async move {
@@ -342,7 +385,8 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         tokio::spawn(crate::health::watch(hub.clone(), reporter, stop_rx.clone()));
     }
     if auth.generated {
-        info!(token = %auth.token(), "no token configured: mutations need `authorization: Bearer <token>` with this one (set ATI_TOKEN to choose)");
+        info!(token = %auth.token(), "no token configured: mutations need `authorization: Bearer <token>` with this \
+            one (set ATI_TOKEN to choose)");
     }
     if let Some(h) = announce.iter().find_map(|a| a.strip_prefix("http=")) {
         // A configured token is the operator's secret: never in the log. A generated one exists
@@ -377,7 +421,20 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     }
     drop(done_tx);
     info!(run, sim_time = opts.sim_time, "serving; Ctrl-C to stop");
-    Ok(Running { hub, run, store: store.clone(), stop_loop, threads, done_rx, stop_tx, servers, rerun_task, finish_tx, writer, recorder })
+    Ok(Running {
+        hub,
+        run,
+        store: store.clone(),
+        stop_loop,
+        threads,
+        done_rx,
+        stop_tx,
+        servers,
+        rerun_task,
+        finish_tx,
+        writer,
+        recorder,
+    })
 }
 
 impl Running {
@@ -394,13 +451,29 @@ impl Running {
     /// without a reward, flushes the writer and saves every table and its statistics. A loop
     /// thread that panicked makes this an error (the run is recorded as failed).
     pub async fn stop(self) -> Result<Summary, ServeError> {
-        let Running { hub, run, store, stop_loop, threads, stop_tx, servers, rerun_task, finish_tx, writer, recorder, .. } = self;
+        let Running {
+            hub,
+            run,
+            store,
+            stop_loop,
+            threads,
+            stop_tx,
+            servers,
+            rerun_task,
+            finish_tx,
+            writer,
+            recorder,
+            ..
+        } = self;
         stop_loop.store(true, Ordering::Relaxed);
         let mut panicked = None;
         for (name, t) in threads {
             if let Ok(Err(p)) = tokio::task::spawn_blocking(move || t.join()).await {
-                let message =
-                    p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_else(|| "(no message)".into());
+                let message = p
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| p.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "(no message)".into());
                 tracing::error!(thread = %name, panic = %message, "a loop thread panicked");
                 panicked.get_or_insert(ServeError::LoopPanic { thread: name, message });
             }
@@ -409,7 +482,11 @@ impl Running {
         let recorded = match recorder {
             Some(r) => {
                 let h = hub.clone();
-                Some(tokio::task::spawn_blocking(move || r.finish(&h)).await.unwrap_or_else(|_| Err(crate::record::RecordingError::Panicked("all".into()))))
+                Some(
+                    tokio::task::spawn_blocking(move || r.finish(&h))
+                        .await
+                        .unwrap_or_else(|_| Err(crate::record::RecordingError::Panicked("all".into()))),
+                )
             }
             None => None,
         };
@@ -441,12 +518,18 @@ impl Running {
                 (l2.bandit.clone(), (0..l2.bandit.arms()).map(|a| l2.arms.offsets(a).to_vec()).collect::<Vec<_>>())
             };
             store.save_stats(&m.name, &bandit).await?;
-            store.save_table(&m.name, bandit.table(), &|a| offsets.get(usize::from(a)).cloned().unwrap_or_default()).await?;
+            store
+                .save_table(&m.name, bandit.table(), &|a| offsets.get(usize::from(a)).cloned().unwrap_or_default())
+                .await?;
             summary.frames += m.counters.frames.load(Ordering::Relaxed);
             summary.clamped += m.counters.clamped.load(Ordering::Relaxed);
             summary.reading_faults += m.counters.reading_faults.load(Ordering::Relaxed);
             summary.l3_runs += m.counters.l3_runs.load(Ordering::Relaxed);
-            summary.per_modality.push((m.name.clone(), m.counters.frames.load(Ordering::Relaxed), m.counters.l3_runs.load(Ordering::Relaxed)));
+            summary.per_modality.push((
+                m.name.clone(),
+                m.counters.frames.load(Ordering::Relaxed),
+                m.counters.l3_runs.load(Ordering::Relaxed),
+            ));
         }
         summary.decisions = logged;
         // A recording that failed (a full disk) fails the run, after everything else is saved.
@@ -471,7 +554,11 @@ const MAX_PENDING: usize = 200_000;
 /// kept and retried on the next tick while the loops go on; `/healthz`, `/metrics` and the log say
 /// so. When `finish` fires (the loop and the servers have stopped), it drains the queue and writes
 /// the rest, or returns the error with the rows still unwritten.
-async fn write_decisions(hub: Arc<Hub>, mut rx: mpsc::Receiver<LogRow>, mut finish: tokio::sync::oneshot::Receiver<()>) -> Result<u64, StoreError> {
+async fn write_decisions(
+    hub: Arc<Hub>,
+    mut rx: mpsc::Receiver<LogRow>,
+    mut finish: tokio::sync::oneshot::Receiver<()>,
+) -> Result<u64, StoreError> {
     let mut pending: Vec<Vec<crate::store::LoggedDecision>> = hub.modalities.iter().map(|_| Vec::new()).collect();
     let mut total = 0u64;
     // Rows are written in batches (at most every 100 ms, or per 256 rows): one transaction per
@@ -524,7 +611,8 @@ async fn write_decisions(hub: Arc<Hub>, mut rx: mpsc::Receiver<LogRow>, mut fini
                     }
                     if writable {
                         hub.store_writable.store(false, Ordering::Relaxed);
-                        warn!(error = %e, "cannot write decisions to the store; holding them in memory and retrying every 100 ms (the loops go on)");
+                        warn!(error = %e, "cannot write decisions to the store; holding them in memory and retrying \
+                            every 100 ms (the loops go on)");
                     }
                 }
             }
@@ -560,7 +648,14 @@ pub async fn build_modalities(cfg: &Config, store: &Store, bus: &Arc<Bus>) -> Re
         store.load_stats(&m.name, b).await?;
         let assets = cfg.assets();
         let resolve = move |p: &std::path::Path| assets.resolve(p).map_err(|e| e.to_string());
-        let ctx = BuildContext { name: &m.name, reflex: &control.reflex, seed: m.seed, reward_alpha: m.reward_alpha, bus: bus.clone(), resolve: &resolve };
+        let ctx = BuildContext {
+            name: &m.name,
+            reflex: &control.reflex,
+            seed: m.seed,
+            reward_alpha: m.reward_alpha,
+            bus: bus.clone(),
+            resolve: &resolve,
+        };
         let err = |error| ServeError::Source { modality: m.name.clone(), error };
         let links = registry.check(&m.source).map_err(err)?.links.into_iter().map(|(name, _)| name).collect();
         let backend = registry.build(&m.source, &ctx).map_err(err)?;
@@ -570,7 +665,8 @@ pub async fn build_modalities(cfg: &Config, store: &Store, bus: &Arc<Bus>) -> Re
             let (c, control) = (&core.caps, core.control());
             let b = &control.l2.bandit;
             info!(
-                modality = %m.name, backend = c.kind, device = %control.device_file, rate_hz = format!("{:.1}", 1.0 / c.period.as_secs_f64()),
+                modality = %m.name, backend = c.kind, device = %control.device_file, rate_hz = format!("{:.1}",
+                    1.0 / c.period.as_secs_f64()),
                 consolidated = b.table().consolidated(), mode = ?b.mode(), l3 = c.l3.as_deref().unwrap_or("none"),
                 "modality ready"
             );
@@ -578,7 +674,8 @@ pub async fn build_modalities(cfg: &Config, store: &Store, bus: &Arc<Bus>) -> Re
         out.push(Arc::new(Modality::new(core)));
     }
     if let Some(f) = ati_onnx::loaded() {
-        info!(library = %f.path.display(), found = f.origin, version = f.version().as_deref().unwrap_or("unknown"), "ONNX Runtime");
+        info!(library = %f.path.display(), found = f.origin, version = f.version().as_deref().unwrap_or("unknown"),
+            "ONNX Runtime");
     }
     Ok(out)
 }
@@ -625,7 +722,6 @@ fn run_group(hub: &Arc<Hub>, group: &[usize], stop: &AtomicBool, sim: Option<&Si
         Some(s) => Time::Sim(s),
         None => Time::Wall(hub.clock.as_ref()),
     };
-    let mut warned = vec![0u64; group.len()];
     // This thread is the only reader of its modalities' L4 answers, for the whole run.
     let mut advice: Vec<Option<mpsc::UnboundedReceiver<Advice>>> =
         group.iter().map(|&i| hub.modalities[i].advice_rx.lock().unwrap_or_else(|p| p.into_inner()).take()).collect();
@@ -637,7 +733,7 @@ fn run_group(hub: &Arc<Hub>, group: &[usize], stop: &AtomicBool, sim: Option<&Si
         }
         let now = if sim.is_some() { slot.due } else { hub.clock.now() };
         let (t, cpu) = (Instant::now(), thread_cpu_time());
-        step(hub, index, m, slot.tick, now, &mut warned[slot.index], advice[slot.index].as_mut());
+        step(hub, index, m, slot.tick, now, advice[slot.index].as_mut());
         m.record_step(t.elapsed(), thread_cpu_time().saturating_sub(cpu));
         // The frame's deadline is the next tick's due time; in simulated time nothing is late.
         if sim.is_none() && hub.clock.now() > slot.due.after(periods[slot.index]) {
@@ -661,13 +757,27 @@ fn thread_cpu_time() -> Duration {
 
 /// One tick of one modality through the runtime, then what the daemon adds: counters, the
 /// e-stop log line, the decision log, escalation, telemetry.
-fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timestamp, warned: &mut u64, advice: Option<&mut mpsc::UnboundedReceiver<Advice>>) {
+fn step(
+    hub: &Arc<Hub>,
+    index: usize,
+    m: &Arc<Modality>,
+    tick: u64,
+    now: Timestamp,
+    advice: Option<&mut mpsc::UnboundedReceiver<Advice>>,
+) {
     let mut t = m.core.tick(tick, now, &hub.bus, &hub.router);
     m.scene.store(t.scene, Ordering::Relaxed);
-    crate::record::tap(m, tick, t.ended.as_ref(), t.raw.take(), None);
-    let c = &m.counters;
-    if let Some(row) = t.ended {
-        c.episodes.fetch_add(1, Ordering::Relaxed);
+    let raw = t.raw.take();
+    if let Some(tap) = m.recorder.get() {
+        if let Some(row) = &t.ended {
+            tap.episode_end(tick, row, &m.waits.record);
+        }
+        if let Some(raw) = raw {
+            tap.raw(raw, &m.waits.record);
+        }
+    }
+    m.observe(&t, hub.started.elapsed().as_millis() as u64);
+    if let Some(row) = t.ended.take() {
         // Back-pressure rather than loss: one row per episode never fills the queue in practice;
         // if it does, the wait is counted.
         match hub.log.try_send(LogRow { modality: index, row }) {
@@ -679,67 +789,14 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
             }
         }
     }
-    let before = c.input_dropped.swap(t.dropped, Ordering::Relaxed);
-    // Said on the first loss, then once per 100 frames lost.
-    if t.dropped > before && (before == 0 || before / 100 != t.dropped / 100) {
-        warn!(modality = %m.name, dropped = t.dropped, "input dropped: the loop fell behind its source (atid_input_dropped_total)");
-    }
-    if let Some(e) = &t.error {
-        c.backend_errors.fetch_add(1, Ordering::Relaxed);
-        if c.backend_errors.load(Ordering::Relaxed) % 300 == 1 {
-            warn!(modality = %m.name, error = %e, "backend failed on a tick");
-        }
-    }
     let Some(s) = t.step else { return };
-    c.frames.fetch_add(1, Ordering::Relaxed);
-    m.last_frame_ms.store(hub.started.elapsed().as_millis() as u64, Ordering::Relaxed);
-    if m.l4_inflight.load(Ordering::Relaxed) {
-        c.frames_l4_outstanding.fetch_add(1, Ordering::Relaxed);
-    }
-    c.clamped.fetch_add(u64::from(s.view.clamped()), Ordering::Relaxed);
-    let over = s.view.estop();
-    c.violations.fetch_add(u64::from(over), Ordering::Relaxed);
-    // L1's e-stop: raised on the first tick over a kinematic limit.
-    if over && !m.in_estop.swap(true, Ordering::Relaxed) {
-        warn!(modality = %m.name, tick, readings = ?s.readings, "e-stop: a kinematic limit was exceeded");
-    } else if !over {
-        m.in_estop.store(false, Ordering::Relaxed);
-    }
-    if let Some(e) = &s.fault {
-        c.reading_faults.fetch_add(1, Ordering::Relaxed);
-        // Rate-limited: one warning per 300 faults.
-        if (*warned).is_multiple_of(300) {
-            warn!(modality = %m.name, error = %e, "bad reading; holding the last good one");
-        }
-        *warned += 1;
-    }
     let obs = t.obs;
-    if let Some(e) = &obs.l3_error {
-        c.l3_errors.fetch_add(1, Ordering::Relaxed);
-        m.l3_failures_in_a_row.fetch_add(1, Ordering::Relaxed);
-        warn!(modality = %m.name, error = %e, "L3 failed on a tick");
-    }
-    if let Some(a) = &obs.l3 {
-        c.l3_runs.fetch_add(1, Ordering::Relaxed);
-        m.l3_failures_in_a_row.store(0, Ordering::Relaxed);
-        m.l3_seconds.observe(a.latency);
-    }
-    for d in &obs.detections {
-        c.detections.fetch_add(1, Ordering::Relaxed);
-        info!(modality = %m.name, label = %d.label, score = format!("{:.2}", d.confidence), "detected");
-    }
-    if let Some((r, _)) = &t.route {
-        match r {
-            Route::Local => &c.route_local,
-            Route::Escalate => &c.route_escalate,
-            Route::Resample => &c.route_resample,
-        }
-        .fetch_add(1, Ordering::Relaxed);
-    }
     // The frame is copied only while the dashboard watches it or Rerun's next frame is due (the
     // clock is read only on ticks that have a frame).
     let image = match &obs.payload {
-        Some(ati_core::escalation::Payload::Image { width, height, channels: 3, data }) if m.image_wanted(hub.started.elapsed().as_millis() as u64, now.0) => {
+        Some(ati_core::escalation::Payload::Image { width, height, channels: 3, data })
+            if m.image_wanted(hub.started.elapsed().as_millis() as u64, now.0) =>
+        {
             Some(Arc::new(RgbImage { width: *width, height: *height, rgb: data.clone() }))
         }
         _ => None,
@@ -775,7 +832,9 @@ fn step(hub: &Arc<Hub>, index: usize, m: &Arc<Modality>, tick: u64, now: Timesta
     };
     m.record(&e);
     m.record_live(&e);
-    crate::record::tap(m, tick, None, None, Some(&e));
+    if let Some(tap) = m.recorder.get() {
+        tap.decision(&e, &m.waits.record);
+    }
     // No subscriber is not an error.
     let _ = m.events.send(Arc::new(e));
 }

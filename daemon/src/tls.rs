@@ -57,23 +57,30 @@ fn server_config(c: &TlsConfig, alpn: Alpn) -> Result<ServerConfig, TlsError> {
     }
     let key = PrivateKeyDer::from_pem_file(&c.key).map_err(|e| file_err("key", &c.key)(e.to_string()))?;
     let provider = Arc::new(rustls::crypto::aws_lc_rs::default_provider());
-    let builder = ServerConfig::builder_with_provider(provider.clone()).with_safe_default_protocol_versions().map_err(|e| TlsError::Config(e.to_string()))?;
+    let builder = ServerConfig::builder_with_provider(provider.clone())
+        .with_safe_default_protocol_versions()
+        .map_err(|e| TlsError::Config(e.to_string()))?;
     let builder = match &c.client_ca {
         None => builder.with_no_client_auth(),
         Some(ca) => {
             let mut roots = rustls::RootCertStore::empty();
             for cert in CertificateDer::pem_file_iter(ca).map_err(|e| file_err("client_ca", ca)(e.to_string()))? {
-                roots.add(cert.map_err(|e| file_err("client_ca", ca)(e.to_string()))?).map_err(|e| file_err("client_ca", ca)(e.to_string()))?;
+                roots
+                    .add(cert.map_err(|e| file_err("client_ca", ca)(e.to_string()))?)
+                    .map_err(|e| file_err("client_ca", ca)(e.to_string()))?;
             }
             if roots.is_empty() {
                 return Err(file_err("client_ca", ca)("no certificate in the file".into()));
             }
-            let verifier =
-                WebPkiClientVerifier::builder_with_provider(Arc::new(roots), provider).build().map_err(|e| file_err("client_ca", ca)(e.to_string()))?;
+            let verifier = WebPkiClientVerifier::builder_with_provider(Arc::new(roots), provider)
+                .build()
+                .map_err(|e| file_err("client_ca", ca)(e.to_string()))?;
             builder.with_client_cert_verifier(verifier)
         }
     };
-    let mut cfg = builder.with_single_cert(certs, key).map_err(|e| TlsError::Config(format!("the certificate and the key: {e}")))?;
+    let mut cfg = builder
+        .with_single_cert(certs, key)
+        .map_err(|e| TlsError::Config(format!("the certificate and the key: {e}")))?;
     cfg.alpn_protocols = match alpn {
         Alpn::H2 => vec![b"h2".to_vec()],
         Alpn::Http => vec![b"h2".to_vec(), b"http/1.1".to_vec()],

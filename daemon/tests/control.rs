@@ -29,7 +29,10 @@ async fn hub(dir: &std::path::Path) -> (Arc<Hub>, mpsc::Receiver<LogRow>) {
 }
 
 fn readings(lux: f64) -> DecideInput {
-    DecideInput { readings: vec![("lux".into(), lux), ("acc".into(), 0.5), ("gyro".into(), 0.05)], ..DecideInput::default() }
+    DecideInput {
+        readings: vec![("lux".into(), lux), ("acc".into(), 0.5), ("gyro".into(), 0.05)],
+        ..DecideInput::default()
+    }
 }
 
 fn field(e: ApiError) -> String {

@@ -99,7 +99,9 @@ pub type Check = fn(&[u8]);
 pub fn recording(data: &[u8]) {
     use ati_runtime::{RawInput, RawStatus};
     let inside = |e: &ati_record::RecordError| match e {
-        ati_record::RecordError::Corrupt { offset, .. } => assert!(*offset as usize <= data.len(), "offset {offset} past {} bytes", data.len()),
+        ati_record::RecordError::Corrupt { offset, .. } => {
+            assert!(*offset as usize <= data.len(), "offset {offset} past {} bytes", data.len())
+        }
         ati_record::RecordError::Io { .. } => panic!("a slice read failed: {e}"),
     };
     let mut r = match ati_record::Reader::from_reader("fuzz", data) {
@@ -164,7 +166,8 @@ fn control() -> &'static Control {
             let modalities = atid::serve::build_modalities(&cfg, &store, &bus).await.expect("modalities");
             let run = store.begin_run("fuzz", None, "{}").await.expect("run");
             let (tx, rx) = tokio::sync::mpsc::channel(16);
-            let clock: std::sync::Arc<dyn ati_core::Clock> = std::sync::Arc::new(ati_core::SimClock::new(ati_core::Timestamp(5)));
+            let clock: std::sync::Arc<dyn ati_core::Clock> =
+                std::sync::Arc::new(ati_core::SimClock::new(ati_core::Timestamp(5)));
             (std::sync::Arc::new(atid::hub::Hub::new(modalities, store, clock, run, tx, bus, &cfg)), rx)
         });
         Control { rt, hub, _log: log }

@@ -30,7 +30,12 @@ fn answer() -> pb::ModelInferResponse {
     pb::ModelInferResponse {
         outputs: vec![
             InferOutputTensor { name: "label".into(), datatype: "BYTES".into(), shape: vec![1], ..Default::default() },
-            InferOutputTensor { name: "confidence".into(), datatype: "FP32".into(), shape: vec![1], ..Default::default() },
+            InferOutputTensor {
+                name: "confidence".into(),
+                datatype: "FP32".into(),
+                shape: vec![1],
+                ..Default::default()
+            },
         ],
         raw_output_contents: vec![encode_bytes(&[b"orange"]), f32_raw(&[0.7])],
         ..Default::default()
@@ -39,7 +44,9 @@ fn answer() -> pb::ModelInferResponse {
 
 fn bench(c: &mut Criterion) {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
-    let addr = rt.block_on(ati_l4::server::serve_on_loopback(Service::new(vec![Arc::new(Null)], Profile::default(), 1))).expect("serve");
+    let addr = rt
+        .block_on(ati_l4::server::serve_on_loopback(Service::new(vec![Arc::new(Null)], Profile::default(), 1)))
+        .expect("serve");
     let url = format!("grpc://{addr}");
     let _guard = rt.enter();
     let client = L4Client::new(&url, "null", BreakerConfig::default()).expect("client");

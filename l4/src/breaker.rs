@@ -62,7 +62,9 @@ impl Breaker {
         let now = self.clock.now();
         let s = self.state();
         match s.open_until {
-            Some(t) if now < t => Err(L4Error::CircuitOpen { failures: s.consecutive, remaining_ms: (t.0 - now.0) / 1_000_000 }),
+            Some(t) if now < t => {
+                Err(L4Error::CircuitOpen { failures: s.consecutive, remaining_ms: (t.0 - now.0) / 1_000_000 })
+            }
             _ => Ok(()),
         }
     }
@@ -98,7 +100,10 @@ mod tests {
     #[test]
     fn opens_after_consecutive_failures_and_backs_off_in_simulated_time() {
         let clock = SimClock::new(Timestamp(0));
-        let b = Breaker::on(BreakerConfig { failures: 2, backoff: Duration::from_secs(1), max_backoff: Duration::from_secs(3) }, Arc::new(clock.clone()));
+        let b = Breaker::on(
+            BreakerConfig { failures: 2, backoff: Duration::from_secs(1), max_backoff: Duration::from_secs(3) },
+            Arc::new(clock.clone()),
+        );
         let down: Result<(), L4Error> = Err(L4Error::Unavailable("x".into()));
         b.record(&down);
         assert!(b.check().is_ok(), "one failure does not open it");

@@ -36,8 +36,16 @@ impl L4Client {
             // Room for a whole frame per stream without waiting for window updates.
             .initial_stream_window_size(4 << 20)
             .initial_connection_window_size(8 << 20);
-        let client = GrpcInferenceServiceClient::new(ep.connect_lazy()).max_decoding_message_size(16 << 20).max_encoding_message_size(64 << 20);
-        Ok(Self { client, url: url.into(), model: model.into(), breaker: Breaker::new(breaker), stats: Mutex::new(ClientStats::default()) })
+        let client = GrpcInferenceServiceClient::new(ep.connect_lazy())
+            .max_decoding_message_size(16 << 20)
+            .max_encoding_message_size(64 << 20);
+        Ok(Self {
+            client,
+            url: url.into(),
+            model: model.into(),
+            breaker: Breaker::new(breaker),
+            stats: Mutex::new(ClientStats::default()),
+        })
     }
 
     /// Puts the breaker on `clock` (the daemon's injected clock) instead of the wall clock.
@@ -66,7 +74,8 @@ impl L4Client {
             Ok(Err(st)) => {
                 use tonic::Code;
                 // tonic reports its own client-side timeout as CANCELLED "Timeout expired".
-                let timed_out = st.code() == Code::DeadlineExceeded || (st.code() == Code::Cancelled && st.message().contains("Timeout"));
+                let timed_out = st.code() == Code::DeadlineExceeded
+                    || (st.code() == Code::Cancelled && st.message().contains("Timeout"));
                 Err(match st.code() {
                     _ if timed_out => L4Error::Deadline(deadline.as_millis() as u64),
                     Code::Unavailable | Code::Unknown | Code::Internal | Code::ResourceExhausted | Code::Cancelled => {
@@ -87,24 +96,40 @@ impl L4Client {
 
     pub async fn live(&self, deadline: Duration) -> Result<bool, L4Error> {
         let mut c = self.client.clone();
-        self.guarded(deadline, async move { c.server_live(pb::ServerLiveRequest {}).await.map(|r| r.into_inner().live) }).await
+        self.guarded(
+            deadline,
+            async move { c.server_live(pb::ServerLiveRequest {}).await.map(|r| r.into_inner().live) },
+        )
+        .await
     }
 
     pub async fn model_ready(&self, deadline: Duration) -> Result<bool, L4Error> {
         let mut c = self.client.clone();
         let name = self.model.clone();
-        self.guarded(deadline, async move { c.model_ready(pb::ModelReadyRequest { name, version: String::new() }).await.map(|r| r.into_inner().ready) }).await
+        self.guarded(deadline, async move {
+            c.model_ready(pb::ModelReadyRequest { name, version: String::new() }).await.map(|r| r.into_inner().ready)
+        })
+        .await
     }
 
     pub async fn metadata(&self, deadline: Duration) -> Result<pb::ModelMetadataResponse, L4Error> {
         let mut c = self.client.clone();
         let name = self.model.clone();
-        self.guarded(deadline, async move { c.model_metadata(pb::ModelMetadataRequest { name, version: String::new() }).await.map(|r| r.into_inner()) }).await
+        self.guarded(deadline, async move {
+            c.model_metadata(pb::ModelMetadataRequest { name, version: String::new() }).await.map(|r| r.into_inner())
+        })
+        .await
     }
 
     /// Classifies one RGB8 image (`width × height × 3` bytes) as UINT8 `[1, H, W, 3]` input `image`;
     /// reads `label` (BYTES) or `class_id`, and `confidence`.
-    pub async fn classify(&self, width: usize, height: usize, rgb: Vec<u8>, deadline: Duration) -> Result<Answer, L4Error> {
+    pub async fn classify(
+        &self,
+        width: usize,
+        height: usize,
+        rgb: Vec<u8>,
+        deadline: Duration,
+    ) -> Result<Answer, L4Error> {
         let started = Instant::now();
         let mut c = self.client.clone();
         let mut grpc_req = tonic::Request::new(image_request(&self.model, width, height, rgb));
@@ -134,7 +159,12 @@ impl ImageL4 for L4Client {
 pub fn image_request(model: &str, width: usize, height: usize, rgb: Vec<u8>) -> pb::ModelInferRequest {
     pb::ModelInferRequest {
         model_name: model.to_string(),
-        inputs: vec![InferInputTensor { name: "image".into(), datatype: "UINT8".into(), shape: vec![1, height as i64, width as i64, 3], ..Default::default() }],
+        inputs: vec![InferInputTensor {
+            name: "image".into(),
+            datatype: "UINT8".into(),
+            shape: vec![1, height as i64, width as i64, 3],
+            ..Default::default()
+        }],
         raw_input_contents: vec![rgb],
         ..Default::default()
     }
@@ -145,9 +175,12 @@ pub fn parse_answer(r: &pb::ModelInferResponse) -> Result<Answer, L4Error> {
     let conf = tensor::output(r, "confidence")?.f32s()?;
     let label = tensor::output(r, "label").ok().map(|o| o.strings()).transpose()?;
     let class_id = tensor::output(r, "class_id").ok().map(|o| o.i64s()).transpose()?;
-    let confidence = *conf.first().ok_or_else(|| TensorError::Bad { name: "confidence".into(), reason: "empty".into() })?;
+    let confidence =
+        *conf.first().ok_or_else(|| TensorError::Bad { name: "confidence".into(), reason: "empty".into() })?;
     if !(confidence.is_finite() && (0.0..=1.0).contains(&confidence)) {
-        return Err(TensorError::Bad { name: "confidence".into(), reason: format!("{confidence} is not in [0, 1]") }.into());
+        return Err(
+            TensorError::Bad { name: "confidence".into(), reason: format!("{confidence} is not in [0, 1]") }.into()
+        );
     }
     let label = label.and_then(|l| l.into_iter().next());
     let class_id = class_id.and_then(|c| c.into_iter().next());

@@ -1,4 +1,5 @@
-//! The paper's `escalate(payload, budget)` over any [`Escalator`] (remote or in-process): refuse when the deadline cannot
+//! The paper's `escalate(payload, budget)` over any [`Escalator`] (remote or in-process): refuse when the deadline
+//! cannot
 //! be met, call with a deadline derived from the budget, and merge the answer only when it is
 //! still fresh (TTL), before the deadline and about the current scene. The loop never waits on
 //! this: callers run it on a task and read the outcome when it comes.
@@ -44,6 +45,12 @@ pub async fn escalate(
     let deadline = Duration::from_nanos(until.0.saturating_sub(now.0)).max(Duration::from_millis(1));
     let a = l4.ask(&req.payload, deadline).await?;
     let answered_at: Timestamp = clock.now();
-    let advice = Advice { request_id: req.id, origin: req.origin, label: a.label, confidence: f64::from(a.confidence), answered_at };
+    let advice = Advice {
+        request_id: req.id,
+        origin: req.origin,
+        label: a.label,
+        confidence: f64::from(a.confidence),
+        answered_at,
+    };
     Ok(req.accept(advice, answered_at, scene_now())?)
 }

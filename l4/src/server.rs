@@ -54,7 +54,11 @@ impl Queue {
                 while jobs.len() < b.max_batch {
                     // With no delay, take what is already queued (requests that arrived while the
                     // previous batch ran): a lone request never waits.
-                    let next = if b.max_delay.is_zero() { rx.try_recv().ok() } else { tokio::time::timeout_at(until, rx.recv()).await.ok().flatten() };
+                    let next = if b.max_delay.is_zero() {
+                        rx.try_recv().ok()
+                    } else {
+                        tokio::time::timeout_at(until, rx.recv()).await.ok().flatten()
+                    };
                     match next {
                         Some(j) => jobs.push(j),
                         None => break,
@@ -138,7 +142,10 @@ impl GrpcInferenceService for Service {
         Ok(Response::new(pb::ServerLiveResponse { live: true }))
     }
 
-    async fn server_ready(&self, _: Request<pb::ServerReadyRequest>) -> Result<Response<pb::ServerReadyResponse>, Status> {
+    async fn server_ready(
+        &self,
+        _: Request<pb::ServerReadyRequest>,
+    ) -> Result<Response<pb::ServerReadyResponse>, Status> {
         Ok(Response::new(pb::ServerReadyResponse { ready: !self.models.is_empty() }))
     }
 
@@ -146,11 +153,21 @@ impl GrpcInferenceService for Service {
         Ok(Response::new(pb::ModelReadyResponse { ready: self.model(&r.get_ref().name).is_ok() }))
     }
 
-    async fn server_metadata(&self, _: Request<pb::ServerMetadataRequest>) -> Result<Response<pb::ServerMetadataResponse>, Status> {
-        Ok(Response::new(pb::ServerMetadataResponse { name: "ati-l4".into(), version: env!("CARGO_PKG_VERSION").into(), extensions: Vec::new() }))
+    async fn server_metadata(
+        &self,
+        _: Request<pb::ServerMetadataRequest>,
+    ) -> Result<Response<pb::ServerMetadataResponse>, Status> {
+        Ok(Response::new(pb::ServerMetadataResponse {
+            name: "ati-l4".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            extensions: Vec::new(),
+        }))
     }
 
-    async fn model_metadata(&self, r: Request<pb::ModelMetadataRequest>) -> Result<Response<pb::ModelMetadataResponse>, Status> {
+    async fn model_metadata(
+        &self,
+        r: Request<pb::ModelMetadataRequest>,
+    ) -> Result<Response<pb::ModelMetadataResponse>, Status> {
         Ok(Response::new(self.model(&r.get_ref().name)?.metadata()))
     }
 
@@ -174,7 +191,8 @@ impl GrpcInferenceService for Service {
             return rx.await.map_err(|_| Status::internal("the batcher dropped the request"))?.map(Response::new);
         }
         // Inference is CPU-bound: off the async workers.
-        let resp = tokio::task::spawn_blocking(move || m.infer(&req)).await.map_err(|e| Status::internal(e.to_string()))??;
+        let resp =
+            tokio::task::spawn_blocking(move || m.infer(&req)).await.map_err(|e| Status::internal(e.to_string()))??;
         Ok(Response::new(resp))
     }
 }

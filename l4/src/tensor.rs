@@ -38,7 +38,8 @@ pub fn decode_bytes(name: &str, raw: &[u8], n: usize) -> Result<Vec<Vec<u8>>, Te
     let mut out = Vec::with_capacity(n.min(raw.len() / 4));
     let mut i = 0;
     while i < raw.len() {
-        let len_bytes: [u8; 4] = raw.get(i..i + 4).and_then(|b| b.try_into().ok()).ok_or_else(|| bad(name, "truncated BYTES length"))?;
+        let len_bytes: [u8; 4] =
+            raw.get(i..i + 4).and_then(|b| b.try_into().ok()).ok_or_else(|| bad(name, "truncated BYTES length"))?;
         let len = u32::from_le_bytes(len_bytes) as usize;
         let item = raw.get(i + 4..i + 4 + len).ok_or_else(|| bad(name, "truncated BYTES element"))?;
         out.push(item.to_vec());
@@ -75,8 +76,15 @@ pub struct Output<'a> {
 }
 
 pub fn output<'a>(r: &'a ModelInferResponse, name: &str) -> Result<Output<'a>, TensorError> {
-    let (i, o) = r.outputs.iter().enumerate().find(|(_, o)| o.name == name).ok_or_else(|| TensorError::Missing(name.into()))?;
-    Ok(Output { name: &o.name, datatype: &o.datatype, shape: &o.shape, raw: r.raw_output_contents.get(i).map(Vec::as_slice), contents: o.contents.as_ref() })
+    let (i, o) =
+        r.outputs.iter().enumerate().find(|(_, o)| o.name == name).ok_or_else(|| TensorError::Missing(name.into()))?;
+    Ok(Output {
+        name: &o.name,
+        datatype: &o.datatype,
+        shape: &o.shape,
+        raw: r.raw_output_contents.get(i).map(Vec::as_slice),
+        contents: o.contents.as_ref(),
+    })
 }
 
 impl Output<'_> {
@@ -93,8 +101,12 @@ impl Output<'_> {
         match (self.datatype, self.raw, self.contents) {
             ("FP32", Some(raw), _) => Ok(chunks::<4>(self.name, raw, n)?.into_iter().map(f32::from_le_bytes).collect()),
             ("FP32", None, Some(c)) if c.fp32_contents.len() == n => Ok(c.fp32_contents.clone()),
-            ("FP64", Some(raw), _) => Ok(chunks::<8>(self.name, raw, n)?.into_iter().map(|b| f64::from_le_bytes(b) as f32).collect()),
-            ("FP64", None, Some(c)) if c.fp64_contents.len() == n => Ok(c.fp64_contents.iter().map(|v| *v as f32).collect()),
+            ("FP64", Some(raw), _) => {
+                Ok(chunks::<8>(self.name, raw, n)?.into_iter().map(|b| f64::from_le_bytes(b) as f32).collect())
+            }
+            ("FP64", None, Some(c)) if c.fp64_contents.len() == n => {
+                Ok(c.fp64_contents.iter().map(|v| *v as f32).collect())
+            }
             (dt, ..) => Err(bad(self.name, format!("expected FP32 or FP64 with {n} values, got {dt}"))),
         }
     }
@@ -102,10 +114,16 @@ impl Output<'_> {
     pub fn i64s(&self) -> Result<Vec<i64>, TensorError> {
         let n = self.len()?;
         match (self.datatype, self.raw, self.contents) {
-            ("INT64", Some(raw), _) => Ok(chunks::<8>(self.name, raw, n)?.into_iter().map(i64::from_le_bytes).collect()),
+            ("INT64", Some(raw), _) => {
+                Ok(chunks::<8>(self.name, raw, n)?.into_iter().map(i64::from_le_bytes).collect())
+            }
             ("INT64", None, Some(c)) if c.int64_contents.len() == n => Ok(c.int64_contents.clone()),
-            ("INT32", Some(raw), _) => Ok(chunks::<4>(self.name, raw, n)?.into_iter().map(|b| i64::from(i32::from_le_bytes(b))).collect()),
-            ("INT32", None, Some(c)) if c.int_contents.len() == n => Ok(c.int_contents.iter().map(|v| i64::from(*v)).collect()),
+            ("INT32", Some(raw), _) => {
+                Ok(chunks::<4>(self.name, raw, n)?.into_iter().map(|b| i64::from(i32::from_le_bytes(b))).collect())
+            }
+            ("INT32", None, Some(c)) if c.int_contents.len() == n => {
+                Ok(c.int_contents.iter().map(|v| i64::from(*v)).collect())
+            }
             (dt, ..) => Err(bad(self.name, format!("expected INT64 or INT32 with {n} values, got {dt}"))),
         }
     }

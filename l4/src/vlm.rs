@@ -32,7 +32,8 @@ pub struct Labels {
 
 impl Labels {
     pub fn load(path: &Path) -> Result<Self, L4Error> {
-        let text = std::fs::read_to_string(path).map_err(|e| L4Error::Endpoint(path.display().to_string(), format!("cannot read labels: {e}")))?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| L4Error::Endpoint(path.display().to_string(), format!("cannot read labels: {e}")))?;
         Ok(Self::parse(&text))
     }
 
@@ -65,7 +66,12 @@ impl Labels {
 }
 
 fn normalise(s: &str) -> String {
-    s.trim().to_lowercase().split(|c: char| c.is_whitespace() || c == '-' || c == '_').filter(|w| !w.is_empty()).collect::<Vec<_>>().join(" ")
+    s.trim()
+        .to_lowercase()
+        .split(|c: char| c.is_whitespace() || c == '-' || c == '_')
+        .filter(|w| !w.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 #[derive(Deserialize)]
@@ -91,9 +97,15 @@ struct Verdict {
 pub fn parse_reply(body: &[u8], labels: &Labels) -> Result<Answer, L4Error> {
     let bad = |what: String| L4Error::Malformed(TensorError::Missing(what));
     let r: ChatResponse = serde_json::from_slice(body).map_err(|e| bad(format!("chat-completions JSON ({e})")))?;
-    let content = r.choices.into_iter().next().and_then(|c| c.message.content).ok_or_else(|| bad("choices[0].message.content".into()))?;
+    let content = r
+        .choices
+        .into_iter()
+        .next()
+        .and_then(|c| c.message.content)
+        .ok_or_else(|| bad("choices[0].message.content".into()))?;
     let json = extract_json(&content).ok_or_else(|| bad(format!("a JSON object in the reply {content:?}")))?;
-    let v: Verdict = serde_json::from_str(json).map_err(|e| bad(format!("{{label, confidence}} in the reply ({e})")))?;
+    let v: Verdict =
+        serde_json::from_str(json).map_err(|e| bad(format!("{{label, confidence}} in the reply ({e})")))?;
     if !v.confidence.is_finite() {
         return Err(bad("a finite confidence".into()));
     }
@@ -123,7 +135,13 @@ pub struct VlmClient {
 
 impl VlmClient {
     /// `base` is the API root, e.g. `http://127.0.0.1:8080/v1`; `api_key` is sent as a bearer token.
-    pub fn new(base: &str, model: &str, api_key: Option<String>, labels: Labels, breaker: BreakerConfig) -> Result<Self, L4Error> {
+    pub fn new(
+        base: &str,
+        model: &str,
+        api_key: Option<String>,
+        labels: Labels,
+        breaker: BreakerConfig,
+    ) -> Result<Self, L4Error> {
         let base = base.trim_end_matches('/');
         if !(base.starts_with("http://") || base.starts_with("https://")) {
             return Err(L4Error::Endpoint(base.into(), "expected an http:// or https:// API root".into()));
@@ -157,7 +175,8 @@ impl VlmClient {
         let img = image::RgbImage::from_raw(width as u32, height as u32, rgb)
             .ok_or_else(|| L4Error::Refused(format!("{width}x{height} RGB needs {} bytes", width * height * 3)))?;
         let mut png = Vec::new();
-        img.write_to(&mut Cursor::new(&mut png), image::ImageFormat::Png).map_err(|e| L4Error::Refused(format!("PNG encoding: {e}")))?;
+        img.write_to(&mut Cursor::new(&mut png), image::ImageFormat::Png)
+            .map_err(|e| L4Error::Refused(format!("PNG encoding: {e}")))?;
         let url = format!("data:image/png;base64,{}", base64::engine::general_purpose::STANDARD.encode(&png));
         Ok(serde_json::json!({
             "model": self.model,
@@ -180,7 +199,13 @@ impl VlmClient {
     }
 
     /// One classification within `deadline`.
-    pub async fn classify(&self, width: usize, height: usize, rgb: Vec<u8>, deadline: Duration) -> Result<Answer, L4Error> {
+    pub async fn classify(
+        &self,
+        width: usize,
+        height: usize,
+        rgb: Vec<u8>,
+        deadline: Duration,
+    ) -> Result<Answer, L4Error> {
         self.count(|s| s.calls += 1);
         let started = Instant::now();
         if let Err(e) = self.breaker.check() {
@@ -193,15 +218,21 @@ impl VlmClient {
             req = req.bearer_auth(k);
         }
         let result = async {
-            let resp = req
-                .send()
-                .await
-                .map_err(|e| if e.is_timeout() { L4Error::Deadline(deadline.as_millis() as u64) } else { L4Error::Unavailable(e.to_string()) })?;
+            let resp = req.send().await.map_err(|e| {
+                if e.is_timeout() {
+                    L4Error::Deadline(deadline.as_millis() as u64)
+                } else {
+                    L4Error::Unavailable(e.to_string())
+                }
+            })?;
             let status = resp.status();
-            let bytes = resp
-                .bytes()
-                .await
-                .map_err(|e| if e.is_timeout() { L4Error::Deadline(deadline.as_millis() as u64) } else { L4Error::Unavailable(e.to_string()) })?;
+            let bytes = resp.bytes().await.map_err(|e| {
+                if e.is_timeout() {
+                    L4Error::Deadline(deadline.as_millis() as u64)
+                } else {
+                    L4Error::Unavailable(e.to_string())
+                }
+            })?;
             if !status.is_success() {
                 let text = String::from_utf8_lossy(&bytes[..bytes.len().min(200)]).to_string();
                 return Err(if status.is_server_error() {
@@ -245,14 +276,16 @@ mod tests {
     }
 
     fn body(content: &str) -> Vec<u8> {
-        serde_json::to_vec(&serde_json::json!({"choices": [{"message": {"role": "assistant", "content": content}}]})).unwrap()
+        serde_json::to_vec(&serde_json::json!({"choices": [{"message": {"role": "assistant", "content": content}}]}))
+            .unwrap()
     }
 
     #[test]
     fn imagenet_answers_map_to_their_class() {
         let a = parse_reply(&body("{\"label\": \"Ping Pong Ball\", \"confidence\": 0.9}"), &labels()).unwrap();
         assert_eq!((a.label.as_str(), a.class_id, a.confidence), ("ping-pong ball", Some(2), 0.9));
-        let a = parse_reply(&body("```json\n{\"label\": \"granny_smith\", \"confidence\": 1.4}\n```"), &labels()).unwrap();
+        let a =
+            parse_reply(&body("```json\n{\"label\": \"granny_smith\", \"confidence\": 1.4}\n```"), &labels()).unwrap();
         assert_eq!((a.label.as_str(), a.class_id, a.confidence), ("Granny Smith", Some(4), 1.0));
         let a = parse_reply(&body("{\"label\": \"tinca tinca\", \"confidence\": 0.5}"), &labels()).unwrap();
         assert_eq!(a.class_id, Some(0));
@@ -266,8 +299,17 @@ mod tests {
 
     #[test]
     fn garbage_is_malformed() {
-        for b in [b"not json".to_vec(), body("I think it is an orange."), body("{\"label\": 3}"), br#"{"choices": []}"#.to_vec()] {
-            assert!(matches!(parse_reply(&b, &labels()), Err(L4Error::Malformed(_))), "{}", String::from_utf8_lossy(&b));
+        for b in [
+            b"not json".to_vec(),
+            body("I think it is an orange."),
+            body("{\"label\": 3}"),
+            br#"{"choices": []}"#.to_vec(),
+        ] {
+            assert!(
+                matches!(parse_reply(&b, &labels()), Err(L4Error::Malformed(_))),
+                "{}",
+                String::from_utf8_lossy(&b)
+            );
         }
     }
 }

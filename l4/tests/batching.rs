@@ -25,13 +25,28 @@ impl Model for Echo {
         pb::ModelMetadataResponse { name: "echo".into(), ..Default::default() }
     }
     fn infer(&self, r: &pb::ModelInferRequest) -> Result<pb::ModelInferResponse, tonic::Status> {
-        let first = r.raw_input_contents.first().and_then(|c| c.first()).copied().ok_or_else(|| tonic::Status::invalid_argument("no data"))?;
+        let first = r
+            .raw_input_contents
+            .first()
+            .and_then(|c| c.first())
+            .copied()
+            .ok_or_else(|| tonic::Status::invalid_argument("no data"))?;
         let label = format!("v{first}");
         Ok(pb::ModelInferResponse {
             model_name: "echo".into(),
             outputs: vec![
-                InferOutputTensor { name: "label".into(), datatype: "BYTES".into(), shape: vec![1], ..Default::default() },
-                InferOutputTensor { name: "confidence".into(), datatype: "FP32".into(), shape: vec![1], ..Default::default() },
+                InferOutputTensor {
+                    name: "label".into(),
+                    datatype: "BYTES".into(),
+                    shape: vec![1],
+                    ..Default::default()
+                },
+                InferOutputTensor {
+                    name: "confidence".into(),
+                    datatype: "FP32".into(),
+                    shape: vec![1],
+                    ..Default::default()
+                },
             ],
             raw_output_contents: vec![encode_bytes(&[label.as_bytes()]), f32_raw(&[0.5])],
             ..Default::default()
@@ -47,7 +62,8 @@ impl Model for Echo {
 async fn concurrent_requests_run_as_one_batch_and_each_gets_its_own_answer() {
     let echo = Arc::new(Echo { batches: Mutex::new(Vec::new()) });
     // The batch waits (up to 30 s) for six requests: deterministic whatever the machine's speed.
-    let svc = Service::new(vec![echo.clone()], Profile::default(), 1).with_batching(Batching { max_batch: 6, max_delay: Duration::from_secs(30) });
+    let svc = Service::new(vec![echo.clone()], Profile::default(), 1)
+        .with_batching(Batching { max_batch: 6, max_delay: Duration::from_secs(30) });
     let stats = svc.batch_stats();
     let addr = serve_on_loopback(svc).await.unwrap();
     let client = Arc::new(L4Client::new(&format!("grpc://{addr}"), "echo", BreakerConfig::default()).unwrap());
@@ -69,7 +85,8 @@ async fn concurrent_requests_run_as_one_batch_and_each_gets_its_own_answer() {
 #[tokio::test]
 async fn without_a_delay_a_lone_request_does_not_wait() {
     let echo = Arc::new(Echo { batches: Mutex::new(Vec::new()) });
-    let svc = Service::new(vec![echo.clone()], Profile::default(), 1).with_batching(Batching { max_batch: 8, max_delay: Duration::ZERO });
+    let svc = Service::new(vec![echo.clone()], Profile::default(), 1)
+        .with_batching(Batching { max_batch: 8, max_delay: Duration::ZERO });
     let addr = serve_on_loopback(svc).await.unwrap();
     let client = L4Client::new(&format!("grpc://{addr}"), "echo", BreakerConfig::default()).unwrap();
     for k in 0..3u8 {

@@ -36,13 +36,29 @@ impl Model for TestModel {
         if let Some((c, d)) = &self.clock {
             c.advance(*d);
         }
-        let mut outputs = vec![InferOutputTensor { name: "confidence".into(), datatype: "FP32".into(), shape: vec![1], ..Default::default() }];
+        let mut outputs = vec![InferOutputTensor {
+            name: "confidence".into(),
+            datatype: "FP32".into(),
+            shape: vec![1],
+            ..Default::default()
+        }];
         let mut raw = vec![f32_raw(&[self.confidence])];
         if self.with_label {
-            outputs.push(InferOutputTensor { name: "label".into(), datatype: "BYTES".into(), shape: vec![1], ..Default::default() });
+            outputs.push(InferOutputTensor {
+                name: "label".into(),
+                datatype: "BYTES".into(),
+                shape: vec![1],
+                ..Default::default()
+            });
             raw.push(encode_bytes(&[b"orange"]));
         }
-        Ok(pb::ModelInferResponse { model_name: "test".into(), id: r.id.clone(), outputs, raw_output_contents: raw, ..Default::default() })
+        Ok(pb::ModelInferResponse {
+            model_name: "test".into(),
+            id: r.id.clone(),
+            outputs,
+            raw_output_contents: raw,
+            ..Default::default()
+        })
     }
 }
 
@@ -80,14 +96,22 @@ async fn a_fresh_answer_is_merged_and_a_late_one_is_discarded() {
 
     // Late in simulated time: L4 takes 500 ms of the world's time against a 100 ms TTL.
     let sim = SimClock::new(Timestamp(1_000_000_000));
-    let url = serve(TestModel { confidence: 0.8, with_label: true, clock: Some((sim.clone(), Duration::from_millis(500))) }, Profile::default()).await;
+    let url = serve(
+        TestModel { confidence: 0.8, with_label: true, clock: Some((sim.clone(), Duration::from_millis(500))) },
+        Profile::default(),
+    )
+    .await;
     let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
     let req = request(&sim, 100, 5_000);
     let e = escalate(&c, &sim, &req, MS, MS, || 3).await.unwrap_err();
     assert!(matches!(e, NoAdvice::Dropped(Dropped::Late { age_ms: 500, ttl_ms: 100 })), "{e}");
 
     // Late in wall time: the call is cut at the TTL, so nothing can be merged after it.
-    let url = serve(TestModel { confidence: 0.8, with_label: true, clock: None }, Profile { latency: Duration::from_millis(400), ..Profile::default() }).await;
+    let url = serve(
+        TestModel { confidence: 0.8, with_label: true, clock: None },
+        Profile { latency: Duration::from_millis(400), ..Profile::default() },
+    )
+    .await;
     let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
     let e = escalate(&c, &clock, &request(&clock, 100, 5_000), MS, MS, || 3).await.unwrap_err();
     assert!(matches!(e, NoAdvice::L4(L4Error::Deadline(_))), "{e}");
@@ -100,7 +124,10 @@ async fn an_infeasible_deadline_means_no_escalation() {
     let c = L4Client::new(&url, "test", BreakerConfig::default()).unwrap();
     let clock = SystemClock::new();
     // A 2 s round trip cannot meet a 1 s deadline (the paper's L4 at 2.22 s vs a 3 s lap).
-    let e = escalate(&c, &clock, &request(&clock, 5_000, 1_000), Duration::from_secs(2), Duration::from_millis(220), || 3).await.unwrap_err();
+    let e =
+        escalate(&c, &clock, &request(&clock, 5_000, 1_000), Duration::from_secs(2), Duration::from_millis(220), || 3)
+            .await
+            .unwrap_err();
     assert_eq!(e, NoAdvice::Infeasible);
     assert_eq!(c.stats().calls, 0, "nothing was sent");
 }
@@ -112,9 +139,12 @@ async fn with_the_server_down_the_breaker_fails_fast() {
     let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = l.local_addr().unwrap();
     drop(l);
-    let c =
-        L4Client::new(&format!("grpc://{addr}"), "test", BreakerConfig { failures: 3, backoff: Duration::from_secs(60), max_backoff: Duration::from_secs(60) })
-            .unwrap();
+    let c = L4Client::new(
+        &format!("grpc://{addr}"),
+        "test",
+        BreakerConfig { failures: 3, backoff: Duration::from_secs(60), max_backoff: Duration::from_secs(60) },
+    )
+    .unwrap();
     for _ in 0..3 {
         let e = c.classify(8, 8, vec![0; 192], Duration::from_secs(2)).await.unwrap_err();
         assert!(matches!(e, L4Error::Unavailable(_) | L4Error::Deadline(_)), "{e}");
@@ -168,13 +198,22 @@ async fn an_image_l4_refuses_audio_before_sending_it() {
     audio.payload = Payload::Audio { sample_rate: 16_000, samples: vec![0; 1600] };
     for l4 in [&remote as &dyn Escalator, &local] {
         let e = escalate(l4, &clock, &audio, MS, MS, || 3).await.unwrap_err();
-        assert!(matches!(&e, NoAdvice::Payload(m) if m.contains("3-channel images") && m.contains("audio")), "{}: {e}", l4.describe());
+        assert!(
+            matches!(&e, NoAdvice::Payload(m) if m.contains("3-channel images") && m.contains("audio")),
+            "{}: {e}",
+            l4.describe()
+        );
         assert_eq!(l4.stats().calls, 0, "{}: nothing was sent", l4.describe());
         // The same L4 answers an image.
         assert_eq!(escalate(l4, &clock, &request(&clock, 5_000, 5_000), MS, MS, || 3).await.unwrap().label, "orange");
         assert_eq!((l4.stats().calls, l4.stats().answers), (1, 1), "{}", l4.describe());
     }
-    assert!(remote.describe().starts_with("oip grpc://127.0.0.1:") && local.describe() == "local model test", "{} / {}", remote.describe(), local.describe());
+    assert!(
+        remote.describe().starts_with("oip grpc://127.0.0.1:") && local.describe() == "local model test",
+        "{} / {}",
+        remote.describe(),
+        local.describe()
+    );
 }
 
 /// The in-process L4 runs on its own thread at nice 19, so local loops win the CPU over it.

@@ -23,19 +23,31 @@ struct Seen {
     requests: AtomicUsize,
 }
 
-async fn chat(seen: Arc<Seen>, Json(body): Json<serde_json::Value>) -> Result<Json<serde_json::Value>, (StatusCode, String)> {
+async fn chat(
+    seen: Arc<Seen>,
+    Json(body): Json<serde_json::Value>,
+) -> Result<Json<serde_json::Value>, (StatusCode, String)> {
     seen.requests.fetch_add(1, Ordering::SeqCst);
     let bad = |m: &str| (StatusCode::BAD_REQUEST, m.to_string());
     let model = body["model"].as_str().ok_or_else(|| bad("no model"))?;
     let content = body["messages"][0]["content"].as_array().ok_or_else(|| bad("no content parts"))?;
-    let text = content.iter().find(|p| p["type"] == "text").and_then(|p| p["text"].as_str()).ok_or_else(|| bad("no text part"))?;
+    let text = content
+        .iter()
+        .find(|p| p["type"] == "text")
+        .and_then(|p| p["text"].as_str())
+        .ok_or_else(|| bad("no text part"))?;
     if !text.contains("ImageNet") || !text.contains("\"confidence\"") {
         return Err(bad("the prompt does not ask for ImageNet JSON"));
     }
-    let url = content.iter().find(|p| p["type"] == "image_url").and_then(|p| p["image_url"]["url"].as_str()).ok_or_else(|| bad("no image"))?;
+    let url = content
+        .iter()
+        .find(|p| p["type"] == "image_url")
+        .and_then(|p| p["image_url"]["url"].as_str())
+        .ok_or_else(|| bad("no image"))?;
     let b64 = url.strip_prefix("data:image/png;base64,").ok_or_else(|| bad("not a PNG data URL"))?;
     let png = base64::engine::general_purpose::STANDARD.decode(b64).map_err(|_| bad("bad base64"))?;
-    let img = image::load_from_memory_with_format(&png, image::ImageFormat::Png).map_err(|_| bad("not a PNG"))?.to_rgb8();
+    let img =
+        image::load_from_memory_with_format(&png, image::ImageFormat::Png).map_err(|_| bad("not a PNG"))?.to_rgb8();
     if (img.width(), img.height()) != (32, 24) || img.get_pixel(5, 5).0 != [250, 140, 20] {
         return Err(bad("the image is not the one sent"));
     }
@@ -68,7 +80,11 @@ async fn server() -> (String, Arc<Seen>) {
 }
 
 fn labels() -> Labels {
-    Labels::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../models/efficientnet-lite0/imagenet_labels.txt"))).unwrap()
+    Labels::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../models/efficientnet-lite0/imagenet_labels.txt"
+    )))
+    .unwrap()
 }
 
 fn image() -> Vec<u8> {

@@ -123,9 +123,13 @@ impl Kind {
     /// sensors (the camera backend publishes them), so a phone fault stops both.
     fn touches(self, modality: &str) -> bool {
         match self {
-            Kind::AdbRestart | Kind::DeviceReconnect | Kind::PhoneUnplug | Kind::AgentKill | Kind::AgentStall | Kind::TruncatedFrame | Kind::OversizedFrame => {
-                modality == "camera" || modality == "imu"
-            }
+            Kind::AdbRestart
+            | Kind::DeviceReconnect
+            | Kind::PhoneUnplug
+            | Kind::AgentKill
+            | Kind::AgentStall
+            | Kind::TruncatedFrame
+            | Kind::OversizedFrame => modality == "camera" || modality == "imu",
             Kind::MicSilent => modality == "cochlea",
             _ => false,
         }
@@ -233,8 +237,12 @@ fn microphone(fifo: &Path, on: Arc<AtomicBool>, stop: Arc<AtomicBool>) {
 
 /// `ati-l4` on `port`, quiet; killed on drop.
 fn start_l4(port: u16) -> Killed {
-    let mut c =
-        Command::new(workspace_bin("ati-l4")).args(["--grpc", &format!("127.0.0.1:{port}")]).env("RUST_LOG", "warn").stdout(Stdio::piped()).spawn().unwrap();
+    let mut c = Command::new(workspace_bin("ati-l4"))
+        .args(["--grpc", &format!("127.0.0.1:{port}")])
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
     let mut lines = std::io::BufReader::new(c.stdout.take().unwrap()).lines();
     lines.find_map(|l| l.ok().filter(|l| l.starts_with("ati-l4 listening"))).expect("ati-l4 did not start");
     std::thread::spawn(move || for _ in lines {});
@@ -271,7 +279,9 @@ name = "cochlea"
 device = "embedded:mic"
 seed = 3
 mode = "learn"
-source = {{ kind = "cpal", device = "file-backed test microphone", model = {{ dir = "{kws}", stem = "tflite_micro_speech" }} }}
+source.kind = "cpal"
+source.device = "file-backed test microphone"
+source.model = {{ dir = "{kws}", stem = "tflite_micro_speech" }}
 
 [escalation]
 l4 = "grpc://127.0.0.1:{l4_port}"
@@ -342,8 +352,10 @@ struct Edits {
 
 #[test]
 fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_faults() {
-    let seconds: Option<f64> = std::env::var("ATI_CHAOS_SECONDS").ok().map(|s| s.parse().expect("ATI_CHAOS_SECONDS: seconds"));
-    let seed: u64 = std::env::var("ATI_CHAOS_SEED").ok().map_or(20_261_223, |s| s.parse().expect("ATI_CHAOS_SEED: an integer"));
+    let seconds: Option<f64> =
+        std::env::var("ATI_CHAOS_SECONDS").ok().map(|s| s.parse().expect("ATI_CHAOS_SECONDS: seconds"));
+    let seed: u64 =
+        std::env::var("ATI_CHAOS_SEED").ok().map_or(20_261_223, |s| s.parse().expect("ATI_CHAOS_SEED: an integer"));
     let mut rng = Lcg(seed);
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
@@ -363,7 +375,8 @@ fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_fau
     assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
     let rc = format!(
         "pcm.filecap {{ type file slave.pcm \"null\" file \"/dev/null\" infile \"{}\" format \"raw\" }}\n\
-         pcm.testmic {{ type plug slave {{ pcm \"filecap\" format S16_LE rate 16000 channels 1 }} hint {{ show on description \"file-backed test microphone\" }} }}\n\
+         pcm.testmic {{ type plug slave {{ pcm \"filecap\" format S16_LE rate 16000 channels 1 }} hint {{ show on \
+             description \"file-backed test microphone\" }} }}\n\
          pcm.!default {{ type hw card 99 }}\n",
         fifo.display()
     );
@@ -407,7 +420,8 @@ fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_fau
         let (ready, http, stop) = (ready.clone(), http.clone(), stop.clone());
         std::thread::spawn(move || {
             while !stop.load(Ordering::Relaxed) {
-                let body = request(&http, "GET", "/readyz", "", "").map_or_else(|| "(no answer)".to_string(), |(_, b)| b);
+                let body =
+                    request(&http, "GET", "/readyz", "", "").map_or_else(|| "(no answer)".to_string(), |(_, b)| b);
                 let mut r = ready.lock().unwrap();
                 if r.now() != body {
                     r.changes.push((now(), body));
@@ -431,7 +445,12 @@ fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_fau
             std::thread::sleep(Duration::from_millis(50));
         }
     };
-    assert!(wait_ready(0.0, Duration::from_secs(60)).is_some(), "never ready: {}\n{}", ready.lock().unwrap().now(), std::fs::read_to_string(&log).unwrap());
+    assert!(
+        wait_ready(0.0, Duration::from_secs(60)).is_some(),
+        "never ready: {}\n{}",
+        ready.lock().unwrap().now(),
+        std::fs::read_to_string(&log).unwrap()
+    );
 
     // The IMU's table (infer mode: L2 never rewrites it) edited from a client all along.
     let (status, t) = request(&http, "GET", "/api/v1/modalities/imu/table", "", TOKEN).unwrap();
@@ -447,7 +466,13 @@ fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_fau
         std::thread::spawn(move || {
             while !stop.load(Ordering::Relaxed) {
                 let (c, a) = (r.next(contexts as u64) as usize, r.next(arms));
-                let reply = request(&http, "PUT", &format!("/api/v1/modalities/imu/table/cells/{c}"), &format!("{{\"arm\": {a}}}"), TOKEN);
+                let reply = request(
+                    &http,
+                    "PUT",
+                    &format!("/api/v1/modalities/imu/table/cells/{c}"),
+                    &format!("{{\"arm\": {a}}}"),
+                    TOKEN,
+                );
                 let mut e = edits.lock().unwrap();
                 match reply {
                     Some((200, _)) => {
@@ -526,8 +551,16 @@ fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_fau
                 }
                 Kind::StoreLocked => {
                     let s = rng.secs(6.0, 9.0);
-                    let script = "import sqlite3,sys,time\nc=sqlite3.connect(sys.argv[1],timeout=30,isolation_level=None)\nc.execute('begin exclusive')\nprint('locked',flush=True)\ntime.sleep(float(sys.argv[2]))\nc.execute('commit')\n";
-                    let o = Command::new(python()).args(["-c", script]).arg(d.join("atid.db")).arg(format!("{s:.2}")).output().unwrap();
+                    let script = "import \
+                        sqlite3,sys,time\nc=sqlite3.connect(sys.argv[1],timeout=30,isolation_level=None)\n\
+                            c.execute('begin exclusive')\nprint('locked',flush=True)\ntime.sleep(float(sys.argv[2]))\n\
+                                c.execute('commit')\n";
+                    let o = Command::new(python())
+                        .args(["-c", script])
+                        .arg(d.join("atid.db"))
+                        .arg(format!("{s:.2}"))
+                        .output()
+                        .unwrap();
                     assert!(o.status.success() && text(&o).0.starts_with("locked"), "{:?}", text(&o));
                 }
                 Kind::L4Slow => {
@@ -549,18 +582,28 @@ fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_fau
             if end - start >= 1.0 {
                 for (m, f) in &after.frames {
                     if !kind.touches(m) {
-                        assert!(*f > before.frames[m], "{}: {m} enforced no frame in the {:.1} s of the fault", kind.name(), end - start);
+                        assert!(
+                            *f > before.frames[m],
+                            "{}: {m} enforced no frame in the {:.1} s of the fault",
+                            kind.name(),
+                            end - start
+                        );
                     }
                 }
             }
-            let mut recovered = wait_ready(end, RECOVER)
-                .unwrap_or_else(|| panic!("{}: not ready {RECOVER:?} after the fault ended: {}", kind.name(), ready.lock().unwrap().now()));
+            let mut recovered = wait_ready(end, RECOVER).unwrap_or_else(|| {
+                panic!("{}: not ready {RECOVER:?} after the fault ended: {}", kind.name(), ready.lock().unwrap().now())
+            });
             // A phone fault took effect (the link lost its session) and the link came back by itself
             // with a new one: recovered once both hold (a quick reconnect may never show in /readyz).
             if kind.drops_the_link() {
                 let until = Instant::now() + RECOVER;
                 while sample(&http).sessions <= before.sessions {
-                    assert!(Instant::now() < until, "{}: the phone link has no new session {RECOVER:?} after the fault", kind.name());
+                    assert!(
+                        Instant::now() < until,
+                        "{}: the phone link has no new session {RECOVER:?} after the fault",
+                        kind.name()
+                    );
                     std::thread::sleep(Duration::from_millis(50));
                 }
                 recovered = recovered.max(now());
@@ -613,8 +656,15 @@ fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_fau
     // Every decision the loops made is in the store, or counted as dropped.
     let out = stdout.lock().unwrap().clone();
     let summary = out.iter().find(|l| l.starts_with("run ")).unwrap_or_else(|| panic!("no summary: {out:?}"));
-    let logged: u64 = summary.split(" decisions logged").next().and_then(|h| h.rsplit(' ').next()).and_then(|n| n.parse().ok()).expect(summary);
-    let q = "import sqlite3,sys\nc=sqlite3.connect(sys.argv[1])\nprint(c.execute('select count(*) from decisions').fetchone()[0])\nfor r in c.execute(\"select context, arm from lookup_tables where modality='imu'\"): print(*r)";
+    let logged: u64 = summary
+        .split(" decisions logged")
+        .next()
+        .and_then(|h| h.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .expect(summary);
+    let q = "import sqlite3,sys\nc=sqlite3.connect(sys.argv[1])\nprint(c.execute('select count(*) from \
+        decisions').fetchone()[0])\nfor r in c.execute(\"select context, arm from lookup_tables where \
+        modality='imu'\"): print(*r)";
     let o = Command::new(python()).args(["-c", q]).arg(d.join("atid.db")).output().unwrap();
     let (qo, qe) = text(&o);
     assert!(o.status.success(), "{qe}");
@@ -623,7 +673,8 @@ fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_fau
     assert_eq!(stored, logged, "the store holds every decision the summary counts: {summary}");
 
     // Every acknowledged edit is in the store.
-    let held: BTreeMap<usize, u64> = rows.map(|l| l.split_once(' ').map(|(c, a)| (c.parse().unwrap(), a.parse().unwrap())).unwrap()).collect();
+    let held: BTreeMap<usize, u64> =
+        rows.map(|l| l.split_once(' ').map(|(c, a)| (c.parse().unwrap(), a.parse().unwrap())).unwrap()).collect();
     let e = edits.lock().unwrap();
     let mut lost = 0;
     for (c, cell) in e.cells.iter().enumerate() {
@@ -634,7 +685,10 @@ fn the_daemon_keeps_its_invariants_through_a_run_of_device_store_and_network_fau
         };
         if !fine {
             lost += 1;
-            eprintln!("context {c}: the store holds {got:?}, acknowledged {:?} (unanswered after it: {:?})", cell.acked, cell.unanswered);
+            eprintln!(
+                "context {c}: the store holds {got:?}, acknowledged {:?} (unanswered after it: {:?})",
+                cell.acked, cell.unanswered
+            );
         }
     }
     assert_eq!(lost, 0, "acknowledged edits lost; the served table at the end: {final_table}");
@@ -667,11 +721,16 @@ fn report(
     last: &Sample,
     summary: &str,
 ) -> String {
-    let sh = |c: &str, a: &[&str]| Command::new(c).args(a).output().map(|o| text(&o).0.trim().to_string()).unwrap_or_default();
+    let sh = |c: &str, a: &[&str]| {
+        Command::new(c).args(a).output().map(|o| text(&o).0.trim().to_string()).unwrap_or_default()
+    };
     let commit = sh("git", &["-C", &repo().display().to_string(), "rev-parse", "--short", "HEAD"]);
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|c| c.lines().find_map(|l| l.strip_prefix("model name").map(|r| r.trim_start_matches([' ', '\t', ':']).to_string())))
+        .and_then(|c| {
+            c.lines()
+                .find_map(|l| l.strip_prefix("model name").map(|r| r.trim_start_matches([' ', '\t', ':']).to_string()))
+        })
         .unwrap_or_default();
     let mut r = String::new();
     r += "## Chaos run (`tests/e2e/chaos.rs`)\n\n";
@@ -680,14 +739,20 @@ fn report(
         None => "cargo nextest run -p ati-e2e --test chaos (one round, as in ./dev test)".into(),
     };
     r += &format!(
-        "`{command}` · commit {commit} · {} · {} × {cpu} · seed {seed} · {ran:.0} s, {rounds} round(s) of every fault kind in a seeded order, one fault at a time.\n\n",
+        "`{command}` · commit {commit} · {} · {} × {cpu} · seed {seed} · {ran:.0} s, {rounds} round(s) of every fault \
+            kind in a seeded order, one fault at a time.\n\n",
         sh("date", &["-u", "+%Y-%m-%d %H:%M UTC"]),
         sh("nproc", &[])
     );
-    r += "`atid serve` runs the camera on the emulated phone through Debian's adb server, the cochlea on a file-backed ALSA microphone fed in real time, the IMU on the phone's sensors, and `ati-l4` as L4. \
-          *Detected*: from the fault's start to `/readyz` naming the faulted part (limits stated in the test before the run: link 2 s, stale readings 3 s, store 8 s). \
-          *Recovered*: from the fault's end to `/readyz` ready and, after a phone fault, the link back with a new session (limit 20 s). Every fault must recover; modalities a fault does not touch must enforce frames through it.\n\n";
-    r += "| fault | injected | detected | detection p50 / max | recovery p50 / p99 / max |\n|---|---:|---:|---:|---:|\n";
+    r += "`atid serve` runs the camera on the emulated phone through Debian's adb server, the cochlea on a \
+        file-backed ALSA microphone fed in real time, the IMU on the phone's sensors, and `ati-l4` as L4. \
+          *Detected*: from the fault's start to `/readyz` naming the faulted part (limits stated in the test before \
+              the run: link 2 s, stale readings 3 s, store 8 s). \
+          *Recovered*: from the fault's end to `/readyz` ready and, after a phone fault, the link back with a new \
+              session (limit 20 s). Every fault must recover; modalities a fault does not touch must enforce frames \
+                  through it.\n\n";
+    r +=
+        "| fault | injected | detected | detection p50 / max | recovery p50 / p99 / max |\n|---|---:|---:|---:|---:|\n";
     let mut kinds: Vec<Kind> = outcomes.iter().map(|o| o.kind).collect();
     kinds.sort();
     kinds.dedup();
@@ -695,7 +760,11 @@ fn report(
         let of: Vec<&Outcome> = outcomes.iter().filter(|o| o.kind == k).collect();
         let det: Vec<f64> = of.iter().filter_map(|o| o.detected).collect();
         let rec: Vec<f64> = of.iter().map(|o| o.recovered).collect();
-        let d = if det.is_empty() { "—".to_string() } else { format!("{:.2} / {:.2} s", quantile(&det, 0.5), quantile(&det, 1.0)) };
+        let d = if det.is_empty() {
+            "—".to_string()
+        } else {
+            format!("{:.2} / {:.2} s", quantile(&det, 0.5), quantile(&det, 1.0))
+        };
         let detected = if k.expect().is_some() { format!("{}", det.len()) } else { "not expected".into() };
         r += &format!(
             "| {} | {} | {detected} | {d} | {:.2} / {:.2} / {:.2} s |\n",
@@ -709,8 +778,10 @@ fn report(
     let refused: Vec<String> = e.refused.iter().map(|(s, n)| format!("{n} × {s}")).collect();
     r += &format!(
         "\n- Decisions: {logged} logged, all in the store; {dropped:.0} dropped (`atid_decisions_dropped_total`).\n\
-         - Table edits (a client PUTting the IMU's cells every 200 ms): {} acknowledged, **0 lost**; {} refused ({}), {} unanswered.\n\
-         - Descriptors: {:.0} at the first fault, {:.0} at most, {:.0} at the end. RSS: {:.0} MB, {:.0} MB at most, {:.0} MB at the end.\n\
+         - Table edits (a client PUTting the IMU's cells every 200 ms): {} acknowledged, **0 lost**; {} refused ({}), \
+             {} unanswered.\n\
+         - Descriptors: {:.0} at the first fault, {:.0} at most, {:.0} at the end. RSS: {:.0} MB, {:.0} MB at most, \
+             {:.0} MB at the end.\n\
          - Settings outside the phone's reported ranges: none (the emulated phone logs any).\n\
          - Summary line: `{summary}`\n",
         e.acked,

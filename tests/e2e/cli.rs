@@ -6,7 +6,8 @@ use std::time::Duration;
 use ati_e2e::{SmallDisk, atid, http_get, metric, text};
 
 /// 30 s of simulated time, on ports the OS picks (tests run in parallel).
-const SERVE_30S: &[&str] = &["serve", "--sim-time", "--duration", "30", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"];
+const SERVE_30S: &[&str] =
+    &["serve", "--sim-time", "--duration", "30", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"];
 
 #[test]
 fn help_lists_the_subcommands() {
@@ -62,11 +63,19 @@ fn json_logs_are_one_object_per_line() {
         .unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}{err}");
-    let lines: Vec<serde_json::Value> = err.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"))).collect();
-    let ready = lines.iter().find(|v| v["fields"]["message"] == "modality ready" && v["fields"]["modality"] == "camera").expect("the camera's ready line");
+    let lines: Vec<serde_json::Value> =
+        err.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"))).collect();
+    let ready = lines
+        .iter()
+        .find(|v| v["fields"]["message"] == "modality ready" && v["fields"]["modality"] == "camera")
+        .expect("the camera's ready line");
     assert_eq!(ready["level"], "INFO");
     assert_eq!(ready["fields"]["backend"], "sim_camera");
-    let o = atid(dir.path()).env("RUST_LOG", "info").args(["serve", "--sim-time", "--duration", "1", "--grpc", "", "--http", ""]).output().unwrap();
+    let o = atid(dir.path())
+        .env("RUST_LOG", "info")
+        .args(["serve", "--sim-time", "--duration", "1", "--grpc", "", "--http", ""])
+        .output()
+        .unwrap();
     let (_, err) = text(&o);
     assert!(err.lines().any(|l| l.contains("modality ready") && !l.starts_with('{')), "text by default: {err}");
 }
@@ -87,7 +96,8 @@ fn a_bad_config_names_file_and_key_and_exits_nonzero() {
     std::fs::write(dir.path().join("c.toml"), spec).unwrap();
     std::fs::write(
         dir.path().join("cam.toml"),
-        "[device]\nname = \"x\"\nmodality = \"camera\"\n[knobs.iso]\nunit = \"iso\"\ngrid = { values = [100.0, 50.0] }\n",
+        "[device]\nname = \"x\"\nmodality = \"camera\"\n[knobs.iso]\nunit = \"iso\"\ngrid = { values = [100.0, 50.0] \
+            }\n",
     )
     .unwrap();
     let o = atid(dir.path()).args(["--config", "c.toml", "check"]).output().unwrap();
@@ -99,14 +109,20 @@ fn a_bad_config_names_file_and_key_and_exits_nonzero() {
 #[test]
 fn enforce_reports_clamps_and_rejects_nan() {
     let dir = tempfile::tempdir().unwrap();
-    let o = atid(dir.path()).args(["enforce", "--reading", "lux=5", "--reading", "acc=0", "--reading", "gyro=0", "--propose", "0,99"]).output().unwrap();
+    let o = atid(dir.path())
+        .args(["enforce", "--reading", "lux=5", "--reading", "acc=0", "--reading", "gyro=0", "--propose", "0,99"])
+        .output()
+        .unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["safe"], true);
     assert_eq!(v["knobs"][0]["clamped"][0], "min");
     assert_eq!(v["knobs"][1]["clamped"][0], "hardware");
-    let o = atid(dir.path()).args(["enforce", "--reading", "lux=NaN", "--reading", "acc=0", "--reading", "gyro=0"]).output().unwrap();
+    let o = atid(dir.path())
+        .args(["enforce", "--reading", "lux=NaN", "--reading", "acc=0", "--reading", "gyro=0"])
+        .output()
+        .unwrap();
     let (_, err) = text(&o);
     assert!(!o.status.success());
     assert!(err.contains("signal `lux` is not finite"), "{err}");
@@ -125,7 +141,8 @@ fn table_export_import_round_trip_and_shape_check() {
     assert!(text(&o).0.contains("context   7 [1, 2]: arm 2 [-1, 1], value 0.900"), "{}", text(&o).0);
     let o = atid(dir.path()).args(["table", "export", "--out", "back.json"]).output().unwrap();
     assert!(o.status.success());
-    let back: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("back.json")).unwrap()).unwrap();
+    let back: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("back.json")).unwrap()).unwrap();
     assert_eq!(back, t);
     // Wrong shape: refused with the reason, store unchanged.
     std::fs::write(dir.path().join("bad.json"), t.to_string().replace("\"arm\":2", "\"arm\":12")).unwrap();
@@ -139,7 +156,11 @@ fn table_export_import_round_trip_and_shape_check() {
 #[test]
 fn sigterm_stops_serve_cleanly_and_flushes() {
     let dir = tempfile::tempdir().unwrap();
-    let mut child = atid(dir.path()).args(["serve", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"]).stdout(std::process::Stdio::piped()).spawn().unwrap();
+    let mut child = atid(dir.path())
+        .args(["serve", "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
     // Wait for the "atid listening" line (the loop starts right after), bounded by the pipe closing.
     let mut lines = std::io::BufRead::lines(std::io::BufReader::new(child.stdout.take().unwrap()));
     assert!(lines.any(|l| l.is_ok_and(|l| l.starts_with("atid listening"))), "no listening line");
@@ -182,8 +203,12 @@ fn bench_laps_quick_writes_the_tables_and_records_every_lap() {
     let md = std::fs::read_to_string(d.join("table.md")).unwrap();
     assert!(md.contains("| ATI | L1/L2-L3-L4 |") && md.contains("Escalation utility"), "{md}");
     // L1/L2 against each strategy, paired lap by lap, and when the trained context consolidated.
-    assert!(md.contains("Paired differences") && md.contains("| L3 | ") && md.contains("consolidated after lap"), "{md}");
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("results.json")).unwrap()).unwrap();
+    assert!(
+        md.contains("Paired differences") && md.contains("| L3 | ") && md.contains("consolidated after lap"),
+        "{md}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("results.json")).unwrap()).unwrap();
     assert_eq!(json["configs"].as_array().unwrap().len(), 12);
     assert_eq!(json["training"].as_array().unwrap().len(), 12);
     for png in ["learning_curve.png", "ablation_tau.png"] {
@@ -207,7 +232,12 @@ fn atid_bench_without_the_bench_binary_says_what_to_build() {
     // An `atid` alone in its folder, with nothing on PATH: no ati-bench beside it or anywhere.
     let lone = dir.path().join("atid");
     std::fs::copy(ati_e2e::atid_bin(), &lone).unwrap();
-    let o = std::process::Command::new(&lone).current_dir(dir.path()).env("PATH", "").args(["bench", "imu", "--passes", "1"]).output().unwrap();
+    let o = std::process::Command::new(&lone)
+        .current_dir(dir.path())
+        .env("PATH", "")
+        .args(["bench", "imu", "--passes", "1"])
+        .output()
+        .unwrap();
     let (_, err) = text(&o);
     assert!(!o.status.success());
     assert!(err.contains("ati-bench") && err.contains("cargo build --release -p ati-bench"), "{err}");
@@ -225,7 +255,11 @@ fn bench_imu_replays_the_recordings_and_writes_the_tables() {
     assert!(o.status.success(), "{out}\n{err}");
     let csv = std::fs::read_to_string(dir.path().join("out/table.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines[0], "recording,filter,axes,gain,tilt_rms_deg,tilt_p95_deg,heading_rms_deg,heading_p95_deg,innovation_deg,hindcast_deg");
+    assert_eq!(
+        lines[0],
+        "recording,filter,axes,gain,tilt_rms_deg,tilt_p95_deg,heading_rms_deg,heading_p95_deg,innovation_deg,\
+            hindcast_deg"
+    );
     // x-IMU and NGIMU at 6 and 9 axes, EuRoC at 6: (3 + 4 + 3 + 2) + 2 × (4 + 3 + 2) per magnetometer recording.
     assert_eq!(lines.len() - 1, 54, "{csv}");
     for row in lines.iter().filter(|l| l.starts_with("xio") || l.starts_with("ngimu")) {
@@ -237,11 +271,19 @@ fn bench_imu_replays_the_recordings_and_writes_the_tables() {
     // ρ is reported for every recording with a reference (x-IMU and NGIMU, 6 and 9 axes), and
     // against heading where the reference has heading (x-IMU 9-axis).
     assert_eq!(
-        md.lines().filter(|l| (l.starts_with("| xio") || l.starts_with("| ngimu")) && l.matches("| β ").count() >= 2 && l.matches('|').count() == 13).count(),
+        md.lines()
+            .filter(|l| (l.starts_with("| xio") || l.starts_with("| ngimu"))
+                && l.matches("| β ").count() >= 2
+                && l.matches('|').count() == 13)
+            .count(),
         4,
         "{md}"
     );
-    assert_eq!(md.lines().filter(|l| l.starts_with("| xio/00033 | 9 |") && l.matches("| β ").count() == 3).count(), 1, "{md}");
+    assert_eq!(
+        md.lines().filter(|l| l.starts_with("| xio/00033 | 9 |") && l.matches("| β ").count() == 3).count(),
+        1,
+        "{md}"
+    );
     // The regret of L2's training, per recording and axes, as a number and a chart.
     assert!(md.contains("cumulative pseudo-regret"), "{md}");
     let png = std::fs::read(dir.path().join("out/regret.png")).unwrap();
@@ -267,7 +309,11 @@ fn bench_cochlea_quick_synthesises_mixes_and_writes_the_tables() {
         assert!((0.0..=100.0).contains(&acc), "{row}");
     }
     let md = std::fs::read_to_string(dir.path().join("out/table.md")).unwrap();
-    assert!(md.contains("## tflite_micro_speech") && md.contains("## keyword_spotting_mobilenetv2") && md.contains("L2's table"));
+    assert!(
+        md.contains("## tflite_micro_speech")
+            && md.contains("## keyword_spotting_mobilenetv2")
+            && md.contains("L2's table")
+    );
     assert_eq!(md.matches("| L1 | ").count(), 4, "L1's row and its paired row per model:\n{md}");
     assert!(md.contains("Paired differences") && md.contains("consolidated after"), "{md}");
     assert_eq!(md.matches("L2's cumulative pseudo-regret over training:").count(), 2, "{md}");
@@ -275,7 +321,8 @@ fn bench_cochlea_quick_synthesises_mixes_and_writes_the_tables() {
         let png = std::fs::read(dir.path().join("out").join(f)).unwrap();
         assert_eq!(&png[1..4], b"PNG", "{f}");
     }
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/results.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/results.json")).unwrap()).unwrap();
     assert_eq!(json["runs"].as_array().unwrap().len(), 2);
 }
 
@@ -285,7 +332,10 @@ fn bench_laps_over_a_network_that_loses_everything_falls_back_to_l3() {
     let o = atid(dir.path()).args(["bench", "laps", "--quick", "--out", "out", "--net", "rtt=nine"]).output().unwrap();
     assert!(!o.status.success());
     assert!(text(&o).1.contains("network profile `rtt=nine`: `nine` is not a number"), "{}", text(&o).1);
-    let o = atid(dir.path()).args(["bench", "laps", "--quick", "--out", "out", "--net", "rtt=150,jitter=50,loss=1"]).output().unwrap();
+    let o = atid(dir.path())
+        .args(["bench", "laps", "--quick", "--out", "out", "--net", "rtt=150,jitter=50,loss=1"])
+        .output()
+        .unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
     let csv = std::fs::read_to_string(dir.path().join("out/table.csv")).unwrap();
@@ -325,13 +375,15 @@ fn serve_captures_through_alsa_and_spots_the_keyword() {
     let mut raw = std::fs::File::create(dir.path().join("input.raw")).unwrap();
     for i in 0..16_000 * 8 {
         let j = i - 32_000;
-        let v = noise() as i32 + if (0..yes.len() as i64).contains(&j) { i32::from(yes[j as usize]) * 3 / 10 } else { 0 };
+        let v =
+            noise() as i32 + if (0..yes.len() as i64).contains(&j) { i32::from(yes[j as usize]) * 3 / 10 } else { 0 };
         raw.write_all(&(v.clamp(-32768, 32767) as i16).to_le_bytes()).unwrap();
     }
     drop(raw);
     let rc = format!(
         "pcm.filecap {{ type file slave.pcm \"null\" file \"/dev/null\" infile \"{}\" format \"raw\" }}\n\
-         pcm.testmic {{ type plug slave {{ pcm \"filecap\" format S16_LE rate 16000 channels 1 }} hint {{ show on description \"file-backed test microphone\" }} }}\n\
+         pcm.testmic {{ type plug slave {{ pcm \"filecap\" format S16_LE rate 16000 channels 1 }} hint {{ show on \
+             description \"file-backed test microphone\" }} }}\n\
          pcm.!default {{ type hw card 99 }}\n",
         dir.path().join("input.raw").display()
     );
@@ -339,7 +391,11 @@ fn serve_captures_through_alsa_and_spots_the_keyword() {
     // The file device is not paced by a clock (it delivers as fast as it is read), so the capture
     // makes it wait for the loop; a real microphone keeps the default (drop what is 0.5 s late).
     let cfg = text(&atid(dir.path()).arg("config").output().unwrap()).0;
-    let line = cfg.lines().find(|l| l.starts_with("source = { kind = \"scenario\"")).expect("the cochlea's source line").to_string();
+    let line = cfg
+        .lines()
+        .find(|l| l.starts_with("source = { kind = \"scenario\""))
+        .expect("the cochlea's source line")
+        .to_string();
     let live = r#"source = { kind = "cpal", device = "file-backed test microphone", block_when_behind = true }"#;
     std::fs::write(dir.path().join("mic.toml"), cfg.replace(&line, live)).unwrap();
     let o = atid(dir.path())
@@ -363,7 +419,10 @@ fn serve_captures_through_alsa_and_spots_the_keyword() {
         .unwrap();
     let (_, err) = text(&o);
     assert!(!o.status.success());
-    assert!(err.contains("modality `cochlea`") && err.contains("no usable audio input device named `no-such-microphone`"), "{err}");
+    assert!(
+        err.contains("modality `cochlea`") && err.contains("no usable audio input device named `no-such-microphone`"),
+        "{err}"
+    );
     assert_eq!(err.matches("no usable audio input device").count(), 1, "the cause is said once: {err}");
 }
 
@@ -373,10 +432,17 @@ fn serve_captures_through_alsa_and_spots_the_keyword() {
 #[test]
 fn sim_time_runs_replay_decision_for_decision() {
     let dump = |dir: &std::path::Path| -> String {
-        let o = atid(dir).args(["serve", "--sim-time", "--duration", "12", "--grpc", "", "--http", ""]).output().unwrap();
+        let o =
+            atid(dir).args(["serve", "--sim-time", "--duration", "12", "--grpc", "", "--http", ""]).output().unwrap();
         assert!(o.status.success(), "{}", text(&o).1);
-        let script = "import sqlite3,sys\nc=sqlite3.connect(sys.argv[1])\nfor r in c.execute('select modality,t_ns,context,arm,propensity,reward,setting,clamped from decisions order by modality,t_ns'): print(r)";
-        let o = std::process::Command::new(ati_e2e::python()).args(["-c", script]).arg(dir.join("atid.db")).output().unwrap();
+        let script = "import sqlite3,sys\nc=sqlite3.connect(sys.argv[1])\nfor r in c.execute('select \
+            modality,t_ns,context,arm,propensity,reward,setting,clamped from decisions order by modality,t_ns'): \
+            print(r)";
+        let o = std::process::Command::new(ati_e2e::python())
+            .args(["-c", script])
+            .arg(dir.join("atid.db"))
+            .output()
+            .unwrap();
         assert!(o.status.success(), "{}", text(&o).1);
         text(&o).0
     };
@@ -395,9 +461,20 @@ fn sim_time_runs_replay_decision_for_decision() {
 fn a_panicking_loop_exits_nonzero_and_says_why() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = text(&atid(dir.path()).arg("config").output().unwrap()).0;
-    let line = cfg.lines().find(|l| l.starts_with("source = { kind = \"scenario\"")).expect("the cochlea's source line").to_string();
-    std::fs::write(dir.path().join("fault.toml"), cfg.replace(&line, r#"source = { kind = "scripted", rate_hz = 100.0, panic_at_tick = 700 }"#)).unwrap();
-    let o = atid(dir.path()).args(["--config", "fault.toml", "serve", "--sim-time", "--duration", "20", "--grpc", "", "--http", ""]).output().unwrap();
+    let line = cfg
+        .lines()
+        .find(|l| l.starts_with("source = { kind = \"scenario\""))
+        .expect("the cochlea's source line")
+        .to_string();
+    std::fs::write(
+        dir.path().join("fault.toml"),
+        cfg.replace(&line, r#"source = { kind = "scripted", rate_hz = 100.0, panic_at_tick = 700 }"#),
+    )
+    .unwrap();
+    let o = atid(dir.path())
+        .args(["--config", "fault.toml", "serve", "--sim-time", "--duration", "20", "--grpc", "", "--http", ""])
+        .output()
+        .unwrap();
     let (out, err) = text(&o);
     assert!(!o.status.success(), "{out}\n{err}");
     assert!(err.contains("a loop thread panicked") && err.contains("scripted fault: panic_at_tick = 700"), "{err}");
@@ -444,7 +521,9 @@ fn a_store_from_a_newer_atid_is_refused_by_name_and_left_alone() {
     let db = dir.path().join("atid.db");
     let o = serve_once(dir.path());
     assert!(o.status.success(), "{:?}", text(&o));
-    let script = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); c.execute(\"insert into _sqlx_migrations (version, description, installed_on, success, checksum, execution_time) values (9999, 'future', '2030-01-01', 1, x'00', 1)\"); c.commit()";
+    let script = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); c.execute(\"insert into _sqlx_migrations \
+        (version, description, installed_on, success, checksum, execution_time) values (9999, 'future', '2030-01-01', \
+        1, x'00', 1)\"); c.commit()";
     assert!(std::process::Command::new(ati_e2e::python()).args(["-c", script]).arg(&db).status().unwrap().success());
     let before = std::fs::read(&db).unwrap();
     let o = serve_once(dir.path());
@@ -482,7 +561,8 @@ fn serve_once(dir: &std::path::Path) -> std::process::Output {
 /// A Python process holding SQLite's write lock on `db` (BEGIN EXCLUSIVE) until its stdin closes;
 /// returned once the lock is held.
 fn hold_write_lock(db: &std::path::Path) -> std::process::Child {
-    let script = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1], isolation_level=None); c.execute('BEGIN EXCLUSIVE'); print('locked', flush=True); sys.stdin.read(); c.execute('COMMIT')";
+    let script = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1], isolation_level=None); c.execute('BEGIN \
+        EXCLUSIVE'); print('locked', flush=True); sys.stdin.read(); c.execute('COMMIT')";
     let mut holder = std::process::Command::new(ati_e2e::python())
         .args(["-c", script])
         .arg(db)
@@ -523,7 +603,8 @@ fn through_a_store_outage(dir: &std::path::Path, fault: impl FnOnce(), heal: imp
     assert!(m.contains("atid_store_writable 0") && !m.contains("atid_store_write_errors_total 0"), "{m}");
     let frames_during = metric(&m, "atid_frames_total{modality=\"camera\"}").expect("camera frames");
     std::thread::sleep(std::time::Duration::from_millis(500));
-    let frames_later = metric(&http_get(&d.http, "/metrics", "tok"), "atid_frames_total{modality=\"camera\"}").expect("camera frames");
+    let frames_later =
+        metric(&http_get(&d.http, "/metrics", "tok"), "atid_frames_total{modality=\"camera\"}").expect("camera frames");
     assert!(frames_later > frames_during, "the camera loop goes on while the store cannot be written");
     heal();
     wait("writable again", &|h| h == "ok\n", &d);
@@ -532,8 +613,13 @@ fn through_a_store_outage(dir: &std::path::Path, fault: impl FnOnce(), heal: imp
     let logged = metric(&m, "atid_decisions_logged_total").expect("decisions logged") as u64;
     assert!(d.stop(), "SIGTERM exits 0");
     // Every decision the metrics counted as written is in the store, and the final flush added the rest.
-    let count = "import sqlite3,sys; print(sqlite3.connect(sys.argv[1]).execute('select count(*) from decisions').fetchone()[0])";
-    let o = std::process::Command::new(ati_e2e::python()).args(["-c", count]).arg(dir.join("atid.db")).output().expect("run python");
+    let count = "import sqlite3,sys; print(sqlite3.connect(sys.argv[1]).execute('select count(*) from \
+        decisions').fetchone()[0])";
+    let o = std::process::Command::new(ati_e2e::python())
+        .args(["-c", count])
+        .arg(dir.join("atid.db"))
+        .output()
+        .expect("run python");
     let stored: u64 = text(&o).0.trim().parse().unwrap_or_else(|_| panic!("{}", text(&o).1));
     assert!(stored >= logged, "{stored} decisions stored, {logged} counted as written");
 }
@@ -595,6 +681,12 @@ fn a_store_on_a_read_only_filesystem_is_refused_by_name_and_left_intact() {
     let o = serve_once(&disk.0);
     let err = text(&o).1;
     assert!(!o.status.success(), "serving on a read-only store must fail: {err}");
-    assert!(err.contains(&format!("store atid.db cannot be written: its folder {} is read-only (Read-only file system", disk.0.display())), "{err}");
+    assert!(
+        err.contains(&format!(
+            "store atid.db cannot be written: its folder {} is read-only (Read-only file system",
+            disk.0.display()
+        )),
+        "{err}"
+    );
     assert_eq!(std::fs::read(&db).unwrap(), before, "the store is untouched");
 }

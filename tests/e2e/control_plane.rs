@@ -30,7 +30,10 @@ fn dashboard_in_headless_chromium_edits_a_cell_seen_over_grpc() {
     let d = Daemon::start(dir.path(), TOKEN, &[]);
     let shot = repo().join("target/test-artifacts/dashboard.png");
     let _ = std::fs::remove_file(&shot);
-    let out = run_python("dashboard.py", &["--http", &d.http, "--grpc", &d.grpc, "--token", TOKEN, "--screenshot", &shot.display().to_string()]);
+    let out = run_python(
+        "dashboard.py",
+        &["--http", &d.http, "--grpc", &d.grpc, "--token", TOKEN, "--screenshot", &shot.display().to_string()],
+    );
     assert!(out.contains("cell 12: arm"), "{out}");
     let png = std::fs::read(&shot).unwrap();
     assert!(png.len() > 10_000 && png.starts_with(b"\x89PNG"), "screenshot saved");
@@ -44,7 +47,11 @@ fn rest_errors_name_the_field_and_mutations_need_the_token() {
     assert_eq!(ati_e2e::http_get(&d.http, "/livez", ""), "alive\n");
     let t = std::time::Instant::now();
     while ati_e2e::http_get(&d.http, "/readyz", "") != "ready\n" {
-        assert!(t.elapsed() < std::time::Duration::from_secs(20), "not ready in 20 s: {}", ati_e2e::http_get(&d.http, "/readyz", ""));
+        assert!(
+            t.elapsed() < std::time::Duration::from_secs(20),
+            "not ready in 20 s: {}",
+            ati_e2e::http_get(&d.http, "/readyz", "")
+        );
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
     let script = r#"
@@ -64,18 +71,25 @@ out["bad_ctx"] = call("PUT", "/api/v1/modalities/camera/table/cells/77", '{"arm"
 out["bad_json"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": ')
 out["bad_mod"] = call("GET", "/api/v1/modalities/sonar/table")
 out["bad_mode"] = call("PUT", "/api/v1/modalities/camera/mode", '{"mode": "dream"}')
-out["deep"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"x": ' + "[" * 100000 + "]" * 100000 + ', "arm": 1}')
+out["deep"] = call("PUT", "/api/v1/modalities/camera/table/cells/3",
+                   '{"x": ' + "[" * 100000 + "]" * 100000 + ', "arm": 1}')
 out["long_name"] = call("GET", "/api/v1/modalities/" + "x" * 100000 + "/table")
 out["bad_utf8_name"] = call("GET", "/api/v1/modalities/%FF%FE/table")
 # A browser page on another site, even one that holds the token, cannot mutate.
-out["cross_site"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 2}', headers=[("origin", "http://evil.example")])
-out["cross_fetch"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 2}', headers=[("sec-fetch-site", "cross-site")])
-out["ok"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 1, "value": 0.5}', headers=[("origin", base)])
+out["cross_site"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 2}',
+                         headers=[("origin", "http://evil.example")])
+out["cross_fetch"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 2}',
+                          headers=[("sec-fetch-site", "cross-site")])
+out["ok"] = call("PUT", "/api/v1/modalities/camera/table/cells/3", '{"arm": 1, "value": 0.5}',
+                 headers=[("origin", base)])
 out["metrics"] = call("GET", "/metrics")
 out["openapi"] = call("GET", "/openapi.json")
 print(json.dumps(out))
 "#;
-    let o = std::process::Command::new(python()).args(["-c", script, &format!("http://{}", d.http), TOKEN]).output().unwrap();
+    let o = std::process::Command::new(python())
+        .args(["-c", script, &format!("http://{}", d.http), TOKEN])
+        .output()
+        .unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
@@ -95,12 +109,20 @@ print(json.dumps(out))
     assert!([400, 414, 431].contains(&status("long_name")), "{:?}", v["long_name"]);
     assert_eq!(status("bad_utf8_name"), 400, "{:?}", v["bad_utf8_name"]);
     assert_eq!(status("cross_site"), 403);
-    assert!(body("cross_site").contains("cross-origin request refused: Origin http://evil.example"), "{}", body("cross_site"));
+    assert!(
+        body("cross_site").contains("cross-origin request refused: Origin http://evil.example"),
+        "{}",
+        body("cross_site")
+    );
     assert_eq!(status("cross_fetch"), 403);
     assert_eq!(status("ok"), 200);
     // No page address leaves the browser in a Referer; no type sniffing; no framing.
     let headers = &v["ok"][2];
-    assert_eq!(headers["referrer-policy"].as_str().or(headers["Referrer-Policy"].as_str()), Some("no-referrer"), "{headers}");
+    assert_eq!(
+        headers["referrer-policy"].as_str().or(headers["Referrer-Policy"].as_str()),
+        Some("no-referrer"),
+        "{headers}"
+    );
     assert_eq!(headers["x-frame-options"].as_str().or(headers["X-Frame-Options"].as_str()), Some("DENY"), "{headers}");
     let t: serde_json::Value = serde_json::from_str(&body("ok")).unwrap();
     assert_eq!(t["cells"][3]["arm"], 1);
@@ -136,7 +158,8 @@ print(json.dumps(out))
     let om = r#"
 import sys, urllib.request
 from prometheus_client.openmetrics.parser import text_string_to_metric_families
-req = urllib.request.Request(sys.argv[1] + "/metrics", headers={"Accept": "application/openmetrics-text; version=1.0.0"})
+req = urllib.request.Request(sys.argv[1] + "/metrics",
+                             headers={"Accept": "application/openmetrics-text; version=1.0.0"})
 with urllib.request.urlopen(req) as r:
     ctype, body = r.headers["Content-Type"], r.read().decode()
 fams = {f.name: f.type for f in text_string_to_metric_families(body)}
@@ -146,7 +169,10 @@ print(fams["atid_frames"], fams["atid_frame_step_seconds"], fams["process_cpu_se
     let o = std::process::Command::new(python()).args(["-c", om, &format!("http://{}", d.http)]).output().unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "OpenMetrics: {out}{err}");
-    assert!(out.starts_with("application/openmetrics-text; version=1.0.0") && out.contains("counter histogram counter"), "{out}");
+    assert!(
+        out.starts_with("application/openmetrics-text; version=1.0.0") && out.contains("counter histogram counter"),
+        "{out}"
+    );
     // A scenario source drops nothing, and says so; the local L4's client counts its calls.
     assert!(metrics.contains("atid_input_dropped_total{modality=\"cochlea\"} 0"), "{metrics}");
     assert!(metrics.contains("atid_l4_calls_total{outcome=\"short_circuited\"} 0"), "{metrics}");
@@ -157,7 +183,8 @@ print(fams["atid_frames"], fams["atid_frame_step_seconds"], fams["process_cpu_se
 #[test]
 fn non_loopback_without_a_token_is_refused_at_start() {
     let dir = tempfile::tempdir().unwrap();
-    let o = atid(dir.path()).args(["serve", "--grpc", "0.0.0.0:0", "--http", ""]).env_remove("ATI_TOKEN").output().unwrap();
+    let o =
+        atid(dir.path()).args(["serve", "--grpc", "0.0.0.0:0", "--http", ""]).env_remove("ATI_TOKEN").output().unwrap();
     let (_, err) = text(&o);
     assert!(!o.status.success());
     assert!(err.contains("refusing to listen on non-loopback address 0.0.0.0:0 without a token"), "{err}");
@@ -167,13 +194,22 @@ fn non_loopback_without_a_token_is_refused_at_start() {
 fn a_rerun_recording_passes_the_rerun_cli_and_holds_every_frame() {
     let dir = tempfile::tempdir().unwrap();
     let rrd = dir.path().join("ati.rrd");
-    let o = atid(dir.path()).args(["serve", "--sim-time", "--duration", "10", "--grpc", "", "--http", ""]).arg("--save").arg(&rrd).output().unwrap();
+    let o = atid(dir.path())
+        .args(["serve", "--sim-time", "--duration", "10", "--grpc", "", "--http", ""])
+        .arg("--save")
+        .arg(&rrd)
+        .output()
+        .unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
     assert!(out.contains("camera 300/100, imu 300/0, cochlea 1000/"), "{out}");
     let rerun = python().with_file_name("rerun");
     let run = |args: &[&str]| {
-        let o = std::process::Command::new(&rerun).args(args).env("RERUN_ANALYTICS", "0").output().expect("rerun CLI (./dev setup installs rerun-sdk)");
+        let o = std::process::Command::new(&rerun)
+            .args(args)
+            .env("RERUN_ANALYTICS", "0")
+            .output()
+            .expect("rerun CLI (./dev setup installs rerun-sdk)");
         let (out, err) = text(&o);
         assert!(o.status.success(), "rerun {args:?}: {out}\n{err}");
         out + &err
@@ -212,7 +248,14 @@ fn a_rerun_recording_passes_the_rerun_cli_and_holds_every_frame() {
     let spectrograms = rows("/cochlea/spectrogram");
     assert!((15..=20).contains(&spectrograms), "{spectrograms} spectrograms");
     let stats = run(&["rrd", "stats", &rrd.display().to_string()]);
-    for c in ["EncodedImage:blob", "Transform3D:quaternion", "Image:buffer", "TextLog:text", "Scalars:scalars", "ViewportBlueprint:root_container"] {
+    for c in [
+        "EncodedImage:blob",
+        "Transform3D:quaternion",
+        "Image:buffer",
+        "TextLog:text",
+        "Scalars:scalars",
+        "ViewportBlueprint:root_container",
+    ] {
         assert!(stats.contains(c), "{c} missing from rrd stats:\n{stats}");
     }
 }
@@ -225,7 +268,9 @@ fn clients_that_never_finish_their_headers_are_cut_off() {
     use std::io::{Read, Write};
     use std::time::{Duration, Instant};
     let dir = tempfile::tempdir().unwrap();
-    let cfg = ati_e2e::text(&atid(dir.path()).arg("config").output().unwrap()).0.replace("header_timeout_ms = 10000", "header_timeout_ms = 500");
+    let cfg = ati_e2e::text(&atid(dir.path()).arg("config").output().unwrap())
+        .0
+        .replace("header_timeout_ms = 10000", "header_timeout_ms = 500");
     assert!(cfg.contains("header_timeout_ms = 500"));
     let path = dir.path().join("atid.toml");
     std::fs::write(&path, cfg).unwrap();
@@ -244,7 +289,8 @@ fn clients_that_never_finish_their_headers_are_cut_off() {
             s
         })
         .collect();
-    let health = "import grpc,sys; from grpc_health.v1 import health_pb2 as h, health_pb2_grpc as g; print(g.HealthStub(grpc.insecure_channel(sys.argv[1])).Check(h.HealthCheckRequest(), timeout=10).status)";
+    let health = "import grpc,sys; from grpc_health.v1 import health_pb2 as h, health_pb2_grpc as g; \
+        print(g.HealthStub(grpc.insecure_channel(sys.argv[1])).Check(h.HealthCheckRequest(), timeout=10).status)";
     let o = std::process::Command::new(python()).args(["-c", health, &d.grpc]).output().unwrap();
     assert_eq!(text(&o).0.trim(), "1", "a gRPC health check beside 64 stalled connections: {}", text(&o).1);
     let mut ok = std::net::TcpStream::connect(&d.http).unwrap();
@@ -271,7 +317,11 @@ fn clients_that_never_finish_their_headers_are_cut_off() {
     }
     assert!(t.elapsed() < Duration::from_secs(20), "every slow client was cut off");
     let m = ati_e2e::http_get(&d.http, "/metrics", TOKEN);
-    assert_eq!(ati_e2e::metric(&m, "atid_connections_refused_total{listener=\"grpc\",reason=\"stalled\"}"), Some(64.0), "{m}");
+    assert_eq!(
+        ati_e2e::metric(&m, "atid_connections_refused_total{listener=\"grpc\",reason=\"stalled\"}"),
+        Some(64.0),
+        "{m}"
+    );
 }
 
 /// `atid load` against a running daemon: every call answered, the loop still running under the
@@ -283,8 +333,40 @@ fn a_bounded_load_is_served_and_leaves_nothing_behind() {
     let dir = tempfile::tempdir().unwrap();
     let d = Daemon::start(dir.path(), TOKEN, &[]);
     let pid = d.child.id().to_string();
+    // Descriptors other than the store's files: its pool opens up to `max_connections` as the load
+    // needs them and keeps them, which is bounded and not a leak; the clients' sockets are not.
+    let store = dir.path().join("atid.db").display().to_string();
+    let open = || -> Vec<String> {
+        std::fs::read_dir(format!("/proc/{pid}/fd"))
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .map(|e| {
+                format!(
+                    "{} → {}",
+                    e.file_name().to_string_lossy(),
+                    std::fs::read_link(e.path()).map(|t| t.display().to_string()).unwrap_or_default()
+                )
+            })
+            .collect()
+    };
+    let others = || open().iter().filter(|l| !l.contains(&store)).count();
+    let before = others();
     let o = atid(dir.path())
-        .args(["load", "--grpc", &d.grpc, "--http", &d.http, "--token", TOKEN, "--pid", &pid, "--seconds", "6", "--baseline-seconds", "3"])
+        .args([
+            "load",
+            "--grpc",
+            &d.grpc,
+            "--http",
+            &d.http,
+            "--token",
+            TOKEN,
+            "--pid",
+            &pid,
+            "--seconds",
+            "6",
+            "--baseline-seconds",
+            "3",
+        ])
         .args(["--callers", "16", "--streams", "8", "--subscribers", "4", "--pollers", "2", "--json"])
         .output()
         .unwrap();
@@ -299,18 +381,17 @@ fn a_bounded_load_is_served_and_leaves_nothing_behind() {
     assert!(n("/polls/count") > 0.0 && n("/polls/errors") == 0.0, "{r}");
     assert!(n("/loaded/frames") > 0.0, "the camera loop ran under the load: {r}");
     // The clients' connections are closed on both sides once they are gone.
-    let fds = || std::fs::read_dir(format!("/proc/{pid}/fd")).unwrap().count() as f64;
     let until = std::time::Instant::now() + std::time::Duration::from_secs(10);
-    while fds() > n("/fds_start") && std::time::Instant::now() < until {
+    while others() > before && std::time::Instant::now() < until {
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
     // What each descriptor is, so that a leak says what leaked.
-    let open: Vec<String> = std::fs::read_dir(format!("/proc/{pid}/fd"))
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .map(|e| format!("{} → {}", e.file_name().to_string_lossy(), std::fs::read_link(e.path()).map(|t| t.display().to_string()).unwrap_or_default()))
-        .collect();
-    assert!(fds() <= n("/fds_start"), "descriptors: {} before the load, {} after ({open:?}): {r}", n("/fds_start"), fds());
+    assert!(
+        others() <= before,
+        "descriptors besides the store's: {before} before the load, {} after ({:?}): {r}",
+        others(),
+        open()
+    );
     let health = ati_e2e::http_get(&d.http, "/healthz", TOKEN);
     assert_eq!(health, "ok\n");
 }
@@ -319,7 +400,13 @@ fn a_bounded_load_is_served_and_leaves_nothing_behind() {
 fn put(addr: &str, path: &str, token: &str, body: &str) -> u16 {
     use std::io::{Read, Write};
     let mut s = std::net::TcpStream::connect(addr).expect("connect to atid's HTTP port");
-    write!(s, "PUT {path} HTTP/1.1\r\nHost: e2e\r\nAuthorization: Bearer {token}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}", body.len()).expect("send the request");
+    write!(
+        s,
+        "PUT {path} HTTP/1.1\r\nHost: e2e\r\nAuthorization: Bearer {token}\r\nContent-Type: \
+        application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    )
+    .expect("send the request");
     let mut out = String::new();
     s.read_to_string(&mut out).expect("read the response");
     out.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0)
@@ -340,7 +427,8 @@ fn a_read_token_cannot_edit_a_table_and_a_write_token_can() {
     let (read, write) = ("viewer-7f3a", "operator-91c2");
     let cfg = text(&atid(dir.path()).arg("config").output().unwrap()).0;
     let cfg = format!(
-        "{cfg}\n[[server.tokens]]\nscope = \"read\"\nsha256 = \"{}\"\n\n[[server.tokens]]\nscope = \"write\"\nsha256 = \"{}\"\n",
+        "{cfg}\n[[server.tokens]]\nscope = \"read\"\nsha256 = \"{}\"\n\n[[server.tokens]]\nscope = \"write\"\nsha256 \
+            = \"{}\"\n",
         sha(read),
         sha(write)
     );
@@ -354,6 +442,7 @@ fn a_read_token_cannot_edit_a_table_and_a_write_token_can() {
     assert_eq!(put(&d.http, cell, write, r#"{"arm": 2}"#), 200);
     assert!(ati_e2e::http_get(&d.http, "/api/v1/auth", read).contains(r#""scope":"read""#));
     assert!(ati_e2e::http_get(&d.http, "/api/v1/auth", write).contains(r#""scope":"write""#));
-    let t: serde_json::Value = serde_json::from_str(&ati_e2e::http_get(&d.http, "/api/v1/modalities/camera/table", read)).unwrap();
+    let t: serde_json::Value =
+        serde_json::from_str(&ati_e2e::http_get(&d.http, "/api/v1/modalities/camera/table", read)).unwrap();
     assert_eq!(t["cells"][3]["arm"], 2, "the write token's edit, read back with the read token");
 }

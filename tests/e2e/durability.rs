@@ -20,10 +20,16 @@ fn request(addr: &str, method: &str, path: &str, body: &str) -> Option<(u16, Str
 
 /// The served table: per context, the consolidated arm (None: not in the table).
 fn table(addr: &str) -> Vec<Option<u64>> {
-    let (status, body) = request(addr, "GET", "/api/v1/modalities/camera/table", "").expect("the daemon answers after a restart");
+    let (status, body) =
+        request(addr, "GET", "/api/v1/modalities/camera/table", "").expect("the daemon answers after a restart");
     assert_eq!(status, 200, "{body}");
     let v: serde_json::Value = serde_json::from_str(&body).expect("JSON");
-    v["cells"].as_array().expect("cells").iter().map(|c| if c["consolidated"].as_bool() == Some(true) { c["arm"].as_u64() } else { None }).collect()
+    v["cells"]
+        .as_array()
+        .expect("cells")
+        .iter()
+        .map(|c| if c["consolidated"].as_bool() == Some(true) { c["arm"].as_u64() } else { None })
+        .collect()
 }
 
 /// A small seeded generator (the test must replay the same kills).
@@ -51,7 +57,8 @@ fn acknowledged_table_edits_survive_fifty_kill_9s() {
     std::fs::write(
         &cfg,
         format!(
-            "[store]\npath = \"{}\"\n\n[[modality]]\nname = \"camera\"\ndevice = \"embedded:sim-camera\"\nmode = \"learn\"\nsource = {{ kind = \"scripted\" }}\n\n[escalation]\nl4 = \"\"\n",
+            "[store]\npath = \"{}\"\n\n[[modality]]\nname = \"camera\"\ndevice = \"embedded:sim-camera\"\nmode = \
+                \"learn\"\nsource = {{ kind = \"scripted\" }}\n\n[escalation]\nl4 = \"\"\n",
             dir.path().join("atid.db").display()
         ),
     )
@@ -69,7 +76,10 @@ fn acknowledged_table_edits_survive_fifty_kill_9s() {
             for (c, want) in e.acked.clone().iter().enumerate() {
                 let got = served[c];
                 let in_flight = e.in_flight.filter(|(ic, _)| *ic == c).map(|(_, a)| a);
-                assert!(got == *want || (in_flight.is_some() && got == in_flight), "kill {kill}: context {c} holds {got:?}, acknowledged {want:?}");
+                assert!(
+                    got == *want || (in_flight.is_some() && got == in_flight),
+                    "kill {kill}: context {c} holds {got:?}, acknowledged {want:?}"
+                );
                 if let Some(a) = in_flight
                     && got == Some(a)
                 {
@@ -91,7 +101,12 @@ fn acknowledged_table_edits_survive_fifty_kill_9s() {
             while !s2.load(Ordering::Relaxed) {
                 let (c, a) = (r.next(25) as usize, r.next(9));
                 e2.lock().unwrap().in_flight = Some((c, a));
-                match request(&http, "PUT", &format!("/api/v1/modalities/camera/table/cells/{c}"), &format!("{{\"arm\": {a}}}")) {
+                match request(
+                    &http,
+                    "PUT",
+                    &format!("/api/v1/modalities/camera/table/cells/{c}"),
+                    &format!("{{\"arm\": {a}}}"),
+                ) {
                     Some((200, _)) => {
                         let mut e = e2.lock().unwrap();
                         e.acked[c] = Some(a);
@@ -111,5 +126,8 @@ fn acknowledged_table_edits_survive_fifty_kill_9s() {
     }
     let e = edits.lock().unwrap();
     assert!(e.count > KILLS * 3, "enough acknowledged edits to mean something: {}", e.count);
-    println!("{KILLS} kills, {} acknowledged edits, none lost; {lost_in_flight} unanswered edits were not applied", e.count);
+    println!(
+        "{KILLS} kills, {} acknowledged edits, none lost; {lost_in_flight} unanswered edits were not applied",
+        e.count
+    );
 }

@@ -56,9 +56,16 @@ fn the_binary_alone_serves_from_an_empty_directory() {
     // `doctor` finds the runtime beside the binary and every asset among the embedded data.
     let o = installed(&bin, &cwd, &home).arg("doctor").output().unwrap();
     let (out, err) = text(&o);
-    let line = |name: &str| out.lines().find(|l| l.contains(name)).unwrap_or_else(|| panic!("no `{name}` line:\n{out}\n{err}")).to_string();
+    let line = |name: &str| {
+        out.lines().find(|l| l.contains(name)).unwrap_or_else(|| panic!("no `{name}` line:\n{out}\n{err}")).to_string()
+    };
     let ort_line = line("onnx runtime");
-    assert!(ort_line.starts_with("ok") && ort_line.contains("beside the executable") && ort_line.contains(&bin_dir.display().to_string()), "{ort_line}");
+    assert!(
+        ort_line.starts_with("ok")
+            && ort_line.contains("beside the executable")
+            && ort_line.contains(&bin_dir.display().to_string()),
+        "{ort_line}"
+    );
     assert!(line("models and data").starts_with("ok"), "{out}");
     for name in ["config", "audio input", "adb", "store", "grpc port", "http port"] {
         line(name);
@@ -112,11 +119,21 @@ fn a_missing_model_says_where_it_looked() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("atid.toml");
     let default = text(&ati_e2e::atid(dir.path()).arg("config").output().unwrap()).0;
-    std::fs::write(&cfg, default.replace("model = \"models/efficientnet-lite0\"", "model = \"models/no-such-model\"")).unwrap();
-    let o = ati_e2e::atid(dir.path()).args(["--config", "atid.toml", "serve", "--duration", "1", "--grpc", "", "--http", ""]).output().unwrap();
+    std::fs::write(&cfg, default.replace("model = \"models/efficientnet-lite0\"", "model = \"models/no-such-model\""))
+        .unwrap();
+    let o = ati_e2e::atid(dir.path())
+        .args(["--config", "atid.toml", "serve", "--duration", "1", "--grpc", "", "--http", ""])
+        .output()
+        .unwrap();
     let (_, err) = text(&o);
     assert!(!o.status.success());
-    assert!(err.contains("models/no-such-model") && err.contains("looked in") && err.contains("/usr/share/atid") && err.contains("source.model"), "{err}");
+    assert!(
+        err.contains("models/no-such-model")
+            && err.contains("looked in")
+            && err.contains("/usr/share/atid")
+            && err.contains("source.model"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -128,13 +145,24 @@ fn the_python_client_installs_from_its_folder_and_drives_the_daemon() {
     // pip builds and installs the package (its dependencies are the .venv's own grpcio and protobuf).
     let site = tempfile::tempdir().unwrap();
     let o = Command::new(python())
-        .args(["-m", "pip", "install", "-q", "--disable-pip-version-check", "--no-deps", "--no-build-isolation", "--target"])
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "-q",
+            "--disable-pip-version-check",
+            "--no-deps",
+            "--no-build-isolation",
+            "--target",
+        ])
         .arg(site.path())
         .arg(&client)
         .output()
         .unwrap();
     assert!(o.status.success(), "pip install ./clients/python: {:?}", text(&o));
-    assert!(site.path().join("ati_client/py.typed").is_file() && site.path().join("ati_client/_proto/ati_pb2.py").is_file());
+    assert!(
+        site.path().join("ati_client/py.typed").is_file() && site.path().join("ati_client/_proto/ati_pb2.py").is_file()
+    );
 
     let dir = tempfile::tempdir().unwrap();
     let d = Daemon::start(dir.path(), "client-token", &[]);

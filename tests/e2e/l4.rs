@@ -20,8 +20,13 @@ impl Drop for Kill {
 }
 
 fn start_ati_l4(extra: &[&str]) -> (Kill, String) {
-    let mut c =
-        Command::new(workspace_bin("ati-l4")).args(["--grpc", "127.0.0.1:0"]).args(extra).env("RUST_LOG", "warn").stdout(Stdio::piped()).spawn().unwrap();
+    let mut c = Command::new(workspace_bin("ati-l4"))
+        .args(["--grpc", "127.0.0.1:0"])
+        .args(extra)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
     let mut lines = std::io::BufReader::new(c.stdout.take().unwrap()).lines();
     let line = lines.find_map(|l| l.ok().filter(|l| l.starts_with("ati-l4 listening"))).expect("ati-l4 did not start");
     std::thread::spawn(move || for _ in lines {});
@@ -65,7 +70,10 @@ fn the_daemons_client_works_against_mlserver() {
     let (grpc, http) = (free(), free());
     std::fs::write(
         models.join("settings.json"),
-        format!(r#"{{"grpc_port": {grpc}, "http_port": {http}, "host": "127.0.0.1", "parallel_workers": 0, "metrics_endpoint": null}}"#),
+        format!(
+            r#"{{"grpc_port": {grpc}, "http_port": {http}, "host": "127.0.0.1",
+                "parallel_workers": 0, "metrics_endpoint": null}}"#
+        ),
     )
     .unwrap();
     let mlserver = python().with_file_name("mlserver");
@@ -106,7 +114,10 @@ fn bench_laps_escalates_to_a_remote_l4_server() {
     let (_server, addr) = start_ati_l4(&[]);
     let dir = tempfile::tempdir().unwrap();
     let url = format!("grpc://{addr}");
-    let o = atid(dir.path()).args(["bench", "laps", "--quick", "--out", "out", "--l4", &url, "--net", "rtt=300,jitter=100"]).output().unwrap();
+    let o = atid(dir.path())
+        .args(["bench", "laps", "--quick", "--out", "out", "--l4", &url, "--net", "rtt=300,jitter=100"])
+        .output()
+        .unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
     let md = std::fs::read_to_string(dir.path().join("out/table.md")).unwrap();
@@ -128,7 +139,10 @@ fn serve_with_l4(dir: &std::path::Path, url: &str) -> Daemon {
         .replace("l4 = \"local\"", &format!("l4 = \"{url}\""))
         .replace("ttl_ms = 3000.0", "ttl_ms = 10000.0")
         .replace("deadline_ms = 3000.0", "deadline_ms = 10000.0");
-    assert!(cfg.contains(&format!("l4 = \"{url}\"")) && cfg.contains("ttl_ms = 10000.0"), "the default config changed:\n{cfg}");
+    assert!(
+        cfg.contains(&format!("l4 = \"{url}\"")) && cfg.contains("ttl_ms = 10000.0"),
+        "the default config changed:\n{cfg}"
+    );
     let path = dir.join("l4.toml");
     std::fs::write(&path, cfg).unwrap();
     Daemon::start(dir, "tok", &["--config", path.to_str().unwrap()])
@@ -205,7 +219,9 @@ fn the_daemons_loop_goes_on_while_l4_is_slow_or_down() {
     let (_l4, addr) = start_ati_l4(&["--latency-ms", "5000"]);
     let dead = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap();
     let mut runs = Vec::new();
-    for (case, url) in [("no L4", String::new()), ("L4 after 5 s", format!("grpc://{addr}")), ("L4 down", format!("grpc://{dead}"))] {
+    for (case, url) in
+        [("no L4", String::new()), ("L4 after 5 s", format!("grpc://{addr}")), ("L4 down", format!("grpc://{dead}"))]
+    {
         let dir = tempfile::tempdir().unwrap();
         let mut d = serve_with_l4(dir.path(), &url);
         let started = Instant::now();
@@ -232,14 +248,20 @@ fn the_daemons_loop_goes_on_while_l4_is_slow_or_down() {
                 // The answer arrives and is judged: the camera's scene (a 3 s lap) has changed by
                 // then, so it is dropped as stale, never merged into a later scene.
                 let c = poll(&d, "an answer", |c| c.resolved >= first.sent);
-                assert!(c.failed == 0.0 && c.dropped >= 1.0, "{case}: the 5 s answers came and were dropped as stale: {c:?}");
+                assert!(
+                    c.failed == 0.0 && c.dropped >= 1.0,
+                    "{case}: the 5 s answers came and were dropped as stale: {c:?}"
+                );
                 c
             }
             _ => {
                 let first = poll(&d, "a failed escalation", |c| c.failed >= 1.0);
                 std::thread::sleep(Duration::from_secs(1));
                 let later = poll(&d, "metrics", |_| true);
-                assert!(later.frames > first.frames && later.merged == 0.0, "{case}: the loop after L4 failed: {first:?} then {later:?}");
+                assert!(
+                    later.frames > first.frames && later.merged == 0.0,
+                    "{case}: the loop after L4 failed: {first:?} then {later:?}"
+                );
                 later
             }
         };
@@ -248,7 +270,8 @@ fn the_daemons_loop_goes_on_while_l4_is_slow_or_down() {
     }
     for (case, t, c) in &runs {
         println!(
-            "{case}: {:.1} s, {} frames ({} with an escalation outstanding), escalations sent {} merged {} dropped {} failed {}, deadline misses {}, step p99 {:.2} ms wall / {:.2} ms CPU",
+            "{case}: {:.1} s, {} frames ({} with an escalation outstanding), escalations sent {} merged {} dropped {} \
+                failed {}, deadline misses {}, step p99 {:.2} ms wall / {:.2} ms CPU",
             t.as_secs_f64(),
             c.frames,
             c.outstanding_frames,

@@ -27,7 +27,11 @@ fn pack(out: &Path) -> Option<PathBuf> {
         .output()
         .expect("run cargo deb");
     assert!(o.status.success(), "cargo deb: {:?}", text(&o));
-    let deb = std::fs::read_dir(out).expect("the output folder").flatten().map(|e| e.path()).find(|p| p.extension().is_some_and(|e| e == "deb"));
+    let deb = std::fs::read_dir(out)
+        .expect("the output folder")
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|e| e == "deb"));
     Some(deb.expect("a .deb"))
 }
 
@@ -64,7 +68,13 @@ fn the_package_passes_lintian_and_its_service_verifies_and_its_binary_runs() {
         assert!(tree.join(f).is_file(), "{f} is not in the package");
     }
     let unit = std::fs::read_to_string(tree.join("usr/lib/systemd/system/atid.service")).unwrap();
-    for hardening in ["DynamicUser=yes", "StateDirectory=atid", "ProtectSystem=strict", "NoNewPrivileges=yes", "CapabilityBoundingSet="] {
+    for hardening in [
+        "DynamicUser=yes",
+        "StateDirectory=atid",
+        "ProtectSystem=strict",
+        "NoNewPrivileges=yes",
+        "CapabilityBoundingSet=",
+    ] {
         assert!(unit.contains(hardening), "{hardening} is not in the unit");
     }
 
@@ -72,7 +82,11 @@ fn the_package_passes_lintian_and_its_service_verifies_and_its_binary_runs() {
         // The unit as packaged, with its ExecStart pointed at the extracted binary (verify checks it exists).
         let units = dir.path().join("units");
         std::fs::create_dir_all(&units).unwrap();
-        std::fs::write(units.join("atid.service"), unit.replace("/usr/bin/atid", &tree.join("usr/bin/atid").display().to_string())).unwrap();
+        std::fs::write(
+            units.join("atid.service"),
+            unit.replace("/usr/bin/atid", &tree.join("usr/bin/atid").display().to_string()),
+        )
+        .unwrap();
         let o = Command::new("systemd-analyze").arg("verify").arg(units.join("atid.service")).output().unwrap();
         assert!(o.status.success() && text(&o).1.trim().is_empty(), "systemd-analyze verify: {:?}", text(&o));
     } else {
@@ -102,10 +116,16 @@ fn the_package_passes_lintian_and_its_service_verifies_and_its_binary_runs() {
     let o = run(&["doctor"]);
     let (out, err) = text(&o);
     let line = out.lines().find(|l| l.contains("models and data")).unwrap_or_else(|| panic!("{out}\n{err}"));
-    assert!(line.starts_with("ok") && line.contains(&data.display().to_string()) && !line.contains("embedded"), "{line}");
+    assert!(
+        line.starts_with("ok") && line.contains(&data.display().to_string()) && !line.contains("embedded"),
+        "{line}"
+    );
     let o = run(&["serve", "--duration", "3", "--grpc", "", "--http", ""]);
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
-    assert!(err.contains(&data.join("models/efficientnet-lite0").display().to_string()), "L4's model from the package's data:\n{err}");
+    assert!(
+        err.contains(&data.join("models/efficientnet-lite0").display().to_string()),
+        "L4's model from the package's data:\n{err}"
+    );
     assert!(out.contains("camera") && !out.contains("camera 0/0"), "{out}");
 }

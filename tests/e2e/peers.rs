@@ -1,6 +1,7 @@
 //! `atid bench peers` end to end, in a smoke configuration (one round, tiny samples): every stage
 //! gets a figure from ATI and from its installed peer, the peers compute what ATI computes, and
-//! Decide is served by both the daemon and the grpcio server, L4 by ati-l4's service and MLServer. Figures from a debug build mean
+//! Decide is served by both the daemon and the grpcio server, L4 by ati-l4's service and MLServer. Figures from a debug
+//! build mean
 //! nothing; the report says so.
 
 use ati_e2e::{atid, python, repo, text};
@@ -12,7 +13,21 @@ fn the_peer_table_has_every_stage_measured_on_both_sides() {
     let out = dir.path().join("bench");
     let root = repo();
     let o = atid(dir.path())
-        .args(["bench", "peers", "--rounds", "1", "--samples", "2", "--seconds", "0.3", "--rss-seconds", "2", "--rate", "300", "--no-curves"])
+        .args([
+            "bench",
+            "peers",
+            "--rounds",
+            "1",
+            "--samples",
+            "2",
+            "--seconds",
+            "0.3",
+            "--rss-seconds",
+            "2",
+            "--rate",
+            "300",
+            "--no-curves",
+        ])
         .arg("--root")
         .arg(&root)
         // Relative, as the default is: MLServer starts in a folder under it.
@@ -26,10 +41,14 @@ fn the_peer_table_has_every_stage_measured_on_both_sides() {
     assert!(o.status.success(), "atid bench peers failed:\n{stdout}\n{stderr}");
     let md = std::fs::read_to_string(out.join("peers.md")).expect("peers.md");
     assert!(md.contains("debug — figures are not representative"), "{md}");
-    let json: Value = serde_json::from_str(&std::fs::read_to_string(out.join("peers.json")).expect("peers.json")).expect("json");
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("peers.json")).expect("peers.json")).expect("json");
     let rows = json["rows"].as_array().expect("rows");
-    let find =
-        |stage: &str| rows.iter().find(|r| r["stage"].as_str().is_some_and(|s| s.starts_with(stage))).unwrap_or_else(|| panic!("no row {stage:?} in {md}"));
+    let find = |stage: &str| {
+        rows.iter()
+            .find(|r| r["stage"].as_str().is_some_and(|s| s.starts_with(stage)))
+            .unwrap_or_else(|| panic!("no row {stage:?} in {md}"))
+    };
     for stage in [
         "L1 + L2 decision (ε-greedy",
         "QV 224×224",
@@ -60,7 +79,11 @@ fn the_peer_table_has_every_stage_measured_on_both_sides() {
     assert!(tf["ati"].as_f64().unwrap_or(0.0) > 0.0);
     assert!(tf["peer"].is_number() || tf["peer_name"].as_str().unwrap_or("").contains("unavailable"), "{tf}");
     // MLServer's model is the same TTA classifier: the same answer on the same photo.
-    assert!(outputs("ModelInfer round trip").contains("the same label everywhere"), "{}", outputs("ModelInfer round trip"));
+    assert!(
+        outputs("ModelInfer round trip").contains("the same label everywhere"),
+        "{}",
+        outputs("ModelInfer round trip")
+    );
     let mem = find("atid serve RSS");
     assert!(mem["ati"].as_f64().unwrap_or(0.0) > 10.0, "{mem}");
     let csv = std::fs::read_to_string(out.join("peers.csv")).expect("peers.csv");

@@ -13,7 +13,9 @@ use std::time::{Duration, Instant};
 
 use ati_e2e::{http_get, metric, python, repo, text, workspace_bin};
 
-use ati_e2e::phone::{AdbServer, Killed, atid_with, build_agent, camera_config, free_port, health_until, phone, phone_with, wait_for};
+use ati_e2e::phone::{
+    AdbServer, Killed, atid_with, build_agent, camera_config, free_port, health_until, phone, phone_with, wait_for,
+};
 
 fn config(dir: &Path, adb_port: u16, phone_port: u16, jar: &Path) -> PathBuf {
     let cfg = camera_config(dir, adb_port, phone_port, jar)
@@ -59,7 +61,11 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     let s = wait_for(&log, "pipeline depth 3", Duration::from_secs(30));
     assert!(s.contains("pushed") && s.contains("app_process / org.ati.agent.Agent"), "{s}");
     assert!(s.contains("exposure 0.100–20.0 ms, ISO 100–800"), "the hello's ranges: {s}");
-    assert_eq!(std::fs::read(sandbox.join("ati-agent.jar")).unwrap(), std::fs::read(&jar).unwrap(), "the pushed jar arrived whole");
+    assert_eq!(
+        std::fs::read(sandbox.join("ati-agent.jar")).unwrap(),
+        std::fs::read(&jar).unwrap(),
+        "the pushed jar arrived whole"
+    );
     std::thread::sleep(Duration::from_secs(5));
     // The dashboard's QV series holds the phone's frames.
     let qv = http_get(&http, "/api/v1/modalities/camera/qv", "");
@@ -73,7 +79,10 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     // What the last measured frame applied, inside the ranges the phone reported.
     let exposure = metric(&metrics, "atid_backend_applied_exposure_seconds{modality=\"camera\"}");
     let iso = metric(&metrics, "atid_backend_applied_iso{modality=\"camera\"}");
-    assert!(exposure.is_some_and(|e| (100e-6..=20e-3).contains(&e)) && iso.is_some_and(|i| (100.0..=800.0).contains(&i)), "{metrics}");
+    assert!(
+        exposure.is_some_and(|e| (100e-6..=20e-3).contains(&e)) && iso.is_some_and(|i| (100.0..=800.0).contains(&i)),
+        "{metrics}"
+    );
 
     // Health per modality: the camera serves while its link is up.
     assert_eq!(http_get(&http, "/readyz", ""), "ready\n");
@@ -85,7 +94,8 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     let gone = Instant::now();
     let _ = sim.0.kill();
     let _ = sim.0.wait();
-    health_until(&grpc, "ati.camera", "NOT_SERVING", 3.0).unwrap_or_else(|last| panic!("ati.camera still {last} 3 s after the phone went"));
+    health_until(&grpc, "ati.camera", "NOT_SERVING", 3.0)
+        .unwrap_or_else(|last| panic!("ati.camera still {last} 3 s after the phone went"));
     let down = gone.elapsed().as_secs_f64();
     let why = http_get(&http, "/readyz", "");
     assert!(why.contains("camera: the device's link is down"), "{why}");
@@ -94,9 +104,13 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
     sim = phone(port, &sandbox, &phone_log);
     wait_for(&log, "link back (session 2)", Duration::from_secs(30));
     let back = Instant::now();
-    health_until(&grpc, "ati.camera", "SERVING", 5.0).unwrap_or_else(|last| panic!("ati.camera still {last} 5 s after the link came back"));
+    health_until(&grpc, "ati.camera", "SERVING", 5.0)
+        .unwrap_or_else(|last| panic!("ati.camera still {last} 5 s after the link came back"));
     // Upper bounds: each includes the Python client's start (a few hundred ms).
-    eprintln!("ati.camera: NOT_SERVING ≤ {down:.2} s after the phone went; SERVING ≤ {:.2} s after the link came back", back.elapsed().as_secs_f64());
+    eprintln!(
+        "ati.camera: NOT_SERVING ≤ {down:.2} s after the phone went; SERVING ≤ {:.2} s after the link came back",
+        back.elapsed().as_secs_f64()
+    );
 
     let summary = lines.find_map(|l| l.ok().filter(|l| l.starts_with("run "))).expect("a summary line");
     drop(sim);
@@ -108,12 +122,22 @@ fn serve_runs_the_loop_on_an_emulated_phone_through_real_adb() {
 
     // The camera ran at 30 fps on its own clock; L3 ran on the phone's frames; every decision
     // the loop logged is in the store, with L3's rewards on the episodes that had frames.
-    let field = |name: &str| summary.split(&format!("{name} ")).nth(1).and_then(|r| r.split([',', ' ']).next()).unwrap_or("").to_string();
+    let field = |name: &str| {
+        summary.split(&format!("{name} ")).nth(1).and_then(|r| r.split([',', ' ']).next()).unwrap_or("").to_string()
+    };
     let per = field("camera");
-    let (frames, l3) = per.split_once('/').map(|(a, b)| (a.parse::<u64>().unwrap(), b.parse::<u64>().unwrap())).expect(&summary);
+    let (frames, l3) =
+        per.split_once('/').map(|(a, b)| (a.parse::<u64>().unwrap(), b.parse::<u64>().unwrap())).expect(&summary);
     assert!(frames > 400 && l3 > 30, "{summary}");
-    let decisions: u64 = summary.split(" decisions logged").next().and_then(|h| h.rsplit(' ').next()).and_then(|n| n.parse().ok()).expect(&summary);
-    let q = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); print(*c.execute(\"select count(*), sum(reward is not null), (select count(*) from bandit_stats where modality='camera' and pulls > 0) from decisions\").fetchone())";
+    let decisions: u64 = summary
+        .split(" decisions logged")
+        .next()
+        .and_then(|h| h.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .expect(&summary);
+    let q = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); print(*c.execute(\"select count(*), sum(reward is \
+        not null), (select count(*) from bandit_stats where modality='camera' and pulls > 0) from \
+        decisions\").fetchone())";
     let o = Command::new(python()).args(["-c", q]).arg(dir.path().join("atid.db")).output().unwrap();
     let (out, err) = text(&o);
     let v: Vec<u64> = out.split_whitespace().map(|x| x.parse().unwrap()).collect();
@@ -131,7 +155,11 @@ fn bench_laps_runs_the_lap_protocol_on_the_phone_through_real_adb() {
     let jar = build_agent(&dir.path().join("agent"));
     let cfg = config(dir.path(), server.0, port, &jar);
     let out = dir.path().join("out");
-    let o = atid_with(dir.path(), &cfg).args(["bench", "laps", "--camera", "adb", "--quick", "--label", "orange", "--out"]).arg(&out).output().unwrap();
+    let o = atid_with(dir.path(), &cfg)
+        .args(["bench", "laps", "--camera", "adb", "--quick", "--label", "orange", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
     let (stdout, stderr) = text(&o);
     assert!(o.status.success(), "{stdout}\n{stderr}");
     println!("{stdout}");
@@ -142,7 +170,8 @@ fn bench_laps_runs_the_lap_protocol_on_the_phone_through_real_adb() {
     assert_eq!((stderr.matches(": AE on").count(), stderr.matches(": AE off").count()), (2, 1), "{stderr}");
     assert!(!stderr.contains("out of the reported ranges"), "a setting outside the phone's ranges: {stderr}");
 
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("device.json")).unwrap()).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("device.json")).unwrap()).unwrap();
     let run = &v["run"];
     assert_eq!(run["training"].as_array().unwrap().len(), 6, "{v}");
     let eval = run["evaluation"].as_array().unwrap();
@@ -152,12 +181,18 @@ fn bench_laps_runs_the_lap_protocol_on_the_phone_through_real_adb() {
     }
     // Every scored episode saw the phone's frames, classified some and was rewarded.
     for s in eval {
-        assert!(s["tally"]["frames_classified"].as_u64().unwrap() > 0 && s["reward"].is_number() && s["best_correct"].is_boolean(), "{s}");
+        assert!(
+            s["tally"]["frames_classified"].as_u64().unwrap() > 0
+                && s["reward"].is_number()
+                && s["best_correct"].is_boolean(),
+            "{s}"
+        );
     }
     // The frames' capture results: the phone's AE exposes far longer than L1 (1/30 s against
     // ≈ 1/680 s on the moving track), and L1's frames carry the exposure L1 sent (its ISO is
     // narrowed to the phone's range).
-    let summary = |name: &str| v["summary"].as_array().unwrap().iter().find(|x| x[0] == name).map(|x| x[1].clone()).unwrap();
+    let summary =
+        |name: &str| v["summary"].as_array().unwrap().iter().find(|x| x[0] == name).map(|x| x[1].clone()).unwrap();
     let (ae, l1) = (summary("AE"), summary("L1"));
     let (ae_ms, l1_ms) = (ae["applied_exposure_ms"].as_f64().unwrap(), l1["applied_exposure_ms"].as_f64().unwrap());
     assert!(ae_ms > 5.0 * l1_ms, "applied exposure AE {ae_ms} ms, L1 {l1_ms} ms: {v}");
@@ -168,7 +203,8 @@ fn bench_laps_runs_the_lap_protocol_on_the_phone_through_real_adb() {
     assert_eq!(cmp.len(), 9, "{v}");
     assert!(cmp.iter().all(|c| c["paired"]["n"] == 2), "{v}");
     // The run's decisions (training, warm-ups, scored episodes) are in its SQLite file.
-    let q = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); print(*c.execute(\"select count(*), sum(reward is not null), sum(setting != '[]') from decisions where modality='camera'\").fetchone())";
+    let q = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); print(*c.execute(\"select count(*), sum(reward is \
+        not null), sum(setting != '[]') from decisions where modality='camera'\").fetchone())";
     let o = Command::new(python()).args(["-c", q]).arg(out.join("device.sqlite")).output().unwrap();
     let (rows, err) = text(&o);
     assert_eq!(rows.trim(), "18 18 18", "every decision with its reward and the setting L1 enforced: {err}");
@@ -215,14 +251,20 @@ fn the_agents_wire_format_agrees_with_the_bridge_proto() {
     }
     d.finish().unwrap();
     let hello = bridge::expect_hello(Some(got.remove(0))).unwrap();
-    assert_eq!((hello.model.as_str(), hello.android.as_str(), hello.camera_id.as_str(), hello.clock_ns), ("SM-S931B", "15", "0", 123_456_789));
+    assert_eq!(
+        (hello.model.as_str(), hello.android.as_str(), hello.camera_id.as_str(), hello.clock_ns),
+        ("SM-S931B", "15", "0", 123_456_789)
+    );
     let c = &hello.cameras[0];
     assert_eq!(
         (c.manual_sensor, c.exposure_min_ns, c.exposure_max_ns, c.iso_min, c.iso_max, c.pipeline_depth, c.width),
         (true, 13_000, 100_000_000, 50, 3200, 8, 320)
     );
     let Body::Sensor(s) = &got[0] else { panic!("{:?}", got[0]) };
-    assert_eq!((s.kind, s.timestamp_ns, s.values.as_slice()), (bridge::SensorKind::Gyroscope as i32, 42, &[0.5f32, -1.25, 3.0][..]));
+    assert_eq!(
+        (s.kind, s.timestamp_ns, s.values.as_slice()),
+        (bridge::SensorKind::Gyroscope as i32, 42, &[0.5f32, -1.25, 3.0][..])
+    );
     let Body::Frame(f) = &got[1] else { panic!("{:?}", got[1]) };
     let a = f.applied.unwrap();
     assert_eq!(
@@ -235,11 +277,23 @@ fn the_agents_wire_format_agrees_with_the_bridge_proto() {
 
     let mut controls = Vec::new();
     bridge::encode(
-        Body::Control(Control { id: 3, exposure_ns: Some(4_000_000), iso: Some(800), ae: Some(false), roi: Some(0.5), ..Control::default() }),
+        Body::Control(Control {
+            id: 3,
+            exposure_ns: Some(4_000_000),
+            iso: Some(800),
+            ae: Some(false),
+            roi: Some(0.5),
+            ..Control::default()
+        }),
         &mut controls,
     );
     bridge::encode(Body::Control(Control { id: 4, ae: Some(true), ..Control::default() }), &mut controls);
-    let mut java = Command::new("java").args(["-cp", &cp, "org.ati.agent.WireCheck", "decode"]).stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().unwrap();
+    let mut java = Command::new("java")
+        .args(["-cp", &cp, "org.ati.agent.WireCheck", "decode"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
     java.stdin.take().unwrap().write_all(&controls).unwrap();
     let o = java.wait_with_output().unwrap();
     let lines = String::from_utf8_lossy(&o.stdout).into_owned();
@@ -257,7 +311,16 @@ fn phone_probe_reports_the_camera_and_the_frame_that_applied_a_setting() {
     // `atid phone probe` through the adb server, pushing and starting the agent on `socket`.
     let probe = |socket: &str, args: &[&str]| -> serde_json::Value {
         let o = Command::new(ati_e2e::atid_bin())
-            .args(["phone", "probe", "--server", &format!("127.0.0.1:{}", server.0), "--connect", &format!("127.0.0.1:{port}"), "--socket", socket])
+            .args([
+                "phone",
+                "probe",
+                "--server",
+                &format!("127.0.0.1:{}", server.0),
+                "--connect",
+                &format!("127.0.0.1:{port}"),
+                "--socket",
+                socket,
+            ])
             .args(args)
             .arg("--agent")
             .arg(&jar)
@@ -272,7 +335,11 @@ fn phone_probe_reports_the_camera_and_the_frame_that_applied_a_setting() {
     // Asked 30 ms at ISO 1600 of a camera that reports at most 20 ms and ISO 800: the phone clamps,
     // and the frame says what was applied.
     let a = &v["applied_frame"];
-    assert_eq!((a["exposure_ms"].as_f64(), a["iso"].as_i64(), a["control"].as_u64()), (Some(20.0), Some(800), Some(1)), "{v}");
+    assert_eq!(
+        (a["exposure_ms"].as_f64(), a["iso"].as_i64(), a["control"].as_u64()),
+        (Some(20.0), Some(800), Some(1)),
+        "{v}"
+    );
     // Not before the pipeline depth (3 frames) after the frame during which it was sent.
     assert!(a["frame"].as_u64().unwrap() >= v["first_frame"]["frame"].as_u64().unwrap() + 3, "{v}");
     assert!(v["settings_to_frame_ms"].as_f64().unwrap() > 0.0 && v["sensor_samples"].as_u64().unwrap() > 0, "{v}");
@@ -308,7 +375,16 @@ fn an_agent_that_already_runs_is_used_as_it_is_no_push_no_shell() {
     let t = Instant::now();
     let o = loop {
         let o = Command::new(ati_e2e::atid_bin())
-            .args(["phone", "probe", "--server", &format!("127.0.0.1:{}", server.0), "--connect", &format!("127.0.0.1:{port}"), "--socket", &socket])
+            .args([
+                "phone",
+                "probe",
+                "--server",
+                &format!("127.0.0.1:{}", server.0),
+                "--connect",
+                &format!("127.0.0.1:{port}"),
+                "--socket",
+                &socket,
+            ])
             .output()
             .unwrap();
         // The agent may still be loading its scenes.

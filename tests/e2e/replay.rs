@@ -38,7 +38,8 @@ fn replay(cwd: &Path, pre: &[&str], rec: &Path, out: &Path) -> Vec<Value> {
     let (so, se) = text(&o);
     assert!(o.status.success(), "{so}\n{se}");
     assert!(so.contains("| modality |"), "{so}");
-    let v: Value = serde_json::from_str(&std::fs::read_to_string(out.join("comparison.json")).expect("test setup")).expect("test setup");
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(out.join("comparison.json")).expect("test setup"))
+        .expect("test setup");
     v["modalities"].as_array().expect("test setup").clone()
 }
 
@@ -49,7 +50,11 @@ fn by_name<'a>(ms: &'a [Value], name: &str) -> &'a Value {
 /// Every decision row of a store, without its ids (one line each).
 fn decisions(db: &Path) -> String {
     let o = std::process::Command::new(python())
-        .args(["-c", "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); [print(r) for r in c.execute('SELECT t_ns, modality, context, arm, propensity, reward, setting, clamped FROM decisions ORDER BY modality, t_ns, id')]"])
+        .args([
+            "-c",
+            "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); [print(r) for r in c.execute('SELECT t_ns, \
+            modality, context, arm, propensity, reward, setting, clamped FROM decisions ORDER BY modality, t_ns, id')]",
+        ])
         .arg(db)
         .output()
         .expect("test setup");
@@ -60,7 +65,11 @@ fn decisions(db: &Path) -> String {
 
 fn runs(db: &Path) -> String {
     let o = std::process::Command::new(python())
-        .args(["-c", "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); [print(r) for r in c.execute('SELECT id, kind FROM runs ORDER BY id')]"])
+        .args([
+            "-c",
+            "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); [print(r) for r in c.execute('SELECT id, \
+            kind FROM runs ORDER BY id')]",
+        ])
         .arg(db)
         .output()
         .expect("test setup");
@@ -86,7 +95,15 @@ fn a_recorded_run_replays_to_the_decisions_it_made() {
         .unwrap();
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
-    for f in ["manifest.json", "config.toml", "start.db", "camera.atirec", "imu.atirec", "cochlea.atirec", "devices/camera.toml"] {
+    for f in [
+        "manifest.json",
+        "config.toml",
+        "start.db",
+        "camera.atirec",
+        "imu.atirec",
+        "cochlea.atirec",
+        "devices/camera.toml",
+    ] {
         assert!(rec.join(f).exists(), "{f} missing from the recording");
     }
     let config = std::fs::read_to_string(rec.join("config.toml")).unwrap();
@@ -112,12 +129,24 @@ fn a_recorded_run_replays_to_the_decisions_it_made() {
     assert!(runs(&out_dir.join("replay.db")).contains("'replay'"));
     assert!(!runs(&dir.path().join("atid.db")).contains("'replay'"));
     // A replay can be watched in Rerun like a live run.
-    let o = atid(dir.path()).arg("replay").arg(&rec).arg("--out").arg(dir.path().join("again")).arg("--save").arg(&rrd).output().unwrap();
+    let o = atid(dir.path())
+        .arg("replay")
+        .arg(&rec)
+        .arg("--out")
+        .arg(dir.path().join("again"))
+        .arg("--save")
+        .arg(&rrd)
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{:?}", text(&o));
     let rerun = python().with_file_name("rerun");
     let cli = |args: &[&str]| {
-        let o =
-            std::process::Command::new(&rerun).args(args).arg(&rrd).env("RERUN_ANALYTICS", "0").output().expect("rerun CLI (./dev setup installs rerun-sdk)");
+        let o = std::process::Command::new(&rerun)
+            .args(args)
+            .arg(&rrd)
+            .env("RERUN_ANALYTICS", "0")
+            .output()
+            .expect("rerun CLI (./dev setup installs rerun-sdk)");
         assert!(o.status.success(), "rerun {args:?}: {:?}", text(&o));
         let (out, err) = text(&o);
         out + &err
@@ -156,17 +185,28 @@ fn another_l2_table_shows_in_the_comparison() {
     let dir = tempfile::tempdir().unwrap();
     let rec = committed_copy(dir.path());
     // The camera in infer mode on a table that consolidates arm 8 in every context.
-    let cfg = std::fs::read_to_string(rec.join("config.toml")).unwrap().replacen("mode = \"learn\"", "mode = \"infer\"", 1);
+    let cfg =
+        std::fs::read_to_string(rec.join("config.toml")).unwrap().replacen("mode = \"learn\"", "mode = \"infer\"", 1);
     std::fs::write(rec.join("infer.toml"), cfg).unwrap();
     let entry = serde_json::json!({ "arm": 8, "value": 1.0, "visits": 10, "consolidated_at": 0 });
     let table = serde_json::json!({ "contexts": 25, "arms": 9, "entries": vec![entry; 25] });
     std::fs::write(dir.path().join("table.json"), table.to_string()).unwrap();
     let db = dir.path().join("other.db");
     std::fs::copy(rec.join("start.db"), &db).unwrap();
-    let o = atid(dir.path()).arg("--db").arg(&db).args(["table", "import", "--modality", "camera", "--file", "table.json"]).output().unwrap();
+    let o = atid(dir.path())
+        .arg("--db")
+        .arg(&db)
+        .args(["table", "import", "--modality", "camera", "--file", "table.json"])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{:?}", text(&o));
     let out = dir.path().join("other");
-    let ms = replay(dir.path(), &["--db", db.to_str().unwrap(), "--config", rec.join("infer.toml").to_str().unwrap()], &rec, &out);
+    let ms = replay(
+        dir.path(),
+        &["--db", db.to_str().unwrap(), "--config", rec.join("infer.toml").to_str().unwrap()],
+        &rec,
+        &out,
+    );
     let cam = by_name(&ms, "camera");
     assert_eq!(cam["identical"], false, "{cam}");
     assert!(cam["setting_differs"].as_u64().unwrap() > 0, "{cam}");
@@ -230,7 +270,9 @@ fn a_recording_that_fills_its_disk_fails_the_run_and_loses_no_decision() {
     assert!(!o.status.success(), "a recording that could not be written ended well:\n{out}\n{err}");
     assert!(err.contains("the recording failed") && err.contains("os error 28"), "{err}");
     // The loop went on unrecorded: ten seconds of decisions are in the store, and the run says failed.
-    let q = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); print(c.execute('SELECT status FROM runs').fetchall(), c.execute('SELECT modality, COUNT(*) FROM decisions GROUP BY modality ORDER BY modality').fetchall())";
+    let q = "import sqlite3,sys; c=sqlite3.connect(sys.argv[1]); print(c.execute('SELECT status FROM \
+        runs').fetchall(), c.execute('SELECT modality, COUNT(*) FROM decisions GROUP BY modality ORDER BY \
+        modality').fetchall())";
     let o = std::process::Command::new(python()).args(["-c", q]).arg(dir.path().join("atid.db")).output().unwrap();
     let (got, _) = text(&o);
     assert_eq!(got.trim(), "[('failed',)] [('camera', 4), ('cochlea', 7), ('imu', 10)]", "{got}");

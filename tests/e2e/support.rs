@@ -68,8 +68,11 @@ impl Daemon {
         let mut child = c.stdout(std::process::Stdio::piped()).spawn().expect("spawn atid");
         let out = child.stdout.take().expect("stdout");
         let mut lines = std::io::BufReader::new(out).lines();
-        let line = lines.find_map(|l| l.ok().filter(|l| l.starts_with("atid listening"))).expect("atid exited before listening");
-        let field = |k: &str| line.split_whitespace().find_map(|w| w.strip_prefix(k)).map(str::to_string).unwrap_or_default();
+        let line = lines
+            .find_map(|l| l.ok().filter(|l| l.starts_with("atid listening")))
+            .expect("atid exited before listening");
+        let field =
+            |k: &str| line.split_whitespace().find_map(|w| w.strip_prefix(k)).map(str::to_string).unwrap_or_default();
         let (grpc, http) = (field("grpc="), field("http="));
         // Keep draining stdout so the daemon never blocks on a full pipe.
         std::thread::spawn(move || for _ in lines {});
@@ -112,7 +115,8 @@ pub fn request(addr: &str, method: &str, path: &str, body: &str, token: &str) ->
     s.set_write_timeout(Some(std::time::Duration::from_secs(10))).ok()?;
     let auth = if token.is_empty() { String::new() } else { format!("Authorization: Bearer {token}\r\n") };
     let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{auth}Content-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{auth}Content-Type: application/json\r\nContent-Length: \
+            {}\r\nConnection: close\r\n\r\n{body}",
         body.len()
     );
     s.write_all(req.as_bytes()).ok()?;
@@ -129,7 +133,8 @@ pub fn metric(text: &str, series: &str) -> Option<f64> {
 
 /// Runs a script of `tests/python` with the project's Python; panics with its output on failure.
 pub fn run_python(script: &str, args: &[&str]) -> String {
-    let o = Command::new(python()).arg(repo().join("tests/python").join(script)).args(args).output().expect("run python");
+    let o =
+        Command::new(python()).arg(repo().join("tests/python").join(script)).args(args).output().expect("run python");
     let (out, err) = text(&o);
     assert!(o.status.success(), "{script} failed ({}):\n{out}\n{err}", o.status);
     out
@@ -145,7 +150,11 @@ impl SmallDisk {
     /// Mounts `size` of tmpfs at `at`; `None` (with the reason on stderr) when this user may not mount.
     pub fn mount(at: &std::path::Path, size: &str) -> Option<SmallDisk> {
         std::fs::create_dir_all(at).expect("the mount point");
-        let o = std::process::Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"]).arg(at).output().expect("run mount");
+        let o = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(at)
+            .output()
+            .expect("run mount");
         if o.status.success() {
             return Some(SmallDisk(at.to_path_buf()));
         }

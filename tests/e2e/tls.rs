@@ -30,15 +30,36 @@ fn pki(dir: &Path, name: &str) {
     let mut args = vec!["req", "-x509", "-days", "2", "-out", &ca_pem];
     args.extend(key_args(&ca_key, &ca_subject));
     openssl(dir, &args);
-    std::fs::write(dir.join("server.ext"), "subjectAltName=IP:127.0.0.1,DNS:localhost\nextendedKeyUsage=serverAuth\n").unwrap();
+    std::fs::write(dir.join("server.ext"), "subjectAltName=IP:127.0.0.1,DNS:localhost\nextendedKeyUsage=serverAuth\n")
+        .unwrap();
     std::fs::write(dir.join("client.ext"), "extendedKeyUsage=clientAuth\n").unwrap();
     for (who, ext) in [("server", "server.ext"), ("client", "client.ext")] {
         let base = format!("{name}-{who}");
-        let (key, csr, pem, subject) = (format!("{base}.key"), format!("{base}.csr"), format!("{base}.pem"), format!("/CN={base}"));
+        let (key, csr, pem, subject) =
+            (format!("{base}.key"), format!("{base}.csr"), format!("{base}.pem"), format!("/CN={base}"));
         let mut args = vec!["req", "-out", &csr];
         args.extend(key_args(&key, &subject));
         openssl(dir, &args);
-        openssl(dir, &["x509", "-req", "-in", &csr, "-CA", &ca_pem, "-CAkey", &ca_key, "-CAcreateserial", "-out", &pem, "-days", "2", "-extfile", ext]);
+        openssl(
+            dir,
+            &[
+                "x509",
+                "-req",
+                "-in",
+                &csr,
+                "-CA",
+                &ca_pem,
+                "-CAkey",
+                &ca_key,
+                "-CAcreateserial",
+                "-out",
+                &pem,
+                "-days",
+                "2",
+                "-extfile",
+                ext,
+            ],
+        );
     }
 }
 
@@ -49,7 +70,11 @@ fn tls_config(dir: &Path, mutual: bool) -> PathBuf {
     std::fs::copy(dir.join("a-server.key"), dir.join("server.key")).unwrap();
     let cfg = text(&atid(dir).arg("config").output().unwrap()).0;
     let ca = if mutual { format!("client_ca = \"{}\"\n", dir.join("a-ca.pem").display()) } else { String::new() };
-    let cfg = format!("{cfg}\n[server.tls]\ncert = \"{}\"\nkey = \"{}\"\n{ca}", dir.join("server.pem").display(), dir.join("server.key").display());
+    let cfg = format!(
+        "{cfg}\n[server.tls]\ncert = \"{}\"\nkey = \"{}\"\n{ca}",
+        dir.join("server.pem").display(),
+        dir.join("server.key").display()
+    );
     let p = dir.join("tls.toml");
     std::fs::write(&p, cfg).unwrap();
     p
@@ -62,7 +87,8 @@ import grpc, sys
 from grpc_health.v1 import health_pb2 as h, health_pb2_grpc as g
 root = open(sys.argv[2], "rb").read() if sys.argv[2] else None
 key, chain = (open(sys.argv[3], "rb").read(), open(sys.argv[4], "rb").read()) if len(sys.argv) > 4 else (None, None)
-ch = grpc.secure_channel(sys.argv[1], grpc.ssl_channel_credentials(root_certificates=root, private_key=key, certificate_chain=chain))
+creds = grpc.ssl_channel_credentials(root_certificates=root, private_key=key, certificate_chain=chain)
+ch = grpc.secure_channel(sys.argv[1], creds)
 try:
     print(h.HealthCheckResponse.ServingStatus.Name(g.HealthStub(ch).Check(h.HealthCheckRequest(), timeout=10).status))
 except grpc.RpcError as e:
@@ -88,7 +114,12 @@ fn tls_daemon(dir: &Path, mutual: bool) -> Daemon {
 }
 
 fn curl(url: &str, ca: &Path) -> Result<String, String> {
-    let o = Command::new("curl").args(["-sS", "--fail", "--cacert"]).arg(ca).arg(url).output().expect("curl (./dev setup installs it)");
+    let o = Command::new("curl")
+        .args(["-sS", "--fail", "--cacert"])
+        .arg(ca)
+        .arg(url)
+        .output()
+        .expect("curl (./dev setup installs it)");
     let (out, err) = text(&o);
     if o.status.success() { Ok(out) } else { Err(err) }
 }
@@ -103,11 +134,24 @@ fn both_listeners_speak_tls_to_stock_clients_and_sighup_swaps_the_certificates()
     // Without the CA (the system's roots), the handshake fails.
     let e = grpc_health(&d.grpc, Path::new(""), None).unwrap_err();
     assert!(e.contains("UNAVAILABLE"), "{e}");
-    let body = curl(&format!("https://localhost:{}/api/v1/modalities", d.http.rsplit(':').next().unwrap()), &ca_a).unwrap();
+    let body =
+        curl(&format!("https://localhost:{}/api/v1/modalities", d.http.rsplit(':').next().unwrap()), &ca_a).unwrap();
     assert!(body.contains("\"camera\""), "{body}");
-    assert!(curl(&format!("https://{}/api/v1/modalities", d.http), &ca_b).is_err(), "another CA's client trusts nothing here");
+    assert!(
+        curl(&format!("https://{}/api/v1/modalities", d.http), &ca_b).is_err(),
+        "another CA's client trusts nothing here"
+    );
     // Plain HTTP to the TLS port is not answered.
-    assert!(Command::new("curl").args(["-sS", "--fail", "--max-time", "5"]).arg(format!("http://{}/livez", d.http)).output().unwrap().status.code() != Some(0));
+    assert!(
+        Command::new("curl")
+            .args(["-sS", "--fail", "--max-time", "5"])
+            .arg(format!("http://{}/livez", d.http))
+            .output()
+            .unwrap()
+            .status
+            .code()
+            != Some(0)
+    );
     // New certificates, then SIGHUP: new connections get them, and the daemon serves on.
     std::fs::copy(d0.join("b-server.pem"), d0.join("server.pem")).unwrap();
     std::fs::copy(d0.join("b-server.key"), d0.join("server.key")).unwrap();
@@ -115,7 +159,10 @@ fn both_listeners_speak_tls_to_stock_clients_and_sighup_swaps_the_certificates()
     assert!(Command::new("kill").args(["-HUP", &pid]).status().unwrap().success());
     let t = std::time::Instant::now();
     while curl(&format!("https://{}/livez", d.http), &ca_b).is_err() {
-        assert!(t.elapsed() < std::time::Duration::from_secs(10), "the new certificate was not served 10 s after SIGHUP");
+        assert!(
+            t.elapsed() < std::time::Duration::from_secs(10),
+            "the new certificate was not served 10 s after SIGHUP"
+        );
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
     assert_eq!(grpc_health(&d.grpc, &ca_b, None).as_deref(), Ok("SERVING"));
@@ -152,11 +199,16 @@ fn mutual_tls_refuses_a_client_without_a_certificate() {
 #[test]
 fn off_loopback_without_tls_is_refused_unless_the_config_says_insecure() {
     let dir = tempfile::tempdir().unwrap();
-    let o = atid(dir.path()).args(["serve", "--grpc", "0.0.0.0:0", "--http", "", "--duration", "1"]).env("ATI_TOKEN", TOKEN).output().unwrap();
+    let o = atid(dir.path())
+        .args(["serve", "--grpc", "0.0.0.0:0", "--http", "", "--duration", "1"])
+        .env("ATI_TOKEN", TOKEN)
+        .output()
+        .unwrap();
     let (_, err) = text(&o);
     assert!(!o.status.success());
     assert!(err.contains("refusing to listen on non-loopback address 0.0.0.0:0 without TLS"), "{err}");
-    let cfg = text(&atid(dir.path()).arg("config").output().unwrap()).0.replacen("insecure = false", "insecure = true", 1);
+    let cfg =
+        text(&atid(dir.path()).arg("config").output().unwrap()).0.replacen("insecure = false", "insecure = true", 1);
     let p = dir.path().join("insecure.toml");
     std::fs::write(&p, cfg).unwrap();
     let o = atid(dir.path())
@@ -173,7 +225,11 @@ fn off_loopback_without_tls_is_refused_unless_the_config_says_insecure() {
 
 /// The base64 SHA-256 of a certificate's public key (what Chromium's SPKI allow-list takes).
 fn spki(cert: &Path) -> String {
-    let cmd = format!("openssl x509 -in '{}' -pubkey -noout | openssl pkey -pubin -outform der | openssl dgst -sha256 -binary | base64", cert.display());
+    let cmd = format!(
+        "openssl x509 -in '{}' -pubkey -noout | openssl pkey -pubin -outform der | openssl dgst -sha256 -binary | \
+            base64",
+        cert.display()
+    );
     let o = Command::new("sh").args(["-c", &cmd]).output().unwrap();
     assert!(o.status.success(), "{:?}", text(&o));
     text(&o).0.trim().to_string()

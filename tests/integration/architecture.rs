@@ -31,7 +31,11 @@ fn workspace() -> BTreeMap<String, (String, BTreeSet<String>)> {
         .map(|p| {
             let name = p["name"].as_str().expect("a name").to_string();
             let manifest = PathBuf::from(p["manifest_path"].as_str().expect("a manifest"));
-            let folder = manifest.parent().and_then(|d| d.strip_prefix(&base).ok()).map(|d| d.display().to_string()).unwrap_or_default();
+            let folder = manifest
+                .parent()
+                .and_then(|d| d.strip_prefix(&base).ok())
+                .map(|d| d.display().to_string())
+                .unwrap_or_default();
             let deps = p["dependencies"]
                 .as_array()
                 .expect("dependencies")
@@ -59,11 +63,13 @@ fn map(ws: &BTreeMap<String, (String, BTreeSet<String>)>) -> String {
     let mut memo = BTreeMap::new();
     let mut rows: Vec<(usize, &String)> = ws.keys().map(|c| (layer(c, ws, &mut memo), c)).collect();
     rows.sort();
-    let (cw, fw) = (ws.keys().map(String::len).max().unwrap_or(0), ws.values().map(|(f, _)| f.len()).max().unwrap_or(0));
+    let (cw, fw) =
+        (ws.keys().map(String::len).max().unwrap_or(0), ws.values().map(|(f, _)| f.len()).max().unwrap_or(0));
     let mut out = format!("```\n{:<6} {:<cw$} {:<fw$} depends on (workspace crates)\n", "layer", "crate", "folder");
     for (l, c) in rows {
         let (folder, deps) = &ws[c];
-        let deps = if deps.is_empty() { "—".to_string() } else { deps.iter().cloned().collect::<Vec<_>>().join(", ") };
+        let deps =
+            if deps.is_empty() { "—".to_string() } else { deps.iter().cloned().collect::<Vec<_>>().join(", ") };
         out += &format!("{l:<6} {c:<cw$} {folder:<fw$} {deps}\n");
     }
     out + "```\n"
@@ -75,21 +81,29 @@ fn the_crate_map_is_the_workspace() {
     let path = root().join("ARCHITECTURE.md");
     let doc = std::fs::read_to_string(&path).expect("ARCHITECTURE.md");
     let want = map(&ws);
-    let (a, b) = (doc.find(BEGIN).expect("ARCHITECTURE.md has the crates:begin marker"), doc.find(END).expect("the crates:end marker"));
+    let (a, b) = (
+        doc.find(BEGIN).expect("ARCHITECTURE.md has the crates:begin marker"),
+        doc.find(END).expect("the crates:end marker"),
+    );
     let have = doc[a + BEGIN.len()..b].trim_start_matches('\n');
     if have != want {
         if std::env::var_os("ATI_UPDATE_ARCHITECTURE").is_some() {
             let new = format!("{}{BEGIN}\n{want}{}", &doc[..a], &doc[b..]);
             std::fs::write(&path, new).expect("write ARCHITECTURE.md");
         } else {
-            panic!("ARCHITECTURE.md's crate map differs from the workspace; it should read (ATI_UPDATE_ARCHITECTURE=1 writes it):\n{want}");
+            panic!(
+                "ARCHITECTURE.md's crate map differs from the workspace; it should read (ATI_UPDATE_ARCHITECTURE=1 \
+                    writes it):\n{want}"
+            );
         }
     }
     // The "one job" table: a row per crate, none for a crate that is gone.
     let named: BTreeSet<String> = doc
         .lines()
         .filter(|l| l.starts_with("| `"))
-        .flat_map(|l| l.split('|').nth(1).unwrap_or("").split('`').skip(1).step_by(2).map(str::to_string).collect::<Vec<_>>())
+        .flat_map(|l| {
+            l.split('|').nth(1).unwrap_or("").split('`').skip(1).step_by(2).map(str::to_string).collect::<Vec<_>>()
+        })
         .filter(|n| n.starts_with("ati") && !n.contains('/'))
         .collect();
     for c in ws.keys() {
@@ -98,4 +112,45 @@ fn the_crate_map_is_the_workspace() {
     for n in &named {
         assert!(ws.contains_key(n), "ARCHITECTURE.md's table names `{n}`, which is not a workspace crate");
     }
+}
+
+/// Every `.rs` file of the repository (not build output, not the virtualenv).
+fn sources(dir: &std::path::Path, out: &mut Vec<PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for e in entries.flatten() {
+        let p = e.path();
+        let name = e.file_name();
+        let skip = [".git", "target", ".venv", "node_modules", "out"];
+        if p.is_dir() && !skip.iter().any(|s| name == *s) {
+            sources(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+#[test]
+fn no_source_line_is_wider_than_rustfmt_allows() {
+    let root = root();
+    let fmt = std::fs::read_to_string(root.join("rustfmt.toml")).unwrap();
+    let width: usize = fmt
+        .lines()
+        .find_map(|l| l.strip_prefix("max_width = "))
+        .and_then(|v| v.trim().parse().ok())
+        .expect("rustfmt.toml sets max_width");
+    let mut files = Vec::new();
+    sources(&root, &mut files);
+    assert!(files.len() > 100, "found only {} sources under {}", files.len(), root.display());
+    let mut wide = Vec::new();
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        for (i, line) in text.lines().enumerate() {
+            let n = line.chars().count();
+            if n > width {
+                wide.push(format!("{}:{}: {n} characters", f.strip_prefix(&root).unwrap_or(f).display(), i + 1));
+            }
+        }
+    }
+    // rustfmt leaves string literals, macro bodies and comments as they are: they are kept to the width by hand.
+    assert!(wide.is_empty(), "{} lines over {width} characters:\n{}", wide.len(), wide.join("\n"));
 }

@@ -12,8 +12,8 @@ use ati_core::calibration::{Consolidation, Mode, Strategy};
 use ati_core::{Enforced, Envelope, Reflex, SimClock, Timestamp};
 use ati_runtime::schedule::{self, Time};
 use ati_runtime::{
-    Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, EpisodeLoop, LoopConfig, Modality, ModalitySpec, Observation, PayloadKind, Registry,
-    RouterConfig,
+    Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, EpisodeLoop, LoopConfig, Modality,
+    ModalitySpec, Observation, PayloadKind, Registry, RouterConfig,
 };
 use serde::Deserialize;
 
@@ -82,7 +82,14 @@ impl BackendKind for Heater {
     fn build(c: HeaterConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
         let applied = Arc::new(Mutex::new(Vec::new()));
         *APPLIED.lock().unwrap() = Some(applied.clone());
-        Ok(Box::new(Heater { envelope: ctx.reflex.envelope().clone(), room: c.room, power: 5.0, reading: f64::NAN, comfort: Vec::new(), applied }))
+        Ok(Box::new(Heater {
+            envelope: ctx.reflex.envelope().clone(),
+            room: c.room,
+            power: 5.0,
+            reading: f64::NAN,
+            comfort: Vec::new(),
+            applied,
+        }))
     }
 }
 
@@ -127,19 +134,41 @@ fn a_toy_backend_runs_through_the_one_loop() {
     registry.add::<Heater>();
     let source: toml::Table = toml::from_str("kind = \"heater\"\nroom = 10.0").unwrap();
     let bad: toml::Table = toml::from_str("kind = \"heater\"\nroom = \"warm\"").unwrap();
-    assert!(registry.check(&bad).unwrap_err().to_string().starts_with("source.heater:"), "a bad config names the backend");
+    assert!(
+        registry.check(&bad).unwrap_err().to_string().starts_with("source.heater:"),
+        "a bad config names the backend"
+    );
     let unknown: toml::Table = toml::from_str("kind = \"oven\"").unwrap();
     assert!(registry.check(&unknown).unwrap_err().to_string().contains("have: heater"));
 
     let reflex = Reflex::from_toml_str("heater.toml", HEATER).unwrap();
-    let lc = LoopConfig { strategy: Strategy::Ucb1 { c: 0.2 }, seed: 1, mode: Mode::Learn, consolidation: Consolidation::default() };
+    let lc = LoopConfig {
+        strategy: Strategy::Ucb1 { c: 0.2 },
+        seed: 1,
+        mode: Mode::Learn,
+        consolidation: Consolidation::default(),
+    };
     let control = EpisodeLoop::new("heater.toml".into(), reflex.clone(), &lc).unwrap();
     let bus = Arc::new(Bus::default());
     let resolve = |p: &std::path::Path| Ok(p.to_path_buf());
-    let ctx = BuildContext { name: "heater", reflex: &reflex, seed: 1, reward_alpha: 0.9, bus: bus.clone(), resolve: &resolve };
+    let ctx = BuildContext {
+        name: "heater",
+        reflex: &reflex,
+        seed: 1,
+        reward_alpha: 0.9,
+        bus: bus.clone(),
+        resolve: &resolve,
+    };
     let backend = registry.build(&source, &ctx).unwrap();
     let m = Modality::new(&ModalitySpec { name: "heater".into(), ..ModalitySpec::default() }, control, backend);
-    let router = RouterConfig { tau_conf: 0.5, gate: Default::default(), rtt_ms: 0.0, l4_inference_ms: 0.0, deadline_ms: 0.0, cost: 0.0 };
+    let router = RouterConfig {
+        tau_conf: 0.5,
+        gate: Default::default(),
+        rtt_ms: 0.0,
+        l4_inference_ms: 0.0,
+        deadline_ms: 0.0,
+        cost: 0.0,
+    };
 
     let clock = SimClock::new(Timestamp::ZERO);
     let stop = AtomicBool::new(false);
@@ -169,6 +198,7 @@ fn a_toy_backend_runs_through_the_one_loop() {
     let mean = late.iter().sum::<f64>() / late.len() as f64;
     assert!((4.0..=7.0).contains(&mean), "late mean power {mean}");
     let control = m.control();
-    let pulls: u32 = (0..control.l2.bandit.contexts()).flat_map(|c| control.l2.bandit.stats(c).iter().map(|s| s.pulls)).sum();
+    let pulls: u32 =
+        (0..control.l2.bandit.contexts()).flat_map(|c| control.l2.bandit.stats(c).iter().map(|s| s.pulls)).sum();
     assert_eq!(pulls as usize, 199, "every episode's reward was credited to an arm");
 }

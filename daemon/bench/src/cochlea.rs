@@ -135,7 +135,14 @@ fn pct(n: usize, d: usize) -> f64 {
     if d == 0 { 0.0 } else { 100.0 * n as f64 / d as f64 }
 }
 
-fn summarise(model: &str, strategy: Strategy, trials: &[Trial], res: &[EpisodeResult], corpus: &Corpus, class_of: &dyn Fn(&str) -> Option<usize>) -> Summary {
+fn summarise(
+    model: &str,
+    strategy: Strategy,
+    trials: &[Trial],
+    res: &[EpisodeResult],
+    corpus: &Corpus,
+    class_of: &dyn Fn(&str) -> Option<usize>,
+) -> Summary {
     let ok = |i: usize| res[i].correct(class_of(&corpus.clips[trials[i].clip].word));
     let frac = |f: &dyn Fn(&Trial) -> bool| {
         let idx: Vec<usize> = (0..trials.len()).filter(|&i| f(&trials[i])).collect();
@@ -173,8 +180,11 @@ fn reward_spread(res: &[EpisodeResult]) -> Option<(f64, f64)> {
         let m = x.iter().sum::<f64>() / n;
         (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
     };
-    let (mut a, mut b): (Vec<f64>, Vec<f64>) =
-        by.values().filter(|v| v.len() >= 10).map(|v| (sd(&v.iter().map(|p| p.0).collect::<Vec<_>>()), sd(&v.iter().map(|p| p.1).collect::<Vec<_>>()))).unzip();
+    let (mut a, mut b): (Vec<f64>, Vec<f64>) = by
+        .values()
+        .filter(|v| v.len() >= 10)
+        .map(|v| (sd(&v.iter().map(|p| p.0).collect::<Vec<_>>()), sd(&v.iter().map(|p| p.1).collect::<Vec<_>>())))
+        .unzip();
     let median = |x: &mut Vec<f64>| {
         x.sort_by(f64::total_cmp);
         x.get(x.len() / 2).copied()
@@ -188,13 +198,21 @@ fn corpus(opts: &CochleaOptions, words: &[String]) -> Result<Corpus, CochleaBenc
     for w in words {
         for v in TRAIN_VOICES.iter().chain(TEST_VOICES) {
             for &s in speeds {
-                c.clips.push(Clip { word: w.clone(), voice: (*v).into(), speed: s, samples: ati_audio::synth::speak(w, v, s)? });
+                c.clips.push(Clip {
+                    word: w.clone(),
+                    voice: (*v).into(),
+                    speed: s,
+                    samples: ati_audio::synth::speak(w, v, s)?,
+                });
             }
         }
     }
     let mut rng = Rng::seed(opts.seed ^ 0x6e6f697365);
     c.beds.push(("Noise.wav".into(), ati_audio::source::load_wav(&opts.data.join("Noise.wav"))?));
-    let talkers = vec![ati_audio::source::load_wav(&opts.data.join("Front_Center.wav"))?, ati_audio::source::load_wav(&opts.data.join("Front_Left.wav"))?];
+    let talkers = vec![
+        ati_audio::source::load_wav(&opts.data.join("Front_Center.wav"))?,
+        ati_audio::source::load_wav(&opts.data.join("Front_Left.wav"))?,
+    ];
     c.beds.push(("babble".into(), ati_audio::scenario::babble(&talkers, 4, 16_000 * 8, &mut rng)));
     c.beds.push(("pink".into(), ati_audio::scenario::pink_noise(16_000 * 8, &mut rng)));
     Ok(c)
@@ -206,7 +224,9 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
     let words: Vec<String> = summary.keywords().map(|i| summary.classes[i].clone()).collect();
     let corpus = corpus(opts, &words)?;
     let class_of = |w: &str| summary.class_index(w);
-    let split = |voices: &[&str]| -> Vec<usize> { (0..corpus.clips.len()).filter(|&i| voices.contains(&corpus.clips[i].voice.as_str())).collect() };
+    let split = |voices: &[&str]| -> Vec<usize> {
+        (0..corpus.clips.len()).filter(|&i| voices.contains(&corpus.clips[i].voice.as_str())).collect()
+    };
     let conds = experiment::Conditions { levels: LEVELS, snrs: SNRS, bang_p: BANG_P, per_session: PER_SESSION };
     let train = experiment::plan(&corpus, &split(TRAIN_VOICES), opts.train_sessions, &conds, opts.seed);
     let test = experiment::plan(&corpus, &split(TEST_VOICES), opts.test_sessions, &conds, opts.seed.wrapping_add(1));
@@ -228,9 +248,16 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
     let mut scored: Vec<(Strategy, Vec<f64>, Vec<f64>)> = Vec::new();
     for strategy in Strategy::ALL {
         let spotter = Spotter::new(Recogniser::load_named(&opts.models, stem)?, STRIDE)?;
-        let lc = ati_runtime::LoopConfig { strategy: opts.strategy, seed: opts.seed, mode: Mode::Learn, consolidation: opts.consolidation };
+        let lc = ati_runtime::LoopConfig {
+            strategy: opts.strategy,
+            seed: opts.seed,
+            mode: Mode::Learn,
+            consolidation: opts.consolidation,
+        };
         let reference = Spotter::new(Recogniser::load_named(&opts.models, stem)?, STRIDE)?;
-        let mut c = Cochlea::new("<embedded mic.toml>", reflex.clone(), strategy, &lc)?.with_spotter(spotter).with_reference(reference)?;
+        let mut c = Cochlea::new("<embedded mic.toml>", reflex.clone(), strategy, &lc)?
+            .with_spotter(spotter)
+            .with_reference(reference)?;
         if strategy == Strategy::L1L2 {
             let bar = indicatif::ProgressBar::new(train.len() as u64);
             bar.set_message(format!("{stem}: training L2"));
@@ -246,17 +273,31 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
                 }
             }
             bar.finish_and_clear();
-            let scored: Vec<(f64, bool)> = (0..res.len()).map(|i| (res[i].reward(), res[i].correct(class_of(&corpus.clips[train[i].clip].word)))).collect();
+            let scored: Vec<(f64, bool)> = (0..res.len())
+                .map(|i| (res[i].reward(), res[i].correct(class_of(&corpus.clips[train[i].clip].word))))
+                .collect();
             out.reward_auc = crate::paired::auc(&scored);
-            let credited: Vec<Credited> =
-                res.iter().filter_map(|r| r.l2.map(|(context, realised)| Credited { context, realised, reward: Some(r.learned()) })).collect();
+            let credited: Vec<Credited> = res
+                .iter()
+                .filter_map(|r| {
+                    r.l2.map(|(context, realised)| Credited { context, realised, reward: Some(r.learned()) })
+                })
+                .collect();
             out.reward_sd = reward_spread(&res);
             out.regret = crate::regret::Regret::of(&credited);
-            out.train_accuracy = pct((0..res.len()).filter(|&i| res[i].correct(class_of(&corpus.clips[train[i].clip].word))).count(), res.len());
+            out.train_accuracy = pct(
+                (0..res.len()).filter(|&i| res[i].correct(class_of(&corpus.clips[train[i].clip].word))).count(),
+                res.len(),
+            );
             out.consolidated = c.control.l2.bandit.consolidate(Timestamp::ZERO);
             out.contexts = usize::from(c.control.l2.bandit.contexts());
             let env = c.reflex.envelope();
-            let step = env.knobs()[0].grid.values().get(1).zip(env.knobs()[0].grid.values().first()).map_or(2.0, |(b, a)| b - a);
+            let step = env.knobs()[0]
+                .grid
+                .values()
+                .get(1)
+                .zip(env.knobs()[0].grid.values().first())
+                .map_or(2.0, |(b, a)| b - a);
             let nb = c.control.l2.contexts.dims().last().map_or(1, |d| d.bins());
             for ctx in 0..c.control.l2.bandit.contexts() {
                 let pulls = c.control.l2.bandit.stats(ctx).iter().map(|s| s.pulls).sum();
@@ -278,13 +319,19 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
         }
         let res = experiment::run(&mut c, &corpus, &test, false, &class_of)?;
         rows.push(summarise(&summary.name, strategy, &test, &res, &corpus, &class_of));
-        let correct = (0..res.len()).map(|i| f64::from(u8::from(res[i].correct(class_of(&corpus.clips[test[i].clip].word))))).collect();
+        let correct = (0..res.len())
+            .map(|i| f64::from(u8::from(res[i].correct(class_of(&corpus.clips[test[i].clip].word)))))
+            .collect();
         scored.push((strategy, correct, res.iter().map(|r| r.snr_gain_db()).collect()));
     }
     out.rows = rows;
     if let Some((_, ours, ours_snr)) = scored.iter().find(|(s, ..)| *s == Strategy::L1L2) {
         for (s, theirs, theirs_snr) in scored.iter().filter(|(s, ..)| *s != Strategy::L1L2) {
-            out.paired.push((s.name(), Paired::of(ours, theirs).map(|p| p.scaled(100.0)), Paired::of(ours_snr, theirs_snr)));
+            out.paired.push((
+                s.name(),
+                Paired::of(ours, theirs).map(|p| p.scaled(100.0)),
+                Paired::of(ours_snr, theirs_snr),
+            ));
         }
     }
     Ok((out, corpus.clips.len()))
@@ -317,7 +364,8 @@ fn snr_heading(snr: f32) -> String {
 }
 
 fn write(path: &Path, text: &str) -> Result<(), CochleaBenchError> {
-    let text = if path.extension().is_some_and(|e| e == "md") { crate::provenance::headed(text) } else { text.to_string() };
+    let text =
+        if path.extension().is_some_and(|e| e == "md") { crate::provenance::headed(text) } else { text.to_string() };
     std::fs::write(path, text).map_err(|e| io(format!("writing {}: {e}", path.display())))
 }
 
@@ -325,7 +373,10 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
     let mut md = String::new();
     let _ = writeln!(
         md,
-        "# Smart cochlea: keyword spotting through passive AGC, L1 and L1/L2\n\n{} synthesised clips (espeak-ng, train voices {}, test voices {}, speeds {:?} wpm); noise beds Noise.wav, babble (real speech), pink; speech levels {:?} dBFS, SNRs {}, bangs in {:.0} % of clips; {} test episodes per strategy and model. Wall time {:.1} s.\n",
+        "# Smart cochlea: keyword spotting through passive AGC, L1 and L1/L2\n\n{} synthesised clips (espeak-ng, \
+            train voices {}, test voices {}, speeds {:?} wpm); noise beds Noise.wav, babble (real speech), pink; \
+            speech levels {:?} dBFS, SNRs {}, bangs in {:.0} % of clips; {} test episodes per strategy and model. \
+            Wall time {:.1} s.\n",
         run.clips,
         TRAIN_VOICES.join(", "),
         TEST_VOICES.join(", "),
@@ -347,7 +398,8 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
     for m in &run.runs {
         let _ = writeln!(
             md,
-            "## {} (keywords: {})\n\nL2 trained on {} episodes (accuracy while learning {:.1} %), then {} of {} contexts consolidated ((ε, δ)-PAC rule: {}) and used in infer mode.\n",
+            "## {} (keywords: {})\n\nL2 trained on {} episodes (accuracy while learning {:.1} %), then {} of {} \
+                contexts consolidated ((ε, δ)-PAC rule: {}) and used in infer mode.\n",
             m.model,
             m.keywords.join(", "),
             m.train_episodes,
@@ -363,7 +415,9 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
         for &s in SNRS {
             let _ = write!(md, " SNR {} |", snr_heading(s));
         }
-        md.push_str(" with bang | SNR gain (dB) | clipped samples (episodes) | mean gain (dB) | mean NS level |\n|---|---:|");
+        md.push_str(
+            " with bang | SNR gain (dB) | clipped samples (episodes) | mean gain (dB) | mean NS level |\n|---|---:|",
+        );
         md.push_str(&"---:|".repeat(LEVELS.len() + SNRS.len() + 5));
         md.push('\n');
         for r in &m.rows {
@@ -385,33 +439,51 @@ fn write_reports(out: &Path, opts: &CochleaOptions, run: &CochleaRun) -> Result<
             let _ = writeln!(
                 csv,
                 ",{:.1},{:.4},{:.3},{},{},{:.2},{:.3}",
-                r.with_bang, r.mean_confidence, r.snr_gain_db, r.clipped_samples, r.clipped_episodes, r.mean_gain_db, r.mean_ns
+                r.with_bang,
+                r.mean_confidence,
+                r.snr_gain_db,
+                r.clipped_samples,
+                r.clipped_episodes,
+                r.mean_gain_db,
+                r.mean_ns
             );
         }
         let _ = writeln!(
             md,
-            "\nThe reward (keyword confidence + 0.02 × SNR gained) separates the training utterances spotted right from those spotted wrong with AUC {}.",
+            "\nThe reward (keyword confidence + 0.02 × SNR gained) separates the training utterances spotted right \
+                from those spotted wrong with AUC {}.",
             m.reward_auc.map_or("-".to_string(), |a| format!("{a:.3}"))
         );
         if let Some((own, rel)) = m.reward_sd {
             let _ = writeln!(
                 md,
-                "\nL2 learns from the reward minus L1's own setting's on the same utterance. Spread of one (context, arm)'s training rewards (median sd over pairs with ≥ 10 utterances): {own:.3} for the reward itself, {rel:.3} for the relative reward."
+                "\nL2 learns from the reward minus L1's own setting's on the same utterance. Spread of one (context, \
+                    arm)'s training rewards (median sd over pairs with ≥ 10 utterances): {own:.3} for the reward \
+                    itself, {rel:.3} for the relative reward."
             );
         }
         let (total, slope) = m.regret.summary();
         let _ = writeln!(
             md,
-            "\nL2's cumulative pseudo-regret over training: {total:.1} reward units after {} utterances, {slope:.4} per utterance over the last tenth (`regret.png`; arms' means shrunk toward their context's, {:.1} with the raw means).",
+            "\nL2's cumulative pseudo-regret over training: {total:.1} reward units after {} utterances, {slope:.4} \
+                per utterance over the last tenth (`regret.png`; arms' means shrunk toward their context's, {:.1} \
+                with the raw means).",
             m.regret.curve.len(),
             m.regret.raw_total
         );
-        md.push_str("\nPaired differences, L1/L2 minus each strategy on the same test utterances (95 % CI):\n\n| against | accuracy (pp) | SNR gain (dB) |\n|---|---:|---:|\n");
+        md.push_str(
+            "\nPaired differences, L1/L2 minus each strategy on the same test utterances (95 % CI):\n\n| \
+            against | accuracy (pp) | SNR gain (dB) |\n|---|---:|---:|\n",
+        );
         for (against, acc, snr) in &m.paired {
             let cell = |p: &Option<Paired>, d| p.map_or("-".to_string(), |p| p.text(d));
             let _ = writeln!(md, "| {against} | {} | {} |", cell(acc, 1), cell(snr, 2));
         }
-        md.push_str("\nL2's table (noise bin 0 quiet … 2 noisy; speech bin 0 quiet talker … 2 loud):\n\n| noise | speech | episodes | consolidated after (utterances) | gain offset (dB) | NS level |\n|---:|---:|---:|---:|---:|---:|\n");
+        md.push_str(
+            "\nL2's table (noise bin 0 quiet … 2 noisy; speech bin 0 quiet talker … 2 loud):\n\n| noise | \
+            speech | episodes | consolidated after (utterances) | gain offset (dB) | NS level \
+            |\n|---:|---:|---:|---:|---:|---:|\n",
+        );
         for t in &m.table {
             let (n, s, e) = (t.noise_bin, t.speech_bin, t.episodes);
             let after = t.consolidated_after.map_or("never".to_string(), |a| a.to_string());
@@ -461,7 +533,11 @@ fn chart(path: &Path, run: &CochleaRun) -> Result<(), CochleaBenchError> {
             .draw()
             .map_err(io)?;
         for (r, color) in m.rows.iter().zip(colors) {
-            let pts: Vec<(f64, f64)> = SNRS.iter().zip(&r.by_snr).map(|(s, (_, a))| (if s.is_finite() { f64::from(*s) } else { CLEAN_AT_DB }, *a)).collect();
+            let pts: Vec<(f64, f64)> = SNRS
+                .iter()
+                .zip(&r.by_snr)
+                .map(|(s, (_, a))| (if s.is_finite() { f64::from(*s) } else { CLEAN_AT_DB }, *a))
+                .collect();
             chart
                 .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
                 .map_err(io)?
@@ -469,7 +545,13 @@ fn chart(path: &Path, run: &CochleaRun) -> Result<(), CochleaBenchError> {
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2)));
             chart.draw_series(pts.iter().map(|p| Circle::new(*p, 3, color.filled()))).map_err(io)?;
         }
-        chart.configure_series_labels().position(SeriesLabelPosition::LowerRight).background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(io)?;
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(io)?;
     }
     root.present().map_err(io)
 }

@@ -188,7 +188,10 @@ pub fn run(m: &Modality, bus: &Bus, router: RouterConfig, opts: &DeviceOptions) 
         return Err(BenchError::Invalid("--blocks must be at least 2 (a paired interval needs two pairs)".into()));
     }
     if !m.backend().sensor_auto(false) {
-        return Err(BenchError::Invalid(format!("the `{}` backend has no automatic mode of its own: nothing to compare L1 and L1/L2 against", m.caps.kind)));
+        return Err(BenchError::Invalid(format!(
+            "the `{}` backend has no automatic mode of its own: nothing to compare L1 and L1/L2 against",
+            m.caps.kind
+        )));
     }
     let started = Instant::now();
     let knobs = {
@@ -334,10 +337,24 @@ impl Driver<'_> {
         let row = self.m.end_episode(self.now());
         let realised = self.m.control().last_realised().unwrap_or(0);
         let (context, arm) = row.as_ref().map_or(first.unwrap_or((0, 0)), |r| (r.context, r.arm));
-        let best_correct = (!self.labels.is_empty()).then(|| tally.best.as_ref().is_some_and(|(l, _)| accepts(self.labels, l)));
+        let best_correct =
+            (!self.labels.is_empty()).then(|| tally.best.as_ref().is_some_and(|(l, _)| accepts(self.labels, l)));
         let propensity = row.as_ref().map_or(1.0, |r| r.propensity);
         let reward = row.as_ref().and_then(|r| r.reward);
-        Ok(Scored { condition, block, context, arm, realised, propensity, at_s, reward, tally, best_correct, consolidated: false, decision: row })
+        Ok(Scored {
+            condition,
+            block,
+            context,
+            arm,
+            realised,
+            propensity,
+            at_s,
+            reward,
+            tally,
+            best_correct,
+            consolidated: false,
+            decision: row,
+        })
     }
 }
 
@@ -357,9 +374,18 @@ pub fn accepts(accepted: &[String], label: &str) -> bool {
 impl DeviceRun {
     /// `metric` of `a`'s and `b`'s scored episodes, paired by block (blocks where either has
     /// no score are left out).
-    fn paired_scores(&self, a: Condition, b: Condition, metric: impl Fn(&Scored) -> Option<f64>) -> (Vec<f64>, Vec<f64>) {
+    fn paired_scores(
+        &self,
+        a: Condition,
+        b: Condition,
+        metric: impl Fn(&Scored) -> Option<f64>,
+    ) -> (Vec<f64>, Vec<f64>) {
         let of = |cond: Condition| -> std::collections::BTreeMap<u64, f64> {
-            self.evaluation.iter().filter(|s| s.condition == cond).filter_map(|s| Some((s.block?, metric(s)?))).collect()
+            self.evaluation
+                .iter()
+                .filter(|s| s.condition == cond)
+                .filter_map(|s| Some((s.block?, metric(s)?)))
+                .collect()
         };
         let (xa, xb) = (of(a), of(b));
         xa.iter().filter_map(|(blk, x)| Some((*x, *xb.get(blk)?))).unzip()
@@ -375,12 +401,18 @@ impl DeviceRun {
             metrics.push(("frame accuracy (pp)", 100.0, |s| s.tally.accuracy()));
             metrics.push(("lap correct (pp)", 100.0, |s| s.best_correct.map(|c| f64::from(u8::from(c)))));
         }
-        let pairs = [(Condition::L1L2, Condition::L1), (Condition::L1L2, Condition::Ae), (Condition::L1, Condition::Ae)];
+        let pairs =
+            [(Condition::L1L2, Condition::L1), (Condition::L1L2, Condition::Ae), (Condition::L1, Condition::Ae)];
         let mut out = Vec::new();
         for (metric, k, f) in metrics {
             for (a, b) in pairs {
                 let (pa, pb) = self.paired_scores(a, b, f);
-                out.push(Comparison { metric, a: a.name(), b: b.name(), paired: Paired::of(&pa, &pb).map(|p| p.scaled(k)) });
+                out.push(Comparison {
+                    metric,
+                    a: a.name(),
+                    b: b.name(),
+                    paired: Paired::of(&pa, &pb).map(|p| p.scaled(k)),
+                });
             }
         }
         out
@@ -396,7 +428,11 @@ impl DeviceRun {
             episodes: eps.len(),
             reward: mean(eps.iter().filter_map(|s| s.reward).collect()),
             frame_accuracy: (labelled && n > 0).then(|| 100.0 * c as f64 / n as f64),
-            lap_correct: if labelled { mean(eps.iter().filter_map(|s| s.best_correct).map(|c| 100.0 * f64::from(u8::from(c))).collect()) } else { None },
+            lap_correct: if labelled {
+                mean(eps.iter().filter_map(|s| s.best_correct).map(|c| 100.0 * f64::from(u8::from(c))).collect())
+            } else {
+                None
+            },
             sharpness: mean(eps.iter().filter_map(|s| s.tally.mean_quality()).map(|q| q.0).collect()),
             luminance: mean(eps.iter().filter_map(|s| s.tally.mean_quality()).map(|q| q.1).collect()),
             l1_exposure_ms: mean(eps.iter().map(|s| s.tally.mean_setting().0 * 1e3).collect()).unwrap_or(0.0),
@@ -408,7 +444,11 @@ impl DeviceRun {
 
     /// L2's cumulative pseudo-regret over training ([`regret`]).
     pub fn regret(&self) -> regret::Regret {
-        let eps: Vec<Credited> = self.training.iter().map(|s| Credited { context: s.context, realised: s.realised, reward: s.reward }).collect();
+        let eps: Vec<Credited> = self
+            .training
+            .iter()
+            .map(|s| Credited { context: s.context, realised: s.realised, reward: s.reward })
+            .collect();
         regret::Regret::of(&eps)
     }
 
@@ -417,8 +457,10 @@ impl DeviceRun {
         std::fs::create_dir_all(out).map_err(|e| BenchError::Io(format!("{}: {e}", out.display())))?;
         let opt = |x: Option<f64>, d: usize| x.map_or("–".to_string(), |v| format!("{v:.d$}"));
         let mut md = format!(
-            "# Lap protocol on `{}` ({} backend)\n\n{} training episodes, {} evaluation blocks of AE / L1 / L1/L2 (rotated order, one warm-up episode each), \
-             {} ticks per episode at {:.1} Hz; {:.0} s wall.\n\nTraining met {} context(s); {} consolidated under the configured rule.\n\n",
+            "# Lap protocol on `{}` ({} backend)\n\n{} training episodes, {} evaluation blocks of AE / L1 / L1/L2 \
+                (rotated order, one warm-up episode each), \
+             {} ticks per episode at {:.1} Hz; {:.0} s wall.\n\nTraining met {} context(s); {} consolidated under the \
+                 configured rule.\n\n",
             self.modality,
             self.backend,
             self.training.len(),
@@ -432,7 +474,8 @@ impl DeviceRun {
         let l1l2: Vec<&Scored> = self.evaluation.iter().filter(|s| s.condition == Condition::L1L2).collect();
         let tabled = l1l2.iter().filter(|s| self.trained.bandit.table().get(s.context).is_some()).count();
         md.push_str(&format!(
-            "Scored L1/L2 episodes in a consolidated context: {tabled} of {} (elsewhere L1/L2 plays the zero arm, L1's own setting, and equals L1).\n\n",
+            "Scored L1/L2 episodes in a consolidated context: {tabled} of {} (elsewhere L1/L2 plays the zero arm, \
+                L1's own setting, and equals L1).\n\n",
             l1l2.len()
         ));
         if self.labels.is_empty() {
@@ -441,7 +484,9 @@ impl DeviceRun {
             md.push_str(&format!("Accepted labels: {}.\n\n", self.labels.join(", ")));
         }
         md.push_str(
-            "| sensing | episodes | mean reward | frame accuracy % | lap correct % | sharpness | mean luminance | L1's exposure ms | L1's ISO | applied exposure ms | applied ISO |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+            "| sensing | episodes | mean reward | frame accuracy % | lap correct % | sharpness | mean luminance | \
+                L1's exposure ms | L1's ISO | applied exposure ms | applied ISO \
+                |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
         );
         for c in Condition::ALL {
             let x = self.summary(c);
@@ -460,26 +505,39 @@ impl DeviceRun {
                 opt(x.applied_iso, 0)
             ));
         }
-        md.push_str("\nUnder AE the phone exposes the frames; L1's columns say what L1 would have sent. The applied columns are the frames' capture results (the setting after the phone's ranges and its pipeline delay).\n");
+        md.push_str(
+            "\nUnder AE the phone exposes the frames; L1's columns say what L1 would have sent. The applied \
+            columns are the frames' capture results (the setting after the phone's ranges and its pipeline delay).\n",
+        );
         md.push_str("\n| metric | difference | mean [95 % CI] | pairs |\n|---|---|---|---|\n");
         let comparisons = self.comparisons();
         for c in &comparisons {
-            let (text, n) = c.paired.map_or(("–".to_string(), 0), |p| (p.text(if c.metric == "lap reward" { 3 } else { 1 }), p.n));
+            let (text, n) = c
+                .paired
+                .map_or(("–".to_string(), 0), |p| (p.text(if c.metric == "lap reward" { 3 } else { 1 }), p.n));
             md.push_str(&format!("| {} | {} − {} | {text} | {n} |\n", c.metric, c.a, c.b));
         }
         let regret = self.regret();
         let (total, slope) = regret.summary();
         md.push_str(&format!(
-            "\nL2's pseudo-regret over training: {total:.3} (last tenth: {slope:.4} per episode; arms' means shrunk toward their context's, {:.3} with the raw means); `device_regret.png`.\n",
+            "\nL2's pseudo-regret over training: {total:.3} (last tenth: {slope:.4} per episode; arms' means shrunk \
+                toward their context's, {:.3} with the raw means); `device_regret.png`.\n",
             regret.raw_total
         ));
         let curve = regret.curve;
         crate::provenance::write_md(&out.join("device.md"), &md).map_err(|e| BenchError::Io(e.to_string()))?;
         let summaries: Vec<(&str, Summary)> = Condition::ALL.iter().map(|c| (c.name(), self.summary(*c))).collect();
-        let json = serde_json::json!({ "run": self, "summary": summaries, "comparisons": comparisons, "regret": curve });
-        std::fs::write(out.join("device.json"), serde_json::to_string_pretty(&json).unwrap_or_default()).map_err(|e| BenchError::Io(e.to_string()))?;
+        let json =
+            serde_json::json!({ "run": self, "summary": summaries, "comparisons": comparisons, "regret": curve });
+        std::fs::write(out.join("device.json"), serde_json::to_string_pretty(&json).unwrap_or_default())
+            .map_err(|e| BenchError::Io(e.to_string()))?;
         if !curve.is_empty() {
-            regret::plot(&out.join("device_regret.png"), "L2 training on the device", &[(self.modality.clone(), curve)]).map_err(BenchError::Io)?;
+            regret::plot(
+                &out.join("device_regret.png"),
+                "L2 training on the device",
+                &[(self.modality.clone(), curve)],
+            )
+            .map_err(BenchError::Io)?;
         }
         Ok(md)
     }
@@ -541,7 +599,13 @@ mod tests {
         let mut evaluation = Vec::new();
         for block in (0..4).rev() {
             let last = block == 3;
-            evaluation.push(scored(Condition::L1L2, block, if block < 2 { 3 } else { 4 }, (!last).then_some(0.5 + 0.1 * block as f64), 8));
+            evaluation.push(scored(
+                Condition::L1L2,
+                block,
+                if block < 2 { 3 } else { 4 },
+                (!last).then_some(0.5 + 0.1 * block as f64),
+                8,
+            ));
             evaluation.push(scored(Condition::L1, block, 3, Some(0.4 + 0.1 * block as f64), 6));
             evaluation.push(scored(Condition::Ae, block, 3, Some(0.2), 2));
         }
@@ -566,7 +630,9 @@ mod tests {
         let r = run();
         let c = r.comparisons();
         assert_eq!(c.len(), 9, "three metrics × three pairs");
-        let find = |metric: &str, a: &str, b: &str| c.iter().find(|x| x.metric == metric && x.a == a && x.b == b).and_then(|x| x.paired).unwrap();
+        let find = |metric: &str, a: &str, b: &str| {
+            c.iter().find(|x| x.metric == metric && x.a == a && x.b == b).and_then(|x| x.paired).unwrap()
+        };
         let d = find("lap reward", "L1/L2", "L1");
         assert_eq!(d.n, 3, "block 3's L1/L2 episode has no reward");
         assert!((d.mean - 0.1).abs() < 1e-12 && (d.lo - 0.1).abs() < 1e-9 && (d.hi - 0.1).abs() < 1e-9, "{d:?}");
@@ -584,14 +650,20 @@ mod tests {
         assert!((s.frame_accuracy.unwrap() - 80.0).abs() < 1e-9);
         assert!((s.sharpness.unwrap() - 0.1).abs() < 1e-12 && (s.luminance.unwrap() - 0.2).abs() < 1e-12);
         // Two episodes at 6 ms (context 3), two at 8 ms (context 4).
-        assert!((s.applied_exposure_ms.unwrap() - 7.0).abs() < 1e-9 && (s.applied_iso.unwrap() - 800.0).abs() < 1e-9, "{s:?}");
+        assert!(
+            (s.applied_exposure_ms.unwrap() - 7.0).abs() < 1e-9 && (s.applied_iso.unwrap() - 800.0).abs() < 1e-9,
+            "{s:?}"
+        );
     }
 
     #[test]
     fn applied_settings_are_read_from_the_gauges_by_name() {
         use ati_runtime::Gauge;
         let g = |name, value| Gauge { name, counter: false, help: "", value };
-        assert_eq!(applied(&[g("x", 1.0), g(gauge::APPLIED_ISO, 400.0), g(gauge::APPLIED_EXPOSURE_SECONDS, 0.01)]), Some((0.01, 400.0)));
+        assert_eq!(
+            applied(&[g("x", 1.0), g(gauge::APPLIED_ISO, 400.0), g(gauge::APPLIED_EXPOSURE_SECONDS, 0.01)]),
+            Some((0.01, 400.0))
+        );
         assert_eq!(applied(&[g(gauge::APPLIED_EXPOSURE_SECONDS, 0.01)]), None, "no ISO: nothing applied is known");
         assert_eq!(applied(&[]), None);
     }

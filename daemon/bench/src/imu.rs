@@ -110,7 +110,8 @@ impl<'a> Scorer<'a> {
         let heading = (!self.headings.is_empty()).then(|| {
             let first: Vec<f64> = self.headings.iter().filter(|(t, _)| *t < WARMUP_S + 2.0).map(|(_, d)| *d).collect();
             let off = circular_mean(&first);
-            let rest: Vec<f64> = self.headings.iter().filter(|(t, _)| *t >= WARMUP_S + 2.0).map(|(_, d)| wrap(d - off)).collect();
+            let rest: Vec<f64> =
+                self.headings.iter().filter(|(t, _)| *t >= WARMUP_S + 2.0).map(|(_, d)| wrap(d - off)).collect();
             stats(&rest)
         });
         Row {
@@ -120,7 +121,11 @@ impl<'a> Scorer<'a> {
             gain,
             tilt: (!self.tilts.is_empty()).then(|| stats(&self.tilts)),
             heading: heading.filter(|h| h.n > 0),
-            innovation_deg: if self.innovation.1 > 0 { (self.innovation.0 / f64::from(self.innovation.1)).to_degrees() } else { f64::NAN },
+            innovation_deg: if self.innovation.1 > 0 {
+                (self.innovation.0 / f64::from(self.innovation.1)).to_degrees()
+            } else {
+                f64::NAN
+            },
             hindcast_deg: hindcast_deg.unwrap_or(f64::NAN),
             tilt_by_second: self.by_second.into_iter().map(|(k, (s, n))| (k, s / f64::from(n))).collect(),
         }
@@ -146,9 +151,15 @@ fn fixed(rec: &Recording, reflex: &Reflex, kind: FilterKind, gain: f64, nine: bo
 }
 
 /// L2 on Madgwick: `passes` learning passes, then one pass in infer mode on what it consolidated.
-fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -> Result<(Row, Row, String, crate::regret::Regret), ImuBenchError> {
+fn tuned(
+    rec: &Recording,
+    reflex: &Reflex,
+    nine: bool,
+    opts: &ImuBenchOptions,
+) -> Result<(Row, Row, String, crate::regret::Regret), ImuBenchError> {
     let (passes, seed) = (opts.passes, opts.seed);
-    let lc = ati_runtime::LoopConfig { strategy: opts.strategy, seed, mode: Mode::Learn, consolidation: opts.consolidation };
+    let lc =
+        ati_runtime::LoopConfig { strategy: opts.strategy, seed, mode: Mode::Learn, consolidation: opts.consolidation };
     let mut l = ImuLoop::new("<embedded imu.toml>", reflex.clone(), FilterKind::Madgwick, &lc)?;
     l.front.device.filter.use_mag = nine;
     let mut online = None;
@@ -172,7 +183,12 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -
         }
         credit(l.flush());
         if pass == 0 {
-            online = Some(sc.finish("madgwick", if nine { 9 } else { 6 }, "L2 online (1st pass)".into(), l.front.hindcast.total_deg()));
+            online = Some(sc.finish(
+                "madgwick",
+                if nine { 9 } else { 6 },
+                "L2 online (1st pass)".into(),
+                l.front.hindcast.total_deg(),
+            ));
         }
     }
     let consolidated = l.control.l2.bandit.consolidate(Timestamp::ZERO);
@@ -198,8 +214,12 @@ fn tuned(rec: &Recording, reflex: &Reflex, nine: bool, opts: &ImuBenchOptions) -
             format!("m{c}: β {}{mark} ({pulls} ep)", grid[idx])
         })
         .collect();
-    let infer =
-        sc.finish("madgwick", if nine { 9 } else { 6 }, format!("L2 infer after {passes} passes ({consolidated} consolidated)"), l.front.hindcast.total_deg());
+    let infer = sc.finish(
+        "madgwick",
+        if nine { 9 } else { 6 },
+        format!("L2 infer after {passes} passes ({consolidated} consolidated)"),
+        l.front.hindcast.total_deg(),
+    );
     let online = online.ok_or_else(|| ImuBenchError::Io("no training pass ran".into()))?;
     Ok((online, infer, learned.join(", "), crate::regret::Regret::of(&credited)))
 }
@@ -237,7 +257,8 @@ pub fn run(opts: &ImuBenchOptions) -> Result<ImuRun, ImuBenchError> {
             // Against L1 alone: the same filter at L1's default gain, second by second.
             let l1_gain = reflex.envelope().knobs()[0].grid.value(reflex.envelope().defaults().get(0));
             let l1 = fixed(&rec, &reflex, FilterKind::Madgwick, l1_gain, nine)?;
-            let (a, b): (Vec<f64>, Vec<f64>) = infer.tilt_by_second.iter().filter_map(|(k, v)| l1.tilt_by_second.get(k).map(|w| (*v, *w))).unzip();
+            let (a, b): (Vec<f64>, Vec<f64>) =
+                infer.tilt_by_second.iter().filter_map(|(k, v)| l1.tilt_by_second.get(k).map(|w| (*v, *w))).unzip();
             let vs_l1 = Paired::of(&a, &b);
             // Does the reward track the task? Across the gain grid, rank the reward against the
             // tilt error (ρ = −1: the reward's best gain is the most accurate).
@@ -248,7 +269,8 @@ pub fn run(opts: &ImuBenchOptions) -> Result<ImuRun, ImuBenchError> {
                 .map(|&g| fixed(&rec, &reflex, FilterKind::Madgwick, g, nine))
                 .collect::<Result<Vec<Row>, _>>()?;
             let rho_of = |score: &dyn Fn(&Row) -> f64, error: &dyn Fn(&Row) -> Option<f64>| {
-                let pairs: Vec<(f64, f64)> = grid.iter().filter_map(|r| error(r).map(|e| (ati_imu::reward::reward(score(r)), e))).collect();
+                let pairs: Vec<(f64, f64)> =
+                    grid.iter().filter_map(|r| error(r).map(|e| (ati_imu::reward::reward(score(r)), e))).collect();
                 spearman(&pairs)
             };
             let tilt = |r: &Row| r.tilt.as_ref().map(|t| t.rmse_deg);
@@ -256,10 +278,19 @@ pub fn run(opts: &ImuBenchOptions) -> Result<ImuRun, ImuBenchError> {
             let rho_innovation = rho_of(&|r| r.innovation_deg, &tilt);
             // A 9-axis filter also answers for heading, which the gain trades against tilt.
             let rho_heading = rho_of(&|r| r.hindcast_deg, &|r| r.heading.as_ref().map(|h| h.rmse_deg));
-            let best_reward = grid.iter().max_by(|x, y| x.hindcast_deg.total_cmp(&y.hindcast_deg).reverse()).map(|r| r.gain.clone());
-            let best_tilt = grid.iter().filter(|r| r.tilt.is_some()).min_by(|x, y| cell_v(x).total_cmp(&cell_v(y))).map(|r| r.gain.clone());
+            let best_reward =
+                grid.iter().max_by(|x, y| x.hindcast_deg.total_cmp(&y.hindcast_deg).reverse()).map(|r| r.gain.clone());
+            let best_tilt = grid
+                .iter()
+                .filter(|r| r.tilt.is_some())
+                .min_by(|x, y| cell_v(x).total_cmp(&cell_v(y)))
+                .map(|r| r.gain.clone());
             let heading_rms = |r: &Row| r.heading.as_ref().map_or(f64::INFINITY, |h| h.rmse_deg);
-            let best_heading = grid.iter().filter(|r| r.heading.is_some()).min_by(|x, y| heading_rms(x).total_cmp(&heading_rms(y))).map(|r| r.gain.clone());
+            let best_heading = grid
+                .iter()
+                .filter(|r| r.heading.is_some())
+                .min_by(|x, y| heading_rms(x).total_cmp(&heading_rms(y)))
+                .map(|r| r.gain.clone());
             rows.push(online);
             rows.push(infer);
             learned.push(Learned {
@@ -345,14 +376,22 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
     std::fs::create_dir_all(out).map_err(|e| ImuBenchError::Io(format!("creating {}: {e}", out.display())))?;
     let mut md = String::from(
         "# IMU orientation error vs each device's reference (after 2 s warm-up)\n\n\
-         Tilt and heading in degrees (RMS / p95). Heading only where the reference used a magnetometer and the filter is 9-axis. \
-         Hindcast: the mean angle between the accelerometer where it read gravity alone and the gravity the filter's attitude implies \
-         for that moment when carried back to it from 1 s later by the gyro (deg), the no-ground-truth score L2 maximises as 1/(1+x). \
-         Innovation: the mean one-step tilt innovation on samples near 1 g (deg), the score it replaced, for comparison. \
+         Tilt and heading in degrees (RMS / p95). Heading only where the reference used a magnetometer and the filter \
+             is 9-axis. \
+         Hindcast: the mean angle between the accelerometer where it read gravity alone and the gravity the filter's \
+             attitude implies \
+         for that moment when carried back to it from 1 s later by the gyro (deg), the no-ground-truth score L2 \
+             maximises as 1/(1+x). \
+         Innovation: the mean one-step tilt innovation on samples near 1 g (deg), the score it replaced, for \
+             comparison. \
          References are the vendors' own fusion, not motion capture. EuRoC has no reference in this file.\n\n\
-         | recording | filter | axes | gain | tilt RMS | tilt p95 | heading RMS | heading p95 | hindcast | innovation |\n|---|---|---|---|---|---|---|---|---|---|\n",
+         | recording | filter | axes | gain | tilt RMS | tilt p95 | heading RMS | heading p95 | hindcast | innovation \
+             |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
-    let mut csv = String::from("recording,filter,axes,gain,tilt_rms_deg,tilt_p95_deg,heading_rms_deg,heading_p95_deg,innovation_deg,hindcast_deg\n");
+    let mut csv = String::from(
+        "recording,filter,axes,gain,tilt_rms_deg,tilt_p95_deg,heading_rms_deg,heading_p95_deg,innovation_deg,\
+            hindcast_deg\n",
+    );
     for r in rows {
         let _ = writeln!(
             md,
@@ -389,13 +428,21 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
         let _ = writeln!(md, "- {} ({}-axis): {}", l.recording, l.axes, l.what);
     }
     md.push_str(
-        "\nL2 (infer) against L1 alone (Madgwick at L1's default gain), paired second by second: mean tilt error difference in degrees \
-         with its 95 % CI (negative = L2 better). And whether the reward tracks the task: Spearman's ρ between the reward 1/(1+hindcast) \
-         and the tilt RMS across the gain grid (−1: the gain the reward prefers is the most accurate; +1: the least), and the same ρ for the \
-         one-step innovation it replaced; for a 9-axis filter whose reference has heading, also ρ against the heading RMS (the gain trades \
+        "\nL2 (infer) against L1 alone (Madgwick at L1's default gain), paired second by second: mean tilt error \
+            difference in degrees \
+         with its 95 % CI (negative = L2 better). And whether the reward tracks the task: Spearman's ρ between the \
+             reward 1/(1+hindcast) \
+         and the tilt RMS across the gain grid (−1: the gain the reward prefers is the most accurate; +1: the least), \
+             and the same ρ for the \
+         one-step innovation it replaced; for a 9-axis filter whose reference has heading, also ρ against the heading \
+             RMS (the gain trades \
          tilt against heading) and the gain with the least heading error.\n\n\
-         L2's cumulative pseudo-regret over the training passes is in reward units, with its mean per episode over the last tenth (`regret.png`); arms' means are shrunk toward their context's (empirical Bayes), the raw means' total in brackets.\n\n\
-         | recording | axes | L2 − L1 tilt (deg) | seconds | ρ(reward, tilt RMS) | ρ, one-step innovation | ρ(reward, heading RMS) | reward's best gain | most accurate gain | least heading error | regret (episodes) | regret / episode, last tenth |\n|---|---|---:|---:|---:|---:|---:|---|---|---|---:|---:|\n",
+         L2's cumulative pseudo-regret over the training passes is in reward units, with its mean per episode over \
+             the last tenth (`regret.png`); arms' means are shrunk toward their context's (empirical Bayes), the raw \
+                 means' total in brackets.\n\n\
+         | recording | axes | L2 − L1 tilt (deg) | seconds | ρ(reward, tilt RMS) | ρ, one-step innovation | ρ(reward, \
+             heading RMS) | reward's best gain | most accurate gain | least heading error | regret (episodes) | \
+                 regret / episode, last tenth |\n|---|---|---:|---:|---:|---:|---:|---|---|---|---:|---:|\n",
     );
     for l in learned {
         let (total, slope) = l.regret.summary();
@@ -416,9 +463,13 @@ pub fn write_reports(rows: &[Row], learned: &[Learned], out: &Path) -> Result<()
             l.regret.curve.len()
         );
     }
-    let series: Vec<(String, Vec<f64>)> = learned.iter().map(|l| (format!("{} ({}-axis)", l.recording, l.axes), l.regret.curve.clone())).collect();
-    crate::regret::plot(&out.join("regret.png"), "L2 on Madgwick, training passes", &series).map_err(ImuBenchError::Io)?;
-    let write = |p: PathBuf, s: &str| std::fs::write(&p, s).map_err(|e| ImuBenchError::Io(format!("writing {}: {e}", p.display())));
+    let series: Vec<(String, Vec<f64>)> =
+        learned.iter().map(|l| (format!("{} ({}-axis)", l.recording, l.axes), l.regret.curve.clone())).collect();
+    crate::regret::plot(&out.join("regret.png"), "L2 on Madgwick, training passes", &series)
+        .map_err(ImuBenchError::Io)?;
+    let write = |p: PathBuf, s: &str| {
+        std::fs::write(&p, s).map_err(|e| ImuBenchError::Io(format!("writing {}: {e}", p.display())))
+    };
     write(out.join("table.md"), &crate::provenance::headed(&md))?;
     write(out.join("table.csv"), &csv)?;
     Ok(())

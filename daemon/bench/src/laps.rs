@@ -8,7 +8,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use ati_camera::classifier::{Classifier, ModelError};
-use ati_camera::experiment::{Inference, LapOptions, LapRecord, Outcome, Rig, RigConfig, Scratch, Sensing, SensingState};
+use ati_camera::experiment::{
+    Inference, LapOptions, LapRecord, Outcome, Rig, RigConfig, Scratch, Sensing, SensingState,
+};
 use ati_camera::lap::LapRule;
 use ati_camera::scene::{Scene, SceneError, load_scenes, short_labels};
 use ati_camera::track::Light;
@@ -68,10 +70,15 @@ pub struct RemoteOip {
 
 impl RemoteOip {
     pub fn new(url: &str, model: &str, deadline: std::time::Duration) -> Result<Self, BenchError> {
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().map_err(|e| BenchError::Io(e.to_string()))?;
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()
+            .map_err(|e| BenchError::Io(e.to_string()))?;
         let client = {
             let _g = rt.enter();
-            ati_l4::client::L4Client::new(url, model, ati_l4::client::BreakerConfig::default()).map_err(|e| BenchError::Io(e.to_string()))?
+            ati_l4::client::L4Client::new(url, model, ati_l4::client::BreakerConfig::default())
+                .map_err(|e| BenchError::Io(e.to_string()))?
         };
         Ok(Self { rt: Some(rt), client: std::sync::Arc::new(client), deadline, log: Mutex::new((Vec::new(), 0)) })
     }
@@ -86,7 +93,10 @@ impl Drop for RemoteOip {
 }
 
 impl ati_camera::experiment::RemoteL4 for RemoteOip {
-    fn classify(&self, frame: &ati_camera::photo::Frame) -> Result<Option<ati_camera::classifier::Prediction>, ModelError> {
+    fn classify(
+        &self,
+        frame: &ati_camera::photo::Frame,
+    ) -> Result<Option<ati_camera::classifier::Prediction>, ModelError> {
         let Some(rt) = &self.rt else { return Ok(None) };
         let (tx, rx) = std::sync::mpsc::channel();
         let (c, d, f) = (self.client.clone(), self.deadline, frame.clone());
@@ -175,7 +185,8 @@ pub(crate) fn progress(n: u64, msg: &str, show: bool) -> ProgressBar {
     }
     let pb = ProgressBar::new(n);
     pb.set_style(
-        ProgressStyle::with_template("{msg:>12} [{elapsed_precise}] {bar:40} {pos}/{len} laps (eta {eta})").unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template("{msg:>12} [{elapsed_precise}] {bar:40} {pos}/{len} laps (eta {eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     pb.set_message(msg.to_string());
     pb
@@ -191,7 +202,9 @@ impl Worker {
     /// `n` workers, each with a session of `threads` ORT threads on the model in `models`.
     pub(crate) fn pool(models: &std::path::Path, n: usize, threads: usize) -> Result<Vec<Worker>, BenchError> {
         let (model, labels) = (models.join("efficientnet_lite0.onnx"), models.join("imagenet_labels.txt"));
-        (0..n).map(|_| Ok(Worker { clf: Classifier::load(&model, &labels, threads)?, scratch: Scratch::default() })).collect()
+        (0..n)
+            .map(|_| Ok(Worker { clf: Classifier::load(&model, &labels, threads)?, scratch: Scratch::default() }))
+            .collect()
     }
 }
 
@@ -258,16 +271,17 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
     }
     let train_scene = match &opts.train_scene {
         None => 0,
-        Some(name) => scenes
-            .iter()
-            .position(|s| &s.name == name)
-            .ok_or_else(|| BenchError::Invalid(format!("--train-scene `{name}` is not in {}", opts.scenes.display())))?,
+        Some(name) => scenes.iter().position(|s| &s.name == name).ok_or_else(|| {
+            BenchError::Invalid(format!("--train-scene `{name}` is not in {}", opts.scenes.display()))
+        })?,
     };
     let reflex = Reflex::from_toml_str("<embedded sim-camera.toml>", SIM_CAMERA)?;
     let rig_cfg = RigConfig { seed: opts.seed, network: opts.network, ..RigConfig::default() };
     let mut rig = Rig::new(rig_cfg, reflex);
     let remote = match &opts.remote_l4 {
-        Some((url, model)) => Some(std::sync::Arc::new(RemoteOip::new(url, model, std::time::Duration::from_secs(30))?)),
+        Some((url, model)) => {
+            Some(std::sync::Arc::new(RemoteOip::new(url, model, std::time::Duration::from_secs(30))?))
+        }
         None => None,
     };
     rig.remote = remote.clone().map(|r| r as std::sync::Arc<dyn ati_camera::experiment::RemoteL4>);
@@ -280,14 +294,37 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
     });
     let run_id = store.begin_run("bench-laps", Some(opts.seed), &config.to_string()).await?;
 
-    match simulate(opts, &store, run_id, started, rig, scenes, class_names, train_scene, pool, (&model, &labels), workers).await {
+    match simulate(
+        opts,
+        &store,
+        run_id,
+        started,
+        rig,
+        scenes,
+        class_names,
+        train_scene,
+        pool,
+        (&model, &labels),
+        workers,
+    )
+    .await
+    {
         Ok(mut run) => {
             if let (Some(r), Some((url, model))) = (&remote, &opts.remote_l4) {
-                let (mut ms, failed) = r.log.lock().map(|l| (l.0.iter().map(|s| s * 1e3).collect::<Vec<f64>>(), l.1)).unwrap_or_default();
+                let (mut ms, failed) =
+                    r.log.lock().map(|l| (l.0.iter().map(|s| s * 1e3).collect::<Vec<f64>>(), l.1)).unwrap_or_default();
                 ms.sort_by(f64::total_cmp);
                 let mean_ms = if ms.is_empty() { 0.0 } else { ms.iter().sum::<f64>() / ms.len() as f64 };
-                let p95_ms = ms.get(((ms.len() as f64 * 0.95).ceil() as usize).saturating_sub(1)).copied().unwrap_or(0.0);
-                run.remote_l4 = Some(RemoteSummary { url: url.clone(), model: model.clone(), answered: ms.len(), failed, mean_ms, p95_ms });
+                let p95_ms =
+                    ms.get(((ms.len() as f64 * 0.95).ceil() as usize).saturating_sub(1)).copied().unwrap_or(0.0);
+                run.remote_l4 = Some(RemoteSummary {
+                    url: url.clone(),
+                    model: model.clone(),
+                    answered: ms.len(),
+                    failed,
+                    mean_ms,
+                    p95_ms,
+                });
             }
             store.finish_run(run_id, "finished").await?;
             store.checkpoint().await?;
@@ -317,10 +354,16 @@ async fn simulate(
     workers: usize,
 ) -> Result<LapsRun, BenchError> {
     // §5.2: L2 learns on one scene in sustained low light, in the runtime's loop (learn mode).
-    let learning = ati_runtime::LoopConfig { strategy: opts.strategy, seed: opts.seed, mode: Mode::Learn, consolidation: opts.consolidation };
+    let learning = ati_runtime::LoopConfig {
+        strategy: opts.strategy,
+        seed: opts.seed,
+        mode: Mode::Learn,
+        consolidation: opts.consolidation,
+    };
     let mut state = SensingState::with_loop(rig.episode_loop(&learning)?);
     let max_tau = if opts.ablation_tau { 0.9f64.max(opts.rule.tau_conf) } else { opts.rule.tau_conf };
-    let base_opts = LapOptions { l4_if_conf_at_most: max_tau, tau_valid: opts.rule.tau_valid, l4_only: true, infer: true };
+    let base_opts =
+        LapOptions { l4_if_conf_at_most: max_tau, tau_valid: opts.rule.tau_valid, l4_only: true, infer: true };
     let mut laps: Vec<(String, LapRecord)> = Vec::new();
     let mut training = Vec::new();
     {
@@ -330,7 +373,17 @@ async fn simulate(
         let w = &mut w;
         let train_opts = LapOptions { l4_only: false, l4_if_conf_at_most: -1.0, ..base_opts };
         for lap in 0..opts.train_laps {
-            let rec = rig.run_lap(&scenes, train_scene, lap, Light::Dark, Sensing::L1L2, &mut state, &mut w.clf, &mut w.scratch, train_opts)?;
+            let rec = rig.run_lap(
+                &scenes,
+                train_scene,
+                lap,
+                Light::Dark,
+                Sensing::L1L2,
+                &mut state,
+                &mut w.clf,
+                &mut w.scratch,
+                train_opts,
+            )?;
             // The loop ran the consolidation rule after the lap's update.
             let l2 = state.control.as_ref().map(|c| &c.l2);
             let consolidated = rec.l2.zip(l2).is_some_and(|(r, l2)| l2.bandit.table().get(r.context).is_some());
@@ -366,7 +419,13 @@ async fn simulate(
     match opts.light {
         LightMode::Alternating => {
             for sensing in [Sensing::Ae, Sensing::L1L2] {
-                jobs.push(Job { sensing, scene: train_scene, light: Light::Alternating, first_lap: 10_000, laps: opts.laps });
+                jobs.push(Job {
+                    sensing,
+                    scene: train_scene,
+                    light: Light::Alternating,
+                    first_lap: 10_000,
+                    laps: opts.laps,
+                });
             }
         }
         mode => {
@@ -429,11 +488,31 @@ fn run_job(
     }
     // One warm-up lap (no inference) so AE has converged and ATI's loop has a previous lap.
     let warm = LapOptions { infer: false, ..opts };
-    rig.run_lap(scenes, job.scene, job.first_lap.wrapping_sub(1), job.light, job.sensing, &mut state, &mut w.clf, &mut w.scratch, warm)?;
+    rig.run_lap(
+        scenes,
+        job.scene,
+        job.first_lap.wrapping_sub(1),
+        job.light,
+        job.sensing,
+        &mut state,
+        &mut w.clf,
+        &mut w.scratch,
+        warm,
+    )?;
     pb.inc(1);
     let mut out = Vec::with_capacity(job.laps as usize);
     for k in 0..job.laps {
-        let rec = rig.run_lap(scenes, job.scene, job.first_lap + k, job.light, job.sensing, &mut state, &mut w.clf, &mut w.scratch, opts)?;
+        let rec = rig.run_lap(
+            scenes,
+            job.scene,
+            job.first_lap + k,
+            job.light,
+            job.sensing,
+            &mut state,
+            &mut w.clf,
+            &mut w.scratch,
+            opts,
+        )?;
         out.push(rec);
         pb.inc(1);
     }
@@ -514,7 +593,8 @@ impl LapsRun {
                     .map(|inf| {
                         let o = self.rig.outcome(scene, lap, *inf, rule);
                         let v = serde_json::json!({
-                            "label": o.prediction.map(|p| label(p.class)), "confidence": o.prediction.map(|p| p.confidence),
+                            "label": o.prediction.map(|p| label(p.class)),
+                                "confidence": o.prediction.map(|p| p.confidence),
                             "correct": o.correct, "l4_called": o.l4_called, "decision_s": o.decision_s,
                         });
                         (inf.name().to_string(), v)

@@ -10,7 +10,12 @@ use atid::launch::Globals;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "atid bench", bin_name = "atid bench", version, about = "ATI's benchmarks: the paper's experiments and ATI beside its peers")]
+#[command(
+    name = "atid bench",
+    bin_name = "atid bench",
+    version,
+    about = "ATI's benchmarks: the paper's experiments and ATI beside its peers"
+)]
 struct Cli {
     #[command(flatten)]
     globals: Globals,

@@ -72,7 +72,10 @@ mod tests {
         assert_eq!(auc(&[(0.1, false), (0.2, false), (0.8, true), (0.9, true)]), Some(1.0));
         assert_eq!(auc(&[(0.5, false), (0.5, true)]), Some(0.5));
         // One of the six (positive, negative) pairs is out of order.
-        assert_eq!(auc(&[(0.1, false), (0.3, true), (0.2, false), (0.9, true), (0.4, false)]).map(|a| (a * 6.0).round()), Some(5.0));
+        assert_eq!(
+            auc(&[(0.1, false), (0.3, true), (0.2, false), (0.9, true), (0.4, false)]).map(|a| (a * 6.0).round()),
+            Some(5.0)
+        );
         assert_eq!(auc(&[(0.1, true)]), None);
     }
 

@@ -7,7 +7,8 @@ use std::path::Path;
 
 /// The provenance lines, as a Markdown block quote.
 pub fn header() -> String {
-    let args: Vec<String> = std::env::args().enumerate().map(|(i, a)| if i == 0 { program(&a) } else { quote(&a) }).collect();
+    let args: Vec<String> =
+        std::env::args().enumerate().map(|(i, a)| if i == 0 { program(&a) } else { quote(&a) }).collect();
     let mut s = String::new();
     let _ = writeln!(s, "> Command: `{}`  ", args.join(" "));
     let _ = writeln!(s, "> Commit: {} · Date: {} · Machine: {}", commit(), utc_now(), machine());
@@ -17,7 +18,9 @@ pub fn header() -> String {
 /// `text` with [`header`] after its first heading (or at the top when it has none).
 pub fn headed(text: &str) -> String {
     match text.split_once('\n') {
-        Some((first, rest)) if first.starts_with("# ") => format!("{first}\n\n{}\n{}", header(), rest.trim_start_matches('\n')),
+        Some((first, rest)) if first.starts_with("# ") => {
+            format!("{first}\n\n{}\n{}", header(), rest.trim_start_matches('\n'))
+        }
         _ => format!("{}\n{text}", header()),
     }
 }
@@ -47,10 +50,17 @@ fn quote(a: &str) -> String {
 /// The working directory's commit (`+ changes` when tracked files differ from it), or why there is none.
 fn commit() -> String {
     let git = |args: &[&str]| {
-        std::process::Command::new("git").args(args).output().ok().filter(|o| o.status.success()).map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        std::process::Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
     };
     match git(&["rev-parse", "--short=12", "HEAD"]) {
-        Some(c) if git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty()) => format!("{c} + uncommitted changes"),
+        Some(c) if git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty()) => {
+            format!("{c} + uncommitted changes")
+        }
         Some(c) => c,
         None => "none (not run in a git checkout)".into(),
     }
@@ -109,7 +119,12 @@ mod tests {
         let h = headed("# Table 4\n\nrows\n");
         let lines: Vec<&str> = h.lines().collect();
         assert_eq!(lines[0], "# Table 4");
-        assert!(lines[2].starts_with("> Command: `") && lines[3].starts_with("> Commit: ") && lines[3].contains(" · Date: 20"), "{h}");
+        assert!(
+            lines[2].starts_with("> Command: `")
+                && lines[3].starts_with("> Commit: ")
+                && lines[3].contains(" · Date: 20"),
+            "{h}"
+        );
         assert!(lines[3].contains("cores") && h.ends_with("rows\n"), "{h}");
         assert!(headed("no title").starts_with("> Command: "));
         assert_eq!(quote("--out"), "--out");

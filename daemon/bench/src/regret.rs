@@ -160,8 +160,16 @@ pub fn plot(path: &Path, title: &str, series: &[(String, Vec<f64>)]) -> Result<(
             .caption(format!("{title}: {name}"), ("sans-serif", 16))
             .build_cartesian_2d(0f64..n, 0f64..ymax)
             .map_err(|e| e.to_string())?;
-        chart.configure_mesh().x_desc("training episode").y_desc("cumulative regret").label_style(("sans-serif", 12)).draw().map_err(|e| e.to_string())?;
-        chart.draw_series(LineSeries::new(curve.iter().enumerate().map(|(i, y)| (i as f64, *y)), RED.stroke_width(2))).map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc("training episode")
+            .y_desc("cumulative regret")
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(|e| e.to_string())?;
+        chart
+            .draw_series(LineSeries::new(curve.iter().enumerate().map(|(i, y)| (i as f64, *y)), RED.stroke_width(2)))
+            .map_err(|e| e.to_string())?;
     }
     root.present().map_err(|e| e.to_string())
 }
@@ -174,7 +182,14 @@ mod tests {
     fn regret_grows_only_while_a_worse_arm_is_credited() {
         let e = |context, realised, reward| Credited { context, realised, reward: Some(reward) };
         // Context 0: arm 1 (mean 1.0) beats arm 0 (mean 0.5). Context 1 has one arm: no regret.
-        let eps = [e(0, 0, 0.5), e(1, 3, 0.2), e(0, 1, 1.0), e(0, 0, 0.5), Credited { context: 0, realised: 0, reward: None }, e(0, 1, 1.0)];
+        let eps = [
+            e(0, 0, 0.5),
+            e(1, 3, 0.2),
+            e(0, 1, 1.0),
+            e(0, 0, 0.5),
+            Credited { context: 0, realised: 0, reward: None },
+            e(0, 1, 1.0),
+        ];
         let c = cumulative(&eps);
         assert_eq!(c, vec![0.5, 0.5, 0.5, 1.0, 1.0, 1.0]);
         let (last, slope) = summary(&c);
@@ -189,7 +204,9 @@ mod tests {
         for seed in 0..20 {
             let mut rng = ati_core::rng::Rng::seed(seed);
             let mut eps = Vec::new();
-            let mut push = |arm: u16, eps: &mut Vec<Credited>| eps.push(Credited { context: 0, realised: arm, reward: Some(0.5 + 0.1 * rng.normal()) });
+            let mut push = |arm: u16, eps: &mut Vec<Credited>| {
+                eps.push(Credited { context: 0, realised: arm, reward: Some(0.5 + 0.1 * rng.normal()) })
+            };
             for arm in 1..9 {
                 push(arm, &mut eps);
                 push(arm, &mut eps);
@@ -214,7 +231,11 @@ mod tests {
         let mut eps = Vec::new();
         for i in 0..400 {
             let arm = u16::from(i % 2 == 1);
-            eps.push(Credited { context: 0, realised: arm, reward: Some(0.4 + 0.2 * f64::from(arm) + 0.1 * rng.normal()) });
+            eps.push(Credited {
+                context: 0,
+                realised: arm,
+                reward: Some(0.4 + 0.2 * f64::from(arm) + 0.1 * rng.normal()),
+            });
         }
         let shrunk = *cumulative(&eps).last().unwrap();
         assert!((shrunk - 200.0 * 0.2).abs() < 4.0, "{shrunk}");

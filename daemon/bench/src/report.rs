@@ -19,7 +19,8 @@ fn io(e: impl std::fmt::Display) -> BenchError {
 }
 
 fn write(path: &Path, text: &str) -> Result<(), BenchError> {
-    let text = if path.extension().is_some_and(|e| e == "md") { crate::provenance::headed(text) } else { text.to_string() };
+    let text =
+        if path.extension().is_some_and(|e| e == "md") { crate::provenance::headed(text) } else { text.to_string() };
     std::fs::write(path, text).map_err(|e| BenchError::Io(format!("writing {}: {e}", path.display())))
 }
 
@@ -84,31 +85,50 @@ pub fn write_matrix(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String,
         let method = if matches!(c.sensing, "AE" | "EIS") { "Baseline" } else { "ATI" };
         let cells: Vec<String> = c.per_scene.iter().map(|a| format!("{a:.1}")).collect();
         let rate = if c.inference == "L3" { "-".to_string() } else { format!("{:.1}", c.l4_call_rate) };
-        let _ = writeln!(md, "| {method} | {}-{} | {} | {:.1} | {rate} |", c.sensing, c.inference, cells.join(" | "), c.total);
+        let _ = writeln!(
+            md,
+            "| {method} | {}-{} | {} | {:.1} | {rate} |",
+            c.sensing,
+            c.inference,
+            cells.join(" | "),
+            c.total
+        );
     }
     let l4 = match &rig.cfg.network {
         None => format!("L4 round trip {} ms", rig.cfg.l4_latency_s * 1e3),
         Some(n) => format!(
-            "L4 over a simulated network ({n}: round trip log-normal, loss per request, the {}×{} capture's transfer at the bandwidth) plus {} ms of L4 inference; lost or late answers dropped",
+            "L4 over a simulated network ({n}: round trip log-normal, loss per request, the {}×{} capture's transfer \
+                at the bandwidth) plus {} ms of L4 inference; lost or late answers dropped",
             rig.cfg.width * rig.cfg.l4_scale,
             rig.cfg.height * rig.cfg.l4_scale,
             rig.cfg.l4_inference_s * 1e3
         ),
     };
-    let _ = writeln!(md, "\nBeyond accuracy (simulated time; L3 {} ms, {l4}; deadline = end of the next lap):\n", rig.cfg.l3_latency_s * 1e3);
+    let _ = writeln!(
+        md,
+        "\nBeyond accuracy (simulated time; L3 {} ms, {l4}; deadline = end of the next lap):\n",
+        rig.cfg.l3_latency_s * 1e3
+    );
     if let Some(r) = &run.remote_l4 {
         let _ = writeln!(
             md,
-            "L4 answers came from `{}` (model `{}`, Open Inference Protocol v2): {} answered, {} without an answer; wall-clock round trip mean {:.1} ms, p95 {:.1} ms (time above is still the simulated one).\n",
+            "L4 answers came from `{}` (model `{}`, Open Inference Protocol v2): {} answered, {} without an answer; \
+                wall-clock round trip mean {:.1} ms, p95 {:.1} ms (time above is still the simulated one).\n",
             r.url, r.model, r.answered, r.failed, r.mean_ms, r.p95_ms
         );
     }
-    let _ = writeln!(md, "| Config | mean time to decision (s) | deadline misses (%) | L4 answers dropped (% of calls) |");
+    let _ =
+        writeln!(md, "| Config | mean time to decision (s) | deadline misses (%) | L4 answers dropped (% of calls) |");
     let _ = writeln!(md, "|---|---:|---:|---:|");
     for c in &configs {
-        let _ = writeln!(md, "| {}-{} | {:.2} | {:.1} | {:.1} |", c.sensing, c.inference, c.mean_decision_s, c.deadline_miss_rate, c.l4_drop_rate);
+        let _ = writeln!(
+            md,
+            "| {}-{} | {:.2} | {:.1} | {:.1} |",
+            c.sensing, c.inference, c.mean_decision_s, c.deadline_miss_rate, c.l4_drop_rate
+        );
     }
-    let utility: Vec<(&'static str, Option<f64>)> = Sensing::ALL.iter().map(|s| (s.name(), escalation_utility(run, rule, *s))).collect();
+    let utility: Vec<(&'static str, Option<f64>)> =
+        Sensing::ALL.iter().map(|s| (s.name(), escalation_utility(run, rule, *s))).collect();
     let _ = writeln!(md, "\nEscalation utility (L3-L4 vs L3: net laps gained per L4 call):\n");
     for (s, u) in &utility {
         let _ = writeln!(md, "- {s}: {}", u.map_or("no L4 calls".to_string(), |u| format!("{u:+.3}")));
@@ -154,14 +174,23 @@ pub fn write_matrix(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String,
 
 /// Per trained context: its laps, when the rule first held and what it chose.
 fn training_summary(run: &LapsRun) -> String {
-    let mut md = String::from("\n| context | laps | consolidated after lap | table arm | its mean reward |\n|---:|---:|---:|---:|---:|\n");
+    let mut md = String::from(
+        "\n| context | laps | consolidated after lap | table arm | its mean reward |\n|---:|---:|---:|---:|---:|\n",
+    );
     let mut contexts: Vec<u16> = run.training.iter().map(|p| p.context).collect();
     contexts.sort_unstable();
     contexts.dedup();
     for c in contexts {
         let laps = run.training.iter().filter(|p| p.context == c).count();
-        let first = run.training.iter().position(|p| p.context == c && p.consolidated).map_or("never".to_string(), |i| (i + 1).to_string());
-        let (arm, value) = run.table.get(c).map_or(("-".to_string(), "-".to_string()), |e| (e.arm.to_string(), format!("{:.3}", e.value)));
+        let first = run
+            .training
+            .iter()
+            .position(|p| p.context == c && p.consolidated)
+            .map_or("never".to_string(), |i| (i + 1).to_string());
+        let (arm, value) = run
+            .table
+            .get(c)
+            .map_or(("-".to_string(), "-".to_string()), |e| (e.arm.to_string(), format!("{:.3}", e.value)));
         let _ = writeln!(md, "| {c} | {laps} | {first} | {arm} | {value} |");
     }
     md
@@ -176,11 +205,14 @@ fn paired_table(run: &LapsRun, rule: &LapRule) -> String {
         run.laps
             .iter()
             .filter(|(ph, l)| ph == "eval" && l.sensing == sensing)
-            .map(|(_, l)| ((l.scene, l.lap), f64::from(u8::from(rig.outcome(&run.scenes[l.scene], l, inference, rule).correct))))
+            .map(|(_, l)| {
+                ((l.scene, l.lap), f64::from(u8::from(rig.outcome(&run.scenes[l.scene], l, inference, rule).correct)))
+            })
             .collect()
     };
     let mut md = String::from(
-        "\nPaired differences, L1/L2 minus each strategy on the same laps (percentage points of accuracy, 95 % CI):\n\n| inference | vs L1 | vs AE | vs EIS | laps |\n|---|---:|---:|---:|---:|\n",
+        "\nPaired differences, L1/L2 minus each strategy on the same laps (percentage points of accuracy, 95 % \
+            CI):\n\n| inference | vs L1 | vs AE | vs EIS | laps |\n|---|---:|---:|---:|---:|\n",
     );
     for inference in Inference::ALL {
         let ours = correct(Sensing::L1L2, inference);
@@ -199,8 +231,10 @@ fn paired_table(run: &LapsRun, rule: &LapRule) -> String {
 
 /// The lap bench's training laps as credited episodes.
 pub fn cumulative_regret(pts: &[crate::laps::TrainPoint]) -> Vec<(f64, f64)> {
-    let eps: Vec<crate::regret::Credited> =
-        pts.iter().map(|p| crate::regret::Credited { context: p.context, realised: p.realised, reward: p.reward }).collect();
+    let eps: Vec<crate::regret::Credited> = pts
+        .iter()
+        .map(|p| crate::regret::Credited { context: p.context, realised: p.realised, reward: p.reward })
+        .collect();
     pts.iter().zip(crate::regret::cumulative(&eps)).map(|(p, r)| (p.lap as f64, r)).collect()
 }
 
@@ -213,8 +247,10 @@ fn reward_terms(run: &LapsRun, rule: &LapRule) -> String {
     use crate::paired::auc;
     use ati_camera::track::Light;
     let mut md = String::from(
-        "\nThe reward's terms, and alternatives to its confidence term, against lap correctness (L3 path, held-out laps of all strategies; AUC, 0.5 = no information):\n\n\
-         | light | laps | peak L3 confidence | its margin | Laplacian variance of that frame | its mean | laps with L4's answer | peak confidence there | L3's probability of L4's label |\n\
+        "\nThe reward's terms, and alternatives to its confidence term, against lap correctness (L3 path, held-out \
+            laps of all strategies; AUC, 0.5 = no information):\n\n\
+         | light | laps | peak L3 confidence | its margin | Laplacian variance of that frame | its mean | laps with \
+             L4's answer | peak confidence there | L3's probability of L4's label |\n\
          |---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     let f = |a: Option<f64>| a.map_or("-".to_string(), |a| format!("{a:.3}"));
@@ -227,7 +263,13 @@ fn reward_terms(run: &LapsRun, rule: &LapRule) -> String {
             .filter_map(|(_, l)| {
                 l.best.map(|(_, p, var)| {
                     let right = run.rig.outcome(&run.scenes[l.scene], l, Inference::L3, rule).correct;
-                    (f64::from(p.confidence), f64::from(p.margin.unwrap_or(0.0)), var, l.l3_prob_of_l4.map(f64::from), right)
+                    (
+                        f64::from(p.confidence),
+                        f64::from(p.margin.unwrap_or(0.0)),
+                        var,
+                        l.l3_prob_of_l4.map(f64::from),
+                        right,
+                    )
                 })
             })
             .collect();
@@ -278,12 +320,17 @@ pub fn learning_curve(path: &Path, run: &LapsRun) -> Result<(), BenchError> {
         ("cumulative regret (est.)", cumulative_regret(pts), RED),
     ];
     for (panel, (name, data, color)) in panels.iter().zip(series.iter()) {
-        let ymax = data.iter().map(|p| p.1).fold(0.0f64, f64::max).max(if *name == "max L3 confidence" { 1.0 } else { 1e-6 }) * 1.1;
+        let ymax =
+            data.iter().map(|p| p.1).fold(0.0f64, f64::max).max(if *name == "max L3 confidence" { 1.0 } else { 1e-6 })
+                * 1.1;
         let mut chart = ChartBuilder::on(panel)
             .margin(8)
             .x_label_area_size(28)
             .y_label_area_size(60)
-            .caption(format!("L2 training on `{}` (dark): {name}", run.scenes[run.train_scene].name), ("sans-serif", 16))
+            .caption(
+                format!("L2 training on `{}` (dark): {name}", run.scenes[run.train_scene].name),
+                ("sans-serif", 16),
+            )
             .build_cartesian_2d(0f64..n, 0f64..ymax)
             .map_err(io)?;
         chart.configure_mesh().x_desc("lap").label_style(("sans-serif", 12)).draw().map_err(io)?;
@@ -336,7 +383,8 @@ pub fn write_ablation(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<Strin
             .map_err(io)?;
         chart.configure_mesh().x_desc("τ_conf").label_style(("sans-serif", 12)).draw().map_err(io)?;
         for (s, color) in [("AE", BLUE), ("L1/L2", RED)] {
-            let pts: Vec<(f64, f64)> = rows.iter().filter(|x| x.0 == s).map(|x| (x.1, if idx == 0 { x.2 } else { x.3 })).collect();
+            let pts: Vec<(f64, f64)> =
+                rows.iter().filter(|x| x.0 == s).map(|x| (x.1, if idx == 0 { x.2 } else { x.3 })).collect();
             chart
                 .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
                 .map_err(io)?
@@ -357,12 +405,14 @@ pub fn write_alternating(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<St
     let rig = &run.rig;
     let scene = &run.scenes[run.train_scene];
     let mut md = format!(
-        "Alternating light (dark < {} lux / bright {} lux, switching at every lap) on `{}`:\n\n| Sensing | L3 accuracy (%) | L4 call rate (%) | L3-L4 accuracy (%) |\n|---|---:|---:|---:|\n",
+        "Alternating light (dark < {} lux / bright {} lux, switching at every lap) on `{}`:\n\n| Sensing | L3 \
+            accuracy (%) | L4 call rate (%) | L3-L4 accuracy (%) |\n|---|---:|---:|---:|\n",
         rig.cfg.track.dark_lux, rig.cfg.track.bright_lux, scene.name
     );
     let mut csv = String::from("sensing,l3_accuracy,l4_call_rate,l3_l4_accuracy\n");
     for (sensing, label) in [(Sensing::Ae, "AE"), (Sensing::L1L2, "ATI (L1/L2)")] {
-        let laps: Vec<_> = run.laps.iter().filter(|(ph, l)| ph == "alternating" && l.sensing == sensing).map(|(_, l)| l).collect();
+        let laps: Vec<_> =
+            run.laps.iter().filter(|(ph, l)| ph == "alternating" && l.sensing == sensing).map(|(_, l)| l).collect();
         let n = laps.len().max(1) as f64;
         let l3 = laps.iter().filter(|l| rig.outcome(scene, l, Inference::L3, rule).correct).count() as f64 / n * 100.0;
         let hy: Vec<_> = laps.iter().map(|l| rig.outcome(scene, l, Inference::L3L4, rule)).collect();
@@ -395,7 +445,9 @@ pub fn write_alternating(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<St
                 .filter(|(ph, l)| ph == "alternating" && l.sensing == sensing && l.lap < 10_000 + laps_shown)
                 .flat_map(|(_, l)| {
                     let t0 = (l.lap - 10_000) as f64 * rig.cfg.track.lap_s;
-                    l.frames.iter().filter_map(move |f| pick(f).map(|v| (t0 + f64::from(f.index) / rig.cfg.track.fps, v)))
+                    l.frames
+                        .iter()
+                        .filter_map(move |f| pick(f).map(|v| (t0 + f64::from(f.index) / rig.cfg.track.fps, v)))
                 })
                 .collect();
             all.push((sensing, color, pts));

@@ -21,7 +21,17 @@ use serde::Serialize;
 use crate::laps::{BenchError, Worker, on_workers, progress};
 
 /// The full-stop grid the sweep covers.
-pub const EXPOSURES_S: [f64; 9] = [1.0 / 8000.0, 1.0 / 4000.0, 1.0 / 2000.0, 1.0 / 1000.0, 1.0 / 500.0, 1.0 / 250.0, 1.0 / 125.0, 1.0 / 60.0, 1.0 / 30.0];
+pub const EXPOSURES_S: [f64; 9] = [
+    1.0 / 8000.0,
+    1.0 / 4000.0,
+    1.0 / 2000.0,
+    1.0 / 1000.0,
+    1.0 / 500.0,
+    1.0 / 250.0,
+    1.0 / 125.0,
+    1.0 / 60.0,
+    1.0 / 30.0,
+];
 pub const ISOS: [f64; 7] = [50.0, 100.0, 200.0, 400.0, 800.0, 1600.0, 3200.0];
 
 #[derive(Debug, Clone)]
@@ -82,7 +92,14 @@ struct Job {
 }
 
 /// The laps a cell runs: every scene, `laps` each, from lap 20 000 (apart from the matrix's).
-fn cell(rig: &Rig, scenes: &[Scene], job: &Job, laps: u64, w: &mut Worker, pb: &indicatif::ProgressBar) -> Result<Cell, BenchError> {
+fn cell(
+    rig: &Rig,
+    scenes: &[Scene],
+    job: &Job,
+    laps: u64,
+    w: &mut Worker,
+    pb: &indicatif::ProgressBar,
+) -> Result<Cell, BenchError> {
     let opts = LapOptions { l4_if_conf_at_most: -1.0, tau_valid: f64::INFINITY, l4_only: false, infer: true };
     let (mut right, mut n, mut conf, mut luma, mut frames) = (0usize, 0usize, 0.0, 0.0, 0usize);
     let (mut seen, mut seen_right) = (0usize, 0usize);
@@ -90,7 +107,17 @@ fn cell(rig: &Rig, scenes: &[Scene], job: &Job, laps: u64, w: &mut Worker, pb: &
     for scene in 0..scenes.len() {
         let mut state = SensingState::fixed(job.capture);
         for k in 0..laps {
-            let rec = rig.run_lap(scenes, scene, 20_000 + k, job.light, Sensing::Fixed, &mut state, &mut w.clf, &mut w.scratch, opts)?;
+            let rec = rig.run_lap(
+                scenes,
+                scene,
+                20_000 + k,
+                job.light,
+                Sensing::Fixed,
+                &mut state,
+                &mut w.clf,
+                &mut w.scratch,
+                opts,
+            )?;
             (exposure_s, iso) = rec.mean_setting();
             n += 1;
             if let Some((_, p, _)) = rec.best {
@@ -138,7 +165,9 @@ pub fn run(opts: &SweepOptions) -> Result<SweepRun, BenchError> {
     let reflex = Reflex::from_toml_str("<embedded sim-camera.toml>", SIM_CAMERA)?;
     let rig = Rig::new(RigConfig { seed: opts.seed, ..RigConfig::default() }, reflex);
     let env = rig.reflex.envelope();
-    let knob = |name: &str| env.knob_index(name).ok_or_else(|| BenchError::Invalid(format!("the camera spec has no `{name}` knob")));
+    let knob = |name: &str| {
+        env.knob_index(name).ok_or_else(|| BenchError::Invalid(format!("the camera spec has no `{name}` knob")))
+    };
     let (exp_knob, iso_knob) = (knob("exposure")?, knob("iso")?);
 
     // What AE, EIS and L1 apply on each light (one warm-up lap, then the mean of one lap).
@@ -157,10 +186,14 @@ pub fn run(opts: &SweepOptions) -> Result<SweepRun, BenchError> {
                 // L1's most frequent setting on the lap, and its arms as L1 enforces them.
                 let mut counts: std::collections::BTreeMap<(u16, u16), usize> = Default::default();
                 for f in &rec.frames {
-                    let idx = (env.knobs()[exp_knob].grid.nearest(f.exposure_s), env.knobs()[iso_knob].grid.nearest(f.iso));
+                    let idx =
+                        (env.knobs()[exp_knob].grid.nearest(f.exposure_s), env.knobs()[iso_knob].grid.nearest(f.iso));
                     *counts.entry(idx).or_default() += 1;
                 }
-                let ((ei, ii), _) = counts.into_iter().max_by_key(|(_, c)| *c).ok_or_else(|| BenchError::Invalid("an L1 lap without frames".into()))?;
+                let ((ei, ii), _) = counts
+                    .into_iter()
+                    .max_by_key(|(_, c)| *c)
+                    .ok_or_else(|| BenchError::Invalid("an L1 lap without frames".into()))?;
                 let (ne, ni) = (env.knobs()[exp_knob].grid.len() as i32, env.knobs()[iso_knob].grid.len() as i32);
                 for di in [-1i8, 0, 1] {
                     for de in [-1i8, 0, 1] {
@@ -168,7 +201,10 @@ pub fn run(opts: &SweepOptions) -> Result<SweepRun, BenchError> {
                         // (the matrix's realised arms say which of these L1 would let through).
                         let e = (i32::from(ei) + i32::from(de)).clamp(0, ne - 1) as u16;
                         let i = (i32::from(ii) + i32::from(di)).clamp(0, ni - 1) as u16;
-                        let capture = Capture { exposure_s: env.knobs()[exp_knob].grid.value(e), iso: env.knobs()[iso_knob].grid.value(i) };
+                        let capture = Capture {
+                            exposure_s: env.knobs()[exp_knob].grid.value(e),
+                            iso: env.knobs()[iso_knob].grid.value(i),
+                        };
                         jobs.push(Job { light, kind: CellKind::Arm { iso: di, exposure: de }, capture });
                     }
                 }
@@ -206,8 +242,10 @@ fn exposure_label(t: f64) -> String {
 /// `sweep.csv`, `sweep.md` and `sweep.png` (one heat map per light); returns the Markdown.
 pub fn write(out: &Path, run: &SweepRun, lux: (f64, f64)) -> Result<String, BenchError> {
     std::fs::create_dir_all(out).map_err(|e| BenchError::Io(format!("creating {}: {e}", out.display())))?;
-    let mut csv =
-        String::from("light,kind,iso_offset,exposure_offset,exposure_s,iso,laps,accuracy,frames_in_view,frame_accuracy,mean_confidence,mean_luminance\n");
+    let mut csv = String::from(
+        "light,kind,iso_offset,exposure_offset,exposure_s,iso,laps,accuracy,frames_in_view,frame_accuracy,\
+            mean_confidence,mean_luminance\n",
+    );
     for c in &run.cells {
         let (kind, di, de) = match c.kind {
             CellKind::Grid => ("grid", 0, 0),
@@ -231,7 +269,9 @@ pub fn write(out: &Path, run: &SweepRun, lux: (f64, f64)) -> Result<String, Benc
     let laps_per_cell = run.cells.first().map_or(0, |c| c.laps);
     let _ = writeln!(
         md,
-        "Exposure and ISO held for whole laps: {laps_per_cell} laps per cell ({} scenes), {:.0} s. Each cell: L3's accuracy per frame on the frames with at least half of the object in view, % (the lap accuracy, one answer per lap, is in sweep.csv).",
+        "Exposure and ISO held for whole laps: {laps_per_cell} laps per cell ({} scenes), {:.0} s. Each cell: L3's \
+            accuracy per frame on the frames with at least half of the object in view, % (the lap accuracy, one \
+            answer per lap, is in sweep.csv).",
         run.scenes, run.wall_s
     );
     for light in [Light::Bright, Light::Dark] {
@@ -276,7 +316,8 @@ pub fn write(out: &Path, run: &SweepRun, lux: (f64, f64)) -> Result<String, Benc
         let _ = writeln!(md, "\nL1's setting and its L2 arms (ISO offset, exposure offset), hardware-clamped:\n");
         let _ = writeln!(
             md,
-            "| arm (ΔISO, Δexp) | exposure | ISO | frames right (%) | laps right (%) | mean confidence | mean luminance |\n|---|---:|---:|---:|---:|---:|---:|"
+            "| arm (ΔISO, Δexp) | exposure | ISO | frames right (%) | laps right (%) | mean confidence | mean \
+                luminance |\n|---|---:|---:|---:|---:|---:|---:|"
         );
         for c in run.cells.iter().filter(|c| c.light == light) {
             if let CellKind::Arm { iso, exposure } = c.kind {
@@ -335,27 +376,43 @@ fn heat_maps(path: &Path, run: &SweepRun) -> Result<(), BenchError> {
             let y = ISOS.iter().position(|v| (c.iso / v - 1.0).abs() < 0.02)?;
             Some((x as i32, y as i32))
         };
-        let grid: Vec<(i32, i32, f64)> =
-            run.cells.iter().filter(|c| c.light == light && c.kind == CellKind::Grid).filter_map(|c| at(c).map(|(x, y)| (x, y, c.frame_accuracy))).collect();
+        let grid: Vec<(i32, i32, f64)> = run
+            .cells
+            .iter()
+            .filter(|c| c.light == light && c.kind == CellKind::Grid)
+            .filter_map(|c| at(c).map(|(x, y)| (x, y, c.frame_accuracy)))
+            .collect();
         chart
             .draw_series(grid.iter().map(|&(x, y, a)| {
                 let v = (a / 100.0).clamp(0.0, 1.0);
-                let color = RGBColor((255.0 * (1.0 - v)) as u8, (90.0 + 140.0 * v) as u8, (255.0 * (1.0 - v) * 0.6 + 60.0 * v) as u8);
+                let color = RGBColor(
+                    (255.0 * (1.0 - v)) as u8,
+                    (90.0 + 140.0 * v) as u8,
+                    (255.0 * (1.0 - v) * 0.6 + 60.0 * v) as u8,
+                );
                 Rectangle::new([(Exact(x), Exact(y)), (Exact(x + 1), Exact(y + 1))], color.filled())
             }))
             .map_err(io)?;
         chart
             .draw_series(grid.iter().map(|&(x, y, a)| {
-                EmptyElement::at((CenterOf(x), CenterOf(y))) + Text::new(format!("{a:.0}"), (-8, -6), ("sans-serif", 14).into_font().color(&BLACK))
+                EmptyElement::at((CenterOf(x), CenterOf(y)))
+                    + Text::new(format!("{a:.0}"), (-8, -6), ("sans-serif", 14).into_font().color(&BLACK))
             }))
             .map_err(io)?;
         // Each strategy's name in the full-stop cell nearest its mean setting.
-        let cell_of = |e: f64, i: f64| ((e / EXPOSURES_S[0]).log2().round().clamp(0.0, 8.0) as i32, (i / ISOS[0]).log2().round().clamp(0.0, 6.0) as i32);
-        let marks: Vec<(&str, (i32, i32))> = run.strategies.iter().filter(|s| s.0 == light).map(|(_, n, e, i)| (*n, cell_of(*e, *i))).collect();
+        let cell_of = |e: f64, i: f64| {
+            (
+                (e / EXPOSURES_S[0]).log2().round().clamp(0.0, 8.0) as i32,
+                (i / ISOS[0]).log2().round().clamp(0.0, 6.0) as i32,
+            )
+        };
+        let marks: Vec<(&str, (i32, i32))> =
+            run.strategies.iter().filter(|s| s.0 == light).map(|(_, n, e, i)| (*n, cell_of(*e, *i))).collect();
         chart
             .draw_series(marks.iter().enumerate().map(|(k, (name, (x, y)))| {
                 let style = ("sans-serif", 13).into_font().color(&BLUE);
-                EmptyElement::at((Exact(*x), Exact(*y + 1))) + Text::new(format!("> {name}"), (3, 3 + 14 * k as i32), style)
+                EmptyElement::at((Exact(*x), Exact(*y + 1)))
+                    + Text::new(format!("> {name}"), (3, 3 + 14 * k as i32), style)
             }))
             .map_err(io)?;
     }
@@ -404,7 +461,12 @@ mod tests {
                 mean_luminance: 0.01,
             });
         }
-        let run = SweepRun { cells, strategies: vec![(Light::Bright, "L1", 0.00156, 3200.0), (Light::Dark, "AE", 1.0 / 30.0, 3200.0)], scenes: 8, wall_s: 1.0 };
+        let run = SweepRun {
+            cells,
+            strategies: vec![(Light::Bright, "L1", 0.00156, 3200.0), (Light::Dark, "AE", 1.0 / 30.0, 3200.0)],
+            scenes: 8,
+            wall_s: 1.0,
+        };
         let dir = std::env::temp_dir().join(format!("ati-sweep-{}", std::process::id()));
         let md = write(&dir, &run, (150.0, 10.0)).unwrap();
         assert!(md.contains("Best grid cell: 1/500 at ISO 800: 60.0 % of frames"), "{md}");

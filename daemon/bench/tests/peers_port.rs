@@ -18,7 +18,8 @@ fn root() -> PathBuf {
 fn worker(dir: &Path) -> Worker {
     let python = root().join(".venv/bin/python");
     assert!(python.exists(), "{} is missing: run ./dev setup", python.display());
-    Worker::start(&python, &root().join("daemon/bench/peers/peers.py"), &dir.join("py.log")).expect("the Python worker starts")
+    Worker::start(&python, &root().join("daemon/bench/peers/peers.py"), &dir.join("py.log"))
+        .expect("the Python worker starts")
 }
 
 #[test]
@@ -41,12 +42,24 @@ fn the_python_rule_sets_what_l1_sets_over_the_whole_signal_range() {
         .iter()
         .map(|r| {
             let rd = env.readings_named(&[("lux", r[0]), ("acc", r[1]), ("gyro", r[2])]).unwrap();
-            l2.decide(&reflex, &rd, None).enforcement.enforced.setting().indices().iter().map(|&i| u64::from(i)).collect()
+            l2.decide(&reflex, &rd, None)
+                .enforcement
+                .enforced
+                .setting()
+                .indices()
+                .iter()
+                .map(|&i| u64::from(i))
+                .collect()
         })
         .collect();
     let mut w = worker(dir.path());
     let peer = w.setup("l1_l2_decision", json!({"device": device, "readings": raw})).unwrap().unwrap();
-    let peer: Vec<Vec<u64>> = peer.as_array().unwrap().iter().map(|s| s.as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect()).collect();
+    let peer: Vec<Vec<u64>> = peer
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect())
+        .collect();
     for ((r, a), p) in raw.iter().zip(&ati).zip(&peer) {
         assert_eq!(a, p, "readings {r:?}: ATI sets {a:?}, the Python port {p:?}");
     }
@@ -73,7 +86,13 @@ fn the_numpy_suppressor_filters_like_atis() {
             sum += x.iter().map(|v| f64::from(*v)).sum::<f64>();
         }
         let mut w = worker(dir.path());
-        let peer = w.setup("audio_gain_ns", json!({"pcm": path, "level": level, "gain_db": 6.0, "check_samples": check_samples})).unwrap().unwrap();
+        let peer = w
+            .setup(
+                "audio_gain_ns",
+                json!({"pcm": path, "level": level, "gain_db": 6.0, "check_samples": check_samples}),
+            )
+            .unwrap()
+            .unwrap();
         let peer = peer.as_f64().unwrap();
         let scale: f64 = pcm.iter().take(check_samples).map(|s| f64::from(*s).abs() / 32768.0).sum();
         assert!((peer - sum).abs() <= 1e-4 * scale, "level {level}: ATI Σ {sum}, numpy Σ {peer} (Σ|x| {scale})");

@@ -41,7 +41,10 @@ pub struct Auth {
 
 /// Why the daemon refuses to start.
 #[derive(Debug, thiserror::Error)]
-#[error("refusing to listen on non-loopback address {0} without a token: set [server] token, [[server.tokens]] or ATI_TOKEN (or bind 127.0.0.1)")]
+#[error(
+    "refusing to listen on non-loopback address {0} without a token: set [server] token, [[server.tokens]] or \
+        ATI_TOKEN (or bind 127.0.0.1)"
+)]
 pub struct OpenBind(pub SocketAddr);
 
 /// The hex SHA-256 of a token, as `[[server.tokens]]` holds it.
@@ -78,7 +81,8 @@ impl Auth {
     /// config's `[[server.tokens]]` (already checked by the config's loader).
     pub fn new(configured: &str, hashed: &[HashedToken], addrs: &[SocketAddr]) -> Result<Self, OpenBind> {
         let loopback = addrs.iter().all(|a| a.ip().is_loopback());
-        let hashed: Vec<(Scope, [u8; 32])> = hashed.iter().filter_map(|h| parse_hash(&h.sha256).ok().map(|b| (h.scope, b))).collect();
+        let hashed: Vec<(Scope, [u8; 32])> =
+            hashed.iter().filter_map(|h| parse_hash(&h.sha256).ok().map(|b| (h.scope, b))).collect();
         if configured.is_empty() && hashed.is_empty() {
             if let Some(a) = addrs.iter().find(|a| !a.ip().is_loopback()) {
                 return Err(OpenBind(*a));
@@ -150,7 +154,9 @@ pub fn random_token() -> String {
     if !ok {
         use std::hash::{BuildHasher, Hasher};
         let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-        h.write_u128(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0));
+        h.write_u128(
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0),
+        );
         h.write_u32(std::process::id());
         b[..8].copy_from_slice(&h.finish().to_le_bytes());
     }
@@ -191,7 +197,10 @@ mod tests {
 
     #[test]
     fn a_read_token_reads_and_a_write_token_writes() {
-        let tokens = [HashedToken { scope: Scope::Read, sha256: hash("viewer") }, HashedToken { scope: Scope::Write, sha256: hash("operator") }];
+        let tokens = [
+            HashedToken { scope: Scope::Read, sha256: hash("viewer") },
+            HashedToken { scope: Scope::Write, sha256: hash("operator") },
+        ];
         let a = Auth::new("", &tokens, &[addr("0.0.0.0:1")]).unwrap();
         assert!(!a.generated && !a.reads_open);
         a.read(Some("Bearer viewer")).unwrap();

@@ -91,7 +91,12 @@ pub fn router(
 }
 
 fn knobs(v: &[KnobValue]) -> Option<pb::Setting> {
-    Some(pb::Setting { knobs: v.iter().map(|k| pb::Knob { name: k.name.clone(), value: k.value, index: u32::from(k.index), unit: k.unit.clone() }).collect() })
+    Some(pb::Setting {
+        knobs: v
+            .iter()
+            .map(|k| pb::Knob { name: k.name.clone(), value: k.value, index: u32::from(k.index), unit: k.unit.clone() })
+            .collect(),
+    })
 }
 
 fn qv(q: &ati_core::qv::QualityVector) -> pb::QualityVector {
@@ -141,7 +146,10 @@ pub fn decide_input(r: &pb::DecideRequest) -> Result<DecideInput, ApiError> {
         (Some(f), None) => Some(Payload::Image { width: f.width, height: f.height, channels: 3, data: f.rgb8.clone() }),
         (None, Some(a)) => {
             if a.pcm_s16le.len() % 2 != 0 {
-                return Err(crate::control::invalid("audio.pcm_s16le", format!("{} bytes: 16-bit samples need an even count", a.pcm_s16le.len())));
+                return Err(crate::control::invalid(
+                    "audio.pcm_s16le",
+                    format!("{} bytes: 16-bit samples need an even count", a.pcm_s16le.len()),
+                ));
             }
             let samples = a.pcm_s16le.chunks_exact(2).map(|b| i16::from_le_bytes([b[0], b[1]])).collect();
             Some(Payload::Audio { sample_rate: a.sample_rate, samples })
@@ -150,7 +158,11 @@ pub fn decide_input(r: &pb::DecideRequest) -> Result<DecideInput, ApiError> {
     };
     Ok(DecideInput {
         readings,
-        previous: r.previous.as_ref().map(|s| s.knobs.iter().map(|k| (k.name.clone(), k.value)).collect()).unwrap_or_default(),
+        previous: r
+            .previous
+            .as_ref()
+            .map(|s| s.knobs.iter().map(|k| (k.name.clone(), k.value)).collect())
+            .unwrap_or_default(),
         payload,
         deadline_ms: r.deadline_ms,
         rtt_ms: r.rtt_ms,
@@ -159,7 +171,15 @@ pub fn decide_input(r: &pb::DecideRequest) -> Result<DecideInput, ApiError> {
 
 /// A `PutTableRequest`'s cells as the control plane takes them (checked in [`Hub::edit_cells`]).
 pub fn cell_edits(r: &pb::PutTableRequest) -> Vec<CellEdit> {
-    r.cells.iter().map(|c| CellEdit { context: i64::from(c.context), arm: (!c.clear).then_some(i64::from(c.arm)), clear: c.clear, value: c.value }).collect()
+    r.cells
+        .iter()
+        .map(|c| CellEdit {
+            context: i64::from(c.context),
+            arm: (!c.clear).then_some(i64::from(c.arm)),
+            clear: c.clear,
+            value: c.value,
+        })
+        .collect()
 }
 
 fn decide_response(modality: &str, o: &DecideOutput) -> pb::DecideResponse {
@@ -195,9 +215,18 @@ fn info(i: &ModalityInfo) -> pb::ModalityInfo {
         dims: i
             .dims
             .iter()
-            .map(|d| pb::ContextDim { name: d.name.clone(), signals: d.signals.clone(), edges: d.edges.iter().flatten().copied().collect() })
+            .map(|d| pb::ContextDim {
+                name: d.name.clone(),
+                signals: d.signals.clone(),
+                edges: d.edges.iter().flatten().copied().collect(),
+            })
             .collect(),
-        arm_list: i.arm_offsets.iter().enumerate().map(|(a, o)| pb::Arm { id: a as u32, offsets: o.iter().map(|&x| i32::from(x)).collect() }).collect(),
+        arm_list: i
+            .arm_offsets
+            .iter()
+            .enumerate()
+            .map(|(a, o)| pb::Arm { id: a as u32, offsets: o.iter().map(|&x| i32::from(x)).collect() })
+            .collect(),
         strategy: i.strategy.clone(),
         l3: i.l3,
         frames: i.frames,
@@ -226,7 +255,16 @@ fn table(t: &TableView) -> pb::Table {
                 value: c.value,
                 visits: c.visits,
                 consolidated_at_ns: c.consolidated_at_ns as i64,
-                stats: c.stats.iter().map(|s| pb::ArmStat { arm: u32::from(s.arm), pulls: s.pulls, mean: s.mean, sd: s.sd.unwrap_or(f64::NAN) }).collect(),
+                stats: c
+                    .stats
+                    .iter()
+                    .map(|s| pb::ArmStat {
+                        arm: u32::from(s.arm),
+                        pulls: s.pulls,
+                        mean: s.mean,
+                        sd: s.sd.unwrap_or(f64::NAN),
+                    })
+                    .collect(),
             })
             .collect(),
     }
@@ -243,7 +281,12 @@ pub fn event(modality: &str, names: &[String], signals: &[String], e: &Event) ->
                 .knobs()
                 .iter()
                 .zip(names)
-                .map(|(k, n)| pb::Knob { name: n.clone(), value: k.value, index: u32::from(k.index), unit: String::new() })
+                .map(|(k, n)| pb::Knob {
+                    name: n.clone(),
+                    value: k.value,
+                    index: u32::from(k.index),
+                    unit: String::new(),
+                })
                 .collect(),
         }),
         clamped: e.view.clamped(),
@@ -277,7 +320,9 @@ async fn decide(
         return hub.decide(i, m, &input, prev.as_ref());
     }
     let (hub, m) = (hub.clone(), m.clone());
-    tokio::task::spawn_blocking(move || hub.decide(i, &m, &input, prev.as_ref())).await.map_err(|e| ApiError::Internal(format!("decision task: {e}")))?
+    tokio::task::spawn_blocking(move || hub.decide(i, &m, &input, prev.as_ref()))
+        .await
+        .map_err(|e| ApiError::Internal(format!("decision task: {e}")))?
 }
 
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
@@ -294,7 +339,10 @@ impl Decision for Services {
 
     type DecideStreamStream = BoxStream<pb::DecideResponse>;
 
-    async fn decide_stream(&self, request: Request<Streaming<pb::DecideRequest>>) -> Result<Response<Self::DecideStreamStream>, Status> {
+    async fn decide_stream(
+        &self,
+        request: Request<Streaming<pb::DecideRequest>>,
+    ) -> Result<Response<Self::DecideStreamStream>, Status> {
         self.read(&request)?;
         let mut inbound = request.into_inner();
         let hub = self.hub.clone();
@@ -337,7 +385,10 @@ impl Decision for Services {
 
 #[tonic::async_trait]
 impl Policy for Services {
-    async fn list_modalities(&self, request: Request<pb::ListModalitiesRequest>) -> Result<Response<pb::ListModalitiesResponse>, Status> {
+    async fn list_modalities(
+        &self,
+        request: Request<pb::ListModalitiesRequest>,
+    ) -> Result<Response<pb::ListModalitiesResponse>, Status> {
         self.read(&request)?;
         let modalities = self.hub.modalities.iter().map(|m| info(&self.hub.info(m))).collect();
         Ok(Response::new(pb::ListModalitiesResponse { modalities }))
@@ -374,7 +425,10 @@ impl Policy for Services {
         Ok(Response::new(info(&self.hub.set_mode(m, mode).await?)))
     }
 
-    async fn consolidate(&self, request: Request<pb::TableRequest>) -> Result<Response<pb::ConsolidateResponse>, Status> {
+    async fn consolidate(
+        &self,
+        request: Request<pb::TableRequest>,
+    ) -> Result<Response<pb::ConsolidateResponse>, Status> {
         self.mutation(&request)?;
         let (_, m) = self.hub.modality(&request.get_ref().modality)?;
         let (added, t) = self.hub.consolidate(m).await?;
@@ -399,7 +453,10 @@ impl Policy for Services {
 impl Telemetry for Services {
     type SubscribeStream = BoxStream<pb::TelemetryEvent>;
 
-    async fn subscribe(&self, request: Request<pb::SubscribeRequest>) -> Result<Response<Self::SubscribeStream>, Status> {
+    async fn subscribe(
+        &self,
+        request: Request<pb::SubscribeRequest>,
+    ) -> Result<Response<Self::SubscribeStream>, Status> {
         self.read(&request)?;
         let r = request.into_inner();
         if !(r.max_hz.is_finite() && r.max_hz >= 0.0) {
@@ -421,7 +478,10 @@ impl Telemetry for Services {
             let (names, signals) = {
                 let rt = m.rt();
                 let env = rt.reflex.envelope();
-                (env.knobs().iter().map(|k| k.name.clone()).collect::<Vec<_>>(), env.signals().iter().map(|s| s.name.clone()).collect::<Vec<_>>())
+                (
+                    env.knobs().iter().map(|k| k.name.clone()).collect::<Vec<_>>(),
+                    env.signals().iter().map(|s| s.name.clone()).collect::<Vec<_>>(),
+                )
             };
             let only_qv = r.only_with_qv;
             tokio::spawn(async move {
@@ -471,7 +531,12 @@ impl ati_proto::v1::escalation_server::Escalation for Services {
                 return Err(control::invalid(k, format!("{v} must be finite and >= 0")).into());
             }
         }
-        let reply = |no: pb::NoAdvice, reason: String| pb::EscalateResponse { no_advice: no as i32, reason, origin_ns: r.origin_ns, ..Default::default() };
+        let reply = |no: pb::NoAdvice, reason: String| pb::EscalateResponse {
+            no_advice: no as i32,
+            reason,
+            origin_ns: r.origin_ns,
+            ..Default::default()
+        };
         let Some(l4) = self.hub.l4.clone() else {
             return Ok(Response::new(reply(pb::NoAdvice::NoL4, "the daemon has no L4 ([escalation] l4)".into())));
         };
@@ -488,7 +553,15 @@ impl ati_proto::v1::escalation_server::Escalation for Services {
             ttl: ms(r.ttl_ms, e.ttl_ms),
         };
         let scene = r.scene;
-        let out = escalate(l4.as_ref(), self.hub.clock.as_ref(), &req, ms(r.rtt_ms, e.rtt_ms), ms(0.0, e.l4_inference_ms), || scene).await;
+        let out = escalate(
+            l4.as_ref(),
+            self.hub.clock.as_ref(),
+            &req,
+            ms(r.rtt_ms, e.rtt_ms),
+            ms(0.0, e.l4_inference_ms),
+            || scene,
+        )
+        .await;
         Ok(Response::new(match out {
             Ok(a) => pb::EscalateResponse {
                 advised: true,
@@ -500,8 +573,12 @@ impl ati_proto::v1::escalation_server::Escalation for Services {
                 reason: String::new(),
             },
             Err(NoAdvice::Infeasible) => reply(pb::NoAdvice::Infeasible, NoAdvice::Infeasible.to_string()),
-            Err(NoAdvice::Dropped(d @ (Dropped::Late { .. } | Dropped::PastDeadline))) => reply(pb::NoAdvice::Late, d.to_string()),
-            Err(NoAdvice::L4(x @ (L4Error::Unavailable(_) | L4Error::Deadline(_) | L4Error::CircuitOpen { .. }))) => reply(pb::NoAdvice::L4Down, x.to_string()),
+            Err(NoAdvice::Dropped(d @ (Dropped::Late { .. } | Dropped::PastDeadline))) => {
+                reply(pb::NoAdvice::Late, d.to_string())
+            }
+            Err(NoAdvice::L4(x @ (L4Error::Unavailable(_) | L4Error::Deadline(_) | L4Error::CircuitOpen { .. }))) => {
+                reply(pb::NoAdvice::L4Down, x.to_string())
+            }
             Err(x) => reply(pb::NoAdvice::L4Error, x.to_string()),
         }))
     }
@@ -514,7 +591,9 @@ impl ati_proto::v1::escalation_server::Escalation for Services {
         }
         let mut qv = ati_core::qv::QualityVector::new();
         for (k, v) in r.qv.map(|q| q.metrics).unwrap_or_default() {
-            let m = ati_core::Metric::from_name(&k).ok_or_else(|| Status::from(control::invalid(format!("qv.{}", control::quoted(&k)), "unknown metric")))?;
+            let m = ati_core::Metric::from_name(&k).ok_or_else(|| {
+                Status::from(control::invalid(format!("qv.{}", control::quoted(&k)), "unknown metric"))
+            })?;
             if !v.is_finite() {
                 return Err(control::invalid(format!("qv.{k}"), format!("{v} is not finite")).into());
             }

@@ -124,7 +124,11 @@ fn with(m: &Modality, k: &'static str, v: &str) -> Labels {
 }
 
 /// One row per modality and value of `key`: the counters `pick` names, each with its value.
-fn by<const N: usize>(ms: &[Arc<Modality>], key: &'static str, pick: fn(&Counters) -> [(&'static str, &AtomicU64); N]) -> Vec<(Labels, f64)> {
+fn by<const N: usize>(
+    ms: &[Arc<Modality>],
+    key: &'static str,
+    pick: fn(&Counters) -> [(&'static str, &AtomicU64); N],
+) -> Vec<(Labels, f64)> {
     ms.iter().flat_map(|m| pick(&m.counters).map(|(v, a)| (with(m, key, v), c(a)))).collect()
 }
 
@@ -140,7 +144,11 @@ pub enum Format {
 impl Format {
     /// OpenMetrics when the `Accept` header names it, else the text format.
     pub fn negotiate(accept: Option<&str>) -> Format {
-        if accept.is_some_and(|a| a.contains("application/openmetrics-text")) { Format::OpenMetrics } else { Format::Text }
+        if accept.is_some_and(|a| a.contains("application/openmetrics-text")) {
+            Format::OpenMetrics
+        } else {
+            Format::Text
+        }
     }
 
     pub fn content_type(self) -> &'static str {
@@ -186,7 +194,8 @@ pub fn render(hub: &Hub, format: Format) -> String {
 fn families(hub: &Hub) -> Vec<MetricFamily> {
     let mut f = Families::default();
     let ms = &hub.modalities;
-    let per = |pick: &dyn Fn(&Modality) -> f64| -> Vec<(Labels, f64)> { ms.iter().map(|m| (modality(m), pick(m))).collect() };
+    let per =
+        |pick: &dyn Fn(&Modality) -> f64| -> Vec<(Labels, f64)> { ms.iter().map(|m| (modality(m), pick(m))).collect() };
     let one = |v: f64| vec![(Labels::new(), v)];
 
     f.gauge(
@@ -196,15 +205,25 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
     );
     f.counter("atid_frames_total", "Frames enforced by L1 in the loop.", per(&|m| c(&m.counters.frames)));
     f.counter("atid_clamped_frames_total", "Frames whose proposal L1 clamped.", per(&|m| c(&m.counters.clamped)));
-    f.counter("atid_violations_total", "Frames with a kinematic limit exceeded (e-stop).", per(&|m| c(&m.counters.violations)));
-    f.counter("atid_reading_faults_total", "Readings rejected (NaN, out of range); the loop held the last good one.", per(&|m| c(&m.counters.reading_faults)));
+    f.counter(
+        "atid_violations_total",
+        "Frames with a kinematic limit exceeded (e-stop).",
+        per(&|m| c(&m.counters.violations)),
+    );
+    f.counter(
+        "atid_reading_faults_total",
+        "Readings rejected (NaN, out of range); the loop held the last good one.",
+        per(&|m| c(&m.counters.reading_faults)),
+    );
     f.counter("atid_episodes_total", "Episodes (laps) ended, each one L2 decision.", per(&|m| c(&m.counters.episodes)));
     f.counter("atid_l3_inferences_total", "L3 inferences in the loop.", per(&|m| c(&m.counters.l3_runs)));
     f.counter("atid_l3_errors_total", "L3 inferences that failed.", per(&|m| c(&m.counters.l3_errors)));
     f.counter(
         "atid_route_total",
         "Router decisions on L3 frames (section 3.4).",
-        by(ms, "route", |k| [("local", &k.route_local), ("escalate", &k.route_escalate), ("resample", &k.route_resample)]),
+        by(ms, "route", |k| {
+            [("local", &k.route_local), ("escalate", &k.route_escalate), ("resample", &k.route_resample)]
+        }),
     );
     f.counter(
         "atid_l4_escalations_total",
@@ -232,7 +251,11 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
             ("short_circuited", st.short_circuited),
         ]
         .map(|(o, v)| (vec![("outcome", o.to_string())], v as f64));
-        f.counter("atid_l4_calls_total", "Calls the L4 client made, by outcome (short_circuited: the breaker was open).", rows);
+        f.counter(
+            "atid_l4_calls_total",
+            "Calls the L4 client made, by outcome (short_circuited: the breaker was open).",
+            rows,
+        );
     }
     // Each backend's own gauges and histograms, one family per name across the modalities that
     // report it.
@@ -311,7 +334,9 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
         .collect();
     f.counter(
         "atid_loop_waits_total",
-        "Times the loop thread waited for a lock another thread held (control: the control plane's decisions and table edits; backend; history and live: dashboard and /metrics readers; log: a full decision queue; record: a full recording queue).",
+        "Times the loop thread waited for a lock another thread held (control: the control plane's decisions and \
+            table edits; backend; history and live: dashboard and /metrics readers; log: a full decision queue; \
+            record: a full recording queue).",
         waits.iter().map(|(m, on, w)| (with(m, "on", on), w.count as f64)),
     );
     f.counter(
@@ -319,10 +344,15 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
         "Time the loop thread spent in those waits.",
         waits.iter().map(|(m, on, w)| (with(m, "on", on), w.nanos as f64 / 1e9)),
     );
-    f.gauge("atid_loop_wait_seconds_max", "The longest of those waits.", waits.iter().map(|(m, on, w)| (with(m, "on", on), w.max_nanos as f64 / 1e9)));
+    f.gauge(
+        "atid_loop_wait_seconds_max",
+        "The longest of those waits.",
+        waits.iter().map(|(m, on, w)| (with(m, "on", on), w.max_nanos as f64 / 1e9)),
+    );
     f.gauge(
         "atid_modality_serving",
-        "1 while the modality serves (its link up, its readings fresh, L3 not failing), else 0; gRPC health's ati.MODALITY.",
+        "1 while the modality serves (its link up, its readings fresh, L3 not failing), else 0; gRPC health's \
+            ati.MODALITY.",
         per(&|m| f64::from(u8::from(m.health.lock().unwrap_or_else(|p| p.into_inner()).is_none()))),
     );
     f.counter(
@@ -331,30 +361,60 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
         by(ms, "to", |k| [("serving", &k.health_to_serving), ("not_serving", &k.health_to_not_serving)]),
     );
     f.counter("atid_rpc_decisions_total", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
-    f.counter("atid_detections_total", "Discrete L3 detections (keywords spotted).", per(&|m| c(&m.counters.detections)));
-    f.counter("atid_skipped_ticks_total", "Ticks skipped because the loop fell more than 5 periods behind.", per(&|m| c(&m.counters.skipped_ticks)));
+    f.counter(
+        "atid_detections_total",
+        "Discrete L3 detections (keywords spotted).",
+        per(&|m| c(&m.counters.detections)),
+    );
+    f.counter(
+        "atid_skipped_ticks_total",
+        "Ticks skipped because the loop fell more than 5 periods behind.",
+        per(&|m| c(&m.counters.skipped_ticks)),
+    );
     f.counter(
         "atid_input_dropped_total",
         "Input the backend dropped because the loop fell behind its source (audio frames).",
         per(&|m| c(&m.counters.input_dropped)),
     );
-    f.counter("atid_backend_errors_total", "Ticks on which the backend failed (logged, the loop goes on).", per(&|m| c(&m.counters.backend_errors)));
-    f.gauge("atid_consolidated_contexts", "Contexts with a lookup-table entry.", per(&|m| m.rt().l2.bandit.table().consolidated() as f64));
+    f.counter(
+        "atid_backend_errors_total",
+        "Ticks on which the backend failed (logged, the loop goes on).",
+        per(&|m| c(&m.counters.backend_errors)),
+    );
+    f.gauge(
+        "atid_consolidated_contexts",
+        "Contexts with a lookup-table entry.",
+        per(&|m| m.rt().l2.bandit.table().consolidated() as f64),
+    );
     f.counter("atid_decisions_logged_total", "Decisions written to the store.", one(c(&hub.decisions_logged)));
-    f.gauge("atid_decisions_pending", "Decisions accepted and not yet written to the store.", one(c(&hub.decisions_pending)));
+    f.gauge(
+        "atid_decisions_pending",
+        "Decisions accepted and not yet written to the store.",
+        one(c(&hub.decisions_pending)),
+    );
     f.gauge(
         "atid_store_writable",
         "1 while decision batches are written, 0 while they fail (held and retried).",
         one(if hub.store_writable.load(Ordering::Relaxed) { 1.0 } else { 0.0 }),
     );
     f.counter("atid_store_write_errors_total", "Decision batches the store refused.", one(c(&hub.store_write_errors)));
-    f.counter("atid_decisions_dropped_total", "API decisions not logged because the writer queue was full.", one(c(&hub.decisions_dropped)));
-    f.counter("atid_telemetry_dropped_total", "Telemetry events a slow subscriber missed.", one(c(&hub.telemetry_dropped)));
+    f.counter(
+        "atid_decisions_dropped_total",
+        "API decisions not logged because the writer queue was full.",
+        one(c(&hub.decisions_dropped)),
+    );
+    f.counter(
+        "atid_telemetry_dropped_total",
+        "Telemetry events a slow subscriber missed.",
+        one(c(&hub.telemetry_dropped)),
+    );
     let r = &hub.grpc_refused;
     f.counter(
         "atid_connections_refused_total",
-        "Connections closed before they reached a server (stalled: no HTTP/2 preface within the header timeout; not_http2: another protocol; tls: a failed TLS handshake).",
-        [("stalled", &r.stalled), ("not_http2", &r.not_http2), ("tls", &r.tls)].map(|(why, a)| (vec![("listener", "grpc".to_string()), ("reason", why.to_string())], c(a))),
+        "Connections closed before they reached a server (stalled: no HTTP/2 preface within the header timeout; \
+            not_http2: another protocol; tls: a failed TLS handshake).",
+        [("stalled", &r.stalled), ("not_http2", &r.not_http2), ("tls", &r.tls)]
+            .map(|(why, a)| (vec![("listener", "grpc".to_string()), ("reason", why.to_string())], c(a))),
     );
     f.counter("atid_rerun_rows_total", "Rows sent to the Rerun sink.", one(c(&hub.rerun_rows)));
     f.gauge("atid_uptime_seconds", "Seconds since start.", one(hub.started.elapsed().as_secs_f64()));

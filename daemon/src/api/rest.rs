@@ -73,7 +73,8 @@ pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, max_bytes: usize, timeout: Duratio
         .route("/readyz", get(readyz))
         .route("/livez", get(|| async { "alive\n" }))
         .fallback(|| async {
-            ApiError::Invalid { field: "path".into(), reason: "no such endpoint (see /openapi.json)".into() }.into_response_with(StatusCode::NOT_FOUND)
+            ApiError::Invalid { field: "path".into(), reason: "no such endpoint (see /openapi.json)".into() }
+                .into_response_with(StatusCode::NOT_FOUND)
         })
         .layer(middleware::from_fn_with_state(ctx.clone(), deadline))
         .layer(middleware::from_fn(same_origin))
@@ -151,13 +152,18 @@ fn cross_origin(h: &HeaderMap) -> Option<String> {
     let host = h.get(header::HOST).and_then(|v| v.to_str().ok()).unwrap_or("");
     let o = origin.to_str().unwrap_or("(not text)");
     let authority = o.strip_prefix("http://").or_else(|| o.strip_prefix("https://"));
-    if authority.is_some_and(|a| !host.is_empty() && a.eq_ignore_ascii_case(host)) { None } else { Some(format!("Origin {o} is not this server ({host})")) }
+    if authority.is_some_and(|a| !host.is_empty() && a.eq_ignore_ascii_case(host)) {
+        None
+    } else {
+        Some(format!("Origin {o} is not this server ({host})"))
+    }
 }
 
 async fn deadline(State(ctx): State<Ctx>, req: Request, next: Next) -> Response {
     match tokio::time::timeout(ctx.timeout, next.run(req)).await {
         Ok(r) => r,
-        Err(_) => ApiError::Internal(format!("request took longer than {} ms", ctx.timeout.as_millis())).into_response_with(StatusCode::SERVICE_UNAVAILABLE),
+        Err(_) => ApiError::Internal(format!("request took longer than {} ms", ctx.timeout.as_millis()))
+            .into_response_with(StatusCode::SERVICE_UNAVAILABLE),
     }
 }
 
@@ -211,7 +217,11 @@ struct Patch {
     cells: Vec<CellEdit>,
 }
 
-async fn patch_table(State(ctx): State<Ctx>, Path(m): Path<String>, b: Result<Json<Patch>, JsonRejection>) -> ApiResult<crate::control::TableView> {
+async fn patch_table(
+    State(ctx): State<Ctx>,
+    Path(m): Path<String>,
+    b: Result<Json<Patch>, JsonRejection>,
+) -> ApiResult<crate::control::TableView> {
     let p = body(b)?;
     Ok(Json(ctx.hub.edit_cells(find(&ctx, &m)?, &p.cells).await?))
 }
@@ -239,7 +249,10 @@ async fn put_cell(
     Ok(Json(ctx.hub.edit_cells(find(&ctx, &m)?, &[edit]).await.map_err(unprefix)?))
 }
 
-async fn clear_cell(State(ctx): State<Ctx>, Path((m, c)): Path<(String, String)>) -> ApiResult<crate::control::TableView> {
+async fn clear_cell(
+    State(ctx): State<Ctx>,
+    Path((m, c)): Path<(String, String)>,
+) -> ApiResult<crate::control::TableView> {
     let edit = CellEdit { context: context_param(&c)?, arm: None, clear: true, value: None };
     Ok(Json(ctx.hub.edit_cells(find(&ctx, &m)?, &[edit]).await.map_err(unprefix)?))
 }
@@ -247,7 +260,9 @@ async fn clear_cell(State(ctx): State<Ctx>, Path((m, c)): Path<(String, String)>
 /// A single-cell route has no `cells[0]`: name the field as the route spells it.
 fn unprefix(e: ApiError) -> ApiError {
     match e {
-        ApiError::Invalid { field, reason } => ApiError::Invalid { field: field.trim_start_matches("cells[0].").to_string(), reason },
+        ApiError::Invalid { field, reason } => {
+            ApiError::Invalid { field: field.trim_start_matches("cells[0].").to_string(), reason }
+        }
         e => e,
     }
 }
@@ -271,7 +286,11 @@ struct ModeBody {
     mode: String,
 }
 
-async fn set_mode(State(ctx): State<Ctx>, Path(m): Path<String>, b: Result<Json<ModeBody>, JsonRejection>) -> ApiResult<crate::control::ModalityInfo> {
+async fn set_mode(
+    State(ctx): State<Ctx>,
+    Path(m): Path<String>,
+    b: Result<Json<ModeBody>, JsonRejection>,
+) -> ApiResult<crate::control::ModalityInfo> {
     let mode = parse_mode(&body(b)?.mode)?;
     Ok(Json(ctx.hub.set_mode(find(&ctx, &m)?, mode).await?))
 }
@@ -295,7 +314,8 @@ fn since(q: SinceQuery) -> Result<Since, ApiError> {
 
 /// A page asked for `m`'s frames: the loop keeps them for the next few seconds.
 fn watch_frames(ctx: &Ctx, m: &Modality) {
-    m.frame_wanted_ms.store((ctx.hub.started.elapsed().as_millis() as u64).max(1), std::sync::atomic::Ordering::Relaxed);
+    m.frame_wanted_ms
+        .store((ctx.hub.started.elapsed().as_millis() as u64).max(1), std::sync::atomic::Ordering::Relaxed);
 }
 
 async fn qv_history(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> ApiResult<serde_json::Value> {
@@ -303,7 +323,8 @@ async fn qv_history(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery
     let m = find(&ctx, &m)?;
     let h = m.history.lock().unwrap_or_else(|p| p.into_inner());
     let points: Vec<_> = h.iter().filter(|p| q.since_frame.is_none_or(|s| p.frame > s)).cloned().collect();
-    let units: serde_json::Map<String, serde_json::Value> = ati_core::qv::Metric::ALL.iter().map(|q| (q.name().to_string(), json!(q.unit()))).collect();
+    let units: serde_json::Map<String, serde_json::Value> =
+        ati_core::qv::Metric::ALL.iter().map(|q| (q.name().to_string(), json!(q.unit()))).collect();
     Ok(Json(json!({ "modality": m.name, "points": points, "units": units })))
 }
 
@@ -325,19 +346,37 @@ async fn live(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> A
         let signals: Vec<_> = env.signals().iter().map(|s| s.name.clone()).collect();
         (knobs, signals)
     };
-    let gauges: Vec<_> = m.core.gauges().map(|g| g.read()).unwrap_or_default().into_iter().map(|g| json!({ "name": g.name, "value": g.value })).collect();
+    let gauges: Vec<_> = m
+        .core
+        .gauges()
+        .map(|g| g.read())
+        .unwrap_or_default()
+        .into_iter()
+        .map(|g| json!({ "name": g.name, "value": g.value }))
+        .collect();
     let (qv, clipped_recent) = {
         let h = m.history.lock().unwrap_or_else(|p| p.into_inner());
-        let clipped = h.iter().filter(|p| p.qv.get(ati_core::qv::Metric::ClippingRatio).is_some_and(|v| v > 0.0)).count();
+        let clipped =
+            h.iter().filter(|p| p.qv.get(ati_core::qv::Metric::ClippingRatio).is_some_and(|v| v > 0.0)).count();
         (h.back().map(|p| p.qv), clipped)
     };
     let c = &m.counters;
     let (points, detections, escalations, frame) = {
         let live = m.live();
-        let points: Vec<_> = live.points.iter().filter(|p| q.since_frame.is_none_or(|s| p.frame > s)).cloned().collect();
-        (points, live.detections.iter().cloned().collect::<Vec<_>>(), live.escalations.iter().cloned().collect::<Vec<_>>(), live.frame.clone())
+        let points: Vec<_> =
+            live.points.iter().filter(|p| q.since_frame.is_none_or(|s| p.frame > s)).cloned().collect();
+        (
+            points,
+            live.detections.iter().cloned().collect::<Vec<_>>(),
+            live.escalations.iter().cloned().collect::<Vec<_>>(),
+            live.frame.clone(),
+        )
     };
-    let image = frame.as_ref().map(|f| json!({ "frame": f.frame, "at_ns": f.at_ns, "width": f.image.width, "height": f.image.height, "setting": f.setting, "qv": f.qv, "l3": f.l3.as_ref().map(|(l, p)| json!({ "label": l, "confidence": p })) }));
+    let image = frame.as_ref().map(|f| {
+        json!({ "frame": f.frame, "at_ns": f.at_ns, "width": f.image.width,
+        "height": f.image.height, "setting": f.setting, "qv": f.qv, "l3": f.l3.as_ref().map(|(l,
+            p)| json!({ "label": l, "confidence": p })) })
+    });
     Ok(Json(json!({
         "modality": m.name,
         "backend": m.core.caps.kind,
@@ -348,7 +387,9 @@ async fn live(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> A
         "estops": c.violations.load(Relaxed),
         "in_estop": m.in_estop.load(Relaxed),
         "detections_total": c.detections.load(Relaxed),
-        "l4": { "sent": c.l4_sent.load(Relaxed), "merged": c.l4_merged.load(Relaxed), "dropped": c.l4_dropped.load(Relaxed), "failed": c.l4_failed.load(Relaxed), "infeasible": c.l4_infeasible.load(Relaxed), "busy": c.l4_busy.load(Relaxed) },
+        "l4": { "sent": c.l4_sent.load(Relaxed), "merged": c.l4_merged.load(Relaxed),
+            "dropped": c.l4_dropped.load(Relaxed), "failed": c.l4_failed.load(Relaxed),
+                "infeasible": c.l4_infeasible.load(Relaxed), "busy": c.l4_busy.load(Relaxed) },
         "points": points,
         "detections": detections,
         "escalations": escalations,
@@ -368,12 +409,23 @@ async fn frame(State(ctx): State<Ctx>, Path(m): Path<String>) -> Result<Response
     }
     watch_frames(&ctx, &m);
     let Some(f) = m.live().frame.clone() else {
-        return Ok((StatusCode::NOT_FOUND, Json(json!({ "error": "no frame yet: the loop keeps frames once a page asks; try again" }))).into_response());
+        return Ok((
+            StatusCode::NOT_FOUND,
+            Json(json!({ "error": "no frame yet: the loop keeps frames once a page asks; try again" })),
+        )
+            .into_response());
     };
     let jpeg = tokio::task::spawn_blocking(move || {
         let mut out = Vec::new();
         let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 85);
-        image::ImageEncoder::write_image(enc, &f.image.rgb, f.image.width, f.image.height, image::ExtendedColorType::Rgb8).map(|_| (out, f.frame))
+        image::ImageEncoder::write_image(
+            enc,
+            &f.image.rgb,
+            f.image.width,
+            f.image.height,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map(|_| (out, f.frame))
     })
     .await
     .map_err(|e| ApiError::Internal(e.to_string()))?
@@ -411,7 +463,14 @@ mod tests {
     #[test]
     fn a_request_from_this_dashboard_or_from_no_browser_is_same_origin() {
         assert_eq!(cross_origin(&headers(&[("host", "127.0.0.1:8080")])), None);
-        assert_eq!(cross_origin(&headers(&[("host", "127.0.0.1:8080"), ("origin", "http://127.0.0.1:8080"), ("sec-fetch-site", "same-origin")])), None);
+        assert_eq!(
+            cross_origin(&headers(&[
+                ("host", "127.0.0.1:8080"),
+                ("origin", "http://127.0.0.1:8080"),
+                ("sec-fetch-site", "same-origin")
+            ])),
+            None
+        );
     }
 
     #[test]

@@ -25,7 +25,8 @@ fn ati_bench() -> Option<PathBuf> {
 pub fn run(globals: &Globals, a: BenchArgs) -> Result<()> {
     let Some(bin) = ati_bench() else {
         bail!(
-            "`atid bench` runs the ati-bench binary, which is neither beside {} nor on PATH: build it (`cargo build --release -p ati-bench`) \
+            "`atid bench` runs the ati-bench binary, which is neither beside {} nor on PATH: build it (`cargo build \
+                --release -p ati-bench`) \
              or run the benches from a checkout (`./dev bench`)",
             std::env::current_exe().map(|e| e.display().to_string()).unwrap_or_else(|_| "atid".into())
         );

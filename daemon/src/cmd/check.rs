@@ -16,7 +16,14 @@ pub fn run(cfg: &Config, a: &CheckArgs) -> Result<()> {
     for m in &cfg.modalities {
         let rt = m.episode_loop()?;
         let env = rt.reflex.envelope();
-        println!("modality `{}`: device `{}` ({}), envelope {:016x}, source `{}`", m.name, env.device(), rt.device_file, env.id(), m.kind());
+        println!(
+            "modality `{}`: device `{}` ({}), envelope {:016x}, source `{}`",
+            m.name,
+            env.device(),
+            rt.device_file,
+            env.id(),
+            m.kind()
+        );
         for s in env.signals() {
             println!("  signal {:<10} [{}, {}] {}", s.name, s.min, s.max, s.unit);
         }

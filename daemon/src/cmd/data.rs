@@ -18,7 +18,8 @@ pub fn run(cfg: &Config, op: DataOp) -> Result<()> {
         DataOp::Install { dir } => {
             let dir = match dir {
                 Some(d) => d,
-                None => atid::assets::user_data_dir().context("no HOME or XDG_DATA_HOME: name the folder, `atid data install DIR`")?,
+                None => atid::assets::user_data_dir()
+                    .context("no HOME or XDG_DATA_HOME: name the folder, `atid data install DIR`")?,
             };
             let n = atid::assets::install(&dir).with_context(|| format!("installing into {}", dir.display()))?;
             println!("{n} files written into {} ({} embedded)", dir.display(), atid::assets::embedded_files().count());

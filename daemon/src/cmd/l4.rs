@@ -33,12 +33,17 @@ pub async fn run(op: L4Op) -> Result<()> {
     let ready = c.model_ready(d).await?;
     let md = c.metadata(d).await?;
     let a = c.classify(frame.width, frame.height, frame.rgb, d).await?;
-    let inputs: Vec<_> = md.inputs.iter().map(|t| serde_json::json!({"name": t.name, "datatype": t.datatype, "shape": t.shape})).collect();
+    let inputs: Vec<_> = md
+        .inputs
+        .iter()
+        .map(|t| serde_json::json!({"name": t.name, "datatype": t.datatype, "shape": t.shape}))
+        .collect();
     println!(
         "{}",
         serde_json::json!({
             "live": live, "ready": ready, "model": md.name, "platform": md.platform, "inputs": inputs,
-            "label": a.label, "class_id": a.class_id, "confidence": a.confidence, "latency_ms": a.latency.as_secs_f64() * 1e3,
+            "label": a.label, "class_id": a.class_id, "confidence": a.confidence,
+                "latency_ms": a.latency.as_secs_f64() * 1e3,
         })
     );
     Ok(())

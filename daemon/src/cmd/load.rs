@@ -44,9 +44,37 @@ pub struct LoadArgs {
 }
 
 pub async fn run(a: LoadArgs) -> Result<()> {
-    let LoadArgs { grpc, http, token, pid, seconds, baseline_seconds, callers, connections, streams, stream_hz, subscribers, pollers, poll_hz, json } = a;
-    let spec =
-        atid::load::LoadSpec { grpc, http, token, pid, seconds, baseline_seconds, callers, connections, streams, stream_hz, subscribers, pollers, poll_hz };
+    let LoadArgs {
+        grpc,
+        http,
+        token,
+        pid,
+        seconds,
+        baseline_seconds,
+        callers,
+        connections,
+        streams,
+        stream_hz,
+        subscribers,
+        pollers,
+        poll_hz,
+        json,
+    } = a;
+    let spec = atid::load::LoadSpec {
+        grpc,
+        http,
+        token,
+        pid,
+        seconds,
+        baseline_seconds,
+        callers,
+        connections,
+        streams,
+        stream_hz,
+        subscribers,
+        pollers,
+        poll_hz,
+    };
     let r = atid::load::run(&spec).await?;
     if json {
         println!("{}", serde_json::to_string(&r)?);

@@ -54,20 +54,29 @@ pub async fn run(op: PhoneOp) -> Result<()> {
         socket,
         agent: agent.map(|a| std::path::absolute(&a).unwrap_or(a)),
     };
-    let ask = if ae { Ask::Ae { frames: ae_frames } } else { Ask::Manual(Wanted { exposure_ns: (exposure_ms * 1e6).round() as i64, iso, ae: false }) };
+    let ask = if ae {
+        Ask::Ae { frames: ae_frames }
+    } else {
+        Ask::Manual(Wanted { exposure_ns: (exposure_ms * 1e6).round() as i64, iso, ae: false })
+    };
     let p = ati_phone::probe::probe(&cfg, ask, Duration::from_millis(timeout_ms)).await?;
     let applied = |f: &ati_phone::bridge::Frame| {
         let a = f.applied.unwrap_or_default();
-        serde_json::json!({"frame": f.frame_number, "width": f.width, "height": f.height, "exposure_ms": a.exposure_ns as f64 * 1e-6, "iso": a.iso, "frame_duration_ms": a.frame_duration_ns as f64 * 1e-6, "ae": a.ae, "control": a.control_id})
+        serde_json::json!({"frame": f.frame_number, "width": f.width, "height": f.height,
+            "exposure_ms": a.exposure_ns as f64 * 1e-6, "iso": a.iso,
+                "frame_duration_ms": a.frame_duration_ns as f64 * 1e-6, "ae": a.ae, "control": a.control_id})
     };
     let c = &p.camera;
     println!(
         "{}",
         serde_json::json!({
             "serial": p.serial, "model": p.hello.model, "android": p.hello.android, "agent": p.hello.software,
-            "camera": {"id": c.id, "facing": c.facing, "manual_sensor": c.manual_sensor, "width": c.width, "height": c.height,
-                       "exposure_ms": [c.exposure_min_ns as f64 * 1e-6, c.exposure_max_ns as f64 * 1e-6], "iso": [c.iso_min, c.iso_max], "pipeline_depth": c.pipeline_depth},
-            "asked": if ae { serde_json::json!({"ae": true}) } else { serde_json::json!({"exposure_ms": exposure_ms, "iso": iso}) },
+            "camera": {"id": c.id, "facing": c.facing, "manual_sensor": c.manual_sensor, "width": c.width,
+                "height": c.height,
+                       "exposure_ms": [c.exposure_min_ns as f64 * 1e-6, c.exposure_max_ns as f64 * 1e-6],
+                           "iso": [c.iso_min, c.iso_max], "pipeline_depth": c.pipeline_depth},
+            "asked": if ae { serde_json::json!({"ae": true}) } else { serde_json::json!({"exposure_ms": exposure_ms,
+                "iso": iso}) },
             "first_frame": p.first.as_ref().map(applied),
             "applied_frame": p.applied.as_ref().map(|(f, _)| applied(f)),
             "settled_frame": p.settled.as_ref().map(applied),

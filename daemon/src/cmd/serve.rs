@@ -63,13 +63,25 @@ pub async fn run(l: Launch, a: ServeArgs) -> Result<()> {
         let params: Vec<(&str, toml::Value)> = if dev.is_empty() { Vec::new() } else { vec![("device", dev.into())] };
         cfg.stand_in("mic", None, &params).map_err(anyhow::Error::msg)?;
     }
-    let duration = duration.map(|d| if d.is_finite() && d >= 0.0 { Ok(Duration::from_secs_f64(d)) } else { bail!("--duration must be >= 0") });
-    let opts = ServeOptions { duration: duration.transpose()?, sim_time, grpc, http, rerun: rerun.sink(), token, record, ..ServeOptions::default() };
+    let duration = duration.map(|d| {
+        if d.is_finite() && d >= 0.0 { Ok(Duration::from_secs_f64(d)) } else { bail!("--duration must be >= 0") }
+    });
+    let opts = ServeOptions {
+        duration: duration.transpose()?,
+        sim_time,
+        grpc,
+        http,
+        rerun: rerun.sink(),
+        token,
+        record,
+        ..ServeOptions::default()
+    };
     let store = Store::open(&db).await?;
     let s = serve(&cfg, &store, &opts).await?;
     let each: Vec<String> = s.per_modality.iter().map(|(m, f, l3)| format!("{m} {f}/{l3}")).collect();
     println!(
-        "run {}: {} frames, {} L3 inferences, {} decisions logged ({} frames clamped by L1, {} bad readings held) in {}; frames/L3 per modality: {}",
+        "run {}: {} frames, {} L3 inferences, {} decisions logged ({} frames clamped by L1, {} bad readings held) in \
+            {}; frames/L3 per modality: {}",
         s.run,
         s.frames,
         s.l3_runs,

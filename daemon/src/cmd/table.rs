@@ -37,7 +37,13 @@ pub async fn run(l: &Launch, op: TableOp) -> Result<()> {
             for (c, e) in t.entries.iter().enumerate() {
                 if let Some(e) = e {
                     let bins = rt.l2.contexts.decompose(c as u16);
-                    println!("  context {c:>3} {bins:?}: arm {} {:?}, value {:.3}, visits {}", e.arm, rt.l2.arms.offsets(e.arm), e.value, e.visits);
+                    println!(
+                        "  context {c:>3} {bins:?}: arm {} {:?}, value {:.3}, visits {}",
+                        e.arm,
+                        rt.l2.arms.offsets(e.arm),
+                        e.value,
+                        e.visits
+                    );
                 }
             }
         }
@@ -45,7 +51,8 @@ pub async fn run(l: &Launch, op: TableOp) -> Result<()> {
             let rt = super::runtime_for(cfg, &modality)?;
             let b = &rt.l2.bandit;
             let t = store.load_table(&modality, b.contexts(), b.arms()).await?;
-            std::fs::write(&out, serde_json::to_string_pretty(&t)?).with_context(|| format!("writing {}", out.display()))?;
+            std::fs::write(&out, serde_json::to_string_pretty(&t)?)
+                .with_context(|| format!("writing {}", out.display()))?;
             println!("wrote {}", out.display());
         }
         TableOp::Import { modality, file } => {

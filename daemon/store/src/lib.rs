@@ -17,13 +17,22 @@ use sqlx::{Row, SqlitePool};
 pub enum StoreError {
     #[error("cannot open store {path}")]
     Open { path: String, source: sqlx::Error },
-    #[error("store {path} cannot be written: its folder {folder} is read-only ({reason}); SQLite writes the file and its -wal and -shm files beside it")]
+    #[error(
+        "store {path} cannot be written: its folder {folder} is read-only ({reason}); SQLite writes the file and its \
+            -wal and -shm files beside it"
+    )]
     ReadOnly { path: String, folder: String, reason: String },
     #[error("cannot create the store's folder {path}")]
     Folder { path: String, source: std::io::Error },
-    #[error("store {path} is locked by another connection (still busy after the 5 s busy timeout): is another atid using this --db?")]
+    #[error(
+        "store {path} is locked by another connection (still busy after the 5 s busy timeout): is another atid using \
+            this --db?"
+    )]
     Locked { path: String },
-    #[error("store {path} has schema version {found}, written by a newer atid (this one knows up to {known}): use that atid, or another --db")]
+    #[error(
+        "store {path} has schema version {found}, written by a newer atid (this one knows up to {known}): use that \
+            atid, or another --db"
+    )]
     Newer { path: String, found: i64, known: i64 },
     #[error("cannot migrate store: {0}")]
     Migrate(#[from] sqlx::migrate::MigrateError),
@@ -80,9 +89,15 @@ fn read_only(path: &Path, e: &sqlx::Error) -> Option<StoreError> {
             let _ = std::fs::remove_file(&probe);
             None
         }
-        Err(io) if matches!(io.kind(), std::io::ErrorKind::ReadOnlyFilesystem | std::io::ErrorKind::PermissionDenied) => {
+        Err(io)
+            if matches!(io.kind(), std::io::ErrorKind::ReadOnlyFilesystem | std::io::ErrorKind::PermissionDenied) =>
+        {
             let shown = std::path::absolute(folder).unwrap_or_else(|_| folder.to_path_buf());
-            Some(StoreError::ReadOnly { path: path.display().to_string(), folder: shown.display().to_string(), reason: io.to_string() })
+            Some(StoreError::ReadOnly {
+                path: path.display().to_string(),
+                folder: shown.display().to_string(),
+                reason: io.to_string(),
+            })
         }
         Err(_) => None,
     }
@@ -96,7 +111,8 @@ impl Store {
     pub async fn open(path: &Path) -> Result<Self, StoreError> {
         // A new store may live in a folder that does not exist yet (`--db out/run.db`).
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty() && !d.is_dir()) {
-            std::fs::create_dir_all(dir).map_err(|source| StoreError::Folder { path: dir.display().to_string(), source })?;
+            std::fs::create_dir_all(dir)
+                .map_err(|source| StoreError::Folder { path: dir.display().to_string(), source })?;
         }
         // The file name as given (a URL would misread `?` or `#` in it).
         let opts = SqliteConnectOptions::new()
@@ -108,16 +124,17 @@ impl Store {
             // 32 MiB page cache per connection: the decision log's index stays in memory.
             .pragma("cache_size", "-32768")
             .busy_timeout(Duration::from_secs(5));
-        let pool = SqlitePoolOptions::new()
-            .max_connections(4)
-            .connect_with(opts)
-            .await
-            .map_err(|source| read_only(path, &source).unwrap_or_else(|| StoreError::Open { path: path.display().to_string(), source }))?;
+        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(opts).await.map_err(|source| {
+            read_only(path, &source).unwrap_or_else(|| StoreError::Open { path: path.display().to_string(), source })
+        })?;
         let migrator = sqlx::migrate!("../../migrations");
         let known = migrator.iter().map(|m| m.version).max().unwrap_or(0);
         // A store a newer atid migrated: refuse it by name rather than as a "missing migration"
         // (and never downgrade it). No table yet: a new store.
-        let applied: Option<i64> = sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations WHERE success").fetch_one(&pool).await.unwrap_or(None);
+        let applied: Option<i64> = sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations WHERE success")
+            .fetch_one(&pool)
+            .await
+            .unwrap_or(None);
         if let Some(found) = applied.filter(|v| *v > known) {
             return Err(StoreError::Newer { path: path.display().to_string(), found, known });
         }
@@ -159,7 +176,9 @@ impl Store {
             .bind(config_json)
             .execute(&self.pool)
             .await
-            .map_err(|e| if is_busy(&e) { StoreError::Locked { path: self.path.clone() } } else { StoreError::Query(e) })?
+            .map_err(
+                |e| if is_busy(&e) { StoreError::Locked { path: self.path.clone() } } else { StoreError::Query(e) },
+            )?
             .last_insert_rowid();
         Ok(id)
     }
@@ -175,8 +194,17 @@ impl Store {
 
     /// Records (or checks) a modality's table shape. A device whose contexts or arms changed since
     /// the table was stored is refused rather than silently mis-read.
-    pub async fn register_policy(&self, modality: &str, device: &str, contexts: u16, arms: u16) -> Result<(), StoreError> {
-        let row = sqlx::query("SELECT device, contexts, arms FROM policies WHERE modality = ?").bind(modality).fetch_optional(&self.pool).await?;
+    pub async fn register_policy(
+        &self,
+        modality: &str,
+        device: &str,
+        contexts: u16,
+        arms: u16,
+    ) -> Result<(), StoreError> {
+        let row = sqlx::query("SELECT device, contexts, arms FROM policies WHERE modality = ?")
+            .bind(modality)
+            .fetch_optional(&self.pool)
+            .await?;
         if let Some(r) = row {
             let (d, c, a): (String, i64, i64) = (r.get(0), r.get(1), r.get(2));
             if c != i64::from(contexts) || a != i64::from(arms) {
@@ -203,27 +231,39 @@ impl Store {
             Mode::Learn => "learn",
             Mode::Infer => "infer",
         };
-        sqlx::query("UPDATE policies SET mode = ? WHERE modality = ?").bind(m).bind(modality).execute(&self.pool).await?;
+        sqlx::query("UPDATE policies SET mode = ? WHERE modality = ?")
+            .bind(m)
+            .bind(modality)
+            .execute(&self.pool)
+            .await?;
         Ok(())
     }
 
     /// Replaces a modality's lookup table. `offsets(arm)` gives each arm's offsets for the record.
-    pub async fn save_table(&self, modality: &str, table: &LookupTable, offsets: &(dyn Fn(u16) -> Vec<i8> + Sync)) -> Result<(), StoreError> {
+    pub async fn save_table(
+        &self,
+        modality: &str,
+        table: &LookupTable,
+        offsets: &(dyn Fn(u16) -> Vec<i8> + Sync),
+    ) -> Result<(), StoreError> {
         let mut tx = self.pool.begin().await?;
         sqlx::query("DELETE FROM lookup_tables WHERE modality = ?").bind(modality).execute(&mut *tx).await?;
         for (c, e) in table.entries.iter().enumerate() {
             let Some(e) = e else { continue };
             let off = serde_json::to_string(&offsets(e.arm)).unwrap_or_else(|_| "[]".into());
-            sqlx::query("INSERT INTO lookup_tables (modality, context, arm, offsets, value, visits, consolidated_at) VALUES (?, ?, ?, ?, ?, ?, ?)")
-                .bind(modality)
-                .bind(c as i64)
-                .bind(i64::from(e.arm))
-                .bind(off)
-                .bind(e.value)
-                .bind(i64::from(e.visits))
-                .bind(e.consolidated_at.0 as i64)
-                .execute(&mut *tx)
-                .await?;
+            sqlx::query(
+                "INSERT INTO lookup_tables (modality, context, arm, offsets, value, visits, consolidated_at) \
+                VALUES (?, ?, ?, ?, ?, ?, ?)",
+            )
+            .bind(modality)
+            .bind(c as i64)
+            .bind(i64::from(e.arm))
+            .bind(off)
+            .bind(e.value)
+            .bind(i64::from(e.visits))
+            .bind(e.consolidated_at.0 as i64)
+            .execute(&mut *tx)
+            .await?;
         }
         tx.commit().await?;
         Ok(())
@@ -231,19 +271,22 @@ impl Store {
 
     /// Reads a modality's table, checking it against the bandit's shape.
     pub async fn load_table(&self, modality: &str, contexts: u16, arms: u16) -> Result<LookupTable, StoreError> {
-        let rows = sqlx::query("SELECT context, arm, value, visits, consolidated_at FROM lookup_tables WHERE modality = ?")
-            .bind(modality)
-            .fetch_all(&self.pool)
-            .await?;
+        let rows =
+            sqlx::query("SELECT context, arm, value, visits, consolidated_at FROM lookup_tables WHERE modality = ?")
+                .bind(modality)
+                .fetch_all(&self.pool)
+                .await?;
         let mut t = LookupTable::empty(contexts, arms);
         for r in rows {
             let c: i64 = r.get(0);
             let arm: i64 = r.get(1);
-            let idx = usize::try_from(c).ok().filter(|c| *c < usize::from(contexts)).ok_or_else(|| StoreError::Shape {
-                modality: modality.into(),
-                source: TableError::Contexts { expected: contexts, got: c.max(0) as usize + 1 },
-            })?;
-            let arm = u16::try_from(arm).map_err(|_| StoreError::Corrupt { table: "lookup_tables", reason: format!("arm {arm}") })?;
+            let idx =
+                usize::try_from(c).ok().filter(|c| *c < usize::from(contexts)).ok_or_else(|| StoreError::Shape {
+                    modality: modality.into(),
+                    source: TableError::Contexts { expected: contexts, got: c.max(0) as usize + 1 },
+                })?;
+            let arm = u16::try_from(arm)
+                .map_err(|_| StoreError::Corrupt { table: "lookup_tables", reason: format!("arm {arm}") })?;
             t.entries[idx] = Some(TableEntry {
                 arm,
                 value: r.get(2),
@@ -264,15 +307,18 @@ impl Store {
                 if s.pulls == 0 {
                     continue;
                 }
-                sqlx::query("INSERT INTO bandit_stats (modality, context, arm, pulls, reward_sum, reward_sq_sum) VALUES (?, ?, ?, ?, ?, ?)")
-                    .bind(modality)
-                    .bind(i64::from(c))
-                    .bind(a as i64)
-                    .bind(i64::from(s.pulls))
-                    .bind(s.sum)
-                    .bind(s.sum_sq)
-                    .execute(&mut *tx)
-                    .await?;
+                sqlx::query(
+                    "INSERT INTO bandit_stats (modality, context, arm, pulls, reward_sum, reward_sq_sum) \
+                    VALUES (?, ?, ?, ?, ?, ?)",
+                )
+                .bind(modality)
+                .bind(i64::from(c))
+                .bind(a as i64)
+                .bind(i64::from(s.pulls))
+                .bind(s.sum)
+                .bind(s.sum_sq)
+                .execute(&mut *tx)
+                .await?;
             }
         }
         tx.commit().await?;
@@ -281,13 +327,15 @@ impl Store {
 
     /// Restores statistics into `b`; rows outside its shape are an error.
     pub async fn load_stats(&self, modality: &str, b: &mut Bandit) -> Result<(), StoreError> {
-        let rows = sqlx::query("SELECT context, arm, pulls, reward_sum, reward_sq_sum FROM bandit_stats WHERE modality = ?")
-            .bind(modality)
-            .fetch_all(&self.pool)
-            .await?;
+        let rows =
+            sqlx::query("SELECT context, arm, pulls, reward_sum, reward_sq_sum FROM bandit_stats WHERE modality = ?")
+                .bind(modality)
+                .fetch_all(&self.pool)
+                .await?;
         for r in rows {
             let (c, a, n): (i64, i64, i64) = (r.get(0), r.get(1), r.get(2));
-            let corrupt = || StoreError::Corrupt { table: "bandit_stats", reason: format!("context {c}, arm {a}, pulls {n}") };
+            let corrupt =
+                || StoreError::Corrupt { table: "bandit_stats", reason: format!("context {c}, arm {a}, pulls {n}") };
             let s = ArmStats { pulls: u32::try_from(n).map_err(|_| corrupt())?, sum: r.get(3), sum_sq: r.get(4) };
             let c = u16::try_from(c).map_err(|_| corrupt())?;
             let a = u16::try_from(a).map_err(|_| corrupt())?;
@@ -297,15 +345,21 @@ impl Store {
     }
 
     /// Appends decisions in one transaction; returns the id of the first.
-    pub async fn log_decisions(&self, run: RunId, modality: &str, ds: &[LoggedDecision]) -> Result<Option<i64>, StoreError> {
+    pub async fn log_decisions(
+        &self,
+        run: RunId,
+        modality: &str,
+        ds: &[LoggedDecision],
+    ) -> Result<Option<i64>, StoreError> {
         if ds.is_empty() {
             return Ok(None);
         }
         let mut tx = self.pool.begin().await?;
         let mut first = None;
         for chunk in ds.chunks(ROWS_PER_INSERT) {
-            let mut qb =
-                sqlx::QueryBuilder::<sqlx::Sqlite>::new("INSERT INTO decisions (run_id, t_ns, modality, context, arm, propensity, reward, setting, clamped) ");
+            let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+                "INSERT INTO decisions (run_id, t_ns, modality, context, arm, propensity, reward, setting, clamped) ",
+            );
             qb.push_values(chunk, |mut row, d| {
                 row.push_bind(run)
                     .push_bind(d.at.0 as i64)
@@ -327,7 +381,9 @@ impl Store {
     /// Every run, newest first, with how many laps and decisions it recorded.
     pub async fn runs(&self) -> Result<Vec<RunSummary>, StoreError> {
         let rows = sqlx::query(
-            "SELECT r.id, r.kind, r.started_at, r.finished_at, r.status, r.seed,              (SELECT COUNT(*) FROM laps l WHERE l.run_id = r.id), (SELECT COUNT(*) FROM decisions d WHERE d.run_id = r.id)              FROM runs r ORDER BY r.id DESC",
+            "SELECT r.id, r.kind, r.started_at, r.finished_at, r.status, r.seed,              (SELECT COUNT(*) FROM \
+                laps l WHERE l.run_id = r.id), (SELECT COUNT(*) FROM decisions d WHERE d.run_id = r.id)              \
+                FROM runs r ORDER BY r.id DESC",
         )
         .fetch_all(&self.pool)
         .await?;
@@ -348,25 +404,34 @@ impl Store {
 
     /// Sets the reward of a logged decision (rewards arrive after the decision, e.g. at lap end).
     pub async fn set_reward(&self, decision: i64, reward: f64) -> Result<(), StoreError> {
-        sqlx::query("UPDATE decisions SET reward = ? WHERE id = ?").bind(reward).bind(decision).execute(&self.pool).await?;
+        sqlx::query("UPDATE decisions SET reward = ? WHERE id = ?")
+            .bind(reward)
+            .bind(decision)
+            .execute(&self.pool)
+            .await?;
         Ok(())
     }
 
     /// The logged decisions of a modality (of one run, or all), oldest first, for off-policy scoring.
     pub async fn decisions(&self, modality: &str, run: Option<RunId>) -> Result<Vec<DecisionRecord>, StoreError> {
-        let rows = sqlx::query("SELECT t_ns, context, arm, propensity, reward FROM decisions WHERE modality = ? AND (? IS NULL OR run_id = ?) ORDER BY id")
-            .bind(modality)
-            .bind(run)
-            .bind(run)
-            .fetch_all(&self.pool)
-            .await?;
+        let rows = sqlx::query(
+            "SELECT t_ns, context, arm, propensity, reward FROM decisions WHERE modality = ? AND \
+            (? IS NULL OR run_id = ?) ORDER BY id",
+        )
+        .bind(modality)
+        .bind(run)
+        .bind(run)
+        .fetch_all(&self.pool)
+        .await?;
         rows.into_iter()
             .map(|r| {
                 let (t, c, a): (i64, i64, i64) = (r.get(0), r.get(1), r.get(2));
                 Ok(DecisionRecord {
                     at: Timestamp(t.max(0) as u64),
-                    context: u16::try_from(c).map_err(|_| StoreError::Corrupt { table: "decisions", reason: format!("context {c}") })?,
-                    arm: u16::try_from(a).map_err(|_| StoreError::Corrupt { table: "decisions", reason: format!("arm {a}") })?,
+                    context: u16::try_from(c)
+                        .map_err(|_| StoreError::Corrupt { table: "decisions", reason: format!("context {c}") })?,
+                    arm: u16::try_from(a)
+                        .map_err(|_| StoreError::Corrupt { table: "decisions", reason: format!("arm {a}") })?,
                     propensity: r.get(3),
                     reward: r.get(4),
                 })
@@ -444,9 +509,12 @@ impl Store {
             let mut tx = self.pool.begin().await?;
             for lap in chunk {
                 let id: i64 = sqlx::query(
-                    "INSERT INTO laps (run_id, phase, sensing, scene, lap, light, best_frame, l3_label, l3_conf, best_laplacian_var, \
-                     l4_best_label, l4_best_conf, l4_sharpest_label, l4_sharpest_conf, l2_context, l2_arm, l2_propensity, l2_reward, \
-                     mean_exposure_s, mean_iso, outcomes) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) RETURNING id",
+                    "INSERT INTO laps (run_id, phase, sensing, scene, lap, light, best_frame, l3_label, l3_conf, \
+                        best_laplacian_var, \
+                     l4_best_label, l4_best_conf, l4_sharpest_label, l4_sharpest_conf, l2_context, l2_arm, \
+                         l2_propensity, l2_reward, \
+                     mean_exposure_s, mean_iso, outcomes) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) \
+                         RETURNING id",
                 )
                 .bind(run)
                 .bind(&lap.phase)
@@ -476,7 +544,8 @@ impl Store {
                     continue;
                 }
                 let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
-                    "INSERT INTO lap_frames (lap_id, frame, t_s, lux, acc, gyro, exposure_s, iso, clamped, visible, qv, l3_label, l3_conf) ",
+                    "INSERT INTO lap_frames (lap_id, frame, t_s, lux, acc, gyro, exposure_s, iso, clamped, visible, \
+                        qv, l3_label, l3_conf) ",
                 );
                 qb.push_values(&lap.frames, |mut b, f| {
                     b.push_bind(id)

@@ -16,7 +16,11 @@ use ati_l4_models::ImagenetL4;
 
 fn rss_mb() -> f64 {
     let s = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    s.lines().find_map(|l| l.strip_prefix("VmRSS:")).and_then(|v| v.split_whitespace().next()?.parse::<f64>().ok()).unwrap_or(f64::NAN) / 1024.0
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next()?.parse::<f64>().ok())
+        .unwrap_or(f64::NAN)
+        / 1024.0
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -36,7 +40,8 @@ fn main() -> anyhow::Result<()> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/efficientnet-lite0");
     println!("L4 {memory:?}, L3 {l3_memory:?}, {calls} calls");
     println!("start: {:.1} MB", rss_mb());
-    let mut l3 = Classifier::load_with(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), 1, l3_memory)?;
+    let mut l3 =
+        Classifier::load_with(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), 1, l3_memory)?;
     println!("L3 session loaded: {:.1} MB", rss_mb());
     let l4 = LocalL4::new(std::sync::Arc::new(ImagenetL4::load_with(&dir, 1, memory)?))?;
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
@@ -50,7 +55,8 @@ fn main() -> anyhow::Result<()> {
         l3.classify(&input, 1)?;
         t3.push(t.elapsed().as_secs_f64() * 1e3);
         let t = Instant::now();
-        rt.block_on(l4.classify_rgb(320, 240, frame.rgb.clone(), std::time::Duration::from_secs(10))).map_err(|e| anyhow::anyhow!("L4: {e}"))?;
+        rt.block_on(l4.classify_rgb(320, 240, frame.rgb.clone(), std::time::Duration::from_secs(10)))
+            .map_err(|e| anyhow::anyhow!("L4: {e}"))?;
         t4.push(t.elapsed().as_secs_f64() * 1e3);
         if i == 0 {
             println!("after the first L3 + L4 call: {:.1} MB", rss_mb());

@@ -32,7 +32,12 @@ impl ImagenetL4 {
     /// [`ImagenetL4::load`] with a choice of memory: [`Memory::Lean`] frees the activations of
     /// each call, so an occasional advisory batch does not stay resident beside a daemon's loops.
     pub fn load_with(dir: &std::path::Path, threads: usize, memory: Memory) -> Result<Self, ModelError> {
-        let clf = Classifier::load_with(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), threads, memory)?;
+        let clf = Classifier::load_with(
+            &dir.join("efficientnet_lite0.onnx"),
+            &dir.join("imagenet_labels.txt"),
+            threads,
+            memory,
+        )?;
         let labels = clf.labels().to_vec();
         Ok(Self { clf: Mutex::new(clf), labels })
     }
@@ -49,15 +54,23 @@ impl ImagenetL4 {
 
 /// The frames of one `imagenet-l4` request (UINT8 `[N,H,W,3]` input `image`).
 fn frames_of(r: &pb::ModelInferRequest) -> Result<Vec<Frame>, Status> {
-    let (i, input) =
-        r.inputs.iter().enumerate().find(|(_, t)| t.name == "image").ok_or_else(|| Status::invalid_argument("input `image` (UINT8 [N,H,W,3]) is missing"))?;
+    let (i, input) = r
+        .inputs
+        .iter()
+        .enumerate()
+        .find(|(_, t)| t.name == "image")
+        .ok_or_else(|| Status::invalid_argument("input `image` (UINT8 [N,H,W,3]) is missing"))?;
     if input.datatype != "UINT8" {
         return Err(Status::invalid_argument(format!("input `image`: datatype {} (expected UINT8)", input.datatype)));
     }
-    let [n, h, w, c] = <[i64; 4]>::try_from(input.shape.as_slice())
-        .map_err(|_| Status::invalid_argument(format!("input `image`: shape {:?} (expected [N,H,W,3])", input.shape)))?;
+    let [n, h, w, c] = <[i64; 4]>::try_from(input.shape.as_slice()).map_err(|_| {
+        Status::invalid_argument(format!("input `image`: shape {:?} (expected [N,H,W,3])", input.shape))
+    })?;
     if c != 3 || n < 1 || h < 8 || w < 8 || h > 8192 || w > 8192 || n > 64 {
-        return Err(Status::invalid_argument(format!("input `image`: shape {:?} (expected [1..64, 8..8192, 8..8192, 3])", input.shape)));
+        return Err(Status::invalid_argument(format!(
+            "input `image`: shape {:?} (expected [1..64, 8..8192, 8..8192, 3])",
+            input.shape
+        )));
     }
     let (n, h, w) = (n as usize, h as usize, w as usize);
     let data: Vec<u8> = match (r.raw_input_contents.get(i), &input.contents) {
@@ -83,7 +96,11 @@ impl Model for ImagenetL4 {
             versions: vec!["1".into()],
             platform: "onnxruntime_tta".into(),
             inputs: vec![tensor_metadata("image", "UINT8", &[-1, -1, -1, 3])],
-            outputs: vec![tensor_metadata("label", "BYTES", &[-1]), tensor_metadata("class_id", "INT64", &[-1]), tensor_metadata("confidence", "FP32", &[-1])],
+            outputs: vec![
+                tensor_metadata("label", "BYTES", &[-1]),
+                tensor_metadata("class_id", "INT64", &[-1]),
+                tensor_metadata("confidence", "FP32", &[-1]),
+            ],
         }
     }
 
@@ -120,7 +137,11 @@ impl Model for ImagenetL4 {
                     model_name: Self::NAME.into(),
                     model_version: "1".into(),
                     id: r.id.clone(),
-                    outputs: vec![output("label", "BYTES", &shape), output("class_id", "INT64", &shape), output("confidence", "FP32", &shape)],
+                    outputs: vec![
+                        output("label", "BYTES", &shape),
+                        output("class_id", "INT64", &shape),
+                        output("confidence", "FP32", &shape),
+                    ],
                     raw_output_contents: vec![encode_bytes(&refs), i64_raw(&ids), f32_raw(&confs)],
                     ..Default::default()
                 })

@@ -27,7 +27,10 @@ fn request(f: &Frame) -> pb::ModelInferRequest {
 fn batched_imagenet_answers_equal_one_by_one_answers_on_real_photos() {
     let root = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."));
     let m = ImagenetL4::load(&root.join("models/efficientnet-lite0"), 1).unwrap();
-    let photos: Vec<Frame> = ["orange.jpg", "apple.jpg", "baboon.jpg"].iter().map(|p| Frame::load(&root.join("data/scenes").join(p)).unwrap()).collect();
+    let photos: Vec<Frame> = ["orange.jpg", "apple.jpg", "baboon.jpg"]
+        .iter()
+        .map(|p| Frame::load(&root.join("data/scenes").join(p)).unwrap())
+        .collect();
     let mut reqs: Vec<pb::ModelInferRequest> = photos.iter().map(request).collect();
     // An invalid request in the batch gets its own error and spoils nothing.
     let mut broken = request(&photos[0]);
@@ -40,7 +43,12 @@ fn batched_imagenet_answers_equal_one_by_one_answers_on_real_photos() {
         let alone = ati_l4::client::parse_answer(&m.infer(r).unwrap()).unwrap();
         let together = ati_l4::client::parse_answer(batched[i].as_ref().unwrap()).unwrap();
         assert_eq!(alone.label, together.label, "request {i}");
-        assert!((alone.confidence - together.confidence).abs() < 1e-4, "request {i}: {} vs {}", alone.confidence, together.confidence);
+        assert!(
+            (alone.confidence - together.confidence).abs() < 1e-4,
+            "request {i}: {} vs {}",
+            alone.confidence,
+            together.confidence
+        );
     }
     let first = ati_l4::client::parse_answer(batched[0].as_ref().unwrap()).unwrap();
     assert_eq!(first.label, "orange");

@@ -21,7 +21,11 @@ fn wav(name: &str) -> Vec<i16> {
 
 fn bench(c: &mut Criterion) {
     let yes = wav("tflm_yes_1000ms.wav");
-    let frames: Vec<Vec<f32>> = yes.chunks(FRAME).filter(|f| f.len() == FRAME).map(|f| f.iter().map(|&s| f32::from(s) / 32768.0).collect()).collect();
+    let frames: Vec<Vec<f32>> = yes
+        .chunks(FRAME)
+        .filter(|f| f.len() == FRAME)
+        .map(|f| f.iter().map(|&s| f32::from(s) / 32768.0).collect())
+        .collect();
     let reflex = Reflex::from_toml_str("mic.toml", MIC).expect("mic spec");
     let l2 = ati_runtime::LoopConfig {
         strategy: ati_core::calibration::Strategy::Ucb1 { c: 0.2 },
@@ -63,9 +67,14 @@ fn bench(c: &mut Criterion) {
         let mut r = Recogniser::load_named(&models, stem).expect("model");
         let n = r.frames() * r.summary.frontend.filterbank_n_channels;
         let feats: Vec<i8> = (0..n).map(|i| ((i * 37) % 256) as i8).collect();
-        c.bench_function(&format!("kws_inference_{stem}"), |b| b.iter(|| black_box(r.classify(black_box(&feats)).expect("inference"))));
+        c.bench_function(&format!("kws_inference_{stem}"), |b| {
+            b.iter(|| black_box(r.classify(black_box(&feats)).expect("inference")))
+        });
     }
-    let spotter = || Spotter::new(Recogniser::load_named(&models, "keyword_spotting_mobilenetv2").expect("model"), 2).expect("spotter");
+    let spotter = || {
+        Spotter::new(Recogniser::load_named(&models, "keyword_spotting_mobilenetv2").expect("model"), 2)
+            .expect("spotter")
+    };
     let mut co = Cochlea::new("mic.toml", reflex.clone(), Strategy::L1, &l2).expect("cochlea").with_spotter(spotter());
     let mut k = 0;
     c.bench_function("frame_with_spotter_mobilenetv2_stride2", |b| {
@@ -78,7 +87,8 @@ fn bench(c: &mut Criterion) {
     // What the relative reward costs: L1/L2 with its reference chain (a second chain and spotter),
     // with the two shadow tracks a scenario's reward needs, against the same without the reference.
     for reference in [false, true] {
-        let co = Cochlea::new("mic.toml", reflex.clone(), Strategy::L1L2, &l2).expect("cochlea").with_spotter(spotter());
+        let co =
+            Cochlea::new("mic.toml", reflex.clone(), Strategy::L1L2, &l2).expect("cochlea").with_spotter(spotter());
         let mut co = if reference { co.with_reference(spotter()).expect("reference") } else { co };
         let mut k = 0;
         let name = format!("frame_l1l2_spotter_two_shadows_{}", if reference { "with_reference" } else { "alone" });

@@ -27,8 +27,8 @@ use ati_core::rng::Rng;
 use ati_core::{Enforced, SensorControl, Timestamp};
 use ati_record::Player;
 use ati_runtime::{
-    Analyse, AudioTruth, Backend, BackendError, BackendKind, BuildContext, Capabilities, L3Answer, Observation, PayloadKind, RawInput, Replayable, StandIn,
-    Trace, TraceKind,
+    Analyse, AudioTruth, Backend, BackendError, BackendKind, BuildContext, Capabilities, L3Answer, Observation,
+    PayloadKind, RawInput, Replayable, StandIn, Trace, TraceKind,
 };
 use serde::Deserialize;
 
@@ -131,7 +131,8 @@ impl Scenario {
         let onset = FRAME * 20;
         let s = compose(clip, bed, &cond, self.utterance, onset, r);
         // The microphone's ADC: saturation at full scale and 16-bit quantisation.
-        self.mix = s.mix().into_iter().map(|v| f32::from((v.clamp(-1.0, 1.0) * 32767.0).round() as i16) / 32768.0).collect();
+        self.mix =
+            s.mix().into_iter().map(|v| f32::from((v.clamp(-1.0, 1.0) * 32767.0).round() as i16) / 32768.0).collect();
         self.speech = s.speech;
         self.noise = s.noise;
         self.span = (onset, (onset + clip.len()).min(self.utterance));
@@ -247,15 +248,27 @@ pub struct CochleaBackend {
 }
 
 impl CochleaBackend {
-    fn new(kind: &'static str, ctx: &BuildContext, input: Input, episode_ticks: u64, model: &ModelConfig) -> Result<Self, BackendError> {
+    fn new(
+        kind: &'static str,
+        ctx: &BuildContext,
+        input: Input,
+        episode_ticks: u64,
+        model: &ModelConfig,
+    ) -> Result<Self, BackendError> {
         let env = ctx.reflex.envelope();
-        let mut ear = Ear::new(env.device(), env, &[env.id()]).map_err(|e| BackendError::config("device", e.to_string()))?;
+        let mut ear =
+            Ear::new(env.device(), env, &[env.id()]).map_err(|e| BackendError::config("device", e.to_string()))?;
         let spotter = load_spotter(model, ctx)?;
         let keywords: Vec<usize> = spotter.recogniser.summary.keywords().collect();
         let labels = spotter.recogniser.summary.classes.clone();
         ear.spotter = Some(spotter);
-        let reference = Reference::new(env.device(), ctx.reflex, load_spotter(model, ctx)?).map_err(|e| BackendError::config("device", e.to_string()))?;
-        let clips = Arc::new(ClipAnalyser { spotter: Mutex::new(load_spotter(model, ctx)?), labels: labels.clone(), keywords: keywords.clone() });
+        let reference = Reference::new(env.device(), ctx.reflex, load_spotter(model, ctx)?)
+            .map_err(|e| BackendError::config("device", e.to_string()))?;
+        let clips = Arc::new(ClipAnalyser {
+            spotter: Mutex::new(load_spotter(model, ctx)?),
+            labels: labels.clone(),
+            keywords: keywords.clone(),
+        });
         Ok(Self {
             kind,
             ear,
@@ -329,10 +342,15 @@ impl CochleaBackend {
                     return Ok(false);
                 }
                 let Some(RawInput::Audio { frame, truth, .. }) = t.and_then(|t| t.input) else {
-                    return Err(BackendError::Device(format!("tick {tick}: the recording has readings but no audio frame")));
+                    return Err(BackendError::Device(format!(
+                        "tick {tick}: the recording has readings but no audio frame"
+                    )));
                 };
                 if frame.len() != FRAME {
-                    return Err(BackendError::Device(format!("tick {tick}: a recorded frame has {} samples, not {FRAME}", frame.len())));
+                    return Err(BackendError::Device(format!(
+                        "tick {tick}: a recorded frame has {} samples, not {FRAME}",
+                        frame.len()
+                    )));
                 }
                 self.frame.copy_from_slice(&frame);
                 if let Some(tr) = truth {
@@ -391,7 +409,8 @@ pub struct ScenarioKind;
 
 impl BackendKind for ScenarioKind {
     const KIND: &'static str = "scenario";
-    const ABOUT: &'static str = "the smart cochlea on keyword recordings mixed into noise at drawn levels and SNRs (10 ms frames, KWS as L3)";
+    const ABOUT: &'static str =
+        "the smart cochlea on keyword recordings mixed into noise at drawn levels and SNRs (10 ms frames, KWS as L3)";
     type Config = ScenarioConfig;
 
     fn check(c: &ScenarioConfig) -> Result<(), (String, String)> {
@@ -405,7 +424,8 @@ impl BackendKind for ScenarioKind {
         let mut keywords = Vec::new();
         for (word, p) in &c.keywords {
             let path = ctx.asset(&format!("keywords.{word}"), p)?;
-            let samples = load_wav(&path).map_err(|e| BackendError::config(format!("keywords.{word}"), e.to_string()))?;
+            let samples =
+                load_wav(&path).map_err(|e| BackendError::config(format!("keywords.{word}"), e.to_string()))?;
             keywords.push((word.clone(), samples));
         }
         let mut rng = Rng::seed(ctx.seed ^ 0xc0c1ea);
@@ -415,11 +435,26 @@ impl BackendKind for ScenarioKind {
             beds.push(load_wav(&path).map_err(|e| BackendError::config(format!("noise[{i}]"), e.to_string()))?);
         }
         let utterance = (c.utterance_s * f64::from(SAMPLE_RATE)) as usize / FRAME * FRAME;
-        let sc = Scenario { keywords, beds, utterance, rng, mix: Vec::new(), speech: Vec::new(), noise: Vec::new(), span: (0, 0), target: None, at: 0 };
-        let mut b = CochleaBackend::new(Self::KIND, ctx, Input::Scenario(Box::new(sc)), (utterance / FRAME) as u64, &c.model)?;
+        let sc = Scenario {
+            keywords,
+            beds,
+            utterance,
+            rng,
+            mix: Vec::new(),
+            speech: Vec::new(),
+            noise: Vec::new(),
+            span: (0, 0),
+            target: None,
+            at: 0,
+        };
+        let mut b =
+            CochleaBackend::new(Self::KIND, ctx, Input::Scenario(Box::new(sc)), (utterance / FRAME) as u64, &c.model)?;
         for word in c.keywords.keys() {
             if CochleaBackend::class_of(&b.labels)(word).is_none() {
-                return Err(BackendError::config(format!("keywords.{word}"), format!("not a class of {} (classes: {})", c.model.stem, b.labels.join(", "))));
+                return Err(BackendError::config(
+                    format!("keywords.{word}"),
+                    format!("not a class of {} (classes: {})", c.model.stem, b.labels.join(", ")),
+                ));
             }
         }
         if let Input::Scenario(sc) = &mut b.input {
@@ -460,8 +495,13 @@ impl BackendKind for CpalKind {
     const ABOUT: &'static str = "the smart cochlea on live capture through cpal (default input device, or `device`)";
     type Config = CpalConfig;
     /// `serve --mic [DEVICE]`: live capture instead of a scenario or a file, with the same spotter.
-    const STANDS_IN: Option<StandIn> =
-        Some(StandIn { option: "mic", replaces: &[ScenarioKind::KIND, WavKind::KIND], keep: &["model"], device: None, own_signals: false });
+    const STANDS_IN: Option<StandIn> = Some(StandIn {
+        option: "mic",
+        replaces: &[ScenarioKind::KIND, WavKind::KIND],
+        keep: &["model"],
+        device: None,
+        own_signals: false,
+    });
 
     fn check(c: &CpalConfig) -> Result<(), (String, String)> {
         if !(c.max_queue_s.is_finite() && (0.01..=600.0).contains(&c.max_queue_s)) {
@@ -471,11 +511,13 @@ impl BackendKind for CpalKind {
     }
 
     fn build(c: CpalConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
-        let cap = Capture::open_with(c.device.as_deref(), c.block_when_behind, &c.capture).map_err(|e| BackendError::config("device", e.to_string()))?;
+        let cap = Capture::open_with(c.device.as_deref(), c.block_when_behind, &c.capture)
+            .map_err(|e| BackendError::config("device", e.to_string()))?;
         let ticks = (c.episode_s / PERIOD.as_secs_f64()).round() as u64;
         let mut b = CochleaBackend::new(Self::KIND, ctx, Input::Live(Box::new(cap)), ticks, &c.model)?;
         // Blocking: take one frame per tick and queue nothing, so the device waits for the loop.
-        b.max_queue = if c.block_when_behind { 0 } else { ((c.max_queue_s / PERIOD.as_secs_f64()).round() as usize).max(1) };
+        b.max_queue =
+            if c.block_when_behind { 0 } else { ((c.max_queue_s / PERIOD.as_secs_f64()).round() as usize).max(1) };
         Ok(Box::new(b))
     }
 }
@@ -506,13 +548,22 @@ impl BackendKind for ReplayKind {
         let h = player.header().clone();
         let signals: Vec<String> = ctx.reflex.envelope().signals().iter().map(|s| s.name.clone()).collect();
         if h.signals != signals {
-            return Err(BackendError::config("path", format!("the recording's signals {:?} are not the device's {signals:?}", h.signals)));
+            return Err(BackendError::config(
+                "path",
+                format!("the recording's signals {:?} are not the device's {signals:?}", h.signals),
+            ));
         }
         if h.period != PERIOD {
-            return Err(BackendError::config("path", format!("the recording's period is {:?}; the cochlea's is {PERIOD:?}", h.period)));
+            return Err(BackendError::config(
+                "path",
+                format!("the recording's period is {:?}; the cochlea's is {PERIOD:?}", h.period),
+            ));
         }
         // Whether it carries a scenario's ground truth: its first frame says.
-        let truth = matches!(ati_record::first_input(&path).map_err(ati_record::build_error)?, Some(RawInput::Audio { truth: Some(_), .. }));
+        let truth = matches!(
+            ati_record::first_input(&path).map_err(ati_record::build_error)?,
+            Some(RawInput::Audio { truth: Some(_), .. })
+        );
         let r = Replayed { player, truth, speech: Vec::new(), noise: Vec::new(), span: (0, 0), target: None };
         Ok(Box::new(CochleaBackend::new(Self::KIND, ctx, Input::Replay(Box::new(r)), h.ticks_per_episode, &c.model)?))
     }
@@ -541,7 +592,9 @@ impl Backend for CochleaBackend {
         self.ear.commit(levels);
         let (target, tracks) = self.truth();
         let tracks = tracks.then_some((&self.shadow_s[..], &self.shadow_n[..]));
-        self.reference.hear(&self.frame, tracks, &lv, &r, target).map_err(|e| BackendError::Device(format!("keyword spotter: {e}")))?;
+        self.reference
+            .hear(&self.frame, tracks, &lv, &r, target)
+            .map_err(|e| BackendError::Device(format!("keyword spotter: {e}")))?;
         self.probe = Some(lv);
         Ok(true)
     }
@@ -576,13 +629,21 @@ impl Backend for CochleaBackend {
             let avg = sp.detector.average();
             self.heard.hear(&avg, target, &self.keywords, scenario.then_some((&self.shadow_s[..], &self.shadow_n[..])));
             // L3's current answer: the best keyword's averaged score.
-            let best = self.keywords.iter().copied().filter_map(|k| avg.get(k).map(|p| (k, *p))).fold(None, |b: Option<(usize, f32)>, (k, p)| match b {
-                Some((_, bp)) if bp >= p => b,
-                _ => Some((k, p)),
-            });
+            let best = self.keywords.iter().copied().filter_map(|k| avg.get(k).map(|p| (k, *p))).fold(
+                None,
+                |b: Option<(usize, f32)>, (k, p)| match b {
+                    Some((_, bp)) if bp >= p => b,
+                    _ => Some((k, p)),
+                },
+            );
             // L3's answer is reported on the ticks it ran (every STRIDE frames).
             if let (Some((k, p)), true) = (best, ran) {
-                obs.l3 = Some(L3Answer { class: k, label: self.labels.get(k).cloned().unwrap_or_default(), confidence: p, latency });
+                obs.l3 = Some(L3Answer {
+                    class: k,
+                    label: self.labels.get(k).cloned().unwrap_or_default(),
+                    confidence: p,
+                    latency,
+                });
             }
             obs.detections = heard
                 .detections
@@ -664,7 +725,10 @@ impl Analyse for ClipAnalyser {
             return Err(BackendError::Payload(format!("audio must be {SAMPLE_RATE} Hz, got {sample_rate}")));
         }
         if samples.len() < FRAME {
-            return Err(BackendError::Payload(format!("audio needs at least one 10 ms frame ({FRAME} samples), got {}", samples.len())));
+            return Err(BackendError::Payload(format!(
+                "audio needs at least one 10 ms frame ({FRAME} samples), got {}",
+                samples.len()
+            )));
         }
         let x: Vec<f32> = samples.iter().map(|s| f32::from(*s) / 32768.0).collect();
         let clipped = samples.iter().filter(|s| **s == i16::MAX || **s == i16::MIN).count();
@@ -674,9 +738,11 @@ impl Analyse for ClipAnalyser {
             lv = Some(levels.observe(f));
         }
         let mut qv = ati_core::QualityVector::new();
-        qv.set(ati_core::Metric::RmsDbfs, f64::from(crate::dsp::dbfs(rms(&x)))).set(ati_core::Metric::ClippingRatio, clipped as f64 / samples.len() as f64);
+        qv.set(ati_core::Metric::RmsDbfs, f64::from(crate::dsp::dbfs(rms(&x))))
+            .set(ati_core::Metric::ClippingRatio, clipped as f64 / samples.len() as f64);
         if let Some(lv) = lv {
-            qv.set(ati_core::Metric::NoiseFloorDbfs, f64::from(lv.noise)).set(ati_core::Metric::SnrDb, f64::from(lv.snr_db()));
+            qv.set(ati_core::Metric::NoiseFloorDbfs, f64::from(lv.noise))
+                .set(ati_core::Metric::SnrDb, f64::from(lv.snr_db()));
         }
         let t = Instant::now();
         let mut sp = self.spotter.lock().unwrap_or_else(|p| p.into_inner());
@@ -684,8 +750,18 @@ impl Analyse for ClipAnalyser {
         let detections = sp.push(samples).map_err(|e| BackendError::Device(format!("keyword spotter: {e}")))?;
         let avg = sp.detector.average();
         let latency = t.elapsed();
-        let answer = |k: usize, p: f32| L3Answer { class: k, label: self.labels.get(k).cloned().unwrap_or_default(), confidence: p, latency };
-        let best = self.keywords.iter().copied().filter_map(|k| avg.get(k).map(|p| (k, *p))).max_by(|a, b| a.1.total_cmp(&b.1));
+        let answer = |k: usize, p: f32| L3Answer {
+            class: k,
+            label: self.labels.get(k).cloned().unwrap_or_default(),
+            confidence: p,
+            latency,
+        };
+        let best = self
+            .keywords
+            .iter()
+            .copied()
+            .filter_map(|k| avg.get(k).map(|p| (k, *p)))
+            .max_by(|a, b| a.1.total_cmp(&b.1));
         Ok(Observation {
             qv: Some(qv),
             l3: best.map(|(k, p)| answer(k, p)),

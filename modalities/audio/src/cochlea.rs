@@ -124,10 +124,15 @@ impl Ear {
     /// A chain for `env` (it needs `gain` and `ns` knobs and `peak`, `noise`, `speech` signals)
     /// that accepts settings enforced by the envelopes with ids `accepted`.
     pub fn new(file: &str, env: &Envelope, accepted: &[u64]) -> Result<Self, SpecError> {
-        let knob = |n: &str| env.knob_index(n).ok_or_else(|| SpecError::new(file, "knobs", format!("the microphone envelope needs a `{n}` knob")));
+        let knob = |n: &str| {
+            env.knob_index(n)
+                .ok_or_else(|| SpecError::new(file, "knobs", format!("the microphone envelope needs a `{n}` knob")))
+        };
         let (gain_knob, ns_knob) = (knob("gain")?, knob("ns")?);
         for s in ["peak", "noise", "speech"] {
-            env.signal_index(s).ok_or_else(|| SpecError::new(file, "signals", format!("the microphone envelope needs a `{s}` signal")))?;
+            env.signal_index(s).ok_or_else(|| {
+                SpecError::new(file, "signals", format!("the microphone envelope needs a `{s}` signal"))
+            })?;
         }
         let dsp = MicDsp {
             accepted: accepted.to_vec(),
@@ -161,12 +166,21 @@ impl Ear {
 
     /// L1's readings from a frame's levels.
     pub fn readings(env: &Envelope, lv: &LevelReadings) -> Result<Readings, ReadingError> {
-        env.readings_named(&[("peak", f64::from(lv.peak)), ("noise", f64::from(lv.noise)), ("speech", f64::from(lv.speech))])
+        env.readings_named(&[
+            ("peak", f64::from(lv.peak)),
+            ("noise", f64::from(lv.noise)),
+            ("speech", f64::from(lv.speech)),
+        ])
     }
 
     /// The frame through the enforced gain and suppression (in place; `shadows` get the same
     /// gains), to 16 bits, into the spotter; its QV.
-    pub fn process(&mut self, frame: &mut [f32], shadows: &mut [&mut [f32]], lv: &LevelReadings) -> Result<Heard, ModelError> {
+    pub fn process(
+        &mut self,
+        frame: &mut [f32],
+        shadows: &mut [&mut [f32]],
+        lv: &LevelReadings,
+    ) -> Result<Heard, ModelError> {
         let g = self.dsp.gain_db;
         apply_gain(frame, g);
         for s in shadows.iter_mut() {
@@ -235,7 +249,14 @@ impl Reference {
 
     /// One frame as it came in (with its speech and noise tracks when there is ground truth),
     /// its levels and L1's readings of them, scored for keyword `target`.
-    pub fn hear(&mut self, frame: &[f32], tracks: Option<(&[f32], &[f32])>, lv: &LevelReadings, r: &Readings, target: Option<usize>) -> Result<(), ModelError> {
+    pub fn hear(
+        &mut self,
+        frame: &[f32],
+        tracks: Option<(&[f32], &[f32])>,
+        lv: &LevelReadings,
+        r: &Readings,
+        target: Option<usize>,
+    ) -> Result<(), ModelError> {
         let e = self.reflex.decide(&[], &[], r, Some(&self.setting));
         self.setting = e.setting();
         // The reference's own envelope built `e`: apply cannot refuse it.
@@ -302,7 +323,18 @@ impl Cochlea {
         let ear = Ear::new(file, env, &[env.id(), hardware.id()])?;
         let control = EpisodeLoop::new(file.to_string(), reflex.clone(), l2)?;
         let setting = env.defaults();
-        Ok(Self { strategy, reflex, hardware, control, agc: Agc::default(), ear, setting, frames: 0, reference: None, target: None })
+        Ok(Self {
+            strategy,
+            reflex,
+            hardware,
+            control,
+            agc: Agc::default(),
+            ear,
+            setting,
+            frames: 0,
+            reference: None,
+            target: None,
+        })
     }
 
     /// Gives L1/L2 a [`Reference`] hearing through `spotter` (a second instance of the model):

@@ -299,7 +299,14 @@ pub struct Agc {
 
 impl Default for Agc {
     fn default() -> Self {
-        Self { target_dbfs: -18.0, min_gain_db: -12.0, max_gain_db: 30.0, rate_db_s: 3.0, headroom_dbfs: -1.0, gain_db: 0.0 }
+        Self {
+            target_dbfs: -18.0,
+            min_gain_db: -12.0,
+            max_gain_db: 30.0,
+            rate_db_s: 3.0,
+            headroom_dbfs: -1.0,
+            gain_db: 0.0,
+        }
     }
 }
 
@@ -329,7 +336,9 @@ mod tests {
     use super::*;
 
     fn tone(amp: f32, f: f32, n: usize, phase0: usize) -> Vec<f32> {
-        (0..n).map(|i| amp * (2.0 * std::f32::consts::PI * f * (i + phase0) as f32 / SAMPLE_RATE as f32).sin()).collect()
+        (0..n)
+            .map(|i| amp * (2.0 * std::f32::consts::PI * f * (i + phase0) as f32 / SAMPLE_RATE as f32).sin())
+            .collect()
     }
 
     fn lcg_noise(amp: f32, n: usize, seed: &mut u64) -> Vec<f32> {
@@ -361,7 +370,11 @@ mod tests {
         let mut seed = 7;
         let n = FRAME * 300;
         // 200 ms bursts every 500 ms: non-stationary, like syllables.
-        let speech: Vec<f32> = tone(0.1, 700.0, n, 0).into_iter().enumerate().map(|(i, v)| if i % 8000 < 3200 { v } else { 0.0 }).collect();
+        let speech: Vec<f32> = tone(0.1, 700.0, n, 0)
+            .into_iter()
+            .enumerate()
+            .map(|(i, v)| if i % 8000 < 3200 { v } else { 0.0 })
+            .collect();
         let noise = lcg_noise(0.05, n, &mut seed);
         let mut ns = NoiseSuppressor::new(3);
         let (mut s_out, mut n_out) = (Vec::new(), Vec::new());

@@ -48,11 +48,18 @@ impl EpisodeResult {
 /// Runs `scene` (its length a multiple of [`FRAME`]; a partial last frame is dropped) with the
 /// keyword `target` (a class index, or `None` for a clip without one). The spotters are reset
 /// first; levels and L2 carry over from earlier episodes.
-pub fn run_episode(c: &mut Cochlea, scene: &Scene, keyword_len: usize, target: Option<usize>) -> Result<EpisodeResult, FrameError> {
+pub fn run_episode(
+    c: &mut Cochlea,
+    scene: &Scene,
+    keyword_len: usize,
+    target: Option<usize>,
+) -> Result<EpisodeResult, FrameError> {
     c.next_utterance(target);
-    let keywords: Vec<usize> = c.ear.spotter.as_ref().map(|s| s.recogniser.summary.keywords().collect()).unwrap_or_default();
+    let keywords: Vec<usize> =
+        c.ear.spotter.as_ref().map(|s| s.recogniser.summary.keywords().collect()).unwrap_or_default();
     // The microphone's ADC: saturation at full scale and 16-bit quantisation.
-    let mix: Vec<f32> = scene.mix().into_iter().map(|v| f32::from((v.clamp(-1.0, 1.0) * 32767.0).round() as i16) / 32768.0).collect();
+    let mix: Vec<f32> =
+        scene.mix().into_iter().map(|v| f32::from((v.clamp(-1.0, 1.0) * 32767.0).round() as i16) / 32768.0).collect();
     let frames = mix.len() / FRAME;
     let mut heard = Utterance::default();
     let mut detected = None;
@@ -73,7 +80,11 @@ pub fn run_episode(c: &mut Cochlea, scene: &Scene, keyword_len: usize, target: O
         let average = c.ear.spotter.as_ref().map(|sp| sp.detector.average()).unwrap_or_default();
         heard.hear(&average, target, &keywords, Some((&s, &n)));
     }
-    let truth = Truth { span: (scene.onset, scene.onset + keyword_len), speech: &scene.speech[..frames * FRAME], noise: &scene.noise[..frames * FRAME] };
+    let truth = Truth {
+        span: (scene.onset, scene.onset + keyword_len),
+        speech: &scene.speech[..frames * FRAME],
+        noise: &scene.noise[..frames * FRAME],
+    };
     let (snr_in, snr_out) = heard.snr(&truth).unwrap_or((0.0, 0.0));
     let reference = c.reference.as_ref().and_then(|r| r.heard.reward(Some(&truth)));
     let f = frames.max(1) as f64;

@@ -34,19 +34,26 @@ pub struct ModelSummary {
 impl ModelSummary {
     pub fn parse(path: &str, text: &str) -> Result<Self, ModelError> {
         let field = |k: &str| {
-            text.lines().find_map(|l| l.strip_prefix(k)?.strip_prefix(':').map(str::trim)).ok_or_else(|| ModelError::Companion {
-                what: SUMMARY,
-                path: path.into(),
-                reason: format!("no `{k}:` line"),
+            text.lines().find_map(|l| l.strip_prefix(k)?.strip_prefix(':').map(str::trim)).ok_or_else(|| {
+                ModelError::Companion { what: SUMMARY, path: path.into(), reason: format!("no `{k}:` line") }
             })
         };
         let num = |k: &str| -> Result<u32, ModelError> {
             let v = field(k)?;
-            v.parse().map_err(|_| ModelError::Companion { what: SUMMARY, path: path.into(), reason: format!("`{k}: {v}` is not a non-negative integer") })
+            v.parse().map_err(|_| ModelError::Companion {
+                what: SUMMARY,
+                path: path.into(),
+                reason: format!("`{k}: {v}` is not a non-negative integer"),
+            })
         };
-        let classes: Vec<String> = field("Classes")?.split(',').map(|c| c.trim().to_string()).filter(|c| !c.is_empty()).collect();
+        let classes: Vec<String> =
+            field("Classes")?.split(',').map(|c| c.trim().to_string()).filter(|c| !c.is_empty()).collect();
         if classes.len() < 2 {
-            return Err(ModelError::Companion { what: SUMMARY, path: path.into(), reason: "`Classes:` lists fewer than two classes".into() });
+            return Err(ModelError::Companion {
+                what: SUMMARY,
+                path: path.into(),
+                reason: "`Classes:` lists fewer than two classes".into(),
+            });
         }
         let threshold = num("detection_threshold")?;
         let detection_threshold = u8::try_from(threshold).map_err(|_| ModelError::Companion {
@@ -101,8 +108,11 @@ impl Recogniser {
             return Err(ModelError::ModelMissing { what: MODEL, path: mp });
         }
         let sp = summary.display().to_string();
-        let text =
-            std::fs::read_to_string(summary).map_err(|e| ModelError::Companion { what: SUMMARY, path: sp.clone(), reason: format!("cannot read: {e}") })?;
+        let text = std::fs::read_to_string(summary).map_err(|e| ModelError::Companion {
+            what: SUMMARY,
+            path: sp.clone(),
+            reason: format!("cannot read: {e}"),
+        })?;
         let summary = ModelSummary::parse(&sp, &text)?;
         let env = ati_onnx::environment()?;
         let err = |e: String| ModelError::Model { what: MODEL, path: mp.clone(), reason: e };
@@ -114,7 +124,12 @@ impl Recogniser {
             .map_err(|e| err(e.to_string()))?
             .commit_from_file(model)
             .map_err(|e| err(e.to_string()))?;
-        let wrong = |reason: String| ModelError::WrongModel { what: MODEL, path: mp.clone(), expected: "the model its summary describes", reason };
+        let wrong = |reason: String| ModelError::WrongModel {
+            what: MODEL,
+            path: mp.clone(),
+            expected: "the model its summary describes",
+            reason,
+        };
         let (Some(inp), Some(out)) = (session.inputs().first(), session.outputs().first()) else {
             return Err(wrong("no inputs or outputs".into()));
         };
@@ -122,7 +137,10 @@ impl Recogniser {
         let channels = summary.frontend.filterbank_n_channels;
         let shape = inp.dtype().tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
         if shape.len() != 4 || shape[1] != frames as i64 || shape[2] != channels as i64 {
-            return Err(wrong(format!("input `{}` has shape {shape:?}, the summary's front end gives [1, {frames}, {channels}, 1]", inp.name())));
+            return Err(wrong(format!(
+                "input `{}` has shape {shape:?}, the summary's front end gives [1, {frames}, {channels}, 1]",
+                inp.name()
+            )));
         }
         let out_shape = out.dtype().tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
         if out_shape.last().copied() != Some(summary.classes.len() as i64) {
@@ -141,13 +159,23 @@ impl Recogniser {
     pub fn classify(&mut self, features: &[i8]) -> Result<Vec<f32>, ModelError> {
         let channels = self.summary.frontend.filterbank_n_channels;
         if features.len() != self.frames * channels {
-            return Err(ModelError::Inference(format!("{} features for a {}×{channels} window", features.len(), self.frames)));
+            return Err(ModelError::Inference(format!(
+                "{} features for a {}×{channels} window",
+                features.len(),
+                self.frames
+            )));
         }
         self.buf.clear();
         self.buf.extend(features.iter().map(|&v| f32::from(v)));
-        let t = TensorRef::from_array_view(([1usize, self.frames, channels, 1], self.buf.as_slice())).map_err(|e| ModelError::Inference(e.to_string()))?;
-        let outputs = self.session.run(ort::inputs![self.input.as_str() => t]).map_err(|e| ModelError::Inference(e.to_string()))?;
-        let (_, probs) = outputs[self.output.as_str()].try_extract_tensor::<f32>().map_err(|e| ModelError::Inference(e.to_string()))?;
+        let t = TensorRef::from_array_view(([1usize, self.frames, channels, 1], self.buf.as_slice()))
+            .map_err(|e| ModelError::Inference(e.to_string()))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![self.input.as_str() => t])
+            .map_err(|e| ModelError::Inference(e.to_string()))?;
+        let (_, probs) = outputs[self.output.as_str()]
+            .try_extract_tensor::<f32>()
+            .map_err(|e| ModelError::Inference(e.to_string()))?;
         Ok(probs.to_vec())
     }
 
@@ -221,7 +249,8 @@ impl Detector {
             return None;
         }
         let avg = self.average();
-        let (best, p) = avg.iter().copied().enumerate().fold((0, f32::MIN), |b, (i, p)| if p > b.1 { (i, p) } else { b });
+        let (best, p) =
+            avg.iter().copied().enumerate().fold((0, f32::MIN), |b, (i, p)| if p > b.1 { (i, p) } else { b });
         let score = (p * 255.0).round().clamp(0.0, 255.0) as u8;
         let quiet = self.previous_t.is_none_or(|t| t_ms - t >= self.suppression_ms);
         if score >= self.threshold && keywords.contains(&best) && quiet {
@@ -328,7 +357,11 @@ mod tests {
     use super::*;
 
     fn summary() -> ModelSummary {
-        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/kws/tflite_micro_speech.tflite.summary.txt")).expect("summary");
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../models/kws/tflite_micro_speech.tflite.summary.txt"
+        ))
+        .expect("summary");
         ModelSummary::parse("micro_speech", &text).expect("parses")
     }
 
@@ -337,7 +370,10 @@ mod tests {
         let s = summary();
         assert_eq!(s.classes, ["yes", "no", "_unknown_", "_silence_"]);
         assert_eq!(s.frontend, FrontendConfig::micro_speech());
-        assert_eq!((s.detection_threshold, s.suppression_ms, s.minimum_count, s.average_window_ms), (185, 1500, 3, 1000));
+        assert_eq!(
+            (s.detection_threshold, s.suppression_ms, s.minimum_count, s.average_window_ms),
+            (185, 1500, 3, 1000)
+        );
         assert_eq!(s.keywords().collect::<Vec<_>>(), [0, 1]);
     }
 

@@ -47,7 +47,13 @@ pub struct Utterance {
 impl Utterance {
     /// After a frame: the spotter's averaged scores, and the frame's speech and noise tracks as
     /// the chain output them (with ground truth).
-    pub fn hear(&mut self, average: &[f32], target: Option<usize>, keywords: &[usize], tracks: Option<(&[f32], &[f32])>) {
+    pub fn hear(
+        &mut self,
+        average: &[f32],
+        target: Option<usize>,
+        keywords: &[usize],
+        tracks: Option<(&[f32], &[f32])>,
+    ) {
         let score = match target {
             Some(t) => average.get(t).copied(),
             None => keywords.iter().filter_map(|&k| average.get(k).copied()).reduce(f32::max),

@@ -151,7 +151,8 @@ mod tests {
     #[test]
     fn compose_hits_the_requested_level_and_snr() {
         let mut rng = Rng::seed(3);
-        let kw: Vec<f32> = (0..8000).map(|i| (i as f32 * 0.05).sin() * if i % 4000 < 3000 { 1.0 } else { 0.0 }).collect();
+        let kw: Vec<f32> =
+            (0..8000).map(|i| (i as f32 * 0.05).sin() * if i % 4000 < 3000 { 1.0 } else { 0.0 }).collect();
         let bed = pink_noise(32000, &mut rng);
         let cond = Condition { snr_db: 10.0, speech_dbfs: -30.0, bang_dbfs: None };
         let s = compose(&kw, &bed, &cond, 24000, 4000, &mut rng);

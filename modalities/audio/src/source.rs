@@ -15,7 +15,8 @@ use crate::dsp::{FRAME, SAMPLE_RATE};
 pub enum SourceError {
     #[error("cannot read WAV file {path}: {reason}")]
     Wav { path: String, reason: String },
-    #[error("no usable audio input device{}: {reason}", name.as_deref().map(|n| format!(" named `{n}`")).unwrap_or_default())]
+    #[error("no usable audio input device{}: {reason}", name.as_deref().map(|n| format!(" named \
+        `{n}`")).unwrap_or_default())]
     NoDevice { name: Option<String>, reason: String },
     #[error("input device `{device}`: no configuration capture can use: {reason}")]
     Config { device: String, reason: String },
@@ -48,12 +49,21 @@ pub fn decode_wav<R: std::io::Read>(reader: R, name: &str) -> Result<Vec<f32>, S
         return Err(bad("no channels".into()));
     }
     if !WAV_RATES_HZ.contains(&spec.sample_rate) {
-        return Err(bad(format!("sample rate {} Hz is outside {}–{} Hz", spec.sample_rate, WAV_RATES_HZ.start(), WAV_RATES_HZ.end())));
+        return Err(bad(format!(
+            "sample rate {} Hz is outside {}–{} Hz",
+            spec.sample_rate,
+            WAV_RATES_HZ.start(),
+            WAV_RATES_HZ.end()
+        )));
     }
     let interleaved: Vec<f32> = match (spec.sample_format, spec.bits_per_sample) {
         (hound::SampleFormat::Float, 32) => r.samples::<f32>().collect::<Result<_, _>>().map_err(err)?,
-        (hound::SampleFormat::Int, 16) => r.samples::<i16>().map(|s| s.map(|v| v.to_sample::<f32>())).collect::<Result<_, _>>().map_err(err)?,
-        (hound::SampleFormat::Int, 8) => r.samples::<i8>().map(|s| s.map(|v| v.to_sample::<f32>())).collect::<Result<_, _>>().map_err(err)?,
+        (hound::SampleFormat::Int, 16) => {
+            r.samples::<i16>().map(|s| s.map(|v| v.to_sample::<f32>())).collect::<Result<_, _>>().map_err(err)?
+        }
+        (hound::SampleFormat::Int, 8) => {
+            r.samples::<i8>().map(|s| s.map(|v| v.to_sample::<f32>())).collect::<Result<_, _>>().map_err(err)?
+        }
         (hound::SampleFormat::Int, b @ (24 | 32)) => {
             let scale = 1.0 / (1u64 << (b - 1)) as f32;
             r.samples::<i32>().map(|s| s.map(|v| v as f32 * scale)).collect::<Result<_, _>>().map_err(err)?
@@ -108,7 +118,10 @@ impl ToMono16k {
             None
         } else {
             let params = rubato::SincInterpolationParameters::new(SINC_LEN, rubato::WindowFunction::BlackmanHarris2);
-            Some(rubato::Async::<f32>::new_sinc(ratio, 1.0, &params, CHUNK, 1, rubato::FixedAsync::Input).map_err(|e| e.to_string())?)
+            Some(
+                rubato::Async::<f32>::new_sinc(ratio, 1.0, &params, CHUNK, 1, rubato::FixedAsync::Input)
+                    .map_err(|e| e.to_string())?,
+            )
         };
         // The filter delays by half its length, SINC_LEN / 2 input frames: a fraction of an output
         // frame unless the input is padded to a whole number of them (2 frames at 48 kHz, 377 at
@@ -125,7 +138,16 @@ impl ToMono16k {
             // rubato's first output frame is one frame after its filter's centre: trim one fewer.
             to_trim = ((half + pad) * p / q).saturating_sub(1);
         }
-        Ok(Self { channels: usize::from(channels), ratio, resampler, pending, out: Vec::new(), to_trim, taken: 0, given: 0 })
+        Ok(Self {
+            channels: usize::from(channels),
+            ratio,
+            resampler,
+            pending,
+            out: Vec::new(),
+            to_trim,
+            taken: 0,
+            given: 0,
+        })
     }
 
     /// Interleaved samples (whole frames); appends what is ready at 16 kHz mono to `out`.
@@ -172,11 +194,18 @@ impl ToMono16k {
             }
             let max = r.output_frames_max();
             self.out.resize(max, 0.0);
-            let (Ok(input), Ok(mut output)) = (InterleavedSlice::new(&self.pending[..need], 1, need), InterleavedSlice::new_mut(&mut self.out[..], 1, max))
-            else {
+            let (Ok(input), Ok(mut output)) = (
+                InterleavedSlice::new(&self.pending[..need], 1, need),
+                InterleavedSlice::new_mut(&mut self.out[..], 1, max),
+            ) else {
                 return;
             };
-            let indexing = partial.map(|n| rubato::Indexing { input_offset: 0, output_offset: 0, active_channels_mask: None, partial_len: Some(n) });
+            let indexing = partial.map(|n| rubato::Indexing {
+                input_offset: 0,
+                output_offset: 0,
+                active_channels_mask: None,
+                partial_len: Some(n),
+            });
             let Ok((n_in, n_out)) = r.process_into_buffer(&input, &mut output, indexing.as_ref()) else { return };
             self.pending.drain(..n_in.min(self.pending.len()));
             let trim = self.to_trim.min(n_out);
@@ -200,7 +229,9 @@ pub struct InputDevice {
 pub fn input_devices() -> Result<Vec<InputDevice>, SourceError> {
     let host = cpal::default_host();
     let devices = host.input_devices().map_err(|e| SourceError::NoDevice { name: None, reason: e.to_string() })?;
-    Ok(devices.map(|d| InputDevice { id: d.id().map(|i| i.to_string()).unwrap_or_default(), name: d.to_string() }).collect())
+    Ok(devices
+        .map(|d| InputDevice { id: d.id().map(|i| i.to_string()).unwrap_or_default(), name: d.to_string() })
+        .collect())
 }
 
 /// One configuration range a device supports (`atid audio devices` prints them).
@@ -215,7 +246,12 @@ pub struct SupportedConfig {
 
 impl From<&cpal::SupportedStreamConfigRange> for SupportedConfig {
     fn from(c: &cpal::SupportedStreamConfigRange) -> Self {
-        Self { channels: c.channels(), min_hz: c.min_sample_rate(), max_hz: c.max_sample_rate(), format: c.sample_format().to_string() }
+        Self {
+            channels: c.channels(),
+            min_hz: c.min_sample_rate(),
+            max_hz: c.max_sample_rate(),
+            format: c.sample_format().to_string(),
+        }
     }
 }
 
@@ -236,7 +272,10 @@ pub fn describe_inputs() -> Result<Inputs, SourceError> {
     let mut out = Vec::new();
     for d in devices {
         let dev = InputDevice { id: d.id().map(|i| i.to_string()).unwrap_or_default(), name: d.to_string() };
-        let configs = d.supported_input_configs().map_err(|e| e.to_string()).map(|cs| cs.map(|c| SupportedConfig::from(&c)).collect());
+        let configs = d
+            .supported_input_configs()
+            .map_err(|e| e.to_string())
+            .map(|cs| cs.map(|c| SupportedConfig::from(&c)).collect());
         out.push((dev, configs));
     }
     Ok(Inputs { host: host.id().name().to_string(), default, devices: out })
@@ -290,8 +329,14 @@ impl Capture {
                 let _ = stop_rx.recv();
                 drop(stream);
             })
-            .map_err(|e| SourceError::NoDevice { name: name.map(str::to_string), reason: format!("cannot start the capture thread: {e}") })?;
-        let device = ready_rx.recv().map_err(|_| SourceError::NoDevice { name: name.map(str::to_string), reason: "the capture thread ended".into() })??;
+            .map_err(|e| SourceError::NoDevice {
+                name: name.map(str::to_string),
+                reason: format!("cannot start the capture thread: {e}"),
+            })?;
+        let device = ready_rx.recv().map_err(|_| SourceError::NoDevice {
+            name: name.map(str::to_string),
+            reason: "the capture thread ended".into(),
+        })??;
         Ok(Self { device, rx, dropped, pending: Vec::new(), stop: Some(stop_tx), thread: Some(thread) })
     }
 
@@ -350,7 +395,8 @@ pub struct DeviceFormat {
 }
 
 /// Sample formats capture takes, best first (cpal's names).
-const FORMATS: [cpal::SampleFormat; 4] = [cpal::SampleFormat::I16, cpal::SampleFormat::F32, cpal::SampleFormat::I32, cpal::SampleFormat::U16];
+const FORMATS: [cpal::SampleFormat; 4] =
+    [cpal::SampleFormat::I16, cpal::SampleFormat::F32, cpal::SampleFormat::I32, cpal::SampleFormat::U16];
 
 /// The configuration to ask a device for, from what it offers: 16 kHz if it has it (no
 /// resampling), else 48 kHz, 44.1 kHz or the nearest rate it has; the fewest channels; a format
@@ -402,19 +448,27 @@ fn start(
     };
     let label = device.to_string();
     // Probing the device's configurations is what fails on a machine without a sound card.
-    let offered: Vec<SupportedConfig> =
-        device.supported_input_configs().map_err(|e| no(format!("`{label}`: {e}")))?.map(|c| SupportedConfig::from(&c)).collect();
+    let offered: Vec<SupportedConfig> = device
+        .supported_input_configs()
+        .map_err(|e| no(format!("`{label}`: {e}")))?
+        .map(|c| SupportedConfig::from(&c))
+        .collect();
     let (channels, rate, format) = choose_config(&offered, want).ok_or_else(|| SourceError::Config {
         device: label.clone(),
         reason: format!(
             "it offers {}; capture takes {}{}",
-            offered.iter().map(|c| format!("{} ch {}-{} Hz {}", c.channels, c.min_hz, c.max_hz, c.format)).collect::<Vec<_>>().join(", "),
+            offered
+                .iter()
+                .map(|c| format!("{} ch {}-{} Hz {}", c.channels, c.min_hz, c.max_hz, c.format))
+                .collect::<Vec<_>>()
+                .join(", "),
             FORMATS.map(|f| f.to_string()).join(", "),
             if *want == DeviceFormat::default() { String::new() } else { format!(" and the source asks for {want:?}") }
         ),
     })?;
     let config = cpal::StreamConfig { channels, sample_rate: rate, buffer_size: cpal::BufferSize::Default };
-    let conv = ToMono16k::new(rate, channels).map_err(|reason| SourceError::Config { device: label.clone(), reason })?;
+    let conv =
+        ToMono16k::new(rate, channels).map_err(|reason| SourceError::Config { device: label.clone(), reason })?;
     let sink = Sink { tx, block, dropped, conv, mono: Vec::new(), scratch: Vec::new() };
     let stream = match format {
         cpal::SampleFormat::I16 => build::<i16>(&device, &config, sink),
@@ -486,18 +540,24 @@ mod tests {
 
     #[test]
     fn resampling_keeps_a_tone_and_its_level() {
-        let x: Vec<f32> = (0..48_000).map(|i| 0.5 * (2.0 * std::f32::consts::PI * 1000.0 * i as f32 / 48_000.0).sin()).collect();
+        let x: Vec<f32> =
+            (0..48_000).map(|i| 0.5 * (2.0 * std::f32::consts::PI * 1000.0 * i as f32 / 48_000.0).sin()).collect();
         let y = resample(&x, 48_000);
         assert_eq!(y.len(), 16_000);
         let r = crate::dsp::rms(&y[1000..15_000]);
         assert!((r - 0.5 / 2f32.sqrt()).abs() < 0.01, "rms {r}");
         // Above the new Nyquist: removed, not aliased.
-        let hi: Vec<f32> = (0..48_000).map(|i| 0.5 * (2.0 * std::f32::consts::PI * 11_000.0 * i as f32 / 48_000.0).sin()).collect();
+        let hi: Vec<f32> =
+            (0..48_000).map(|i| 0.5 * (2.0 * std::f32::consts::PI * 11_000.0 * i as f32 / 48_000.0).sin()).collect();
         assert!(crate::dsp::rms(&resample(&hi, 48_000)[1000..15_000]) < 0.01);
     }
 
     fn tone(hz: f32, rate: u32, n: usize, channels: usize) -> Vec<f32> {
-        (0..n).flat_map(|i| std::iter::repeat_n(0.5 * (2.0 * std::f32::consts::PI * hz * i as f32 / rate as f32).sin(), channels)).collect()
+        (0..n)
+            .flat_map(|i| {
+                std::iter::repeat_n(0.5 * (2.0 * std::f32::consts::PI * hz * i as f32 / rate as f32).sin(), channels)
+            })
+            .collect()
     }
 
     #[test]
@@ -516,7 +576,10 @@ mod tests {
                 crate::dsp::rms(&d)
             };
             let (e, early, late) = (err_at(0), err_at(-1), err_at(1));
-            assert!(e < 1e-3 && early > 10.0 * e && late > 10.0 * e, "{rate} Hz x{ch}: rms error {e} at lag 0, {early} / {late} at -1 / +1");
+            assert!(
+                e < 1e-3 && early > 10.0 * e && late > 10.0 * e,
+                "{rate} Hz x{ch}: rms error {e} at lag 0, {early} / {late} at -1 / +1"
+            );
             // Fed in uneven pieces, as a device delivers, it gives the same samples.
             let mut c = ToMono16k::new(rate, ch as u16).unwrap();
             let mut streamed = Vec::new();
@@ -538,13 +601,24 @@ mod tests {
 
     #[test]
     fn capture_takes_the_device_config_that_needs_least_conversion() {
-        let c = |channels, min_hz, max_hz, format: &str| SupportedConfig { channels, min_hz, max_hz, format: format.into() };
+        let c = |channels, min_hz, max_hz, format: &str| SupportedConfig {
+            channels,
+            min_hz,
+            max_hz,
+            format: format.into(),
+        };
         use cpal::SampleFormat::{F32, I16, I32};
         let any = DeviceFormat::default();
         // A USB microphone that offers 48 kHz stereo only, in f32 and i16: 48 kHz, i16.
-        assert_eq!(choose_config(&[c(2, 48_000, 48_000, "f32"), c(2, 48_000, 48_000, "i16")], &any), Some((2, 48_000, I16)));
+        assert_eq!(
+            choose_config(&[c(2, 48_000, 48_000, "f32"), c(2, 48_000, 48_000, "i16")], &any),
+            Some((2, 48_000, I16))
+        );
         // A codec with a range that includes 16 kHz, mono and stereo: 16 kHz mono, no resampling.
-        assert_eq!(choose_config(&[c(2, 8_000, 96_000, "i32"), c(1, 8_000, 96_000, "i32")], &any), Some((1, 16_000, I32)));
+        assert_eq!(
+            choose_config(&[c(2, 8_000, 96_000, "i32"), c(1, 8_000, 96_000, "i32")], &any),
+            Some((1, 16_000, I32))
+        );
         // 44.1 kHz only, f32.
         assert_eq!(choose_config(&[c(1, 44_100, 44_100, "f32")], &any), Some((1, 44_100, F32)));
         // A range without the usual rates: the nearest to 16 kHz.
@@ -555,7 +629,10 @@ mod tests {
         let plug = [c(1, 4_000, 192_000, "i16"), c(2, 4_000, 192_000, "i16"), c(2, 4_000, 192_000, "f32")];
         let want = DeviceFormat { rate: Some(48_000), channels: Some(2), format: Some("f32".into()) };
         assert_eq!(choose_config(&plug, &want), Some((2, 48_000, F32)));
-        assert_eq!(choose_config(&plug, &DeviceFormat { rate: Some(44_100), ..DeviceFormat::default() }), Some((1, 44_100, I16)));
+        assert_eq!(
+            choose_config(&plug, &DeviceFormat { rate: Some(44_100), ..DeviceFormat::default() }),
+            Some((1, 44_100, I16))
+        );
         assert_eq!(choose_config(&plug, &DeviceFormat { rate: Some(400_000), ..DeviceFormat::default() }), None);
     }
 
@@ -572,7 +649,12 @@ mod wav_tests {
 
     fn wav(rate: u32, samples: &[f32]) -> Vec<u8> {
         let mut out = Vec::new();
-        let spec = hound::WavSpec { channels: 1, sample_rate: rate, bits_per_sample: 32, sample_format: hound::SampleFormat::Float };
+        let spec = hound::WavSpec {
+            channels: 1,
+            sample_rate: rate,
+            bits_per_sample: 32,
+            sample_format: hound::SampleFormat::Float,
+        };
         let mut w = hound::WavWriter::new(std::io::Cursor::new(&mut out), spec).unwrap();
         for s in samples {
             w.write_sample(*s).unwrap();

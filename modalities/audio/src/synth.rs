@@ -26,11 +26,33 @@ pub fn speak(word: &str, voice: &str, speed: u32) -> Result<Vec<f32>, SynthError
         .output()
         .map_err(|e| SynthError::Tool { tool: "espeak-ng", reason: e.to_string() })?;
     if !espeak.status.success() || espeak.stdout.is_empty() {
-        return Err(SynthError::Failed { tool: "espeak-ng", what, stderr: String::from_utf8_lossy(&espeak.stderr).trim().to_string() });
+        return Err(SynthError::Failed {
+            tool: "espeak-ng",
+            what,
+            stderr: String::from_utf8_lossy(&espeak.stderr).trim().to_string(),
+        });
     }
     let mut sox = Command::new("sox")
         // -R: sox dithers the 16-bit output with a fresh random seed unless asked to repeat.
-        .args(["-R", "-t", "wav", "-", "-t", "raw", "-r", "16000", "-c", "1", "-b", "16", "-e", "signed-integer", "--endian", "little", "-"])
+        .args([
+            "-R",
+            "-t",
+            "wav",
+            "-",
+            "-t",
+            "raw",
+            "-r",
+            "16000",
+            "-c",
+            "1",
+            "-b",
+            "16",
+            "-e",
+            "signed-integer",
+            "--endian",
+            "little",
+            "-",
+        ])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -39,11 +61,19 @@ pub fn speak(word: &str, voice: &str, speed: u32) -> Result<Vec<f32>, SynthError
     // espeak-ng's WAV header has no length when it writes to a pipe; sox reads to the end, and
     // writes raw samples (a WAV header on a pipe would have no length either).
     if let Some(mut stdin) = sox.stdin.take() {
-        stdin.write_all(&espeak.stdout).map_err(|e| SynthError::Output { tool: "sox", what: what.clone(), reason: e.to_string() })?;
+        stdin.write_all(&espeak.stdout).map_err(|e| SynthError::Output {
+            tool: "sox",
+            what: what.clone(),
+            reason: e.to_string(),
+        })?;
     }
     let out = sox.wait_with_output().map_err(|e| SynthError::Tool { tool: "sox", reason: e.to_string() })?;
     if !out.status.success() {
-        return Err(SynthError::Failed { tool: "sox", what, stderr: String::from_utf8_lossy(&out.stderr).trim().to_string() });
+        return Err(SynthError::Failed {
+            tool: "sox",
+            what,
+            stderr: String::from_utf8_lossy(&out.stderr).trim().to_string(),
+        });
     }
     if out.stdout.len() < 2 {
         return Err(SynthError::Output { tool: "sox", what, reason: "no samples".into() });

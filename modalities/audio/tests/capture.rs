@@ -28,7 +28,8 @@ fn captures_a_recording_through_a_file_backed_alsa_device_and_spots_the_keyword(
     drop(f);
     let rc = format!(
         "pcm.filecap {{ type file slave.pcm \"null\" file \"/dev/null\" infile \"{}\" format \"raw\" }}\n\
-         pcm.testmic {{ type plug slave {{ pcm \"filecap\" format S16_LE rate 16000 channels 1 }} hint {{ show on description \"file-backed test microphone\" }} }}\n\
+         pcm.testmic {{ type plug slave {{ pcm \"filecap\" format S16_LE rate 16000 channels 1 }} hint {{ show on \
+             description \"file-backed test microphone\" }} }}\n\
          pcm.!default {{ type hw card 99 }}\n",
         raw.display()
     );
@@ -46,7 +47,8 @@ fn captures_a_recording_through_a_file_backed_alsa_device_and_spots_the_keyword(
     let missing = Capture::open(Some("no-such-microphone")).err().expect("refused");
     assert_eq!(
         missing.to_string(),
-        "no usable audio input device named `no-such-microphone`: not among the host's input devices (`atid audio devices` lists them)"
+        "no usable audio input device named `no-such-microphone`: not among the host's input devices (`atid audio \
+            devices` lists them)"
     );
 
     let mut cap = Capture::open(Some(&mic.id)).expect("capture opens");

@@ -44,7 +44,8 @@ fn any_rate_channel_count_and_format_comes_out_as_16_khz_mono() {
         }
         drop(f);
         rc.push_str(&format!(
-            "pcm.{name} {{ type file slave.pcm \"null\" file \"/dev/null\" infile \"{}\" format \"raw\" hint {{ show on description \"{name}\" }} }}\n",
+            "pcm.{name} {{ type file slave.pcm \"null\" file \"/dev/null\" infile \"{}\" format \"raw\" hint {{ show \
+                on description \"{name}\" }} }}\n",
             raw.display()
         ));
     }
@@ -81,6 +82,10 @@ fn any_rate_channel_count_and_format_comes_out_as_16_khz_mono() {
             10.0 * (s / e.max(1e-30)).log10()
         };
         let snr = err_at(0);
-        assert!(snr > 50.0, "{name}: {snr:.1} dB signal to error against the 16 kHz tones (the 9 kHz tone alone would be 5 dB; 58 measured)");
+        assert!(
+            snr > 50.0,
+            "{name}: {snr:.1} dB signal to error against the 16 kHz tones (the 9 kHz tone alone would be 5 dB; 58 \
+                measured)"
+        );
     }
 }

@@ -17,7 +17,12 @@ fn cochlea(strategy: Strategy) -> Cochlea {
         "mic.toml",
         reflex(),
         strategy,
-        &ati_runtime::LoopConfig { strategy: ati_core::calibration::Strategy::Ucb1 { c: 0.2 }, seed: 1, mode: Mode::Learn, consolidation: Default::default() },
+        &ati_runtime::LoopConfig {
+            strategy: ati_core::calibration::Strategy::Ucb1 { c: 0.2 },
+            seed: 1,
+            mode: Mode::Learn,
+            consolidation: Default::default(),
+        },
     )
     .expect("cochlea")
 }
@@ -106,7 +111,9 @@ fn l2_beats_the_passive_agc_on_keywords_in_noise() {
     let models = std::path::Path::new(MODELS);
     let stem = "keyword_spotting_mobilenetv2";
     let (summary, corpus) = corpus(stem, &["en-us", "en-gb", "en-us+m3", "en-us+f3"], 5);
-    let voice = |names: &[&str]| -> Vec<usize> { (0..corpus.clips.len()).filter(|&i| names.contains(&corpus.clips[i].voice.as_str())).collect() };
+    let voice = |names: &[&str]| -> Vec<usize> {
+        (0..corpus.clips.len()).filter(|&i| names.contains(&corpus.clips[i].voice.as_str())).collect()
+    };
     let levels = [-50.0, -30.0, -10.0];
     let snrs = [0.0, 10.0];
     let conds = experiment::Conditions { levels: &levels, snrs: &snrs, bang_p: 0.1, per_session: 4 };
@@ -144,7 +151,8 @@ fn the_reference_takes_the_utterance_out_of_the_reward() {
     let stem = "tflite_micro_speech";
     let (summary, corpus) = corpus(stem, &["en-us", "en-gb"], 7);
     let all: Vec<usize> = (0..corpus.clips.len()).collect();
-    let conds = experiment::Conditions { levels: &[-50.0, -30.0, -12.0], snrs: &[0.0, 5.0, 15.0], bang_p: 0.1, per_session: 4 };
+    let conds =
+        experiment::Conditions { levels: &[-50.0, -30.0, -12.0], snrs: &[0.0, 5.0, 15.0], bang_p: 0.1, per_session: 4 };
     let trials = experiment::plan(&corpus, &all, 10, &conds, 3);
     let class_of = |w: &str| summary.class_index(w);
     let spotter = || Spotter::new(Recogniser::load_named(models, stem).expect("model"), 2).expect("spotter");
@@ -164,7 +172,12 @@ fn the_reference_takes_the_utterance_out_of_the_reward() {
     let arm = (0..arms.len() as u16).find(|&a| arms.offsets(a) == [3, 1]).expect("the +6 dB, NS +1 arm");
     let mut table = c.control.l2.bandit.table().clone();
     for e in table.entries.iter_mut() {
-        *e = Some(ati_core::calibration::table::TableEntry { arm, value: 0.0, visits: 0, consolidated_at: Timestamp::ZERO });
+        *e = Some(ati_core::calibration::table::TableEntry {
+            arm,
+            value: 0.0,
+            visits: 0,
+            consolidated_at: Timestamp::ZERO,
+        });
     }
     c.control.l2.bandit.set_table(table).expect("table");
     let other = experiment::run(&mut c, &corpus, &trials, false, &class_of).expect("another arm");
@@ -180,7 +193,10 @@ fn synthesis_names_what_failed() {
         Ok(s) => panic!("{} samples for a voice that does not exist", s.len()),
         Err(e) => e.to_string(),
     };
-    assert_eq!(e, "`espeak-ng` failed for \"yes\" (zz9, 160 wpm): Error: The specified espeak-ng voice does not exist.");
+    assert_eq!(
+        e,
+        "`espeak-ng` failed for \"yes\" (zz9, 160 wpm): Error: The specified espeak-ng voice does not exist."
+    );
     let yes = ati_audio::synth::speak("yes", "en-us", 160).expect("synthesised");
     assert!(yes.len() > 4000 && yes.len() < 32_000, "{} samples", yes.len());
     assert_eq!(ati_audio::synth::speak("yes", "en-us", 160).expect("synthesised"), yes, "synthesis is repeatable");

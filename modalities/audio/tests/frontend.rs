@@ -14,7 +14,8 @@ fn ints(v: &serde_json::Value) -> Vec<i64> {
 }
 
 fn rust_features(name: &str) -> Vec<u16> {
-    let audio: Vec<i16> = ints(&json(&format!("{name}.json"))["input_audio_int16"]).into_iter().map(|v| v as i16).collect();
+    let audio: Vec<i16> =
+        ints(&json(&format!("{name}.json"))["input_audio_int16"]).into_iter().map(|v| v as i16).collect();
     let mut fe = Frontend::new(&FrontendConfig::micro_speech()).expect("front end");
     let mut out = Vec::new();
     assert_eq!(fe.features(&audio, &mut out), 49);
@@ -23,10 +24,20 @@ fn rust_features(name: &str) -> Vec<u16> {
 
 fn bit_exact_with_the_reference_library(name: &str) {
     let got = rust_features(name);
-    let want: Vec<u16> = ints(&json(&format!("{name}.reference_uint16.json"))["features_uint16"]).into_iter().map(|v| v as u16).collect();
+    let want: Vec<u16> = ints(&json(&format!("{name}.reference_uint16.json"))["features_uint16"])
+        .into_iter()
+        .map(|v| v as u16)
+        .collect();
     assert_eq!(got.len(), want.len());
     let diff: Vec<usize> = (0..got.len()).filter(|&i| got[i] != want[i]).collect();
-    assert!(diff.is_empty(), "{name}: {} of {} differ; first at frame {} channel {}", diff.len(), got.len(), diff[0] / 40, diff[0] % 40);
+    assert!(
+        diff.is_empty(),
+        "{name}: {} of {} differ; first at frame {} channel {}",
+        diff.len(),
+        got.len(),
+        diff[0] / 40,
+        diff[0] % 40
+    );
 }
 
 #[test]

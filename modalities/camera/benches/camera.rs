@@ -39,18 +39,26 @@ fn camera(c: &mut Criterion) {
     let small = Frame { width: 224, height: 224, rgb: frame.rgb[..224 * 224 * 3].to_vec() };
     let mut scratch = ati_camera::quality::QvScratch::default();
     g.bench_function("qv_224x224", |b| b.iter(|| black_box(quality(black_box(&small), cap, &model, &mut scratch))));
-    g.bench_function("qv_224x224_portable", |b| b.iter(|| black_box(ati_camera::quality::quality_portable(black_box(&small), cap, &model, &mut scratch))));
+    g.bench_function("qv_224x224_portable", |b| {
+        b.iter(|| black_box(ati_camera::quality::quality_portable(black_box(&small), cap, &model, &mut scratch)))
+    });
     g.bench_function("qv_320x240", |b| b.iter(|| black_box(quality(black_box(&frame), cap, &model, &mut scratch))));
     g.bench_function("render_320x240", |b| b.iter(|| black_box(model.render(layers.clone(), f.lux, cap, 1.0, 9))));
-    g.bench_function("scene_layers_320x240", |b| b.iter(|| black_box(track.layers(&lap, &f, &scenes[0].photo, 320, 240, 1.0))));
+    g.bench_function("scene_layers_320x240", |b| {
+        b.iter(|| black_box(track.layers(&lap, &f, &scenes[0].photo, 320, 240, 1.0)))
+    });
     let mut input = vec![0.0f32; 3 * INPUT * INPUT];
-    g.bench_function("preprocess_320x240", |b| b.iter(|| classifier::preprocess(black_box(&frame), View::centre(320, 240), &mut input)));
+    g.bench_function("preprocess_320x240", |b| {
+        b.iter(|| classifier::preprocess(black_box(&frame), View::centre(320, 240), &mut input))
+    });
     classifier::preprocess(&frame, View::centre(320, 240), &mut input);
     g.sample_size(30);
     g.bench_function("l3_inference_1_thread", |b| b.iter(|| black_box(clf1.classify(&input, 1).unwrap())));
     g.bench_function("l3_inference_2_threads", |b| b.iter(|| black_box(clf2.classify(&input, 1).unwrap())));
     let batch: Vec<f32> = input.iter().copied().cycle().take(input.len() * 8).collect();
-    g.bench_function("l3_inference_batch8_1_thread_per_image", |b| b.iter(|| black_box(clf1.classify(&batch, 8).unwrap())));
+    g.bench_function("l3_inference_batch8_1_thread_per_image", |b| {
+        b.iter(|| black_box(clf1.classify(&batch, 8).unwrap()))
+    });
     g.sample_size(100);
 
     // The frame loop's own work beside L3: readings → L1/L2 → sensor → QV → L3 input tensor.

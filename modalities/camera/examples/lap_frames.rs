@@ -37,7 +37,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 if f.visible > 0.9 {
                     let cap = ati_camera::sensor::Capture { exposure_s: f.exposure_s, iso: f.iso };
                     let img = rig.render_frame(&scenes, idx, lap, light, f.index, sensing, cap, 1);
-                    img.save_png(&out.join(format!("{}_{}_f{:02}.png", scene_name, sensing.name().replace('/', ""), f.index)))?;
+                    img.save_png(&out.join(format!(
+                        "{}_{}_f{:02}.png",
+                        scene_name,
+                        sensing.name().replace('/', ""),
+                        f.index
+                    )))?;
                 }
                 let (c, p) = f.l3.unwrap_or_default();
                 let q = f.qv.unwrap_or_default();

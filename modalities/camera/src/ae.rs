@@ -42,8 +42,14 @@ impl AeProfile {
     /// The stabilised mode: exposures capped at 1/120 s, then gain. An assumption: Samsung documents
     /// only that Super Steady narrows the field of view and favours short exposures (the paper saw
     /// darker frames in low light); 1/120 s is a quarter of the frame time.
-    pub const EIS: AeProfile =
-        AeProfile { target: 0.16, speed: 0.2, stages: &[(1.0 / 120.0, 64.0)], base_iso: 50.0, max_iso: 3200.0, min_exposure_s: 1.0 / 8000.0 };
+    pub const EIS: AeProfile = AeProfile {
+        target: 0.16,
+        speed: 0.2,
+        stages: &[(1.0 / 120.0, 64.0)],
+        base_iso: 50.0,
+        max_iso: 3200.0,
+        min_exposure_s: 1.0 / 8000.0,
+    };
 
     /// Splits a total exposure (s × gain) into (shutter s, ISO) along the stages.
     pub fn split(&self, total: f64) -> (f64, f64) {
@@ -89,7 +95,8 @@ impl AutoExposure {
     /// with the current setting.
     pub fn update(&mut self, mean_luma: f64) -> (f64, f64) {
         let measured = mean_luma.max(1e-4);
-        let desired = (self.total * self.profile.target / measured).clamp(self.profile.min_exposure_s, self.profile.max_total());
+        let desired =
+            (self.total * self.profile.target / measured).clamp(self.profile.min_exposure_s, self.profile.max_total());
         self.total += self.profile.speed * (desired - self.total);
         self.profile.split(self.total)
     }

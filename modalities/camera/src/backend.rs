@@ -15,7 +15,10 @@ use ati_core::rng::Rng;
 use ati_core::{Enforced, SensorControl, Timestamp};
 use ati_record::Player;
 use ati_runtime::bus::IMU_SAMPLE;
-use ati_runtime::{Analyse, Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, L3Answer, Observation, PayloadKind, RawInput, Replayable};
+use ati_runtime::{
+    Analyse, Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, L3Answer, Observation, PayloadKind,
+    RawInput, Replayable,
+};
 use serde::Deserialize;
 
 use crate::classifier::{self, Classifier, INPUT, ModelError, View};
@@ -69,7 +72,8 @@ pub struct SimCameraBackend {
 
 impl BackendKind for SimCameraBackend {
     const KIND: &'static str = "sim_camera";
-    const ABOUT: &'static str = "the physics-grounded camera simulator on the paper's track (exposure, ISO; L3 EfficientNet-Lite0)";
+    const ABOUT: &'static str =
+        "the physics-grounded camera simulator on the paper's track (exposure, ISO; L3 EfficientNet-Lite0)";
     type Config = SimCameraConfig;
     const PUBLISHES: &'static [&'static str] = &[IMU_SAMPLE];
 
@@ -102,7 +106,8 @@ impl BackendKind for SimCameraBackend {
         let cfg = RigConfig { seed: ctx.seed, reward_alpha: ctx.reward_alpha, ..RigConfig::default() };
         let rig = Rig::new(cfg, ctx.reflex.clone());
         let rig_model = rig.model;
-        let camera = Device::new(&[ctx.reflex.envelope()]).map_err(|e| BackendError::config("device", e.to_string()))?;
+        let camera =
+            Device::new(&[ctx.reflex.envelope()]).map_err(|e| BackendError::config("device", e.to_string()))?;
         Ok(Box::new(Self {
             rig,
             scenes,
@@ -227,7 +232,10 @@ pub const CAMERA_REPLAY: Replayable = Replayable { kind: CameraReplayBackend::KI
 
 /// L3 from a model folder (`efficientnet_lite0.onnx`, `imagenet_labels.txt`) as every camera
 /// backend's `model` key names it; `None`: no L3.
-pub fn load_l3(model: Option<&std::path::Path>, ctx: &BuildContext) -> Result<Option<Arc<Mutex<Classifier>>>, BackendError> {
+pub fn load_l3(
+    model: Option<&std::path::Path>,
+    ctx: &BuildContext,
+) -> Result<Option<Arc<Mutex<Classifier>>>, BackendError> {
     let Some(dir) = model else { return Ok(None) };
     let dir = ctx.asset("model", dir)?;
     let clf = Classifier::load(&dir.join("efficientnet_lite0.onnx"), &dir.join("imagenet_labels.txt"), 1)
@@ -268,7 +276,8 @@ pub struct CameraReplayBackend {
 
 impl BackendKind for CameraReplayBackend {
     const KIND: &'static str = "camera_replay";
-    const ABOUT: &'static str = "a camera recording (`atid serve --record`) replayed through the loop: its readings, and its frames measured again";
+    const ABOUT: &'static str = "a camera recording (`atid serve --record`) replayed through the loop: its readings, \
+        and its frames measured again";
     type Config = CameraReplayConfig;
 
     fn build(c: CameraReplayConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
@@ -279,13 +288,26 @@ impl BackendKind for CameraReplayBackend {
         if h.signals != signals || h.knobs != knob_names(env) {
             return Err(BackendError::config(
                 "path",
-                format!("the recording's signals {:?} and knobs {:?} are not the device's {:?} and {:?}", h.signals, h.knobs, signals, knob_names(env)),
+                format!(
+                    "the recording's signals {:?} and knobs {:?} are not the device's {:?} and {:?}",
+                    h.signals,
+                    h.knobs,
+                    signals,
+                    knob_names(env)
+                ),
             ));
         }
         let classifier = load_l3(c.model.as_deref(), ctx)?;
         let camera = Device::new(&[env]).map_err(|e| BackendError::config("device", e.to_string()))?;
         let (exposure, iso) = (h.knobs.iter().position(|k| k == "exposure"), h.knobs.iter().position(|k| k == "iso"));
-        Ok(Box::new(Self { player, meter: FrameMeter::new(classifier, SensorModel::PHONE, ctx.reward_alpha), exposure, iso, current: None, camera }))
+        Ok(Box::new(Self {
+            player,
+            meter: FrameMeter::new(classifier, SensorModel::PHONE, ctx.reward_alpha),
+            exposure,
+            iso,
+            current: None,
+            camera,
+        }))
     }
 }
 
@@ -389,7 +411,12 @@ impl FrameMeter {
                     _ => f64::NAN,
                 })
                 .collect();
-            self.raw = Some(RawInput::Image { width: frame.width as u32, height: frame.height as u32, rgb: frame.rgb.clone(), applied });
+            self.raw = Some(RawInput::Image {
+                width: frame.width as u32,
+                height: frame.height as u32,
+                rgb: frame.rgb.clone(),
+                applied,
+            });
         }
         let qv = quality(&frame, capture, &self.model, &mut self.scratch);
         let mut obs = Observation { qv: Some(qv), ..Observation::default() };
@@ -402,7 +429,12 @@ impl FrameMeter {
                 Err(e) => obs.l3_error = Some(e.to_string()),
             }
         }
-        obs.payload = Some(Payload::Image { width: frame.width as u32, height: frame.height as u32, channels: 3, data: frame.rgb });
+        obs.payload = Some(Payload::Image {
+            width: frame.width as u32,
+            height: frame.height as u32,
+            channels: 3,
+            data: frame.rgb,
+        });
         obs
     }
 
@@ -432,11 +464,15 @@ impl Analyse for FrameAnalyser {
             return Err(BackendError::Payload("the camera takes RGB frames (3 channels)".into()));
         };
         let frame = Frame { width: *width as usize, height: *height as usize, rgb: data.clone() };
-        let capture = Capture { exposure_s: knobs.get(self.exposure).copied().unwrap_or(0.0), iso: knobs.get(self.iso).copied().unwrap_or(0.0) };
+        let capture = Capture {
+            exposure_s: knobs.get(self.exposure).copied().unwrap_or(0.0),
+            iso: knobs.get(self.iso).copied().unwrap_or(0.0),
+        };
         let qv = quality(&frame, capture, &self.model, &mut QvScratch::default());
         let mut obs = Observation { qv: Some(qv), ..Observation::default() };
         if let Some(clf) = &self.classifier {
-            obs.l3 = Some(classify(clf, &frame, &mut Vec::new()).map_err(|e| BackendError::Device(format!("L3: {e}")))?);
+            obs.l3 =
+                Some(classify(clf, &frame, &mut Vec::new()).map_err(|e| BackendError::Device(format!("L3: {e}")))?);
         }
         Ok(obs)
     }

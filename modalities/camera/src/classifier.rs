@@ -75,7 +75,12 @@ impl Classifier {
             .map_err(|e| err(e.to_string()))?
             .commit_from_file(model)
             .map_err(|e| err(e.to_string()))?;
-        let wrong = |reason: String| ModelError::WrongModel { what: MODEL, path: mp.clone(), expected: "an ImageNet classifier of the expected shape", reason };
+        let wrong = |reason: String| ModelError::WrongModel {
+            what: MODEL,
+            path: mp.clone(),
+            expected: "an ImageNet classifier of the expected shape",
+            reason,
+        };
         let (Some(inp), Some(out)) = (session.inputs().first(), session.outputs().first()) else {
             return Err(wrong("no inputs or outputs".into()));
         };
@@ -85,7 +90,11 @@ impl Classifier {
         }
         let out_shape = out.dtype().tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
         if out_shape.len() != 2 || out_shape[1] != labels.len() as i64 {
-            return Err(wrong(format!("output `{}` has shape {out_shape:?}, expected [N, {}] (one per label)", out.name(), labels.len())));
+            return Err(wrong(format!(
+                "output `{}` has shape {out_shape:?}, expected [N, {}] (one per label)",
+                out.name(),
+                labels.len()
+            )));
         }
         let (input, output) = (inp.name().to_string(), out.name().to_string());
         let max_batch = if memory == Memory::Lean { 1 } else { usize::MAX };
@@ -112,11 +121,20 @@ impl Classifier {
         let mut probs = Vec::with_capacity(n * c);
         for chunk in batch.chunks(self.max_batch.saturating_mul(one).max(one)) {
             let m = chunk.len() / one;
-            let t = TensorRef::from_array_view(([m, 3, INPUT, INPUT], chunk)).map_err(|e| ModelError::Inference(e.to_string()))?;
-            let outputs = self.session.run(ort::inputs![self.input.as_str() => t]).map_err(|e| ModelError::Inference(e.to_string()))?;
-            let (_, logits) = outputs[self.output.as_str()].try_extract_tensor::<f32>().map_err(|e| ModelError::Inference(e.to_string()))?;
+            let t = TensorRef::from_array_view(([m, 3, INPUT, INPUT], chunk))
+                .map_err(|e| ModelError::Inference(e.to_string()))?;
+            let outputs = self
+                .session
+                .run(ort::inputs![self.input.as_str() => t])
+                .map_err(|e| ModelError::Inference(e.to_string()))?;
+            let (_, logits) = outputs[self.output.as_str()]
+                .try_extract_tensor::<f32>()
+                .map_err(|e| ModelError::Inference(e.to_string()))?;
             if logits.len() != m * c {
-                return Err(ModelError::Inference(format!("got {} logits for {m} images of {c} classes", logits.len())));
+                return Err(ModelError::Inference(format!(
+                    "got {} logits for {m} images of {c} classes",
+                    logits.len()
+                )));
             }
             probs.extend_from_slice(logits);
         }
@@ -145,7 +163,8 @@ pub fn softmax(row: &mut [f32]) {
 
 /// The top class of a probability row, with its margin over the runner-up.
 pub fn top1(p: &[f32]) -> Prediction {
-    let (class, confidence) = p.iter().copied().enumerate().fold((0, f32::NEG_INFINITY), |b, (i, v)| if v > b.1 { (i, v) } else { b });
+    let (class, confidence) =
+        p.iter().copied().enumerate().fold((0, f32::NEG_INFINITY), |b, (i, v)| if v > b.1 { (i, v) } else { b });
     let second = p.iter().enumerate().filter(|(i, _)| *i != class).map(|(_, v)| *v).fold(f32::NEG_INFINITY, f32::max);
     Prediction { class, confidence, margin: second.is_finite().then_some(confidence - second) }
 }
@@ -304,7 +323,11 @@ pub fn classify_tta(model: &mut Classifier, frame: &Frame, scratch: &mut Vec<f32
 }
 
 /// [`classify_tta`] for several frames in one inference call (their views stacked in one batch).
-pub fn classify_tta_batch(model: &mut Classifier, frames: &[Frame], scratch: &mut Vec<f32>) -> Result<Vec<Prediction>, ModelError> {
+pub fn classify_tta_batch(
+    model: &mut Classifier,
+    frames: &[Frame],
+    scratch: &mut Vec<f32>,
+) -> Result<Vec<Prediction>, ModelError> {
     let one = 3 * INPUT * INPUT;
     let views: Vec<Vec<View>> = frames.iter().map(|f| tta_views(f.width, f.height)).collect();
     let total: usize = views.iter().map(Vec::len).sum();

@@ -55,10 +55,15 @@ impl SensorControl for SimCamera {
     type Error = DeviceError;
 
     fn apply(&mut self, setting: Enforced) -> Result<(), DeviceError> {
-        let a = self.accepted.iter().find(|a| a.id == setting.envelope_id()).ok_or(DeviceError::UnknownEnvelope(setting.envelope_id()))?;
+        let a = self
+            .accepted
+            .iter()
+            .find(|a| a.id == setting.envelope_id())
+            .ok_or(DeviceError::UnknownEnvelope(setting.envelope_id()))?;
         let s = setting.setting();
         let pick = |v: &[f64], i: u16| v[usize::from(i).min(v.len() - 1)];
-        self.current = Capture { exposure_s: pick(&a.exposure, s.get(a.exposure_knob)), iso: pick(&a.iso, s.get(a.iso_knob)) };
+        self.current =
+            Capture { exposure_s: pick(&a.exposure, s.get(a.exposure_knob)), iso: pick(&a.iso, s.get(a.iso_knob)) };
         Ok(())
     }
 }

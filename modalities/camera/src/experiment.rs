@@ -234,9 +234,12 @@ impl SensingState {
         let mode = if sensing == Sensing::L1L2 { Mode::Learn } else { Mode::Infer };
         let control = match sensing {
             Sensing::Ae | Sensing::Eis | Sensing::Fixed => None,
-            Sensing::L1 | Sensing::L1L2 => {
-                Some(rig.episode_loop(&LoopConfig { strategy: Strategy::default(), seed: rig.cfg.seed, mode, consolidation: Consolidation::default() })?)
-            }
+            Sensing::L1 | Sensing::L1L2 => Some(rig.episode_loop(&LoopConfig {
+                strategy: Strategy::default(),
+                seed: rig.cfg.seed,
+                mode,
+                consolidation: Consolidation::default(),
+            })?),
         };
         Ok(Self { ae: AutoExposure::new(profile), control, fixed: None })
     }
@@ -310,7 +313,15 @@ impl Rig {
     /// binned pixels) and leaves the blur of the exposure as it is: it warps finished frames, so
     /// its layers move exactly `zoom` times as many output pixels per second — the same angle.
     #[allow(clippy::too_many_arguments)]
-    pub fn layers(&self, lap: &Lap, f: &FrameState, scene: &Scene, sensing: Sensing, w: usize, h: usize) -> (Vec<crate::sensor::Layer>, f64, f64) {
+    pub fn layers(
+        &self,
+        lap: &Lap,
+        f: &FrameState,
+        scene: &Scene,
+        sensing: Sensing,
+        w: usize,
+        h: usize,
+    ) -> (Vec<crate::sensor::Layer>, f64, f64) {
         let zoom = if sensing == Sensing::Eis { self.eis.zoom } else { 1.0 };
         let (layers, visible) = self.track.layers(lap, f, &scene.photo, w, h, zoom);
         (layers, visible, zoom)
@@ -319,7 +330,16 @@ impl Rig {
     /// Renders frame `f` of `lap` at `scale` × the rig's resolution; returns the frame and the
     /// object's visible fraction.
     #[allow(clippy::too_many_arguments)]
-    pub fn render(&self, lap: &Lap, f: &FrameState, scene: &Scene, sensing: Sensing, capture: Capture, scale: usize, seed: u64) -> (Frame, f64) {
+    pub fn render(
+        &self,
+        lap: &Lap,
+        f: &FrameState,
+        scene: &Scene,
+        sensing: Sensing,
+        capture: Capture,
+        scale: usize,
+        seed: u64,
+    ) -> (Frame, f64) {
         let (w, h) = (self.cfg.width * scale, self.cfg.height * scale);
         let (layers, visible, crop) = self.layers(lap, f, scene, sensing, w, h);
         (self.model.render(layers, f.lux, capture, crop, seed), visible)
@@ -362,7 +382,16 @@ impl Rig {
     ) -> Frame {
         let lap = self.lap_of(scene_idx, light, lap_no);
         let f = &lap.frames[(frame as usize).min(lap.frames.len() - 1)];
-        self.render(&lap, f, &scenes[scene_idx], sensing, capture, scale, frame_seed(self.cfg.seed, scene_idx, lap_no, f.index)).0
+        self.render(
+            &lap,
+            f,
+            &scenes[scene_idx],
+            sensing,
+            capture,
+            scale,
+            frame_seed(self.cfg.seed, scene_idx, lap_no, f.index),
+        )
+        .0
     }
 
     /// Simulates one lap of `scene` under `sensing` (one episode of ATI's loop for L1 and L1/L2).
@@ -392,8 +421,11 @@ impl Rig {
             return Err(bad(format!("{} needs ATI's loop in its sensing state", sensing.name())));
         }
         let one = 3 * INPUT * INPUT;
-        let l3_frames: Vec<usize> =
-            if opts.infer { (0..lap.frames.len()).filter(|i| (*i as u32).is_multiple_of(self.cfg.l3_every.max(1))).collect() } else { Vec::new() };
+        let l3_frames: Vec<usize> = if opts.infer {
+            (0..lap.frames.len()).filter(|i| (*i as u32).is_multiple_of(self.cfg.l3_every.max(1))).collect()
+        } else {
+            Vec::new()
+        };
         scratch.batch.resize(l3_frames.len() * one, 0.0);
         let mut records = Vec::with_capacity(lap.frames.len());
         let mut l2rec = None;
@@ -405,7 +437,10 @@ impl Rig {
                     for (k, v) in order.iter().zip([f.lux_reading, f.acc, f.gyro]) {
                         values[*k] = v;
                     }
-                    let step = control.tick(at(f.t_s), &values).filter(|s| s.fault.is_none()).ok_or_else(|| bad("track produced an invalid reading".into()))?;
+                    let step = control
+                        .tick(at(f.t_s), &values)
+                        .filter(|s| s.fault.is_none())
+                        .ok_or_else(|| bad("track produced an invalid reading".into()))?;
                     if sensing == Sensing::L1L2 && l2rec.is_none() {
                         let ch = step.choice;
                         l2rec = Some(L2Record {
@@ -422,7 +457,8 @@ impl Rig {
                 }
                 _ => {
                     // The hardware-only envelope declares the same signals as L1's.
-                    let r = readings_for(&self.reflex, f).ok_or_else(|| bad("track produced an invalid reading".into()))?;
+                    let r =
+                        readings_for(&self.reflex, f).ok_or_else(|| bad("track produced an invalid reading".into()))?;
                     let (t, iso) = match state.fixed {
                         Some(c) if sensing == Sensing::Fixed => (c.exposure_s, c.iso),
                         _ => state.ae.current(),
@@ -446,10 +482,22 @@ impl Rig {
                 l3: None,
             };
             if l3_frames.get(slot) == Some(&i) {
-                let (frame, visible) = self.render(&lap, f, scene, sensing, capture, 1, frame_seed(self.cfg.seed, scene_idx, lap_no, f.index));
+                let (frame, visible) = self.render(
+                    &lap,
+                    f,
+                    scene,
+                    sensing,
+                    capture,
+                    1,
+                    frame_seed(self.cfg.seed, scene_idx, lap_no, f.index),
+                );
                 rec.visible = visible;
                 rec.qv = Some(quality(&frame, capture, &self.model, &mut scratch.gray));
-                classifier::preprocess(&frame, View::centre(frame.width, frame.height), &mut scratch.batch[slot * one..(slot + 1) * one]);
+                classifier::preprocess(
+                    &frame,
+                    View::centre(frame.width, frame.height),
+                    &mut scratch.batch[slot * one..(slot + 1) * one],
+                );
                 slot += 1;
             }
             if matches!(sensing, Sensing::Ae | Sensing::Eis) {
@@ -545,8 +593,10 @@ impl Rig {
     /// (`None`: lost). Deterministic per lap, and the same for every inference path of the lap.
     pub fn l4_round_trip_s(&self, lap: &LapRecord) -> Option<f64> {
         let Some(net) = &self.cfg.network else { return Some(self.cfg.l4_latency_s) };
-        let key =
-            self.cfg.seed ^ (lap.scene as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ lap.lap.wrapping_mul(0xBF58_476D_1CE4_E5B9) ^ (lap.sensing as u64) << 56;
+        let key = self.cfg.seed
+            ^ (lap.scene as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ lap.lap.wrapping_mul(0xBF58_476D_1CE4_E5B9)
+            ^ (lap.sensing as u64) << 56;
         let mut rng = Rng::seed(key);
         let bytes = self.cfg.width * self.cfg.l4_scale * self.cfg.height * self.cfg.l4_scale * 3;
         net.sample(bytes, &mut rng).map(|d| d.as_secs_f64() + self.cfg.l4_inference_s)

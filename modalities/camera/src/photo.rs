@@ -83,9 +83,15 @@ impl LinearImage {
         let (w, h) = (((self.width as f64 / s).round() as usize).max(1), max_height);
         let mut out = Self::new(w, h);
         for y in 0..h {
-            let (y0, y1) = ((y as f64 * s) as usize, (((y + 1) as f64 * s) as usize).min(self.height).max((y as f64 * s) as usize + 1));
+            let (y0, y1) = (
+                (y as f64 * s) as usize,
+                (((y + 1) as f64 * s) as usize).min(self.height).max((y as f64 * s) as usize + 1),
+            );
             for x in 0..w {
-                let (x0, x1) = ((x as f64 * s) as usize, (((x + 1) as f64 * s) as usize).min(self.width).max((x as f64 * s) as usize + 1));
+                let (x0, x1) = (
+                    (x as f64 * s) as usize,
+                    (((x + 1) as f64 * s) as usize).min(self.width).max((x as f64 * s) as usize + 1),
+                );
                 let mut acc = [0.0f32; 3];
                 for yy in y0..y1 {
                     for xx in x0..x1 {

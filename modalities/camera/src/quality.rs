@@ -53,7 +53,8 @@ const DARK: u8 = 5;
 const LINEAR_ONE: f64 = (1u64 << 31) as f64;
 
 /// The sRGB → linear table in fixed point (×2^31, rounded), so that its sums are exact.
-static LINEAR_FIXED: std::sync::LazyLock<[u32; 256]> = std::sync::LazyLock::new(|| srgb_to_linear_table().map(|l| (f64::from(l) * LINEAR_ONE).round() as u32));
+static LINEAR_FIXED: std::sync::LazyLock<[u32; 256]> =
+    std::sync::LazyLock::new(|| srgb_to_linear_table().map(|l| (f64::from(l) * LINEAR_ONE).round() as u32));
 
 /// Computes the QV of `frame`, taken with `capture`, reusing `scratch`.
 pub fn quality(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut QvScratch) -> QualityVector {
@@ -63,7 +64,12 @@ pub fn quality(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &m
 
 /// The QV without SIMD (what [`quality`] runs where AVX2 is missing); for tests and benches.
 #[doc(hidden)]
-pub fn quality_portable(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut QvScratch) -> QualityVector {
+pub fn quality_portable(
+    frame: &Frame,
+    capture: Capture,
+    model: &SensorModel,
+    scratch: &mut QvScratch,
+) -> QualityVector {
     let sums = sums(frame, scratch, false);
     finish(&sums, noise_sd(scratch, frame), frame, capture, model)
 }
@@ -81,7 +87,10 @@ fn noise_sd(scratch: &QvScratch, frame: &Frame) -> f64 {
         let (u, r, d) = (&g[(y - 1) * dw..y * dw], &g[y * dw..(y + 1) * dw], &g[(y + 1) * dw..(y + 2) * dw]);
         for x in 1..dw - 1 {
             let v = |row: &[u32], i: usize| i64::from(row[i]);
-            let n = v(u, x - 1) - 2 * v(u, x) + v(u, x + 1) - 2 * (v(r, x - 1) - 2 * v(r, x) + v(r, x + 1)) + v(d, x - 1) - 2 * v(d, x) + v(d, x + 1);
+            let n = v(u, x - 1) - 2 * v(u, x) + v(u, x + 1) - 2 * (v(r, x - 1) - 2 * v(r, x) + v(r, x + 1))
+                + v(d, x - 1)
+                - 2 * v(d, x)
+                + v(d, x + 1);
             sum += n.unsigned_abs();
         }
     }
@@ -114,7 +123,13 @@ fn sums(frame: &Frame, scratch: &mut QvScratch, simd: bool) -> Sums {
     let _ = simd;
     let mut s = Sums::default();
     for (y, out) in grid.chunks_exact_mut(dw).enumerate() {
-        box_rows(&frame.rgb[2 * y * w * 3..][..2 * dw * 3], &frame.rgb[(2 * y + 1) * w * 3..][..2 * dw * 3], out, lin, &mut s);
+        box_rows(
+            &frame.rgb[2 * y * w * 3..][..2 * dw * 3],
+            &frame.rgb[(2 * y + 1) * w * 3..][..2 * dw * 3],
+            out,
+            lin,
+            &mut s,
+        );
     }
     for y in 1..dh - 1 {
         laplacian(&grid[(y - 1) * dw..], &grid[y * dw..], &grid[(y + 1) * dw..], 1, dw, &mut s);
@@ -165,7 +180,8 @@ fn box_rows(r0: &[u8], r1: &[u8], out: &mut [u32], lin: &[u32; 256], s: &mut Sum
 #[inline(always)]
 fn laplacian(up: &[u32], row: &[u32], dn: &[u32], from: usize, dw: usize, s: &mut Sums) {
     for x in from..dw - 1 {
-        let l = i64::from(up[x]) + i64::from(dn[x]) + i64::from(row[x - 1]) + i64::from(row[x + 1]) - 4 * i64::from(row[x]);
+        let l =
+            i64::from(up[x]) + i64::from(dn[x]) + i64::from(row[x - 1]) + i64::from(row[x + 1]) - 4 * i64::from(row[x]);
         s.lap_sum += l;
         s.lap_sq += (l * l) as u128;
         s.lap_n += 1;
@@ -193,7 +209,8 @@ mod x86 {
         }
         m
     }
-    static MASKS: [[u8; 16]; 9] = [mask(0, 0), mask(0, 1), mask(0, 2), mask(1, 0), mask(1, 1), mask(1, 2), mask(2, 0), mask(2, 1), mask(2, 2)];
+    static MASKS: [[u8; 16]; 9] =
+        [mask(0, 0), mask(0, 1), mask(0, 2), mask(1, 0), mask(1, 1), mask(1, 2), mask(2, 0), mask(2, 1), mask(2, 2)];
 
     /// 16 bytes at `p` and 16 bytes at `p + 48` (the next block) in one register.
     #[target_feature(enable = "avx2,popcnt")]
@@ -211,7 +228,10 @@ mod x86 {
         // SAFETY: the caller guarantees that 96 bytes from `p` are readable.
         let (a, b, c) = unsafe { (load2(p), load2(p.add(16)), load2(p.add(32))) };
         let ch = |k: usize| {
-            _mm256_or_si256(_mm256_or_si256(_mm256_shuffle_epi8(a, m[3 * k]), _mm256_shuffle_epi8(b, m[3 * k + 1])), _mm256_shuffle_epi8(c, m[3 * k + 2]))
+            _mm256_or_si256(
+                _mm256_or_si256(_mm256_shuffle_epi8(a, m[3 * k]), _mm256_shuffle_epi8(b, m[3 * k + 1])),
+                _mm256_shuffle_epi8(c, m[3 * k + 2]),
+            )
         };
         let rgb = [ch(0), ch(1), ch(2)];
         let peak = _mm256_max_epu8(rgb[0], _mm256_max_epu8(rgb[1], rgb[2]));
@@ -251,16 +271,30 @@ mod x86 {
             let mut part = [0u64; 4];
             for i in 0..steps {
                 // SAFETY: 96 * (i + 1) <= 6 * dw, the length of both rows.
-                let (a, b) = unsafe { (channels(r0.as_ptr().add(96 * i), &m, &mut s), channels(r1.as_ptr().add(96 * i), &m, &mut s)) };
+                let (a, b) = unsafe {
+                    (channels(r0.as_ptr().add(96 * i), &m, &mut s), channels(r1.as_ptr().add(96 * i), &m, &mut s))
+                };
                 // Horizontal pairs (u8 × 1 → i16) of both rows: 2×2 sums per channel, ≤ 1020.
-                let sum = |k: usize| _mm256_add_epi16(_mm256_maddubs_epi16(a[k], ones), _mm256_maddubs_epi16(b[k], ones));
+                let sum =
+                    |k: usize| _mm256_add_epi16(_mm256_maddubs_epi16(a[k], ones), _mm256_maddubs_epi16(b[k], ones));
                 let (r, g, bl) = (sum(0), sum(1), sum(2));
-                let lo = _mm256_add_epi32(_mm256_madd_epi16(_mm256_unpacklo_epi16(r, g), wrg), _mm256_madd_epi16(_mm256_unpacklo_epi16(bl, zero), wb));
-                let hi = _mm256_add_epi32(_mm256_madd_epi16(_mm256_unpackhi_epi16(r, g), wrg), _mm256_madd_epi16(_mm256_unpackhi_epi16(bl, zero), wb));
+                let lo = _mm256_add_epi32(
+                    _mm256_madd_epi16(_mm256_unpacklo_epi16(r, g), wrg),
+                    _mm256_madd_epi16(_mm256_unpacklo_epi16(bl, zero), wb),
+                );
+                let hi = _mm256_add_epi32(
+                    _mm256_madd_epi16(_mm256_unpackhi_epi16(r, g), wrg),
+                    _mm256_madd_epi16(_mm256_unpackhi_epi16(bl, zero), wb),
+                );
                 // The table indices, in any order (only their sum is needed).
                 let mut idx = [0u16; 16];
                 // SAFETY: `idx` is 32 bytes.
-                unsafe { _mm256_storeu_si256(idx.as_mut_ptr().cast(), _mm256_packus_epi32(_mm256_srli_epi32(lo, 12), _mm256_srli_epi32(hi, 12))) };
+                unsafe {
+                    _mm256_storeu_si256(
+                        idx.as_mut_ptr().cast(),
+                        _mm256_packus_epi32(_mm256_srli_epi32(lo, 12), _mm256_srli_epi32(hi, 12)),
+                    )
+                };
                 for c in idx.chunks_exact(4) {
                     for (p, &v) in part.iter_mut().zip(c) {
                         *p += u64::from(lin[usize::from(v & 255)]);
@@ -281,7 +315,8 @@ mod x86 {
         }
         let dh = grid.len() / dw;
         for y in 1..dh.saturating_sub(1) {
-            let (up, row, dn) = (&grid[(y - 1) * dw..y * dw], &grid[y * dw..(y + 1) * dw], &grid[(y + 1) * dw..(y + 2) * dw]);
+            let (up, row, dn) =
+                (&grid[(y - 1) * dw..y * dw], &grid[y * dw..(y + 1) * dw], &grid[(y + 1) * dw..(y + 2) * dw]);
             let load = |v: &[u32], x: usize| {
                 let v = &v[x..x + 8];
                 // SAFETY: `v` holds 8 u32.
@@ -296,7 +331,10 @@ mod x86 {
                 let mut k = 0;
                 while k < 256 && x + 9 <= dw {
                     let l = _mm256_sub_epi32(
-                        _mm256_add_epi32(_mm256_add_epi32(load(up, x), load(dn, x)), _mm256_add_epi32(load(row, x - 1), load(row, x + 1))),
+                        _mm256_add_epi32(
+                            _mm256_add_epi32(load(up, x), load(dn, x)),
+                            _mm256_add_epi32(load(row, x - 1), load(row, x + 1)),
+                        ),
                         _mm256_slli_epi32(load(row, x), 2),
                     );
                     part = _mm256_add_epi32(part, l);
@@ -307,7 +345,10 @@ mod x86 {
                 }
                 sum = _mm256_add_epi64(
                     sum,
-                    _mm256_add_epi64(_mm256_cvtepi32_epi64(_mm256_castsi256_si128(part)), _mm256_cvtepi32_epi64(_mm256_extracti128_si256(part, 1))),
+                    _mm256_add_epi64(
+                        _mm256_cvtepi32_epi64(_mm256_castsi256_si128(part)),
+                        _mm256_cvtepi32_epi64(_mm256_extracti128_si256(part, 1)),
+                    ),
                 );
             }
             s.lap_sum += lanes(sum).iter().map(|&v| v as i64).sum::<i64>();
@@ -349,8 +390,13 @@ mod tests {
         let (dw, dh) = (f.width / 2, f.height / 2);
         let px = |x: usize, y: usize| &f.rgb[(y * f.width + x) * 3..][..3];
         let luma = |p: &[u8]| (306.0 * f64::from(p[0]) + 601.0 * f64::from(p[1]) + 117.0 * f64::from(p[2])) / 1024.0;
-        let gray =
-            |x: usize, y: usize| (luma(px(2 * x, 2 * y)) + luma(px(2 * x + 1, 2 * y)) + luma(px(2 * x, 2 * y + 1)) + luma(px(2 * x + 1, 2 * y + 1))) / 4.0;
+        let gray = |x: usize, y: usize| {
+            (luma(px(2 * x, 2 * y))
+                + luma(px(2 * x + 1, 2 * y))
+                + luma(px(2 * x, 2 * y + 1))
+                + luma(px(2 * x + 1, 2 * y + 1)))
+                / 4.0
+        };
         let mut lap = Vec::new();
         for y in 1..dh - 1 {
             for x in 1..dw - 1 {
@@ -370,7 +416,10 @@ mod tests {
         }
         let n = (4 * dw * dh) as f64;
         let lut = srgb_to_linear_table();
-        let lin = (0..dh).flat_map(|y| (0..dw).map(move |x| (x, y))).map(|(x, y)| f64::from(lut[(gray(x, y) * 4096.0) as usize >> 12])).sum::<f64>()
+        let lin = (0..dh)
+            .flat_map(|y| (0..dw).map(move |x| (x, y)))
+            .map(|(x, y)| f64::from(lut[(gray(x, y) * 4096.0) as usize >> 12]))
+            .sum::<f64>()
             / (dw * dh) as f64;
         (var, sat as f64 / n, dark as f64 / n, lin)
     }

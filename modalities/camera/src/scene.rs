@@ -84,13 +84,15 @@ pub fn load_scenes(dir: &Path, class_names: &[String], max_height: usize) -> Res
             match class_names.iter().position(|c| c == l) {
                 Some(c) => classes.push(c),
                 None => {
-                    let near: Vec<&String> = class_names.iter().filter(|c| c.to_lowercase().contains(&l.to_lowercase())).take(5).collect();
+                    let near: Vec<&String> =
+                        class_names.iter().filter(|c| c.to_lowercase().contains(&l.to_lowercase())).take(5).collect();
                     return Err(err(entry, format!("label `{l}` is not an ImageNet class (similar: {near:?})")));
                 }
             }
         }
         let image_path = dir.join(&s.image);
-        let photo = LinearImage::load(&image_path).map_err(|e| err(entry.clone(), e.to_string()))?.downscaled(max_height);
+        let photo =
+            LinearImage::load(&image_path).map_err(|e| err(entry.clone(), e.to_string()))?.downscaled(max_height);
         out.push(Scene { name: s.name.clone(), image_path, classes, labels: s.labels.clone(), photo });
     }
     Ok(out)

@@ -133,7 +133,8 @@ pub struct Layer {
 }
 
 /// The sRGB curve on 4096 linear levels (the ISP's output precision), to 8 bits.
-static SRGB_12BIT: LazyLock<Vec<u8>> = LazyLock::new(|| (0..4096u32).map(|i| linear_to_srgb(i as f32 / 4095.0)).collect());
+static SRGB_12BIT: LazyLock<Vec<u8>> =
+    LazyLock::new(|| (0..4096u32).map(|i| linear_to_srgb(i as f32 / 4095.0)).collect());
 
 /// 65 536 standard-normal samples, drawn once from a fixed seed; noise indexes into it.
 static NORMALS: LazyLock<Vec<f32>> = LazyLock::new(|| {
@@ -176,7 +177,11 @@ impl SensorModel {
                     box_blur_rows(&mut img, w, h, 3, bx, by, rows.clone());
                     box_blur_rows(&mut a, w, h, 1, bx, by, rows.clone());
                     let (lo, hi) = (rows.start * w, rows.end * w);
-                    for ((s, c), al) in scene[lo * 3..hi * 3].chunks_exact_mut(3).zip(img[lo * 3..hi * 3].chunks_exact(3)).zip(&a[lo..hi]) {
+                    for ((s, c), al) in scene[lo * 3..hi * 3]
+                        .chunks_exact_mut(3)
+                        .zip(img[lo * 3..hi * 3].chunks_exact(3))
+                        .zip(&a[lo..hi])
+                    {
                         for k in 0..3 {
                             s[k] = s[k] * (1.0 - al) + c[k];
                         }
@@ -189,7 +194,16 @@ impl SensorModel {
 
     /// The pixel pipeline (module doc) and the sRGB curve for a linear scene image.
     #[allow(clippy::too_many_arguments)]
-    pub fn expose(&self, scene: &[f32], w: usize, h: usize, lux: f64, capture: Capture, crop: f64, noise_seed: u64) -> Frame {
+    pub fn expose(
+        &self,
+        scene: &[f32],
+        w: usize,
+        h: usize,
+        lux: f64,
+        capture: Capture,
+        crop: f64,
+        noise_seed: u64,
+    ) -> Frame {
         let lut = &*SRGB_12BIT;
         let top = (lut.len() - 1) as f32;
         let lin = self.expose_linear(scene, w, h, lux, capture, crop, noise_seed);
@@ -201,7 +215,16 @@ impl SensorModel {
     /// The linear output (0..1 of the ADC's full scale) of each pixel of a linear scene image
     /// rendered at `w`×`h`, before the sRGB curve.
     #[allow(clippy::too_many_arguments)]
-    pub fn expose_linear(&self, scene: &[f32], w: usize, h: usize, lux: f64, capture: Capture, crop: f64, noise_seed: u64) -> Vec<f32> {
+    pub fn expose_linear(
+        &self,
+        scene: &[f32],
+        w: usize,
+        h: usize,
+        lux: f64,
+        capture: Capture,
+        crop: f64,
+        noise_seed: u64,
+    ) -> Vec<f32> {
         let k = (lux * self.focal_plane_factor() * capture.exposure_s * self.electrons_per_lux_s()) as f32;
         let fw = self.full_well_e as f32;
         let gain = (capture.iso / self.base_iso) as f32;
@@ -282,7 +305,13 @@ impl BoxTaps {
         let (ia, ta) = (a.floor(), a - a.floor());
         let (ib, tb) = (b.floor(), b - b.floor());
         let inv = 1.0 / len;
-        BoxTaps { pad, ia: ia as usize, ib: ib as usize, wa: ((1.0 - ta) * inv, ta * inv), wb: ((1.0 - tb) * inv, tb * inv) }
+        BoxTaps {
+            pad,
+            ia: ia as usize,
+            ib: ib as usize,
+            wa: ((1.0 - ta) * inv, ta * inv),
+            wb: ((1.0 - tb) * inv, tb * inv),
+        }
     }
 }
 

@@ -160,7 +160,15 @@ impl Track {
 
     /// The scene layers of frame `f` of `lap` at `width`×`height`, and whether the object is
     /// (partly) in view. `zoom` > 1 narrows the field of view (EIS crop).
-    pub fn layers(&self, lap: &Lap, f: &FrameState, photo: &LinearImage, width: usize, height: usize, zoom: f64) -> (Vec<Layer>, f64) {
+    pub fn layers(
+        &self,
+        lap: &Lap,
+        f: &FrameState,
+        photo: &LinearImage,
+        width: usize,
+        height: usize,
+        zoom: f64,
+    ) -> (Vec<Layer>, f64) {
         let fpx = self.model.focal_px(width) * zoom;
         let bg_scale = self.background.height as f64 / height as f64 / zoom;
         let base_f = self.model.focal_px(width);
@@ -178,7 +186,8 @@ impl Track {
             .collect();
         let data = &self.background.data;
         for (y, out) in bg.data.chunks_exact_mut(width * 3).enumerate() {
-            let sy = (bh as f64 / 2.0 + (y as f64 + 0.5 - height as f64 / 2.0) * bg_scale - 0.5).clamp(0.0, (bh - 1) as f64);
+            let sy =
+                (bh as f64 / 2.0 + (y as f64 + 0.5 - height as f64 / 2.0) * bg_scale - 0.5).clamp(0.0, (bh - 1) as f64);
             let y0 = sy as usize;
             let y1 = (y0 + 1).min(bh - 1);
             let ay = (sy - y0 as f64) as f32;
@@ -228,7 +237,8 @@ impl Track {
             if cy <= 0.0 {
                 continue;
             }
-            let (row0, row1) = (&photo.data[r0 * pw * 3..(r0 + 1) * pw * 3], &photo.data[r1 * pw * 3..(r1 + 1) * pw * 3]);
+            let (row0, row1) =
+                (&photo.data[r0 * pw * 3..(r0 + 1) * pw * 3], &photo.data[r1 * pw * 3..(r1 + 1) * pw * 3]);
             for (x, &(cx_, c0, c1, ax)) in (xa..xb).zip(&cols) {
                 let a = cx_ * cy;
                 if a <= 0.0 {
@@ -245,7 +255,8 @@ impl Track {
             }
         }
         let visible = covered as f64 / (ow * oh).max(1.0);
-        let obj_layer = Layer { image: img, alpha: Some(alpha), motion_px_s: (f.yaw_rate * fpx * parallax, f.pitch_rate * fpx) };
+        let obj_layer =
+            Layer { image: img, alpha: Some(alpha), motion_px_s: (f.yaw_rate * fpx * parallax, f.pitch_rate * fpx) };
         (vec![bg_layer, obj_layer], visible)
     }
 }

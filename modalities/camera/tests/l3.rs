@@ -27,7 +27,14 @@ fn clean_photos_get_their_labels() {
     let preds = c.classify(&batch, scenes.len()).unwrap();
     for (s, p) in scenes.iter().zip(&preds) {
         eprintln!("{:<11} → {} ({:.2})", s.name, names[p.class], p.confidence);
-        assert!(s.accepts(p.class), "{}: got `{}` ({:.2}), accepted {:?}", s.name, names[p.class], p.confidence, s.labels);
+        assert!(
+            s.accepts(p.class),
+            "{}: got `{}` ({:.2}), accepted {:?}",
+            s.name,
+            names[p.class],
+            p.confidence,
+            s.labels
+        );
     }
     // The provenance check in shared/README: orange 0.71, espresso 0.96, fox squirrel 0.92.
     let conf = |name: &str| preds[scenes.iter().position(|s| s.name == name).unwrap()].confidence;

@@ -41,7 +41,9 @@ fn rise_width(m: &SensorModel, rate_px_s: f64, exposure_s: f64) -> f64 {
     let lux = 0.5 * m.full_well_e / (0.8 * m.focal_plane_factor() * exposure_s * m.electrons_per_lux_s());
     // Measure on the rendered (sRGB) frame linearised back, averaged over rows.
     let f = m.render(vec![layer], lux, Capture { exposure_s, iso: 50.0 }, 1.0, 7);
-    let prof: Vec<f64> = (0..W).map(|x| (0..H).map(|y| f64::from(srgb_to_linear(f.rgb[(y * W + x) * 3 + 1]))).sum::<f64>() / H as f64).collect();
+    let prof: Vec<f64> = (0..W)
+        .map(|x| (0..H).map(|y| f64::from(srgb_to_linear(f.rgb[(y * W + x) * 3 + 1]))).sum::<f64>() / H as f64)
+        .collect();
     let (lo, hi) = (prof[5], prof[W - 6]);
     let at = |frac: f64| {
         let t = lo + frac * (hi - lo);
@@ -63,7 +65,10 @@ fn blur_length_is_proportional_to_exposure_times_angular_rate() {
     let longer = w(1.0, 12.0 / 60.0);
     let faster = w(3.0, 4.0 / 60.0);
     let expected = |omega: f64, t: f64| 0.8 * omega * t * f; // 10–90 % of a box of length ω·t·f
-    eprintln!("rise widths: base {base:.2} (expected {:.2}), 3×t {longer:.2}, 3×ω {faster:.2}", expected(1.0, 4.0 / 60.0));
+    eprintln!(
+        "rise widths: base {base:.2} (expected {:.2}), 3×t {longer:.2}, 3×ω {faster:.2}",
+        expected(1.0, 4.0 / 60.0)
+    );
     assert!((base - expected(1.0, 4.0 / 60.0)).abs() / expected(1.0, 4.0 / 60.0) < 0.1, "{base}");
     assert!((longer - expected(1.0, 12.0 / 60.0)).abs() / expected(1.0, 12.0 / 60.0) < 0.1, "{longer}");
     assert!((faster - longer).abs() / longer < 0.05, "exposure and rate trade one for one: {faster} vs {longer}");
@@ -121,7 +126,11 @@ fn pixel_pipeline_noise_on_a_flat_field_matches_its_formula() {
         let e = m.electrons(0.18, lux, t);
         let per_e = (iso / m.base_iso) / m.full_well_e;
         let want = m.output_noise_e(e, iso, n) * per_e;
-        eprintln!("ISO {iso} 1/{:.0} s: e {e:.2}/px, mean {mean:.5} (want {:.5}), σ {sd:.6} (want {want:.6})", 1.0 / t, e * per_e);
+        eprintln!(
+            "ISO {iso} 1/{:.0} s: e {e:.2}/px, mean {mean:.5} (want {:.5}), σ {sd:.6} (want {want:.6})",
+            1.0 / t,
+            e * per_e
+        );
         assert!((mean / (e * per_e) - 1.0).abs() < 0.01, "ISO {iso}: mean {mean}");
         assert!((sd / want - 1.0).abs() < 0.05, "ISO {iso}: σ {sd} vs {want}");
         // Averaging is what makes it quiet: one binned pixel per output pixel is √N noisier.
@@ -206,15 +215,26 @@ fn sensor_noise_does_not_make_a_frame_sharp() {
     let exposure_s = 1.0 / 60.0;
     let mut scratch = ati_camera::quality::QvScratch::default();
     let shoot = |image: LinearImage, lux: f64, iso: f64, scratch: &mut ati_camera::quality::QvScratch| {
-        let f = m.render(vec![Layer { image, alpha: None, motion_px_s: (0.0, 0.0) }], lux, Capture { exposure_s, iso }, 1.0, 3);
+        let f = m.render(
+            vec![Layer { image, alpha: None, motion_px_s: (0.0, 0.0) }],
+            lux,
+            Capture { exposure_s, iso },
+            1.0,
+            3,
+        );
         let qv = quality(&f, Capture { exposure_s, iso }, &m, scratch);
-        (qv.get(Metric::LaplacianVar).unwrap(), qv.get(Metric::Sharpness).unwrap(), qv.get(Metric::MeanLuminance).unwrap())
+        (
+            qv.get(Metric::LaplacianVar).unwrap(),
+            qv.get(Metric::Sharpness).unwrap(),
+            qv.get(Metric::MeanLuminance).unwrap(),
+        )
     };
     // The same output level twice: bright light at ISO 100, 1/32 of the light at ISO 3200.
     let (bright_var, bright_sharp, bright_mean) = shoot(flat(0.3), 400.0, 100.0, &mut scratch);
     let (dark_var, dark_sharp, dark_mean) = shoot(flat(0.3), 12.5, 3200.0, &mut scratch);
     eprintln!(
-        "flat: bright var {bright_var:.1} sharp {bright_sharp:.3} mean {bright_mean:.3}; dark var {dark_var:.1} sharp {dark_sharp:.3} mean {dark_mean:.3}"
+        "flat: bright var {bright_var:.1} sharp {bright_sharp:.3} mean {bright_mean:.3}; dark var {dark_var:.1} sharp \
+            {dark_sharp:.3} mean {dark_mean:.3}"
     );
     assert!((dark_mean / bright_mean - 1.0).abs() < 0.1, "same exposure level: {bright_mean} vs {dark_mean}");
     assert!(
@@ -243,7 +263,8 @@ fn eis_crops_but_keeps_the_blur_of_the_exposure() {
     use ati_camera::track::Light;
     let reflex = ati_core::Reflex::from_toml_str("sim-camera.toml", ati_core::devices::SIM_CAMERA).unwrap();
     let rig = Rig::new(RigConfig::default(), reflex);
-    let scene = Scene { name: "edge".into(), image_path: "edge".into(), classes: vec![], labels: vec![], photo: edge() };
+    let scene =
+        Scene { name: "edge".into(), image_path: "edge".into(), classes: vec![], labels: vec![], photo: edge() };
     let lap = rig.lap_of(0, Light::Dark, 3);
     let mut moving = 0;
     for f in &lap.frames {
@@ -254,12 +275,19 @@ fn eis_crops_but_keeps_the_blur_of_the_exposure() {
         assert_eq!(plain.len(), eis.len());
         for (a, e) in plain.iter().zip(&eis) {
             for (pa, pe) in [(a.motion_px_s.0, e.motion_px_s.0), (a.motion_px_s.1, e.motion_px_s.1)] {
-                assert!((pe - cz * pa).abs() <= 1e-9 * pa.abs().max(1.0), "frame {}: {pe} px/s under EIS vs {pa} without", f.index);
+                assert!(
+                    (pe - cz * pa).abs() <= 1e-9 * pa.abs().max(1.0),
+                    "frame {}: {pe} px/s under EIS vs {pa} without",
+                    f.index
+                );
             }
             moving += usize::from(a.motion_px_s.0.abs() > 100.0);
         }
     }
     assert!(moving > 90, "the camera turns on every frame");
     let m = SensorModel::PHONE;
-    assert!((m.pixels_per_output(320, 240, rig.eis.zoom) * rig.eis.zoom.powi(2) - m.pixels_per_output(320, 240, 1.0)).abs() < 1e-9);
+    assert!(
+        (m.pixels_per_output(320, 240, rig.eis.zoom) * rig.eis.zoom.powi(2) - m.pixels_per_output(320, 240, 1.0)).abs()
+            < 1e-9
+    );
 }

@@ -23,8 +23,10 @@ fn camera_maps_follow_their_formulas() {
                 for acc in [0.0, 1.0, 2.4, 7.0, 20.0, 90.0, 159.0] {
                     let r = env.readings_named(&[("lux", lux), ("acc", acc), ("gyro", gyro)]).unwrap();
                     let t = rule.targets(&r);
-                    let exposure = c.t_safe_acc(acc.max(1e-9)).min(c.t_safe_gyro(gyro.max(1e-9))).max(c.t_safe_lux(lux));
-                    let iso = (c.iso_def(lux.max(0.1)).min(c.iso_def(0.1)) * c.exp_def_s / exposure).min(c.iso_cap(lux));
+                    let exposure =
+                        c.t_safe_acc(acc.max(1e-9)).min(c.t_safe_gyro(gyro.max(1e-9))).max(c.t_safe_lux(lux));
+                    let iso =
+                        (c.iso_def(lux.max(0.1)).min(c.iso_def(0.1)) * c.exp_def_s / exposure).min(c.iso_cap(lux));
                     let at = format!("{file} at {lux} lux, {acc} m/s², {gyro} rad/s");
                     close(t.exposure_s, exposure, &format!("exposure {at}"));
                     close(t.iso, iso, &format!("ISO {at}"));

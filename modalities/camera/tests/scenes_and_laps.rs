@@ -28,7 +28,11 @@ mod tempfile_dir {
         pub fn new() -> Self {
             use std::sync::atomic::{AtomicU32, Ordering};
             static N: AtomicU32 = AtomicU32::new(0);
-            let p = std::env::temp_dir().join(format!("ati-scenes-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed)));
+            let p = std::env::temp_dir().join(format!(
+                "ati-scenes-{}-{}",
+                std::process::id(),
+                N.fetch_add(1, Ordering::Relaxed)
+            ));
             std::fs::create_dir_all(&p).unwrap();
             Dir(p)
         }
@@ -46,19 +50,29 @@ mod tempfile_dir {
 #[test]
 fn bad_scene_files_name_the_entry() {
     let labels: Vec<String> =
-        std::fs::read_to_string(common::root().join("models/efficientnet-lite0/imagenet_labels.txt")).unwrap().lines().map(str::to_string).collect();
+        std::fs::read_to_string(common::root().join("models/efficientnet-lite0/imagenet_labels.txt"))
+            .unwrap()
+            .lines()
+            .map(str::to_string)
+            .collect();
     let names = short_labels(&labels);
     let cases = [
-        ("[[scene]]\nname = \"o\"\nimage = \"orange.jpg\"\nlabels = [\"oranj\"]\n", "scene[0] `o`", "not an ImageNet class"),
         (
-            "[[scene]]\nname = \"o\"\nimage = \"orange.jpg\"\nlabels = [\"orange\"]\n[[scene]]\nname = \"gone\"\nimage = \"missing.jpg\"\nlabels = [\"orange\"]\n",
+            "[[scene]]\nname = \"o\"\nimage = \"orange.jpg\"\nlabels = [\"oranj\"]\n",
+            "scene[0] `o`",
+            "not an ImageNet class",
+        ),
+        (
+            "[[scene]]\nname = \"o\"\nimage = \"orange.jpg\"\nlabels = [\"orange\"]\n[[scene]]\nname = \
+                \"gone\"\nimage = \"missing.jpg\"\nlabels = [\"orange\"]\n",
             "scene[1] `gone`",
             "missing.jpg",
         ),
         ("[[scene]]\nname = \"o\"\nimage = \"orange.jpg\"\nlabels = []\n", "scene[0] `o`", "labels is empty"),
         ("[[scene]]\nname = \"o\"\nimage = \"orange.jpg\"\nlabel = [\"orange\"]\n", "line", "unknown field"),
         (
-            "[[scene]]\nname = \"o\"\nimage = \"orange.jpg\"\nlabels = [\"orange\"]\n[[scene]]\nname = \"o\"\nimage = \"orange.jpg\"\nlabels = [\"orange\"]\n",
+            "[[scene]]\nname = \"o\"\nimage = \"orange.jpg\"\nlabels = [\"orange\"]\n[[scene]]\nname = \"o\"\nimage = \
+                \"orange.jpg\"\nlabels = [\"orange\"]\n",
             "scene[1] `o`",
             "used twice",
         ),
@@ -99,10 +113,12 @@ fn l1_keeps_every_frame_in_s_safe_and_l2_learns_once_per_lap() {
     }
     assert!(rec.l4_sharpest.is_some(), "the L4-only path got a frame");
     // L1/L2 for a few laps: one arm per lap, one update per lap.
-    let lc = LoopConfig { strategy: Strategy::default(), seed: 3, mode: Mode::Learn, consolidation: Default::default() };
+    let lc =
+        LoopConfig { strategy: Strategy::default(), seed: 3, mode: Mode::Learn, consolidation: Default::default() };
     let mut st = SensingState::with_loop(rig.episode_loop(&lc).unwrap());
     for lap in 0..3 {
-        let rec = rig.run_lap(&scenes, 0, lap, Light::Dark, Sensing::L1L2, &mut st, &mut clf, &mut scratch, opts).unwrap();
+        let rec =
+            rig.run_lap(&scenes, 0, lap, Light::Dark, Sensing::L1L2, &mut st, &mut clf, &mut scratch, opts).unwrap();
         let l2rec = rec.l2.expect("L1/L2 laps carry L2's choice");
         assert!(l2rec.reward.is_some_and(|r| (0.0..=1.0).contains(&r)));
         assert!(l2rec.propensity > 0.0 && l2rec.propensity <= 1.0);

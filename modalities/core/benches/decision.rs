@@ -68,7 +68,13 @@ fn decision(c: &mut Criterion) {
             black_box(env.enforce(&p, r, None))
         })
     });
-    let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::Thompson { prior_mean: 0.5, prior_sd: 0.5, propensity_draws: 64 }, 1).unwrap();
+    let mut l2 = Calibration::from_reflex(
+        "sim-camera.toml",
+        &reflex,
+        Strategy::Thompson { prior_mean: 0.5, prior_sd: 0.5, propensity_draws: 64 },
+        1,
+    )
+    .unwrap();
     g.bench_function("l1_l2_thompson_64_propensity_draws", |b| {
         b.iter(|| {
             i = (i + 1) & 63;

@@ -23,9 +23,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut readings = Vec::new();
     for i in 0..64 {
         let f = f64::from(i) / 64.0;
-        readings.push(env.readings_named(&[("lux", 2.0 + 400.0 * f * f), ("acc", 6.0 * f), ("gyro", 2.5 * (1.0 - f))])?);
+        readings.push(env.readings_named(&[
+            ("lux", 2.0 + 400.0 * f * f),
+            ("acc", 6.0 * f),
+            ("gyro", 2.5 * (1.0 - f)),
+        ])?);
     }
-    let strategy = if std::env::args().nth(2).as_deref() == Some("lucb") { Strategy::default() } else { Strategy::EPSILON_GREEDY };
+    let strategy =
+        if std::env::args().nth(2).as_deref() == Some("lucb") { Strategy::default() } else { Strategy::EPSILON_GREEDY };
     let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, strategy, 1)?;
     // 20 rewards per arm, means a/9 with a small spread: LUCB's tests run on real statistics.
     for c in 0..25 {

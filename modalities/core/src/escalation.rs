@@ -109,7 +109,8 @@ pub enum Dropped {
 impl EscalationRequest {
     /// Whether a round trip of `rtt + inference` started `now` can meet the deadline.
     pub fn feasible(&self, now: Timestamp, rtt: Duration, inference: Duration) -> bool {
-        now.after(rtt).after(inference) <= self.budget.deadline && self.origin.after(self.ttl) >= now.after(rtt).after(inference)
+        now.after(rtt).after(inference) <= self.budget.deadline
+            && self.origin.after(self.ttl) >= now.after(rtt).after(inference)
     }
 
     /// Accepts `a` if it answers this request, arrived (`now`) within TTL and deadline, and the
@@ -153,7 +154,13 @@ mod tests {
         }
     }
     fn advice(at: u64) -> Advice {
-        Advice { request_id: 7, origin: Timestamp(1_000_000_000), label: "orange".into(), confidence: 0.8, answered_at: Timestamp(at) }
+        Advice {
+            request_id: 7,
+            origin: Timestamp(1_000_000_000),
+            label: "orange".into(),
+            confidence: 0.8,
+            answered_at: Timestamp(at),
+        }
     }
 
     #[test]

@@ -54,7 +54,9 @@ impl Grid {
             }
             GridSpec::Linear { min, max, step } => {
                 if !(min.is_finite() && max.is_finite() && step.is_finite() && *step > 0.0 && max >= min) {
-                    return Err(format!("linear grid needs min <= max and step > 0, got min={min}, max={max}, step={step}"));
+                    return Err(format!(
+                        "linear grid needs min <= max and step > 0, got min={min}, max={max}, step={step}"
+                    ));
                 }
                 let n = ((max - min) / step + 1e-9).floor() as usize;
                 if n >= u16::MAX as usize {

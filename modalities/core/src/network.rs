@@ -79,7 +79,8 @@ impl NetworkProfile {
         } else {
             self.rtt_ms
         };
-        let transfer = if self.bandwidth_mbps > 0.0 { payload_bytes as f64 * 8.0 / (self.bandwidth_mbps * 1e3) } else { 0.0 };
+        let transfer =
+            if self.bandwidth_mbps > 0.0 { payload_bytes as f64 * 8.0 / (self.bandwidth_mbps * 1e3) } else { 0.0 };
         Some(Duration::from_secs_f64((rtt + transfer) / 1e3))
     }
 }
@@ -93,7 +94,10 @@ mod tests {
         let p: NetworkProfile = "rtt=80,jitter=20,loss=0.1,bw=10".parse().unwrap();
         assert_eq!(p, NetworkProfile { rtt_ms: 80.0, jitter_ms: 20.0, loss: 0.1, bandwidth_mbps: 10.0 });
         assert_eq!(p.to_string().parse::<NetworkProfile>().unwrap(), p);
-        assert_eq!("loss=2".parse::<NetworkProfile>().unwrap_err().to_string(), "network profile `loss=2`: loss is a probability, got 2");
+        assert_eq!(
+            "loss=2".parse::<NetworkProfile>().unwrap_err().to_string(),
+            "network profile `loss=2`: loss is a probability, got 2"
+        );
         assert!("rtt=-1".parse::<NetworkProfile>().is_err());
         assert!("latency=3".parse::<NetworkProfile>().unwrap_err().to_string().contains("unknown key `latency`"));
         assert!("rtt".parse::<NetworkProfile>().is_err());

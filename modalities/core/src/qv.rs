@@ -27,7 +27,8 @@ macro_rules! metrics {
 }
 
 metrics! {
-    LaplacianVar = 0, "laplacian_var", "1", "variance of the Laplacian of the downsampled grayscale frame (8-bit scale)";
+    LaplacianVar = 0, "laplacian_var", "1", "variance of the Laplacian of the downsampled grayscale frame (8-bit \
+        scale)";
     Sharpness = 1, "sharpness", "1", "Laplacian variance less its sensor-noise part, normalised to [0, 1]";
     SaturationRatio = 2, "saturation_ratio", "ratio", "fraction of pixels at the top code";
     MeanLuminance = 3, "mean_luminance", "ratio", "mean luma in [0, 1]";
@@ -106,7 +107,8 @@ impl<'de> Deserialize<'de> for QualityVector {
         let raw = std::collections::BTreeMap::<String, f64>::deserialize(d)?;
         let mut qv = QualityVector::new();
         for (k, v) in raw {
-            let m = Metric::from_name(&k).ok_or_else(|| serde::de::Error::custom(format!("unknown QV metric `{k}`")))?;
+            let m =
+                Metric::from_name(&k).ok_or_else(|| serde::de::Error::custom(format!("unknown QV metric `{k}`")))?;
             qv.set(m, v);
         }
         Ok(qv)

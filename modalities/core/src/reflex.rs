@@ -68,10 +68,15 @@ pub struct CameraTargets {
 impl CameraExposure {
     #[inline]
     pub fn targets(&self, r: &Readings) -> CameraTargets {
-        let motion = self.t_safe_acc.map.eval(r.get(self.t_safe_acc.signal)).min(self.t_safe_gyro.map.eval(r.get(self.t_safe_gyro.signal)));
+        let motion = self
+            .t_safe_acc
+            .map
+            .eval(r.get(self.t_safe_acc.signal))
+            .min(self.t_safe_gyro.map.eval(r.get(self.t_safe_gyro.signal)));
         let lux = r.get(self.lux);
         let exposure_s = motion.max(self.t_safe_lux.map.eval(r.get(self.t_safe_lux.signal)));
-        let iso = (self.iso_def.eval(lux) * self.exp_def / exposure_s).min(self.iso_cap.map.eval(r.get(self.iso_cap.signal)));
+        let iso =
+            (self.iso_def.eval(lux) * self.exp_def / exposure_s).min(self.iso_cap.map.eval(r.get(self.iso_cap.signal)));
         CameraTargets { exposure_s, iso }
     }
     pub fn exposure_knob(&self) -> usize {
@@ -147,7 +152,11 @@ impl Reflex {
                     Rule::KnobMaps(knob_maps_rule(file, &envelope, &c)?)
                 }
                 other => {
-                    return Err(SpecError::new(file, "reflex.rule", format!("unknown rule {other:?} (known: {})", RULES.join(", "))));
+                    return Err(SpecError::new(
+                        file,
+                        "reflex.rule",
+                        format!("unknown rule {other:?} (known: {})", RULES.join(", ")),
+                    ));
                 }
             },
         };
@@ -216,17 +225,23 @@ fn knob_maps_rule(file: &str, env: &Envelope, c: &KnobMapsSpec) -> Result<KnobMa
     let mut maps = Vec::new();
     for (name, m) in &c.maps {
         let key = format!("reflex.maps.{name}");
-        let k = env.knob_index(name).ok_or_else(|| SpecError::new(file, &key, format!("no knob `{name}` in this device")))?;
+        let k = env
+            .knob_index(name)
+            .ok_or_else(|| SpecError::new(file, &key, format!("no knob `{name}` in this device")))?;
         maps.push((k, crate::envelope::load_rule_map(env, file, &key, m, env.knobs()[k].unit)?));
     }
     Ok(KnobMaps { maps })
 }
 
 fn camera_rule(file: &str, env: &Envelope, c: &CameraExposureSpec) -> Result<CameraExposure, SpecError> {
-    let knob = |key: &str, name: &str| env.knob_index(name).ok_or_else(|| SpecError::new(file, key, format!("no knob `{name}` in this device")));
+    let knob = |key: &str, name: &str| {
+        env.knob_index(name).ok_or_else(|| SpecError::new(file, key, format!("no knob `{name}` in this device")))
+    };
     let exposure = knob("reflex.exposure_knob", &c.exposure_knob)?;
     let iso = knob("reflex.iso_knob", &c.iso_knob)?;
-    let lux = env.signal_index(&c.lux_signal).ok_or_else(|| SpecError::new(file, "reflex.lux_signal", format!("no signal `{}`", c.lux_signal)))?;
+    let lux = env
+        .signal_index(&c.lux_signal)
+        .ok_or_else(|| SpecError::new(file, "reflex.lux_signal", format!("no signal `{}`", c.lux_signal)))?;
     if env.knobs()[exposure].unit.dimension != crate::units::Dimension::Time {
         return Err(SpecError::new(file, "reflex.exposure_knob", "the exposure knob must be a time"));
     }
@@ -234,7 +249,11 @@ fn camera_rule(file: &str, env: &Envelope, c: &CameraExposureSpec) -> Result<Cam
         return Err(SpecError::new(file, "reflex.exp_def_s", format!("must be a positive time, got {}", c.exp_def_s)));
     }
     let need = |key: &str, m: &MapSpec, trend: Trend, why: &str| {
-        if m.trend != trend { Err(SpecError::new(file, format!("{key}.trend"), format!("must be {trend:?}: {why}"))) } else { Ok(()) }
+        if m.trend != trend {
+            Err(SpecError::new(file, format!("{key}.trend"), format!("must be {trend:?}: {why}")))
+        } else {
+            Ok(())
+        }
     };
     need("reflex.t_safe_acc", &c.t_safe_acc, Trend::NonIncreasing, "larger motion maps to a shorter exposure")?;
     need("reflex.t_safe_gyro", &c.t_safe_gyro, Trend::NonIncreasing, "larger motion maps to a shorter exposure")?;
@@ -247,10 +266,13 @@ fn camera_rule(file: &str, env: &Envelope, c: &CameraExposureSpec) -> Result<Cam
     if iso_def.signal != lux {
         return Err(SpecError::new(file, "reflex.iso_def.signal", "ISO_def is a function of illuminance"));
     }
-    let t_safe_lux = env
-        .min_bound(exposure)
-        .cloned()
-        .ok_or_else(|| SpecError::new(file, format!("bounds.{}.min", c.exposure_knob), "the camera rule needs T_safe(lux) as the exposure's min bound"))?;
+    let t_safe_lux = env.min_bound(exposure).cloned().ok_or_else(|| {
+        SpecError::new(
+            file,
+            format!("bounds.{}.min", c.exposure_knob),
+            "the camera rule needs T_safe(lux) as the exposure's min bound",
+        )
+    })?;
     if t_safe_lux.signal != lux || t_safe_lux.map.trend() != Trend::NonIncreasing {
         return Err(SpecError::new(
             file,
@@ -258,12 +280,29 @@ fn camera_rule(file: &str, env: &Envelope, c: &CameraExposureSpec) -> Result<Cam
             "T_safe(lux) must be a non_increasing map of the lux signal (darker needs a longer floor)",
         ));
     }
-    let iso_cap = env
-        .max_bound(iso)
-        .cloned()
-        .ok_or_else(|| SpecError::new(file, format!("bounds.{}.max", c.iso_knob), "the camera rule needs ISO_cap(lux) as the ISO's max bound"))?;
+    let iso_cap = env.max_bound(iso).cloned().ok_or_else(|| {
+        SpecError::new(
+            file,
+            format!("bounds.{}.max", c.iso_knob),
+            "the camera rule needs ISO_cap(lux) as the ISO's max bound",
+        )
+    })?;
     if iso_cap.signal != lux {
-        return Err(SpecError::new(file, format!("bounds.{}.max.signal", c.iso_knob), "ISO_cap is a function of illuminance"));
+        return Err(SpecError::new(
+            file,
+            format!("bounds.{}.max.signal", c.iso_knob),
+            "ISO_cap is a function of illuminance",
+        ));
     }
-    Ok(CameraExposure { exposure, iso, lux, t_safe_acc, t_safe_gyro, t_safe_lux, iso_cap, iso_def: iso_def.map, exp_def: c.exp_def_s })
+    Ok(CameraExposure {
+        exposure,
+        iso,
+        lux,
+        t_safe_acc,
+        t_safe_gyro,
+        t_safe_lux,
+        iso_cap,
+        iso_def: iso_def.map,
+        exp_def: c.exp_def_s,
+    })
 }

@@ -183,7 +183,8 @@ fn tables_of_the_wrong_shape_are_refused() {
     let mut b = Bandit::new(CONTEXTS, ARMS, 4, Strategy::default(), 1);
     assert!(b.set_table(LookupTable::empty(24, ARMS)).is_err());
     let mut t = LookupTable::empty(CONTEXTS, ARMS);
-    t.entries[3] = Some(ati_core::calibration::table::TableEntry { arm: 9, value: 0.5, visits: 1, consolidated_at: Timestamp(0) });
+    t.entries[3] =
+        Some(ati_core::calibration::table::TableEntry { arm: 9, value: 0.5, visits: 1, consolidated_at: Timestamp(0) });
     assert!(b.set_table(t).unwrap_err().to_string().contains("context 3"));
 }
 
@@ -193,14 +194,21 @@ fn ips_recovers_the_value_of_a_known_table_from_adaptive_logs() {
     // a fixed candidate table. Its true value is the mean over uniform contexts of its arms' means.
     let m = means();
     let mut env = Rng::seed(9);
-    let mut b = Bandit::new(CONTEXTS, ARMS, 4, Strategy::EpsilonGreedy { epsilon: 0.6, decay: 0.0, min_epsilon: 0.6 }, 5);
+    let mut b =
+        Bandit::new(CONTEXTS, ARMS, 4, Strategy::EpsilonGreedy { epsilon: 0.6, decay: 0.0, min_epsilon: 0.6 }, 5);
     let mut logs = Vec::new();
     for t in 0..60_000u64 {
         let c = env.below(u32::from(CONTEXTS)) as u16;
         let ch = b.select(c);
         let r = pull(&mut env, m[usize::from(c)][usize::from(ch.arm)]);
         b.update(c, ch.arm, r).unwrap();
-        logs.push(DecisionRecord { at: Timestamp(t), context: c, arm: ch.arm, propensity: ch.propensity, reward: Some(r) });
+        logs.push(DecisionRecord {
+            at: Timestamp(t),
+            context: c,
+            arm: ch.arm,
+            propensity: ch.propensity,
+            reward: Some(r),
+        });
     }
     logs.push(DecisionRecord { at: Timestamp(0), context: 0, arm: 0, propensity: 0.0, reward: Some(1.0) });
     logs.push(DecisionRecord { at: Timestamp(0), context: 0, arm: 0, propensity: 0.5, reward: None });
@@ -208,11 +216,19 @@ fn ips_recovers_the_value_of_a_known_table_from_adaptive_logs() {
     let mut truth = 0.0;
     for c in 0..CONTEXTS {
         let arm = c % ARMS; // a mediocre, arbitrary table
-        table.entries[usize::from(c)] = Some(ati_core::calibration::table::TableEntry { arm, value: 0.0, visits: 0, consolidated_at: Timestamp(0) });
+        table.entries[usize::from(c)] = Some(ati_core::calibration::table::TableEntry {
+            arm,
+            value: 0.0,
+            visits: 0,
+            consolidated_at: Timestamp(0),
+        });
         truth += m[usize::from(c)][usize::from(arm)] / f64::from(CONTEXTS);
     }
     let est = evaluate(&logs, &TablePolicy { table: &table, fallback: 4 });
-    eprintln!("truth {truth:.4}, IPS {:.4} ± {:.4}, SNIPS {:.4}, ESS {:.0}", est.ips, est.ips_stderr, est.snips, est.ess);
+    eprintln!(
+        "truth {truth:.4}, IPS {:.4} ± {:.4}, SNIPS {:.4}, ESS {:.0}",
+        est.ips, est.ips_stderr, est.snips, est.ess
+    );
     assert_eq!(est.skipped, 2);
     assert!((est.ips - truth).abs() < 3.0 * est.ips_stderr.max(0.005), "IPS {} vs truth {truth}", est.ips);
     assert!((est.snips - truth).abs() < 0.02, "SNIPS {} vs truth {truth}", est.snips);
@@ -359,7 +375,10 @@ fn randomised_propensities_match_the_choice_frequencies() {
             let share = f64::from(count[a]) / f64::from(n);
             let mean = if count[a] == 0 { 0.0 } else { logged[a] / f64::from(count[a]) };
             eprintln!("{strategy:?}: arm {a} chosen {share:.3}, logged propensity {mean:.3}");
-            assert!((share - mean).abs() < 0.05, "{strategy:?}: arm {a} chosen {share:.3} of the time, logged {mean:.3}");
+            assert!(
+                (share - mean).abs() < 0.05,
+                "{strategy:?}: arm {a} chosen {share:.3} of the time, logged {mean:.3}"
+            );
         }
     }
 }

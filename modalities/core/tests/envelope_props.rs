@@ -12,7 +12,8 @@ static SIM: LazyLock<Reflex> = LazyLock::new(|| Reflex::from_toml_str("sim-camer
 static S25: LazyLock<Reflex> = LazyLock::new(|| Reflex::from_toml_str("s25-camera.toml", S25_CAMERA).unwrap());
 
 fn reading_strategy() -> impl Strategy<Value = (f64, f64, f64)> {
-    let lux = prop_oneof![0.0..200000.0f64, 0.0..200.0f64, Just(0.0), Just(15.0), Just(25.0), Just(150.0), Just(200000.0)];
+    let lux =
+        prop_oneof![0.0..200000.0f64, 0.0..200.0f64, Just(0.0), Just(15.0), Just(25.0), Just(150.0), Just(200000.0)];
     let acc = prop_oneof![0.0..160.0f64, 0.0..12.0f64, Just(0.0), Just(160.0)];
     let gyro = prop_oneof![0.0..35.0f64, 0.0..5.0f64, Just(0.0), Just(35.0)];
     (lux, acc, gyro)

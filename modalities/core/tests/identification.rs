@@ -32,17 +32,52 @@ enum Noise {
 
 const PROBLEMS: &[Problem] = &[
     // Every arm within ε of the best: any is ε-good; the zero arm should be taken.
-    Problem { name: "ties within ε", means: &[0.50, 0.52, 0.50, 0.49, 0.51], zero: 2, noise: Noise::Gauss(0.15), budget: 5000, must_stop: 0.99 },
+    Problem {
+        name: "ties within ε",
+        means: &[0.50, 0.52, 0.50, 0.49, 0.51],
+        zero: 2,
+        noise: Noise::Gauss(0.15),
+        budget: 5000,
+        must_stop: 0.99,
+    },
     // One clear winner.
-    Problem { name: "clear winner", means: &[0.30, 0.40, 0.70, 0.45, 0.50], zero: 0, noise: Noise::Gauss(0.15), budget: 5000, must_stop: 0.99 },
+    Problem {
+        name: "clear winner",
+        means: &[0.30, 0.40, 0.70, 0.45, 0.50],
+        zero: 0,
+        noise: Noise::Gauss(0.15),
+        budget: 5000,
+        must_stop: 0.99,
+    },
     // The zero arm is 0.06 (just over ε) below the best: taking it is an error.
-    Problem { name: "zero arm just not ε-good", means: &[0.50, 0.56, 0.45, 0.40, 0.30], zero: 0, noise: Noise::Gauss(0.15), budget: 5000, must_stop: 0.99 },
+    Problem {
+        name: "zero arm just not ε-good",
+        means: &[0.50, 0.56, 0.45, 0.40, 0.30],
+        zero: 0,
+        noise: Noise::Gauss(0.15),
+        budget: 5000,
+        must_stop: 0.99,
+    },
     // Bernoulli rewards, two arms within ε at the top.
     // Bernoulli rewards (sd ≈ 0.5, 3.3× the Gaussian problems', so ≈ 11× the pulls), two arms
     // within ε at the top.
-    Problem { name: "Bernoulli, near tie", means: &[0.30, 0.55, 0.58, 0.40], zero: 1, noise: Noise::Bernoulli, budget: 20_000, must_stop: 0.8 },
+    Problem {
+        name: "Bernoulli, near tie",
+        means: &[0.30, 0.55, 0.58, 0.40],
+        zero: 1,
+        noise: Noise::Bernoulli,
+        budget: 20_000,
+        must_stop: 0.8,
+    },
     // Exact ties: only the tie rule tells the arms apart.
-    Problem { name: "exact ties", means: &[0.5, 0.5, 0.5, 0.5, 0.5], zero: 2, noise: Noise::Gauss(0.15), budget: 5000, must_stop: 0.99 },
+    Problem {
+        name: "exact ties",
+        means: &[0.5, 0.5, 0.5, 0.5, 0.5],
+        zero: 2,
+        noise: Noise::Gauss(0.15),
+        budget: 5000,
+        must_stop: 0.99,
+    },
 ];
 
 fn reward(rng: &mut Rng, mean: f64, noise: Noise) -> f64 {
@@ -104,7 +139,10 @@ fn lucb_with_the_default_rule_is_pac_on_every_problem() {
     let rule = Consolidation::default();
     for p in PROBLEMS {
         let s = summarise(p, Strategy::Lucb { uniform: 0.0 }, rule, RUNS);
-        eprintln!("{}: stopped {}/{RUNS}, errors {}, arms taken {:?}, median pulls {}", p.name, s.stopped, s.errors, s.taken, s.median_pulls);
+        eprintln!(
+            "{}: stopped {}/{RUNS}, errors {}, arms taken {:?}, median pulls {}",
+            p.name, s.stopped, s.errors, s.taken, s.median_pulls
+        );
         // Error: a consolidated arm more than ε below the best, counted over all runs.
         assert!(s.errors as f64 <= rule.delta * RUNS as f64, "{}: {} errors in {RUNS} runs", p.name, s.errors);
         // Ties are consolidated, not left open forever.
@@ -134,12 +172,27 @@ fn lucb_and_top_two_stop_sooner_than_epsilon_greedy() {
         let eg = summarise(p, Strategy::EPSILON_GREEDY, rule, 200);
         let ucb = summarise(p, Strategy::Ucb1 { c: 0.2 }, rule, 200);
         eprintln!(
-            "{}: median pulls to the rule (runs stopped of 200): LUCB {} ({}), top-two {} ({}), ε-greedy {} ({}), UCB1 c = 0.2 {} ({})",
-            p.name, lucb.median_pulls, lucb.stopped, tt.median_pulls, tt.stopped, eg.median_pulls, eg.stopped, ucb.median_pulls, ucb.stopped
+            "{}: median pulls to the rule (runs stopped of 200): LUCB {} ({}), top-two {} ({}), ε-greedy {} ({}), \
+                UCB1 c = 0.2 {} ({})",
+            p.name,
+            lucb.median_pulls,
+            lucb.stopped,
+            tt.median_pulls,
+            tt.stopped,
+            eg.median_pulls,
+            eg.stopped,
+            ucb.median_pulls,
+            ucb.stopped
         );
         for (name, s) in [("LUCB", &lucb), ("top-two", &tt)] {
             assert!(s.stopped >= eg.stopped, "{}: {name} stopped {} vs ε-greedy {}", p.name, s.stopped, eg.stopped);
-            assert!(s.median_pulls < eg.median_pulls, "{}: {name} median {} pulls vs ε-greedy {}", p.name, s.median_pulls, eg.median_pulls);
+            assert!(
+                s.median_pulls < eg.median_pulls,
+                "{}: {name} median {} pulls vs ε-greedy {}",
+                p.name,
+                s.median_pulls,
+                eg.median_pulls
+            );
         }
     }
 }
@@ -149,7 +202,10 @@ fn top_two_with_the_default_rule_is_pac() {
     let rule = Consolidation::default();
     for p in PROBLEMS {
         let s = summarise(p, TOP_TWO, rule, RUNS);
-        eprintln!("top-two, {}: stopped {}/{RUNS}, errors {}, median pulls {}", p.name, s.stopped, s.errors, s.median_pulls);
+        eprintln!(
+            "top-two, {}: stopped {}/{RUNS}, errors {}, median pulls {}",
+            p.name, s.stopped, s.errors, s.median_pulls
+        );
         assert!(s.errors as f64 <= rule.delta * RUNS as f64, "{}: {} errors in {RUNS} runs", p.name, s.errors);
     }
 }
@@ -211,7 +267,14 @@ fn entry_changes(p: &Problem, strategy: Strategy, seed: u64, pulls: u32) -> (u32
 #[test]
 fn a_table_entry_does_not_flip_between_tied_arms() {
     // Two arms tied at the top, both ε-good; L1's own setting clearly worse.
-    let p = Problem { name: "tied top pair", means: &[0.40, 0.60, 0.61, 0.45], zero: 0, noise: Noise::Gauss(0.15), budget: 3000, must_stop: 1.0 };
+    let p = Problem {
+        name: "tied top pair",
+        means: &[0.40, 0.60, 0.61, 0.45],
+        zero: 0,
+        noise: Noise::Gauss(0.15),
+        budget: 3000,
+        must_stop: 1.0,
+    };
     let (mut changes, mut flipped, mut bad) = (0, 0, 0);
     for seed in 0..200 {
         let (c, last) = entry_changes(&p, Strategy::default(), seed, p.budget);
@@ -219,7 +282,11 @@ fn a_table_entry_does_not_flip_between_tied_arms() {
         flipped += u32::from(c > 0);
         bad += u32::from(last.is_none_or(|a| a != 1 && a != 2));
     }
-    eprintln!("{}: {changes} entry changes in 200 runs of {} pulls, {flipped} runs changed at all, {bad} ended without an ε-good entry", p.name, p.budget);
+    eprintln!(
+        "{}: {changes} entry changes in 200 runs of {} pulls, {flipped} runs changed at all, {bad} ended without an \
+            ε-good entry",
+        p.name, p.budget
+    );
     assert_eq!(bad, 0);
     assert!(flipped <= 10, "{flipped} of 200 runs changed their entry");
 }

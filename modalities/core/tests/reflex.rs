@@ -143,15 +143,27 @@ fn rejected(from: &str, to: &str) -> ati_core::SpecError {
 fn bad_specs_are_rejected_with_file_and_key() {
     let cases = [
         // T_safe(lux) that rises with light: not monotonic as declared.
-        ("points = [[0.357097, 0.0333333], [95.225742, 0.000125]]", "points = [[0.357097, 0.0333333], [95.225742, 0.04]]", "bounds.exposure.min.points[1]"),
+        (
+            "points = [[0.357097, 0.0333333], [95.225742, 0.000125]]",
+            "points = [[0.357097, 0.0333333], [95.225742, 0.04]]",
+            "bounds.exposure.min.points[1]",
+        ),
         // A log–log map through x = 0.
-        ("points = [[0.1, 486000.0], [972.0, 50.0]]", "points = [[0.0, 486000.0], [972.0, 50.0]]", "reflex.iso_def.points[0]"),
+        (
+            "points = [[0.1, 486000.0], [972.0, 50.0]]",
+            "points = [[0.0, 486000.0], [972.0, 50.0]]",
+            "reflex.iso_def.points[0]",
+        ),
         ("interp = \"log_log\"", "interp = \"cubic\"", "interp"),
         ("[knobs.iso]\nunit = \"iso\"", "[knobs.iso]\nunit = \"asa\"", "knobs.iso.unit"),
         ("points = [[1.0, 3200.0]]", "points = [[1.0, 6400.0]]", "bounds.iso.max.points"),
         ("signal = \"lux\"\nunit = \"s\"", "signal = \"luks\"\nunit = \"s\"", "bounds.exposure.min.signal"),
         ("signal = \"lux\"\nunit = \"s\"", "signal = \"lux\"\nunit = \"lux\"", "bounds.exposure.min.unit"),
-        ("signal = \"acc\"\nunit = \"s\"\ntrend = \"non_increasing\"", "signal = \"acc\"\nunit = \"s\"\ntrend = \"non_decreasing\"", "reflex.t_safe_acc.trend"),
+        (
+            "signal = \"acc\"\nunit = \"s\"\ntrend = \"non_increasing\"",
+            "signal = \"acc\"\nunit = \"s\"\ntrend = \"non_decreasing\"",
+            "reflex.t_safe_acc.trend",
+        ),
         ("range = [0.0, 200000.0]", "range = [0.0, -1.0]", "signals.lux.range"),
         ("exp_def_s = 0.0166667", "exp_def_s = -1.0", "reflex.exp_def_s"),
         ("0.0166667, 0.02, 0.025", "0.0166667, 0.025, 0.02", "knobs.exposure.grid"),
@@ -170,8 +182,10 @@ fn bad_specs_are_rejected_with_file_and_key() {
 fn units_are_converted_on_load() {
     // The same floor written in milliseconds gives the same envelope decisions.
     let ms = SIM_CAMERA.replacen(
-        "unit = \"s\"\ntrend = \"non_increasing\"\ninterp = \"log_log\"\npoints = [[0.357097, 0.0333333], [95.225742, 0.000125]]",
-        "unit = \"ms\"\ntrend = \"non_increasing\"\ninterp = \"log_log\"\npoints = [[0.357097, 33.3333], [95.225742, 0.125]]",
+        "unit = \"s\"\ntrend = \"non_increasing\"\ninterp = \"log_log\"\npoints = [[0.357097, 0.0333333], [95.225742, \
+            0.000125]]",
+        "unit = \"ms\"\ntrend = \"non_increasing\"\ninterp = \"log_log\"\npoints = [[0.357097, 33.3333], [95.225742, \
+            0.125]]",
         1,
     );
     assert_ne!(ms, SIM_CAMERA);

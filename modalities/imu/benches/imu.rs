@@ -22,7 +22,9 @@ fn bench(c: &mut Criterion) {
             }
             let mut f = Filter::new(kind, 0.1);
             f.initialise(&s.acc, s.mag.as_ref());
-            c.bench_function(&format!("update_{}_{axes}", kind.name()), |b| b.iter(|| f.update(black_box(&s), black_box(0.005))));
+            c.bench_function(&format!("update_{}_{axes}", kind.name()), |b| {
+                b.iter(|| f.update(black_box(&s), black_box(0.005)))
+            });
         }
     }
     let reflex = Reflex::from_toml_str("imu.toml", IMU).expect("embedded spec");
@@ -30,7 +32,12 @@ fn bench(c: &mut Criterion) {
         "imu.toml",
         reflex.clone(),
         FilterKind::Madgwick,
-        &ati_runtime::LoopConfig { strategy: Strategy::default(), seed: 1, mode: ati_core::calibration::Mode::Learn, consolidation: Default::default() },
+        &ati_runtime::LoopConfig {
+            strategy: Strategy::default(),
+            seed: 1,
+            mode: ati_core::calibration::Mode::Learn,
+            consolidation: Default::default(),
+        },
     )
     .expect("loop");
     let mut t = 0.0;

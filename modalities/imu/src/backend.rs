@@ -13,7 +13,8 @@ use ati_core::{Enforced, SensorControl, Timestamp};
 use ati_record::Player;
 use ati_runtime::bus::IMU_SAMPLE;
 use ati_runtime::{
-    Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Gauge, Gauges, Observation, PayloadKind, RawInput, Replayable, Trace, TraceKind,
+    Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Gauge, Gauges, Observation, PayloadKind,
+    RawInput, Replayable, Trace, TraceKind,
 };
 use nalgebra::Vector3;
 use serde::Deserialize;
@@ -94,8 +95,18 @@ impl Gauges for Attitude {
     fn read(&self) -> Vec<Gauge> {
         let v = |i: usize| f64::from_bits(self.0[i].load(std::sync::atomic::Ordering::Relaxed));
         vec![
-            Gauge { name: "attitude_roll_degrees", counter: false, help: "Roll of the orientation filter's estimate.", value: v(0) },
-            Gauge { name: "attitude_pitch_degrees", counter: false, help: "Pitch of the orientation filter's estimate.", value: v(1) },
+            Gauge {
+                name: "attitude_roll_degrees",
+                counter: false,
+                help: "Roll of the orientation filter's estimate.",
+                value: v(0),
+            },
+            Gauge {
+                name: "attitude_pitch_degrees",
+                counter: false,
+                help: "Pitch of the orientation filter's estimate.",
+                value: v(1),
+            },
             Gauge {
                 name: "attitude_yaw_degrees",
                 counter: false,
@@ -112,7 +123,14 @@ pub const IMU_REPLAY: Replayable = Replayable { kind: ImuReplayBackend::KIND, ke
 
 impl ImuSide {
     fn new(front: ImuFrontEnd, env: &ati_core::Envelope) -> Self {
-        Self { front, current: None, signals: env.signals().iter().map(|s| s.name.clone()).collect(), record: false, raw: None, attitude: Arc::default() }
+        Self {
+            front,
+            current: None,
+            signals: env.signals().iter().map(|s| s.name.clone()).collect(),
+            record: false,
+            raw: None,
+            attitude: Arc::default(),
+        }
     }
 
     fn record(&mut self) -> Option<Replayable> {
@@ -152,7 +170,10 @@ impl ImuSide {
         let q = self.front.device.filter.quaternion();
         self.attitude.set(&q);
         let c = q.coords;
-        Ok(Observation { trace: Some(Trace::Orientation([c.x as f32, c.y as f32, c.z as f32, c.w as f32])), ..Observation::default() })
+        Ok(Observation {
+            trace: Some(Trace::Orientation([c.x as f32, c.y as f32, c.z as f32, c.w as f32])),
+            ..Observation::default()
+        })
     }
 }
 
@@ -212,7 +233,8 @@ impl BackendKind for SimImuBackend {
     fn build(c: SimImuConfig, ctx: &BuildContext) -> Result<Box<dyn Backend>, BackendError> {
         let kind = filter_kind(&c.filter).ok_or_else(|| BackendError::config("filter", c.filter.clone()))?;
         let env = ctx.reflex.envelope();
-        let front = ImuFrontEnd::new(env.device(), ctx.reflex, kind).map_err(|e| BackendError::config("device", e.to_string()))?;
+        let front = ImuFrontEnd::new(env.device(), ctx.reflex, kind)
+            .map_err(|e| BackendError::config("device", e.to_string()))?;
         Ok(Box::new(Self {
             imu: ImuSide::new(front, env),
             period: Duration::from_secs_f64(1.0 / c.rate_hz),
@@ -295,14 +317,21 @@ impl BackendKind for RecordedImuBackend {
             let names: Vec<&str> = found.iter().map(|r| r.name.as_str()).collect();
             return Err(BackendError::config(
                 "path",
-                format!("{} holds {} recordings ({}): name the folder of one", path.display(), found.len(), names.join(", ")),
+                format!(
+                    "{} holds {} recordings ({}): name the folder of one",
+                    path.display(),
+                    found.len(),
+                    names.join(", ")
+                ),
             ));
         }
-        let recording = found.pop().ok_or_else(|| BackendError::config("path", format!("{}: no recording", path.display())))?;
+        let recording =
+            found.pop().ok_or_else(|| BackendError::config("path", format!("{}: no recording", path.display())))?;
         if recording.samples.len() < 2 {
             return Err(BackendError::config("path", format!("{}: fewer than 2 samples", recording.name)));
         }
-        let mut dts: Vec<f64> = recording.samples.windows(2).map(|w| w[1].t_s - w[0].t_s).filter(|d| *d > 0.0).collect();
+        let mut dts: Vec<f64> =
+            recording.samples.windows(2).map(|w| w[1].t_s - w[0].t_s).filter(|d| *d > 0.0).collect();
         dts.sort_by(f64::total_cmp);
         let dt = dts
             .get(dts.len() / 2)
@@ -310,7 +339,8 @@ impl BackendKind for RecordedImuBackend {
             .filter(|d| d.is_finite() && *d > 0.0)
             .ok_or_else(|| BackendError::config("path", "sample times do not increase"))?;
         let env = ctx.reflex.envelope();
-        let mut front = ImuFrontEnd::new(env.device(), ctx.reflex, kind).map_err(|e| BackendError::config("device", e.to_string()))?;
+        let mut front = ImuFrontEnd::new(env.device(), ctx.reflex, kind)
+            .map_err(|e| BackendError::config("device", e.to_string()))?;
         front.device.filter.use_mag = recording.has_mag;
         let span_s = recording.samples.last().map_or(0.0, |s| s.t_s) - recording.samples[0].t_s + dt;
         Ok(Box::new(Self {
@@ -380,9 +410,13 @@ impl BackendKind for ImuReplayBackend {
         let env = ctx.reflex.envelope();
         let signals: Vec<String> = env.signals().iter().map(|s| s.name.clone()).collect();
         if player.header().signals != signals {
-            return Err(BackendError::config("path", format!("the recording's signals {:?} are not the device's {:?}", player.header().signals, signals)));
+            return Err(BackendError::config(
+                "path",
+                format!("the recording's signals {:?} are not the device's {:?}", player.header().signals, signals),
+            ));
         }
-        let front = ImuFrontEnd::new(env.device(), ctx.reflex, kind).map_err(|e| BackendError::config("device", e.to_string()))?;
+        let front = ImuFrontEnd::new(env.device(), ctx.reflex, kind)
+            .map_err(|e| BackendError::config("device", e.to_string()))?;
         Ok(Box::new(Self { imu: ImuSide::new(front, env), player }))
     }
 }
@@ -410,11 +444,24 @@ impl Backend for ImuReplayBackend {
             return Err(BackendError::Device(format!("tick {tick}: the recording has readings but no IMU sample")));
         };
         let (s, mag) = match v[..] {
-            [t_s, gx, gy, gz, ax, ay, az] => (Sample { t_s, gyro: Vector3::new(gx, gy, gz), acc: Vector3::new(ax, ay, az), mag: None }, false),
-            [t_s, gx, gy, gz, ax, ay, az, mx, my, mz] => {
-                (Sample { t_s, gyro: Vector3::new(gx, gy, gz), acc: Vector3::new(ax, ay, az), mag: Some(Vector3::new(mx, my, mz)) }, true)
+            [t_s, gx, gy, gz, ax, ay, az] => {
+                (Sample { t_s, gyro: Vector3::new(gx, gy, gz), acc: Vector3::new(ax, ay, az), mag: None }, false)
             }
-            _ => return Err(BackendError::Device(format!("tick {tick}: an IMU sample has 7 or 10 values, this one {}", v.len()))),
+            [t_s, gx, gy, gz, ax, ay, az, mx, my, mz] => (
+                Sample {
+                    t_s,
+                    gyro: Vector3::new(gx, gy, gz),
+                    acc: Vector3::new(ax, ay, az),
+                    mag: Some(Vector3::new(mx, my, mz)),
+                },
+                true,
+            ),
+            _ => {
+                return Err(BackendError::Device(format!(
+                    "tick {tick}: an IMU sample has 7 or 10 values, this one {}",
+                    v.len()
+                )));
+            }
         };
         self.imu.front.device.filter.use_mag = mag;
         self.imu.read(s, out);

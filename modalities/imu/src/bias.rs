@@ -77,10 +77,13 @@ impl GyroBias {
         self.sum_a2 += acc.component_mul(acc);
         if t_s - t0 >= self.cfg.block_s && self.n >= 4 {
             let n = f64::from(self.n);
-            let sd = |s: &Vector3<f64>, s2: &Vector3<f64>| (s2 / n - (s / n).component_mul(&(s / n))).map(|v| v.max(0.0).sqrt()).max();
+            let sd = |s: &Vector3<f64>, s2: &Vector3<f64>| {
+                (s2 / n - (s / n).component_mul(&(s / n))).map(|v| v.max(0.0).sqrt()).max()
+            };
             let mean_g = self.sum_g / n;
-            self.at_rest =
-                sd(&self.sum_g, &self.sum_g2) < self.cfg.gyro_sd && sd(&self.sum_a, &self.sum_a2) < self.cfg.acc_sd && mean_g.norm() < self.cfg.max_bias;
+            self.at_rest = sd(&self.sum_g, &self.sum_g2) < self.cfg.gyro_sd
+                && sd(&self.sum_a, &self.sum_a2) < self.cfg.acc_sd
+                && mean_g.norm() < self.cfg.max_bias;
             if self.at_rest {
                 self.bias += self.cfg.rate * (mean_g - self.bias);
                 self.rest_blocks += 1;

@@ -70,7 +70,15 @@ fn to_earth(q: &Quaternion<f64>, v: &Vector3<f64>) -> Vector3<f64> {
 
 impl Filter {
     pub fn new(kind: FilterKind, gain: f64) -> Self {
-        Self { kind, gain, use_mag: true, q: Quaternion::identity(), integral: Vector3::zeros(), initialised: false, innovation: f64::NAN }
+        Self {
+            kind,
+            gain,
+            use_mag: true,
+            q: Quaternion::identity(),
+            integral: Vector3::zeros(),
+            initialised: false,
+            innovation: f64::NAN,
+        }
     }
 
     pub fn gain(&self) -> f64 {
@@ -93,8 +101,8 @@ impl Filter {
     pub fn initialise(&mut self, acc: &Vector3<f64>, mag: Option<&Vector3<f64>>) {
         let Some(a) = normalised(acc) else { return };
         // The rotation taking the measured gravity direction (body) to earth z.
-        let mut q =
-            UnitQuaternion::rotation_between(&a, &Vector3::z()).unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+        let mut q = UnitQuaternion::rotation_between(&a, &Vector3::z())
+            .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
         if let (true, Some(m)) = (self.use_mag && self.kind != FilterKind::Complementary, mag) {
             let h = q * m;
             // Heading so that the horizontal field points along earth x (north).
@@ -107,14 +115,19 @@ impl Filter {
 
     /// One update. Non-finite inputs leave the state unchanged (and return false).
     pub fn update(&mut self, s: &Sample, dt: f64) -> bool {
-        if !(dt.is_finite() && dt > 0.0 && s.gyro.iter().all(|v| v.is_finite()) && s.acc.iter().all(|v| v.is_finite())) {
+        if !(dt.is_finite() && dt > 0.0 && s.gyro.iter().all(|v| v.is_finite()) && s.acc.iter().all(|v| v.is_finite()))
+        {
             return false;
         }
         if !self.initialised {
             self.initialise(&s.acc, s.mag.as_ref());
         }
         let a = normalised(&s.acc);
-        let m = if self.use_mag { s.mag.as_ref().and_then(|m| m.iter().all(|v| v.is_finite()).then(|| normalised(m)).flatten()) } else { None };
+        let m = if self.use_mag {
+            s.mag.as_ref().and_then(|m| m.iter().all(|v| v.is_finite()).then(|| normalised(m)).flatten())
+        } else {
+            None
+        };
         let q = self.q;
         let v = gravity_in_body(&q);
         self.innovation = a.map_or(f64::NAN, |a| a.dot(&v).clamp(-1.0, 1.0).acos());
@@ -199,7 +212,9 @@ fn madgwick_field_gradient(q: &Quaternion<f64>, m: &Vector3<f64>) -> Quaternion<
     Quaternion::new(
         -2.0 * bz * q2 * f[0] + (-2.0 * bx * q3 + 2.0 * bz * q1) * f[1] + 2.0 * bx * q2 * f[2],
         2.0 * bz * q3 * f[0] + (2.0 * bx * q2 + 2.0 * bz * q0) * f[1] + (2.0 * bx * q3 - 4.0 * bz * q1) * f[2],
-        (-4.0 * bx * q2 - 2.0 * bz * q0) * f[0] + (2.0 * bx * q1 + 2.0 * bz * q3) * f[1] + (2.0 * bx * q0 - 4.0 * bz * q2) * f[2],
+        (-4.0 * bx * q2 - 2.0 * bz * q0) * f[0]
+            + (2.0 * bx * q1 + 2.0 * bz * q3) * f[1]
+            + (2.0 * bx * q0 - 4.0 * bz * q2) * f[2],
         (-4.0 * bx * q3 + 2.0 * bz * q1) * f[0] + (-2.0 * bx * q0 + 2.0 * bz * q2) * f[1] + 2.0 * bx * q1 * f[2],
     )
 }

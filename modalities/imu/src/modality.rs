@@ -90,9 +90,12 @@ impl ImuFrontEnd {
     /// A front end for `reflex`'s envelope (it needs a `gain` knob and `acc`, `gyro` signals).
     pub fn new(file: &str, reflex: &Reflex, kind: FilterKind) -> Result<Self, SpecError> {
         let env = reflex.envelope();
-        let knob = env.knob_index("gain").ok_or_else(|| SpecError::new(file, "knobs", "the IMU envelope needs a `gain` knob"))?;
+        let knob = env
+            .knob_index("gain")
+            .ok_or_else(|| SpecError::new(file, "knobs", "the IMU envelope needs a `gain` knob"))?;
         for s in ["acc", "gyro"] {
-            env.signal_index(s).ok_or_else(|| SpecError::new(file, "signals", format!("the IMU envelope needs a `{s}` signal")))?;
+            env.signal_index(s)
+                .ok_or_else(|| SpecError::new(file, "signals", format!("the IMU envelope needs a `{s}` signal")))?;
         }
         let grid = env.knobs()[knob].grid.values().to_vec();
         let filter = Filter::new(kind, grid[usize::from(env.defaults().get(knob))]);
@@ -164,7 +167,16 @@ impl ImuLoop {
     pub fn new(file: &str, reflex: Reflex, kind: FilterKind, l2: &LoopConfig) -> Result<Self, SpecError> {
         let front = ImuFrontEnd::new(file, &reflex, kind)?;
         let control = EpisodeLoop::new(file.to_string(), reflex, l2)?;
-        Ok(Self { control, front, episode_s: 1.0, episode: None, samples: 0, in_estop: false, reading_faults: 0, estops: 0 })
+        Ok(Self {
+            control,
+            front,
+            episode_s: 1.0,
+            episode: None,
+            samples: 0,
+            in_estop: false,
+            reading_faults: 0,
+            estops: 0,
+        })
     }
 
     pub fn set_mode(&mut self, m: Mode) {
@@ -206,7 +218,13 @@ impl ImuLoop {
             Ok(r) => r,
             Err(e) => {
                 self.reading_faults += 1;
-                return Step { q: self.front.device.filter.quaternion(), motion: 0, estop: None, fault: Some(e), episode: None };
+                return Step {
+                    q: self.front.device.filter.quaternion(),
+                    motion: 0,
+                    estop: None,
+                    fault: Some(e),
+                    episode: None,
+                };
             }
         };
         let motion = self.control.l2.contexts.context(&readings);
@@ -229,8 +247,13 @@ impl ImuLoop {
             first.then(|| {
                 self.estops += 1;
                 let env = self.control.reflex.envelope();
-                let over =
-                    env.signals().iter().enumerate().filter(|(i, _)| violations & (1 << i) != 0).map(|(i, sig)| (sig.name.clone(), readings.get(i))).collect();
+                let over = env
+                    .signals()
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| violations & (1 << i) != 0)
+                    .map(|(i, sig)| (sig.name.clone(), readings.get(i)))
+                    .collect();
                 EStop { t_s: s.t_s, sample: self.samples - 1, over }
             })
         } else {

@@ -2,8 +2,10 @@
 //!
 //! | format | gyro | accel | mag | time | reference quaternion |
 //! |---|---|---|---|---|---|
-//! | x-IMU (`*_CalInertialAndMag.csv` + `*_Quaternion.csv`) | deg/s | g | gauss | packet numbers; samples at the recording's rate | `Element 1..4` = w,x,y,z of earth → sensor: conjugated here |
-//! | NGIMU (`sensors.csv` + `quaternion.csv`) | deg/s | g | µT | seconds | `W,X,Y,Z` of earth → sensor: conjugated here |
+//! | x-IMU (`*_CalInertialAndMag.csv` + `*_Quaternion.csv`) | deg/s | g | gauss | packet numbers; samples at the
+//! recording's rate | `Element 1..4` = w,x,y,z of earth → sensor: conjugated here |
+//! | NGIMU (`sensors.csv` + `quaternion.csv`) | deg/s | g | µT | seconds | `W,X,Y,Z` of earth → sensor: conjugated here
+//! |
 //! | EuRoC IMU rows (`row_type = imu`) | rad/s | m/s² | — | seconds (absolute) | none |
 //!
 //! The conventions were checked on the data, not assumed: a Madgwick filter (β = 0.1) replayed on
@@ -47,13 +49,22 @@ fn read(path: &Path) -> Result<String, RecordingError> {
 
 /// Parses numeric CSV rows after a header that must contain `must_contain`; each row needs at
 /// least `cols` finite numbers. Returns (line number, values).
-pub fn numeric_rows(file: &str, text: &str, must_contain: &str, cols: usize) -> Result<Vec<(usize, Vec<f64>)>, RecordingError> {
+pub fn numeric_rows(
+    file: &str,
+    text: &str,
+    must_contain: &str,
+    cols: usize,
+) -> Result<Vec<(usize, Vec<f64>)>, RecordingError> {
     let mut lines = text.lines().enumerate();
     let Some((_, header)) = lines.next() else {
         return Err(RecordingError::Format { file: file.into(), reason: "empty file".into() });
     };
     if !header.contains(must_contain) {
-        return Err(RecordingError::Row { file: file.into(), line: 1, reason: format!("header should contain `{must_contain}`: `{header}`") });
+        return Err(RecordingError::Row {
+            file: file.into(),
+            line: 1,
+            reason: format!("header should contain `{must_contain}`: `{header}`"),
+        });
     }
     let mut rows = Vec::new();
     for (i, line) in lines {
@@ -61,7 +72,8 @@ pub fn numeric_rows(file: &str, text: &str, must_contain: &str, cols: usize) -> 
         if line.trim().is_empty() {
             continue;
         }
-        let vals = parse_fields(line, cols).map_err(|reason| RecordingError::Row { file: file.into(), line: n, reason })?;
+        let vals =
+            parse_fields(line, cols).map_err(|reason| RecordingError::Row { file: file.into(), line: n, reason })?;
         rows.push((n, vals));
     }
     Ok(rows)
@@ -91,7 +103,8 @@ fn quat_wxyz(w: f64, x: f64, y: f64, z: f64) -> Option<UnitQuaternion<f64>> {
 const DEG: f64 = std::f64::consts::PI / 180.0;
 
 /// The formats [`discover`] recognises, by a CSV file's first line.
-pub const FORMATS: &str = "x-IMU (`<stem>_CalInertialAndMag.csv` starting `Packet number,Gyroscope X (deg/s),…`, with `<stem>_Quaternion.csv` beside it), \
+pub const FORMATS: &str = "x-IMU (`<stem>_CalInertialAndMag.csv` starting `Packet number,Gyroscope X (deg/s),…`, with \
+    `<stem>_Quaternion.csv` beside it), \
 NGIMU (`sensors.csv` starting `Time (s),Gyroscope X (deg/s),…`, with `quaternion.csv` beside it), \
 EuRoC-derived rows (a CSV whose header has `row_type`, `t_abs`, `gx` and `ax`)";
 
@@ -148,7 +161,9 @@ pub fn discover(dir: &Path) -> Result<Vec<Recording>, RecordingError> {
             Some(Kind::Xio) => {
                 let stem = name.strip_suffix("_CalInertialAndMag.csv").ok_or_else(|| RecordingError::Format {
                     file: file.clone(),
-                    reason: "an x-IMU sensor file must be named <stem>_CalInertialAndMag.csv (its quaternions in <stem>_Quaternion.csv)".into(),
+                    reason: "an x-IMU sensor file must be named <stem>_CalInertialAndMag.csv (its quaternions in \
+                        <stem>_Quaternion.csv)"
+                        .into(),
                 })?;
                 out.push(xio(parent, stem, 256.0)?);
             }
@@ -156,7 +171,8 @@ pub fn discover(dir: &Path) -> Result<Vec<Recording>, RecordingError> {
                 if name != "sensors.csv" {
                     return Err(RecordingError::Format {
                         file,
-                        reason: "an NGIMU sensor file must be named sensors.csv (its quaternions in quaternion.csv)".into(),
+                        reason: "an NGIMU sensor file must be named sensors.csv (its quaternions in quaternion.csv)"
+                            .into(),
                     });
                 }
                 out.push(ngimu(parent, false)?);
@@ -165,12 +181,18 @@ pub fn discover(dir: &Path) -> Result<Vec<Recording>, RecordingError> {
             Some(Kind::Companion) => {}
             None => {
                 let first: String = header.chars().take(60).collect();
-                return Err(RecordingError::Format { file, reason: format!("not a supported IMU recording (first line `{first}`); supported: {FORMATS}") });
+                return Err(RecordingError::Format {
+                    file,
+                    reason: format!("not a supported IMU recording (first line `{first}`); supported: {FORMATS}"),
+                });
             }
         }
     }
     if out.is_empty() {
-        return Err(RecordingError::Format { file: dir.display().to_string(), reason: format!("no IMU recording found; supported: {FORMATS}") });
+        return Err(RecordingError::Format {
+            file: dir.display().to_string(),
+            reason: format!("no IMU recording found; supported: {FORMATS}"),
+        });
     }
     Ok(out)
 }
@@ -200,7 +222,11 @@ pub fn xio(dir: &Path, stem: &str, rate_hz: f64) -> Result<Recording, RecordingE
     let mut reference = Vec::new();
     for (line, v) in numeric_rows(&qfile, &read(&qp)?, "Element 1", 5)? {
         // Earth → sensor in the file: the body → earth orientation is its conjugate.
-        let q = quat_wxyz(v[1], v[2], v[3], v[4]).ok_or_else(|| RecordingError::Row { file: qfile.clone(), line, reason: "zero quaternion".into() })?;
+        let q = quat_wxyz(v[1], v[2], v[3], v[4]).ok_or_else(|| RecordingError::Row {
+            file: qfile.clone(),
+            line,
+            reason: "zero quaternion".into(),
+        })?;
         // The packet's time, interpolated between the sensor packets around it.
         let k = packets.partition_point(|p| *p < v[0]);
         let t = match (k.checked_sub(1), packets.get(k)) {
@@ -234,7 +260,11 @@ pub fn ngimu(dir: &Path, reference_heading: bool) -> Result<Recording, Recording
     let qfile = qp.display().to_string();
     let mut reference = Vec::new();
     for (line, v) in numeric_rows(&qfile, &read(&qp)?, "W", 5)? {
-        let q = quat_wxyz(v[1], v[2], v[3], v[4]).ok_or_else(|| RecordingError::Row { file: qfile.clone(), line, reason: "zero quaternion".into() })?;
+        let q = quat_wxyz(v[1], v[2], v[3], v[4]).ok_or_else(|| RecordingError::Row {
+            file: qfile.clone(),
+            line,
+            reason: "zero quaternion".into(),
+        })?;
         // Earth → sensor in the file (checked on the data, see the module doc).
         reference.push((v[0], q.inverse()));
     }
@@ -250,7 +280,11 @@ pub fn euroc(path: &Path) -> Result<Recording, RecordingError> {
     let header = lines.next().map(|(_, h)| h).unwrap_or_default();
     let cols: Vec<&str> = header.split(',').collect();
     let col = |name: &str| {
-        cols.iter().position(|c| c.trim() == name).ok_or_else(|| RecordingError::Row { file: file.clone(), line: 1, reason: format!("no `{name}` column") })
+        cols.iter().position(|c| c.trim() == name).ok_or_else(|| RecordingError::Row {
+            file: file.clone(),
+            line: 1,
+            reason: format!("no `{name}` column"),
+        })
     };
     let (t, gx, ax) = (col("t_abs")?, col("gx")?, col("ax")?);
     let mut samples = Vec::new();
@@ -263,7 +297,11 @@ pub fn euroc(path: &Path) -> Result<Recording, RecordingError> {
             let s = f.get(c).map(|s| s.trim()).unwrap_or("");
             match s.parse::<f64>() {
                 Ok(v) if v.is_finite() => Ok(v),
-                _ => Err(RecordingError::Row { file: file.clone(), line: i + 1, reason: format!("column {}: `{s}` is not a finite number", c + 1) }),
+                _ => Err(RecordingError::Row {
+                    file: file.clone(),
+                    line: i + 1,
+                    reason: format!("column {}: `{s}` is not a finite number", c + 1),
+                }),
             }
         };
         samples.push(Sample {
@@ -281,12 +319,21 @@ pub fn euroc(path: &Path) -> Result<Recording, RecordingError> {
     for s in &mut samples {
         s.t_s -= t0;
     }
-    Ok(Recording { name: "euroc_v1_01_easy".into(), samples, reference: Vec::new(), has_mag: false, reference_heading: false })
+    Ok(Recording {
+        name: "euroc_v1_01_easy".into(),
+        samples,
+        reference: Vec::new(),
+        has_mag: false,
+        reference_heading: false,
+    })
 }
 
 fn check_time(file: &str, s: &[Sample]) -> Result<(), RecordingError> {
     match s.windows(2).position(|w| w[1].t_s <= w[0].t_s) {
-        Some(i) => Err(RecordingError::Format { file: file.into(), reason: format!("time does not increase at sample {}", i + 1) }),
+        Some(i) => Err(RecordingError::Format {
+            file: file.into(),
+            reason: format!("time does not increase at sample {}", i + 1),
+        }),
         None => Ok(()),
     }
 }

@@ -76,7 +76,14 @@ impl Hindcast {
     /// One sample after the filter's update: `q` the filter's attitude at `t_s`, `gyro` the
     /// bias-corrected rate that carried it from the previous sample over `dt` (None: the filter
     /// was (re)initialised here, nothing before it connects).
-    pub fn observe(&mut self, t_s: f64, q: &UnitQuaternion<f64>, gyro: &Vector3<f64>, dt: Option<f64>, acc: &Vector3<f64>) {
+    pub fn observe(
+        &mut self,
+        t_s: f64,
+        q: &UnitQuaternion<f64>,
+        gyro: &Vector3<f64>,
+        dt: Option<f64>,
+        acc: &Vector3<f64>,
+    ) {
         let norm = acc.norm();
         let gravity = (norm.is_finite() && (norm - G).abs() < self.config.trusted_acc).then(|| acc / norm);
         match dt {
@@ -207,7 +214,11 @@ mod tests {
         }
         // Only the first reading was trusted (the others read 3 g), one horizon back.
         let back = h.take_deg().expect("one hindcast");
-        assert!(back < 0.05, "carried back {back}° off the start (the filter itself turned {:.1}°)", q0.angle_to(&f.quaternion()).to_degrees());
+        assert!(
+            back < 0.05,
+            "carried back {back}° off the start (the filter itself turned {:.1}°)",
+            q0.angle_to(&f.quaternion()).to_degrees()
+        );
     }
 
     #[test]
@@ -218,7 +229,13 @@ mod tests {
         let mut h = Hindcast::new(HindcastConfig::default());
         for i in 0..500 {
             let t = i as f64 * 0.01;
-            h.observe(t, &UnitQuaternion::identity(), &Vector3::zeros(), (i > 0).then_some(0.01), &Vector3::new(0.0, 0.0, 2.0 * G));
+            h.observe(
+                t,
+                &UnitQuaternion::identity(),
+                &Vector3::zeros(),
+                (i > 0).then_some(0.01),
+                &Vector3::new(0.0, 0.0, 2.0 * G),
+            );
         }
         assert!(h.take_deg().is_none());
     }
@@ -228,7 +245,13 @@ mod tests {
         let mut h = Hindcast::new(HindcastConfig::default());
         run(&mut h, 0.0, 2.0);
         assert!(h.take_deg().is_some());
-        h.observe(10.0, &UnitQuaternion::identity(), &Vector3::new(f64::NAN, 0.0, 0.0), Some(0.01), &Vector3::new(0.0, 0.0, G));
+        h.observe(
+            10.0,
+            &UnitQuaternion::identity(),
+            &Vector3::new(f64::NAN, 0.0, 0.0),
+            Some(0.01),
+            &Vector3::new(0.0, 0.0, G),
+        );
         h.observe(10.01, &UnitQuaternion::identity(), &Vector3::zeros(), Some(0.01), &Vector3::new(0.0, 0.0, G));
         assert!(h.take_deg().is_none(), "the walk back must not cross the restart");
     }

@@ -32,7 +32,12 @@ fn every_filter_converges_to_a_known_static_tilt() {
             let dt = 1.0 / rate;
             for i in 0..(60.0 * rate) as usize {
                 let noise = Vector3::new(rng.normal(), rng.normal(), rng.normal());
-                let s = Sample { t_s: i as f64 * dt, gyro: 0.002 * noise, acc: still_acc(&truth) + 0.05 * noise, mag: None };
+                let s = Sample {
+                    t_s: i as f64 * dt,
+                    gyro: 0.002 * noise,
+                    acc: still_acc(&truth) + 0.05 * noise,
+                    mag: None,
+                };
                 assert!(f.update(&s, dt));
             }
             let e = tilt(&f.quaternion(), &truth).to_degrees();
@@ -49,7 +54,12 @@ fn nine_axis_filters_find_the_heading_from_the_magnetometer() {
         let mut f = Filter::new(kind, 0.3);
         f.initialise(&Vector3::new(0.0, 0.0, G), Some(&Vector3::new(20.0, 0.0, -40.0)));
         for i in 0..4000 {
-            let s = Sample { t_s: i as f64 * 0.005, gyro: Vector3::zeros(), acc: still_acc(&truth), mag: Some(truth.inverse() * field_earth) };
+            let s = Sample {
+                t_s: i as f64 * 0.005,
+                gyro: Vector3::zeros(),
+                acc: still_acc(&truth),
+                mag: Some(truth.inverse() * field_earth),
+            };
             f.update(&s, 0.005);
         }
         let err = f.quaternion().angle_to(&truth).to_degrees();
@@ -87,7 +97,12 @@ fn imu_loop() -> ImuLoop {
         "imu.toml",
         r,
         FilterKind::Madgwick,
-        &ati_runtime::LoopConfig { strategy: Strategy::default(), seed: 1, mode: ati_core::calibration::Mode::Learn, consolidation: Default::default() },
+        &ati_runtime::LoopConfig {
+            strategy: Strategy::default(),
+            seed: 1,
+            mode: ati_core::calibration::Mode::Learn,
+            consolidation: Default::default(),
+        },
     )
     .unwrap()
 }
@@ -114,7 +129,12 @@ fn the_estop_fires_on_the_first_sample_over_a_kinematic_limit() {
     // Just under the limits: no e-stop.
     let mut l = imu_loop();
     for i in 0..100u64 {
-        let s = l.push(&Sample { t_s: i as f64 * dt, gyro: Vector3::new(0.0, 0.0, 33.0), acc: Vector3::new(0.0, 0.0, G + 146.0), mag: None });
+        let s = l.push(&Sample {
+            t_s: i as f64 * dt,
+            gyro: Vector3::new(0.0, 0.0, 33.0),
+            acc: Vector3::new(0.0, 0.0, G + 146.0),
+            mag: None,
+        });
         assert!(s.estop.is_none());
     }
 }
@@ -171,7 +191,11 @@ fn swaying(gain: f64) -> (f64, f64, f64) {
     let (mut tilt2, mut n, mut inn, mut inn_n) = (0.0, 0u32, 0.0, 0u32);
     for i in 0..(rate * secs) as usize {
         let t = i as f64 / rate;
-        let sway = Vector3::new(1.5 * (2.0 * std::f64::consts::PI * 0.7 * t).sin(), 1.5 * (2.0 * std::f64::consts::PI * 0.45 * t).sin(), 0.0);
+        let sway = Vector3::new(
+            1.5 * (2.0 * std::f64::consts::PI * 0.7 * t).sin(),
+            1.5 * (2.0 * std::f64::consts::PI * 0.45 * t).sin(),
+            0.0,
+        );
         let gyro = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.002;
         front.step(&Sample { t_s: t, gyro, acc: Vector3::new(0.0, 0.0, G) + sway, mag: None });
         if t > 5.0 {
@@ -197,7 +221,10 @@ fn the_hindcast_ranks_gains_by_their_true_error_where_the_one_step_innovation_in
     for w in runs.windows(2) {
         let ((g0, (e0, i0, h0)), (g1, (e1, i1, h1))) = (w[0], w[1]);
         assert!(e0 < e1, "true tilt error should grow with the gain: β {g0} {e0:.2}°, β {g1} {e1:.2}°");
-        assert!(i0 > i1, "the one-step innovation should fall with the gain (why it was replaced): β {g0} {i0:.2}°, β {g1} {i1:.2}°");
+        assert!(
+            i0 > i1,
+            "the one-step innovation should fall with the gain (why it was replaced): β {g0} {i0:.2}°, β {g1} {i1:.2}°"
+        );
         assert!(h0 < h1, "the hindcast should grow with the true error: β {g0} {h0:.2}°, β {g1} {h1:.2}° ({runs:?})");
     }
 }

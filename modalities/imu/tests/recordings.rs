@@ -39,7 +39,11 @@ fn the_loaders_conventions_fit_the_data_and_the_opposite_ones_do_not() {
     let ng = recording::ngimu(&data().join("ngimu"), false).unwrap();
     for r in [&xio, &ng] {
         let (right, wrong) = (rms_tilt(r, false), rms_tilt(r, true));
-        assert!(right < 10.0 && wrong > 3.0 * right, "{}: {right:.1}° with the loader's convention, {wrong:.1}° conjugated", r.name);
+        assert!(
+            right < 10.0 && wrong > 3.0 * right,
+            "{}: {right:.1}° with the loader's convention, {wrong:.1}° conjugated",
+            r.name
+        );
     }
     // The x-IMU's files carry no time: 256 Hz fits; half or double the rate does not.
     let at = |hz| rms_tilt(&recording::xio(&data().join("xio"), "00033", hz).unwrap(), false);
@@ -104,7 +108,8 @@ fn recordings_are_recognised_by_their_headers_whatever_the_folder_layout() {
     // A user's own layout: the x-IMU pair under another stem and folder, the EuRoC rows renamed.
     let dir = tempfile::tempdir().unwrap();
     std::fs::create_dir_all(dir.path().join("a/b")).unwrap();
-    std::fs::copy(data().join("xio/00033_CalInertialAndMag.csv"), dir.path().join("a/b/run7_CalInertialAndMag.csv")).unwrap();
+    std::fs::copy(data().join("xio/00033_CalInertialAndMag.csv"), dir.path().join("a/b/run7_CalInertialAndMag.csv"))
+        .unwrap();
     std::fs::copy(data().join("xio/00033_Quaternion.csv"), dir.path().join("a/b/run7_Quaternion.csv")).unwrap();
     std::fs::copy(data().join("euroc_v1_01_easy_30s.csv"), dir.path().join("flight.csv")).unwrap();
     let found = recording::discover(dir.path()).unwrap();
@@ -126,18 +131,35 @@ fn a_recording_plays_through_the_runtime_loop_at_its_own_rate() {
     let reflex = ati_core::Reflex::from_toml_str("imu.toml", ati_core::devices::IMU).unwrap();
     let bus = std::sync::Arc::new(Bus::default());
     let resolve = |p: &std::path::Path| Ok(p.to_path_buf());
-    let ctx = BuildContext { name: "imu", reflex: &reflex, seed: 1, reward_alpha: 0.9, bus: bus.clone(), resolve: &resolve };
+    let ctx =
+        BuildContext { name: "imu", reflex: &reflex, seed: 1, reward_alpha: 0.9, bus: bus.clone(), resolve: &resolve };
     let cfg = |path: PathBuf| ati_imu::backend::RecordingConfig { path, episode_s: 1.0, filter: "madgwick".into() };
     // A folder of several recordings is refused, naming them.
     let e = ati_imu::backend::RecordedImuBackend::build(cfg(data()), &ctx).err().unwrap().to_string();
     assert!(e.contains("holds 3 recordings") && e.contains("ngimu"), "{e}");
     let backend = ati_imu::backend::RecordedImuBackend::build(cfg(data().join("ngimu")), &ctx).unwrap();
     let caps = backend.capabilities();
-    assert!((caps.period.as_secs_f64() - 0.02).abs() < 1e-3, "NGIMU's sensors.csv is at about 50 Hz: {:?}", caps.period);
-    let lc = LoopConfig { strategy: Default::default(), seed: 1, mode: ati_core::calibration::Mode::Learn, consolidation: Default::default() };
+    assert!(
+        (caps.period.as_secs_f64() - 0.02).abs() < 1e-3,
+        "NGIMU's sensors.csv is at about 50 Hz: {:?}",
+        caps.period
+    );
+    let lc = LoopConfig {
+        strategy: Default::default(),
+        seed: 1,
+        mode: ati_core::calibration::Mode::Learn,
+        consolidation: Default::default(),
+    };
     let control = EpisodeLoop::new("imu.toml".into(), reflex.clone(), &lc).unwrap();
     let m = Modality::new(&ModalitySpec { name: "imu".into(), ..ModalitySpec::default() }, control, backend);
-    let router = RouterConfig { tau_conf: 0.5, gate: Default::default(), rtt_ms: 0.0, l4_inference_ms: 0.0, deadline_ms: 0.0, cost: 0.0 };
+    let router = RouterConfig {
+        tau_conf: 0.5,
+        gate: Default::default(),
+        rtt_ms: 0.0,
+        l4_inference_ms: 0.0,
+        deadline_ms: 0.0,
+        cost: 0.0,
+    };
     let mut rewarded = 0;
     for k in 0..1500u64 {
         let t = m.tick(k, ati_core::Timestamp(k * 20_000_000), &bus, &router);

@@ -15,7 +15,8 @@ pub use ort;
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum RuntimeError {
     #[error(
-        "ONNX Runtime not found: set ORT_DYLIB_PATH to libonnxruntime.so (1.32), put it beside atid or on the library path, or `pip install onnxruntime==1.32.0` (looked in: {0})"
+        "ONNX Runtime not found: set ORT_DYLIB_PATH to libonnxruntime.so (1.32), put it beside atid or on the library \
+            path, or `pip install onnxruntime==1.32.0` (looked in: {0})"
     )]
     Missing(String),
     #[error("cannot load ONNX Runtime from {path}: {reason}")]
@@ -65,7 +66,11 @@ fn lib_in(dir: &Path) -> Option<PathBuf> {
         .ok()?
         .flatten()
         .map(|f| f.path())
-        .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n == "libonnxruntime.so" || n.starts_with("libonnxruntime.so.")))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n == "libonnxruntime.so" || n.starts_with("libonnxruntime.so."))
+        })
         .collect();
     // The versioned name sorts after the bare one: prefer the real file over a dangling link.
     hits.sort();

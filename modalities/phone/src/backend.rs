@@ -16,7 +16,10 @@ use ati_camera::photo::Frame;
 use ati_camera::sensor::{Capture, SensorModel};
 use ati_core::{Enforced, SensorControl, Timestamp};
 use ati_runtime::bus::IMU_SAMPLE;
-use ati_runtime::{Analyse, Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Observation, PayloadKind, RawInput, Replayable, StandIn};
+use ati_runtime::{
+    Analyse, Backend, BackendError, BackendKind, BuildContext, Bus, Capabilities, Observation, PayloadKind, RawInput,
+    Replayable, StandIn,
+};
 use serde::Deserialize;
 use tokio::sync::watch;
 
@@ -91,8 +94,8 @@ pub struct AdbCameraBackend {
 
 impl BackendKind for AdbCameraBackend {
     const KIND: &'static str = "adb";
-    const ABOUT: &'static str =
-        "a phone's camera over adb (exposure, ISO; its accelerometer, gyroscope and light sensor; L3 EfficientNet-Lite0) through the ATI agent";
+    const ABOUT: &'static str = "a phone's camera over adb (exposure, ISO; its accelerometer, gyroscope and light \
+        sensor; L3 EfficientNet-Lite0) through the ATI agent";
     type Config = AdbCameraConfig;
     const PUBLISHES: &'static [&'static str] = &[IMU_SAMPLE];
     /// `serve --camera adb[:SERIAL]`: the phone's camera instead of the simulated one, on the
@@ -138,7 +141,8 @@ impl BackendKind for AdbCameraBackend {
             socket: c.socket.clone(),
             agent,
         };
-        let link = link::spawn(cfg, shared.clone(), rx, stop.clone()).map_err(|e| BackendError::Device(format!("cannot start the phone link: {e}")))?;
+        let link = link::spawn(cfg, shared.clone(), rx, stop.clone())
+            .map_err(|e| BackendError::Device(format!("cannot start the phone link: {e}")))?;
         let meter = FrameMeter::new(classifier, SensorModel::PHONE, ctx.reward_alpha);
         let analyser = match (envelope.knob_index("exposure"), envelope.knob_index("iso")) {
             (Some(e), Some(i)) => Some(meter.analyser(e, i)),
@@ -181,13 +185,21 @@ impl AdbCameraBackend {
             Ok(Format::I420) if f.data.len() == yuv::i420_len(w, h) => yuv::i420_to_rgb(&f.data, w, h),
             Ok(Format::Y8) if f.data.len() == w * h => yuv::y8_to_rgb(&f.data),
             _ => {
-                tracing::warn!("phone: frame {} of {w}×{h} has {} bytes in format {}: dropped", f.frame_number, f.data.len(), f.format);
+                tracing::warn!(
+                    "phone: frame {} of {w}×{h} has {} bytes in format {}: dropped",
+                    f.frame_number,
+                    f.data.len(),
+                    f.format
+                );
                 return None;
             }
         };
         *lock(&self.shared.applied) = f.applied;
         let a = f.applied.unwrap_or_default();
-        Some((Frame { width: w, height: h, rgb }, Capture { exposure_s: a.exposure_ns as f64 * 1e-9, iso: f64::from(a.iso) }))
+        Some((
+            Frame { width: w, height: h, rgb },
+            Capture { exposure_s: a.exposure_ns as f64 * 1e-9, iso: f64::from(a.iso) },
+        ))
     }
 }
 
@@ -296,7 +308,13 @@ mod tests {
         let reflex = Reflex::from_toml_str("s25", ati_core::devices::S25_CAMERA).expect("spec");
         let e = reflex.envelope();
         let mut cam = Camera::new(&[e]).expect("camera knobs");
-        let narrow = crate::bridge::Camera { exposure_min_ns: 1_000_000, exposure_max_ns: 20_000_000, iso_min: 100, iso_max: 800, ..Default::default() };
+        let narrow = crate::bridge::Camera {
+            exposure_min_ns: 1_000_000,
+            exposure_max_ns: 20_000_000,
+            iso_min: 100,
+            iso_max: 800,
+            ..Default::default()
+        };
         let mut outside = 0;
         // Bright and still: L1 wants a short exposure and low ISO; dark: long and high.
         for lux in [20_000.0, 2.0] {
@@ -304,9 +322,15 @@ mod tests {
             cam.apply(reflex.enforce(&reflex.baseline(&r, None), &r, None).enforced).expect("own envelope");
             let c = cam.capture();
             let want = wanted(c);
-            assert_eq!(want, Wanted { exposure_ns: (c.exposure_s * 1e9).round() as i64, iso: c.iso.round() as i32, ae: false });
+            assert_eq!(
+                want,
+                Wanted { exposure_ns: (c.exposure_s * 1e9).round() as i64, iso: c.iso.round() as i32, ae: false }
+            );
             let w = crate::link::narrow(want, &narrow);
-            assert!((1_000_000..=20_000_000).contains(&w.exposure_ns) && (100..=800).contains(&w.iso), "{lux} lux: {w:?}");
+            assert!(
+                (1_000_000..=20_000_000).contains(&w.exposure_ns) && (100..=800).contains(&w.iso),
+                "{lux} lux: {w:?}"
+            );
             outside += usize::from(w != want);
         }
         assert!(outside > 0, "L1's own setting in the dark is outside the narrow range, so narrowing did something");

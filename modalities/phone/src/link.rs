@@ -54,7 +54,13 @@ impl Wanted {
         if self.ae {
             Control { id, ae: Some(true), ..Control::default() }
         } else {
-            Control { id, exposure_ns: Some(self.exposure_ns), iso: Some(self.iso), ae: Some(false), ..Control::default() }
+            Control {
+                id,
+                exposure_ns: Some(self.exposure_ns),
+                iso: Some(self.iso),
+                ae: Some(false),
+                ..Control::default()
+            }
         }
     }
 }
@@ -109,9 +115,24 @@ impl ati_runtime::Gauges for Shared {
         use ati_runtime::Gauge;
         let g = |name, counter, help, value| Gauge { name, counter, help, value };
         let mut v = vec![
-            g("phone_connected", false, "1 while a bridge session to the phone's agent is up.", f64::from(u8::from(self.connected.load(Ordering::Relaxed)))),
-            g("phone_sessions_total", true, "Bridge sessions opened (each reconnect is one more).", self.sessions.load(Ordering::Relaxed) as f64),
-            g("phone_frames_total", true, "Frames received from the phone.", self.frames.load(Ordering::Relaxed) as f64),
+            g(
+                "phone_connected",
+                false,
+                "1 while a bridge session to the phone's agent is up.",
+                f64::from(u8::from(self.connected.load(Ordering::Relaxed))),
+            ),
+            g(
+                "phone_sessions_total",
+                true,
+                "Bridge sessions opened (each reconnect is one more).",
+                self.sessions.load(Ordering::Relaxed) as f64,
+            ),
+            g(
+                "phone_frames_total",
+                true,
+                "Frames received from the phone.",
+                self.frames.load(Ordering::Relaxed) as f64,
+            ),
         ];
         if let Some(a) = *lock(&self.applied) {
             v.push(g(
@@ -120,8 +141,18 @@ impl ati_runtime::Gauges for Shared {
                 "Exposure time of the last measured frame, from its capture result.",
                 a.exposure_ns as f64 * 1e-9,
             ));
-            v.push(g(ati_runtime::gauge::APPLIED_ISO, false, "Sensitivity of the last measured frame, from its capture result.", f64::from(a.iso)));
-            v.push(g("phone_applied_ae", false, "1 when the last measured frame was exposed by the phone's own AE.", f64::from(u8::from(a.ae))));
+            v.push(g(
+                ati_runtime::gauge::APPLIED_ISO,
+                false,
+                "Sensitivity of the last measured frame, from its capture result.",
+                f64::from(a.iso),
+            ));
+            v.push(g(
+                "phone_applied_ae",
+                false,
+                "1 when the last measured frame was exposed by the phone's own AE.",
+                f64::from(u8::from(a.ae)),
+            ));
         }
         v
     }
@@ -198,7 +229,10 @@ async fn run(cfg: LinkConfig, shared: Arc<Shared>, mut wanted: watch::Receiver<O
             // A session was up: this is a loss (one warning), and the retries start afresh.
             sessions = opened;
             backoff = Duration::from_millis(250);
-            tracing::warn!("phone link ({}) lost: {msg}; the loop goes on with held readings, reconnecting", cfg.serial_label());
+            tracing::warn!(
+                "phone link ({}) lost: {msg}; the loop goes on with held readings, reconnecting",
+                cfg.serial_label()
+            );
         } else if sessions == 0 && msg != last_error {
             // Never up yet: say why, once per cause.
             tracing::warn!("phone link ({}): {msg}; retrying", cfg.serial_label());
@@ -216,7 +250,11 @@ async fn run(cfg: LinkConfig, shared: Arc<Shared>, mut wanted: watch::Receiver<O
 
 impl LinkConfig {
     fn serial_label(&self) -> &str {
-        if self.serial.is_empty() { if self.connect.is_empty() { "any device" } else { &self.connect } } else { &self.serial }
+        if self.serial.is_empty() {
+            if self.connect.is_empty() { "any device" } else { &self.connect }
+        } else {
+            &self.serial
+        }
     }
 }
 
@@ -226,7 +264,9 @@ async fn pick_device(adb: &AdbServer, cfg: &LinkConfig) -> Result<String, LinkEr
     let deadline = Instant::now() + Duration::from_secs(3);
     loop {
         match pick_device_once(adb, cfg).await {
-            Err(LinkError::Device(m)) if (m.ends_with(" is offline") || m.ends_with(" is connecting")) && Instant::now() < deadline => {
+            Err(LinkError::Device(m))
+                if (m.ends_with(" is offline") || m.ends_with(" is connecting")) && Instant::now() < deadline =>
+            {
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
             other => return other,
@@ -248,7 +288,9 @@ async fn pick_device_once(adb: &AdbServer, cfg: &LinkConfig) -> Result<String, L
     match ready.as_slice() {
         [d] => Ok(d.serial.clone()),
         [] => Err(LinkError::Device(format!("no device attached (adb lists: {})", list(&devices)))),
-        _ => Err(LinkError::Device(format!("{} devices attached ({}); set source.serial", ready.len(), list(&devices)))),
+        _ => {
+            Err(LinkError::Device(format!("{} devices attached ({}); set source.serial", ready.len(), list(&devices))))
+        }
     }
 }
 
@@ -267,7 +309,10 @@ async fn open_agent(adb: &AdbServer, serial: &str, cfg: &LinkConfig) -> Result<t
         Err(e) => return Err(e.into()),
     }
     let Some(jar) = &cfg.agent else {
-        return Err(LinkError::Device(format!("no agent listens on localabstract:{} and source.agent (a jar to push) is not set", cfg.socket)));
+        return Err(LinkError::Device(format!(
+            "no agent listens on localabstract:{} and source.agent (a jar to push) is not set",
+            cfg.socket
+        )));
     };
     let bytes = std::fs::read(jar).map_err(|e| LinkError::Device(format!("agent jar {}: {e}", jar.display())))?;
     adb.push(Some(serial), &bytes, REMOTE_JAR, 0o644, 0).await?;
@@ -292,7 +337,10 @@ async fn open_agent(adb: &AdbServer, serial: &str, cfg: &LinkConfig) -> Result<t
                     err = s;
                 }
                 Ok(Some(ShellEvent::Exit(c))) => {
-                    break format!("the agent exited with code {c}{}", if err.is_empty() { String::new() } else { format!(": {err}") });
+                    break format!(
+                        "the agent exited with code {c}{}",
+                        if err.is_empty() { String::new() } else { format!(": {err}") }
+                    );
                 }
                 Ok(None) => break "the agent's shell stream ended".into(),
                 Err(e) => break format!("the agent's shell stream: {e}"),
@@ -307,7 +355,9 @@ async fn open_agent(adb: &AdbServer, serial: &str, cfg: &LinkConfig) -> Result<t
         }
         match adb.localabstract(Some(serial), &cfg.socket).await {
             Ok(s) => return Ok(s),
-            Err(AdbError::Refused { .. }) if Instant::now() < deadline => tokio::time::sleep(Duration::from_millis(100)).await,
+            Err(AdbError::Refused { .. }) if Instant::now() < deadline => {
+                tokio::time::sleep(Duration::from_millis(100)).await
+            }
             Err(e) => return Err(e.into()),
         }
     }
@@ -346,7 +396,12 @@ pub(crate) async fn reach(cfg: &LinkConfig) -> Result<(String, tokio::net::TcpSt
     Ok((serial, stream))
 }
 
-async fn session(cfg: &LinkConfig, shared: &Shared, wanted: &mut watch::Receiver<Option<Wanted>>, stop: &AtomicBool) -> Result<(), LinkError> {
+async fn session(
+    cfg: &LinkConfig,
+    shared: &Shared,
+    wanted: &mut watch::Receiver<Option<Wanted>>,
+    stop: &AtomicBool,
+) -> Result<(), LinkError> {
     let (serial, stream) = reach(cfg).await?;
     let (mut r, mut w) = stream.into_split();
     converse(shared, wanted, stop, &serial, &mut r, &mut w).await
@@ -364,14 +419,14 @@ where
         .await
         .map_err(|_| LinkError::Device("the agent sent no hello within 5 s".into()))??;
     let hello = bridge::expect_hello(first)?;
-    let camera = hello
-        .cameras
-        .iter()
-        .find(|c| c.id == hello.camera_id)
-        .cloned()
-        .ok_or_else(|| LinkError::Device(format!("the agent opened camera `{}` but did not describe it", hello.camera_id)))?;
+    let camera = hello.cameras.iter().find(|c| c.id == hello.camera_id).cloned().ok_or_else(|| {
+        LinkError::Device(format!("the agent opened camera `{}` but did not describe it", hello.camera_id))
+    })?;
     if !camera.manual_sensor {
-        return Err(LinkError::Device(format!("camera {} has no MANUAL_SENSOR capability: exposure and ISO cannot be set", camera.id)));
+        return Err(LinkError::Device(format!(
+            "camera {} has no MANUAL_SENSOR capability: exposure and ISO cannot be set",
+            camera.id
+        )));
     }
     Ok((hello, camera))
 }
@@ -455,7 +510,10 @@ where
         if heard.elapsed() > silent_limit {
             // A hung agent (socket open, nothing sent) would hold the link forever: drop the session
             // and reach the agent afresh.
-            return Err(LinkError::Device(format!("the agent sent nothing for {:.1} s (stalled)", heard.elapsed().as_secs_f64())));
+            return Err(LinkError::Device(format!(
+                "the agent sent nothing for {:.1} s (stalled)",
+                heard.elapsed().as_secs_f64()
+            )));
         }
         if stop.load(Ordering::Relaxed) {
             out.clear();
@@ -487,10 +545,12 @@ where
                                 shared.dropped.fetch_add(1, Ordering::Relaxed);
                             }
                         }
-                        Body::Ack(a) if !a.ok => tracing::warn!("phone {serial}: control {} refused: {}", a.control_id, a.error),
+                        Body::Ack(a) if !a.ok => tracing::warn!("phone {serial}: control {} refused: \
+                            {}", a.control_id, a.error),
                         Body::Ack(_) => {}
                         Body::Goodbye(g) => return Err(BridgeError::Goodbye(g.reason).into()),
-                        other => return Err(BridgeError::Unexpected { expected: "sensor, frame or ack", got: bridge::body_name(&other) }.into()),
+                        other => return Err(BridgeError::Unexpected { expected: "sensor, frame or \
+                            ack", got: bridge::body_name(&other) }.into()),
                     }
                 }
             }
@@ -587,7 +647,9 @@ mod tests {
         let mut r: &[u8] = &agent;
         let mut w = Vec::new();
         let out =
-            tokio::time::timeout(Duration::from_secs(10), converse(&shared, &mut rx, &stop, "test", &mut r, &mut w)).await.expect("the session ends by itself");
+            tokio::time::timeout(Duration::from_secs(10), converse(&shared, &mut rx, &stop, "test", &mut r, &mut w))
+                .await
+                .expect("the session ends by itself");
         (out, shared)
     }
 
@@ -616,14 +678,21 @@ mod tests {
         let mut old = agent_hello();
         old.protocol = 7;
         let (e, _) = against(framed(vec![Body::Hello(old)])).await;
-        assert_eq!(e.expect_err("version").to_string(), "bridge: protocol version 7 from the agent, this side speaks 1");
+        assert_eq!(
+            e.expect_err("version").to_string(),
+            "bridge: protocol version 7 from the agent, this side speaks 1"
+        );
 
         let mut bytes = framed(vec![Body::Hello(agent_hello())]);
         bytes.extend_from_slice(&(bridge::MAX_MESSAGE + 1).to_be_bytes());
         let (e, _) = against(bytes).await;
         assert_eq!(
             e.expect_err("oversized").to_string(),
-            format!("bridge: message of {} bytes is over the limit of {}", bridge::MAX_MESSAGE + 1, bridge::MAX_MESSAGE)
+            format!(
+                "bridge: message of {} bytes is over the limit of {}",
+                bridge::MAX_MESSAGE + 1,
+                bridge::MAX_MESSAGE
+            )
         );
 
         let mut bytes = framed(vec![Body::Hello(agent_hello())]);
@@ -636,7 +705,9 @@ mod tests {
         bytes.extend(framed(vec![frame(2)]));
         bytes.truncate(whole + 10);
         let (e, shared) = against(bytes).await;
-        assert!(e.expect_err("stops mid-frame").to_string().starts_with("bridge: the stream ended inside a message (10 of"));
+        assert!(
+            e.expect_err("stops mid-frame").to_string().starts_with("bridge: the stream ended inside a message (10 of")
+        );
         assert_eq!(shared.frames.load(Ordering::Relaxed), 1, "the whole frame before it was taken");
 
         let (e, _) = against(framed(vec![frame(0)])).await;
@@ -645,7 +716,10 @@ mod tests {
         let mut auto = agent_hello();
         auto.cameras[0].manual_sensor = false;
         let (e, _) = against(framed(vec![Body::Hello(auto)])).await;
-        assert_eq!(e.expect_err("no manual sensor").to_string(), "camera 0 has no MANUAL_SENSOR capability: exposure and ISO cannot be set");
+        assert_eq!(
+            e.expect_err("no manual sensor").to_string(),
+            "camera 0 has no MANUAL_SENSOR capability: exposure and ISO cannot be set"
+        );
     }
 
     #[tokio::test]
@@ -665,7 +739,10 @@ mod tests {
             drop(aw); // the phone goes away: the session ends
             control
         });
-        let out = tokio::time::timeout(Duration::from_secs(10), converse(&shared, &mut rx, &stop, "test", &mut hr, &mut hw)).await.expect("ends");
+        let out =
+            tokio::time::timeout(Duration::from_secs(10), converse(&shared, &mut rx, &stop, "test", &mut hr, &mut hw))
+                .await
+                .expect("ends");
         out.expect("a clean end");
         let Body::Control(c) = phone.await.expect("phone") else { panic!("not a control") };
         assert_eq!((c.exposure_ns, c.iso, c.ae), (Some(20_000_000), Some(800), Some(false)));
@@ -699,7 +776,10 @@ mod tests {
     #[test]
     fn ae_is_asked_for_without_a_setting_and_manual_with_one() {
         let manual = Wanted { exposure_ns: 10_000_000, iso: 400, ae: false }.control(3);
-        assert_eq!((manual.id, manual.exposure_ns, manual.iso, manual.ae), (3, Some(10_000_000), Some(400), Some(false)));
+        assert_eq!(
+            (manual.id, manual.exposure_ns, manual.iso, manual.ae),
+            (3, Some(10_000_000), Some(400), Some(false))
+        );
         // Under AE the phone picks exposure and ISO: sending L1's would only be ignored.
         let ae = Wanted { ae: true, ..Wanted { exposure_ns: 10_000_000, iso: 400, ae: false } }.control(4);
         assert_eq!((ae.id, ae.exposure_ns, ae.iso, ae.ae), (4, None, None, Some(true)));
@@ -707,7 +787,9 @@ mod tests {
 
     #[tokio::test]
     async fn non_finite_sensor_values_are_ignored() {
-        let s = |kind: crate::bridge::SensorKind, v: Vec<f32>| Body::Sensor(crate::bridge::SensorSample { kind: kind as i32, timestamp_ns: 1, values: v });
+        let s = |kind: crate::bridge::SensorKind, v: Vec<f32>| {
+            Body::Sensor(crate::bridge::SensorSample { kind: kind as i32, timestamp_ns: 1, values: v })
+        };
         let (out, shared) = against(framed(vec![
             Body::Hello(agent_hello()),
             s(crate::bridge::SensorKind::Light, vec![120.0]),

@@ -38,7 +38,8 @@ pub async fn probe(cfg: &LinkConfig, ask: Ask, limit: Duration) -> Result<Probe,
     let (mut r, mut w) = stream.into_split();
     let (hello, camera) = handshake(&mut r, &mut w).await?;
     let limit_bytes = hello.max_message.clamp(1024, bridge::MAX_MESSAGE);
-    let mut p = Probe { serial, hello, camera, first: None, applied: None, settled: None, frames: 0, sensor_samples: 0 };
+    let mut p =
+        Probe { serial, hello, camera, first: None, applied: None, settled: None, frames: 0, sensor_samples: 0 };
     let deadline = Instant::now() + limit;
     let mut sent: Option<Instant> = None;
     let watch = match ask {

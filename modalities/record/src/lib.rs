@@ -89,7 +89,11 @@ impl Writer {
 
     fn put(&mut self, m: &impl Message) -> Result<(), RecordError> {
         self.buf.clear();
-        m.encode(&mut self.buf).map_err(|e| RecordError::Corrupt { file: self.file.clone(), offset: self.bytes, reason: e.to_string() })?;
+        m.encode(&mut self.buf).map_err(|e| RecordError::Corrupt {
+            file: self.file.clone(),
+            offset: self.bytes,
+            reason: e.to_string(),
+        })?;
         if self.buf.len() > MAX_RECORD {
             return Err(RecordError::Corrupt {
                 file: self.file.clone(),
@@ -144,9 +148,14 @@ impl<R: Read> Reader<R> {
         let mut magic = [0u8; 8];
         let n = read_full(&mut input, &mut magic).map_err(io(&file))?;
         if n < magic.len() || &magic != MAGIC {
-            return Err(RecordError::Corrupt { file, offset: 0, reason: "not an ATI recording (it does not start with \"ATIREC1\\n\")".into() });
+            return Err(RecordError::Corrupt {
+                file,
+                offset: 0,
+                reason: "not an ATI recording (it does not start with \"ATIREC1\\n\")".into(),
+            });
         }
-        let mut r = Self { file, input, offset: MAGIC.len() as u64, header: empty_header(), last: None, buf: Vec::new() };
+        let mut r =
+            Self { file, input, offset: MAGIC.len() as u64, header: empty_header(), last: None, buf: Vec::new() };
         let at = r.offset;
         if !r.record()? {
             return Err(r.corrupt(at, "the header is missing"));
@@ -359,9 +368,12 @@ fn to_proto(t: &RawTick) -> pb::Tick {
         RawStatus::Error(e) => (pb::Status::Error, e.clone()),
     };
     let input = t.input.as_ref().map(|i| match i {
-        RawInput::Image { width, height, rgb, applied } => {
-            pb::tick::Input::Image(pb::Image { width: *width, height: *height, rgb: rgb.clone(), applied: applied.clone() })
-        }
+        RawInput::Image { width, height, rgb, applied } => pb::tick::Input::Image(pb::Image {
+            width: *width,
+            height: *height,
+            rgb: rgb.clone(),
+            applied: applied.clone(),
+        }),
         RawInput::Audio { sample_rate, frame, truth } => pb::tick::Input::Audio(pb::Audio {
             sample_rate: *sample_rate,
             frame: frame.clone(),
@@ -393,7 +405,13 @@ fn from_proto(t: pb::Tick, h: &Header) -> Result<RawTick, String> {
         Some(pb::tick::Input::Image(i)) => {
             let want = u64::from(i.width) * u64::from(i.height) * 3;
             if i.width == 0 || i.height == 0 || i.rgb.len() as u64 != want {
-                return Err(format!("tick {}: a {}×{} RGB frame needs {want} bytes, has {}", t.tick, i.width, i.height, i.rgb.len()));
+                return Err(format!(
+                    "tick {}: a {}×{} RGB frame needs {want} bytes, has {}",
+                    t.tick,
+                    i.width,
+                    i.height,
+                    i.rgb.len()
+                ));
             }
             if i.applied.len() != h.knobs.len() {
                 return Err(format!("tick {}: {} applied values for {} knobs", t.tick, i.applied.len(), h.knobs.len()));
@@ -407,10 +425,16 @@ fn from_proto(t: pb::Tick, h: &Header) -> Result<RawTick, String> {
             let truth = match a.truth {
                 None => None,
                 Some(tr) => {
-                    if a.speech.len() != a.frame.len() || a.noise.len() != a.frame.len() || tr.span_start > tr.span_end {
+                    if a.speech.len() != a.frame.len() || a.noise.len() != a.frame.len() || tr.span_start > tr.span_end
+                    {
                         return Err(format!("tick {}: the audio truth does not match its frame", t.tick));
                     }
-                    Some(AudioTruth { speech: a.speech, noise: a.noise, target: u32::try_from(tr.target).ok(), span: (tr.span_start, tr.span_end) })
+                    Some(AudioTruth {
+                        speech: a.speech,
+                        noise: a.noise,
+                        target: u32::try_from(tr.target).ok(),
+                        span: (tr.span_start, tr.span_end),
+                    })
                 }
             };
             Some(RawInput::Audio { sample_rate: a.sample_rate, frame: a.frame, truth })

@@ -22,9 +22,20 @@ fn ticks() -> Vec<RawTick> {
             at: Timestamp(33_333_333),
             status: RawStatus::Sampled,
             readings: vec![120.0, f64::NAN],
-            input: Some(RawInput::Image { width: 2, height: 1, rgb: vec![1, 2, 3, 4, 5, 6], applied: vec![0.01, 400.0] }),
+            input: Some(RawInput::Image {
+                width: 2,
+                height: 1,
+                rgb: vec![1, 2, 3, 4, 5, 6],
+                applied: vec![0.01, 400.0],
+            }),
         },
-        RawTick { tick: 2, at: Timestamp(66_666_666), status: RawStatus::Error("lens cap".into()), readings: vec![], input: None },
+        RawTick {
+            tick: 2,
+            at: Timestamp(66_666_666),
+            status: RawStatus::Error("lens cap".into()),
+            readings: vec![],
+            input: None,
+        },
         RawTick {
             tick: 5,
             at: Timestamp(5),
@@ -33,10 +44,21 @@ fn ticks() -> Vec<RawTick> {
             input: Some(RawInput::Audio {
                 sample_rate: 16_000,
                 frame: vec![0.5, -0.25],
-                truth: Some(AudioTruth { speech: vec![0.1, 0.2], noise: vec![0.0, -0.1], target: Some(2), span: (320, 16_320) }),
+                truth: Some(AudioTruth {
+                    speech: vec![0.1, 0.2],
+                    noise: vec![0.0, -0.1],
+                    target: Some(2),
+                    span: (320, 16_320),
+                }),
             }),
         },
-        RawTick { tick: 6, at: Timestamp(6), status: RawStatus::Sampled, readings: vec![1.0, 2.0], input: Some(RawInput::Samples(vec![0.1; 7])) },
+        RawTick {
+            tick: 6,
+            at: Timestamp(6),
+            status: RawStatus::Sampled,
+            readings: vec![1.0, 2.0],
+            input: Some(RawInput::Samples(vec![0.1; 7])),
+        },
     ]
 }
 
@@ -51,7 +73,11 @@ fn write(path: &Path, ticks: &[RawTick]) -> u64 {
 fn same(a: &RawTick, b: &RawTick) -> bool {
     // NaN readings compare by bits.
     let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-    a.tick == b.tick && a.at == b.at && a.status == b.status && bits(&a.readings) == bits(&b.readings) && a.input == b.input
+    a.tick == b.tick
+        && a.at == b.at
+        && a.status == b.status
+        && bits(&a.readings) == bits(&b.readings)
+        && a.input == b.input
 }
 
 #[test]

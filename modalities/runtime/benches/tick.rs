@@ -14,8 +14,20 @@ use ati_runtime::{Bus, EpisodeLoop, LoopConfig, Modality, ModalitySpec, RouterCo
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn tick(c: &mut Criterion) {
-    let lc = LoopConfig { strategy: Strategy::default(), seed: 1, mode: Mode::Learn, consolidation: Consolidation::default() };
-    let router = RouterConfig { tau_conf: 0.5, gate: Default::default(), rtt_ms: 2000.0, l4_inference_ms: 220.0, deadline_ms: 3000.0, cost: 0.1 };
+    let lc = LoopConfig {
+        strategy: Strategy::default(),
+        seed: 1,
+        mode: Mode::Learn,
+        consolidation: Consolidation::default(),
+    };
+    let router = RouterConfig {
+        tau_conf: 0.5,
+        gate: Default::default(),
+        rtt_ms: 2000.0,
+        l4_inference_ms: 220.0,
+        deadline_ms: 3000.0,
+        cost: 0.1,
+    };
     let mut g = c.benchmark_group("runtime");
     for (name, spec) in devices::ALL {
         let reflex = Reflex::from_toml_str(name, spec).expect("the embedded specs load");

@@ -76,7 +76,17 @@ impl EpisodeLoop {
         let mut l2 = Calibration::from_reflex(&device_file, &reflex, cfg.strategy, cfg.seed)?;
         l2.bandit.set_mode(cfg.mode);
         l2.bandit.set_rule(cfg.consolidation);
-        Ok(Self { device_file, reflex, l2, previous: None, last_good: None, episode: None, last_mean: None, last_realised: None, reading_faults: 0 })
+        Ok(Self {
+            device_file,
+            reflex,
+            l2,
+            previous: None,
+            last_good: None,
+            episode: None,
+            last_mean: None,
+            last_realised: None,
+            reading_faults: 0,
+        })
     }
 
     /// Starts an episode: L2 chooses an arm for the context of the previous episode's mean
@@ -85,7 +95,14 @@ impl EpisodeLoop {
         let ctx_readings = self.last_mean.unwrap_or(*first);
         let context = self.l2.contexts.context(&ctx_readings);
         let choice = self.l2.bandit.select(context);
-        self.episode = Some(Episode { choice, started: at, sum: [0.0; MAX_SIGNALS], ticks: 0, clamped_ticks: 0, realised: RealisedTally::default() });
+        self.episode = Some(Episode {
+            choice,
+            started: at,
+            sum: [0.0; MAX_SIGNALS],
+            ticks: 0,
+            clamped_ticks: 0,
+            realised: RealisedTally::default(),
+        });
         choice
     }
 
@@ -111,8 +128,15 @@ impl EpisodeLoop {
             self.begin_episode(at, &readings);
         }
         let ep = self.episode.as_mut()?;
-        let Decision { baseline, enforcement, .. } = self.l2.apply(&self.reflex, ep.choice, &readings, self.previous.as_ref());
-        ep.realised.add(self.l2.realised_arm(&self.reflex, &readings, self.previous.as_ref(), ep.choice.arm, &enforcement));
+        let Decision { baseline, enforcement, .. } =
+            self.l2.apply(&self.reflex, ep.choice, &readings, self.previous.as_ref());
+        ep.realised.add(self.l2.realised_arm(
+            &self.reflex,
+            &readings,
+            self.previous.as_ref(),
+            ep.choice.arm,
+            &enforcement,
+        ));
         for (s, v) in ep.sum.iter_mut().zip(readings.values()) {
             *s += v;
         }

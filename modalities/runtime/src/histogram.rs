@@ -18,11 +18,14 @@ pub type Bounds = &'static [f64];
 /// audio frame and a 30–33 ms camera frame fall on an edge, so "within the frame" is one bucket.
 pub mod buckets {
     /// One loop step (readings to telemetry), wall or thread CPU time.
-    pub const STEP: super::Bounds = &[0.000_1, 0.000_25, 0.000_5, 0.001, 0.002, 0.005, 0.007_5, 0.01, 0.015, 0.02, 0.03, 0.033_4, 0.05, 0.1, 0.25];
+    pub const STEP: super::Bounds =
+        &[0.000_1, 0.000_25, 0.000_5, 0.001, 0.002, 0.005, 0.007_5, 0.01, 0.015, 0.02, 0.03, 0.033_4, 0.05, 0.1, 0.25];
     /// One L3 inference.
-    pub const INFERENCE: super::Bounds = &[0.001, 0.002, 0.005, 0.01, 0.015, 0.02, 0.03, 0.033_4, 0.05, 0.1, 0.25, 0.5, 1.0];
+    pub const INFERENCE: super::Bounds =
+        &[0.001, 0.002, 0.005, 0.01, 0.015, 0.02, 0.03, 0.033_4, 0.05, 0.1, 0.25, 0.5, 1.0];
     /// One RPC, to its response's headers.
-    pub const RPC: super::Bounds = &[0.000_05, 0.000_1, 0.000_25, 0.000_5, 0.001, 0.002_5, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0, 5.0];
+    pub const RPC: super::Bounds =
+        &[0.000_05, 0.000_1, 0.000_25, 0.000_5, 0.001, 0.002_5, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0, 5.0];
     /// A setting's round trip through a device: sent to the first frame that applied it.
     pub const ROUND_TRIP: super::Bounds = &[0.01, 0.02, 0.033_4, 0.05, 0.067, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0];
 }
@@ -52,7 +55,10 @@ impl Histogram {
     /// # Panics
     /// If `bounds` has more than 24 entries or is not strictly ascending (a constant's bug).
     pub fn new(bounds: Bounds) -> Self {
-        assert!(bounds.len() <= MAX_BOUNDS && bounds.windows(2).all(|w| w[0] < w[1]), "histogram bounds: at most {MAX_BOUNDS}, ascending");
+        assert!(
+            bounds.len() <= MAX_BOUNDS && bounds.windows(2).all(|w| w[0] < w[1]),
+            "histogram bounds: at most {MAX_BOUNDS}, ascending"
+        );
         Self { bounds, counts: std::array::from_fn(|_| AtomicU64::new(0)), sum_ns: AtomicU64::new(0) }
     }
 
@@ -71,7 +77,12 @@ impl Histogram {
             cumulative.push(acc);
         }
         let count = acc + self.counts[self.bounds.len()].load(Ordering::Relaxed);
-        Snapshot { bounds: self.bounds, cumulative, count, sum_seconds: self.sum_ns.load(Ordering::Relaxed) as f64 / 1e9 }
+        Snapshot {
+            bounds: self.bounds,
+            cumulative,
+            count,
+            sum_seconds: self.sum_ns.load(Ordering::Relaxed) as f64 / 1e9,
+        }
     }
 }
 

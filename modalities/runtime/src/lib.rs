@@ -42,7 +42,10 @@ pub mod schedule;
 pub mod scripted;
 pub mod waits;
 
-pub use backend::{Analyse, Backend, BackendError, Capabilities, Gauge, Gauges, L3Answer, NamedHistogram, Observation, PayloadKind, Trace, TraceKind, gauge};
+pub use backend::{
+    Analyse, Backend, BackendError, Capabilities, Gauge, Gauges, L3Answer, NamedHistogram, Observation, PayloadKind,
+    Trace, TraceKind, gauge,
+};
 pub use bus::Bus;
 pub use episode::{DecisionRow, EpisodeLoop, LoopConfig, Step};
 pub use histogram::Histogram;

@@ -32,7 +32,14 @@ pub struct RouterConfig {
 
 impl RouterConfig {
     /// §3.4 on one observation; `deadline_ms`/`rtt_ms` > 0 override the configured ones.
-    pub fn route(&self, now: Timestamp, qv: &ati_core::QualityVector, confidence: f64, deadline_ms: f64, rtt_ms: f64) -> (Route, Conditions) {
+    pub fn route(
+        &self,
+        now: Timestamp,
+        qv: &ati_core::QualityVector,
+        confidence: f64,
+        deadline_ms: f64,
+        rtt_ms: f64,
+    ) -> (Route, Conditions) {
         let ns = |v: f64| (v.max(0.0) * 1e6) as u64;
         let deadline_ms = if deadline_ms > 0.0 { deadline_ms } else { self.deadline_ms };
         let rtt_ms = if rtt_ms > 0.0 { rtt_ms } else { self.rtt_ms };
@@ -189,8 +196,18 @@ impl Modality {
     /// the router on what L3 said.
     pub fn tick(&self, tick: u64, now: Timestamp, bus: &Bus, router: &RouterConfig) -> Tick {
         let tpe = self.caps.ticks_per_episode.max(1);
-        let mut out =
-            Tick { tick, at: now, scene: tick / tpe, ended: None, step: None, obs: Observation::default(), route: None, error: None, dropped: 0, raw: None };
+        let mut out = Tick {
+            tick,
+            at: now,
+            scene: tick / tpe,
+            ended: None,
+            step: None,
+            obs: Observation::default(),
+            route: None,
+            error: None,
+            dropped: 0,
+            raw: None,
+        };
         let recording = self.recording.load(Ordering::Relaxed);
         let mut backend = self.waits.backend.lock(&self.backend);
         if tick > 0 && tick.is_multiple_of(tpe) {

@@ -136,7 +136,13 @@ impl Registry {
     /// Registers `K` (a later registration of the same kind replaces it).
     pub fn add<K: BackendKind>(&mut self) -> &mut Self {
         self.entries.retain(|e| e.kind != K::KIND);
-        self.entries.push(Entry { kind: K::KIND, about: K::ABOUT, stands_in: K::STANDS_IN, check: check::<K>, build: build::<K> });
+        self.entries.push(Entry {
+            kind: K::KIND,
+            about: K::ABOUT,
+            stands_in: K::STANDS_IN,
+            check: check::<K>,
+            build: build::<K>,
+        });
         self
     }
 
@@ -153,8 +159,14 @@ impl Registry {
 
     fn entry(&self, t: &toml::Table) -> Result<&Entry, BackendError> {
         let names = || self.entries.iter().map(|e| e.kind).collect::<Vec<_>>().join(", ");
-        let kind = t.get("kind").and_then(|k| k.as_str()).ok_or_else(|| BackendError::config("kind", format!("missing (one of: {})", names())))?;
-        self.entries.iter().find(|e| e.kind == kind).ok_or_else(|| BackendError::config("kind", format!("`{kind}` is not a backend (have: {})", names())))
+        let kind = t
+            .get("kind")
+            .and_then(|k| k.as_str())
+            .ok_or_else(|| BackendError::config("kind", format!("missing (one of: {})", names())))?;
+        self.entries
+            .iter()
+            .find(|e| e.kind == kind)
+            .ok_or_else(|| BackendError::config("kind", format!("`{kind}` is not a backend (have: {})", names())))
     }
 
     /// Parses and checks a source table without building it.

@@ -46,7 +46,13 @@ fn ns(d: Duration) -> u64 {
 /// clock reaches `end` (a tick runs if most of its period lies before it: 30 s at 30 Hz is 900
 /// ticks). Tick k of a modality is due at
 /// start + k·period.
-pub fn run(periods: &[Duration], time: Time<'_>, stop: &AtomicBool, end: Option<Timestamp>, mut step: impl FnMut(Slot)) {
+pub fn run(
+    periods: &[Duration],
+    time: Time<'_>,
+    stop: &AtomicBool,
+    end: Option<Timestamp>,
+    mut step: impl FnMut(Slot),
+) {
     if periods.is_empty() {
         return;
     }
@@ -60,7 +66,13 @@ pub fn run(periods: &[Duration], time: Time<'_>, stop: &AtomicBool, end: Option<
         // The earliest due tick; ties in modality order. A tick runs if most of its period lies
         // before `end` (k·period is rounded to whole ns); a modality past it is done.
         let within = |i: usize, t: Timestamp| end.is_none_or(|e| t.0.saturating_add(ns(periods[i]) / 2) <= e.0);
-        let Some((i, t)) = (0..periods.len()).map(|i| (i, due(i, next[i]))).filter(|&(i, t)| within(i, t)).min_by_key(|&(i, t)| (t, i)) else { return };
+        let Some((i, t)) = (0..periods.len())
+            .map(|i| (i, due(i, next[i])))
+            .filter(|&(i, t)| within(i, t))
+            .min_by_key(|&(i, t)| (t, i))
+        else {
+            return;
+        };
         match &time {
             Time::Sim(c) => {
                 c.advance_to(t);
@@ -98,7 +110,9 @@ mod tests {
         let stop = AtomicBool::new(false);
         let mut seen = Vec::new();
         let periods = [Duration::from_millis(30), Duration::from_millis(10)];
-        run(&periods, Time::Sim(&clock), &stop, Some(Timestamp(70_000_000)), |s| seen.push((s.index, s.tick, s.due.0 / 1_000_000)));
+        run(&periods, Time::Sim(&clock), &stop, Some(Timestamp(70_000_000)), |s| {
+            seen.push((s.index, s.tick, s.due.0 / 1_000_000))
+        });
         assert_eq!(
             seen,
             [(0, 0, 0), (1, 0, 0), (1, 1, 10), (1, 2, 20), (0, 1, 30), (1, 3, 30), (1, 4, 40), (1, 5, 50), (1, 6, 60)],

@@ -44,7 +44,8 @@ pub struct Scripted {
 
 impl BackendKind for Scripted {
     const KIND: &'static str = "scripted";
-    const ABOUT: &'static str = "scripted readings (the paper's track: alternating light, cornering, vibration), no sensor";
+    const ABOUT: &'static str =
+        "scripted readings (the paper's track: alternating light, cornering, vibration), no sensor";
     type Config = ScriptedConfig;
 
     fn check(c: &ScriptedConfig) -> Result<(), (String, String)> {
@@ -66,7 +67,15 @@ impl BackendKind for Scripted {
 
 impl Scripted {
     pub fn new(envelope: Envelope, lap_s: f64, rate_hz: f64, seed: u64) -> Self {
-        Self { lap_s, bright_lux: 150.0, dark_lux: 10.0, period: Duration::from_secs_f64(1.0 / rate_hz), envelope, rng: Rng::seed(seed), panic_at_tick: None }
+        Self {
+            lap_s,
+            bright_lux: 150.0,
+            dark_lux: 10.0,
+            period: Duration::from_secs_f64(1.0 / rate_hz),
+            envelope,
+            rng: Rng::seed(seed),
+            panic_at_tick: None,
+        }
     }
 
     /// One reading per signal of the envelope, in its order and canonical units.

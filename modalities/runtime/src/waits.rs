@@ -49,7 +49,11 @@ impl WaitCounter {
     }
 
     pub fn read(&self) -> Waits {
-        Waits { count: self.count.load(Ordering::Relaxed), nanos: self.nanos.load(Ordering::Relaxed), max_nanos: self.max_nanos.load(Ordering::Relaxed) }
+        Waits {
+            count: self.count.load(Ordering::Relaxed),
+            nanos: self.nanos.load(Ordering::Relaxed),
+            max_nanos: self.max_nanos.load(Ordering::Relaxed),
+        }
     }
 }
 

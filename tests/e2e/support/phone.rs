@@ -28,7 +28,10 @@ pub struct AdbServer(pub u16);
 impl AdbServer {
     pub fn start() -> Self {
         let port = free_port();
-        let o = adb(port).arg("start-server").output().expect("`adb` not found: run ./dev setup (it installs Debian's adb)");
+        let o = adb(port)
+            .arg("start-server")
+            .output()
+            .expect("`adb` not found: run ./dev setup (it installs Debian's adb)");
         assert!(o.status.success(), "adb start-server: {:?}", text(&o));
         AdbServer(port)
     }
@@ -112,7 +115,8 @@ from grpc_health.v1 import health_pb2 as h, health_pb2_grpc as g
 stub = g.HealthStub(grpc.insecure_channel(sys.argv[1]))
 t0, last = time.monotonic(), None
 while time.monotonic() - t0 < float(sys.argv[4]):
-    last = h.HealthCheckResponse.ServingStatus.Name(stub.Check(h.HealthCheckRequest(service=sys.argv[2]), timeout=5).status)
+    reply = stub.Check(h.HealthCheckRequest(service=sys.argv[2]), timeout=5)
+    last = h.HealthCheckResponse.ServingStatus.Name(reply.status)
     if last == sys.argv[3]:
         print(f"{time.monotonic() - t0:.3f}")
         sys.exit(0)
@@ -122,7 +126,11 @@ sys.exit(1)
 "#;
     let o = Command::new(python()).args(["-c", script, grpc, service, want, &limit_s.to_string()]).output().unwrap();
     let (out, err) = text(&o);
-    if o.status.success() { out.trim().parse().map_err(|_| format!("{out}{err}")) } else { Err(format!("{}{err}", out.trim())) }
+    if o.status.success() {
+        out.trim().parse().map_err(|_| format!("{out}{err}"))
+    } else {
+        Err(format!("{}{err}", out.trim()))
+    }
 }
 
 /// The config's `[store]` and the camera on the emulated phone at `phone_port`, reached through the
@@ -139,7 +147,13 @@ device = "embedded:s25-camera"
 seed = 1
 mode = "learn"
 strategy = {{ kind = "lucb", uniform = 0.05 }}
-source = {{ kind = "adb", server = "127.0.0.1:{adb_port}", connect = "127.0.0.1:{phone_port}", socket = "ati-camera-{phone_port}", agent = "{jar}", model = "{models}", episode_frames = 15 }}
+source.kind = "adb"
+source.server = "127.0.0.1:{adb_port}"
+source.connect = "127.0.0.1:{phone_port}"
+source.socket = "ati-camera-{phone_port}"
+source.agent = "{jar}"
+source.model = "{models}"
+source.episode_frames = 15
 "#,
         db = dir.join("atid.db").display(),
         jar = jar.display(),

@@ -52,7 +52,10 @@ pub fn run(cfg: &Config, a: CochleaArgs) -> Result<()> {
     let run = ati_bench::cochlea::run(&opts)?;
     for m in &run.runs {
         for r in &m.rows {
-            println!("{}: {:<12} accuracy {:5.1} %  SNR gain {:+.2} dB  clipped {}", m.model, r.strategy, r.accuracy, r.snr_gain_db, r.clipped_samples);
+            println!(
+                "{}: {:<12} accuracy {:5.1} %  SNR gain {:+.2} dB  clipped {}",
+                m.model, r.strategy, r.accuracy, r.snr_gain_db, r.clipped_samples
+            );
         }
     }
     println!("wrote {}/table.md, table.csv, results.json, accuracy.png in {:.1} s", out.display(), run.wall_s);

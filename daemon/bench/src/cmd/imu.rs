@@ -39,6 +39,11 @@ pub fn run(cfg: &Config, a: ImuArgs) -> Result<()> {
         consolidation: super::l2_of(cfg, "imu").1,
     };
     let run = ati_bench::imu::run(&opts)?;
-    println!("{} configurations on {} recordings; wrote {}/table.md and table.csv", run.rows.len(), run.learned.len(), out.display());
+    println!(
+        "{} configurations on {} recordings; wrote {}/table.md and table.csv",
+        run.rows.len(),
+        run.learned.len(),
+        out.display()
+    );
     Ok(())
 }

@@ -153,7 +153,13 @@ pub async fn run(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<()> 
         md
     };
     println!("{md}");
-    println!("wall time {:.1} s; run {} recorded in {}; files in {}", run.wall_s, run.run_id, db.display(), out.display());
+    println!(
+        "wall time {:.1} s; run {} recorded in {}; files in {}",
+        run.wall_s,
+        run.run_id,
+        db.display(),
+        out.display()
+    );
     Ok(())
 }
 
@@ -193,7 +199,8 @@ async fn bench_device(mut cfg: Config, a: LapsArgs) -> Result<()> {
         labels: a.label.iter().map(|l| l.trim().to_string()).filter(|l| !l.is_empty()).collect(),
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
     };
-    let config = serde_json::json!({ "modality": name, "train_episodes": opts.train_episodes, "blocks": opts.blocks, "labels": opts.labels });
+    let config = serde_json::json!({ "modality": name, "train_episodes": opts.train_episodes, "blocks": opts.blocks,
+        "labels": opts.labels });
     let run_id = store.begin_run("bench-laps-device", None, &config.to_string()).await?;
     let router = atid::hub::router_config(&cfg);
     let run = {
@@ -210,8 +217,12 @@ async fn bench_device(mut cfg: Config, a: LapsArgs) -> Result<()> {
         }
     };
     // Every episode's decision as the loop made it (the row `serve` logs).
-    let decisions: Vec<atid::store::LoggedDecision> =
-        run.training.iter().chain(run.warmups.iter().chain(&run.evaluation)).filter_map(|s| s.decision.clone()).collect();
+    let decisions: Vec<atid::store::LoggedDecision> = run
+        .training
+        .iter()
+        .chain(run.warmups.iter().chain(&run.evaluation))
+        .filter_map(|s| s.decision.clone())
+        .collect();
     store.log_decisions(run_id, &name, &decisions).await?;
     let arms = run.trained.arms.clone();
     store.save_table(&name, run.trained.bandit.table(), &|x| arms.offsets(x).to_vec()).await?;
@@ -220,6 +231,11 @@ async fn bench_device(mut cfg: Config, a: LapsArgs) -> Result<()> {
     store.checkpoint().await?;
     let md = run.write(&out)?;
     println!("{md}");
-    println!("wall time {:.1} s; run {run_id} (decisions, the trained table) in {}; files in {}", run.wall_s, db.display(), out.display());
+    println!(
+        "wall time {:.1} s; run {run_id} (decisions, the trained table) in {}; files in {}",
+        run.wall_s,
+        db.display(),
+        out.display()
+    );
     Ok(())
 }

@@ -13,7 +13,9 @@ use atid::config::Config;
 /// Where a bench writes when `--out` is not given: `docs/results/NAME`, the results the docs
 /// quote; a smoke run (`--quick`) goes to `out/NAME-quick` instead, so it never replaces them.
 fn results_dir(out: &Option<PathBuf>, name: &str, quick: bool) -> PathBuf {
-    out.clone().unwrap_or_else(|| if quick { PathBuf::from(format!("out/{name}-quick")) } else { PathBuf::from("docs/results").join(name) })
+    out.clone().unwrap_or_else(|| {
+        if quick { PathBuf::from(format!("out/{name}-quick")) } else { PathBuf::from("docs/results").join(name) }
+    })
 }
 
 /// A shipped folder (`models/…`, `data/…`) through the configuration's asset search path.

@@ -46,8 +46,14 @@ pub async fn run(a: PeersArgs) -> Result<()> {
     let root = std::path::absolute(&a.root)?;
     // Absolute once, here: child processes (MLServer) start in folders under it.
     let out = std::path::absolute(&a.out)?;
-    let opts =
-        peers::PeersOptions { root: root.clone(), python: a.python.clone(), out: out.clone(), rounds: a.rounds, samples: a.samples, no_curves: a.no_curves };
+    let opts = peers::PeersOptions {
+        root: root.clone(),
+        python: a.python.clone(),
+        out: out.clone(),
+        rounds: a.rounds,
+        samples: a.samples,
+        no_curves: a.no_curves,
+    };
     let local = tokio::task::block_in_place(|| peers::run_local(&opts))?;
     let (mut rows, mut curves) = (local.rows, local.curves);
     if !a.no_control {

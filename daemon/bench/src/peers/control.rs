@@ -68,7 +68,11 @@ fn atid_bin() -> Result<PathBuf, PeersError> {
     }
     let exe = std::env::current_exe().map_err(err)?;
     let atid = exe.with_file_name(format!("atid{}", std::env::consts::EXE_SUFFIX));
-    if atid.is_file() { Ok(atid) } else { Err(PeersError::Ati(format!("no atid binary beside {} (build it: cargo build -p atid)", exe.display()))) }
+    if atid.is_file() {
+        Ok(atid)
+    } else {
+        Err(PeersError::Ati(format!("no atid binary beside {} (build it: cargo build -p atid)", exe.display())))
+    }
 }
 
 /// `atid serve` (the binary beside this one), with `config` (None: the embedded default), on its own store.
@@ -79,18 +83,32 @@ fn start_atid(config: Option<&Path>, db: &Path, grpc: SocketAddr) -> Result<Serv
     if let Some(p) = config {
         c.arg("--config").arg(p);
     }
-    c.arg("--db").arg(db).args(["serve", "--grpc", &grpc.to_string(), "--http", ""]).env("RUST_LOG", "warn").stdout(Stdio::null()).stderr(Stdio::null());
+    c.arg("--db")
+        .arg(db)
+        .args(["serve", "--grpc", &grpc.to_string(), "--http", ""])
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
     let child = c.spawn().map_err(|e| PeersError::Ati(format!("starting atid serve: {e}")))?;
     Ok(Server { child, what: "atid serve" })
 }
 
-async fn connect(addr: SocketAddr, within: Duration, server: &mut Server) -> Result<tonic::transport::Channel, PeersError> {
+async fn connect(
+    addr: SocketAddr,
+    within: Duration,
+    server: &mut Server,
+) -> Result<tonic::transport::Channel, PeersError> {
     let t = Instant::now();
     loop {
         let ep = tonic::transport::Endpoint::from_shared(format!("http://{addr}")).map_err(err)?.tcp_nodelay(true);
         match ep.connect().await {
             Ok(ch) => return Ok(ch),
-            Err(e) if t.elapsed() > within => return Err(PeersError::Ati(format!("{} at {addr} did not answer within {within:?}: {e}", server.what))),
+            Err(e) if t.elapsed() > within => {
+                return Err(PeersError::Ati(format!(
+                    "{} at {addr} did not answer within {within:?}: {e}",
+                    server.what
+                )));
+            }
             Err(_) => {}
         }
         if let Ok(Some(st)) = server.child.try_wait() {
@@ -105,7 +123,13 @@ fn request(i: usize) -> pb::DecideRequest {
     let f = (i % 64) as f64 / 64.0;
     pb::DecideRequest {
         modality: "camera".into(),
-        readings: [("lux".to_string(), 2.0 + 400.0 * f * f), ("acc".to_string(), 6.0 * f), ("gyro".to_string(), 2.5 * (1.0 - f))].into_iter().collect(),
+        readings: [
+            ("lux".to_string(), 2.0 + 400.0 * f * f),
+            ("acc".to_string(), 6.0 * f),
+            ("gyro".to_string(), 2.5 * (1.0 - f)),
+        ]
+        .into_iter()
+        .collect(),
         ..Default::default()
     }
 }
@@ -297,7 +321,8 @@ pub async fn run(o: &ControlOptions, rtt_ns: f64) -> Result<(Vec<Row>, Vec<Curve
 
     let cfg = dir.join("atid-peers.toml");
     peer_config(&cfg)?;
-    let (a_addr, p_addr) = (SocketAddr::from(([127, 0, 0, 1], free_port()?)), SocketAddr::from(([127, 0, 0, 1], free_port()?)));
+    let (a_addr, p_addr) =
+        (SocketAddr::from(([127, 0, 0, 1], free_port()?)), SocketAddr::from(([127, 0, 0, 1], free_port()?)));
     let mut ati = start_atid(Some(&cfg), &dir.join("peers.db"), a_addr)?;
     let device = dir.join("sim-camera.toml");
     std::fs::write(&device, ati_core::devices::SIM_CAMERA).map_err(err)?;
@@ -317,9 +342,14 @@ pub async fn run(o: &ControlOptions, rtt_ns: f64) -> Result<(Vec<Row>, Vec<Curve
     let mut py = Server { child, what: "the grpcio server" };
     if let Some(s) = stdout {
         let mut line = String::new();
-        let ready = tokio::task::spawn_blocking(move || BufReader::new(s).read_line(&mut line).map(|_| line)).await.map_err(err)?.map_err(err)?;
+        let ready = tokio::task::spawn_blocking(move || BufReader::new(s).read_line(&mut line).map(|_| line))
+            .await
+            .map_err(err)?
+            .map_err(err)?;
         if ready.trim() != "ready" {
-            return Err(PeersError::Python(format!("the grpcio server did not start (said {ready:?}); see target/bench/peers-grpcio.log")));
+            return Err(PeersError::Python(format!(
+                "the grpcio server did not start (said {ready:?}); see target/bench/peers-grpcio.log"
+            )));
         }
     }
     let mut a_ch = Vec::new();
@@ -362,14 +392,21 @@ pub async fn run(o: &ControlOptions, rtt_ns: f64) -> Result<(Vec<Row>, Vec<Curve
     rows.push(
         r.goal("≥ 3× the grpcio server", met)
             .outputs(format!("errors ATI {}, peer {}", a_pts[k16].errors, p_pts[k16].errors))
-            .note("ATI's Decide does more than the peer's: it validates every reading against the envelope, reports the baseline and the clamp reasons, counts, and logs the decision (with its propensity) to SQLite through the store's writer; the peer answers from memory. The daemon's own loops (camera, IMU, cochlea) run beside it, and take the same cores from both servers."),
+            .note(
+                "ATI's Decide does more than the peer's: it validates every reading against the envelope, reports \
+                the baseline and the clamp reasons, counts, and logs the decision (with its propensity) to SQLite \
+                through the store's writer; the peer answers from memory. The daemon's own loops (camera, IMU, \
+                cochlea) run beside it, and take the same cores from both servers.",
+            ),
     );
     let mut r = Row::new("control plane", &format!("Decide p99, open loop at {:.0}/s", o.rate), "ms");
     r.ati = a_open.q(0.99);
     let r = r.peer(peer, Some(p_open.q(0.99)));
     let met = r.ati <= 1.0 && a_open.errors == 0;
-    rows.push(r.bound(rtt_ms, "one loopback TCP round trip").goal(&format!("p99 ≤ 1 ms at {:.0}/s", o.rate), met).outputs(format!(
-        "answered ATI {:.0}/s ({} errors), peer {:.0}/s ({} errors); the p10–p90 column is ATI's p50–p90; the client sent {:.2} ms late at p99",
+    rows.push(r.bound(rtt_ms, "one loopback TCP round trip").goal(&format!("p99 ≤ 1 ms at \
+        {:.0}/s", o.rate), met).outputs(format!(
+        "answered ATI {:.0}/s ({} errors), peer {:.0}/s ({} errors); the p10–p90 column is ATI's p50–p90; the client \
+            sent {:.2} ms late at p99",
         a_open.rps(),
         a_open.errors,
         p_open.rps(),
@@ -378,11 +415,17 @@ pub async fn run(o: &ControlOptions, rtt_ns: f64) -> Result<(Vec<Row>, Vec<Curve
     )));
     let mut r = Row::new("memory", "atid serve RSS, default configuration (median of 200 ms samples)", "MB");
     r.ati = rss_median;
-    rows.push(r.goal("≤ 150 MB", rss_median <= 150.0).outputs(format!("largest sample {rss_max:.1} MB over {:.0} s", o.rss_seconds)).note(
-        "The in-process L4 (the camera's TTA classifier) runs its six views one at a time without ONNX Runtime's arena and hands the freed pages back after each call (`Memory::Lean` + malloc_trim): between calls the daemon holds about 133–140 MB, during a call up to ~155 MB. With the arena and the 6-view batch it held 256–263 MB.",
+    rows.push(r.goal("≤ 150 MB", rss_median <= 150.0).outputs(format!("largest sample {rss_max:.1} MB over {:.0} \
+        s", o.rss_seconds)).note(
+        "The in-process L4 (the camera's TTA classifier) runs its six views one at a time without ONNX Runtime's \
+            arena and hands the freed pages back after each call (`Memory::Lean` + malloc_trim): between calls the \
+            daemon holds about 133–140 MB, during a call up to ~155 MB. With the arena and the 6-view batch it held \
+            256–263 MB.",
     ));
 
-    let series = |name: &str, pts: &[Point], f: &dyn Fn(&Point) -> f64| (name.to_string(), clients.iter().zip(pts).map(|(&c, p)| (c as f64, f(p))).collect());
+    let series = |name: &str, pts: &[Point], f: &dyn Fn(&Point) -> f64| {
+        (name.to_string(), clients.iter().zip(pts).map(|(&c, p)| (c as f64, f(p))).collect())
+    };
     let curves = vec![
         Curve {
             name: "decide_p99_vs_clients".into(),

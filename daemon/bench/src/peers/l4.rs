@@ -68,7 +68,8 @@ fn host(model: Arc<ImagenetL4>) -> Result<Host, PeersError> {
                 }
             };
             rt.block_on(async move {
-                let svc = Service::new(vec![model], Profile::default(), 1).with_batching(Batching { max_batch: CLIENTS, max_delay: Duration::ZERO });
+                let svc = Service::new(vec![model], Profile::default(), 1)
+                    .with_batching(Batching { max_batch: CLIENTS, max_delay: Duration::ZERO });
                 let r = ati_l4::server::serve_on_loopback(svc).await;
                 let ok = r.is_ok();
                 let _ = tx.send(r);
@@ -104,7 +105,8 @@ fn start_mlserver(o: &ControlOptions, dir: &Path, grpc: u16, http: u16) -> Resul
         });
         std::fs::write(m.join("model-settings.json"), settings.to_string()).map_err(err)?;
     }
-    let settings = serde_json::json!({"grpc_port": grpc, "http_port": http, "host": "127.0.0.1", "parallel_workers": 0, "metrics_endpoint": null});
+    let settings = serde_json::json!({"grpc_port": grpc, "http_port": http, "host": "127.0.0.1", "parallel_workers": 0,
+        "metrics_endpoint": null});
     std::fs::write(dir.join("settings.json"), settings.to_string()).map_err(err)?;
     let log = std::fs::File::create(o.out.join("peers-mlserver.log")).map_err(err)?;
     // Absolute: the server starts in `dir`.
@@ -129,10 +131,19 @@ async fn ready(client: &L4Client, server: &mut Server, within: Duration, log: &P
             return Ok(());
         }
         if let Ok(Some(st)) = server.child.try_wait() {
-            return Err(PeersError::Python(format!("{} exited with {st} before it served; see {}", server.what, log.display())));
+            return Err(PeersError::Python(format!(
+                "{} exited with {st} before it served; see {}",
+                server.what,
+                log.display()
+            )));
         }
         if t.elapsed() > within {
-            return Err(PeersError::Python(format!("{}'s model `{}` was not ready within {within:?}; see {}", server.what, client.model, log.display())));
+            return Err(PeersError::Python(format!(
+                "{}'s model `{}` was not ready within {within:?}; see {}",
+                server.what,
+                client.model,
+                log.display()
+            )));
         }
         tokio::time::sleep(Duration::from_millis(300)).await;
     }
@@ -245,7 +256,10 @@ fn confidence(t: &Trips) -> f64 {
 /// The L4 rows: the round trip one request at a time, and the batched throughput.
 pub async fn run(o: &ControlOptions) -> Result<Vec<Row>, PeersError> {
     let photo = Frame::load(&o.root.join(PHOTO)).map_err(|e| PeersError::Ati(format!("{PHOTO}: {e}")))?;
-    let model = Arc::new(ImagenetL4::load(&o.root.join("models/efficientnet-lite0"), THREADS).map_err(|e| PeersError::Ati(format!("imagenet-l4: {e}")))?);
+    let model = Arc::new(
+        ImagenetL4::load(&o.root.join("models/efficientnet-lite0"), THREADS)
+            .map_err(|e| PeersError::Ati(format!("imagenet-l4: {e}")))?,
+    );
     let (grpc, http) = (free_port()?, free_port()?);
     let mut ml = start_mlserver(o, &o.out.join("peers-inputs/mlserver"), grpc, http)?;
     let ati_host = host(model.clone())?;
@@ -281,17 +295,38 @@ pub async fn run(o: &ControlOptions) -> Result<Vec<Row>, PeersError> {
     if !ml_alive {
         return Err(PeersError::Python("MLServer exited during the load; see target/bench/peers-mlserver.log".into()));
     }
-    let errors = |t: &Trips| if t.errors.is_empty() { "no errors".to_string() } else { format!("{} errors (first: {})", t.errors.len(), t.errors[0]) };
-    let peer = format!("MLServer, a custom MLModel (onnxruntime, {THREADS} threads, the same TTA; peers/mlserver/imagenet_tta.py)");
-    let same = !a1.answers.is_empty() && a1.answers.iter().chain(&m1.answers).chain(&a8.answers).chain(&m8.answers).all(|(l, _)| *l == a1.answers[0].0);
+    let errors = |t: &Trips| {
+        if t.errors.is_empty() {
+            "no errors".to_string()
+        } else {
+            format!("{} errors (first: {})", t.errors.len(), t.errors[0])
+        }
+    };
+    let peer = format!(
+        "MLServer, a custom MLModel (onnxruntime, {THREADS} threads, the same TTA; peers/mlserver/imagenet_tta.py)"
+    );
+    let same = !a1.answers.is_empty()
+        && a1
+            .answers
+            .iter()
+            .chain(&m1.answers)
+            .chain(&a8.answers)
+            .chain(&m8.answers)
+            .all(|(l, _)| *l == a1.answers[0].0);
 
-    let mut r = Row::new("L4", &format!("ModelInfer round trip, one request at a time ({}×{} photo, 6 views)", photo.width, photo.height), "ms");
+    let mut r = Row::new(
+        "L4",
+        &format!("ModelInfer round trip, one request at a time ({}×{} photo, 6 views)", photo.width, photo.height),
+        "ms",
+    );
     r.ati = quantile(&a1.ms, 0.5);
     r.ati_p10 = quantile(&a1.ms, 0.1);
     r.ati_p90 = quantile(&a1.ms, 0.9);
-    let r = r.peer(&peer, Some(quantile(&m1.ms, 0.5))).bound(quantile(&floor_ms, 0.5), "the model alone in this process (no network)");
-    let mut rows = vec![r
-        .outputs(format!(
+    let r = r
+        .peer(&peer, Some(quantile(&m1.ms, 0.5)))
+        .bound(quantile(&floor_ms, 0.5), "the model alone in this process (no network)");
+    let mut rows = vec![
+        r.outputs(format!(
             "{} answers, ATI {}, MLServer {}; median confidence ATI {:.4}, MLServer {:.4}; {}; ATI {}, MLServer {}",
             a1.answers.len() + m1.answers.len(),
             labels(&a1),
@@ -303,14 +338,31 @@ pub async fn run(o: &ControlOptions) -> Result<Vec<Row>, PeersError> {
             errors(&m1)
         ))
         .note(
-            "Both through the daemon's L4 client (`L4Client::classify`, UINT8 [1,H,W,3] as raw_input_contents over gRPC). ati-l4's service (batching on, a lone request never waits) on a two-thread runtime in this process, as the `ati-l4` binary runs it; MLServer's model without adaptive batching.",
-        )];
-    let mut r = Row::new("L4", &format!("ModelInfer throughput, {CLIENTS} closed-loop clients, server batching"), "images/s");
+            "Both through the daemon's L4 client (`L4Client::classify`, UINT8 [1,H,W,3] as raw_input_contents over \
+                gRPC). ati-l4's service (batching on, a lone request never waits) on a two-thread runtime in this \
+                process, as the `ati-l4` binary runs it; MLServer's model without adaptive batching.",
+        ),
+    ];
+    let mut r =
+        Row::new("L4", &format!("ModelInfer throughput, {CLIENTS} closed-loop clients, server batching"), "images/s");
     r.ati = a8.ips();
-    let r = r.peer(&peer, Some(m8.ips())).bound(quantile(&floor_ips, 0.5), "the model alone on a batch of 8 in this process");
+    let r = r
+        .peer(&peer, Some(m8.ips()))
+        .bound(quantile(&floor_ips, 0.5), "the model alone on a batch of 8 in this process");
     rows.push(
-        r.outputs(format!("{} images ATI, {} MLServer; ATI {}, MLServer {}", a8.answers.len(), m8.answers.len(), errors(&a8), errors(&m8)))
-            .note(format!("Images per second until the last answer. ati-l4: up to {CLIENTS} requests per batch, those queued while the previous batch ran; MLServer: adaptive batching, max_batch_size {CLIENTS}, max_batch_time {:.0} ms. Both run the batch's 6 × N views in one onnxruntime call.", ML_BATCH_WINDOW_S * 1e3)),
+        r.outputs(format!(
+            "{} images ATI, {} MLServer; ATI {}, MLServer {}",
+            a8.answers.len(),
+            m8.answers.len(),
+            errors(&a8),
+            errors(&m8)
+        ))
+        .note(format!(
+            "Images per second until the last answer. ati-l4: up to {CLIENTS} requests per batch, those \
+                queued while the previous batch ran; MLServer: adaptive batching, max_batch_size {CLIENTS}, \
+                max_batch_time {:.0} ms. Both run the batch's 6 × N views in one onnxruntime call.",
+            ML_BATCH_WINDOW_S * 1e3
+        )),
     );
     Ok(rows)
 }

@@ -92,7 +92,11 @@ fn loopback_rtt_ns(rounds: usize) -> Option<f64> {
 
 impl Machine {
     pub fn measure(samples: usize) -> Machine {
-        Machine { sgemm_gflops: sgemm_gflops(samples), ln_exp_ns: ln_exp_ns(samples), loopback_rtt_ns: loopback_rtt_ns(2000).unwrap_or(f64::NAN) }
+        Machine {
+            sgemm_gflops: sgemm_gflops(samples),
+            ln_exp_ns: ln_exp_ns(samples),
+            loopback_rtt_ns: loopback_rtt_ns(2000).unwrap_or(f64::NAN),
+        }
     }
 }
 

@@ -85,10 +85,15 @@ pub fn run_local(opts: &PeersOptions) -> Result<LocalRun, PeersError> {
         let (cost, mem) = scaling::decision_vs_table(opts.samples)?;
         curves.push(cost);
         curves.push(mem);
-        let labels = std::fs::read_to_string(opts.root.join("models/efficientnet-lite0/imagenet_labels.txt")).map_err(|e| PeersError::Io(e.to_string()))?;
+        let labels = std::fs::read_to_string(opts.root.join("models/efficientnet-lite0/imagenet_labels.txt"))
+            .map_err(|e| PeersError::Io(e.to_string()))?;
         let labels: Vec<String> = labels.lines().map(str::to_string).collect();
-        let scenes = ati_camera::scene::load_scenes(&opts.root.join("data/scenes"), &ati_camera::scene::short_labels(&labels), 480)
-            .map_err(|e| PeersError::Ati(e.to_string()))?;
+        let scenes = ati_camera::scene::load_scenes(
+            &opts.root.join("data/scenes"),
+            &ati_camera::scene::short_labels(&labels),
+            480,
+        )
+        .map_err(|e| PeersError::Ati(e.to_string()))?;
         let photo = &scenes.first().ok_or_else(|| PeersError::Ati("no scene".into()))?.photo;
         curves.push(scaling::loops_vs_modalities(photo, 60)?);
     }

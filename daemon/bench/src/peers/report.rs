@@ -65,8 +65,9 @@ impl Row {
     pub fn peer(mut self, name: &str, value: Option<f64>) -> Row {
         self.peer_name = name.into();
         self.peer = value;
-        self.advantage =
-            value.filter(|v| v.is_finite() && *v > 0.0 && self.ati > 0.0).map(|p| if self.higher_is_better() { self.ati / p } else { p / self.ati });
+        self.advantage = value
+            .filter(|v| v.is_finite() && *v > 0.0 && self.ati > 0.0)
+            .map(|p| if self.higher_is_better() { self.ati / p } else { p / self.ati });
         self
     }
     pub fn bound(mut self, value: f64, what: &str) -> Row {
@@ -126,16 +127,24 @@ pub fn write(out: &Path, rows: &[Row], machine: &Machine, header: &str) -> Resul
     let _ = writeln!(md, "# ATI against its peers\n\n{header}\n");
     let _ = writeln!(
         md,
-        "This machine, measured in the same run: sgemm {:.1} GFLOP/s (one thread), ln + exp {:.1} ns, loopback TCP round trip {:.1} µs.\n",
+        "This machine, measured in the same run: sgemm {:.1} GFLOP/s (one thread), ln + exp {:.1} ns, loopback TCP \
+            round trip {:.1} µs.\n",
         machine.sgemm_gflops,
         machine.ln_exp_ns,
         machine.loopback_rtt_ns / 1e3
     );
-    let _ = writeln!(md, "| group | stage | ATI (p10–p90) | peer | peer's | ATI's advantage | floor | ATI / floor | goal | outputs |");
+    let _ = writeln!(
+        md,
+        "| group | stage | ATI (p10–p90) | peer | peer's | ATI's advantage | floor | ATI / floor | goal | outputs |"
+    );
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {
         let goal = r.goal.as_ref().map_or("".into(), |g| format!("{} {}", if g.met { "✅" } else { "❌" }, g.text));
-        let spread = if r.ati_p10.is_finite() { format!(" ({}–{})", fmt_value(r.ati_p10, &r.unit), fmt_value(r.ati_p90, &r.unit)) } else { String::new() };
+        let spread = if r.ati_p10.is_finite() {
+            format!(" ({}–{})", fmt_value(r.ati_p10, &r.unit), fmt_value(r.ati_p90, &r.unit))
+        } else {
+            String::new()
+        };
         let _ = writeln!(
             md,
             "| {} | {} | {}{} | {} | {} | {} | {} | {} | {} | {} |",
@@ -162,7 +171,10 @@ pub fn write(out: &Path, rows: &[Row], machine: &Machine, header: &str) -> Resul
     let p = out.join("peers.md");
     crate::provenance::write_md(&p, &md).map_err(|e| io(&p, e))?;
 
-    let mut csv = String::from("group,stage,unit,ati,ati_p10,ati_p90,peer_name,peer,advantage,bound,bound_what,ati_over_bound,goal,goal_met,outputs\n");
+    let mut csv = String::from(
+        "group,stage,unit,ati,ati_p10,ati_p90,peer_name,peer,advantage,bound,bound_what,ati_over_bound,goal,goal_met,\
+            outputs\n",
+    );
     let q = |s: &str| format!("\"{}\"", s.replace('"', "\"\""));
     let n = |v: Option<f64>| v.filter(|v| v.is_finite()).map_or(String::new(), |v| format!("{v}"));
     for r in rows {
@@ -249,7 +261,11 @@ mod tests {
         a.ati = 1500.0;
         let mut b = Row::new("audio", "frame", "ns");
         b.ati = 100.0;
-        let rows = vec![a.peer("OpenCV", Some(6000.0)).goal("≥ 6×", false), b.goal("≤ 2 µs", true), Row::new("imu", "x", "ns")];
+        let rows = vec![
+            a.peer("OpenCV", Some(6000.0)).goal("≥ 6×", false),
+            b.goal("≤ 2 µs", true),
+            Row::new("imu", "x", "ns"),
+        ];
         let u = unmet(&rows);
         assert_eq!(u, ["camera / QV: goal ≥ 6×, ATI 1.50 µs; OpenCV 6.00 µs (4.00×)"]);
         assert!(unmet(&rows[1..]).is_empty(), "a met goal and a row without one pass");

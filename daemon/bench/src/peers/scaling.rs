@@ -144,16 +144,18 @@ pub fn loops_vs_modalities(photo: &LinearImage, ticks: usize) -> Result<Curve, P
                     let (reflex, lap, track, times) = (&reflex, &lap, &track, &times);
                     sc.spawn(move || -> Result<(), PeersError> {
                         let env = reflex.envelope();
-                        let mut l2 = Calibration::from_reflex("sim-camera.toml", reflex, Strategy::default(), k as u64 + 1)
-                            .map_err(|e| PeersError::Ati(e.to_string()))?;
+                        let mut l2 =
+                            Calibration::from_reflex("sim-camera.toml", reflex, Strategy::default(), k as u64 + 1)
+                                .map_err(|e| PeersError::Ati(e.to_string()))?;
                         l2.bandit.set_mode(Mode::Learn);
                         let mut scratch = QvScratch::default();
                         let mut local = Vec::with_capacity(ticks);
                         for i in 0..ticks {
                             let t = Instant::now();
                             let f = lap.frames[(i + 7 * k) % lap.frames.len()];
-                            let r =
-                                env.readings_named(&[("lux", f.lux_reading), ("acc", f.acc), ("gyro", f.gyro)]).map_err(|e| PeersError::Ati(e.to_string()))?;
+                            let r = env
+                                .readings_named(&[("lux", f.lux_reading), ("acc", f.acc), ("gyro", f.gyro)])
+                                .map_err(|e| PeersError::Ati(e.to_string()))?;
                             let d = l2.decide(reflex, &r, None);
                             let cap = Capture { exposure_s: 1.0 / 60.0, iso: 800.0 };
                             let (layers, _) = track.layers(lap, &f, photo, 320, 240, 1.0);
@@ -198,7 +200,8 @@ pub fn write_curves(out: &Path, curves: &[Curve]) -> Result<(), PeersError> {
                 let _ = writeln!(csv, "{},\"{}\",{x},{y}", c.name, s.replace('"', "\"\""));
             }
         }
-        plot(&out.join(format!("curve_{}.png", c.name)), c).map_err(|e| PeersError::Io(format!("plotting {}: {e}", c.name)))?;
+        plot(&out.join(format!("curve_{}.png", c.name)), c)
+            .map_err(|e| PeersError::Io(format!("plotting {}: {e}", c.name)))?;
     }
     let p = out.join("curves.csv");
     std::fs::write(&p, csv).map_err(|e| PeersError::Io(format!("writing {}: {e}", p.display())))
@@ -223,7 +226,13 @@ fn plot(path: &Path, c: &Curve) -> Result<(), String> {
     macro_rules! draw {
         ($chart:expr) => {{
             let mut chart = $chart;
-            chart.configure_mesh().x_desc(c.x.as_str()).y_desc(c.y.as_str()).label_style(("sans-serif", 13)).draw().map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc(c.x.as_str())
+                .y_desc(c.y.as_str())
+                .label_style(("sans-serif", 13))
+                .draw()
+                .map_err(|e| e.to_string())?;
             for (i, (name, p)) in c.series.iter().enumerate() {
                 let col = colours[i % colours.len()];
                 chart

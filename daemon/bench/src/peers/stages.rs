@@ -108,7 +108,8 @@ fn inputs(opts: &PeersOptions, labels: &[String]) -> Result<Inputs, PeersError> 
     std::fs::write(&device, SIM_CAMERA).map_err(|e| io(&device, e))?;
     // A dark frame of a real photo through the sensor model, as the camera bench renders it.
     let model = SensorModel::PHONE;
-    let scenes = load_scenes(&opts.root.join("data/scenes"), &short_labels(labels), 480).map_err(|e| PeersError::Ati(e.to_string()))?;
+    let scenes = load_scenes(&opts.root.join("data/scenes"), &short_labels(labels), 480)
+        .map_err(|e| PeersError::Ati(e.to_string()))?;
     let scene = scenes.first().ok_or_else(|| PeersError::Ati("data/scenes has no scene".into()))?;
     let track = Track::new(TrackConfig::default(), model, 1, 320, 240);
     let lap = track.lap(Light::Dark, 3);
@@ -132,7 +133,17 @@ fn inputs(opts: &PeersOptions, labels: &[String]) -> Result<Inputs, PeersError> 
     let pcm_path = dir.join("yes_1000ms.s16le");
     let bytes: Vec<u8> = pcm.iter().flat_map(|s| s.to_le_bytes()).collect();
     std::fs::write(&pcm_path, bytes).map_err(|e| io(&pcm_path, e))?;
-    Ok(Inputs { device, frame, frame_path, small, small_path, capture, reading: (f.lux_reading, f.acc, f.gyro), pcm, pcm_path })
+    Ok(Inputs {
+        device,
+        frame,
+        frame_path,
+        small,
+        small_path,
+        capture,
+        reading: (f.lux_reading, f.acc, f.gyro),
+        pcm,
+        pcm_path,
+    })
 }
 
 fn frame_args(path: &Path, f: &Frame) -> Value {
@@ -161,8 +172,11 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
             [2.0 + 400.0 * f * f, 6.0 * f, 2.5 * (1.0 - f)]
         })
         .collect();
-    let readings: Vec<_> =
-        raw.iter().map(|r| env.readings_named(&[("lux", r[0]), ("acc", r[1]), ("gyro", r[2])])).collect::<Result<_, _>>().map_err(ati_err)?;
+    let readings: Vec<_> = raw
+        .iter()
+        .map(|r| env.readings_named(&[("lux", r[0]), ("acc", r[1]), ("gyro", r[2])]))
+        .collect::<Result<_, _>>()
+        .map_err(ati_err)?;
     let primed = |strategy: Strategy| -> Result<Calibration, PeersError> {
         let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, strategy, 1).map_err(ati_err)?;
         for c in 0..l2.bandit.contexts() {
@@ -174,7 +188,10 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
     };
     let mut l2 = primed(Strategy::EPSILON_GREEDY)?;
     l2.bandit.set_mode(Mode::Infer);
-    let ati_settings: Vec<Vec<u16>> = readings.iter().map(|r| l2.decide(&reflex, r, None).enforcement.enforced.setting().indices().to_vec()).collect();
+    let ati_settings: Vec<Vec<u16>> = readings
+        .iter()
+        .map(|r| l2.decide(&reflex, r, None).enforcement.enforced.setting().indices().to_vec())
+        .collect();
     l2.bandit.set_mode(Mode::Learn);
     let mut i = 0usize;
     let t = b.run("l1_l2_decision", json!({"device": inp.device, "readings": raw}), || {
@@ -182,14 +199,31 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
         black_box(l2.decide(&reflex, &readings[i], None));
     })?;
     let agree = t.check.as_ref().and_then(Value::as_array).map(|v| {
-        let peer: Vec<Vec<u16>> =
-            v.iter().map(|s| s.as_array().map(|s| s.iter().filter_map(|x| x.as_u64().map(|x| x as u16)).collect()).unwrap_or_default()).collect();
+        let peer: Vec<Vec<u16>> = v
+            .iter()
+            .map(|s| {
+                s.as_array()
+                    .map(|s| s.iter().filter_map(|x| x.as_u64().map(|x| x as u16)).collect())
+                    .unwrap_or_default()
+            })
+            .collect();
         (ati_settings.iter().zip(&peer).filter(|(a, p)| a == p).count(), peer.len())
     });
-    let mut r = row("camera", "L1 + L2 decision (ε-greedy, learn; 25 contexts × 9 arms)", &t, "the same rule in Python (floats, bisect)");
+    let mut r = row(
+        "camera",
+        "L1 + L2 decision (ε-greedy, learn; 25 contexts × 9 arms)",
+        &t,
+        "the same rule in Python (floats, bisect)",
+    );
     let met = r.ati <= 50.0 && r.advantage.is_some_and(|a| a >= 16.0);
-    r = r.goal("≤ 50 ns and ≥ 16× Python", met).outputs(agree.map_or("—".into(), |(same, n)| format!("L1 setting equal on {same}/{n} readings")));
-    rows.push(r.note("The Python port reads the same sim-camera.toml and implements the same maps, grid snapping, envelope and ε-greedy choice; ATI also checks each reading against the envelope's declared ranges when the readings are built, outside the timed call here (the port makes no such check)."));
+    r = r
+        .goal("≤ 50 ns and ≥ 16× Python", met)
+        .outputs(agree.map_or("—".into(), |(same, n)| format!("L1 setting equal on {same}/{n} readings")));
+    rows.push(r.note(
+        "The Python port reads the same sim-camera.toml and implements the same maps, grid snapping, \
+        envelope and ε-greedy choice; ATI also checks each reading against the envelope's declared ranges when the \
+        readings are built, outside the timed call here (the port makes no such check).",
+    ));
     let mut l2 = primed(Strategy::default())?;
     let s = b.ati_only(|| {
         i = (i + 1) & 63;
@@ -203,7 +237,9 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
         black_box(reflex.decide(&[], &[], &readings[i], None));
     });
     rows.push(ati_row("camera", "… of which L1 alone: baseline (T_safe, ISO maps) + enforce", s).note(format!(
-        "One ln + exp pair costs {:.1} ns on this machine (dependent, measured in this run); the rule evaluates up to five log-log maps per reading (T_acc, T_gyro, T_lux in the rule and again in the envelope, ISO_def), fewer where a reading is outside a map's range.",
+        "One ln + exp pair costs {:.1} ns on this machine (dependent, measured in this run); the rule evaluates up to \
+            five log-log maps per reading (T_acc, T_gyro, T_lux in the rule and again in the envelope, ISO_def), \
+            fewer where a reading is outside a map's range.",
         machine.ln_exp_ns
     )));
     let baselines: Vec<_> = readings.iter().map(|r| reflex.baseline(r, None)).collect();
@@ -220,24 +256,39 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
     // ---- camera: QV
     let model = SensorModel::PHONE;
     let mut scratch = QvScratch::default();
-    for (name, f, path) in [("QV 224×224", &inp.small, &inp.small_path), ("QV 320×240", &inp.frame, &inp.frame_path)] {
+    for (name, f, path) in [("QV 224×224", &inp.small, &inp.small_path), ("QV 320×240", &inp.frame, &inp.frame_path)]
+    {
         let t = b.run("qv", frame_args(path, f), || {
             black_box(quality(black_box(f), inp.capture, &model, &mut scratch));
         })?;
         let q = quality(f, inp.capture, &model, &mut scratch);
-        let mut r = row("camera", name, &t, "OpenCV (cvtColor, Laplacian CV_64F, meanStdDev, inRange + countNonZero, mean)");
+        let mut r =
+            row("camera", name, &t, "OpenCV (cvtColor, Laplacian CV_64F, meanStdDev, inRange + countNonZero, mean)");
         let met = r.advantage.is_some_and(|a| a >= 6.0);
-        let peer = t.check.as_ref().and_then(Value::as_array).map(|v| v.iter().filter_map(Value::as_f64).collect::<Vec<_>>()).unwrap_or_default();
+        let peer = t
+            .check
+            .as_ref()
+            .and_then(Value::as_array)
+            .map(|v| v.iter().filter_map(Value::as_f64).collect::<Vec<_>>())
+            .unwrap_or_default();
         let outputs = format!(
-            "ATI Laplacian var {:.1} (2×2-binned luma), linear mean {:.3} (0–1); OpenCV {:.1} (full-res gray), gray mean {:.1} (0–255)",
+            "ATI Laplacian var {:.1} (2×2-binned luma), linear mean {:.3} (0–1); OpenCV {:.1} (full-res gray), gray \
+                mean {:.1} (0–255)",
             q.get(Metric::LaplacianVar).unwrap_or(f64::NAN),
             q.get(Metric::MeanLuminance).unwrap_or(f64::NAN),
             peer.first().copied().unwrap_or(f64::NAN),
             peer.get(2).copied().unwrap_or(f64::NAN)
         );
-        r = r.bound(copy_ns(f.rgb.len(), opts.samples), "memcpy of the frame once").goal("≥ 6× OpenCV", met).outputs(outputs);
+        r = r
+            .bound(copy_ns(f.rgb.len(), opts.samples), "memcpy of the frame once")
+            .goal("≥ 6× OpenCV", met)
+            .outputs(outputs);
         if name.contains("224") {
-            r = r.note("ATI's QV is one pass that gives more than the peer computes: 2×2-binned luma, the Laplacian's variance, saturation, the linear mean, Immerkær's noise σ, sharpness net of noise, SNR and lux (AVX2 where the CPU has it). OpenCV makes five passes over the frame, each in optimised C++.");
+            r = r.note(
+                "ATI's QV is one pass that gives more than the peer computes: 2×2-binned luma, the Laplacian's \
+                variance, saturation, the linear mean, Immerkær's noise σ, sharpness net of noise, SNR and lux (AVX2 \
+                where the CPU has it). OpenCV makes five passes over the frame, each in optimised C++.",
+            );
         }
         rows.push(r);
     }
@@ -258,9 +309,14 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
     classifier::preprocess(&inp.frame, view, &mut input);
     let mean = input.iter().map(|v| f64::from(*v)).sum::<f64>() / input.len() as f64;
     let peer_mean = t.check.as_ref().and_then(Value::as_f64);
-    let r = row("camera", "L3 input: centre crop, antialiased resize to 224², normalise (CHW)", &t, "Pillow resize(BILINEAR, box) + numpy")
-        .bound(copy_ns(inp.frame.rgb.len(), opts.samples), "memcpy of the frame once")
-        .outputs(format!("tensor mean ATI {mean:.5}, peer {}", peer_mean.map_or("—".into(), |m| format!("{m:.5}"))));
+    let r = row(
+        "camera",
+        "L3 input: centre crop, antialiased resize to 224², normalise (CHW)",
+        &t,
+        "Pillow resize(BILINEAR, box) + numpy",
+    )
+    .bound(copy_ns(inp.frame.rgb.len(), opts.samples), "memcpy of the frame once")
+    .outputs(format!("tensor mean ATI {mean:.5}, peer {}", peer_mean.map_or("—".into(), |m| format!("{m:.5}"))));
     rows.push(r);
     let mut label = None;
     let t = b.run("l3", view_args(1), || {
@@ -269,10 +325,23 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
     })?;
     let l3_ns = t.ati.median;
     let peer_label = t.check.as_ref().and_then(Value::as_u64);
-    let r = row("camera", "L3: input + EfficientNet-Lite0 (ONNX Runtime, 1 thread)", &t, "onnxruntime's Python API, 1 thread, same model")
-        .bound(EFFICIENTNET_LITE0_FLOP / machine.sgemm_gflops, "407 M MACs at the sgemm rate")
-        .outputs(format!("top-1 class ATI {}, peer {}", label.map_or("—".into(), |l| l.to_string()), peer_label.map_or("—".into(), |l| l.to_string())))
-        .note("Both sides run the same ONNX Runtime build (ATI loads the wheel's libonnxruntime.so through `ort`), so this compares what wraps the session: tensor set-up, the call, reading the output.");
+    let r = row(
+        "camera",
+        "L3: input + EfficientNet-Lite0 (ONNX Runtime, 1 thread)",
+        &t,
+        "onnxruntime's Python API, 1 \
+        thread, same model",
+    )
+    .bound(EFFICIENTNET_LITE0_FLOP / machine.sgemm_gflops, "407 M MACs at the sgemm rate")
+    .outputs(format!(
+        "top-1 class ATI {}, peer {}",
+        label.map_or("—".into(), |l| l.to_string()),
+        peer_label.map_or("—".into(), |l| l.to_string())
+    ))
+    .note(
+        "Both sides run the same ONNX Runtime build (ATI loads the wheel's libonnxruntime.so through `ort`), so \
+            this compares what wraps the session: tensor set-up, the call, reading the output.",
+    );
     rows.push(r);
 
     // ---- camera: the frame loop
@@ -325,13 +394,17 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
     let mut ns = NoiseSuppressor::new(level);
     let mut k = 0usize;
     let mut buf = vec![0.0f32; FRAME];
-    let t = b.run("audio_gain_ns", json!({"pcm": inp.pcm_path, "level": level, "gain_db": gain_db, "check_samples": check_samples}), || {
-        k = (k + 1) % frames.len();
-        buf.copy_from_slice(&frames[k]);
-        apply_gain(&mut buf, gain_db);
-        ns.process(&mut buf, &mut []);
-        black_box(&buf);
-    })?;
+    let t = b.run(
+        "audio_gain_ns",
+        json!({"pcm": inp.pcm_path, "level": level, "gain_db": gain_db, "check_samples": check_samples}),
+        || {
+            k = (k + 1) % frames.len();
+            buf.copy_from_slice(&frames[k]);
+            apply_gain(&mut buf, gain_db);
+            ns.process(&mut buf, &mut []);
+            black_box(&buf);
+        },
+    )?;
     let peer_sum = t.check.as_ref().and_then(Value::as_f64);
     let r = row(
         "audio",
@@ -342,7 +415,8 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
     .bound(2.0 * 2.5 * 320.0 * 320f64.log2() / machine.sgemm_gflops, "two 320-point real FFTs at the sgemm rate")
     .outputs(format!(
         "Σ of the first 0.4 s out: ATI {ati_sum:.5}, peer {}",
-        peer_sum.map_or("—".into(), |p| format!("{p:.5} ({:.1e} apart)", (p - ati_sum).abs() / ati_sum.abs().max(1e-12)))
+        peer_sum
+            .map_or("—".into(), |p| format!("{p:.5} ({:.1e} apart)", (p - ati_sum).abs() / ati_sum.abs().max(1e-12)))
     ));
     rows.push(r);
     let mut fe = Frontend::new(&FrontendConfig::micro_speech()).map_err(ati_err)?;
@@ -357,11 +431,21 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
         let p: Vec<u16> = v.iter().filter_map(|x| x.as_u64().map(|x| x as u16)).collect();
         (ati_feats.iter().zip(&p).filter(|(a, b)| a == b).count(), p.len().max(ati_feats.len()))
     });
-    let mut r = row("audio", "TFLM front end on 1 s (49 × 40 features)", &t, "TensorFlow's compiled audio_microfrontend op (C)");
+    let mut r = row(
+        "audio",
+        "TFLM front end on 1 s (49 × 40 features)",
+        &t,
+        "TensorFlow's compiled audio_microfrontend op (C)",
+    );
     let met = r.advantage.is_some_and(|a| a >= 2.0);
-    r = r.goal("≥ 2× the C reference", met).outputs(same.map_or("—".into(), |(s, n)| format!("{s}/{n} features equal")));
+    r = r
+        .goal("≥ 2× the C reference", met)
+        .outputs(same.map_or("—".into(), |(s, n)| format!("{s}/{n} features equal")));
     if r.peer.is_none() {
-        r = r.note("TensorFlow is a 600 MB wheel, so `./dev bench peers` does not install it; `ATI_PEERS_TF=1 ./dev bench peers` does (into the same .venv) and fills this row.");
+        r = r.note(
+            "TensorFlow is a 600 MB wheel, so `./dev bench peers` does not install it; `ATI_PEERS_TF=1 ./dev \
+            bench peers` does (into the same .venv) and fills this row.",
+        );
     }
     rows.push(r);
 
@@ -378,10 +462,12 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
         }
         let q = f.quaternion();
         let ati_tilt = tilt_deg(q.w, q.i, q.j, q.k);
-        let args = json!({"beta": beta, "dt": dt, "gyro": [s.gyro.x, s.gyro.y, s.gyro.z], "acc": [s.acc.x, s.acc.y, s.acc.z], "mag": s.mag.map(|m| [m.x, m.y, m.z]), "check_steps": steps});
-        for (stage, peer) in
-            [("imu_ahrs", "the `ahrs` package's Madgwick (numpy)"), ("imu_imufusion", "imufusion (x-io's C Fusion library, its revised Madgwick AHRS)")]
-        {
+        let args = json!({"beta": beta, "dt": dt, "gyro": [s.gyro.x, s.gyro.y, s.gyro.z], "acc": [s.acc.x, s.acc.y,
+            s.acc.z], "mag": s.mag.map(|m| [m.x, m.y, m.z]), "check_steps": steps});
+        for (stage, peer) in [
+            ("imu_ahrs", "the `ahrs` package's Madgwick (numpy)"),
+            ("imu_imufusion", "imufusion (x-io's C Fusion library, its revised Madgwick AHRS)"),
+        ] {
             let mut f = Filter::new(FilterKind::Madgwick, beta);
             f.initialise(&s.acc, s.mag.as_ref());
             let t = b.run(stage, args.clone(), || {
@@ -396,7 +482,12 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
                 let met = r.advantage.is_some_and(|a| a >= 10.0);
                 r = r.goal("≥ 10× ahrs", met);
             } else if axes == "6-axis" {
-                r = r.note("imufusion's update is C, but each call from Python converts its numpy arguments and returns through the interpreter: that, not the filter, is most of its figure. Its algorithm differs too (Fusion's revised AHRS with gain ramp-up and rejection), hence its slightly different tilt.");
+                r = r.note(
+                    "imufusion's update is C, but each call from Python converts its numpy arguments and \
+                    returns through the interpreter: that, not the filter, is most of its figure. Its algorithm \
+                    differs too (Fusion's revised AHRS with gain ramp-up and rejection), hence its slightly different \
+                    tilt.",
+                );
             }
             r = r.outputs(format!(
                 "tilt after {steps} steps: ATI {ati_tilt:.2}°, peer {} (accelerometer {acc_tilt:.2}°)",

@@ -26,7 +26,13 @@ impl Worker {
             .stdout(Stdio::piped())
             .stderr(err)
             .spawn()
-            .map_err(|e| PeersError::Python(format!("cannot start {} {}: {e} (run ./dev setup)", python.display(), script.display())))?;
+            .map_err(|e| {
+                PeersError::Python(format!(
+                    "cannot start {} {}: {e} (run ./dev setup)",
+                    python.display(),
+                    script.display()
+                ))
+            })?;
         let (Some(stdin), Some(stdout)) = (child.stdin.take(), child.stdout.take()) else {
             return Err(PeersError::Python("the worker's pipes were not opened".into()));
         };
@@ -34,7 +40,9 @@ impl Worker {
     }
 
     fn call(&mut self, msg: &Value) -> Result<Value, PeersError> {
-        let lost = |e: String| PeersError::Python(format!("the Python worker is gone ({e}); see target/bench/peers-python.log"));
+        let lost = |e: String| {
+            PeersError::Python(format!("the Python worker is gone ({e}); see target/bench/peers-python.log"))
+        };
         writeln!(self.stdin, "{msg}").and_then(|()| self.stdin.flush()).map_err(|e| lost(e.to_string()))?;
         let mut line = String::new();
         let n = self.stdout.read_line(&mut line).map_err(|e| lost(e.to_string()))?;
@@ -48,7 +56,11 @@ impl Worker {
     /// result: the peer is reported as unavailable).
     pub fn setup(&mut self, stage: &str, args: Value) -> Result<Result<Value, String>, PeersError> {
         let r = self.call(&json!({"cmd": "setup", "stage": stage, "args": args}))?;
-        Ok(if r["ok"].as_bool() == Some(true) { Ok(r["check"].clone()) } else { Err(r["error"].as_str().unwrap_or("unknown error").to_string()) })
+        Ok(if r["ok"].as_bool() == Some(true) {
+            Ok(r["check"].clone())
+        } else {
+            Err(r["error"].as_str().unwrap_or("unknown error").to_string())
+        })
     }
 
     /// The peers' package versions (name → version).

@@ -13,7 +13,11 @@ use ati_proto::inference::grpc_inference_service_server::GrpcInferenceServiceSer
 use clap::Parser;
 
 #[derive(Parser)]
-#[command(name = "ati-l4", version, about = "Reference OIP v2 server: model `imagenet-l4` (UINT8 [N,H,W,3] RGB → label, class_id, confidence)")]
+#[command(
+    name = "ati-l4",
+    version,
+    about = "Reference OIP v2 server: model `imagenet-l4` (UINT8 [N,H,W,3] RGB → label, class_id, confidence)"
+)]
 struct Args {
     /// Listen address (port 0: the OS picks; the chosen one is printed).
     #[arg(long, default_value = "127.0.0.1:8001")]
@@ -51,18 +55,27 @@ fn ms(v: f64, what: &str) -> Result<Duration> {
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() -> Result<()> {
-    tracing_subscriber::fmt().with_env_filter(std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into())).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
     let a = Args::parse();
     anyhow::ensure!((0.0..=1.0).contains(&a.loss), "--loss must be in [0, 1], got {}", a.loss);
     let dir = a.models.clone().unwrap_or_else(|| {
         let here = PathBuf::from("models/efficientnet-lite0");
-        if here.exists() { here } else { PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/efficientnet-lite0")) }
+        if here.exists() {
+            here
+        } else {
+            PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/efficientnet-lite0"))
+        }
     });
     let model = ImagenetL4::load(&dir, a.threads).with_context(|| format!("loading {}", dir.display()))?;
     let models: Vec<Arc<dyn Model>> = vec![Arc::new(model)];
-    let profile = Profile { latency: ms(a.latency_ms, "latency-ms")?, jitter: ms(a.jitter_ms, "jitter-ms")?, loss: a.loss };
+    let profile =
+        Profile { latency: ms(a.latency_ms, "latency-ms")?, jitter: ms(a.jitter_ms, "jitter-ms")?, loss: a.loss };
     anyhow::ensure!(a.batch >= 1, "--batch must be at least 1");
-    let svc = Service::new(models, profile, a.seed).with_batching(Batching { max_batch: a.batch, max_delay: ms(a.batch_delay_ms, "batch-delay-ms")? });
+    let svc = Service::new(models, profile, a.seed)
+        .with_batching(Batching { max_batch: a.batch, max_delay: ms(a.batch_delay_ms, "batch-delay-ms")? });
     let listener = tokio::net::TcpListener::bind(a.grpc).await.with_context(|| format!("binding {}", a.grpc))?;
     let local = listener.local_addr()?;
     println!("ati-l4 listening grpc={local} model={}", ImagenetL4::NAME);

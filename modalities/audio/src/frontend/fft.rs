@@ -20,7 +20,10 @@ fn smul(a: i16, b: i16) -> i32 {
 }
 #[inline]
 fn cmul(a: Cpx, b: Cpx) -> Cpx {
-    Cpx { r: sround(smul(a.r, b.r).wrapping_sub(smul(a.i, b.i))), i: sround(smul(a.r, b.i).wrapping_add(smul(a.i, b.r))) }
+    Cpx {
+        r: sround(smul(a.r, b.r).wrapping_sub(smul(a.i, b.i))),
+        i: sround(smul(a.r, b.i).wrapping_add(smul(a.i, b.r))),
+    }
 }
 #[inline]
 fn fixdiv(c: Cpx, div: i16) -> Cpx {
@@ -70,7 +73,14 @@ impl RealFft {
         let pi = std::f64::consts::PI;
         let twiddles = (0..nc).map(|i| cexp(-2.0 * pi * i as f64 / nc as f64)).collect();
         let super_twiddles = (0..nc / 2).map(|i| cexp(-pi * ((i + 1) as f64 / nc as f64 + 0.5))).collect();
-        Some(Self { n, factors, twiddles, super_twiddles, packed: vec![Cpx::default(); nc], spectrum: vec![Cpx::default(); nc + 1] })
+        Some(Self {
+            n,
+            factors,
+            twiddles,
+            super_twiddles,
+            packed: vec![Cpx::default(); nc],
+            spectrum: vec![Cpx::default(); nc + 1],
+        })
     }
 
     /// The spectrum of `input` (`n` samples): bins 0 … n/2.
@@ -91,7 +101,8 @@ impl RealFft {
             let tw = cmul(f2k, self.super_twiddles[k - 1]);
             let half = |x: i32| (x >> 1) as i16;
             out[k] = Cpx { r: half(i32::from(f1k.r) + i32::from(tw.r)), i: half(i32::from(f1k.i) + i32::from(tw.i)) };
-            out[nc - k] = Cpx { r: half(i32::from(f1k.r) - i32::from(tw.r)), i: half(i32::from(tw.i) - i32::from(f1k.i)) };
+            out[nc - k] =
+                Cpx { r: half(i32::from(f1k.r) - i32::from(tw.r)), i: half(i32::from(tw.i) - i32::from(f1k.i)) };
         }
         self.packed = packed;
         &self.spectrum
@@ -173,7 +184,11 @@ mod tests {
             for (k, (re, im)) in dft(&x).into_iter().enumerate() {
                 let (er, ei) = (re / n as f64, im / n as f64);
                 // Fixed-point rounding: a few LSBs per stage.
-                assert!((f64::from(got[k].r) - er).abs() < 4.0 && (f64::from(got[k].i) - ei).abs() < 4.0, "n={n} bin {k}: {:?} vs ({er:.1}, {ei:.1})", got[k]);
+                assert!(
+                    (f64::from(got[k].r) - er).abs() < 4.0 && (f64::from(got[k].i) - ei).abs() < 4.0,
+                    "n={n} bin {k}: {:?} vs ({er:.1}, {ei:.1})",
+                    got[k]
+                );
             }
         }
     }

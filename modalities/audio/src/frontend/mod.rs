@@ -75,18 +75,26 @@ impl FrontendConfig {
     /// Reads `fe.<name>: <value>` lines (other lines are ignored). Every setting must be present;
     /// a line that does not parse is named in the error.
     pub fn from_summary(text: &str) -> Result<Self, FrontendError> {
-        let map: std::collections::HashMap<&str, &str> =
-            text.lines().filter_map(|l| l.trim().strip_prefix("fe.")?.split_once(':')).map(|(k, v)| (k.trim(), v.trim())).collect();
+        let map: std::collections::HashMap<&str, &str> = text
+            .lines()
+            .filter_map(|l| l.trim().strip_prefix("fe.")?.split_once(':'))
+            .map(|(k, v)| (k.trim(), v.trim()))
+            .collect();
         let get = |k: &str| map.get(k).copied().ok_or_else(|| bad(&format!("fe.{k}"), "missing"));
         let int = |k: &str| -> Result<u32, FrontendError> {
             let v = get(k)?;
             v.parse::<u32>()
-                .or_else(|_| v.parse::<f64>().ok().filter(|f| f.fract() == 0.0 && *f >= 0.0).map(|f| f as u32).ok_or(()))
+                .or_else(|_| {
+                    v.parse::<f64>().ok().filter(|f| f.fract() == 0.0 && *f >= 0.0).map(|f| f as u32).ok_or(())
+                })
                 .map_err(|_| bad(&format!("fe.{k}"), format!("`{v}` is not a non-negative integer")))
         };
         let float = |k: &str| -> Result<f32, FrontendError> {
             let v = get(k)?;
-            v.parse::<f32>().ok().filter(|f| f.is_finite()).ok_or_else(|| bad(&format!("fe.{k}"), format!("`{v}` is not a number")))
+            v.parse::<f32>()
+                .ok()
+                .filter(|f| f.is_finite())
+                .ok_or_else(|| bad(&format!("fe.{k}"), format!("`{v}` is not a number")))
         };
         let flag = |k: &str| -> Result<bool, FrontendError> {
             match get(k)? {
@@ -161,7 +169,10 @@ impl Frontend {
         let size = cfg.window_samples();
         let step = cfg.step_samples();
         if size < 4 || step == 0 || step > size {
-            return Err(bad("fe.window_size_ms", format!("window {size} samples, step {step}: need 4 ≤ window and 0 < step ≤ window")));
+            return Err(bad(
+                "fe.window_size_ms",
+                format!("window {size} samples, step {step}: need 4 ≤ window and 0 < step ≤ window"),
+            ));
         }
         let fft_size = size.next_power_of_two();
         let fft = fft::RealFft::new(fft_size).ok_or_else(|| bad("fe.fft_length", "not a power of two"))?;
@@ -173,8 +184,16 @@ impl Frontend {
             })
             .collect();
         let n = cfg.filterbank_n_channels;
-        let filterbank = Filterbank::new(n, cfg.filterbank_lower_band_limit, cfg.filterbank_upper_band_limit, cfg.sample_rate_hz, fft_size / 2 + 1)
-            .ok_or_else(|| bad("fe.filterbank_upper_band_limit", "the band does not fit the spectrum (0 ≤ lower < upper < Nyquist)"))?;
+        let filterbank = Filterbank::new(
+            n,
+            cfg.filterbank_lower_band_limit,
+            cfg.filterbank_upper_band_limit,
+            cfg.sample_rate_hz,
+            fft_size / 2 + 1,
+        )
+        .ok_or_else(|| {
+            bad("fe.filterbank_upper_band_limit", "the band does not fit the spectrum (0 ≤ lower < upper < Nyquist)")
+        })?;
         let noise = NoiseReduction::new(
             n,
             cfg.noise_reduction_smoothing_bits,
@@ -186,8 +205,14 @@ impl Frontend {
         let pcan = if cfg.pcan_enable {
             let icb = u32::try_from(correction_bits).map_err(|_| bad("fe.fft_length", "too short for PCAN"))?;
             Some(
-                Pcan::new(cfg.pcan_strength, cfg.pcan_offset, cfg.pcan_gain_bits, cfg.noise_reduction_smoothing_bits, icb)
-                    .ok_or_else(|| bad("fe.pcan_gain_bits", "too small for this FFT size and smoothing"))?,
+                Pcan::new(
+                    cfg.pcan_strength,
+                    cfg.pcan_offset,
+                    cfg.pcan_gain_bits,
+                    cfg.noise_reduction_smoothing_bits,
+                    icb,
+                )
+                .ok_or_else(|| bad("fe.pcan_gain_bits", "too small for this FFT size and smoothing"))?,
             )
         } else {
             None
@@ -259,7 +284,13 @@ impl Frontend {
         if let Some(p) = &self.pcan {
             p.apply(&mut self.channels, &self.noise.estimate);
         }
-        stages::log_scale(&self.channels, self.cfg.log_scale_enable, self.cfg.log_scale_shift, self.correction_bits, &mut self.output);
+        stages::log_scale(
+            &self.channels,
+            self.cfg.log_scale_enable,
+            self.cfg.log_scale_shift,
+            self.correction_bits,
+            &mut self.output,
+        );
         (take, Some(&self.output))
     }
 
@@ -294,9 +325,11 @@ mod tests {
 
     #[test]
     fn summary_lines_configure_the_front_end() {
-        let text = "Name: x\nfe.sample_rate_hz: 16000\nfe.sample_length_ms: 1000\nfe.window_size_ms: 30\nfe.window_step_ms: 20\n\
+        let text = "Name: x\nfe.sample_rate_hz: 16000\nfe.sample_length_ms: 1000\nfe.window_size_ms: \
+            30\nfe.window_step_ms: 20\n\
 fe.filterbank_n_channels: 40\nfe.filterbank_upper_band_limit: 7500.0\nfe.filterbank_lower_band_limit: 125.0\n\
-fe.noise_reduction_enable: True\nfe.noise_reduction_smoothing_bits: 10\nfe.noise_reduction_even_smoothing: 0.02500000037252903\n\
+fe.noise_reduction_enable: True\nfe.noise_reduction_smoothing_bits: 10\nfe.noise_reduction_even_smoothing: \
+    0.02500000037252903\n\
 fe.noise_reduction_odd_smoothing: 0.05999999865889549\nfe.noise_reduction_min_signal_remaining: 0.05000000074505806\n\
 fe.pcan_enable: True\nfe.pcan_strength: 0.949999988079071\nfe.pcan_offset: 80.0\nfe.pcan_gain_bits: 21\n\
 fe.log_scale_enable: True\nfe.log_scale_shift: 6\nfe.fft_length: 512\n";
@@ -304,7 +337,10 @@ fe.log_scale_enable: True\nfe.log_scale_shift: 6\nfe.fft_length: 512\n";
         assert_eq!(c, FrontendConfig::micro_speech());
         assert_eq!(c.frames(), 49);
         let broken = text.replace("fe.pcan_offset: 80.0", "fe.pcan_offset: eighty");
-        assert_eq!(FrontendConfig::from_summary(&broken).unwrap_err().to_string(), "front-end setting `fe.pcan_offset`: `eighty` is not a number");
+        assert_eq!(
+            FrontendConfig::from_summary(&broken).unwrap_err().to_string(),
+            "front-end setting `fe.pcan_offset`: `eighty` is not a number"
+        );
         let missing = text.replace("fe.log_scale_shift: 6\n", "");
         assert!(FrontendConfig::from_summary(&missing).unwrap_err().to_string().contains("fe.log_scale_shift"));
         let fft = text.replace("fe.fft_length: 512", "fe.fft_length: 256");

@@ -28,7 +28,13 @@ impl NoiseReduction {
     /// Smoothing coefficients as fractions; they are truncated to Q14 as the reference does.
     pub fn new(channels: usize, smoothing_bits: u32, even: f32, odd: f32, min_remaining: f32) -> Self {
         let q = |v: f32| (v * (1u32 << NOISE_REDUCTION_BITS) as f32) as u16 as u32;
-        Self { smoothing_bits, even: q(even), odd: q(odd), min_remaining: q(min_remaining), estimate: vec![0; channels] }
+        Self {
+            smoothing_bits,
+            even: q(even),
+            odd: q(odd),
+            min_remaining: q(min_remaining),
+            estimate: vec![0; channels],
+        }
     }
 
     pub fn smoothing_bits(&self) -> u32 {
@@ -40,7 +46,8 @@ impl NoiseReduction {
             let smoothing = if i & 1 == 0 { self.even } else { self.odd };
             let one_minus = (1u32 << NOISE_REDUCTION_BITS) - smoothing;
             let scaled = s.wrapping_shl(self.smoothing_bits);
-            let mut e = ((u64::from(scaled) * u64::from(smoothing) + u64::from(*est) * u64::from(one_minus)) >> NOISE_REDUCTION_BITS) as u32;
+            let mut e = ((u64::from(scaled) * u64::from(smoothing) + u64::from(*est) * u64::from(one_minus))
+                >> NOISE_REDUCTION_BITS) as u32;
             *est = e;
             if e > scaled {
                 e = scaled;
@@ -60,7 +67,13 @@ pub struct Pcan {
 
 impl Pcan {
     /// `input_correction_bits` = log2(fft_size) − 1 − FILTERBANK_BITS/2.
-    pub fn new(strength: f32, offset: f32, gain_bits: u32, smoothing_bits: u32, input_correction_bits: u32) -> Option<Self> {
+    pub fn new(
+        strength: f32,
+        offset: f32,
+        gain_bits: u32,
+        smoothing_bits: u32,
+        input_correction_bits: u32,
+    ) -> Option<Self> {
         let snr_shift = gain_bits.checked_sub(input_correction_bits + PCAN_SNR_BITS)?;
         let input_bits = smoothing_bits.checked_sub(input_correction_bits)?;
         let gain = |x: u32| -> i16 {
@@ -121,11 +134,13 @@ impl Pcan {
 }
 
 const LOG_LUT: [u16; 130] = [
-    0, 224, 442, 654, 861, 1063, 1259, 1450, 1636, 1817, 1992, 2163, 2329, 2490, 2646, 2797, 2944, 3087, 3224, 3358, 3487, 3611, 3732, 3848, 3960, 4068, 4172,
-    4272, 4368, 4460, 4549, 4633, 4714, 4791, 4864, 4934, 5001, 5063, 5123, 5178, 5231, 5280, 5326, 5368, 5408, 5444, 5477, 5507, 5533, 5557, 5578, 5595, 5610,
-    5622, 5631, 5637, 5640, 5641, 5638, 5633, 5626, 5615, 5602, 5586, 5568, 5547, 5524, 5498, 5470, 5439, 5406, 5370, 5332, 5291, 5249, 5203, 5156, 5106, 5054,
-    5000, 4944, 4885, 4825, 4762, 4697, 4630, 4561, 4490, 4416, 4341, 4264, 4184, 4103, 4020, 3935, 3848, 3759, 3668, 3575, 3481, 3384, 3286, 3186, 3084, 2981,
-    2875, 2768, 2659, 2549, 2437, 2323, 2207, 2090, 1971, 1851, 1729, 1605, 1480, 1353, 1224, 1094, 963, 830, 695, 559, 421, 282, 142, 0, 0,
+    0, 224, 442, 654, 861, 1063, 1259, 1450, 1636, 1817, 1992, 2163, 2329, 2490, 2646, 2797, 2944, 3087, 3224, 3358,
+    3487, 3611, 3732, 3848, 3960, 4068, 4172, 4272, 4368, 4460, 4549, 4633, 4714, 4791, 4864, 4934, 5001, 5063, 5123,
+    5178, 5231, 5280, 5326, 5368, 5408, 5444, 5477, 5507, 5533, 5557, 5578, 5595, 5610, 5622, 5631, 5637, 5640, 5641,
+    5638, 5633, 5626, 5615, 5602, 5586, 5568, 5547, 5524, 5498, 5470, 5439, 5406, 5370, 5332, 5291, 5249, 5203, 5156,
+    5106, 5054, 5000, 4944, 4885, 4825, 4762, 4697, 4630, 4561, 4490, 4416, 4341, 4264, 4184, 4103, 4020, 3935, 3848,
+    3759, 3668, 3575, 3481, 3384, 3286, 3186, 3084, 2981, 2875, 2768, 2659, 2549, 2437, 2323, 2207, 2090, 1971, 1851,
+    1729, 1605, 1480, 1353, 1224, 1094, 963, 830, 695, 559, 421, 282, 142, 0, 0,
 ];
 
 /// `log2` by a segment table (the correction of the mantissa's linear approximation), then scaled

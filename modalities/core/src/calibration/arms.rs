@@ -30,15 +30,25 @@ impl Arms {
         }
         let mut knobs = Vec::new();
         for (i, k) in spec.knobs.iter().enumerate() {
-            let ki = env.knob_index(k).ok_or_else(|| SpecError::new(file, format!("calibration.arms.knobs[{i}]"), format!("unknown knob `{k}`")))?;
+            let ki = env.knob_index(k).ok_or_else(|| {
+                SpecError::new(file, format!("calibration.arms.knobs[{i}]"), format!("unknown knob `{k}`"))
+            })?;
             if knobs.contains(&ki) {
-                return Err(SpecError::new(file, format!("calibration.arms.knobs[{i}]"), format!("knob `{k}` listed twice")));
+                return Err(SpecError::new(
+                    file,
+                    format!("calibration.arms.knobs[{i}]"),
+                    format!("knob `{k}` listed twice"),
+                ));
             }
             knobs.push(ki);
         }
         let o = &spec.offsets;
         if o.is_empty() || o.windows(2).any(|w| w[1] <= w[0]) || !o.contains(&0) {
-            return Err(SpecError::new(file, "calibration.arms.offsets", "offsets must be strictly increasing and include 0"));
+            return Err(SpecError::new(
+                file,
+                "calibration.arms.offsets",
+                "offsets must be strictly increasing and include 0",
+            ));
         }
         let len = o.len().pow(knobs.len() as u32);
         if len > 1024 {
@@ -54,7 +64,8 @@ impl Arms {
             }
             deltas.extend_from_slice(&arm);
         }
-        let zero = (0..len).find(|a| deltas[a * knobs.len()..(a + 1) * knobs.len()].iter().all(|d| *d == 0)).unwrap_or(0);
+        let zero =
+            (0..len).find(|a| deltas[a * knobs.len()..(a + 1) * knobs.len()].iter().all(|d| *d == 0)).unwrap_or(0);
         Ok(Self { knob_names: spec.knobs.clone(), knobs, deltas, zero: zero as u16, len: len as u16 })
     }
 

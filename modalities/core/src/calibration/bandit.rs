@@ -334,7 +334,9 @@ impl Bandit {
                 let propensity = f64::from(hits) / f64::from(u32::from(draws) + 1);
                 Choice { context: c, arm, propensity, from_table: false }
             }
-            Strategy::TopTwo { beta, prior_mean, prior_sd, propensity_draws } => self.top_two(c, beta, prior_mean, prior_sd, propensity_draws),
+            Strategy::TopTwo { beta, prior_mean, prior_sd, propensity_draws } => {
+                self.top_two(c, beta, prior_mean, prior_sd, propensity_draws)
+            }
             Strategy::Lucb { uniform } => {
                 let target = match self.lucb_next[usize::from(c)] {
                     Some(a) => a,
@@ -366,8 +368,11 @@ impl Bandit {
     fn top_two(&mut self, c: u16, beta: f64, prior_mean: f64, prior_sd: f64, draws: u16) -> Choice {
         let beta = beta.clamp(0.0, 1.0);
         let leader = self.rule_draw(c, prior_mean, prior_sd);
-        let arm =
-            if self.rng.f64() < beta { leader } else { (0..64).map(|_| self.rule_draw(c, prior_mean, prior_sd)).find(|&a| a != leader).unwrap_or(leader) };
+        let arm = if self.rng.f64() < beta {
+            leader
+        } else {
+            (0..64).map(|_| self.rule_draw(c, prior_mean, prior_sd)).find(|&a| a != leader).unwrap_or(leader)
+        };
         // P(arm) = β·p(arm) + (1 − β)·Σ_{i ≠ arm} p(i)·p(arm)/(1 − p(i)), with p the arms' shares
         // of winning draws (the draw that chose counts, so p(arm) > 0).
         let mut wins = vec![0u32; usize::from(self.arms)];
@@ -378,7 +383,8 @@ impl Bandit {
         let n = f64::from(u32::from(draws.max(1)) + 1);
         let p = |a: usize| f64::from(wins[a]) / n;
         let pa = p(usize::from(arm));
-        let second: f64 = (0..wins.len()).filter(|&i| i != usize::from(arm) && p(i) < 1.0).map(|i| p(i) * pa / (1.0 - p(i))).sum();
+        let second: f64 =
+            (0..wins.len()).filter(|&i| i != usize::from(arm) && p(i) < 1.0).map(|i| p(i) * pa / (1.0 - p(i))).sum();
         let propensity = (beta * pa + (1.0 - beta) * second).clamp(f64::MIN_POSITIVE, 1.0);
         Choice { context: c, arm, propensity, from_table: false }
     }
@@ -480,6 +486,11 @@ impl Bandit {
         }
         let arm = self.evidence(c).candidate(&self.rule)? as u16;
         let st = self.stats(c);
-        Some(TableEntry { arm, value: st[usize::from(arm)].mean(), visits: st.iter().map(|s| s.pulls).sum(), consolidated_at: Timestamp::ZERO })
+        Some(TableEntry {
+            arm,
+            value: st[usize::from(arm)].mean(),
+            visits: st.iter().map(|s| s.pulls).sum(),
+            consolidated_at: Timestamp::ZERO,
+        })
     }
 }

@@ -68,18 +68,32 @@ impl ContextSpace {
                 return Err(SpecError::new(
                     file,
                     format!("{key}.edges"),
-                    format!("needs one edge list per signal: {} signals, {} lists", spec.signals.len(), spec.edges.len()),
+                    format!(
+                        "needs one edge list per signal: {} signals, {} lists",
+                        spec.signals.len(),
+                        spec.edges.len()
+                    ),
                 ));
             }
             let mut signals = Vec::new();
             let mut edges = Vec::new();
             for (j, (s, e)) in spec.signals.iter().zip(&spec.edges).enumerate() {
-                let si = env.signal_index(s).ok_or_else(|| SpecError::new(file, format!("{key}.signals[{j}]"), format!("unknown signal `{s}`")))?;
+                let si = env.signal_index(s).ok_or_else(|| {
+                    SpecError::new(file, format!("{key}.signals[{j}]"), format!("unknown signal `{s}`"))
+                })?;
                 if e.iter().any(|x| !x.is_finite()) || e.windows(2).any(|w| w[1] <= w[0]) {
-                    return Err(SpecError::new(file, format!("{key}.edges[{j}]"), "edges must be finite and strictly increasing"));
+                    return Err(SpecError::new(
+                        file,
+                        format!("{key}.edges[{j}]"),
+                        "edges must be finite and strictly increasing",
+                    ));
                 }
                 if e.len() != spec.edges[0].len() {
-                    return Err(SpecError::new(file, format!("{key}.edges[{j}]"), "every signal of a dimension needs the same number of edges"));
+                    return Err(SpecError::new(
+                        file,
+                        format!("{key}.edges[{j}]"),
+                        "every signal of a dimension needs the same number of edges",
+                    ));
                 }
                 let scale = env.signals()[si].declared.scale;
                 signals.push(si);

@@ -166,7 +166,11 @@ impl<F: Fn(usize) -> bool> Evidence<'_, F> {
             }
         }
         // The entry, and L1's own setting, give way only to an arm that looks more than ε/2 better.
-        let close = |a: Option<usize>| a.is_some_and(|a| self.stats[a].pulls > 0 && self.stats[a].mean() >= self.stats[best].mean() - rule.epsilon / 2.0);
+        let close = |a: Option<usize>| {
+            a.is_some_and(|a| {
+                self.stats[a].pulls > 0 && self.stats[a].mean() >= self.stats[best].mean() - rule.epsilon / 2.0
+            })
+        };
         (Some(best) != zero && !close(zero) && !close(incumbent) && self.passes(rule, best, level)).then_some(best)
     }
 
@@ -198,7 +202,9 @@ impl<F: Fn(usize) -> bool> Evidence<'_, F> {
             Bound::EmpiricalBernstein { range } => {
                 let k = self.stats.len();
                 let lcb = sa.mean() - eb_radius(&sa, k, rule.delta, range);
-                self.arms().filter(|&(j, _)| j != a).all(|(_, sj)| lcb >= sj.mean() + eb_radius(sj, k, rule.delta, range) - rule.epsilon)
+                self.arms()
+                    .filter(|&(j, _)| j != a)
+                    .all(|(_, sj)| lcb >= sj.mean() + eb_radius(sj, k, rule.delta, range) - rule.epsilon)
             }
         }
     }
@@ -216,7 +222,12 @@ impl<F: Fn(usize) -> bool> Evidence<'_, F> {
         }
 
         let best = self.best_mean()?;
-        let leader = if (self.feasible)(self.zero) && self.stats[self.zero].mean() >= self.stats[best].mean() - rule.epsilon { self.zero } else { best };
+        let leader =
+            if (self.feasible)(self.zero) && self.stats[self.zero].mean() >= self.stats[best].mean() - rule.epsilon {
+                self.zero
+            } else {
+                best
+            };
         let sl = self.stats[leader];
         let k = self.stats.len();
         // The challenger's score and each arm's uncertainty, in the bound's own terms.

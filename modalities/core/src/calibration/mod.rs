@@ -68,7 +68,14 @@ impl Calibration {
     /// on L2's knobs, between that setting and the zero arm's enforced setting for the same
     /// readings. That is `chosen` unless L1's envelope made it another arm's setting (at the ISO
     /// cap, ISO +1 is the zero arm), or when no arm has those offsets.
-    pub fn realised_arm(&self, reflex: &Reflex, r: &Readings, previous: Option<&Setting>, chosen: u16, enforcement: &Enforcement) -> u16 {
+    pub fn realised_arm(
+        &self,
+        reflex: &Reflex,
+        r: &Readings,
+        previous: Option<&Setting>,
+        chosen: u16,
+        enforcement: &Enforcement,
+    ) -> u16 {
         let zero = self.arms.zero();
         if chosen == zero {
             return zero;
@@ -96,7 +103,8 @@ impl Calibration {
     #[inline]
     pub fn apply(&self, reflex: &Reflex, choice: Choice, r: &Readings, previous: Option<&Setting>) -> Decision {
         let baseline = reflex.baseline(r, previous);
-        let enforcement = reflex.enforce(&baseline.offset(self.arms.knobs(), self.arms.offsets(choice.arm)), r, previous);
+        let enforcement =
+            reflex.enforce(&baseline.offset(self.arms.knobs(), self.arms.offsets(choice.arm)), r, previous);
         Decision { choice, baseline, enforcement }
     }
 }

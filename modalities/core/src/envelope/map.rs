@@ -58,13 +58,19 @@ impl PiecewiseLinear {
                 return Err((format!("points[{i}]"), format!("non-finite value ({}, {})", p[0], p[1])));
             }
             if interp == Interp::LogLog && !(p[0] > 0.0 && p[1] > 0.0) {
-                return Err((format!("points[{i}]"), format!("a log_log map needs x > 0 and y > 0, got ({}, {})", p[0], p[1])));
+                return Err((
+                    format!("points[{i}]"),
+                    format!("a log_log map needs x > 0 and y > 0, got ({}, {})", p[0], p[1]),
+                ));
             }
         }
         for (i, w) in points.windows(2).enumerate() {
             let (a, b) = (w[0], w[1]);
             if b[0] <= a[0] {
-                return Err((format!("points[{}]", i + 1), format!("x must be strictly increasing, but {} follows {}", b[0], a[0])));
+                return Err((
+                    format!("points[{}]", i + 1),
+                    format!("x must be strictly increasing, but {} follows {}", b[0], a[0]),
+                ));
             }
             let ok = match trend {
                 Trend::NonIncreasing => b[1] <= a[1],
@@ -75,7 +81,10 @@ impl PiecewiseLinear {
                     Trend::NonIncreasing => "non_increasing",
                     Trend::NonDecreasing => "non_decreasing",
                 };
-                return Err((format!("points[{}]", i + 1), format!("map is declared {t} but y goes from {} to {}", a[1], b[1])));
+                return Err((
+                    format!("points[{}]", i + 1),
+                    format!("map is declared {t} but y goes from {} to {}", a[1], b[1]),
+                ));
             }
         }
         let mut m = Self {
@@ -99,7 +108,9 @@ impl PiecewiseLinear {
             }
         };
         (self.us, self.vs) = (to(&self.xs), to(&self.ys));
-        self.slopes = (0..self.xs.len()).map(|i| if i == 0 { 0.0 } else { (self.vs[i] - self.vs[i - 1]) / (self.us[i] - self.us[i - 1]) }).collect();
+        self.slopes = (0..self.xs.len())
+            .map(|i| if i == 0 { 0.0 } else { (self.vs[i] - self.vs[i - 1]) / (self.us[i] - self.us[i - 1]) })
+            .collect();
     }
 
     pub fn interp(&self) -> Interp {
@@ -170,7 +181,9 @@ mod tests {
     fn log_log_segments_follow_a_power_law_exactly() {
         // T = 0.012 / E from two points: every value in between, and the ends held.
         let k = 0.012;
-        let m = PiecewiseLinear::with_interp(&[[0.36, k / 0.36], [96.0, k / 96.0]], Trend::NonIncreasing, Interp::LogLog).unwrap();
+        let m =
+            PiecewiseLinear::with_interp(&[[0.36, k / 0.36], [96.0, k / 96.0]], Trend::NonIncreasing, Interp::LogLog)
+                .unwrap();
         for e in [0.5, 1.0, 3.7, 10.0, 50.0, 95.0] {
             assert!((m.eval(e) - k / e).abs() / (k / e) < 1e-12, "E = {e}: {}", m.eval(e));
         }
@@ -183,7 +196,8 @@ mod tests {
         scaled.scale_y(1000.0);
         scaled.scale_x(2.0);
         assert!((scaled.eval(20.0) - 1000.0 * k / 10.0).abs() < 1e-9);
-        let e = PiecewiseLinear::with_interp(&[[0.0, 1.0], [1.0, 0.5]], Trend::NonIncreasing, Interp::LogLog).unwrap_err();
+        let e =
+            PiecewiseLinear::with_interp(&[[0.0, 1.0], [1.0, 0.5]], Trend::NonIncreasing, Interp::LogLog).unwrap_err();
         assert_eq!(e.0, "points[0]");
         assert!(e.1.contains("x > 0"), "{}", e.1);
     }

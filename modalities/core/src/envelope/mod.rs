@@ -228,7 +228,9 @@ impl Envelope {
                 err
             });
         }
-        toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| SpecError::new(file, name, e.message().to_string()))
+        toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| SpecError::new(file, name, e.message().to_string()))
     }
 
     pub fn from_spec(file: &str, spec: spec::DeviceSpec) -> Result<Self, SpecError> {
@@ -247,10 +249,17 @@ impl Envelope {
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
                 return Err(err(format!("signals.{name}.range"), format!("needs finite min < max, got [{lo}, {hi}]")));
             }
-            signals.push(Signal { name: name.clone(), unit: unit.canonical(), declared: unit, min: unit.to_canonical(lo), max: unit.to_canonical(hi) });
+            signals.push(Signal {
+                name: name.clone(),
+                unit: unit.canonical(),
+                declared: unit,
+                min: unit.to_canonical(lo),
+                max: unit.to_canonical(hi),
+            });
         }
 
-        let order: Vec<String> = if spec.knob_order.is_empty() { spec.knobs.keys().cloned().collect() } else { spec.knob_order.clone() };
+        let order: Vec<String> =
+            if spec.knob_order.is_empty() { spec.knobs.keys().cloned().collect() } else { spec.knob_order.clone() };
         if order.is_empty() {
             return Err(err("knobs".into(), "a device needs at least one knob".into()));
         }
@@ -274,17 +283,26 @@ impl Envelope {
             let k = &spec.knobs[name];
             let unit = Unit::parse(&k.unit).map_err(|r| err(format!("knobs.{name}.unit"), r))?;
             let canon = match &k.grid {
-                crate::knob::GridSpec::Geometric { min, max, steps_per_stop } => {
-                    crate::knob::GridSpec::Geometric { min: unit.to_canonical(*min), max: unit.to_canonical(*max), steps_per_stop: *steps_per_stop }
+                crate::knob::GridSpec::Geometric { min, max, steps_per_stop } => crate::knob::GridSpec::Geometric {
+                    min: unit.to_canonical(*min),
+                    max: unit.to_canonical(*max),
+                    steps_per_stop: *steps_per_stop,
+                },
+                crate::knob::GridSpec::Linear { min, max, step } => crate::knob::GridSpec::Linear {
+                    min: unit.to_canonical(*min),
+                    max: unit.to_canonical(*max),
+                    step: unit.to_canonical(*step),
+                },
+                crate::knob::GridSpec::Values(v) => {
+                    crate::knob::GridSpec::Values(v.iter().map(|x| unit.to_canonical(*x)).collect())
                 }
-                crate::knob::GridSpec::Linear { min, max, step } => {
-                    crate::knob::GridSpec::Linear { min: unit.to_canonical(*min), max: unit.to_canonical(*max), step: unit.to_canonical(*step) }
-                }
-                crate::knob::GridSpec::Values(v) => crate::knob::GridSpec::Values(v.iter().map(|x| unit.to_canonical(*x)).collect()),
             };
             let grid = Grid::from_spec(&canon).map_err(|r| err(format!("knobs.{name}.grid"), r))?;
             if !k.labels.is_empty() && k.labels.len() != grid.len() {
-                return Err(err(format!("knobs.{name}.labels"), format!("{} labels for a grid of {} values", k.labels.len(), grid.len())));
+                return Err(err(
+                    format!("knobs.{name}.labels"),
+                    format!("{} labels for a grid of {} values", k.labels.len(), grid.len()),
+                ));
             }
             let default = k.default.map_or(0, |v| grid.nearest(unit.to_canonical(v)));
             knobs.push(Knob { name: name.clone(), unit: unit.canonical(), grid, default, labels: k.labels.clone() });
@@ -311,7 +329,10 @@ impl Envelope {
                 if ymin < lo * (1.0 - 1e-9) || ymax > hi * (1.0 + 1e-9) {
                     return Err(err(
                         format!("{base}.points"),
-                        format!("values [{ymin}, {ymax}] {} leave the knob's hardware range [{lo}, {hi}] {}", knob.unit, knob.unit),
+                        format!(
+                            "values [{ymin}, {ymax}] {} leave the knob's hardware range [{lo}, {hi}] {}",
+                            knob.unit, knob.unit
+                        ),
                     ));
                 }
                 Ok(bound)
@@ -347,7 +368,17 @@ impl Envelope {
         }
 
         let id = fingerprint(&format!("{spec:?}"));
-        Ok(Self { device: spec.device.name.clone(), modality: spec.device.modality.clone(), id, signals, knobs, rules, limits, spec, source: String::new() })
+        Ok(Self {
+            device: spec.device.name.clone(),
+            modality: spec.device.modality.clone(),
+            id,
+            signals,
+            knobs,
+            rules,
+            limits,
+            spec,
+            source: String::new(),
+        })
     }
 
     /// The same device with only its hardware limits: grids, no context bounds, slew or limits.
@@ -401,7 +432,13 @@ impl Envelope {
                 return Err(ReadingError::NotFinite { signal: s.name.clone(), value: *x });
             }
             if *x < s.min || *x > s.max {
-                return Err(ReadingError::OutOfRange { signal: s.name.clone(), value: *x, min: s.min, max: s.max, unit: s.unit.to_string() });
+                return Err(ReadingError::OutOfRange {
+                    signal: s.name.clone(),
+                    value: *x,
+                    min: s.min,
+                    max: s.max,
+                    unit: s.unit.to_string(),
+                });
             }
             v[i] = *x;
         }
@@ -417,7 +454,11 @@ impl Envelope {
             }
         }
         for (i, s) in self.signals.iter().enumerate() {
-            v[i] = values.iter().find(|(n, _)| *n == s.name).map(|(_, x)| *x).ok_or_else(|| ReadingError::Missing(s.name.clone()))?;
+            v[i] = values
+                .iter()
+                .find(|(n, _)| *n == s.name)
+                .map(|(_, x)| *x)
+                .ok_or_else(|| ReadingError::Missing(s.name.clone()))?;
         }
         self.readings(&v[..self.signals.len()])
     }
@@ -459,7 +500,8 @@ impl Envelope {
                     return false;
                 }
                 let v = knob.grid.value(i);
-                rule.min.as_ref().is_none_or(|b| v >= b.map.eval(r.get(b.signal))) && rule.max.as_ref().is_none_or(|b| v <= b.map.eval(r.get(b.signal)))
+                rule.min.as_ref().is_none_or(|b| v >= b.map.eval(r.get(b.signal)))
+                    && rule.max.as_ref().is_none_or(|b| v <= b.map.eval(r.get(b.signal)))
             })
     }
 
@@ -551,7 +593,13 @@ fn load_map(
 }
 
 /// Validates a reflex map (a rule parameter, not a bound): same checks as a bound's map.
-pub(crate) fn load_rule_map(env: &Envelope, file: &str, base: &str, m: &spec::MapSpec, unit_of_y: Unit) -> Result<Bound, SpecError> {
+pub(crate) fn load_rule_map(
+    env: &Envelope,
+    file: &str,
+    base: &str,
+    m: &spec::MapSpec,
+    unit_of_y: Unit,
+) -> Result<Bound, SpecError> {
     let idx = |key: &str, name: &str| -> Result<usize, SpecError> {
         env.signal_index(name).ok_or_else(|| SpecError::new(file, key, format!("unknown signal `{name}`")))
     };

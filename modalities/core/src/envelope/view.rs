@@ -66,11 +66,17 @@ impl SettingView {
 
 /// The names of the [`clamp`] flags set in `bits`, in a fixed order.
 pub fn clamp_names(bits: u8) -> Vec<&'static str> {
-    [(clamp::HARDWARE, "hardware"), (clamp::SLEW, "slew"), (clamp::MIN, "min"), (clamp::MAX, "max"), (clamp::CONFLICT, "conflict")]
-        .into_iter()
-        .filter(|(b, _)| bits & b != 0)
-        .map(|(_, n)| n)
-        .collect()
+    [
+        (clamp::HARDWARE, "hardware"),
+        (clamp::SLEW, "slew"),
+        (clamp::MIN, "min"),
+        (clamp::MAX, "max"),
+        (clamp::CONFLICT, "conflict"),
+    ]
+    .into_iter()
+    .filter(|(b, _)| bits & b != 0)
+    .map(|(_, n)| n)
+    .collect()
 }
 
 impl Envelope {
@@ -81,7 +87,13 @@ impl Envelope {
         for (k, (v, knob)) in knobs.iter_mut().zip(&self.knobs).enumerate() {
             let i = s.get(k);
             let a = asked.indices().get(k).map_or(i, |&a| a.clamp(0, knob.grid.len() as i32 - 1) as u16);
-            *v = KnobView { index: i, value: knob.grid.value(i), asked_index: a, asked_value: knob.grid.value(a), clamped: e.clamped[k] };
+            *v = KnobView {
+                index: i,
+                value: knob.grid.value(i),
+                asked_index: a,
+                asked_value: knob.grid.value(a),
+                clamped: e.clamped[k],
+            };
         }
         SettingView { len: self.knobs.len() as u8, knobs, violations: e.violations }
     }

@@ -22,7 +22,14 @@ pub struct QualityGate {
 
 impl Default for QualityGate {
     fn default() -> Self {
-        Self { min_laplacian_var: 20.0, max_saturation_ratio: 0.5, max_dark_ratio: 0.9, min_mean_luminance: 0.02, max_clipping_ratio: 0.2, min_snr_db: 0.0 }
+        Self {
+            min_laplacian_var: 20.0,
+            max_saturation_ratio: 0.5,
+            max_dark_ratio: 0.9,
+            min_mean_luminance: 0.02,
+            max_clipping_ratio: 0.2,
+            min_snr_db: 0.0,
+        }
     }
 }
 
@@ -84,7 +91,12 @@ pub fn route(x: &FrameInputs) -> (Route, Conditions) {
     let c = Conditions {
         uncertain: x.uncertainty > x.tau,
         quality_ok: !x.blinded,
-        deadline_ok: x.now.0.checked_add(x.rtt_ns).and_then(|t| t.checked_add(x.l4_inference_ns)).is_some_and(|t| t <= x.deadline.0),
+        deadline_ok: x
+            .now
+            .0
+            .checked_add(x.rtt_ns)
+            .and_then(|t| t.checked_add(x.l4_inference_ns))
+            .is_some_and(|t| t <= x.deadline.0),
         benefit_ok: x.expected_benefit > x.cost,
     };
     let r = match c {

@@ -176,14 +176,23 @@ pub async fn write<W: AsyncWrite + Unpin>(w: &mut W, body: Body) -> Result<(), B
 
 /// This side's hello.
 pub fn hello(role: &str, software: &str, clock_ns: i64) -> Hello {
-    Hello { protocol: PROTOCOL, role: role.into(), max_message: MAX_MESSAGE, clock_ns, software: software.into(), ..Hello::default() }
+    Hello {
+        protocol: PROTOCOL,
+        role: role.into(),
+        max_message: MAX_MESSAGE,
+        clock_ns,
+        software: software.into(),
+        ..Hello::default()
+    }
 }
 
 /// Checks the peer's first message: a hello of this protocol version.
 pub fn expect_hello(first: Option<Body>) -> Result<Hello, BridgeError> {
     match first {
         Some(Body::Hello(h)) if h.protocol == PROTOCOL => Ok(h),
-        Some(Body::Hello(h)) => Err(BridgeError::Version { peer: h.protocol, role: if h.role.is_empty() { "peer".into() } else { h.role } }),
+        Some(Body::Hello(h)) => {
+            Err(BridgeError::Version { peer: h.protocol, role: if h.role.is_empty() { "peer".into() } else { h.role } })
+        }
         Some(Body::Goodbye(g)) => Err(BridgeError::Goodbye(g.reason)),
         Some(b) => Err(BridgeError::Unexpected { expected: "hello", got: body_name(&b) }),
         None => Err(BridgeError::NoHello),
@@ -195,7 +204,14 @@ mod tests {
     use super::*;
 
     fn frame(n: u64) -> Body {
-        Body::Frame(Frame { frame_number: n, width: 4, height: 2, format: pb::frame::Format::Y8 as i32, data: vec![7; 8], ..Frame::default() })
+        Body::Frame(Frame {
+            frame_number: n,
+            width: 4,
+            height: 2,
+            format: pb::frame::Format::Y8 as i32,
+            data: vec![7; 8],
+            ..Frame::default()
+        })
     }
 
     #[test]
@@ -204,7 +220,10 @@ mod tests {
         for n in 0..5 {
             encode(frame(n), &mut bytes);
         }
-        encode(Body::Control(Control { id: 9, exposure_ns: Some(1_000_000), iso: Some(400), ..Control::default() }), &mut bytes);
+        encode(
+            Body::Control(Control { id: 9, exposure_ns: Some(1_000_000), iso: Some(400), ..Control::default() }),
+            &mut bytes,
+        );
         for chunk in [1, 3, 7, 64] {
             let mut d = Decoder::new(MAX_MESSAGE);
             let mut got = Vec::new();
@@ -241,7 +260,10 @@ mod tests {
         d.extend(&bytes[..bytes.len() - 2]);
         assert!(d.decode().expect("needs more").is_none());
         let e = d.finish().expect_err("ends mid-message");
-        assert_eq!(e.to_string(), format!("the stream ended inside a message ({} of {} bytes)", bytes.len() - 2, bytes.len()));
+        assert_eq!(
+            e.to_string(),
+            format!("the stream ended inside a message ({} of {} bytes)", bytes.len() - 2, bytes.len())
+        );
 
         let mut d = Decoder::new(1024);
         d.extend(&[0, 0, 0, 0]);
@@ -279,7 +301,8 @@ mod tests {
     proptest::proptest! {
         /// Arbitrary bytes never panic the decoder, and it never holds more than it was given.
         #[test]
-        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..512), limit in 0u32..300) {
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..512),
+            limit in 0u32..300) {
             let mut d = Decoder::new(limit);
             d.extend(&bytes);
             while let Ok(Some(_)) = d.decode() {}

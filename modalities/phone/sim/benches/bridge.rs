@@ -109,7 +109,10 @@ async fn round(mut s: Box<dyn Stream>, frames: usize) -> Round {
     let mut out = Vec::new();
     for id in 1..=PINGS as u64 {
         out.clear();
-        bridge::encode(Body::Control(Control { id, exposure_ns: Some(1_000_000), iso: Some(100), ..Control::default() }), &mut out);
+        bridge::encode(
+            Body::Control(Control { id, exposure_ns: Some(1_000_000), iso: Some(100), ..Control::default() }),
+            &mut out,
+        );
         let t = Instant::now();
         s.write_all(&out).await.expect("write");
         loop {
@@ -140,11 +143,16 @@ fn p99(v: &mut [f64]) -> f64 {
 fn main() {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
     let adb_port = std::net::TcpListener::bind("127.0.0.1:0").expect("port").local_addr().expect("addr").port();
-    let st = std::process::Command::new("adb").args(["-P", &adb_port.to_string(), "start-server"]).output().expect("`adb` not found: ./dev setup installs it");
+    let st = std::process::Command::new("adb")
+        .args(["-P", &adb_port.to_string(), "start-server"])
+        .output()
+        .expect("`adb` not found: ./dev setup installs it");
     assert!(st.status.success(), "adb start-server");
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../..");
     let sandbox = tempfile_dir();
-    let world = Arc::new(World::new(AgentConfig { scenes: root.join("data/scenes"), ..AgentConfig::default() }).expect("scenes"));
+    let world = Arc::new(
+        World::new(AgentConfig { scenes: root.join("data/scenes"), ..AgentConfig::default() }).expect("scenes"),
+    );
     let dev = std::net::TcpListener::bind("127.0.0.1:0").expect("device port");
     let dev_addr = dev.local_addr().expect("addr").to_string();
     dev.set_nonblocking(true).expect("nonblocking");
@@ -165,7 +173,9 @@ fn main() {
 
     let mut md = String::from("# The phone bridge: adb's localabstract relay against a direct socket\n\n");
     md += &format!(
-        "One run, {ROUNDS} alternating rounds per size and path; frames decoded by atid's bridge decoder; a control round trip is Control → Ack ({PINGS} per round). Debian adb {} server on loopback, the emulated phone's transport in this process.\n\n",
+        "One run, {ROUNDS} alternating rounds per size and path; frames decoded by atid's bridge decoder; a control \
+            round trip is Control → Ack ({PINGS} per round). Debian adb {} server on loopback, the emulated phone's \
+            transport in this process.\n\n",
         adb_version()
     );
     md += "| frame | path | frames/s | MB/s | control RTT median µs | p99 µs |\n|---|---|---:|---:|---:|---:|\n";
@@ -200,7 +210,13 @@ fn main() {
         };
         let (fd, rd) = row(0, "direct");
         let (fa, ra) = row(1, "adb");
-        summary.push(format!("{w}×{h}: adb sustains {:.2}× the direct frame rate ({fa:.0} vs {fd:.0} frames/s); a control's round trip is {:.1}× ({ra:.0} vs {rd:.0} µs, +{:.0} µs through adb)", fa / fd, ra / rd, ra - rd));
+        summary.push(format!(
+            "{w}×{h}: adb sustains {:.2}× the direct frame rate ({fa:.0} vs {fd:.0} frames/s); a \
+            control's round trip is {:.1}× ({ra:.0} vs {rd:.0} µs, +{:.0} µs through adb)",
+            fa / fd,
+            ra / rd,
+            ra - rd
+        ));
     }
     // The host's cost per frame after transfer: I420 → RGB → QV, as the adb backend does.
     let mut qv_rows = String::new();
@@ -212,7 +228,12 @@ fn main() {
         for _ in 0..50 {
             let s = Instant::now();
             let f = Rgb { width: w, height: h, rgb: yuv::i420_to_rgb(&i420, w, h) };
-            std::hint::black_box(quality(&f, Capture { exposure_s: 0.01, iso: 400.0 }, &SensorModel::PHONE, &mut scratch));
+            std::hint::black_box(quality(
+                &f,
+                Capture { exposure_s: 0.01, iso: 400.0 },
+                &SensorModel::PHONE,
+                &mut scratch,
+            ));
             t.push(s.elapsed().as_secs_f64() * 1e3);
         }
         qv_rows += &format!("| {w}×{h} | {:.2} |\n", median(&mut t));
@@ -236,7 +257,9 @@ fn adb_version() -> String {
         .arg("version")
         .output()
         .ok()
-        .and_then(|o| String::from_utf8_lossy(&o.stdout).lines().find_map(|l| l.strip_prefix("Version ").map(str::to_string)))
+        .and_then(|o| {
+            String::from_utf8_lossy(&o.stdout).lines().find_map(|l| l.strip_prefix("Version ").map(str::to_string))
+        })
         .unwrap_or_else(|| "?".into())
 }
 

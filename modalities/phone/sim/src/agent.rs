@@ -103,7 +103,8 @@ impl World {
         if scenes.is_empty() {
             return Err(AgentError::Scenes(format!("{} has no scenes", cfg.scenes.display())));
         }
-        let reflex = Reflex::from_toml_str("<embedded s25-camera.toml>", devices::S25_CAMERA).map_err(|e| AgentError::Spec(e.to_string()))?;
+        let reflex = Reflex::from_toml_str("<embedded s25-camera.toml>", devices::S25_CAMERA)
+            .map_err(|e| AgentError::Spec(e.to_string()))?;
         let rig = Rig::new(RigConfig { seed: cfg.seed, ..RigConfig::default() }, reflex);
         let camera = Camera {
             id: "0".into(),
@@ -235,7 +236,9 @@ pub fn spawn(world: Arc<World>, listener: Listener, log: impl Fn(String) + Send 
                         Ok(reason) => log(format!("session ended: {reason}")),
                         Err(e) => log(format!("session ended: {e}")),
                     },
-                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::thread::sleep(Duration::from_millis(20)),
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                        std::thread::sleep(Duration::from_millis(20))
+                    }
                     Err(e) => {
                         log(format!("accept: {e}"));
                         std::thread::sleep(Duration::from_millis(100));
@@ -278,7 +281,13 @@ struct Pending {
     ae: Option<bool>,
 }
 
-fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, dead: &dyn Fn() -> bool, log: &dyn Fn(String)) -> Result<String, BridgeError> {
+fn session(
+    world: &World,
+    mut conn: Box<dyn Conn>,
+    stop: &AtomicBool,
+    dead: &dyn Fn() -> bool,
+    log: &dyn Fn(String),
+) -> Result<String, BridgeError> {
     let t0 = Instant::now();
     let clock = || t0.elapsed().as_nanos() as i64;
     let mut scratch = Vec::new();
@@ -355,14 +364,20 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, dead: &dyn
                     let mut next = pending.back().map_or(current.1, |p| p.capture);
                     // A control lands whole or not at all: one that asks for what this agent does
                     // not apply is refused, and nothing of it is applied.
-                    let refused = [("roi", c.roi.is_some()), ("hdr", c.hdr.is_some())].into_iter().find(|(_, set)| *set).map(|(what, _)| what);
+                    let refused = [("roi", c.roi.is_some()), ("hdr", c.hdr.is_some())]
+                        .into_iter()
+                        .find(|(_, set)| *set)
+                        .map(|(what, _)| what);
                     if refused.is_none() {
                         let exp = c.exposure_ns.map(|e| e.clamp(cam.exposure_min_ns, cam.exposure_max_ns));
                         let iso = c.iso.map(|i| i.clamp(cam.iso_min, cam.iso_max));
                         if exp != c.exposure_ns || iso != c.iso {
                             // Camera2 would clamp silently; the simulator says so, so that a host
                             // that ignores the reported ranges is seen.
-                            log(format!("control {} out of the reported ranges (exposure {:?} ns, ISO {:?}): clamped", c.id, c.exposure_ns, c.iso));
+                            log(format!(
+                                "control {} out of the reported ranges (exposure {:?} ns, ISO {:?}): clamped",
+                                c.id, c.exposure_ns, c.iso
+                            ));
                         }
                         if let Some(e) = exp {
                             next.exposure_s = e as f64 * 1e-9;
@@ -372,12 +387,21 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, dead: &dyn
                         }
                         // Under AE a manual exposure or ISO is kept for when AE goes off (Camera2
                         // ignores it meanwhile), as the Java agent does.
-                        pending.push_back(Pending { at_frame: n + u64::from(cam.pipeline_depth), id: c.id, capture: next, ae: c.ae });
+                        pending.push_back(Pending {
+                            at_frame: n + u64::from(cam.pipeline_depth),
+                            id: c.id,
+                            capture: next,
+                            ae: c.ae,
+                        });
                     }
                     let ack = bridge::Ack {
                         control_id: c.id,
                         ok: refused.is_none(),
-                        error: refused.map(|what| format!("{what} is not applied by this agent; nothing of control {} was applied", c.id)).unwrap_or_default(),
+                        error: refused
+                            .map(|what| {
+                                format!("{what} is not applied by this agent; nothing of control {} was applied", c.id)
+                            })
+                            .unwrap_or_default(),
                         exposure_ns: (next.exposure_s * 1e9).round() as i64,
                         iso: next.iso as i32,
                     };
@@ -402,7 +426,10 @@ fn session(world: &World, mut conn: Box<dyn Conn>, stop: &AtomicBool, dead: &dyn
                 match p.ae {
                     // AE starts from the exposure in force, as a phone's does.
                     Some(true) if ae.is_none() => {
-                        ae = Some(AutoExposure { profile, total: current.1.exposure_s * current.1.iso / profile.base_iso });
+                        ae = Some(AutoExposure {
+                            profile,
+                            total: current.1.exposure_s * current.1.iso / profile.base_iso,
+                        });
                         log(format!("control {}: AE on", p.id));
                     }
                     Some(false) if ae.is_some() => {

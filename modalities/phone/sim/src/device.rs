@@ -86,7 +86,11 @@ impl Phone {
 
     fn banner(&self) -> Vec<u8> {
         let model = self.model.replace([' ', ';', '='], "_");
-        format!("device::ro.product.name=ati_phone_sim;ro.product.model={model};ro.product.device=ati_phone_sim;features=shell_v2,cmd").into_bytes()
+        format!(
+            "device::ro.product.name=ati_phone_sim;ro.product.model={model};ro.product.device=ati_phone_sim;\
+            features=shell_v2,cmd"
+        )
+        .into_bytes()
     }
 
     /// The sandbox path of a device path under /data/local/tmp (`None`: outside it, or `..`).
@@ -115,7 +119,8 @@ impl StreamIo {
     /// Sends `data` as WRTEs, each after the peer acknowledged the previous one.
     pub async fn write(&self, data: &[u8]) -> std::io::Result<()> {
         for chunk in data.chunks(self.maxdata.max(1)) {
-            let permit = self.ready.acquire().await.map_err(|_| std::io::Error::from(std::io::ErrorKind::BrokenPipe))?;
+            let permit =
+                self.ready.acquire().await.map_err(|_| std::io::Error::from(std::io::ErrorKind::BrokenPipe))?;
             permit.forget();
             self.out
                 .send(Packet { cmd: A_WRTE, arg0: self.local, arg1: self.remote, data: chunk.to_vec() })
@@ -203,7 +208,15 @@ async fn connection(s: TcpStream, phone: Arc<Phone>) -> std::io::Result<()> {
                 next_id = next_id.wrapping_add(1).max(1);
                 let (itx, irx) = mpsc::unbounded_channel();
                 let ready = Arc::new(Semaphore::new(1));
-                let io = StreamIo { local, remote, out: tx.clone(), inbound: irx, ready: ready.clone(), maxdata, pending: Vec::new() };
+                let io = StreamIo {
+                    local,
+                    remote,
+                    out: tx.clone(),
+                    inbound: irx,
+                    ready: ready.clone(),
+                    maxdata,
+                    pending: Vec::new(),
+                };
                 match crate::shell::service(&service, io, phone.clone()) {
                     Some(task) => {
                         streams.insert(local, Entry { remote, inbound: itx, ready });

@@ -48,7 +48,8 @@ impl Faults {
                 if !(secs.is_finite() && secs > 0.0 && secs <= MAX_STALL.as_secs_f64()) {
                     return Err(format!("stall: {secs} s is outside (0, {}] s", MAX_STALL.as_secs()));
                 }
-                *self.stall_until.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now() + Duration::from_secs_f64(secs));
+                *self.stall_until.lock().unwrap_or_else(|p| p.into_inner()) =
+                    Some(Instant::now() + Duration::from_secs_f64(secs));
                 Ok(format!("stalling for {secs} s"))
             }
             (Some("truncate"), None, None) => {
@@ -135,6 +136,9 @@ mod tests {
         for bad in ["stall", "stall x", "stall -1", "stall NaN", "stall 9999", "reboot", "truncate now"] {
             assert!(f.command(bad).is_err(), "{bad}");
         }
-        assert_eq!(f.command("reboot").unwrap_err(), "unknown command `reboot`: stall SECONDS | truncate | oversize | kill-agent");
+        assert_eq!(
+            f.command("reboot").unwrap_err(),
+            "unknown command `reboot`: stall SECONDS | truncate | oversize | kill-agent"
+        );
     }
 }

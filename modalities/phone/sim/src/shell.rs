@@ -161,7 +161,10 @@ async fn run(line: &str, out: &Out<'_>, phone: &Phone) -> std::io::Result<Run> {
             let target = args.iter().find(|a| !a.starts_with('-')).cloned().unwrap_or_else(|| DEVICE_TMP.into());
             match phone.map(&target) {
                 Some(p) if p.is_dir() => {
-                    let mut names: Vec<String> = std::fs::read_dir(&p)?.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+                    let mut names: Vec<String> = std::fs::read_dir(&p)?
+                        .filter_map(|e| e.ok())
+                        .map(|e| e.file_name().to_string_lossy().into_owned())
+                        .collect();
                     names.sort();
                     out.stdout(&names.iter().map(|n| format!("{n}\n")).collect::<String>()).await?;
                     0
@@ -203,8 +206,12 @@ async fn run(line: &str, out: &Out<'_>, phone: &Phone) -> std::io::Result<Run> {
 async fn app_process(env: &[(String, String)], args: &[String], out: &Out<'_>, phone: &Phone) -> std::io::Result<Run> {
     let classpath = env.iter().find(|(k, _)| k == "CLASSPATH").map(|(_, v)| v.clone()).unwrap_or_default();
     let class = args.iter().skip_while(|a| a.as_str() != "/").nth(1).cloned().unwrap_or_default();
-    let not_found =
-        |why: &str| format!("java.lang.ClassNotFoundException: Didn't find class \"{class}\" on path: DexPathList[[zip file \"{classpath}\"]] ({why})\n");
+    let not_found = |why: &str| {
+        format!(
+            "java.lang.ClassNotFoundException: Didn't find class \"{class}\" on path: DexPathList[[zip file \
+                \"{classpath}\"]] ({why})\n"
+        )
+    };
     let jar = phone.map(&classpath).and_then(|p| std::fs::read(p).ok());
     let Some(jar) = jar.filter(|b| b.starts_with(b"PK\x03\x04")) else {
         out.stderr(&not_found("no such jar")).await?;
@@ -218,7 +225,8 @@ async fn app_process(env: &[(String, String)], args: &[String], out: &Out<'_>, p
         out.stderr(&not_found("not in the jar")).await?;
         return Ok(Run::Done(1));
     }
-    let socket = args.iter().skip_while(|a| a.as_str() != "--socket").nth(1).cloned().unwrap_or_else(|| "ati-camera".into());
+    let socket =
+        args.iter().skip_while(|a| a.as_str() != "--socket").nth(1).cloned().unwrap_or_else(|| "ati-camera".into());
     let listener = match Listener::bind(&format!("@{socket}")) {
         Ok(l) => l,
         Err(e) => {
@@ -261,7 +269,11 @@ async fn sync(mut io: StreamIo, phone: Arc<Phone>) {
                 let words = match (&meta, path.trim_end_matches('/') == DEVICE_TMP) {
                     (_, true) => [0o040_771, 4096, 0],
                     (Some(m), _) => {
-                        let mtime = m.modified().ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok()).map_or(0, |d| d.as_secs() as u32);
+                        let mtime = m
+                            .modified()
+                            .ok()
+                            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+                            .map_or(0, |d| d.as_secs() as u32);
                         [if m.is_dir() { 0o040_755 } else { 0o100_644 }, m.len() as u32, mtime]
                     }
                     (None, _) => [0, 0, 0],
@@ -289,7 +301,8 @@ async fn sync(mut io: StreamIo, phone: Arc<Phone>) {
                     }
                 };
                 let written = outcome.and_then(|()| {
-                    let target = phone.map(&path).ok_or_else(|| format!("couldn't create file: {path}: Permission denied"))?;
+                    let target =
+                        phone.map(&path).ok_or_else(|| format!("couldn't create file: {path}: Permission denied"))?;
                     std::fs::write(&target, &data).map_err(|e| format!("couldn't create file: {path}: {e}"))
                 });
                 let r = match written {
@@ -301,7 +314,8 @@ async fn sync(mut io: StreamIo, phone: Arc<Phone>) {
                 }
             }
             other => {
-                let _ = io.write(&fail(&format!("unsupported sync request {:?}", String::from_utf8_lossy(other)))).await;
+                let _ =
+                    io.write(&fail(&format!("unsupported sync request {:?}", String::from_utf8_lossy(other)))).await;
                 break;
             }
         }

@@ -68,7 +68,13 @@ fn the_phones_auto_exposure_runs_from_ae_on_until_a_manual_control() {
     let depth = phone.cameras[0].pipeline_depth;
 
     // Manual and far too dark: the shortest exposure at the lowest ISO.
-    h.send(Body::Control(Control { id: 1, exposure_ns: Some(20_000), iso: Some(50), ae: Some(false), ..Control::default() }));
+    h.send(Body::Control(Control {
+        id: 1,
+        exposure_ns: Some(20_000),
+        iso: Some(50),
+        ae: Some(false),
+        ..Control::default()
+    }));
     let (dark, a) = loop {
         let (f, a) = h.frame();
         if a.control_id == 1 {
@@ -94,7 +100,13 @@ fn the_phones_auto_exposure_runs_from_ae_on_until_a_manual_control() {
     assert!(seen.windows(2).filter(|w| w[1].1 != w[0].1).count() > 10, "AE moves the exposure frame by frame");
 
     // A manual control ends AE, `depth` frames later like any control.
-    h.send(Body::Control(Control { id: 3, exposure_ns: Some(5_000_000), iso: Some(200), ae: Some(false), ..Control::default() }));
+    h.send(Body::Control(Control {
+        id: 3,
+        exposure_ns: Some(5_000_000),
+        iso: Some(200),
+        ae: Some(false),
+        ..Control::default()
+    }));
     let mut after = 0;
     loop {
         let (_, a) = h.frame();
@@ -116,11 +128,23 @@ fn a_control_the_agent_cannot_apply_is_refused_whole() {
             return a;
         }
     };
-    h.send(Body::Control(Control { id: 1, exposure_ns: Some(2_000_000), iso: Some(400), ae: Some(false), ..Control::default() }));
+    h.send(Body::Control(Control {
+        id: 1,
+        exposure_ns: Some(2_000_000),
+        iso: Some(400),
+        ae: Some(false),
+        ..Control::default()
+    }));
     let a = ack(&mut h);
     assert!(a.ok, "{a:?}");
     // Exposure and ISO beside a crop: refused, and the exposure does not change either.
-    h.send(Body::Control(Control { id: 2, exposure_ns: Some(8_000_000), iso: Some(100), roi: Some(0.5), ..Control::default() }));
+    h.send(Body::Control(Control {
+        id: 2,
+        exposure_ns: Some(8_000_000),
+        iso: Some(100),
+        roi: Some(0.5),
+        ..Control::default()
+    }));
     let a = ack(&mut h);
     assert!(!a.ok && a.control_id == 2 && a.error.contains("roi"), "{a:?}");
     assert_eq!((a.exposure_ns, a.iso), (2_000_000, 400), "the ack says what stays requested");

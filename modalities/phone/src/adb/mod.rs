@@ -43,7 +43,8 @@ const REQUEST_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Where the adb server listens: `ANDROID_ADB_SERVER_PORT` on loopback, else 127.0.0.1:5037.
 pub fn default_server() -> String {
-    let port = std::env::var("ANDROID_ADB_SERVER_PORT").ok().and_then(|p| p.parse::<u16>().ok()).unwrap_or(DEFAULT_PORT);
+    let port =
+        std::env::var("ANDROID_ADB_SERVER_PORT").ok().and_then(|p| p.parse::<u16>().ok()).unwrap_or(DEFAULT_PORT);
     format!("127.0.0.1:{port}")
 }
 
@@ -62,7 +63,9 @@ pub struct AdbServer {
 }
 
 async fn timed<T>(request: &str, f: impl Future<Output = Result<T, AdbError>>) -> Result<T, AdbError> {
-    tokio::time::timeout(REQUEST_TIMEOUT, f).await.map_err(|_| AdbError::Timeout { request: request.into(), after: REQUEST_TIMEOUT })?
+    tokio::time::timeout(REQUEST_TIMEOUT, f)
+        .await
+        .map_err(|_| AdbError::Timeout { request: request.into(), after: REQUEST_TIMEOUT })?
 }
 
 /// Sends one request and reads the status; `FAIL` becomes [`AdbError::Refused`].
@@ -76,7 +79,9 @@ pub(crate) async fn request(s: &mut TcpStream, req: &str) -> Result<(), AdbError
     match &status {
         b"OKAY" => Ok(()),
         b"FAIL" => Err(AdbError::Refused { request: req.into(), reason: read_hex_string(s).await? }),
-        other => Err(AdbError::Protocol(format!("`{req}` answered {:?}, not OKAY or FAIL", String::from_utf8_lossy(other)))),
+        other => {
+            Err(AdbError::Protocol(format!("`{req}` answered {:?}, not OKAY or FAIL", String::from_utf8_lossy(other))))
+        }
     }
 }
 
@@ -110,7 +115,9 @@ impl AdbServer {
     }
 
     async fn open(&self) -> Result<TcpStream, AdbError> {
-        let s = TcpStream::connect(&self.addr).await.map_err(|source| AdbError::NoServer { addr: self.addr.clone(), source })?;
+        let s = TcpStream::connect(&self.addr)
+            .await
+            .map_err(|source| AdbError::NoServer { addr: self.addr.clone(), source })?;
         s.set_nodelay(true)?;
         Ok(s)
     }
@@ -189,13 +196,27 @@ impl AdbServer {
     }
 
     /// Runs `cmd` to its end: (stdout, stderr, exit code).
-    pub async fn run(&self, serial: Option<&str>, cmd: &str, limit: Duration) -> Result<(String, String, u8), AdbError> {
+    pub async fn run(
+        &self,
+        serial: Option<&str>,
+        cmd: &str,
+        limit: Duration,
+    ) -> Result<(String, String, u8), AdbError> {
         let mut sh = self.shell(serial, cmd).await?;
-        tokio::time::timeout(limit, sh.collect()).await.map_err(|_| AdbError::Timeout { request: cmd.into(), after: limit })?
+        tokio::time::timeout(limit, sh.collect())
+            .await
+            .map_err(|_| AdbError::Timeout { request: cmd.into(), after: limit })?
     }
 
     /// Pushes `data` to `remote` with unix `mode` (e.g. 0o644).
-    pub async fn push(&self, serial: Option<&str>, data: &[u8], remote: &str, mode: u32, mtime: u32) -> Result<(), AdbError> {
+    pub async fn push(
+        &self,
+        serial: Option<&str>,
+        data: &[u8],
+        remote: &str,
+        mode: u32,
+        mtime: u32,
+    ) -> Result<(), AdbError> {
         let mut s = self.service(serial, "sync:").await?;
         timed("sync SEND", sync::send(&mut s, data, remote, mode, mtime)).await
     }

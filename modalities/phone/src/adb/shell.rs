@@ -74,7 +74,9 @@ impl Shell {
             match self.next().await? {
                 Some(ShellEvent::Stdout(d)) => out.extend(d),
                 Some(ShellEvent::Stderr(d)) => err.extend(d),
-                Some(ShellEvent::Exit(c)) => return Ok((String::from_utf8_lossy(&out).into(), String::from_utf8_lossy(&err).into(), c)),
+                Some(ShellEvent::Exit(c)) => {
+                    return Ok((String::from_utf8_lossy(&out).into(), String::from_utf8_lossy(&err).into(), c));
+                }
                 None => return Ok((String::from_utf8_lossy(&out).into(), String::from_utf8_lossy(&err).into(), 255)),
             }
         }

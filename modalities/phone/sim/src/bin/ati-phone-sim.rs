@@ -103,13 +103,18 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().cmd {
         Cmd::Device { listen, sandbox, faults, camera } => {
             let world = camera.world()?;
-            std::fs::create_dir_all(&sandbox).with_context(|| format!("cannot create the sandbox {}", sandbox.display()))?;
+            std::fs::create_dir_all(&sandbox)
+                .with_context(|| format!("cannot create the sandbox {}", sandbox.display()))?;
             let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
             rt.block_on(async move {
-                let l = tokio::net::TcpListener::bind(&listen).await.with_context(|| format!("cannot listen on {listen}"))?;
+                let l = tokio::net::TcpListener::bind(&listen)
+                    .await
+                    .with_context(|| format!("cannot listen on {listen}"))?;
                 eprintln!("ati-phone-sim: adb device {} on {listen} (sandbox {})", camera.model, sandbox.display());
                 if let Some(addr) = faults {
-                    let f = tokio::net::TcpListener::bind(&addr).await.with_context(|| format!("cannot listen for faults on {addr}"))?;
+                    let f = tokio::net::TcpListener::bind(&addr)
+                        .await
+                        .with_context(|| format!("cannot listen for faults on {addr}"))?;
                     eprintln!("ati-phone-sim: fault commands on {addr}");
                     tokio::spawn(ati_phone_sim::faults::serve(f, world.faults.clone()));
                 }
