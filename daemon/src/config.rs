@@ -282,6 +282,20 @@ impl Config {
         Ok(n)
     }
 
+    /// `--camera KIND[:SERIAL]` (with `--agent JAR`, the agent to push to a phone): [`Self::stand_in`]
+    /// for the option `camera`, the serial and the agent in the live source's table.
+    pub fn stand_in_camera(&mut self, arg: &str, agent: Option<&Path>) -> Result<usize, String> {
+        let (kind, serial) = arg.split_once(':').unwrap_or((arg, ""));
+        let mut params: Vec<(&str, toml::Value)> = Vec::new();
+        if !serial.is_empty() {
+            params.push(("serial", serial.into()));
+        }
+        if let Some(a) = agent {
+            params.push(("agent", std::path::absolute(a).unwrap_or(a.to_path_buf()).display().to_string().into()));
+        }
+        self.stand_in("camera", Some(kind), &params)
+    }
+
     /// The embedded default.
     pub fn embedded() -> Result<Self, SpecError> {
         Self::parse(DEFAULT_NAME, DEFAULT, Path::new("."))

@@ -16,22 +16,42 @@ use std::time::{Duration, Instant};
 use ati_proto::v1 as pb;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
-/// What to run, and for how long.
-#[derive(Debug, Clone)]
+/// What to run, and for how long (`atid load`'s options).
+#[derive(Debug, Clone, clap::Args)]
 pub struct LoadSpec {
-    pub grpc: SocketAddr,
-    pub http: SocketAddr,
+    /// The daemon's gRPC address (loopback only).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    pub grpc: std::net::SocketAddr,
+    /// The daemon's HTTP address (loopback only).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub http: std::net::SocketAddr,
+    /// Bearer token, if the daemon's reads need one (`ATI_TOKEN`).
+    #[arg(long, env = "ATI_TOKEN", default_value = "")]
     pub token: String,
+    /// The daemon's pid, to sample its memory and descriptors.
+    #[arg(long)]
     pub pid: Option<u32>,
+    #[arg(long, default_value_t = 60.0)]
     pub seconds: f64,
     /// Idle seconds watched before the load.
+    #[arg(long, default_value_t = 20.0)]
     pub baseline_seconds: f64,
+    /// Closed-loop Decide callers.
+    #[arg(long, default_value_t = 32)]
     pub callers: usize,
+    /// gRPC connections the callers, streams and subscribers share.
+    #[arg(long, default_value_t = 4)]
     pub connections: usize,
+    #[arg(long, default_value_t = 16)]
     pub streams: usize,
+    #[arg(long, default_value_t = 100.0)]
     pub stream_hz: f64,
+    #[arg(long, default_value_t = 8)]
     pub subscribers: usize,
+    /// Dashboard pollers (what an open page asks: the live cards, the camera frame, table, QV, /metrics).
+    #[arg(long, default_value_t = 4)]
     pub pollers: usize,
+    #[arg(long, default_value_t = 5.0)]
     pub poll_hz: f64,
 }
 

@@ -48,16 +48,7 @@ pub async fn run(l: Launch, a: ServeArgs) -> Result<()> {
     let ServeArgs { duration, sim_time, grpc, http, rerun, token, mic, camera, agent, record } = a;
     let Launch { mut cfg, db, .. } = l;
     if let Some(c) = camera.as_deref().filter(|c| *c != "sim") {
-        // KIND[:SERIAL]: a live camera kind (`adb`), the device's serial.
-        let (kind, serial) = c.split_once(':').unwrap_or((c, ""));
-        let mut params: Vec<(&str, toml::Value)> = Vec::new();
-        if !serial.is_empty() {
-            params.push(("serial", serial.into()));
-        }
-        if let Some(a) = agent {
-            params.push(("agent", std::path::absolute(&a).unwrap_or(a).display().to_string().into()));
-        }
-        cfg.stand_in("camera", Some(kind), &params).map_err(anyhow::Error::msg)?;
+        cfg.stand_in_camera(c, agent.as_deref()).map_err(anyhow::Error::msg)?;
     }
     if let Some(dev) = mic {
         let params: Vec<(&str, toml::Value)> = if dev.is_empty() { Vec::new() } else { vec![("device", dev.into())] };

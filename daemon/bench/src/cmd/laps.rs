@@ -168,17 +168,10 @@ pub async fn run(cfg: &Config, db: &std::path::Path, a: LapsArgs) -> Result<()> 
 async fn bench_device(mut cfg: Config, a: LapsArgs) -> Result<()> {
     let out = a.out();
     use ati_bench::device;
-    // KIND[:SERIAL], as `serve --camera` takes it.
-    let (kind, serial) = a.camera.split_once(':').unwrap_or((a.camera.as_str(), ""));
-    let mut params: Vec<(&str, toml::Value)> = Vec::new();
-    if !serial.is_empty() {
-        params.push(("serial", serial.into()));
-    }
-    if let Some(p) = &a.agent {
-        params.push(("agent", std::path::absolute(p).unwrap_or(p.clone()).display().to_string().into()));
-    }
-    // A configuration whose camera already is `kind` is used as it is.
-    let switched = cfg.stand_in("camera", Some(kind), &params);
+    // KIND[:SERIAL], as `serve --camera` takes it; a configuration whose camera already is KIND is
+    // used as it is.
+    let kind = a.camera.split(':').next().unwrap_or_default();
+    let switched = cfg.stand_in_camera(&a.camera, a.agent.as_deref());
     cfg.modalities.retain(|m| m.kind() == kind);
     cfg.modalities.truncate(1);
     let Some(name) = cfg.modalities.first().map(|m| m.name.clone()) else {
