@@ -2,6 +2,7 @@
 //! what L1 clamped — or L1's enforcement of a raw proposal (`--propose`).
 
 use anyhow::{Context, Result};
+use ati_core::calibration::Choice;
 use ati_core::envelope::clamp_names;
 use ati_core::{Proposal, Setting};
 use atid::config::Config;
@@ -31,12 +32,21 @@ pub fn run(cfg: &Config, a: &EnforceArgs) -> Result<()> {
     let env = rt.reflex.envelope();
     let named: Vec<(&str, f64)> = readings.iter().map(|(k, v)| (k.as_str(), *v)).collect();
     let r = env.readings_named(&named)?;
-    let baseline = rt.reflex.baseline(&r, None);
-    let proposal = match propose {
-        Some(idx) => Proposal::new(idx).with_context(|| format!("at most {} indices", ati_core::knob::MAX_KNOBS))?,
-        None => baseline,
+    let context = rt.l2.contexts.context(&r);
+    let (proposal, e) = match propose {
+        // A caller's raw proposal, through L1's envelope alone.
+        Some(idx) => {
+            let p = Proposal::new(idx).with_context(|| format!("at most {} indices", ati_core::knob::MAX_KNOBS))?;
+            let e = rt.reflex.enforce(&p, &r, None);
+            (p, e)
+        }
+        // The decision the loop makes with L2's zero arm (L1 alone), through the one decision path.
+        None => {
+            let zero = Choice { context, arm: rt.l2.arms.zero(), propensity: 1.0, from_table: false };
+            let d = rt.l2.apply(&rt.reflex, zero, &r, None);
+            (d.baseline, d.enforcement)
+        }
     };
-    let e = rt.reflex.enforce(&proposal, &r, None);
     let s: Setting = e.setting();
     let view = env.view(&proposal, &e);
     let knobs: Vec<_> = env
@@ -54,7 +64,7 @@ pub fn run(cfg: &Config, a: &EnforceArgs) -> Result<()> {
         .collect();
     let out = serde_json::json!({
         "modality": modality,
-        "context": rt.l2.contexts.decompose(rt.l2.contexts.context(&r)),
+        "context": rt.l2.contexts.decompose(context),
         "safe": env.is_safe(&s, &r),
         "knobs": knobs,
         "violations": e.violations,
