@@ -17,7 +17,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 
 fn modality() -> Modality {
     let (name, spec) = devices::ALL.iter().find(|(n, _)| *n == "sim-camera").expect("the embedded camera spec");
-    let reflex = Reflex::from_toml_str(name, spec).expect("it loads");
+    let reflex = Reflex::from_toml_str_with(name, spec, atid::backends::RULES).expect("it loads");
     let lc = LoopConfig {
         strategy: Strategy::default(),
         seed: 1,

@@ -1,7 +1,12 @@
-//! Every backend `atid` knows, by `source.kind`. Adding one is a type implementing
-//! [`ati_runtime::BackendKind`] in its modality crate and one line here.
+//! Every backend `atid` knows, by `source.kind`, and every reflex rule beyond the built-in ones,
+//! by `[reflex] rule`. Adding one is a type implementing [`ati_runtime::BackendKind`] (or a
+//! [`RuleKind`]) in its modality crate and one line here.
 
+use ati_core::reflex::RuleKind;
 use ati_runtime::Registry;
+
+/// The modality crates' reflex rules (the camera's §4.2 rule).
+pub const RULES: &[RuleKind] = ati_camera::rule::RULES;
 
 pub fn registry() -> Registry {
     let mut r = Registry::new();

@@ -509,9 +509,9 @@ pub fn load_device(device: &str) -> Result<(String, Reflex), SpecError> {
             SpecError::new(device, "device", format!("no embedded device `{name}` (embedded: {})", known.join(", ")))
         })?;
         let file = format!("<embedded {name}.toml>");
-        Ok((file.clone(), Reflex::from_toml_str(&file, src)?))
+        Ok((file.clone(), Reflex::from_toml_str_with(&file, src, crate::backends::RULES)?))
     } else {
-        Ok((device.to_string(), Reflex::load(Path::new(device))?))
+        Ok((device.to_string(), Reflex::load_with(Path::new(device), crate::backends::RULES)?))
     }
 }
 

@@ -561,7 +561,7 @@ mod live_tests {
 
     fn modality() -> Modality {
         let (name, spec) = devices::ALL.iter().find(|(n, _)| *n == "sim-camera").unwrap();
-        let reflex = Reflex::from_toml_str(name, spec).unwrap();
+        let reflex = Reflex::from_toml_str_with(name, spec, crate::backends::RULES).unwrap();
         let lc = LoopConfig {
             strategy: Strategy::default(),
             seed: 1,

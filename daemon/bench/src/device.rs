@@ -588,10 +588,9 @@ mod tests {
     /// A run with L1/L2 ahead of L1 by 0.1 in every block but the last, whose L1/L2 episode has
     /// no reward; the evaluation is stored in a scrambled order, as blocks would not be.
     fn run() -> DeviceRun {
-        use ati_core::Reflex;
         use ati_core::calibration::table::{LookupTable, TableEntry};
         use ati_core::calibration::{Calibration, Strategy};
-        let reflex = Reflex::from_toml_str("sim-camera.toml", ati_core::devices::SIM_CAMERA).unwrap();
+        let reflex = ati_camera::rule::reflex("sim-camera.toml", ati_core::devices::SIM_CAMERA).unwrap();
         let mut trained = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::default(), 1).unwrap();
         let mut table = LookupTable::empty(trained.contexts.len() as u16, trained.arms.len() as u16);
         table.entries[3] = Some(TableEntry { arm: 1, value: 0.5, visits: 40, consolidated_at: Timestamp::ZERO });

@@ -16,7 +16,7 @@ use ati_camera::scene::{Scene, SceneError, load_scenes, short_labels};
 use ati_camera::track::Light;
 use ati_core::calibration::{Calibration, Consolidation, Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
-use ati_core::{Reflex, SpecError, Timestamp};
+use ati_core::{SpecError, Timestamp};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -275,7 +275,7 @@ pub async fn run(opts: &LapsOptions) -> Result<LapsRun, BenchError> {
             BenchError::Invalid(format!("--train-scene `{name}` is not in {}", opts.scenes.display()))
         })?,
     };
-    let reflex = Reflex::from_toml_str("<embedded sim-camera.toml>", SIM_CAMERA)?;
+    let reflex = ati_camera::rule::reflex("<embedded sim-camera.toml>", SIM_CAMERA)?;
     let rig_cfg = RigConfig { seed: opts.seed, network: opts.network, ..RigConfig::default() };
     let mut rig = Rig::new(rig_cfg, reflex);
     let remote = match &opts.remote_l4 {

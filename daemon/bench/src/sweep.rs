@@ -13,8 +13,8 @@ use ati_camera::experiment::{LapOptions, Rig, RigConfig, Sensing, SensingState};
 use ati_camera::scene::{Scene, load_scenes, short_labels};
 use ati_camera::sensor::Capture;
 use ati_camera::track::Light;
+use ati_core::Metric;
 use ati_core::devices::SIM_CAMERA;
-use ati_core::{Metric, Reflex};
 use plotters::prelude::*;
 use serde::Serialize;
 
@@ -162,7 +162,7 @@ pub fn run(opts: &SweepOptions) -> Result<SweepRun, BenchError> {
     if let Some(n) = opts.max_scenes {
         scenes.truncate(n.max(1));
     }
-    let reflex = Reflex::from_toml_str("<embedded sim-camera.toml>", SIM_CAMERA)?;
+    let reflex = ati_camera::rule::reflex("<embedded sim-camera.toml>", SIM_CAMERA)?;
     let rig = Rig::new(RigConfig { seed: opts.seed, ..RigConfig::default() }, reflex);
     let env = rig.reflex.envelope();
     let knob = |name: &str| {

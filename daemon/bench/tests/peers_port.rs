@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 
 use ati_audio::dsp::{FRAME, NoiseSuppressor, apply_gain};
 use ati_bench::peers::worker::Worker;
-use ati_core::Reflex;
 use ati_core::calibration::{Calibration, Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
 use serde_json::{Value, json};
@@ -27,7 +26,7 @@ fn the_python_rule_sets_what_l1_sets_over_the_whole_signal_range() {
     let dir = tempfile::tempdir().unwrap();
     let device = dir.path().join("sim-camera.toml");
     std::fs::write(&device, SIM_CAMERA).unwrap();
-    let reflex = Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).unwrap();
+    let reflex = ati_camera::rule::reflex("sim-camera.toml", SIM_CAMERA).unwrap();
     let env = reflex.envelope();
     // Every decade of light, still to violent motion, and the declared ranges' ends.
     let mut raw = Vec::new();

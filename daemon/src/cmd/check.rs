@@ -44,7 +44,7 @@ pub fn run(cfg: &Config, a: &CheckArgs) -> Result<()> {
         println!("  {kind:<11} {about}");
     }
     for p in extra {
-        let r = ati_core::Reflex::load(p)?;
+        let r = ati_core::Reflex::load_with(p, atid::backends::RULES)?;
         println!("{}: ok (device `{}`, {} knobs)", p.display(), r.envelope().device(), r.envelope().knobs().len());
     }
     Ok(())

@@ -12,9 +12,9 @@ use ati_camera::quality::quality;
 use ati_camera::scene::{load_scenes, short_labels};
 use ati_camera::sensor::{Capture, SensorModel};
 use ati_camera::track::{Light, Track, TrackConfig};
+use ati_core::SensorControl;
 use ati_core::calibration::{Calibration, Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
-use ati_core::{Reflex, SensorControl};
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn root() -> PathBuf {
@@ -62,7 +62,7 @@ fn camera(c: &mut Criterion) {
     g.sample_size(100);
 
     // The frame loop's own work beside L3: readings → L1/L2 → sensor → QV → L3 input tensor.
-    let reflex = Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).unwrap();
+    let reflex = ati_camera::rule::reflex("sim-camera.toml", SIM_CAMERA).unwrap();
     let env = reflex.envelope();
     let mut l2 = Calibration::from_reflex("sim-camera.toml", &reflex, Strategy::default(), 1).unwrap();
     l2.bandit.set_mode(Mode::Infer);

@@ -7,8 +7,8 @@ use ati_camera::classifier::Classifier;
 use ati_camera::experiment::{LapOptions, Rig, RigConfig, Scratch, Sensing, SensingState};
 use ati_camera::scene::{load_scenes, short_labels};
 use ati_camera::track::Light;
+use ati_core::Metric;
 use ati_core::devices::SIM_CAMERA;
-use ati_core::{Metric, Reflex};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
@@ -22,7 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let names = short_labels(clf.labels());
     let scenes = load_scenes(&root.join("data/scenes"), &names, 480)?;
     let idx = scenes.iter().position(|s| s.name == scene_name).ok_or("no such scene")?;
-    let rig = Rig::new(RigConfig::default(), Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA)?);
+    let rig = Rig::new(RigConfig::default(), ati_camera::rule::reflex("sim-camera.toml", SIM_CAMERA)?);
     let mut scratch = Scratch::default();
     for sensing in [Sensing::Ae, Sensing::Eis, Sensing::L1] {
         let mut st = SensingState::new(sensing, &rig)?;

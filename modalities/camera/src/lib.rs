@@ -12,7 +12,8 @@
 //!   full-resolution capture).
 //! - [`device`]: the simulated camera as a [`ati_core::SensorControl`] backend.
 //! - [`experiment`]: laps under each sensing strategy, for `atid bench laps`.
-//! - [`reward`]: L2's lap reward (§4.3); [`lap`]: the router's lap rule (§4.4).
+//! - [`rule`]: L1's camera rule (§4.2); [`reward`]: L2's lap reward (§4.3); [`lap`]: the router's lap
+//!   rule (§4.4).
 
 pub mod ae;
 pub mod backend;
@@ -24,6 +25,7 @@ pub mod photo;
 pub mod quality;
 pub mod reflex_maps;
 pub mod reward;
+pub mod rule;
 pub mod scene;
 pub mod sensor;
 pub mod track;

@@ -261,7 +261,7 @@ fn eis_crops_but_keeps_the_blur_of_the_exposure() {
     use ati_camera::experiment::{Rig, RigConfig, Sensing};
     use ati_camera::scene::Scene;
     use ati_camera::track::Light;
-    let reflex = ati_core::Reflex::from_toml_str("sim-camera.toml", ati_core::devices::SIM_CAMERA).unwrap();
+    let reflex = ati_camera::rule::reflex("sim-camera.toml", ati_core::devices::SIM_CAMERA).unwrap();
     let rig = Rig::new(RigConfig::default(), reflex);
     let scene =
         Scene { name: "edge".into(), image_path: "edge".into(), classes: vec![], labels: vec![], photo: edge() };

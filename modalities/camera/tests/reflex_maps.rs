@@ -3,8 +3,8 @@
 //! motion, between the breakpoints as well as on them.
 
 use ati_camera::reflex_maps::MapConstants;
+use ati_camera::rule::CameraExposure;
 use ati_core::devices::{S25_CAMERA, SIM_CAMERA};
-use ati_core::{Reflex, reflex::Rule};
 
 fn close(a: f64, b: f64, what: &str) {
     assert!((a / b - 1.0).abs() < 2e-5, "{what}: spec {a} vs formula {b}");
@@ -14,8 +14,8 @@ fn close(a: f64, b: f64, what: &str) {
 fn camera_maps_follow_their_formulas() {
     let c = MapConstants::SIM_CAMERA;
     for (file, src) in [("sim-camera.toml", SIM_CAMERA), ("s25-camera.toml", S25_CAMERA)] {
-        let reflex = Reflex::from_toml_str(file, src).unwrap();
-        let Rule::CameraExposure(rule) = reflex.rule() else { panic!("{file}: not the camera rule") };
+        let reflex = ati_camera::rule::reflex(file, src).unwrap();
+        let Some(rule) = reflex.rule().get::<CameraExposure>() else { panic!("{file}: not the camera rule") };
         let env = reflex.envelope();
         let mut n = 0;
         for lux in [0.1, 0.36, 1.0, 3.3, 10.0, 42.0, 95.0, 150.0, 600.0, 5000.0] {

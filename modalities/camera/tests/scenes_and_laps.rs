@@ -9,9 +9,9 @@ use ati_camera::experiment::{Inference, LapOptions, Rig, RigConfig, Scratch, Sen
 use ati_camera::lap::{LapRoute, LapRule};
 use ati_camera::scene::{load_scenes, short_labels};
 use ati_camera::track::Light;
+use ati_core::Setting;
 use ati_core::calibration::{Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
-use ati_core::{Reflex, Setting};
 use ati_runtime::LoopConfig;
 
 fn scenes_dir(toml: &str) -> tempfile_dir::Dir {
@@ -94,7 +94,7 @@ fn bad_scene_files_name_the_entry() {
 fn l1_keeps_every_frame_in_s_safe_and_l2_learns_once_per_lap() {
     let mut clf = common::classifier();
     let scenes = common::scenes(&clf);
-    let reflex = Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).unwrap();
+    let reflex = ati_camera::rule::reflex("sim-camera.toml", SIM_CAMERA).unwrap();
     let rig = Rig::new(RigConfig::default(), reflex.clone());
     let env = reflex.envelope();
     let mut scratch = Scratch::default();

@@ -3,87 +3,38 @@
 //! caller's — into the safe set. Configured, not learned.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use serde::Deserialize;
 
-use crate::envelope::{Bound, Enforcement, Envelope, PiecewiseLinear, Proposal, Readings, Trend, spec::MapSpec};
+use crate::envelope::{Bound, Enforcement, Envelope, Proposal, Readings, spec::MapSpec};
 use crate::error::SpecError;
 use crate::knob::{MAX_KNOBS, Setting};
 
-/// Rule names accepted in `[reflex] rule = …`.
-pub const RULES: &[&str] = &["camera_exposure", "knob_maps", "hold"];
+/// The rules every reflex knows, by `[reflex] rule = …`; a modality crate adds its own
+/// ([`RuleKind`], the camera's §4.2 rule in `ati-camera`).
+pub const BUILTIN_RULES: &[&str] = &["knob_maps", "hold"];
 
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct CameraExposureSpec {
-    #[allow(dead_code)]
-    rule: String,
-    #[serde(default = "exposure_name")]
-    exposure_knob: String,
-    #[serde(default = "iso_name")]
-    iso_knob: String,
-    #[serde(default = "lux_name")]
-    lux_signal: String,
-    /// Reference exposure `Exp_def`, seconds (§4.2: 1/60 s).
-    exp_def_s: f64,
-    t_safe_acc: MapSpec,
-    t_safe_gyro: MapSpec,
-    iso_def: MapSpec,
+/// A reflex rule a modality crate defines: the baseline its device's readings call for.
+pub trait ReflexRule: std::any::Any + std::fmt::Debug + Send + Sync {
+    /// The rule's setting for `r`, as grid indices; knobs it does not govern stay at `rest`.
+    fn baseline(&self, env: &Envelope, r: &Readings, rest: &Setting) -> Proposal;
 }
 
-fn exposure_name() -> String {
-    "exposure".into()
-}
-fn iso_name() -> String {
-    "iso".into()
-}
-fn lux_name() -> String {
-    "lux".into()
+/// Builds a rule from its device spec.
+pub type BuildRule = fn(file: &str, envelope: &Envelope) -> Result<Arc<dyn ReflexRule>, SpecError>;
+
+/// A rule kind: its name in `[reflex] rule` and how it is built from the device spec (its
+/// `[reflex]` table through [`Envelope::section`], its maps through [`crate::envelope::load_rule_map`]).
+#[derive(Clone, Copy)]
+pub struct RuleKind {
+    pub name: &'static str,
+    pub build: BuildRule,
 }
 
-/// §4.2's camera rule:
-/// `Exp_t = max(min(T_safe(acc), T_safe(gyro)), T_safe(lux))`,
-/// `ISO_t = min(ISO_def(lux)·Exp_def/Exp_t, ISO_cap(lux))`, where `T_safe(lux)` and `ISO_cap(lux)`
-/// are the envelope's `exposure.min` and `iso.max` bounds.
-#[derive(Debug, Clone)]
-pub struct CameraExposure {
-    exposure: usize,
-    iso: usize,
-    lux: usize,
-    t_safe_acc: Bound,
-    t_safe_gyro: Bound,
-    t_safe_lux: Bound,
-    iso_cap: Bound,
-    iso_def: PiecewiseLinear,
-    exp_def: f64,
-}
-
-/// The continuous targets of the camera rule, before snapping to the grids.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CameraTargets {
-    pub exposure_s: f64,
-    pub iso: f64,
-}
-
-impl CameraExposure {
-    #[inline]
-    pub fn targets(&self, r: &Readings) -> CameraTargets {
-        let motion = self
-            .t_safe_acc
-            .map
-            .eval(r.get(self.t_safe_acc.signal))
-            .min(self.t_safe_gyro.map.eval(r.get(self.t_safe_gyro.signal)));
-        let lux = r.get(self.lux);
-        let exposure_s = motion.max(self.t_safe_lux.map.eval(r.get(self.t_safe_lux.signal)));
-        let iso =
-            (self.iso_def.eval(lux) * self.exp_def / exposure_s).min(self.iso_cap.map.eval(r.get(self.iso_cap.signal)));
-        CameraTargets { exposure_s, iso }
-    }
-    pub fn exposure_knob(&self) -> usize {
-        self.exposure
-    }
-    pub fn iso_knob(&self) -> usize {
-        self.iso
+impl std::fmt::Debug for RuleKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RuleKind").field("name", &self.name).finish()
     }
 }
 
@@ -114,9 +65,23 @@ impl KnobMaps {
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Rule {
-    CameraExposure(CameraExposure),
     KnobMaps(KnobMaps),
     Hold,
+    /// A rule of a modality crate ([`RuleKind`]).
+    Custom {
+        name: &'static str,
+        rule: Arc<dyn ReflexRule>,
+    },
+}
+
+impl Rule {
+    /// The modality crate's rule as its own type (`None`: another rule).
+    pub fn get<T: ReflexRule>(&self) -> Option<&T> {
+        match self {
+            Rule::Custom { rule, .. } => (rule.as_ref() as &dyn std::any::Any).downcast_ref::<T>(),
+            _ => None,
+        }
+    }
 }
 
 /// L1 for one device: its envelope and its rule.
@@ -137,27 +102,46 @@ impl Reflex {
         Self::new(file, Envelope::from_toml_str(file, src)?)
     }
 
-    /// Builds the rule named in the envelope's `[reflex]` section (none: `hold`).
+    /// [`Reflex::load`] with the rules of modality crates besides the built-in ones.
+    pub fn load_with(path: &Path, rules: &[RuleKind]) -> Result<Self, SpecError> {
+        let file = path.display().to_string();
+        let src = std::fs::read_to_string(path).map_err(|e| SpecError::new(&file, "", format!("cannot read: {e}")))?;
+        Self::from_toml_str_with(&file, &src, rules)
+    }
+
+    /// [`Reflex::from_toml_str`] with the rules of modality crates besides the built-in ones.
+    pub fn from_toml_str_with(file: &str, src: &str, rules: &[RuleKind]) -> Result<Self, SpecError> {
+        Self::with_rules(file, Envelope::from_toml_str(file, src)?, rules)
+    }
+
+    /// Builds the rule named in the envelope's `[reflex]` section (none: `hold`) from the built-in
+    /// rules.
     pub fn new(file: &str, envelope: Envelope) -> Result<Self, SpecError> {
+        Self::with_rules(file, envelope, &[])
+    }
+
+    /// Builds the rule named in the envelope's `[reflex]` section: a built-in one or one of `rules`.
+    pub fn with_rules(file: &str, envelope: Envelope, rules: &[RuleKind]) -> Result<Self, SpecError> {
         let rule = match &envelope.spec.reflex {
             None => Rule::Hold,
             Some(t) => match t.get("rule").and_then(toml::Value::as_str) {
                 Some("hold") => Rule::Hold,
-                Some("camera_exposure") => {
-                    let c: CameraExposureSpec = envelope.section(file, "reflex")?;
-                    Rule::CameraExposure(camera_rule(file, &envelope, &c)?)
-                }
                 Some("knob_maps") => {
                     let c: KnobMapsSpec = envelope.section(file, "reflex")?;
                     Rule::KnobMaps(knob_maps_rule(file, &envelope, &c)?)
                 }
-                other => {
-                    return Err(SpecError::new(
-                        file,
-                        "reflex.rule",
-                        format!("unknown rule {other:?} (known: {})", RULES.join(", ")),
-                    ));
-                }
+                other => match rules.iter().find(|k| Some(k.name) == other) {
+                    Some(k) => Rule::Custom { name: k.name, rule: (k.build)(file, &envelope)? },
+                    None => {
+                        let known: Vec<&str> =
+                            BUILTIN_RULES.iter().copied().chain(rules.iter().map(|k| k.name)).collect();
+                        return Err(SpecError::new(
+                            file,
+                            "reflex.rule",
+                            format!("unknown rule {other:?} (known here: {})", known.join(", ")),
+                        ));
+                    }
+                },
             },
         };
         Ok(Self { envelope, rule })
@@ -190,17 +174,7 @@ impl Reflex {
                 }
                 Proposal::new(&idx[..knobs.len()]).unwrap_or_else(|| Proposal::from_setting(&defaults))
             }
-            Rule::CameraExposure(c) => {
-                let t = c.targets(r);
-                let knobs = self.envelope.knobs();
-                let mut idx = [0i32; MAX_KNOBS];
-                for (k, v) in idx.iter_mut().enumerate().take(knobs.len()) {
-                    *v = i32::from(rest.get(k));
-                }
-                idx[c.exposure] = i32::from(knobs[c.exposure].grid.nearest(t.exposure_s));
-                idx[c.iso] = i32::from(knobs[c.iso].grid.nearest(t.iso));
-                Proposal::new(&idx[..knobs.len()]).unwrap_or_else(|| Proposal::from_setting(&rest))
-            }
+            Rule::Custom { rule, .. } => rule.baseline(&self.envelope, r, &rest),
         }
     }
 
@@ -231,78 +205,4 @@ fn knob_maps_rule(file: &str, env: &Envelope, c: &KnobMapsSpec) -> Result<KnobMa
         maps.push((k, crate::envelope::load_rule_map(env, file, &key, m, env.knobs()[k].unit)?));
     }
     Ok(KnobMaps { maps })
-}
-
-fn camera_rule(file: &str, env: &Envelope, c: &CameraExposureSpec) -> Result<CameraExposure, SpecError> {
-    let knob = |key: &str, name: &str| {
-        env.knob_index(name).ok_or_else(|| SpecError::new(file, key, format!("no knob `{name}` in this device")))
-    };
-    let exposure = knob("reflex.exposure_knob", &c.exposure_knob)?;
-    let iso = knob("reflex.iso_knob", &c.iso_knob)?;
-    let lux = env
-        .signal_index(&c.lux_signal)
-        .ok_or_else(|| SpecError::new(file, "reflex.lux_signal", format!("no signal `{}`", c.lux_signal)))?;
-    if env.knobs()[exposure].unit.dimension != crate::units::Dimension::Time {
-        return Err(SpecError::new(file, "reflex.exposure_knob", "the exposure knob must be a time"));
-    }
-    if !(c.exp_def_s.is_finite() && c.exp_def_s > 0.0) {
-        return Err(SpecError::new(file, "reflex.exp_def_s", format!("must be a positive time, got {}", c.exp_def_s)));
-    }
-    let need = |key: &str, m: &MapSpec, trend: Trend, why: &str| {
-        if m.trend != trend {
-            Err(SpecError::new(file, format!("{key}.trend"), format!("must be {trend:?}: {why}")))
-        } else {
-            Ok(())
-        }
-    };
-    need("reflex.t_safe_acc", &c.t_safe_acc, Trend::NonIncreasing, "larger motion maps to a shorter exposure")?;
-    need("reflex.t_safe_gyro", &c.t_safe_gyro, Trend::NonIncreasing, "larger motion maps to a shorter exposure")?;
-    need("reflex.iso_def", &c.iso_def, Trend::NonIncreasing, "more light needs less gain")?;
-    let time = env.knobs()[exposure].unit;
-    let t_safe_acc = crate::envelope::load_rule_map(env, file, "reflex.t_safe_acc", &c.t_safe_acc, time)?;
-    let t_safe_gyro = crate::envelope::load_rule_map(env, file, "reflex.t_safe_gyro", &c.t_safe_gyro, time)?;
-    let iso_unit = env.knobs()[iso].unit;
-    let iso_def = crate::envelope::load_rule_map(env, file, "reflex.iso_def", &c.iso_def, iso_unit)?;
-    if iso_def.signal != lux {
-        return Err(SpecError::new(file, "reflex.iso_def.signal", "ISO_def is a function of illuminance"));
-    }
-    let t_safe_lux = env.min_bound(exposure).cloned().ok_or_else(|| {
-        SpecError::new(
-            file,
-            format!("bounds.{}.min", c.exposure_knob),
-            "the camera rule needs T_safe(lux) as the exposure's min bound",
-        )
-    })?;
-    if t_safe_lux.signal != lux || t_safe_lux.map.trend() != Trend::NonIncreasing {
-        return Err(SpecError::new(
-            file,
-            format!("bounds.{}.min", c.exposure_knob),
-            "T_safe(lux) must be a non_increasing map of the lux signal (darker needs a longer floor)",
-        ));
-    }
-    let iso_cap = env.max_bound(iso).cloned().ok_or_else(|| {
-        SpecError::new(
-            file,
-            format!("bounds.{}.max", c.iso_knob),
-            "the camera rule needs ISO_cap(lux) as the ISO's max bound",
-        )
-    })?;
-    if iso_cap.signal != lux {
-        return Err(SpecError::new(
-            file,
-            format!("bounds.{}.max.signal", c.iso_knob),
-            "ISO_cap is a function of illuminance",
-        ));
-    }
-    Ok(CameraExposure {
-        exposure,
-        iso,
-        lux,
-        t_safe_acc,
-        t_safe_gyro,
-        t_safe_lux,
-        iso_cap,
-        iso_def: iso_def.map,
-        exp_def: c.exp_def_s,
-    })
 }

@@ -301,11 +301,10 @@ fn wanted(c: Capture) -> Wanted {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ati_core::Reflex;
 
     #[test]
     fn settings_are_narrowed_to_the_ranges_the_phone_reports() {
-        let reflex = Reflex::from_toml_str("s25", ati_core::devices::S25_CAMERA).expect("spec");
+        let reflex = ati_camera::rule::reflex("s25", ati_core::devices::S25_CAMERA).expect("spec");
         let e = reflex.envelope();
         let mut cam = Camera::new(&[e]).expect("camera knobs");
         let narrow = crate::bridge::Camera {
@@ -341,8 +340,8 @@ mod tests {
 
     #[test]
     fn a_setting_from_another_envelope_is_refused() {
-        let s25 = Reflex::from_toml_str("s25", ati_core::devices::S25_CAMERA).expect("spec");
-        let sim = Reflex::from_toml_str("sim", ati_core::devices::SIM_CAMERA).expect("spec");
+        let s25 = ati_camera::rule::reflex("s25", ati_core::devices::S25_CAMERA).expect("spec");
+        let sim = ati_camera::rule::reflex("sim", ati_core::devices::SIM_CAMERA).expect("spec");
         let mut cam = Camera::new(&[s25.envelope()]).expect("camera knobs");
         let r = sim.envelope().readings_named(&[("lux", 100.0), ("acc", 0.0), ("gyro", 0.0)]).expect("readings");
         let other = sim.enforce(&sim.baseline(&r, None), &r, None).enforced;

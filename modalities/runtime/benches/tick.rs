@@ -29,7 +29,9 @@ fn tick(c: &mut Criterion) {
         cost: 0.1,
     };
     let mut g = c.benchmark_group("runtime");
-    for (name, spec) in devices::ALL {
+    // The camera specs name ati-camera's rule, which this crate does not know: their ticks are
+    // measured by ati-camera's `decision` bench and the daemon's `live` bench.
+    for (name, spec) in devices::ALL.iter().filter(|(n, _)| !n.contains("camera")) {
         let reflex = Reflex::from_toml_str(name, spec).expect("the embedded specs load");
         let control = EpisodeLoop::new(name.to_string(), reflex.clone(), &lc).expect("the embedded specs load");
         let backend = Box::new(Scripted::new(reflex.envelope().clone(), 3.0, 30.0, 1));

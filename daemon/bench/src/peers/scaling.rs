@@ -12,7 +12,6 @@ use ati_camera::photo::LinearImage;
 use ati_camera::quality::{QvScratch, quality};
 use ati_camera::sensor::{Capture, SensorModel};
 use ati_camera::track::{Light, Track, TrackConfig};
-use ati_core::Reflex;
 use ati_core::calibration::{Bandit, Calibration, Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
 use plotters::prelude::*;
@@ -129,7 +128,7 @@ pub fn decision_vs_table(samples: usize) -> Result<(Curve, Curve), PeersError> {
 /// `n` simulated camera loops at once, each on its own thread (render a scene frame through the
 /// sensor model, QV, L1/L2): wall time per tick and the aggregate ticks per second.
 pub fn loops_vs_modalities(photo: &LinearImage, ticks: usize) -> Result<Curve, PeersError> {
-    let reflex = Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).map_err(|e| PeersError::Ati(e.to_string()))?;
+    let reflex = ati_camera::rule::reflex("sim-camera.toml", SIM_CAMERA).map_err(|e| PeersError::Ati(e.to_string()))?;
     let model = SensorModel::PHONE;
     let track = Track::new(TrackConfig::default(), model, 1, 320, 240);
     let lap = track.lap(Light::Dark, 3);

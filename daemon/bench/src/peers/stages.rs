@@ -14,7 +14,7 @@ use ati_camera::sensor::{Capture, SensorModel};
 use ati_camera::track::{Light, Track, TrackConfig};
 use ati_core::calibration::{Calibration, Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
-use ati_core::{Metric, Reflex, SensorControl};
+use ati_core::{Metric, SensorControl};
 use ati_imu::{Filter, FilterKind, G, Sample};
 #[cfg(test)]
 use nalgebra::UnitQuaternion;
@@ -164,7 +164,7 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
     let inp = inputs(opts, clf.labels())?;
 
     // ---- camera: L1 + L2
-    let reflex = Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).map_err(ati_err)?;
+    let reflex = ati_camera::rule::reflex("sim-camera.toml", SIM_CAMERA).map_err(ati_err)?;
     let env = reflex.envelope();
     let raw: Vec<[f64; 3]> = (0..64)
         .map(|i| {

@@ -202,7 +202,7 @@ impl Envelope {
 
     /// Deserialises the `[reflex]` or `[calibration]` section, re-reading the spec's text when it
     /// is known so that a bad value is reported with its line and key.
-    pub(crate) fn section<T: serde::de::DeserializeOwned>(&self, file: &str, name: &str) -> Result<T, SpecError> {
+    pub fn section<T: serde::de::DeserializeOwned>(&self, file: &str, name: &str) -> Result<T, SpecError> {
         #[derive(serde::Deserialize)]
         struct Reflex<T> {
             reflex: T,
@@ -593,7 +593,7 @@ fn load_map(
 }
 
 /// Validates a reflex map (a rule parameter, not a bound): same checks as a bound's map.
-pub(crate) fn load_rule_map(
+pub fn load_rule_map(
     env: &Envelope,
     file: &str,
     base: &str,

@@ -106,7 +106,7 @@ mod tests {
 
     #[test]
     fn a_view_reports_the_enforced_setting_against_what_was_asked() {
-        let (name, spec) = devices::ALL.iter().find(|(n, _)| *n == "sim-camera").expect("the embedded camera");
+        let (name, spec) = devices::ALL.iter().find(|(n, _)| *n == "mic").expect("the embedded microphone");
         let reflex = Reflex::from_toml_str(name, spec).expect("it loads");
         let env = reflex.envelope();
         let values: Vec<f64> = env.signals().iter().map(|s| (s.min + s.max) / 2.0).collect();

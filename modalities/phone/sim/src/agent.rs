@@ -30,7 +30,7 @@ use ati_camera::experiment::{Rig, RigConfig, Sensing, frame_seed};
 use ati_camera::scene::{Scene, load_scenes};
 use ati_camera::sensor::Capture;
 use ati_camera::track::{Lap, Light};
-use ati_core::{Reflex, devices};
+use ati_core::devices;
 
 use crate::faults::{Faults, Next};
 
@@ -103,7 +103,7 @@ impl World {
         if scenes.is_empty() {
             return Err(AgentError::Scenes(format!("{} has no scenes", cfg.scenes.display())));
         }
-        let reflex = Reflex::from_toml_str("<embedded s25-camera.toml>", devices::S25_CAMERA)
+        let reflex = ati_camera::rule::reflex("<embedded s25-camera.toml>", devices::S25_CAMERA)
             .map_err(|e| AgentError::Spec(e.to_string()))?;
         let rig = Rig::new(RigConfig { seed: cfg.seed, ..RigConfig::default() }, reflex);
         let camera = Camera {

@@ -4,13 +4,13 @@
 
 use std::hint::black_box;
 
+use ati_core::Proposal;
 use ati_core::calibration::{Calibration, Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
-use ati_core::{Proposal, Reflex};
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn decision(c: &mut Criterion) {
-    let reflex = Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).unwrap();
+    let reflex = ati_camera::rule::reflex("sim-camera.toml", SIM_CAMERA).unwrap();
     let env = reflex.envelope();
     // A spread of readings so that every branch of the maps is exercised.
     let readings: Vec<_> = (0..64)

@@ -2,18 +2,18 @@
 
 #![allow(clippy::unwrap_used)] // test and bench code: a failed unwrap is a failed run
 
+use ati_camera::rule::CameraExposure;
 use ati_core::devices::{S25_CAMERA, SIM_CAMERA};
 use ati_core::envelope::clamp;
-use ati_core::reflex::Rule;
 use ati_core::sensor::{CameraCommand, camera_commands};
 use ati_core::{Proposal, ReadingError, Reflex, Setting};
 
 fn camera() -> Reflex {
-    Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).expect("embedded spec is valid")
+    ati_camera::rule::reflex("sim-camera.toml", SIM_CAMERA).expect("embedded spec is valid")
 }
 
 fn targets(r: &Reflex, lux: f64, acc: f64, gyro: f64) -> (f64, f64) {
-    let Rule::CameraExposure(c) = r.rule() else { panic!("camera rule expected") };
+    let Some(c) = r.rule().get::<CameraExposure>() else { panic!("camera rule expected") };
     let rd = r.envelope().readings_named(&[("lux", lux), ("acc", acc), ("gyro", gyro)]).unwrap();
     let t = c.targets(&rd);
     (t.exposure_s, t.iso)
@@ -105,7 +105,7 @@ fn readings_reject_nan_and_out_of_range_values() {
 
 #[test]
 fn table_3_commands_and_slew_limits_on_the_s25_spec() {
-    let r = Reflex::from_toml_str("s25-camera.toml", S25_CAMERA).unwrap();
+    let r = ati_camera::rule::reflex("s25-camera.toml", S25_CAMERA).unwrap();
     let env = r.envelope();
     let rd = env.readings_named(&[("lux", 150.0), ("acc", 0.2), ("gyro", 0.0)]).unwrap();
     let pan = env.knob_index("gimbal_pan").unwrap();
@@ -136,7 +136,7 @@ fn table_3_commands_and_slew_limits_on_the_s25_spec() {
 fn rejected(from: &str, to: &str) -> ati_core::SpecError {
     assert!(SIM_CAMERA.contains(from), "fixture line not found: {from}");
     let src = SIM_CAMERA.replacen(from, to, 1);
-    Reflex::from_toml_str("bad.toml", &src).expect_err("spec must be rejected")
+    ati_camera::rule::reflex("bad.toml", &src).expect_err("spec must be rejected")
 }
 
 #[test]
@@ -190,7 +190,7 @@ fn units_are_converted_on_load() {
     );
     assert_ne!(ms, SIM_CAMERA);
     let a = camera();
-    let b = Reflex::from_toml_str("ms.toml", &ms).unwrap();
+    let b = ati_camera::rule::reflex("ms.toml", &ms).unwrap();
     for lux in [0.5, 7.0, 20.0, 99.0, 400.0, 5000.0] {
         let rd = a.envelope().readings_named(&[("lux", lux), ("acc", 0.0), ("gyro", 0.0)]).unwrap();
         let p = Proposal::new(&[0, 0]).unwrap();

@@ -2,7 +2,7 @@
 //! where wall-clock time drowns in host jitter:
 //!
 //! ```text
-//! cargo build --release -p ati-core --example decision_instructions
+//! cargo build --release -p ati-camera --example decision_instructions
 //! valgrind --tool=callgrind --callgrind-out-file=/dev/null target/release/examples/decision_instructions 0
 //! valgrind --tool=callgrind --callgrind-out-file=/dev/null target/release/examples/decision_instructions 100000
 //! ```
@@ -12,13 +12,12 @@
 
 use std::hint::black_box;
 
-use ati_core::Reflex;
 use ati_core::calibration::{Calibration, Mode, Strategy};
 use ati_core::devices::SIM_CAMERA;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let n: usize = std::env::args().nth(1).map(|a| a.parse()).transpose()?.unwrap_or(100_000);
-    let reflex = Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA)?;
+    let reflex = ati_camera::rule::reflex("sim-camera.toml", SIM_CAMERA)?;
     let env = reflex.envelope();
     let mut readings = Vec::new();
     for i in 0..64 {

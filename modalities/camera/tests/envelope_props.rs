@@ -8,8 +8,8 @@ use ati_core::{Proposal, Reflex, Setting};
 use proptest::prelude::*;
 use std::sync::LazyLock;
 
-static SIM: LazyLock<Reflex> = LazyLock::new(|| Reflex::from_toml_str("sim-camera.toml", SIM_CAMERA).unwrap());
-static S25: LazyLock<Reflex> = LazyLock::new(|| Reflex::from_toml_str("s25-camera.toml", S25_CAMERA).unwrap());
+static SIM: LazyLock<Reflex> = LazyLock::new(|| ati_camera::rule::reflex("sim-camera.toml", SIM_CAMERA).unwrap());
+static S25: LazyLock<Reflex> = LazyLock::new(|| ati_camera::rule::reflex("s25-camera.toml", S25_CAMERA).unwrap());
 
 fn reading_strategy() -> impl Strategy<Value = (f64, f64, f64)> {
     let lux =
