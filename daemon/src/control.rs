@@ -212,7 +212,7 @@ impl Hub {
     }
 
     pub fn info(&self, m: &Modality) -> ModalityInfo {
-        let rt = m.rt();
+        let rt = m.episode_loop();
         let env = rt.reflex.envelope();
         let l2 = &rt.l2;
         let signal_name = |i: usize| env.signals().get(i).map(|s| s.name.clone()).unwrap_or_default();
@@ -257,7 +257,7 @@ impl Hub {
     }
 
     pub fn table(&self, m: &Modality) -> TableView {
-        table_view(&m.name, &m.rt())
+        table_view(&m.name, &m.episode_loop())
     }
 
     /// Applies cell edits (all or none), persists the table, returns it.
@@ -267,7 +267,7 @@ impl Hub {
         }
         let now = self.clock.now();
         {
-            let mut rt = m.rt();
+            let mut rt = m.episode_loop();
             let b = &rt.l2.bandit;
             let (contexts, arms) = (b.contexts(), b.arms());
             let mut t = b.table().clone();
@@ -300,14 +300,14 @@ impl Hub {
 
     /// Clears the table and the statistics.
     pub async fn reset(&self, m: &Modality) -> Result<TableView, ApiError> {
-        m.rt().l2.bandit.reset();
+        m.episode_loop().l2.bandit.reset();
         self.persist_table(m).await?;
         self.persist_stats(m).await?;
         Ok(self.table(m))
     }
 
     pub async fn set_mode(&self, m: &Modality, mode: Mode) -> Result<ModalityInfo, ApiError> {
-        m.rt().l2.bandit.set_mode(mode);
+        m.episode_loop().l2.bandit.set_mode(mode);
         self.store.set_mode(&m.name, mode).await?;
         Ok(self.info(m))
     }
@@ -316,7 +316,7 @@ impl Hub {
     pub async fn consolidate(&self, m: &Modality) -> Result<(usize, TableView), ApiError> {
         let now = self.clock.now();
         let added = {
-            let mut rt = m.rt();
+            let mut rt = m.episode_loop();
             let before = rt.l2.bandit.table().consolidated();
             rt.l2.bandit.consolidate(now).saturating_sub(before)
         };
@@ -326,19 +326,19 @@ impl Hub {
 
     /// The table in `atid table export`'s JSON format.
     pub fn export(&self, m: &Modality) -> Result<String, ApiError> {
-        serde_json::to_string_pretty(m.rt().l2.bandit.table()).map_err(|e| ApiError::Internal(e.to_string()))
+        serde_json::to_string_pretty(m.episode_loop().l2.bandit.table()).map_err(|e| ApiError::Internal(e.to_string()))
     }
 
     pub async fn import(&self, m: &Modality, json: &str) -> Result<TableView, ApiError> {
         let t: LookupTable =
             serde_json::from_str(json).map_err(|e| invalid("json", format!("not a lookup table: {e}")))?;
-        m.rt().l2.bandit.set_table(t).map_err(|e| invalid("json", e.to_string()))?;
+        m.episode_loop().l2.bandit.set_table(t).map_err(|e| invalid("json", e.to_string()))?;
         self.persist_table(m).await?;
         Ok(self.table(m))
     }
 
     pub fn feedback(&self, m: &Modality, context: i64, arm: i64, reward: f64) -> Result<(u32, f64), ApiError> {
-        let mut rt = m.rt();
+        let mut rt = m.episode_loop();
         let b = &mut rt.l2.bandit;
         let c = u16::try_from(context)
             .ok()
@@ -358,7 +358,7 @@ impl Hub {
 
     async fn persist_table(&self, m: &Modality) -> Result<(), ApiError> {
         let (table, offsets) = {
-            let rt = m.rt();
+            let rt = m.episode_loop();
             let l2 = &rt.l2;
             (l2.bandit.table().clone(), (0..l2.bandit.arms()).map(|a| l2.arms.offsets(a).to_vec()).collect::<Vec<_>>())
         };
@@ -367,7 +367,7 @@ impl Hub {
     }
 
     async fn persist_stats(&self, m: &Modality) -> Result<(), ApiError> {
-        let bandit = m.rt().l2.bandit.clone();
+        let bandit = m.episode_loop().l2.bandit.clone();
         self.store.save_stats(&m.name, &bandit).await?;
         Ok(())
     }
@@ -386,7 +386,7 @@ impl Hub {
         if let Some(p) = &input.payload {
             check_payload(m, p)?;
         }
-        let mut guard = m.rt();
+        let mut guard = m.episode_loop();
         let rt = &mut *guard;
         let env = rt.reflex.envelope();
         let mut values = vec![0.0; env.signals().len()];

@@ -341,8 +341,8 @@ impl Modality {
         }
     }
 
-    /// L1/L2 state (held for one decision).
-    pub fn rt(&self) -> MutexGuard<'_, EpisodeLoop> {
+    /// The modality's L1/L2 state, locked (hold it for one decision, not across an await).
+    pub fn episode_loop(&self) -> MutexGuard<'_, EpisodeLoop> {
         self.core.control()
     }
 

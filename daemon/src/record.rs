@@ -156,7 +156,7 @@ pub async fn start(
             continue;
         };
         let header = {
-            let control = m.rt();
+            let control = m.episode_loop();
             let env = control.reflex.envelope();
             Header {
                 modality: m.name.clone(),

@@ -169,7 +169,7 @@ fn blueprint(modalities: &[Arc<Modality>]) -> Blueprint {
 }
 
 fn knob_names(m: &Modality) -> Vec<String> {
-    m.rt().reflex.envelope().knobs().iter().map(|k| k.name.clone()).collect()
+    m.episode_loop().reflex.envelope().knobs().iter().map(|k| k.name.clone()).collect()
 }
 
 /// Scalar column buffers of one modality.

@@ -513,7 +513,7 @@ impl Running {
         };
         for m in &hub.modalities {
             let (bandit, offsets) = {
-                let rt = m.rt();
+                let rt = m.episode_loop();
                 let l2 = &rt.l2;
                 (l2.bandit.clone(), (0..l2.bandit.arms()).map(|a| l2.arms.offsets(a).to_vec()).collect::<Vec<_>>())
             };

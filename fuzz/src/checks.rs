@@ -198,7 +198,7 @@ pub fn control_requests(data: &[u8]) {
         match c.hub.decide(i, m, &input, None) {
             Ok(out) => {
                 assert!(out.propensity > 0.0 && out.propensity <= 1.0, "propensity {}", out.propensity);
-                let rt = m.rt();
+                let rt = m.episode_loop();
                 let env = rt.reflex.envelope();
                 for k in &out.setting {
                     let knob = env.knobs().iter().find(|x| x.name == k.name).expect("a knob of the envelope");
@@ -220,12 +220,12 @@ pub fn control_requests(data: &[u8]) {
             Err(e) => return refused(e),
         };
         let (contexts, arms) = {
-            let rt = m.rt();
+            let rt = m.episode_loop();
             (rt.l2.bandit.contexts(), rt.l2.bandit.arms())
         };
         match c.rt.block_on(c.hub.edit_cells(m, &atid::api::grpc::cell_edits(&r))) {
             Ok(t) => {
-                let rt = m.rt();
+                let rt = m.episode_loop();
                 let table = rt.l2.bandit.table();
                 assert_eq!(table.entries.len(), usize::from(contexts));
                 assert!(table.entries.iter().flatten().all(|e| e.arm < arms && e.value.is_finite()), "{t:?}");

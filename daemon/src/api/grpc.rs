@@ -476,7 +476,7 @@ impl Telemetry for Services {
             let tx = tx.clone();
             let hub = self.hub.clone();
             let (names, signals) = {
-                let rt = m.rt();
+                let rt = m.episode_loop();
                 let env = rt.reflex.envelope();
                 (
                     env.knobs().iter().map(|k| k.name.clone()).collect::<Vec<_>>(),

@@ -384,7 +384,7 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
     f.gauge(
         "atid_consolidated_contexts",
         "Contexts with a lookup-table entry.",
-        per(&|m| m.rt().l2.bandit.table().consolidated() as f64),
+        per(&|m| m.episode_loop().l2.bandit.table().consolidated() as f64),
     );
     f.counter("atid_decisions_logged_total", "Decisions written to the store.", one(c(&hub.decisions_logged)));
     f.gauge(

@@ -340,7 +340,7 @@ async fn live(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> A
         watch_frames(&ctx, m);
     }
     let (knobs, signals) = {
-        let rt = m.rt();
+        let rt = m.episode_loop();
         let env = rt.reflex.envelope();
         let knobs: Vec<_> = env.knobs().iter().map(|k| json!({ "name": k.name, "unit": k.unit.to_string() })).collect();
         let signals: Vec<_> = env.signals().iter().map(|s| s.name.clone()).collect();
