@@ -73,8 +73,8 @@ impl Globals {
         if let Some(d) = &self.db {
             v.push(("ATI_DB", d.clone().into_os_string()));
         }
-        if let Some(f) = self.log_format {
-            v.push(("ATI_LOG_FORMAT", (if f == LogFormat::Json { "json" } else { "text" }).into()));
+        if let Some(name) = self.log_format.and_then(|f| clap::ValueEnum::to_possible_value(&f)) {
+            v.push(("ATI_LOG_FORMAT", name.get_name().into()));
         }
         v
     }

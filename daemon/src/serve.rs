@@ -776,7 +776,10 @@ fn step(
             tap.raw(raw, &m.waits.record);
         }
     }
-    m.observe(&t, hub.started.elapsed().as_millis() as u64);
+    // The clock is read once, and only on ticks that decided (a frame): the telemetry's last-frame
+    // time and the frame's copy below both use it; `observe` reads it only then.
+    let uptime_ms = if t.step.is_some() { hub.started.elapsed().as_millis() as u64 } else { 0 };
+    m.observe(&t, uptime_ms);
     if let Some(row) = t.ended.take() {
         // Back-pressure rather than loss: one row per episode never fills the queue in practice;
         // if it does, the wait is counted.
@@ -791,11 +794,10 @@ fn step(
     }
     let Some(s) = t.step else { return };
     let obs = t.obs;
-    // The frame is copied only while the dashboard watches it or Rerun's next frame is due (the
-    // clock is read only on ticks that have a frame).
+    // The frame is copied only while the dashboard watches it or Rerun's next frame is due.
     let image = match &obs.payload {
         Some(ati_core::escalation::Payload::Image { width, height, channels: 3, data })
-            if m.image_wanted(hub.started.elapsed().as_millis() as u64, now.0) =>
+            if m.image_wanted(uptime_ms, now.0) =>
         {
             Some(Arc::new(RgbImage { width: *width, height: *height, rgb: data.clone() }))
         }

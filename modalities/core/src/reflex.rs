@@ -61,8 +61,6 @@ impl KnobMaps {
     }
 }
 
-// Built once per device at load and never moved in a loop: the size difference costs nothing.
-#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Rule {
     KnobMaps(KnobMaps),
