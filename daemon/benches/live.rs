@@ -12,7 +12,8 @@ use ati_core::envelope::{KnobView, SettingView};
 use ati_core::{Reflex, Timestamp, devices};
 use ati_runtime::scripted::Scripted;
 use ati_runtime::{EpisodeLoop, LoopConfig, ModalitySpec};
-use atid::hub::{Event, Modality, RgbImage};
+use atid::event::{Event, RgbImage};
+use atid::hub::Modality;
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn modality() -> Modality {

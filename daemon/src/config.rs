@@ -47,7 +47,7 @@ pub struct ServerConfig {
     pub token: String,
     /// More tokens, each `read` or `write`, held as the SHA-256 of the token (`atid token`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub tokens: Vec<crate::api::auth::HashedToken>,
+    pub tokens: Vec<crate::token::HashedToken>,
     /// TLS on both listeners (`[server.tls] cert`, `key`, optional `client_ca`); reloaded on SIGHUP.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tls: Option<crate::tls::TlsConfig>,
@@ -79,6 +79,40 @@ pub struct RerunConfig {
     /// Camera frames sent per second of the loop's clock, as JPEG (0: none).
     pub frames_per_s: f64,
     pub jpeg_quality: u8,
+}
+
+/// Where the Rerun trace goes (`[rerun] sink`; `--save`, `--connect`, `--spawn`).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum RerunSink {
+    #[default]
+    Off,
+    Save(PathBuf),
+    /// A running viewer's gRPC proxy.
+    Connect(String),
+    /// Start a viewer (`rerun` on the PATH) and stream to it.
+    Spawn,
+}
+
+/// A `[rerun] sink` that names no sink.
+#[derive(Debug, thiserror::Error)]
+#[error("`{0}`: expected \"\", save=FILE.rrd, connect, connect=rerun+http://HOST:PORT/proxy or spawn")]
+pub struct BadSink(pub String);
+
+impl RerunSink {
+    /// `[rerun] sink`: "", `save=FILE.rrd`, `connect`, `connect=URL` or `spawn`.
+    pub fn parse(spec: &str) -> Result<RerunSink, BadSink> {
+        let spec = spec.trim();
+        Ok(match spec {
+            "" => RerunSink::Off,
+            "spawn" => RerunSink::Spawn,
+            "connect" => RerunSink::Connect(rerun::DEFAULT_CONNECT_URL.to_string()),
+            _ => match spec.split_once('=') {
+                Some(("save", p)) if !p.is_empty() => RerunSink::Save(PathBuf::from(p)),
+                Some(("connect", u)) if !u.is_empty() => RerunSink::Connect(u.to_string()),
+                _ => return Err(BadSink(spec.to_string())),
+            },
+        })
+    }
 }
 
 impl Default for RerunConfig {
@@ -355,7 +389,7 @@ impl Config {
             }
         }
         for (i, t) in sv.tokens.iter().enumerate() {
-            crate::api::auth::parse_hash(&t.sha256)
+            crate::token::parse_hash(&t.sha256)
                 .map_err(|r| SpecError::new(file, format!("server.tokens[{i}].sha256"), r))?;
         }
         if sv.max_request_bytes < 1024 {
@@ -371,7 +405,7 @@ impl Config {
             }
         }
         let rr = &c.rerun;
-        crate::rerun_sink::Sink::parse(&rr.sink).map_err(|e| SpecError::new(file, "rerun.sink", e.to_string()))?;
+        RerunSink::parse(&rr.sink).map_err(|e| SpecError::new(file, "rerun.sink", e.to_string()))?;
         if !(rr.frames_per_s.is_finite() && (0.0..=240.0).contains(&rr.frames_per_s)) {
             return Err(SpecError::new(
                 file,
@@ -657,5 +691,20 @@ mod tests {
         let src = DEFAULT.replacen(r#"l4 = "local""#, r#"l4 = "openai+http://127.0.0.1:8000/v1""#, 1);
         let c = Config::parse("vlm.toml", &src, Path::new(".")).unwrap();
         assert_eq!(c.escalation.l4, "openai+http://127.0.0.1:8000/v1");
+    }
+
+    #[test]
+    fn sink_specs_parse_and_a_bad_one_is_named() {
+        assert_eq!(RerunSink::parse("").unwrap(), RerunSink::Off);
+        assert_eq!(RerunSink::parse("save=a.rrd").unwrap(), RerunSink::Save("a.rrd".into()));
+        assert_eq!(RerunSink::parse("connect").unwrap(), RerunSink::Connect(rerun::DEFAULT_CONNECT_URL.into()));
+        assert_eq!(
+            RerunSink::parse("connect=rerun+http://h:1/proxy").unwrap(),
+            RerunSink::Connect("rerun+http://h:1/proxy".into())
+        );
+        assert_eq!(RerunSink::parse("spawn").unwrap(), RerunSink::Spawn);
+        let e = RerunSink::parse("save=").unwrap_err().to_string();
+        assert!(e.starts_with("`save=`: expected"), "{e}");
+        assert!(RerunSink::parse("viewer").is_err());
     }
 }

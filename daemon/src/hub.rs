@@ -7,55 +7,22 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use ati_core::Timestamp;
-use ati_core::envelope::SettingView;
-use ati_core::escalation::Advice;
 use ati_core::qv::QualityVector;
-use ati_core::router::frame::{Conditions, Route};
+use ati_core::router::frame::Route;
 use tokio::sync::{broadcast, mpsc};
 
 use ati_runtime::episode::EpisodeLoop;
 use ati_runtime::histogram::buckets;
-use ati_runtime::{Bus, Histogram, L3Answer, PayloadKind, RouterConfig, Tick, WaitCounter};
+use ati_runtime::{Bus, Histogram, PayloadKind, RouterConfig, Tick, WaitCounter};
 use tracing::{info, warn};
 
 use crate::config::EscalationConfig;
+use crate::escalation::{Handoff, Lane};
+use crate::event::{Event, RgbImage};
 use crate::store::{LoggedDecision, RunId, Store};
 
 /// QV points kept per modality for the dashboard's sparklines.
 pub const HISTORY: usize = 300;
-
-/// One frame as the loop saw it.
-#[derive(Debug, Clone)]
-pub struct Event {
-    pub at: Timestamp,
-    pub frame: u64,
-    pub readings: Vec<f64>,
-    /// The enforced setting against L1's own baseline, what L1 clamped, the e-stop.
-    pub view: SettingView,
-    pub context: u16,
-    pub arm: u16,
-    pub qv: Option<QualityVector>,
-    pub l3: Option<L3Answer>,
-    /// Discrete detections this tick (a keyword spotted).
-    pub detections: Vec<L3Answer>,
-    pub route: Option<(Route, Conditions)>,
-    /// An L4 answer merged since the last frame (label, confidence, origin frame time).
-    pub l4: Option<Advice>,
-    /// The frame as measured, copied only on the ticks a watcher wants one (the dashboard's
-    /// frame view, Rerun's thinned frames).
-    pub image: Option<Arc<RgbImage>>,
-    /// The backend's trace for a watcher (an orientation, a spectrogram).
-    pub trace: Option<ati_runtime::Trace>,
-}
-
-/// Interleaved 8-bit RGB, row-major.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RgbImage {
-    pub width: u32,
-    pub height: u32,
-    pub rgb: Vec<u8>,
-}
 
 /// Points of a modality's live view: the last 300, about ten a second (30 s).
 pub const LIVE_POINTS: usize = 300;
@@ -86,22 +53,6 @@ pub struct LiveDetection {
     pub confidence: f32,
 }
 
-/// One escalation to L4 and what became of it.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct EscalationRow {
-    /// The frame's time on the loop's clock, and its scene.
-    pub origin_ns: u64,
-    pub scene: u64,
-    /// merged | late | dropped | infeasible | failed
-    pub outcome: &'static str,
-    /// From the hand-off to the outcome, wall clock.
-    pub round_trip_ms: f64,
-    pub label: Option<String>,
-    pub confidence: Option<f64>,
-    /// Why it was not merged.
-    pub reason: Option<String>,
-}
-
 /// The latest measured frame, kept while the dashboard watches.
 #[derive(Debug, Clone)]
 pub struct LiveFrame {
@@ -118,7 +69,6 @@ pub struct LiveFrame {
 pub struct Live {
     pub points: VecDeque<LivePoint>,
     pub detections: VecDeque<LiveDetection>,
-    pub escalations: VecDeque<EscalationRow>,
     /// Shared, so that a reader takes it out from under the lock without copying the pixels.
     pub frame: Option<Arc<LiveFrame>>,
 }
@@ -168,12 +118,6 @@ pub struct Counters {
     pub episodes: AtomicU64,
     pub rpc_decisions: AtomicU64,
     pub violations: AtomicU64,
-    pub l4_sent: AtomicU64,
-    pub l4_merged: AtomicU64,
-    pub l4_dropped: AtomicU64,
-    pub l4_failed: AtomicU64,
-    pub l4_infeasible: AtomicU64,
-    pub l4_busy: AtomicU64,
     pub detections: AtomicU64,
     /// Ticks skipped because the loop fell behind the modality's period.
     pub skipped_ticks: AtomicU64,
@@ -208,15 +152,8 @@ pub struct Modality {
     pub counters: Counters,
     /// In an e-stop (the last tick exceeded a kinematic limit).
     pub in_estop: std::sync::atomic::AtomicBool,
-    /// One escalation in flight at a time per modality.
-    pub l4_inflight: std::sync::atomic::AtomicBool,
-    /// The current scene (episode), for dropping answers about an older one.
-    pub scene: AtomicU64,
-    /// L4's merged answers, sent by the escalation task; the loop drains them with `try_recv`
-    /// into the next telemetry event and never waits on them.
-    pub advice_tx: mpsc::UnboundedSender<Advice>,
-    /// The receiving end, taken once by the loop thread that runs this modality.
-    pub advice_rx: Mutex<Option<mpsc::UnboundedReceiver<Advice>>>,
+    /// Its side of the hand-off to L4: one escalation in flight, the answers, their outcomes.
+    pub escalation: Arc<Lane>,
     /// Each loop step's wall and thread CPU time, and each L3 inference's (lock-free).
     pub step_wall: Histogram,
     pub step_cpu: Histogram,
@@ -232,8 +169,6 @@ pub struct Modality {
     /// Clock time between the frames copied for Rerun, ns (0: none; set when Rerun is on).
     pub trace_every_ns: AtomicU64,
     trace_next_ns: AtomicU64,
-    /// What became of each escalation, for watchers (Rerun's event log).
-    pub escalations: broadcast::Sender<Arc<EscalationRow>>,
     /// When the loop last enforced a frame, ms since the hub started (`u64::MAX`: not yet).
     pub last_frame_ms: AtomicU64,
     /// L3 inferences that failed since the last one that did not.
@@ -265,7 +200,7 @@ impl Modality {
         let Some(s) = &t.step else { return };
         c.frames.fetch_add(1, Ordering::Relaxed);
         self.last_frame_ms.store(since_start_ms, Ordering::Relaxed);
-        if self.l4_inflight.load(Ordering::Relaxed) {
+        if self.escalation.in_flight() {
             c.frames_l4_outstanding.fetch_add(1, Ordering::Relaxed);
         }
         c.clamped.fetch_add(u64::from(s.view.clamped()), Ordering::Relaxed);
@@ -312,18 +247,14 @@ impl Modality {
     pub fn new(core: ati_runtime::Modality) -> Self {
         let core_period = core.caps.period;
         let (events, _) = broadcast::channel(1024);
-        let (advice_tx, advice_rx) = mpsc::unbounded_channel();
         Self {
             name: core.name.clone(),
+            escalation: Arc::new(Lane::new(&core.name)),
             core,
             events,
             history: Mutex::new(VecDeque::with_capacity(HISTORY)),
             counters: Counters::default(),
             in_estop: Default::default(),
-            l4_inflight: Default::default(),
-            scene: AtomicU64::new(0),
-            advice_tx,
-            advice_rx: Mutex::new(Some(advice_rx)),
             step_wall: Histogram::new(buckets::STEP),
             step_cpu: Histogram::new(buckets::STEP),
             l3_seconds: Histogram::new(buckets::INFERENCE),
@@ -334,7 +265,6 @@ impl Modality {
             frame_wanted_ms: AtomicU64::new(0),
             trace_every_ns: AtomicU64::new(0),
             trace_next_ns: AtomicU64::new(0),
-            escalations: broadcast::channel(64).0,
             last_frame_ms: AtomicU64::new(u64::MAX),
             l3_failures_in_a_row: AtomicU64::new(0),
             health: Mutex::new(Some("starting".into())),
@@ -420,13 +350,6 @@ impl Modality {
         }
     }
 
-    /// Keeps what became of an escalation (called by its task).
-    pub fn record_escalation(&self, row: EscalationRow) {
-        // No watcher is not an error.
-        let _ = self.escalations.send(Arc::new(row.clone()));
-        push_capped(&mut self.live.lock().unwrap_or_else(|p| p.into_inner()).escalations, row, LIVE_EVENTS);
-    }
-
     /// The live view's lock, for a reader (held to copy).
     pub fn live(&self) -> MutexGuard<'_, Live> {
         self.live.lock().unwrap_or_else(|p| p.into_inner())
@@ -483,9 +406,9 @@ pub struct Hub {
     /// gRPC connections closed before they reached the server.
     pub grpc_refused: Arc<crate::admission::Refused>,
     /// The escalation dispatcher's queue (lock-free; the loop never waits on it).
-    pub l4_jobs: Option<mpsc::UnboundedSender<crate::escalation::Job>>,
+    pub handoff: Option<Handoff>,
     /// Each gRPC method's latency.
-    pub rpc_times: Arc<crate::api::timing::RpcTimes>,
+    pub rpc_times: Arc<crate::timing::RpcTimes>,
 }
 
 /// The router's settings in `cfg` (τ_conf, the escalation's round trip, deadline and cost).
@@ -531,7 +454,7 @@ impl Hub {
             started: std::time::Instant::now(),
             bus,
             l4: None,
-            l4_jobs: None,
+            handoff: None,
             grpc_refused: Default::default(),
             rpc_times: Default::default(),
         }
@@ -553,8 +476,10 @@ impl Hub {
 #[cfg(test)]
 mod live_tests {
     use super::*;
+    use ati_core::Timestamp;
     use ati_core::calibration::{Consolidation, Mode, Strategy};
     use ati_core::envelope::KnobView;
+    use ati_core::envelope::SettingView;
     use ati_core::{Reflex, devices};
     use ati_runtime::scripted::Scripted;
     use ati_runtime::{LoopConfig, ModalitySpec};
@@ -655,24 +580,5 @@ mod live_tests {
         let sent: Vec<u64> = [0u64, 10, 11, 12, 20].into_iter().filter(|&t| pace(&mut next, t, 2)).collect();
         assert_eq!(sent, [0, 10, 12, 20]);
         assert!(!pace(&mut 0, 5, 0), "every 0: never");
-    }
-
-    #[test]
-    fn escalations_keep_the_last_twenty() {
-        let m = modality();
-        for i in 0..25 {
-            m.record_escalation(EscalationRow {
-                origin_ns: i,
-                scene: 0,
-                outcome: "late",
-                round_trip_ms: 1.0,
-                label: None,
-                confidence: None,
-                reason: Some("late".into()),
-            });
-        }
-        let live = m.live();
-        assert_eq!(live.escalations.len(), LIVE_EVENTS);
-        assert_eq!(live.escalations.front().map(|e| e.origin_ns), Some(5));
     }
 }

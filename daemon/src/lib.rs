@@ -9,6 +9,7 @@
 //! - [`assets`]: where models and data are found (data directories, the embedded copy).
 //! - [`backends`]: the backend registry (`source.kind` → a modality crate's backend).
 //! - [`store`]: the SQLite store (`ati-store`: sqlx, WAL, `migrations/`).
+//! - [`event`]: one tick as the loop saw it, for its watchers.
 //! - [`hub`]: the state the loop threads and the control plane share.
 //! - [`control`]: the control plane's operations (tables, modes, decisions), shared by
 //!   [`api::grpc`] and [`api::rest`].
@@ -18,6 +19,8 @@
 //! - [`health`]: health per modality (gRPC health's `ati.{modality}`, `/readyz`).
 //! - [`admission`]: gRPC connections admitted once they send HTTP/2's preface in time.
 //! - [`serve`]: the main job (`atid serve`): the loop thread, the servers, shutdown.
+//! - [`timing`]: each RPC's latency per method (a middleware around the gRPC routes).
+//! - [`token`]: control-plane tokens as the configuration holds them (scope, SHA-256).
 //! - [`launch`]: what every command line does first (global options, configuration, log).
 
 pub mod admission;
@@ -28,6 +31,7 @@ pub mod config;
 pub mod control;
 pub mod doctor;
 pub mod escalation;
+pub mod event;
 pub mod health;
 pub mod hub;
 pub mod launch;
@@ -36,6 +40,8 @@ pub mod record;
 pub mod replay;
 pub mod rerun_sink;
 pub mod serve;
+pub mod timing;
 pub mod tls;
+pub mod token;
 
 pub use ati_store as store;

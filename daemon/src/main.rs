@@ -42,7 +42,7 @@ enum Cmd {
     /// to the config (its SHA-256: the config holds no secret).
     Token {
         #[arg(long, value_enum, default_value = "read")]
-        scope: atid::api::auth::Scope,
+        scope: atid::token::Scope,
     },
     /// The paper's experiments (`laps`, `imu`, `cochlea`, `peers`), run by the ati-bench binary.
     Bench(cmd::bench::BenchArgs),
@@ -98,7 +98,7 @@ fn run() -> Result<()> {
             Cmd::Table { op } => cmd::table::run(&l, op).await,
             Cmd::Runs => cmd::table::runs(&l).await,
             Cmd::Token { scope } => {
-                let (token, lines) = atid::api::auth::new_token(scope);
+                let (token, lines) = atid::token::new_token(scope);
                 println!("token: {token}\n\n# add to atid.toml:\n{lines}");
                 Ok(())
             }

@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use tracing::{info, warn};
 
 use crate::config::Config;
-use crate::hub::{Event, Hub};
+use crate::event::Event;
 use crate::store::Store;
 
 /// The manifest's file name and format version.
@@ -88,7 +88,7 @@ enum Item {
     End,
 }
 
-/// A modality's feed to its writer thread (set on the hub's modality when recording).
+/// A modality's feed to its writer thread (the loop thread holds it while recording).
 pub struct Tap {
     tx: SyncSender<Item>,
 }
@@ -97,6 +97,8 @@ pub struct Tap {
 pub struct Recording {
     dir: PathBuf,
     writers: Vec<(String, JoinHandle<Result<Written, RecordingError>>)>,
+    /// Each writer's queue, to close it at the end.
+    ends: Vec<SyncSender<Item>>,
 }
 
 /// What one writer wrote.
@@ -108,16 +110,17 @@ pub struct Written {
     pub trace_lines: u64,
 }
 
-/// Starts recording `hub`'s modalities into `dir` (created; files in it are replaced). With
-/// `inputs` false only the decisions are traced (a replay's output).
+/// Starts recording `modalities` into `dir` (created; files in it are replaced). With `inputs`
+/// false only the decisions are traced (a replay's output). Returns the recording and, in the
+/// order of `modalities`, each one's tap (`None`: its backend cannot be recorded).
 pub async fn start(
     dir: &Path,
     cfg: &Config,
     store: &Store,
-    hub: &Hub,
+    modalities: &[&ati_runtime::Modality],
     sim_time: bool,
     inputs: bool,
-) -> Result<Recording, RecordingError> {
+) -> Result<(Recording, Vec<Option<Tap>>), RecordingError> {
     std::fs::create_dir_all(dir.join("devices"))
         .map_err(|source| RecordingError::Folder { path: dir.display().to_string(), source })?;
     let mut manifest = Manifest {
@@ -146,24 +149,25 @@ pub async fn start(
         let _ = std::fs::remove_file(&snapshot);
         store.snapshot(&snapshot).await?;
     }
-    let mut writers = Vec::new();
-    for m in &hub.modalities {
-        let replay = if inputs { m.core.record() } else { Some(Replayable { kind: "", keep: &[] }) };
+    let (mut writers, mut ends, mut taps) = (Vec::new(), Vec::new(), Vec::new());
+    for m in modalities {
+        let replay = if inputs { m.record() } else { Some(Replayable { kind: "", keep: &[] }) };
         let Some(replay) = replay else {
-            warn!(modality = %m.name, backend = m.core.caps.kind, "this backend cannot be recorded; a replay runs it \
+            warn!(modality = %m.name, backend = m.caps.kind, "this backend cannot be recorded; a replay runs it \
                 as configured");
             manifest.not_recorded.push(m.name.clone());
+            taps.push(None);
             continue;
         };
         let header = {
-            let control = m.episode_loop();
+            let control = m.control();
             let env = control.reflex.envelope();
             Header {
                 modality: m.name.clone(),
-                source_kind: m.core.caps.kind.into(),
+                source_kind: m.caps.kind.into(),
                 replay_kind: replay.kind.into(),
-                period: m.core.caps.period,
-                ticks_per_episode: m.core.caps.ticks_per_episode,
+                period: m.caps.period,
+                ticks_per_episode: m.caps.ticks_per_episode,
                 signals: env.signals().iter().map(|s| s.name.clone()).collect(),
                 knobs: env.knobs().iter().map(|k| k.name.clone()).collect(),
                 atid_version: env!("CARGO_PKG_VERSION").into(),
@@ -193,15 +197,14 @@ pub async fn start(
             .name(format!("atid-record-{name}"))
             .spawn(move || write_loop(&name, rx, writer, trace, trace_path))
             .map_err(|source| RecordingError::Folder { path: dir.display().to_string(), source })?;
-        if m.recorder.set(Tap { tx }).is_err() {
-            return Err(RecordingError::Config(format!("modality `{}` is already being recorded", m.name)));
-        }
+        ends.push(tx.clone());
+        taps.push(Some(Tap { tx }));
         writers.push((m.name.clone(), t));
     }
     let json = serde_json::to_string_pretty(&manifest).map_err(|e| RecordingError::Config(e.to_string()))?;
     write_file(&dir.join(MANIFEST), json.as_bytes())?;
     info!(dir = %dir.display(), modalities = writers.len(), inputs, "recording");
-    Ok(Recording { dir: dir.to_path_buf(), writers })
+    Ok((Recording { dir: dir.to_path_buf(), writers, ends }, taps))
 }
 
 /// The text of a device spec as the config names it.
@@ -273,11 +276,9 @@ fn write_all(
 impl Recording {
     /// Closes the recording once the loops have stopped: every writer drains its queue and
     /// closes its files.
-    pub fn finish(self, hub: &Hub) -> Result<Vec<Written>, RecordingError> {
-        for m in &hub.modalities {
-            if let Some(tap) = m.recorder.get() {
-                let _ = tap.tx.send(Item::End);
-            }
+    pub fn finish(self) -> Result<Vec<Written>, RecordingError> {
+        for end in &self.ends {
+            let _ = end.send(Item::End);
         }
         let mut out = Vec::new();
         for (name, t) in self.writers {

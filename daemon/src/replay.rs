@@ -171,7 +171,7 @@ pub struct Comparison {
 }
 
 /// Runs a prepared replay on `store` and compares it with the recording.
-pub async fn run(p: &Prepared, store: &Store, rerun: Option<crate::rerun_sink::Sink>) -> Result<Report, ReplayError> {
+pub async fn run(p: &Prepared, store: &Store, rerun: Option<crate::config::RerunSink>) -> Result<Report, ReplayError> {
     let opts = ServeOptions {
         duration: Some(p.duration),
         sim_time: true,

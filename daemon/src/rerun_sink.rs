@@ -34,44 +34,17 @@ use rerun::{RecordingStream, RecordingStreamBuilder, TextLogLevel, TimeColumn};
 use tokio::sync::broadcast::error::TryRecvError;
 use tokio::sync::{broadcast, watch};
 
-use crate::config::RerunConfig;
-use crate::hub::{EscalationRow, Event, Hub, Modality, pace};
+use crate::config::{BadSink, RerunConfig, RerunSink as Sink};
+use crate::escalation::EscalationRow;
+use crate::event::Event;
+use crate::hub::{Hub, Modality, pace};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RerunError {
-    #[error("`{0}`: expected \"\", save=FILE.rrd, connect, connect=rerun+http://HOST:PORT/proxy or spawn")]
-    Spec(String),
+    #[error(transparent)]
+    Spec(#[from] BadSink),
     #[error("rerun: {0}")]
     Stream(String),
-}
-
-/// Where the trace goes.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub enum Sink {
-    #[default]
-    Off,
-    Save(PathBuf),
-    /// A running viewer's gRPC proxy.
-    Connect(String),
-    /// Start a viewer (`rerun` on the PATH) and stream to it.
-    Spawn,
-}
-
-impl Sink {
-    /// `[rerun] sink`: "", `save=FILE.rrd`, `connect`, `connect=URL` or `spawn`.
-    pub fn parse(spec: &str) -> Result<Sink, RerunError> {
-        let spec = spec.trim();
-        Ok(match spec {
-            "" => Sink::Off,
-            "spawn" => Sink::Spawn,
-            "connect" => Sink::Connect(rerun::DEFAULT_CONNECT_URL.to_string()),
-            _ => match spec.split_once('=') {
-                Some(("save", p)) if !p.is_empty() => Sink::Save(PathBuf::from(p)),
-                Some(("connect", u)) if !u.is_empty() => Sink::Connect(u.to_string()),
-                _ => return Err(RerunError::Spec(spec.to_string())),
-            },
-        })
-    }
 }
 
 /// The Rerun SDK's flags (`rerun::clap::RerunArgs`), with the trace off unless one is given.
@@ -224,7 +197,7 @@ pub async fn run(hub: Arc<Hub>, rec: RecordingStream, cfg: RerunConfig, mut stop
         }
     }
     let mut events: Vec<_> = hub.modalities.iter().map(|m| m.events.subscribe()).collect();
-    let mut escalations: Vec<_> = hub.modalities.iter().map(|m| m.escalations.subscribe()).collect();
+    let mut escalations: Vec<_> = hub.modalities.iter().map(|m| m.escalation.subscribe()).collect();
     let mut tracks: Vec<Track> = hub
         .modalities
         .iter()
@@ -445,21 +418,6 @@ fn spectrogram_image(frames: u32, bands: u32, data: &[u8]) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn sink_specs_parse_and_a_bad_one_is_named() {
-        assert_eq!(Sink::parse("").unwrap(), Sink::Off);
-        assert_eq!(Sink::parse("save=a.rrd").unwrap(), Sink::Save("a.rrd".into()));
-        assert_eq!(Sink::parse("connect").unwrap(), Sink::Connect(rerun::DEFAULT_CONNECT_URL.into()));
-        assert_eq!(
-            Sink::parse("connect=rerun+http://h:1/proxy").unwrap(),
-            Sink::Connect("rerun+http://h:1/proxy".into())
-        );
-        assert_eq!(Sink::parse("spawn").unwrap(), Sink::Spawn);
-        let e = Sink::parse("save=").unwrap_err().to_string();
-        assert!(e.starts_with("`save=`: expected"), "{e}");
-        assert!(Sink::parse("viewer").is_err());
-    }
 
     #[test]
     fn a_spectrogram_is_drawn_with_time_to_the_right_and_low_bands_at_the_bottom() {

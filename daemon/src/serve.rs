@@ -25,7 +25,9 @@ use tracing::{info, warn};
 
 use crate::api::auth::{Auth, OpenBind};
 use crate::config::{Config, load_device};
-use crate::hub::{Event, Hub, LogRow, Modality, RgbImage};
+use crate::escalation::Handoff;
+use crate::event::{Event, RgbImage};
+use crate::hub::{Hub, LogRow, Modality};
 use crate::store::{Store, StoreError};
 
 #[derive(Debug, Clone, Default)]
@@ -35,7 +37,7 @@ pub struct ServeOptions {
     /// Override `[server] grpc` / `http` ("" disables a listener) and `[rerun] sink`.
     pub grpc: Option<String>,
     pub http: Option<String>,
-    pub rerun: Option<crate::rerun_sink::Sink>,
+    pub rerun: Option<crate::config::RerunSink>,
     /// The token from `ATI_TOKEN`, overriding `[server] token`.
     pub token: Option<String>,
     /// Record into this folder (`--record`): raw inputs and decisions ([`crate::record`]).
@@ -256,7 +258,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let tls_http = sv.tls.as_ref().map(|t| crate::tls::Tls::load(t, crate::tls::Alpn::Http)).transpose()?.map(Arc::new);
     let sink = match &opts.rerun {
         Some(s) => s.clone(),
-        None => crate::rerun_sink::Sink::parse(&cfg.rerun.sink)?,
+        None => crate::config::RerunSink::parse(&cfg.rerun.sink).map_err(crate::rerun_sink::RerunError::from)?,
     };
 
     let bus = Arc::new(Bus::default());
@@ -273,13 +275,20 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let (log_tx, log_rx) = mpsc::channel::<LogRow>(65_536);
     let mut hub = Hub::new(modalities, store.clone(), clock, run, log_tx, bus, cfg);
     hub.l4 = l4_target(cfg, &hub.clock)?;
-    if let Some(l4) = &hub.l4 {
-        let (tx, rx) = mpsc::unbounded_channel();
-        hub.l4_jobs = Some(tx);
-        tokio::spawn(crate::escalation::dispatch(l4.clone(), hub.clock.clone(), hub.escalation.clone(), rx));
-    }
+    hub.handoff = hub.l4.clone().map(|l4| Handoff::start(l4, hub.clock.clone(), &hub.escalation));
     let recorder = match &opts.record {
-        Some(dir) => Some(crate::record::start(dir, cfg, store, &hub, opts.sim_time, !opts.trace_only).await?),
+        Some(dir) => {
+            let cores: Vec<_> = hub.modalities.iter().map(|m| &m.core).collect();
+            let (recording, taps) =
+                crate::record::start(dir, cfg, store, &cores, opts.sim_time, !opts.trace_only).await?;
+            // The hub was made above: no modality has a tap yet.
+            for (m, tap) in hub.modalities.iter().zip(taps) {
+                if let Some(tap) = tap {
+                    let _ = m.recorder.set(tap);
+                }
+            }
+            Some(recording)
+        }
         None => None,
     };
     let hub = Arc::new(hub);
@@ -306,7 +315,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
             crate::api::grpc::router(crate::api::grpc::Services::new(hub.clone(), auth.clone()), sv.max_request_bytes)
                 .map_err(|e| ServeError::Grpc(e.to_string()))?;
         reporter = Some(health);
-        let timed = axum::middleware::from_fn_with_state(hub.rpc_times.clone(), crate::api::timing::rpc);
+        let timed = axum::middleware::from_fn_with_state(hub.rpc_times.clone(), crate::timing::rpc);
         let routes = tonic::service::Routes::from(routes.into_axum_router().layer(timed));
         let mut stop = stop_rx.clone();
         let header_timeout = Duration::from_millis(sv.header_timeout_ms.max(1));
@@ -480,14 +489,11 @@ impl Running {
         }
         // The loops have stopped: the recording's writers drain and close their files.
         let recorded = match recorder {
-            Some(r) => {
-                let h = hub.clone();
-                Some(
-                    tokio::task::spawn_blocking(move || r.finish(&h))
-                        .await
-                        .unwrap_or_else(|_| Err(crate::record::RecordingError::Panicked("all".into()))),
-                )
-            }
+            Some(r) => Some(
+                tokio::task::spawn_blocking(move || r.finish())
+                    .await
+                    .unwrap_or_else(|_| Err(crate::record::RecordingError::Panicked("all".into()))),
+            ),
             None => None,
         };
         let _ = stop_tx.send(true);
@@ -724,7 +730,7 @@ fn run_group(hub: &Arc<Hub>, group: &[usize], stop: &AtomicBool, sim: Option<&Si
     };
     // This thread is the only reader of its modalities' L4 answers, for the whole run.
     let mut advice: Vec<Option<mpsc::UnboundedReceiver<Advice>>> =
-        group.iter().map(|&i| hub.modalities[i].advice_rx.lock().unwrap_or_else(|p| p.into_inner()).take()).collect();
+        group.iter().map(|&i| hub.modalities[i].escalation.take_advice()).collect();
     schedule::run(&periods, time, stop, end, |slot: Slot| {
         let index = group[slot.index];
         let m = &hub.modalities[index];
@@ -766,7 +772,7 @@ fn step(
     advice: Option<&mut mpsc::UnboundedReceiver<Advice>>,
 ) {
     let mut t = m.core.tick(tick, now, &hub.bus, &hub.router);
-    m.scene.store(t.scene, Ordering::Relaxed);
+    m.escalation.enter_scene(t.scene);
     let raw = t.raw.take();
     if let Some(tap) = m.recorder.get() {
         if let Some(row) = &t.ended {
@@ -807,8 +813,9 @@ fn step(
     if let Some((Route::Escalate, _)) = &t.route
         && let Some(p) = obs.payload
         && hub.l4.as_ref().is_some_and(|l4| l4.accepts(&p).is_ok())
+        && let Some(handoff) = &hub.handoff
     {
-        crate::escalation::submit(hub, m, p, now, t.scene);
+        handoff.submit(&m.escalation, p, now, t.scene);
     }
     // The latest answer merged since the last frame, if any.
     let mut l4 = None;

@@ -2,6 +2,8 @@
 //! the workspace disagree (a crate added, moved or depending on another), and prints the map as it
 //! should be. `ATI_UPDATE_ARCHITECTURE=1` rewrites it in place. Every crate also needs a row in the
 //! file's "one job" table, and no row may name a crate that is gone.
+//! Inside the daemon's crates, modules import each other in layers (no circle), and no source
+//! line is wider than rustfmt's width.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
@@ -153,4 +155,96 @@ fn no_source_line_is_wider_than_rustfmt_allows() {
     }
     // rustfmt leaves string literals, macro bodies and comments as they are: they are kept to the width by hand.
     assert!(wide.is_empty(), "{} lines over {width} characters:\n{}", wide.len(), wide.join("\n"));
+}
+
+/// The top-level modules of a crate's `src` and, for each, the others its code names
+/// (`crate::m`, comments aside). The crate root and the binary's own modules are left out.
+fn module_graph(src: &std::path::Path) -> BTreeMap<String, BTreeSet<String>> {
+    let mut files = Vec::new();
+    sources(src, &mut files);
+    let mut graph: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for f in &files {
+        let rel = f.strip_prefix(src).expect("a source under src");
+        let top = rel
+            .components()
+            .next()
+            .expect("a file name")
+            .as_os_str()
+            .to_string_lossy()
+            .trim_end_matches(".rs")
+            .to_string();
+        if ["lib", "main", "cmd"].contains(&top.as_str()) {
+            continue;
+        }
+        let text = std::fs::read_to_string(f).expect("a readable source");
+        let deps = graph.entry(top.clone()).or_default();
+        for line in text.lines() {
+            let code = line.split("//").next().unwrap_or("");
+            let mut rest = code;
+            while let Some(i) = rest.find("crate::") {
+                rest = &rest[i + "crate::".len()..];
+                // `crate::m::…`, or each path of `crate::{a::…, b}`.
+                let names: Vec<&str> = match rest.strip_prefix('{') {
+                    Some(group) => group.split(['}', ',']).map(|p| p.trim()).collect(),
+                    None => vec![rest],
+                };
+                for n in names {
+                    let name: String = n.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
+                    if !name.is_empty() && name != top {
+                        deps.insert(name);
+                    }
+                }
+            }
+        }
+    }
+    let modules: BTreeSet<String> = graph.keys().cloned().collect();
+    for deps in graph.values_mut() {
+        deps.retain(|d| modules.contains(d));
+    }
+    graph
+}
+
+/// A circle in `graph`, as the path that closes it, if there is one.
+fn circle(graph: &BTreeMap<String, BTreeSet<String>>) -> Option<Vec<String>> {
+    fn walk(
+        m: &str,
+        graph: &BTreeMap<String, BTreeSet<String>>,
+        path: &mut Vec<String>,
+        done: &mut BTreeSet<String>,
+    ) -> Option<Vec<String>> {
+        if let Some(i) = path.iter().position(|p| p == m) {
+            let mut c = path[i..].to_vec();
+            c.push(m.to_string());
+            return Some(c);
+        }
+        if done.contains(m) {
+            return None;
+        }
+        path.push(m.to_string());
+        for d in &graph[m] {
+            if let Some(c) = walk(d, graph, path, done) {
+                return Some(c);
+            }
+        }
+        path.pop();
+        done.insert(m.to_string());
+        None
+    }
+    let mut done = BTreeSet::new();
+    graph.keys().find_map(|m| walk(m, graph, &mut Vec::new(), &mut done))
+}
+
+#[test]
+fn the_daemons_modules_import_each_other_in_layers() {
+    let root = root();
+    let demo: BTreeMap<String, BTreeSet<String>> =
+        [("a", "b"), ("b", "c"), ("c", "a")].iter().map(|(m, d)| (m.to_string(), [d.to_string()].into())).collect();
+    assert_eq!(circle(&demo), Some(["a", "b", "c", "a"].map(String::from).to_vec()));
+    for dir in ["daemon/src", "daemon/bench/src"] {
+        let graph = module_graph(&root.join(dir));
+        assert!(graph.len() > 10 && graph.contains_key("config") || dir != "daemon/src", "{dir}: {graph:?}");
+        if let Some(c) = circle(&graph) {
+            panic!("{dir}: modules import each other in a circle: {}", c.join(" → "));
+        }
+    }
 }

@@ -512,7 +512,7 @@ const CLEAN_AT_DB: f64 = 30.0;
 
 /// Accuracy against SNR, one line per strategy, one panel per model.
 fn chart(path: &Path, run: &CochleaRun) -> Result<(), CochleaBenchError> {
-    crate::report::fonts().map_err(io)?;
+    crate::chart::fonts().map_err(io)?;
     let root = BitMapBackend::new(path, (1000, 420 * run.runs.len().max(1) as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(io)?;
     let panels = root.split_evenly((run.runs.len().max(1), 1));

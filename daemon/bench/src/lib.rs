@@ -14,8 +14,10 @@
 //! - [`regret`]: L2's cumulative pseudo-regret over training, the same for every bench.
 //! - [`sweep`]: L3 accuracy over exposure × ISO on the track, with L1's setting and its arms.
 //! - [`report`]: tables (Markdown, CSV, JSON) and charts (PNG).
+//! - [`chart`]: the embedded font every chart draws with.
 //! - [`provenance`]: the command, commit, date and machine that head every Markdown report.
 
+pub mod chart;
 pub mod cochlea;
 pub mod device;
 pub mod imu;

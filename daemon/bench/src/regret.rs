@@ -145,7 +145,7 @@ pub fn summary(curve: &[f64]) -> (f64, f64) {
 
 /// One panel per series: cumulative regret against the episode number.
 pub fn plot(path: &Path, title: &str, series: &[(String, Vec<f64>)]) -> Result<(), String> {
-    crate::report::fonts().map_err(|e| e.to_string())?;
+    crate::chart::fonts().map_err(|e| e.to_string())?;
     let rows = series.len().max(1);
     let root = BitMapBackend::new(path, (1000, 240 * rows as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;

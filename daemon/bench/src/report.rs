@@ -10,9 +10,8 @@ use ati_core::Metric;
 use plotters::prelude::*;
 use serde::Serialize;
 
+use crate::chart::fonts;
 use crate::laps::{BenchError, ConfigResult, LapsRun, matrix};
-
-static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
 
 fn io(e: impl std::fmt::Display) -> BenchError {
     BenchError::Io(e.to_string())
@@ -22,16 +21,6 @@ fn write(path: &Path, text: &str) -> Result<(), BenchError> {
     let text =
         if path.extension().is_some_and(|e| e == "md") { crate::provenance::headed(text) } else { text.to_string() };
     std::fs::write(path, text).map_err(|e| BenchError::Io(format!("writing {}: {e}", path.display())))
-}
-
-/// Registers the embedded font with plotters (once).
-pub(crate) fn fonts() -> Result<(), BenchError> {
-    static ONCE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    if *ONCE.get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_ok()) {
-        Ok(())
-    } else {
-        Err(BenchError::Io("the embedded font failed to load".into()))
-    }
 }
 
 /// Net accuracy gained per L4 call: (laps right with L3-L4 − laps right with L3) / L4 calls.
@@ -298,7 +287,7 @@ fn reward_terms(run: &LapsRun, rule: &LapRule) -> String {
 /// Fig. 5: exposure, ISO and confidence (per lap and rolling mean) over the training laps, and the
 /// cumulative regret.
 pub fn learning_curve(path: &Path, run: &LapsRun) -> Result<(), BenchError> {
-    fonts()?;
+    fonts().map_err(io)?;
     let pts = &run.training;
     let n = pts.len().max(2) as f64;
     let root = BitMapBackend::new(path, (1000, 960)).into_drawing_area();
@@ -349,7 +338,7 @@ pub fn learning_curve(path: &Path, run: &LapsRun) -> Result<(), BenchError> {
 
 /// §5.4: L1/L2-L3-L4 and AE-L3-L4 accuracy and escalation rate for τ_conf from 0.3 to 0.9.
 pub fn write_ablation(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String, BenchError> {
-    fonts()?;
+    fonts().map_err(io)?;
     let taus: Vec<f64> = (3..=9).map(|t| f64::from(t) / 10.0).collect();
     let mut rows = Vec::new();
     for sensing in [Sensing::Ae, Sensing::L1L2] {
@@ -401,7 +390,7 @@ pub fn write_ablation(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<Strin
 /// §5.5: AE vs ATI under alternating light — L3 accuracy, L4 call rate, final accuracy, and traces.
 pub fn write_alternating(out: &Path, run: &LapsRun, rule: &LapRule) -> Result<String, BenchError> {
     std::fs::create_dir_all(out).map_err(io)?;
-    fonts()?;
+    fonts().map_err(io)?;
     let rig = &run.rig;
     let scene = &run.scenes[run.train_scene];
     let mut md = format!(

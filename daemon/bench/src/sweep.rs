@@ -342,7 +342,7 @@ pub fn write(out: &Path, run: &SweepRun, lux: (f64, f64)) -> Result<String, Benc
 
 fn heat_maps(path: &Path, run: &SweepRun) -> Result<(), BenchError> {
     use plotters::coord::ranged1d::SegmentValue::{self, CenterOf, Exact};
-    crate::report::fonts()?;
+    crate::chart::fonts().map_err(io)?;
     let root = BitMapBackend::new(path, (1200, 520)).into_drawing_area();
     root.fill(&WHITE).map_err(io)?;
     let panels = root.split_evenly((1, 2));

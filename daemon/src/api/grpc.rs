@@ -19,7 +19,8 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::control::{self, ApiError, CellEdit, DecideInput, DecideOutput, KnobValue, ModalityInfo, TableView};
-use crate::hub::{Event, Hub};
+use crate::event::Event;
+use crate::hub::Hub;
 use ati_runtime::L3Answer;
 
 impl From<ApiError> for Status {

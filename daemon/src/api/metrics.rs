@@ -11,7 +11,7 @@ use ati_runtime::histogram::Snapshot;
 use prometheus::core::Collector;
 use prometheus::proto::{Bucket, LabelPair, Metric, MetricFamily, MetricType};
 
-use crate::hub::{Counters, Hub, Modality};
+use crate::hub::{Hub, Modality};
 
 /// The content type of what [`render`] writes.
 pub const CONTENT_TYPE: &str = prometheus::TEXT_FORMAT;
@@ -127,9 +127,9 @@ fn with(m: &Modality, k: &'static str, v: &str) -> Labels {
 fn by<const N: usize>(
     ms: &[Arc<Modality>],
     key: &'static str,
-    pick: fn(&Counters) -> [(&'static str, &AtomicU64); N],
+    pick: fn(&Modality) -> [(&'static str, &AtomicU64); N],
 ) -> Vec<(Labels, f64)> {
-    ms.iter().flat_map(|m| pick(&m.counters).map(|(v, a)| (with(m, key, v), c(a)))).collect()
+    ms.iter().flat_map(|m| pick(m).map(|(v, a)| (with(m, key, v), c(a)))).collect()
 }
 
 /// The exposition a scraper asked for (`Accept`).
@@ -221,21 +221,23 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
     f.counter(
         "atid_route_total",
         "Router decisions on L3 frames (section 3.4).",
-        by(ms, "route", |k| {
+        by(ms, "route", |m| {
+            let k = &m.counters;
             [("local", &k.route_local), ("escalate", &k.route_escalate), ("resample", &k.route_resample)]
         }),
     );
     f.counter(
         "atid_l4_escalations_total",
         "Escalations to L4 by outcome (busy: one was already in flight).",
-        by(ms, "outcome", |k| {
+        by(ms, "outcome", |m| {
+            let k = &m.escalation.counters;
             [
-                ("sent", &k.l4_sent),
-                ("merged", &k.l4_merged),
-                ("dropped_late_or_stale", &k.l4_dropped),
-                ("failed", &k.l4_failed),
-                ("infeasible", &k.l4_infeasible),
-                ("busy", &k.l4_busy),
+                ("sent", &k.sent),
+                ("merged", &k.merged),
+                ("dropped_late_or_stale", &k.dropped),
+                ("failed", &k.failed),
+                ("infeasible", &k.infeasible),
+                ("busy", &k.busy),
             ]
         }),
     );
@@ -358,7 +360,10 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
     f.counter(
         "atid_health_transitions_total",
         "Times the modality's health changed, by the state it changed to.",
-        by(ms, "to", |k| [("serving", &k.health_to_serving), ("not_serving", &k.health_to_not_serving)]),
+        by(ms, "to", |m| {
+            let k = &m.counters;
+            [("serving", &k.health_to_serving), ("not_serving", &k.health_to_not_serving)]
+        }),
     );
     f.counter("atid_rpc_decisions_total", "Decisions served over the API.", per(&|m| c(&m.counters.rpc_decisions)));
     f.counter(

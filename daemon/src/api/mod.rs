@@ -5,4 +5,3 @@ pub mod auth;
 pub mod grpc;
 pub mod metrics;
 pub mod rest;
-pub mod timing;

@@ -360,17 +360,12 @@ async fn live(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> A
             h.iter().filter(|p| p.qv.get(ati_core::qv::Metric::ClippingRatio).is_some_and(|v| v > 0.0)).count();
         (h.back().map(|p| p.qv), clipped)
     };
-    let c = &m.counters;
+    let (c, l4) = (&m.counters, &m.escalation.counters);
     let (points, detections, escalations, frame) = {
         let live = m.live();
         let points: Vec<_> =
             live.points.iter().filter(|p| q.since_frame.is_none_or(|s| p.frame > s)).cloned().collect();
-        (
-            points,
-            live.detections.iter().cloned().collect::<Vec<_>>(),
-            live.escalations.iter().cloned().collect::<Vec<_>>(),
-            live.frame.clone(),
-        )
+        (points, live.detections.iter().cloned().collect::<Vec<_>>(), m.escalation.recent(), live.frame.clone())
     };
     let image = frame.as_ref().map(|f| {
         json!({ "frame": f.frame, "at_ns": f.at_ns, "width": f.image.width,
@@ -387,9 +382,9 @@ async fn live(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> A
         "estops": c.violations.load(Relaxed),
         "in_estop": m.in_estop.load(Relaxed),
         "detections_total": c.detections.load(Relaxed),
-        "l4": { "sent": c.l4_sent.load(Relaxed), "merged": c.l4_merged.load(Relaxed),
-            "dropped": c.l4_dropped.load(Relaxed), "failed": c.l4_failed.load(Relaxed),
-                "infeasible": c.l4_infeasible.load(Relaxed), "busy": c.l4_busy.load(Relaxed) },
+        "l4": { "sent": l4.sent.load(Relaxed), "merged": l4.merged.load(Relaxed),
+            "dropped": l4.dropped.load(Relaxed), "failed": l4.failed.load(Relaxed),
+                "infeasible": l4.infeasible.load(Relaxed), "busy": l4.busy.load(Relaxed) },
         "points": points,
         "detections": detections,
         "escalations": escalations,

@@ -207,7 +207,7 @@ pub fn write_curves(out: &Path, curves: &[Curve]) -> Result<(), PeersError> {
 }
 
 fn plot(path: &Path, c: &Curve) -> Result<(), String> {
-    crate::report::fonts().map_err(|e| e.to_string())?;
+    crate::chart::fonts().map_err(|e| e.to_string())?;
     let pts = c.series.iter().flat_map(|(_, p)| p.iter().copied());
     let (mut x0, mut x1, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
     for (x, y) in pts {
