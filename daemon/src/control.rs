@@ -206,7 +206,7 @@ impl Hub {
     /// The modality called `name`, or INVALID_ARGUMENT naming `modality`.
     pub fn modality(&self, name: &str) -> Result<(usize, &Arc<Modality>), ApiError> {
         self.find(name).ok_or_else(|| {
-            let known: Vec<&str> = self.modalities.iter().map(|m| m.name.as_str()).collect();
+            let known: Vec<&str> = self.modalities().iter().map(|m| m.name.as_str()).collect();
             invalid("modality", format!("no modality `{}` (have: {})", quoted(name), known.join(", ")))
         })
     }
@@ -265,7 +265,7 @@ impl Hub {
         if edits.is_empty() {
             return Err(invalid("cells", "no cell edits given"));
         }
-        let now = self.clock.now();
+        let now = self.clock().now();
         {
             let mut rt = m.episode_loop();
             let b = &rt.l2.bandit;
@@ -308,13 +308,13 @@ impl Hub {
 
     pub async fn set_mode(&self, m: &Modality, mode: Mode) -> Result<ModalityInfo, ApiError> {
         m.episode_loop().l2.bandit.set_mode(mode);
-        self.store.set_mode(&m.name, mode).await?;
+        self.store().set_mode(&m.name, mode).await?;
         Ok(self.info(m))
     }
 
     /// Runs the consolidation rule now; returns how many contexts it added.
     pub async fn consolidate(&self, m: &Modality) -> Result<(usize, TableView), ApiError> {
-        let now = self.clock.now();
+        let now = self.clock().now();
         let added = {
             let mut rt = m.episode_loop();
             let before = rt.l2.bandit.table().consolidated();
@@ -362,13 +362,13 @@ impl Hub {
             let l2 = &rt.l2;
             (l2.bandit.table().clone(), (0..l2.bandit.arms()).map(|a| l2.arms.offsets(a).to_vec()).collect::<Vec<_>>())
         };
-        self.store.save_table(&m.name, &table, &|a| offsets.get(usize::from(a)).cloned().unwrap_or_default()).await?;
+        self.store().save_table(&m.name, &table, &|a| offsets.get(usize::from(a)).cloned().unwrap_or_default()).await?;
         Ok(())
     }
 
     async fn persist_stats(&self, m: &Modality) -> Result<(), ApiError> {
         let bandit = m.episode_loop().l2.bandit.clone();
-        self.store.save_stats(&m.name, &bandit).await?;
+        self.store().save_stats(&m.name, &bandit).await?;
         Ok(())
     }
 
@@ -382,7 +382,7 @@ impl Hub {
         input: &DecideInput,
         previous: Option<&Setting>,
     ) -> Result<DecideOutput, ApiError> {
-        let at = self.clock.now();
+        let at = self.clock().now();
         if let Some(p) = &input.payload {
             check_payload(m, p)?;
         }
@@ -466,7 +466,7 @@ impl Hub {
         let taken_values = env.values(previous_setting.as_ref().unwrap_or(&setting));
         drop(guard);
         m.counters.rpc_decisions.fetch_add(1, Ordering::Relaxed);
-        self.log_decision(index, row);
+        self.decisions().from_rpc(index, row);
         if let Some(p) = &input.payload {
             let a = m
                 .core
@@ -495,7 +495,7 @@ impl Hub {
         deadline_ms: f64,
         rtt_ms: f64,
     ) -> (Route, Conditions) {
-        self.router.route(now, qv, confidence, deadline_ms, rtt_ms)
+        self.router().route(now, qv, confidence, deadline_ms, rtt_ms)
     }
 }
 

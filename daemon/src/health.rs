@@ -64,7 +64,7 @@ pub fn judge(s: Signs) -> Option<String> {
 fn signs(hub: &Hub, m: &Modality) -> Signs {
     let last = m.last_frame_ms.load(Ordering::Relaxed);
     Signs {
-        now_ms: hub.started.elapsed().as_millis() as u64,
+        now_ms: hub.uptime_ms(),
         last_frame_ms: (last != u64::MAX).then_some(last),
         period: m.core.caps.period,
         link_up: m.core.gauges().and_then(|g| g.link_up()),
@@ -82,7 +82,7 @@ pub async fn watch(hub: Arc<Hub>, reporter: Option<HealthReporter>, mut stop: wa
             _ = tick.tick() => {}
             _ = stop.changed() => return,
         }
-        for m in &hub.modalities {
+        for m in hub.modalities() {
             let verdict = judge(signs(&hub, m));
             let changed = {
                 let mut h = m.health.lock().unwrap_or_else(|p| p.into_inner());
@@ -117,11 +117,11 @@ pub async fn watch(hub: Arc<Hub>, reporter: Option<HealthReporter>, mut stop: wa
 /// `/readyz`: `None` when every modality serves and the store takes writes, else the reasons.
 pub fn not_ready(hub: &Hub) -> Option<Vec<String>> {
     let mut why: Vec<String> = hub
-        .modalities
+        .modalities()
         .iter()
         .filter_map(|m| m.health.lock().unwrap_or_else(|p| p.into_inner()).clone().map(|r| format!("{}: {r}", m.name)))
         .collect();
-    if !hub.store_writable.load(Ordering::Relaxed) {
+    if !hub.decisions().stats().writable {
         why.push("store: decision batches cannot be written".into());
     }
     (!why.is_empty()).then_some(why)

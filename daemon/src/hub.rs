@@ -16,10 +16,13 @@ use ati_runtime::histogram::buckets;
 use ati_runtime::{Bus, Histogram, PayloadKind, RouterConfig, Tick, WaitCounter};
 use tracing::{info, warn};
 
+use crate::admission::Refused;
 use crate::config::EscalationConfig;
+use crate::decisions::{DecisionLog, LogRow};
 use crate::escalation::{Handoff, Lane};
 use crate::event::{Event, RgbImage};
-use crate::store::{LoggedDecision, RunId, Store};
+use crate::store::{RunId, Store};
+use crate::timing::RpcTimes;
 
 /// QV points kept per modality for the dashboard's sparklines.
 pub const HISTORY: usize = 300;
@@ -372,43 +375,37 @@ impl Modality {
     }
 }
 
-/// A decision to log, from the loop or from an RPC.
-#[derive(Debug, Clone)]
-pub struct LogRow {
-    pub modality: usize,
-    pub row: LoggedDecision,
+/// What the servers count about themselves.
+#[derive(Default)]
+pub struct ServerCounters {
+    /// Telemetry events a slow watcher missed (gRPC streams, Rerun).
+    pub telemetry_dropped: AtomicU64,
+    /// Rows sent to the Rerun sink.
+    pub rerun_rows: AtomicU64,
+    /// gRPC connections closed before they reached the server.
+    pub grpc_refused: Arc<Refused>,
+    /// Each gRPC method's latency.
+    pub rpc_times: Arc<RpcTimes>,
 }
 
-/// Everything the control plane serves.
+/// Everything the control plane serves: the modalities, the store and the run, the clock, the
+/// router's settings, L4 and the hand-off to it, the decision log and the servers' counters.
 pub struct Hub {
-    pub modalities: Vec<Arc<Modality>>,
-    pub store: Store,
-    pub clock: Arc<dyn ati_core::Clock>,
-    pub run: RunId,
-    pub log: mpsc::Sender<LogRow>,
-    pub escalation: EscalationConfig,
-    pub telemetry_dropped: AtomicU64,
-    pub decisions_logged: AtomicU64,
-    pub decisions_dropped: AtomicU64,
-    /// The store's write side: false while decision batches fail (they are held and retried).
-    pub store_writable: std::sync::atomic::AtomicBool,
-    pub store_write_errors: AtomicU64,
-    /// Decisions accepted but not yet written.
-    pub decisions_pending: AtomicU64,
-    pub rerun_rows: AtomicU64,
-    pub started: std::time::Instant,
+    modalities: Vec<Arc<Modality>>,
+    store: Store,
+    clock: Arc<dyn ati_core::Clock>,
+    run: RunId,
+    decisions: DecisionLog,
+    escalation: EscalationConfig,
+    started: std::time::Instant,
     /// Values modalities publish for each other (readings, raw samples).
-    pub bus: Arc<Bus>,
+    bus: Arc<Bus>,
     /// The router's configured inputs (§3.4).
-    pub router: RouterConfig,
-    /// Where escalations go, if anywhere.
-    pub l4: Option<Arc<dyn ati_l4::Escalator>>,
-    /// gRPC connections closed before they reached the server.
-    pub grpc_refused: Arc<crate::admission::Refused>,
-    /// The escalation dispatcher's queue (lock-free; the loop never waits on it).
-    pub handoff: Option<Handoff>,
-    /// Each gRPC method's latency.
-    pub rpc_times: Arc<crate::timing::RpcTimes>,
+    router: RouterConfig,
+    /// Where escalations go, if anywhere, and the loop's queue to it.
+    l4: Option<Arc<dyn ati_l4::Escalator>>,
+    handoff: Option<Handoff>,
+    servers: ServerCounters,
 }
 
 /// The router's settings in `cfg` (τ_conf, the escalation's round trip, deadline and cost).
@@ -425,51 +422,97 @@ pub fn router_config(cfg: &crate::config::Config) -> RouterConfig {
 }
 
 impl Hub {
-    /// A hub over `modalities`, with the router and escalation settings of `cfg`.
+    /// A hub over `modalities`, with the router and escalation settings of `cfg`, escalating to
+    /// `l4` if given (its dispatcher starts on the current tokio runtime). Returns the decision
+    /// log's queue for its writer ([`DecisionLog::write`]).
     pub fn new(
         modalities: Vec<Arc<Modality>>,
         store: Store,
         clock: Arc<dyn ati_core::Clock>,
         run: RunId,
-        log: mpsc::Sender<LogRow>,
         bus: Arc<Bus>,
         cfg: &crate::config::Config,
-    ) -> Self {
-        let router = router_config(cfg);
-        Self {
+        l4: Option<Arc<dyn ati_l4::Escalator>>,
+    ) -> (Self, mpsc::Receiver<LogRow>) {
+        let (decisions, rx) = DecisionLog::new(crate::decisions::QUEUE);
+        let handoff = l4.clone().map(|l4| Handoff::start(l4, clock.clone(), &cfg.escalation));
+        let hub = Self {
             modalities,
             store,
             clock,
             run,
-            log,
+            decisions,
             escalation: cfg.escalation.clone(),
-            router,
-            telemetry_dropped: AtomicU64::new(0),
-            decisions_logged: AtomicU64::new(0),
-            decisions_dropped: AtomicU64::new(0),
-            store_writable: std::sync::atomic::AtomicBool::new(true),
-            store_write_errors: AtomicU64::new(0),
-            decisions_pending: AtomicU64::new(0),
-            rerun_rows: AtomicU64::new(0),
+            router: router_config(cfg),
             started: std::time::Instant::now(),
             bus,
-            l4: None,
-            handoff: None,
-            grpc_refused: Default::default(),
-            rpc_times: Default::default(),
-        }
+            l4,
+            handoff,
+            servers: ServerCounters::default(),
+        };
+        (hub, rx)
+    }
+
+    pub fn modalities(&self) -> &[Arc<Modality>] {
+        &self.modalities
     }
 
     pub fn find(&self, name: &str) -> Option<(usize, &Arc<Modality>)> {
         self.modalities.iter().enumerate().find(|(_, m)| m.name == name)
     }
 
-    /// Queues an RPC's decision for the store without blocking the caller; if the writer has
-    /// fallen a whole queue behind, the row is dropped and counted (`atid_decisions_dropped_total`).
-    pub fn log_decision(&self, modality: usize, row: LoggedDecision) {
-        if self.log.try_send(LogRow { modality, row }).is_err() {
-            self.decisions_dropped.fetch_add(1, Ordering::Relaxed);
-        }
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+
+    /// The loop's clock (simulated under `--sim-time`).
+    pub fn clock(&self) -> &Arc<dyn ati_core::Clock> {
+        &self.clock
+    }
+
+    /// This run's id in the store.
+    pub fn run(&self) -> RunId {
+        self.run
+    }
+
+    pub fn decisions(&self) -> &DecisionLog {
+        &self.decisions
+    }
+
+    /// `[escalation]`: the budget and round trip an escalation gets.
+    pub fn escalation(&self) -> &EscalationConfig {
+        &self.escalation
+    }
+
+    pub fn router(&self) -> &RouterConfig {
+        &self.router
+    }
+
+    pub fn bus(&self) -> &Arc<Bus> {
+        &self.bus
+    }
+
+    pub fn l4(&self) -> Option<&Arc<dyn ati_l4::Escalator>> {
+        self.l4.as_ref()
+    }
+
+    /// The escalation dispatcher's queue (lock-free; the loop never waits on it).
+    pub fn handoff(&self) -> Option<&Handoff> {
+        self.handoff.as_ref()
+    }
+
+    pub fn servers(&self) -> &ServerCounters {
+        &self.servers
+    }
+
+    /// Time since the hub was made (the daemon's uptime), wall clock.
+    pub fn uptime(&self) -> std::time::Duration {
+        self.started.elapsed()
+    }
+
+    /// [`Hub::uptime`] in whole milliseconds.
+    pub fn uptime_ms(&self) -> u64 {
+        self.started.elapsed().as_millis() as u64
     }
 }
 

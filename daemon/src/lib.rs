@@ -13,6 +13,7 @@
 //! - [`hub`]: the state the loop threads and the control plane share.
 //! - [`control`]: the control plane's operations (tables, modes, decisions), shared by
 //!   [`api::grpc`] and [`api::rest`].
+//! - [`decisions`]: the decision log (a queue no sender waits on, one batching writer).
 //! - [`escalation`]: the loop's hand-off to L4, which never makes the loop wait.
 //! - [`load`]: `atid load`, a bounded load generator against a running daemon (loopback only).
 //! - [`rerun_sink`]: the live trace for the Rerun viewer.
@@ -29,6 +30,7 @@ pub mod assets;
 pub mod backends;
 pub mod config;
 pub mod control;
+pub mod decisions;
 pub mod doctor;
 pub mod escalation;
 pub mod event;

@@ -190,16 +190,16 @@ const BODY_HALF_SIZES: [f32; 3] = [0.075, 0.035, 0.004];
 /// Runs until `stop` turns true, then drains what the loop published, flushes and closes.
 pub async fn run(hub: Arc<Hub>, rec: RecordingStream, cfg: RerunConfig, mut stop: watch::Receiver<bool>) {
     let every_ns = if cfg.frames_per_s > 0.0 { (1e9 / cfg.frames_per_s) as u64 } else { 0 };
-    for m in &hub.modalities {
+    for m in hub.modalities() {
         m.trace_every_ns.store(every_ns, Ordering::Relaxed);
         if m.core.caps.trace == Some(TraceKind::Orientation) {
             static_pose(&rec, &m.name);
         }
     }
-    let mut events: Vec<_> = hub.modalities.iter().map(|m| m.events.subscribe()).collect();
-    let mut escalations: Vec<_> = hub.modalities.iter().map(|m| m.escalation.subscribe()).collect();
+    let mut events: Vec<_> = hub.modalities().iter().map(|m| m.events.subscribe()).collect();
+    let mut escalations: Vec<_> = hub.modalities().iter().map(|m| m.escalation.subscribe()).collect();
     let mut tracks: Vec<Track> = hub
-        .modalities
+        .modalities()
         .iter()
         .map(|m| Track {
             name: m.name.clone(),
@@ -249,7 +249,7 @@ fn next<T: Clone>(hub: &Hub, rx: &mut broadcast::Receiver<T>) -> Option<T> {
         match rx.try_recv() {
             Ok(v) => return Some(v),
             Err(TryRecvError::Lagged(n)) => {
-                hub.telemetry_dropped.fetch_add(n, Ordering::Relaxed);
+                hub.servers().telemetry_dropped.fetch_add(n, Ordering::Relaxed);
             }
             Err(TryRecvError::Empty | TryRecvError::Closed) => return None,
         }
@@ -390,7 +390,7 @@ impl Track {
                 tracing::warn!(modality = %m, entity = %name, error = %e, "rerun: dropped {n} rows");
             }
         }
-        hub.rerun_rows.fetch_add(self.cols.rows as u64, Ordering::Relaxed);
+        hub.servers().rerun_rows.fetch_add(self.cols.rows as u64, Ordering::Relaxed);
         self.cols.rows = 0;
     }
 }

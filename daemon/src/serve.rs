@@ -25,9 +25,8 @@ use tracing::{info, warn};
 
 use crate::api::auth::{Auth, OpenBind};
 use crate::config::{Config, load_device};
-use crate::escalation::Handoff;
 use crate::event::{Event, RgbImage};
-use crate::hub::{Hub, LogRow, Modality};
+use crate::hub::{Hub, Modality};
 use crate::store::{Store, StoreError};
 
 #[derive(Debug, Clone, Default)]
@@ -272,17 +271,15 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
         Some(s) => Arc::new(s.clone()),
         None => Arc::new(SystemClock::new()),
     };
-    let (log_tx, log_rx) = mpsc::channel::<LogRow>(65_536);
-    let mut hub = Hub::new(modalities, store.clone(), clock, run, log_tx, bus, cfg);
-    hub.l4 = l4_target(cfg, &hub.clock)?;
-    hub.handoff = hub.l4.clone().map(|l4| Handoff::start(l4, hub.clock.clone(), &hub.escalation));
+    let l4 = l4_target(cfg, &clock)?;
+    let (hub, log_rx) = Hub::new(modalities, store.clone(), clock, run, bus, cfg, l4);
     let recorder = match &opts.record {
         Some(dir) => {
-            let cores: Vec<_> = hub.modalities.iter().map(|m| &m.core).collect();
+            let cores: Vec<_> = hub.modalities().iter().map(|m| &m.core).collect();
             let (recording, taps) =
                 crate::record::start(dir, cfg, store, &cores, opts.sim_time, !opts.trace_only).await?;
             // The hub was made above: no modality has a tap yet.
-            for (m, tap) in hub.modalities.iter().zip(taps) {
+            for (m, tap) in hub.modalities().iter().zip(taps) {
                 if let Some(tap) = tap {
                     let _ = m.recorder.set(tap);
                 }
@@ -293,7 +290,11 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     };
     let hub = Arc::new(hub);
     let (finish_tx, finish_rx) = tokio::sync::oneshot::channel();
-    let writer = tokio::spawn(write_decisions(hub.clone(), log_rx, finish_rx));
+    let writer = {
+        let hub = hub.clone();
+        let names: Vec<String> = hub.modalities().iter().map(|m| m.name.clone()).collect();
+        tokio::spawn(async move { hub.decisions().write(hub.store(), hub.run(), &names, log_rx, finish_rx).await })
+    };
     let (stop_tx, stop_rx) = watch::channel(false);
     let rerun_task =
         recording.map(|rec| tokio::spawn(crate::rerun_sink::run(hub.clone(), rec, cfg.rerun.clone(), stop_rx.clone())));
@@ -315,7 +316,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
             crate::api::grpc::router(crate::api::grpc::Services::new(hub.clone(), auth.clone()), sv.max_request_bytes)
                 .map_err(|e| ServeError::Grpc(e.to_string()))?;
         reporter = Some(health);
-        let timed = axum::middleware::from_fn_with_state(hub.rpc_times.clone(), crate::timing::rpc);
+        let timed = axum::middleware::from_fn_with_state(hub.servers().rpc_times.clone(), crate::timing::rpc);
         let routes = tonic::service::Routes::from(routes.into_axum_router().layer(timed));
         let mut stop = stop_rx.clone();
         let header_timeout = Duration::from_millis(sv.header_timeout_ms.max(1));
@@ -323,7 +324,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
             l,
             header_timeout,
             sv.max_grpc_connections,
-            hub.grpc_refused.clone(),
+            hub.servers().grpc_refused.clone(),
             tls_grpc.clone(),
         );
         servers.push(tokio::spawn(async move {
@@ -387,7 +388,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     }
     // Health follows the wall clock (links, fresh readings); in simulated time it is not judged.
     if opts.sim_time {
-        for m in &hub.modalities {
+        for m in hub.modalities() {
             *m.health.lock().unwrap_or_else(|p| p.into_inner()) = None;
         }
     } else {
@@ -417,7 +418,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     for (g, group) in loop_groups(&hub, sim.is_some()).into_iter().enumerate() {
         let name = format!("atid-loop-{g}");
         let (hub, stop, sim, done) = (hub.clone(), stop_loop.clone(), sim.clone(), done_tx.clone());
-        let names: Vec<&str> = group.iter().map(|&i| hub.modalities[i].name.as_str()).collect();
+        let names: Vec<&str> = group.iter().map(|&i| hub.modalities()[i].name.as_str()).collect();
         info!(thread = %name, modalities = %names.join(", "), "loop thread");
         let t = std::thread::Builder::new()
             .name(name.clone())
@@ -505,11 +506,11 @@ impl Running {
         }
         // Episodes in progress end without a reward; then the writer drains and stops.
         let mut summary = Summary { run, ..Summary::default() };
-        let now = hub.clock.now();
-        for (i, m) in hub.modalities.iter().enumerate() {
+        let now = hub.clock().now();
+        for (i, m) in hub.modalities().iter().enumerate() {
             let row = m.core.finish(now);
             if let Some(row) = row {
-                let _ = hub.log.send(LogRow { modality: i, row }).await;
+                hub.decisions().last(i, row).await;
             }
         }
         let _ = finish_tx.send(());
@@ -517,7 +518,7 @@ impl Running {
             Ok(r) => r?,
             Err(e) => return Err(ServeError::Grpc(format!("decision writer panicked: {e}"))),
         };
-        for m in &hub.modalities {
+        for m in hub.modalities() {
             let (bandit, offsets) = {
                 let rt = m.episode_loop();
                 let l2 = &rt.l2;
@@ -548,93 +549,6 @@ impl Running {
         summary.recorded = recorded.transpose()?.unwrap_or_default();
         info!(?summary, "stopped");
         Ok(summary)
-    }
-}
-
-/// Decisions held per modality while the store cannot be written (≈ 30 min at 100 Hz); past it
-/// the oldest are dropped, counted in `atid_decisions_dropped_total` and logged.
-const MAX_PENDING: usize = 200_000;
-
-/// The writer task: batches decision rows per modality into the store. When a batch fails (the
-/// store is locked by another connection past its busy timeout, the disk is full, …) the rows are
-/// kept and retried on the next tick while the loops go on; `/healthz`, `/metrics` and the log say
-/// so. When `finish` fires (the loop and the servers have stopped), it drains the queue and writes
-/// the rest, or returns the error with the rows still unwritten.
-async fn write_decisions(
-    hub: Arc<Hub>,
-    mut rx: mpsc::Receiver<LogRow>,
-    mut finish: tokio::sync::oneshot::Receiver<()>,
-) -> Result<u64, StoreError> {
-    let mut pending: Vec<Vec<crate::store::LoggedDecision>> = hub.modalities.iter().map(|_| Vec::new()).collect();
-    let mut total = 0u64;
-    // Rows are written in batches (at most every 100 ms, or per 256 rows): one transaction per
-    // row would cost more than the decision itself at thousands of RPCs per second.
-    let mut tick = tokio::time::interval(Duration::from_millis(100));
-    loop {
-        let (done, ticked) = tokio::select! {
-            row = rx.recv() => match row {
-                Some(r) => { pending[r.modality].push(r.row); (false, false) }
-                None => (true, false),
-            },
-            _ = tick.tick() => (false, true),
-            _ = &mut finish => (true, false),
-        };
-        if done {
-            while let Ok(r) = rx.try_recv() {
-                pending[r.modality].push(r.row);
-            }
-        }
-        let writable = hub.store_writable.load(Ordering::Relaxed);
-        // While the store fails, retry once per tick rather than per row.
-        if done || ticked || (writable && pending.iter().any(|p| p.len() >= 256)) {
-            let mut failed = None;
-            for (i, p) in pending.iter_mut().enumerate() {
-                if p.is_empty() {
-                    continue;
-                }
-                match hub.store.log_decisions(hub.run, &hub.modalities[i].name, p).await {
-                    Ok(_) => {
-                        total += p.len() as u64;
-                        hub.decisions_logged.fetch_add(p.len() as u64, Ordering::Relaxed);
-                        p.clear();
-                    }
-                    Err(e) => {
-                        failed = Some(e);
-                        break;
-                    }
-                }
-            }
-            match failed {
-                None if !writable => {
-                    hub.store_writable.store(true, Ordering::Relaxed);
-                    info!(written = total, "the store is writable again; held decisions written");
-                }
-                None => {}
-                Some(e) => {
-                    hub.store_write_errors.fetch_add(1, Ordering::Relaxed);
-                    if done {
-                        return Err(e);
-                    }
-                    if writable {
-                        hub.store_writable.store(false, Ordering::Relaxed);
-                        warn!(error = %e, "cannot write decisions to the store; holding them in memory and retrying \
-                            every 100 ms (the loops go on)");
-                    }
-                }
-            }
-        }
-        for p in &mut pending {
-            if p.len() > MAX_PENDING {
-                let n = p.len() - MAX_PENDING;
-                p.drain(..n);
-                hub.decisions_dropped.fetch_add(n as u64, Ordering::Relaxed);
-                warn!(dropped = n, "the store has been unwritable too long: the oldest held decisions were dropped");
-            }
-        }
-        hub.decisions_pending.store(pending.iter().map(|p| p.len() as u64).sum(), Ordering::Relaxed);
-        if done {
-            return Ok(total);
-        }
     }
 }
 
@@ -690,7 +604,7 @@ pub async fn build_modalities(cfg: &Config, store: &Store, bus: &Arc<Bus>) -> Re
 /// another's topic, a modality borrowing another's readings) run together, in config order, so
 /// what one publishes the other reads in the same order every run; all of them in simulated time.
 fn loop_groups(hub: &Hub, sim: bool) -> Vec<Vec<usize>> {
-    let n = hub.modalities.len();
+    let n = hub.modalities().len();
     if sim {
         return vec![(0..n).collect()];
     }
@@ -702,7 +616,7 @@ fn loop_groups(hub: &Hub, sim: bool) -> Vec<Vec<usize>> {
         }
         i
     }
-    for (i, m) in hub.modalities.iter().enumerate() {
+    for (i, m) in hub.modalities().iter().enumerate() {
         for other in m.core.links() {
             if let Some((j, _)) = hub.find(other) {
                 let (a, b) = (root(&mut parent, i), root(&mut parent, j));
@@ -723,26 +637,26 @@ fn loop_groups(hub: &Hub, sim: bool) -> Vec<Vec<usize>> {
 
 /// One loop thread: its modalities, each at its own period, until stopped or `end`.
 fn run_group(hub: &Arc<Hub>, group: &[usize], stop: &AtomicBool, sim: Option<&SimClock>, end: Option<Timestamp>) {
-    let periods: Vec<Duration> = group.iter().map(|&i| hub.modalities[i].core.caps.period).collect();
+    let periods: Vec<Duration> = group.iter().map(|&i| hub.modalities()[i].core.caps.period).collect();
     let time = match sim {
         Some(s) => Time::Sim(s),
-        None => Time::Wall(hub.clock.as_ref()),
+        None => Time::Wall(hub.clock().as_ref()),
     };
     // This thread is the only reader of its modalities' L4 answers, for the whole run.
     let mut advice: Vec<Option<mpsc::UnboundedReceiver<Advice>>> =
-        group.iter().map(|&i| hub.modalities[i].escalation.take_advice()).collect();
+        group.iter().map(|&i| hub.modalities()[i].escalation.take_advice()).collect();
     schedule::run(&periods, time, stop, end, |slot: Slot| {
         let index = group[slot.index];
-        let m = &hub.modalities[index];
+        let m = &hub.modalities()[index];
         if slot.skipped > 0 {
             m.counters.skipped_ticks.fetch_add(slot.skipped, Ordering::Relaxed);
         }
-        let now = if sim.is_some() { slot.due } else { hub.clock.now() };
+        let now = if sim.is_some() { slot.due } else { hub.clock().now() };
         let (t, cpu) = (Instant::now(), thread_cpu_time());
         step(hub, index, m, slot.tick, now, advice[slot.index].as_mut());
         m.record_step(t.elapsed(), thread_cpu_time().saturating_sub(cpu));
         // The frame's deadline is the next tick's due time; in simulated time nothing is late.
-        if sim.is_none() && hub.clock.now() > slot.due.after(periods[slot.index]) {
+        if sim.is_none() && hub.clock().now() > slot.due.after(periods[slot.index]) {
             m.counters.deadline_misses.fetch_add(1, Ordering::Relaxed);
         }
     });
@@ -771,7 +685,7 @@ fn step(
     now: Timestamp,
     advice: Option<&mut mpsc::UnboundedReceiver<Advice>>,
 ) {
-    let mut t = m.core.tick(tick, now, &hub.bus, &hub.router);
+    let mut t = m.core.tick(tick, now, hub.bus(), hub.router());
     m.escalation.enter_scene(t.scene);
     let raw = t.raw.take();
     if let Some(tap) = m.recorder.get() {
@@ -784,19 +698,10 @@ fn step(
     }
     // The clock is read once, and only on ticks that decided (a frame): the telemetry's last-frame
     // time and the frame's copy below both use it; `observe` reads it only then.
-    let uptime_ms = if t.step.is_some() { hub.started.elapsed().as_millis() as u64 } else { 0 };
+    let uptime_ms = if t.step.is_some() { hub.uptime_ms() } else { 0 };
     m.observe(&t, uptime_ms);
     if let Some(row) = t.ended.take() {
-        // Back-pressure rather than loss: one row per episode never fills the queue in practice;
-        // if it does, the wait is counted.
-        match hub.log.try_send(LogRow { modality: index, row }) {
-            Ok(()) | Err(mpsc::error::TrySendError::Closed(_)) => {}
-            Err(mpsc::error::TrySendError::Full(row)) => {
-                let w = Instant::now();
-                let _ = hub.log.blocking_send(row);
-                m.waits.log.add(w.elapsed().as_nanos() as u64);
-            }
-        }
+        hub.decisions().from_loop(index, row, &m.waits.log);
     }
     let Some(s) = t.step else { return };
     let obs = t.obs;
@@ -812,8 +717,8 @@ fn step(
     // Escalated only what the configured L4 says it can answer about (`Escalator::accepts`).
     if let Some((Route::Escalate, _)) = &t.route
         && let Some(p) = obs.payload
-        && hub.l4.as_ref().is_some_and(|l4| l4.accepts(&p).is_ok())
-        && let Some(handoff) = &hub.handoff
+        && hub.l4().is_some_and(|l4| l4.accepts(&p).is_ok())
+        && let Some(handoff) = hub.handoff()
     {
         handoff.submit(&m.escalation, p, now, t.scene);
     }

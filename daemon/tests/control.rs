@@ -9,7 +9,8 @@ use std::sync::Arc;
 use ati_core::{Clock, SimClock, Timestamp};
 use atid::config::Config;
 use atid::control::{ApiError, CellEdit, DecideInput};
-use atid::hub::{Hub, LogRow};
+use atid::decisions::LogRow;
+use atid::hub::Hub;
 use atid::store::Store;
 use tokio::sync::mpsc;
 
@@ -22,9 +23,8 @@ async fn hub(dir: &std::path::Path) -> (Arc<Hub>, mpsc::Receiver<LogRow>) {
     let bus = Arc::new(ati_runtime::Bus::default());
     let modalities = atid::serve::build_modalities(&cfg, &store, &bus).await.unwrap();
     let run = store.begin_run("test", None, "{}").await.unwrap();
-    let (tx, rx) = mpsc::channel(16);
     let clock: Arc<dyn Clock> = Arc::new(SimClock::new(Timestamp(5)));
-    let hub = Hub::new(modalities, store, clock, run, tx, bus, &cfg);
+    let (hub, rx) = Hub::new(modalities, store, clock, run, bus, &cfg, None);
     (Arc::new(hub), rx)
 }
 
@@ -94,11 +94,11 @@ async fn cell_edits_are_all_or_nothing_and_persist() {
     assert_eq!(field(hub.edit_cells(m, &[nan]).await.unwrap_err()), "cells[0].value");
     let t = hub.edit_cells(m, &[good]).await.unwrap();
     assert!(t.cells[3].consolidated && t.cells[3].arm == 2);
-    let stored = hub.store.load_table("camera", 25, 9).await.unwrap();
+    let stored = hub.store().load_table("camera", 25, 9).await.unwrap();
     assert_eq!(stored.get(3).map(|e| (e.arm, e.value)), Some((2, 0.4)));
     assert_eq!(field(hub.import(m, r#"{"contexts":2,"arms":9,"entries":[null,null]}"#).await.unwrap_err()), "json");
     hub.reset(m).await.unwrap();
-    assert_eq!(hub.store.load_table("camera", 25, 9).await.unwrap().consolidated(), 0);
+    assert_eq!(hub.store().load_table("camera", 25, 9).await.unwrap().consolidated(), 0);
 }
 
 #[tokio::test]

@@ -147,7 +147,7 @@ pub const TARGETS: &[(&str, Check)] = &[
 struct Control {
     rt: tokio::runtime::Runtime,
     hub: std::sync::Arc<atid::hub::Hub>,
-    _log: tokio::sync::mpsc::Receiver<atid::hub::LogRow>,
+    _log: tokio::sync::mpsc::Receiver<atid::decisions::LogRow>,
 }
 
 #[cfg(any(not(fuzzing), feature = "control"))]
@@ -165,10 +165,10 @@ fn control() -> &'static Control {
             let bus = std::sync::Arc::new(ati_runtime::Bus::default());
             let modalities = atid::serve::build_modalities(&cfg, &store, &bus).await.expect("modalities");
             let run = store.begin_run("fuzz", None, "{}").await.expect("run");
-            let (tx, rx) = tokio::sync::mpsc::channel(16);
             let clock: std::sync::Arc<dyn ati_core::Clock> =
                 std::sync::Arc::new(ati_core::SimClock::new(ati_core::Timestamp(5)));
-            (std::sync::Arc::new(atid::hub::Hub::new(modalities, store, clock, run, tx, bus, &cfg)), rx)
+            let (hub, rx) = atid::hub::Hub::new(modalities, store, clock, run, bus, &cfg, None);
+            (std::sync::Arc::new(hub), rx)
         });
         Control { rt, hub, _log: log }
     })

@@ -391,7 +391,7 @@ impl Policy for Services {
         request: Request<pb::ListModalitiesRequest>,
     ) -> Result<Response<pb::ListModalitiesResponse>, Status> {
         self.read(&request)?;
-        let modalities = self.hub.modalities.iter().map(|m| info(&self.hub.info(m))).collect();
+        let modalities = self.hub.modalities().iter().map(|m| info(&self.hub.info(m))).collect();
         Ok(Response::new(pb::ListModalitiesResponse { modalities }))
     }
 
@@ -468,7 +468,7 @@ impl Telemetry for Services {
             chosen.push(self.hub.modality(name)?.1.clone());
         }
         if chosen.is_empty() {
-            chosen = self.hub.modalities.clone();
+            chosen = self.hub.modalities().to_vec();
         }
         let (tx, rx) = mpsc::channel(256);
         let min_gap_ns = if r.max_hz > 0.0 { (1e9 / r.max_hz) as u64 } else { 0 };
@@ -491,7 +491,7 @@ impl Telemetry for Services {
                     let e = match sub.recv().await {
                         Ok(e) => e,
                         Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
-                            hub.telemetry_dropped.fetch_add(n, Ordering::Relaxed);
+                            hub.servers().telemetry_dropped.fetch_add(n, Ordering::Relaxed);
                             continue;
                         }
                         Err(tokio::sync::broadcast::error::RecvError::Closed) => break,
@@ -506,7 +506,7 @@ impl Telemetry for Services {
                     match tx.try_send(Ok(event(&m.name, &names, &signals, &e))) {
                         Ok(()) => {}
                         Err(mpsc::error::TrySendError::Full(_)) => {
-                            hub.telemetry_dropped.fetch_add(1, Ordering::Relaxed);
+                            hub.servers().telemetry_dropped.fetch_add(1, Ordering::Relaxed);
                         }
                         Err(mpsc::error::TrySendError::Closed(_)) => break,
                     }
@@ -538,11 +538,11 @@ impl ati_proto::v1::escalation_server::Escalation for Services {
             origin_ns: r.origin_ns,
             ..Default::default()
         };
-        let Some(l4) = self.hub.l4.clone() else {
+        let Some(l4) = self.hub.l4().cloned() else {
             return Ok(Response::new(reply(pb::NoAdvice::NoL4, "the daemon has no L4 ([escalation] l4)".into())));
         };
-        let e = &self.hub.escalation;
-        let now = self.hub.clock.now();
+        let e = self.hub.escalation();
+        let now = self.hub.clock().now();
         let origin = if r.origin_ns > 0 { ati_core::Timestamp(r.origin_ns as u64) } else { now };
         let ms = |v: f64, default: f64| Duration::from_secs_f64(if v > 0.0 { v } else { default } / 1e3);
         let req = EscalationRequest {
@@ -556,7 +556,7 @@ impl ati_proto::v1::escalation_server::Escalation for Services {
         let scene = r.scene;
         let out = escalate(
             l4.as_ref(),
-            self.hub.clock.as_ref(),
+            self.hub.clock().as_ref(),
             &req,
             ms(r.rtt_ms, e.rtt_ms),
             ms(0.0, e.l4_inference_ms),
@@ -600,7 +600,7 @@ impl ati_proto::v1::escalation_server::Escalation for Services {
             }
             qv.set(m, v);
         }
-        let now = self.hub.clock.now();
+        let now = self.hub.clock().now();
         Ok(Response::new(route(&self.hub.route_frame(now, &qv, 1.0 - r.uncertainty, r.deadline_ms, r.rtt_ms))))
     }
 }

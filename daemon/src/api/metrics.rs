@@ -193,7 +193,7 @@ pub fn render(hub: &Hub, format: Format) -> String {
 
 fn families(hub: &Hub) -> Vec<MetricFamily> {
     let mut f = Families::default();
-    let ms = &hub.modalities;
+    let ms = hub.modalities();
     let per =
         |pick: &dyn Fn(&Modality) -> f64| -> Vec<(Labels, f64)> { ms.iter().map(|m| (modality(m), pick(m))).collect() };
     let one = |v: f64| vec![(Labels::new(), v)];
@@ -241,7 +241,7 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
             ]
         }),
     );
-    if let Some(l4) = &hub.l4 {
+    if let Some(l4) = hub.l4() {
         let st = l4.stats();
         let rows = [
             ("calls", st.calls),
@@ -305,7 +305,7 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
     f.histogram(
         "atid_rpc_seconds",
         "One gRPC call, to its response's headers (a unary call whole; a stream's start), by method.",
-        hub.rpc_times.snapshots().into_iter().map(|(method, s)| (vec![("method", method)], s)),
+        hub.servers().rpc_times.snapshots().into_iter().map(|(method, s)| (vec![("method", method)], s)),
     );
     f.counter(
         "atid_deadline_misses_total",
@@ -391,29 +391,26 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
         "Contexts with a lookup-table entry.",
         per(&|m| m.episode_loop().l2.bandit.table().consolidated() as f64),
     );
-    f.counter("atid_decisions_logged_total", "Decisions written to the store.", one(c(&hub.decisions_logged)));
-    f.gauge(
-        "atid_decisions_pending",
-        "Decisions accepted and not yet written to the store.",
-        one(c(&hub.decisions_pending)),
-    );
+    let log = hub.decisions().stats();
+    f.counter("atid_decisions_logged_total", "Decisions written to the store.", one(log.logged as f64));
+    f.gauge("atid_decisions_pending", "Decisions accepted and not yet written to the store.", one(log.pending as f64));
     f.gauge(
         "atid_store_writable",
         "1 while decision batches are written, 0 while they fail (held and retried).",
-        one(if hub.store_writable.load(Ordering::Relaxed) { 1.0 } else { 0.0 }),
+        one(if log.writable { 1.0 } else { 0.0 }),
     );
-    f.counter("atid_store_write_errors_total", "Decision batches the store refused.", one(c(&hub.store_write_errors)));
+    f.counter("atid_store_write_errors_total", "Decision batches the store refused.", one(log.write_errors as f64));
     f.counter(
         "atid_decisions_dropped_total",
         "API decisions not logged because the writer queue was full.",
-        one(c(&hub.decisions_dropped)),
+        one(log.dropped as f64),
     );
     f.counter(
         "atid_telemetry_dropped_total",
         "Telemetry events a slow subscriber missed.",
-        one(c(&hub.telemetry_dropped)),
+        one(c(&hub.servers().telemetry_dropped)),
     );
-    let r = &hub.grpc_refused;
+    let r = &hub.servers().grpc_refused;
     f.counter(
         "atid_connections_refused_total",
         "Connections closed before they reached a server (stalled: no HTTP/2 preface within the header timeout; \
@@ -421,8 +418,8 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
         [("stalled", &r.stalled), ("not_http2", &r.not_http2), ("tls", &r.tls)]
             .map(|(why, a)| (vec![("listener", "grpc".to_string()), ("reason", why.to_string())], c(a))),
     );
-    f.counter("atid_rerun_rows_total", "Rows sent to the Rerun sink.", one(c(&hub.rerun_rows)));
-    f.gauge("atid_uptime_seconds", "Seconds since start.", one(hub.started.elapsed().as_secs_f64()));
+    f.counter("atid_rerun_rows_total", "Rows sent to the Rerun sink.", one(c(&hub.servers().rerun_rows)));
+    f.gauge("atid_uptime_seconds", "Seconds since start.", one(hub.uptime().as_secs_f64()));
     let mut families = f.0;
     // CPU, resident memory, open and maximum descriptors, threads, start time (Linux procfs).
     families.extend(prometheus::process_collector::ProcessCollector::for_self().collect());

@@ -98,10 +98,10 @@ impl WithStatus for ApiError {
 /// decisions are held and retried). Always 200: the daemon is up and its loops run.
 async fn healthz(State(ctx): State<Ctx>) -> String {
     let hub = &ctx.hub;
-    if hub.store_writable.load(std::sync::atomic::Ordering::Relaxed) {
+    if hub.decisions().stats().writable {
         "ok\n".into()
     } else {
-        let pending = hub.decisions_pending.load(std::sync::atomic::Ordering::Relaxed);
+        let pending = hub.decisions().stats().pending;
         format!("degraded: the store cannot be written; {pending} decisions held in memory and retried\n")
     }
 }
@@ -199,7 +199,7 @@ async fn whoami(State(ctx): State<Ctx>, headers: axum::http::HeaderMap) -> ApiRe
 }
 
 async fn list(State(ctx): State<Ctx>) -> ApiResult<serde_json::Value> {
-    let v: Vec<_> = ctx.hub.modalities.iter().map(|m| ctx.hub.info(m)).collect();
+    let v: Vec<_> = ctx.hub.modalities().iter().map(|m| ctx.hub.info(m)).collect();
     Ok(Json(json!({ "modalities": v })))
 }
 
@@ -314,8 +314,7 @@ fn since(q: SinceQuery) -> Result<Since, ApiError> {
 
 /// A page asked for `m`'s frames: the loop keeps them for the next few seconds.
 fn watch_frames(ctx: &Ctx, m: &Modality) {
-    m.frame_wanted_ms
-        .store((ctx.hub.started.elapsed().as_millis() as u64).max(1), std::sync::atomic::Ordering::Relaxed);
+    m.frame_wanted_ms.store((ctx.hub.uptime_ms()).max(1), std::sync::atomic::Ordering::Relaxed);
 }
 
 async fn qv_history(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> ApiResult<serde_json::Value> {
