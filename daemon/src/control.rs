@@ -248,9 +248,9 @@ impl Hub {
             arm_offsets: (0..l2.bandit.arms()).map(|a| l2.arms.offsets(a).to_vec()).collect(),
             strategy: format!("{:?}", l2.bandit.strategy()),
             l3: m.has_l3(),
-            l3_model: m.core.caps.l3.clone(),
-            backend: m.core.caps.kind.to_string(),
-            rate_hz: 1.0 / m.core.caps.period.as_secs_f64().max(1e-9),
+            l3_model: m.runtime.caps.l3.clone(),
+            backend: m.runtime.caps.kind.to_string(),
+            rate_hz: 1.0 / m.runtime.caps.period.as_secs_f64().max(1e-9),
             payload: m.payload().name().to_string(),
             frames: m.counters.frames.load(Ordering::Relaxed),
         }
@@ -469,7 +469,7 @@ impl Hub {
         self.decisions().from_rpc(index, row);
         if let Some(p) = &input.payload {
             let a = m
-                .core
+                .runtime
                 .analyser()
                 .ok_or_else(|| invalid("payload", format!("modality `{}` takes no payload", m.name)))?;
             let obs = a.analyse(p, &taken_values).map_err(|e| match e {

@@ -62,14 +62,13 @@ pub fn judge(s: Signs) -> Option<String> {
 }
 
 fn signs(hub: &Hub, m: &Modality) -> Signs {
-    let last = m.last_frame_ms.load(Ordering::Relaxed);
     Signs {
         now_ms: hub.uptime_ms(),
-        last_frame_ms: (last != u64::MAX).then_some(last),
-        period: m.core.caps.period,
-        link_up: m.core.gauges().and_then(|g| g.link_up()),
-        device_silent_ms: m.core.gauges().and_then(|g| g.readings_age()).map(|d| d.as_millis() as u64),
-        l3_failures_in_a_row: m.l3_failures_in_a_row.load(Ordering::Relaxed),
+        last_frame_ms: m.last_frame_ms(),
+        period: m.runtime.caps.period,
+        link_up: m.runtime.gauges().and_then(|g| g.link_up()),
+        device_silent_ms: m.runtime.gauges().and_then(|g| g.readings_age()).map(|d| d.as_millis() as u64),
+        l3_failures_in_a_row: m.l3_failures_in_a_row(),
     }
 }
 
@@ -84,13 +83,8 @@ pub async fn watch(hub: Arc<Hub>, reporter: Option<HealthReporter>, mut stop: wa
         }
         for m in hub.modalities() {
             let verdict = judge(signs(&hub, m));
-            let changed = {
-                let mut h = m.health.lock().unwrap_or_else(|p| p.into_inner());
-                let changed = first || *h != verdict;
-                *h = verdict.clone();
-                changed
-            };
-            if !changed {
+            let changed = m.judge_health(verdict.clone());
+            if !changed && !first {
                 continue;
             }
             let serving = verdict.is_none();
@@ -116,11 +110,8 @@ pub async fn watch(hub: Arc<Hub>, reporter: Option<HealthReporter>, mut stop: wa
 
 /// `/readyz`: `None` when every modality serves and the store takes writes, else the reasons.
 pub fn not_ready(hub: &Hub) -> Option<Vec<String>> {
-    let mut why: Vec<String> = hub
-        .modalities()
-        .iter()
-        .filter_map(|m| m.health.lock().unwrap_or_else(|p| p.into_inner()).clone().map(|r| format!("{}: {r}", m.name)))
-        .collect();
+    let mut why: Vec<String> =
+        hub.modalities().iter().filter_map(|m| m.health().map(|r| format!("{}: {r}", m.name))).collect();
     if !hub.decisions().stats().writable {
         why.push("store: decision batches cannot be written".into());
     }

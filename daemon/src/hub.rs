@@ -1,7 +1,9 @@
-//! The daemon's shared state: one [`Modality`] per configured sensor — the runtime's modality (its
-//! loop state behind a mutex that the loop thread and the control plane take for microseconds at
-//! a time, and its backend), a broadcast channel of telemetry [`Event`]s, counters, and a short QV
-//! history for the dashboard.
+//! The daemon's shared state. [`Hub`]: the modalities, the store and the run, the clock, the
+//! router's settings, L4 and the hand-off to it, the decision log — read through its methods. One
+//! [`Modality`] per configured sensor: the runtime's modality (its loop state behind a mutex that
+//! the loop thread and the control plane take for microseconds at a time, and its backend), and
+//! what the loop thread publishes about it (counters, telemetry [`Event`]s, a short QV history and
+//! the live view for the dashboard, health), written only through its methods.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -11,9 +13,9 @@ use ati_core::qv::QualityVector;
 use ati_core::router::frame::Route;
 use tokio::sync::{broadcast, mpsc};
 
-use ati_runtime::episode::EpisodeLoop;
+use ati_runtime::episode::{DecisionRow, EpisodeLoop};
 use ati_runtime::histogram::buckets;
-use ati_runtime::{Bus, Histogram, PayloadKind, RouterConfig, Tick, WaitCounter};
+use ati_runtime::{Bus, Histogram, PayloadKind, RawTick, RouterConfig, Tick, WaitCounter};
 use tracing::{info, warn};
 
 use crate::admission::Refused;
@@ -21,6 +23,7 @@ use crate::config::EscalationConfig;
 use crate::decisions::{DecisionLog, LogRow};
 use crate::escalation::{Handoff, Lane};
 use crate::event::{Event, RgbImage};
+use crate::record::Tap;
 use crate::store::{RunId, Store};
 use crate::timing::RpcTimes;
 
@@ -146,38 +149,44 @@ pub struct LoopWaits {
     pub live: WaitCounter,
 }
 
+/// Each loop step's wall and thread CPU time, and each L3 inference's (lock-free histograms).
+pub struct StepTimes {
+    pub wall: Histogram,
+    pub cpu: Histogram,
+    pub l3: Histogram,
+}
+
+/// One configured sensor as the daemon serves it: the runtime's modality, and what the loop
+/// thread tells the control plane about it (counters, telemetry, the live view, health).
 pub struct Modality {
     pub name: String,
     /// The runtime's modality: L1/L2 state and the backend, each behind its own lock.
-    pub core: ati_runtime::Modality,
-    pub events: broadcast::Sender<Arc<Event>>,
-    pub history: Mutex<VecDeque<HistoryPoint>>,
+    pub runtime: ati_runtime::Modality,
     pub counters: Counters,
-    /// In an e-stop (the last tick exceeded a kinematic limit).
-    pub in_estop: std::sync::atomic::AtomicBool,
     /// Its side of the hand-off to L4: one escalation in flight, the answers, their outcomes.
     pub escalation: Arc<Lane>,
-    /// Each loop step's wall and thread CPU time, and each L3 inference's (lock-free).
-    pub step_wall: Histogram,
-    pub step_cpu: Histogram,
-    pub l3_seconds: Histogram,
     pub waits: LoopWaits,
+    times: StepTimes,
+    events: broadcast::Sender<Arc<Event>>,
+    history: Mutex<VecDeque<HistoryPoint>>,
+    /// In an e-stop (the last tick exceeded a kinematic limit).
+    in_estop: std::sync::atomic::AtomicBool,
     /// The recording's feed, when the run is recorded (`serve --record`).
-    pub recorder: std::sync::OnceLock<crate::record::Tap>,
+    recorder: std::sync::OnceLock<Tap>,
     /// The dashboard's live view (thinned to about ten points a second).
-    pub live: Mutex<Live>,
+    live: Mutex<Live>,
     live_every: u64,
     /// When the dashboard last asked for a frame, ms since the hub started (0: never).
-    pub frame_wanted_ms: AtomicU64,
+    frame_wanted_ms: AtomicU64,
     /// Clock time between the frames copied for Rerun, ns (0: none; set when Rerun is on).
-    pub trace_every_ns: AtomicU64,
+    trace_every_ns: AtomicU64,
     trace_next_ns: AtomicU64,
     /// When the loop last enforced a frame, ms since the hub started (`u64::MAX`: not yet).
-    pub last_frame_ms: AtomicU64,
+    last_frame_ms: AtomicU64,
     /// L3 inferences that failed since the last one that did not.
-    pub l3_failures_in_a_row: AtomicU64,
+    l3_failures_in_a_row: AtomicU64,
     /// Why the modality is not serving, or `None` while it is ([`crate::health::watch`]).
-    pub health: Mutex<Option<String>>,
+    health: Mutex<Option<String>>,
 }
 
 impl Modality {
@@ -231,7 +240,7 @@ impl Modality {
         if let Some(a) = &obs.l3 {
             c.l3_runs.fetch_add(1, Ordering::Relaxed);
             self.l3_failures_in_a_row.store(0, Ordering::Relaxed);
-            self.l3_seconds.observe(a.latency);
+            self.times.l3.observe(a.latency);
         }
         for d in &obs.detections {
             c.detections.fetch_add(1, Ordering::Relaxed);
@@ -247,24 +256,26 @@ impl Modality {
         }
     }
 
-    pub fn new(core: ati_runtime::Modality) -> Self {
-        let core_period = core.caps.period;
+    pub fn new(runtime: ati_runtime::Modality) -> Self {
+        let period = runtime.caps.period;
         let (events, _) = broadcast::channel(1024);
         Self {
-            name: core.name.clone(),
-            escalation: Arc::new(Lane::new(&core.name)),
-            core,
+            name: runtime.name.clone(),
+            escalation: Arc::new(Lane::new(&runtime.name)),
+            runtime,
             events,
             history: Mutex::new(VecDeque::with_capacity(HISTORY)),
             counters: Counters::default(),
             in_estop: Default::default(),
-            step_wall: Histogram::new(buckets::STEP),
-            step_cpu: Histogram::new(buckets::STEP),
-            l3_seconds: Histogram::new(buckets::INFERENCE),
+            times: StepTimes {
+                wall: Histogram::new(buckets::STEP),
+                cpu: Histogram::new(buckets::STEP),
+                l3: Histogram::new(buckets::INFERENCE),
+            },
             waits: LoopWaits::default(),
             recorder: std::sync::OnceLock::new(),
             live: Mutex::new(Live::default()),
-            live_every: (0.1 / core_period.as_secs_f64().max(1e-6)).round().max(1.0) as u64,
+            live_every: (0.1 / period.as_secs_f64().max(1e-6)).round().max(1.0) as u64,
             frame_wanted_ms: AtomicU64::new(0),
             trace_every_ns: AtomicU64::new(0),
             trace_next_ns: AtomicU64::new(0),
@@ -276,22 +287,104 @@ impl Modality {
 
     /// The modality's L1/L2 state, locked (hold it for one decision, not across an await).
     pub fn episode_loop(&self) -> MutexGuard<'_, EpisodeLoop> {
-        self.core.control()
+        self.runtime.control()
     }
 
     pub fn has_l3(&self) -> bool {
-        self.core.caps.l3.is_some()
+        self.runtime.caps.l3.is_some()
     }
 
     /// What `Decide` accepts as a payload for this modality.
     pub fn payload(&self) -> PayloadKind {
-        self.core.caps.payload
+        self.runtime.caps.payload
     }
 
     /// Keeps one step's wall and thread CPU time (called by the loop thread).
     pub fn record_step(&self, wall: std::time::Duration, cpu: std::time::Duration) {
-        self.step_wall.observe(wall);
-        self.step_cpu.observe(cpu);
+        self.times.wall.observe(wall);
+        self.times.cpu.observe(cpu);
+    }
+
+    pub fn times(&self) -> &StepTimes {
+        &self.times
+    }
+
+    /// The decided ticks from now on, as the loop publishes them.
+    pub fn subscribe(&self) -> broadcast::Receiver<Arc<Event>> {
+        self.events.subscribe()
+    }
+
+    /// The QV history, locked (hold it to copy).
+    pub fn history(&self) -> MutexGuard<'_, VecDeque<HistoryPoint>> {
+        self.history.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Whether the last tick was over a kinematic limit.
+    pub fn in_estop(&self) -> bool {
+        self.in_estop.load(Ordering::Relaxed)
+    }
+
+    /// Records the run from now on (set once; a second tap is refused and returned).
+    pub fn set_recorder(&self, tap: Tap) -> Result<(), Tap> {
+        self.recorder.set(tap)
+    }
+
+    /// Hands a recorded run's writer the tick's inputs: the episode that ended and the raw input
+    /// (called by the loop thread; nothing when not recording).
+    pub fn record_inputs(&self, tick: u64, ended: Option<&DecisionRow>, raw: Option<RawTick>) {
+        let Some(tap) = self.recorder.get() else { return };
+        if let Some(row) = ended {
+            tap.episode_end(tick, row, &self.waits.record);
+        }
+        if let Some(raw) = raw {
+            tap.raw(raw, &self.waits.record);
+        }
+    }
+
+    /// Publishes a decided tick (called by the loop thread): the QV history, the live view, the
+    /// recording's trace and every watcher (gRPC streams, Rerun) get it.
+    pub fn publish(&self, e: Event) {
+        self.record(&e);
+        self.record_live(&e);
+        if let Some(tap) = self.recorder.get() {
+            tap.decision(&e, &self.waits.record);
+        }
+        // No subscriber is not an error.
+        let _ = self.events.send(Arc::new(e));
+    }
+
+    /// A page asked for the frame (`now_ms`: since the hub started).
+    pub fn want_frame(&self, now_ms: u64) {
+        self.frame_wanted_ms.store(now_ms.max(1), Ordering::Relaxed);
+    }
+
+    /// Copies a frame for Rerun every `every_ns` of clock time (0: none).
+    pub fn trace_frames_every(&self, every_ns: u64) {
+        self.trace_every_ns.store(every_ns, Ordering::Relaxed);
+    }
+
+    /// When the loop last enforced a frame, ms since the hub started (`None`: not yet).
+    pub fn last_frame_ms(&self) -> Option<u64> {
+        let last = self.last_frame_ms.load(Ordering::Relaxed);
+        (last != u64::MAX).then_some(last)
+    }
+
+    /// L3 inferences that failed since the last one that did not.
+    pub fn l3_failures_in_a_row(&self) -> u64 {
+        self.l3_failures_in_a_row.load(Ordering::Relaxed)
+    }
+
+    /// Why the modality is not serving, or `None` while it is.
+    pub fn health(&self) -> Option<String> {
+        self.health.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    /// Sets health's verdict ([`crate::health::watch`]); true when it changed.
+    pub fn judge_health(&self, verdict: Option<String>) -> bool {
+        let mut h = self.health.lock().unwrap_or_else(|p| p.into_inner());
+        let changed = *h != verdict;
+        *h = verdict;
+        changed
     }
 
     /// Whether a page asked for this modality's frame in the last [`FRAME_WATCH_MS`] (`now_ms`:
@@ -359,7 +452,7 @@ impl Modality {
     }
 
     /// Keeps the frame's QV for the dashboard (called by the loop thread).
-    pub fn record(&self, e: &Event) {
+    fn record(&self, e: &Event) {
         if let Some(qv) = e.qv {
             let mut h = self.waits.history.lock(&self.history);
             if h.len() == HISTORY {

@@ -98,7 +98,7 @@ fn blueprint(modalities: &[Arc<Modality>]) -> Blueprint {
         .map(|m| {
             let n = &m.name;
             let mut views: Vec<ContainerLike> = Vec::new();
-            match (m.core.caps.payload, m.core.caps.trace) {
+            match (m.runtime.caps.payload, m.runtime.caps.trace) {
                 (PayloadKind::Image, _) => {
                     views.push(Spatial2DView::new(format!("{n}: frame")).with_origin(format!("/{n}/frame")).into())
                 }
@@ -191,12 +191,12 @@ const BODY_HALF_SIZES: [f32; 3] = [0.075, 0.035, 0.004];
 pub async fn run(hub: Arc<Hub>, rec: RecordingStream, cfg: RerunConfig, mut stop: watch::Receiver<bool>) {
     let every_ns = if cfg.frames_per_s > 0.0 { (1e9 / cfg.frames_per_s) as u64 } else { 0 };
     for m in hub.modalities() {
-        m.trace_every_ns.store(every_ns, Ordering::Relaxed);
-        if m.core.caps.trace == Some(TraceKind::Orientation) {
+        m.trace_frames_every(every_ns);
+        if m.runtime.caps.trace == Some(TraceKind::Orientation) {
             static_pose(&rec, &m.name);
         }
     }
-    let mut events: Vec<_> = hub.modalities().iter().map(|m| m.events.subscribe()).collect();
+    let mut events: Vec<_> = hub.modalities().iter().map(|m| m.subscribe()).collect();
     let mut escalations: Vec<_> = hub.modalities().iter().map(|m| m.escalation.subscribe()).collect();
     let mut tracks: Vec<Track> = hub
         .modalities()

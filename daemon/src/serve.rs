@@ -275,13 +275,13 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     let (hub, log_rx) = Hub::new(modalities, store.clone(), clock, run, bus, cfg, l4);
     let recorder = match &opts.record {
         Some(dir) => {
-            let cores: Vec<_> = hub.modalities().iter().map(|m| &m.core).collect();
+            let cores: Vec<_> = hub.modalities().iter().map(|m| &m.runtime).collect();
             let (recording, taps) =
                 crate::record::start(dir, cfg, store, &cores, opts.sim_time, !opts.trace_only).await?;
             // The hub was made above: no modality has a tap yet.
             for (m, tap) in hub.modalities().iter().zip(taps) {
                 if let Some(tap) = tap {
-                    let _ = m.recorder.set(tap);
+                    let _ = m.set_recorder(tap);
                 }
             }
             Some(recording)
@@ -389,7 +389,7 @@ pub async fn start(cfg: &Config, store: &Store, opts: &ServeOptions) -> Result<R
     // Health follows the wall clock (links, fresh readings); in simulated time it is not judged.
     if opts.sim_time {
         for m in hub.modalities() {
-            *m.health.lock().unwrap_or_else(|p| p.into_inner()) = None;
+            m.judge_health(None);
         }
     } else {
         tokio::spawn(crate::health::watch(hub.clone(), reporter, stop_rx.clone()));
@@ -508,7 +508,7 @@ impl Running {
         let mut summary = Summary { run, ..Summary::default() };
         let now = hub.clock().now();
         for (i, m) in hub.modalities().iter().enumerate() {
-            let row = m.core.finish(now);
+            let row = m.runtime.finish(now);
             if let Some(row) = row {
                 hub.decisions().last(i, row).await;
             }
@@ -617,7 +617,7 @@ fn loop_groups(hub: &Hub, sim: bool) -> Vec<Vec<usize>> {
         i
     }
     for (i, m) in hub.modalities().iter().enumerate() {
-        for other in m.core.links() {
+        for other in m.runtime.links() {
             if let Some((j, _)) = hub.find(other) {
                 let (a, b) = (root(&mut parent, i), root(&mut parent, j));
                 parent[a.max(b)] = a.min(b);
@@ -637,7 +637,7 @@ fn loop_groups(hub: &Hub, sim: bool) -> Vec<Vec<usize>> {
 
 /// One loop thread: its modalities, each at its own period, until stopped or `end`.
 fn run_group(hub: &Arc<Hub>, group: &[usize], stop: &AtomicBool, sim: Option<&SimClock>, end: Option<Timestamp>) {
-    let periods: Vec<Duration> = group.iter().map(|&i| hub.modalities()[i].core.caps.period).collect();
+    let periods: Vec<Duration> = group.iter().map(|&i| hub.modalities()[i].runtime.caps.period).collect();
     let time = match sim {
         Some(s) => Time::Sim(s),
         None => Time::Wall(hub.clock().as_ref()),
@@ -685,17 +685,10 @@ fn step(
     now: Timestamp,
     advice: Option<&mut mpsc::UnboundedReceiver<Advice>>,
 ) {
-    let mut t = m.core.tick(tick, now, hub.bus(), hub.router());
+    let mut t = m.runtime.tick(tick, now, hub.bus(), hub.router());
     m.escalation.enter_scene(t.scene);
     let raw = t.raw.take();
-    if let Some(tap) = m.recorder.get() {
-        if let Some(row) = &t.ended {
-            tap.episode_end(tick, row, &m.waits.record);
-        }
-        if let Some(raw) = raw {
-            tap.raw(raw, &m.waits.record);
-        }
-    }
+    m.record_inputs(tick, t.ended.as_ref(), raw);
     // The clock is read once, and only on ticks that decided (a frame): the telemetry's last-frame
     // time and the frame's copy below both use it; `observe` reads it only then.
     let uptime_ms = if t.step.is_some() { hub.uptime_ms() } else { 0 };
@@ -744,13 +737,7 @@ fn step(
         image,
         trace: obs.trace,
     };
-    m.record(&e);
-    m.record_live(&e);
-    if let Some(tap) = m.recorder.get() {
-        tap.decision(&e, &m.waits.record);
-    }
-    // No subscriber is not an error.
-    let _ = m.events.send(Arc::new(e));
+    m.publish(e);
 }
 
 /// SIGINT or SIGTERM. The handlers are installed when this is called (at start), not when the

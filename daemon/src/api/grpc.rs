@@ -473,7 +473,7 @@ impl Telemetry for Services {
         let (tx, rx) = mpsc::channel(256);
         let min_gap_ns = if r.max_hz > 0.0 { (1e9 / r.max_hz) as u64 } else { 0 };
         for m in chosen {
-            let mut sub = m.events.subscribe();
+            let mut sub = m.subscribe();
             let tx = tx.clone();
             let hub = self.hub.clone();
             let (names, signals) = {

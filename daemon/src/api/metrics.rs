@@ -264,7 +264,7 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
     let mut own: Vec<(ati_runtime::Gauge, Vec<(Labels, f64)>)> = Vec::new();
     let mut own_h: Vec<(ati_runtime::NamedHistogram, Vec<(Labels, Snapshot)>)> = Vec::new();
     for m in ms {
-        let Some(g) = m.core.gauges() else { continue };
+        let Some(g) = m.runtime.gauges() else { continue };
         for v in g.read() {
             let row = (modality(m), v.value);
             match own.iter_mut().find(|(first, _)| first.name == v.name) {
@@ -290,17 +290,17 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
     f.histogram(
         "atid_frame_step_seconds",
         "Wall time of one loop step (readings to telemetry); 0.01 and 0.0334 are the audio and camera frame periods.",
-        ms.iter().map(|m| (modality(m), m.step_wall.snapshot())),
+        ms.iter().map(|m| (modality(m), m.times().wall.snapshot())),
     );
     f.histogram(
         "atid_frame_step_cpu_seconds",
         "The loop thread's CPU time for one step (excludes time off the CPU: waits, host preemption).",
-        ms.iter().map(|m| (modality(m), m.step_cpu.snapshot())),
+        ms.iter().map(|m| (modality(m), m.times().cpu.snapshot())),
     );
     f.histogram(
         "atid_l3_inference_seconds",
         "One L3 inference in the loop (preprocessing and the model).",
-        ms.iter().map(|m| (modality(m), m.l3_seconds.snapshot())),
+        ms.iter().map(|m| (modality(m), m.times().l3.snapshot())),
     );
     f.histogram(
         "atid_rpc_seconds",
@@ -322,7 +322,7 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
     let waits: Vec<(&Modality, &str, ati_runtime::Waits)> = ms
         .iter()
         .flat_map(|m| {
-            let (t, d) = (&m.core.waits, &m.waits);
+            let (t, d) = (&m.runtime.waits, &m.waits);
             [
                 ("control", t.control.read()),
                 ("backend", t.backend.read()),
@@ -355,7 +355,7 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
         "atid_modality_serving",
         "1 while the modality serves (its link up, its readings fresh, L3 not failing), else 0; gRPC health's \
             ati.MODALITY.",
-        per(&|m| f64::from(u8::from(m.health.lock().unwrap_or_else(|p| p.into_inner()).is_none()))),
+        per(&|m| f64::from(u8::from(m.health().is_none()))),
     );
     f.counter(
         "atid_health_transitions_total",

@@ -314,13 +314,13 @@ fn since(q: SinceQuery) -> Result<Since, ApiError> {
 
 /// A page asked for `m`'s frames: the loop keeps them for the next few seconds.
 fn watch_frames(ctx: &Ctx, m: &Modality) {
-    m.frame_wanted_ms.store((ctx.hub.uptime_ms()).max(1), std::sync::atomic::Ordering::Relaxed);
+    m.want_frame(ctx.hub.uptime_ms());
 }
 
 async fn qv_history(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> ApiResult<serde_json::Value> {
     let q = since(q)?;
     let m = find(&ctx, &m)?;
-    let h = m.history.lock().unwrap_or_else(|p| p.into_inner());
+    let h = m.history();
     let points: Vec<_> = h.iter().filter(|p| q.since_frame.is_none_or(|s| p.frame > s)).cloned().collect();
     let units: serde_json::Map<String, serde_json::Value> =
         ati_core::qv::Metric::ALL.iter().map(|q| (q.name().to_string(), json!(q.unit()))).collect();
@@ -346,7 +346,7 @@ async fn live(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> A
         (knobs, signals)
     };
     let gauges: Vec<_> = m
-        .core
+        .runtime
         .gauges()
         .map(|g| g.read())
         .unwrap_or_default()
@@ -354,7 +354,7 @@ async fn live(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> A
         .map(|g| json!({ "name": g.name, "value": g.value }))
         .collect();
     let (qv, clipped_recent) = {
-        let h = m.history.lock().unwrap_or_else(|p| p.into_inner());
+        let h = m.history();
         let clipped =
             h.iter().filter(|p| p.qv.get(ati_core::qv::Metric::ClippingRatio).is_some_and(|v| v > 0.0)).count();
         (h.back().map(|p| p.qv), clipped)
@@ -373,13 +373,13 @@ async fn live(State(ctx): State<Ctx>, Path(m): Path<String>, q: SinceQuery) -> A
     });
     Ok(Json(json!({
         "modality": m.name,
-        "backend": m.core.caps.kind,
-        "rate_hz": 1.0 / m.core.caps.period.as_secs_f64(),
+        "backend": m.runtime.caps.kind,
+        "rate_hz": 1.0 / m.runtime.caps.period.as_secs_f64(),
         "knobs": knobs,
         "signals": signals,
         "frames": c.frames.load(Relaxed),
         "estops": c.violations.load(Relaxed),
-        "in_estop": m.in_estop.load(Relaxed),
+        "in_estop": m.in_estop(),
         "detections_total": c.detections.load(Relaxed),
         "l4": { "sent": l4.sent.load(Relaxed), "merged": l4.merged.load(Relaxed),
             "dropped": l4.dropped.load(Relaxed), "failed": l4.failed.load(Relaxed),

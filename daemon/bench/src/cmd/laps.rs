@@ -200,7 +200,7 @@ async fn bench_device(mut cfg: Config, a: LapsArgs) -> Result<()> {
         let m = m.clone();
         let bus = bus.clone();
         let opts = opts.clone();
-        tokio::task::spawn_blocking(move || device::run(&m.core, &bus, router, &opts)).await?
+        tokio::task::spawn_blocking(move || device::run(&m.runtime, &bus, router, &opts)).await?
     };
     let run = match run {
         Ok(r) => r,
