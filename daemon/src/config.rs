@@ -105,7 +105,7 @@ impl RerunSink {
         Ok(match spec {
             "" => RerunSink::Off,
             "spawn" => RerunSink::Spawn,
-            "connect" => RerunSink::Connect(rerun::DEFAULT_CONNECT_URL.to_string()),
+            "connect" => RerunSink::Connect(re_sdk::DEFAULT_CONNECT_URL.to_string()),
             _ => match spec.split_once('=') {
                 Some(("save", p)) if !p.is_empty() => RerunSink::Save(PathBuf::from(p)),
                 Some(("connect", u)) if !u.is_empty() => RerunSink::Connect(u.to_string()),
@@ -697,7 +697,7 @@ mod tests {
     fn sink_specs_parse_and_a_bad_one_is_named() {
         assert_eq!(RerunSink::parse("").unwrap(), RerunSink::Off);
         assert_eq!(RerunSink::parse("save=a.rrd").unwrap(), RerunSink::Save("a.rrd".into()));
-        assert_eq!(RerunSink::parse("connect").unwrap(), RerunSink::Connect(rerun::DEFAULT_CONNECT_URL.into()));
+        assert_eq!(RerunSink::parse("connect").unwrap(), RerunSink::Connect(re_sdk::DEFAULT_CONNECT_URL.into()));
         assert_eq!(
             RerunSink::parse("connect=rerun+http://h:1/proxy").unwrap(),
             RerunSink::Connect("rerun+http://h:1/proxy".into())

@@ -34,6 +34,16 @@ use rerun::{RecordingStream, RecordingStreamBuilder, TextLogLevel, TimeColumn};
 use tokio::sync::broadcast::error::TryRecvError;
 use tokio::sync::{broadcast, watch};
 
+/// The Rerun SDK as the `rerun` crate re-exports it, without that crate's command-line
+/// dependencies.
+mod rerun {
+    pub use re_sdk::log::TimeColumn;
+    pub use re_sdk::*;
+    pub use re_sdk_types::archetypes::{Arrows3D, Boxes3D, EncodedImage, Image, Scalars, TextLog, Transform3D};
+    pub use re_sdk_types::components::{Color, MediaType, TextLogLevel};
+    pub use re_sdk_types::datatypes::Quaternion;
+}
+
 use crate::config::{BadSink, RerunConfig, RerunSink as Sink};
 use crate::escalation::EscalationRow;
 use crate::event::Event;
@@ -47,7 +57,7 @@ pub enum RerunError {
     Stream(String),
 }
 
-/// The Rerun SDK's flags (`rerun::clap::RerunArgs`), with the trace off unless one is given.
+/// The Rerun SDK's flags (as `rerun::clap::RerunArgs` has them), with the trace off unless one is given.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct RerunArgs {
     /// Save the trace to an .rrd file (`rerun FILE.rrd` opens it).
