@@ -8,7 +8,9 @@
 //! ```
 //!
 //! (instructions of the second − the first) / 100000 = instructions per decision. A second argument
-//! `lucb` runs the default strategy (LUCB, 5 % uniform) instead of ε-greedy.
+//! `lucb` runs the default strategy (LUCB, 5 % uniform) instead of ε-greedy (any other word keeps
+//! ε-greedy); a third, `full`, counts the whole decision (`Calibration::decide`: context, arm, the
+//! rule's baseline, the gate).
 
 use std::hint::black_box;
 
@@ -41,10 +43,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     l2.bandit.set_mode(Mode::Learn);
     let baselines: Vec<_> = readings.iter().map(|r| reflex.baseline(r, None)).collect();
+    let full = std::env::args().nth(3).as_deref() == Some("full");
     let mut arms = 0u64;
     for k in 0..n {
         let i = k & 63;
         let r = &readings[i];
+        if full {
+            // The whole decision, the rule's baseline included (`l1_l2_*` of the bench).
+            arms += u64::from(black_box(l2.decide(&reflex, r, None)).enforcement.setting().get(0));
+            continue;
+        }
         let ch = l2.bandit.select(l2.contexts.context(r));
         let p = baselines[i].offset(l2.arms.knobs(), l2.arms.offsets(ch.arm));
         arms += u64::from(black_box(env.enforce(&p, r, None)).setting().get(0));

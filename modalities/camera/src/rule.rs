@@ -6,7 +6,7 @@
 use std::sync::Arc;
 
 use ati_core::envelope::spec::MapSpec;
-use ati_core::envelope::{Bound, Envelope, PiecewiseLinear, Proposal, Readings, Trend, load_rule_map};
+use ati_core::envelope::{Bound, BoundValues, Envelope, PiecewiseLinear, Proposal, Readings, Trend, load_rule_map};
 use ati_core::knob::{MAX_KNOBS, Setting};
 use ati_core::reflex::{ReflexRule, RuleKind};
 use ati_core::{Reflex, SpecError};
@@ -28,8 +28,8 @@ fn build(file: &str, env: &Envelope) -> Result<Arc<dyn ReflexRule>, SpecError> {
 
 impl ReflexRule for CameraExposure {
     #[inline]
-    fn baseline(&self, env: &Envelope, r: &Readings, rest: &Setting) -> Proposal {
-        let t = self.targets(r);
+    fn baseline(&self, env: &Envelope, r: &Readings, bounds: &BoundValues, rest: &Setting) -> Proposal {
+        let t = self.targets_within(r, bounds);
         let knobs = env.knobs();
         let mut idx = [0i32; MAX_KNOBS];
         for (k, v) in idx.iter_mut().enumerate().take(knobs.len()) {
@@ -94,17 +94,25 @@ pub struct CameraTargets {
 }
 
 impl CameraExposure {
-    #[inline]
+    /// The targets at `r`, evaluating every map.
     pub fn targets(&self, r: &Readings) -> CameraTargets {
-        let motion = self
-            .t_safe_acc
-            .map
-            .eval(r.get(self.t_safe_acc.signal))
-            .min(self.t_safe_gyro.map.eval(r.get(self.t_safe_gyro.signal)));
-        let lux = r.get(self.lux);
-        let exposure_s = motion.max(self.t_safe_lux.map.eval(r.get(self.t_safe_lux.signal)));
-        let iso =
-            (self.iso_def.eval(lux) * self.exp_def / exposure_s).min(self.iso_cap.map.eval(r.get(self.iso_cap.signal)));
+        self.targets_from(r, self.t_safe_lux.eval(r), self.iso_cap.eval(r))
+    }
+
+    /// The targets at `r`, with `T_safe(lux)` and `ISO_cap(lux)` read from the envelope's bounds
+    /// at `r` (the same maps: loading checks that the rule's are the envelope's).
+    #[inline]
+    pub fn targets_within(&self, r: &Readings, bounds: &BoundValues) -> CameraTargets {
+        let t_safe_lux = bounds.min(self.exposure).unwrap_or_else(|| self.t_safe_lux.eval(r));
+        let iso_cap = bounds.max(self.iso).unwrap_or_else(|| self.iso_cap.eval(r));
+        self.targets_from(r, t_safe_lux, iso_cap)
+    }
+
+    #[inline]
+    fn targets_from(&self, r: &Readings, t_safe_lux: f64, iso_cap: f64) -> CameraTargets {
+        let motion = self.t_safe_acc.eval(r).min(self.t_safe_gyro.eval(r));
+        let exposure_s = motion.max(t_safe_lux);
+        let iso = (self.iso_def.eval_ln(r.get(self.lux), r.ln(self.lux)) * self.exp_def / exposure_s).min(iso_cap);
         CameraTargets { exposure_s, iso }
     }
     pub fn exposure_knob(&self) -> usize {

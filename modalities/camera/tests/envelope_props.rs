@@ -67,3 +67,61 @@ proptest! {
         }
     }
 }
+
+/// The rule's maps as the spec states them, loaded here and evaluated the plain way
+/// (`PiecewiseLinear::eval`, its own logarithm), as a reference for the decision path.
+struct PlainRule {
+    exp_def: f64,
+    t_safe_acc: ati_core::envelope::Bound,
+    t_safe_gyro: ati_core::envelope::Bound,
+    iso_def: ati_core::envelope::Bound,
+}
+
+fn plain_rule(r: &Reflex, file: &str) -> PlainRule {
+    use ati_core::envelope::spec::MapSpec;
+    #[derive(serde::Deserialize)]
+    struct Spec {
+        exp_def_s: f64,
+        t_safe_acc: MapSpec,
+        t_safe_gyro: MapSpec,
+        iso_def: MapSpec,
+    }
+    let env = r.envelope();
+    let s: Spec = env.section(file, "reflex").unwrap();
+    let (time, iso) = (env.knobs()[0].unit, env.knobs()[1].unit);
+    let load = |key: &str, m: &MapSpec, unit| ati_core::envelope::load_rule_map(env, file, key, m, unit).unwrap();
+    PlainRule {
+        exp_def: s.exp_def_s,
+        t_safe_acc: load("reflex.t_safe_acc", &s.t_safe_acc, time),
+        t_safe_gyro: load("reflex.t_safe_gyro", &s.t_safe_gyro, time),
+        iso_def: load("reflex.iso_def", &s.iso_def, iso),
+    }
+}
+
+static SIM_PLAIN: LazyLock<PlainRule> = LazyLock::new(|| plain_rule(&SIM, "sim-camera.toml"));
+static S25_PLAIN: LazyLock<PlainRule> = LazyLock::new(|| plain_rule(&S25, "s25-camera.toml"));
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 50_000, failure_persistence: None, ..ProptestConfig::default() })]
+
+    /// The decision path evaluates each bound once (shared by the rule and the gate) and takes
+    /// the logarithms the readings keep: every value is bit for bit the plain evaluation's.
+    #[test]
+    fn shared_bounds_and_kept_logarithms_change_no_value((lux, acc, gyro) in reading_strategy(), s25 in any::<bool>()) {
+        let (r, plain): (&Reflex, &PlainRule) = if s25 { (&S25, &S25_PLAIN) } else { (&SIM, &SIM_PLAIN) };
+        let env = r.envelope();
+        let rd = env.readings_named(&[("lux", lux), ("acc", acc), ("gyro", gyro)]).unwrap();
+        let b = env.bounds_at(&rd);
+        let (t_safe_lux, iso_cap) = (env.min_bound(0).unwrap(), env.max_bound(1).unwrap());
+        let plain_floor = t_safe_lux.map.eval(rd.get(t_safe_lux.signal));
+        let plain_cap = iso_cap.map.eval(rd.get(iso_cap.signal));
+        prop_assert_eq!(b.min(0).map(f64::to_bits), Some(plain_floor.to_bits()));
+        prop_assert_eq!(b.max(1).map(f64::to_bits), Some(plain_cap.to_bits()));
+        let at = |m: &ati_core::envelope::Bound| m.map.eval(rd.get(m.signal));
+        let exposure = at(&plain.t_safe_acc).min(at(&plain.t_safe_gyro)).max(plain_floor);
+        let iso = (at(&plain.iso_def) * plain.exp_def / exposure).min(plain_cap);
+        let Some(c) = r.rule().get::<ati_camera::rule::CameraExposure>() else { panic!("camera rule expected") };
+        let t = c.targets_within(&rd, &b);
+        prop_assert_eq!((t.exposure_s.to_bits(), t.iso.to_bits()), (exposure.to_bits(), iso.to_bits()));
+    }
+}

@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use serde::Deserialize;
 
-use crate::envelope::{Bound, Enforcement, Envelope, Proposal, Readings, spec::MapSpec};
+use crate::envelope::{Bound, BoundValues, Enforcement, Envelope, Proposal, Readings, spec::MapSpec};
 use crate::error::SpecError;
 use crate::knob::{MAX_KNOBS, Setting};
 
@@ -18,7 +18,9 @@ pub const BUILTIN_RULES: &[&str] = &["knob_maps", "hold"];
 /// A reflex rule a modality crate defines: the baseline its device's readings call for.
 pub trait ReflexRule: std::any::Any + std::fmt::Debug + Send + Sync {
     /// The rule's setting for `r`, as grid indices; knobs it does not govern stay at `rest`.
-    fn baseline(&self, env: &Envelope, r: &Readings, rest: &Setting) -> Proposal;
+    /// `bounds` are the envelope's bounds at `r` ([`Envelope::bounds_at`]), for a rule that
+    /// reads them.
+    fn baseline(&self, env: &Envelope, r: &Readings, bounds: &BoundValues, rest: &Setting) -> Proposal;
 }
 
 /// Builds a rule from its device spec.
@@ -57,7 +59,7 @@ pub struct KnobMaps {
 impl KnobMaps {
     /// `(knob, value)` targets for `r`, before snapping.
     pub fn targets<'a>(&'a self, r: &'a Readings) -> impl Iterator<Item = (usize, f64)> + 'a {
-        self.maps.iter().map(|(k, b)| (*k, b.map.eval(r.get(b.signal))))
+        self.maps.iter().map(|(k, b)| (*k, b.eval(r)))
     }
 }
 
@@ -157,6 +159,12 @@ impl Reflex {
     /// the previous one: L2's offsets then mean the same setting every time instead of adding up.
     #[inline]
     pub fn baseline(&self, r: &Readings, previous: Option<&Setting>) -> Proposal {
+        self.baseline_within(r, &self.envelope.bounds_at(r), previous)
+    }
+
+    /// [`Reflex::baseline`] with the envelope's bounds at `r` already evaluated.
+    #[inline]
+    pub fn baseline_within(&self, r: &Readings, bounds: &BoundValues, previous: Option<&Setting>) -> Proposal {
         let rest = previous.copied().unwrap_or_else(|| self.envelope.defaults());
         match &self.rule {
             Rule::Hold => Proposal::from_setting(&self.envelope.defaults()),
@@ -172,7 +180,7 @@ impl Reflex {
                 }
                 Proposal::new(&idx[..knobs.len()]).unwrap_or_else(|| Proposal::from_setting(&defaults))
             }
-            Rule::Custom { rule, .. } => rule.baseline(&self.envelope, r, &rest),
+            Rule::Custom { rule, .. } => rule.baseline(&self.envelope, r, bounds, &rest),
         }
     }
 
@@ -185,8 +193,23 @@ impl Reflex {
     /// Baseline, shifted by L2's offsets on `knobs`, then enforced: one L1 decision.
     #[inline]
     pub fn decide(&self, knobs: &[usize], offsets: &[i8], r: &Readings, previous: Option<&Setting>) -> Enforcement {
-        let p = self.baseline(r, previous).offset(knobs, offsets);
-        self.envelope.enforce(&p, r, previous)
+        self.decide_with_baseline(knobs, offsets, r, previous).1
+    }
+
+    /// [`Reflex::decide`], with the baseline it shifted: the bounds at `r` are evaluated once,
+    /// for the rule and the gate.
+    #[inline]
+    pub fn decide_with_baseline(
+        &self,
+        knobs: &[usize],
+        offsets: &[i8],
+        r: &Readings,
+        previous: Option<&Setting>,
+    ) -> (Proposal, Enforcement) {
+        let bounds = self.envelope.bounds_at(r);
+        let baseline = self.baseline_within(r, &bounds, previous);
+        let e = self.envelope.enforce_within(&baseline.offset(knobs, offsets), &bounds, r, previous);
+        (baseline, e)
     }
 }
 

@@ -102,9 +102,8 @@ impl Calibration {
     /// an arm become an enforced setting (the loop's tick applies its episode's choice here).
     #[inline]
     pub fn apply(&self, reflex: &Reflex, choice: Choice, r: &Readings, previous: Option<&Setting>) -> Decision {
-        let baseline = reflex.baseline(r, previous);
-        let enforcement =
-            reflex.enforce(&baseline.offset(self.arms.knobs(), self.arms.offsets(choice.arm)), r, previous);
+        let (baseline, enforcement) =
+            reflex.decide_with_baseline(self.arms.knobs(), self.arms.offsets(choice.arm), r, previous);
         Decision { choice, baseline, enforcement }
     }
 }

@@ -145,6 +145,18 @@ impl PiecewiseLinear {
     /// Evaluates the map at `x` (which the caller has checked is finite).
     #[inline]
     pub fn eval(&self, x: f64) -> f64 {
+        self.eval_with(x, f64::ln)
+    }
+
+    /// [`PiecewiseLinear::eval`] with `ln_x = x.ln()` already known (validated readings keep it):
+    /// the same value, without computing the logarithm again.
+    #[inline]
+    pub fn eval_ln(&self, x: f64, ln_x: f64) -> f64 {
+        self.eval_with(x, |_| ln_x)
+    }
+
+    #[inline(always)]
+    fn eval_with(&self, x: f64, ln: impl FnOnce(f64) -> f64) -> f64 {
         let n = self.xs.len();
         if x <= self.xs[0] {
             return self.ys[0];
@@ -159,7 +171,7 @@ impl PiecewiseLinear {
         }
         match self.interp {
             Interp::Linear => self.ys[i - 1] + self.slopes[i] * (x - self.xs[i - 1]),
-            Interp::LogLog => (self.vs[i - 1] + self.slopes[i] * (x.ln() - self.us[i - 1])).exp(),
+            Interp::LogLog => (self.vs[i - 1] + self.slopes[i] * (ln(x) - self.us[i - 1])).exp(),
         }
     }
 }

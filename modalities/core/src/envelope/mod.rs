@@ -41,6 +41,35 @@ pub struct Bound {
     pub map: PiecewiseLinear,
 }
 
+impl Bound {
+    /// The map at its signal's reading in `r` (with the reading's logarithm `r` keeps).
+    #[inline]
+    pub fn eval(&self, r: &Readings) -> f64 {
+        self.map.eval_ln(r.get(self.signal), r.ln(self.signal))
+    }
+}
+
+/// Every knob's bounds at one set of readings (`None`: unbounded on that side), evaluated once
+/// for both the reflex rule and the gate ([`Envelope::bounds_at`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoundValues {
+    min: [Option<f64>; MAX_KNOBS],
+    max: [Option<f64>; MAX_KNOBS],
+}
+
+impl BoundValues {
+    /// Knob `k`'s lower bound (`T_safe(lux)` for the camera's exposure).
+    #[inline]
+    pub fn min(&self, k: usize) -> Option<f64> {
+        self.min.get(k).copied().flatten()
+    }
+    /// Knob `k`'s upper bound (`ISO_cap(lux)` for the camera's ISO).
+    #[inline]
+    pub fn max(&self, k: usize) -> Option<f64> {
+        self.max.get(k).copied().flatten()
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Slew {
     pub up: u16,
@@ -80,12 +109,20 @@ pub struct Envelope {
 pub struct Readings {
     len: u8,
     v: [f64; MAX_SIGNALS],
+    /// `ln v` where `v > 0` (−∞ elsewhere), for log-log maps: computed once, at validation.
+    ln: [f64; MAX_SIGNALS],
 }
 
 impl Readings {
     #[inline]
     pub fn get(&self, signal: usize) -> f64 {
         self.v[signal]
+    }
+    /// The natural logarithm of reading `signal` (−∞ for a reading ≤ 0, which no log-log map
+    /// takes the logarithm of: their breakpoints are positive and below the first one a map holds).
+    #[inline]
+    pub fn ln(&self, signal: usize) -> f64 {
+        self.ln[signal]
     }
     #[inline]
     pub fn values(&self) -> &[f64] {
@@ -442,7 +479,13 @@ impl Envelope {
             }
             v[i] = *x;
         }
-        Ok(Readings { len: self.signals.len() as u8, v })
+        let mut ln = [f64::NEG_INFINITY; MAX_SIGNALS];
+        for (l, x) in ln.iter_mut().zip(&v[..self.signals.len()]) {
+            if *x > 0.0 {
+                *l = x.ln();
+            }
+        }
+        Ok(Readings { len: self.signals.len() as u8, v, ln })
     }
 
     /// Validates named readings; every declared signal must be present.
@@ -500,8 +543,7 @@ impl Envelope {
                     return false;
                 }
                 let v = knob.grid.value(i);
-                rule.min.as_ref().is_none_or(|b| v >= b.map.eval(r.get(b.signal)))
-                    && rule.max.as_ref().is_none_or(|b| v <= b.map.eval(r.get(b.signal)))
+                rule.min.as_ref().is_none_or(|b| v >= b.eval(r)) && rule.max.as_ref().is_none_or(|b| v <= b.eval(r))
             })
     }
 
@@ -510,6 +552,31 @@ impl Envelope {
     /// The result always satisfies [`Envelope::is_safe`].
     #[inline]
     pub fn enforce(&self, p: &Proposal, r: &Readings, previous: Option<&Setting>) -> Enforcement {
+        self.enforce_within(p, &self.bounds_at(r), r, previous)
+    }
+
+    /// Every knob's bounds at `r`, for [`Envelope::enforce_within`] and a reflex rule that reads
+    /// them (the camera's `T_safe(lux)` and `ISO_cap(lux)`).
+    #[inline]
+    pub fn bounds_at(&self, r: &Readings) -> BoundValues {
+        let mut b = BoundValues { min: [None; MAX_KNOBS], max: [None; MAX_KNOBS] };
+        for (k, rule) in self.rules.iter().enumerate().take(MAX_KNOBS) {
+            b.min[k] = rule.min.as_ref().map(|m| m.eval(r));
+            b.max[k] = rule.max.as_ref().map(|m| m.eval(r));
+        }
+        b
+    }
+
+    /// [`Envelope::enforce`] with the bounds at `r` already evaluated (`bounds` must be
+    /// [`Envelope::bounds_at`] of the same `r`).
+    #[inline]
+    pub fn enforce_within(
+        &self,
+        p: &Proposal,
+        bounds: &BoundValues,
+        r: &Readings,
+        previous: Option<&Setting>,
+    ) -> Enforcement {
         let n = self.knobs.len();
         let mut out = Setting::zeros(n);
         let mut clamped = [0u8; MAX_KNOBS];
@@ -532,8 +599,8 @@ impl Envelope {
                     clamped[k] |= clamp::SLEW;
                 }
             }
-            let lo = rule.min.as_ref().map(|b| grid.ceil_index(b.map.eval(r.get(b.signal))));
-            let hi = rule.max.as_ref().map(|b| grid.floor_index(b.map.eval(r.get(b.signal))));
+            let lo = bounds.min(k).map(|v| grid.ceil_index(v));
+            let hi = bounds.max(k).map(|v| grid.floor_index(v));
             if let Some(hi) = hi
                 && i > hi
             {
