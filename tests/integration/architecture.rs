@@ -2,7 +2,7 @@
 //! the workspace disagree (a crate added, moved or depending on another), and prints the map as it
 //! should be. `ATI_UPDATE_ARCHITECTURE=1` rewrites it in place. Every crate also needs a row in the
 //! file's "one job" table, and no row may name a crate that is gone.
-//! Inside the daemon's crates, modules import each other in layers (no circle), and no source
+//! Inside every crate, modules import each other in layers (no circle), and no source
 //! line is wider than rustfmt's width.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -235,16 +235,26 @@ fn circle(graph: &BTreeMap<String, BTreeSet<String>>) -> Option<Vec<String>> {
 }
 
 #[test]
-fn the_daemons_modules_import_each_other_in_layers() {
+fn every_crates_modules_import_each_other_in_layers() {
     let root = root();
     let demo: BTreeMap<String, BTreeSet<String>> =
         [("a", "b"), ("b", "c"), ("c", "a")].iter().map(|(m, d)| (m.to_string(), [d.to_string()].into())).collect();
     assert_eq!(circle(&demo), Some(["a", "b", "c", "a"].map(String::from).to_vec()));
-    for dir in ["daemon/src", "daemon/bench/src"] {
-        let graph = module_graph(&root.join(dir));
-        assert!(graph.len() > 10 && graph.contains_key("config") || dir != "daemon/src", "{dir}: {graph:?}");
-        if let Some(c) = circle(&graph) {
-            panic!("{dir}: modules import each other in a circle: {}", c.join(" → "));
+    let ws = workspace();
+    let mut checked = 0;
+    for (name, (dir, _)) in &ws {
+        let src = root.join(dir).join("src");
+        if !src.is_dir() {
+            continue;
         }
+        let graph = module_graph(&src);
+        if name == "atid" {
+            assert!(graph.contains_key("hub") && graph.contains_key("config"), "atid's modules not found: {graph:?}");
+        }
+        if let Some(c) = circle(&graph) {
+            panic!("{name} ({dir}/src): modules import each other in a circle: {}", c.join(" → "));
+        }
+        checked += 1;
     }
+    assert!(checked >= ws.len() / 2, "checked {checked} of {} crates", ws.len());
 }

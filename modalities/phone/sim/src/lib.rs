@@ -6,6 +6,8 @@
 //!   `app_process` that starts the simulated agent from a pushed jar), `sync:` (STAT, SEND, DATA,
 //!   DONE) into a sandbox folder that stands for `/data/local/tmp`, and `localabstract:NAME`,
 //!   relayed to the abstract unix socket NAME on this machine.
+//! - [`phone`]: the emulated phone (identity, sandbox, the agent's world); [`wire`]: adb's packets
+//!   and streams.
 //! - [`agent`]: the camera agent's half of the bridge, on the camera simulator: frames rendered with
 //!   the commanded exposure and ISO, applied a pipeline depth later, with the phone's sensor
 //!   samples from the simulator's track. It listens on an abstract unix socket (as the real agent
@@ -16,4 +18,6 @@
 pub mod agent;
 pub mod device;
 pub mod faults;
+pub mod phone;
 mod shell;
+pub mod wire;

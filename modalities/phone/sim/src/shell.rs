@@ -6,7 +6,8 @@ use std::pin::Pin;
 use std::sync::Arc;
 
 use crate::agent::{self, Listener, MAIN_CLASS};
-use crate::device::{DEVICE_TMP, Phone, StreamIo};
+use crate::phone::{DEVICE_TMP, Phone};
+use crate::wire::StreamIo;
 
 type Task = Pin<Box<dyn Future<Output = ()> + Send>>;
 
