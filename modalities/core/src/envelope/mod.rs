@@ -599,8 +599,16 @@ impl Envelope {
                     clamped[k] |= clamp::SLEW;
                 }
             }
-            let lo = bounds.min(k).map(|v| grid.ceil_index(v));
-            let hi = bounds.max(k).map(|v| grid.floor_index(v));
+            let (min, max) = (bounds.min(k), bounds.max(k));
+            // Within both bounds already (the usual case): nothing to clamp, no conflict, and no
+            // grid to search. `ceil_index(min) <= i <= floor_index(max)` whenever `min <= v <= max`.
+            let v = grid.value(i);
+            if min.is_none_or(|m| v >= m) && max.is_none_or(|m| v <= m) {
+                out.set(k, i);
+                continue;
+            }
+            let lo = min.map(|v| grid.ceil_index(v));
+            let hi = max.map(|v| grid.floor_index(v));
             if let Some(hi) = hi
                 && i > hi
             {
