@@ -6,6 +6,13 @@
 //! // A setting cannot be forged outside L1: `Enforced` has private fields and no constructor.
 //! let e = ati_core::Enforced { setting: ati_core::Setting::zeros(2), envelope: 0 };
 //! ```
+//!
+//! ```compile_fail
+//! // Nor can a caller hand the gate bounds of other readings: only `Envelope::enforce` is public.
+//! fn f(env: &ati_core::Envelope, p: &ati_core::Proposal, r: &ati_core::Readings, other: &ati_core::Readings) {
+//!     let _ = env.enforce_within(p, &env.bounds_at(other), r, None);
+//! }
+//! ```
 
 use serde::{Deserialize, Serialize};
 

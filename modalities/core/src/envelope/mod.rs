@@ -555,7 +555,7 @@ impl Envelope {
         self.enforce_within(p, &self.bounds_at(r), r, previous)
     }
 
-    /// Every knob's bounds at `r`, for [`Envelope::enforce_within`] and a reflex rule that reads
+    /// Every knob's bounds at `r`, for the gate ([`Envelope::enforce`]) and a reflex rule that reads
     /// them (the camera's `T_safe(lux)` and `ISO_cap(lux)`).
     #[inline]
     pub fn bounds_at(&self, r: &Readings) -> BoundValues {
@@ -568,9 +568,10 @@ impl Envelope {
     }
 
     /// [`Envelope::enforce`] with the bounds at `r` already evaluated (`bounds` must be
-    /// [`Envelope::bounds_at`] of the same `r`).
+    /// [`Envelope::bounds_at`] of the same `r`): crate-private, so that no caller outside L1 can
+    /// hand the gate bounds of other readings ([`crate::Reflex::decide_with_baseline`] uses it).
     #[inline]
-    pub fn enforce_within(
+    pub(crate) fn enforce_within(
         &self,
         p: &Proposal,
         bounds: &BoundValues,
