@@ -652,27 +652,14 @@ fn run_group(hub: &Arc<Hub>, group: &[usize], stop: &AtomicBool, sim: Option<&Si
             m.counters.skipped_ticks.fetch_add(slot.skipped, Ordering::Relaxed);
         }
         let now = if sim.is_some() { slot.due } else { hub.clock().now() };
-        let (t, cpu) = (Instant::now(), thread_cpu_time());
+        let (t, cpu) = (Instant::now(), crate::timing::thread_cpu());
         step(hub, index, m, slot.tick, now, advice[slot.index].as_mut());
-        m.record_step(t.elapsed(), thread_cpu_time().saturating_sub(cpu));
+        m.record_step(t.elapsed(), crate::timing::thread_cpu().saturating_sub(cpu));
         // The frame's deadline is the next tick's due time; in simulated time nothing is late.
         if sim.is_none() && hub.clock().now() > slot.due.after(periods[slot.index]) {
             m.counters.deadline_misses.fetch_add(1, Ordering::Relaxed);
         }
     });
-}
-
-/// CPU time this thread has used: a step's CPU time excludes the time it was off the CPU
-/// (waiting, or preempted by the host), which its wall time includes.
-fn thread_cpu_time() -> Duration {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid, writable timespec and CLOCK_THREAD_CPUTIME_ID is supported on
-    // every Linux since 2.6.12; on failure the value is left at zero.
-    let r = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if r != 0 {
-        return Duration::ZERO;
-    }
-    Duration::new(ts.tv_sec.max(0) as u64, ts.tv_nsec.clamp(0, 999_999_999) as u32)
 }
 
 /// One tick of one modality through the runtime, then what the daemon adds: counters, the

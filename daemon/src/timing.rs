@@ -1,10 +1,11 @@
-//! How long each RPC takes, per method, as histograms (`atid_rpc_seconds` in `/metrics`): an
-//! axum middleware around the gRPC routes, timing each call to its response's headers (for a
-//! unary call, the whole call; for a stream, its start).
+//! How long things take. Each RPC, per method, as histograms (`atid_rpc_seconds` in `/metrics`):
+//! an axum middleware around the gRPC routes, timing each call to its response's headers (for a
+//! unary call, the whole call; for a stream, its start). And the CPU time a thread or the whole
+//! process has used, to the nanosecond the kernel keeps.
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use ati_runtime::Histogram;
 use ati_runtime::histogram::{Snapshot, buckets};
@@ -46,6 +47,28 @@ pub async fn rpc(State(times): State<Arc<RpcTimes>>, req: Request, next: Next) -
     r
 }
 
+/// CPU time this thread has used: a loop step's CPU time excludes the time it was off the CPU
+/// (waiting, or preempted by the host), which its wall time includes.
+pub fn thread_cpu() -> Duration {
+    cpu_clock(libc::CLOCK_THREAD_CPUTIME_ID)
+}
+
+/// CPU time the whole process has used, user and system (`process_cpu_seconds_total`).
+pub fn process_cpu() -> Duration {
+    cpu_clock(libc::CLOCK_PROCESS_CPUTIME_ID)
+}
+
+fn cpu_clock(id: libc::clockid_t) -> Duration {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec and both CPU-time clocks are supported on every
+    // Linux since 2.6.12; on failure the value is left at zero.
+    let r = unsafe { libc::clock_gettime(id, &mut ts) };
+    if r != 0 {
+        return Duration::ZERO;
+    }
+    Duration::new(ts.tv_sec.max(0) as u64, ts.tv_nsec.clamp(0, 999_999_999) as u32)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -59,5 +82,20 @@ mod tests {
         let s = t.snapshots();
         assert_eq!(s.len(), MAX_METHODS + 1);
         assert_eq!(s.iter().find(|(k, _)| k == "other").map(|(_, h)| h.count), Some(5));
+    }
+
+    #[test]
+    fn cpu_clocks_count_the_work_done_to_below_a_second() {
+        let (p0, t0) = (process_cpu(), thread_cpu());
+        // Work until this thread has used 20 ms of CPU, however the host shares its cores.
+        let (mut x, start) = (1u64, Instant::now());
+        while thread_cpu() - t0 < Duration::from_millis(20) {
+            assert!(start.elapsed() < Duration::from_secs(30), "the thread clock did not advance");
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+        let (p1, t1) = (process_cpu(), thread_cpu());
+        // The process's clock includes this thread's, and both keep fractions of a second.
+        assert!(p1 - p0 >= t1 - t0, "process {:?} < thread {:?}", p1 - p0, t1 - t0);
+        assert_ne!((p1 - p0).subsec_nanos(), 0);
     }
 }

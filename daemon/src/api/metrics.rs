@@ -420,8 +420,19 @@ fn families(hub: &Hub) -> Vec<MetricFamily> {
     );
     f.counter("atid_rerun_rows_total", "Rows sent to the Rerun sink.", one(c(&hub.servers().rerun_rows)));
     f.gauge("atid_uptime_seconds", "Seconds since start.", one(hub.uptime().as_secs_f64()));
+    // The process's CPU time to the nanosecond (the process collector's counts whole seconds).
+    f.counter(
+        "process_cpu_seconds_total",
+        "Total user and system CPU time spent in seconds.",
+        one(crate::timing::process_cpu().as_secs_f64()),
+    );
     let mut families = f.0;
-    // CPU, resident memory, open and maximum descriptors, threads, start time (Linux procfs).
-    families.extend(prometheus::process_collector::ProcessCollector::for_self().collect());
+    // Resident memory, open and maximum descriptors, threads, start time (Linux procfs).
+    families.extend(
+        prometheus::process_collector::ProcessCollector::for_self()
+            .collect()
+            .into_iter()
+            .filter(|m| m.name() != "process_cpu_seconds_total"),
+    );
     families
 }
