@@ -124,7 +124,7 @@ fn loopback(what: &'static str, a: SocketAddr) -> Result<(), LoadError> {
 }
 
 /// `GET path` over a fresh connection; the body, or why not.
-async fn get(http: SocketAddr, path: &str, token: &str) -> Result<String, String> {
+pub async fn get(http: SocketAddr, path: &str, token: &str) -> Result<String, String> {
     let mut s = tokio::net::TcpStream::connect(http).await.map_err(|e| e.to_string())?;
     let auth = if token.is_empty() { String::new() } else { format!("Authorization: Bearer {token}\r\n") };
     s.write_all(format!("GET {path} HTTP/1.1\r\nHost: {http}\r\n{auth}Connection: close\r\n\r\n").as_bytes())
@@ -142,6 +142,29 @@ async fn get(http: SocketAddr, path: &str, token: &str) -> Result<String, String
 
 fn metric(text: &str, series: &str) -> f64 {
     text.lines().find_map(|l| l.strip_prefix(series)?.strip_prefix(' ')?.trim().parse().ok()).unwrap_or(0.0)
+}
+
+/// A histogram's cumulative buckets in a Prometheus text exposition, `(le, count)` in order
+/// (`+Inf` last), for the series whose labels start with `labels` (`method="/ati.v1.Decision/Decide"`).
+pub fn buckets(text: &str, family: &str, labels: &str) -> Vec<(f64, f64)> {
+    let prefix = format!("{family}_bucket{{{labels},le=\"");
+    text.lines()
+        .filter_map(|l| {
+            let (le, rest) = l.strip_prefix(&prefix)?.split_once('"')?;
+            let le = if le == "+Inf" { f64::INFINITY } else { le.parse().ok()? };
+            Some((le, rest.rsplit(' ').next()?.trim().parse().ok()?))
+        })
+        .collect()
+}
+
+/// The smallest bucket bound at or under which a fraction `q` of the observations of cumulative
+/// `buckets` fall (`None` when there are none): an upper bound on the `q` quantile.
+pub fn bucket_quantile(buckets: &[(f64, f64)], q: f64) -> Option<f64> {
+    let total = buckets.last()?.1;
+    if total <= 0.0 {
+        return None;
+    }
+    buckets.iter().find(|(_, n)| *n >= q * total).map(|(le, _)| *le)
 }
 
 async fn sample(http: SocketAddr, token: &str) -> Result<LoopSample, LoadError> {
@@ -500,6 +523,22 @@ mod tests {
         assert!(matches!(loopback("gRPC", a), Err(LoadError::NotLoopback { .. })));
         assert!(loopback("gRPC", "127.0.0.1:1".parse().unwrap()).is_ok());
         assert!(loopback("gRPC", "[::1]:1".parse().unwrap()).is_ok());
+    }
+
+    #[test]
+    fn a_histograms_buckets_are_read_and_bound_its_quantiles() {
+        let text = "# TYPE atid_rpc_seconds histogram\n\
+            atid_rpc_seconds_bucket{method=\"/a\",le=\"0.001\"} 98\n\
+            atid_rpc_seconds_bucket{method=\"/a\",le=\"0.0025\"} 99\n\
+            atid_rpc_seconds_bucket{method=\"/a\",le=\"+Inf\"} 100\n\
+            atid_rpc_seconds_bucket{method=\"/b\",le=\"0.001\"} 7\n\
+            atid_rpc_seconds_count{method=\"/a\"} 100\n";
+        let b = buckets(text, "atid_rpc_seconds", "method=\"/a\"");
+        assert_eq!(b, [(0.001, 98.0), (0.0025, 99.0), (f64::INFINITY, 100.0)]);
+        assert_eq!(bucket_quantile(&b, 0.5), Some(0.001));
+        assert_eq!(bucket_quantile(&b, 0.99), Some(0.0025));
+        assert_eq!(bucket_quantile(&b, 0.999), Some(f64::INFINITY));
+        assert_eq!(bucket_quantile(&[], 0.99), None);
     }
 
     #[test]

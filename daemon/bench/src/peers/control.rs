@@ -76,7 +76,13 @@ fn atid_bin() -> Result<PathBuf, PeersError> {
 }
 
 /// `atid serve` (the binary beside this one), with `config` (None: the embedded default), on its own store.
-fn start_atid(config: Option<&Path>, db: &Path, grpc: SocketAddr) -> Result<Server, PeersError> {
+/// `atid serve` on `grpc` (and, given, its `/metrics` on `http`; else no HTTP listener).
+fn start_atid(
+    config: Option<&Path>,
+    db: &Path,
+    grpc: SocketAddr,
+    http: Option<SocketAddr>,
+) -> Result<Server, PeersError> {
     let exe = atid_bin()?;
     let _ = std::fs::remove_file(db);
     let mut c = Command::new(exe);
@@ -85,7 +91,7 @@ fn start_atid(config: Option<&Path>, db: &Path, grpc: SocketAddr) -> Result<Serv
     }
     c.arg("--db")
         .arg(db)
-        .args(["serve", "--grpc", &grpc.to_string(), "--http", ""])
+        .args(["serve", "--grpc", &grpc.to_string(), "--http", &http.map(|a| a.to_string()).unwrap_or_default()])
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
         .stderr(Stdio::null());
@@ -239,11 +245,30 @@ async fn open(chs: &[tonic::transport::Channel], rate: f64, seconds: f64) -> Poi
     p
 }
 
+/// The daemon's `Decide` latency histogram, cumulative buckets, from its `/metrics`.
+async fn decide_buckets(http: SocketAddr) -> Result<Vec<(f64, f64)>, PeersError> {
+    let text = atid::load::get(http, "/metrics", "")
+        .await
+        .map_err(|e| PeersError::Ati(format!("reading atid's /metrics on {http}: {e}")))?;
+    Ok(atid::load::buckets(&text, "atid_rpc_seconds", "method=\"/ati.v1.Decision/Decide\""))
+}
+
+/// Adds `after − before` (cumulative buckets of one histogram) into `sum`, bucket by bucket.
+fn add_delta(sum: &mut Vec<(f64, f64)>, before: &[(f64, f64)], after: &[(f64, f64)]) {
+    for (i, (le, n)) in after.iter().enumerate() {
+        let was = before.iter().find(|(b, _)| b == le).map_or(0.0, |(_, m)| *m);
+        match sum.get_mut(i) {
+            Some(s) if s.0 == *le => s.1 += n - was,
+            _ => sum.insert(i.min(sum.len()), (*le, n - was)),
+        }
+    }
+}
+
 /// The default `atid serve`'s resident memory, sampled every 200 ms over `seconds` once it serves:
 /// the median and the largest sample.
 async fn default_rss(out: &Path, seconds: f64) -> Result<(f64, f64), PeersError> {
     let grpc = SocketAddr::from(([127, 0, 0, 1], free_port()?));
-    let mut s = start_atid(None, &out.join("peers-rss.db"), grpc)?;
+    let mut s = start_atid(None, &out.join("peers-rss.db"), grpc, None)?;
     connect(grpc, Duration::from_secs(120), &mut s).await?;
     let mut v = Vec::new();
     let t = Instant::now();
@@ -323,7 +348,8 @@ pub async fn run(o: &ControlOptions, rtt_ns: f64) -> Result<(Vec<Row>, Vec<Curve
     peer_config(&cfg)?;
     let (a_addr, p_addr) =
         (SocketAddr::from(([127, 0, 0, 1], free_port()?)), SocketAddr::from(([127, 0, 0, 1], free_port()?)));
-    let mut ati = start_atid(Some(&cfg), &dir.join("peers.db"), a_addr)?;
+    let a_http = SocketAddr::from(([127, 0, 0, 1], free_port()?));
+    let mut ati = start_atid(Some(&cfg), &dir.join("peers.db"), a_addr, Some(a_http))?;
     let device = dir.join("sim-camera.toml");
     std::fs::write(&device, ati_core::devices::SIM_CAMERA).map_err(err)?;
     let log = std::fs::File::create(o.out.join("peers-grpcio.log")).map_err(err)?;
@@ -366,14 +392,22 @@ pub async fn run(o: &ControlOptions, rtt_ns: f64) -> Result<(Vec<Row>, Vec<Curve
     let mut a_pts = vec![Point::default(); clients.len()];
     let mut p_pts = vec![Point::default(); clients.len()];
     let (mut a_open, mut p_open) = (Point::default(), Point::default());
+    // The daemon's own time per Decide over the open-loop runs (`atid_rpc_seconds`, request to
+    // response headers), beside the client's: the difference is the network, the client and the
+    // server's queueing before the method runs.
+    let mut server_open: Vec<(f64, f64)> = Vec::new();
     for _ in 0..o.rounds.max(1) {
         for (i, &c) in clients.iter().enumerate() {
             a_pts[i].merge(closed(&a_ch, c, o.seconds).await);
             p_pts[i].merge(closed(&p_ch, c, o.seconds).await);
         }
+        let before = decide_buckets(a_http).await?;
         a_open.merge(open(&a_ch, o.rate, o.seconds).await);
+        let after = decide_buckets(a_http).await?;
+        add_delta(&mut server_open, &before, &after);
         p_open.merge(open(&p_ch, o.rate, o.seconds).await);
     }
+    let server_p99_ms = atid::load::bucket_quantile(&server_open, 0.99).map(|s| s * 1e3);
     let ati_alive = ati.child.try_wait().ok().flatten().is_none();
     drop(ati);
     drop(py);
@@ -406,12 +440,17 @@ pub async fn run(o: &ControlOptions, rtt_ns: f64) -> Result<(Vec<Row>, Vec<Curve
     rows.push(r.bound(rtt_ms, "one loopback TCP round trip").goal(&format!("p99 ≤ 1 ms at \
         {:.0}/s", o.rate), met).outputs(format!(
         "answered ATI {:.0}/s ({} errors), peer {:.0}/s ({} errors); the p10–p90 column is ATI's p50–p90; the client \
-            sent {:.2} ms late at p99",
+            sent {:.2} ms late at p99; inside the daemon (atid_rpc_seconds, request to response headers) p99 ≤ {}",
         a_open.rps(),
         a_open.errors,
         p_open.rps(),
         p_open.errors,
-        quantile(&a_open.lag_ms, 0.99)
+        quantile(&a_open.lag_ms, 0.99),
+        match server_p99_ms {
+            Some(ms) if ms.is_finite() => format!("{ms} ms (its histogram's bucket)"),
+            Some(_) => "more than its largest bucket".to_string(),
+            None => "(no Decide counted)".to_string(),
+        }
     )));
     let mut r = Row::new("memory", "atid serve RSS, default configuration (median of 200 ms samples)", "MB");
     r.ati = rss_median;
