@@ -145,7 +145,7 @@ pub struct LoopWaits {
     pub log: WaitCounter,
     /// The recording's queue when full (`serve --record`).
     pub record: WaitCounter,
-    /// The dashboard's live view (shared with its readers and the escalation tasks).
+    /// The dashboard's live view (shared with its readers; escalations are kept by their lane).
     pub live: WaitCounter,
 }
 
