@@ -253,14 +253,12 @@ async fn decide_buckets(http: SocketAddr) -> Result<Vec<(f64, f64)>, PeersError>
     Ok(atid::load::buckets(&text, "atid_rpc_seconds", "method=\"/ati.v1.Decision/Decide\""))
 }
 
-/// Adds `after − before` (cumulative buckets of one histogram) into `sum`, bucket by bucket.
+/// Adds `after − before` (cumulative buckets of one histogram, the same bounds) into `sum`.
 fn add_delta(sum: &mut Vec<(f64, f64)>, before: &[(f64, f64)], after: &[(f64, f64)]) {
-    for (i, (le, n)) in after.iter().enumerate() {
-        let was = before.iter().find(|(b, _)| b == le).map_or(0.0, |(_, m)| *m);
-        match sum.get_mut(i) {
-            Some(s) if s.0 == *le => s.1 += n - was,
-            _ => sum.insert(i.min(sum.len()), (*le, n - was)),
-        }
+    sum.resize(after.len(), (0.0, 0.0));
+    for (s, &(le, n)) in sum.iter_mut().zip(after) {
+        let was = before.iter().find(|(b, _)| *b == le).map_or(0.0, |&(_, m)| m);
+        *s = (le, s.1 + n - was);
     }
 }
 
