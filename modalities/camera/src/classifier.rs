@@ -8,6 +8,7 @@ use ort::session::Session;
 use ort::value::TensorRef;
 
 use crate::photo::Frame;
+use crate::resample::Plan;
 
 pub const INPUT: usize = 224;
 const RESIZE: f32 = 256.0;
@@ -187,46 +188,6 @@ impl View {
     }
 }
 
-/// Resampling taps of a triangle filter (PIL's antialiased bilinear): for each of `n_out` outputs
-/// starting at source coordinate `start` with `scale` source pixels per output, `k` consecutive
-/// source indices from `first[o]` with weights `w[o·k..][..k]` (normalised, zero-padded; taps past
-/// the edges fold onto the border pixel). The support widens with the scale when downscaling.
-struct Taps {
-    k: usize,
-    first: Vec<usize>,
-    w: Vec<f32>,
-}
-
-impl Taps {
-    fn new(start: f32, scale: f32, n_out: usize, n_src: usize) -> Taps {
-        let support = scale.max(1.0);
-        let k = (2.0 * support).ceil() as usize + 1;
-        let mut first = Vec::with_capacity(n_out);
-        let mut w = vec![0.0f32; n_out * k];
-        for o in 0..n_out {
-            let c = start + (o as f32 + 0.5) * scale;
-            let lo = (c - support).floor() as i64;
-            // Clamp the window into the source; weights of clamped taps land on the border.
-            let base = lo.clamp(0, n_src.saturating_sub(k) as i64) as usize;
-            first.push(base);
-            let ws = &mut w[o * k..(o + 1) * k];
-            let mut total = 0.0;
-            for i in lo..lo + k as i64 + 1 {
-                let d = ((i as f32 + 0.5 - c) / support).abs();
-                let wt = (1.0 - d).max(0.0);
-                if wt <= 0.0 {
-                    continue;
-                }
-                let idx = (i.clamp(0, n_src as i64 - 1) as usize).clamp(base, base + k - 1);
-                ws[idx - base] += wt;
-                total += wt;
-            }
-            ws.iter_mut().for_each(|x| *x /= total.max(f32::MIN_POSITIVE));
-        }
-        Taps { k, first, w }
-    }
-}
-
 /// How a session keeps the memory its activations need between runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Memory {
@@ -240,65 +201,32 @@ pub enum Memory {
 }
 
 /// Writes view `v` of `frame` as one CHW input (3 × 224 × 224) into `out`, resampled with a
-/// triangle filter (antialiased when downscaling, like PIL's bilinear resize).
+/// triangle filter (antialiased when downscaling, like PIL's bilinear resize; see [`resample`]).
 pub fn preprocess(frame: &Frame, v: View, out: &mut [f32]) {
-    // The intermediate rows (≈ 0.6 MB for a 240-row view) are kept per thread: allocating them per
-    // call costs a fresh mapping and its page faults every frame.
+    /// Plans for the last few geometries (the loop's one view, or the six TTA views of a size), and
+    /// the row scratch, per thread: building a plan costs about a tenth of resampling once.
+    struct Cache {
+        plans: Vec<Plan>,
+        row: Vec<f32>,
+    }
+    const PLANS: usize = 8;
     thread_local! {
-        static ROWS: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+        static CACHE: std::cell::RefCell<Cache> =
+            const { std::cell::RefCell::new(Cache { plans: Vec::new(), row: Vec::new() }) };
     }
-    ROWS.with_borrow_mut(|tmp| preprocess_with(frame, v, out, tmp));
-}
-
-fn preprocess_with(frame: &Frame, v: View, out: &mut [f32], tmp: &mut Vec<f32>) {
-    let (w, h) = (frame.width, frame.height);
-    let plane = INPUT * INPUT;
-    let scale = v.side / INPUT as f32;
-    let tx = Taps::new(v.x, scale, INPUT, w);
-    let ty = Taps::new(v.y, scale, INPUT, h);
-    let y_lo = ty.first.iter().copied().min().unwrap_or(0);
-    let y_hi = (ty.first.iter().copied().max().unwrap_or(0) + ty.k).min(h);
-    // Horizontal pass over the rows the view needs, into planar rows.
-    let rows = y_hi - y_lo;
-    tmp.clear();
-    tmp.resize(3 * rows * INPUT, 0.0);
-    for (r, y) in (y_lo..y_hi).enumerate() {
-        let src = &frame.rgb[y * w * 3..(y + 1) * w * 3];
-        for ox in 0..INPUT {
-            let (b, ws) = (tx.first[ox], &tx.w[ox * tx.k..(ox + 1) * tx.k]);
-            let (mut r0, mut g0, mut b0) = (0.0f32, 0.0f32, 0.0f32);
-            // `Taps` keeps every window inside the row (for rows of at least k pixels).
-            for (px, wt) in src[b * 3..].chunks_exact(3).zip(ws) {
-                r0 += wt * f32::from(px[0]);
-                g0 += wt * f32::from(px[1]);
-                b0 += wt * f32::from(px[2]);
-            }
-            let oxx = if v.flip { INPUT - 1 - ox } else { ox };
-            let o = r * INPUT + oxx;
-            tmp[o] = r0;
-            tmp[rows * INPUT + o] = g0;
-            tmp[2 * rows * INPUT + o] = b0;
-        }
-    }
-    // Vertical pass, whole output rows at a time, normalising into CHW.
-    for c in 0..3 {
-        let t = &tmp[c * rows * INPUT..(c + 1) * rows * INPUT];
-        let dst = &mut out[c * plane..(c + 1) * plane];
-        for (oy, row) in dst.chunks_exact_mut(INPUT).enumerate() {
-            row.iter_mut().for_each(|x| *x = 0.0);
-            let (b, ws) = (ty.first[oy], &ty.w[oy * ty.k..(oy + 1) * ty.k]);
-            for (j, wt) in ws.iter().enumerate() {
-                if *wt == 0.0 {
-                    continue;
+    CACHE.with_borrow_mut(|c| {
+        let i = match c.plans.iter().position(|p| p.fits(frame.width, frame.height, v)) {
+            Some(i) => i,
+            None => {
+                if c.plans.len() == PLANS {
+                    c.plans.remove(0);
                 }
-                let r = (b + j).min(y_hi - 1) - y_lo;
-                for (o, s) in row.iter_mut().zip(&t[r * INPUT..(r + 1) * INPUT]) {
-                    *o += wt * s;
-                }
+                c.plans.push(Plan::new(frame.width, frame.height, v));
+                c.plans.len() - 1
             }
-            row.iter_mut().for_each(|x| *x = (*x - 127.0) / 128.0);
-        }
-    }
+        };
+        c.plans[i].run(frame, out, &mut c.row);
+    });
 }
 
 /// Test-time augmentation views: the centre view and two opposite 7/8 crops (top-left,

@@ -8,6 +8,7 @@
 //! - [`ae`]: the phone baselines, auto exposure and EIS.
 //! - [`quality`]: the camera's quality vector.
 //! - [`reflex_maps`]: L1's camera maps derived from the sensor model and stated constants.
+//! - [`resample`]: L3's input, a view resampled to 224² (PIL's antialiased bilinear) in CHW.
 //! - [`classifier`]: L3 (EfficientNet-Lite0 through ONNX Runtime) and the in-process L4 (TTA on the
 //!   full-resolution capture).
 //! - [`device`]: the simulated camera as a [`ati_core::SensorControl`] backend.
@@ -24,6 +25,7 @@ pub mod lap;
 pub mod photo;
 pub mod quality;
 pub mod reflex_maps;
+pub mod resample;
 pub mod reward;
 pub mod rule;
 pub mod scene;
