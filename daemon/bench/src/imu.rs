@@ -140,7 +140,7 @@ fn fixed(rec: &Recording, reflex: &Reflex, kind: FilterKind, gain: f64, nine: bo
     let mut sc = Scorer::new(rec, nine);
     for s in &rec.samples {
         front.step(s);
-        sc.observe(s.t_s, &front.device.filter.quaternion(), front.device.filter.innovation, s.acc.norm());
+        sc.observe(s.t_s, &front.device.filter.quaternion(), front.device.filter.innovation(), s.acc.norm());
     }
     let label = match kind {
         FilterKind::Madgwick => format!("β {gain}"),
@@ -178,7 +178,7 @@ fn tuned(
         for s in &rec.samples {
             let shifted = ati_imu::Sample { t_s: s.t_s + t0, ..*s };
             let st = l.push(&shifted);
-            sc.observe(s.t_s, &st.q, l.front.device.filter.innovation, s.acc.norm());
+            sc.observe(s.t_s, &st.q, l.front.device.filter.innovation(), s.acc.norm());
             credit(st.episode);
         }
         credit(l.flush());
@@ -199,7 +199,7 @@ fn tuned(
     let t0 = f64::from(passes.max(1)) * (rec.duration_s() + 1.0);
     for s in &rec.samples {
         let st = l.push(&ati_imu::Sample { t_s: s.t_s + t0, ..*s });
-        sc.observe(s.t_s, &st.q, l.front.device.filter.innovation, s.acc.norm());
+        sc.observe(s.t_s, &st.q, l.front.device.filter.innovation(), s.acc.norm());
     }
     let arms = &l.control.l2.arms;
     let grid = l.control.reflex.envelope().knobs()[0].grid.values().to_vec();

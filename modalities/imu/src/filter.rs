@@ -44,9 +44,9 @@ pub struct Filter {
     /// Mahony's integral feedback (a gyro-bias estimate), rad/s.
     integral: Vector3<f64>,
     initialised: bool,
-    /// The last update's tilt innovation: angle between the predicted gravity and the measured
-    /// specific force before the correction, rad (NaN when the accelerometer was unusable).
-    pub innovation: f64,
+    /// The cosine of the last update's tilt innovation (NaN when the accelerometer was unusable);
+    /// the angle is taken only when asked for ([`Filter::innovation`]).
+    innovation_cos: f64,
 }
 
 /// The earth z axis in the body frame for `q` (body → earth): where the accelerometer should point at rest.
@@ -59,7 +59,14 @@ pub fn gravity_in_body(q: &Quaternion<f64>) -> Vector3<f64> {
 #[inline]
 fn normalised(v: &Vector3<f64>) -> Option<Vector3<f64>> {
     let n = v.norm();
-    (n.is_finite() && n > 1e-9).then(|| v / n)
+    // One division, then multiplies (within an ulp of dividing each component).
+    (n.is_finite() && n > 1e-9).then(|| v * (1.0 / n))
+}
+
+/// `q` scaled to unit norm.
+#[inline]
+fn unit(q: Quaternion<f64>) -> Quaternion<f64> {
+    q * (1.0 / q.norm())
 }
 
 /// Rotates vector `v` (body) into the earth frame with `q`.
@@ -77,8 +84,14 @@ impl Filter {
             q: Quaternion::identity(),
             integral: Vector3::zeros(),
             initialised: false,
-            innovation: f64::NAN,
+            innovation_cos: f64::NAN,
         }
+    }
+
+    /// The last update's tilt innovation: the angle between the predicted gravity and the measured
+    /// specific force before the correction, rad (NaN when the accelerometer was unusable).
+    pub fn innovation(&self) -> f64 {
+        self.innovation_cos.clamp(-1.0, 1.0).acos()
     }
 
     pub fn gain(&self) -> f64 {
@@ -130,7 +143,7 @@ impl Filter {
         };
         let q = self.q;
         let v = gravity_in_body(&q);
-        self.innovation = a.map_or(f64::NAN, |a| a.dot(&v).clamp(-1.0, 1.0).acos());
+        self.innovation_cos = a.map_or(f64::NAN, |a| a.dot(&v));
         let g = s.gyro;
         match self.kind {
             FilterKind::Madgwick => {
@@ -145,7 +158,7 @@ impl Filter {
                         q_dot -= self.gain / n * grad;
                     }
                 }
-                self.q = (q + q_dot * dt).normalize();
+                self.q = unit(q + q_dot * dt);
             }
             FilterKind::Mahony { ki } => {
                 let mut g = g;
@@ -162,10 +175,10 @@ impl Filter {
                     }
                     g += 10.0 * self.gain * e + self.integral;
                 }
-                self.q = (q + 0.5 * q * Quaternion::from_imag(g) * dt).normalize();
+                self.q = unit(q + 0.5 * q * Quaternion::from_imag(g) * dt);
             }
             FilterKind::Complementary => {
-                let mut next = (q + 0.5 * q * Quaternion::from_imag(g) * dt).normalize();
+                let mut next = unit(q + 0.5 * q * Quaternion::from_imag(g) * dt);
                 if let Some(a) = a {
                     let v = gravity_in_body(&next);
                     // Rotate the estimate so its gravity moves toward the measurement by 1 − e^(−gain·dt).
@@ -173,7 +186,7 @@ impl Filter {
                     let angle = a.dot(&v).clamp(-1.0, 1.0).acos() * (1.0 - (-self.gain * dt).exp());
                     if let Some(ax) = normalised(&axis) {
                         let dq = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_unchecked(ax), -angle);
-                        next = (next * dq.quaternion()).normalize();
+                        next = unit(next * dq.quaternion());
                     }
                 }
                 self.q = next;

@@ -201,7 +201,7 @@ fn swaying(gain: f64) -> (f64, f64, f64) {
         if t > 5.0 {
             tilt2 += tilt(&front.device.filter.quaternion(), &UnitQuaternion::identity()).to_degrees().powi(2);
             n += 1;
-            let x = front.device.filter.innovation;
+            let x = front.device.filter.innovation();
             if x.is_finite() {
                 inn += x.to_degrees();
                 inn_n += 1;
