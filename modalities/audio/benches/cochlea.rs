@@ -33,6 +33,17 @@ fn bench(c: &mut Criterion) {
         mode: ati_core::calibration::Mode::Learn,
         consolidation: Default::default(),
     };
+    // The DSP alone (the peers bench's audio stage): gain and the Wiener suppressor at level 3.
+    let mut ns = ati_audio::dsp::NoiseSuppressor::new(3);
+    let (mut k, mut buf) = (0, vec![0.0f32; FRAME]);
+    c.bench_function("frame_gain_suppressor_level3", |b| {
+        b.iter(|| {
+            k = (k + 1) % frames.len();
+            buf.copy_from_slice(&frames[k]);
+            ati_audio::dsp::apply_gain(&mut buf, 6.0);
+            ns.process(black_box(&mut buf), &mut []);
+        })
+    });
     for strategy in [Strategy::L1, Strategy::L1L2] {
         let mut co = Cochlea::new("mic.toml", reflex.clone(), strategy, &l2).expect("cochlea");
         let mut k = 0;

@@ -217,9 +217,13 @@ impl NoiseSuppressor {
 
     fn analyse(&mut self, ch: usize, frame: &[f32]) {
         let c = &mut self.chans[ch];
-        for (i, s) in self.scratch.iter_mut().enumerate() {
-            let x = if i < FRAME { c.history[i] } else { frame[i - FRAME] };
-            *s = x * self.window[i];
+        let (head, tail) = self.scratch.split_at_mut(FRAME);
+        let (w_head, w_tail) = self.window.split_at(FRAME);
+        for ((s, x), w) in head.iter_mut().zip(&c.history).zip(w_head) {
+            *s = x * w;
+        }
+        for ((s, x), w) in tail.iter_mut().zip(frame).zip(w_tail) {
+            *s = x * w;
         }
         c.history.copy_from_slice(frame);
         // Lengths are fixed at construction: the transform cannot fail.
@@ -236,11 +240,17 @@ impl NoiseSuppressor {
             last.im = 0.0;
         }
         let _ = self.inv.process_with_scratch(&mut self.spec, &mut self.scratch, &mut self.fft_scratch);
+        // The inverse transform is unnormalised. (Dividing, rather than multiplying by 1/n, keeps the
+        // output bit-identical to recordings made before these loops were vectorised.)
         let n = self.scratch.len() as f32;
         let c = &mut self.chans[ch];
-        for (i, o) in out.iter_mut().enumerate().take(FRAME) {
-            *o = c.overlap[i] + self.scratch[i] * self.window[i] / n;
-            c.overlap[i] = self.scratch[i + FRAME] * self.window[i + FRAME] / n;
+        let (head, tail) = self.scratch.split_at(FRAME);
+        let (w_head, w_tail) = self.window.split_at(FRAME);
+        for ((((o, ov), x), w), (y, v)) in
+            out.iter_mut().zip(c.overlap.iter_mut()).zip(head).zip(w_head).zip(tail.iter().zip(w_tail))
+        {
+            *o = *ov + x * w / n;
+            *ov = y * v / n;
         }
     }
 
@@ -249,23 +259,28 @@ impl NoiseSuppressor {
         self.frames = self.frames.saturating_add(1);
         let (over, floor_db) = NS_LEVELS[self.level];
         let floor = db_to_gain(floor_db);
-        for b in 0..self.spec.len() {
-            let p = self.spec[b].norm_sqr();
-            let s = &mut self.smoothed[b];
-            *s = if first { p } else { 0.8 * *s + 0.2 * p };
-            let n = &mut self.noise[b];
+        let bins = self.spec.len();
+        let (smoothed, noise) = (&mut self.smoothed[..bins], &mut self.noise[..bins]);
+        let (gains, prev_clean) = (&mut self.gains[..bins], &mut self.prev_clean[..bins]);
+        for (b, x) in self.spec.iter().enumerate() {
+            let p = x.norm_sqr();
+            let s = if first { p } else { 0.8 * smoothed[b] + 0.2 * p };
+            smoothed[b] = s;
             // Minimum tracking: down at once, up by ~0.9 dB/s.
-            *n = if first || *s < *n { s.max(1e-12) } else { *n * 1.002 };
-            if self.level == 0 {
-                self.gains[b] = 1.0;
-                continue;
-            }
-            let nn = *n * over;
+            noise[b] = if first || s < noise[b] { s.max(1e-12) } else { noise[b] * 1.002 };
+        }
+        if self.level == 0 {
+            gains.fill(1.0);
+            return;
+        }
+        for (b, x) in self.spec.iter().enumerate() {
+            let p = x.norm_sqr();
+            let nn = noise[b] * over;
             let gamma = p / nn;
-            let xi = 0.98 * self.prev_clean[b] / nn + 0.02 * (gamma - 1.0).max(0.0);
+            let xi = 0.98 * prev_clean[b] / nn + 0.02 * (gamma - 1.0).max(0.0);
             let g = (xi / (1.0 + xi)).max(floor);
-            self.gains[b] = g;
-            self.prev_clean[b] = g * g * p;
+            gains[b] = g;
+            prev_clean[b] = g * g * p;
         }
     }
 

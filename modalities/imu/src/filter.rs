@@ -59,14 +59,7 @@ pub fn gravity_in_body(q: &Quaternion<f64>) -> Vector3<f64> {
 #[inline]
 fn normalised(v: &Vector3<f64>) -> Option<Vector3<f64>> {
     let n = v.norm();
-    // One division, then multiplies (within an ulp of dividing each component).
-    (n.is_finite() && n > 1e-9).then(|| v * (1.0 / n))
-}
-
-/// `q` scaled to unit norm.
-#[inline]
-fn unit(q: Quaternion<f64>) -> Quaternion<f64> {
-    q * (1.0 / q.norm())
+    (n.is_finite() && n > 1e-9).then(|| v / n)
 }
 
 /// Rotates vector `v` (body) into the earth frame with `q`.
@@ -158,7 +151,7 @@ impl Filter {
                         q_dot -= self.gain / n * grad;
                     }
                 }
-                self.q = unit(q + q_dot * dt);
+                self.q = (q + q_dot * dt).normalize();
             }
             FilterKind::Mahony { ki } => {
                 let mut g = g;
@@ -175,10 +168,10 @@ impl Filter {
                     }
                     g += 10.0 * self.gain * e + self.integral;
                 }
-                self.q = unit(q + 0.5 * q * Quaternion::from_imag(g) * dt);
+                self.q = (q + 0.5 * q * Quaternion::from_imag(g) * dt).normalize();
             }
             FilterKind::Complementary => {
-                let mut next = unit(q + 0.5 * q * Quaternion::from_imag(g) * dt);
+                let mut next = (q + 0.5 * q * Quaternion::from_imag(g) * dt).normalize();
                 if let Some(a) = a {
                     let v = gravity_in_body(&next);
                     // Rotate the estimate so its gravity moves toward the measurement by 1 − e^(−gain·dt).
@@ -186,7 +179,7 @@ impl Filter {
                     let angle = a.dot(&v).clamp(-1.0, 1.0).acos() * (1.0 - (-self.gain * dt).exp());
                     if let Some(ax) = normalised(&axis) {
                         let dq = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_unchecked(ax), -angle);
-                        next = unit(next * dq.quaternion());
+                        next = (next * dq.quaternion()).normalize();
                     }
                 }
                 self.q = next;
