@@ -58,8 +58,9 @@ static LINEAR_FIXED: std::sync::LazyLock<[u32; 256]> =
 
 /// Computes the QV of `frame`, taken with `capture`, reusing `scratch`.
 pub fn quality(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut QvScratch) -> QualityVector {
-    let sums = sums(frame, scratch, simd_available());
-    finish(&sums, noise_sd(scratch, frame), frame, capture, model)
+    let simd = simd_available();
+    let sums = sums(frame, scratch, simd);
+    finish(&sums, noise_sd(scratch, frame, simd), frame, capture, model)
 }
 
 /// The QV without SIMD (what [`quality`] runs where AVX2 is missing); for tests and benches.
@@ -71,31 +72,58 @@ pub fn quality_portable(
     scratch: &mut QvScratch,
 ) -> QualityVector {
     let sums = sums(frame, scratch, false);
-    finish(&sums, noise_sd(scratch, frame), frame, capture, model)
+    finish(&sums, noise_sd(scratch, frame, false), frame, capture, model)
 }
 
 /// Immerkær's noise estimate on the luma grid, on the 8-bit scale (exact integer sum, so both
 /// paths agree).
-fn noise_sd(scratch: &QvScratch, frame: &Frame) -> f64 {
+fn noise_sd(scratch: &QvScratch, frame: &Frame, simd: bool) -> f64 {
     let (dw, dh) = (frame.width / 2, frame.height / 2);
     let g = &scratch.luma;
     if dw < 3 || dh < 3 || g.len() < dw * dh {
         return 0.0;
     }
-    let mut sum: u64 = 0;
-    for y in 1..dh - 1 {
-        let (u, r, d) = (&g[(y - 1) * dw..y * dw], &g[y * dw..(y + 1) * dw], &g[(y + 1) * dw..(y + 2) * dw]);
-        for x in 1..dw - 1 {
-            let v = |row: &[u32], i: usize| i64::from(row[i]);
-            let n = v(u, x - 1) - 2 * v(u, x) + v(u, x + 1) - 2 * (v(r, x - 1) - 2 * v(r, x) + v(r, x + 1))
-                + v(d, x - 1)
-                - 2 * v(d, x)
-                + v(d, x + 1);
-            sum += n.unsigned_abs();
-        }
-    }
+    #[cfg(target_arch = "x86_64")]
+    let sum = if simd {
+        // SAFETY: `simd` is true only when AVX2 and POPCNT were detected (`simd_available`).
+        unsafe { x86::immerkaer(g, dw, dh) }
+    } else {
+        immerkaer(g, dw, dh)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let sum = {
+        let _ = simd;
+        immerkaer(g, dw, dh)
+    };
     let cells = ((dw - 2) * (dh - 2)) as f64;
     (std::f64::consts::FRAC_PI_2).sqrt() * sum as f64 / (6.0 * cells) / 4096.0
+}
+
+/// Σ |I ∗ N| over the grid's interior (`dw` × `dh`, `dw`, `dh` ≥ 3). A grid cell is at most
+/// 4 · 1024 · 255 < 2^20, so |I ∗ N| < 16 · 2^20 = 2^24 fits an i32 and 256 of them a u32: each
+/// row is summed in runs of 256 columns (which the compiler vectorises), then widened.
+#[inline(always)]
+fn immerkaer(g: &[u32], dw: usize, dh: usize) -> u64 {
+    let mut sum = 0u64;
+    for y in 1..dh - 1 {
+        let (u, r, d) = (&g[(y - 1) * dw..y * dw], &g[y * dw..(y + 1) * dw], &g[(y + 1) * dw..(y + 2) * dw]);
+        let mut x = 1;
+        while x < dw - 1 {
+            let m = (dw - 1 - x).min(256);
+            let (ul, uc, ur) = (&u[x - 1..][..m], &u[x..][..m], &u[x + 1..][..m]);
+            let (rl, rc, rr) = (&r[x - 1..][..m], &r[x..][..m], &r[x + 1..][..m]);
+            let (dl, dc, dr) = (&d[x - 1..][..m], &d[x..][..m], &d[x + 1..][..m]);
+            let mut part = 0u32;
+            for i in 0..m {
+                let v = |row: &[u32]| row[i] as i32;
+                let n = v(ul) + v(ur) + v(dl) + v(dr) + 4 * v(rc) - 2 * (v(uc) + v(dc) + v(rl) + v(rr));
+                part += n.unsigned_abs();
+            }
+            sum += u64::from(part);
+            x += m;
+        }
+    }
+    sum
 }
 
 fn simd_available() -> bool {
@@ -109,9 +137,10 @@ fn sums(frame: &Frame, scratch: &mut QvScratch, simd: bool) -> Sums {
     let (w, h) = (frame.width, frame.height);
     let (dw, dh) = (w / 2, h / 2);
     let grid = &mut scratch.luma;
-    grid.clear();
+    // Every cell is written below (no clearing pass), except when there is no frame to read.
     grid.resize(dw * dh, 0);
     if dw == 0 || dh == 0 || frame.rgb.len() < w * h * 3 {
+        grid.fill(0);
         return Sums::default();
     }
     let lin = &*LINEAR_FIXED;
@@ -195,6 +224,12 @@ mod x86 {
     use std::arch::x86_64::*;
 
     use super::{DARK, SATURATED, Sums, WB, WG, WR, box_rows, laplacian};
+
+    /// [`super::immerkaer`] compiled for AVX2 (8 columns per step).
+    #[target_feature(enable = "avx2,popcnt")]
+    pub(super) unsafe fn immerkaer(g: &[u32], dw: usize, dh: usize) -> u64 {
+        super::immerkaer(g, dw, dh)
+    }
 
     /// `pshufb` masks that gather channel `ch` of 16 RGB pixels from their `k`-th 16 bytes.
     const fn mask(ch: usize, k: usize) -> [u8; 16] {
@@ -422,6 +457,56 @@ mod tests {
             .sum::<f64>()
             / (dw * dh) as f64;
         (var, sat as f64 / n, dark as f64 / n, lin)
+    }
+
+    /// Immerkær's σ by its definition, on the same gray grid.
+    fn reference_noise_sd(f: &Frame) -> f64 {
+        let (dw, dh) = (f.width / 2, f.height / 2);
+        let px = |x: usize, y: usize| &f.rgb[(y * f.width + x) * 3..][..3];
+        let luma = |p: &[u8]| (306.0 * f64::from(p[0]) + 601.0 * f64::from(p[1]) + 117.0 * f64::from(p[2])) / 1024.0;
+        let gray = |x: usize, y: usize| {
+            [(0, 0), (1, 0), (0, 1), (1, 1)].iter().map(|(i, j)| luma(px(2 * x + i, 2 * y + j))).sum::<f64>() / 4.0
+        };
+        const N: [[f64; 3]; 3] = [[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]];
+        let mut sum = 0.0;
+        for y in 1..dh - 1 {
+            for x in 1..dw - 1 {
+                let mut n = 0.0;
+                for (j, row) in N.iter().enumerate() {
+                    for (i, k) in row.iter().enumerate() {
+                        n += k * gray(x + i - 1, y + j - 1);
+                    }
+                }
+                sum += n.abs();
+            }
+        }
+        std::f64::consts::FRAC_PI_2.sqrt() * sum / (6.0 * ((dw - 2) * (dh - 2)) as f64)
+    }
+
+    #[test]
+    fn the_noise_estimate_is_immerkaers_on_both_paths() {
+        // 600 px wide: grid rows of 300 cells, more than one run of 256; a checkerboard of white and
+        // black 2×2 blocks is the largest |I ∗ N| there is.
+        let board = {
+            let (w, h) = (600, 40);
+            let rgb = (0..w * h)
+                .flat_map(|i| {
+                    let v = if ((i % w) / 2 + (i / w) / 2) % 2 == 0 { 255 } else { 0 };
+                    [v; 3]
+                })
+                .collect();
+            Frame { width: w, height: h, rgb }
+        };
+        for f in [noise_frame(224, 224, 9), noise_frame(601, 37, 10), board] {
+            let mut g = QvScratch::default();
+            let want = reference_noise_sd(&f);
+            assert!(want > 0.0);
+            for simd in [true, false] {
+                let _ = sums(&f, &mut g, false);
+                let got = noise_sd(&g, &f, simd && simd_available());
+                assert!((got - want).abs() <= 1e-9 * want, "{}×{} simd {simd}: {got} vs {want}", f.width, f.height);
+            }
+        }
     }
 
     #[test]
