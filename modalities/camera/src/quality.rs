@@ -40,6 +40,8 @@ struct Sums {
     lap_sum: i64,
     lap_sq: u128,
     lap_n: u64,
+    /// Σ |I ∗ N| over the grid's interior (Immerkær's mask).
+    noise_abs: u64,
 }
 
 /// BT.601 luma weights ×1024 (they sum to 1024).
@@ -58,9 +60,8 @@ static LINEAR_FIXED: std::sync::LazyLock<[u32; 256]> =
 
 /// Computes the QV of `frame`, taken with `capture`, reusing `scratch`.
 pub fn quality(frame: &Frame, capture: Capture, model: &SensorModel, scratch: &mut QvScratch) -> QualityVector {
-    let simd = simd_available();
-    let sums = sums(frame, scratch, simd);
-    finish(&sums, noise_sd(scratch, frame, simd), frame, capture, model)
+    let sums = sums(frame, scratch, simd_available());
+    finish(&sums, noise_sd(&sums, frame), frame, capture, model)
 }
 
 /// The QV without SIMD (what [`quality`] runs where AVX2 is missing); for tests and benches.
@@ -72,56 +73,40 @@ pub fn quality_portable(
     scratch: &mut QvScratch,
 ) -> QualityVector {
     let sums = sums(frame, scratch, false);
-    finish(&sums, noise_sd(scratch, frame, false), frame, capture, model)
+    finish(&sums, noise_sd(&sums, frame), frame, capture, model)
 }
 
-/// Immerkær's noise estimate on the luma grid, on the 8-bit scale (exact integer sum, so both
+/// Immerkær's noise estimate on the luma grid, on the 8-bit scale (from the exact sum, so both
 /// paths agree).
-fn noise_sd(scratch: &QvScratch, frame: &Frame, simd: bool) -> f64 {
+fn noise_sd(s: &Sums, frame: &Frame) -> f64 {
     let (dw, dh) = (frame.width / 2, frame.height / 2);
-    let g = &scratch.luma;
-    if dw < 3 || dh < 3 || g.len() < dw * dh {
+    if dw < 3 || dh < 3 {
         return 0.0;
     }
-    #[cfg(target_arch = "x86_64")]
-    let sum = if simd {
-        // SAFETY: `simd` is true only when AVX2 and POPCNT were detected (`simd_available`).
-        unsafe { x86::immerkaer(g, dw, dh) }
-    } else {
-        immerkaer(g, dw, dh)
-    };
-    #[cfg(not(target_arch = "x86_64"))]
-    let sum = {
-        let _ = simd;
-        immerkaer(g, dw, dh)
-    };
     let cells = ((dw - 2) * (dh - 2)) as f64;
-    (std::f64::consts::FRAC_PI_2).sqrt() * sum as f64 / (6.0 * cells) / 4096.0
+    (std::f64::consts::FRAC_PI_2).sqrt() * s.noise_abs as f64 / (6.0 * cells) / 4096.0
 }
 
-/// Σ |I ∗ N| over the grid's interior (`dw` × `dh`, `dw`, `dh` ≥ 3). A grid cell is at most
-/// 4 · 1024 · 255 < 2^20, so |I ∗ N| < 16 · 2^20 = 2^24 fits an i32 and 256 of them a u32: each
-/// row is summed in runs of 256 columns (which the compiler vectorises), then widened.
+/// Σ |I ∗ N| over columns `from..dw − 1` of a grid row (`r`, between `u` and `d`). A grid cell is
+/// at most 4 · 1024 · 255 < 2^20 and |I ∗ N| ≤ 8 · that < 2^23, so an i32 holds it and 256 of
+/// them fit a u32: the row is summed in runs of 256 columns, widened after each.
 #[inline(always)]
-fn immerkaer(g: &[u32], dw: usize, dh: usize) -> u64 {
+fn immerkaer(u: &[u32], r: &[u32], d: &[u32], from: usize, dw: usize) -> u64 {
     let mut sum = 0u64;
-    for y in 1..dh - 1 {
-        let (u, r, d) = (&g[(y - 1) * dw..y * dw], &g[y * dw..(y + 1) * dw], &g[(y + 1) * dw..(y + 2) * dw]);
-        let mut x = 1;
-        while x < dw - 1 {
-            let m = (dw - 1 - x).min(256);
-            let (ul, uc, ur) = (&u[x - 1..][..m], &u[x..][..m], &u[x + 1..][..m]);
-            let (rl, rc, rr) = (&r[x - 1..][..m], &r[x..][..m], &r[x + 1..][..m]);
-            let (dl, dc, dr) = (&d[x - 1..][..m], &d[x..][..m], &d[x + 1..][..m]);
-            let mut part = 0u32;
-            for i in 0..m {
-                let v = |row: &[u32]| row[i] as i32;
-                let n = v(ul) + v(ur) + v(dl) + v(dr) + 4 * v(rc) - 2 * (v(uc) + v(dc) + v(rl) + v(rr));
-                part += n.unsigned_abs();
-            }
-            sum += u64::from(part);
-            x += m;
+    let mut x = from;
+    while x + 1 < dw {
+        let m = (dw - 1 - x).min(256);
+        let (ul, uc, ur) = (&u[x - 1..][..m], &u[x..][..m], &u[x + 1..][..m]);
+        let (rl, rc, rr) = (&r[x - 1..][..m], &r[x..][..m], &r[x + 1..][..m]);
+        let (dl, dc, dr) = (&d[x - 1..][..m], &d[x..][..m], &d[x + 1..][..m]);
+        let mut part = 0u32;
+        for i in 0..m {
+            let v = |row: &[u32]| row[i] as i32;
+            let n = v(ul) + v(ur) + v(dl) + v(dr) + 4 * v(rc) - 2 * (v(uc) + v(dc) + v(rl) + v(rr));
+            part += n.unsigned_abs();
         }
+        sum += u64::from(part);
+        x += m;
     }
     sum
 }
@@ -161,7 +146,9 @@ fn sums(frame: &Frame, scratch: &mut QvScratch, simd: bool) -> Sums {
         );
     }
     for y in 1..dh - 1 {
-        laplacian(&grid[(y - 1) * dw..], &grid[y * dw..], &grid[(y + 1) * dw..], 1, dw, &mut s);
+        let (up, row, dn) = (&grid[(y - 1) * dw..], &grid[y * dw..], &grid[(y + 1) * dw..]);
+        laplacian(up, row, dn, 1, dw, &mut s);
+        s.noise_abs += immerkaer(up, row, dn, 1, dw);
     }
     s
 }
@@ -223,13 +210,7 @@ fn laplacian(up: &[u32], row: &[u32], dn: &[u32], from: usize, dw: usize, s: &mu
 mod x86 {
     use std::arch::x86_64::*;
 
-    use super::{DARK, SATURATED, Sums, WB, WG, WR, box_rows, laplacian};
-
-    /// [`super::immerkaer`] compiled for AVX2 (8 columns per step).
-    #[target_feature(enable = "avx2,popcnt")]
-    pub(super) unsafe fn immerkaer(g: &[u32], dw: usize, dh: usize) -> u64 {
-        super::immerkaer(g, dw, dh)
-    }
+    use super::{DARK, SATURATED, Sums, WB, WG, WR, box_rows, immerkaer, laplacian};
 
     /// `pshufb` masks that gather channel `ch` of 16 RGB pixels from their `k`-th 16 bytes.
     const fn mask(ch: usize, k: usize) -> [u8; 16] {
@@ -357,22 +338,29 @@ mod x86 {
                 // SAFETY: `v` holds 8 u32.
                 unsafe { _mm256_loadu_si256(v.as_ptr().cast()) }
             };
-            let (mut sum, mut sq) = (zero, zero);
+            let (mut sum, mut sq, mut noise) = (zero, zero, zero);
             let mut x = 1;
-            // |Laplacian| < 2^22, so 256 of them per i32 lane cannot overflow; flushed per row,
-            // and rows are split into runs of at most 256 steps.
+            // |Laplacian| < 2^22 and |I ∗ N| < 2^23, so 256 of either per 32-bit lane cannot
+            // overflow; rows are split into runs of at most 256 steps, widened after each.
             while x + 9 <= dw {
-                let mut part = zero;
+                let (mut part, mut abs) = (zero, zero);
                 let mut k = 0;
                 while k < 256 && x + 9 <= dw {
-                    let l = _mm256_sub_epi32(
-                        _mm256_add_epi32(
-                            _mm256_add_epi32(load(up, x), load(dn, x)),
-                            _mm256_add_epi32(load(row, x - 1), load(row, x + 1)),
-                        ),
-                        _mm256_slli_epi32(load(row, x), 2),
+                    // The four neighbours (shared by both masks), the centre, the four corners.
+                    let a = _mm256_add_epi32(
+                        _mm256_add_epi32(load(up, x), load(dn, x)),
+                        _mm256_add_epi32(load(row, x - 1), load(row, x + 1)),
                     );
+                    let c = load(row, x);
+                    let corners = _mm256_add_epi32(
+                        _mm256_add_epi32(load(up, x - 1), load(up, x + 1)),
+                        _mm256_add_epi32(load(dn, x - 1), load(dn, x + 1)),
+                    );
+                    let c4 = _mm256_slli_epi32(c, 2);
+                    let l = _mm256_sub_epi32(a, c4);
+                    let n = _mm256_sub_epi32(_mm256_add_epi32(corners, c4), _mm256_slli_epi32(a, 1));
                     part = _mm256_add_epi32(part, l);
+                    abs = _mm256_add_epi32(abs, _mm256_abs_epi32(n));
                     let odd = _mm256_srli_epi64(l, 32);
                     sq = _mm256_add_epi64(sq, _mm256_add_epi64(_mm256_mul_epi32(l, l), _mm256_mul_epi32(odd, odd)));
                     x += 8;
@@ -385,11 +373,20 @@ mod x86 {
                         _mm256_cvtepi32_epi64(_mm256_extracti128_si256(part, 1)),
                     ),
                 );
+                noise = _mm256_add_epi64(
+                    noise,
+                    _mm256_add_epi64(
+                        _mm256_cvtepu32_epi64(_mm256_castsi256_si128(abs)),
+                        _mm256_cvtepu32_epi64(_mm256_extracti128_si256(abs, 1)),
+                    ),
+                );
             }
             s.lap_sum += lanes(sum).iter().map(|&v| v as i64).sum::<i64>();
             s.lap_sq += lanes(sq).iter().map(|&v| u128::from(v)).sum::<u128>();
+            s.noise_abs += lanes(noise).iter().sum::<u64>();
             s.lap_n += (x - 1) as u64;
             laplacian(up, row, dn, x, dw, &mut s);
+            s.noise_abs += immerkaer(up, row, dn, x, dw);
         }
         s
     }
@@ -502,8 +499,7 @@ mod tests {
             let want = reference_noise_sd(&f);
             assert!(want > 0.0);
             for simd in [true, false] {
-                let _ = sums(&f, &mut g, false);
-                let got = noise_sd(&g, &f, simd && simd_available());
+                let got = noise_sd(&sums(&f, &mut g, simd && simd_available()), &f);
                 assert!((got - want).abs() <= 1e-9 * want, "{}×{} simd {simd}: {got} vs {want}", f.width, f.height);
             }
         }
