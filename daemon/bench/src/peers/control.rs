@@ -434,9 +434,11 @@ pub async fn run(o: &ControlOptions, rtt_ns: f64) -> Result<(Vec<Row>, Vec<Curve
     let mut r = Row::new("control plane", &format!("Decide p99, open loop at {:.0}/s", o.rate), "ms");
     r.ati = a_open.q(0.99);
     let r = r.peer(peer, Some(p_open.q(0.99)));
-    let met = r.ati <= 1.0 && a_open.errors == 0;
-    rows.push(r.bound(rtt_ms, "one loopback TCP round trip").goal(&format!("p99 ≤ 1 ms at \
-        {:.0}/s", o.rate), met).outputs(format!(
+    // The goal is relative to this machine: 25 loopback round trips, measured in the same run.
+    let limit = 25.0 * rtt_ms;
+    let met = r.ati <= limit && a_open.errors == 0;
+    rows.push(r.bound(rtt_ms, "one loopback TCP round trip").goal(&format!("p99 ≤ 25 round trips ({limit:.2} \
+        ms) at {:.0}/s", o.rate), met).outputs(format!(
         "answered ATI {:.0}/s ({} errors), peer {:.0}/s ({} errors); the p10–p90 column is ATI's p50–p90; the client \
             sent {:.2} ms late at p99; inside the daemon (atid_rpc_seconds, request to response headers) p99 ≤ {}",
         a_open.rps(),

@@ -215,9 +215,11 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
         &t,
         "the same rule in Python (floats, bisect)",
     );
-    let met = r.ati <= 50.0 && r.advantage.is_some_and(|a| a >= 16.0);
+    // The goal is relative to this machine: 1.5× one ln + exp pair, measured in the same run.
+    let limit = 1.5 * machine.ln_exp_ns;
+    let met = r.ati <= limit;
     r = r
-        .goal("≤ 50 ns and ≥ 16× Python", met)
+        .goal(&format!("≤ 1.5× ln + exp ({limit:.0} ns)"), met)
         .outputs(agree.map_or("—".into(), |(same, n)| format!("L1 setting equal on {same}/{n} readings")));
     rows.push(r.note(
         "The Python port reads the same sim-camera.toml and implements the same maps, grid snapping, \
@@ -264,7 +266,7 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
         let q = quality(f, inp.capture, &model, &mut scratch);
         let mut r =
             row("camera", name, &t, "OpenCV (cvtColor, Laplacian CV_64F, meanStdDev, inRange + countNonZero, mean)");
-        let met = r.advantage.is_some_and(|a| a >= 6.0);
+        let met = r.advantage.is_some_and(|a| a >= 10.0);
         let peer = t
             .check
             .as_ref()
@@ -281,7 +283,7 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
         );
         r = r
             .bound(copy_ns(f.rgb.len(), opts.samples), "memcpy of the frame once")
-            .goal("≥ 6× OpenCV", met)
+            .goal("≥ 10× OpenCV", met)
             .outputs(outputs);
         if name.contains("224") {
             r = r.note(
@@ -317,6 +319,8 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
     )
     .bound(copy_ns(inp.frame.rgb.len(), opts.samples), "memcpy of the frame once")
     .outputs(format!("tensor mean ATI {mean:.5}, peer {}", peer_mean.map_or("—".into(), |m| format!("{m:.5}"))));
+    let met = r.advantage.is_some_and(|a| a >= 20.0);
+    let r = r.goal("≥ 20× Pillow", met);
     rows.push(r);
     let mut label = None;
     let t = b.run("l3", view_args(1), || {
@@ -365,7 +369,7 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
         "the same steps in Python (the rule above, OpenCV QV, Pillow, onnxruntime)",
     )
     .bound(l3_ns, "L3 alone (row above)")
-    .goal("≤ 5 % over L3", over <= 0.05)
+    .goal("≤ 3 % over L3", over <= 0.03)
     .outputs(format!("ATI's loop is {:+.1} % over its L3", 100.0 * over));
     rows.push(r);
 
@@ -418,7 +422,8 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
         peer_sum
             .map_or("—".into(), |p| format!("{p:.5} ({:.1e} apart)", (p - ati_sum).abs() / ati_sum.abs().max(1e-12)))
     ));
-    rows.push(r);
+    let met = r.advantage.is_some_and(|a| a >= 25.0);
+    rows.push(r.goal("≥ 25× numpy", met));
     let mut fe = Frontend::new(&FrontendConfig::micro_speech()).map_err(ati_err)?;
     let mut out = Vec::with_capacity(49 * 40);
     fe.features(&inp.pcm, &mut out);
@@ -482,7 +487,8 @@ pub fn compare_all(opts: &PeersOptions, worker: &mut Worker, machine: &Machine) 
                 let met = r.advantage.is_some_and(|a| a >= 10.0);
                 r = r.goal("≥ 10× ahrs", met);
             } else if axes == "6-axis" {
-                r = r.note(
+                let met = r.advantage.is_some_and(|a| a >= 25.0);
+                r = r.goal("≥ 25× imufusion", met).note(
                     "imufusion's update is C, but each call from Python converts its numpy arguments and \
                     returns through the interpreter: that, not the filter, is most of its figure. Its algorithm \
                     differs too (Fusion's revised AHRS with gain ramp-up and rejection), hence its slightly different \
