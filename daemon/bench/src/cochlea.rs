@@ -218,7 +218,12 @@ fn corpus(opts: &CochleaOptions, words: &[String]) -> Result<Corpus, CochleaBenc
     Ok(c)
 }
 
-fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(ModelRun, usize), CochleaBenchError> {
+fn model_run(
+    opts: &CochleaOptions,
+    stem: &str,
+    reflex: &Reflex,
+    bars: &indicatif::MultiProgress,
+) -> Result<(ModelRun, usize), CochleaBenchError> {
     let rec = Recogniser::load_named(&opts.models, stem)?;
     let summary = rec.summary.clone();
     let words: Vec<String> = summary.keywords().map(|i| summary.classes[i].clone()).collect();
@@ -259,7 +264,7 @@ fn model_run(opts: &CochleaOptions, stem: &str, reflex: &Reflex) -> Result<(Mode
             .with_spotter(spotter)
             .with_reference(reference)?;
         if strategy == Strategy::L1L2 {
-            let bar = indicatif::ProgressBar::new(train.len() as u64);
+            let bar = bars.add(indicatif::ProgressBar::new(train.len() as u64));
             bar.set_message(format!("{stem}: training L2"));
             let mut res = Vec::with_capacity(train.len());
             let mut first: Vec<Option<usize>> = vec![None; usize::from(c.control.l2.bandit.contexts())];
@@ -341,10 +346,18 @@ pub fn run(opts: &CochleaOptions) -> Result<CochleaRun, CochleaBenchError> {
     let t0 = std::time::Instant::now();
     std::fs::create_dir_all(&opts.out).map_err(|e| io(format!("creating {}: {e}", opts.out.display())))?;
     let reflex = Reflex::from_toml_str("<embedded mic.toml>", ati_core::devices::MIC)?;
+    // Each model's run (its own spotters, corpus and L2, one ONNX Runtime thread) is independent
+    // of the others': one thread each, results in the order the models were given.
+    let bars = indicatif::MultiProgress::new();
+    let done: Vec<Result<(ModelRun, usize), CochleaBenchError>> = std::thread::scope(|s| {
+        let runs: Vec<_> =
+            opts.model_stems.iter().map(|stem| s.spawn(|| model_run(opts, stem, &reflex, &bars))).collect();
+        runs.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(io("a model's run panicked")))).collect()
+    });
     let mut runs = Vec::new();
     let mut clips = 0;
-    for stem in &opts.model_stems {
-        let (r, n) = model_run(opts, stem, &reflex)?;
+    for d in done {
+        let (r, n) = d?;
         runs.push(r);
         clips += n;
     }
