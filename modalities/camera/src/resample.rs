@@ -173,44 +173,62 @@ impl Plan {
         for oy in 0..INPUT {
             let (first, ws) = (self.ty.first[oy], &self.ty.w[oy * self.ty.k..(oy + 1) * self.ty.k]);
             let src = |j: usize| &frame.rgb[(first + j) * stride + self.x0 * 3..][..n];
-            let w0 = ws[0];
-            row.iter_mut().zip(src(0)).for_each(|(a, s)| *a = w0 * f32::from(*s));
-            for (j, &wt) in ws.iter().enumerate().skip(1) {
-                if wt != 0.0 {
-                    row.iter_mut().zip(src(j)).for_each(|(a, s)| *a = wt.mul_add(f32::from(*s), *a));
+            // The row's nonzero taps: the first two in one pass (the usual case when upscaling),
+            // any others added after.
+            let mut taps = ws.iter().enumerate().filter(|(_, w)| **w != 0.0);
+            match (taps.next(), taps.next()) {
+                (Some((i, &a)), Some((j, &b))) => {
+                    for ((o, x), y) in row.iter_mut().zip(src(i)).zip(src(j)) {
+                        *o = a.mul_add(f32::from(*x), b * f32::from(*y));
+                    }
                 }
+                (Some((i, &a)), None) => row.iter_mut().zip(src(i)).for_each(|(o, x)| *o = a * f32::from(*x)),
+                _ => row.fill(0.0),
+            }
+            for (j, &wt) in taps {
+                row.iter_mut().zip(src(j)).for_each(|(a, s)| *a = wt.mul_add(f32::from(*s), *a));
             }
             let b = &self.bands;
-            for c in 0..3 {
-                let dst = &mut out[c * plane + oy * INPUT..][..INPUT];
-                for (blk, o) in dst.chunks_exact_mut(LANES).enumerate() {
-                    let (len, off) = (b.len[blk], b.off[blk]);
-                    // Channel c of pixels start..start + len: every third value from here.
-                    let px = &row[3 * b.start[blk] + c..][..3 * len - 2];
-                    let w = &b.w[off..off + len];
-                    #[cfg(target_arch = "x86_64")]
-                    if SIMD {
-                        // SAFETY: `SIMD` is true only inside `simd::run`, when AVX2 and FMA were
-                        // detected; `px` holds 3·(len − 1) + 1 values for the `len` weights.
-                        unsafe { simd::band(px, w, o) };
-                        continue;
-                    }
-                    band(px, w, o);
+            let (r_out, rest) = out.split_at_mut(plane);
+            let (g_out, b_out) = rest.split_at_mut(plane);
+            let o = oy * INPUT;
+            let (r_row, g_row, b_row) = (&mut r_out[o..o + INPUT], &mut g_out[o..o + INPUT], &mut b_out[o..o + INPUT]);
+            for (blk, ((r8, g8), b8)) in r_row
+                .chunks_exact_mut(LANES)
+                .zip(g_row.chunks_exact_mut(LANES))
+                .zip(b_row.chunks_exact_mut(LANES))
+                .enumerate()
+            {
+                let (len, off) = (b.len[blk], b.off[blk]);
+                // The pixels start..start + len, interleaved.
+                let px = &row[3 * b.start[blk]..][..3 * len];
+                let w = &b.w[off..off + len];
+                #[cfg(target_arch = "x86_64")]
+                if SIMD {
+                    // SAFETY: `SIMD` is true only inside `simd::run`, when AVX2 and FMA were
+                    // detected; `px` holds the 3 channels of the `len` pixels the weights cover.
+                    unsafe { simd::band(px, w, [r8, g8, b8]) };
+                    continue;
                 }
+                band(px, w, [r8, g8, b8]);
             }
         }
     }
 }
 
-/// One block of 8 outputs: Σ_l px[3l] · w[l], less 127/128.
-fn band(px: &[f32], w: &[[f32; LANES]], out: &mut [f32]) {
-    let mut acc = [-127.0f32 / 128.0; LANES];
-    for (s, wl) in px.iter().step_by(3).zip(w) {
-        for (a, wi) in acc.iter_mut().zip(wl) {
-            *a = s.mul_add(*wi, *a);
+/// One block of 8 outputs of each channel: Σ_l px[3l + c] · w[l], less 127/128.
+fn band(px: &[f32], w: &[[f32; LANES]], out: [&mut [f32]; 3]) {
+    let mut acc = [[-127.0f32 / 128.0; LANES]; 3];
+    for (p, wl) in px.chunks_exact(3).zip(w) {
+        for (a, v) in acc.iter_mut().zip(p) {
+            for (x, wi) in a.iter_mut().zip(wl) {
+                *x = v.mul_add(*wi, *x);
+            }
         }
     }
-    out.copy_from_slice(&acc);
+    for (o, a) in out.into_iter().zip(&acc) {
+        o.copy_from_slice(a);
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -230,29 +248,28 @@ mod simd {
         plan.run_with::<true>(frame, out, row)
     }
 
-    /// [`super::band`] with one broadcast and one FMA per source pixel, two accumulators.
+    /// [`super::band`] with one weight load, three broadcasts and three FMAs per source pixel (the
+    /// channels' accumulators are independent chains).
     #[target_feature(enable = "avx2,fma")]
     #[inline]
-    pub(super) unsafe fn band(px: &[f32], w: &[[f32; LANES]], out: &mut [f32]) {
-        assert!(!w.is_empty() && px.len() > 3 * (w.len() - 1) && out.len() == LANES);
-        let mut a = _mm256_set1_ps(-127.0 / 128.0);
-        let mut b = _mm256_setzero_ps();
-        let mut p = px.as_ptr();
-        let mut q = w.as_ptr().cast::<f32>();
-        // SAFETY: `q` walks the `w.len()` weight vectors, 8 floats each, and `p` every third value
-        // of `px`, `w.len()` of them, all inside `px` (asserted above); `out` holds 8 values.
+    pub(super) unsafe fn band(px: &[f32], w: &[[f32; LANES]], out: [&mut [f32]; 3]) {
+        assert!(px.len() >= 3 * w.len() && out.iter().all(|o| o.len() == LANES));
+        let init = _mm256_set1_ps(-127.0 / 128.0);
+        let (mut r, mut g, mut b) = (init, init, init);
+        let p = px.as_ptr();
+        // SAFETY: pixel `l`'s three values are at 3l..3l + 3 < px.len(), and each weight vector
+        // holds 8 floats (asserted above); each output holds 8 values.
         unsafe {
-            let pairs = q.add(2 * LANES * (w.len() / 2));
-            while q < pairs {
-                a = _mm256_fmadd_ps(_mm256_broadcast_ss(&*p), _mm256_loadu_ps(q), a);
-                b = _mm256_fmadd_ps(_mm256_broadcast_ss(&*p.add(3)), _mm256_loadu_ps(q.add(LANES)), b);
-                p = p.add(6);
-                q = q.add(2 * LANES);
+            for (l, wl) in w.iter().enumerate() {
+                let wv = _mm256_loadu_ps(wl.as_ptr());
+                r = _mm256_fmadd_ps(_mm256_broadcast_ss(&*p.add(3 * l)), wv, r);
+                g = _mm256_fmadd_ps(_mm256_broadcast_ss(&*p.add(3 * l + 1)), wv, g);
+                b = _mm256_fmadd_ps(_mm256_broadcast_ss(&*p.add(3 * l + 2)), wv, b);
             }
-            if w.len() % 2 == 1 {
-                a = _mm256_fmadd_ps(_mm256_broadcast_ss(&*p), _mm256_loadu_ps(q), a);
-            }
-            _mm256_storeu_ps(out.as_mut_ptr(), _mm256_add_ps(a, b));
+            let [ro, go, bo] = out;
+            _mm256_storeu_ps(ro.as_mut_ptr(), r);
+            _mm256_storeu_ps(go.as_mut_ptr(), g);
+            _mm256_storeu_ps(bo.as_mut_ptr(), b);
         }
     }
 }
