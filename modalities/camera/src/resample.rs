@@ -179,14 +179,14 @@ impl Plan {
             match (taps.next(), taps.next()) {
                 (Some((i, &a)), Some((j, &b))) => {
                     for ((o, x), y) in row.iter_mut().zip(src(i)).zip(src(j)) {
-                        *o = a.mul_add(f32::from(*x), b * f32::from(*y));
+                        *o = madd::<SIMD>(a, f32::from(*x), b * f32::from(*y));
                     }
                 }
                 (Some((i, &a)), None) => row.iter_mut().zip(src(i)).for_each(|(o, x)| *o = a * f32::from(*x)),
                 _ => row.fill(0.0),
             }
             for (j, &wt) in taps {
-                row.iter_mut().zip(src(j)).for_each(|(a, s)| *a = wt.mul_add(f32::from(*s), *a));
+                row.iter_mut().zip(src(j)).for_each(|(a, s)| *a = madd::<SIMD>(wt, f32::from(*s), *a));
             }
             let b = &self.bands;
             let (r_out, rest) = out.split_at_mut(plane);
@@ -216,13 +216,20 @@ impl Plan {
     }
 }
 
+/// `a · b + c`: one fused multiply-add where the pass is compiled for FMA, a multiply and an add
+/// elsewhere (`f32::mul_add` without the instruction is a library call).
+#[inline(always)]
+fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA { a.mul_add(b, c) } else { a * b + c }
+}
+
 /// One block of 8 outputs of each channel: Σ_l px[3l + c] · w[l], less 127/128.
 fn band(px: &[f32], w: &[[f32; LANES]], out: [&mut [f32]; 3]) {
     let mut acc = [[-127.0f32 / 128.0; LANES]; 3];
     for (p, wl) in px.chunks_exact(3).zip(w) {
         for (a, v) in acc.iter_mut().zip(p) {
             for (x, wi) in a.iter_mut().zip(wl) {
-                *x = v.mul_add(*wi, *x);
+                *x = madd::<false>(*v, *wi, *x);
             }
         }
     }
