@@ -9,9 +9,7 @@ use ort::value::TensorRef;
 
 use crate::photo::Frame;
 use crate::resample::Plan;
-
-pub const INPUT: usize = 224;
-const RESIZE: f32 = 256.0;
+pub use crate::resample::{INPUT, View};
 
 pub use ati_onnx::ModelError;
 
@@ -168,24 +166,6 @@ pub fn top1(p: &[f32]) -> Prediction {
         p.iter().copied().enumerate().fold((0, f32::NEG_INFINITY), |b, (i, v)| if v > b.1 { (i, v) } else { b });
     let second = p.iter().enumerate().filter(|(i, _)| *i != class).map(|(_, v)| *v).fold(f32::NEG_INFINITY, f32::max);
     Prediction { class, confidence, margin: second.is_finite().then_some(confidence - second) }
-}
-
-/// A region of a frame to classify: `side`×`side` source pixels at (x, y), optionally mirrored.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct View {
-    pub x: f32,
-    pub y: f32,
-    pub side: f32,
-    pub flip: bool,
-}
-
-impl View {
-    /// The model's own preprocessing: short side → 256, centre crop 224.
-    pub fn centre(width: usize, height: usize) -> View {
-        let short = width.min(height) as f32;
-        let side = short * INPUT as f32 / RESIZE;
-        View { x: (width as f32 - side) / 2.0, y: (height as f32 - side) / 2.0, side, flip: false }
-    }
 }
 
 /// How a session keeps the memory its activations need between runs.

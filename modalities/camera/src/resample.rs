@@ -7,8 +7,30 @@
 //! output does not use it. The taps and bands depend only on the geometry, so a [`Plan`] holds them
 //! and is reused across frames.
 
-use crate::classifier::{INPUT, View};
 use crate::photo::Frame;
+
+/// The model's input side: 224 × 224.
+pub const INPUT: usize = 224;
+/// The short side the model's own preprocessing resizes to before its centre crop.
+const RESIZE: f32 = 256.0;
+
+/// A region of a frame to classify: `side`×`side` source pixels at (x, y), optionally mirrored.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct View {
+    pub x: f32,
+    pub y: f32,
+    pub side: f32,
+    pub flip: bool,
+}
+
+impl View {
+    /// The model's own preprocessing: short side → 256, centre crop 224.
+    pub fn centre(width: usize, height: usize) -> View {
+        let short = width.min(height) as f32;
+        let side = short * INPUT as f32 / RESIZE;
+        View { x: (width as f32 - side) / 2.0, y: (height as f32 - side) / 2.0, side, flip: false }
+    }
+}
 
 const LANES: usize = 8;
 const _: () = assert!(INPUT.is_multiple_of(LANES), "the horizontal pass writes whole blocks of 8 outputs");
@@ -338,7 +360,10 @@ mod tests {
         // The loop's centre view (upscaling 210 → 224) and the L4's TTA views of a photo (downscaling).
         for (w, h) in [(320, 240), (535, 426)] {
             let f = frame(w, h, (w * h) as u64);
-            for v in crate::classifier::tta_views(w, h) {
+            // The centre view, and a 7/8 crop from its far corner, each also mirrored (as L4's TTA).
+            let c = View::centre(w, h);
+            let small = View { x: c.x + c.side / 8.0, y: c.y + c.side / 8.0, side: c.side * 0.875, flip: false };
+            for v in [c, small, View { flip: true, ..c }, View { flip: true, ..small }] {
                 let mut out = vec![0.0; 3 * INPUT * INPUT];
                 Plan::new(w, h, v).run(&f, &mut out, &mut Vec::new());
                 let d = max_diff(&out, &reference(&f, v));
