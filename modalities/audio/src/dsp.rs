@@ -273,6 +273,8 @@ impl NoiseSuppressor {
             gains.fill(1.0);
             return;
         }
+        // A second pass, recomputing each bin's power: faster than one loop with the level test
+        // inside (1.14 against 1.27 µs a frame, `frame_gain_suppressor_level3`).
         for (b, x) in self.spec.iter().enumerate() {
             let p = x.norm_sqr();
             let nn = noise[b] * over;

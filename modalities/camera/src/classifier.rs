@@ -181,10 +181,10 @@ pub enum Memory {
 }
 
 /// Writes view `v` of `frame` as one CHW input (3 × 224 × 224) into `out`, resampled with a
-/// triangle filter (antialiased when downscaling, like PIL's bilinear resize; see [`resample`]).
+/// triangle filter (antialiased when downscaling, like PIL's bilinear resize; see [`crate::resample`]).
 pub fn preprocess(frame: &Frame, v: View, out: &mut [f32]) {
     /// Plans for the last few geometries (the loop's one view, or the six TTA views of a size), and
-    /// the row scratch, per thread: building a plan costs about a tenth of resampling once.
+    /// the row scratch, per thread: a plan takes ~190 k instructions to build (callgrind).
     struct Cache {
         plans: Vec<Plan>,
         row: Vec<f32>,

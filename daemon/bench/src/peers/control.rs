@@ -75,8 +75,8 @@ fn atid_bin() -> Result<PathBuf, PeersError> {
     }
 }
 
-/// `atid serve` (the binary beside this one), with `config` (None: the embedded default), on its own store.
-/// `atid serve` on `grpc` (and, given, its `/metrics` on `http`; else no HTTP listener).
+/// `atid serve` (the binary beside this one), with `config` (None: the embedded default), on its own store,
+/// on `grpc` (and, given, its `/metrics` on `http`; else no HTTP listener).
 fn start_atid(
     config: Option<&Path>,
     db: &Path,
